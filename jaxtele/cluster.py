@@ -8,16 +8,14 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxtele.numerics import safe_log
+
 __all__ = ["kmeans", "kmeans_pp_seeds"]
 
 
 def _sq_dists(x, centers):
     """(N, k) squared Euclidean distances; the direct form, exact also for data far from 0."""
     return jnp.sum(jnp.square(x[:, None, :] - centers[None, :, :]), axis=-1)
-
-
-def _log_weights(p):
-    return jnp.where(p > 0, jnp.log(jnp.where(p > 0, p, 1.0)), -jnp.inf)
 
 
 def kmeans_pp_seeds(key, x, k, weights=None):
@@ -31,7 +29,7 @@ def kmeans_pp_seeds(key, x, k, weights=None):
     n, _ = x.shape
     w = jnp.ones((n,), x.dtype) if weights is None else jnp.asarray(weights, x.dtype)
     keys = jax.random.split(key, k)
-    first = jax.random.categorical(keys[0], _log_weights(w))
+    first = jax.random.categorical(keys[0], safe_log(w))
     centers = jnp.zeros((k,) + x.shape[1:], x.dtype).at[0].set(x[first])
     d2 = jnp.sum(jnp.square(x - x[first]), axis=-1)
 
@@ -39,7 +37,7 @@ def kmeans_pp_seeds(key, x, k, weights=None):
         centers, d2 = carry
         p = w * d2
         p = jnp.where(jnp.sum(p) > 0, p, w)
-        idx = jax.random.categorical(keys[i], _log_weights(p))
+        idx = jax.random.categorical(keys[i], safe_log(p))
         c = x[idx]
         return centers.at[i].set(c), jnp.minimum(d2, jnp.sum(jnp.square(x - c), axis=-1))
 

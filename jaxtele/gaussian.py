@@ -15,6 +15,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import cho_solve, solve_triangular
 
+from jaxtele.numerics import floored_log
+
 __all__ = ["regularize", "logpdf", "product", "transform", "condition", "gmr",
            "log_responsibilities", "weighted_mean_cov", "data_scale"]
 
@@ -96,7 +98,7 @@ def log_responsibilities(weights, means, covs, x_in, in_dims):
     """
     i = np.asarray(in_dims, dtype=np.int32)
     log_lik = jax.vmap(lambda m, c: logpdf(x_in, m[i], c[np.ix_(i, i)]))(means, covs)
-    log_w = jnp.log(jnp.maximum(weights, jnp.finfo(means.dtype).tiny))
+    log_w = floored_log(jnp.asarray(weights, means.dtype))
     joint = log_w + log_lik
     return joint - jax.nn.logsumexp(joint)
 

@@ -73,6 +73,7 @@ from jax import lax
 from jaxtele import _validate as V
 from jaxtele import arbitration, dtw, predictors, tphsmm
 from jaxtele.predictors import Belief, Predictor
+from jaxtele.numerics import floored_log
 from jaxtele.tphsmm import Frames
 
 __all__ = ["Config", "PredictorState", "make_config", "plan_goals", "init_rows", "prefix_rows", "closest_index",
@@ -170,8 +171,7 @@ def log_prior(prior, n_goals, dtype):
     -inf enters the softmax."""
     if prior is None:
         return jnp.zeros((n_goals,), dtype)
-    p = jnp.asarray(prior, dtype)
-    return jnp.log(jnp.maximum(p, jnp.finfo(dtype).tiny))
+    return floored_log(jnp.asarray(prior, dtype))
 
 
 def _check_prior(prior, n_goals):

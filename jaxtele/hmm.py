@@ -18,6 +18,7 @@ from jax.scipy.linalg import solve_triangular
 
 from jaxtele import _em, _validate, gaussian
 from jaxtele.cluster import kmeans
+from jaxtele.numerics import safe_log
 from jaxtele.kernels import hmm as _k
 
 __all__ = ["GaussianHMM", "log_emission", "log_likelihood", "forward", "posteriors", "viterbi",
@@ -37,10 +38,6 @@ class GaussianHMM(NamedTuple):
     trans: jax.Array
     means: jax.Array
     covs: jax.Array
-
-
-def _log(p):
-    return jnp.where(p > 0, jnp.log(jnp.where(p > 0, p, 1.0)), -jnp.inf)
 
 
 def _log_emission(means, covs, x):
@@ -72,7 +69,7 @@ def log_emission(model: GaussianHMM, x):
 
 
 def _logs(model):
-    return _log(model.init), _log(model.trans)
+    return safe_log(model.init), safe_log(model.trans)
 
 
 def log_likelihood(model: GaussianHMM, x, length=None):

@@ -31,6 +31,7 @@ import numpy as np
 from jaxtele import _em, _validate, gaussian
 from jaxtele import hmm as _hmm
 from jaxtele.cluster import kmeans
+from jaxtele.numerics import safe_log
 from jaxtele.kernels import hsmm as _k
 from jaxtele.kernels.hsmm import HSMMStats
 
@@ -54,10 +55,6 @@ class GaussianHSMM(NamedTuple):
     covs: jax.Array
     dur_mean: jax.Array
     dur_std: jax.Array
-
-
-def _log(p):
-    return jnp.where(p > 0, jnp.log(jnp.where(p > 0, p, 1.0)), -jnp.inf)
 
 
 def duration_log_pmf(dur_mean, dur_std, max_duration: int):
@@ -86,7 +83,7 @@ def _check(model: GaussianHSMM, x, max_duration):
 
 
 def _logs(model: GaussianHSMM, max_duration):
-    return (_log(model.init), _log(model.trans),
+    return (safe_log(model.init), safe_log(model.trans),
             duration_log_pmf(model.dur_mean, model.dur_std, max_duration))
 
 
@@ -172,13 +169,13 @@ def e_step(init, trans, dur_log_pmf, log_emission, length=None) -> HSMMStats:
     dur_counts imputed by its posterior p_j(d | d >= observed part) (see jaxtele.kernels.hsmm).
     Vmap it over sequences and sum the statistics over the sequence axis for the M-step.
     """
-    return _k.e_step(_log(init), _log(trans), dur_log_pmf, log_emission, length)
+    return _k.e_step(safe_log(init), safe_log(trans), dur_log_pmf, log_emission, length)
 
 
 def forward_log_emission(init, trans, dur_log_pmf, log_emission, length=None):
     """``forward`` on a given log-emission matrix (T, K): returns alpha (T, K) filtered marginals
     and loglik (). Cheaper than ``e_step`` when only the likelihood is needed."""
-    out = _k.forward(_log(init), _log(trans), dur_log_pmf, log_emission, length)
+    out = _k.forward(safe_log(init), safe_log(trans), dur_log_pmf, log_emission, length)
     return out.filtered, jnp.sum(out.log_c)
 
 
@@ -334,7 +331,7 @@ def _e_step_all(model, data, lengths, max_duration):
 
 def _total_loglik(model, data, lengths, max_duration):
     ld = duration_log_pmf(model.dur_mean, model.dur_std, max_duration)
-    li, lt = _log(model.init), _log(model.trans)
+    li, lt = safe_log(model.init), safe_log(model.trans)
     em = jax.vmap(log_emission, in_axes=(None, 0))(model, data)
     out = jax.vmap(_k.forward, in_axes=(None, None, None, 0, 0))(li, lt, ld, em, lengths)
     return jnp.sum(out.log_c)

@@ -53,6 +53,7 @@ from jax.scipy.linalg import solve_triangular
 
 from jaxtele import _validate as V
 from jaxtele import _em, gaussian, hsmm, lqr
+from jaxtele.numerics import floored_log
 
 __all__ = ["Frames", "TPHSMM", "Reproduction", "observe", "emission_logpdf", "in_frames",
            "paper_frames", "paper_layout", "most_likely_state", "state_probabilities", "last_state",
@@ -203,17 +204,13 @@ def paper_layout(demos, frames):
 
 # ----------------------------------------------------------------------------- planning (eq 12-14)
 
-def _safe_log(p):
-    return jnp.log(jnp.maximum(p, jnp.finfo(jnp.result_type(p, float)).tiny))
-
-
 def most_likely_state(hsmm_model, x):
     """Paper 000 eq 12: argmax_i pi_i N(x; mu_i, Sigma_i) (the normaliser does not change the argmax).
 
     hsmm_model: GaussianHSMM in the base frame (e.g. from ``in_frames``); x: (D,). Returns () int32.
     """
     log_lik = jax.vmap(lambda m, c: gaussian.logpdf(x, m, c))(hsmm_model.means, hsmm_model.covs)
-    return jnp.argmax(_safe_log(hsmm_model.init) + log_lik).astype(jnp.int32)
+    return jnp.argmax(floored_log(hsmm_model.init) + log_lik).astype(jnp.int32)
 
 
 def state_probabilities(hsmm_model, s0, horizon, max_duration):

@@ -1,0 +1,42 @@
+"""Safe elementary functions: logs and norms whose values and gradients stay finite where the
+plain ones give NaN.
+
+One home for them (they were copied in hmm, hsmm, tphsmm, cluster, goals and arbitration).
+Each works elementwise on any shape, under ``jit``, ``vmap`` and ``grad``, in float32 and float64.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+
+def safe_log(p):
+    """log p, with log 0 = -inf and a zero (not NaN) gradient where p <= 0.
+
+    For probabilities that may be exactly zero (a forbidden transition, a state never visited):
+    -inf enters a logsumexp as "impossible". ``jnp.log`` gives the same values but its gradient at 0
+    is inf, and inf * 0 = NaN downstream.
+    """
+    p = jnp.asarray(p)
+    positive = p > 0
+    return jnp.where(positive, jnp.log(jnp.where(positive, p, 1.0)), -jnp.inf)
+
+
+def floored_log(p):
+    """log max(p, tiny): finite everywhere (tiny is the smallest normal number of p's float dtype).
+
+    For weights that enter a softmax or an argmax where an all -inf row would give NaN.
+    """
+    p = jnp.asarray(p)
+    p = p.astype(jnp.result_type(p, float))
+    return jnp.log(jnp.maximum(p, jnp.finfo(p.dtype).tiny))
+
+
+def safe_norm(x, axis=-1, keepdims: bool = False):
+    """Euclidean norm over ``axis``, exactly 0 at x = 0 with a zero (not NaN) gradient there.
+
+    x: (..., D) -> (...) for the default axis. The plain norm's gradient x / |x| is NaN at 0, which a
+    standing end effector or a reached goal hits every step.
+    """
+    sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
+    positive = sq > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
