@@ -1,0 +1,336 @@
+"""Paper 002's shared control of the end-effector orientation: state (SSC) and haptic (HSC).
+
+Both combine the operator's intention N_H(mu_H, Sigma_H) (eq 11) with the automation's
+N_A(mu_A, Sigma_A) (eq 12), the GMR of the task model P(q | x) on R^3 x S^3 at the current
+end-effector position (``automation``). Orientations are unit quaternions [w, x, y, z]; tangent
+vectors and covariances use the S^3 coordinates of ``jaxtele.manifold`` (length = half the rotation
+angle, body frame).
+
+- SSC (Sec. III-B1): the commanded orientation is the product N_A N_H on S^3 (``ssc``), with the
+  operator's confidence Sigma_H isotropic, diagonal or full (Fig. 3, ``operator_cov``).
+- HSC (Sec. III-B2): an LQR in the tangent space of the interface orientation x_s with the cost of
+  eq 13, sum (x_s - mu_A)' Sigma_A^-1 (x_s - mu_A) + u' R_H u, on the interface dynamics of eq 9
+  (inertia M, damping C, state [e, e_dot], e = Log_{mu_A}(x_s) read at x_s), discretised by a
+  zero-order hold at dt; the gain comes from ``jaxtele.lqr.dare``. With the standard gain K
+  (u = -K x) the feedback is u_A = -K [e; e_dot] (``hsc_torque``): eq 14 writes it
+  u_A = -L (mu_A - x_s), i.e. the paper's L (eq 10, u = L Log) is -K. R_H is the operator's
+  confidence: a larger R_H gives a softer assistance. u_A is the generalised force conjugate to the
+  S^3 coordinates; the body-frame torque is u_A / 2 (the rotation vector is twice the coordinate).
+- The variant Gaussian (Sec. IV-C): a wide component N(origin, 10 I_6) at the task-frame origin with
+  prior 0.5 (``add_variant``). Away from the demonstrations its responsibility wins, Sigma_A becomes
+  wide: SSC then follows the operator and HSC's gain falls towards zero (fully compliant).
+
+The simulator's shapes (``jaxtele.arbitration`` / ``jaxtele.sim.trial``): ``orientation_assistant``
+returns per-goal automation Gaussians, ``ssc_arbiter`` and ``hsc_arbiter`` are ``Arbiter(init,
+update)`` pairs whose commands are poses (7,) [position, quaternion] (see their docstrings).
+"""
+from __future__ import annotations
+
+from functools import partial
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.scipy.linalg import cho_solve, expm
+
+from jaxtele import _validate as V
+from jaxtele import lqr
+from jaxtele import manifold as mf
+from jaxtele.arbitration import Arbiter
+from jaxtele.numerics import safe_norm
+
+__all__ = ["operator_cov", "identity_pose", "add_variant", "automation", "automation_in_frame",
+           "ssc", "ssc_alpha", "hsc_system", "hsc_gain", "hsc_torque", "fighting",
+           "orientation_assistant", "SSCState", "ssc_arbiter", "HSCState", "hsc_arbiter"]
+
+# Paper 002, Sec. IV-C
+PAPER_SIGMA_H = (0.5, 0.5, 0.001)
+PAPER_R_H = (75.0, 75.0, 150.0)
+PAPER_VARIANT_COV = 10.0
+
+_POS, _ROT = (0,), (1,)        # the parts of R3S3: position in, orientation out
+
+
+def operator_cov(sigma, dim: int = 3):
+    """The operator's confidence as a covariance (Fig. 3): sigma () -> sigma I (isotropic),
+    (dim,) -> diag(sigma) (diagonal), (dim, dim) -> sigma itself (full, SPD). Returns (dim, dim)."""
+    s = jnp.asarray(sigma)
+    if V.is_concrete(sigma):
+        a = np.asarray(sigma, dtype=np.float64)
+        if a.ndim == 0:
+            V.positive_float("sigma", float(a))
+        elif a.shape == (dim,):
+            V.array("sigma", a, (dim,))
+            if np.any(a <= 0):
+                raise ValueError(f"sigma: expected positive variances, got {a}")
+        elif a.shape == (dim, dim):
+            V.spd("sigma", a)
+        else:
+            raise ValueError(f"sigma: expected (), ({dim},) or ({dim}, {dim}), got shape {a.shape}")
+    s = s.astype(jnp.result_type(s, float))
+    if s.ndim == 0:
+        return s * jnp.eye(dim, dtype=s.dtype)
+    if s.ndim == 1:
+        return jnp.diag(s)
+    return s
+
+
+def identity_pose(dtype=jnp.float32):
+    """The origin of R^3 x S^3: (7,) [0, 0, 0, 1, 0, 0, 0]."""
+    return jnp.asarray([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], dtype)
+
+
+def add_variant(gmm: mf.GMM, origin=None, cov=PAPER_VARIANT_COV, weight=0.5) -> mf.GMM:
+    """The task model with the variant Gaussian N(origin, cov I_6) appended (paper 002 Sec. IV-C).
+
+    gmm: a ``jaxtele.manifold.GMM`` on R3S3 (K components); origin: (7,) pose (default the task-frame
+    origin, ``identity_pose``); cov: () variance or (6, 6); weight: () the variant's prior (the skill
+    components share 1 - weight in their own proportions; 0.5 with one skill Gaussian gives the
+    paper's equal priors). Returns a GMM with K + 1 components, the variant last.
+    """
+    dtype = gmm.means.dtype
+    origin = identity_pose(dtype) if origin is None else jnp.asarray(origin, dtype)
+    c = jnp.asarray(cov, dtype)
+    c = c * jnp.eye(6, dtype=dtype) if c.ndim == 0 else c
+    if V.is_concrete(weight):
+        w = float(weight)
+        if not 0.0 < w < 1.0:
+            raise ValueError(f"weight: expected a prior in (0, 1), got {weight!r}")
+        V.spd("cov", np.asarray(c))
+    w = jnp.asarray(weight, dtype)
+    return mf.GMM(jnp.concatenate([gmm.weights * (1.0 - w), w[None]]),
+                  jnp.concatenate([gmm.means, origin[None]]),
+                  jnp.concatenate([gmm.covs, c[None]]))
+
+
+def automation(gmm: mf.GMM, position, *, tol=None, max_iter=50):
+    """N_A = P(q | x = position) by GMR on R3S3 (eq 4-7): gmm on R3S3, position (3,) in the model's
+    frame. Returns (mu_A (4,), Sigma_A (3, 3), n_iter)."""
+    return mf.gmr(mf.R3S3, gmm.weights, gmm.means, gmm.covs, position, _POS, _ROT, tol=tol,
+                  max_iter=max_iter)
+
+
+def automation_in_frame(gmm: mf.GMM, frame_pos, frame_quat, position, *, tol=None, max_iter=50):
+    """N_A for a model learned in a task frame (the collimator's), at a world position.
+
+    frame_pos (3,), frame_quat (4,): the task frame in the world; position: (3,) world. The position
+    is moved into the frame, the GMR's orientation moved back (q_world = frame_quat q_frame); the
+    covariance (body-frame coordinates) is unchanged by the frame rotation. Returns as ``automation``.
+    """
+    frame_quat = jnp.asarray(frame_quat)
+    frame_quat = frame_quat / safe_norm(frame_quat)
+    p = jnp.concatenate([jnp.zeros((1,), frame_quat.dtype), jnp.asarray(position) - jnp.asarray(frame_pos)])
+    local = mf.quat_mul(mf.quat_mul(mf.quat_conj(frame_quat), p), frame_quat)[1:]
+    q, cov, it = automation(gmm, local, tol=tol, max_iter=max_iter)
+    return mf.quat_mul(frame_quat, q), cov, it
+
+
+def ssc(mean_a, cov_a, mean_h, cov_h, *, tol=None, max_iter=50):
+    """State shared control (Sec. III-B1): N_d = N_A N_H on S^3 (Table I product).
+
+    mean_a, mean_h: (4,) quaternions; cov_a, cov_h: (3, 3) in their own tangent spaces.
+    Returns (q_d (4,), Sigma_d (3, 3), n_iter). With equal covariances q_d is the geodesic midpoint.
+    """
+    means = jnp.stack([jnp.asarray(mean_a), jnp.asarray(mean_h)])
+    covs = jnp.stack([jnp.asarray(cov_a), jnp.asarray(cov_h)])
+    return mf.product(mf.S3, means, covs, tol=tol, max_iter=max_iter)
+
+
+def ssc_alpha(q_d, cov_d, mean_h, cov_h):
+    """The automation's share of the SSC product, 1 - tr(Sigma_d Lambda_H) / 3 in [0, 1] (Lambda_H
+    transported to q_d): 0 when the operator's command passes unchanged, 1 when the automation's
+    does; with isotropic covariances it is the weight of mu_A in the product. () summary only."""
+    A = mf.transport_matrix(mf.S3, mean_h, q_d)
+    lam_h = A @ jnp.linalg.inv(cov_h) @ A.T
+    return jnp.clip(1.0 - jnp.trace(cov_d @ lam_h) / 3.0, 0.0, 1.0)
+
+
+# ----------------------------------------------------------------------------- HSC
+
+def _matrix(x, dim, dtype):
+    x = jnp.asarray(x, dtype)
+    if x.ndim == 0:
+        return x * jnp.eye(dim, dtype=dtype)
+    if x.ndim == 1:
+        return jnp.diag(x)
+    return x
+
+
+def hsc_system(inertia, damping, dt, dim: int = 3):
+    """Eq 9 discretised by a zero-order hold at dt: state [e, e_dot] (2 dim,), control u (dim,).
+
+    inertia M and damping C: () , (dim,) (diagonal) or (dim, dim), M positive-definite, C PSD;
+    dt: () > 0. Continuous A_c = [[0, I], [0, -M^-1 C]], B_c = [[0], [M^-1]]. Returns A (2 dim, 2 dim),
+    B (2 dim, dim).
+    """
+    if V.is_concrete(inertia, damping, dt):
+        V.positive_float("dt", dt)
+        m = np.asarray(inertia, dtype=np.float64)
+        if m.ndim < 2:
+            if np.any(np.broadcast_to(m, (dim,)) <= 0):
+                raise ValueError(f"inertia: expected positive values, got {m}")
+        else:
+            V.spd("inertia", m)
+        c = np.asarray(damping, dtype=np.float64)
+        if c.ndim < 2 and np.any(np.broadcast_to(c, (dim,)) < 0):
+            raise ValueError(f"damping: expected non-negative values, got {c}")
+    inertia, damping, dt = jnp.asarray(inertia), jnp.asarray(damping), jnp.asarray(dt)
+    dtype = jnp.result_type(inertia, damping, dt, float)
+    return _hsc_system(_matrix(inertia, dim, dtype), _matrix(damping, dim, dtype), jnp.asarray(dt, dtype))
+
+
+@jax.jit
+def _hsc_system(M, C, dt):
+    d = M.shape[0]
+    m_inv = cho_solve((jnp.linalg.cholesky(M), True), jnp.eye(d, dtype=M.dtype))
+    z = jnp.zeros((d, d), M.dtype)
+    ac = jnp.block([[z, jnp.eye(d, dtype=M.dtype)], [z, -m_inv @ C]])
+    bc = jnp.concatenate([z, m_inv], axis=0)
+    aug = jnp.zeros((3 * d, 3 * d), M.dtype).at[:2 * d, :2 * d].set(ac).at[:2 * d, 2 * d:].set(bc)
+    e = expm(aug * dt)
+    return e[:2 * d, :2 * d], e[:2 * d, 2 * d:]
+
+
+def hsc_gain(cov_a, r_h, A, B, *, n_iter=40):
+    """The LQR gain of eq 13 on the system (A, B) of ``hsc_system``: state cost
+    Q = blockdiag(Sigma_A^-1, 0), control cost R_H; P = lqr.dare(A, B, Q, R_H) and
+    K = (R_H + B'PB)^-1 B'PA, so that u = -K [e; e_dot] minimises the cost.
+
+    cov_a: (d, d) SPD; r_h: () , (d,) or (d, d) PD; A: (2d, 2d), B: (2d, d). Returns K (d, 2d).
+    """
+    cov_a = jnp.asarray(cov_a)
+    d = cov_a.shape[-1]
+    if V.is_concrete(cov_a, r_h):
+        V.spd("cov_a", cov_a)
+        r = np.asarray(r_h, dtype=np.float64)
+        if r.ndim < 2:
+            if np.any(np.broadcast_to(r, (d,)) <= 0):
+                raise ValueError(f"r_h: expected positive control costs, got {r}")
+        else:
+            V.spd("r_h", r)
+        V.array("A", A, (2 * d, 2 * d))
+        V.array("B", B, (2 * d, d))
+    r_h, A, B = jnp.asarray(r_h), jnp.asarray(A), jnp.asarray(B)
+    dtype = jnp.result_type(cov_a, r_h, A, B, float)
+    return _hsc_gain(cov_a.astype(dtype), _matrix(r_h, d, dtype), A.astype(dtype), B.astype(dtype),
+                     V.positive_int("n_iter", n_iter))
+
+
+@partial(jax.jit, static_argnums=4)
+def _hsc_gain(cov_a, R, A, B, n_iter):
+    d = cov_a.shape[0]
+    prec = cho_solve((jnp.linalg.cholesky(cov_a), True), jnp.eye(d, dtype=cov_a.dtype))
+    Q = jnp.zeros((2 * d, 2 * d), cov_a.dtype).at[:d, :d].set(0.5 * (prec + prec.T))
+    P = lqr.dare(A, B, Q, R, n_iter)
+    H = R + B.T @ P @ B
+    return cho_solve((jnp.linalg.cholesky(0.5 * (H + H.T)), True), B.T @ P @ A)
+
+
+def hsc_torque(K, mean_a, q_s, omega_s=None):
+    """Eq 14: u_A = -K [e; e_dot] with e = -Log_{q_s}(mu_A) (the interface's error from mu_A, read
+    at q_s) and e_dot = omega_s (the interface's velocity in the same coordinates, default 0).
+
+    K: (3, 6); mean_a, q_s: (4,); omega_s: (3,). Returns u_A (3,) (body-frame torque u_A / 2)."""
+    q_s = jnp.asarray(q_s)
+    e = -mf.log(mf.S3, q_s, mean_a)
+    w = jnp.zeros_like(e) if omega_s is None else jnp.asarray(omega_s, e.dtype)
+    return -K @ jnp.concatenate([e, w])
+
+
+def fighting(torques, velocities, dt):
+    """How much the operator fights the haptic assistance: the work done against it,
+    sum_t max(0, -u_t . v_t) dt, and the integral sum_t |u_t| dt over the steps where the operator
+    moves against it (u_t . v_t < 0). torques, velocities: (T, 3) in the same coordinates; dt: ().
+    Returns (work (), impulse ())."""
+    power = jnp.sum(torques * velocities, axis=-1)
+    against = power < 0
+    work = jnp.sum(jnp.where(against, -power, 0.0)) * dt
+    impulse = jnp.sum(jnp.where(against, safe_norm(torques), 0.0)) * dt
+    return work, impulse
+
+
+# ----------------------------------------------------------------------------- simulator shapes
+
+def orientation_assistant(gmm: mf.GMM, frame: Callable) -> Callable:
+    """assistant(sample, operator_cmd, ee (3,)) -> manifold.Gaussian(mean (G, 4), cov (G, 3, 3)).
+
+    frame(sample) -> (frame_pos (G, 3), frame_quat (G, 4)): the task frame of every candidate goal
+    in the world (the collimator at its location: G = 1). Each goal's N_A is
+    ``automation_in_frame`` at the end-effector position ee."""
+
+    def assistant(sample, operator_cmd, ee):
+        pos, quat = frame(sample)
+        q, cov, _ = jax.vmap(lambda p, r: automation_in_frame(gmm, p, r, ee))(pos, quat)
+        return mf.Gaussian(q, cov)
+
+    return assistant
+
+
+class SSCState(NamedTuple):
+    n_iter: jax.Array   # () Gauss-Newton steps of the last product
+
+
+def _pick(belief, assist: mf.Gaussian):
+    g = jnp.argmax(belief.probs)
+    return assist.mean[g], assist.cov[g]
+
+
+def ssc_arbiter(sigma_h=PAPER_SIGMA_H, *, tol=None, max_iter=50) -> Arbiter:
+    """SSC as an Arbiter: update(state, belief, operator_cmd (7,) [pos, quat], assist, position=None)
+    -> (state, command (7,), alpha ()).
+
+    assist: the ``orientation_assistant`` output for the G goals; the most probable goal's N_A is
+    multiplied with N_H(operator quat, operator_cov(sigma_h)); the command keeps the operator's
+    position and takes the product's orientation; alpha is ``ssc_alpha``."""
+    cov_h = operator_cov(sigma_h)
+
+    def init(operator_cmd):
+        return SSCState(jnp.zeros((), jnp.int32))
+
+    def update(state, belief, operator_cmd, assist, position=None):
+        mu_a, cov_a = _pick(belief, assist)
+        q_h = operator_cmd[3:]
+        ch = cov_h.astype(cov_a.dtype)
+        q_d, cov_d, it = ssc(mu_a, cov_a, q_h, ch, tol=tol, max_iter=max_iter)
+        command = jnp.concatenate([operator_cmd[:3], q_d.astype(operator_cmd.dtype)])
+        return SSCState(it), command, ssc_alpha(q_d, cov_d, q_h, ch).astype(operator_cmd.dtype)
+
+    return Arbiter(init, update)
+
+
+class HSCState(NamedTuple):
+    last_quat: jax.Array   # (4,) the interface orientation at the previous update
+    started: jax.Array     # () bool
+    torque: jax.Array      # (3,) u_A of the last update (S^3 coordinates at the interface)
+    velocity: jax.Array    # (3,) the interface velocity estimate used for it
+
+
+def hsc_arbiter(r_h=PAPER_R_H, *, inertia, damping, dt) -> Arbiter:
+    """HSC as an Arbiter: update(state, belief, operator_cmd (7,) [pos, quat], assist, position=None)
+    -> (state, command (7,), alpha ()).
+
+    The command is the interface pose itself (operator_cmd: HSC mixes at the interface, not after
+    it); the assistance is ``state.torque``, u_A of eq 14 for the most probable goal's N_A, with the
+    gain of ``hsc_gain`` on ``hsc_system(inertia, damping, dt)`` recomputed from Sigma_A at every
+    update, and the interface velocity estimated as -Log_{q_now}(q_prev) / dt. The caller applies the
+    torque to the operator's hand (the simulated operator decides whether to yield). alpha is 0:
+    the command is never blended."""
+    A, B = hsc_system(inertia, damping, dt)
+    r = _matrix(r_h, 3, A.dtype)
+
+    def init(operator_cmd):
+        operator_cmd = jnp.asarray(operator_cmd)
+        z = jnp.zeros((3,), operator_cmd.dtype)
+        return HSCState(operator_cmd[3:], jnp.array(False), z, z)
+
+    def update(state, belief, operator_cmd, assist, position=None):
+        mu_a, cov_a = _pick(belief, assist)
+        q_s = operator_cmd[3:]
+        vel = jnp.where(state.started, -mf.log(mf.S3, q_s, state.last_quat) / dt, 0.0)
+        K = hsc_gain(cov_a, r.astype(cov_a.dtype), A.astype(cov_a.dtype), B.astype(cov_a.dtype))
+        u = hsc_torque(K, mu_a, q_s, vel).astype(operator_cmd.dtype)
+        return (HSCState(q_s, jnp.array(True), u, vel.astype(operator_cmd.dtype)), operator_cmd,
+                jnp.zeros((), operator_cmd.dtype))
+
+    return Arbiter(init, update)

@@ -1,0 +1,194 @@
+"""Paper 002's shared control: SSC products against geodesic midpoints and the flat limit, the HSC
+gain against SciPy's DARE and matrix exponential, the variant Gaussian switching assistance off,
+and the arbiter shapes under jit."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.linalg
+
+from jaxtele import manifold as mf
+from jaxtele import shared_control as sc
+from jaxtele.predictors import Belief
+
+S3, R3S3 = mf.S3, mf.R3S3
+
+
+def _quat(rng):
+    q = rng.normal(size=4)
+    return q / np.linalg.norm(q)
+
+
+@pytest.fixture(scope="module")
+def skill():
+    """One skill Gaussian near the cap (orientation correlated with position) plus the variant."""
+    rng = np.random.default_rng(0)
+    mean = np.concatenate([[0.1, 0.0, 0.05], _quat(rng)])
+    L = rng.normal(size=(6, 6)) * 0.03
+    cov = L @ L.T + np.diag([4e-4] * 3 + [1e-4] * 3)
+    gmm = mf.GMM(np.ones(1), mean[None], cov[None])
+    return mean, cov, sc.add_variant(gmm)
+
+
+def test_operator_cov_structures():
+    np.testing.assert_allclose(sc.operator_cov(0.3), 0.3 * np.eye(3))
+    np.testing.assert_allclose(sc.operator_cov(sc.PAPER_SIGMA_H), np.diag([0.5, 0.5, 0.001]))
+    full = np.array([[0.5, 0.1, 0.0], [0.1, 0.4, 0.0], [0.0, 0.0, 0.2]])
+    np.testing.assert_allclose(sc.operator_cov(full), full)
+    for bad in (-1.0, [1.0, 0.0, 1.0], np.ones((3, 3)), np.ones(4)):
+        with pytest.raises(ValueError, match="sigma"):
+            sc.operator_cov(bad)
+
+
+def test_ssc_equal_covariances_give_the_geodesic_midpoint_and_limits():
+    rng = np.random.default_rng(1)
+    q_a, q_h = _quat(rng), _quat(rng)
+    cov = 0.2 * np.eye(3)
+    q, c, it = sc.ssc(q_a, cov, q_h, cov)
+    mid = mf.exp(S3, q_a, 0.5 * mf.log(S3, q_a, q_h))
+    np.testing.assert_allclose(abs(float(np.asarray(q) @ np.asarray(mid))), 1.0, atol=1e-12)
+    np.testing.assert_allclose(c, cov / 2, atol=1e-10)
+    # a confident operator keeps the command, a confident automation takes over
+    q, _, _ = sc.ssc(q_a, cov, q_h, 1e-8 * np.eye(3))
+    assert float(mf.distance(S3, q, q_h)) < 1e-6
+    q, _, _ = sc.ssc(q_a, 1e-8 * np.eye(3), q_h, cov)
+    assert float(mf.distance(S3, q, q_a)) < 1e-6
+
+
+def test_ssc_diagonal_sigma_h_splits_the_axes_as_in_fig3():
+    """Sigma_H = diag(big, big, small): the operator keeps the z rotation, the automation sets x, y.
+    The product is the point where the transported precisions balance,
+    Lambda_A|| Log_q(mu_A) + Lambda_H|| Log_q(mu_H) = 0 (the fixed point of Table I's product)."""
+    rng = np.random.default_rng(2)
+    q_a = _quat(rng)
+    v = np.array([0.02, -0.03, 0.04])
+    q_h = mf.exp(S3, q_a, v)
+    cov_a = 0.01 * np.eye(3)
+    cov_h = sc.operator_cov([0.5, 0.5, 0.001])
+    q, c, _ = sc.ssc(q_a, cov_a, q_h, cov_h)
+    lam_a, lam_h = np.linalg.inv(cov_a), np.linalg.inv(np.asarray(cov_h))
+    Ta, Th = (np.asarray(mf.transport_matrix(S3, m, q)) for m in (q_a, q_h))
+    la, lh = Ta @ lam_a @ Ta.T, Th @ lam_h @ Th.T
+    balance = la @ np.asarray(mf.log(S3, q, q_a)) + lh @ np.asarray(mf.log(S3, q, q_h))
+    np.testing.assert_allclose(balance, 0.0, atol=1e-9)
+    np.testing.assert_allclose(c, np.linalg.inv(la + lh), atol=1e-10)
+    assert abs(float(mf.log(S3, q_a, q)[2]) - v[2]) < 0.1 * v[2]
+    assert np.all(np.abs(np.asarray(mf.log(S3, q_a, q))[:2]) < 0.1 * np.abs(v[:2]))
+    alpha = float(sc.ssc_alpha(q, c, q_h, cov_h))
+    np.testing.assert_allclose(alpha, 1 - np.trace(np.linalg.solve(la + lh, lh)) / 3, atol=1e-10)
+
+
+def _np_zoh(M, C, dt):
+    d = M.shape[0]
+    mi = np.linalg.inv(M)
+    ac = np.block([[np.zeros((d, d)), np.eye(d)], [np.zeros((d, d)), -mi @ C]])
+    bc = np.vstack([np.zeros((d, d)), mi])
+    e = scipy.linalg.expm(np.block([[ac, bc], [np.zeros((d, 3 * d))]]) * dt)
+    return e[:2 * d, :2 * d], e[:2 * d, 2 * d:]
+
+
+def test_hsc_gain_matches_scipy_dare():
+    rng = np.random.default_rng(3)
+    inertia, damping, dt = np.array([0.02, 0.03, 0.01]), 0.2 * np.eye(3), 0.02
+    A, B = sc.hsc_system(inertia, damping, dt)
+    A_ref, B_ref = _np_zoh(np.diag(inertia), damping, dt)
+    np.testing.assert_allclose(A, A_ref, atol=1e-12)
+    np.testing.assert_allclose(B, B_ref, atol=1e-12)
+    L = rng.normal(size=(3, 3)) * 0.05
+    cov_a = L @ L.T + 1e-3 * np.eye(3)
+    R = np.diag(sc.PAPER_R_H)
+    K = np.asarray(sc.hsc_gain(cov_a, sc.PAPER_R_H, A, B))
+    Q = np.zeros((6, 6))
+    Q[:3, :3] = np.linalg.inv(cov_a)
+    P = scipy.linalg.solve_discrete_are(A_ref, B_ref, Q, R)
+    K_ref = np.linalg.solve(R + B_ref.T @ P @ B_ref, B_ref.T @ P @ A_ref)
+    np.testing.assert_allclose(K, K_ref, rtol=1e-7, atol=1e-10)
+    # eq 14's feedback pulls the interface towards mu_A, and a higher R_H (a more confident
+    # operator) gives a softer assistance
+    q_a = _quat(rng)
+    e = np.array([0.05, -0.02, 0.03])
+    u = np.asarray(sc.hsc_torque(K, q_a, mf.exp(S3, q_a, e)))
+    assert u @ e < 0
+    K_soft = np.asarray(sc.hsc_gain(cov_a, 10 * R, A, B))
+    assert np.linalg.norm(K_soft[:, :3]) < np.linalg.norm(K[:, :3])
+
+
+def test_variant_turns_assistance_off_outside_the_demonstrations(skill):
+    mean, cov, gmm = skill
+    assert gmm.weights.shape == (2,)
+    np.testing.assert_allclose(gmm.weights, [0.5, 0.5])
+    near = mean[:3]
+    far = mean[:3] + np.array([0.6, -0.5, 0.4])
+    q_near, c_near, _ = sc.automation(gmm, near)
+    q_far, c_far, _ = sc.automation(gmm, far)
+    assert float(mf.distance(S3, q_near, mean[3:])) < 1e-3      # the skill's conditional, barely moved by the variant
+    assert np.trace(c_far) > 100 * np.trace(c_near)
+    rng = np.random.default_rng(4)
+    q_h = _quat(rng)
+    cov_h = sc.operator_cov(sc.PAPER_SIGMA_H)
+    # SSC: near the cap the automation sets the orientation, far away the operator's passes
+    q_d_near, _, _ = sc.ssc(q_near, c_near, q_h, cov_h)
+    q_d_far, _, _ = sc.ssc(q_far, c_far, q_h, cov_h)
+    assert float(mf.distance(S3, q_d_near, q_near)) < float(mf.distance(S3, q_d_near, q_h))
+    assert float(mf.distance(S3, q_d_far, q_h)) < 0.05 * float(mf.distance(S3, q_h, q_far))
+    # HSC: far away the stiffness is a small fraction of the one near the cap
+    A, B = sc.hsc_system(0.02, 0.2, 0.02)
+    k_near = np.linalg.norm(sc.hsc_gain(c_near, sc.PAPER_R_H, A, B)[:, :3])
+    k_far = np.linalg.norm(sc.hsc_gain(c_far, sc.PAPER_R_H, A, B)[:, :3])
+    assert k_far < 0.02 * k_near
+
+
+def test_automation_in_a_rotated_task_frame(skill):
+    _, _, gmm = skill
+    rng = np.random.default_rng(5)
+    frame_q, frame_p = _quat(rng), rng.normal(size=3)
+    local = np.array([0.12, 0.01, 0.04])
+    qv = np.concatenate([[0.0], local])
+    conj = frame_q * [1, -1, -1, -1]
+    world = frame_p + np.asarray(mf.quat_mul(mf.quat_mul(frame_q, qv), conj))[1:]
+    q_w, c_w, _ = sc.automation_in_frame(gmm, frame_p, frame_q, world)
+    q_l, c_l, _ = sc.automation(gmm, local)
+    np.testing.assert_allclose(abs(float(np.asarray(q_w) @ np.asarray(mf.quat_mul(frame_q, q_l)))), 1.0, atol=1e-10)
+    np.testing.assert_allclose(c_w, c_l, atol=1e-10)
+
+
+def test_arbiters_under_jit(skill):
+    _, _, gmm = skill
+    rng = np.random.default_rng(6)
+    frame = lambda s: (jnp.zeros((1, 3)), jnp.asarray([[1.0, 0.0, 0.0, 0.0]]))  # noqa: E731
+    assistant = sc.orientation_assistant(gmm, frame)
+    belief = Belief(jnp.ones(1), jnp.ones(()))
+    ee = jnp.asarray([0.1, 0.0, 0.05])
+    q_h = _quat(rng)
+    cmd = jnp.concatenate([ee, jnp.asarray(q_h)])
+    assist = assistant(None, cmd, ee)
+    assert assist.mean.shape == (1, 4) and assist.cov.shape == (1, 3, 3)
+
+    ssc_arb = sc.ssc_arbiter()
+    state, command, alpha = jax.jit(ssc_arb.update)(ssc_arb.init(cmd), belief, cmd, assist, ee)
+    q_ref, _, _ = sc.ssc(assist.mean[0], assist.cov[0], q_h, sc.operator_cov(sc.PAPER_SIGMA_H))
+    np.testing.assert_allclose(command[:3], ee)
+    np.testing.assert_allclose(abs(float(command[3:] @ q_ref)), 1.0, atol=1e-10)
+    assert 0.0 <= float(alpha) <= 1.0 and int(state.n_iter) >= 1
+
+    hsc_arb = sc.hsc_arbiter(inertia=0.02, damping=0.2, dt=0.02)
+    update = jax.jit(hsc_arb.update)
+    s0 = hsc_arb.init(cmd)
+    s1, command, alpha = update(s0, belief, cmd, assist, ee)
+    np.testing.assert_allclose(command, cmd)                       # HSC never blends the command
+    assert float(alpha) == 0.0
+    A, B = sc.hsc_system(0.02, 0.2, 0.02)
+    K = sc.hsc_gain(assist.cov[0], sc.PAPER_R_H, A, B)
+    np.testing.assert_allclose(s1.torque, sc.hsc_torque(K, assist.mean[0], q_h), atol=1e-8)
+    # second step: the velocity estimate is the step over dt
+    q2 = mf.exp(S3, q_h, jnp.asarray([0.01, 0.0, 0.0]))
+    s2, _, _ = update(s1, belief, jnp.concatenate([ee, q2]), assist, ee)
+    np.testing.assert_allclose(s2.velocity, mf.transport(S3, q_h, q2, jnp.asarray([0.5, 0.0, 0.0])), atol=1e-8)
+
+
+def test_fighting_counts_motion_against_the_torque():
+    u = np.array([[1.0, 0, 0], [1.0, 0, 0], [0, 2.0, 0]])
+    v = np.array([[-0.5, 0, 0], [0.5, 0, 0], [0, -1.0, 0]])
+    work, impulse = sc.fighting(u, v, 0.1)
+    np.testing.assert_allclose(work, (0.5 + 2.0) * 0.1)
+    np.testing.assert_allclose(impulse, (1.0 + 2.0) * 0.1)
