@@ -1,0 +1,493 @@
+"""Planes from point clouds for the snap action of paper 004 (section III-B, Table II).
+
+Extraction follows the agglomerative hierarchical clustering (AHC) of Feng, Taguchi and Kamat
+("Fast plane extraction in organized point clouds using agglomerative hierarchical clustering",
+ICRA 2014), gridded volumetrically instead of in image space as paper 004 does:
+
+1. Points are binned into cubic cells of edge ``cell_size``; each cell's mean and scatter matrix
+   are accumulated (two passes, so the scatter is numerically stable in float32). A cell is planar
+   when it holds at least ``min_cell_points`` points and its plane-fit MSE (the smallest eigenvalue
+   of its covariance) is at most ``mse_threshold``.
+2. The ``max_cells`` planar cells with the most points become the graph's nodes; two nodes are
+   adjacent when their cells touch (26-neighbourhood).
+3. AHC: repeatedly take the active node of smallest MSE and merge it with the adjacent active node
+   (or finalised cluster) whose union has the smallest MSE, if that MSE is at most
+   ``mse_threshold``; otherwise the node is finalised (leaves the queue, stays in the graph, so a
+   fragment closed early can still be absorbed by a later cluster of the same plane; Feng et al.
+   remove it and repair such splits in a refinement step instead). Unions are exact (Chan et al.'s
+   pairwise update of mean and scatter). The loop is one ``lax.while_loop``, at most
+   2 * max_cells steps.
+4. Finalised clusters with at least ``min_plane_points`` points are planes; the ``max_planes``
+   largest are returned with a validity mask. Normals point towards ``viewpoint``.
+
+Supporting points are the points of a plane's cells (Feng's pixel-wise refinement is not done).
+The convex-hull area of the supporting points projected to the plane comes from the support
+function in ``n_directions`` evenly spaced directions: the polygon bounded by those support lines
+contains the hull, and exceeds its area by at most sum_e L_e^2 * pi / (4 n_directions) over the
+hull's edges e (about 2.5 % of a square at 128 directions, less for round shapes).
+
+Poses are 4x4 homogeneous matrices T = [[R, p], [0, 1]] in the world frame. Paper 004 calls the
+tool axis R_wt.x (the tool-tip frame's x axis); we keep that convention.
+
+Point clouds for simulated scenes come from ``sample_scene``: area-weighted samples on the
+surfaces of boxes and capped cylinders, Gaussian noise, back faces culled and points inside
+another solid dropped (contact occlusion), optionally limited to a camera's view cone and range
+(no inter-object occlusion beyond that). It runs on CPU; rendered depth is not needed.
+"""
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from jaxtele import _validate
+
+__all__ = ["Planes", "Boxes", "Cylinders", "Scene", "extract_planes", "plane_features",
+           "plane_feature_names", "sample_scene", "hull_area", "pose", "smallest_eigenvalue_3x3",
+           "N_PLANE_FEATURES"]
+
+# Grid keys: cell coordinates are clipped to [0, _GRID) per axis and packed in one int32.
+_GRID = 1024
+_EMPTY_KEY = np.iinfo(np.int32).max
+
+N_PLANE_FEATURES = {"sap": 15, "rnn": 9}
+
+
+class Planes(NamedTuple):
+    """Up to P planes; slots with ``valid`` False hold zeros.
+
+    normal (P, 3) unit, towards the viewpoint; centroid (P, 3); count (P,) supporting points;
+    rmse (P,) root mean squared distance of the supporting points to the plane; hull_area (P,)
+    area of their convex hull in the plane; radius (P,) r_m = max distance of a projected point to
+    the centroid; valid (P,) bool.
+    """
+    normal: jnp.ndarray
+    centroid: jnp.ndarray
+    count: jnp.ndarray
+    rmse: jnp.ndarray
+    hull_area: jnp.ndarray
+    radius: jnp.ndarray
+    valid: jnp.ndarray
+
+
+class Boxes(NamedTuple):
+    """B boxes: center (B, 3), rot (B, 3, 3) columns are the box axes, half (B, 3) half extents,
+    present (B,) bool (absent boxes produce no points and occlude nothing)."""
+    center: jnp.ndarray
+    rot: jnp.ndarray
+    half: jnp.ndarray
+    present: jnp.ndarray
+
+
+class Cylinders(NamedTuple):
+    """C capped cylinders: center (C, 3), rot (C, 3, 3) with the axis as third column,
+    radius (C,), half_height (C,), present (C,) bool."""
+    center: jnp.ndarray
+    rot: jnp.ndarray
+    radius: jnp.ndarray
+    half_height: jnp.ndarray
+    present: jnp.ndarray
+
+
+class Scene(NamedTuple):
+    boxes: Boxes
+    cylinders: Cylinders
+
+
+def pose(rot, pos):
+    """R (3, 3), p (3,) -> T (4, 4)."""
+    T = jnp.eye(4, dtype=jnp.result_type(rot, pos))
+    return T.at[:3, :3].set(rot).at[:3, 3].set(pos)
+
+
+def _inv_apply(T, x):
+    """T^-1 x for points x (..., 3)."""
+    return (x - T[:3, 3]) @ T[:3, :3]
+
+
+# ---------------------------------------------------------------------------------------------
+# Extraction
+
+
+class _Stats(NamedTuple):
+    n: jnp.ndarray      # (M,)
+    mean: jnp.ndarray   # (M, 3)
+    scatter: jnp.ndarray  # (M, 3, 3) sum of (p - mean)(p - mean)^T
+
+
+def _merge(a: _Stats, b: _Stats) -> _Stats:
+    n = a.n + b.n
+    safe = jnp.maximum(n, 1.0)
+    delta = b.mean - a.mean
+    mean = a.mean + delta * (b.n / safe)[..., None]
+    w = (a.n * b.n / safe)[..., None, None]
+    scatter = a.scatter + b.scatter + w * delta[..., :, None] * delta[..., None, :]
+    return _Stats(n, mean, scatter)
+
+
+def smallest_eigenvalue_3x3(a):
+    """Smallest eigenvalue of symmetric a (..., 3, 3), closed form (Smith 1961): elementwise
+    arithmetic, much cheaper than a batched LAPACK call inside the merge loop."""
+    q = (a[..., 0, 0] + a[..., 1, 1] + a[..., 2, 2]) / 3
+    p1 = a[..., 0, 1] ** 2 + a[..., 0, 2] ** 2 + a[..., 1, 2] ** 2
+    p2 = (a[..., 0, 0] - q) ** 2 + (a[..., 1, 1] - q) ** 2 + (a[..., 2, 2] - q) ** 2 + 2 * p1
+    p = jnp.sqrt(p2 / 6)
+    safe_p = jnp.where(p > 0, p, 1.0)
+    b = (a - q[..., None, None] * jnp.eye(3, dtype=a.dtype)) / safe_p[..., None, None]
+    det = (b[..., 0, 0] * (b[..., 1, 1] * b[..., 2, 2] - b[..., 1, 2] * b[..., 2, 1])
+           - b[..., 0, 1] * (b[..., 1, 0] * b[..., 2, 2] - b[..., 1, 2] * b[..., 2, 0])
+           + b[..., 0, 2] * (b[..., 1, 0] * b[..., 2, 1] - b[..., 1, 1] * b[..., 2, 0]))
+    r = jnp.clip(det / 2, -1.0, 1.0)
+    phi = jnp.arccos(r) / 3
+    return jnp.where(p > 0, q + 2 * p * jnp.cos(phi + 2 * jnp.pi / 3), q)
+
+
+def _mse(s: _Stats):
+    cov = s.scatter / jnp.maximum(s.n, 1.0)[..., None, None]
+    return jnp.maximum(smallest_eigenvalue_3x3(cov), 0.0)
+
+
+def _support_hull(q, labels, n_planes, n_directions):
+    """Support-function polygon of 2D points q (N, 2) per label in [0, n_planes) (others ignored).
+
+    Returns (area (P,), radius (P,)).
+    """
+    theta = jnp.arange(n_directions) * (2 * jnp.pi / n_directions)
+    d = jnp.stack([jnp.cos(theta), jnp.sin(theta)], axis=1).astype(q.dtype)     # (K, 2)
+    seg = jnp.where(labels >= 0, labels, n_planes)
+    h = jax.ops.segment_max(q @ d.T, seg, num_segments=n_planes + 1)[:n_planes]  # (P, K)
+    r = jax.ops.segment_max(jnp.linalg.norm(q, axis=1), seg, num_segments=n_planes + 1)[:n_planes]
+    h = jnp.where(jnp.isfinite(h), h, 0.0)
+    r = jnp.where(jnp.isfinite(r), r, 0.0)
+    h1 = jnp.roll(h, -1, axis=1)
+    c0, s0 = d[:, 0], d[:, 1]
+    c1, s1 = jnp.roll(c0, -1), jnp.roll(s0, -1)
+    det = jnp.sin(2 * jnp.pi / n_directions)
+    vx = (h * s1 - h1 * s0) / det
+    vy = (h1 * c0 - h * c1) / det
+    area = 0.5 * jnp.sum(vx * jnp.roll(vy, -1, axis=1) - jnp.roll(vx, -1, axis=1) * vy, axis=1)
+    return jnp.maximum(area, 0.0), r
+
+
+def hull_area(points2d, n_directions: int = 128):
+    """Convex-hull area of 2D points (N, 2) from the support function (module docstring)."""
+    q = jnp.asarray(points2d)
+    q = q - q.mean(axis=0)
+    area, _ = _support_hull(q, jnp.zeros(q.shape[0], jnp.int32), 1, n_directions)
+    return area[0]
+
+
+def _plane_basis(n):
+    """Two unit vectors (3,), (3,) orthogonal to unit n and to each other."""
+    a = jnp.where(jnp.abs(n[0]) < 0.9, jnp.array([1.0, 0, 0], n.dtype), jnp.array([0, 1.0, 0], n.dtype))
+    u = jnp.cross(n, a)
+    u = u / jnp.linalg.norm(u)
+    return u, jnp.cross(n, u)
+
+
+@functools.partial(jax.jit, static_argnames=("cell_size", "max_cells", "max_planes", "min_cell_points",
+                                             "mse_threshold", "min_plane_points", "n_directions"))
+def _extract(points, mask, viewpoint, *, cell_size, max_cells, max_planes, min_cell_points,
+             mse_threshold, min_plane_points, n_directions):
+    dtype = points.dtype
+    N = points.shape[0]
+    M, P = max_cells, max_planes
+    w = mask.astype(dtype)
+    # A common origin near the cloud keeps float32 sums small.
+    origin = jnp.min(jnp.where(mask[:, None], points, jnp.inf), axis=0)
+    origin = jnp.where(jnp.isfinite(origin), origin, 0.0)
+    ijk = jnp.clip(jnp.floor((points - origin) / cell_size), 0, _GRID - 1).astype(jnp.int32)
+    key = (ijk[:, 0] * _GRID + ijk[:, 1]) * _GRID + ijk[:, 2]
+    key = jnp.where(mask, key, _EMPTY_KEY)
+    # Distinct cells by one sort (cheaper to compile and run than jnp.unique with an inverse).
+    order = jnp.argsort(key)
+    sk = key[order]
+    first = jnp.concatenate([jnp.ones((1,), bool), sk[1:] != sk[:-1]])
+    seg = jnp.cumsum(first) - 1
+    inv = jnp.zeros((N,), jnp.int32).at[order].set(seg.astype(jnp.int32))
+    uniq = jnp.full((N,), _EMPTY_KEY, jnp.int32).at[seg].set(sk)
+    local = points - origin
+    n_cell = jax.ops.segment_sum(w, inv, num_segments=N)
+    mean_cell = jax.ops.segment_sum(local * w[:, None], inv, num_segments=N) / jnp.maximum(n_cell, 1.0)[:, None]
+    dev = (local - mean_cell[inv]) * w[:, None]
+    scatter_cell = jax.ops.segment_sum(dev[:, :, None] * dev[:, None, :], inv, num_segments=N)
+    cells = _Stats(n_cell, mean_cell, scatter_cell)
+    planar = (n_cell >= min_cell_points) & (_mse(cells) <= mse_threshold) & (uniq != _EMPTY_KEY)
+
+    # The graph: the M largest planar cells.
+    score, idx = lax.top_k(jnp.where(planar, n_cell, -1.0), M)
+    node_ok = score > 0
+    node_ijk = jnp.stack([uniq[idx] // (_GRID * _GRID), (uniq[idx] // _GRID) % _GRID, uniq[idx] % _GRID], 1)
+    node_ok_2 = node_ok[:, None] & node_ok[None, :]
+    touch = jnp.all(jnp.abs(node_ijk[:, None, :] - node_ijk[None, :, :]) <= 1, axis=-1)
+    adj = touch & node_ok_2 & ~jnp.eye(M, dtype=bool)
+    zero = jnp.zeros((), dtype)
+    stats = _Stats(jnp.where(node_ok, cells.n[idx], zero), cells.mean[idx],
+                   jnp.where(node_ok[:, None, None], cells.scatter[idx], zero))
+
+    def cond(carry):
+        return jnp.any(carry[1])
+
+    def body(carry):
+        stats, active, alive, adj, label, mse = carry
+        c = jnp.argmin(jnp.where(active, mse, jnp.inf))
+        sc = jax.tree.map(lambda a: a[c], stats)
+        merged = _merge(jax.tree.map(lambda a: jnp.broadcast_to(a, (M,) + a.shape), sc), stats)
+        m_mse = _mse(merged)
+        # Finalised clusters stay in the graph as merge partners, so that a fragment closed early
+        # is still absorbed by a later cluster of the same plane.
+        cand = adj[c] & alive
+        j = jnp.argmin(jnp.where(cand, m_mse, jnp.inf))
+        ok = cand[j] & (m_mse[j] <= mse_threshold)
+        new_c = jax.tree.map(lambda a: a[j], merged)
+        stats = jax.tree.map(lambda s, v: jnp.where(ok, s.at[c].set(v), s), stats, new_c)
+        mse = jnp.where(ok, mse.at[c].set(m_mse[j]), mse)
+        row = (adj[c] | adj[j]) & ~jnp.zeros(M, bool).at[c].set(True).at[j].set(True)
+        adj = jnp.where(ok, adj.at[c].set(row).at[:, c].set(row).at[j].set(False).at[:, j].set(False), adj)
+        active = jnp.where(ok, active.at[j].set(False), active.at[c].set(False))
+        alive = jnp.where(ok, alive.at[j].set(False), alive)
+        label = jnp.where(ok & (label == j), c.astype(label.dtype), label)
+        return stats, active, alive, adj, label, mse
+
+    carry = (stats, node_ok, node_ok, adj, jnp.arange(M, dtype=jnp.int32), _mse(stats))
+    stats, _, alive, _, label, mse = lax.while_loop(cond, body, carry)
+
+    is_plane = alive & (stats.n >= min_plane_points)
+    pscore, roots = lax.top_k(jnp.where(is_plane, stats.n, -1.0), P)
+    valid = pscore > 0
+    ps = jax.tree.map(lambda a: a[roots], stats)
+    cov = ps.scatter / jnp.maximum(ps.n, 1.0)[:, None, None]
+    evals, evecs = jnp.linalg.eigh(cov)
+    normal = evecs[:, :, 0]
+    centroid = ps.mean + origin
+    flip = jnp.sum(normal * (viewpoint - centroid), axis=1) < 0
+    normal = jnp.where(flip[:, None], -normal, normal)
+
+    # Per point: cell -> node -> root -> plane slot (or -1).
+    node_of_cell = jnp.full((N,), -1, jnp.int32).at[idx].set(jnp.where(node_ok, jnp.arange(M, dtype=jnp.int32), -1))
+    slot_of_root = jnp.full((M,), -1, jnp.int32).at[roots].set(jnp.where(valid, jnp.arange(P, dtype=jnp.int32), -1))
+    node = node_of_cell[inv]
+    point_plane = jnp.where(mask & (node >= 0), slot_of_root[label[jnp.maximum(node, 0)]], -1)
+    point_plane = jnp.where(node >= 0, point_plane, -1)
+
+    u, v = jax.vmap(_plane_basis)(normal)
+    lab = jnp.maximum(point_plane, 0)
+    rel = points - centroid[lab]
+    q = jnp.stack([jnp.sum(rel * u[lab], 1), jnp.sum(rel * v[lab], 1)], axis=1)
+    area, radius = _support_hull(q, point_plane, P, n_directions)
+
+    vz = valid.astype(dtype)
+    planes = Planes(normal=normal * vz[:, None], centroid=centroid * vz[:, None], count=ps.n * vz,
+                    rmse=jnp.sqrt(jnp.maximum(evals[:, 0], 0.0)) * vz, hull_area=area * vz,
+                    radius=radius * vz, valid=valid)
+    return planes, point_plane
+
+
+def extract_planes(points, mask=None, viewpoint=None, *, cell_size: float = 0.05, max_cells: int = 512,
+                   max_planes: int = 16, min_cell_points: int = 6, mse_threshold: float = 2.5e-5,
+                   min_plane_points: int = 30, n_directions: int = 128):
+    """Planes of a point cloud by volumetric AHC (module docstring).
+
+    points: (N, 3); mask: (N,) bool, which points exist (default all); viewpoint: (3,) normals
+    point towards it (default the origin). cell_size in the points' unit; mse_threshold in squared
+    units (2.5e-5 m^2: 5 mm RMS). Returns (Planes with P = max_planes, point_plane (N,) int32:
+    each point's plane slot or -1). Works under jit / vmap (then values are not checked).
+    Raises ValueError on bad shapes, non-finite points or a cloud without valid points.
+    """
+    if mask is None:
+        mask = jnp.ones(jnp.shape(points)[:1], bool)
+    if viewpoint is None:
+        viewpoint = jnp.zeros(3, jnp.result_type(points, float))
+    if _validate.is_concrete(points, mask, viewpoint):
+        dims: dict = {}
+        p = _validate.array("points", points, ("N", 3), dims=dims)
+        m = _validate.array("mask", mask, ("N",), dims=dims, finite=False)
+        _validate.array("viewpoint", viewpoint, (3,))
+        if not np.any(m):
+            raise ValueError("mask: the point cloud has no valid points (expected at least one)")
+        del p
+    _validate.positive_float("cell_size", cell_size)
+    _validate.positive_float("mse_threshold", mse_threshold)
+    for name, val in (("max_cells", max_cells), ("max_planes", max_planes),
+                      ("min_cell_points", min_cell_points), ("min_plane_points", min_plane_points),
+                      ("n_directions", n_directions)):
+        _validate.positive_int(name, val, 3 if name == "n_directions" else 1)
+    points = jnp.asarray(points)
+    if not jnp.issubdtype(points.dtype, jnp.floating):
+        points = points.astype(float)
+    max_cells = min(int(max_cells), points.shape[0])
+    max_planes = min(int(max_planes), max_cells)
+    return _extract(points, jnp.asarray(mask, bool), jnp.asarray(viewpoint, points.dtype),
+                    cell_size=float(cell_size), max_cells=max_cells, max_planes=max_planes,
+                    min_cell_points=int(min_cell_points), mse_threshold=float(mse_threshold),
+                    min_plane_points=int(min_plane_points), n_directions=int(n_directions))
+
+
+# ---------------------------------------------------------------------------------------------
+# Features (Table II)
+
+
+def plane_feature_names(kind: str = "sap") -> tuple[str, ...]:
+    if kind == "sap":
+        return ("count_1e6", "rmse", "circleness", "plane_distance", "alignment", "centroid_distance",
+                "n_ee_x", "n_ee_y", "n_ee_z", "c_ee_x", "c_ee_y", "c_ee_z", "c_base_x", "c_base_y", "c_base_z")
+    if kind == "rnn":
+        return ("c_ee_x", "c_ee_y", "c_ee_z", "n_base_x", "n_base_y", "n_base_z", "c_base_x", "c_base_y",
+                "c_base_z")
+    raise ValueError(f"kind: expected 'sap' or 'rnn', got {kind!r}")
+
+
+def _features(planes: Planes, T_wb, T_we, T_wt, kind):
+    n, c = planes.normal, planes.centroid
+    R_we = T_we[:3, :3]
+    c_ee = _inv_apply(T_we, c)
+    c_base = _inv_apply(T_wb, c)
+    if kind == "rnn":
+        f = jnp.concatenate([c_ee, n @ T_wb[:3, :3], c_base], axis=1)
+    else:
+        p_wt = T_wt[:3, 3]
+        circle = planes.hull_area / jnp.maximum(jnp.pi * planes.radius ** 2, 1e-12)
+        scalars = jnp.stack([planes.count / 1e6, planes.rmse, circle,
+                             jnp.abs(jnp.sum(n * (p_wt - c), axis=1)),
+                             n @ T_wt[:3, 0],
+                             jnp.linalg.norm(c - p_wt, axis=1)], axis=1)
+        f = jnp.concatenate([scalars, n @ R_we, c_ee, c_base], axis=1)
+    return f * planes.valid[:, None].astype(f.dtype)
+
+
+_features_jit = jax.jit(_features, static_argnames=("kind",))
+
+
+def plane_features(planes: Planes, T_wb, T_we, T_wt, kind: str = "sap"):
+    """Table II features of each plane -> (P, 15) for kind 'sap', (P, 9) for 'rnn'; zeros where
+    invalid. T_wb, T_we, T_wt: (4, 4) base, end-effector and tool-tip poses in the world."""
+    plane_feature_names(kind)
+    if _validate.is_concrete(planes, T_wb, T_we, T_wt):
+        for name, T in (("T_wb", T_wb), ("T_we", T_we), ("T_wt", T_wt)):
+            _validate.array(name, T, (4, 4))
+        dims: dict = {}
+        _validate.array("planes.normal", planes.normal, ("P", 3), dims=dims)
+        _validate.array("planes.centroid", planes.centroid, ("P", 3), dims=dims)
+        for f in ("count", "rmse", "hull_area", "radius"):
+            _validate.array(f"planes.{f}", getattr(planes, f), ("P",), dims=dims)
+        _validate.array("planes.valid", planes.valid, ("P",), dims=dims, finite=False)
+    return _features_jit(planes, jnp.asarray(T_wb), jnp.asarray(T_we), jnp.asarray(T_wt), kind)
+
+
+# ---------------------------------------------------------------------------------------------
+# Point clouds of simulated scenes
+
+# The six faces of a unit box: (normal axis, sign).
+_FACE_AXIS = np.array([0, 0, 1, 1, 2, 2])
+_FACE_SIGN = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+
+
+def _inside(x, scene: Scene, margin):
+    """(N, 3) -> (N, B + C): whether each point is inside or on (within margin) each present solid."""
+    b, cy = scene.boxes, scene.cylinders
+    lb = jnp.einsum("bji,nbj->nbi", b.rot, x[:, None, :] - b.center[None])
+    in_box = jnp.all(jnp.abs(lb) < b.half[None] + margin, axis=-1) & b.present[None]
+    lc = jnp.einsum("cji,ncj->nci", cy.rot, x[:, None, :] - cy.center[None])
+    in_cyl = ((jnp.linalg.norm(lc[..., :2], axis=-1) < cy.radius[None] + margin)
+              & (jnp.abs(lc[..., 2]) < cy.half_height[None] + margin) & cy.present[None])
+    return jnp.concatenate([in_box, in_cyl], axis=1)
+
+
+@functools.partial(jax.jit, static_argnames=("n_points",))
+def _sample(key, scene: Scene, camera, fov, max_range, noise, *, n_points):
+    b, cy = scene.boxes, scene.cylinders
+    B, C = b.center.shape[0], cy.center.shape[0]
+    dtype = b.center.dtype
+    # Surface elements: 6 faces per box, then (top, bottom, side) per cylinder.
+    ax = jnp.asarray(_FACE_AXIS)
+    h = b.half
+    face_area = 4 * h[:, (ax + 1) % 3] * h[:, (ax + 2) % 3] * b.present[:, None]           # (B, 6)
+    disc = jnp.pi * cy.radius ** 2
+    side = 2 * jnp.pi * cy.radius * 2 * cy.half_height
+    cyl_area = jnp.stack([disc, disc, side], 1) * cy.present[:, None]                       # (C, 3)
+    area = jnp.concatenate([face_area.reshape(-1), cyl_area.reshape(-1)])
+    k_el, k_u, k_n = jax.random.split(key, 3)
+    el = jax.random.categorical(k_el, jnp.log(jnp.maximum(area, 1e-30)), shape=(n_points,))
+    uv = jax.random.uniform(k_u, (n_points, 2), dtype)
+
+    # Box samples.
+    bi = jnp.minimum(el // 6, B - 1)
+    fi = el % 6
+    a0 = ax[fi]
+    sign = jnp.asarray(_FACE_SIGN, dtype)[fi]
+    local = jnp.zeros((n_points, 3), dtype)
+    hb = h[bi]
+    idx = jnp.arange(n_points)
+    local = local.at[idx, a0].set(sign * hb[idx, a0])
+    local = local.at[idx, (a0 + 1) % 3].set((2 * uv[:, 0] - 1) * hb[idx, (a0 + 1) % 3])
+    local = local.at[idx, (a0 + 2) % 3].set((2 * uv[:, 1] - 1) * hb[idx, (a0 + 2) % 3])
+    nrm_local = jnp.zeros((n_points, 3), dtype).at[idx, a0].set(sign)
+    box_x = b.center[bi] + jnp.einsum("nij,nj->ni", b.rot[bi], local)
+    box_n = jnp.einsum("nij,nj->ni", b.rot[bi], nrm_local)
+
+    # Cylinder samples.
+    ce = jnp.maximum(el - 6 * B, 0)
+    ci = jnp.minimum(ce // 3, max(C - 1, 0))
+    part = ce % 3
+    if C > 0:
+        r, hh = cy.radius[ci], cy.half_height[ci]
+        rad = r * jnp.sqrt(uv[:, 0])
+        ang = 2 * jnp.pi * uv[:, 1]
+        cap_z = jnp.where(part == 0, hh, -hh)
+        cap = jnp.stack([rad * jnp.cos(ang), rad * jnp.sin(ang), cap_z], 1)
+        side_pt = jnp.stack([r * jnp.cos(ang), r * jnp.sin(ang), (2 * uv[:, 0] - 1) * hh], 1)
+        cl = jnp.where((part == 2)[:, None], side_pt, cap)
+        cn = jnp.where((part == 2)[:, None], jnp.stack([jnp.cos(ang), jnp.sin(ang), 0 * ang], 1),
+                       jnp.stack([0 * ang, 0 * ang, jnp.where(part == 0, 1.0, -1.0)], 1))
+        cyl_x = cy.center[ci] + jnp.einsum("nij,nj->ni", cy.rot[ci], cl)
+        cyl_n = jnp.einsum("nij,nj->ni", cy.rot[ci], cn)
+        is_box = (el < 6 * B)[:, None]
+        x = jnp.where(is_box, box_x, cyl_x)
+        nrm = jnp.where(is_box, box_n, cyl_n)
+    else:
+        x, nrm = box_x, box_n
+    owner = jnp.where(el < 6 * B, bi, B + ci)
+
+    if camera is None:
+        facing = in_view = jnp.ones((n_points,), bool)
+    else:
+        to_cam = camera[:3, 3] - x
+        dist = jnp.linalg.norm(to_cam, axis=1)
+        facing = jnp.sum(nrm * to_cam, axis=1) > 0
+        in_view = (jnp.sum(-to_cam * camera[:3, 2], axis=1) >= dist * jnp.cos(fov / 2)) & (dist <= max_range)
+    inside = _inside(x, scene, 1e-4)
+    inside_other = jnp.any(inside & (jnp.arange(B + C)[None] != owner[:, None]), axis=1)
+    mask = facing & in_view & ~inside_other & (area.sum() > 0)
+    x = x + noise * jax.random.normal(k_n, x.shape, dtype)
+    return x, mask
+
+
+def sample_scene(key, scene: Scene, n_points: int, camera=None, *, fov: float = 2 * np.pi,
+                 max_range: float = np.inf, noise: float = 0.0):
+    """A point cloud of the scene's surfaces seen from ``camera``.
+
+    camera: (4, 4) pose whose z axis is the viewing direction, or None: every surface sample is
+    kept (no back-face culling, no view cone). fov: full cone angle (rad);
+    max_range: metres; noise: standard deviation of isotropic Gaussian noise.
+    Returns (points (n_points, 3), mask (n_points,) bool: visible samples).
+    """
+    n_points = _validate.positive_int("n_points", n_points)
+    if _validate.is_concrete(scene, camera):
+        if camera is not None:
+            _validate.array("camera", camera, (4, 4))
+        if scene.boxes.center.shape[0] == 0:
+            raise ValueError("scene.boxes: expected at least one box (the table)")
+        dims: dict = {}
+        _validate.array("scene.boxes.center", scene.boxes.center, ("B", 3), dims=dims)
+        _validate.array("scene.boxes.rot", scene.boxes.rot, ("B", 3, 3), dims=dims)
+        _validate.array("scene.boxes.half", scene.boxes.half, ("B", 3), dims=dims)
+    _validate.positive_float("fov", fov)
+    _validate.positive_float("noise", noise, strict=False)
+    camera = None if camera is None else jnp.asarray(camera)
+    return _sample(key, scene, camera, jnp.asarray(fov, scene.boxes.center.dtype),
+                   jnp.asarray(max_range, scene.boxes.center.dtype),
+                   jnp.asarray(noise, scene.boxes.center.dtype), n_points=n_points)

@@ -1,0 +1,185 @@
+"""Plane extraction (volumetric AHC), plane features (Table II) and scene point clouds (paper 004)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
+
+from jaxtele import planes as pl
+
+HALF = np.array([0.15, 0.10, 0.06])
+ROT = Rotation.from_euler("xyz", [0.3, -0.2, 0.5]).as_matrix()
+CENTER = np.array([0.1, -0.05, 0.3])
+KW = dict(cell_size=0.025, max_cells=384, max_planes=8, min_cell_points=5, min_plane_points=40, mse_threshold=1e-5)
+
+
+def _box_scene(present=True):
+    boxes = pl.Boxes(center=jnp.asarray(CENTER[None]), rot=jnp.asarray(ROT[None]), half=jnp.asarray(HALF[None]),
+                     present=jnp.array([present]))
+    cyl = pl.Cylinders(center=jnp.zeros((0, 3)), rot=jnp.zeros((0, 3, 3)), radius=jnp.zeros((0,)),
+                       half_height=jnp.zeros((0,)), present=jnp.zeros((0,), bool))
+    return pl.Scene(boxes, cyl)
+
+
+N_JUNK = 400
+SHIFT = np.array([1.0, 0, 0])
+
+
+@pytest.fixture(scope="module")
+def box_cloud():
+    """The box cloud with N_JUNK masked junk points appended; extracted twice in one vmapped call,
+    the second time shifted by SHIFT with other junk (one compilation for the whole file)."""
+    points, mask = pl.sample_scene(jax.random.PRNGKey(0), _box_scene(), 6000, None, noise=0.001)
+    rng = np.random.default_rng(2)
+    junk = rng.uniform(-1, 1, (2, N_JUNK, 3))
+    p = np.concatenate([np.stack([points, np.asarray(points) + SHIFT]), junk], axis=1)
+    m = np.concatenate([np.stack([mask, mask]), np.zeros((2, N_JUNK), bool)], axis=1)
+    f = jax.vmap(lambda p, m, vp: pl.extract_planes(p, m, vp, **KW))
+    both, labels = f(jnp.asarray(p), jnp.asarray(m), jnp.stack([CENTER, CENTER + SHIFT]))
+    first = jax.tree.map(lambda a: a[0], both)
+    return p[0], m[0], first, np.asarray(labels[0]), both
+
+
+def test_box_faces_recovered(box_cloud):
+    """All six faces of a rotated 30 x 20 x 12 cm box (1 mm noise, 2.5 cm cells): each true face
+    matches one plane with normal within 2 degrees, offset within 2 mm, centroid within 1.5 cm of
+    the face centre and hull area within 35 % of the face area (edge cells are non-planar and
+    dropped, so the hull is smaller)."""
+    _, _, planes, _, _ = box_cloud
+    valid = np.asarray(planes.valid)
+    assert valid.sum() == 6
+    normal, centroid = np.asarray(planes.normal)[valid], np.asarray(planes.centroid)[valid]
+    area = np.asarray(planes.hull_area)[valid]
+    used = set()
+    for axis in range(3):
+        for sign in (1, -1):
+            out = sign * ROT[:, axis]
+            face_c = CENTER + HALF[axis] * out
+            face_area = 4 * np.prod(np.delete(HALF, axis))
+            cos = normal @ (-out)             # viewpoint at the centre: normals point inwards
+            k = int(np.argmax(cos))
+            assert k not in used
+            used.add(k)
+            assert np.degrees(np.arccos(min(cos[k], 1.0))) < 2.0
+            assert abs((centroid[k] - face_c) @ out) < 2e-3
+            assert np.linalg.norm(centroid[k] - face_c) < 0.015
+            assert abs(area[k] - face_area) / face_area < 0.35
+            assert area[k] <= face_area * 1.03
+
+
+def test_rmse_count_and_labels_consistent(box_cloud):
+    points, mask, planes, labels, _ = box_cloud
+    for k in np.nonzero(np.asarray(planes.valid))[0]:
+        sup = points[labels == k]
+        assert len(sup) == int(planes.count[k])
+        dist = (sup - np.asarray(planes.centroid[k])) @ np.asarray(planes.normal[k])
+        np.testing.assert_allclose(np.sqrt(np.mean(dist ** 2)), planes.rmse[k], rtol=1e-3, atol=1e-6)
+        assert float(planes.rmse[k]) <= np.sqrt(KW["mse_threshold"]) + 1e-9   # by construction
+        np.testing.assert_allclose(sup.mean(0), planes.centroid[k], atol=1e-6)
+    assert np.all(labels[~mask] == -1)
+    invalid = ~np.asarray(planes.valid)
+    assert np.all(np.asarray(planes.count)[invalid] == 0)
+
+
+def test_hull_area_against_scipy(box_cloud):
+    """The support-function polygon contains the hull: area >= the hull's, at most 3 % more at 128
+    directions (the worst case of a square is 2.5 %), and within 0.2 % at 2048 directions."""
+    points, _, planes, labels, _ = box_cloud
+    for k in np.nonzero(np.asarray(planes.valid))[0]:
+        n = np.asarray(planes.normal[k], np.float64)
+        u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        q = (points[labels == k] - np.asarray(planes.centroid[k])) @ np.stack([u, v], 1)
+        hull = ConvexHull(q).volume
+        assert hull * (1 - 1e-9) <= float(planes.hull_area[k]) <= hull * 1.03
+        assert abs(float(pl.hull_area(q, 2048)) - hull) <= 2e-3 * hull
+        np.testing.assert_allclose(planes.radius[k], np.max(np.linalg.norm(q, axis=1)), rtol=1e-4)
+
+
+def test_smallest_eigenvalue():
+    a = np.random.default_rng(1).normal(size=(50, 3, 3))
+    a = a @ np.swapaxes(a, 1, 2)
+    a[0] = np.diag([2.0, 2.0, 2.0])       # p = 0 branch
+    got = pl.smallest_eigenvalue_3x3(jnp.asarray(a))
+    np.testing.assert_allclose(got, np.linalg.eigvalsh(a)[:, 0], rtol=1e-7, atol=1e-9)
+
+
+def test_unvmapped_call_and_shift(box_cloud):
+    """The plain call on the cloud without the junk equals the vmapped one (masked points are
+    ignored, vmap changes nothing); the shifted copy gives shifted planes."""
+    points, mask, planes, _, both = box_cloud
+    single, _ = pl.extract_planes(points[:-N_JUNK], mask[:-N_JUNK], CENTER, **KW)
+    np.testing.assert_allclose(single.normal, planes.normal, atol=1e-9)
+    np.testing.assert_allclose(single.count, planes.count)
+    np.testing.assert_allclose(single.hull_area, planes.hull_area, rtol=1e-9)
+    np.testing.assert_allclose(both.count[1], planes.count)
+    np.testing.assert_allclose(both.normal[1], planes.normal, atol=1e-6)
+    np.testing.assert_allclose(both.centroid[1], np.asarray(planes.centroid) + SHIFT * np.asarray(planes.valid)[:, None],
+                               atol=1e-6)
+
+
+def test_plane_features_against_numpy(box_cloud):
+    _, _, planes, _, _ = box_cloud
+    rng = np.random.default_rng(3)
+    T = []
+    for _ in range(3):
+        t = np.eye(4)
+        t[:3, :3] = Rotation.random(random_state=rng).as_matrix()
+        t[:3, 3] = rng.normal(size=3)
+        T.append(t)
+    T_wb, T_we, T_wt = T
+    f = np.asarray(pl.plane_features(planes, T_wb, T_we, T_wt, "sap"))
+    g = np.asarray(pl.plane_features(planes, T_wb, T_we, T_wt, "rnn"))
+    assert f.shape == (8, 15) and g.shape == (8, 9)
+    for k in range(8):
+        if not planes.valid[k]:
+            assert np.all(f[k] == 0) and np.all(g[k] == 0)
+            continue
+        n, c = np.asarray(planes.normal[k]), np.asarray(planes.centroid[k])
+        p_wt = T_wt[:3, 3]
+        inv = lambda A, y: np.linalg.solve(A, np.append(y, 1.0))[:3]
+        want = [planes.count[k] / 1e6, planes.rmse[k], planes.hull_area[k] / (np.pi * planes.radius[k] ** 2),
+                abs(n @ (p_wt - c)), T_wt[:3, 0] @ n, np.linalg.norm(c - p_wt), *(T_we[:3, :3].T @ n),
+                *inv(T_we, c), *inv(T_wb, c)]
+        np.testing.assert_allclose(f[k], want, rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(g[k], [*inv(T_we, c), *(T_wb[:3, :3].T @ n), *inv(T_wb, c)], rtol=1e-6, atol=1e-9)
+    assert pl.plane_feature_names("sap").__len__() == 15
+
+
+def test_sample_scene_culling_and_occlusion():
+    """Back faces culled from a camera above; a box standing on a table hides the table under it."""
+    table = (np.array([0, 0, -0.01]), np.array([0.3, 0.3, 0.01]))
+    block = (np.array([0, 0, 0.05]), np.array([0.05, 0.05, 0.05]))
+    boxes = pl.Boxes(center=jnp.asarray(np.stack([table[0], block[0]])), rot=jnp.asarray(np.stack([np.eye(3)] * 2)),
+                     half=jnp.asarray(np.stack([table[1], block[1]])), present=jnp.array([True, True]))
+    cyl = pl.Cylinders(jnp.zeros((0, 3)), jnp.zeros((0, 3, 3)), jnp.zeros((0,)), jnp.zeros((0,)), jnp.zeros((0,), bool))
+    cam = np.eye(4)
+    cam[:3, :3] = np.diag([1.0, -1.0, -1.0])     # looking down
+    cam[:3, 3] = [0, 0, 1.0]
+    x, m = pl.sample_scene(jax.random.PRNGKey(1), pl.Scene(boxes, cyl), 3000, cam)
+    x, m = np.asarray(x), np.asarray(m)
+    seen = x[m]
+    assert np.all(seen[:, 2] > -1e-9)                       # no bottom faces
+    on_table = np.abs(seen[:, 2]) < 1e-9
+    under = on_table & np.all(np.abs(seen[:, :2]) < 0.05 - 1e-3, axis=1)
+    assert on_table.sum() > 100 and under.sum() == 0
+    x2, m2 = pl.sample_scene(jax.random.PRNGKey(1), pl.Scene(boxes, cyl), 3000, cam, fov=0.2)
+    assert np.all(np.linalg.norm(np.asarray(x2)[np.asarray(m2), :2], axis=1) < 0.11)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="points"):
+        pl.extract_planes(np.zeros((10, 2)))
+    with pytest.raises(ValueError, match="no valid points"):
+        pl.extract_planes(np.zeros((10, 3)), np.zeros(10, bool))
+    with pytest.raises(ValueError, match="non-finite"):
+        pl.extract_planes(np.full((10, 3), np.nan))
+    with pytest.raises(ValueError, match="cell_size"):
+        pl.extract_planes(np.zeros((10, 3)), cell_size=0.0)
+    with pytest.raises(ValueError, match="kind"):
+        pl.plane_feature_names("other")
+    planes = pl.Planes(*(jnp.zeros((4, 3)),) * 2, *(jnp.zeros(4),) * 4, jnp.zeros(4, bool))
+    with pytest.raises(ValueError, match="T_we"):
+        pl.plane_features(planes, np.eye(4), np.eye(3), np.eye(4))
