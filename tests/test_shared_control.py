@@ -153,36 +153,45 @@ def test_automation_in_a_rotated_task_frame(skill):
 
 
 def test_arbiters_under_jit(skill):
+    """assistant -> SSC update and two HSC updates in one jitted function (one compilation), against
+    the pure functions called directly."""
     _, _, gmm = skill
     rng = np.random.default_rng(6)
     frame = lambda s: (jnp.zeros((1, 3)), jnp.asarray([[1.0, 0.0, 0.0, 0.0]]))  # noqa: E731
     assistant = sc.orientation_assistant(gmm, frame)
+    ssc_arb = sc.ssc_arbiter()
+    hsc_arb = sc.hsc_arbiter(inertia=0.02, damping=0.2, dt=0.02)
     belief = Belief(jnp.ones(1), jnp.ones(()))
     ee = jnp.asarray([0.1, 0.0, 0.05])
-    q_h = _quat(rng)
-    cmd = jnp.concatenate([ee, jnp.asarray(q_h)])
-    assist = assistant(None, cmd, ee)
-    assert assist.mean.shape == (1, 4) and assist.cov.shape == (1, 3, 3)
-
-    ssc_arb = sc.ssc_arbiter()
-    state, command, alpha = jax.jit(ssc_arb.update)(ssc_arb.init(cmd), belief, cmd, assist, ee)
-    q_ref, _, _ = sc.ssc(assist.mean[0], assist.cov[0], q_h, sc.operator_cov(sc.PAPER_SIGMA_H))
-    np.testing.assert_allclose(command[:3], ee)
-    np.testing.assert_allclose(abs(float(command[3:] @ q_ref)), 1.0, atol=1e-10)
-    assert 0.0 <= float(alpha) <= 1.0 and int(state.n_iter) >= 1
-
-    hsc_arb = sc.hsc_arbiter(inertia=0.02, damping=0.2, dt=0.02)
-    update = jax.jit(hsc_arb.update)
-    s0 = hsc_arb.init(cmd)
-    s1, command, alpha = update(s0, belief, cmd, assist, ee)
-    np.testing.assert_allclose(command, cmd)                       # HSC never blends the command
-    assert float(alpha) == 0.0
-    A, B = sc.hsc_system(0.02, 0.2, 0.02)
-    K = sc.hsc_gain(assist.cov[0], sc.PAPER_R_H, A, B)
-    np.testing.assert_allclose(s1.torque, sc.hsc_torque(K, assist.mean[0], q_h), atol=1e-8)
-    # second step: the velocity estimate is the step over dt
+    q_h = jnp.asarray(_quat(rng))
     q2 = mf.exp(S3, q_h, jnp.asarray([0.01, 0.0, 0.0]))
-    s2, _, _ = update(s1, belief, jnp.concatenate([ee, q2]), assist, ee)
+
+    @jax.jit
+    def run(ee, q_h, q2):
+        cmd = jnp.concatenate([ee, q_h])
+        assist = assistant(None, cmd, ee)
+        s_ssc, c_ssc, a_ssc = ssc_arb.update(ssc_arb.init(cmd), belief, cmd, assist, ee)
+        s1, c_hsc, a_hsc = hsc_arb.update(hsc_arb.init(cmd), belief, cmd, assist, ee)
+        s2, _, _ = hsc_arb.update(s1, belief, jnp.concatenate([ee, q2]), assist, ee)
+        return assist, s_ssc, c_ssc, a_ssc, s1, c_hsc, a_hsc, s2
+
+    assist, s_ssc, c_ssc, a_ssc, s1, c_hsc, a_hsc, s2 = run(ee, q_h, q2)
+    assert assist.mean.shape == (1, 4) and assist.cov.shape == (1, 3, 3)
+    q_a, cov_a, _ = sc.automation(gmm, ee)
+    np.testing.assert_allclose(abs(float(assist.mean[0] @ q_a)), 1.0, atol=1e-10)
+    np.testing.assert_allclose(assist.cov[0], cov_a, atol=1e-10)
+
+    q_ref, _, _ = sc.ssc(q_a, cov_a, q_h, sc.operator_cov(sc.PAPER_SIGMA_H))
+    np.testing.assert_allclose(c_ssc[:3], ee)
+    np.testing.assert_allclose(abs(float(c_ssc[3:] @ q_ref)), 1.0, atol=1e-10)
+    assert 0.0 <= float(a_ssc) <= 1.0 and int(s_ssc.n_iter) >= 1
+
+    np.testing.assert_allclose(c_hsc, jnp.concatenate([ee, q_h]))     # HSC never blends the command
+    assert float(a_hsc) == 0.0
+    A, B = sc.hsc_system(0.02, 0.2, 0.02)
+    K = sc.hsc_gain(cov_a, sc.PAPER_R_H, A, B)
+    np.testing.assert_allclose(s1.torque, sc.hsc_torque(K, q_a, q_h), atol=1e-8)
+    # second step: the velocity estimate is the step over dt, read at the new orientation
     np.testing.assert_allclose(s2.velocity, mf.transport(S3, q_h, q2, jnp.asarray([0.5, 0.0, 0.0])), atol=1e-8)
 
 
