@@ -1,0 +1,362 @@
+"""Paper 003's intent classifiers: streaming = batch, NumPy references, zero false alarms, bad input."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.special import logsumexp
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2, multivariate_normal
+
+from jaxtele import intent
+from jaxtele.predictors import Predictor
+
+T = 40
+TARGETS = np.array([[0.5, 0.2, 0.1], [0.5, -0.2, 0.1], [0.4, 0.0, 0.35]])
+# grasp orientations; target 0's yaw crosses +pi on the way (start yaw 2.9), so angles wrap
+GRASP = np.array([[0.0, 0.0, 3.5], [1.2, 0.0, 2.4], [0.0, 0.8, 3.0]])
+OBJECTS = np.concatenate([TARGETS, (GRASP + np.pi) % (2 * np.pi) - np.pi], 1)
+KINDS = ["mean", "nn", "hmm", "amm"]
+
+
+def _wrap(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+def _reaches(rng, n_per):
+    """Smooth minimum-jerk reaches from a noisy common start to each target, of random duration
+    (speed), bending upwards, orientation turning to the target's grasp; padded to T."""
+    G = len(TARGETS)
+    lab = np.repeat(np.arange(G), n_per)
+    X, L = np.zeros((len(lab), T, 6)), np.zeros(len(lab), int)
+    for n, g in enumerate(lab):
+        ln = int(rng.integers(T // 2, T + 1))
+        s = np.linspace(0, 1, ln)
+        s = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
+        p0, r0 = rng.normal(0, 0.03, 3), np.array([0.0, 0.0, 2.9]) + rng.normal(0, 0.05, 3)
+        p1, r1 = TARGETS[g] + rng.normal(0, 0.01, 3), GRASP[g] + rng.normal(0, 0.05, 3)
+        pos = p0 + s[:, None] * (p1 - p0) + np.array([0, 0, 0.1]) * np.sin(np.pi * s)[:, None]
+        x = np.concatenate([pos, r0 + s[:, None] * (r1 - r0)], 1) + rng.normal(0, 0.005, (ln, 6))
+        x[:, 3:] = _wrap(x[:, 3:])
+        X[n, :ln], X[n, ln:], L[n] = x, x[-1], ln
+    return X, L, lab
+
+
+@pytest.fixture(scope="module")
+def data():
+    rng = np.random.default_rng(0)
+    return _reaches(rng, 5), _reaches(rng, 5)     # train, test: the same shapes share compilations
+
+
+@pytest.fixture(scope="module")
+def models(data):
+    (X, L, lab), _ = data
+    return {
+        "mean": intent.fit_mean_trajectory(X, L, lab, n_points=16),
+        "nn": intent.fit_nearest_neighbour(X, L, lab, n_points=16),
+        "hmm": intent.fit_hmm(jax.random.PRNGKey(0), X, L, lab, n_states=3, n_iter=8, n_restarts=1)[0],
+        "amm": intent.fit_amm(X, L, lab, OBJECTS, n_bins=8, n_resample=24),
+    }
+
+
+def _stream(kind, model, x, n):
+    if kind == "hmm":
+        return intent.hmm_stream(model, x, n)
+    if kind == "amm":
+        return intent.amm_stream(model, x, OBJECTS, length=n)
+    return intent.template_stream(model, x, n)
+
+
+def _batch(kind, model, x, n):
+    if kind == "hmm":
+        return intent.hmm_batch(model, x, n)
+    if kind == "amm":
+        return intent.amm_batch(model, x, OBJECTS, length=n)
+    return intent.template_batch(model, x, n)
+
+
+def _rows(track):
+    """A batch Track (N, T, ...) as a list of per-trajectory Tracks."""
+    n = track.decision.label.shape[0]
+    return [jax.tree_util.tree_map(lambda a, i=i: np.asarray(a[i]), track) for i in range(n)]
+
+
+@pytest.fixture(scope="module")
+def tracks(data, models):
+    """Streaming and batch tracks of every classifier on the test and training trajectories."""
+    out = {}
+    for split, (X, L, _) in zip(("test", "train"), data[::-1]):
+        for kind in KINDS:
+            for form, fn in (("stream", _stream), ("batch", _batch)):
+                out[kind, split, form] = _rows(fn(kind, models[kind], X, L))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_streaming_equals_batch(kind, data, tracks):
+    _, (X, L, _) = data
+    for s, b, n in zip(tracks[kind, "test", "stream"], tracks[kind, "test", "batch"], L):
+        np.testing.assert_allclose(s.belief.probs, b.belief.probs, atol=1e-9)
+        np.testing.assert_allclose(s.belief.confidence, b.belief.confidence, atol=1e-9)
+        np.testing.assert_array_equal(s.decision.label, b.decision.label)
+        np.testing.assert_array_equal(s.decision.leader, b.decision.leader)
+        np.testing.assert_allclose(s.decision.evidence, b.decision.evidence, atol=1e-9)
+        # padding repeats the last valid step
+        np.testing.assert_array_equal(s.belief.probs[n:], np.broadcast_to(s.belief.probs[n - 1], s.belief.probs[n:].shape))
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_zero_false_alarms_on_training_data_and_thresholds_are_tight(kind, data, models, tracks):
+    (X, L, lab), _ = data
+    for form in ("stream", "batch"):
+        labels = np.stack([t.decision.label for t in tracks[kind, "train", form]])
+        assert np.all((labels == -1) | (labels == lab[:, None]))
+        assert np.any(labels[:, -1] >= 0)                      # it does classify some
+    model = models[kind]
+    if kind == "nn":  # tuned leave one out: against itself a training trajectory is never wrong
+        return
+    thr = np.asarray(model.thresholds)
+    assert np.any(thr > 0)
+    loose = model._replace(thresholds=jnp.asarray(thr * 0.5))
+    labels = np.asarray(_batch(kind, loose, X, L).decision.label)
+    assert np.any((labels != -1) & (labels != lab[:, None]))   # halving the thresholds lets one through
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_beats_chance_on_held_out_reaches(kind, data, tracks):
+    _, (X, L, lab) = data
+    final = np.array([int(np.argmax(t.belief.probs[-1])) for t in tracks[kind, "test", "stream"]])
+    assert np.mean(final == lab) > 0.6                      # chance is 1/3
+
+
+# ---------------------------------------------------------------------------------------------- references
+
+
+def _np_unwrap_pose(x):
+    x = np.array(x, np.float64)
+    x[:, 3:] = np.unwrap(x[:, 3:], axis=0)
+    return x
+
+
+def _np_path(x, w):
+    seg = np.sqrt(np.sum(w * np.diff(x, axis=0) ** 2, axis=1))
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def _np_interp(x, s, q):
+    keep = np.concatenate([[True], np.diff(s) > 0])
+    return np.stack([np.interp(np.clip(q, 0, s[-1]), s[keep], x[keep, d]) for d in range(x.shape[1])], 1)
+
+
+def _np_resampled(X, L, w, P):
+    paths = [_np_unwrap_pose(x[:n]) for x, n in zip(X, L)]
+    spacing = max(_np_path(p, w)[-1] for p in paths) / (P - 1)
+    return np.stack([_np_interp(p, _np_path(p, w), spacing * np.arange(P)) for p in paths]), spacing
+
+
+def _np_template_avg(m, x, n):
+    """Average distance error (n, templates) along the path of x[:n]: trapezoid rule, the start
+    weighted half a spacing, templates interpolated at equal path length, angles wrapped."""
+    aw, ew, tm = np.asarray(m.arc_weights), np.asarray(m.error_weights), np.asarray(m.templates)
+    P = tm.shape[1]
+    p = _np_unwrap_pose(x[:n])
+    s = _np_path(p, aw)
+    errs = []
+    for t in range(n):
+        u = s[t] / float(m.spacing)
+        i = min(int(np.floor(u)), P - 2)
+        f = np.clip(u - i, 0, 1)
+        step = tm[:, i + 1] - tm[:, i]
+        step[:, 3:] = _wrap(step[:, 3:])
+        d = p[t] - (tm[:, i] + f * step)
+        d[:, 3:] = _wrap(d[:, 3:])
+        errs.append(np.sqrt(np.sum(ew * d ** 2, axis=1)))
+    e = np.stack(errs)
+    integral = np.concatenate([np.zeros((1, e.shape[1])),
+                               np.cumsum(0.5 * np.diff(s)[:, None] * (e[1:] + e[:-1]), 0)])
+    w0 = float(m.spacing) / 2
+    return (w0 * e[0] + integral) / (w0 + s[:, None])
+
+
+def _np_softmax(z):
+    e = np.exp(z - z.max(-1, keepdims=True))
+    return e / e.sum(-1, keepdims=True)
+
+
+@pytest.mark.parametrize("kind", ["mean", "nn"])
+def test_templates_against_numpy(kind, data, models, tracks):
+    (X, L, lab), (Xt, Lt, _) = data
+    m = models[kind]
+    res, spacing = _np_resampled(X, L, np.asarray(m.arc_weights), m.templates.shape[1])
+    np.testing.assert_allclose(float(m.spacing), spacing, rtol=1e-12)
+    if kind == "mean":   # positions averaged, angles by circular mean
+        want = np.stack([np.concatenate([res[lab == g, :, :3].mean(0),
+                                         np.arctan2(np.sin(res[lab == g, :, 3:]).mean(0),
+                                                    np.cos(res[lab == g, :, 3:]).mean(0))], -1) for g in range(3)])
+        member = np.eye(3, dtype=bool)
+    else:                # every training trajectory
+        want, member = res, np.eye(3, dtype=bool)[lab]
+    np.testing.assert_allclose(m.templates[..., :3], want[..., :3], atol=1e-10)
+    np.testing.assert_allclose(_wrap(np.asarray(m.templates[..., 3:]) - want[..., 3:]), 0, atol=1e-10)
+    np.testing.assert_array_equal(m.member, member)
+    # run time: each target's error is its best template's; belief softmax(-error / temperature)
+    for x, n, tr in list(zip(Xt, Lt, tracks[kind, "test", "stream"]))[:4]:
+        avg = _np_template_avg(m, x, n)
+        err = np.stack([avg[:, member[:, g]].min(1) for g in range(3)], 1)
+        np.testing.assert_allclose(tr.belief.probs[:n], _np_softmax(-err / float(m.temperature)), atol=1e-9)
+        srt = np.sort(err, 1)
+        np.testing.assert_allclose(tr.decision.evidence[:n],
+                                   srt[:, 1] - srt[:, 0] - np.asarray(m.thresholds)[err.argmin(1)], atol=1e-9)
+
+
+def test_hmm_against_numpy_forward(data, models, tracks):
+    _, (Xt, Lt, _) = data
+    m = models["hmm"]
+    hm = jax.tree_util.tree_map(np.asarray, m.hmms)
+    for x, n, tr in list(zip(Xt, Lt, tracks["hmm", "test", "stream"]))[:3]:
+        f = _np_unwrap_pose(x[:n])[:, np.asarray(m.feature_dims)]
+        ll = np.zeros((n, 3))
+        for g in range(3):
+            log_e = np.stack([multivariate_normal(hm.means[g, k], hm.covs[g, k]).logpdf(f) for k in range(3)], 1)
+            with np.errstate(divide="ignore"):
+                log_a, log_trans = np.log(hm.init[g]) + log_e[0], np.log(hm.trans[g])
+            ll[0, g] = logsumexp(log_a)
+            for t in range(1, n):
+                log_a = logsumexp(log_a[:, None] + log_trans, axis=0) + log_e[t]
+                ll[t, g] = logsumexp(log_a)
+        want = np.exp(ll - ll.max(1, keepdims=True))
+        np.testing.assert_allclose(tr.belief.probs[:n], want / want.sum(1, keepdims=True), atol=1e-8)
+        gap = np.sort(ll, 1)[:, -1] - np.sort(ll, 1)[:, -2]
+        lead = np.argmax(ll, 1)
+        np.testing.assert_allclose(tr.decision.evidence[:n], gap - np.asarray(m.thresholds)[lead], rtol=1e-8, atol=1e-8)
+
+
+def test_amm_against_numpy(data, models, tracks):
+    (X, L, lab), (Xt, Lt, _) = data
+    m = models["amm"]
+    B, R = m.valid.shape[1], 24
+    # fit: arc-length resampled approaches, in the target's frame, binned by distance
+    rel, dist, typ = [], [], []
+    for x, n, g in zip(X, L, lab):
+        p = _np_unwrap_pose(x[:n])
+        s = _np_path(p, np.array([1, 1, 1, 0, 0, 0.0]))
+        r = _np_interp(p, s, np.linspace(0, s[-1], R))
+        r[0], r[-1] = p[0], p[-1]
+        R_o = Rotation.from_euler("xyz", OBJECTS[g, 3:])
+        pos = R_o.inv().apply(r[:, :3] - OBJECTS[g, :3])
+        ang = (R_o.inv() * Rotation.from_euler("xyz", r[:, 3:])).as_euler("xyz")
+        rel.append(np.concatenate([pos, ang], 1))
+        dist.append(np.linalg.norm(pos, axis=1))
+        typ.append(np.full(R, g))
+    rel, dist, typ = np.concatenate(rel), np.concatenate(dist), np.concatenate(typ)
+    np.testing.assert_allclose(float(m.max_distance), dist.max(), rtol=1e-12)
+    b = np.minimum((dist / (dist.max() / B)).astype(int), B - 1)
+    for c in range(3):
+        for k in range(B):
+            sel = (typ == c) & (b == k)
+            assert bool(m.valid[c, k]) == (sel.sum() >= 2)
+            if sel.sum() < 2:
+                continue
+            mu = np.concatenate([rel[sel, :3].mean(0), np.arctan2(np.sin(rel[sel, 3:]).mean(0),
+                                                                  np.cos(rel[sel, 3:]).mean(0))])
+            dev = rel[sel] - mu
+            dev[:, 3:] = _wrap(dev[:, 3:])
+            np.testing.assert_allclose(_wrap(np.asarray(m.mean[c, k]) - mu), 0, atol=1e-9)
+            np.testing.assert_allclose(m.var[c, k], np.maximum((dev ** 2).mean(0), 1e-4), rtol=1e-8, atol=1e-12)
+    # run time: score, candidates, moving-average stability, distance weight
+    lam, st, dmax = float(m.stability_rate), float(m.score_threshold), float(m.max_distance)
+    for x, n, tr in list(zip(Xt, Lt, tracks["amm", "test", "stream"]))[:3]:
+        stab = np.zeros(3)
+        for t in range(n):
+            score, d = np.zeros(3), np.zeros(3)
+            for g in range(3):
+                R_o = Rotation.from_euler("xyz", OBJECTS[g, 3:])
+                pos = R_o.inv().apply(x[t, :3] - OBJECTS[g, :3])
+                ang = (R_o.inv() * Rotation.from_euler("xyz", x[t, 3:])).as_euler("xyz")
+                d[g] = np.linalg.norm(pos)
+                k = min(int(d[g] / (dmax / B)), B - 1)
+                if d[g] <= dmax and m.valid[g, k]:
+                    dev = np.concatenate([pos, ang]) - np.asarray(m.mean[g, k])
+                    dev[3:] = _wrap(dev[3:])
+                    score[g] = chi2.sf(np.sum(dev ** 2 / np.asarray(m.var[g, k])), 6)
+            cand = score > st
+            stab = lam * stab + (1 - lam) * cand
+            conf = np.where(cand, score * stab * np.clip(1 - d / dmax, 0, 1), 0.0)
+            want = conf / conf.sum() if conf.sum() > 0 else np.full(3, 1 / 3)
+            np.testing.assert_allclose(tr.belief.probs[t], want, atol=1e-9)
+            np.testing.assert_allclose(tr.belief.confidence[t], conf.max(), atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------- interface
+
+
+# ---------------------------------------------------------------------------------------------- interface
+
+
+def test_predictor_in_scan_and_object_centric_amm(data, models, tracks):
+    _, (Xt, Lt, _) = data
+    m = models["mean"]
+    pred = intent.template_predictor(m)
+    assert isinstance(pred, Predictor)
+
+    @jax.jit
+    def run(x):
+        def step(state, pose):
+            state, belief = pred.update(state, pose)
+            return state, (belief.probs, intent.decision(state).label)
+        return jax.lax.scan(step, pred.init(), x)[1]
+
+    probs, labels = run(Xt[0])
+    n = int(Lt[0])
+    np.testing.assert_allclose(probs[:n], tracks["mean", "test", "stream"][0].belief.probs[:n], atol=1e-12)
+    np.testing.assert_array_equal(labels[:n], tracks["mean", "test", "stream"][0].decision.label[:n])
+    # the AMM is object-centric: reordering the scene's objects reorders its belief
+    perm = np.array([2, 0, 1])
+    b = intent.amm_batch(models["amm"], Xt, OBJECTS[perm], object_types=perm, length=Lt)
+    for i, a in enumerate(tracks["amm", "test", "batch"]):
+        np.testing.assert_allclose(b.belief.probs[i], a.belief.probs[:, perm], atol=1e-12)
+
+
+def test_float32_matches_float64(data, models, tracks):
+    _, (Xt, Lt, _) = data
+    m32 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float32) if a.dtype == jnp.float64 else a, models["mean"])
+    tr = intent.template_stream(m32, Xt.astype(np.float32), Lt)
+    assert tr.belief.probs.dtype == jnp.float32
+    ref = np.stack([t.belief.probs for t in tracks["mean", "test", "stream"]])
+    np.testing.assert_allclose(tr.belief.probs, ref, atol=1e-4)
+
+
+def test_bad_input_raises(data, models):
+    (X, L, lab), _ = data
+    with pytest.raises(ValueError, match="trajectories"):
+        intent.fit_mean_trajectory(X[..., :5], L, lab)
+    bad = X.copy()
+    bad[0, 3, 2] = np.nan
+    with pytest.raises(ValueError, match="trajectories: contains non-finite"):
+        intent.fit_nearest_neighbour(bad, L, lab)
+    with pytest.raises(ValueError, match="labels: expected trajectories of at least two targets"):
+        intent.fit_mean_trajectory(X, L, np.zeros_like(lab))
+    with pytest.raises(ValueError, match="labels"):
+        intent.fit_hmm(jax.random.PRNGKey(0), X, L, lab[:-1], 2, 2)
+    with pytest.raises(ValueError, match="labels"):
+        intent.fit_mean_trajectory(X, L, np.where(lab == 1, 3, lab))       # target 1 missing
+    with pytest.raises(ValueError, match="lengths"):
+        intent.fit_mean_trajectory(X, L + T, lab)
+    with pytest.raises(ValueError, match="feature_dims"):
+        intent.fit_hmm(jax.random.PRNGKey(0), X, L, lab, 2, 2, feature_dims=(0, 6))
+    with pytest.raises(ValueError, match="objects"):
+        intent.fit_amm(X, L, lab, OBJECTS[:, :3])
+    with pytest.raises(ValueError, match="objects: expected at least two"):
+        intent.fit_amm(X, L, np.zeros_like(lab), OBJECTS[:1])
+    with pytest.raises(ValueError, match="score_threshold"):
+        intent.fit_amm(X, L, lab, OBJECTS, score_threshold=1.5)
+    with pytest.raises(ValueError, match="trajectory"):
+        intent.template_batch(models["mean"], X[0, :, :3])
+    with pytest.raises(ValueError, match="length"):
+        intent.hmm_stream(models["hmm"], X, L + T)
+    with pytest.raises(ValueError, match="object_types"):
+        intent.amm_predictor(models["amm"], OBJECTS, object_types=[0, 1, 7])
+    with pytest.raises(ValueError, match="n_groups"):
+        intent.zero_false_alarm_thresholds(np.zeros(3), np.zeros(3, int), np.zeros(3, bool), 0)
