@@ -1,0 +1,372 @@
+"""Soft-DTW as one fused Pallas kernel per direction: each pair's whole DP in one GPU thread.
+
+The same function as ``jaxtele.kernels.soft_dtw.soft_dtw`` without a band (Cuturi and Blondel
+2017; R[0, 0] = 0, borders BIG, squared Euclidean costs), for batches on a GPU, where the
+lax.scan wavefront launches a few kernels per anti-diagonal and is bound by those launches.
+
+Layout. A program owns ``pairs`` pairs (one per lane of its warps; batch-minor blocks
+(rows, D, pairs)), and each lane walks its pair's DP row by row. Columns are cut into strips of
+``strip`` columns: within a strip the previous row lives in registers (the strip's cells are a
+static, unrolled loop, so nothing is indexed at run time), and the column at a strip's right edge
+goes through a small (rows, pairs) buffer in device memory to the next strip; only the lane that
+wrote it reads it back, so no barrier is needed. ``rows_per_step`` rows are unrolled per loop
+iteration: their cells are independent along anti-diagonals, which lets the compiler overlap the
+dependent exp/log chains of neighbouring rows.
+
+Per cell the forward pass spends 2 exp and 1 log: softmin of (a, b, c) is
+min - gamma log(1 + exp((min - mid)/gamma) + exp((min - max)/gamma)), the order statistics from a
+min/max network (exact, no cancellation).
+
+Gradient. The forward pass of ``jax.vjp`` stores R (4 bytes per cell); the backward kernel walks
+the pair in reverse (strips right to left, rows bottom to top) with Cuturi and Blondel's
+recursion E[i,j] = E[i+1,j] w_up + E[i,j+1] w_left + E[i+1,j+1] w_diag, recomputing the softmin
+weights of each cell's in-edges from the stored R of its predecessors (the same float32 numbers
+the forward pass used), and accumulates dx_i = sum_j 2 E_ij (x_i - y_j) per row and
+dy_j = -sum_i 2 E_ij (x_i - y_j) per strip column in registers: E is never stored. What crosses a
+strip boundary is E's contribution to the column left of it, one number per row.
+
+Limits: no Sakoe-Chiba band, no gradient in gamma (a static float here), reverse mode only, and
+one level of ``vmap`` (the batch is the vmapped axis; the residual R is kept in the kernel's own
+layout and marked unbatched). ``interpret=True`` runs the same kernels through the Pallas
+interpreter (CPU tests); otherwise they compile through Triton.
+"""
+from __future__ import annotations
+
+from functools import lru_cache, partial
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jax.custom_batching import custom_vmap
+from jax.experimental import pallas as pl
+
+__all__ = ["BIG", "soft_dtw", "soft_dtw_batch", "Settings", "DEFAULT"]
+
+BIG = 1e30
+"""Stands in for +inf on the borders (as in ``jaxtele.kernels.soft_dtw``)."""
+
+_CHUNK = 32768  # pairs per kernel launch: keeps every offset into R inside int32
+
+
+class Settings(tuple):
+    """(pairs per program, forward strip width, backward strip width, rows per step, warps,
+    interpret): static kernel settings; hashable."""
+
+    def __new__(cls, pairs=32, strip=32, strip_bwd=16, rows_per_step=2, warps=1, interpret=None):
+        return super().__new__(cls, (pairs, strip, strip_bwd, rows_per_step, warps, interpret))
+
+    pairs = property(lambda s: s[0])
+    strip = property(lambda s: s[1])
+    strip_bwd = property(lambda s: s[2])
+    rows_per_step = property(lambda s: s[3])
+    warps = property(lambda s: s[4])
+    interpret = property(lambda s: s[5])
+
+
+DEFAULT = Settings()
+
+
+def _interpret(st: Settings) -> bool:
+    return jax.default_backend() != "gpu" if st.interpret is None else bool(st.interpret)
+
+
+def _params(st: Settings):
+    if _interpret(st):
+        return {}
+    from jax.experimental.pallas import triton as plt
+    return {"compiler_params": plt.CompilerParams(num_warps=st.warps, num_stages=1)}
+
+
+def _padded(n, m, st: Settings):
+    """(rows, columns) of the padded grid: rows a multiple of rows_per_step, columns of the
+    forward strip width (a multiple of the backward one)."""
+    if st.strip % st.strip_bwd:
+        raise ValueError(f"settings: strip {st.strip} must be a multiple of strip_bwd {st.strip_bwd}")
+    g = st.rows_per_step
+    return -(-n // g) * g, -(-m // st.strip) * st.strip
+
+
+# ------------------------------------------------------------------------------------------------
+# kernels (one program: refs of blocks (rows, D, P) / (columns, D, P) / (rows, columns, P))
+
+
+def _softmin3(a, b, c, inv, gam):
+    lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
+    mn = jnp.minimum(lo, c)
+    mx = jnp.maximum(hi, c)
+    md = jnp.maximum(lo, jnp.minimum(hi, c))
+    z = 1.0 + jnp.exp((mn - md) * inv) + jnp.exp((mn - mx) * inv)
+    return mn - gam * jnp.log(z)
+
+
+def _fwd_kernel(x_ref, y_ref, v_ref, b_ref, *r_ref, n, m, strip, g, inv, gam):
+    """Value R[n, m] of each lane's pair; with r_ref, every R[i, j] (i, j >= 1) stored.
+
+    Strips and row groups are loops (traced once); the cells of a row group are unrolled."""
+    keep = bool(r_ref)
+    np_, d, p = x_ref.shape
+    n_strips = (m - 1) // strip + 1              # the strip holding column m is the last
+    big = jnp.full((p,), BIG, jnp.float32)
+    t_m = (m - 1) % strip
+
+    def strip_body(s, val):
+        j0 = s * strip
+        first, last = s == 0, s == n_strips - 1
+        ys = [[y_ref[j0 + t, k, :] for k in range(d)] for t in range(strip)]
+
+        def body(it, carry):
+            prev, corner, val = carry
+            prev = list(prev)
+            for gg in range(g):
+                i = it * g + gg                      # 0-based row: R row i + 1
+                xi = [x_ref[i, k, :] for k in range(d)]
+                left = jnp.where(first, big, b_ref[i, :])   # R[i + 1, j0]
+                new, dgl, l = [], corner, left
+                for t in range(strip):
+                    u = prev[t]
+                    c = sum((xi[k] - ys[t][k]) ** 2 for k in range(d))
+                    r = jnp.minimum(c + _softmin3(dgl, u, l, inv, gam), BIG)
+                    new.append(r)
+                    dgl, l = u, r
+                if keep:
+                    for t in range(strip):
+                        r_ref[0][i, j0 + t, :] = new[t]
+                b_ref[i, :] = new[-1]                # R[i + 1, j0 + strip] for the next strip
+                val = jnp.where(last & (i == n - 1), new[t_m], val)
+                prev, corner = new, left
+            return tuple(prev), corner, val
+
+        corner0 = jnp.where(first, 0.0, big)         # R[0, j0]
+        return lax.fori_loop(0, np_ // g, body, (tuple([big] * strip), corner0, val))[2]
+
+    v_ref[...] = lax.fori_loop(0, n_strips, strip_body, big)
+
+
+def _bwd_kernel(x_ref, y_ref, r_ref, dx_ref, dy_ref, b_ref, *, n, m, strip, inv):
+    """dR[n, m]/dx, /dy of each lane's pair from the stored R (see the module docstring)."""
+    _, d, p = x_ref.shape
+    n_strips = (m - 1) // strip + 1              # strips right of column m get E = 0
+    big = jnp.full((p,), BIG, jnp.float32)
+    zero = jnp.zeros((p,), jnp.float32)
+    t_m = (m - 1) % strip
+    for j in range(n_strips * strip, y_ref.shape[0]):
+        for k in range(d):
+            dy_ref[j, k, :] = zero
+
+    def strip_body(kk, _):
+        s = n_strips - 1 - kk                    # right to left
+        j0 = s * strip
+        first = kk == 0
+        ys = [[y_ref[j0 + t, k, :] for k in range(d)] for t in range(strip)]
+
+        def r_row(i):
+            """R[i, j0 .. j0+strip] for a traced row i in 0..n (row 0 is the border)."""
+            ii = jnp.maximum(i - 1, 0)
+            top = i == 0
+            vals = [jnp.where(top, big, r_ref[ii, j0 + t, :]) for t in range(strip)]
+            inner = r_ref[ii, jnp.maximum(j0 - 1, 0), :]
+            c0 = jnp.where(s == 0, jnp.where(top, 0.0, big), jnp.where(top, big, inner))
+            return [c0] + vals
+
+        def body(q, carry):
+            cur, up, dgp, dy = carry
+            cur, up, dy = list(cur), list(up), [list(v) for v in dy]
+            i = n - q                                # 1-based row
+            above = r_row(i - 1)
+            xi = [x_ref[i - 1, k, :] for k in range(d)]
+            lft = jnp.where(first, zero, b_ref[i - 1, :])
+            new_up = [zero] * strip
+            dx = [zero] * d
+            dg_out = zero
+            for t in range(strip - 1, -1, -1):
+                e = up[t] + lft
+                if t == t_m:
+                    e = jnp.where(first & (i == n), 1.0, e)    # E[n, m] = 1
+                a, b, c = above[t], above[t + 1], cur[t]
+                mn = jnp.minimum(jnp.minimum(a, b), c)
+                ea, eb, ec = (jnp.exp((mn - v) * inv) for v in (a, b, c))
+                rz = e / (ea + eb + ec)
+                new_up[t] = new_up[t] + eb * rz      # to (i-1, j)
+                if t >= 1:
+                    new_up[t - 1] = new_up[t - 1] + ea * rz   # to (i-1, j-1)
+                else:
+                    dg_out = ea * rz                 # to (i-1, j0), the strip on the left
+                lft = ec * rz                        # to (i, j-1)
+                for k in range(d):
+                    w = 2.0 * e * (xi[k] - ys[t][k])
+                    dx[k] = dx[k] + w
+                    dy[t][k] = dy[t][k] - w
+            b_ref[i - 1, :] = lft + dgp              # E's inflow into (i, j0) from this strip
+            for k in range(d):
+                dx_ref[i - 1, k, :] = jnp.where(first, dx[k], dx_ref[i - 1, k, :] + dx[k])
+            return tuple(above), tuple(new_up), dg_out, tuple(tuple(v) for v in dy)
+
+        carry0 = (tuple(r_row(jnp.int32(n))), tuple([zero] * strip), zero,
+                  tuple(tuple([zero] * d) for _ in range(strip)))
+        dy = lax.fori_loop(0, n, body, carry0)[3]
+        for t in range(strip):
+            for k in range(d):
+                dy_ref[j0 + t, k, :] = dy[t][k]
+        return 0
+
+    lax.fori_loop(0, n_strips, strip_body, 0)
+
+
+# ------------------------------------------------------------------------------------------------
+# launches: batch-minor arrays (rows, D, B) with B a multiple of the pairs per program
+
+
+def _fwd_call(xt, yt, n, m, gamma, keep, st: Settings):
+    np_, d, bsz = xt.shape
+    mp = yt.shape[0]
+    p = st.pairs
+    kern = partial(_fwd_kernel, n=n, m=m, strip=st.strip, g=st.rows_per_step,
+                   inv=1.0 / gamma, gam=gamma)
+    out_shape = [jax.ShapeDtypeStruct((bsz,), jnp.float32),
+                 jax.ShapeDtypeStruct((np_, bsz), jnp.float32)]
+    out_specs = [pl.BlockSpec((p,), lambda b: (b,)), pl.BlockSpec((np_, p), lambda b: (0, b))]
+    if keep:
+        out_shape.append(jax.ShapeDtypeStruct((np_, mp, bsz), jnp.float32))
+        out_specs.append(pl.BlockSpec((np_, mp, p), lambda b: (0, 0, b)))
+    outs = pl.pallas_call(
+        kern, out_shape=tuple(out_shape), grid=(bsz // p,),
+        in_specs=[pl.BlockSpec((np_, d, p), lambda b: (0, 0, b)),
+                  pl.BlockSpec((mp, d, p), lambda b: (0, 0, b))],
+        out_specs=tuple(out_specs), interpret=_interpret(st), **_params(st))(xt, yt)
+    return outs[0], (outs[2] if keep else None)
+
+
+def _bwd_call(xt, yt, r, n, m, gamma, st: Settings):
+    np_, d, bsz = xt.shape
+    mp = yt.shape[0]
+    p = st.pairs
+    kern = partial(_bwd_kernel, n=n, m=m, strip=st.strip_bwd, inv=1.0 / gamma)
+    dx, dy, _ = pl.pallas_call(
+        kern, grid=(bsz // p,),
+        out_shape=(jax.ShapeDtypeStruct((np_, d, bsz), jnp.float32),
+                   jax.ShapeDtypeStruct((mp, d, bsz), jnp.float32),
+                   jax.ShapeDtypeStruct((np_, bsz), jnp.float32)),
+        in_specs=[pl.BlockSpec((np_, d, p), lambda b: (0, 0, b)),
+                  pl.BlockSpec((mp, d, p), lambda b: (0, 0, b)),
+                  pl.BlockSpec((np_, mp, p), lambda b: (0, 0, b))],
+        out_specs=(pl.BlockSpec((np_, d, p), lambda b: (0, 0, b)),
+                   pl.BlockSpec((mp, d, p), lambda b: (0, 0, b)),
+                   pl.BlockSpec((np_, p), lambda b: (0, b))),
+        interpret=_interpret(st), **_params(st))(xt, yt, r)
+    return dx, dy
+
+
+def _layout(x, y, st: Settings):
+    """Batch-leading (B, N, D), (B, M, D) -> per launch chunk, padded batch-minor (rows, D, C)."""
+    bsz, n, _ = x.shape
+    m = y.shape[1]
+    np_, mp = _padded(n, m, st)
+    bpad = -(-bsz // st.pairs) * st.pairs
+    x = jnp.pad(x.astype(jnp.float32), ((0, bpad - bsz), (0, np_ - n), (0, 0)))
+    y = jnp.pad(y.astype(jnp.float32), ((0, bpad - bsz), (0, mp - m), (0, 0)))
+    xt, yt = jnp.transpose(x, (1, 2, 0)), jnp.transpose(y, (1, 2, 0))
+    return [(xt[..., a:a + _CHUNK], yt[..., a:a + _CHUNK]) for a in range(0, bpad, _CHUNK)]
+
+
+def _fwd_batch(x, y, gamma, keep, st: Settings):
+    n, m = x.shape[1], y.shape[1]
+    vals, rs = [], []
+    for xt, yt in _layout(x, y, st):
+        v, r = _fwd_call(xt, yt, n, m, gamma, keep, st)
+        vals.append(v)
+        rs.append(r)
+    value = jnp.concatenate(vals)[:x.shape[0]]
+    return value, (tuple(rs) if keep else None)
+
+
+def _bwd_batch(x, y, rs, g, gamma, st: Settings):
+    bsz, n, _ = x.shape
+    m = y.shape[1]
+    dxs, dys = [], []
+    for (xt, yt), r in zip(_layout(x, y, st), rs):
+        dx, dy = _bwd_call(xt, yt, r, n, m, gamma, st)
+        dxs.append(dx)
+        dys.append(dy)
+    dx = jnp.transpose(jnp.concatenate(dxs, axis=2), (2, 0, 1))[:bsz, :n]
+    dy = jnp.transpose(jnp.concatenate(dys, axis=2), (2, 0, 1))[:bsz, :m]
+    return dx * g[:, None, None], dy * g[:, None, None]
+
+
+# ------------------------------------------------------------------------------------------------
+# the public functions: single pair, vmap runs the batched kernel
+
+
+def _bcast(axis_size, in_batched, args):
+    return [a if b else jnp.broadcast_to(a, (axis_size,) + a.shape) for a, b in zip(args, in_batched)]
+
+
+@lru_cache(maxsize=None)
+def _fns(gamma, st: Settings):
+    def value_one(x, y):
+        return _fwd_batch(x[None], y[None], gamma, False, st)[0][0]
+
+    def fwd_one(x, y):
+        v, rs = _fwd_batch(x[None], y[None], gamma, True, st)
+        return v[0], rs
+
+    def bwd_one(x, y, rs, g):
+        dx, dy = _bwd_batch(x[None], y[None], rs, g[None], gamma, st)
+        return dx[0], dy[0]
+
+    value, fwd, bwd = custom_vmap(value_one), custom_vmap(fwd_one), custom_vmap(bwd_one)
+
+    @value.def_vmap
+    def _(axis_size, in_batched, x, y):
+        x, y = _bcast(axis_size, in_batched, (x, y))
+        return _fwd_batch(x, y, gamma, False, st)[0], True
+
+    @fwd.def_vmap
+    def _(axis_size, in_batched, x, y):
+        x, y = _bcast(axis_size, in_batched, (x, y))
+        v, rs = _fwd_batch(x, y, gamma, True, st)
+        # R stays in the kernel's layout: the whole batch's, passed on as one unbatched value
+        return (v, rs), (True, tuple(False for _ in rs))
+
+    @bwd.def_vmap
+    def _(axis_size, in_batched, x, y, rs, g):
+        if any(jax.tree_util.tree_leaves(in_batched[2])):
+            raise NotImplementedError("soft_dtw_pallas: one level of vmap only")
+        x, y, g = _bcast(axis_size, (in_batched[0], in_batched[1], in_batched[3]), (x, y, g))
+        return _bwd_batch(x, y, rs, g, gamma, st), (True, True)
+
+    @partial(jax.custom_vjp)
+    def sdtw(x, y):
+        return value(x, y)
+
+    def sdtw_fwd(x, y):
+        v, rs = fwd(x, y)
+        return v, (x, y, rs)
+
+    def sdtw_bwd(res, g):
+        x, y, rs = res
+        return bwd(x, y, rs, g)
+
+    sdtw.defvjp(sdtw_fwd, sdtw_bwd)
+    return sdtw
+
+
+def soft_dtw(x, y, gamma: float, settings: Settings = DEFAULT):
+    """Soft-DTW value R[N, M] of x: (N, D), y: (M, D) (float32), gamma: a static float > 0.
+
+    Differentiable in x and y (reverse mode); batch with one ``jax.vmap``, which runs the fused
+    kernel over the batch. ``settings``: static kernel settings (``Settings``).
+    """
+    gamma = float(gamma)
+    if not gamma > 0:
+        raise ValueError(f"gamma: expected a float > 0, got {gamma!r}")
+    if x.ndim != 2 or y.ndim != 2 or x.shape[1] != y.shape[1]:
+        raise ValueError(f"x, y: expected shapes (N, D) and (M, D), got {x.shape} and {y.shape}")
+    x, y = jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)
+    if x.shape[0] > y.shape[0]:  # symmetric: the shorter sequence on the rows
+        x, y = y, x
+    return _fns(gamma, settings)(x, y)
+
+
+def soft_dtw_batch(x, y, gamma: float, settings: Settings = DEFAULT):
+    """``vmap(soft_dtw)`` over x: (B, N, D), y: (B, M, D). Returns (B,)."""
+    return jax.vmap(lambda a, b: soft_dtw(a, b, gamma, settings))(x, y)
