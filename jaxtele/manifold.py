@@ -57,7 +57,7 @@ from jaxtele.numerics import floored_log, safe_norm
 __all__ = ["Manifold", "R3S3", "S3", "euclidean", "QUAT_TOL",
            "quat_mul", "quat_conj", "exp", "log", "distance", "transport", "transport_matrix",
            "normalize", "Gaussian", "logpdf", "mean", "product", "condition", "gmr",
-           "GMM", "gmm_log_likelihood", "fit_gmm"]
+           "GMM", "gmm_log_likelihood", "gmm_em_step", "fit_gmm"]
 
 QUAT_TOL = 1e-3       # |‖q‖ - 1| above this is an error at the boundary, below it is rounding
 _SMALL_SQ = 1e-4      # |u|^2 below which the series forms are used (their error ~ |u|^4 / 120)
@@ -293,18 +293,22 @@ def _points(M, name, x, lead=()):
     if not V.is_concrete(x):
         return jnp.asarray(x)
     a = V.array(name, x, tuple(lead) + (M.point_dim,))
+    if isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating):
+        dtype = x.dtype
+    else:
+        dtype = a.dtype if np.issubdtype(a.dtype, np.floating) else jnp.result_type(float)
+    # checked and normalised on the host: eager jnp ops here would cost a dispatch each
+    a = np.array(a, dtype=np.float64)
     for kind, s in zip(M.parts, M.point_slices()):
         if kind != "S3":
             continue
-        norms = np.linalg.norm(np.asarray(a[..., s], dtype=np.float64), axis=-1)
+        norms = np.linalg.norm(a[..., s], axis=-1)
         bad = np.abs(norms - 1.0) > QUAT_TOL
         if np.any(bad):
             raise ValueError(f"{name}: expected unit quaternions [w, x, y, z] in entries {s.start}..{s.stop - 1} "
                              f"(norm within {QUAT_TOL} of 1), got norm {norms[bad].ravel()[0]:.6g}")
-    a = jnp.asarray(a)
-    if not jnp.issubdtype(a.dtype, jnp.floating):
-        a = a.astype(jnp.result_type(float))
-    return _normalize(M, a)
+        a[..., s] /= norms[..., None]
+    return jnp.asarray(a, dtype)
 
 
 def _tangent(M, name, u, lead=()):
@@ -324,8 +328,9 @@ def _covs(M, name, c, lead=(), dims=None):
 
 
 def _common(*xs):
+    xs = tuple(jnp.asarray(x) for x in xs)
     dtype = jnp.result_type(*xs, float)
-    return tuple(jnp.asarray(x).astype(dtype) for x in xs)
+    return tuple(x if x.dtype == dtype else x.astype(dtype) for x in xs)
 
 
 def _check_parts(M, in_parts, out_parts):
@@ -722,11 +727,16 @@ _KMEANS_ITERS = 20
 
 
 def _joint_log(M, gmm, x):
-    """(N, K) log pi_k + log N_M(x_n; mu_k, Sigma_k): one Cholesky factor per component."""
+    """(N, K) log pi_k + log N_M(x_n; mu_k, Sigma_k).
+
+    One Cholesky factor per component, applied as its triangular inverse (a batched matmul: XLA's
+    CPU triangular solve on the computed (K, N, D) tangent vectors was ~100x slower)."""
     d = M.tangent_dim
     u = jax.vmap(lambda m: jax.vmap(lambda p: _log(M, m, p))(x))(gmm.means)          # (K, N, D)
     chol = jnp.linalg.cholesky(gmm.covs)
-    z = jax.vmap(lambda c, v: solve_triangular(c, v.T, lower=True).T)(chol, u)     # (K, N, D)
+    eye = jnp.eye(d, dtype=chol.dtype)
+    chol_inv = jax.vmap(lambda c: solve_triangular(c, eye, lower=True))(chol)
+    z = jnp.einsum("kij,knj->kni", chol_inv, u)                                       # (K, N, D)
     log_det = 2.0 * jnp.sum(jnp.log(jnp.diagonal(chol, axis1=-2, axis2=-1)), axis=-1)
     ll = -0.5 * (jnp.sum(z * z, axis=-1) + log_det[:, None] + d * math.log(2.0 * math.pi))
     return floored_log(gmm.weights) + ll.T
@@ -769,11 +779,27 @@ def _m_step(M, gmm, x, log_r, reg_abs, tol, max_iter):
                jnp.where(alive[:, None, None], covs, gmm.covs))
 
 
-def _em_step(M, gmm, x, reg_abs, tol, max_iter):
+@partial(jax.jit, static_argnums=(0, 5))
+def _em_step_jit(M, gmm, x, reg, tol, max_iter):
     joint = _joint_log(M, gmm, x)
     lse = jax.nn.logsumexp(joint, axis=1)
-    new = _m_step(M, gmm, x, joint - lse[:, None], reg_abs, tol, max_iter)
+    new = _m_step(M, gmm, x, joint - lse[:, None], reg, tol, max_iter)
     return new, jnp.sum(lse)
+
+
+def gmm_em_step(M: Manifold, gmm: GMM, x, reg=0.0, *, tol=None, max_iter=50):
+    """One EM iteration (E-step, then the M-step of ``fit_gmm``), as ``fit_gmm`` runs it.
+
+    gmm: the current GMM; x: (N, P); reg: () >= 0 absolute, added to every covariance diagonal;
+    tol / max_iter: of the per-component Karcher means. Returns (new gmm, loglik () of gmm)."""
+    _is_manifold(M)
+    gmm = _check_gmm(M, gmm)
+    x = _points(M, "x", x, ("N",)).astype(gmm.means.dtype)
+    if V.is_concrete(reg):
+        V.positive_float("reg", reg, strict=False)
+    max_iter = V.positive_int("max_iter", max_iter)
+    tol = _default_tol(x.dtype) if tol is None else tol
+    return _em_step_jit(M, gmm, x, jnp.asarray(reg, x.dtype), jnp.asarray(tol, x.dtype), max_iter)
 
 
 def _initial_gmm(M, key, x, center, gcov, k, reg_abs):
@@ -790,34 +816,22 @@ def _initial_gmm(M, key, x, center, gcov, k, reg_abs):
 @partial(jax.jit, static_argnames=("M", "n_components", "n_iter", "n_restarts", "max_iter"))
 def _fit_core(key, x, reg, em_tol, tol, *, M, n_components, n_iter, n_restarts, max_iter):
     n = x.shape[0]
-    w = jnp.ones((n,), x.dtype)
-    center, gcov, _ = _mean_core(M, x, w, x[0], jnp.zeros((), x.dtype), tol, max_iter, False)
-    scale = jnp.maximum(jnp.trace(gcov) / M.tangent_dim, jnp.finfo(x.dtype).eps)
-    reg_abs = reg * scale
+    center, gcov, _ = _mean_core(M, x, jnp.ones((n,), x.dtype), x[0], jnp.zeros((), x.dtype), tol,
+                                 max_iter, False)
+    reg_abs = reg * jnp.maximum(jnp.trace(gcov) / M.tangent_dim, jnp.finfo(x.dtype).eps)
 
-    def one_restart(k):
-        g0 = _initial_gmm(M, k, x, center, gcov, n_components, reg_abs)
+    def e_step(gmm):
+        joint = _joint_log(M, gmm, x)
+        lse = jax.nn.logsumexp(joint, axis=1)
+        return joint - lse[:, None], jnp.sum(lse)
 
-        def step(carry):
-            gmm, prev, done, used = carry
-            new, ll = _em_step(M, gmm, x, reg_abs, tol, max_iter)
-            # stop once an iteration gains at most em_tol (relative): later steps keep the model
-            gain_small = (ll - prev) <= em_tol * (jnp.abs(ll) + 1.0)
-            done_now = done | gain_small
-            ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(p)) for p in new]))
-            keep = done_now | ~ok
-            nxt = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, b, a), new, gmm)
-            return (nxt, jnp.where(done, prev, ll), done_now, used + jnp.where(keep, 0, 1)), ll
-
-        carry0 = (g0, jnp.asarray(-jnp.inf, x.dtype), jnp.array(False), jnp.zeros((), jnp.int32))
-        (gmm, _, _, used), curve = _em.run_em(step, carry0, n_iter)
-        final = jnp.sum(jax.nn.logsumexp(_joint_log(M, gmm, x), axis=1))
-        return gmm, curve, final, used
-
-    keys = jax.random.split(key, n_restarts)
-    gmms, curves, finals, used = jax.vmap(one_restart)(keys)
-    (gmm, n_used), curve = _em.best_restart((gmms, used), curves, finals)
-    return gmm._replace(means=_canonical(M, gmm.means)), curve, n_used
+    spec = _em.EMModel(
+        init=lambda k: _initial_gmm(M, k, x, center, gcov, n_components, reg_abs),
+        e_step=e_step,
+        m_step=lambda gmm, log_r: _m_step(M, gmm, x, log_r, reg_abs, tol, max_iter),
+        log_likelihood=lambda gmm: jnp.sum(jax.nn.logsumexp(_joint_log(M, gmm, x), axis=1)))
+    result = _em.fit(spec, jax.random.split(key, n_restarts), n_iter, tol=em_tol)
+    return result.params._replace(means=_canonical(M, result.params.means)), result.loglik, result.n_used
 
 
 def fit_gmm(key, M: Manifold, x, n_components, n_iter=100, *, n_restarts=4, reg=1e-6, em_tol=1e-6,
@@ -827,7 +841,8 @@ def fit_gmm(key, M: Manifold, x, n_components, n_iter=100, *, n_restarts=4, reg=
 
     key: jax.random key; M: the manifold; x: (N, P) points; n_components: K; n_iter: static bound
     on EM iterations; EM stops early once one iteration raises the total log-likelihood by at most
-    em_tol * (|loglik| + 1). n_restarts: vmapped restarts, each seeded by k-means++ in the tangent
+    em_tol * (|loglik| + 1) (the shared engine ``jaxtele._em.fit``: finite guard, early stop,
+    vmapped restarts, best restart). n_restarts: vmapped restarts, each seeded by k-means++ in the tangent
     space at the data's Karcher mean; the restart with the highest final log-likelihood wins.
     reg: relative covariance regularisation (times the mean tangent variance of the data);
     tol / max_iter: of the inner Karcher means.
