@@ -50,10 +50,13 @@ _CHUNK = 32768  # pairs per kernel launch: keeps every offset into R inside int3
 
 class Settings(tuple):
     """(pairs per program, forward strip width, backward strip width, rows per step, warps,
-    interpret): static kernel settings; hashable."""
+    interpret, fast): static kernel settings; hashable. interpret None: on any backend but the
+    GPU. fast: the GPU's approximate ex2 / lg2 / rcp instructions (relative error about 2^-22)
+    instead of libdevice's exp / log / division; the interpreter always uses the exact ones."""
 
-    def __new__(cls, pairs=32, strip=32, strip_bwd=16, rows_per_step=2, warps=1, interpret=None):
-        return super().__new__(cls, (pairs, strip, strip_bwd, rows_per_step, warps, interpret))
+    def __new__(cls, pairs=32, strip=32, strip_bwd=16, rows_per_step=2, warps=1, interpret=None,
+                fast=True):
+        return super().__new__(cls, (pairs, strip, strip_bwd, rows_per_step, warps, interpret, fast))
 
     pairs = property(lambda s: s[0])
     strip = property(lambda s: s[1])
@@ -61,6 +64,7 @@ class Settings(tuple):
     rows_per_step = property(lambda s: s[3])
     warps = property(lambda s: s[4])
     interpret = property(lambda s: s[5])
+    fast = property(lambda s: s[6])
 
 
 DEFAULT = Settings()
@@ -68,6 +72,10 @@ DEFAULT = Settings()
 
 def _interpret(st: Settings) -> bool:
     return jax.default_backend() != "gpu" if st.interpret is None else bool(st.interpret)
+
+
+def _fast(st: Settings) -> bool:
+    return bool(st.fast) and not _interpret(st)
 
 
 def _params(st: Settings):
@@ -90,16 +98,39 @@ def _padded(n, m, st: Settings):
 # kernels (one program: refs of blocks (rows, D, P) / (columns, D, P) / (rows, columns, P))
 
 
-def _softmin3(a, b, c, inv, gam):
+_LOG2E = 1.4426950408889634
+_LN2 = 0.6931471805599453
+
+
+def _asm(op, v):
+    from jax.experimental.pallas import triton as plt
+    return plt.elementwise_inline_asm(f"{op}.approx.ftz.f32 $0, $1;", args=[v], constraints="=r,r",
+                                      pack=1, result_shape_dtypes=[jax.ShapeDtypeStruct(v.shape, v.dtype)])[0]
+
+
+def _ex2(v, fast):
+    return _asm("ex2", v) if fast else jnp.exp2(v)
+
+
+def _lg2(v, fast):
+    return _asm("lg2", v) if fast else jnp.log2(v)
+
+
+def _rcp(v, fast):
+    return _asm("rcp", v) if fast else 1.0 / v
+
+
+def _softmin3(a, b, c, inv2, gam2, fast):
+    """softmin_gamma(a, b, c) in base 2: inv2 = log2(e) / gamma, gam2 = gamma ln 2."""
     lo, hi = jnp.minimum(a, b), jnp.maximum(a, b)
     mn = jnp.minimum(lo, c)
     mx = jnp.maximum(hi, c)
     md = jnp.maximum(lo, jnp.minimum(hi, c))
-    z = 1.0 + jnp.exp((mn - md) * inv) + jnp.exp((mn - mx) * inv)
-    return mn - gam * jnp.log(z)
+    z = 1.0 + _ex2((mn - md) * inv2, fast) + _ex2((mn - mx) * inv2, fast)
+    return mn - gam2 * _lg2(z, fast)
 
 
-def _fwd_kernel(x_ref, y_ref, v_ref, b_ref, *r_ref, n, m, strip, g, inv, gam):
+def _fwd_kernel(x_ref, y_ref, v_ref, b_ref, *r_ref, n, m, strip, g, inv2, gam2, fast):
     """Value R[n, m] of each lane's pair; with r_ref, every R[i, j] (i, j >= 1) stored.
 
     Strips and row groups are loops (traced once); the cells of a row group are unrolled."""
@@ -125,7 +156,7 @@ def _fwd_kernel(x_ref, y_ref, v_ref, b_ref, *r_ref, n, m, strip, g, inv, gam):
                 for t in range(strip):
                     u = prev[t]
                     c = sum((xi[k] - ys[t][k]) ** 2 for k in range(d))
-                    r = jnp.minimum(c + _softmin3(dgl, u, l, inv, gam), BIG)
+                    r = jnp.minimum(c + _softmin3(dgl, u, l, inv2, gam2, fast), BIG)
                     new.append(r)
                     dgl, l = u, r
                 if keep:
@@ -142,7 +173,7 @@ def _fwd_kernel(x_ref, y_ref, v_ref, b_ref, *r_ref, n, m, strip, g, inv, gam):
     v_ref[...] = lax.fori_loop(0, n_strips, strip_body, big)
 
 
-def _bwd_kernel(x_ref, y_ref, r_ref, dx_ref, dy_ref, b_ref, *, n, m, strip, inv):
+def _bwd_kernel(x_ref, y_ref, r_ref, dx_ref, dy_ref, b_ref, *, n, m, strip, inv2, fast):
     """dR[n, m]/dx, /dy of each lane's pair from the stored R (see the module docstring)."""
     _, d, p = x_ref.shape
     n_strips = (m - 1) // strip + 1              # strips right of column m get E = 0
@@ -184,8 +215,8 @@ def _bwd_kernel(x_ref, y_ref, r_ref, dx_ref, dy_ref, b_ref, *, n, m, strip, inv)
                     e = jnp.where(first & (i == n), 1.0, e)    # E[n, m] = 1
                 a, b, c = above[t], above[t + 1], cur[t]
                 mn = jnp.minimum(jnp.minimum(a, b), c)
-                ea, eb, ec = (jnp.exp((mn - v) * inv) for v in (a, b, c))
-                rz = e / (ea + eb + ec)
+                ea, eb, ec = (_ex2((mn - v) * inv2, fast) for v in (a, b, c))
+                rz = e * _rcp(ea + eb + ec, fast)
                 new_up[t] = new_up[t] + eb * rz      # to (i-1, j)
                 if t >= 1:
                     new_up[t - 1] = new_up[t - 1] + ea * rz   # to (i-1, j-1)
@@ -221,7 +252,7 @@ def _fwd_call(xt, yt, n, m, gamma, keep, st: Settings):
     mp = yt.shape[0]
     p = st.pairs
     kern = partial(_fwd_kernel, n=n, m=m, strip=st.strip, g=st.rows_per_step,
-                   inv=1.0 / gamma, gam=gamma)
+                   inv2=_LOG2E / gamma, gam2=gamma * _LN2, fast=_fast(st))
     out_shape = [jax.ShapeDtypeStruct((bsz,), jnp.float32),
                  jax.ShapeDtypeStruct((np_, bsz), jnp.float32)]
     out_specs = [pl.BlockSpec((p,), lambda b: (b,)), pl.BlockSpec((np_, p), lambda b: (0, b))]
@@ -240,7 +271,7 @@ def _bwd_call(xt, yt, r, n, m, gamma, st: Settings):
     np_, d, bsz = xt.shape
     mp = yt.shape[0]
     p = st.pairs
-    kern = partial(_bwd_kernel, n=n, m=m, strip=st.strip_bwd, inv=1.0 / gamma)
+    kern = partial(_bwd_kernel, n=n, m=m, strip=st.strip_bwd, inv2=_LOG2E / gamma, fast=_fast(st))
     dx, dy, _ = pl.pallas_call(
         kern, grid=(bsz // p,),
         out_shape=(jax.ShapeDtypeStruct((np_, d, bsz), jnp.float32),
