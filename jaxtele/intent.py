@@ -640,10 +640,11 @@ def amm_scores(model: AMMModel, pose, objects, object_types):
     ok = model.valid[object_types, b] & (d <= model.max_distance)
     diff = rel - model.mean[object_types, b]
     diff = jnp.concatenate([diff[:, :3], tf.wrap_angle(diff[:, 3:])], -1)
-    z2 = jnp.sum(diff ** 2 / model.var[object_types, b], axis=-1)
-    # the chi-square(6) tail: how typical the pose is of the manifold at this distance, uniform
-    # in [0, 1] for poses drawn from it
-    return jnp.where(ok, jax.scipy.special.gammaincc(3.0, 0.5 * z2), 0.0), d
+    h = 0.5 * jnp.sum(diff ** 2 / model.var[object_types, b], axis=-1)
+    # the chi-square(6) tail P(chi2_6 >= 2h) = exp(-h) (1 + h + h^2 / 2), closed form for 6 dof:
+    # how typical the pose is of the manifold at this distance, uniform in [0, 1] for poses drawn
+    # from it
+    return jnp.where(ok, jnp.exp(-h) * (1.0 + h + 0.5 * h * h), 0.0), d
 
 
 def _amm_confidence(model, score, d, stability):

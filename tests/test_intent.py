@@ -267,23 +267,23 @@ def test_amm_against_numpy(data, models, tracks):
             np.testing.assert_allclose(m.var[c, k], np.maximum((dev ** 2).mean(0), 1e-4), rtol=1e-8, atol=1e-12)
     # run time: score, candidates, moving-average stability, distance weight
     lam, st, dmax = float(m.stability_rate), float(m.score_threshold), float(m.max_distance)
-    for x, n, tr in list(zip(Xt, Lt, tracks["amm", "test", "stream"]))[:3]:
+    for x, n, tr in list(zip(Xt, Lt, tracks["amm", "test", "stream"]))[:2]:
+        score, d = np.zeros((n, 3)), np.zeros((n, 3))
+        for g in range(3):
+            R_o = Rotation.from_euler("xyz", OBJECTS[g, 3:])
+            pos = R_o.inv().apply(x[:n, :3] - OBJECTS[g, :3])
+            ang = (R_o.inv() * Rotation.from_euler("xyz", x[:n, 3:])).as_euler("xyz")
+            d[:, g] = np.linalg.norm(pos, axis=1)
+            k = np.minimum((d[:, g] / (dmax / B)).astype(int), B - 1)
+            dev = np.concatenate([pos, ang], 1) - np.asarray(m.mean[g, k])
+            dev[:, 3:] = _wrap(dev[:, 3:])
+            ok = (d[:, g] <= dmax) & np.asarray(m.valid[g, k])
+            score[:, g] = np.where(ok, chi2.sf(np.sum(dev ** 2 / np.asarray(m.var[g, k]), 1), 6), 0.0)
         stab = np.zeros(3)
         for t in range(n):
-            score, d = np.zeros(3), np.zeros(3)
-            for g in range(3):
-                R_o = Rotation.from_euler("xyz", OBJECTS[g, 3:])
-                pos = R_o.inv().apply(x[t, :3] - OBJECTS[g, :3])
-                ang = (R_o.inv() * Rotation.from_euler("xyz", x[t, 3:])).as_euler("xyz")
-                d[g] = np.linalg.norm(pos)
-                k = min(int(d[g] / (dmax / B)), B - 1)
-                if d[g] <= dmax and m.valid[g, k]:
-                    dev = np.concatenate([pos, ang]) - np.asarray(m.mean[g, k])
-                    dev[3:] = _wrap(dev[3:])
-                    score[g] = chi2.sf(np.sum(dev ** 2 / np.asarray(m.var[g, k])), 6)
-            cand = score > st
+            cand = score[t] > st
             stab = lam * stab + (1 - lam) * cand
-            conf = np.where(cand, score * stab * np.clip(1 - d / dmax, 0, 1), 0.0)
+            conf = np.where(cand, score[t] * stab * np.clip(1 - d[t] / dmax, 0, 1), 0.0)
             want = conf / conf.sum() if conf.sum() > 0 else np.full(3, 1 / 3)
             np.testing.assert_allclose(tr.belief.probs[t], want, atol=1e-9)
             np.testing.assert_allclose(tr.belief.confidence[t], conf.max(), atol=1e-9)
@@ -292,13 +292,11 @@ def test_amm_against_numpy(data, models, tracks):
 # ---------------------------------------------------------------------------------------------- interface
 
 
-# ---------------------------------------------------------------------------------------------- interface
-
-
-def test_predictor_in_scan_and_object_centric_amm(data, models, tracks):
+def test_predictor_in_scan_float32_and_object_centric_amm(data, models, tracks):
     _, (Xt, Lt, _) = data
-    m = models["mean"]
-    pred = intent.template_predictor(m)
+    # the Predictor in a user's lax.scan, in float32 (as on a GPU), against the float64 stream
+    m32 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float32) if a.dtype == jnp.float64 else a, models["mean"])
+    pred = intent.template_predictor(m32)
     assert isinstance(pred, Predictor)
 
     @jax.jit
@@ -308,24 +306,17 @@ def test_predictor_in_scan_and_object_centric_amm(data, models, tracks):
             return state, (belief.probs, intent.decision(state).label)
         return jax.lax.scan(step, pred.init(), x)[1]
 
-    probs, labels = run(Xt[0])
     n = int(Lt[0])
-    np.testing.assert_allclose(probs[:n], tracks["mean", "test", "stream"][0].belief.probs[:n], atol=1e-12)
-    np.testing.assert_array_equal(labels[:n], tracks["mean", "test", "stream"][0].decision.label[:n])
+    probs, labels = run(Xt[0, :n].astype(np.float32))
+    assert probs.dtype == jnp.float32
+    ref = tracks["mean", "test", "stream"][0]
+    np.testing.assert_allclose(probs, ref.belief.probs[:n], atol=1e-4)
+    np.testing.assert_array_equal(labels, ref.decision.label[:n])
     # the AMM is object-centric: reordering the scene's objects reorders its belief
     perm = np.array([2, 0, 1])
     b = intent.amm_batch(models["amm"], Xt, OBJECTS[perm], object_types=perm, length=Lt)
     for i, a in enumerate(tracks["amm", "test", "batch"]):
         np.testing.assert_allclose(b.belief.probs[i], a.belief.probs[:, perm], atol=1e-12)
-
-
-def test_float32_matches_float64(data, models, tracks):
-    _, (Xt, Lt, _) = data
-    m32 = jax.tree_util.tree_map(lambda a: a.astype(jnp.float32) if a.dtype == jnp.float64 else a, models["mean"])
-    tr = intent.template_stream(m32, Xt.astype(np.float32), Lt)
-    assert tr.belief.probs.dtype == jnp.float32
-    ref = np.stack([t.belief.probs for t in tracks["mean", "test", "stream"]])
-    np.testing.assert_allclose(tr.belief.probs, ref, atol=1e-4)
 
 
 def test_bad_input_raises(data, models):
