@@ -178,6 +178,7 @@ def main(argv=None):
     ap.add_argument("--seen", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--quick", action="store_true", help="small sizes, a smoke run")
+    ap.add_argument("--note", default="", help="a sentence added to the header (sizes, machine load)")
     ap.add_argument("--write", action="store_true", help="update experiments/BENCHMARKS.md")
     args = ap.parse_args(argv)
     kw = dict(trials=64, seen=15, repeats=2) if args.quick else {}
@@ -185,6 +186,8 @@ def main(argv=None):
         if getattr(args, key) is not None:
             kw[key] = getattr(args, key)
     header, table = bench_intent(**kw)
+    if args.note:
+        header += " " + args.note
     print(TITLE, "\n", header, "\n", table, sep="\n")
     if args.write:
         cmd = " ".join(["python experiments/bench_intent.py"] + sys.argv[1:])

@@ -325,7 +325,7 @@ def template_init(model: TemplateModel) -> TemplateState:
 
 
 def template_update(model: TemplateModel, state: TemplateState, pose):
-    """One observed pose (6,) -> (state, Belief). O(N P) per update: one template point per template."""
+    """One observed pose (6,) -> (state, Belief). O(N) per update: one interpolated point per template."""
     pose = jnp.asarray(pose, model.templates.dtype)
     x = _unwrapped(state.started, state.prev_raw, state.prev, pose)
     ds = jnp.where(state.started, _path_step(model.arc_weights, state.prev, x), 0.0)
