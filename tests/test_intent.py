@@ -22,10 +22,10 @@ def _wrap(a):
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
-def _reaches(rng, n_per):
+def _reaches(rng, n_per, targets=TARGETS):
     """Smooth minimum-jerk reaches from a noisy common start to each target, of random duration
     (speed), bending upwards, orientation turning to the target's grasp; padded to T."""
-    G = len(TARGETS)
+    G = len(targets)
     lab = np.repeat(np.arange(G), n_per)
     X, L = np.zeros((len(lab), T, 6)), np.zeros(len(lab), int)
     for n, g in enumerate(lab):
@@ -33,7 +33,7 @@ def _reaches(rng, n_per):
         s = np.linspace(0, 1, ln)
         s = 10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5
         p0, r0 = rng.normal(0, 0.03, 3), np.array([0.0, 0.0, 2.9]) + rng.normal(0, 0.05, 3)
-        p1, r1 = TARGETS[g] + rng.normal(0, 0.01, 3), GRASP[g] + rng.normal(0, 0.05, 3)
+        p1, r1 = targets[g] + rng.normal(0, 0.01, 3), GRASP[g] + rng.normal(0, 0.05, 3)
         pos = p0 + s[:, None] * (p1 - p0) + np.array([0, 0, 0.1]) * np.sin(np.pi * s)[:, None]
         x = np.concatenate([pos, r0 + s[:, None] * (r1 - r0)], 1) + rng.normal(0, 0.005, (ln, 6))
         x[:, 3:] = _wrap(x[:, 3:])
@@ -317,6 +317,17 @@ def test_predictor_in_scan_float32_and_object_centric_amm(data, models, tracks):
     b = intent.amm_batch(models["amm"], Xt, OBJECTS[perm], object_types=perm, length=Lt)
     for i, a in enumerate(tracks["amm", "test", "batch"]):
         np.testing.assert_allclose(b.belief.probs[i], a.belief.probs[:, perm], atol=1e-12)
+
+
+def test_amm_classifies_with_the_objects_swapped(models):
+    # paper 003's reversed-handrail test: objects 0 and 1 exchange positions (each keeps its own
+    # orientation) after training; the object-centric AMM follows them
+    swapped = TARGETS[[1, 0, 2]]
+    X, L, lab = _reaches(np.random.default_rng(7), 5, swapped)
+    objects = np.concatenate([swapped, OBJECTS[:, 3:]], 1)
+    tr = intent.amm_stream(models["amm"], X, objects, length=L)
+    final = np.argmax(np.asarray(tr.belief.probs[:, -1]), axis=-1)
+    assert np.mean(final == lab) > 0.6                      # chance is 1/3
 
 
 def test_bad_input_raises(data, models):
