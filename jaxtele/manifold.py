@@ -27,10 +27,10 @@ Statistics (paper 002 eq 1-7, Table I)
 ``logpdf`` is the Riemannian Gaussian of eq 1; ``mean`` (MLE), ``product`` and ``condition`` are
 the Gauss-Newton iterations mu <- Exp_mu(Delta) of eq 2 with Delta and Sigma of Table I; ``gmr`` is
 eq 4-7; ``fit_gmm`` is EM for the mixture of eq 3. Each iteration is a ``lax.while_loop`` that stops
-when |Delta| <= tol or after ``max_iter`` steps and reports the steps used. Gradients (``jax.grad``)
-of these iterative results are taken through one more Gauss-Newton step from the converged point
-(the loop itself is not differentiated): exact on flat parts, where Gauss-Newton converges in one
-step, and first-order accurate on S^3.
+when |Delta| <= tol or after ``max_iter`` steps and reports the steps used. Their derivatives
+(``jax.grad`` / ``jax.jvp``) are implicit: at the solution Delta(x*, theta) = 0, so
+dx* = -(dDelta/dx)^-1 (dDelta/dtheta) dtheta (a custom JVP; the loop itself is never
+differentiated, and the derivative code is compiled only when a derivative is taken).
 
 Public functions validate concrete inputs (``ValueError`` naming the argument); quaternion parts
 whose norm is within ``QUAT_TOL`` of 1 are normalised, others raise. Under ``jit`` / ``vmap`` the
@@ -266,15 +266,41 @@ def _transport(M, a, b, v):
     return jnp.concatenate(out, axis=-1)
 
 
+def _left_matrix(q):
+    """(4, 4) L(q) with q p = L(q) p."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.stack([jnp.stack([w, -x, -y, -z]), jnp.stack([x, w, -z, y]),
+                      jnp.stack([y, z, w, -x]), jnp.stack([z, -y, x, w])])
+
+
+def _s3_transport_matrix(a, b):
+    """(3, 3) matrix of ``_s3_transport(a, b, .)``, the same formula written as a matrix."""
+    d = quat_mul(quat_conj(_unit(a)), _unit(b))
+    d = jnp.where(d[:1] < 0, -d, d)
+    u = _s3_log_e(d)
+    sq = jnp.sum(u * u)
+    sinc, _ = _sinc_cos(sq)
+    moved = jnp.concatenate([-sinc * u[None, :], jnp.eye(3, dtype=u.dtype) + _cosm1_over_sq(sq) * jnp.outer(u, u)])
+    return _left_matrix(quat_conj(d))[1:] @ moved
+
+
 def _transport_matrix(M, a, b):
     """(D, D) A with transport(a, b, v) = A v (block-diagonal, orthogonal)."""
-    eye = jnp.eye(M.tangent_dim, dtype=jnp.result_type(a.dtype, b.dtype))
-    return jax.vmap(lambda e: _transport(M, a, b, e), in_axes=0, out_axes=1)(eye)
+    dtype = jnp.result_type(a.dtype, b.dtype)
+    A = jnp.zeros((M.tangent_dim, M.tangent_dim), dtype)
+    for kind, pa, pb, s in zip(M.parts, _split_point(M, a), _split_point(M, b), M.tangent_slices()):
+        block = _s3_transport_matrix(pa, pb) if kind == "S3" else jnp.eye(s.stop - s.start, dtype=dtype)
+        A = A.at[s, s].set(block)
+    return A
+
+
+def _sym(c):
+    return 0.5 * (c + jnp.swapaxes(c, -1, -2))
 
 
 def _transport_cov(M, a, b, cov):
     A = _transport_matrix(M, a, b)
-    return gaussian.regularize(A @ cov @ A.T)
+    return _sym(A @ cov @ A.T)
 
 
 def _distance(M, a, b):
@@ -447,8 +473,7 @@ def _default_tol(dtype):
 def _gauss_newton(step, x0, tol, max_iter):
     """Iterate x <- step(x) (returning (x_new, |Delta|)) while |Delta| > tol, at most max_iter times.
 
-    Returns the last iterate and the steps taken (int32). The loop runs on stopped gradients."""
-    x0 = lax.stop_gradient(x0)
+    Returns the last iterate and the steps taken (int32)."""
 
     def cond(c):
         _, delta, it = c
@@ -460,25 +485,52 @@ def _gauss_newton(step, x0, tol, max_iter):
         return x_new, delta, it + 1
 
     init = (x0, jnp.asarray(jnp.inf, x0.dtype), jnp.zeros((), jnp.int32))
-    x, _, it = lax.while_loop(cond, lambda c: body(c), init)
+    x, _, it = lax.while_loop(cond, body, init)
     return x, it
 
 
-def _mean_step(M, x, w, mu):
+@partial(jax.custom_jvp, nondiff_argnums=(0, 1, 5))
+def _fixed_point(M, delta_fn, x0, theta, tol, max_iter):
+    """x* on M with delta_fn(x*, theta) = 0, by Gauss-Newton x <- Exp_x(delta_fn(x, theta)) (eq 2).
+
+    delta_fn(x, theta) -> (D,): the step of Table I at x; every array it depends on is in theta
+    (a pytree). Returns (x*, n_iter). Its derivative is the implicit one (custom JVP below), so
+    neither the loop nor an extra step is differentiated, and nothing extra is compiled unless a
+    derivative is asked for."""
+    return _gauss_newton(lambda x: _gn_step(M, delta_fn, x, theta), x0, tol, max_iter)
+
+
+def _gn_step(M, delta_fn, x, theta):
+    d = delta_fn(x, theta)
+    return _exp(M, x, d), safe_norm(d)
+
+
+@_fixed_point.defjvp
+def _fixed_point_jvp(M, delta_fn, max_iter, primals, tangents):
+    # Implicit function theorem at the solution, in the coordinates t of Exp_{x*}(t):
+    # g(t, theta) = delta_fn(Exp_{x*}(t), theta) = 0 at t = 0, so dt = -(dg/dt)^-1 (dg/dtheta) dtheta.
+    x0, theta, tol = primals
+    _, dtheta, _ = tangents
+    x, it = _fixed_point(M, delta_fn, x0, theta, tol, max_iter)
+    zero = jnp.zeros((M.tangent_dim,), x.dtype)
+    g = lambda t, th: delta_fn(_exp(M, x, t), th)  # noqa: E731
+    jac = jax.jacfwd(g, argnums=0)(zero, theta)
+    _, dg = jax.jvp(lambda th: g(zero, th), (theta,), (dtheta,))
+    dt = -jnp.linalg.solve(jac, dg)
+    _, dx = jax.jvp(lambda t: _exp(M, x, t), (zero,), (dt,))
+    return (x, it), (dx, np.zeros((), dtype=jax.dtypes.float0))
+
+
+def _weighted_tangent_mean(M, mu, x, w):
     u = jax.vmap(lambda p: _log(M, mu, p))(x)
     total = jnp.sum(w)
-    delta = (w @ u) / jnp.where(total > 0, total, 1.0)
-    return _exp(M, mu, delta), safe_norm(delta), u
+    return (w @ u) / jnp.where(total > 0, total, 1.0)
 
 
-def _mean_core(M, x, w, init, reg, tol, max_iter, differentiable=True):
-    """Weighted MLE (Table I, MLE row) from init; x (N, P), w (N,). Returns mean, cov, iterations.
-    differentiable=False (static) skips the extra step that carries the gradient (EM needs none)."""
-    xs, ws = lax.stop_gradient(x), lax.stop_gradient(w)
-    mu, it = _gauss_newton(lambda m: _mean_step(M, xs, ws, m)[:2], init, tol, max_iter)
-    if differentiable:
-        # one differentiable step from the converged point carries the gradient (module docstring)
-        mu, _, _ = _mean_step(M, x, w, mu)
+def _mean_core(M, x, w, init, reg, tol, max_iter):
+    """Weighted MLE (Table I, MLE row) from init; x (N, P), w (N,). Returns mean, cov, iterations."""
+    delta = lambda mu, th: _weighted_tangent_mean(M, mu, th[0], th[1])  # noqa: E731
+    mu, it = _fixed_point(M, delta, init, (x, w), tol, max_iter)
     mu = _canonical(M, mu)
     u = jax.vmap(lambda p: _log(M, mu, p))(x)
     total = jnp.sum(w)
@@ -521,34 +573,28 @@ def mean(M: Manifold, x, weights=None, *, init=None, reg=0.0, tol=None, max_iter
     return _mean_jit(M, x, w, init, reg, jnp.asarray(tol, x.dtype), max_iter)
 
 
-def _product_step(M, gaussians, precs_at, mu):
-    """One Gauss-Newton step of the product (Table I): precisions transported to T_mu.
-    gaussians: (means (P, Pt), covs (P, D, D))."""
-    means, covs = gaussians
-    lam = jax.vmap(lambda m, c: precs_at(m, c, mu))(means, covs)
-    u = jax.vmap(lambda m: _log(M, mu, m))(means)
-    total = jnp.sum(lam, axis=0)
-    chol = jnp.linalg.cholesky(total)
-    delta = jax.scipy.linalg.cho_solve((chol, True), jnp.einsum("pij,pj->i", lam, u))
-    return _exp(M, mu, delta), safe_norm(delta), total
-
-
 def _inv_spd(c):
     chol = jnp.linalg.cholesky(c)
     inv = jax.scipy.linalg.cho_solve((chol, True), jnp.eye(c.shape[-1], dtype=c.dtype))
     return 0.5 * (inv + inv.T)
 
 
-def _product_core(M, means, covs, init, tol, max_iter):
-    def precs_at(m, c, mu):
-        return _inv_spd(_transport_cov(M, m, mu, c))
+def _product_terms(M, mu, means, covs):
+    """The precisions transported to T_mu (P, D, D), their sum (D, D) and the Gauss-Newton step of
+    Table I's product row, (sum_p L_p)^-1 sum_p L_p Log_mu(mu_p)."""
+    lam = jax.vmap(lambda m, c: _inv_spd(_transport_cov(M, m, mu, c)))(means, covs)
+    u = jax.vmap(lambda m: _log(M, mu, m))(means)
+    total = jnp.sum(lam, axis=0)
+    delta = jax.scipy.linalg.cho_solve((jnp.linalg.cholesky(total), True), jnp.einsum("pij,pj->i", lam, u))
+    return total, delta
 
-    stopped = (lax.stop_gradient(means), lax.stop_gradient(covs))
-    mu, it = _gauss_newton(lambda m: _product_step(M, stopped, precs_at, m)[:2], init, tol, max_iter)
-    # the differentiable step from the converged point; its precision (at a point within tol of
-    # the result) gives the covariance, so the step is compiled twice, not three times
-    mu, _, total = _product_step(M, (means, covs), precs_at, mu)
-    return _canonical(M, mu), _inv_spd(total), it
+
+def _product_core(M, means, covs, init, tol, max_iter):
+    delta = lambda mu, th: _product_terms(M, mu, th[0], th[1])[1]  # noqa: E731
+    mu, it = _fixed_point(M, delta, init, (means, covs), tol, max_iter)
+    mu = _canonical(M, mu)
+    total, _ = _product_terms(M, mu, means, covs)
+    return mu, _inv_spd(total), it
 
 
 @partial(jax.jit, static_argnums=(0, 5))
@@ -600,19 +646,11 @@ def _cond_delta(M, mean, cov, x_out, x_in, in_parts, out_parts):
 def _condition_core(M, mean, cov, x_in, in_parts, out_parts, tol, max_iter):
     Mo = M.sub(out_parts)
     x0 = mean[M.point_index(out_parts)]
-
-    def step(args, x_out):
-        m, c, xi = args
-        delta, cond = _cond_delta(M, m, c, x_out, xi, in_parts, out_parts)
-        return _exp(Mo, x_out, delta), safe_norm(delta), cond
-
-    stopped = tuple(lax.stop_gradient(a) for a in (mean, cov, x_in))
-    x_out, it = _gauss_newton(lambda x: step(stopped, x)[:2], x0, tol, max_iter)
-    # the differentiable step; the conditional covariance is read at its start, within tol of the
-    # result (then transported the rest of the way: an O(tol) change)
-    x_new, _, cond = step((mean, cov, x_in), x_out)
-    A = _transport_matrix(Mo, x_out, x_new)
-    return _canonical(Mo, x_new), gaussian.regularize(A @ cond @ A.T), it
+    delta = lambda x, th: _cond_delta(M, th[0], th[1], x, th[2], in_parts, out_parts)[0]  # noqa: E731
+    x_out, it = _fixed_point(Mo, delta, x0, (mean, cov, x_in), tol, max_iter)
+    x_out = _canonical(Mo, x_out)
+    _, cond = _cond_delta(M, mean, cov, x_out, x_in, in_parts, out_parts)
+    return x_out, cond, it
 
 
 @partial(jax.jit, static_argnums=(0, 4, 5, 7))
@@ -650,28 +688,23 @@ def _log_responsibilities(M, weights, means, covs, x_in, in_parts):
     return joint - jax.nn.logsumexp(joint)
 
 
+def _gmr_terms(M, x_out, h, means, covs, x_in, in_parts, out_parts):
+    d, conds = jax.vmap(lambda m, c: _cond_delta(M, m, c, x_out, x_in, in_parts, out_parts))(means, covs)
+    return h @ d, d, conds
+
+
 def _gmr_core(M, weights, means, covs, x_in, in_parts, out_parts, tol, max_iter, spread):
     Mo = M.sub(out_parts)
     h = jnp.exp(_log_responsibilities(M, weights, means, covs, x_in, in_parts))
     x0 = means[jnp.argmax(h)][M.point_index(out_parts)]
-
-    def step(args, x_out):
-        hh, ms, cs, xi = args
-        d, conds = jax.vmap(lambda m, c: _cond_delta(M, m, c, x_out, xi, in_parts, out_parts))(ms, cs)
-        delta = hh @ d
-        return _exp(Mo, x_out, delta), safe_norm(delta), (d, conds)
-
-    stopped = tuple(lax.stop_gradient(a) for a in (h, means, covs, x_in))
-    x_out, it = _gauss_newton(lambda x: step(stopped, x)[:2], x0, tol, max_iter)
-    # the differentiable step; the covariance is read at its start (within tol of the result) and
-    # transported the rest of the way
-    x_new, _, (d, conds) = step((h, means, covs, x_in), x_out)
+    delta = lambda x, th: _gmr_terms(M, x, *th, in_parts, out_parts)[0]  # noqa: E731
+    x_out, it = _fixed_point(Mo, delta, x0, (h, means, covs, x_in), tol, max_iter)
+    x_out = _canonical(Mo, x_out)
+    mean_d, d, conds = _gmr_terms(M, x_out, h, means, covs, x_in, in_parts, out_parts)
     cov = jnp.einsum("k,kij->ij", h, conds)
     if spread:
-        mean_d = h @ d
         cov = cov + jnp.einsum("k,ki,kj->ij", h, d, d) - jnp.outer(mean_d, mean_d)
-    A = _transport_matrix(Mo, x_out, x_new)
-    return _canonical(Mo, x_new), gaussian.regularize(A @ cov @ A.T), it
+    return x_out, _sym(cov), it
 
 
 @partial(jax.jit, static_argnums=(0, 5, 6, 8, 9))
@@ -770,7 +803,7 @@ def gmm_log_likelihood(M: Manifold, gmm: GMM, x):
 def _m_step(M, gmm, x, log_r, reg_abs, tol, max_iter):
     r = jnp.exp(log_r)                                            # (N, K)
     count = jnp.sum(r, axis=0)
-    means, covs, _ = jax.vmap(lambda w, m0: _mean_core(M, x, w, m0, reg_abs, tol, max_iter, False),
+    means, covs, _ = jax.vmap(lambda w, m0: _mean_core(M, x, w, m0, reg_abs, tol, max_iter),
                               in_axes=(1, 0))(r, gmm.means)
     # A component no point is assigned to keeps its Gaussian rather than collapsing.
     alive = count > jnp.finfo(x.dtype).tiny
@@ -817,7 +850,7 @@ def _initial_gmm(M, key, x, center, gcov, k, reg_abs):
 def _fit_core(key, x, reg, em_tol, tol, *, M, n_components, n_iter, n_restarts, max_iter):
     n = x.shape[0]
     center, gcov, _ = _mean_core(M, x, jnp.ones((n,), x.dtype), x[0], jnp.zeros((), x.dtype), tol,
-                                 max_iter, False)
+                                 max_iter)
     reg_abs = reg * jnp.maximum(jnp.trace(gcov) / M.tangent_dim, jnp.finfo(x.dtype).eps)
 
     def e_step(gmm):

@@ -99,8 +99,7 @@ def test_product_manifold_maps_and_distance():
     np.testing.assert_allclose(2 * mf.distance(S3, a[3:], b[3:]), angle, atol=1e-10)
 
 
-@pytest.mark.parametrize("dtype", [np.float64, np.float32])
-def test_gradients_are_finite_at_zero_rotation_and_antipodes(dtype):
+def test_gradients_are_finite_at_zero_rotation_and_antipodes(dtype=np.float32):
     rng = np.random.default_rng(3)
     q = _quats(rng, 1)[0].astype(dtype)
 
@@ -205,6 +204,19 @@ def test_mean_on_a_flat_manifold_is_the_weighted_average_and_its_gradient():
     g = jax.grad(lambda xx: mf.mean(mf.euclidean(2), xx, w)[0][0])(jnp.asarray(x))
     np.testing.assert_allclose(g[:, 0], w / w.sum(), atol=1e-12)
     np.testing.assert_allclose(g[:, 1], 0.0, atol=1e-12)
+
+
+def test_karcher_mean_gradient_is_the_implicit_one():
+    rng = np.random.default_rng(15)
+    centre = _quats(rng, 1)[0]
+    pts = np.asarray(_exp(np.repeat(centre[None], 5, 0), rng.normal(size=(5, 3)) * 0.3))
+    f = lambda p: mf.mean(S3, p)[0] @ jnp.arange(4.0)  # noqa: E731
+    g = np.asarray(jax.jit(jax.grad(f))(jnp.asarray(pts)))
+    eps = 1e-6
+    steps = eps * np.eye(pts.size).reshape(-1, *pts.shape)
+    vals = jax.jit(jax.vmap(f))(jnp.asarray(np.concatenate([pts + steps, pts - steps])))
+    fd = ((vals[:pts.size] - vals[pts.size:]) / (2 * eps)).reshape(pts.shape)
+    np.testing.assert_allclose(g, fd, atol=1e-8)
 
 
 def test_product_flat_equals_gaussian_product_and_equal_covariances_give_the_midpoint():

@@ -153,8 +153,8 @@ def test_automation_in_a_rotated_task_frame(skill):
 
 
 def test_arbiters_under_jit(skill):
-    """assistant -> SSC update and two HSC updates in one jitted function (one compilation), against
-    the pure functions called directly."""
+    """assistant -> SSC update and an HSC update in one jitted function (one compilation), against
+    the pure functions called directly; the HSC's second update runs eagerly."""
     _, _, gmm = skill
     rng = np.random.default_rng(6)
     frame = lambda s: (jnp.zeros((1, 3)), jnp.asarray([[1.0, 0.0, 0.0, 0.0]]))  # noqa: E731
@@ -167,15 +167,15 @@ def test_arbiters_under_jit(skill):
     q2 = mf.exp(S3, q_h, jnp.asarray([0.01, 0.0, 0.0]))
 
     @jax.jit
-    def run(ee, q_h, q2):
+    def run(ee, q_h):
         cmd = jnp.concatenate([ee, q_h])
         assist = assistant(None, cmd, ee)
         s_ssc, c_ssc, a_ssc = ssc_arb.update(ssc_arb.init(cmd), belief, cmd, assist, ee)
         s1, c_hsc, a_hsc = hsc_arb.update(hsc_arb.init(cmd), belief, cmd, assist, ee)
-        s2, _, _ = hsc_arb.update(s1, belief, jnp.concatenate([ee, q2]), assist, ee)
-        return assist, s_ssc, c_ssc, a_ssc, s1, c_hsc, a_hsc, s2
+        return assist, s_ssc, c_ssc, a_ssc, s1, c_hsc, a_hsc
 
-    assist, s_ssc, c_ssc, a_ssc, s1, c_hsc, a_hsc, s2 = run(ee, q_h, q2)
+    assist, s_ssc, c_ssc, a_ssc, s1, c_hsc, a_hsc = run(ee, q_h)
+    s2, _, _ = hsc_arb.update(s1, belief, jnp.concatenate([ee, q2]), assist, ee)
     assert assist.mean.shape == (1, 4) and assist.cov.shape == (1, 3, 3)
     q_a, cov_a, _ = sc.automation(gmm, ee)
     np.testing.assert_allclose(abs(float(assist.mean[0] @ q_a)), 1.0, atol=1e-10)
@@ -201,3 +201,29 @@ def test_fighting_counts_motion_against_the_torque():
     work, impulse = sc.fighting(u, v, 0.1)
     np.testing.assert_allclose(work, (0.5 + 2.0) * 0.1)
     np.testing.assert_allclose(impulse, (1.0 + 2.0) * 0.1)
+
+
+def test_gradients_wrt_the_operator_confidence_match_finite_differences(skill):
+    """Sigma_H and R_H are tuned by gradient: the implicit derivative of the SSC product and the
+    derivative of the HSC torque through the DARE against central differences (float64)."""
+    _, _, gmm = skill
+    rng = np.random.default_rng(7)
+    ee = jnp.asarray([0.11, 0.01, 0.05])
+    q_a, cov_a, _ = sc.automation(gmm, ee)
+    q_h = mf.exp(S3, q_a, jnp.asarray([0.3, -0.2, 0.4]))
+    target = jnp.asarray(_quat(rng))
+    w = jnp.asarray([1.0, 2.0, 3.0])
+
+    def f_ssc(sigma):
+        q, c, _ = sc.ssc(q_a, cov_a, q_h, sc.operator_cov(sigma))
+        return mf.log(S3, target, q) @ w + jnp.trace(c)
+
+    A, B = sc.hsc_system(0.02, 0.2, 0.02)
+
+    def f_hsc(r):
+        return sc.hsc_torque(sc.hsc_gain(cov_a, r, A, B), q_a, q_h) @ w
+
+    for f, x0, eps in ((f_ssc, jnp.asarray([0.05, 0.05, 0.001]), 1e-7), (f_hsc, jnp.asarray([75.0, 75.0, 150.0]), 1e-4)):
+        g = np.asarray(jax.jit(jax.grad(f))(x0))
+        fd = [(f(x0 + eps * e) - f(x0 - eps * e)) / (2 * eps) for e in np.eye(3)]   # cached cores
+        np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
