@@ -113,16 +113,28 @@ def test_top_k_sorted_distinct_and_masked(toy):
 
 
 def test_rnn_ranking_order(toy):
-    """R+NN: candidates of the likelier type first, each type by distance to its regression."""
+    """R+NN: candidates of the likelier type first, each type by distance to its regression
+    (reference: the regressions and distances in NumPy)."""
     _, x, pf, pv = toy
     m = sap.init_rnn(jax.random.PRNGKey(3), D, NP, d_feature=3, hidden=6, dtype=jnp.float64)
     s = np.asarray(sap.scores(m, x[2], pf[2], pv[2]))
-    logits, b_t, b_s, d_t, d_s = (np.asarray(a) for a in sap._rnn_parts(m, jnp.asarray(x[2]), jnp.asarray(pf[2])))
-    np.testing.assert_allclose(d_t, np.linalg.norm(sap.TELEOP_FEATURES - b_t, axis=1), rtol=1e-10)
+    xn = (x[2] - np.asarray(m.x_norm.mean)) / np.asarray(m.x_norm.std)
+
+    def regress(r):
+        f = _np_mlp(r.feature, xn)
+        return _np_mlp(r.head, np.concatenate([f, [f[i] * f[j] for i in range(len(f)) for j in range(i, len(f))]]))
+
+    logits = xn @ np.asarray(m.action.w) + np.asarray(m.action.b)
+    d_t = np.linalg.norm(sap.TELEOP_FEATURES - regress(m.teleop), axis=1)
+    pn = (pf[2] - np.asarray(m.plane_norm.mean)) / np.asarray(m.plane_norm.std)
+    d_s = np.linalg.norm(pn - regress(m.snap), axis=1)
     first = int(np.argmax(logits))
-    order = np.argsort(-s)
-    n_first = sap.N_TELEOP if first == sap.TELEOP else int(pv[2].sum())
-    assert np.all((order[:n_first] >= sap.N_TELEOP) == (first == sap.SNAP))
+    order = np.argsort(-s, kind="stable")
+    n_t, n_s = sap.N_TELEOP, int(pv[2].sum())
+    teleop_order = np.argsort(d_t, kind="stable")
+    snap_order = sap.N_TELEOP + np.nonzero(pv[2])[0][np.argsort(d_s[pv[2]], kind="stable")]
+    want = np.concatenate([teleop_order, snap_order] if first == sap.TELEOP else [snap_order, teleop_order])
+    np.testing.assert_array_equal(order[:n_t + n_s], want)
 
 
 def test_class_weights():
@@ -226,3 +238,42 @@ def test_bad_input(toy):
         sap.teleop_index([0, 1, 2, 0, 0, 0, 0])
     assert sap.decode(sap.teleop_index([1, 0, 0, 1, 0, 1, 1])) == ("teleop", (1, 0, 0, 1, 0, 1, 1))
     assert sap.decode(130) == ("snap", 2)
+
+
+def test_action_effects():
+    """teleop: Sensitive scales the controller motion by 1/4, held DOF keep their start values;
+    snap: tool axis on the closer of +-normal, tip 3 cm from the plane over its projection."""
+    from scipy.spatial.transform import Rotation
+
+    from jaxtele import ear_tasks as et
+
+    start = np.eye(4)
+    start[:3, :3] = Rotation.from_euler("xyz", [0.1, -0.2, 0.3]).as_matrix() @ et.HOME_ROT
+    start[:3, 3] = [0.4, 0.1, 0.3]
+    dp = np.array([0.08, -0.04, 0.02])
+    dR = Rotation.from_rotvec([0.0, 0.0, 0.4]).as_matrix()
+    free = np.asarray(et.teleop_target(start, dp, dR, np.array([0, 0, 0, 0, 0, 0, 0])))
+    np.testing.assert_allclose(free[:3, 3], start[:3, 3] + dp, atol=1e-12)
+    np.testing.assert_allclose(free[:3, :3], dR @ start[:3, :3], atol=1e-9)
+    fine = np.asarray(et.teleop_target(start, dp, dR, np.array([1, 0, 0, 0, 0, 0, 0])))
+    np.testing.assert_allclose(fine[:3, 3], start[:3, 3] + dp / 4, atol=1e-12)
+    np.testing.assert_allclose(fine[:3, :3], Rotation.from_rotvec([0, 0, 0.1]).as_matrix() @ start[:3, :3], atol=1e-9)
+    held = np.asarray(et.teleop_target(start, dp, dR, np.array([0, 1, 0, 1, 1, 1, 0])))
+    np.testing.assert_allclose(held[:3, 3], start[:3, 3] + [0, dp[1], 0], atol=1e-12)
+    rel = lambda R: Rotation.from_matrix(R @ et.HOME_ROT.T).as_euler("xyz")
+    np.testing.assert_allclose(rel(held[:3, :3])[:2], rel(start[:3, :3])[:2], atol=1e-9)
+    np.testing.assert_allclose(rel(held[:3, :3])[2], rel(dR @ start[:3, :3])[2], atol=1e-9)
+
+    n = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
+    c = np.array([0.5, 0.0, 0.05])
+    snapped = np.asarray(et.snap_target(start, n, c))
+    axis = snapped[:3, 0]
+    np.testing.assert_allclose(axis, -n, atol=1e-9)          # tool axis pointed down: -n is closer
+    tip = snapped[:3, 3]
+    np.testing.assert_allclose((tip - c) @ n, 0.03, atol=1e-12)
+    proj = lambda p: p - ((p - c) @ n) * n
+    np.testing.assert_allclose(proj(tip), proj(start[:3, 3]), atol=1e-12)
+    # The smallest rotation: the component of the old orientation about the axis is kept.
+    R_min = snapped[:3, :3] @ start[:3, :3].T
+    w = Rotation.from_matrix(R_min).as_rotvec()
+    assert abs(w @ start[:3, 0]) < 1e-9 and abs(w @ n) < 1e-9
