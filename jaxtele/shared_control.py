@@ -42,7 +42,8 @@ from jaxtele.numerics import safe_norm
 
 __all__ = ["operator_cov", "identity_pose", "add_variant", "automation", "automation_in_frame",
            "ssc", "ssc_alpha", "hsc_system", "hsc_gain", "hsc_torque", "fighting",
-           "orientation_assistant", "SSCState", "ssc_arbiter", "HSCState", "hsc_arbiter"]
+           "orientation_assistant", "SSCState", "ssc_arbiter", "HSCState", "hsc_arbiter",
+           "PAPER_SIGMA_H", "PAPER_R_H", "PAPER_VARIANT_COV"]
 
 # Paper 002, Sec. IV-C
 PAPER_SIGMA_H = (0.5, 0.5, 0.001)
@@ -142,7 +143,8 @@ def ssc_alpha(q_d, cov_d, mean_h, cov_h):
     transported to q_d): 0 when the operator's command passes unchanged, 1 when the automation's
     does; with isotropic covariances it is the weight of mu_A in the product. () summary only."""
     A = mf.transport_matrix(mf.S3, mean_h, q_d)
-    lam_h = A @ jnp.linalg.inv(cov_h) @ A.T
+    cov_h = jnp.asarray(cov_h)
+    lam_h = A @ cho_solve((jnp.linalg.cholesky(cov_h), True), jnp.eye(3, dtype=cov_h.dtype)) @ A.T
     return jnp.clip(1.0 - jnp.trace(cov_d @ lam_h) / 3.0, 0.0, 1.0)
 
 
