@@ -92,13 +92,14 @@ def record(section, key, value):
 
 def guarded(section, fn, need_s, deadline=math.inf):
     """Run fn() unless fewer than need_s seconds are left; record its failure, never raise.
-    deadline: seconds from the start by which the section must stop starting new work."""
+    deadline: seconds from the start by which the section must stop starting new work (scaled
+    to the run's budget)."""
     STATE["deadline"] = math.inf
     if left() < need_s:
         log(f"{section}: skipped ({left():.0f} s left, needs {need_s})")
         record(section, "skipped", f"{left():.0f} s left of the budget, needs {need_s}")
         return
-    STATE["deadline"] = deadline * STATE["budget"] / 540.0
+    STATE["deadline"] = deadline
     t = time.perf_counter()
     try:
         fn()
@@ -202,8 +203,8 @@ def soft_dtw_methods(gamma):
     """{name: (value fn, value+grad fn)} of the batched methods: ours, Pallas (if present), ott."""
     from jaxtele import dtw
     ours = lambda a, b: dtw.soft_dtw(a, b, gamma)  # noqa: E731
-    out = {"jaxtele": ours}
-    try:
+    out = {}
+    try:  # the fused kernel first: when time runs short, the slower methods are the ones left out
         from jaxtele.kernels import soft_dtw_pallas as P
         out["jaxtele pallas"] = lambda a, b: P.soft_dtw(a, b, gamma)  # noqa: E731
     except ImportError as e:
@@ -214,6 +215,7 @@ def soft_dtw_methods(gamma):
         out["ott-jax"] = lambda a, b: ott(a, b)  # noqa: E731
     except ImportError as e:
         log(f"soft_dtw: no ott-jax ({e})")
+    out["jaxtele"] = ours
     return {k: (jax.jit(jax.vmap(f)), jax.jit(jax.vmap(jax.value_and_grad(f, argnums=(0, 1)))))
             for k, f in out.items()}
 
@@ -420,7 +422,7 @@ def cfg_get(cfg, table, key, default=None):
 
 def bench_mjx():
     s = "mjx"
-    batches = (16, 32) if STATE["tiny"] else (4096, 16384)
+    batches = (16, 32) if STATE["tiny"] else STATE["mjx_batches"]
     n_steps = 20 if STATE["tiny"] else 500
     for b in batches:
         if left() < 30:
@@ -482,30 +484,36 @@ def bench_sweep():
     keys_all = np.tile(base_keys, (n_points, 1))
     total = n_points * n_trials
     # kinematic: 5 equal chunks (one compile); mjx: the chunk sizes the closed loop compiled
+    big = max(STATE["mjx_batches"])
+    mjx_chunks = [big] * -(-total // big)      # the last chunk padded: no compile of a new size
     plans = {"kinematic": [total // 5] * 5 if not STATE["tiny"] else [16, 16],
-             "mjx": ([16384] * 6 + [4096]) if not STATE["tiny"] else [16, 16]}
+             "mjx": mjx_chunks if not STATE["tiny"] else [16, 16]}
     for physics, chunks in plans.items():
         if left() < 60:
             record(s, physics, {"skipped": "budget"})
             continue
         try:
             p, run, _ = closed_loop(cfg, physics, 1)
+            padded = sum(chunks)
+            alpha_p, keys_p = np.resize(alpha, padded), np.resize(keys_all, (padded,) + keys_all.shape[1:])
             t = time.perf_counter()
-            jax.block_until_ready(run({"arbiter.alpha_min": alpha[:chunks[0]]}, keys_all[:chunks[0]]))
+            jax.block_until_ready(run({"arbiter.alpha_min": alpha_p[:chunks[0]]}, keys_p[:chunks[0]]))
             compile_s = time.perf_counter() - t
             done, t_run, pos, costs = 0, 0.0, 0, []
             for c in chunks:
                 if left() < 15:
                     break
                 t = time.perf_counter()
-                m = jax.block_until_ready(run({"arbiter.alpha_min": alpha[pos:pos + c]}, keys_all[pos:pos + c]))
+                m = jax.block_until_ready(run({"arbiter.alpha_min": alpha_p[pos:pos + c]}, keys_p[pos:pos + c]))
                 t_run += time.perf_counter() - t
-                costs.append(np.asarray(m.get("cost", m.get("completion_time", np.nan))))
+                real = min(c, total - pos)
+                costs.append(np.asarray(m.get("cost", m.get("completion_time", np.nan)))[:real])
                 pos += c
-                done += c
+                done += real
             row = {"points": n_points, "trials": n_trials, "chunks": chunks, "evaluations_done": done,
                    "evaluations": total, "first_chunk_s": compile_s, "s": t_run,
-                   "evaluations_per_s": done / t_run if t_run else None, "complete": done == total}
+                   "evaluations_per_s": pos / t_run if t_run else None, "complete": done == total,
+                   "evaluated_incl_padding": pos}
             if done:
                 c = np.concatenate(costs)
                 row["mean_cost"] = float(np.mean(c))
@@ -686,6 +694,44 @@ def render_tables(res) -> str:
     return "\n".join(out)
 
 
+PALLAS_PREDICTION = (
+    "Prediction (written before the first GPU run, 2026-12-16): the lax.scan wavefront launches a few "
+    "fused kernels per anti-diagonal (255 diagonals forward, 255 backward), so at 1,000 pairs it is "
+    "bound by launches, not by the card. The fused kernel (`jaxtele.kernels.soft_dtw_pallas`: one GPU "
+    "thread per pair, 32 pairs per one-warp program, the DP row of a 32-column strip in registers, two "
+    "rows in flight, base-2 softmin with 2 ex2 + 1 lg2 per cell forward, 3 ex2 + 1 rcp backward, R "
+    "stored once) is bound by the multi-function unit: about 24 cycles per cell per warp forward, so "
+    "about 0.2-0.3 ms for the value at 1,000 pairs (one warp per SM sub-partition, 32 of 528 busy) "
+    "and 0.5-0.6 ms for value+grad, i.e. >= 10x ott-jax's 3.6 / 7.1 ms (the issue's H100 figures); "
+    "at 100,000 pairs the card is full: about 1.5-2 ms forward and 6-9 ms for value+grad, where "
+    "writing and reading R (13 GB) is about half; memory 6.5 GB for R, so no out-of-memory.")
+
+
+def render_pallas(res) -> str:
+    """Prediction and outcome of the fused Pallas soft-DTW kernel from a results dict."""
+    d = res["sections"].get("soft_dtw", {})
+    rows = ["| pairs | Pallas value ms | value vs ott-jax | value vs lax.scan kernel | Pallas value+grad ms | "
+            "value+grad vs ott-jax | value+grad vs lax.scan kernel |",
+            "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+    for pairs in d.get("config", {}).get("sizes", []):
+        pv, pg = d.get(f"{pairs}/jaxtele pallas/value", {}), d.get(f"{pairs}/jaxtele pallas/value+grad", {})
+        if not pv and not pg:
+            continue
+
+        def ratio(peer, mine):
+            if "s" in peer and "s" in mine:
+                return f"{peer['s'] / mine['s']:.1f}x"
+            return "peer OOM" if peer.get("oom") else ("-" if "s" in mine else "")
+
+        ov, og = d.get(f"{pairs}/ott-jax/value", {}), d.get(f"{pairs}/ott-jax/value+grad", {})
+        xv, xg = d.get(f"{pairs}/jaxtele/value", {}), d.get(f"{pairs}/jaxtele/value+grad", {})
+        rows.append(f"| {pairs:,} | {_ms(pv)} | {ratio(ov, pv)} | {ratio(xv, pv)} | {_ms(pg)} | "
+                    f"{ratio(og, pg)} | {ratio(xg, pg)} |")
+    return (f"## Fused Pallas soft-DTW: prediction and outcome [{card(res)}]\n\n{PALLAS_PREDICTION}\n\n"
+            f"Outcome ({res['date']}, {card(res)}, the same run as the table above; ratios = peer time / "
+            f"Pallas time):\n\n" + "\n".join(rows) + "\n")
+
+
 def card(res) -> str:
     kinds = "/".join(sorted(set(res.get("devices", []))))
     return "H200" if "H200" in kinds else "H100" if "H100" in kinds else (kinds or "unknown")
@@ -697,17 +743,21 @@ def render(res, write=False):
             f"Machine: {res['machine']}; ott-jax {res.get('ott_jax', '-')}; {res['date']}."
             + (" TINY RUN: smoke test, not a measurement." if res.get("tiny") else "") + "\n\n"
             + render_tables(res))
+    pallas = render_pallas(res)
     print(text)
+    print(pallas)
     if write and not res.get("tiny"):
         from benchmd import write_section
         write_section(f"bench_gpu.{card(res)}", text)
+        write_section(f"bench_gpu.soft_dtw_pallas.{card(res)}", pallas)
     return 0
 
 
-# name: (function, seconds it needs to start, deadline in seconds of a 540 s budget (scaled))
-SECTIONS = {"floors": (bench_floors, 20, 30), "soft_dtw": (bench_soft_dtw, 60, 220),
-            "hsmm": (bench_hsmm, 40, 290), "riccati": (bench_riccati, 30, 320),
-            "mjx": (bench_mjx, 90, 540), "sweep": (bench_sweep, 60, 540)}
+# name: (function, seconds it needs to start, its share of the budget); a section's deadline is
+# the running sum of the shares of the sections run, in the order given, scaled to the budget
+SECTIONS = {"floors": (bench_floors, 20, 10), "soft_dtw": (bench_soft_dtw, 60, 150),
+            "mjx": (bench_mjx, 90, 140), "hsmm": (bench_hsmm, 40, 50),
+            "sweep": (bench_sweep, 60, 50), "riccati": (bench_riccati, 30, 20)}
 
 
 def main(argv=None):
@@ -716,12 +766,14 @@ def main(argv=None):
     ap.add_argument("--budget", type=float, default=540.0, help="seconds for the whole run")
     ap.add_argument("--only", default=",".join(SECTIONS))
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
+    ap.add_argument("--mjx-batches", default="4096,16384", help="bare and closed-loop batches")
     ap.add_argument("--render", help="a gpu_results.json: print (and with --write, write) the sections")
     ap.add_argument("--write", action="store_true")
     a = ap.parse_args(argv)
     if a.render:
         return render(json.loads(Path(a.render).read_text()), write=a.write)
-    STATE.update(budget=a.budget, out=Path(a.out), tiny=a.tiny)
+    STATE.update(budget=a.budget, out=Path(a.out), tiny=a.tiny,
+                 mjx_batches=tuple(int(b) for b in a.mjx_batches.split(",")))
     STATE["out"].mkdir(parents=True, exist_ok=True)
     from benchmd import machine
     RESULTS.update(machine=machine(), date=datetime.date.today().isoformat(), tiny=a.tiny,
@@ -733,10 +785,14 @@ def main(argv=None):
     except ImportError:
         pass
     log(f"{RESULTS['machine']}")
-    for name in a.only.split(","):
-        fn, need, deadline = SECTIONS[name]
+    names = a.only.split(",")
+    total = sum(SECTIONS[n][2] for n in names)
+    share = 0.0
+    for name in names:
+        fn, need, part = SECTIONS[name]
+        share += part
         log(f"== {name}")
-        guarded(name, fn, need, deadline)
+        guarded(name, fn, need, share / total * a.budget)
     log(f"done in {time.perf_counter() - STATE['t0']:.0f} s")
     save()
     return 0
