@@ -5,13 +5,18 @@ functions run on concrete arrays only; jitted code never calls them.
 """
 from __future__ import annotations
 
-from collections.abc import Sequence
+import functools
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 
 def _fmt_shape(shape: Sequence[int | str | None]) -> str:
-    return "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+    parts = ["?" if s is None else str(s) for s in shape]
+    return "(" + ", ".join(parts) + ("," if len(parts) == 1 else "") + ")"
 
 
 def array(name: str, x, shape: Sequence[int | str | None] | None = None, *, ndim: int | None = None,
@@ -73,9 +78,18 @@ def spd(name: str, c, tol: float = 0.0) -> np.ndarray:
     c = array(name, c)
     if c.ndim < 2 or c.shape[-1] != c.shape[-2]:
         raise ValueError(f"{name}: expected square matrices (..., D, D), got shape {c.shape}")
-    if not np.allclose(c, np.swapaxes(c, -1, -2), rtol=1e-5, atol=1e-8 * max(1.0, float(np.abs(c).max()))):
+    c64 = np.asarray(c, dtype=np.float64)
+    ct = np.swapaxes(c64, -1, -2)
+    # the test of np.allclose(c, c.T, rtol=1e-5, atol=1e-8 * scale), written out (it is cheaper)
+    if np.any(np.abs(c64 - ct) > 1e-8 * max(1.0, float(np.abs(c64).max())) + 1e-5 * np.abs(ct)):
         raise ValueError(f"{name}: expected symmetric matrices")
-    eig = np.linalg.eigvalsh(np.asarray(c, dtype=np.float64))
+    if tol == 0.0:
+        try:  # a Cholesky factor exists iff positive-definite; the eigenvalues only for the message
+            np.linalg.cholesky(c64)
+            return c
+        except np.linalg.LinAlgError:
+            pass
+    eig = np.linalg.eigvalsh(c64)
     if not np.all(eig > tol):
         raise ValueError(f"{name}: expected positive-definite matrices, smallest eigenvalue {eig.min():.3g}")
     return c
@@ -86,7 +100,7 @@ def probabilities(name: str, p, axis: int = -1, atol: float = 1e-4) -> np.ndarra
     p = array(name, p)
     if np.any(p < 0):
         raise ValueError(f"{name}: expected non-negative probabilities")
-    if not np.allclose(p.sum(axis=axis), 1.0, atol=atol):
+    if not np.all(np.abs(p.sum(axis=axis) - 1.0) <= atol + 1e-5):   # np.allclose's test, written out
         raise ValueError(f"{name}: expected probabilities that sum to 1 along axis {axis}")
     return p
 
@@ -112,6 +126,83 @@ def is_concrete(*xs) -> bool:
 
     Public functions that must also run under ``jit`` / ``vmap`` validate only when this holds.
     """
-    import jax
-
     return not any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(xs))
+
+
+def boundary_jit(fn: Callable | None = None, *, static_argnames: Sequence[str] = ()):
+    """``jax.jit`` for calls from Python, inline for traced calls.
+
+    A call whose arguments are all concrete runs the cached jitted ``fn`` (compiled once per
+    shape and static arguments); a call inside someone else's jit / vmap / grad (any tracer among
+    the arguments) runs ``fn`` itself, so the caller's computation is traced exactly as if ``fn``
+    were a plain function (no nested jit: the same XLA program, the same numbers). Usable as
+    ``@boundary_jit`` or ``@partial(boundary_jit, static_argnames=(...))``.
+    """
+    if fn is None:
+        return functools.partial(boundary_jit, static_argnames=static_argnames)
+    jitted = jax.jit(fn, static_argnames=tuple(static_argnames))
+
+    @functools.wraps(fn)
+    def call(*args, **kwargs):
+        if is_concrete(args, kwargs):
+            return jitted(*args, **kwargs)
+        return fn(*args, **kwargs)
+
+    call.jitted = jitted
+    return call
+
+
+def length(name: str, n, t_max: int):
+    """A valid-steps count: None (all t_max) or an integer in 1..t_max. Traced values pass (their
+    range cannot be seen; jitted code clamps). Returns n unchanged."""
+    if n is None or not is_concrete(n):
+        return n
+    a = np.asarray(n)
+    if a.ndim != 0 or not (np.issubdtype(a.dtype, np.integer)
+                           or (np.issubdtype(a.dtype, np.floating) and np.isfinite(a) and a == np.round(a))):
+        raise ValueError(f"{name}: expected an integer in 1..{t_max} (the number of valid steps), got {n!r}")
+    if not 1 <= int(a) <= t_max:
+        raise ValueError(f"{name}: expected an integer in 1..{t_max} (the number of valid steps of x), "
+                         f"got {int(a)}")
+    return n
+
+
+def as_array(a):
+    """a unchanged when it already is a JAX or NumPy array (no copy, no dispatch), else jnp.asarray."""
+    return a if isinstance(a, (jax.Array, np.ndarray)) else jnp.asarray(a)
+
+
+def sequence(name: str, x, dim: int) -> None:
+    """One sequence x (T, dim) with T >= 1: shapes always (static), finiteness when concrete."""
+    shape = np.shape(x)
+    if len(shape) != 2 or shape[-1] != dim or shape[0] < 1:
+        raise ValueError(f"{name}: expected shape (T, {dim}) with T >= 1, one sequence, got {shape}")
+    if is_concrete(x):
+        array(name, x, (None, dim))
+
+
+_PASSED: OrderedDict = OrderedDict()
+_PASSED_SIZE = 64
+
+
+def once(check: Callable, tree, *args) -> None:
+    """``check(tree, *args)`` unless it already passed on these very JAX arrays (same objects).
+
+    A JAX array is immutable, so a model validated once stays valid: a loop that scores one model
+    on many sequences validates it once, and a public function's later calls cost what the work
+    costs. Trees holding NumPy arrays (mutable) or tracers are checked every time (tracers: not
+    at all, the check is the caller's concern). The cache holds the last 64 trees (keeping them
+    alive, so that an id cannot be reused while it is cached).
+    """
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    if not leaves or not all(isinstance(a, jax.Array) and not isinstance(a, jax.core.Tracer) for a in leaves):
+        check(tree, *args)
+        return
+    key = (check, treedef, tuple(map(id, leaves)), args)
+    if key in _PASSED:
+        _PASSED.move_to_end(key)
+        return
+    check(tree, *args)
+    _PASSED[key] = leaves
+    if len(_PASSED) > _PASSED_SIZE:
+        _PASSED.popitem(last=False)

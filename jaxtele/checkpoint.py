@@ -9,9 +9,10 @@ A checkpoint is a directory::
                        "metadata": the caller's JSON-serialisable dict}
 
 Any ``typing.NamedTuple`` model of jaxtele can be saved once its kind (the class name) is
-registered. GaussianHMM, GaussianHSMM and TPHSMM are known here; later modules call
-``register(cls, shapes=..., spd=...)`` at import time, and since the JSON records the class's
-module, ``load`` imports a ``jaxtele.*`` module on demand to find a kind registered there.
+registered, one way for every kind: the module that defines the class calls
+``register(cls, shapes=..., spd=..., probabilities=..., positive=..., check=...)`` at import time
+(jaxtele.hmm, hsmm, tphsmm, ioc, ...). Since the JSON records the class's module, ``load`` imports
+a ``jaxtele.*`` module on demand to find a kind registered there.
 
 Atomic save: everything is written into a hidden temporary sibling directory, which replaces the
 target only after it is complete (``jaxtele.json`` is written last). A save that fails or is
@@ -54,40 +55,25 @@ class _Kind:
     spd: tuple[str, ...] = ()              # fields holding (..., D, D) covariances
     probabilities: tuple[str, ...] = ()    # fields whose last axis sums to one
     positive: tuple[str, ...] = ()         # fields that must be > 0
+    check: Any = None                      # extra check(model, name) raising ValueError
 
 
 _REGISTRY: dict[str, _Kind] = {}
-
-# Kinds defined in modules owned elsewhere, registered here on first use so that those modules need
-# not know about checkpoints. name -> (module, shapes, spd, probabilities, positive).
-_BUILTIN = {
-    "GaussianHMM": ("jaxtele.hmm",
-                    {"init": ("K",), "trans": ("K", "K"), "means": ("K", "D"), "covs": ("K", "D", "D")},
-                    ("covs",), ("init", "trans"), ()),
-    # An HSMM's transition matrix has a zero diagonal (a one-state model has an all-zero row), so
-    # only init is checked as a distribution.
-    "GaussianHSMM": ("jaxtele.hsmm",
-                     {"init": ("K",), "trans": ("K", "K"), "means": ("K", "D"), "covs": ("K", "D", "D"),
-                      "dur_mean": ("K",), "dur_std": ("K",)},
-                     ("covs",), ("init",), ("dur_std",)),
-    "TPHSMM": ("jaxtele.tphsmm",
-               {"init": ("K",), "trans": ("K", "K"), "means": ("K", "P", "D"),
-                "covs": ("K", "P", "D", "D"), "dur_mean": ("K",), "dur_std": ("K",)},
-               ("covs",), ("init",), ("dur_std",)),
-}
-
 
 def _is_namedtuple(x) -> bool:
     return isinstance(x, tuple) and hasattr(type(x), "_fields")
 
 
-def register(cls: type, *, shapes: dict[str, tuple] | None = None, spd=(), probabilities=(), positive=()):
+def register(cls: type, *, shapes: dict[str, tuple] | None = None, spd=(), probabilities=(), positive=(),
+             check=None):
     """Register a NamedTuple model class so that ``save`` / ``load`` accept it; returns ``cls``.
 
     shapes: {field: dims} where each dim is an int, None (anything) or a name that must agree
       across fields (e.g. {"means": ("K", "D"), "covs": ("K", "D", "D")}); spd / probabilities /
       positive: fields checked to be positive-definite covariances, distributions along the last
-      axis, or strictly positive. Usable as a decorator. Re-registering a name replaces it.
+      axis, or strictly positive; check: None or a callable check(model, name) that raises
+      ValueError for what the field rules cannot say (e.g. an HSMM's zero transition diagonal).
+      Re-registering a name replaces it.
     """
     if not (isinstance(cls, type) and issubclass(cls, tuple) and hasattr(cls, "_fields")):
         raise ValueError(f"cls: expected a typing.NamedTuple class, got {cls!r}")
@@ -96,17 +82,15 @@ def register(cls: type, *, shapes: dict[str, tuple] | None = None, spd=(), proba
         unknown = set(group) - fields
         if unknown:
             raise ValueError(f"{cls.__name__}: unknown fields {sorted(unknown)} (fields: {cls._fields})")
-    _REGISTRY[cls.__name__] = _Kind(cls, dict(shapes or {}), tuple(spd), tuple(probabilities), tuple(positive))
+    if check is not None and not callable(check):
+        raise ValueError(f"check: expected a callable check(model, name), got {check!r}")
+    _REGISTRY[cls.__name__] = _Kind(cls, dict(shapes or {}), tuple(spd), tuple(probabilities), tuple(positive),
+                                    check)
     return cls
 
 
 def _kind(name: str, module: str | None = None) -> _Kind:
     if name in _REGISTRY:
-        return _REGISTRY[name]
-    if name in _BUILTIN:
-        mod, shapes, spd, prob, pos = _BUILTIN[name]
-        cls = getattr(importlib.import_module(mod), name)
-        register(cls, shapes=shapes, spd=spd, probabilities=prob, positive=pos)
         return _REGISTRY[name]
     # Only jaxtele's own modules are imported on the JSON's say-so.
     if module and (module == "jaxtele" or module.startswith("jaxtele.")):
@@ -117,7 +101,7 @@ def _kind(name: str, module: str | None = None) -> _Kind:
         if name in _REGISTRY:
             return _REGISTRY[name]
     raise ValueError(f"kind: {name!r} is not a registered model kind (known: "
-                     f"{sorted(set(_REGISTRY) | set(_BUILTIN))}); call jaxtele.checkpoint.register")
+                     f"{sorted(_REGISTRY)}); call jaxtele.checkpoint.register")
 
 
 # --- structure <-> (arrays tree, JSON spec) --------------------------------------------------------
@@ -179,7 +163,10 @@ def check(model, name: str = "model") -> None:
     distributions and positive fields. Raises ValueError naming the field."""
     kind = _kind(type(model).__name__, type(model).__module__)
     dims: dict[str, int] = {}
-    for f, v in zip(model._fields, model):
+    # The fields with the most axes set the named dimensions, so a too-short init is blamed on
+    # init, not on the transition matrix checked after it.
+    order = sorted(range(len(model._fields)), key=lambda i: -len(kind.shapes.get(model._fields[i]) or ()))
+    for f, v in ((model._fields[i], model[i]) for i in order):
         where = f"{name}.{f}"
         if _is_namedtuple(v):
             check(v, where)
@@ -193,6 +180,8 @@ def check(model, name: str = "model") -> None:
             _validate.probabilities(where, a)
         if f in kind.positive and not np.all(a > 0):
             raise ValueError(f"{where}: expected values > 0, smallest {a.min():.3g}")
+    if kind.check is not None:
+        kind.check(model, name)
 
 
 # --- save / load -----------------------------------------------------------------------------------

@@ -1,13 +1,16 @@
 """k-means clustering, the initialisation of the HMM and HSMM fits.
 
-Jittable and vmappable: the number of clusters and iterations are static, the data may carry
+Jitted (compiled once per shape and static setting) and vmappable: the number of clusters and iterations are static, the data may carry
 weights (weight 0 marks padding, which never becomes a centre and never moves one).
 """
 from __future__ import annotations
 
+from functools import partial
+
 import jax
 import jax.numpy as jnp
 
+from jaxtele._validate import boundary_jit
 from jaxtele.numerics import safe_log
 
 __all__ = ["kmeans", "kmeans_pp_seeds"]
@@ -18,6 +21,7 @@ def _sq_dists(x, centers):
     return jnp.sum(jnp.square(x[:, None, :] - centers[None, :, :]), axis=-1)
 
 
+@partial(boundary_jit, static_argnames=("k",))
 def kmeans_pp_seeds(key, x, k, weights=None):
     """k-means++ seeding (Arthur and Vassilvitskii 2007): k rows of x (k, D).
 
@@ -45,6 +49,7 @@ def kmeans_pp_seeds(key, x, k, weights=None):
     return centers
 
 
+@partial(boundary_jit, static_argnames=("k", "n_iter"))
 def kmeans(key, x, k, n_iter, weights=None):
     """Weighted k-means: k-means++ seeds then n_iter Lloyd iterations.
 

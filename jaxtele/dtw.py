@@ -15,8 +15,10 @@ gradient is exact: minus the alignment-weighted entropy of the local softmin wei
 only when gamma is differentiated); ``dtw``'s gradient is the one along the optimal path (a
 subgradient). Reverse mode only (``jax.grad``, ``jax.vjp``): no ``jax.jvp`` and no second
 derivatives through ``soft_dtw`` / ``dtw`` (the streaming step supports every mode). The
-functions take one pair; batch with ``jax.vmap`` (also nested), which runs the batched kernel. A first call compiles for a while (about 20 s for value and gradient at
-128 x 128 on a 2-core CPU); later calls of the same shapes reuse it.
+functions take one pair; batch with ``jax.vmap`` (also nested), which runs the batched kernel.
+Each public function validates its arguments in Python and then calls a cached jitted core: a
+first call compiles for a while (about 20 s for value and gradient at 128 x 128 on a 2-core CPU);
+later calls of the same shapes reuse it.
 
 Note that soft-DTW is not a distance: it can be negative (softmin(a, a, a) = a - gamma log 3)
 and soft_dtw(x, x) != 0. As gamma -> 0 it tends to ``dtw``.
@@ -53,6 +55,7 @@ import jax
 import numpy as np
 
 from jaxtele import _validate
+from jaxtele._validate import boundary_jit
 from jaxtele.kernels import soft_dtw as _k
 
 __all__ = ["BIG", "dtw_path", "soft_dtw", "dtw", "soft_dtw_init_row", "soft_dtw_step", "dtw_init_row",
@@ -60,6 +63,14 @@ __all__ = ["BIG", "dtw_path", "soft_dtw", "dtw", "soft_dtw_init_row", "soft_dtw_
 
 BIG = _k.BIG
 band_mask = _k.band_mask
+
+# The cached jitted cores behind the public functions: a call from a Python loop compiles once per
+# shape (and band / method), then runs at the speed of the work.
+_soft_dtw = boundary_jit(_k.soft_dtw, static_argnames=("band",))
+_dtw = boundary_jit(_k.dtw, static_argnames=("band",))
+_init_row = boundary_jit(_k.init_row)
+_soft_dtw_step = boundary_jit(_k.soft_dtw_step, static_argnames=("method",))
+_dtw_step = boundary_jit(_k.dtw_step, static_argnames=("method",))
 
 
 def _is_traced(a) -> bool:
@@ -132,7 +143,7 @@ def soft_dtw(x, y, gamma, band=None):
     """
     n, m = _check_pair(x, y)
     _check_gamma(gamma)
-    return _k.soft_dtw(x, y, gamma, _check_band(band, n, m))
+    return _soft_dtw(x, y, gamma, _check_band(band, n, m))
 
 
 def dtw(x, y, band=None):
@@ -141,13 +152,13 @@ def dtw(x, y, band=None):
     band: None or a static int (Sakoe-Chiba half-width). The gradient is the optimal path's.
     """
     n, m = _check_pair(x, y)
-    return _k.dtw(x, y, _check_band(band, n, m))
+    return _dtw(x, y, _check_band(band, n, m))
 
 
 def soft_dtw_init_row(y):
     """Row 0 of the soft-DTW recursion against y: (M, D): [0, BIG, ..., BIG], shape (M+1,)."""
     _check_array("y", y, ("M", "D"), {})
-    return _k.init_row(y)
+    return _init_row(y)
 
 
 dtw_init_row = soft_dtw_init_row  # the same border row starts both recursions
@@ -181,14 +192,14 @@ def soft_dtw_step(row, x_new, y, gamma, method="auto"):
     _check_step(row, x_new, y)
     _check_gamma(gamma)
     _check_method(method)
-    return _k.soft_dtw_step(row, x_new, y, gamma, method)
+    return _soft_dtw_step(row, x_new, y, gamma, method)
 
 
 def dtw_step(row, x_new, y, method="auto"):
     """Hard-DTW streaming step; the same shapes, meaning and methods as ``soft_dtw_step``."""
     _check_step(row, x_new, y)
     _check_method(method)
-    return _k.dtw_step(row, x_new, y, method)
+    return _dtw_step(row, x_new, y, method)
 
 
 def dtw_path(x: np.ndarray, y: np.ndarray) -> list[tuple[int, int]]:

@@ -35,9 +35,11 @@ Details the paper leaves open, and what jaxtele does:
 Confidence (eq 20). The paper prints conf = sum_G P log P, which is minus the entropy and <= 0.
 jaxtele exposes the normalised version conf_ours = 1 + (sum_G p log p) / log|G| = 1 - H(p)/log|G|
 in [0, 1] (0 for the uniform belief, 1 for a point mass), computed on the posterior of eq 19
-(which is the paper's likelihood of eq 18 when the prior is uniform): ``confidence``. The mode
-switch of eq 21, assist iff conf >= T, is ``mode`` (``jaxtele.arbitration``'s switch, with its
-smooth variant). A paper threshold T_paper on its scale maps to T = 1 + T_paper / log|G|.
+(which is the paper's likelihood of eq 18 when the prior is uniform): ``confidence``, which is
+``jaxtele.predictors.confidence`` (imported here under the paper's name). The mode switch of
+eq 21, assist iff conf >= T, is ``mode``, which is ``jaxtele.arbitration.switch`` (1.0 iff
+conf >= threshold; ``smooth=True``: sigmoid((conf - T) * sharpness)). A paper threshold T_paper on
+its scale maps to T = 1 + T_paper / log|G|.
 
 Public functions:
 
@@ -71,14 +73,16 @@ import numpy as np
 from jax import lax
 
 from jaxtele import _validate as V
-from jaxtele import arbitration, dtw, predictors, tphsmm
-from jaxtele.predictors import Belief, Predictor
+from jaxtele import dtw, tphsmm
+from jaxtele._validate import boundary_jit
+from jaxtele.arbitration import switch as mode
+from jaxtele.predictors import Belief, Predictor, confidence
 from jaxtele.numerics import floored_log
 from jaxtele.tphsmm import Frames
 
 __all__ = ["Config", "PredictorState", "make_config", "plan_goals", "init_rows", "prefix_rows", "closest_index",
            "posterior_from_rows", "tphsmm_dtw_posterior", "tphsmm_predictor", "predictor_init",
-           "predictor_update", "confidence", "mode", "check_goal_frames", "log_prior"]
+           "predictor_update", "confidence", "mode", "check_goal_frames", "check_model", "log_prior"]
 
 
 class Config(NamedTuple):
@@ -142,7 +146,7 @@ def make_config(model, max_duration, *, horizon=None, dt=0.05, order=2, control_
 
 def check_goal_frames(goal_frames, dim, n_frames=None, name="goal_frames") -> Frames:
     """Validate goal frames Frames(A (G, P, dim, dim), b (G, P, dim)) at the Python boundary:
-    at least one goal, the model's frame count and dimension, finite values."""
+    at least one goal, the model's frame count and dimension, finite values, invertible A."""
     if not isinstance(goal_frames, Frames):
         try:
             A, b = goal_frames
@@ -160,8 +164,10 @@ def check_goal_frames(goal_frames, dim, n_frames=None, name="goal_frames") -> Fr
     dims: dict = {}
     concrete = V.is_concrete(goal_frames)
     fake = (lambda a: np.broadcast_to(np.zeros((), np.float32), np.shape(a))) if not concrete else (lambda a: a)
-    V.array(f"{name}.A", fake(goal_frames.A), ("G", P, dim, dim), dims=dims, finite=concrete)
+    A = V.array(f"{name}.A", fake(goal_frames.A), ("G", P, dim, dim), dims=dims, finite=concrete)
     V.array(f"{name}.b", fake(goal_frames.b), ("G", P, dim), dims=dims, finite=concrete)
+    if concrete:
+        tphsmm.check_invertible(f"{name}.A", A)
     return goal_frames
 
 
@@ -190,12 +196,19 @@ def _check_beta(beta):
         V.positive_float("beta", beta, strict=False)
 
 
-def _check_model(model):
+def check_model(model):
+    """Check the TP-HSMM of a predictor: the type and shapes always, the values (``jaxtele.tphsmm.
+    check_model``: probabilities, SPD covariances, ...) when concrete. Returns (P, D)."""
     if not isinstance(model, tphsmm.TPHSMM):
         raise ValueError(f"model: expected a jaxtele.tphsmm.TPHSMM, got {type(model).__name__}")
     if np.ndim(model.means) != 3:
         raise ValueError(f"model.means: expected shape (K, P, D), got {np.shape(model.means)}")
+    if V.is_concrete(model):
+        V.once(tphsmm.check_model, model)
     return np.shape(model.means)[1], np.shape(model.means)[2]
+
+
+_check_model = check_model  # the old private name, still used by jaxtele.assistance
 
 
 # ----------------------------------------------------------------------------- core (pure, jittable)
@@ -231,11 +244,13 @@ def _step_all(rows, x_new, plans, gamma):
     return jax.vmap(lambda r, p: _step(r, x_new, p, gamma))(rows, plans)
 
 
+@boundary_jit
 def init_rows(plans):
     """Row 0 of the DTW recursion for every plan: (G, M+1)."""
     return jax.vmap(dtw.dtw_init_row)(plans)
 
 
+@boundary_jit
 def closest_index(plans, position):
     """0-based index of D, the plan point closest to C = position, per goal. plans: (G, M, d),
     position: (d,). Returns (G,) int32 (the first of ties)."""
@@ -252,6 +267,7 @@ def _in_band(i, n, m_prefix, band, m):
     return lhs <= band * (jnp.minimum(n, mp) - 1)
 
 
+@partial(boundary_jit, static_argnames=("gamma", "band"))
 def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None):
     """The DTW row of the first n_valid observed points against every plan: (G, M+1), row[g, j] =
     DTW(observed[:n_valid], plans[g, :j]) (soft-DTW when gamma is a float).
@@ -282,6 +298,7 @@ def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None):
     return rows
 
 
+@boundary_jit
 def posterior_from_rows(rows, plans, position, beta, log_p):
     """Eq 17-19 from the DTW rows: probs (G,) = softmax(log P(G) - beta * row[g, 1 + idx_g]),
     idx_g = ``closest_index(plans, position)``."""
@@ -303,7 +320,7 @@ def _posterior(model, observed, goal_frames, beta, log_p, config):
 
 
 def _validate_call(model, observed, goal_frames, beta, prior, kw, max_duration):
-    _, dm = _check_model(model)
+    _, dm = check_model(model)
     config = make_config(model, max_duration, **kw)
     d = dm if config.n_in is None else config.n_in
     if observed is not None and V.is_concrete(observed):
@@ -366,6 +383,7 @@ def predictor_init(n_goals, dim, config: Config, dtype, *, streaming=True, max_s
     return PredictorState(plans, rows, buffer, jnp.zeros((), jnp.int32))
 
 
+@partial(boundary_jit, static_argnames=("config", "streaming", "planned", "replan"))
 def predictor_update(state, position, model, goal_frames, beta, log_p, config: Config, *,
                      streaming=True, planned=False, replan=False):
     """One step of the paper-000 predictor. Pure; jit / vmap / scan friendly.
@@ -409,7 +427,7 @@ def predictor_update(state, position, model, goal_frames, beta, log_p, config: C
         rows = state.rows
     probs = posterior_from_rows(full, plans, position, beta, log_p)
     new = PredictorState(plans, rows, buffer, state.count + 1)
-    return new, Belief(probs, predictors.confidence(probs))
+    return new, Belief(probs, confidence(probs))
 
 
 def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, streaming=True,
@@ -440,7 +458,7 @@ def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, stre
     Construction validates concrete arguments; it also works inside jit / vmap with traced goal
     frames, beta and start (give ``horizon`` when the model is traced).
     """
-    _, dm = _check_model(model)
+    _, dm = check_model(model)
     config = make_config(model, max_duration, **kw)
     if streaming and config.band is not None:
         raise ValueError("band: the streaming predictor has no band (the final length is not known "
@@ -484,24 +502,3 @@ def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, stre
                                 replan=(not streaming) and goal_frames is not None)
 
     return Predictor(init, update)
-
-
-# ----------------------------------------------------------------------------- confidence and mode (eq 20-21)
-
-def confidence(probs):
-    """Paper 000 eq 20, normalised: 1 + (sum_G p log p) / log|G| = 1 - H(p) / log|G| in [0, 1].
-
-    probs: (G,) -> (). The paper's value is (confidence - 1) * log|G| (<= 0); 1 for G = 1.
-    Same function as ``jaxtele.predictors.confidence``.
-    """
-    return predictors.confidence(probs)
-
-
-def mode(conf, threshold, smooth=False, sharpness=50.0):
-    """Paper 000 eq 21: 1.0 (assist mode) iff conf >= threshold, else 0.0 (direct mode).
-
-    conf: () normalised confidence (``confidence``); threshold: () T on the same [0, 1] scale.
-    smooth: sigmoid((conf - T) * sharpness) instead, for gradients. The same switch as
-    ``jaxtele.arbitration.confidence_switch``.
-    """
-    return arbitration.switch(jnp.asarray(conf), threshold, smooth, sharpness)

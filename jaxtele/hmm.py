@@ -2,9 +2,14 @@
 
 The recursions live in ``jaxtele.kernels.hmm`` (log space, on a log-emission matrix); this module
 adds the Gaussian emissions and the fit. ``fit`` runs the whole EM loop inside one jitted function
-(``jaxtele._em.run_em``): the E-step batched over demonstrations (on the kernels' trailing batch
+(``fit_core``, on the EM engine ``jaxtele._em.fit``, to which this module supplies its E-step
+statistics and M-step): the E-step batched over demonstrations (on the kernels' trailing batch
 axis, which vectorises better on CPU than vmap; see ``jaxtele.kernels.hmm``), random restarts
 vmapped over k-means seeds, and the restart with the best final log-likelihood returned.
+
+Every public function validates its arguments in Python (values only when they are concrete,
+not while traced by jit / vmap) and then calls a cached jitted core, so a loop over models and
+sequences compiles once per shape; a model made of JAX arrays is validated once.
 """
 from __future__ import annotations
 
@@ -16,13 +21,14 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import solve_triangular
 
-from jaxtele import _em, _validate, gaussian
+from jaxtele import _em, _validate, checkpoint, gaussian
+from jaxtele._validate import boundary_jit
 from jaxtele.cluster import kmeans
 from jaxtele.numerics import safe_log
 from jaxtele.kernels import hmm as _k
 
 __all__ = ["GaussianHMM", "log_emission", "log_likelihood", "forward", "posteriors", "viterbi",
-           "sample", "fit"]
+           "sample", "check_model", "fit", "fit_core"]
 
 # Expected-count floor of the M-step: keeps every row of trans (and init) strictly positive, so no
 # state becomes unreachable for good; small enough not to move the likelihood measurably.
@@ -40,6 +46,11 @@ class GaussianHMM(NamedTuple):
     covs: jax.Array
 
 
+checkpoint.register(GaussianHMM, shapes={"init": ("K",), "trans": ("K", "K"), "means": ("K", "D"),
+                                         "covs": ("K", "D", "D")},
+                    spd=("covs",), probabilities=("init", "trans"))
+
+
 def _log_emission(means, covs, x):
     """log N(x; means_k, covs_k) for x (..., D): (..., K).
 
@@ -55,51 +66,89 @@ def _log_emission(means, covs, x):
     return -0.5 * (jnp.sum(z * z, axis=-1) + log_det + d * math.log(2.0 * math.pi))
 
 
-def _check_x(model, x):
-    # Shapes are static, so this check also runs under jit and vmap (per instance).
-    d = model.means.shape[-1]
-    if jnp.ndim(x) != 2 or jnp.shape(x)[-1] != d:
-        raise ValueError(f"x: expected shape (T, {d}), one sequence, got {jnp.shape(x)}")
+def check_model(model: GaussianHMM, name: str = "model") -> GaussianHMM:
+    """Check a concrete model: shapes, finite values, init and every transition row summing to 1,
+    SPD covariances (the rules it is registered with in ``jaxtele.checkpoint``); ValueError naming
+    the field. Returns the model unchanged."""
+    if not isinstance(model, GaussianHMM):
+        raise ValueError(f"{name}: expected a jaxtele.hmm.GaussianHMM, got {type(model).__name__}")
+    checkpoint.check(model, name)
+    return model
+
+
+def _as_model(model):
+    return type(model)(*(_validate.as_array(a) for a in model))
+
+
+def _prepare(model, x, length=None):
+    """Validate a call on one sequence (values only when concrete) and make its arguments arrays."""
+    if _validate.is_concrete(model):
+        _validate.once(check_model, model)
+    _validate.sequence("x", x, jnp.shape(model.means)[-1])
+    _validate.length("length", length, jnp.shape(x)[0])
+    length = None if length is None else jnp.asarray(length)
+    return _as_model(model), _validate.as_array(x), length
+
+
+@boundary_jit
+def _log_emission_core(model, x):
+    return _log_emission(model.means, model.covs, x)
 
 
 def log_emission(model: GaussianHMM, x):
     """log N(x_t; means_k, covs_k) at [t, k]. x: (T, D). Returns (T, K)."""
-    _check_x(model, x)
-    return _log_emission(model.means, model.covs, x)
+    model, x, _ = _prepare(model, x)
+    return _log_emission_core(model, x)
 
 
 def _logs(model):
     return safe_log(model.init), safe_log(model.trans)
 
 
+@boundary_jit
+def _forward(model, x, length):
+    li, lt = _logs(model)
+    log_alpha, ll = _k.forward(li, lt, _log_emission(model.means, model.covs, x), length)
+    return jnp.exp(log_alpha), ll
+
+
+@boundary_jit
+def _posteriors(model, x, length):
+    li, lt = _logs(model)
+    return _k.posteriors(li, lt, _log_emission(model.means, model.covs, x), length)
+
+
+@boundary_jit
+def _viterbi(model, x, length):
+    li, lt = _logs(model)
+    return _k.viterbi(li, lt, _log_emission(model.means, model.covs, x), length)
+
+
 def log_likelihood(model: GaussianHMM, x, length=None):
-    """log p(x_0..x_{length-1}) under the model. x: (T, D); length: () valid steps (None: T)."""
+    """log p(x_0..x_{length-1}) under the model. x: (T, D); length: () valid steps in 1..T
+    (None: T). Returns ()."""
     return forward(model, x, length)[1]
 
 
 def forward(model: GaussianHMM, x, length=None):
     """Returns alpha (T, K) with alpha[t, k] = P(z_t = k | x_0..x_t) and loglik ()."""
-    li, lt = _logs(model)
-    log_alpha, ll = _k.forward(li, lt, log_emission(model, x), length)
-    return jnp.exp(log_alpha), ll
+    return _forward(*_prepare(model, x, length))
 
 
 def posteriors(model: GaussianHMM, x, length=None):
     """Returns gamma (T, K) state posteriors (0 on padding), xi_sum (K, K) expected transition
     counts and loglik (). x: (T, D)."""
-    li, lt = _logs(model)
-    return _k.posteriors(li, lt, log_emission(model, x), length)
+    return _posteriors(*_prepare(model, x, length))
 
 
 def viterbi(model: GaussianHMM, x, length=None):
     """Returns the most likely path (T,) int32 (repeating the last valid state on padding) and its
     joint log-probability ()."""
-    li, lt = _logs(model)
-    return _k.viterbi(li, lt, log_emission(model, x), length)
+    return _viterbi(*_prepare(model, x, length))
 
 
-def sample(key, model: GaussianHMM, T: int):
-    """Draw a sequence. T: static int. Returns states (T,) int32 and x (T, D)."""
+@partial(boundary_jit, static_argnames=("T",))
+def _sample(key, model, T):
     k_z0, k_z, k_x = jax.random.split(key, 3)
     li, lt = _logs(model)
     z0 = jax.random.categorical(k_z0, li).astype(jnp.int32)
@@ -114,6 +163,14 @@ def sample(key, model: GaussianHMM, T: int):
     eps = jax.random.normal(k_x, (T, model.means.shape[-1]), model.means.dtype)
     x = model.means[states] + jnp.einsum("tij,tj->ti", chol[states], eps)
     return states, x
+
+
+def sample(key, model: GaussianHMM, T: int):
+    """Draw a sequence. T: static int >= 1. Returns states (T,) int32 and x (T, D)."""
+    T = _validate.positive_int("T", T)
+    if _validate.is_concrete(model):
+        _validate.once(check_model, model)
+    return _sample(key, _as_model(model), T)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -176,9 +233,10 @@ def _batch_emission(model, data_tn):
 
 
 def _e_step(model, data_tn, lengths):
-    """gamma (T, K, N), xi_sum (K, K, N), loglik (N,)."""
+    """Sufficient statistics (gamma (T, K, N), xi_sum (K, K, N)) and the total log-likelihood ()."""
     li, lt = _logs(model)
-    return _k.posteriors(li, lt, _batch_emission(model, data_tn), lengths)
+    gamma, xi_sum, ll = _k.posteriors(li, lt, _batch_emission(model, data_tn), lengths)
+    return (gamma, xi_sum), jnp.sum(ll)
 
 
 def _total_loglik(model, data_tn, lengths):
@@ -186,7 +244,8 @@ def _total_loglik(model, data_tn, lengths):
     return jnp.sum(_k.forward(li, lt, _batch_emission(model, data_tn), lengths)[1])
 
 
-def _m_step(model, gamma, xi_sum, data_tn, reg_abs):
+def _m_step(model, stats, data_tn, reg_abs):
+    gamma, xi_sum = stats
     t_max, k, n = gamma.shape
     d = data_tn.shape[-1]
     init = jnp.sum(gamma[0], axis=1) + _COUNT_FLOOR
@@ -201,17 +260,13 @@ def _m_step(model, gamma, xi_sum, data_tn, reg_abs):
                        jnp.where(alive[:, None, None], covs, model.covs))
 
 
-def _em_step(model, data_tn, lengths, reg_abs):
-    gamma, xi_sum, ll = _e_step(model, data_tn, lengths)
-    new = _m_step(model, gamma, xi_sum, data_tn, reg_abs)
-    # Never let a numerically failed step poison the chain: keep the old parameters instead.
-    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(p)) for p in new]))
-    new = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, model)
-    return new, jnp.sum(ll)
-
-
 @partial(jax.jit, static_argnames=("n_states", "n_iter", "n_restarts", "init"))
-def _fit_core(key, data, lengths, reg, *, n_states, n_iter, n_restarts, init):
+def fit_core(key, data, lengths, reg, *, n_states, n_iter, n_restarts, init="kmeans"):
+    """``fit`` without validation, for use under jit / vmap (e.g. one model per class at once).
+
+    data: (N, T, D) floating; lengths: (N,) int; reg: () relative regularisation (as in ``fit``).
+    Returns (model, loglik_per_iter (n_iter,)).
+    """
     n, t_max, d = data.shape
     mask = jnp.arange(t_max)[None, :] < lengths[:, None]
     flat = data.reshape(-1, d)
@@ -222,18 +277,12 @@ def _fit_core(key, data, lengths, reg, *, n_states, n_iter, n_restarts, init):
     # origin, and the E-step can use the cheaper emission form of _batch_emission.
     data = data - gmean
     data_tn = jnp.swapaxes(data, 0, 1)
-
-    def one_restart(k):
-        m0 = _initial_model(k, data, lengths, mask, n_states, init, reg_abs, gcov)
-        model, curve = _em.run_em(lambda m: _em_step(m, data_tn, lengths, reg_abs), m0, n_iter)
-        return model, curve, _total_loglik(model, data_tn, lengths)
-
-    keys = jax.random.split(key, n_restarts)
-    if n_restarts == 1:  # no batch axis at all: a size-1 vmap still costs layout changes
-        models, curves, final = jax.tree_util.tree_map(lambda a: a[None], one_restart(keys[0]))
-    else:
-        models, curves, final = jax.vmap(one_restart)(keys)
-    model, curve = _em.best_restart(models, curves, final)
+    spec = _em.EMModel(
+        init=lambda k: _initial_model(k, data, lengths, mask, n_states, init, reg_abs, gcov),
+        e_step=lambda m: _e_step(m, data_tn, lengths),
+        m_step=lambda m, stats: _m_step(m, stats, data_tn, reg_abs),
+        log_likelihood=lambda m: _total_loglik(m, data_tn, lengths))
+    model, curve, _ = _em.fit(spec, jax.random.split(key, n_restarts), n_iter)
     return model._replace(means=model.means + gmean), curve
 
 
@@ -252,17 +301,9 @@ def fit(key, data, n_states, n_iter, lengths=None, *, n_restarts=4, reg=1e-6, in
     parameters entering iteration i, so the curve is non-decreasing; the model is the one after
     the last M-step. Raises ValueError naming the bad argument.
     """
-    dims: dict[str, int] = {}
-    x = _validate.array("data", data, ("N", "T", "D"), dims=dims)
-    n_states = _validate.positive_int("n_states", n_states)
-    n_iter = _validate.positive_int("n_iter", n_iter)
-    n_restarts = _validate.positive_int("n_restarts", n_restarts)
-    reg = _validate.positive_float("reg", reg)
+    a = _em.check_fit_args(data, n_states, n_iter, lengths, n_restarts, reg)
     if init not in _INITS:
         raise ValueError(f"init: expected one of {_INITS}, got {init!r}")
-    ln = _validate.lengths("lengths", lengths, dims["N"], dims["T"])
-    x = jnp.asarray(x)
-    if not jnp.issubdtype(x.dtype, jnp.floating):
-        x = x.astype(jnp.result_type(float))
-    return _fit_core(key, x, jnp.asarray(ln), jnp.asarray(reg, x.dtype), n_states=n_states,
-                     n_iter=n_iter, n_restarts=n_restarts, init=init)
+    x = _em.as_float(a.data)
+    return fit_core(key, x, jnp.asarray(a.lengths), jnp.asarray(a.reg, x.dtype), n_states=a.n_states,
+                    n_iter=a.n_iter, n_restarts=a.n_restarts, init=init)

@@ -10,8 +10,12 @@ recursions are in ``jaxtele.kernels.hsmm`` and work on any log-emission matrix; 
 
 EM re-estimates init, transitions, durations and Gaussian emissions from expected segment
 statistics (not from counting Viterbi segments). ``fit`` runs the whole loop in one jitted
-function (``jaxtele._em.run_em``), the E-step vmapped over demonstrations and the restarts
-vmapped over perturbed time-split initialisations, and keeps the best restart.
+function (``fit_core``, on the EM engine ``jaxtele._em.fit``, to which this module supplies its
+E-step statistics and M-step), the E-step vmapped over demonstrations and the restarts vmapped
+over perturbed time-split initialisations, and keeps the best restart.
+
+Every public function validates its arguments in Python (values only when they are concrete)
+and then calls a cached jitted core: a loop over models and sequences compiles once per shape.
 
 The censored last segment enters the duration statistics through its posterior over the true
 duration, p_j(d | d >= observed part) (the exact E-step of the censored model), so the state that
@@ -28,8 +32,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtele import _em, _validate, gaussian
+from jaxtele import _em, _validate, checkpoint, gaussian
 from jaxtele import hmm as _hmm
+from jaxtele._validate import boundary_jit
 from jaxtele.cluster import kmeans
 from jaxtele.numerics import safe_log
 from jaxtele.kernels import hsmm as _k
@@ -38,7 +43,7 @@ from jaxtele.kernels.hsmm import HSMMStats
 __all__ = ["GaussianHSMM", "HSMMStats", "duration_log_pmf", "log_emission", "log_likelihood",
            "forward", "backward", "posteriors", "viterbi", "sample", "e_step",
            "forward_log_emission", "m_step_dynamics", "m_step_emissions", "init_time_split",
-           "init_kmeans", "validate_model", "fit", "fit_core"]
+           "init_kmeans", "restart_jitters", "check_zero_diagonal", "validate_model", "fit", "fit_core"]
 
 # Transition/initial mass the time-split initialiser leaves off the left-to-right path, so that EM
 # can still discover other orders (exact zeros would stay zero forever).
@@ -57,6 +62,22 @@ class GaussianHSMM(NamedTuple):
     dur_std: jax.Array
 
 
+def check_zero_diagonal(model, name: str = "model") -> None:
+    """Refuse a concrete transition matrix model.trans (K, K) with a non-zero diagonal when K > 1
+    (a state is left only when its duration runs out); ValueError naming the field."""
+    trans = np.asarray(model.trans)
+    if trans.shape[-1] > 1 and np.any(np.abs(np.diagonal(trans, axis1=-2, axis2=-1)) > 0):
+        raise ValueError(f"{name}.trans: expected a zero diagonal (a state is left only when its "
+                         "duration runs out)")
+
+
+checkpoint.register(GaussianHSMM, shapes={"init": ("K",), "trans": ("K", "K"), "means": ("K", "D"),
+                                          "covs": ("K", "D", "D"), "dur_mean": ("K",), "dur_std": ("K",)},
+                    spd=("covs",), probabilities=("init", "trans"), positive=("dur_std",),
+                    check=check_zero_diagonal)
+
+
+@partial(boundary_jit, static_argnames=("max_duration",))
 def duration_log_pmf(dur_mean, dur_std, max_duration: int):
     """log p_j(d) for d = 1..max_duration, N(d; dur_mean_j, dur_std_j^2) renormalised over them.
 
@@ -68,18 +89,27 @@ def duration_log_pmf(dur_mean, dur_std, max_duration: int):
     return jax.nn.log_softmax(-0.5 * ((d[None] - dur_mean[:, None]) / std) ** 2, axis=-1)
 
 
+@boundary_jit
+def _log_emission(model, x):
+    return _hmm.log_emission(model, x)   # traced here: hmm checks the shapes only
+
+
 def log_emission(model: GaussianHSMM, x):
     """log N(x_t; means_k, covs_k) at [t, k]. x: (T, D). Returns (T, K)."""
-    return _hmm.log_emission(model, x)
+    model, x, _, _ = _prepare(model, x, 1)
+    return _log_emission(model, x)
 
 
-def _check(model: GaussianHSMM, x, max_duration):
-    # Static shape checks only: these run on tracers too.
+def _prepare(model: GaussianHSMM, x, max_duration, length=None):
+    """Validate a call on one sequence (values only when concrete) and make its arguments arrays."""
     if isinstance(max_duration, bool) or not isinstance(max_duration, (int, np.integer)) or max_duration < 1:
         raise ValueError(f"max_duration: expected a static integer >= 1, got {max_duration!r}")
-    k, d = model.means.shape[-2:]
-    if x.ndim != 2 or x.shape[-1] != d:
-        raise ValueError(f"x: expected shape (T, {d}), got {tuple(x.shape)}")
+    if _validate.is_concrete(model):
+        _validate.once(validate_model, model)
+    _validate.sequence("x", x, jnp.shape(model.means)[-1])
+    _validate.length("length", length, jnp.shape(x)[0])
+    length = None if length is None else jnp.asarray(length)
+    return type(model)(*map(_validate.as_array, model)), _validate.as_array(x), int(max_duration), length
 
 
 def _logs(model: GaussianHSMM, max_duration):
@@ -87,17 +117,39 @@ def _logs(model: GaussianHSMM, max_duration):
             duration_log_pmf(model.dur_mean, model.dur_std, max_duration))
 
 
+@partial(boundary_jit, static_argnames=("max_duration",))
+def _forward(model, x, max_duration, length):
+    li, lt, ld = _logs(model, max_duration)
+    out = _k.forward(li, lt, ld, _hmm.log_emission(model, x), length)
+    return out.filtered, jnp.sum(out.log_c)
+
+
+@partial(boundary_jit, static_argnames=("max_duration",))
+def _backward(model, x, max_duration, length):
+    li, lt, ld = _logs(model, max_duration)
+    return _k.backward(li, lt, ld, _hmm.log_emission(model, x), length)
+
+
+@partial(boundary_jit, static_argnames=("max_duration",))
+def _posteriors(model, x, max_duration, length):
+    li, lt, ld = _logs(model, max_duration)
+    return _k.e_step(li, lt, ld, _hmm.log_emission(model, x), length)
+
+
+@partial(boundary_jit, static_argnames=("max_duration",))
+def _viterbi(model, x, max_duration, length):
+    li, lt, ld = _logs(model, max_duration)
+    return _k.viterbi(li, lt, ld, _hmm.log_emission(model, x), length)
+
+
 def forward(model: GaussianHSMM, x, max_duration: int, length=None):
     """Filtered marginals and log-likelihood.
 
-    x: (T, D); length: () valid steps (None: T). Returns alpha (T, K) with
+    x: (T, D); length: () valid steps in 1..T (None: T). Returns alpha (T, K) with
     alpha[t, i] = P(state at t is i | x_1..x_t) (paper 000 eq 13 takes its argmax; padding rows
     repeat the last valid one) and loglik () = log P(x_1..x_length), last segment censored.
     """
-    _check(model, x, max_duration)
-    li, lt, ld = _logs(model, max_duration)
-    out = _k.forward(li, lt, ld, log_emission(model, x), length)
-    return out.filtered, jnp.sum(out.log_c)
+    return _forward(*_prepare(model, x, max_duration, length))
 
 
 def log_likelihood(model: GaussianHSMM, x, max_duration: int, length=None):
@@ -108,32 +160,23 @@ def log_likelihood(model: GaussianHSMM, x, max_duration: int, length=None):
 def backward(model: GaussianHSMM, x, max_duration: int, length=None):
     """Normalised log backward variable (T, K): log P(x_t+1..x_T | a segment of i ends at t),
     minus log P(x_t+1..x_T | x_1..x_t). Row length-1 is 0; padding rows are 0. x: (T, D)."""
-    _check(model, x, max_duration)
-    li, lt, ld = _logs(model, max_duration)
-    return _k.backward(li, lt, ld, log_emission(model, x), length)
+    return _backward(*_prepare(model, x, max_duration, length))
 
 
 def posteriors(model: GaussianHSMM, x, max_duration: int, length=None) -> HSMMStats:
     """Smoothed statistics of one sequence: HSMMStats(gamma (T, K) P(state at t | x), trans_counts
     (K, K), dur_counts (K, max_duration), init_counts (K,), loglik ()). x: (T, D)."""
-    _check(model, x, max_duration)
-    li, lt, ld = _logs(model, max_duration)
-    return _k.e_step(li, lt, ld, log_emission(model, x), length)
+    return _posteriors(*_prepare(model, x, max_duration, length))
 
 
 def viterbi(model: GaussianHSMM, x, max_duration: int, length=None):
     """Most likely segmentation. x: (T, D). Returns states (T,) int32 (padding repeats the last
     valid state) and the joint log-probability () of that segmentation with x_1..x_length."""
-    _check(model, x, max_duration)
-    li, lt, ld = _logs(model, max_duration)
-    return _k.viterbi(li, lt, ld, log_emission(model, x), length)
+    return _viterbi(*_prepare(model, x, max_duration, length))
 
 
-def sample(key, model: GaussianHSMM, T: int, max_duration: int):
-    """Draw one sequence of T steps (the last segment is cut at T). T, max_duration: static ints.
-
-    Returns states (T,) int32 and x (T, D).
-    """
+@partial(boundary_jit, static_argnames=("T", "max_duration"))
+def _sample(key, model, T, max_duration):
     li, lt, ld = _logs(model, max_duration)
     k_seg, k_x = jax.random.split(key)
 
@@ -155,10 +198,22 @@ def sample(key, model: GaussianHSMM, T: int, max_duration: int):
     return states, x
 
 
+def sample(key, model: GaussianHSMM, T: int, max_duration: int):
+    """Draw one sequence of T steps (the last segment is cut at T). T, max_duration: static ints
+    >= 1. Returns states (T,) int32 and x (T, D).
+    """
+    T = _validate.positive_int("T", T)
+    max_duration = _validate.positive_int("max_duration", max_duration)
+    if _validate.is_concrete(model):
+        _validate.once(validate_model, model)
+    return _sample(key, type(model)(*map(_validate.as_array, model)), T, max_duration)
+
+
 # ----------------------------------------------------------------------------------------------
 # EM building blocks, shared with the TP-HSMM
 
 
+@boundary_jit
 def e_step(init, trans, dur_log_pmf, log_emission, length=None) -> HSMMStats:
     """Explicit-duration E-step of one sequence on a given log-emission matrix.
 
@@ -172,6 +227,7 @@ def e_step(init, trans, dur_log_pmf, log_emission, length=None) -> HSMMStats:
     return _k.e_step(safe_log(init), safe_log(trans), dur_log_pmf, log_emission, length)
 
 
+@boundary_jit
 def forward_log_emission(init, trans, dur_log_pmf, log_emission, length=None):
     """``forward`` on a given log-emission matrix (T, K): returns alpha (T, K) filtered marginals
     and loglik (). Cheaper than ``e_step`` when only the likelihood is needed."""
@@ -179,6 +235,7 @@ def forward_log_emission(init, trans, dur_log_pmf, log_emission, length=None):
     return out.filtered, jnp.sum(out.log_c)
 
 
+@partial(boundary_jit, static_argnames=("max_duration",))
 def m_step_dynamics(stats: HSMMStats, max_duration: int, min_dur_std=1.0):
     """M-step of everything but the emissions, from statistics summed over sequences.
 
@@ -217,6 +274,7 @@ def m_step_dynamics(stats: HSMMStats, max_duration: int, min_dur_std=1.0):
     return init, trans, mean, jnp.maximum(std, min_dur_std)
 
 
+@boundary_jit
 def m_step_emissions(gamma, data, reg, means_old=None, covs_old=None):
     """Gaussian emission M-step. gamma: (N, T, K) posteriors (zero on padding); data: (N, T, D);
     reg: () absolute diagonal regularisation. Returns means (K, D), covs (K, D, D); a state with no
@@ -243,6 +301,7 @@ def _label_emissions(labels, mask, data, k, reg):
     return (jnp.where(alive[:, None], means, gmean), jnp.where(alive[:, None, None], covs, gcov))
 
 
+@partial(boundary_jit, static_argnames=("n_states",))
 def init_time_split(data, lengths, n_states: int, key=None, jitter=0.0, *, reg=1e-6,
                     min_dur_std=1.0, leak=_LEAK) -> GaussianHSMM:
     """Left-to-right initial model by splitting every demonstration into n_states time segments.
@@ -284,6 +343,7 @@ def init_time_split(data, lengths, n_states: int, key=None, jitter=0.0, *, reg=1
     return GaussianHSMM(init, trans, means, covs, dur_mean, dur_std)
 
 
+@partial(boundary_jit, static_argnames=("n_states", "n_iter"))
 def init_kmeans(key, data, lengths, n_states: int, *, reg=1e-6, min_dur_std=1.0,
                 n_iter: int = 20) -> GaussianHSMM:
     """Initial model from k-means on all valid frames (jaxtele.cluster.kmeans), for tasks whose
@@ -324,29 +384,33 @@ def init_kmeans(key, data, lengths, n_states: int, *, reg=1e-6, min_dur_std=1.0,
 
 
 def _e_step_all(model, data, lengths, max_duration):
+    """((HSMMStats summed over the sequences, gamma (N, T, K)), total log-likelihood ())."""
     ld = duration_log_pmf(model.dur_mean, model.dur_std, max_duration)
-    em = jax.vmap(log_emission, in_axes=(None, 0))(model, data)
-    return jax.vmap(e_step, in_axes=(None, None, None, 0, 0))(model.init, model.trans, ld, em, lengths)
+    em = jax.vmap(_hmm.log_emission, in_axes=(None, 0))(model, data)
+    stats = jax.vmap(e_step, in_axes=(None, None, None, 0, 0))(model.init, model.trans, ld, em, lengths)
+    summed = jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), stats)
+    return (summed, stats.gamma), summed.loglik
 
 
 def _total_loglik(model, data, lengths, max_duration):
     ld = duration_log_pmf(model.dur_mean, model.dur_std, max_duration)
     li, lt = safe_log(model.init), safe_log(model.trans)
-    em = jax.vmap(log_emission, in_axes=(None, 0))(model, data)
+    em = jax.vmap(_hmm.log_emission, in_axes=(None, 0))(model, data)
     out = jax.vmap(_k.forward, in_axes=(None, None, None, 0, 0))(li, lt, ld, em, lengths)
     return jnp.sum(out.log_c)
 
 
-def _em_step(model, data, lengths, max_duration, reg_abs, min_dur_std):
-    stats = _e_step_all(model, data, lengths, max_duration)
-    summed = jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), stats)
+def _m_step(model, stats, data, max_duration, reg_abs, min_dur_std):
+    summed, gamma = stats
     init, trans, dur_mean, dur_std = m_step_dynamics(summed, max_duration, min_dur_std)
-    means, covs = m_step_emissions(stats.gamma, data, reg_abs, model.means, model.covs)
-    new = GaussianHSMM(init, trans, means, covs, dur_mean, dur_std)
-    # A numerically failed step must not poison the chain: keep the old parameters instead.
-    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(p)) for p in new]))
-    new = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, model)
-    return new, summed.loglik
+    means, covs = m_step_emissions(gamma, data, reg_abs, model.means, model.covs)
+    return GaussianHSMM(init, trans, means, covs, dur_mean, dur_std)
+
+
+def restart_jitters(n_restarts: int, jitter, dtype):
+    """(n_restarts,) split-point jitters of the time-split restarts: restart 0 is the plain equal
+    split, the others move the split points by up to +-jitter/2 of a segment."""
+    return jnp.where(jnp.arange(n_restarts) == 0, 0.0, jitter).astype(dtype)
 
 
 @partial(jax.jit, static_argnames=("n_states", "max_duration", "n_iter", "n_restarts", "init"))
@@ -362,20 +426,21 @@ def fit_core(key, data, lengths, reg, min_dur_std, jitter, *, n_states, max_dura
     _, _, scale = gaussian.data_scale(data.reshape(-1, d), mask.reshape(-1))
     reg_abs = reg * scale
 
-    def one_restart(key_r, jit_r):
+    def initial(restart):
+        key_r, jit_r = restart
         if init == "kmeans":
-            m0 = init_kmeans(key_r, data, lengths, n_states, reg=reg_abs, min_dur_std=min_dur_std)
-        else:
-            m0 = init_time_split(data, lengths, n_states, key_r, jit_r, reg=reg_abs,
-                                 min_dur_std=min_dur_std)
-        step = lambda m: _em_step(m, data, lengths, max_duration, reg_abs, min_dur_std)
-        model, curve = _em.run_em(step, m0, n_iter)
-        return model, curve, _total_loglik(model, data, lengths, max_duration)
+            return init_kmeans(key_r, data, lengths, n_states, reg=reg_abs, min_dur_std=min_dur_std)
+        return init_time_split(data, lengths, n_states, key_r, jit_r, reg=reg_abs,
+                               min_dur_std=min_dur_std)
 
-    # Restart 0 is the plain equal split; the others move the split points.
-    jitters = jnp.where(jnp.arange(n_restarts) == 0, 0.0, jitter).astype(data.dtype)
-    models, curves, final = jax.vmap(one_restart)(jax.random.split(key, n_restarts), jitters)
-    return _em.best_restart(models, curves, final)
+    spec = _em.EMModel(
+        init=initial,
+        e_step=lambda m: _e_step_all(m, data, lengths, max_duration),
+        m_step=lambda m, stats: _m_step(m, stats, data, max_duration, reg_abs, min_dur_std),
+        log_likelihood=lambda m: _total_loglik(m, data, lengths, max_duration))
+    restarts = (jax.random.split(key, n_restarts), restart_jitters(n_restarts, jitter, data.dtype))
+    model, curve, _ = _em.fit(spec, restarts, n_iter, vmap_single=True)
+    return model, curve
 
 
 def fit(key, data, n_states, max_duration, n_iter, lengths=None, *, n_restarts=4, reg=1e-6,
@@ -395,45 +460,26 @@ def fit(key, data, n_states, max_duration, n_iter, lengths=None, *, n_restarts=4
     parameters entering iteration i (non-decreasing up to the moment-matched duration M-step);
     the model is the one after the last M-step. Raises ValueError naming the bad argument.
     """
-    dims: dict[str, int] = {}
-    x = _validate.array("data", data, ("N", "T", "D"), dims=dims)
-    n_states = _validate.positive_int("n_states", n_states)
+    a = _em.check_fit_args(data, n_states, n_iter, lengths, n_restarts, reg)
     max_duration = _validate.positive_int("max_duration", max_duration)
-    n_iter = _validate.positive_int("n_iter", n_iter)
-    n_restarts = _validate.positive_int("n_restarts", n_restarts)
-    reg = _validate.positive_float("reg", reg)
     min_dur_std = _validate.positive_float("min_dur_std", min_dur_std)
     jitter = _validate.positive_float("jitter", jitter, strict=False)
     if init not in ("time", "kmeans"):
         raise ValueError(f"init: expected 'time' or 'kmeans', got {init!r}")
-    ln = _validate.lengths("lengths", lengths, dims["N"], dims["T"])
-    x = jnp.asarray(x)
-    if not jnp.issubdtype(x.dtype, jnp.floating):
-        x = x.astype(jnp.result_type(float))
-    as_x = lambda v: jnp.asarray(v, x.dtype)
-    return fit_core(key, x, jnp.asarray(ln), as_x(reg), as_x(min_dur_std), as_x(jitter),
-                    n_states=n_states, max_duration=max_duration, n_iter=n_iter,
-                    n_restarts=n_restarts, init=init)
+    x = _em.as_float(a.data)
+    as_x = lambda v: jnp.asarray(v, x.dtype)  # noqa: E731
+    return fit_core(key, x, jnp.asarray(a.lengths), as_x(a.reg), as_x(min_dur_std), as_x(jitter),
+                    n_states=a.n_states, max_duration=max_duration, n_iter=a.n_iter,
+                    n_restarts=a.n_restarts, init=init)
 
 
 def validate_model(model: GaussianHSMM, max_duration: int | None = None) -> GaussianHSMM:
-    """Check a concrete model (shapes, finiteness, probabilities, zero diagonal, SPD covariances,
-    positive dur_std); raises ValueError naming the field. Returns the model unchanged."""
-    dims: dict[str, int] = {}
-    _validate.array("model.means", model.means, ("K", "D"), dims=dims)
-    init = _validate.array("model.init", model.init, ("K",), dims=dims)
-    trans = _validate.array("model.trans", model.trans, ("K", "K"), dims=dims)
-    _validate.array("model.covs", model.covs, ("K", "D", "D"), dims=dims)
-    _validate.array("model.dur_mean", model.dur_mean, ("K",), dims=dims)
-    std = _validate.array("model.dur_std", model.dur_std, ("K",), dims=dims)
-    _validate.probabilities("model.init", init)
-    _validate.probabilities("model.trans", trans, axis=1)
-    if dims["K"] > 1 and np.any(np.abs(np.diagonal(trans)) > 0):
-        raise ValueError("model.trans: expected a zero diagonal (a state is left only when its "
-                         "duration runs out)")
-    _validate.spd("model.covs", model.covs)
-    if np.any(std <= 0):
-        raise ValueError("model.dur_std: expected positive values")
+    """Check a concrete model (shapes, finiteness, init and transition rows summing to 1, zero
+    diagonal, SPD covariances, positive dur_std: the rules it is registered with in
+    ``jaxtele.checkpoint``); raises ValueError naming the field. Returns the model unchanged."""
+    if not isinstance(model, GaussianHSMM):
+        raise ValueError(f"model: expected a jaxtele.hsmm.GaussianHSMM, got {type(model).__name__}")
+    checkpoint.check(model)
     if max_duration is not None:
         _validate.positive_int("max_duration", max_duration)
     return model

@@ -65,6 +65,7 @@ lax.scan inside jit.
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -74,6 +75,7 @@ import optax
 from jax import lax
 
 from jaxtele import _validate, checkpoint
+from jaxtele._validate import boundary_jit
 from jaxtele.kernels import maxent_lqr
 from jaxtele.kernels.maxent_lqr import SoftPolicy
 from jaxtele.predictors import Predictor, belief_from_logits, distance_log_prior
@@ -81,7 +83,7 @@ from jaxtele.predictors import Predictor, belief_from_logits, distance_log_prior
 __all__ = ["IOCModel", "dynamics", "initial_state", "states_from_positions", "augment",
            "augmented_problem", "policy", "step_log_likelihoods", "log_likelihood", "goal_posterior",
            "goal_posterior_path", "most_likely_intent", "fit", "sample_trajectories",
-           "ioc_predictor", "with_horizon", "N_STATE", "N_ACTION"]
+           "ioc_predictor", "with_horizon", "check_model", "N_STATE", "N_ACTION"]
 
 N_POS = 3
 N_KIN = 9       # p, v, acc
@@ -178,6 +180,31 @@ def augmented_problem(model: IOCModel):
     return A_x, B_x, M_x, P_H, Sigma_x
 
 
+@boundary_jit
+def _policy(model):
+    A_x, B_x, M_x, P_H, Sigma_x = augmented_problem(model)
+    return maxent_lqr.soft_riccati(A_x, B_x, M_x, P_H, Sigma_x, model.horizon)
+
+
+def check_model(model: IOCModel, name: str = "model") -> IOCModel:
+    """Check a concrete model: an IOCModel with finite M (13, 13), M_F (9, 9), A (10, 10), B (10, 3),
+    Sigma_w (10, 10), dt () > 0 and an integer horizon >= 1; ValueError naming the field."""
+    if not isinstance(model, IOCModel):
+        raise ValueError(f"{name}: expected a jaxtele.ioc.IOCModel, got {type(model).__name__}")
+    for f, shape in (("M", (13, 13)), ("M_F", (9, 9)), ("A", (N_STATE, N_STATE)), ("B", (N_STATE, N_ACTION)),
+                     ("Sigma_w", (N_STATE, N_STATE))):
+        _validate.array(f"{name}.{f}", getattr(model, f), shape)
+    _validate.positive_float(f"{name}.dt", model.dt)
+    _validate.positive_int(f"{name}.horizon", model.horizon)
+    return model
+
+
+def _checked(model):
+    if _validate.is_concrete(model):
+        _validate.once(check_model, model)
+    return model
+
+
 def policy(model: IOCModel) -> SoftPolicy:
     """Time-indexed maximum-entropy policy on the goal-augmented state x = [s, g] (module doc).
 
@@ -185,8 +212,7 @@ def policy(model: IOCModel) -> SoftPolicy:
     P (horizon+1, 13, 13), c (horizon+1,); pi_t(a | s, g) = N(a; -K[t] augment(s, g), (2 H[t])^-1)
     and the soft value towards g is V_t(s) = x' P[t] x + c[t].
     """
-    A_x, B_x, M_x, P_H, Sigma_x = augmented_problem(model)
-    return maxent_lqr.soft_riccati(A_x, B_x, M_x, P_H, Sigma_x, model.horizon)
+    return _policy(_checked(model))
 
 
 def _policy_logpdfs(pol: SoftPolicy, states, actions, goal):
@@ -197,26 +223,56 @@ def _policy_logpdfs(pol: SoftPolicy, states, actions, goal):
     return jax.vmap(maxent_lqr.policy_logpdf)(pol.K[idx], pol.H[idx], pol.log_norm[idx], x, actions)
 
 
+@boundary_jit
+def _step_log_likelihoods(model, positions, goal, dt):
+    states, actions = states_from_positions(positions, dt)
+    return _policy_logpdfs(_policy(model), states, actions, goal)
+
+
 def step_log_likelihoods(model: IOCModel, positions, goal, dt):
     """log pi_k(a_k | s_k) for each step of positions (T, 3) under goal (3,) -> (T-1,)."""
-    states, actions = states_from_positions(positions, dt)
-    return _policy_logpdfs(policy(model), states, actions, goal)
+    _checked(model)
+    if _validate.is_concrete(positions, goal):
+        _validate.array("positions", positions, (None, N_POS))
+        _validate.array("goal", goal, (N_POS,))
+    return _step_log_likelihoods(model, _validate.as_array(positions), _validate.as_array(goal), dt)
+
+
+@boundary_jit
+def _log_likelihood(model, demos, goals, dt):
+    pol = _policy(model)
+    states, actions = jax.vmap(states_from_positions, in_axes=(0, None))(demos, dt)
+    ll = jax.vmap(_policy_logpdfs, in_axes=(None, 0, 0, 0))(pol, states, actions, goals)
+    return jnp.mean(ll)
 
 
 def log_likelihood(model: IOCModel, demos, goals, dt):
     """Mean log-likelihood per action of demos (N, T, 3), each under its goal (N, 3) -> ()."""
-    pol = policy(model)
-    states, actions = jax.vmap(states_from_positions, in_axes=(0, None))(demos, dt)
-    ll = jax.vmap(_policy_logpdfs, in_axes=(None, 0, 0, 0))(pol, states, actions, goals)
-    return jnp.mean(ll)
+    _checked(model)
+    if _validate.is_concrete(demos, goals):
+        dims: dict[str, int] = {}
+        _validate.array("demos", demos, ("N", None, N_POS), dims=dims)
+        _validate.array("goals", goals, ("N", N_POS), dims=dims)
+    return _log_likelihood(model, _validate.as_array(demos), _validate.as_array(goals), dt)
 
 
 # ---------------------------------------------------------------------------------------------
 # Goal posterior
 
 
-def _check_posterior_inputs(model, observed, goals, dt):
+def _check_beta(beta):
+    if np.ndim(beta) != 0:
+        raise ValueError(f"beta: expected a scalar >= 0, got shape {np.shape(beta)}")
+    if _validate.is_concrete(beta):
+        _validate.positive_float("beta", beta, strict=False)
+
+
+def _check_posterior_inputs(model, observed, goals, dt, beta=0.0, length=None):
     # Validation only on concrete inputs: under jit / vmap the caller validates before tracing.
+    _checked(model)
+    _check_beta(beta)
+    if length is not None:
+        _validate.length("length", length, np.shape(observed)[0])
     if _validate.is_concrete(observed):
         _validate.array("observed", observed, (None, N_POS))
     if _validate.is_concrete(goals):
@@ -231,29 +287,40 @@ def _check_posterior_inputs(model, observed, goals, dt):
 def _goal_logliks(model, observed, goals, dt):
     # (G, T-1): log pi_{k,g}(a_k | s_k), one recursion shared by all goals.
     states, actions = states_from_positions(observed, dt)
-    pol = policy(model)
+    pol = _policy(model)
     return jax.vmap(_policy_logpdfs, in_axes=(None, None, None, 0))(pol, states, actions, goals)
 
 
-def goal_posterior_path(model: IOCModel, observed, goals, dt, beta=0.0):
-    """Posterior after each prefix: observed (T, 3), goals (G, 3) -> (T, G); row t uses s_0..s_t."""
-    _check_posterior_inputs(model, observed, goals, dt)
-    observed, goals = jnp.asarray(observed), jnp.asarray(goals)
+@boundary_jit
+def _goal_posterior_path(model, observed, goals, dt, beta):
     ll = _goal_logliks(model, observed, goals, dt)
     cum = jnp.concatenate([jnp.zeros_like(ll[:, :1]), jnp.cumsum(ll, axis=1)], axis=1).T
     prior = jax.vmap(distance_log_prior, in_axes=(0, None, None))(observed, goals, beta)
     return jax.nn.softmax(cum + prior, axis=-1)
 
 
+def goal_posterior_path(model: IOCModel, observed, goals, dt, beta=0.0):
+    """Posterior after each prefix: observed (T, 3), goals (G, 3) -> (T, G); row t uses s_0..s_t.
+    beta: () >= 0."""
+    _check_posterior_inputs(model, observed, goals, dt, beta)
+    return _goal_posterior_path(model, _validate.as_array(observed), _validate.as_array(goals), dt, beta)
+
+
 def goal_posterior(model: IOCModel, observed, goals, dt, beta=0.0, length=None):
     """P(g | observed) for each goal (paper 001 eq 10-11): observed (T, 3), goals (G, 3) -> (G,).
 
     log P(g | s_0..s_t) = -beta ||p_t - g|| + sum_k log pi_{k,g}(a_k | s_k), normalised over goals.
-    length: optional () int, the number of valid leading rows of observed (the rest is padding),
-    so trials of different lengths can be vmapped at one padded shape.
+    beta: () >= 0 (0: the uniform prior). length: optional () int in 1..T, the number of valid
+    leading rows of observed (the rest is padding), so trials of different lengths can be vmapped
+    at one padded shape (a traced length is clamped to 1..T).
     """
-    _check_posterior_inputs(model, observed, goals, dt)
-    observed, goals = jnp.asarray(observed), jnp.asarray(goals)
+    _check_posterior_inputs(model, observed, goals, dt, beta, length)
+    length = None if length is None else jnp.asarray(length)
+    return _goal_posterior(model, _validate.as_array(observed), _validate.as_array(goals), dt, beta, length)
+
+
+@boundary_jit
+def _goal_posterior(model, observed, goals, dt, beta, length):
     T = observed.shape[0]
     ll = _goal_logliks(model, observed, goals, dt)
     if length is None:
@@ -288,9 +355,9 @@ def ioc_predictor(model: IOCModel, goals, dt, beta=0.0) -> Predictor:
     Belief(goal_posterior of the positions seen so far, 1 - H / log G). init() takes no argument:
     feed the first position too (it sets s_0 at rest and returns the distance prior).
     """
-    _check_posterior_inputs(model, np.zeros((1, N_POS)), goals, dt)
+    _check_posterior_inputs(model, np.zeros((1, N_POS)), goals, dt, beta)
     goals = jnp.asarray(goals)
-    pol = policy(model)
+    pol = _policy(model)
     H = model.horizon
     dtype = pol.K.dtype
     goals = goals.astype(dtype)
@@ -326,10 +393,20 @@ def ioc_predictor(model: IOCModel, goals, dt, beta=0.0) -> Predictor:
 def sample_trajectories(key, model: IOCModel, goal, s0, T: int):
     """Sample positions (T, 3) from the maximum-entropy policy towards goal (3,), from state s0 (10,).
 
-    Step t uses pi_min(t, horizon-1); s_{t+1} = A s_t + B a_t + w_t. T: static. vmap over keys
-    (and goals, start states) for many trajectories.
+    Step t uses pi_min(t, horizon-1); s_{t+1} = A s_t + B a_t + w_t. T: static int >= 1. vmap over
+    keys (and goals, start states) for many trajectories.
     """
-    pol = policy(model)
+    T = _validate.positive_int("T", T)
+    _checked(model)
+    if _validate.is_concrete(goal, s0):
+        _validate.array("goal", goal, (N_POS,))
+        _validate.array("s0", s0, (N_STATE,))
+    return _sample_trajectories(key, model, goal, s0, T)
+
+
+@partial(boundary_jit, static_argnames=("T",))
+def _sample_trajectories(key, model: IOCModel, goal, s0, T: int):
+    pol = _policy(model)
     H = model.horizon
     m = N_ACTION
     # A square root of Sigma_w that tolerates the default zero (no Cholesky of a singular matrix).
@@ -398,7 +475,7 @@ def _fit_impl(key, states, actions, goals, dt, learning_rate, reg, process_noise
 
     def loss(params):
         model = _model_from_params(params, scale_M, scale_F, reg, A, B, Sigma_w, dt, horizon, empty)
-        pol = policy(model)
+        pol = _policy(model)
         ll = jax.vmap(_policy_logpdfs, in_axes=(None, 0, 0, 0))(pol, states, actions, goals)
         return -jnp.mean(ll)
 
@@ -449,6 +526,13 @@ def fit(key, demos, goals, dt, n_iter, *, learning_rate=0.05, reg=1e-6, process_
     dtype = demos_j.dtype if jnp.issubdtype(demos_j.dtype, jnp.floating) else jnp.float32
     demos_j = demos_j.astype(dtype)
     states, actions = jax.vmap(states_from_positions, in_axes=(0, None))(demos_j, jnp.asarray(dt, dtype))
-    return _fit_jit(key, states, actions, jnp.asarray(goals, dtype), jnp.asarray(dt, dtype),
-                    jnp.asarray(learning_rate, dtype), jnp.asarray(reg, dtype),
-                    jnp.asarray(process_noise, dtype), n_iter=n_iter, horizon=demos.shape[1] - 1)
+    model = _fit_jit(key, states, actions, jnp.asarray(goals, dtype), jnp.asarray(dt, dtype),
+                     jnp.asarray(learning_rate, dtype), jnp.asarray(reg, dtype),
+                     jnp.asarray(process_noise, dtype), n_iter=n_iter, horizon=demos.shape[1] - 1)
+    history = np.asarray(model.fit_history)
+    if not np.all(np.isfinite(history)):
+        first = int(np.argmin(np.isfinite(history)))
+        raise ValueError(f"learning_rate: the optimisation diverged (non-finite loss from step {first} of "
+                         f"{n_iter}) with learning_rate={learning_rate}; use a smaller learning_rate")
+    return model
+

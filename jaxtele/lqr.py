@@ -21,6 +21,7 @@ import numpy as np
 from jax.scipy.linalg import cho_solve
 
 from jaxtele import _validate as V
+from jaxtele._validate import boundary_jit
 from jaxtele.kernels import riccati as _kr
 
 __all__ = ["riccati", "dare", "integrator", "Tracking", "track", "track_gaussian"]
@@ -119,6 +120,21 @@ def riccati(A, B, Q, R, Qf, horizon, parallel=False):
                     Qf.astype(dtype), horizon, bool(parallel))
 
 
+def _check_stabilisable(A, B):
+    """PBH test: for every eigenvalue lambda of A with |lambda| >= 1, rank [A - lambda I, B] = n."""
+    A64, B64 = np.asarray(A, dtype=np.float64), np.asarray(B, dtype=np.float64)
+    n = A64.shape[0]
+    scale = max(1.0, float(np.abs(A64).max()), float(np.abs(B64).max()))
+    for lam in np.linalg.eigvals(A64):
+        if abs(lam) < 1.0 - 1e-9:
+            continue
+        s = np.linalg.svd(np.concatenate([A64 - lam * np.eye(n), B64], axis=1), compute_uv=False)
+        if s[-1] <= 1e-9 * scale:
+            raise ValueError(f"(A, B): expected a stabilisable pair; the mode of A with eigenvalue "
+                             f"{complex(lam):.4g} (|lambda| >= 1) cannot be reached by B, so no "
+                             "stabilising Riccati solution exists")
+
+
 @partial(jax.jit, static_argnums=4)
 def _dare(A, B, Q, R, n_iter):
     return _kr.dare_doubling(A, B, Q, R, n_iter)
@@ -131,19 +147,36 @@ def dare(A, B, Q, R, n_iter=40):
     A: (n, n), B: (n, m), Q: (n, n) PSD, R: (m, m) PD; (A, B) stabilisable and (A, Q^1/2)
     detectable. n_iter: static number of doubling steps (quadratic convergence; 40 is ample unless
     the optimal closed loop is within ~1e-10 of instability). Differentiable by the implicit function
-    theorem. Returns P (n, n).
+    theorem. Returns P (n, n). Concrete arguments are checked: a pair (A, B) that is not
+    stabilisable (PBH test) and a non-finite result raise ValueError.
     """
     n_iter = V.positive_int("n_iter", n_iter)
-    if V.is_concrete(A, B, Q, R):
+    concrete = V.is_concrete(A, B, Q, R)
+    if concrete:
         dims = {}
         _check_system(A, B, dims)
         _check_weights(Q, R, dims)
+        _check_stabilisable(A, B)
     A, B, Q, R = jnp.asarray(A), jnp.asarray(B), jnp.asarray(Q), jnp.asarray(R)
     dtype = jnp.result_type(A, B, Q, R, float)
-    return _dare(A.astype(dtype), B.astype(dtype), Q.astype(dtype), R.astype(dtype), n_iter)
+    P = _dare(A.astype(dtype), B.astype(dtype), Q.astype(dtype), R.astype(dtype), n_iter)
+    if concrete and not bool(jnp.all(jnp.isfinite(P))):
+        raise ValueError(f"n_iter: the doubling iteration did not converge to a finite solution in "
+                         f"{n_iter} steps (is (A, Q^1/2) detectable and the problem well scaled?)")
+    return P
 
 
 # ----------------------------------------------------------------------------- tracking
+
+@partial(boundary_jit, static_argnames=("dim", "order"))
+def _integrator(dim, order, dt):
+    # For the nilpotent chain the exponential series ends: block (i, j) of A is dt^(j-i)/(j-i)!.
+    a1 = jnp.stack([jnp.stack([dt ** (j - i) / math.factorial(j - i) if j >= i else jnp.zeros_like(dt)
+                               for j in range(order)]) for i in range(order)])
+    b1 = jnp.stack([dt ** (order - i) / math.factorial(order - i) for i in range(order)])[:, None]
+    eye = jnp.eye(dim, dtype=dt.dtype)
+    return jnp.kron(a1, eye), jnp.kron(b1, eye)
+
 
 def integrator(dim, order, dt):
     """Exactly discretised (zero-order hold) integrator chain in ``dim`` dimensions.
@@ -159,13 +192,7 @@ def integrator(dim, order, dt):
         raise ValueError(f"order: expected 1, 2 or 3 (velocity, acceleration or jerk control), got {order}")
     if V.is_concrete(dt):
         V.positive_float("dt", dt)
-    dt = jnp.asarray(dt, dtype=jnp.result_type(dt, float))
-    # For the nilpotent chain the exponential series ends: block (i, j) of A is dt^(j-i)/(j-i)!.
-    a1 = jnp.stack([jnp.stack([dt ** (j - i) / math.factorial(j - i) if j >= i else jnp.zeros_like(dt)
-                               for j in range(order)]) for i in range(order)])
-    b1 = jnp.stack([dt ** (order - i) / math.factorial(order - i) for i in range(order)])[:, None]
-    eye = jnp.eye(dim, dtype=dt.dtype)
-    return jnp.kron(a1, eye), jnp.kron(b1, eye)
+    return _integrator(dim, order, jnp.asarray(dt, dtype=jnp.result_type(dt, float)))
 
 
 @partial(jax.jit, static_argnums=6)

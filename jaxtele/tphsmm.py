@@ -52,13 +52,14 @@ import numpy as np
 from jax.scipy.linalg import solve_triangular
 
 from jaxtele import _validate as V
-from jaxtele import _em, gaussian, hsmm, lqr
+from jaxtele import _em, checkpoint, gaussian, hsmm, lqr
+from jaxtele._validate import boundary_jit
 from jaxtele.numerics import floored_log
 
 __all__ = ["Frames", "TPHSMM", "Reproduction", "observe", "emission_logpdf", "in_frames",
            "paper_frames", "paper_layout", "most_likely_state", "state_probabilities", "last_state",
            "absorbing_last_state", "state_sequence", "reference", "reproduce", "fit",
-           "fit_with_history", "fit_core"]
+           "fit_with_history", "fit_core", "check_model", "check_invertible"]
 
 
 class Frames(NamedTuple):
@@ -97,6 +98,12 @@ class TPHSMM(NamedTuple):
     dur_std: jax.Array
 
 
+checkpoint.register(TPHSMM, shapes={"init": ("K",), "trans": ("K", "K"), "means": ("K", "P", "D"),
+                                    "covs": ("K", "P", "D", "D"), "dur_mean": ("K",), "dur_std": ("K",)},
+                    spd=("covs",), probabilities=("init", "trans"), positive=("dur_std",),
+                    check=hsmm.check_zero_diagonal)
+
+
 class Reproduction(NamedTuple):
     """positions: (T, D) the LQR rollout, positions[t] being the state reached by control t, which
     targets means[t]; means: (T, D), covs: (T, D, D) the stepwise reference of eq 14."""
@@ -107,6 +114,7 @@ class Reproduction(NamedTuple):
 
 # ----------------------------------------------------------------------------- frames (eq 7, 8, 10-11)
 
+@boundary_jit
 def observe(x, frames):
     """Paper 000 eq 7: the trajectory seen from every frame, xi[t, j] = A_j^-1 (x_t - b_j).
 
@@ -119,6 +127,7 @@ def observe(x, frames):
     return jnp.swapaxes(jax.vmap(one)(frames.A, frames.b), 0, 1)
 
 
+@boundary_jit
 def emission_logpdf(means, covs, xi):
     """log prod_j N(xi[:, j]; means[i, j], covs[i, j]) for every step and state.
 
@@ -135,6 +144,7 @@ def emission_logpdf(means, covs, xi):
     return -0.5 * jnp.sum(per_frame, axis=1).T
 
 
+@partial(boundary_jit, static_argnames=("n_in",))
 def in_frames(model, frames, n_in=None):
     """The model moved to new frames (eq 8) and fused by the product of Gaussians (eq 10-11).
 
@@ -204,6 +214,7 @@ def paper_layout(demos, frames):
 
 # ----------------------------------------------------------------------------- planning (eq 12-14)
 
+@boundary_jit
 def most_likely_state(hsmm_model, x):
     """Paper 000 eq 12: argmax_i pi_i N(x; mu_i, Sigma_i) (the normaliser does not change the argmax).
 
@@ -213,6 +224,7 @@ def most_likely_state(hsmm_model, x):
     return jnp.argmax(floored_log(hsmm_model.init) + log_lik).astype(jnp.int32)
 
 
+@partial(boundary_jit, static_argnames=("horizon", "max_duration"))
 def state_probabilities(hsmm_model, s0, horizon, max_duration):
     """The HSMM forward variable without observations: P(state at t = i | a segment of s0 starts at 0).
 
@@ -251,6 +263,7 @@ def state_probabilities(hsmm_model, s0, horizon, max_duration):
     return alpha / jnp.where(total > 0, total, 1.0)
 
 
+@boundary_jit
 def last_state(trans, s0):
     """The state reached last when following the most likely transitions from s0 without revisiting.
 
@@ -272,6 +285,7 @@ def last_state(trans, s0):
     return cur
 
 
+@boundary_jit
 def absorbing_last_state(hsmm_model):
     """The model with the transition row of the final state zeroed, the final state being
     ``last_state(trans, argmax(init))``: the state reached last along the most likely transitions
@@ -288,6 +302,7 @@ def absorbing_last_state(hsmm_model):
     return hsmm_model._replace(trans=jnp.where(keep, hsmm_model.trans, 0.0))
 
 
+@partial(boundary_jit, static_argnames=("horizon", "max_duration", "absorbing"))
 def state_sequence(hsmm_model, x0, horizon, max_duration, absorbing=False):
     """Paper 000 eq 12-13: s_0 from x0 by eq 12, then s_t = argmax_i alpha[t, i] of
     ``state_probabilities``. x0: (D,); horizon, max_duration: static ints; absorbing: static bool,
@@ -300,6 +315,7 @@ def state_sequence(hsmm_model, x0, horizon, max_duration, absorbing=False):
     return jnp.argmax(alpha, axis=1).astype(jnp.int32)
 
 
+@boundary_jit
 def reference(hsmm_model, states):
     """Paper 000 eq 14: the stepwise reference N(mu_{s_t}, Sigma_{s_t}).
 
@@ -354,13 +370,28 @@ def _validate_frames(frames, dims, lead=("N",), name="frames"):
     frames = _as_frames(frames, name)
     A = V.array(f"{name}.A", frames.A, (*lead, "P", "D", "D"), dims=dims)
     b = V.array(f"{name}.b", frames.b, (*lead, "P", "D"), dims=dims)
-    # Invertible and well conditioned enough for eq 7's solve: relative smallest singular value.
+    check_invertible(f"{name}.A", A)
+    return Frames(A, b)
+
+
+def check_invertible(name, A) -> None:
+    """Refuse concrete frame matrices A (..., D, D) that are singular or too ill-conditioned for
+    eq 7's solve (relative smallest singular value <= 1e-10); ValueError naming the argument."""
     s = np.linalg.svd(np.asarray(A, dtype=np.float64), compute_uv=False)
     rel = s[..., -1] / np.maximum(s[..., 0], np.finfo(np.float64).tiny)
     if not np.all(rel > 1e-10):
-        raise ValueError(f"{name}.A: expected invertible matrices (..., P, D, D); smallest relative "
+        raise ValueError(f"{name}: expected invertible matrices (..., P, D, D); smallest relative "
                          f"singular value {rel.min():.3g}")
-    return Frames(A, b)
+
+
+def check_model(model, name: str = "model"):
+    """Check a concrete TPHSMM: shapes, finite values, init and transition rows summing to 1 with a
+    zero diagonal, SPD covariances, positive dur_std (the rules it is registered with in
+    ``jaxtele.checkpoint``); ValueError naming the field. Returns the model unchanged."""
+    if not isinstance(model, TPHSMM):
+        raise ValueError(f"{name}: expected a jaxtele.tphsmm.TPHSMM, got {type(model).__name__}")
+    checkpoint.check(model, name)
+    return model
 
 
 def _observe_all(demos, frames):
@@ -382,27 +413,22 @@ def _initial_model(xi, lengths, n_states, key, jitter, reg_abs, min_dur_std):
     return TPHSMM(h.init, h.trans, means, covs, h.dur_mean, h.dur_std)
 
 
-def _em_step(model, xi, lengths, max_duration, reg_abs, min_dur_std):
+def _e_step(model, xi, lengths, max_duration):
+    """((HSMMStats summed over the sequences, gamma (N, T, K)), total log-likelihood ())."""
     ld = hsmm.duration_log_pmf(model.dur_mean, model.dur_std, max_duration)
     em = _log_emissions(model, xi)
     stats = jax.vmap(hsmm.e_step, in_axes=(None, None, None, 0, 0))(model.init, model.trans, ld, em, lengths)
     summed = jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), stats)
+    return (summed, stats.gamma), summed.loglik
+
+
+def _m_step(model, stats, xi, max_duration, reg_abs, min_dur_std):
+    summed, gamma = stats
     init, trans, dur_mean, dur_std = hsmm.m_step_dynamics(summed, max_duration, min_dur_std)
     # One shared state posterior, a Gaussian M-step per frame.
     per_frame = jax.vmap(hsmm.m_step_emissions, in_axes=(None, 2, None, 1, 1), out_axes=1)
-    means, covs = per_frame(stats.gamma, xi, reg_abs, model.means, model.covs)
-    new = TPHSMM(init, trans, means, covs, dur_mean, dur_std)
-    # A numerically failed step must not poison the chain: keep the old parameters instead.
-    ok = jnp.all(jnp.stack([jnp.all(jnp.isfinite(a)) for a in new]))
-    new = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, model)
-    return new, summed.loglik
-
-
-def _total_loglik(model, xi, lengths, max_duration):
-    ld = hsmm.duration_log_pmf(model.dur_mean, model.dur_std, max_duration)
-    em = _log_emissions(model, xi)
-    ll = jax.vmap(hsmm.e_step, in_axes=(None, None, None, 0, 0))(model.init, model.trans, ld, em, lengths).loglik
-    return jnp.sum(ll)
+    means, covs = per_frame(gamma, xi, reg_abs, model.means, model.covs)
+    return TPHSMM(init, trans, means, covs, dur_mean, dur_std)
 
 
 @partial(jax.jit, static_argnames=("n_states", "max_duration", "n_iter", "n_restarts"))
@@ -419,17 +445,13 @@ def fit_core(key, demos, frames, lengths, reg, min_dur_std, jitter, *, n_states,
     # Regularisation relative to the data scale seen from the frames (rotations keep it).
     _, _, scale = gaussian.data_scale(xi.reshape(-1, p * d), mask.reshape(-1))
     reg_abs = reg * scale
-
-    def one_restart(key_r, jitter_r):
-        m0 = _initial_model(xi, lengths, n_states, key_r, jitter_r, reg_abs, min_dur_std)
-        step = lambda m: _em_step(m, xi, lengths, max_duration, reg_abs, min_dur_std)  # noqa: E731
-        model, curve = _em.run_em(step, m0, n_iter)
-        return model, curve, _total_loglik(model, xi, lengths, max_duration)
-
-    # Restart 0 is the plain equal time split; the others move the split points.
-    jitters = jnp.where(jnp.arange(n_restarts) == 0, 0.0, jitter).astype(demos.dtype)
-    models, curves, final = jax.vmap(one_restart)(jax.random.split(key, n_restarts), jitters)
-    return _em.best_restart(models, curves, final)
+    spec = _em.EMModel(
+        init=lambda r: _initial_model(xi, lengths, n_states, r[0], r[1], reg_abs, min_dur_std),
+        e_step=lambda m: _e_step(m, xi, lengths, max_duration),
+        m_step=lambda m, stats: _m_step(m, stats, xi, max_duration, reg_abs, min_dur_std))
+    restarts = (jax.random.split(key, n_restarts), hsmm.restart_jitters(n_restarts, jitter, demos.dtype))
+    model, curve, _ = _em.fit(spec, restarts, n_iter, vmap_single=True)
+    return model, curve
 
 
 def fit_with_history(key, demos, frames, n_states, max_duration, n_iter, lengths=None, *,
@@ -455,21 +477,18 @@ def fit_with_history(key, demos, frames, n_states, max_duration, n_iter, lengths
     Raises ValueError naming the bad argument.
     """
     dims: dict[str, int] = {}
-    x = V.array("demos", demos, ("N", "T", "D"), dims=dims)
+    a = _em.check_fit_args(demos, n_states, n_iter, lengths, n_restarts, reg, data_name="demos",
+                           dims=dims)
+    x = a.data
     fr = _validate_frames(frames, dims)
-    n_states = V.positive_int("n_states", n_states)
     max_duration = V.positive_int("max_duration", max_duration)
-    n_iter = V.positive_int("n_iter", n_iter)
-    n_restarts = V.positive_int("n_restarts", n_restarts)
-    reg = V.positive_float("reg", reg)
     min_dur_std = V.positive_float("min_dur_std", min_dur_std)
     jitter = V.positive_float("jitter", jitter, strict=False)
-    ln = V.lengths("lengths", lengths, dims["N"], dims["T"])
     dtype = jnp.result_type(jnp.asarray(x).dtype, jnp.asarray(fr.A).dtype, jnp.asarray(fr.b).dtype, float)
     as_x = lambda v: jnp.asarray(v, dtype)  # noqa: E731
-    return fit_core(key, as_x(x), Frames(as_x(fr.A), as_x(fr.b)), jnp.asarray(ln), as_x(reg),
-                    as_x(min_dur_std), as_x(jitter), n_states=n_states, max_duration=max_duration,
-                    n_iter=n_iter, n_restarts=n_restarts)
+    return fit_core(key, as_x(x), Frames(as_x(fr.A), as_x(fr.b)), jnp.asarray(a.lengths), as_x(a.reg),
+                    as_x(min_dur_std), as_x(jitter), n_states=a.n_states, max_duration=max_duration,
+                    n_iter=a.n_iter, n_restarts=a.n_restarts)
 
 
 def fit(key, demos, frames, n_states, max_duration, n_iter, lengths=None, **kwargs):

@@ -242,3 +242,14 @@ def test_load_rejects_bad_values(saved, damage, match):
     _rewrite_arrays(path, damage(model))
     with pytest.raises(ValueError, match=match):
         checkpoint.load(path)
+
+
+@pytest.mark.parametrize("kind", ["GaussianHSMM", "TPHSMM"])
+def test_save_refuses_transition_rows_that_do_not_sum_to_one(tmp_path, kind):
+    model = _models()[kind]
+    bad_rows = np.asarray(model.trans) * np.array([[1.0], [0.5], [1.0]])
+    with pytest.raises(ValueError, match="model.trans: expected probabilities that sum to 1 along axis -1"):
+        checkpoint.save(tmp_path / "m", model._replace(trans=bad_rows))
+    with pytest.raises(ValueError, match="model.trans: expected a zero diagonal"):
+        checkpoint.save(tmp_path / "m", model._replace(trans=np.full((K, K), 1.0 / K)))
+    assert not os.path.exists(tmp_path / "m")

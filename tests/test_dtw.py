@@ -1,6 +1,6 @@
 """soft-DTW and DTW: values, gradients, band, streaming, batching, float32, validation.
 
-References are float64 NumPy written here: the double-loop DP for the value, Cuturi and
+References are float64 NumPy: the double-loop DP for the value (tests/reference.py), Cuturi and
 Blondel's backward recursion (their Algorithm 2) for the gradient, brute-force enumeration of all
 warping paths for DTW.
 """
@@ -13,6 +13,8 @@ import pytest
 
 from jaxtele import dtw as D
 
+import reference
+
 GAMMA = 0.7
 SHAPES = [(5, 7), (7, 5), (1, 4), (4, 1), (6, 6)]
 
@@ -21,26 +23,12 @@ SHAPES = [(5, 7), (7, 5), (1, 4), (4, 1), (6, 6)]
 # NumPy references
 
 
-def ref_cost(x, y):
-    return ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)
-
-
 def ref_table(x, y, gamma, mask=None, hard=False):
-    """R with R[0, 0] = 0, inf borders; cells outside ``mask`` stay inf."""
+    """R with R[0, 0] = 0, inf borders (one extra row and column of inf for the backward pass);
+    cells outside ``mask`` stay inf."""
     n, m = len(x), len(y)
-    c = ref_cost(x, y)
     r = np.full((n + 2, m + 2), np.inf)
-    r[0, 0] = 0.0
-    for i in range(1, n + 1):
-        for j in range(1, m + 1):
-            if mask is not None and not mask[i - 1, j - 1]:
-                continue
-            a = np.array([r[i - 1, j - 1], r[i - 1, j], r[i, j - 1]])
-            lo = a.min()
-            if hard:
-                r[i, j] = c[i - 1, j - 1] + lo
-            else:
-                r[i, j] = c[i - 1, j - 1] + lo - gamma * np.log(np.exp(-(a - lo) / gamma).sum())
+    r[:n + 1, :m + 1] = reference.dtw_table(x, y, None if hard else gamma, mask)
     return r
 
 
@@ -53,7 +41,7 @@ def ref_grad(x, y, gamma, mask=None):
     n, m = len(x), len(y)
     r = ref_table(x, y, gamma, mask)
     d = np.zeros((n + 2, m + 2))
-    d[1:n + 1, 1:m + 1] = ref_cost(x, y)
+    d[1:n + 1, 1:m + 1] = reference.sq_cost(x, y)
     r[:, m + 1] = -np.inf
     r[n + 1, :] = -np.inf
     r[n + 1, m + 1] = r[n, m]
@@ -129,7 +117,7 @@ def test_gradient_matches_finite_differences_of_value():
 @pytest.mark.parametrize("n,m", [(3, 4), (4, 3), (1, 3), (4, 4)])
 def test_dtw_matches_brute_force_over_all_paths(n, m):
     x, y = pair(n, m, seed=5)
-    c = ref_cost(x, y)
+    c = reference.sq_cost(x, y)
     paths = all_paths(n, m)
     costs = [sum(c[i, j] for i, j in p) for p in paths]
     best = paths[int(np.argmin(costs))]
@@ -322,3 +310,14 @@ def test_validation_errors():
     # shape errors are raised while tracing too
     with pytest.raises(ValueError, match="y"):
         jax.jit(D.soft_dtw)(x, y[:, :1], 1.0)
+
+
+def test_public_functions_compile_once_per_shape():
+    from compiles import assert_compiles_once
+
+    (x0, y0), (x1, y1) = pair(6, 8, seed=1), pair(6, 8, seed=2)
+    vals = assert_compiles_once(D.soft_dtw, (x0, y0, 0.5), (x1, y1, 0.7))
+    np.testing.assert_allclose(vals[1], ref_value(x1, y1, 0.7), rtol=1e-10)
+    assert_compiles_once(D.dtw, (x0, y0), (x1, y1))
+    row = D.dtw_init_row(y0)
+    assert_compiles_once(D.dtw_step, (row, x0[0], y0), (row, x1[0], y1))

@@ -284,3 +284,49 @@ def test_float32_inputs_give_finite_results():
         assert np.all(np.isfinite(o))
     np.testing.assert_allclose(outs[0], stats.multivariate_normal(means[0].astype(float),
                                                                   covs[0].astype(float)).logpdf(x), rtol=1e-5)
+
+
+# ----------------------------------------------------------------------------- bad input, compilations
+
+def test_refuses_bad_input_naming_the_argument():
+    w, means, covs = _mixture(1)
+    x, m, c = np.zeros(D), means[0], covs[0]
+    singular = np.diag([1.0, 1.0, 0.0])
+    for cov, match in [(-c, "cov: expected positive-definite"), (singular, "cov: expected positive-definite"),
+                       (c + np.triu(np.ones((D, D)), 1), "cov: expected symmetric")]:
+        with pytest.raises(ValueError, match=match):
+            G.logpdf(x, m, cov)
+    with pytest.raises(ValueError, match=r"mean: axis 0 \(D\) has size 2, expected 3"):
+        G.logpdf(x, m[:2], c)
+    with pytest.raises(ValueError, match=r"cov: axis 0 \(D\) has size 2, expected 3"):
+        G.logpdf(x, m, c[:2, :2])
+    with pytest.raises(ValueError, match="x: contains non-finite"):
+        G.logpdf(np.full(D, np.nan), m, c)
+    with pytest.raises(ValueError, match="covs: expected positive-definite"):
+        G.product(means, np.stack([covs[0], singular, covs[2]]))
+    with pytest.raises(ValueError, match=r"covs: axis 1 \(D\) has size 2, expected 3"):
+        G.product(means, covs[:, :2, :2])
+    with pytest.raises(ValueError, match=r"in_dims: indices \[3\] out of range; expected ints in 0\.\.2"):
+        G.condition(m, c, np.zeros(1), (3,), (0, 1))
+    with pytest.raises(ValueError, match=r"out_dims: indices \[-1\] out of range"):
+        G.condition(m, c, np.zeros(1), (0,), (-1,))
+    with pytest.raises(ValueError, match="in_dims: expected distinct indices"):
+        G.gmr(w, means, covs, np.zeros(2), (0, 0), (1,))
+    with pytest.raises(ValueError, match=r"x_in: expected shape \(2,\)"):
+        G.condition(m, c, np.zeros(1), (0, 1), (2,))
+    with pytest.raises(ValueError, match="w: expected non-negative values"):
+        G.weighted_mean_cov(means, np.array([1.0, -0.5, 1.0]))
+    with pytest.raises(ValueError, match="weights: expected non-negative values"):
+        G.gmr(-w, means, covs, np.zeros(1), (0,), (1, 2))
+    with pytest.raises(ValueError, match="reg: expected a finite number >= 0"):
+        G.regularize(c, -1.0)
+
+
+def test_public_functions_compile_once_per_shape():
+    from compiles import assert_compiles_once
+
+    (w0, m0, c0), (w1, m1, c1) = _mixture(2), _mixture(3)
+    assert_compiles_once(G.logpdf, (np.ones(D), m0[0], c0[0]), (np.zeros(D), m1[1], c1[2]))
+    assert_compiles_once(G.product, (m0, c0), (m1, c1))
+    assert_compiles_once(G.gmr, (w0, m0, c0, np.ones(1), (0,), (1, 2)), (w1, m1, c1, np.zeros(1), (0,), (1, 2)))
+    assert_compiles_once(G.weighted_mean_cov, (m0, w0, 1e-3), (m1, w1, 1e-2))

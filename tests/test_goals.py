@@ -13,6 +13,8 @@ from jax import lax
 from jaxtele import datasets, goals, predictors, tphsmm
 from jaxtele.tphsmm import TPHSMM, Frames
 
+import reference
+
 K, P, D = 3, 2, 2
 MAXD = 8
 HORIZON = 12
@@ -60,32 +62,6 @@ _plan = goals.plan_goals                      # jitted (static config), compiled
 
 # ----------------------------------------------------------------------------- NumPy references
 
-def _np_table(x, y, gamma=None, keep=None):
-    """R (N+1, M+1) of DTW (gamma None) or soft-DTW with squared Euclidean cost; cells outside
-    ``keep`` (N, M) are unreachable."""
-    n, m = len(x), len(y)
-    r = np.full((n + 1, m + 1), np.inf)
-    r[0, 0] = 0.0
-    for i in range(1, n + 1):
-        for j in range(1, m + 1):
-            if keep is not None and not keep[i - 1, j - 1]:
-                continue
-            a = np.array([r[i - 1, j - 1], r[i - 1, j], r[i, j - 1]])
-            if gamma is None:
-                best = a.min()
-            else:
-                lo = a.min()
-                best = lo - gamma * np.log(np.sum(np.exp(-(a - lo) / gamma))) if np.isfinite(lo) else np.inf
-            r[i, j] = np.sum((x[i - 1] - y[j - 1]) ** 2) + best
-    return r
-
-
-def _np_band(n, m, band):
-    i = np.arange(1, n + 1)[:, None]
-    j = np.arange(1, m + 1)[None, :]
-    return np.abs((i - 1) * (m - 1) - (j - 1) * (n - 1)) <= band * (min(n, m) - 1)
-
-
 def _np_posterior(observed, plans, beta, prior=None, gamma=None, band=None):
     """Eq 17-19 in NumPy from given plans (G, M, D): D = closest plan point to C, distance of the
     observed path to the plan prefix S..D, softmax of beta * C_G + log P(G)."""
@@ -94,8 +70,8 @@ def _np_posterior(observed, plans, beta, prior=None, gamma=None, band=None):
     for plan in plans:
         idx = int(np.argmin(np.sum((plan - c) ** 2, axis=1)))
         prefix = plan[:idx + 1]
-        keep = None if band is None else _np_band(len(observed), len(prefix), band)
-        dist.append(_np_table(observed, prefix, gamma, keep)[-1, -1])
+        keep = None if band is None else reference.band_keep(len(observed), len(prefix), band)
+        dist.append(reference.dtw_table(observed, prefix, gamma, keep)[-1, -1])
     logits = -beta * np.array(dist)
     if prior is not None:
         logits = logits + np.log(prior)
@@ -433,6 +409,12 @@ def _bad_cases():
         (lambda m, o, f, kw: (m, o, f, dict(kw, gamma=0.0)), "gamma"),
         (lambda m, o, f, kw: (m, o, f, dict(kw, n_in=2)), "n_in"),
         (lambda m, o, f, kw: (tuple(m), o, f, kw), "model"),
+        (lambda m, o, f, kw: (m, o, Frames(np.asarray(f.A).copy() * np.array([1.0, 0.0])[None, None, None], f.b),
+                              kw), "goal_frames.A: expected invertible matrices"),
+        (lambda m, o, f, kw: (m._replace(covs=-np.asarray(m.covs)), o, f, kw),
+         "model.covs: expected positive-definite"),
+        (lambda m, o, f, kw: (m._replace(trans=np.asarray(m.trans) * 0.5), o, f, kw),
+         "model.trans: expected probabilities"),
     ]
 
 
@@ -456,3 +438,13 @@ def test_predictor_rejects_bad_construction(tiny):
         goals.tphsmm_predictor(model, frames, 0.5, MAXD, horizon=HORIZON, streaming=False, max_steps=0)
     with pytest.raises(ValueError, match="start"):
         goals.tphsmm_predictor(model, frames, 0.5, MAXD, horizon=HORIZON, start=np.zeros(3))
+
+
+def test_posterior_compiles_once_per_shape(tiny):
+    from compiles import assert_compiles_once
+
+    model, frames, observed, _ = tiny
+    moved = Frames(frames.A, np.asarray(frames.b) + 0.1)
+    f = lambda o, fr, beta: goals.tphsmm_dtw_posterior(model, o, fr, beta, MAXD, horizon=HORIZON)  # noqa: E731
+    p = assert_compiles_once(f, (observed, frames, 0.5), (observed + 0.05, moved, 0.7))
+    assert not np.allclose(p[0], p[1])

@@ -10,6 +10,9 @@ import pytest
 from jaxtele import cluster, hmm
 from jaxtele.kernels import hmm as khmm
 
+from compiles import assert_compiles_once
+from reference import gauss_logpdf as np_gauss_logpdf
+
 # ----------------------------------------------------------------------------------------------
 # Independent references (NumPy, float64)
 
@@ -63,13 +66,6 @@ def np_log_beta(log_trans, log_em):
         mx = m.max(axis=1, keepdims=True)
         lb[s] = (mx + np.log(np.exp(m - mx).sum(axis=1, keepdims=True)))[:, 0]
     return lb
-
-
-def np_gauss_logpdf(x, mean, cov):
-    d = x.shape[-1]
-    diff = x - mean
-    sol = np.linalg.solve(cov, diff.T).T
-    return -0.5 * (np.sum(diff * sol, -1) + np.linalg.slogdet(cov)[1] + d * np.log(2 * np.pi))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -416,3 +412,39 @@ def test_sequence_functions_reject_wrong_shapes():
         hmm.log_likelihood(model, np.zeros((2, 10, 2)))
     with pytest.raises(ValueError, match="x"):
         hmm.viterbi(model, np.zeros((10, 3)))
+
+
+def test_predict_side_refuses_bad_input():
+    model = known_model()
+    x = np.zeros((10, 2))
+    for bad_x, match in [(np.full((10, 2), np.nan), "x: contains non-finite"),
+                         (np.zeros((0, 2)), r"x: expected shape \(T, 2\) with T >= 1")]:
+        with pytest.raises(ValueError, match=match):
+            hmm.log_likelihood(model, bad_x)
+    for length in (0, -1, 11):
+        with pytest.raises(ValueError, match=r"length: expected an integer in 1\.\.10"):
+            hmm.log_likelihood(model, x, length)
+    with pytest.raises(ValueError, match="length: expected an integer"):
+        hmm.forward(model, x, 2.5)
+    with pytest.raises(ValueError, match="model.trans: expected probabilities that sum to 1 along axis -1"):
+        hmm.log_likelihood(model._replace(trans=model.trans * 1.5), x)
+    with pytest.raises(ValueError, match="model.init: expected probabilities"):
+        hmm.viterbi(model._replace(init=jnp.array([0.5, 0.5, 0.5])), x)
+    with pytest.raises(ValueError, match="model.covs: expected positive-definite"):
+        hmm.posteriors(model._replace(covs=model.covs.at[1].set(jnp.diag(jnp.array([1.0, -1.0])))), x)
+    with pytest.raises(ValueError, match="model.means: contains non-finite"):
+        hmm.log_emission(model._replace(means=model.means.at[0, 0].set(jnp.nan)), x)
+    with pytest.raises(ValueError, match="T: expected an integer >= 1, got 0"):
+        hmm.sample(jax.random.key(0), model, 0)
+
+
+def test_public_functions_compile_once_per_shape():
+    model = known_model()
+    rng = np.random.default_rng(3)
+    xs = [rng.normal(size=(12, 2)) for _ in range(3)]
+    lls = assert_compiles_once(hmm.log_likelihood, *[(model, x) for x in xs])
+    assert len(set(map(float, lls))) == 3
+    assert_compiles_once(hmm.log_likelihood, *[(model, xs[0], n) for n in (12, 7, 3)])
+    other = model._replace(means=model.means + 1.0)   # a new model of the same shapes
+    assert_compiles_once(hmm.viterbi, (model, xs[0]), (other, xs[1]))
+    assert_compiles_once(hmm.sample, (jax.random.key(0), model, 5), (jax.random.key(1), other, 5))

@@ -11,6 +11,9 @@ import jaxtele
 from jaxtele import hsmm
 from jaxtele.kernels import hsmm as khsmm
 
+from compiles import assert_compiles_once
+from reference import gauss_logpdf as np_gauss_logpdf
+
 # ----------------------------------------------------------------------------------------------
 # Independent float64 NumPy reference: enumerate every segmentation.
 
@@ -205,13 +208,6 @@ def test_float32_finite_and_close():
 
 # ----------------------------------------------------------------------------------------------
 # Public API with Gaussian emissions
-
-
-def np_gauss_logpdf(x, mean, cov):
-    d = x.shape[-1]
-    diff = x - mean
-    sol = np.linalg.solve(cov, diff.T).T
-    return -0.5 * (np.sum(diff * sol, -1) + np.linalg.slogdet(cov)[1] + d * np.log(2 * np.pi))
 
 
 def small_model(k=3, d=2, seed=0):
@@ -449,6 +445,37 @@ def test_validation_errors():
         hsmm.validate_model(TRUE._replace(dur_std=-TRUE.dur_std))
     with pytest.raises(ValueError, match="model.init"):
         hsmm.validate_model(TRUE._replace(init=jnp.ones(2) / 2))
+
+
+def test_predict_side_refuses_bad_input():
+    x = np.zeros((8, 2))
+    with pytest.raises(ValueError, match="x: contains non-finite"):
+        hsmm.log_likelihood(TRUE, np.full((8, 2), np.nan), 5)
+    with pytest.raises(ValueError, match=r"x: expected shape \(T, 2\) with T >= 1"):
+        hsmm.forward(TRUE, np.zeros((0, 2)), 5)
+    for length in (0, -2, 9):
+        with pytest.raises(ValueError, match=r"length: expected an integer in 1\.\.8"):
+            hsmm.log_likelihood(TRUE, x, 5, length)
+    with pytest.raises(ValueError, match="model.trans: expected probabilities that sum to 1"):
+        hsmm.log_likelihood(TRUE._replace(trans=TRUE.trans * 0.5), x, 5)
+    with pytest.raises(ValueError, match="model.covs: expected positive-definite"):
+        hsmm.backward(TRUE._replace(covs=-TRUE.covs), x, 5)
+    with pytest.raises(ValueError, match="model.dur_mean: contains non-finite"):
+        hsmm.viterbi(TRUE._replace(dur_mean=TRUE.dur_mean.at[0].set(jnp.nan)), x, 5)
+    with pytest.raises(ValueError, match="model.dur_std: contains non-finite"):
+        hsmm.posteriors(TRUE._replace(dur_std=TRUE.dur_std.at[1].set(jnp.nan)), x, 5)
+    with pytest.raises(ValueError, match="T: expected an integer >= 1, got 0"):
+        hsmm.sample(jax.random.key(0), TRUE, 0, 5)
+
+
+def test_public_functions_compile_once_per_shape():
+    rng = np.random.default_rng(4)
+    xs = [rng.normal(size=(9, 2)) for _ in range(3)]
+    lls = assert_compiles_once(hsmm.log_likelihood, *[(TRUE, x, 6) for x in xs])
+    assert len(set(map(float, lls))) == 3
+    assert_compiles_once(hsmm.forward, *[(TRUE, xs[0], 6, n) for n in (9, 4, 1)])
+    other = TRUE._replace(dur_mean=TRUE.dur_mean + 0.5)
+    assert_compiles_once(hsmm.backward, (TRUE, xs[0], 6), (other, xs[1], 6))
 
 
 # ----------------------------------------------------------------------------------------------

@@ -8,6 +8,9 @@ from jaxtele import ioc, lqr
 from jaxtele import predictors as pred
 from jaxtele.kernels import maxent_lqr
 
+import reference
+from compiles import assert_compiles_once
+
 DT = 0.1
 T = 16                      # positions per demonstration -> horizon 15
 GOALS = np.array([[1.0, 0.0, 0.0], [0.8, 0.6, 0.0], [0.8, 0.0, 0.6], [0.6, 0.6, 0.5]])
@@ -32,11 +35,6 @@ def np_soft_riccati(A, B, M, P_final, Sigma, H):
         Ks.append(K), Hs.append(Gaa), lns.append(ln), Ps.append(P), cs.append(c)
     rev = lambda x: np.array(x[::-1])
     return rev(Ks), rev(Hs), rev(lns), rev(Ps), rev(cs)
-
-
-def np_gauss_logpdf(x, mean, cov):
-    d = x - mean
-    return -0.5 * (d @ np.linalg.solve(cov, d) + np.linalg.slogdet(2 * np.pi * cov)[1])
 
 
 def random_problem(rng, n, m):
@@ -184,7 +182,7 @@ def test_log_likelihood_matches_per_goal_numpy(true_model, data):
     for g in GOALS[[0, 3]]:
         E = np.hstack([np.eye(9), -np.r_[g, np.zeros(6)][:, None]])
         K, Hs, _, Ps, cs = np_soft_riccati(A, B, M, E.T @ MF @ E, np.asarray(model.Sigma_w), T - 1)
-        want = [np_gauss_logpdf(v[k + 1], -K[k] @ S[k], np.linalg.inv(2 * Hs[k])) for k in range(T - 1)]
+        want = [reference.gauss_logpdf(v[k + 1], -K[k] @ S[k], np.linalg.inv(2 * Hs[k])) for k in range(T - 1)]
         got, V0 = ll_and_value(model, jnp.asarray(traj), jnp.asarray(g))
         np.testing.assert_allclose(np.asarray(got), want, rtol=1e-9, atol=1e-9)
         # Soft value from the augmented recursion at the start state equals the per-goal one.
@@ -427,3 +425,58 @@ def test_moving_towards_predictor():
     np.testing.assert_allclose(probs[-1], np.exp(logits) / np.exp(logits).sum(), atol=1e-9)
     with pytest.raises(ValueError, match="window"):
         pred.moving_towards_predictor(goals, window=0)
+
+
+def test_posterior_after_k_actions_equals_numpy_softmax(true_model, data):
+    """Issue 13: P(g | s_0..s_k) is the softmax over goals of the sum of the k step
+    log-likelihoods (a float64 NumPy soft-LQR per goal, without the goal-augmented state) minus
+    beta times the distance of p_k to the goal; batch (prefix and padded with length) and streaming."""
+    _, _, test, _ = data
+    traj, beta = test[3], 0.7
+    m = true_model
+    steps = np.stack([reference.soft_lqr_step_logliks(m.M, m.M_F, m.A, m.B, traj, g, DT, m.horizon)
+                      for g in GOALS])                                                # (G, T-1)
+    streaming = np.asarray(run_predictor(ioc.ioc_predictor(m, GOALS, DT, beta), traj).probs)
+
+    def ref(k, scale=1.0):
+        dist = np.linalg.norm(traj[k] - GOALS, axis=1)
+        return reference.softmax(scale * steps[:, :k].sum(axis=1) - beta * dist)
+
+    discriminates = False
+    for k in (1, 2, 4, T - 1):
+        want = ref(k)
+        np.testing.assert_allclose(ioc.goal_posterior(m, traj[:k + 1], GOALS, DT, beta), want, rtol=1e-9, atol=1e-14)
+        np.testing.assert_allclose(ioc.goal_posterior(m, traj, GOALS, DT, beta, length=k + 1), want,
+                                   rtol=1e-9, atol=1e-14)
+        np.testing.assert_allclose(streaming[k], want, rtol=1e-9, atol=1e-14)
+        discriminates |= np.max(np.abs(ref(k, 0.5) - want)) > 1e-3
+    assert discriminates   # a posterior with half the log-likelihood would fail this test
+
+
+def test_posterior_refuses_bad_beta_and_length(fitted, data):
+    _, _, test, _ = data
+    obs = test[0]
+    for beta, match in [(np.nan, "beta: expected a finite number >= 0"), (-1.0, "beta: expected a finite number >= 0"),
+                        (np.ones(2), r"beta: expected a scalar >= 0, got shape \(2,\)")]:
+        with pytest.raises(ValueError, match=match):
+            ioc.goal_posterior(fitted, obs, GOALS, DT, beta)
+        with pytest.raises(ValueError, match="beta"):
+            ioc.ioc_predictor(fitted, GOALS, DT, beta)
+    for length in (0, len(obs) + 1):
+        with pytest.raises(ValueError, match=rf"length: expected an integer in 1\.\.{len(obs)}"):
+            ioc.goal_posterior(fitted, obs, GOALS, DT, 0.5, length=length)
+
+
+def test_fit_with_a_diverging_learning_rate_is_refused(data):
+    demos, gi, _, _ = data
+    with pytest.raises(ValueError, match="learning_rate: the optimisation diverged"):
+        ioc.fit(jax.random.PRNGKey(0), demos[:4], GOALS[gi[:4]], DT, 3, learning_rate=1e4)
+
+
+def test_posterior_compiles_once_per_shape(true_model, data):
+    _, _, test, _ = data
+    other = true_model._replace(M_F=true_model.M_F * 2.0)
+    p = assert_compiles_once(ioc.goal_posterior, (true_model, test[0], GOALS, DT, 0.3),
+                             (other, test[1], GOALS, DT, 0.6))
+    assert not np.allclose(p[0], p[1])
+    assert_compiles_once(ioc.policy, (true_model,), (other,))

@@ -355,3 +355,23 @@ def test_parallel_riccati_matches_numpy_and_differentiates():
     np.testing.assert_allclose(P, P_ref, rtol=1e-9, atol=1e-9)
     f = lambda par: lambda a: jnp.sum(lqr.riccati(A * a, B, Q, R, 2.0 * Q, T, parallel=par)[1][0])
     np.testing.assert_allclose(jax.grad(f(True))(1.0), jax.grad(f(False))(1.0), rtol=1e-9)
+
+
+def test_dare_refuses_a_pair_that_is_not_stabilisable():
+    A = np.diag([1.2, 0.5])
+    B = np.array([[0.0], [1.0]])           # the unstable mode 1.2 is not reachable
+    with pytest.raises(ValueError, match=r"^\(A, B\): expected a stabilisable pair; the mode of A with eigenvalue 1\.2"):
+        lqr.dare(A, B, np.eye(2), np.eye(1))
+    # an unstable but reachable mode is fine
+    P = lqr.dare(A, np.array([[1.0], [1.0]]), np.eye(2), np.eye(1))
+    np.testing.assert_allclose(P, sla.solve_discrete_are(A, np.array([[1.0], [1.0]]), np.eye(2), np.eye(1)),
+                               rtol=1e-9)
+
+
+def test_public_functions_compile_once_per_shape():
+    from compiles import assert_compiles_once
+
+    (A0, B0, Q0, R0), (A1, B1, Q1, R1) = _system(0), _system(4)
+    assert_compiles_once(lqr.dare, (A0, B0, Q0, R0), (A1, B1, Q1, R1))
+    assert_compiles_once(lqr.riccati, (A0, B0, Q0, R0, Q0, T), (A1, B1, Q1, R1, Q1, T))
+    assert_compiles_once(lqr.integrator, (2, 2, 0.05), (2, 2, 0.1))

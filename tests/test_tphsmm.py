@@ -1,5 +1,4 @@
 """TP-HSMM (paper 000 eq 6-14) and the shipped datasets, against float64 NumPy references."""
-import math
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +8,8 @@ import pytest
 from jaxtele import checkpoint, datasets, hsmm, lqr, tphsmm
 from jaxtele.demo import DEFAULTS
 from jaxtele.tphsmm import TPHSMM, Frames
+
+import reference
 
 K, P, D = 3, 2, 2
 MAXD = 10
@@ -51,11 +52,6 @@ def small(rng):
 
 def _np_observe(x, A, b):
     return np.stack([(np.linalg.inv(A[j]) @ (x - b[j]).T).T for j in range(A.shape[0])], axis=1)
-
-
-def _np_logpdf(x, m, c):
-    d = x - m
-    return -0.5 * (d @ np.linalg.inv(c) @ d + np.log(np.linalg.det(c)) + len(x) * math.log(2 * math.pi))
 
 
 def _np_in_frames(model, A, b):
@@ -108,7 +104,7 @@ def test_observe_matches_numpy(rng):
 def test_emission_logpdf_matches_numpy(rng, small):
     xi = rng.normal(size=(5, P, D)) * 3
     got = np.asarray(tphsmm.emission_logpdf(small.means, small.covs, xi))
-    ref = np.array([[sum(_np_logpdf(xi[t, j], small.means[i, j], small.covs[i, j]) for j in range(P))
+    ref = np.array([[sum(reference.gauss_logpdf(xi[t, j], small.means[i, j], small.covs[i, j]) for j in range(P))
                      for i in range(K)] for t in range(5)])
     np.testing.assert_allclose(got, ref, rtol=1e-10)
 
@@ -156,7 +152,7 @@ def test_most_likely_state_eq12(rng, small):
     h = _in_frames(small, _rand_frames(rng))
     for _ in range(5):
         x = rng.normal(size=D) * 5
-        score = [np.log(small.init[i]) + _np_logpdf(x, np.asarray(h.means[i]), np.asarray(h.covs[i]))
+        score = [np.log(small.init[i]) + reference.gauss_logpdf(x, np.asarray(h.means[i]), np.asarray(h.covs[i]))
                  for i in range(K)]
         assert int(tphsmm.most_likely_state(h, x)) == int(np.argmax(score))
 
