@@ -163,9 +163,8 @@ def _tphsmm_pipeline(key, task, n_demos=15, n_states=3):
         from jaxtele.goals import tphsmm_predictor
     except ImportError:
         return None
-    from jaxtele import tphsmm
+    from jaxtele import assistance, tphsmm
     from jaxtele.sim import demos as sim_demos
-    from jaxtele.sim import trial
 
     d = sim_demos.record_demos(key, task, n_demos)
     T = int(d.lengths.max())
@@ -179,7 +178,10 @@ def _tphsmm_pipeline(key, task, n_demos=15, n_states=3):
         return tphsmm_predictor(model, tphsmm.paper_frames(sample.goal_frames), 50.0, max_duration,
                                 start=sample.ee_start[sample.arm], n_in=3, dt=d.dt)
 
-    return predictor_fn, trial.tphsmm_assistant(model)
+    def assistant(sample, operator_cmd, ee):
+        return assistance.tphsmm_assist_commands(model, tphsmm.paper_frames(sample.goal_frames), operator_cmd, 3)
+
+    return predictor_fn, assistant
 
 
 def bench_closed_loop(batch, seconds, repeats, predictor="distance", scene_task="pointing",

@@ -31,16 +31,16 @@ import numpy as np
 
 from jaxtele import config as C
 from jaxtele import pipeline as PL
+from jaxtele.sim import trial
 from jaxtele import sweep as S
 
 from benchmd import backend, best, machine, write_section
 
 
 def _cfg(physics, quick):
-    cfg = C.load("pointing")
-    cfg["physics"] = physics
+    cfg = C.load("pointing").replace(physics=physics)
     if quick:
-        cfg["demos"]["n_demos"], cfg["model"]["n_iter"], cfg["n_steps"] = 10, 30, 100
+        cfg = cfg.replace(n_steps=100, **{"demos.n_demos": 10, "model.n_iter": 30})
     return cfg
 
 
@@ -103,8 +103,7 @@ def bench_grad(B, repeats, quick):
     x = {"arbiter.sigmoid_o": jnp.asarray(5.0), "arbiter.alpha_min": jnp.asarray(0.3)}
     fwd = jax.jit(lambda x, k: PL.cost(pipe, x, k, soft))
     grad = jax.jit(jax.value_and_grad(lambda x, k: PL.cost(pipe, x, k, soft)))
-    hard = jax.jit(lambda k: PL._evaluate(PL._full(pipe, {}, B, jnp.result_type(float)), k, pipeline=pipe,
-                                          soft=None, path_weight=0.0)["cost"])
+    hard = jax.jit(lambda k: trial.evaluate_traced(pipe, trial.full_values(pipe, {}, B), k)["cost"])
     out = []
     for name, f, args in (("hard forward (evaluate)", hard, (keys,)), ("soft forward (cost)", fwd, (x, keys)),
                           ("soft value_and_grad (2 parameters)", grad, (x, keys))):

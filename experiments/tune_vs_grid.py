@@ -52,11 +52,11 @@ def grad_check(cfg, x0: dict, n_trials: int, eps: dict, print_fn=print):
     keys = PL.trial_keys(cfg, 0, n_trials)
     x = {k: jnp.asarray(v) for k, v in x0.items()}
     kin = PL.build(cfg, physics="kinematic")
-    g = jax.jit(jax.grad(lambda x: PL.cost(kin, x, keys, soft, path_weight=cfg["tune"]["path_weight"])))(x)
+    g = jax.jit(jax.grad(lambda x: PL.cost(kin, x, keys, soft, path_weight=cfg.tune.path_weight)))(x)
     out = {}
     for physics in ("kinematic", "mjx"):
         pipe = PL.build(cfg, physics=physics)
-        f = jax.jit(lambda x: PL.cost(pipe, x, keys, soft, path_weight=cfg["tune"]["path_weight"]))
+        f = jax.jit(lambda x: PL.cost(pipe, x, keys, soft, path_weight=cfg.tune.path_weight))
         t0 = time.perf_counter()
         for k in x0:
             e = eps[k]
@@ -74,14 +74,12 @@ def grad_check(cfg, x0: dict, n_trials: int, eps: dict, print_fn=print):
 
 
 def run_task(name, out, quick, fd_trials, print_fn=print):
-    cfg = C.load(name)
-    cfg["physics"] = "kinematic"
+    cfg = C.load(name).replace(physics="kinematic")
     if quick:
-        cfg["demos"]["n_demos"], cfg["model"]["n_iter"], cfg["n_steps"] = 10, 30, 100
-        cfg["sweep"]["n_trials"] = 4
-        cfg["tune"].update(steps=3, batch=4, n_test=16)
-        for s in cfg["sweep"]["params"].values():
-            s["n"] = min(s["n"], 3)
+        params = {k: {**v, "n": min(v["n"], 3)} for k, v in cfg.sweep.params.items()}
+        cfg = cfg.replace(n_steps=100, **{"demos.n_demos": 10, "model.n_iter": 30, "sweep.n_trials": 4,
+                                          "sweep.params": params, "tune.steps": 3, "tune.batch": 4,
+                                          "tune.n_test": 16})
     t0 = time.perf_counter()
     grid = S.run(cfg, out=out, print_fn=print_fn)
     t_grid = time.perf_counter() - t0
@@ -93,21 +91,21 @@ def run_task(name, out, quick, fd_trials, print_fn=print):
     print_fn(f"{name}: tuned {tuned['tuned']} ({tuned['train_evaluations']} evaluations, {t_tune:.0f} s)")
 
     hard = PL.build(cfg)
-    n_test = cfg["tune"]["n_test"]
+    n_test = cfg.tune.n_test
     keys = PL.trial_keys(cfg, T.HELD_OUT, n_test)
     held = {}
     for g, x in (("initial", tuned["initial"]), ("grid best", best), ("tuned", tuned["tuned"])):
-        m = PL.evaluate(hard, x, keys, path_weight=cfg["tune"]["path_weight"])
+        m = PL.evaluate(hard, x, keys, path_weight=cfg.tune.path_weight)
         held[g] = {k: np.asarray(v) for k, v in m.items()}
     diff = _paired_ci(held["grid best"]["cost"], held["tuned"]["cost"])
     names = list(grid["params"])
-    eps = {k: 0.02 * (cfg["tune"]["params"][k]["high"] - cfg["tune"]["params"][k]["low"]) for k in names}
+    eps = {k: 0.02 * (cfg.tune.params[k]["high"] - cfg.tune.params[k]["low"]) for k in names}
     gc = {g: grad_check(cfg, x, fd_trials if not quick else 4, eps, print_fn)
           for g, x in (("initial", tuned["initial"]), ("grid best", best))}
     return {"task": name, "params": names, "grid": {"best": best, "evaluations": grid["evaluations"],
                                                     "seconds": t_grid, "n_trials": grid["n_trials"]},
             "tune": {"initial": tuned["initial"], "tuned": tuned["tuned"], "evaluations": tuned["train_evaluations"],
-                     "steps": tuned["steps_done"], "batch": cfg["tune"]["batch"], "seconds": t_tune},
+                     "steps": tuned["steps_done"], "batch": cfg.tune.batch, "seconds": t_tune},
             "held_out": {g: {"cost": R.mean_ci(m["cost"]), "success": R.wilson_ci(int(m["success"].sum()), m["success"].size)}
                          for g, m in held.items()},
             "n_test": n_test, "tuned_minus_grid": diff, "grad_check": gc, "device": R.device_info()}

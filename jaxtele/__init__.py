@@ -5,7 +5,9 @@ __version__ = "0.1.0"
 
 _SUBMODULES = ("gaussian", "hmm", "hsmm", "tphsmm", "lqr", "checkpoint", "datasets", "kernels",
                "cluster", "dtw", "goals", "predictors", "assistance", "ioc", "correspondence",
-               "arbitration", "mapping", "sim", "config", "results", "experiments")
+               "arbitration", "mapping", "sim", "config", "results", "recipes", "pipeline", "sweep", "tune",
+               "report", "static", "numerics", "demo", "cli", "intent", "trajectory_features", "manifold",
+               "shared_control", "planes", "sap", "ear_tasks")
 
 
 def __getattr__(name):

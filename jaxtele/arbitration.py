@@ -39,8 +39,10 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxtele.numerics import safe_norm
+
 __all__ = ["Arbiter", "ArbiterState", "blend", "select_assist", "switch", "fixed", "confidence_switch",
-           "paper001_sigmoid", "paper001_step", "intent"]
+           "paper001_sigmoid", "paper001_step", "paper001", "PAPER001_METHODS", "intent"]
 
 
 class ArbiterState(NamedTuple):
@@ -82,13 +84,6 @@ def switch(x, threshold, smooth=False, sharpness=50.0):
     return (x >= threshold).astype(jnp.result_type(x, float))
 
 
-def _safe_norm(v):
-    # the gradient of a plain norm is NaN at 0, which a standing end effector hits every step
-    sq = jnp.sum(v * v)
-    positive = sq > 0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, sq, 1.0)), 0.0)
-
-
 def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -> Arbiter:
     """Wrap an alpha rule of the belief into an arbiter with the travel gate."""
 
@@ -99,7 +94,7 @@ def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -
 
     def update(state, belief, operator_cmd, assist_cmds, position=None):
         here = state.last_position if position is None else position
-        step = jnp.where(state.started, _safe_norm(here - state.last_position), 0.0)
+        step = jnp.where(state.started, safe_norm(here - state.last_position), 0.0)
         travelled = state.travelled + step
         alpha = alpha_fn(belief)
         if gate_distance is not None:
@@ -155,3 +150,25 @@ def paper001_step(i_threshold, c, alpha_min=0.0, *, gate_distance=0.6, smooth=Fa
         return on * jnp.minimum(1.0 - c, 1.0 - alpha_min)
 
     return _make(alpha_fn, gate_distance, smooth, sharpness, smooth)
+
+
+PAPER001_METHODS = ("none", "sigmoid", "step")
+
+
+def paper001(method, a, o, i_threshold, c, alpha_min=0.0, *, gate_distance=0.6, smooth=False,
+             sharpness=50.0) -> Arbiter:
+    """Paper 001's three arbiters in one, chosen by ``method``, an index into ``PAPER001_METHODS``
+    that may be traced: 0 no assist (alpha = 0), 1 the sigmoid (eq 13, ``paper001_sigmoid``),
+    2 the step (eq 14, ``paper001_step``). One compiled loop serves all three methods, so they can
+    be groups of one experiment or points of one sweep."""
+    sig = paper001_sigmoid(a, o, alpha_min, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
+    step = paper001_step(i_threshold, c, alpha_min, gate_distance=gate_distance, smooth=smooth,
+                         sharpness=sharpness)
+    off = fixed(0.0, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
+
+    def update(state, belief, operator_cmd, assist_cmds, position=None):
+        outs = [arb.update(state, belief, operator_cmd, assist_cmds, position=position) for arb in (off, sig, step)]
+        m = jnp.asarray(method)
+        return jax.tree.map(lambda x0, x1, x2: jnp.where(m == 2, x2, jnp.where(m == 1, x1, x0)), *outs)
+
+    return Arbiter(sig.init, update)

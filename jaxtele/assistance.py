@@ -92,7 +92,7 @@ def frame_conditionals(model, frames, p, n_in, weights="durations"):
 
 def _check_assist(model, frames, p, n_in, lead=()):
     n_in = V.positive_int("n_in", n_in)
-    goals._check_model(model)
+    goals.check_model(model)
     dm = int(np.shape(model.means)[-1])
     if dm != 2 * n_in:
         raise ValueError(f"n_in: the paper layout needs model dimension 2 * n_in = {2 * n_in}, the "

@@ -16,20 +16,21 @@ from __future__ import annotations
 import argparse
 import sys
 
+import jax
+
+from jaxtele import config, demo, recipes, sweep, tune
+from jaxtele.sim import trial
+
 
 def _real_demo_args(d):
-    from jaxtele.demo import DEFAULTS
-
-    d.add_argument("--holdout", type=int, default=DEFAULTS["holdout"], help="held-out demonstration, 0..8 (default: %(default)s)")
-    d.add_argument("--states", type=int, default=DEFAULTS["n_states"], help="number of HSMM states K (default: %(default)s)")
-    d.add_argument("--max-duration", type=int, default=DEFAULTS["max_duration"], help="longest state duration in steps (default: %(default)s)")
-    d.add_argument("--iters", type=int, default=DEFAULTS["n_iter"], help="EM iterations (default: %(default)s)")
-    d.add_argument("--restarts", type=int, default=DEFAULTS["n_restarts"], help="EM restarts, vmapped (default: %(default)s)")
+    d.add_argument("--holdout", type=int, default=demo.DEFAULTS["holdout"], help="held-out demonstration, 0..8 (default: %(default)s)")
+    d.add_argument("--states", type=int, default=demo.DEFAULTS["n_states"], help="number of HSMM states K (default: %(default)s)")
+    d.add_argument("--max-duration", type=int, default=demo.DEFAULTS["max_duration"], help="longest state duration in steps (default: %(default)s)")
+    d.add_argument("--iters", type=int, default=demo.DEFAULTS["n_iter"], help="EM iterations (default: %(default)s)")
+    d.add_argument("--restarts", type=int, default=demo.DEFAULTS["n_restarts"], help="EM restarts, vmapped (default: %(default)s)")
 
 
 def _parser():
-    from jaxtele.demo import DEFAULTS, MAIN_DEFAULTS
-
     parser = argparse.ArgumentParser(prog="jaxtele", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -43,9 +44,9 @@ def _parser():
                                    "<out>/reach/. CPU: kinematic physics, about a minute. --real runs the "
                                    "real-data TP-HSMM demo instead (see `jaxtele real-demo --help`).")
     d.add_argument("--out", default="jaxtele-demo", help="output directory (default: %(default)s)")
-    d.add_argument("--trials", type=int, default=MAIN_DEFAULTS["n_trials"], help="trials per group (default: %(default)s)")
-    d.add_argument("--seed", type=int, default=MAIN_DEFAULTS["seed"], help="random seed (default: %(default)s)")
-    d.add_argument("--physics", choices=("kinematic", "mjx"), default=MAIN_DEFAULTS["physics"],
+    d.add_argument("--trials", type=int, default=demo.MAIN_DEFAULTS["n_trials"], help="trials per group (default: %(default)s)")
+    d.add_argument("--seed", type=int, default=demo.MAIN_DEFAULTS["seed"], help="random seed (default: %(default)s)")
+    d.add_argument("--physics", choices=trial.PHYSICS, default=demo.MAIN_DEFAULTS["physics"],
                    help="trial physics (default: %(default)s; mjx compiles for tens of seconds and is ~10x "
                         "costlier per step on a CPU)")
     d.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -58,7 +59,7 @@ def _parser():
                                    "it from its start by LQR and report the error; saves a figure.")
     r.add_argument("--out", default="jaxtele-demo", help="output directory for the figure (default: %(default)s)")
     r.add_argument("--no-figure", action="store_true", help="do not write the figure")
-    r.add_argument("--seed", type=int, default=DEFAULTS["seed"], help="random seed (default: %(default)s)")
+    r.add_argument("--seed", type=int, default=demo.DEFAULTS["seed"], help="random seed (default: %(default)s)")
     _real_demo_args(r)
 
     run = sub.add_parser("run", help="run an experiment config",
@@ -71,7 +72,7 @@ def _parser():
     run.add_argument("--trials", type=int, default=None, help="trials per group (default: the config's n_trials)")
     run.add_argument("--seed", type=int, default=None, help="random seed (default: the config's seed)")
     run.add_argument("--out", default="results", help="output directory (default: %(default)s)")
-    run.add_argument("--physics", choices=("kinematic", "mjx"), default=None, help="override the config's physics")
+    run.add_argument("--physics", choices=trial.PHYSICS, default=None, help="override the config's physics")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
 
     sw = sub.add_parser("sweep", help="a parameter sweep of a config's [sweep] table",
@@ -88,7 +89,7 @@ def _parser():
     for p in (sw, tu):
         p.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name")
         p.add_argument("--out", default="results", help="output directory (default: %(default)s)")
-        p.add_argument("--physics", choices=("kinematic", "mjx"), default=None,
+        p.add_argument("--physics", choices=trial.PHYSICS, default=None,
                        help="override the config's physics (tune: for the held-out evaluation)")
         p.add_argument("--seed", type=int, default=None, help="override the config's seed")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -105,15 +106,13 @@ def _parser():
 
 
 def _real_demo(args) -> int:
-    from jaxtele.demo import DEFAULTS, run_demo
-
     # `jaxtele demo --real` has no model options: the defaults
     try:
-        run_demo(None if args.no_figure else args.out, holdout=getattr(args, "holdout", DEFAULTS["holdout"]),
-                 n_states=getattr(args, "states", DEFAULTS["n_states"]),
-                 max_duration=getattr(args, "max_duration", DEFAULTS["max_duration"]),
-                 n_iter=getattr(args, "iters", DEFAULTS["n_iter"]),
-                 n_restarts=getattr(args, "restarts", DEFAULTS["n_restarts"]),
+        demo.run_demo(None if args.no_figure else args.out, holdout=getattr(args, "holdout", demo.DEFAULTS["holdout"]),
+                 n_states=getattr(args, "states", demo.DEFAULTS["n_states"]),
+                 max_duration=getattr(args, "max_duration", demo.DEFAULTS["max_duration"]),
+                 n_iter=getattr(args, "iters", demo.DEFAULTS["n_iter"]),
+                 n_restarts=getattr(args, "restarts", demo.DEFAULTS["n_restarts"]),
                  seed=args.seed, figure=not args.no_figure)
     except ValueError as e:
         print(f"jaxtele {args.command}: error: {e}", file=sys.stderr)
@@ -122,21 +121,18 @@ def _real_demo(args) -> int:
 
 
 def _sweep_or_tune(args) -> int:
-    from jaxtele import config
     if args.command == "sweep" and args.coordinator is not None:
-        import jax
         if args.num_processes is None or args.process_id is None:
             raise ValueError("--coordinator: expected --num-processes and --process-id too")
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     cfg = config.load(args.config)
     if args.physics:
-        cfg["physics"] = args.physics
+        cfg = cfg.replace(physics=args.physics)
     if args.seed is not None:
         if args.seed < 0:
             raise ValueError(f"--seed: expected >= 0, got {args.seed}")
-        cfg["seed"] = args.seed
+        cfg = cfg.replace(seed=args.seed)
     if args.command == "sweep":
-        from jaxtele import sweep
         res = sweep.run(cfg, out=args.out, n_trials=args.trials, chunk=args.chunk,
                         progress=not args.no_progress, print_fn=print)
         print(res["table"])
@@ -144,7 +140,6 @@ def _sweep_or_tune(args) -> int:
               f"({res['evaluations_per_second']:.0f}/s; {res['chunks_resumed']} chunk(s) resumed)"
               + (f"; results: {res['out']}" if "out" in res else ""))
         return 0
-    from jaxtele import tune
     res = tune.run(cfg, out=args.out, steps=args.steps, progress=not args.no_progress, print_fn=print)
     print(res["table"])
     print(f"{res['wall_seconds']:.1f} s; results: {res['out']}")
@@ -157,25 +152,22 @@ def main(argv=None) -> int:
         return _real_demo(args)
     try:
         if args.command == "demo":
-            from jaxtele.demo import run_main_demo
-            run_main_demo(args.out, n_trials=args.trials, seed=args.seed, physics=args.physics,
+            demo.run_main_demo(args.out, n_trials=args.trials, seed=args.seed, physics=args.physics,
                           progress=not args.no_progress)
             return 0
         if args.command == "list":
-            from jaxtele import config
             for name, path in config.shipped().items():
                 cfg = config.load(path)
-                print(f"{name:12s} {cfg['experiment']:12s} {cfg['n_trials']:6d} trials  {cfg['physics']:9s} "
-                      f"{cfg['description']}")
+                print(f"{name:12s} {cfg.experiment:12s} {cfg.n_trials:6d} trials  {cfg.physics:9s} "
+                      f"{cfg.description}")
             return 0
         if args.command in ("sweep", "tune"):
             return _sweep_or_tune(args)
         if args.command == "run":
-            from jaxtele import config, experiments
             cfg = config.load(args.config)
             if args.physics:
-                cfg["physics"] = args.physics
-            res = experiments.run_config(cfg, n_trials=args.trials, seed=args.seed, out=args.out,
+                cfg = cfg.replace(physics=args.physics)
+            res = recipes.run(cfg, n_trials=args.trials, seed=args.seed, out=args.out,
                                          progress=not args.no_progress, print_fn=print)
             print(res["table"])
             if res.get("table_i"):

@@ -22,21 +22,29 @@ plus ``device`` = "vr_controller" | "depth_camera" | "ideal"), ``[demos]`` (n_de
 ``[model]`` (the fit), ``[predictor]``, ``[arbiter]``; their keys per experiment are in
 ``SCHEMAS`` (``jaxtele.config.describe(experiment)`` prints them).
 
-``load(path_or_name) -> dict`` returns the full config (defaults filled in) with ``_source`` set to
-the file; ``shipped()`` lists the configs that come with the package (``jaxtele list``).
+``load(path_or_name) -> Config`` returns the typed, frozen config (defaults filled in; see
+``Config``); ``shipped()`` lists the configs that come with the package (``jaxtele list``). Inner
+code reads attributes of the ``Config`` (``cfg.arbiter.alpha``), never a raw dict.
 """
 from __future__ import annotations
 
 import copy
+import dataclasses
+import functools
 import math
 import os
 import tomllib
+from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional
 
-__all__ = ["Field", "SCHEMAS", "EXPERIMENTS", "load", "loads", "validate", "shipped", "shipped_path",
-           "describe", "operator_params", "device_params"]
+from jaxtele.sim import operators as ops
+from jaxtele.sim.trial import PHYSICS
+from jaxtele.static import FrozenMap, static_dataclass
+
+__all__ = ["Field", "Config", "SCHEMAS", "EXPERIMENTS", "DEVICES", "load", "loads", "validate", "shipped",
+           "shipped_path", "describe", "operator_params", "device_params", "table_type"]
 
 
 class Field(NamedTuple):
@@ -76,9 +84,8 @@ def _one_of(*choices):
 
 
 def _operator_fields():
-    from jaxtele.sim.operators import OperatorParams
     fields = {name: Field(float, float(default), _nonneg) for name, default in
-              zip(OperatorParams._fields, OperatorParams())}
+              zip(ops.OperatorParams._fields, ops.OperatorParams())}
     fields["device"] = Field(str, "vr_controller", _one_of("vr_controller", "depth_camera", "ideal"),
                              "the input device model (jaxtele.sim.operators)")
     return fields
@@ -93,13 +100,13 @@ _TOP = {
     "seed": Field(int, 0, _nonneg),
     "n_trials": Field(int, 1000, _pos),
     "batch_size": Field(int, 256, _pos),
-    "physics": Field(str, "mjx", _one_of("mjx", "kinematic")),
+    "physics": Field(str, "mjx", _one_of(*PHYSICS)),
     "n_steps": Field(int, 0, _nonneg),
 }
 
 _DEMOS = {
     "n_demos": Field(int, 15, _pos, "demonstrations recorded by the noise-free operator"),
-    "physics": Field(str, "kinematic", _one_of("mjx", "kinematic")),
+    "physics": Field(str, "kinematic", _one_of(*PHYSICS)),
 }
 
 _TPHSMM = {
@@ -231,9 +238,88 @@ def _coerce(where, key, field: Field, v):
     return v
 
 
-def validate(raw: dict, source: str = "config") -> dict:
-    """Check a parsed config against its experiment's schema; returns a new dict with the defaults
-    filled in. source: the name used in error messages (the file name)."""
+def _freeze_value(v):
+    if isinstance(v, list):
+        return tuple(_freeze_value(x) for x in v)
+    if isinstance(v, dict):
+        return FrozenMap((k, _freeze_value(x)) for k, x in v.items())
+    return v
+
+
+def _thaw_value(v):
+    if isinstance(v, tuple):
+        return [_thaw_value(x) for x in v]
+    if isinstance(v, Mapping):
+        return {k: _thaw_value(x) for k, x in v.items()}
+    return v
+
+
+@functools.lru_cache(maxsize=None)
+def table_type(experiment: str, table: str) -> type:
+    """The frozen dataclass of one table of an experiment's config (fields typed by the schema)."""
+    fields = SCHEMAS[experiment][table]
+    py = {float: float, int: int, str: str, bool: bool, dict: Mapping, FLOATS: tuple}
+    return dataclasses.make_dataclass(
+        "".join(p.capitalize() for p in f"{experiment}_{table}".split("_")) + "Table",
+        [(k, py.get(f.type, Any)) for k, f in fields.items()], frozen=True)
+
+
+@static_dataclass
+class Config:
+    """A validated config: frozen, typed, hashed by value (a static argument of jit).
+
+    Top-level keys are attributes (``cfg.seed``, ``cfg.physics``); each table is a frozen
+    dataclass attribute (``cfg.arbiter.alpha``, ``cfg.sweep.params``); lists are tuples and
+    tables of tables ``FrozenMap``s. ``replace`` returns a new, re-validated config;
+    ``as_dict`` the plain dict (results.json). ``source``: the file it came from.
+    """
+    experiment: str
+    name: str
+    description: str
+    seed: int
+    n_trials: int
+    batch_size: int
+    physics: str
+    n_steps: int
+    tables: FrozenMap
+    source: str = dataclasses.field(default="config", compare=False)
+
+    def __getattr__(self, name):
+        if name.startswith("__"):
+            raise AttributeError(name)
+        tables = object.__getattribute__(self, "tables")
+        if name in tables:
+            return tables[name]
+        raise AttributeError(f"config of {self.experiment!r} has no key or table {name!r}")
+
+    def as_dict(self) -> dict:
+        """The config as plain TOML-like data: {key: value, table: {key: value}}."""
+        out = {f: getattr(self, f) for f in _TOP}
+        for t, obj in self.tables.items():
+            out[t] = {k: _thaw_value(getattr(obj, k)) for k in SCHEMAS[self.experiment][t]}
+        return out
+
+    def replace(self, **changes) -> "Config":
+        """A new config with ``changes``: top-level keys (``physics="kinematic"``) or dotted table
+        keys (``**{"arbiter.alpha": 0.3}``); validated like a file."""
+        raw = self.as_dict()
+        for key, value in changes.items():
+            if "." in key:
+                table, k = key.split(".", 1)
+                if table not in raw:
+                    raise ValueError(f"{self.source}: {key}: unknown table {table!r} "
+                                     f"(known: {', '.join(self.tables)})")
+                raw[table][k] = _thaw_value(value)
+            else:
+                raw[key] = _thaw_value(value)
+        return validate(raw, self.source)
+
+
+def validate(raw: dict, source: str = "config") -> Config:
+    """Check a parsed config against its experiment's schema; returns the typed ``Config`` with the
+    defaults filled in. source: the name used in error messages (the file name)."""
+    if isinstance(raw, Config):
+        raw = raw.as_dict()
     if not isinstance(raw, dict):
         raise ValueError(f"{source}: expected a table, got {_type_name(raw)}")
     if "experiment" not in raw:
@@ -259,22 +345,22 @@ def validate(raw: dict, source: str = "config") -> dict:
         out.setdefault(key, copy.deepcopy(field.default))
     if out["name"] is None:
         out["name"] = Path(source).stem if source != "config" else exp
+    tables = {}
     for section, fields in schema.items():
-        table = out.setdefault(section, {})
+        table = out.pop(section, {})
         for k, field in fields.items():
             table.setdefault(k, copy.deepcopy(field.default))
-    return out
+        tables[section] = table_type(exp, section)(**{k: _freeze_value(table[k]) for k in fields})
+    return Config(**{k: out[k] for k in _TOP}, tables=FrozenMap(tables), source=source)
 
 
-def loads(text: str, source: str = "config") -> dict:
+def loads(text: str, source: str = "config") -> Config:
     """Parse and validate TOML text."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{source}: not valid TOML: {e}") from None
-    cfg = validate(raw, source)
-    cfg["_source"] = source
-    return cfg
+    return validate(raw, source)
 
 
 def shipped_dir():
@@ -300,7 +386,7 @@ def shipped_path(name: str):
     return cfgs[name]
 
 
-def load(path_or_name) -> dict:
+def load(path_or_name) -> Config:
     """Load a config from a TOML path, or a shipped config by name ("reach", "reach.toml")."""
     p = Path(os.fspath(path_or_name))
     if not p.is_file():
@@ -323,14 +409,14 @@ def describe(experiment: str) -> str:
     return "\n".join(lines)
 
 
-def operator_params(cfg: dict):
+DEVICES = {"vr_controller": ops.vr_controller, "depth_camera": ops.depth_camera, "ideal": ops.ideal_device}
+
+
+def operator_params(cfg: Config) -> ops.OperatorParams:
     """The ``OperatorParams`` of a config's [operator] table."""
-    from jaxtele.sim.operators import OperatorParams
-    return OperatorParams(**{k: cfg["operator"][k] for k in OperatorParams._fields})
+    return ops.OperatorParams(**{k: getattr(cfg.operator, k) for k in ops.OperatorParams._fields})
 
 
-def device_params(cfg: dict):
+def device_params(cfg: Config) -> ops.DeviceParams:
     """The ``DeviceParams`` named by [operator] device."""
-    from jaxtele.sim import operators as ops
-    return {"vr_controller": ops.vr_controller, "depth_camera": ops.depth_camera,
-            "ideal": ops.ideal_device}[cfg["operator"]["device"]]()
+    return DEVICES[cfg.operator.device]()

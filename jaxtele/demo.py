@@ -2,7 +2,7 @@
 
 ``run_main_demo``: the simulated shared-control demo (paper 000's reach): record demonstrations,
 learn the TP-HSMM, run about 1,000 reach trials direct and assisted (the same trials), print the
-table and write the figures (``jaxtele.experiments.reach`` on the shipped reach config, kinematic
+table and write the figures (``jaxtele.recipes.reach`` on the shipped reach config, kinematic
 physics by default so that it runs in well under 3 minutes on a CPU).
 
 ``run_demo``: a TP-HSMM learned from real reaching demonstrations reproduces a held-out one
@@ -18,7 +18,14 @@ import os
 import time
 from functools import partial
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+
+import jaxtele
+from jaxtele import config, datasets, recipes, report, tphsmm
+from jaxtele.dtw import dtw_path
+from jaxtele.sim import trial
 
 __all__ = ["DEFAULTS", "MAIN_DEFAULTS", "aligned_distance", "run_demo", "run_main_demo"]
 
@@ -30,18 +37,12 @@ DEFAULTS = dict(holdout=4, n_states=6, max_duration=30, n_iter=20, n_restarts=2,
 
 def aligned_distance(x: np.ndarray, y: np.ndarray) -> float:
     """Mean Euclidean distance between x (N, D) and y (M, D) along their DTW alignment."""
-    from jaxtele.dtw import dtw_path
-
     path = dtw_path(x, y)
     return float(np.mean([np.linalg.norm(x[i] - y[j]) for i, j in path]))
 
 
 def _plan(model, frames, x0, horizon, max_duration):
     """The product model in the new frames and its state sequence, in one compiled call."""
-    import jax
-
-    from jaxtele import tphsmm
-
     @partial(jax.jit, static_argnums=(3, 4))
     def plan(model, frames, x0, horizon, max_duration):
         product = tphsmm.in_frames(model, frames)
@@ -60,11 +61,7 @@ def _ellipse(ax, mean, cov, **kw):
 
 
 def _figure(path, data, train, holdout, model, product, rep, lengths):
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
+    plt = report.pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 5))
     names = ("start frame", "target frame")
     colors = plt.cm.viridis(np.linspace(0, 1, model.means.shape[0]))
@@ -107,11 +104,6 @@ def run_demo(out: str | os.PathLike | None = "jaxtele-demo", *, holdout: int = D
     out: directory for the figure (created; None or figure=False: no figure). holdout: index of the
     held-out demonstration (0..8). The other arguments are the TP-HSMM and LQR settings.
     """
-    import jax
-    import jax.numpy as jnp
-
-    from jaxtele import datasets, tphsmm
-
     data = datasets.load_reach()
     n = data.demos.shape[0]
     if isinstance(holdout, bool) or not isinstance(holdout, (int, np.integer)) or not 0 <= holdout < n:
@@ -122,7 +114,7 @@ def run_demo(out: str | os.PathLike | None = "jaxtele-demo", *, holdout: int = D
     lengths = data.lengths
 
     p = print_fn
-    p(f"jaxtele {__import__('jaxtele').__version__} demo: TP-HSMM on real reach demonstrations "
+    p(f"jaxtele {jaxtele.__version__} demo: TP-HSMM on real reach demonstrations "
       f"(pbdlib, {n} demos, {int(lengths.min())}-{int(lengths.max())} steps, 2-D, P=2 frames: start, target)")
     p(f"fit: K={n_states} states, max_duration={max_duration}, {n_iter} EM iterations, "
       f"{n_restarts} restarts, on {len(train)} demos (held out: {holdout}), float32, "
@@ -189,28 +181,26 @@ MAIN_DEFAULTS = dict(n_trials=1000, seed=0, physics="kinematic", batch_size=250)
 def run_main_demo(out: str | os.PathLike | None = "jaxtele-demo", *, n_trials: int = MAIN_DEFAULTS["n_trials"],
                   seed: int = MAIN_DEFAULTS["seed"], physics: str = MAIN_DEFAULTS["physics"],
                   batch_size: int = MAIN_DEFAULTS["batch_size"], progress: bool = True,
-                  print_fn=print) -> dict:
+                  print_fn=print, cfg: config.Config | None = None) -> dict:
     """The main job (see the module docstring). out: folder for ``<out>/reach/`` (results.json,
-    trials.csv, figures; None: nothing written). Returns the reach results dict."""
-    import jax
-
-    from jaxtele import config, experiments
-
-    cfg = config.load("reach")
-    if physics not in ("mjx", "kinematic"):
-        raise ValueError(f"physics: expected 'mjx' or 'kinematic', got {physics!r}")
+    trials.csv, figures; None: nothing written); cfg: a reach config (default the shipped one).
+    Returns the reach results dict."""
+    trial.check_physics(physics)
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size: expected a positive int, got {batch_size!r}")
-    cfg["physics"], cfg["batch_size"] = physics, batch_size
+    cfg = config.load("reach") if cfg is None else cfg
+    if cfg.experiment != "reach":
+        raise ValueError(f"cfg: expected a reach config, got experiment {cfg.experiment!r}")
+    cfg = cfg.replace(physics=physics, batch_size=batch_size)
     p = print_fn
-    p(f"jaxtele {__import__('jaxtele').__version__} demo: goal-predictive shared control, paper 000 reach "
+    p(f"jaxtele {jaxtele.__version__} demo: goal-predictive shared control, paper 000 reach "
       f"in simulation ({physics} physics, {jax.devices()[0].platform})")
-    p(f"  {cfg['demos']['n_demos']} demonstrations with random object poses -> TP-HSMM K={cfg['model']['n_states']}, "
-      f"P=1 object frame, beta={cfg['predictor']['beta']:g}; {cfg['task']['n_objects']} objects; "
-      f"{n_trials} randomized trials, direct and assisted (alpha={cfg['arbiter']['alpha']:g} once the "
-      f"confidence exceeds {cfg['arbiter']['threshold']:g}), the same trials; seed {seed}")
+    p(f"  {cfg.demos.n_demos} demonstrations with random object poses -> TP-HSMM K={cfg.model.n_states}, "
+      f"P=1 object frame, beta={cfg.predictor.beta:g}; {cfg.task.n_objects} objects; "
+      f"{n_trials} randomized trials, direct and assisted (alpha={cfg.arbiter.alpha:g} once the "
+      f"confidence exceeds {cfg.arbiter.threshold:g}), the same trials; seed {seed}")
     t0 = time.perf_counter()
-    res = experiments.reach(cfg, n_trials=n_trials, seed=seed, out=out, progress=progress, print_fn=p)
+    res = recipes.reach.run(cfg, n_trials=n_trials, seed=seed, out=out, progress=progress, print_fn=p)
     wall = time.perf_counter() - t0
     p("")
     p(res["table"])

@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import csv
 import datetime
+import hashlib
 import json
 import math
 import os
@@ -56,7 +57,12 @@ import tempfile
 from pathlib import Path
 from typing import Callable
 
+import jax
+import mujoco
 import numpy as np
+from scipy import stats
+
+import jaxtele
 
 __all__ = ["SCHEMA", "mean_ci", "wilson_ci", "summarize", "paired_ttest", "versions", "device_info",
            "write_run", "to_json", "fingerprint", "claim"]
@@ -67,7 +73,6 @@ SCHEMA = "jaxtele.results/1"
 def mean_ci(x, level: float = 0.95) -> dict:
     """Mean of x (N,) with the Student-t confidence interval mean +- t_{(1+level)/2, N-1} s / sqrt(N).
     N = 1: the interval is the point. Non-finite entries are an error."""
-    from scipy import stats
     x = np.asarray(x, dtype=np.float64).ravel()
     if x.size == 0 or not np.all(np.isfinite(x)):
         raise ValueError(f"x: expected a non-empty finite array, got {x.size} values")
@@ -81,7 +86,6 @@ def mean_ci(x, level: float = 0.95) -> dict:
 
 def wilson_ci(successes: int, n: int, level: float = 0.95) -> dict:
     """Proportion successes / n with the Wilson score interval."""
-    from scipy import stats
     if n <= 0 or not 0 <= successes <= n:
         raise ValueError(f"successes, n: expected 0 <= successes <= n, n > 0, got {successes}, {n}")
     z = float(stats.norm.ppf(0.5 + level / 2))
@@ -111,7 +115,6 @@ def paired_ttest(a, b, alternative: str = "greater", level: float = 0.95, *, nam
     """Paired t-test of the differences d = a - b (N,): alternative "greater" tests mean(d) > 0,
     "less" mean(d) < 0, "two-sided". Returns TEST (see the module docstring) with a two-sided
     t-interval of the mean difference."""
-    from scipy import stats
     a, b = np.asarray(a, np.float64).ravel(), np.asarray(b, np.float64).ravel()
     if a.shape != b.shape or a.size < 2:
         raise ValueError(f"a, b: expected two arrays of the same length >= 2, got {a.shape} and {b.shape}")
@@ -133,16 +136,11 @@ def paired_ttest(a, b, alternative: str = "greater", level: float = 0.95, *, nam
 
 
 def versions() -> dict:
-    import jax
-    import mujoco
-
-    import jaxtele
     return {"jaxtele": jaxtele.__version__, "jax": jax.__version__, "mujoco": mujoco.__version__,
             "python": platform.python_version()}
 
 
 def device_info() -> dict:
-    import jax
     devs = jax.devices()
     return {"platform": devs[0].platform, "kind": getattr(devs[0], "device_kind", ""), "count": len(devs)}
 
@@ -228,7 +226,6 @@ def write_run(out, name: str, results: dict, trials: dict, figures: dict[str, Ca
 
 def fingerprint(doc) -> str:
     """A short hash of a JSON-able document (a run's settings), to recognise its saved state."""
-    import hashlib
     return hashlib.sha256(json.dumps(to_json(doc), sort_keys=True).encode()).hexdigest()[:16]
 
 

@@ -22,10 +22,11 @@ The ``[sweep]`` table::
     "arbiter.sigmoid_o" = {low = -5.0, high = 15.0, n = 10}   # grid: n values, linspace
     "arbiter.alpha_min" = {values = [0.0, 0.3, 0.6]}           # explicit values (grid and random)
     "operator.delay" = {low = 0.0, high = 0.5}                  # random: uniform in [low, high]
-    "arbiter.method" = {values = ["sigmoid", "step"]}           # static: one compilation per value
+    "arbiter.method" = {values = ["sigmoid", "step"]}           # categorical: by name, one compilation
 
-Names are those of ``jaxtele.pipeline.parameters`` (``table.key``) plus the static ones
-(``jaxtele.pipeline.STATIC``: ``arbiter.method``, ``physics``).
+Names are those of ``jaxtele.pipeline.parameters`` (``table.key``; categorical ones such as
+``arbiter.method`` take their names as values) plus the static ``physics``
+(``jaxtele.pipeline.STATIC``: one loop, one compilation per value).
 
 Resuming. With ``out``, every finished chunk is saved (``<out>/<name>-sweep-chunks/``, atomically, with
 a fingerprint of the sweep); a rerun of the same sweep skips them, so a killed sweep loses at most
@@ -45,56 +46,64 @@ parameters at their best values; a line plot for one parameter).
 """
 from __future__ import annotations
 
+import csv
 import itertools
 import os
 import time
 from pathlib import Path
+from collections.abc import Mapping
 from typing import Optional
 
 import jax
-import jax.numpy as jnp
 import numpy as np
+from jax.experimental import multihost_utils
 
+from jaxtele import config as C
 from jaxtele import pipeline as PL
+from jaxtele import report
 from jaxtele import results as R
+from jaxtele.sim import operators as ops
+from jaxtele.sim import trial
 
 __all__ = ["space", "points", "run", "mesh", "evaluate_sharded", "summary_table"]
 
 
 # ----------------------------------------------------------------------------- the design
 
-def space(cfg: dict, params: Optional[dict] = None) -> dict:
+def space(cfg: C.Config, params: Optional[dict] = None) -> dict:
     """Validated parameter specs {name: spec} of ``[sweep.params]`` (or ``params``): each spec
     {"values": [...]} or {"low", "high"[, "n"]} (floats)."""
-    params = cfg["sweep"]["params"] if params is None else params
+    params = cfg.sweep.params if params is None else params
     known = PL.parameters(cfg)
+    cats = PL.categorical(cfg)
     if not params:
         raise ValueError("[sweep] params: expected at least one parameter, e.g. "
                          "\"arbiter.alpha\" = {low = 0.0, high = 1.0, n = 11}")
-    mode = cfg["sweep"]["mode"]
+    mode = cfg.sweep.mode
     out = {}
     for name, spec in params.items():
         where = f"[sweep.params] {name}"
         if name not in known and name not in PL.STATIC:
             raise ValueError(f"{where}: unknown parameter (known: {', '.join(list(known) + list(PL.STATIC))})")
-        if not isinstance(spec, dict):
+        if not isinstance(spec, Mapping):
             raise ValueError(f"{where}: expected a table {{low, high, n}} or {{values = [...]}}, got {spec!r}")
         extra = set(spec) - {"low", "high", "n", "values"}
         if extra:
             raise ValueError(f"{where}: unknown key(s) {sorted(extra)} (expected low, high, n or values)")
         if "values" in spec:
             vals = spec["values"]
-            if not isinstance(vals, list) or not vals:
+            if not isinstance(vals, (list, tuple)) or not vals:
                 raise ValueError(f"{where} values: expected a non-empty list")
-            if name in PL.STATIC:
-                if not all(isinstance(v, str) for v in vals):
-                    raise ValueError(f"{where} values: expected strings (a static parameter)")
+            if name in PL.STATIC or name in cats:
+                choices = trial.PHYSICS if name in PL.STATIC else cats[name]
+                if not all(isinstance(v, str) and v in choices for v in vals):
+                    raise ValueError(f"{where} values: expected names among {tuple(choices)}, got {list(vals)}")
             elif not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in vals):
                 raise ValueError(f"{where} values: expected finite numbers")
             out[name] = {"values": list(vals)}
             continue
-        if name in PL.STATIC:
-            raise ValueError(f"{where}: a static parameter takes {{values = [...]}}")
+        if name in PL.STATIC or name in cats:
+            raise ValueError(f"{where}: a static or categorical parameter takes {{values = [...]}}")
         for k in ("low", "high"):
             if k not in spec or isinstance(spec[k], bool) or not isinstance(spec[k], (int, float)) \
                     or not np.isfinite(spec[k]):
@@ -111,17 +120,17 @@ def space(cfg: dict, params: Optional[dict] = None) -> dict:
     return out
 
 
-def points(cfg: dict, spec: Optional[dict] = None) -> dict:
+def points(cfg: C.Config, spec: Optional[dict] = None) -> dict:
     """{name: list of P values}: the grid's product (first parameter slowest) or ``n_points``
     uniform draws (numpy Generator seeded by the config's seed; explicit values drawn uniformly)."""
     spec = space(cfg) if spec is None else spec
-    if cfg["sweep"]["mode"] == "grid":
+    if cfg.sweep.mode == "grid":
         axes = [s["values"] if "values" in s else np.linspace(s["low"], s["high"], s["n"]).tolist()
                 for s in spec.values()]
         prod = list(itertools.product(*axes))
         return {name: [p[i] for p in prod] for i, name in enumerate(spec)}
-    rng = np.random.default_rng(cfg["seed"])
-    n = cfg["sweep"]["n_points"]
+    rng = np.random.default_rng(cfg.seed)
+    n = cfg.sweep.n_points
     out = {}
     for name, s in spec.items():
         if "values" in s:
@@ -145,7 +154,6 @@ def _global(host: np.ndarray, sharding):
 
 def _gather(x) -> np.ndarray:
     if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
         return np.asarray(multihost_utils.process_allgather(x, tiled=True))
     return np.asarray(x)
 
@@ -160,10 +168,10 @@ def evaluate_sharded(pipeline, values: dict, keys, *, path_weight=0.0, the_mesh=
     n = keys.shape[0]
     if n % the_mesh.size:
         raise ValueError(f"keys: expected a multiple of the {the_mesh.size} devices, got {n} evaluations")
-    full = {k: np.asarray(v) for k, v in PL._full(pipeline, values, n, jnp.result_type(float)).items()}
+    full = {k: np.asarray(v) for k, v in trial.full_values(pipeline, values, n).items()}
     g_values = {k: _global(v, sharding) for k, v in full.items()}
     g_keys = _global(keys, jax.sharding.NamedSharding(the_mesh, jax.sharding.PartitionSpec("e", None)))
-    out = PL._evaluate(g_values, g_keys, pipeline=pipeline, soft=None, path_weight=float(path_weight))
+    out = trial.evaluate(pipeline, g_values, g_keys, path_weight=float(path_weight))
     return {k: _gather(v) for k, v in out.items()}
 
 
@@ -171,8 +179,8 @@ def evaluate_sharded(pipeline, values: dict, keys, *, path_weight=0.0, the_mesh=
 
 def _fingerprint(cfg, pts, n_trials, chunk):
     # everything that can change an evaluation (not the names, nor the [tune] table)
-    return R.fingerprint({"config": {k: v for k, v in cfg.items()
-                                     if not k.startswith("_") and k not in ("name", "description", "tune")},
+    return R.fingerprint({"config": {k: v for k, v in cfg.as_dict().items()
+                                     if k not in ("name", "description", "tune")},
                           "points": pts, "n_trials": n_trials, "chunk": chunk})
 
 
@@ -185,120 +193,102 @@ def _save_npz(path: Path, arrays: dict):
 
 def _check_points(cfg, pts):
     """Concrete validation of every point's operator and device parameters."""
-    from jaxtele import config as C
-    from jaxtele.sim import operators as ops
     base_op, base_dev = C.operator_params(cfg), C.device_params(cfg)
     op = base_op._replace(**{k[9:]: np.asarray(v, float) for k, v in pts.items() if k.startswith("operator.")})
     dev = base_dev._replace(**{k[7:]: np.asarray(v, float) for k, v in pts.items() if k.startswith("device.")})
     try:
-        ops.validate(op, dt=0.02, max_delay_steps=32)
+        ops.validate(op, dt=trial.ControlParams().dt, max_delay_steps=ops.MAX_DELAY_STEPS)
         ops.validate(dev)
     except ValueError as e:
         raise ValueError(f"[sweep.params]: {e}") from None
 
 
-def run(cfg: dict, out=None, *, n_trials=None, chunk=None, progress=False, print_fn=None,
+def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, print_fn=None,
         the_mesh=None) -> dict:
     """Run the config's sweep (see the module docstring). n_trials, chunk: override ``[sweep]``'s.
     Returns the results dict (also written to ``<out>/<name>/`` when out is given)."""
     t0 = time.perf_counter()
     say = print_fn or (lambda *a: None)
-    sw = cfg["sweep"]
+    sw = cfg.sweep
     spec = space(cfg)
     pts = points(cfg, spec)
     P = len(next(iter(pts.values())))
-    N = sw["n_trials"] if n_trials is None else int(n_trials)
+    N = sw.n_trials if n_trials is None else int(n_trials)
     if N < 1:
         raise ValueError(f"n_trials: expected >= 1, got {N}")
     _check_points(cfg, pts)
     the_mesh = mesh() if the_mesh is None else the_mesh
     D = the_mesh.size
-    C_ = sw["chunk"] if chunk is None else int(chunk)
+    C_ = sw.chunk if chunk is None else int(chunk)
     if C_ < 1:
         raise ValueError(f"chunk: expected >= 1, got {C_}")
     C_ = -(-min(C_, P * N) // D) * D  # a multiple of the devices
     static_names = [n for n in spec if n in PL.STATIC]
     traced = [n for n in spec if n not in PL.STATIC]
-    metric = sw["metric"]
+    metric = sw.metric
 
     folder = None
     if out is not None:
-        folder = Path(os.fspath(out)) / f"{cfg['name']}-sweep"
-        chunks_dir = Path(os.fspath(out)) / f"{cfg['name']}-sweep-chunks"  # outside the atomically replaced folder
+        folder = Path(os.fspath(out)) / f"{cfg.name}-sweep"
+        chunks_dir = Path(os.fspath(out)) / f"{cfg.name}-sweep-chunks"  # outside the atomically replaced folder
         R.claim(chunks_dir, _fingerprint(cfg, pts, N, C_), "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
 
-    # groups of points that share the static parameters: one pipeline (one compilation) each
-    base_pipe = PL.build(cfg)
+    # groups of points that share the static parameters: one loop (one compilation) each
     groups: dict = {}
     for p in range(P):
         groups.setdefault(tuple(pts[n][p] for n in static_names), []).append(p)
     say(f"sweep: {P} points x {N} trials = {P * N} trial evaluations in chunks of {C_} on {D} device(s)"
         + (f", {len(groups)} static group(s)" if static_names else ""))
     trial_keys = np.asarray(PL.trial_keys(cfg, 0, N))
+    cats = PL.categorical(cfg)
+    values = PL.encode(cats, {n: np.asarray(pts[n]) for n in traced})
+    values = {n: np.asarray(v, dtype=np.float64) for n, v in values.items()}
 
     metrics = [None] * P
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=P * N, desc=f"sweep {cfg['name']}", unit="trial", delay=2.0)
-    done_chunks = skipped = 0
-    try:
-        for gi, (static_vals, members) in enumerate(groups.items()):
-            pipe = base_pipe
-            for n, v in zip(static_names, static_vals):
-                pipe = PL.with_static(pipe, n, v)
-            members = np.asarray(members)
-            E = members.size * N
-            point_of = np.repeat(members, N)
-            trial_of = np.tile(np.arange(N), members.size)
-            per_eval = {}
-            for start in range(0, E, C_):
-                stop = min(start + C_, E)
-                path = None if folder is None else chunks_dir / f"group{gi:03d}-chunk{start // C_:06d}.npz"
-                if path is not None and path.exists():
-                    with np.load(path) as z:
-                        res = {k: z[k] for k in z.files}
-                    skipped += 1
-                else:
-                    idx = np.arange(start, start + C_)
-                    idx = np.where(idx < stop, idx, start)  # pad the last chunk with its first evaluation
-                    vals = {n: np.asarray(pts[n], dtype=np.float64)[point_of[idx]] for n in traced}
-                    res = evaluate_sharded(pipe, vals, trial_keys[trial_of[idx]],
-                                           path_weight=sw["path_weight"], the_mesh=the_mesh)
-                    res = {k: v[:stop - start] for k, v in res.items()}
-                    if path is not None and jax.process_index() == 0:
-                        _save_npz(path, res)
-                    done_chunks += 1
-                for k, v in res.items():
-                    per_eval.setdefault(k, []).append(v)
-                if bar is not None:
-                    bar.update(stop - start)
-            per_eval = {k: np.concatenate(v) for k, v in per_eval.items()}
-            for j, p in enumerate(members):
-                metrics[p] = {k: v[j * N:(j + 1) * N] for k, v in per_eval.items()}
-    finally:
-        if bar is not None:
-            bar.close()
+    counts = {"run": 0, "resumed": 0}
+    for gi, (static_vals, members) in enumerate(groups.items()):
+        pipe = PL.build(cfg.replace(**dict(zip(static_names, static_vals))))
+        members = np.asarray(members)
+        point_of = np.repeat(members, N)
+        trial_of = np.tile(np.arange(N), members.size)
+
+        def chunk_fn(idx, gi=gi, pipe=pipe, point_of=point_of, trial_of=trial_of):
+            path = None if folder is None else chunks_dir / f"group{gi:03d}-chunk{idx[0] // C_:06d}.npz"
+            if path is not None and path.exists():
+                with np.load(path) as z:
+                    counts["resumed"] += 1
+                    return {k: z[k] for k in z.files}
+            res = evaluate_sharded(pipe, {n: v[point_of[idx]] for n, v in values.items()}, trial_keys[trial_of[idx]],
+                                   path_weight=sw.path_weight, the_mesh=the_mesh)
+            if path is not None and jax.process_index() == 0:
+                _save_npz(path, {k: v[:min(idx.size, point_of.size - idx[0])] for k, v in res.items()})
+            counts["run"] += 1
+            return res
+
+        per_eval = trial.map_chunks(chunk_fn, point_of.size, C_, multiple=D,
+                                    progress=f"sweep {cfg.name}" if progress else None)
+        for j, p in enumerate(members):
+            metrics[p] = {k: v[j * N:(j + 1) * N] for k, v in per_eval.items()}
     if metric not in metrics[0]:
         raise ValueError(f"[sweep] metric: {metric!r} is not a metric (known: {', '.join(sorted(metrics[0]))})")
 
     summaries = [R.summarize(m) for m in metrics]
     score = np.array([s[metric]["mean"] for s in summaries])
     best = int(np.argmax(score)) if _higher_is_better(metric) else int(np.argmin(score))
-    res = {"name": cfg["name"], "experiment": cfg["experiment"], "kind": "sweep",
-           "config": {k: v for k, v in cfg.items() if not k.startswith("_")},
+    res = {"name": cfg.name, "experiment": cfg.experiment, "kind": "sweep",
+           "config": cfg.as_dict(),
            "params": spec, "points": pts, "n_points": P, "n_trials": N, "chunk": C_, "devices": D,
-           "processes": jax.process_count(), "evaluations": P * N, "chunks_run": done_chunks,
-           "chunks_resumed": skipped, "metric": metric, "best": {"index": best, **{n: pts[n][best] for n in spec},
-                                                                 "stats": summaries[best][metric]},
+           "processes": jax.process_count(), "evaluations": P * N, "chunks_run": counts["run"],
+           "chunks_resumed": counts["resumed"], "metric": metric,
+           "best": {"index": best, **{n: pts[n][best] for n in spec}, "stats": summaries[best][metric]},
            "summaries": summaries, "versions": R.versions(), "device": R.device_info(), "created": R.now()}
     res["wall_seconds"] = time.perf_counter() - t0
     res["evaluations_per_second"] = P * N / res["wall_seconds"]
     res["table"] = summary_table(res)
     if folder is not None and jax.process_index() == 0:
         trials = {f"p{p:04d}": metrics[p] for p in range(P)}
-        figures = _heatmaps(res, metrics)
-        final = R.write_run(out, f"{cfg['name']}-sweep", res, trials, figures)
+        figures = report.sweep_heatmaps(res, metrics, PL.STATIC + tuple(cats))
+        final = R.write_run(out, f"{cfg.name}-sweep", res, trials, figures)
         _write_points_csv(final / "points.csv", res)
         res["out"] = str(final)
     return res
@@ -320,17 +310,12 @@ def summary_table(res: dict, top: int = 10) -> str:
              "| ---: |" + " ---: |" * (len(spec) + len(cols))]
     for r, p in enumerate(order[:top]):
         cells = [f"{pts[n][p]:.4g}" if not isinstance(pts[n][p], str) else pts[n][p] for n in spec]
-        for c in cols:
-            s = res["summaries"][p][c]
-            scale = 100 if s["kind"] == "proportion" else 1
-            unit = "%" if scale == 100 else ""
-            cells.append(f"{scale * s['mean']:.3f}{unit} [{scale * s['ci_low']:.3f}, {scale * s['ci_high']:.3f}]")
+        cells += [report.format_stat(res["summaries"][p][c]) for c in cols]
         lines.append(f"| {r + 1} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
 def _write_points_csv(path, res):
-    import csv
     spec = list(res["params"])
     metrics = sorted(res["summaries"][0])
     with open(path, "w", newline="") as f:
@@ -339,64 +324,3 @@ def _write_points_csv(path, res):
         for p, s in enumerate(res["summaries"]):
             w.writerow([p] + [res["points"][n][p] for n in spec]
                        + [f"{s[m][k]:.9g}" for m in metrics for k in ("mean", "ci_low", "ci_high")])
-
-
-def _heatmaps(res, metrics) -> dict:
-    """{file: draw(path)}: the metric's mean over the first two numeric swept parameters (the
-    other swept parameters at the best point's values), or a line with its CI for one."""
-    numeric = [n for n in res["params"] if n not in PL.STATIC]
-    if not numeric:
-        return {}
-    metric = res["metric"]
-    pts, best = res["points"], res["best"]["index"]
-    others = [n for n in res["params"] if n not in numeric[:2]]
-    sel = [p for p in range(res["n_points"]) if all(pts[n][p] == pts[n][best] for n in others)]
-
-    def draw(path):
-        from jaxtele.experiments import _plt
-        plt = _plt()
-        fig, ax = plt.subplots(figsize=(6, 4.5))
-        mean = np.array([res["summaries"][p][metric]["mean"] for p in sel])
-        if len(numeric) == 1:
-            x = np.array([pts[numeric[0]][p] for p in sel])
-            lo = np.array([res["summaries"][p][metric]["ci_low"] for p in sel])
-            hi = np.array([res["summaries"][p][metric]["ci_high"] for p in sel])
-            o = np.argsort(x)
-            ax.plot(x[o], mean[o], marker="o", ms=3)
-            ax.fill_between(x[o], lo[o], hi[o], alpha=0.25)
-            ax.set_xlabel(numeric[0])
-            ax.set_ylabel(metric)
-        else:
-            x = np.array([pts[numeric[0]][p] for p in sel])
-            y = np.array([pts[numeric[1]][p] for p in sel])
-            xs, ys = np.unique(x), np.unique(y)
-            if _is_grid(res) and xs.size * ys.size == len(sel):
-                img = np.full((ys.size, xs.size), np.nan)
-                for xi, yi, m in zip(np.searchsorted(xs, x), np.searchsorted(ys, y), mean):
-                    img[yi, xi] = m
-                im = ax.pcolormesh(_edges(xs), _edges(ys), img, shading="flat", cmap="viridis")
-            else:
-                im = ax.scatter(x, y, c=mean, cmap="viridis", s=25)
-            fig.colorbar(im, ax=ax, label=metric)
-            ax.plot([pts[numeric[0]][best]], [pts[numeric[1]][best]], "r*", ms=12, label="best")
-            ax.legend(loc="upper right", fontsize=8)
-            ax.set_xlabel(numeric[0])
-            ax.set_ylabel(numeric[1])
-        ax.set_title(f"sweep {res['name']}: {metric} ({res['n_trials']} trials per point)")
-        fig.tight_layout()
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-
-    return {f"heatmap_{metric}.png": draw}
-
-
-def _is_grid(res) -> bool:
-    return res["config"]["sweep"]["mode"] == "grid"
-
-
-def _edges(v):
-    v = np.asarray(v, float)
-    if v.size == 1:
-        return np.array([v[0] - 0.5, v[0] + 0.5])
-    mid = (v[1:] + v[:-1]) / 2
-    return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])

@@ -85,7 +85,7 @@ def main(argv):
         with open(fitted, "rb") as f:
             model, extra = pickle.load(f)
         model = jax.tree.map(jnp.asarray, model)
-        pipeline._fit = lambda *args: (model, extra)
+        pipeline.fitted = lambda *args: (model, extra)
     res = sweep.run(tiny_cfg(), chunk=chunk)
     doc = {k: res[k] for k in ("summaries", "points", "devices", "processes", "chunk", "best")}
     doc["local_devices"] = jax.local_device_count()

@@ -1,6 +1,7 @@
 import math
 from typing import NamedTuple
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -112,3 +113,62 @@ def test_jit_and_vmap_consistency():
         c, a = one(probs[i])
         np.testing.assert_allclose(cmds[i], c, rtol=1e-12)
         np.testing.assert_allclose(alphas[i], a, rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- bugs the suite must catch
+
+def test_paper001_step_clamps_at_alpha_min_above_c():
+    # alpha_min > c: the clamp alpha' >= alpha_min binds, alpha = 1 - alpha_min (not 1 - c)
+    a = arb.paper001_step(0.5, 0.2, alpha_min=0.7, gate_distance=None)
+    _, out = run(a, [belief([0.9, 0.1])])
+    assert out[0][1] == pytest.approx(1.0 - 0.7)
+    _, out = run(arb.paper001_step(0.5, 0.2, alpha_min=0.1, gate_distance=None), [belief([0.9, 0.1])])
+    assert out[0][1] == pytest.approx(1.0 - 0.2)
+    s = arb.paper001_sigmoid(0.0, 20.0, alpha_min=0.6, gate_distance=None)    # alpha' ~ 0 -> clamp
+    _, out = run(s, [belief([0.9, 0.1])])
+    assert out[0][1] == pytest.approx(1.0 - 0.6)
+
+
+def test_smooth_arbiters_blend_the_belief_weighted_assist():
+    p = jnp.array([0.25, 0.75])
+    np.testing.assert_allclose(arb.select_assist(p, ASSIST, smooth=True), 0.25 * ASSIST[0] + 0.75 * ASSIST[1])
+    np.testing.assert_allclose(arb.select_assist(p, ASSIST), ASSIST[1])
+    a = arb.fixed(0.5, smooth=True)
+    _, out = run(a, [B(p, jnp.asarray(0.2))])
+    np.testing.assert_allclose(out[0][0], 0.5 * (0.25 * ASSIST[0] + 0.75 * ASSIST[1]), atol=1e-12)
+    c = arb.confidence_switch(0.8, 0.5, smooth=True, sharpness=10.0)
+    _, out = run(c, [B(p, jnp.asarray(0.6))])
+    assert out[0][1] == pytest.approx(0.8 / (1.0 + math.exp(-10.0 * (0.6 - 0.5))))
+
+
+@pytest.mark.parametrize("method", [0, 1, 2])
+def test_paper001_combined_arbiter_equals_the_chosen_one(method):
+    args = (10.0, 5.0, 0.6, 0.4, 0.1)
+    one = {0: arb.fixed(0.0, gate_distance=0.05), 1: arb.paper001_sigmoid(*args[:2], args[4], gate_distance=0.05),
+           2: arb.paper001_step(*args[2:], gate_distance=0.05)}[method]
+    both = arb.paper001(method, *args, gate_distance=0.05)
+    beliefs = [belief([0.3, 0.7]), belief([0.1, 0.9]), belief([0.5, 0.5]), belief([0.05, 0.95])]
+    pos = [jnp.array([0.0, 0.0, 0.0]), jnp.array([0.04, 0.0, 0.0]), jnp.array([0.08, 0.0, 0.0]),
+           jnp.array([0.1, 0.0, 0.0])]
+    _, want = run(one, beliefs, pos)
+    _, got = run(both, beliefs, pos)
+    for (c1, a1), (c2, a2) in zip(want, got):
+        assert a1 == a2 and np.array_equal(c1, c2)
+    assert arb.PAPER001_METHODS[method] in ("none", "sigmoid", "step")
+
+
+class ArbiterVariants(chex.TestCase):
+    """The same update with and without jit (chex.variants), and the command's shape."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_paper001_update_jit_and_no_jit(self):
+        a = arb.paper001(2, 10.0, 5.0, 0.6, 0.4, 0.1, gate_distance=None)
+
+        @self.variant
+        def step(p):
+            state = a.init(OP)
+            return a.update(state, belief(p), OP, ASSIST)[1:]
+
+        cmd, alpha = step(jnp.array([0.2, 0.8]))
+        chex.assert_shape(cmd, (3,))
+        chex.assert_trees_all_close((cmd, alpha), (0.6 * ASSIST[1], 0.6), atol=1e-12)

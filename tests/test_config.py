@@ -1,4 +1,7 @@
-"""Experiment configs: every shipped config loads; invalid configs give errors naming the key."""
+"""Experiment configs: every shipped config loads into a frozen typed Config hashed by value;
+invalid configs give errors naming the key."""
+import dataclasses
+
 import pytest
 
 from jaxtele import config as C
@@ -12,20 +15,41 @@ def test_every_shipped_config_loads_with_defaults_filled():
     for name, path in cfgs.items():
         cfg = C.load(name)
         assert cfg == C.load(path)                      # by name or by path, the same
-        assert cfg["name"] == name and cfg["experiment"] == name
-        assert cfg["physics"] == "mjx"                  # paper configs default to MJX
-        assert set(cfg) - {"_source"} == set(C._TOP) | set(C.SCHEMAS[name])
+        assert hash(cfg) == hash(C.load(path))
+        assert cfg.name == name and cfg.experiment == name
+        assert cfg.physics == "mjx"                     # paper configs default to MJX
+        d = cfg.as_dict()
+        assert set(d) == set(C._TOP) | set(C.SCHEMAS[name])
         for section, fields in C.SCHEMAS[name].items():
-            assert set(cfg[section]) == set(fields)
-    assert C.load("reach")["model"]["n_states"] == 3 and C.load("peg_in_hole")["model"]["n_states"] == 4
-    assert C.load("pointing")["operator"]["device"] == "depth_camera"
-    assert C.load("reach")["predictor"]["beta"] == 50.0 and C.load("reach")["demos"]["n_demos"] == 15
+            assert set(d[section]) == set(fields)
+            assert {f.name for f in dataclasses.fields(getattr(cfg, section))} == set(fields)
+    assert C.load("reach").model.n_states == 3 and C.load("peg_in_hole").model.n_states == 4
+    assert C.load("pointing").operator.device == "depth_camera"
+    assert C.load("reach").predictor.beta == 50.0 and C.load("reach").demos.n_demos == 15
+
+
+def test_config_is_frozen_and_replace_revalidates():
+    cfg = C.load("reach")
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.seed = 3
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.arbiter.alpha = 0.1
+    c2 = cfg.replace(seed=3, **{"arbiter.alpha": 0.25, "analysis.fractions": [0.5, 1.0]})
+    assert (c2.seed, c2.arbiter.alpha, c2.analysis.fractions) == (3, 0.25, (0.5, 1.0))
+    assert cfg.seed == 0 and cfg.arbiter.alpha == 0.5                   # the original is unchanged
+    assert c2 != cfg and c2 == C.load("reach").replace(seed=3, **{"arbiter.alpha": 0.25,
+                                                                  "analysis.fractions": [0.5, 1.0]})
+    with pytest.raises(ValueError, match=r"\[arbiter\] alpha: expected a value in \[0, 1\]"):
+        cfg.replace(**{"arbiter.alpha": 2.0})
+    with pytest.raises(ValueError, match="unknown table"):
+        cfg.replace(**{"nope.alpha": 2.0})
+
 
 
 def test_defaults_and_int_for_float():
     cfg = C.loads(BASE + "[operator]\nspeed_cv = 1\n", "x.toml")
-    assert cfg["operator"]["speed_cv"] == 1.0 and isinstance(cfg["operator"]["speed_cv"], float)
-    assert cfg["name"] == "x" and cfg["seed"] == 0 and cfg["arbiter"]["alpha"] == 0.5
+    assert cfg.operator.speed_cv == 1.0 and isinstance(cfg.operator.speed_cv, float)
+    assert cfg.name == "x" and cfg.seed == 0 and cfg.arbiter.alpha == 0.5
     assert C.operator_params(cfg).speed_cv == 1.0
 
 

@@ -4,7 +4,7 @@ import re
 import numpy as np
 import pytest
 
-from jaxtele import cli
+from jaxtele import cli, demo
 from jaxtele.demo import DEFAULTS, aligned_distance
 from jaxtele.dtw import dtw_path
 
@@ -58,3 +58,25 @@ def test_cli_demo_end_to_end(tmp_path, capsys):
 def test_cli_demo_rejects_a_bad_holdout(capsys):
     assert cli.main(["real-demo", "--holdout", "9", "--no-figure"]) == 2
     assert "holdout" in capsys.readouterr().err
+
+
+def test_dtw_path_breaks_ties_toward_the_diagonal():
+    x = np.zeros((3, 1))
+    assert dtw_path(x, np.zeros((3, 1))) == [(0, 0), (1, 1), (2, 2)]       # every step costs 0
+    assert dtw_path(x, np.zeros((4, 1))) == [(0, 0), (0, 1), (1, 2), (2, 3)]
+
+
+def test_main_demo_at_a_tiny_size(tmp_path):
+    # the tiny reach of tests/test_recipes.py (the same compiled trials within one pytest session)
+    from test_recipes import tiny
+    lines = []
+    res = demo.run_main_demo(tmp_path, n_trials=6, seed=3, batch_size=4, progress=False, print_fn=lines.append,
+                             cfg=tiny("reach"))
+    text = "\n".join(lines)
+    assert "| success |" in text and "direct" in text and "assisted" in text
+    assert "accuracy of the predicted object" in text
+    assert not [line for line in lines if line.startswith("Failed to import")]
+    assert set(res["metrics"]) == {"direct", "assisted"} and res["n_trials"] == 6
+    assert (tmp_path / "reach" / "fig4_cases.png").is_file() and (tmp_path / "reach" / "results.json").is_file()
+    with pytest.raises(ValueError, match="physics"):
+        demo.run_main_demo(None, physics="euler")

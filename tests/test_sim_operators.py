@@ -359,3 +359,20 @@ def test_validation_delay_must_fit_the_buffer():
         ops.validate({"delay": 1.0})
     with pytest.raises(ValueError, match="max_delay_steps"):
         ops.human(max_delay_steps=0)
+
+
+def test_minimum_jerk_closed_form():
+    tau = np.linspace(0.0, 1.0, 11)
+    np.testing.assert_allclose(ops.minimum_jerk(jnp.asarray(tau)), 10 * tau**3 - 15 * tau**4 + 6 * tau**5, atol=1e-12)
+    d = jax.vmap(jax.grad(ops.minimum_jerk))(jnp.asarray([0.0, 0.5, 1.0]))
+    np.testing.assert_allclose(d, [0.0, 1.875, 0.0], atol=1e-12)        # rest at both ends, peak 15/8
+
+
+def test_operator_is_a_chain_of_named_stages_and_hashes_by_value():
+    assert ops.human() == ops.human(ops.MAX_DELAY_STEPS) and hash(ops.human(8)) == hash(ops.Human(8))
+    assert ops.human(8) != ops.human(9)
+    for stage in ("plan_trial", "perceive", "change_intention", "bump_and_wait", "visual_correction", "tremor",
+                  "device_output"):
+        assert callable(getattr(ops, stage))
+    with pytest.raises(ValueError, match="max_delay_steps"):
+        ops.human(0)

@@ -26,13 +26,11 @@ from jaxtele import cli, pipeline as PL, results as R, sweep
 P, N = 4, 5                      # the tiny config's 2 x 2 grid, 5 trials per point
 HELPER = Path(__file__).with_name("_multiprocess_sweep.py")
 ROOT = HELPER.parent.parent
-SUB_TIMEOUT = 420
+SUB_TIMEOUT = 3600  # CI's own limit is 90 min; a hang, not the machine's speed, ends this
 
 
 def _cfg(**sweep_over):
-    cfg = H.tiny_cfg()
-    cfg["sweep"].update(sweep_over)
-    return cfg
+    return H.tiny_cfg().replace(**{f"sweep.{k}": v for k, v in sweep_over.items()})
 
 
 # ----------------------------------------------------------------------------- subprocesses
@@ -57,7 +55,7 @@ def subprocesses(tmp_path_factory):
     pipe = PL.build(_cfg())
     fitted = d / "fitted.pkl"
     with open(fitted, "wb") as f:
-        pickle.dump((jax.tree.map(np.asarray, pipe.model), pipe.extra), f)
+        pickle.dump((jax.tree.map(np.asarray, pipe.model), dict(pipe.settings)), f)
     addr = f"localhost:{_free_port()}"
     procs = {"sharded": (_spawn(d / "sharded.json", 8, 4, fitted=fitted), d / "sharded.json"),
              "mp0": (_spawn(d / "mp0.json", 8, 2, addr, 2, 0, fitted=fitted), d / "mp0.json"),
@@ -73,10 +71,10 @@ def _result(procs, name):
     proc, path = procs[name]
     try:
         log, _ = proc.communicate(timeout=SUB_TIMEOUT)
-    except subprocess.TimeoutExpired:
+    except subprocess.TimeoutExpired:   # a hung process (a deadlocked collective), not a slow machine
         proc.kill()
         log, _ = proc.communicate()
-        pytest.fail(f"{name}: timed out after {SUB_TIMEOUT} s:\n{log[-3000:]}")
+        pytest.fail(f"{name}: still running after {SUB_TIMEOUT} s:\n{log[-3000:]}")
     assert proc.returncode == 0, f"{name} failed:\n{log[-3000:]}"
     return json.loads(path.read_text())
 
@@ -94,15 +92,16 @@ def _result(procs, name):
     ({"arbiter.alpha_min": {"low": 0.0, "high": 1.0, "n": 0}}, "arbiter.alpha_min n", ">= 1"),
     ({"arbiter.alpha_min": {"values": []}}, "arbiter.alpha_min values", "non-empty"),
     ({"arbiter.alpha_min": {"values": [0.1, "x"]}}, "arbiter.alpha_min values", "finite numbers"),
-    ({"arbiter.method": {"low": 0.0, "high": 1.0, "n": 2}}, "arbiter.method", "static parameter"),
-    ({"arbiter.method": {"values": [1, 2]}}, "arbiter.method values", "strings"),
+    ({"arbiter.method": {"low": 0.0, "high": 1.0, "n": 2}}, "arbiter.method", "static or categorical"),
+    ({"arbiter.method": {"values": [1, 2]}}, "arbiter.method values", "expected names"),
+    ({"physics": {"values": ["gpu"]}}, "physics values", "expected names"),
     ({}, "[sweep] params", "at least one parameter"),
 ])
 def test_space_validation_names_the_key(params, key, msg):
     cfg = _cfg()
     with pytest.raises(ValueError, match=re.escape(key) + ".*" + re.escape(msg)):
         sweep.space(cfg, params)
-    cfg["sweep"]["params"] = params
+    cfg = cfg.replace(**{"sweep.params": params})
     with pytest.raises(ValueError, match=re.escape(key)):      # run validates before any work
         sweep.run(cfg)
 
@@ -121,8 +120,7 @@ def test_space_accepts_the_documented_forms():
     ({"device.dropout_prob": {"values": [1.5]}}, "dropout_prob"),
 ])
 def test_run_checks_point_values(params, match):
-    cfg = _cfg()
-    cfg["sweep"]["params"] = params
+    cfg = _cfg(params=params)
     with pytest.raises(ValueError, match=r"\[sweep.params\].*" + match):
         sweep.run(cfg)
 
@@ -145,8 +143,7 @@ def test_random_points_reproducible_and_in_bounds():
     spec = sweep.space(cfg, params)
     a, b = sweep.points(cfg, spec), sweep.points(cfg, spec)
     assert a == b and all(len(v) == 200 for v in a.values())
-    cfg["seed"] = 1
-    c = sweep.points(cfg, spec)
+    c = sweep.points(cfg.replace(seed=1), spec)
     assert c["arbiter.sigmoid_o"] != a["arbiter.sigmoid_o"]
     o, d = np.array(a["arbiter.sigmoid_o"]), np.array(a["operator.delay"])
     assert np.all((-5 <= o) & (o <= 15)) and np.all((0 <= d) & (d <= 0.5))
@@ -262,7 +259,7 @@ def test_a_different_sweep_into_the_same_folder_is_refused(runs, change):
     cfg = _cfg()
     kw = {}
     if change == "params":
-        cfg["sweep"]["params"] = {"arbiter.alpha_min": {"values": [0.0, 0.3]}}
+        cfg = _cfg(params={"arbiter.alpha_min": {"values": [0.0, 0.3]}})
     elif change == "chunk":
         kw["chunk"] = 4
     else:

@@ -41,8 +41,8 @@ def test_pipeline_validation(setup):
     assert set(NAMES) | set(IDEAL) <= set(pipe.base) and pipe.base["arbiter.sigmoid_a"] == 2.0
     with pytest.raises(ValueError, match="arbiter.bogus"):
         PL.evaluate(pipe, {"arbiter.bogus": 0.0}, PL.trial_keys(cfg, 0, 2))
-    with pytest.raises(ValueError, match="method"):
-        PL.build(cfg, method="bogus")
+    with pytest.raises(ValueError, match=r"values\['arbiter.method'\]: expected one of"):
+        PL.evaluate(pipe, {"arbiter.method": "bogus"}, PL.trial_keys(cfg, 0, 2))
     with pytest.raises(ValueError, match="physics"):
         PL.build(cfg, physics="bogus")
     with pytest.raises(ValueError, match="cfg"):
@@ -115,8 +115,7 @@ def test_grad_of_soft_cost_matches_finite_differences(derivatives, exact, name):
     ({"arbiter.alpha_min": {"low": True, "high": 1.0}}, "arbiter.alpha_min", "finite"),
 ])
 def test_space_validation_names_the_key(params, key, msg):
-    cfg = H.tiny_cfg()
-    cfg["tune"]["params"] = params
+    cfg = H.tiny_cfg().replace(**{"tune.params": params})
     with pytest.raises(ValueError, match=re.escape(key) + ".*" + re.escape(msg)):
         tune.space(cfg)
     with pytest.raises(ValueError, match=re.escape(key)):
@@ -185,11 +184,11 @@ def test_adam_steps_against_the_gradient(runs):
 def test_checkpoints_of_another_setup_are_refused(runs, change):
     cfg = H.tiny_cfg()
     if change == "learning_rate":
-        cfg["tune"]["learning_rate"] = 0.2
+        cfg = cfg.replace(**{"tune.learning_rate": 0.2})
     elif change == "params":
-        cfg["tune"]["params"] = {"arbiter.alpha_min": {"low": 0.0, "high": 0.8}}
+        cfg = cfg.replace(**{"tune.params": {"arbiter.alpha_min": {"low": 0.0, "high": 0.8}}})
     else:
-        cfg["tune"]["temperature"] = 0.02
+        cfg = cfg.replace(**{"tune.temperature": 0.02})
     with pytest.raises(ValueError, match="out: .*different"):
         tune.run(cfg, out=runs["a"])
 

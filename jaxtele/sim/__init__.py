@@ -1,5 +1,5 @@
 """MJX simulation arena: robots and scenes (robots), end-effector control (control), simulated
-operators (operators), tasks (tasks), closed-loop trials (trial, ``run_trials``), metrics
+operators (operators), tasks (tasks), closed-loop trials (trial: the one trial driver, ``run_trials``), metrics
 (metrics), demonstrations (demos).
 
 Submodules load on first use so that ``import jaxtele.sim`` does not pull MuJoCo in by itself.

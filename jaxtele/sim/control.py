@@ -20,9 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax.scipy.linalg import cho_factor, cho_solve
-from mujoco import mjx
-
-from jaxtele.sim.robots import Arm, Robot
+from jaxtele.sim.robots import Arm, Robot, mjx
 
 # ---------------------------------------------------------------------------------------------
 # quaternions

@@ -62,7 +62,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxtele.arbitration import _safe_norm
+from jaxtele.numerics import safe_norm
 
 __all__ = ["compute", "soft", "done_mask", "first_index", "RESERVED_EVENTS", "SOFT_KEYS"]
 
@@ -92,7 +92,7 @@ def done_mask(condition, hold_steps):
 
 def _path(x, valid_step):
     """Sum of |x_{k+1} - x_k| over steps with valid_step[k] (k < T - 1). x: (T, 3)."""
-    d = jax.vmap(_safe_norm)(x[1:] - x[:-1])
+    d = jax.vmap(safe_norm)(x[1:] - x[:-1])
     return jnp.sum(jnp.where(valid_step, d, 0.0))
 
 
@@ -138,7 +138,7 @@ def compute(record, spec, *, alpha_eps=0.0):
         mean_alpha=jnp.sum(jnp.where(valid, record.alpha, 0.0)) / n_valid,
         effort=_path(record.hand, k[:-1] < k_end),
         command_path=_path(record.operator_cmd, k[:-1] < k_end),
-        correction_effort=dt * jnp.sum(jnp.where(valid, jax.vmap(_safe_norm)(record.correction), 0.0)))
+        correction_effort=dt * jnp.sum(jnp.where(valid, jax.vmap(safe_norm)(record.correction), 0.0)))
 
     first = {}
     for name in spec.condition_names:
@@ -197,7 +197,7 @@ def soft(record, spec, *, temperature=0.005):
     # log(1 - d) with d = exp(log_d) <= 1, floored so that a certain completion stays finite
     log_not_done = jnp.log(jnp.maximum(-jnp.expm1(jnp.minimum(log_d, 0.0)), jnp.exp(_LOG_FLOOR)))
     survive = jnp.exp(jnp.cumsum(log_not_done))                                  # S_k
-    steps = jax.vmap(_safe_norm)(record.ee[1:] - record.ee[:-1])
+    steps = jax.vmap(safe_norm)(record.ee[1:] - record.ee[:-1])
     return {"soft_success": 1.0 - survive[-1],
             "soft_completion_time": dt * jnp.sum(survive),
             "soft_path_length": jnp.sum(survive[:-1] * steps)}

@@ -84,7 +84,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtele.arbitration import _safe_norm
+from jaxtele.numerics import safe_norm
+from jaxtele.static import static_dataclass
 
 __all__ = ["OperatorParams", "DeviceParams", "OperatorObservation", "OperatorState", "Operator",
            "human", "true_goal", "noise_free", "vr_controller", "depth_camera", "ideal_device",
@@ -327,7 +328,7 @@ def _end(c):
 
 
 def _unit(v, fallback):
-    n = _safe_norm(v)
+    n = safe_norm(v)
     return jnp.where(n > 1e-9, v / jnp.where(n > 1e-9, n, 1.0), fallback)
 
 
@@ -338,7 +339,7 @@ def _via(p0, pf, raw, radius):
     u = _unit(pf - p0, e1)
     v = raw - jnp.dot(raw, u) * u
     mid = 0.5 * (p0 + pf) + v
-    rho = _safe_norm(mid[:2])
+    rho = safe_norm(mid[:2])
     across = jnp.stack([-u[1], u[0]])                        # horizontal, across the movement
     away = _unit(mid[:2], _unit(across, e1[:2]))
     push = jnp.maximum(radius - rho, 0.0) * away
@@ -351,7 +352,7 @@ def _duration(params, speed, distance, dt):
 
 
 def _clip_norm(u, max_norm):
-    n = _safe_norm(u)
+    n = safe_norm(u)
     return u * jnp.minimum(1.0, max_norm / jnp.where(n > 0, n, 1.0))
 
 
@@ -361,153 +362,212 @@ def _select(cond, a, b):
 
 # ---------------------------------------------------------------------------------------------
 
-def human(max_delay_steps: int = 32) -> Operator:
-    """The simulated operator described in the module docstring.
+MAX_DELAY_STEPS = 32
+"""The default delay-buffer size of ``human()``: 0.64 s at 50 Hz (delay + reaction time)."""
+
+
+def plan_trial(key, params, device, start, goals, goal_index, dt, S: int) -> OperatorState:
+    """Stage 0, per trial: every random draw of the trial and the first (feedforward) plan."""
+    start = jnp.asarray(start)
+    goals = jnp.asarray(goals)
+    dtype = jnp.result_type(start, goals, 1.0)
+    start = start.astype(dtype)
+    goals = goals.astype(dtype)
+    G = goals.shape[0]
+    params = jax.tree.map(lambda x: jnp.asarray(x, dtype), params)
+    device = jax.tree.map(lambda x: jnp.asarray(x, dtype), device)
+    dt = jnp.asarray(dt, dtype)
+    goal = jnp.asarray(goal_index, jnp.int32)
+    (k_speed, k_via1, k_via2, k_bias1, k_bias2, k_phase, k_change, k_when, k_goal, k_offset,
+     k_run) = jax.random.split(key, 11)
+    n3 = lambda k: jax.random.normal(k, (3,), dtype)  # noqa: E731
+
+    speed = jnp.exp(params.speed_cv * jax.random.normal(k_speed, (), dtype))
+    bias1 = params.bias_std * n3(k_bias1)
+    bias2 = params.bias_std * n3(k_bias2)
+    via2 = params.via_std * n3(k_via2)
+    g = goals[goal]
+    rt = params.reaction_time
+    T1 = _duration(params, speed, safe_norm(g - start), dt)
+    via1 = _via(start, g, params.via_std * n3(k_via1), params.singular_radius)
+    zero3 = jnp.zeros_like(start)
+    zero6 = jnp.zeros((6,), dtype)
+    start2 = jnp.concatenate([start, start])
+    plan = _quintic(start2, zero6, zero6, jnp.concatenate([g, g + bias1]), T1,
+                    jnp.concatenate([via1, via1]))
+    rest = _quintic(start2, zero6, zero6, start2, T1, zero6)
+
+    lag = jnp.clip(jnp.round((params.delay + rt) / dt), 0, S - 1).astype(jnp.int32)
+    bump_mode = params.delay > params.bump_threshold
+
+    changes = (jax.random.uniform(k_change, (), dtype) < params.change_prob) & (G > 1)
+    frac = params.change_window_start + (params.change_window_end - params.change_window_start) \
+        * jax.random.uniform(k_when, (), dtype)
+    change_goal = (goal + jax.random.randint(k_goal, (), 1, max(G, 2))) % G
+    offset = device.offset_std * n3(k_offset)
+    buf = jnp.broadcast_to(start, (S, 3))
+    return OperatorState(
+        params=params, device=device, key=k_run, step=jnp.zeros((), jnp.int32), dt=dt,
+        lag_steps=lag, bump_mode=bump_mode, goals=goals, goal=goal,
+        change_pending=changes, change_time=rt + frac * T1, change_goal=change_goal.astype(jnp.int32),
+        speed=speed, bias=bias1, bias_next=bias2, via_next=via2,
+        coef=jnp.where(bump_mode, rest, plan),
+        seg_t0=rt, seg_T=T1, primary=jnp.array(True), next_bump_time=rt,
+        correction=zero3, expected_prev=start, seen_buf=buf, expected_buf=buf, seen=start,
+        hand=start, tremor_phase=2.0 * jnp.pi * jax.random.uniform(k_phase, (3,), dtype),
+        offset=offset, dropped=jnp.array(False), sample_index=jnp.array(-1.0, dtype),
+        output=start + offset)
+
+
+class Segment(NamedTuple):
+    """The current movement segment: coef (7, 6) (intended | executed path), t0 (), T ()."""
+    coef: jax.Array
+    t0: jax.Array
+    T: jax.Array
+
+
+def perceive(state: OperatorState, observation: OperatorObservation, S: int):
+    """Stage 1: store the observation with the command the robot was following when it was taken,
+    and read the pair seen L steps ago. Returns (seen_buf, expected_buf, seen (3,), expected_then (3,))."""
+    i = state.step % S
+    seen_buf = state.seen_buf.at[i].set(observation.ee_position)
+    expected_buf = state.expected_buf.at[i].set(state.expected_prev)
+    j = (state.step - state.lag_steps) % S
+    return seen_buf, expected_buf, seen_buf[j], expected_buf[j]
+
+
+def change_intention(state: OperatorState, t):
+    """Stage 2: at the change time switch to the new goal with a new aiming error; outside bump
+    mode replan at once from the current command. Returns (change, goal, bias, Segment)."""
+    p = state.params
+    change = state.change_pending & (t >= state.change_time)
+    goal = jnp.where(change, state.change_goal, state.goal)
+    bias = jnp.where(change, state.bias_next, state.bias)
+    g = state.goals[goal]
+    x, v, a = _eval(state.coef, state.seg_t0, state.seg_T, t)      # (6,) intended | executed
+    pi = x[:3]
+    T_re = _duration(p, state.speed, safe_norm(g - pi), state.dt)
+    via_re = _via(pi, g, state.via_next, p.singular_radius)
+    seg = Segment(state.coef, state.seg_t0, state.seg_T)
+    replanned = Segment(_quintic(x, v, a, jnp.concatenate([g, g + bias]), T_re,
+                                 jnp.concatenate([via_re, via_re])), t, T_re)
+    return change, goal, bias, _select(change & ~state.bump_mode, replanned, seg)
+
+
+def bump_and_wait(state: OperatorState, t, seg: Segment, change, goal, bias, seen):
+    """Stage 3 (bump mode only): decide a bump from what is seen, then wait until its end can be
+    seen. Returns (Segment, next_bump_time, primary)."""
+    p = state.params
+    g = state.goals[goal]
+    x, v, a = _eval(state.coef, state.seg_t0, state.seg_T, t)
+    primary = state.primary | change
+    due = state.bump_mode & (t >= state.next_bump_time)
+    remaining = g - seen
+    dist = safe_norm(remaining)
+    make = due & (dist >= p.bump_min)
+    T_b = _duration(p, state.speed, p.bump_fraction * dist, state.dt)
+    step_vec = p.bump_fraction * remaining
+    aim_err = jnp.where(primary, p.bump_fraction, 0.0) * bias
+    bump = Segment(_quintic(x, v, a, x + jnp.concatenate([step_vec, step_vec + aim_err]), T_b,
+                            jnp.zeros_like(x)), t, T_b)
+    seg = _select(make, bump, seg)
+    wait = state.lag_steps.astype(t.dtype) * state.dt
+    next_bump_time = jnp.where(due, t + jnp.where(make, T_b, 0.0) + wait, state.next_bump_time)
+    return seg, next_bump_time, primary & ~make
+
+
+def visual_correction(state: OperatorState, t, seg: Segment, seen, expected_then):
+    """Stage 4: move the correction u toward the seen discrepancy, across the path while the seen
+    plan moves, fully once it has ended (off in bump mode). Returns (u (3,), intended (3,),
+    executed (3,)) positions of the plan now."""
+    p = state.params
+    x, _, _ = _eval(seg.coef, seg.t0, seg.T, t)
+    pi, pm = x[:3], x[3:]
+    t_seen = t - state.lag_steps.astype(t.dtype) * state.dt
+    p_seen_plan = _eval(seg.coef, seg.t0, seg.T, t_seen)[0][:3]
+    to_end = _end(seg.coef)[:3] - p_seen_plan
+    moving = (_tau(t_seen, seg.t0, seg.T) < 1.0) & (safe_norm(to_end) > 1e-9)
+    d_hat = _unit(to_end, jnp.zeros_like(pi))
+    u = state.correction
+    err = (expected_then - seen) - u
+    err = err - jnp.where(moving, jnp.dot(err, d_hat), 0.0) * d_hat
+    gain = jnp.where(state.bump_mode, 0.0, 1.0 - jnp.exp(-p.correction_gain * state.dt))
+    return _clip_norm(u + gain * err, p.max_correction), pi, pm
+
+
+def tremor(state: OperatorState, t):
+    """Stage 5: physiological tremor (3,), a sinusoid per axis with random phases."""
+    p = state.params
+    return p.tremor_amplitude * jnp.sin(2.0 * jnp.pi * p.tremor_frequency * t + state.tremor_phase)
+
+
+def device_output(state: OperatorState, hand, t, k_noise, k_drop):
+    """Stage 6, the input device: sample-and-hold at its rate, offset and noise, bursty dropouts
+    that repeat the last output. Returns (output (3,), dropped (), sample_index ())."""
+    dev = state.device
+    rate = dev.sample_rate
+    has_rate = rate > 0
+    safe_rate = jnp.where(has_rate, rate, 1.0)
+    idx = jnp.where(has_rate, jnp.floor(t * safe_rate + 1e-6), state.sample_index + 1.0)
+    new = idx > state.sample_index
+    period = jnp.where(has_rate, 1.0 / safe_rate, state.dt)
+    m = jnp.maximum(dev.dropout_duration / period, 1.0)
+    q = jnp.clip(dev.dropout_prob, 0.0, 1.0 - 1e-6)
+    p_end = 1.0 / m
+    p_start = jnp.minimum(q / ((1.0 - q) * m), 1.0)
+    r = jax.random.uniform(k_drop, (), t.dtype)
+    dropped = jnp.where(new, jnp.where(state.dropped, r >= p_end, r < p_start), state.dropped)
+    sample = hand + state.offset + dev.noise_std * jax.random.normal(k_noise, (3,), t.dtype)
+    output = jnp.where(new & ~dropped, sample, state.output)
+    return output, dropped, jnp.where(new, idx, state.sample_index)
+
+
+@static_dataclass
+class Human:
+    """The simulated operator of the module docstring, as a chain of named stages:
+    ``plan_trial`` (init), then per step ``perceive -> change_intention -> bump_and_wait ->
+    visual_correction -> tremor -> device_output``.
 
     max_delay_steps: static size of the delay buffer; round((delay + reaction_time) / dt) must not
       exceed it (``validate`` checks; inside jit the lag is clipped to it). 10 s delay at 50 Hz
-      needs 510.
+      needs 510. Hashed by value, so equal operators share compilations.
     """
-    S = int(max_delay_steps) + 1
-    if S < 2:
-        raise ValueError(f"max_delay_steps: expected an integer >= 1, got {max_delay_steps!r}")
+    max_delay_steps: int = MAX_DELAY_STEPS
 
-    def init(key, params, device, start, goals, goal_index, dt):
-        start = jnp.asarray(start)
-        goals = jnp.asarray(goals)
-        dtype = jnp.result_type(start, goals, 1.0)
-        start = start.astype(dtype)
-        goals = goals.astype(dtype)
-        G = goals.shape[0]
-        params = jax.tree.map(lambda x: jnp.asarray(x, dtype), params)
-        device = jax.tree.map(lambda x: jnp.asarray(x, dtype), device)
-        dt = jnp.asarray(dt, dtype)
-        goal = jnp.asarray(goal_index, jnp.int32)
-        (k_speed, k_via1, k_via2, k_bias1, k_bias2, k_phase, k_change, k_when, k_goal, k_offset,
-         k_run) = jax.random.split(key, 11)
-        n3 = lambda k: jax.random.normal(k, (3,), dtype)  # noqa: E731
+    def __post_init__(self):
+        if isinstance(self.max_delay_steps, bool) or not isinstance(self.max_delay_steps, (int, np.integer)) \
+                or self.max_delay_steps < 1:
+            raise ValueError(f"max_delay_steps: expected an integer >= 1, got {self.max_delay_steps!r}")
 
-        speed = jnp.exp(params.speed_cv * jax.random.normal(k_speed, (), dtype))
-        bias1 = params.bias_std * n3(k_bias1)
-        bias2 = params.bias_std * n3(k_bias2)
-        via2 = params.via_std * n3(k_via2)
-        g = goals[goal]
-        rt = params.reaction_time
-        T1 = _duration(params, speed, _safe_norm(g - start), dt)
-        via1 = _via(start, g, params.via_std * n3(k_via1), params.singular_radius)
-        zero3 = jnp.zeros_like(start)
-        zero6 = jnp.zeros((6,), dtype)
-        start2 = jnp.concatenate([start, start])
-        plan = _quintic(start2, zero6, zero6, jnp.concatenate([g, g + bias1]), T1,
-                        jnp.concatenate([via1, via1]))
-        rest = _quintic(start2, zero6, zero6, start2, T1, zero6)
+    @property
+    def buffer_size(self) -> int:
+        return int(self.max_delay_steps) + 1
 
-        lag = jnp.clip(jnp.round((params.delay + rt) / dt), 0, S - 1).astype(jnp.int32)
-        bump_mode = params.delay > params.bump_threshold
+    def init(self, key, params, device, start, goals, goal_index, dt) -> OperatorState:
+        return plan_trial(key, params, device, start, goals, goal_index, dt, self.buffer_size)
 
-        changes = (jax.random.uniform(k_change, (), dtype) < params.change_prob) & (G > 1)
-        frac = params.change_window_start + (params.change_window_end - params.change_window_start) \
-            * jax.random.uniform(k_when, (), dtype)
-        change_goal = (goal + jax.random.randint(k_goal, (), 1, max(G, 2))) % G
-        offset = device.offset_std * n3(k_offset)
-        buf = jnp.broadcast_to(start, (S, 3))
-        return OperatorState(
-            params=params, device=device, key=k_run, step=jnp.zeros((), jnp.int32), dt=dt,
-            lag_steps=lag, bump_mode=bump_mode, goals=goals, goal=goal,
-            change_pending=changes, change_time=rt + frac * T1, change_goal=change_goal.astype(jnp.int32),
-            speed=speed, bias=bias1, bias_next=bias2, via_next=via2,
-            coef=jnp.where(bump_mode, rest, plan),
-            seg_t0=rt, seg_T=T1, primary=jnp.array(True), next_bump_time=rt,
-            correction=zero3, expected_prev=start, seen_buf=buf, expected_buf=buf, seen=start,
-            hand=start, tremor_phase=2.0 * jnp.pi * jax.random.uniform(k_phase, (3,), dtype),
-            offset=offset, dropped=jnp.array(False), sample_index=jnp.array(-1.0, dtype),
-            output=start + offset)
-
-    def update(state, observation):
-        p, dev = state.params, state.device
+    def update(self, state: OperatorState, observation: OperatorObservation):
         t = jnp.asarray(observation.time, state.dt.dtype)
         key, k_noise, k_drop = jax.random.split(state.key, 3)
-
-        # the view: pair the observation with the command the robot was following when it was taken
-        i = state.step % S
-        seen_buf = state.seen_buf.at[i].set(observation.ee_position)
-        expected_buf = state.expected_buf.at[i].set(state.expected_prev)
-        j = (state.step - state.lag_steps) % S
-        seen, expected_then = seen_buf[j], expected_buf[j]
-
-        # intention change: new goal, new aiming error; outside bump mode replan at once
-        change = state.change_pending & (t >= state.change_time)
-        goal = jnp.where(change, state.change_goal, state.goal)
-        bias = jnp.where(change, state.bias_next, state.bias)
-        g = state.goals[goal]
-        x, v, a = _eval(state.coef, state.seg_t0, state.seg_T, t)      # (6,) intended | executed
-        pi = x[:3]
-        T_re = _duration(p, state.speed, _safe_norm(g - pi), state.dt)
-        via_re = _via(pi, g, state.via_next, p.singular_radius)
-        seg = (state.coef, state.seg_t0, state.seg_T)
-        replanned = (_quintic(x, v, a, jnp.concatenate([g, g + bias]), T_re,
-                              jnp.concatenate([via_re, via_re])), t, T_re)
-        seg = _select(change & ~state.bump_mode, replanned, seg)
-
-        # bump and wait: decide a bump from what is seen, then wait until its end can be seen
-        primary = state.primary | change
-        due = state.bump_mode & (t >= state.next_bump_time)
-        remaining = g - seen
-        dist = _safe_norm(remaining)
-        make = due & (dist >= p.bump_min)
-        T_b = _duration(p, state.speed, p.bump_fraction * dist, state.dt)
-        step_vec = p.bump_fraction * remaining
-        aim_err = jnp.where(primary, p.bump_fraction, 0.0) * bias
-        bump = (_quintic(x, v, a, x + jnp.concatenate([step_vec, step_vec + aim_err]), T_b,
-                         jnp.zeros_like(x)), t, T_b)
-        seg = _select(make, bump, seg)
-        coef, seg_t0, seg_T = seg
-        wait = state.lag_steps.astype(t.dtype) * state.dt
-        next_bump_time = jnp.where(due, t + jnp.where(make, T_b, 0.0) + wait, state.next_bump_time)
-        primary = primary & ~make
-
-        # visual correction: across the path while the seen plan moves, fully once it has ended
-        x, _, _ = _eval(coef, seg_t0, seg_T, t)
-        pi, pm = x[:3], x[3:]
-        t_seen = t - state.lag_steps.astype(t.dtype) * state.dt
-        p_seen_plan = _eval(coef, seg_t0, seg_T, t_seen)[0][:3]
-        to_end = _end(coef)[:3] - p_seen_plan
-        moving = (_tau(t_seen, seg_t0, seg_T) < 1.0) & (_safe_norm(to_end) > 1e-9)
-        d_hat = _unit(to_end, jnp.zeros_like(pi))
-        u = state.correction
-        err = (expected_then - seen) - u
-        err = err - jnp.where(moving, jnp.dot(err, d_hat), 0.0) * d_hat
-        gain = jnp.where(state.bump_mode, 0.0, 1.0 - jnp.exp(-p.correction_gain * state.dt))
-        u = _clip_norm(u + gain * err, p.max_correction)
-
-        tremor = p.tremor_amplitude * jnp.sin(2.0 * jnp.pi * p.tremor_frequency * t + state.tremor_phase)
-        hand = pm + u + tremor
-
-        # the device: sample-and-hold at its rate, bursty dropouts that repeat the last output
-        rate = dev.sample_rate
-        has_rate = rate > 0
-        safe_rate = jnp.where(has_rate, rate, 1.0)
-        idx = jnp.where(has_rate, jnp.floor(t * safe_rate + 1e-6), state.sample_index + 1.0)
-        new = idx > state.sample_index
-        period = jnp.where(has_rate, 1.0 / safe_rate, state.dt)
-        m = jnp.maximum(dev.dropout_duration / period, 1.0)
-        q = jnp.clip(dev.dropout_prob, 0.0, 1.0 - 1e-6)
-        p_end = 1.0 / m
-        p_start = jnp.minimum(q / ((1.0 - q) * m), 1.0)
-        r = jax.random.uniform(k_drop, (), t.dtype)
-        dropped = jnp.where(new, jnp.where(state.dropped, r >= p_end, r < p_start), state.dropped)
-        sample = hand + state.offset + dev.noise_std * jax.random.normal(k_noise, (3,), t.dtype)
-        output = jnp.where(new & ~dropped, sample, state.output)
-
+        seen_buf, expected_buf, seen, expected_then = perceive(state, observation, self.buffer_size)
+        change, goal, bias, seg = change_intention(state, t)
+        seg, next_bump_time, primary = bump_and_wait(state, t, seg, change, goal, bias, seen)
+        u, pi, pm = visual_correction(state, t, seg, seen, expected_then)
+        hand = pm + u + tremor(state, t)
+        output, dropped, sample_index = device_output(state, hand, t, k_noise, k_drop)
         new_state = state._replace(
             key=key, step=state.step + 1, goal=goal, change_pending=state.change_pending & ~change,
-            bias=bias, coef=coef, seg_t0=seg_t0, seg_T=seg_T,
+            bias=bias, coef=seg.coef, seg_t0=seg.t0, seg_T=seg.T,
             primary=primary, next_bump_time=next_bump_time, correction=u, expected_prev=pi + u,
             seen_buf=seen_buf, expected_buf=expected_buf, seen=seen, hand=hand, dropped=dropped,
-            sample_index=jnp.where(new, idx, state.sample_index), output=output)
+            sample_index=sample_index, output=output)
         return new_state, output
 
-    return Operator(init, update)
+
+def human(max_delay_steps: int = MAX_DELAY_STEPS) -> Human:
+    """The simulated operator (``Human``): init(key, params, device, start, goals, goal_index, dt)
+    and update(state, OperatorObservation) -> (state, command)."""
+    return Human(max_delay_steps)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -13,8 +13,13 @@ are passed to jitted functions as static arguments (or closed over); they are no
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import functools
+import importlib
+import io
 import math
+import sys
 import xml.etree.ElementTree as ET
 from importlib import resources
 from typing import NamedTuple
@@ -22,7 +27,42 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+
+class _DropWarpNotice(io.TextIOBase):
+    """stdout while mujoco.mjx imports: mujoco-mjx prints "Failed to import warp" (a print, not a
+    log record) when its optional warp backend is absent; only those lines are dropped."""
+
+    def __init__(self, out):
+        self.out = out
+        self.line = ""
+
+    def write(self, text):
+        self.line += text
+        *lines, self.line = self.line.split("\n")
+        for line in lines:
+            if not line.startswith(("Failed to import warp", "Failed to import mujoco_warp")):
+                self.out.write(line + "\n")
+        return len(text)
+
+    def flush(self):
+        if self.line and not self.line.startswith("Failed to import"):
+            self.out.write(self.line)
+        self.line = ""
+        self.out.flush()
+
+
+def mjx_module():
+    """``mujoco.mjx``, imported once without its warp-backend notices on stdout."""
+    if "mujoco.mjx" not in sys.modules:
+        quiet = _DropWarpNotice(sys.stdout)
+        with contextlib.redirect_stdout(quiet):
+            importlib.import_module("mujoco.mjx")
+        quiet.flush()
+    return sys.modules["mujoco.mjx"]
+
+
+mjx = mjx_module()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,8 +256,9 @@ def load_mj_model(name: str) -> mujoco.MjModel:
     return mj.compile()
 
 
+@functools.lru_cache(maxsize=None)
 def load_scene(name: str):
-    """Load scene ``name``: returns (mj_model, mjx_model, robot).
+    """Load scene ``name`` once: returns (mj_model, mjx_model, robot).
 
     mj_model: mujoco.MjModel (CPU); mjx_model: the same put on the default device once with
     mjx.put_model; robot: Robot metadata.  Unknown names raise ValueError listing the scenes.

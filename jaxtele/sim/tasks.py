@@ -78,6 +78,7 @@ import numpy as np
 
 from jaxtele import _validate as V
 from jaxtele.sim import robots
+from jaxtele.static import static_dataclass
 from jaxtele.tphsmm import Frames
 
 __all__ = ["TaskSample", "MetricSpec", "Task", "reach", "peg_in_hole", "pointing", "scene_info",
@@ -126,7 +127,7 @@ class MetricSpec(NamedTuple):
     condition_names: tuple
 
 
-@dataclasses.dataclass(frozen=True, eq=False)
+@static_dataclass
 class Task:
     """A task: static configuration and its two pure functions (see the module docstring).
 
@@ -136,7 +137,9 @@ class Task:
     to ``sample.ee_start`` before the trial (0: start at home, ee_start is the home pose);
     rot_weight: the IK's orientation weight [m/rad] for this task (0: position-only IK);
     params: the task's validated parameters (a dict, for reference).
-    Identity-hashed, so a Task can be a static argument of jit.
+    Hashed by value (name, scene, settings and params; not the two functions, which the
+    constructor derives from them), so a Task rebuilt with the same parameters is a cache hit
+    as a static argument of jit.
     """
     name: str
     scene: str
@@ -151,8 +154,8 @@ class Task:
     start_ik_iters: int
     rot_weight: float
     params: dict
-    sample: Callable
-    margins: Callable
+    sample: Callable = dataclasses.field(compare=False)
+    margins: Callable = dataclasses.field(compare=False)
 
     def conditions(self, sample, goal, ee, ee_rot):
         """{name: () bool}: each condition holds where its margin is >= 0."""

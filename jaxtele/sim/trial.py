@@ -1,8 +1,14 @@
 """Closed-loop trials: operator -> predictor -> arbiter -> controller -> physics, thousands at once.
 
-One trial is a pure function, ``run_trial(key, sample, operator_params, device, predictor, arbiter,
-assistant, control, ...) -> TrialRecord``: a ``lax.scan`` over control steps with the physics, the
-operator, the predictor and the arbiter states in the carry. Per control step k (t_k = k dt):
+This module is jaxtele's one trial driver: every closed-loop trial of the project (experiments,
+sweeps, tuning, the demo, benchmarks, demonstrations) runs through ``evaluate`` (one jitted vmap)
+and ``run`` (the same, in padded chunks: ``map_chunks`` is the one chunker).
+
+One trial
+---------
+``run_trial(key, sample, operator_params, device, predictor, arbiter, assistant, control, ...)
+-> TrialRecord``: a ``lax.scan`` over control steps with the plant, the operator, the predictor and
+the arbiter states in the carry. Per control step k (t_k = k dt):
 
 1. the operator sees the active arm's end-effector position ee_k (through its own delay buffer)
    and issues ``operator_cmd`` (the device output, ``jaxtele.sim.operators``);
@@ -11,13 +17,14 @@ operator, the predictor and the arbiter states in the carry. Per control step k 
 4. the arbiter blends: ``command = (1 - alpha) operator_cmd + alpha assist`` (paper 000 eq 29,
    ``jaxtele.arbitration``), its travel gate fed with ee_k;
 5. the active arm's end-effector target becomes ``command`` (the other arms keep
-   ``sample.hold_pos``), and the physics advances one control period to ee_{k+1}.
+   ``sample.hold_pos``), and the plant advances one control period to ee_{k+1}.
 The task's conditions (``jaxtele.sim.tasks``) are evaluated on the poses at t_k with the goal the
 operator intends at t_k.
 
-Physics
--------
-``physics="mjx"``: the full robot. ``jaxtele.sim.control.control_step``: damped least-squares IK
+Plants (``PLANTS``, one interface: ``plant(task, sample, control, dtype) -> Plant(state, observe,
+step)``)
+-------------------------------------------------------------------------------------------------
+``"mjx"``: the full robot. ``jaxtele.sim.control.control_step``: damped least-squares IK
 (``n_iter`` iterations per step), joint targets rate-limited to the data-sheet speeds, position
 actuators, ``n_substeps`` MJX steps (50 Hz control over 500 Hz physics). Positions are read from
 the MJX data after the period (computed at its last substep, 2 ms before its end). Use it for
@@ -25,41 +32,50 @@ results that depend on the robot: reachability, joint limits and speeds, orienta
 Compiling it takes tens of seconds on a CPU and it costs ``n_substeps`` physics steps per control
 step.
 
-``physics="kinematic"``: no MJX. Every end effector follows its target through a first-order lag,
+``"kinematic"``: no MJX. Every end effector follows its target through a first-order lag,
 ee_{k+1} = ee_k + (1 - exp(-dt / lag_time)) (target_k - ee_k), orientations are the targets
 (``sample.ee_rot``). Cheap, compiles in seconds, differentiable end to end: for large parameter
 sweeps, CI, gradient tuning of alpha/beta and for demonstrations. It ignores reachability, joint
 limits and speeds, so confirm conclusions with ``mjx``.
 
-Batches
--------
-``run_trials(key, task, operator_params, predictor_fn, arbiter, n_trials, ...)`` samples
-``n_trials`` scenes, runs them with ``vmap`` under one ``jit`` (in chunks of ``batch_size``) and
-returns the metrics of ``jaxtele.sim.metrics`` for every trial. Trial i uses the key
-``jax.random.fold_in(key, i)`` (split again into the scene's and the operator's key), so the same
-key gives the same scenes and the same operator noise whatever n_trials, the batch size and
-the predictor, arbiter or assistant: methods are compared on the SAME trials (common
-random numbers), as are operator parameter settings (every per-trial random draw of the operator
-comes from its own split, see ``jaxtele.sim.operators``).
+The driver
+----------
+A ``Loop`` is the static part of a batch of trials: the task, the plant, the number of steps, the
+control settings, the operator, the fitted model and three builders,
 
-``predictor_fn(sample) -> Predictor`` builds the predictor from the sampled goals / frames (it runs
-inside vmap, so the goals are traced): e.g. ``lambda s: distance_predictor(s.goals, 5.0)``, the
-paper-000 ``lambda s: goals.tphsmm_predictor(model, s.goal_frames, beta, max_duration,
-start=s.ee_start[s.arm])`` or paper 001's ``lambda s: ioc.ioc_predictor(model, s.goals, dt)``.
+    make_predictor(loop, sample, values, soft) -> Predictor      (runs inside vmap: traced goals)
+    make_arbiter(loop, values, soft) -> Arbiter
+    make_assistant(loop) -> assistant(sample, operator_cmd (3,), ee (3,)) -> (G, 3)
 
-``assistant(sample, operator_cmd (3,), ee (3,)) -> (G, 3)`` gives the assistive target for every
-goal: ``goal_assistant`` (the goal itself: paper 001's IK-to-goal assist, blended in position) or
-``tphsmm_assistant(model)`` (paper 000 eq 22-28, ``jaxtele.assistance.tphsmm_assist_commands``).
+and ``base``, the default value of every traced parameter, named ``table.key``: ``operator.*``
+(``OperatorParams`` fields), ``device.*`` (``DeviceParams`` fields) and whatever the builders read
+(``arbiter.alpha``, ``predictor.beta``, ...). A Loop hashes by value (``jaxtele.static``): rebuilt
+from the same settings and model arrays it reuses the compiled trials.
 
-Compilation is cached by the static arguments: reuse the same ``task``, ``predictor_fn``,
-``arbiter`` and ``assistant`` objects across calls to reuse the compiled function (a fresh lambda
-or a fresh ``fixed(0.2)`` compiles again). ``operator_params`` and ``device`` are traced: sweeping
-them does not recompile. For gradients or in-jit sweeps over arbiter / predictor parameters, build
-them inside your own jitted function and call ``run_trial`` (or ``batch_trials``) there.
+    evaluate(loop, values {name: (E,) or ()}, keys (E,), soft=None) -> metrics {name: (E,)}
+
+runs evaluation e = trial ``keys[e]`` at the parameter values ``values[name][e]``: it splits the key
+into the scene's and the operator's, samples the scene, builds operator, predictor, arbiter and
+assistant from the values, runs the trial and computes its metrics (``jaxtele.sim.metrics``), all
+in one jitted vmap whose values are traced (any set of points, one compilation; differentiable in
+the values with ``soft``). The groups of an experiment (direct / assisted, the alphas of Fig. 7,
+none / sigmoid / step) are value dicts evaluated on the same keys, so they share their trials (the
+same scenes and the same operator noise) by construction. ``trial_keys(key, start, n)`` gives the
+keys of a trial stream: trial i is ``fold_in(key, i)`` whatever the batch size.
+
+``run_trials(key, task, operator_params, predictor_fn, arbiter, n_trials, ...)`` is the front for
+hand-built pieces (a predictor function of the sample, an arbiter object): it wraps them into a
+Loop and calls ``run``. Reuse the same predictor_fn, arbiter and assistant objects to reuse the
+compiled function (a fresh lambda compiles again).
+
+Soft trials (``Soft(sharpness, gamma, temperature, belief_gradient)``): where the loop decides
+hard, a smooth stand-in (the arbiters' sigmoid switches and belief-weighted assist, soft-DTW, the
+soft metrics of ``jaxtele.sim.metrics.soft``). With ``belief_gradient=False`` (the default for
+tuning) the gradient through the belief's dependence on the observed path is cut (a
+``stop_gradient`` on the positions the predictor sees; see ``jaxtele.pipeline``).
 """
 from __future__ import annotations
 
-import functools
 import math
 from typing import Any, Callable, NamedTuple, Optional
 
@@ -67,16 +83,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from tqdm import tqdm
 
 from jaxtele import _validate as V
-from jaxtele.sim import metrics as _metrics
+from jaxtele.predictors import Predictor
+from jaxtele.sim import control as ctl
+from jaxtele.sim import metrics as sim_metrics
 from jaxtele.sim import operators as ops
+from jaxtele.sim import robots
 from jaxtele.sim.tasks import Task, TaskSample
+from jaxtele.static import FrozenMap, static_dataclass
 
-__all__ = ["ControlParams", "TrialRecord", "run_trial", "batch_trials", "run_trials", "trial_keys",
-           "goal_assistant", "tphsmm_assistant", "scene", "PHYSICS"]
-
-PHYSICS = ("mjx", "kinematic")
+__all__ = ["ControlParams", "TrialRecord", "Soft", "Loop", "Plant", "PLANTS", "PHYSICS", "run_trial",
+           "evaluate", "run", "map_chunks", "trial_keys", "run_trials", "goal_assistant",
+           "operator_values", "parameter_defaults", "check_physics_timestep", "check_physics", "full_values",
+           "evaluate_traced", "compiled_loops", "kinematic_plant", "mjx_plant"]
 
 
 class ControlParams(NamedTuple):
@@ -123,6 +144,16 @@ class TrialRecord(NamedTuple):
     margins: Any = None
 
 
+class Soft(NamedTuple):
+    """Smoothing of soft trials: sharpness of the arbiters' sigmoid switches (1/unit of the switched
+    quantity), gamma of the predictor's soft-DTW (m^2), temperature of the soft success margin (m);
+    belief_gradient: differentiate through the belief's dependence on the observed path too."""
+    sharpness: float = 50.0
+    gamma: float = 1e-3
+    temperature: float = 0.005
+    belief_gradient: bool = False
+
+
 # ----------------------------------------------------------------------------- assistants
 
 def goal_assistant(sample: TaskSample, operator_cmd, ee):
@@ -131,106 +162,104 @@ def goal_assistant(sample: TaskSample, operator_cmd, ee):
     return sample.goals
 
 
-def tphsmm_assistant(model, *, weights="durations", reg=1e-6) -> Callable:
-    """Paper 000's assistance (eq 22-28): the desired position given the operator's input, for
-    every goal, from a TP-HSMM in the paper layout (dimension 6) and the sample's goal frames
-    (turned into the paper layout by ``jaxtele.tphsmm.paper_frames``)."""
-    from jaxtele import assistance, tphsmm
+# ----------------------------------------------------------------------------- plants
 
-    def assistant(sample, operator_cmd, ee):
-        frames = tphsmm.paper_frames(sample.goal_frames)
-        return assistance.tphsmm_assist_commands(model, frames, operator_cmd, 3, weights=weights,
-                                                 reg=reg)
-
-    return assistant
+class Plant(NamedTuple):
+    """state: the plant's initial state; observe(state) -> (ee (A, 3), rot (A, 3, 3)) of every arm;
+    step(state, targets (A, 3)) -> state after one control period."""
+    state: Any
+    observe: Callable
+    step: Callable
 
 
-# ----------------------------------------------------------------------------- physics
-
-@functools.lru_cache(maxsize=None)
-def scene(name: str):
-    """(mj_model, mjx_model, robot) of a scene, loaded once (``jaxtele.sim.robots.load_scene``)."""
-    from jaxtele.sim import robots
-    return robots.load_scene(name)
+def kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """First-order lag of every end effector toward its target (see the module docstring)."""
+    gain = 1.0 - math.exp(-control.dt / control.lag_time)
+    rot = sample.ee_rot.astype(dtype)
+    return Plant(sample.ee_start.astype(dtype), lambda ee: (ee, rot), lambda ee, targets: ee + gain * (targets - ee))
 
 
-def _mjx_init(mjx_model, robot, task: Task, sample: TaskSample):
-    from mujoco import mjx
-
-    from jaxtele.sim import control, robots
+def mjx_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """The MJX robot of the task's scene under IK control (see the module docstring)."""
+    mjx = robots.mjx_module()
+    _, mjx_model, robot = robots.load_scene(task.scene)
+    rot_weight = task.rot_weight if control.rot_weight is None else control.rot_weight
     d = robots.home_data(mjx_model, robot)
-    dtype = d.qpos.dtype
     q = d.qpos
+    ddt = q.dtype
     if task.start_ik_iters:
-        q = control.solve_ik(mjx_model, q, robot.arms, sample.ee_start.astype(dtype),
-                             sample.ee_quat.astype(dtype), n_iter=task.start_ik_iters)
+        q = ctl.solve_ik(mjx_model, q, robot.arms, sample.ee_start.astype(ddt), sample.ee_quat.astype(ddt),
+                         n_iter=task.start_ik_iters)
     ctrl = d.ctrl
     for arm in robot.arms:
         ctrl = ctrl.at[np.asarray(arm.actuator_idx)].set(q[np.asarray(arm.qpos_idx)])
-    ctrl = control.gripper_ctrl(ctrl, robot.arms, sample.gripper.astype(dtype))
+    ctrl = ctl.gripper_ctrl(ctrl, robot.arms, sample.gripper.astype(ddt))
     d = d.replace(qpos=q, ctrl=ctrl)
     if mjx_model.nmocap:
-        d = d.replace(mocap_pos=sample.mocap_pos.astype(dtype), mocap_quat=sample.mocap_quat.astype(dtype))
-    return mjx.kinematics(mjx_model, d)
-
-
-def _mjx_observe(robot, d):
+        d = d.replace(mocap_pos=sample.mocap_pos.astype(ddt), mocap_quat=sample.mocap_quat.astype(ddt))
+    d = mjx.kinematics(mjx_model, d)
     sites = np.array([a.ee_site for a in robot.arms])
-    return d.site_xpos[sites], d.site_xmat[sites].reshape(len(sites), 3, 3)
+
+    def observe(d):
+        return d.site_xpos[sites], d.site_xmat[sites].reshape(len(sites), 3, 3)
+
+    def step(d, targets):
+        return ctl.control_step(mjx_model, robot, d, targets.astype(ddt), sample.ee_quat.astype(ddt),
+                                sample.gripper.astype(ddt), n_substeps=control.n_substeps,
+                                n_iter=control.n_iter, damping=control.damping, rot_weight=rot_weight,
+                                max_step=control.max_step)
+
+    return Plant(d, observe, step)
 
 
-def _mjx_step(mjx_model, robot, d, targets, *, sample, control_params: ControlParams, rot_weight):
-    from jaxtele.sim import control
-    dtype = d.qpos.dtype
-    return control.control_step(mjx_model, robot, d, targets.astype(dtype), sample.ee_quat.astype(dtype),
-                                sample.gripper.astype(dtype), n_substeps=control_params.n_substeps,
-                                n_iter=control_params.n_iter, damping=control_params.damping,
-                                rot_weight=rot_weight, max_step=control_params.max_step)
+PLANTS = {"mjx": mjx_plant, "kinematic": kinematic_plant}
+PHYSICS = tuple(PLANTS)
+
+
+def check_physics(physics) -> str:
+    if physics not in PLANTS:
+        raise ValueError(f"physics: expected one of {PHYSICS}, got {physics!r}")
+    return physics
+
+
+def check_physics_timestep(task: Task, physics: str, control) -> None:
+    """MJX: the control period must be n_substeps times the scene's timestep."""
+    if physics != "mjx":
+        return
+    mj_model = robots.load_scene(task.scene)[0]  # loaded (and cached) here, outside any jit trace
+    physics_dt = control.n_substeps * float(mj_model.opt.timestep)
+    if not math.isclose(physics_dt, control.dt, rel_tol=1e-9, abs_tol=1e-12):
+        raise ValueError(f"control.dt: expected n_substeps * timestep = {control.n_substeps} * "
+                         f"{mj_model.opt.timestep} = {physics_dt} s for MJX physics, got {control.dt}")
 
 
 # ----------------------------------------------------------------------------- one trial
 
 def run_trial(key, sample: TaskSample, operator_params, device, predictor, arbiter, assistant,
               control: ControlParams = ControlParams(), *, task: Task, n_steps: int,
-              physics: str = "kinematic", operator: ops.Operator | None = None, mjx_model=None,
-              robot=None) -> TrialRecord:
+              physics: str = "kinematic", operator=None) -> TrialRecord:
     """One closed-loop trial (see the module docstring); no validation (see ``run_trials``).
 
     key: the operator's key; sample: the task's sample; operator_params: OperatorParams; device:
     DeviceParams; predictor: Predictor built for this sample; arbiter: Arbiter; assistant:
     (sample, operator_cmd (3,), ee (3,)) -> (G, 3); control: ControlParams; task, n_steps,
-    physics, operator (default ``human(32)``), robot: static; mjx_model: for physics="mjx"
-    (default: the task's scene). Returns a TrialRecord of n_steps steps.
+    physics (a key of ``PLANTS``), operator (default ``operators.human()``): static. Returns a
+    TrialRecord of n_steps steps.
     """
-    if operator is None:
-        operator = _human(32)
+    operator = ops.human() if operator is None else operator
     dtype = jnp.result_type(sample.goals.dtype, float)
     dt = jnp.asarray(control.dt, dtype)
     arm = sample.arm
-    rot_weight = task.rot_weight if control.rot_weight is None else control.rot_weight
-    if physics == "mjx":
-        if mjx_model is None or robot is None:
-            _, mjx_model, robot = scene(task.scene)
-        plant = _mjx_init(mjx_model, robot, task, sample)
-        observe = functools.partial(_mjx_observe, robot)
-        step = functools.partial(_mjx_step, mjx_model, robot, sample=sample,
-                                 control_params=control, rot_weight=rot_weight)
-    elif physics == "kinematic":
-        gain = 1.0 - math.exp(-control.dt / control.lag_time)
-        plant = sample.ee_start.astype(dtype)
-        observe = lambda ee: (ee, sample.ee_rot.astype(dtype))  # noqa: E731
-        step = lambda ee, targets: ee + gain * (targets - ee)  # noqa: E731
-    else:
-        raise ValueError(f"physics: expected one of {PHYSICS}, got {physics!r}")
+    plant = PLANTS[check_physics(physics)](task, sample, control, dtype)
 
-    ee0 = observe(plant)[0][arm].astype(dtype)
-    carry = (plant, operator.init(key, operator_params, device, ee0, sample.goals, sample.goal_index, dt),
+    ee0 = plant.observe(plant.state)[0][arm].astype(dtype)
+    carry = (plant.state, operator.init(key, operator_params, device, ee0, sample.goals, sample.goal_index, dt),
              predictor.init(), arbiter.init(ee0))
 
     def body(carry, k):
-        plant, op_state, p_state, a_state = carry
+        state, op_state, p_state, a_state = carry
         t = k.astype(dtype) * dt
-        ee_all, rot_all = observe(plant)
+        ee_all, rot_all = plant.observe(state)
         ee_all, rot_all = ee_all.astype(dtype), rot_all.astype(dtype)
         ee = ee_all[arm]
         op_state, op_cmd = operator.update(op_state, ops.OperatorObservation(t, ee))
@@ -246,50 +275,207 @@ def run_trial(key, sample: TaskSample, operator_params, device, predictor, arbit
                           confidence=belief.confidence, true_goal=goal, hand=op_state.hand,
                           correction=op_state.correction, conditions=conds,
                           margins=margins)
-        return (step(plant, targets), op_state, p_state, a_state), rec
+        return (plant.step(state, targets), op_state, p_state, a_state), rec
 
     _, rec = lax.scan(body, carry, jnp.arange(n_steps))
     return rec._replace(dt=dt)
 
 
-@functools.lru_cache(maxsize=None)
-def _human(max_delay_steps: int) -> ops.Operator:
-    # one Operator object per buffer size, so that it hashes equal across calls (jit cache)
-    return ops.human(max_delay_steps)
+# ----------------------------------------------------------------------------- the driver
+
+@static_dataclass
+class Loop:
+    """The static part of a batch of closed-loop trials (see the module docstring).
+
+    task; physics: a key of ``PLANTS``; n_steps; control: ControlParams; make_predictor,
+    make_arbiter, make_assistant: the builders; base: FrozenMap {name: float}, every traced
+    parameter with its default; model: the fitted model (a pytree of arrays) the builders read;
+    settings: FrozenMap of static settings for the builders; operator: the simulated operator
+    (``operators.human()``).
+    """
+    task: Task
+    physics: str
+    n_steps: int
+    control: ControlParams
+    make_predictor: Callable
+    make_arbiter: Callable
+    make_assistant: Callable
+    base: FrozenMap
+    model: Any = None
+    settings: FrozenMap = FrozenMap()
+    operator: Any = None
+
+    @property
+    def names(self) -> tuple:
+        """The traced parameters' names."""
+        return tuple(self.base)
 
 
-def trial_keys(key, n_trials):
-    """(n_trials,) keys: trial i's key is fold_in(key, i), so trial i is the same trial whatever
-    n_trials and batch_size."""
-    return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, jnp.arange(n_trials))
+def parameter_defaults(operator_params=None, device=None) -> dict:
+    """{"operator.<field>": float, "device.<field>": float} of the given (default) parameters."""
+    op = ops.OperatorParams() if operator_params is None else operator_params
+    dev = ops.ideal_device() if device is None else device
+    return {**{f"operator.{k}": float(v) for k, v in zip(op._fields, op)},
+            **{f"device.{k}": float(v) for k, v in zip(dev._fields, dev)}}
 
 
-def _split_trial_key(key):
+def operator_values(values: dict):
+    """(OperatorParams, DeviceParams) of a value dict with ``operator.*`` and ``device.*`` names."""
+    op = ops.OperatorParams(**{f: values[f"operator.{f}"] for f in ops.OperatorParams._fields})
+    dev = ops.DeviceParams(**{f: values[f"device.{f}"] for f in ops.DeviceParams._fields})
+    return op, dev
+
+
+def _cut_belief_gradient(pred: Predictor) -> Predictor:
+    def update(state, position, *args):
+        # the belief's sensitivity to the path is a near-switch (one position can flip it), which
+        # compounded over hundreds of steps makes the full loop gradient explode: the gradient
+        # keeps every direct path (parameters -> belief, alpha, command, path) and cuts this one
+        return pred.update(state, jax.lax.stop_gradient(position), *args)
+
+    return Predictor(pred.init, update)
+
+
+def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weight: float, with_records: bool):
     k_sample, k_operator = jax.random.split(key)
-    return k_sample, k_operator
+    if sample is None:
+        sample = loop.task.sample(k_sample)
+    op, device = operator_values(values)
+    pred = loop.make_predictor(loop, sample, values, soft)
+    if soft is not None and not soft.belief_gradient:
+        pred = _cut_belief_gradient(pred)
+    rec = run_trial(k_operator, sample, op, device, pred, loop.make_arbiter(loop, values, soft),
+                    loop.make_assistant(loop), loop.control, task=loop.task, n_steps=loop.n_steps,
+                    physics=loop.physics, operator=loop.operator)
+    m = sim_metrics.compute(rec, loop.task.metric_spec)
+    m["cost"] = m["completion_time"] + path_weight * m["path_length"]
+    if soft is not None:
+        s = sim_metrics.soft(rec, loop.task.metric_spec, temperature=soft.temperature)
+        m.update(s, soft_cost=s["soft_completion_time"] + path_weight * s["soft_path_length"])
+    if with_records:
+        return m, rec, sample
+    return m
 
 
-def batch_trials(keys, operator_params, device, mjx_model, *, task, predictor_fn, arbiter, assistant,
-                 control, n_steps, physics, operator, robot, with_records=False, alpha_eps=0.0):
-    """vmap of sample -> predictor_fn -> run_trial -> metrics over trial keys (B,) (not jitted;
-    ``run_trials`` jits it). Returns (metrics {name: (B,)}, records or None, samples or None)."""
-    spec = task.metric_spec
-
-    def one(key):
-        k_sample, k_operator = _split_trial_key(key)
-        sample = task.sample(k_sample)
-        rec = run_trial(k_operator, sample, operator_params, device, predictor_fn(sample), arbiter,
-                        assistant, control, task=task, n_steps=n_steps, physics=physics,
-                        operator=operator, mjx_model=mjx_model, robot=robot)
-        m = _metrics.compute(rec, spec, alpha_eps=alpha_eps)
-        return m, (rec if with_records else None), (sample if with_records else None)
-
-    return jax.vmap(one)(keys)
+def evaluate_traced(loop: Loop, values: dict, keys, soft: Optional[Soft] = None, *, path_weight: float = 0.0,
+                    with_records: bool = False, samples=None):
+    """``evaluate`` without jit or checks, for use inside a caller's jit / grad: values are the
+    full (E,) arrays of every name of ``loop.base`` (``full_values``)."""
+    if samples is None:
+        return jax.vmap(lambda v, k: _one(loop, v, k, None, soft, path_weight, with_records))(values, keys)
+    return jax.vmap(lambda v, k, s: _one(loop, v, k, s, soft, path_weight, with_records))(values, keys, samples)
 
 
-_batch_jit = jax.jit(batch_trials, static_argnames=(
-    "task", "predictor_fn", "arbiter", "assistant", "control", "n_steps", "physics", "operator",
-    "robot", "with_records", "alpha_eps"))
+_evaluate_jit = jax.jit(evaluate_traced, static_argnames=("loop", "soft", "path_weight", "with_records"))
+
+
+def compiled_loops() -> int:
+    """How many compiled batches of trials the driver holds (one per loop, smoothing, batch shape)."""
+    return _evaluate_jit._cache_size()
+
+
+def full_values(loop: Loop, values: dict, n: int, dtype=None) -> dict:
+    """Every traced parameter as an (n,) array: the given values, the base for the rest."""
+    unknown = sorted(set(values) - set(loop.base))
+    if unknown:
+        raise ValueError(f"values: unknown parameter(s) {unknown} (known: {', '.join(loop.base)})")
+    dtype = jnp.result_type(float) if dtype is None else dtype
+    return {k: jnp.broadcast_to(jnp.asarray(values.get(k, b), dtype), (n,)) for k, b in loop.base.items()}
+
+
+def evaluate(loop: Loop, values: dict, keys, soft: Optional[Soft] = None, *, path_weight: float = 0.0,
+             with_records: bool = False, samples=None):
+    """Metrics {name: (E,)} of E evaluations: trial keys[e] at the parameter values[name][e]
+    (each (E,) or () for all; parameters not given take ``loop.base``'s value). With soft, adds
+    the soft metrics and ``soft_cost``. With with_records, returns (metrics, records, samples).
+    samples: optional TaskSamples (E,) used instead of sampling the scenes (hand-made cases)."""
+    if not isinstance(loop, Loop):
+        raise ValueError(f"loop: expected a jaxtele.sim.trial.Loop, got {type(loop).__name__}")
+    keys = jnp.asarray(keys)
+    if keys.ndim != 2 or keys.shape[-1] != 2 or keys.dtype != jnp.uint32:
+        raise ValueError(f"keys: expected (E, 2) uint32 PRNG keys (trial_keys), got {keys.shape} {keys.dtype}")
+    return _evaluate_jit(loop=loop, values=full_values(loop, values, keys.shape[0]), keys=keys, soft=soft,
+                         path_weight=float(path_weight), with_records=bool(with_records), samples=samples)
+
+
+def map_chunks(fn: Callable, n: int, size: int, *, multiple: int = 1, post: Optional[Callable] = None,
+               progress: Optional[str] = None):
+    """The one chunker: ``fn(idx)`` on padded index chunks of ``size`` (rounded up to a multiple of
+    ``multiple``; the last chunk repeats its first index, so every call has the compiled shape),
+    each output (a pytree with leading axis size) cut to its valid rows, passed through
+    ``post(out, start, stop)`` when given, and concatenated (NumPy). progress: a tqdm label or None."""
+    n = V.positive_int("n", n)
+    size = V.positive_int("size", size)
+    size = -(-min(size, n) // multiple) * multiple
+    bar = tqdm(total=n, desc=progress, unit="trial", leave=False, delay=2.0) if progress else None
+    outs = []
+    try:
+        for start in range(0, n, size):
+            stop = min(start + size, n)
+            idx = np.arange(start, start + size)
+            idx = np.where(idx < stop, idx, start)
+            out = jax.tree.map(lambda x: np.asarray(x)[:stop - start], fn(idx))
+            outs.append(out if post is None else post(out, start, stop))
+            if bar is not None:
+                bar.update(stop - start)
+    finally:
+        if bar is not None:
+            bar.close()
+    if len(outs) == 1:
+        return outs[0]
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def run(loop: Loop, values: dict, keys, *, batch_size: int, soft: Optional[Soft] = None, path_weight: float = 0.0,
+        with_records: bool = False, reduce: Optional[Callable] = None, samples=None,
+        progress: Optional[str] = None):
+    """``evaluate`` in chunks of ``batch_size`` (one compilation): metrics {name: (E,)} NumPy.
+    values: {name: (E,) or ()}. With with_records: (metrics, records, samples); with ``reduce``
+    (records, samples, metrics of a chunk -> pytree), records are kept per chunk only and
+    (metrics, reduced) is returned."""
+    keys = np.asarray(keys)
+    E = keys.shape[0]
+    full = {k: np.asarray(v) for k, v in full_values(loop, values, E).items()}
+    keep = with_records or reduce is not None
+
+    def fn(idx):
+        out = evaluate(loop, {k: v[idx] for k, v in full.items()}, keys[idx], soft, path_weight=path_weight,
+                       with_records=keep, samples=None if samples is None else jax.tree.map(lambda x: x[idx], samples))
+        if reduce is None:
+            return out
+        m, rec, smp = out
+        return m, rec, smp
+
+    post = None
+    if reduce is not None:
+        post = lambda out, start, stop: (out[0], reduce(out[1], out[2], out[0]))  # noqa: E731
+    return map_chunks(fn, E, batch_size, post=post, progress=progress)
+
+
+def trial_keys(key, start: int, n: int):
+    """(n,) keys of trials start .. start + n - 1 of the stream of ``key``: trial i is
+    ``fold_in(key, i)``, the same trial whatever the batch size."""
+    return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, jnp.arange(start, start + n))
+
+
+# ----------------------------------------------------------------------------- front for hand-built pieces
+
+@static_dataclass
+class FromSample:
+    """make_predictor of ``run_trials``: ``fn(sample) -> Predictor``, hashed by fn."""
+    fn: Callable
+
+    def __call__(self, loop, sample, values, soft):
+        return self.fn(sample)
+
+
+@static_dataclass
+class Given:
+    """make_arbiter / make_assistant of ``run_trials``: a given object, hashed by it."""
+    obj: Any
+
+    def __call__(self, *args):
+        return self.obj
 
 
 def _check_control(control) -> ControlParams:
@@ -309,22 +495,21 @@ def _check_control(control) -> ControlParams:
 
 def run_trials(key, task: Task, operator_params, predictor_fn, arbiter, n_trials, *, device=None,
                assistant=goal_assistant, physics="mjx", n_steps=None, batch_size=None,
-               control: ControlParams | None = None, max_delay_steps=32, return_records=False,
-               alpha_eps=0.0):
-    """Run ``n_trials`` closed-loop trials of ``task`` and return their metrics.
+               control: ControlParams | None = None, max_delay_steps=ops.MAX_DELAY_STEPS,
+               return_records=False, progress: Optional[str] = None):
+    """Run ``n_trials`` closed-loop trials of ``task`` with hand-built pieces and return their metrics.
 
-    key: PRNG key (same key, same trials); task: ``jaxtele.sim.tasks.Task``; operator_params:
-    ``OperatorParams``; predictor_fn: sample -> Predictor; arbiter: ``jaxtele.arbitration.Arbiter``;
-    n_trials: int; device: ``DeviceParams`` (default ``ideal_device()``); assistant: see the
-    module docstring; physics: "mjx" or "kinematic"; n_steps: control steps (default
-    round(task.timeout / dt)); batch_size: trials per compiled call (default all; the last chunk is
-    padded to the same shape, so one compilation serves all chunks); control: ControlParams;
-    max_delay_steps: the operator's delay buffer (``human(max_delay_steps)``); alpha_eps: alpha
-    above which a step counts as assisted (metrics).
+    key: PRNG key (same key, same trials: trial i uses ``trial_keys(key, 0, n)[i]``); task:
+    ``jaxtele.sim.tasks.Task``; operator_params: ``OperatorParams``; predictor_fn: sample ->
+    Predictor; arbiter: ``jaxtele.arbitration.Arbiter``; n_trials: int; device: ``DeviceParams``
+    (default ``ideal_device()``); assistant: see the module docstring; physics: a key of
+    ``PLANTS``; n_steps: control steps (default round(task.timeout / dt)); batch_size: trials per
+    compiled call (default all); control: ControlParams; max_delay_steps: the operator's delay
+    buffer (``human(max_delay_steps)``).
 
     Returns metrics, a dict {name: (n_trials,) array} (see ``jaxtele.sim.metrics``); with
     return_records=True, (metrics, records, samples): the TrialRecord and the TaskSample of every
-    trial, with a leading axis n_trials (return_records is static: it compiles its own function).
+    trial, with a leading axis n_trials.
 
     The MJX robot starts at its home pose, or at the IK solution of ``sample.ee_start`` /
     ``sample.ee_quat`` from home when the task asks for it (``Task.start_ik_iters``), at rest,
@@ -333,8 +518,7 @@ def run_trials(key, task: Task, operator_params, predictor_fn, arbiter, n_trials
     if not isinstance(task, Task):
         raise ValueError(f"task: expected a jaxtele.sim.tasks.Task, got {type(task).__name__}")
     n_trials = V.positive_int("n_trials", n_trials)
-    if physics not in PHYSICS:
-        raise ValueError(f"physics: expected one of {PHYSICS}, got {physics!r}")
+    check_physics(physics)
     control = _check_control(ControlParams() if control is None else control)
     max_delay_steps = V.positive_int("max_delay_steps", max_delay_steps)
     device = ops.ideal_device() if device is None else device
@@ -354,33 +538,13 @@ def run_trials(key, task: Task, operator_params, predictor_fn, arbiter, n_trials
         n_steps = max(1, int(round(task.timeout / control.dt)))
     n_steps = V.positive_int("n_steps", n_steps)
     batch_size = n_trials if batch_size is None else V.positive_int("batch_size", batch_size)
-    batch_size = min(batch_size, n_trials)
-    alpha_eps = V.positive_float("alpha_eps", alpha_eps, strict=False)
-
-    mjx_model, robot = None, None
-    if physics == "mjx":
-        mj_model, mjx_model, robot = scene(task.scene)
-        physics_dt = control.n_substeps * float(mj_model.opt.timestep)
-        if not math.isclose(physics_dt, control.dt, rel_tol=1e-9, abs_tol=1e-12):
-            raise ValueError(f"control.dt: expected n_substeps * timestep = {control.n_substeps} * "
-                             f"{mj_model.opt.timestep} = {physics_dt} s for MJX physics, got {control.dt}")
-
-    keys = trial_keys(key, n_trials)
-    outs = []
-    for start in range(0, n_trials, batch_size):
-        chunk = keys[start:start + batch_size]
-        n = chunk.shape[0]
-        if n < batch_size:  # pad the last chunk to the compiled shape
-            chunk = jnp.concatenate([chunk, jnp.broadcast_to(chunk[:1], (batch_size - n,) + chunk.shape[1:])])
-        out = _batch_jit(chunk, operator_params, device, mjx_model, task=task,
-                         predictor_fn=predictor_fn, arbiter=arbiter, assistant=assistant,
-                         control=control, n_steps=n_steps, physics=physics,
-                         operator=_human(max_delay_steps), robot=robot,
-                         with_records=bool(return_records), alpha_eps=alpha_eps)
-        outs.append(jax.tree.map(lambda x: x[:n], out))
-    if len(outs) == 1:
-        result = outs[0]
-    else:
-        result = jax.tree.map(lambda *xs: jnp.concatenate(xs), *outs)
-    m, records, samples = result
-    return (m, records, samples) if return_records else m
+    check_physics_timestep(task, physics, control)
+    loop = Loop(task=task, physics=physics, n_steps=n_steps, control=control,
+                make_predictor=FromSample(predictor_fn), make_arbiter=Given(arbiter),
+                make_assistant=Given(assistant), base=FrozenMap(parameter_defaults(operator_params, device)),
+                operator=ops.human(max_delay_steps))
+    out = run(loop, {}, trial_keys(key, 0, n_trials), batch_size=batch_size, with_records=bool(return_records),
+              progress=progress)
+    metrics = out[0] if return_records else out
+    metrics = {k: v for k, v in metrics.items() if k != "cost"}   # the experiments' cost is theirs
+    return (metrics,) + tuple(out[1:]) if return_records else metrics

@@ -1,15 +1,20 @@
-"""Experiment runners at tiny size (kinematic physics), the results schema, determinism, atomic
-writes, and the statistics against scipy / NumPy references."""
+"""Experiment recipes at tiny size (kinematic physics), the results schema, determinism, atomic
+writes, the invariants of the groups (the same trials; direct groups are unassisted; paper 001's
+alphas follow eq 13 / 14 on the recorded beliefs), and the statistics against scipy / NumPy
+references."""
 import json
 import math
 
+import jax
 import numpy as np
 import pytest
 from scipy import stats
 
+from jaxtele import arbitration, pipeline, recipes, report
 from jaxtele import config as C
-from jaxtele import experiments as E
 from jaxtele import results as R
+from jaxtele.recipes import peg_in_hole, pointing, reach
+from jaxtele.sim import trial
 
 STAT_KEYS = {"mean": {"kind", "mean", "std", "n", "ci_low", "ci_high", "level"},
              "proportion": {"kind", "mean", "n", "successes", "ci_low", "ci_high", "level"}}
@@ -20,24 +25,20 @@ N = 6
 
 
 def tiny(name, **over):
-    cfg = C.load(name)
-    cfg.update(physics="kinematic", batch_size=4, n_steps=150)   # 3 s trials, 2 chunks (one padded)
-    cfg["demos"]["n_demos"] = 3
+    # 3 s trials (4 s pointing), 2 chunks (one padded)
+    cfg = C.load(name).replace(physics="kinematic", batch_size=4, n_steps=150, **{"demos.n_demos": 3,
+                                                                                  "model.n_iter": 3})
     if name == "pointing":
-        cfg["model"].update(n_iter=3, horizon=60)
-        cfg["n_steps"] = 200
-    else:
-        cfg["model"]["n_iter"] = 3
+        cfg = cfg.replace(n_steps=200, **{"model.horizon": 60})
     if name == "peg_in_hole":
-        cfg["arbiter"]["alphas"] = [0.0, 0.5]
-    cfg.update(over)
-    return cfg
+        cfg = cfg.replace(**{"arbiter.alphas": [0.0, 0.5]})
+    return cfg.replace(**over)
 
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = tmp_path_factory.mktemp("runs")
-    return out, {name: E.run_config(tiny(name), n_trials=N, seed=3, out=out)
+    return out, {name: recipes.run(tiny(name), n_trials=N, seed=3, out=out)
                  for name in ("reach", "peg_in_hole", "pointing")}
 
 
@@ -95,7 +96,7 @@ def test_paired_groups_share_trials(runs):
 
 def test_same_seed_same_numbers_and_a_failed_run_keeps_the_previous_result(runs, tmp_path, monkeypatch):
     out, res = runs
-    again = E.run_config(tiny("peg_in_hole"), n_trials=N, seed=3, out=tmp_path)
+    again = recipes.run(tiny("peg_in_hole"), n_trials=N, seed=3, out=tmp_path)
     a = json.loads((out / "peg_in_hole" / "results.json").read_text())["metrics"]
     b = json.loads((tmp_path / "peg_in_hole" / "results.json").read_text())["metrics"]
     assert a == b
@@ -105,9 +106,9 @@ def test_same_seed_same_numbers_and_a_failed_run_keeps_the_previous_result(runs,
     def boom(*a, **k):
         raise RuntimeError("disk full")
 
-    monkeypatch.setattr(E, "_fig7", boom)
+    monkeypatch.setattr(report, "fig7_insertion", boom)
     with pytest.raises(RuntimeError, match="disk full"):          # fails after the trials, at the figure
-        E.run_config(tiny("peg_in_hole"), n_trials=N, seed=3, out=tmp_path)
+        recipes.run(tiny("peg_in_hole"), n_trials=N, seed=3, out=tmp_path)
     assert {p.name: p.read_bytes() for p in (tmp_path / "peg_in_hole").iterdir()} == before
     assert [p.name for p in tmp_path.iterdir()] == ["peg_in_hole"]      # no temporary folder left
     assert again["metrics"].keys() == res["peg_in_hole"]["metrics"].keys()
@@ -170,8 +171,76 @@ def test_summarize_and_accuracy_curve_against_loops():
     truth = rng.integers(0, 3, size=(5, 20))
     k_end = np.array([19, 10, 0, 5, 13])
     fr = np.array([0.0, 0.33, 0.5, 1.0])
-    got = E.accuracy_curve(probs, truth, k_end, fr)
+    got = report.accuracy_curve(probs, truth, k_end, fr)
     for i in range(5):
         for j, f in enumerate(fr):
             k = int(math.floor(f * k_end[i]))
             assert got[i, j] == (np.argmax(probs[i, k]) == truth[i, k])
+
+
+# ----------------------------------------------------------------------------- group invariants
+
+def _group_records(name, groups, n=4):
+    cfg = tiny(name, seed=3)                # the runs' seed: the fitted model is shared
+    loop = pipeline.build(cfg)
+    keys = pipeline.trial_keys(cfg, 0, n)
+    cats = recipes.get(name).categorical
+    return loop, {g: trial.run(loop, pipeline.encode(cats, v), keys, batch_size=4, with_records=True)
+                  for g, v in groups.items()}
+
+
+@pytest.fixture(scope="module")
+def pointing_groups():
+    return _group_records("pointing", pointing.GROUPS)
+
+
+@pytest.fixture(scope="module")
+def reach_groups():
+    return _group_records("reach", reach.GROUPS)
+
+
+@pytest.mark.parametrize("which", ["pointing", "reach"])
+def test_every_group_sees_the_same_trials(which, pointing_groups, reach_groups):
+    _, out = pointing_groups if which == "pointing" else reach_groups
+    (_, r0, s0), *rest = out.values()
+    for _, r, s in rest:
+        for a, b in zip(jax_leaves(s0), jax_leaves(s)):         # scenes: start poses, goals, frames
+            np.testing.assert_array_equal(a, b)
+        # the operator's draws: its first command (before any assistance can act) and its goal
+        np.testing.assert_array_equal(r0.operator_cmd[:, 0], r.operator_cmd[:, 0])
+        np.testing.assert_array_equal(r0.true_goal, r.true_goal)
+
+
+def jax_leaves(tree):
+    return jax.tree_util.tree_leaves(tree)
+
+
+@pytest.mark.parametrize("which, group", [("pointing", "no_assist"), ("reach", "direct")])
+def test_unassisted_groups_have_alpha_zero_and_pass_the_operator_through(which, group, pointing_groups,
+                                                                        reach_groups):
+    _, out = pointing_groups if which == "pointing" else reach_groups
+    _, rec, _ = out[group]
+    assert np.all(np.asarray(rec.alpha) == 0.0)
+    np.testing.assert_array_equal(rec.command, rec.operator_cmd)
+
+
+def _gate_open(rec, gate):
+    step = np.linalg.norm(np.diff(np.asarray(rec.ee, np.float64), axis=1), axis=-1)
+    travelled = np.concatenate([np.zeros(step.shape[0])[:, None], np.cumsum(step, axis=1)], axis=1)
+    return travelled >= gate
+
+
+def test_sigmoid_and_step_alphas_follow_eq_13_and_14_on_the_recorded_beliefs(pointing_groups):
+    loop, out = pointing_groups
+    b = loop.base
+    for g in ("sigmoid", "step"):
+        _, rec, _ = out[g]
+        intent = np.max(np.asarray(rec.probs, np.float64), axis=-1)
+        if g == "sigmoid":   # eq 13: alpha' = 1 / (1 + exp(-a (1 - I) + o)); ours alpha = 1 - alpha'
+            alpha_paper = 1.0 / (1.0 + np.exp(-b["arbiter.sigmoid_a"] * (1.0 - intent) + b["arbiter.sigmoid_o"]))
+        else:                # eq 14: alpha' = 1 if I < threshold else c
+            alpha_paper = np.where(intent < b["arbiter.step_threshold"], 1.0, b["arbiter.step_c"])
+        want = np.minimum(1.0 - alpha_paper, 1.0 - b["arbiter.alpha_min"])
+        want = np.where(_gate_open(rec, b["arbiter.gate_distance"]), want, 0.0)
+        assert np.any(want > 0), g                                  # the test sees assistance
+        np.testing.assert_allclose(rec.alpha, want, atol=1e-5, err_msg=g)

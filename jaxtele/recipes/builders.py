@@ -1,0 +1,145 @@
+"""The builders the recipes share: fits, loop builders (predictors, arbiters, assistants) and the
+pieces of a results dict.
+
+Loop builders have the signatures of ``jaxtele.sim.trial.Loop``: ``make_predictor(loop, sample,
+values, soft)``, ``make_arbiter(loop, values, soft)``, ``make_assistant(loop)``; ``values`` holds
+the traced parameters by name (``predictor.beta``, ``arbiter.alpha``, ...), ``loop.model`` the
+fitted model and ``loop.settings`` the fit's static settings.
+"""
+from __future__ import annotations
+
+import time
+
+import jax
+import numpy as np
+
+from jaxtele import arbitration, assistance, goals, ioc, tphsmm
+from jaxtele import results as R
+from jaxtele.sim import demos as sim_demos
+
+__all__ = ["record_demos", "fit_tphsmm", "tphsmm_predictor", "tphsmm_assistant", "confidence_switch_arbiter",
+           "fit_ioc", "ioc_predictor", "goal_assistant", "paper001_arbiter", "start_run", "run_args", "header",
+           "paired"]
+
+
+def record_demos(key, demos_table, task):
+    """Demonstrations of the noise-free operator on an ideal device (``[demos]`` n_demos, physics)."""
+    return sim_demos.record_demos(key, task, demos_table.n_demos, physics=demos_table.physics)
+
+
+# ----------------------------------------------------------------------------- paper 000
+
+def fit_tphsmm(key, demos_table, model_table, task):
+    """Demonstrations and a TP-HSMM in the paper layout (``[model]`` n_states, max_duration
+    (0: 2 T / K), n_iter, n_restarts). Returns (model, settings {max_duration, demo_dt, n_demos,
+    demo_success, seconds})."""
+    t0 = time.perf_counter()
+    k_demo, k_fit = jax.random.split(key)
+    d = record_demos(k_demo, demos_table, task)
+    T = int(d.lengths.max())
+    K = model_table.n_states
+    max_duration = model_table.max_duration or max(2, int(2 * T / K))
+    x2, f2 = tphsmm.paper_layout(d.positions[:, :T], d.frames)
+    f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
+    model = tphsmm.fit(k_fit, f32(x2), tphsmm.Frames(f32(f2.A), f32(f2.b)), K, max_duration, model_table.n_iter,
+                       lengths=d.lengths, n_restarts=model_table.n_restarts)
+    return model, {"max_duration": int(max_duration), "demo_dt": float(d.dt), "n_demos": int(d.positions.shape[0]),
+                   "demo_success": float(np.mean(d.success)), "seconds": time.perf_counter() - t0}
+
+
+def tphsmm_predictor(loop, sample, values, soft):
+    """Paper 000's predictor (eq 15-19) on the sample's goal frames; beta = ``predictor.beta``;
+    soft-DTW (``soft.gamma``) in soft trials."""
+    s = loop.settings
+    return goals.tphsmm_predictor(loop.model, tphsmm.paper_frames(sample.goal_frames), values["predictor.beta"],
+                                  s["max_duration"], start=sample.ee_start[sample.arm], n_in=3, dt=s["demo_dt"],
+                                  gamma=None if soft is None else soft.gamma)
+
+
+def tphsmm_assistant(loop):
+    """Paper 000's assistance (eq 22-28): the desired position given the operator's input, for
+    every goal, from the TP-HSMM in the paper layout and the sample's goal frames."""
+    def assistant(sample, operator_cmd, ee):
+        return assistance.tphsmm_assist_commands(loop.model, tphsmm.paper_frames(sample.goal_frames),
+                                                 operator_cmd, 3)
+    return assistant
+
+
+def confidence_switch_arbiter(loop, values, soft):
+    """Paper 000 eq 21 / 29: alpha = ``arbiter.alpha`` once the confidence reaches
+    ``arbiter.threshold`` (one goal: confidence 1, so threshold 0 is Fig. 7's fixed alpha)."""
+    return arbitration.confidence_switch(values["arbiter.alpha"], values["arbiter.threshold"],
+                                         smooth=soft is not None, sharpness=soft.sharpness if soft else 50.0)
+
+
+# ----------------------------------------------------------------------------- paper 001
+
+def fit_ioc(key, demos_table, model_table, task):
+    """Demonstrations and the inverse-LQR model (``[model]`` n_iter, learning_rate, horizon: the
+    demonstration steps used). Returns (model, settings {demo_dt, n_demos, demo_success, seconds})."""
+    t0 = time.perf_counter()
+    k_demo, k_fit = jax.random.split(key)
+    d = record_demos(k_demo, demos_table, task)
+    H = min(model_table.horizon, d.positions.shape[1])
+    model = ioc.fit(k_fit, np.asarray(d.positions[:, :H], np.float32), np.asarray(d.goals, np.float32),
+                    float(d.dt), model_table.n_iter, learning_rate=model_table.learning_rate)
+    return model, {"demo_dt": float(d.dt), "n_demos": int(d.positions.shape[0]),
+                   "demo_success": float(np.mean(d.success)), "seconds": time.perf_counter() - t0}
+
+
+def ioc_predictor(loop, sample, values, soft):
+    """Paper 001's predictor (eq 10-11) with the distance prior ``predictor.beta``."""
+    return ioc.ioc_predictor(loop.model, sample.goals, loop.control.dt, values["predictor.beta"])
+
+
+def goal_assistant(loop):
+    """Paper 001's assist: the goal itself (an IK solution at the goal, as an end-effector target)."""
+    def assistant(sample, operator_cmd, ee):
+        return sample.goals
+    return assistant
+
+
+def paper001_arbiter(loop, values, soft):
+    """Paper 001 eq 12-14 by ``arbiter.method`` (an index into ``arbitration.PAPER001_METHODS``):
+    no assist, the sigmoid (sigmoid_a, sigmoid_o) or the step (step_threshold, step_c), with
+    alpha_min and the travel gate gate_distance."""
+    v = values
+    return arbitration.paper001(v["arbiter.method"], v["arbiter.sigmoid_a"], v["arbiter.sigmoid_o"],
+                                v["arbiter.step_threshold"], v["arbiter.step_c"], v["arbiter.alpha_min"],
+                                gate_distance=v["arbiter.gate_distance"], smooth=soft is not None,
+                                sharpness=soft.sharpness if soft else 50.0)
+
+
+# ----------------------------------------------------------------------------- results
+
+def start_run(cfg, n_trials, seed, print_fn, message):
+    """The head of every recipe's ``run``: (cfg with the run's seed, n_trials, seed, say), after
+    printing ``message`` through print_fn (None: silent)."""
+    n_trials, seed = run_args(cfg, n_trials, seed)
+    say = print_fn or (lambda *a: None)
+    say(message)
+    return cfg.replace(seed=seed), n_trials, seed, say
+
+
+def run_args(cfg, n_trials, seed):
+    """(n_trials, seed) of a run: the config's unless given; validated."""
+    n_trials = cfg.n_trials if n_trials is None else n_trials
+    seed = cfg.seed if seed is None else seed
+    if isinstance(n_trials, bool) or not isinstance(n_trials, (int, np.integer)) or n_trials < 1:
+        raise ValueError(f"n_trials: expected an integer >= 1, got {n_trials!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    return int(n_trials), int(seed)
+
+
+def header(cfg, n_trials, seed, t0) -> dict:
+    """The common head of a run's results dict."""
+    return {"name": cfg.name, "experiment": cfg.experiment, "config": cfg.as_dict(), "seed": int(seed),
+            "n_trials": int(n_trials), "versions": R.versions(), "device": R.device_info(), "created": R.now(),
+            "physics": cfg.physics, "wall_seconds": time.perf_counter() - t0}
+
+
+def paired(trials, a, b, metric, alternative):
+    """Paired one-sided t-test of metric between groups a and b (``jaxtele.results.paired_ttest``)."""
+    return R.paired_ttest(trials[a][metric], trials[b][metric], alternative, name=f"{a} -> {b}", metric=metric,
+                          labels=(a, b))

@@ -1,0 +1,232 @@
+"""Reporting: the markdown tables and the figures of experiments, sweeps, tuning and the demo.
+
+One home for how a result is shown: ``format_stat`` (mean [95 % CI], percent for proportions),
+``metric_table`` (one row per metric, one column per group), the Table I layout of paper 001,
+the figure functions (each ``draw(..., path)`` writing a PNG), and the analysis helpers the
+figures read (``accuracy_curve``, ``k_end``). ``pyplot()`` imports matplotlib lazily and leaves the
+user's backend alone unless there is no display.
+"""
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+
+__all__ = ["pyplot", "save", "format_stat", "metric_table", "table_i", "accuracy_curve", "k_end", "fig4_cases",
+           "accuracy_figure", "fig7_insertion", "fig8_ioc_minus_distance", "sweep_heatmaps", "cell_edges",
+           "tune_history", "REACH_TABLE"]
+
+# The columns of the reach table (``jaxtele demo``): metric key, label, unit.
+REACH_TABLE = (("success", "success", ""), ("completion_time", "completion time", "s"),
+               ("path_length", "path length", "m"), ("time_stable_correct", "time to correct prediction", "s"),
+               ("time_wrong_assist", "assisted toward a wrong object", "s"))
+
+
+def pyplot():
+    """matplotlib.pyplot; the Agg backend only where no display can be opened (a headless Linux
+    shell with no backend chosen), never forced on a notebook or a desktop session."""
+    import matplotlib
+    if (sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY")
+            and not os.environ.get("MPLBACKEND") and "matplotlib.pyplot" not in sys.modules):
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def save(fig, path) -> None:
+    """Lay out, write (PNG, 100 dpi) and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    pyplot().close(fig)
+
+
+def format_stat(s: dict, digits: int = 3) -> str:
+    """mean [ci_low, ci_high] of a summary (``jaxtele.results.summarize``); proportions in %."""
+    if s.get("kind") == "proportion":
+        return f"{100 * s['mean']:.1f}% [{100 * s['ci_low']:.1f}, {100 * s['ci_high']:.1f}]"
+    return f"{s['mean']:.{digits}f} [{s['ci_low']:.{digits}f}, {s['ci_high']:.{digits}f}]"
+
+
+def metric_table(groups: dict, columns) -> str:
+    """Markdown table: one row per metric (key, label, unit), one column per group, mean [95% CI]."""
+    names = list(groups)
+    lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " ---: |" * len(names)]
+    for key, label, unit in columns:
+        cells = ["" if groups[g].get(key) is None else format_stat(groups[g][key]) for g in names]
+        lines.append(f"| {label}{f' ({unit})' if unit else ''} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def k_end(metrics, dt, n_steps):
+    """(N,) index of the last valid step (the completion step on success, else the last)."""
+    k = np.round(np.asarray(metrics["completion_time"], np.float64) / dt).astype(np.int64)
+    return np.where(np.asarray(metrics["success"]), np.clip(k, 0, n_steps - 1), n_steps - 1)
+
+
+def accuracy_curve(probs, true_goal, k_end_, fractions):
+    """Correct predictions at fractions of the valid window: probs (N, T, G), true_goal (N, T),
+    k_end (N,), fractions (F,) -> (N, F) bool; step floor(f k_end) of each trial."""
+    probs, true_goal = np.asarray(probs), np.asarray(true_goal)
+    ks = np.floor(np.asarray(fractions)[None, :] * np.asarray(k_end_)[:, None]).astype(np.int64)  # (N, F)
+    rows = np.arange(probs.shape[0])[:, None]
+    return np.argmax(probs[rows, ks], axis=-1) == true_goal[rows, ks]
+
+
+def table_i(tests) -> str:
+    """Table I layout: comparison, delta t (s), p, delta d (m), p."""
+    by = {(t["a"], t["b"], t["metric"]): t for t in tests}
+    lines = ["| comparison | Δt (s) | p | Δd (m) | p |", "| --- | ---: | ---: | ---: | ---: |"]
+    label = {"no_assist": "No Assist", "sigmoid": "Sigmoid", "step": "Step"}
+    for a_, b_ in (("no_assist", "sigmoid"), ("no_assist", "step"), ("step", "sigmoid")):
+        t, d = by.get((a_, b_, "completion_time")), by.get((a_, b_, "path_length"))
+        if t is None or d is None:
+            continue
+        lines.append(f"| {label[a_]} to {label[b_]} | {t['mean_diff']:.2f} | {t['p']:.1e} | "
+                     f"{d['mean_diff']:.3f} | {d['p']:.1e} |")
+    return "\n".join(lines)
+
+
+def fig4_cases(cases, threshold, path):
+    plt = pyplot()
+    fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True)
+    t = cases["time"]
+    for j, label in enumerate(cases["labels"]):
+        ax = axes[0, j]
+        for g in range(cases["probs"].shape[-1]):
+            ax.plot(t, cases["probs"][j, :, g], label=f"P(object {g + 1})")
+        ax.plot(t, cases["true_goal"][j] + 0.0, "k:", lw=0.8, label="intended object index")
+        ax.set_title(label)
+        ax.set_ylim(-0.05, 1.05)
+        ax.legend(fontsize=7)
+        ax = axes[1, j]
+        ax.plot(t, cases["confidence"][j], label="confidence")
+        ax.plot(t, cases["alpha"][j], label="alpha")
+        ax.axhline(threshold, color="0.5", ls="--", lw=0.8, label="threshold")
+        ax.set_xlabel("time (s)")
+        ax.set_ylim(-0.05, 1.05)
+        ax.legend(fontsize=7)
+    axes[0, 0].set_ylabel("goal probability")
+    axes[1, 0].set_ylabel("normalised confidence")
+    fig.suptitle("Fig. 4 analogue: TP-HSMM goal probabilities and confidence")
+    save(fig, path)
+
+
+def accuracy_figure(curves, path):
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for name, c in curves.items():
+        f = np.asarray(c["fractions"])
+        m = np.array([s["mean"] for s in c["stats"]])
+        lo = np.array([s["ci_low"] for s in c["stats"]])
+        hi = np.array([s["ci_high"] for s in c["stats"]])
+        ax.plot(f, m, marker="o", label=name.replace("accuracy_", ""))
+        ax.fill_between(f, lo, hi, alpha=0.25)
+    ax.set_xlabel("fraction of the trajectory observed")
+    ax.set_ylabel("accuracy of the predicted goal")
+    ax.set_ylim(0, 1.02)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    save(fig, path)
+
+
+def fig7_insertion(box, path):
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    names = list(box)
+    data = [v if v.size else np.zeros(1) for v in box.values()]
+    ax.boxplot(data, showmeans=True)
+    ax.set_xticks(range(1, len(names) + 1), [n.replace("alpha=", "") for n in names])
+    for i, v in enumerate(box.values()):
+        if v.size > 1:
+            ax.annotate(f"{v.mean():.2f}\n±{v.std(ddof=1):.2f}", (i + 1, float(np.max(v))), ha="center",
+                        va="bottom", fontsize=7)
+    ax.set_xlabel("alpha")
+    ax.set_ylabel("insertion-phase duration (s)")
+    ax.set_title("Fig. 7 analogue: insertion phase per assistance level")
+    save(fig, path)
+
+
+def fig8_ioc_minus_distance(c, path):
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    f = np.asarray(c["fractions"])
+    m = np.array([s["mean"] for s in c["stats"]])
+    ax.plot(f, m, marker="o")
+    ax.fill_between(f, [s["ci_low"] for s in c["stats"]], [s["ci_high"] for s in c["stats"]], alpha=0.25)
+    ax.axhline(0, color="0.5", lw=0.8)
+    ax.set_xlabel("fraction of the sequence completed")
+    ax.set_ylabel("P_IOC(true goal) - P_distance(true goal)")
+    ax.set_title("Fig. 8 analogue (no assist)")
+    ax.grid(alpha=0.3)
+    save(fig, path)
+
+
+def sweep_heatmaps(res, metrics, static_names=()) -> dict:
+    """{file: draw(path)}: the metric's mean over the first two numeric swept parameters (the
+    other swept parameters at the best point's values), or a line with its CI for one."""
+    numeric = [n for n in res["params"] if n not in static_names]
+    if not numeric:
+        return {}
+    metric = res["metric"]
+    pts, best = res["points"], res["best"]["index"]
+    others = [n for n in res["params"] if n not in numeric[:2]]
+    sel = [p for p in range(res["n_points"]) if all(pts[n][p] == pts[n][best] for n in others)]
+
+    def draw(path):
+        plt = pyplot()
+        fig, ax = plt.subplots(figsize=(6, 4.5))
+        mean = np.array([res["summaries"][p][metric]["mean"] for p in sel])
+        if len(numeric) == 1:
+            x = np.array([pts[numeric[0]][p] for p in sel])
+            lo = np.array([res["summaries"][p][metric]["ci_low"] for p in sel])
+            hi = np.array([res["summaries"][p][metric]["ci_high"] for p in sel])
+            o = np.argsort(x)
+            ax.plot(x[o], mean[o], marker="o", ms=3)
+            ax.fill_between(x[o], lo[o], hi[o], alpha=0.25)
+            ax.set_xlabel(numeric[0])
+            ax.set_ylabel(metric)
+        else:
+            x = np.array([pts[numeric[0]][p] for p in sel])
+            y = np.array([pts[numeric[1]][p] for p in sel])
+            xs, ys = np.unique(x), np.unique(y)
+            if res["config"]["sweep"]["mode"] == "grid" and xs.size * ys.size == len(sel):
+                img = np.full((ys.size, xs.size), np.nan)
+                for xi, yi, m in zip(np.searchsorted(xs, x), np.searchsorted(ys, y), mean):
+                    img[yi, xi] = m
+                im = ax.pcolormesh(cell_edges(xs), cell_edges(ys), img, shading="flat", cmap="viridis")
+            else:
+                im = ax.scatter(x, y, c=mean, cmap="viridis", s=25)
+            fig.colorbar(im, ax=ax, label=metric)
+            ax.plot([pts[numeric[0]][best]], [pts[numeric[1]][best]], "r*", ms=12, label="best")
+            ax.legend(loc="upper right", fontsize=8)
+            ax.set_xlabel(numeric[0])
+            ax.set_ylabel(numeric[1])
+        ax.set_title(f"sweep {res['name']}: {metric} ({res['n_trials']} trials per point)")
+        save(fig, path)
+
+    return {f"heatmap_{metric}.png": draw}
+
+
+def cell_edges(v):
+    v = np.asarray(v, float)
+    if v.size == 1:
+        return np.array([v[0] - 0.5, v[0] + 0.5])
+    mid = (v[1:] + v[:-1]) / 2
+    return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
+
+
+def tune_history(res, path):
+    plt = pyplot()
+    names = list(res["params"])
+    h = res["history"]
+    fig, axes = plt.subplots(1, 1 + len(names), figsize=(4 * (1 + len(names)), 3.2))
+    axes[0].plot(h["step"], h["loss"])
+    axes[0].set_xlabel("step")
+    axes[0].set_ylabel("soft cost (training batch)")
+    for ax, n in zip(axes[1:], names):
+        ax.plot(h["step"], h[f"x.{n}"])
+        ax.set_xlabel("step")
+        ax.set_ylabel(n)
+    fig.suptitle(f"tune {res['name']}")
+    save(fig, path)

@@ -1,0 +1,82 @@
+"""The house rules that keep one home per idea: no private name is imported from another module,
+imports sit at the top of files (lazily only for mujoco and matplotlib), and importing the simulator
+prints no "Failed to import warp" noise."""
+import ast
+import pathlib
+import subprocess
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+FILES = sorted(ROOT.glob("jaxtele/**/*.py")) + sorted(ROOT.glob("kernels/**/*.py"))
+LAZY_OK = ("matplotlib", "mujoco")
+
+
+def _modules_imported(tree):
+    for n in ast.walk(tree):
+        if isinstance(n, ast.ImportFrom) and n.module:
+            for a in n.names:
+                yield n, n.module, a.name, a.asname
+        elif isinstance(n, ast.Import):
+            for a in n.names:
+                yield n, a.name, None, a.asname
+
+
+def _is_module(dotted):
+    parts = dotted.split(".")
+    if parts[:2] == ["jaxtele", "kernels"]:
+        f = ROOT.joinpath("kernels", *parts[2:])
+    else:
+        f = ROOT.joinpath(*parts)
+    return f.with_suffix(".py").exists() or (f / "__init__.py").exists()
+
+
+def test_no_private_name_is_used_from_another_module():
+    hits = []
+    for p in FILES:
+        tree = ast.parse(p.read_text())
+        aliases = {}
+        for _, module, name, asname in _modules_imported(tree):
+            if not module.startswith("jaxtele"):
+                continue
+            if name is None:
+                if asname:
+                    aliases[asname] = module
+            elif _is_module(f"{module}.{name}"):
+                aliases[asname or name] = f"{module}.{name}"
+            elif name.startswith("_") and not name.startswith("__"):
+                hits.append(f"{p.relative_to(ROOT)}: from {module} import {name}")
+        for n in ast.walk(tree):
+            if (isinstance(n, ast.Attribute) and isinstance(n.value, ast.Name) and n.value.id in aliases
+                    and n.attr.startswith("_") and not n.attr.startswith("__")
+                    and n.attr not in ("_replace", "_fields", "_asdict", "_make", "_field_defaults")):
+                hits.append(f"{p.relative_to(ROOT)}: {aliases[n.value.id]}.{n.attr}")
+    assert not hits, "\n".join(sorted(set(hits)))
+
+
+def test_imports_are_at_the_top_of_files():
+    hits = []
+    for p in FILES:
+        tree = ast.parse(p.read_text())
+        for fn in ast.walk(tree):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            for n in ast.walk(fn):
+                if isinstance(n, (ast.Import, ast.ImportFrom)):
+                    names = [a.name for a in n.names] if isinstance(n, ast.Import) else [n.module or ""]
+                    if not all(x.split(".")[0] in LAZY_OK for x in names):
+                        hits.append(f"{p.relative_to(ROOT)}:{n.lineno} {names}")
+    assert not hits, "\n".join(hits)
+
+
+def test_importing_the_simulator_prints_no_warp_notice():
+    out = subprocess.run([sys.executable, "-c", "import jaxtele.sim.trial, jaxtele.recipes; print('done')"],
+                         capture_output=True, text=True, cwd=ROOT, env={"JAX_PLATFORMS": "cpu", "PATH": ""})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.splitlines()[-1] == "done"
+    assert not [line for line in out.stdout.splitlines() if line.startswith("Failed to import")]
+
+
+def test_every_listed_submodule_loads_lazily():
+    import jaxtele
+    for name in jaxtele._SUBMODULES:
+        assert getattr(jaxtele, name).__name__ == f"jaxtele.{name}"
