@@ -1,8 +1,9 @@
 """GPU benchmarks of issue 19 in one process: every hot path against its floor and its peer.
 
-    . experiments/gpu_setup.sh && python experiments/bench_gpu.py [--tiny] [--budget 470]
-        [--only floors,soft_dtw,hsmm,riccati,mjx,sweep] [--out DIR]
+    . experiments/gpu_setup.sh && python experiments/bench_gpu.py [--tiny] [--budget 540] [--mjx-batches 4096,16384]
+        [--only floors,soft_dtw,mjx,hsmm,sweep,riccati] [--out DIR]
     python experiments/bench_gpu.py --render DIR/gpu_results.json --write     (here, afterwards)
+    python experiments/bench_gpu.py --unrun REASON      (no GPU could be had: say so in BENCHMARKS.md)
 
 Sections, each guarded (an exception or an out-of-memory is recorded and the next one runs) and
 given a share of the time budget; raw results go to OUT/gpu_results.json after every
@@ -695,7 +696,7 @@ def render_tables(res) -> str:
 
 
 PALLAS_PREDICTION = (
-    "Prediction (written before the first GPU run, 2026-12-16): the lax.scan wavefront launches a few "
+    "Prediction (written before any GPU run of the kernel, 2026-12-16): the lax.scan wavefront launches a few "
     "fused kernels per anti-diagonal (255 diagonals forward, 255 backward), so at 1,000 pairs it is "
     "bound by launches, not by the card. The fused kernel (`jaxtele.kernels.soft_dtw_pallas`: one GPU "
     "thread per pair, 32 pairs per one-warp program, the DP row of a 32-column strip in registers, two "
@@ -730,6 +731,27 @@ def render_pallas(res) -> str:
     return (f"## Fused Pallas soft-DTW: prediction and outcome [{card(res)}]\n\n{PALLAS_PREDICTION}\n\n"
             f"Outcome ({res['date']}, {card(res)}, the same run as the table above; ratios = peer time / "
             f"Pallas time):\n\n" + "\n".join(rows) + "\n")
+
+
+def record_unrun(reason: str) -> int:
+    """The GPU section when no GPU run could be made: what the script measures, the kernel's
+    prediction, and why there is no outcome."""
+    from benchmd import write_section
+    text = (f"## GPU benchmarks (bench_gpu.py) [not run]\n\n"
+            f"{datetime.date.today().isoformat()}: **not measured**: {reason}\n\n"
+            "`. experiments/gpu_setup.sh && python experiments/bench_gpu.py` measures in one process "
+            "(sections guarded, raw results in $OUT/gpu_results.json): the card's copy bandwidth, float32 "
+            "matrix rate and XLA exp/log rate (the floors' inputs); soft-DTW value and value+grad at "
+            "1,000 / 10,000 / 100,000 pairs of 128 x 128 x 3 for the fused Pallas kernel, ott-jax and the "
+            "lax.scan kernel; the HSMM forward pass against its floors and EM with 1,000 restarts vs 1; "
+            "batched Riccati; bare MJX and closed-loop pointing trials; a 100 x 1,024 sweep. Then "
+            "`python experiments/bench_gpu.py --render gpu_results.json --write` writes the sections.\n\n"
+            + PALLAS_PREDICTION + "\n\nOutcome: not measured. On CPU the fused kernel agrees with a "
+            "float64 NumPy reference in the Pallas interpreter (tests/test_soft_dtw_pallas.py), and its "
+            "forward and backward kernels lower to Triton for CUDA at 128 x 128 (jax.export for the cuda "
+            "platform, on this CPU); compiling and timing them needs the GPU.\n")
+    write_section("bench_gpu.gpu", text)
+    return 0
 
 
 def card(res) -> str:
@@ -769,9 +791,12 @@ def main(argv=None):
     ap.add_argument("--mjx-batches", default="4096,16384", help="bare and closed-loop batches")
     ap.add_argument("--render", help="a gpu_results.json: print (and with --write, write) the sections")
     ap.add_argument("--write", action="store_true")
+    ap.add_argument("--unrun", help="write the GPU section saying why no run was made (REASON)")
     a = ap.parse_args(argv)
     if a.render:
         return render(json.loads(Path(a.render).read_text()), write=a.write)
+    if a.unrun:
+        return record_unrun(a.unrun)
     STATE.update(budget=a.budget, out=Path(a.out), tiny=a.tiny,
                  mjx_batches=tuple(int(b) for b in a.mjx_batches.split(",")))
     STATE["out"].mkdir(parents=True, exist_ok=True)
