@@ -39,6 +39,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.custom_batching import custom_vmap
 from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as plt
 
 __all__ = ["BIG", "soft_dtw", "soft_dtw_batch", "Settings", "DEFAULT"]
 
@@ -81,7 +82,6 @@ def _fast(st: Settings) -> bool:
 def _params(st: Settings):
     if _interpret(st):
         return {}
-    from jax.experimental.pallas import triton as plt
     return {"compiler_params": plt.CompilerParams(num_warps=st.warps, num_stages=1)}
 
 
@@ -103,7 +103,6 @@ _LN2 = 0.6931471805599453
 
 
 def _asm(op, v):
-    from jax.experimental.pallas import triton as plt
     return plt.elementwise_inline_asm(f"{op}.approx.ftz.f32 $0, $1;", args=[v], constraints="=r,r",
                                       pack=1, result_shape_dtypes=[jax.ShapeDtypeStruct(v.shape, v.dtype)])[0]
 
