@@ -409,6 +409,19 @@ def _sample(key, scene: Scene, camera, fov, max_range, noise, *, n_points):
     disc = jnp.pi * cy.radius ** 2
     side = 2 * jnp.pi * cy.radius * 2 * cy.half_height
     cyl_area = jnp.stack([disc, disc, side], 1) * cy.present[:, None]                       # (C, 3)
+    if camera is not None:
+        # Planar elements facing away from the camera would be culled anyway: give them no samples.
+        cam_p = camera[:3, 3]
+        sgn = jnp.asarray(_FACE_SIGN, dtype)
+        face_n = jnp.take(b.rot, ax, axis=2) * sgn                                          # (B, 3, 6)
+        face_c = b.center[:, :, None] + face_n * jnp.take(h, ax, axis=1)[:, None, :]
+        face_area = face_area * (jnp.sum(face_n * (cam_p[None, :, None] - face_c), axis=1) > 0)
+        axis_c = cy.rot[:, :, 2]
+        top_c = cy.center + axis_c * cy.half_height[:, None]
+        bot_c = cy.center - axis_c * cy.half_height[:, None]
+        up = jnp.sum(axis_c * (cam_p - top_c), axis=1) > 0
+        down = jnp.sum(-axis_c * (cam_p - bot_c), axis=1) > 0
+        cyl_area = cyl_area * jnp.stack([up, down, jnp.ones_like(up)], 1)
     area = jnp.concatenate([face_area.reshape(-1), cyl_area.reshape(-1)])
     k_el, k_u, k_n = jax.random.split(key, 3)
     el = jax.random.categorical(k_el, jnp.log(jnp.maximum(area, 1e-30)), shape=(n_points,))
@@ -473,7 +486,8 @@ def sample_scene(key, scene: Scene, n_points: int, camera=None, *, fov: float = 
     camera: (4, 4) pose whose z axis is the viewing direction, or None: every surface sample is
     kept (no back-face culling, no view cone). fov: full cone angle (rad);
     max_range: metres; noise: standard deviation of isotropic Gaussian noise.
-    Returns (points (n_points, 3), mask (n_points,) bool: visible samples).
+    With a camera, faces and caps that face away from it get no samples (so more samples land
+    on what it sees). Returns (points (n_points, 3), mask (n_points,) bool: visible samples).
     """
     n_points = _validate.positive_int("n_points", n_points)
     if _validate.is_concrete(scene, camera):
