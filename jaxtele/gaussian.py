@@ -40,10 +40,12 @@ def _shape_of(name, a, shape, dims):
 def _check(dims, *, spd=(), nonneg=(), **arrays):
     """arrays: name=(value, shape). Shapes always; on concrete values finiteness, SPD for the
     names in spd and non-negativity for those in nonneg."""
+    concrete = {name: _validate.is_concrete(a) for name, (a, _) in arrays.items()}
+    for name, (a, shape) in arrays.items():   # shapes first, so a shape error names the argument
+        if not concrete[name]:
+            _shape_of(name, a, shape, dims)
     for name, (a, shape) in arrays.items():
-        _shape_of(name, a, shape, dims)
-    for name, (a, shape) in arrays.items():
-        if not _validate.is_concrete(a):
+        if not concrete[name]:
             continue
         v = _validate.array(name, a, shape, dims=dims)
         if name in spd:

@@ -208,9 +208,6 @@ def check_model(model):
     return np.shape(model.means)[1], np.shape(model.means)[2]
 
 
-_check_model = check_model  # the old private name, still used by jaxtele.assistance
-
-
 # ----------------------------------------------------------------------------- core (pure, jittable)
 
 def _dtype(*xs):

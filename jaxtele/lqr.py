@@ -51,10 +51,17 @@ def _psd(name, c, definite):
     c = V.array(name, c)
     if c.ndim < 2 or c.shape[-1] != c.shape[-2]:
         raise ValueError(f"{name}: expected square matrices (..., n, n), got shape {c.shape}")
-    scale = max(1.0, float(np.abs(c).max()))
-    if not np.allclose(c, np.swapaxes(c, -1, -2), rtol=1e-5, atol=1e-8 * scale):
+    c64 = np.asarray(c, dtype=np.float64)
+    scale = max(1.0, float(np.abs(c64).max()))
+    ct = np.swapaxes(c64, -1, -2)
+    if np.any(np.abs(c64 - ct) > 1e-8 * scale + 1e-5 * np.abs(ct)):   # np.allclose's test, written out
         raise ValueError(f"{name}: expected symmetric matrices")
-    eig = np.linalg.eigvalsh(np.asarray(c, dtype=np.float64))
+    try:  # positive-definite (so also semi-definite) iff a Cholesky factor exists: the cheap case
+        np.linalg.cholesky(c64)
+        return c
+    except np.linalg.LinAlgError:
+        pass
+    eig = np.linalg.eigvalsh(c64)
     if definite and not np.all(eig > 0):
         raise ValueError(f"{name}: expected positive-definite matrices, smallest eigenvalue {eig.min():.3g}")
     if not definite and not np.all(eig >= -1e-8 * scale):
@@ -160,7 +167,7 @@ def dare(A, B, Q, R, n_iter=40):
     A, B, Q, R = jnp.asarray(A), jnp.asarray(B), jnp.asarray(Q), jnp.asarray(R)
     dtype = jnp.result_type(A, B, Q, R, float)
     P = _dare(A.astype(dtype), B.astype(dtype), Q.astype(dtype), R.astype(dtype), n_iter)
-    if concrete and not bool(jnp.all(jnp.isfinite(P))):
+    if concrete and not np.all(np.isfinite(np.asarray(P))):
         raise ValueError(f"n_iter: the doubling iteration did not converge to a finite solution in "
                          f"{n_iter} steps (is (A, Q^1/2) detectable and the problem well scaled?)")
     return P
