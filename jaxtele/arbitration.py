@@ -79,6 +79,7 @@ def intent(probs):
 
 def switch(x, threshold, smooth=False, sharpness=50.0):
     """1 where x >= threshold (0 below); with smooth=True, sigmoid((x - threshold) * sharpness)."""
+    x = jnp.asarray(x)
     if smooth:
         return jax.nn.sigmoid((x - threshold) * sharpness)
     return (x >= threshold).astype(jnp.result_type(x, float))

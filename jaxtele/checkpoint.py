@@ -37,8 +37,9 @@ from typing import Any
 
 import jax.numpy as jnp
 import numpy as np
+import orbax.checkpoint as ocp
 
-from jaxtele import _validate
+from jaxtele import __version__, _validate
 
 __all__ = ["register", "save", "load", "read_info", "check"]
 
@@ -187,16 +188,12 @@ def check(model, name: str = "model") -> None:
 # --- save / load -----------------------------------------------------------------------------------
 
 def _write_arrays(directory: str, arrays: dict) -> None:
-    import orbax.checkpoint as ocp  # heavy import, only when checkpoints are used
-
     with ocp.StandardCheckpointer() as ckptr:
         ckptr.save(directory, arrays)
         ckptr.wait_until_finished()
 
 
 def _read_arrays(directory: str) -> dict:
-    import orbax.checkpoint as ocp
-
     with ocp.StandardCheckpointer() as ckptr:
         return ckptr.restore(directory)
 
@@ -219,8 +216,6 @@ def save(path, model, metadata: dict | None = None) -> None:
         raise ValueError(f"metadata: expected a JSON-serialisable dict ({e})") from None
     if not isinstance(meta_json, dict):
         raise ValueError(f"metadata: expected a dict, got {type(metadata).__name__}")
-    from jaxtele import __version__
-
     doc = {"format": _FORMAT, "format_version": _FORMAT_VERSION, "jaxtele_version": __version__,
            **spec, "metadata": meta_json}
 

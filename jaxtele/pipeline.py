@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxtele import _validate as V
 from jaxtele import config as C
 from jaxtele.recipes import registry
 from jaxtele.sim import operators as ops
@@ -54,7 +55,7 @@ from jaxtele.sim.trial import Loop, Soft
 from jaxtele.static import FrozenMap
 
 __all__ = ["Soft", "Loop", "build", "parameters", "evaluate", "cost", "trial_keys", "seed_keys", "STATIC",
-           "categorical", "encode", "n_steps"]
+           "categorical", "encode", "n_steps", "check_values", "metric_names"]
 
 STATIC = ("physics",)
 
@@ -120,22 +121,78 @@ def fitted(experiment: str, seed: int, task, demos, model_table):
     return recipe.fit(k_model, demos, model_table, task)
 
 
-def build(cfg: C.Config, *, physics: Optional[str] = None) -> Loop:
+def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0) -> Loop:
     """The closed loop of a validated config (``jaxtele.config.load``); physics overrides the
-    config's. Fits the model (cached per settings)."""
+    config's. The operator's delay buffer holds the config's delay plus reaction time (at least
+    ``operators.MAX_DELAY_STEPS`` and ``delay_steps`` steps): a long delay grows the buffer, it is
+    never capped. The config's operator and device parameters are checked (``operators.validate``)
+    before anything is fitted. Fits the model (cached per settings)."""
     if not isinstance(cfg, C.Config):
         raise ValueError(f"cfg: expected a validated config (jaxtele.config.load), got {type(cfg).__name__}")
     if physics is not None:
         cfg = cfg.replace(physics=trial.check_physics(physics))
+    control = trial.ControlParams()
+    op = C.operator_params(cfg)
+    try:
+        ops.validate(op)
+        ops.validate(C.device_params(cfg))
+    except ValueError as e:
+        raise ValueError(f"{cfg.source}: [operator] {e}") from None
+    buffer = max(ops.MAX_DELAY_STEPS, ops.delay_steps(op, control.dt), int(delay_steps))
     recipe = registry.get(cfg.experiment)
     task = recipe.make_task(cfg)
     model, settings = fitted(cfg.experiment, int(cfg.seed), task, cfg.demos, cfg.model)
-    control = trial.ControlParams()
     trial.check_physics_timestep(task, cfg.physics, control)
     return Loop(task=task, physics=cfg.physics, n_steps=n_steps(cfg, task), control=control,
                 make_predictor=recipe.make_predictor, make_arbiter=recipe.make_arbiter,
                 make_assistant=recipe.make_assistant, base=FrozenMap(parameters(cfg)), model=model,
-                settings=FrozenMap({**settings, "experiment": cfg.experiment}), operator=ops.human())
+                settings=FrozenMap({**settings, "experiment": cfg.experiment}), operator=ops.human(buffer))
+
+
+def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
+    """Range-check concrete parameter values {name: () or (E,)} before any trial runs, with the one
+    definition of each range: the config schema's check for ``arbiter.*`` / ``predictor.*`` and
+    ``operators.validate`` for ``operator.*`` / ``device.*`` (including the delay buffer).
+    target: a Loop (its base values and operator buffer) or a Config (its parameters, and the
+    buffer ``build`` would give it, at least max_delay_steps). Traced values are not checked."""
+    if not all(V.is_concrete(v) for v in values.values()):
+        return
+    if isinstance(target, C.Config):
+        exp, base, dt = target.experiment, parameters(target), trial.ControlParams().dt
+        buffer = max(ops.MAX_DELAY_STEPS, ops.delay_steps(C.operator_params(target), dt), int(max_delay_steps))
+    else:
+        exp, base, dt = target.settings.get("experiment"), target.base, target.control.dt
+        buffer = target.operator.max_delay_steps
+    cats = registry.get(exp).categorical if exp else {}
+    for name, v in values.items():
+        table, _, key = name.partition(".")
+        if name in cats or table not in ("arbiter", "predictor") or exp is None:
+            continue
+        arr = np.asarray(v, dtype=float).ravel()
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"values[{name!r}]: expected finite values, got {arr[~np.isfinite(arr)][:3].tolist()}")
+        field = C.SCHEMAS[exp][table].get(key)
+        for x in ([] if field is None or field.check is None else np.unique(arr)):
+            msg = field.check(float(x))
+            if msg:
+                raise ValueError(f"values[{name!r}]: {msg}, got {float(x)}")
+    unknown = sorted(set(values) - set(base))
+    if unknown:
+        raise ValueError(f"values: unknown parameter(s) {unknown} (known: {', '.join(base)})")
+    full = {k: np.asarray(values.get(k, b), dtype=float) for k, b in base.items()}
+    op, dev = trial.operator_values(full)
+    try:
+        ops.validate(op, dt=dt, max_delay_steps=buffer)
+        ops.validate(dev)
+    except ValueError as e:
+        raise ValueError(f"values: {e}") from None
+
+
+def metric_names(loop: Loop) -> tuple:
+    """The names of the per-trial metrics of a loop's trials (traced, nothing runs)."""
+    keys = trial.trial_keys(jax.random.PRNGKey(0), 0, 1)
+    shapes = jax.eval_shape(lambda k: trial.evaluate_traced(loop, trial.full_values(loop, {}, 1), k), keys)
+    return tuple(sorted(shapes))
 
 
 def evaluate(loop: Loop, values: dict, keys, soft: Optional[Soft] = None, *, path_weight: float = 0.0,
@@ -145,8 +202,9 @@ def evaluate(loop: Loop, values: dict, keys, soft: Optional[Soft] = None, *, pat
     ones may be given by name). With soft set, adds the soft metrics and ``soft_cost``. Jitted
     (the loop and soft are static)."""
     cats = registry.get(loop.settings["experiment"]).categorical if "experiment" in loop.settings else {}
-    return trial.evaluate(loop, encode(cats, values), keys, soft, path_weight=path_weight,
-                          with_records=with_records)
+    values = encode(cats, values)
+    check_values(loop, values)
+    return trial.evaluate(loop, values, keys, soft, path_weight=path_weight, with_records=with_records)
 
 
 def cost(loop: Loop, values: dict, keys, soft: Soft, *, path_weight: float = 0.0):

@@ -65,7 +65,7 @@ from scipy import stats
 import jaxtele
 
 __all__ = ["SCHEMA", "mean_ci", "wilson_ci", "summarize", "paired_ttest", "versions", "device_info",
-           "write_run", "to_json", "fingerprint", "claim"]
+           "write_run", "to_json", "fingerprint", "claim", "check_out"]
 
 SCHEMA = "jaxtele.results/1"
 
@@ -229,6 +229,15 @@ def fingerprint(doc) -> str:
     return hashlib.sha256(json.dumps(to_json(doc), sort_keys=True).encode()).hexdigest()[:16]
 
 
+def check_out(out) -> None:
+    """Refuse an output folder that cannot be one (an existing file) before any work is done."""
+    if out is None:
+        return
+    p = Path(os.fspath(out))
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"out: {p} is a file; expected a folder (it is created if missing)")
+
+
 def claim(directory, fingerprint_: str, what: str, info: dict | None = None) -> None:
     """Make ``directory`` the state folder of the run with this fingerprint: create it with a
     ``fingerprint.json`` (atomically), or accept it if it holds the same fingerprint; a folder of
@@ -236,7 +245,11 @@ def claim(directory, fingerprint_: str, what: str, info: dict | None = None) -> 
     directory = Path(os.fspath(directory))
     f = directory / "fingerprint.json"
     if f.exists():
-        old = json.loads(f.read_text()).get("fingerprint")
+        try:
+            old = json.loads(f.read_text()).get("fingerprint")
+        except (ValueError, AttributeError):
+            raise ValueError(f"out: {f} is damaged (not the JSON of a fingerprint); remove that folder or "
+                             f"choose another --out") from None
         if old != fingerprint_:
             raise ValueError(f"out: {directory} holds the {what} of a different run (fingerprint {old}, this one "
                              f"{fingerprint_}); choose another --out or remove that folder")

@@ -47,6 +47,7 @@ parameters at their best values; a line plot for one parameter).
 from __future__ import annotations
 
 import csv
+import hashlib
 import itertools
 import os
 import time
@@ -65,7 +66,7 @@ from jaxtele import results as R
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 
-__all__ = ["space", "points", "run", "mesh", "evaluate_sharded", "summary_table"]
+__all__ = ["space", "points", "run", "mesh", "evaluate_sharded", "summary_table", "save_chunk", "load_chunk"]
 
 
 # ----------------------------------------------------------------------------- the design
@@ -179,26 +180,49 @@ def evaluate_sharded(pipeline, values: dict, keys, *, path_weight=0.0, the_mesh=
 
 def _fingerprint(cfg, pts, n_trials, chunk):
     # everything that can change an evaluation (not the names, nor the [tune] table)
-    return R.fingerprint({"config": {k: v for k, v in cfg.as_dict().items()
-                                     if k not in ("name", "description", "tune")},
+    d = cfg.as_dict()
+    d["sweep"] = {k: v for k, v in d["sweep"].items() if k != "metric"}   # ranking, not the trials
+    return R.fingerprint({"config": {k: v for k, v in d.items() if k not in ("name", "description", "tune")},
                           "points": pts, "n_trials": n_trials, "chunk": chunk})
 
 
-def _save_npz(path: Path, arrays: dict):
+def _checksum(arrays: dict) -> str:
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_chunk(path: Path, arrays: dict):
+    """A finished chunk, atomically, with the SHA-256 of its arrays."""
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
     with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+        np.savez(f, **arrays, checksum=np.array(_checksum(arrays)))
     os.replace(tmp, path)
 
 
-def _check_points(cfg, pts):
-    """Concrete validation of every point's operator and device parameters."""
-    base_op, base_dev = C.operator_params(cfg), C.device_params(cfg)
-    op = base_op._replace(**{k[9:]: np.asarray(v, float) for k, v in pts.items() if k.startswith("operator.")})
-    dev = base_dev._replace(**{k[7:]: np.asarray(v, float) for k, v in pts.items() if k.startswith("device.")})
+def load_chunk(path: Path, n: int) -> Optional[dict]:
+    """The arrays of a saved chunk of n evaluations, or None when the file is damaged (unreadable,
+    truncated, a wrong length or a checksum that does not match its arrays)."""
     try:
-        ops.validate(op, dt=trial.ControlParams().dt, max_delay_steps=ops.MAX_DELAY_STEPS)
-        ops.validate(dev)
+        with np.load(path) as z:
+            arrays = {k: z[k] for k in z.files if k != "checksum"}
+            stored = str(z["checksum"])
+    except Exception:  # noqa: BLE001 - any unreadable file is a damaged chunk
+        return None
+    if not arrays or _checksum(arrays) != stored or any(v.shape[:1] != (n,) for v in arrays.values()):
+        return None
+    return arrays
+
+
+def _delay_steps(cfg, pts) -> int:
+    """The operator's delay buffer that every point needs (a long delay grows the buffer)."""
+    op = C.operator_params(cfg)
+    op = op._replace(**{k[9:]: np.asarray(v, float) for k, v in pts.items() if k.startswith("operator.")})
+    try:
+        return ops.delay_steps(op, trial.ControlParams().dt)
     except ValueError as e:
         raise ValueError(f"[sweep.params]: {e}") from None
 
@@ -216,7 +240,8 @@ def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, p
     N = sw.n_trials if n_trials is None else int(n_trials)
     if N < 1:
         raise ValueError(f"n_trials: expected >= 1, got {N}")
-    _check_points(cfg, pts)
+    R.check_out(out)
+    delay = _delay_steps(cfg, pts)
     the_mesh = mesh() if the_mesh is None else the_mesh
     D = the_mesh.size
     C_ = sw.chunk if chunk is None else int(chunk)
@@ -243,25 +268,38 @@ def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, p
     cats = PL.categorical(cfg)
     values = PL.encode(cats, {n: np.asarray(pts[n]) for n in traced})
     values = {n: np.asarray(v, dtype=np.float64) for n, v in values.items()}
+    # everything that can be checked is checked before the first fit or trial
+    try:
+        PL.check_values(cfg, values, max_delay_steps=delay)
+    except ValueError as e:
+        raise ValueError(f"[sweep.params]: {e}") from None
+    loops = {sv: PL.build(cfg.replace(**dict(zip(static_names, sv))), delay_steps=delay) for sv in groups}
+    names = PL.metric_names(next(iter(loops.values())))
+    if metric not in names:
+        raise ValueError(f"[sweep] metric: {metric!r} is not a metric (known: {', '.join(names)})")
 
     metrics = [None] * P
-    counts = {"run": 0, "resumed": 0}
+    counts = {"run": 0, "resumed": 0, "damaged": 0}
     for gi, (static_vals, members) in enumerate(groups.items()):
-        pipe = PL.build(cfg.replace(**dict(zip(static_names, static_vals))))
+        pipe = loops[static_vals]
         members = np.asarray(members)
         point_of = np.repeat(members, N)
         trial_of = np.tile(np.arange(N), members.size)
 
         def chunk_fn(idx, gi=gi, pipe=pipe, point_of=point_of, trial_of=trial_of):
             path = None if folder is None else chunks_dir / f"group{gi:03d}-chunk{idx[0] // C_:06d}.npz"
+            valid = min(idx.size, point_of.size - idx[0])
             if path is not None and path.exists():
-                with np.load(path) as z:
+                saved = load_chunk(path, valid)
+                if saved is not None:
                     counts["resumed"] += 1
-                    return {k: z[k] for k in z.files}
+                    return saved
+                say(f"sweep: {path} is damaged (unreadable or its checksum does not match); recomputing it")
+                counts["damaged"] += 1
             res = evaluate_sharded(pipe, {n: v[point_of[idx]] for n, v in values.items()}, trial_keys[trial_of[idx]],
                                    path_weight=sw.path_weight, the_mesh=the_mesh)
             if path is not None and jax.process_index() == 0:
-                _save_npz(path, {k: v[:min(idx.size, point_of.size - idx[0])] for k, v in res.items()})
+                save_chunk(path, {k: v[:valid] for k, v in res.items()})
             counts["run"] += 1
             return res
 
@@ -269,8 +307,6 @@ def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, p
                                     progress=f"sweep {cfg.name}" if progress else None)
         for j, p in enumerate(members):
             metrics[p] = {k: v[j * N:(j + 1) * N] for k, v in per_eval.items()}
-    if metric not in metrics[0]:
-        raise ValueError(f"[sweep] metric: {metric!r} is not a metric (known: {', '.join(sorted(metrics[0]))})")
 
     summaries = [R.summarize(m) for m in metrics]
     score = np.array([s[metric]["mean"] for s in summaries])
@@ -279,7 +315,7 @@ def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, p
            "config": cfg.as_dict(),
            "params": spec, "points": pts, "n_points": P, "n_trials": N, "chunk": C_, "devices": D,
            "processes": jax.process_count(), "evaluations": P * N, "chunks_run": counts["run"],
-           "chunks_resumed": counts["resumed"], "metric": metric,
+           "chunks_resumed": counts["resumed"], "chunks_damaged": counts["damaged"], "metric": metric,
            "best": {"index": best, **{n: pts[n][best] for n in spec}, "stats": summaries[best][metric]},
            "summaries": summaries, "versions": R.versions(), "device": R.device_info(), "created": R.now()}
     res["wall_seconds"] = time.perf_counter() - t0

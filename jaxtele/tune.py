@@ -40,6 +40,7 @@ from jaxtele import config as C
 from jaxtele import pipeline as PL
 from jaxtele import report
 from jaxtele import results as R
+from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 from jaxtele.static import static_dataclass
 
@@ -133,6 +134,10 @@ def _fingerprint(cfg, spec):
     return R.fingerprint(doc)
 
 
+def _empty_history(names) -> dict:
+    return {"step": [], "loss": [], **{f"x.{n}": [] for n in names}, **{f"grad.{n}": [] for n in names}}
+
+
 def _manager(directory: Path):
     return ocp.CheckpointManager(os.path.abspath(directory), options=ocp.CheckpointManagerOptions(
         max_to_keep=2, create=True), item_names=("state", "history"))
@@ -153,6 +158,15 @@ def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, s
     B = t.batch
     if n_steps * B > HELD_OUT:
         raise ValueError(f"[tune] steps x batch: expected <= {HELD_OUT} (the held-out trials start there)")
+    R.check_out(out)
+    # the bounds are checked against each parameter's range before any fit or trial
+    bounds = {n: np.array([spec[n]["low"], spec[n]["high"]]) for n in names}
+    op = C.operator_params(cfg)._replace(**{n[9:]: v for n, v in bounds.items() if n.startswith("operator.")})
+    delay = ops.delay_steps(op, trial.ControlParams().dt)
+    try:
+        PL.check_values(cfg, bounds, max_delay_steps=delay)
+    except ValueError as e:
+        raise ValueError(f"[tune.params]: {e}") from None
     base = PL.parameters(cfg)
     x0 = np.array([np.clip(base[n], spec[n]["low"], spec[n]["high"]) for n in names])
     lo = np.array([spec[n]["low"] for n in names])
@@ -160,10 +174,10 @@ def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, s
     dtype = jnp.result_type(float)
     u = jnp.asarray((x0 - lo) / span, dtype)
 
-    step_fn = make_step(PL.build(cfg, physics="kinematic"), spec, soft_settings(cfg), t.optimizer, t.learning_rate,
+    step_fn = make_step(PL.build(cfg, physics="kinematic", delay_steps=delay), spec, soft_settings(cfg), t.optimizer, t.learning_rate,
                         path_weight=t.path_weight)
     opt_state = step_fn.transformation().init(u)
-    history = {"step": [], "loss": [], **{f"x.{n}": [] for n in names}, **{f"grad.{n}": [] for n in names}}
+    history = _empty_history(names)
     start = 0
 
     mngr = None
@@ -171,16 +185,25 @@ def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, s
         ck_dir = Path(os.fspath(out)) / f"{cfg.name}-tune-checkpoints"
         R.claim(ck_dir, _fingerprint(cfg, spec), "tuning checkpoints", {"params": spec})
         mngr = _manager(ck_dir)
-        latest = mngr.latest_step()
-        if latest is not None:
-            state0 = {"u": u, "opt_state": opt_state}
-            abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state0)
-            got = mngr.restore(latest, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
-                                                               history=ocp.args.JsonRestore()))
-            u, opt_state = jnp.asarray(got.state["u"]), got.state["opt_state"]
-            history = got.history
-            start = int(latest)
+        state0 = {"u": u, "opt_state": opt_state}
+        abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state0)
+        for step in sorted(mngr.all_steps(), reverse=True):   # the newest readable checkpoint
+            try:
+                got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
+                                                                 history=ocp.args.JsonRestore()))
+                u, opt_state = jnp.asarray(got.state["u"]), got.state["opt_state"]
+                history = dict(got.history)
+                if len(history.get("step", [])) != int(step):
+                    raise ValueError(f"its history holds {len(history.get('step', []))} steps")
+            except Exception as e:  # noqa: BLE001 - any unreadable checkpoint falls back to the previous
+                say(f"tune: checkpoint {step} in {ck_dir} is damaged ({type(e).__name__}: {e}); "
+                    "trying the previous one")
+                u, opt_state = state0["u"], state0["opt_state"]
+                history = _empty_history(names)
+                continue
+            start = int(step)
             say(f"tune: resumed at step {start} from {ck_dir}")
+            break
 
     say(f"tune: {', '.join(names)} by {t.optimizer} (lr {t.learning_rate} of each range), "
         f"{n_steps} steps x {B} trials, soft pipeline on kinematic physics")
@@ -225,7 +248,7 @@ def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, s
         res["stopped"] = True
         return res
 
-    hard = PL.build(cfg)
+    hard = PL.build(cfg, delay_steps=delay)
     keys = PL.trial_keys(cfg, HELD_OUT, t.n_test)
     trials = {}
     for g, xv in (("initial", x0), ("tuned", x_tuned)):

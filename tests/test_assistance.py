@@ -6,7 +6,6 @@ fitted model, alpha = 0, gradients, float32 and bad input.
 (That EM learns the same input block for every frame of the paper layout, which eq 9-10 rely on,
 holds exactly: same data, shared state posteriors; ``in_frames(n_in=...)`` averages the P moved
 input blocks, which is that block.)"""
-import math
 from functools import partial
 
 import jax
@@ -17,6 +16,7 @@ from jax import lax
 
 from jaxtele import assistance, goals, tphsmm
 from jaxtele.tphsmm import TPHSMM, Frames
+from reference import gauss_logpdf
 
 K, P, d = 3, 2, 2
 
@@ -58,11 +58,6 @@ def joint():
 
 # ----------------------------------------------------------------------------- NumPy references
 
-def _np_logpdf(x, m, c):
-    r = x - m
-    return -0.5 * (r @ np.linalg.solve(c, r) + np.log(np.linalg.det(c)) + len(x) * math.log(2 * math.pi))
-
-
 def _np_assist(model, frames, p, w, reg):
     """Eq 23-28 in NumPy: per frame, moved joint Gaussians (eq 8-9), conditional of the output
     block on p, responsibilities from the input block, mixture moments; then the product."""
@@ -72,7 +67,7 @@ def _np_assist(model, frames, p, w, reg):
         A, b = frames.A[j], frames.b[j]
         mus = [A @ model.means[i, j] + b for i in range(K)]
         sig = [A @ model.covs[i, j] @ A.T for i in range(K)]
-        logh = np.array([np.log(w[i]) + _np_logpdf(p, mus[i][:d], sig[i][:d, :d]) for i in range(K)])
+        logh = np.array([np.log(w[i]) + gauss_logpdf(p, mus[i][:d], sig[i][:d, :d]) for i in range(K)])
         h = np.exp(logh - logh.max())
         h /= h.sum()
         cm, cc = [], []

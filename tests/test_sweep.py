@@ -315,3 +315,62 @@ def test_cli_sweep_bad_params(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "jaxtele sweep: error" in err and "arbiter.bogus" in err
     assert not (tmp_path / "out" / "bad-sweep").exists()
+
+
+# ----------------------------------------------------------------------------- checks before work, damaged state
+
+def test_damaged_chunks_are_recomputed_and_said(runs, capsys):
+    out, cfg, first = runs["out"], runs["cfg"], runs["c8"]
+    files = sorted((out / "tiny-sweep-chunks").glob("group000-chunk*.npz"))
+    files[0].write_bytes(os.urandom(200))                 # random bytes
+    files[1].write_bytes(b"")                             # empty
+    with np.load(files[2]) as z:                          # valid-looking, altered numbers, old checksum
+        arrays = {k: z[k] for k in z.files}
+    arrays["cost"] = arrays["cost"] + 1.0
+    np.savez(files[2], **arrays)
+    lines = []
+    res = sweep.run(cfg, out=out, print_fn=lines.append)
+    assert res["chunks_damaged"] == 3 and res["chunks_run"] == 3 and res["chunks_resumed"] == 0
+    assert sum("damaged" in line for line in lines) == 3
+    assert res["summaries"] == first["summaries"] and res["table"] == first["table"]
+
+
+def test_metric_is_checked_before_any_trial_and_is_not_in_the_fingerprint(runs, tmp_path):
+    with pytest.raises(ValueError, match=r"\[sweep\] metric: 'cots' is not a metric"):
+        sweep.run(_cfg(metric="cots"), out=tmp_path)
+    assert not list(tmp_path.glob("*/*.npz"))
+    res = sweep.run(_cfg(metric="success"), out=runs["out"])         # the corrected rerun reuses the chunks
+    assert res["chunks_resumed"] == 3 and res["chunks_run"] == 0 and res["metric"] == "success"
+
+
+def test_out_naming_a_file_is_refused_before_any_work(tmp_path):
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    with pytest.raises(ValueError, match="out: .* is a file"):
+        sweep.run(_cfg(), out=f)
+
+
+def test_parameters_are_range_checked_with_one_definition():
+    cfg = _cfg()
+    loop = PL.build(cfg)
+    keys = PL.trial_keys(cfg, 0, 2)
+    for bad, match in (({"arbiter.alpha_min": float("nan")}, "finite"), ({"arbiter.alpha_min": 7.0}, r"\[0, 1\]"),
+                       ({"operator.change_prob": 5.0}, "change_prob"), ({"operator.delay": 1.0}, "max_delay_steps")):
+        with pytest.raises(ValueError, match=match):
+            PL.evaluate(loop, bad, keys)
+    for bad, match in (({"operator.change_prob": 5.0}, "change_prob"), ({"operator.delay": 100.0}, "delay")):
+        with pytest.raises(ValueError, match=match):
+            PL.build(cfg.replace(**{k: v for k, v in bad.items()}))
+    # a long delay grows the operator's buffer instead of being capped at it
+    long = PL.build(cfg.replace(**{"operator.delay": 0.9}))
+    assert long.operator.max_delay_steps == round((0.9 + cfg.operator.reaction_time) / 0.02)
+    with pytest.raises(ValueError, match=r"\[sweep.params\].*bump_fraction"):
+        sweep.run(_cfg(params={"operator.bump_fraction": {"values": [0.0]}}))
+
+
+def test_a_garbage_fingerprint_is_named(tmp_path):
+    d = tmp_path / "tiny-sweep-chunks"
+    d.mkdir()
+    (d / "fingerprint.json").write_text("{not json")
+    with pytest.raises(ValueError, match="fingerprint.json is damaged"):
+        sweep.run(_cfg(), out=tmp_path)

@@ -192,3 +192,23 @@ def test_checkpoints_of_another_setup_are_refused(runs, change):
     with pytest.raises(ValueError, match="out: .*different"):
         tune.run(cfg, out=runs["a"])
 
+
+
+def test_a_damaged_newest_checkpoint_falls_back_to_the_previous_one(runs, tmp_path):
+    import shutil
+    d = tmp_path / "copy"
+    shutil.copytree(runs["b"], d)
+    ck = d / "tiny-tune-checkpoints"
+    steps = sorted(int(p.name) for p in ck.iterdir() if p.name.isdigit())
+    assert len(steps) == 2
+    shutil.rmtree(ck / str(steps[-1]) / "state")          # the newest lacks its state
+    lines = []
+    res = tune.run(runs["cfg"], out=d, stop_after=0, print_fn=lines.append)
+    assert res["resumed_from"] == steps[0] and res["history"]["step"] == list(range(steps[0]))
+    assert any("damaged" in line and str(steps[-1]) in line for line in lines)
+
+
+def test_bounds_outside_a_parameters_range_are_refused():
+    cfg = H.tiny_cfg().replace(**{"tune.params": {"arbiter.alpha_min": {"low": 0.0, "high": 1.5}}})
+    with pytest.raises(ValueError, match=r"\[tune.params\].*arbiter.alpha_min"):
+        tune.run(cfg)

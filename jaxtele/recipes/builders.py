@@ -112,10 +112,12 @@ def paper001_arbiter(loop, values, soft):
 
 # ----------------------------------------------------------------------------- results
 
-def start_run(cfg, n_trials, seed, print_fn, message):
-    """The head of every recipe's ``run``: (cfg with the run's seed, n_trials, seed, say), after
-    printing ``message`` through print_fn (None: silent)."""
+def start_run(cfg, n_trials, seed, out, print_fn, message):
+    """The head of every recipe's ``run``: checks the arguments and the output folder before any
+    work, prints ``message`` through print_fn (None: silent); returns (cfg with the run's seed,
+    n_trials, seed, say)."""
     n_trials, seed = run_args(cfg, n_trials, seed)
+    R.check_out(out)
     say = print_fn or (lambda *a: None)
     say(message)
     return cfg.replace(seed=seed), n_trials, seed, say

@@ -37,7 +37,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     """The pointing experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
     cfg, n_trials, seed, _ = B.start_run(
-        cfg, n_trials, seed, print_fn, f"recording {cfg.demos.n_demos} demonstrations and fitting the inverse LQR ...")
+        cfg, n_trials, seed, out, print_fn, f"recording {cfg.demos.n_demos} demonstrations and fitting the inverse LQR ...")
     loop = pipeline.build(cfg)
     dt = loop.control.dt
     beta_d = cfg.predictor.distance_beta

@@ -48,7 +48,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     """The reach experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
     cfg, n_trials, seed, _ = B.start_run(
-        cfg, n_trials, seed, print_fn, f"recording {cfg.demos.n_demos} demonstrations and fitting the TP-HSMM "
+        cfg, n_trials, seed, out, print_fn, f"recording {cfg.demos.n_demos} demonstrations and fitting the TP-HSMM "
         f"(K={cfg.model.n_states}, P=1 object frame, paper layout) ...")
     loop = pipeline.build(cfg)
     t_model = time.perf_counter() - t0

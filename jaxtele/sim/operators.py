@@ -596,6 +596,12 @@ def _within(obj, name, lo, hi, hi_open=False):
     return v
 
 
+def delay_steps(params, dt) -> int:
+    """The delay buffer that ``params`` (OperatorParams, fields floats or arrays) need at control
+    period dt: the largest round((delay + reaction_time) / dt)."""
+    return int(np.max(np.round((_field(params, "delay") + _field(params, "reaction_time")) / float(dt))))
+
+
 def validate(params, *, dt=None, max_delay_steps=None):
     """Check an ``OperatorParams`` or a ``DeviceParams``; raise ValueError naming the field.
 
@@ -634,9 +640,8 @@ def validate(params, *, dt=None, max_delay_steps=None):
         dt = float(dt)
         if not np.isfinite(dt) or dt <= 0:
             raise ValueError(f"dt: expected a finite number > 0, got {dt!r}")
-        need = np.round((delay + _field(params, "reaction_time")) / dt)
-        if np.any(need > max_delay_steps):
-            n = int(np.max(need))
+        n = delay_steps(params, dt)
+        if n > max_delay_steps:
             raise ValueError(f"OperatorParams.delay: delay + reaction_time needs {n} steps of dt = {dt}, "
                              f"more than max_delay_steps = {max_delay_steps}; build the operator with "
                              f"human(max_delay_steps={n}) or more")
