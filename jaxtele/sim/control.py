@@ -208,15 +208,7 @@ def control_step(mjx_model, robot: Robot, data, target_pos, target_quat=None, gr
     dt = n_substeps * mjx_model.opt.timestep
     ctrl = joint_targets(mjx_model, robot, data, target_pos, target_quat, n_iter, dt, damping,
                          step_size, rot_weight, max_step)
-    if gripper is not None:
-        ctrl = gripper_ctrl(ctrl, robot.arms, gripper)
-    data = data.replace(ctrl=ctrl)
-
-    def body(d, _):
-        return mjx.step(mjx_model, d), None
-
-    data, _ = lax.scan(body, data, None, length=n_substeps)
-    return data
+    return actuate_and_step(mjx_model, robot, data, ctrl, gripper, n_substeps)
 
 
 def joint_control_step(mjx_model, robot: Robot, data, q_target, gripper=None, n_substeps=10):
@@ -226,6 +218,14 @@ def joint_control_step(mjx_model, robot: Robot, data, q_target, gripper=None, n_
     substep."""
     dt = n_substeps * mjx_model.opt.timestep
     ctrl = rate_limited_ctrl(robot, data.ctrl, q_target.astype(data.qpos.dtype), dt)
+    return actuate_and_step(mjx_model, robot, data, ctrl, gripper, n_substeps)
+
+
+def actuate_and_step(mjx_model, robot: Robot, data, ctrl, gripper=None, n_substeps=10):
+    """The tail of a control period shared by ``control_step`` and ``joint_control_step``:
+    the arms' actuator targets ``ctrl (nu,)`` (+ gripper (A,) in [0, 1], or None: leave the
+    fingers' targets) written to ``data.ctrl``, then ``n_substeps`` (static) mjx.step. Returns
+    the data after the last substep."""
     if gripper is not None:
         ctrl = gripper_ctrl(ctrl, robot.arms, gripper)
     data = data.replace(ctrl=ctrl)
