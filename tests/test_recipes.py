@@ -266,28 +266,15 @@ def test_hold_breaks_are_pointing_metrics(runs):
     assert res["pointing"]["setup"] == {"layout": "scene", "blend": "cartesian", "skeleton": None}
 
 
-@pytest.fixture
-def paper001_schema(monkeypatch):
-    # the [task] keys of pointing.OPTIONS as the config schema would hold them
-    fields = {k: C.Field(type(v), v) for k, v in pointing.OPTIONS.items()}
-    monkeypatch.setitem(C.SCHEMAS["pointing"], "task", {**C.SCHEMAS["pointing"]["task"], **fields})
-    C.table_type.cache_clear()
-    yield
-    monkeypatch.undo()
-    C.table_type.cache_clear()
-
-
 def test_pointing_options_default_to_the_old_loop():
     cfg = C.load("pointing")
     t = cfg.task
     assert pointing.make_task(cfg) == tasks.pointing(goal_jitter=t.goal_jitter, radius=t.radius,
                                                      hold_time=t.hold_time, timeout=t.timeout)
     assert pipeline.parameters(cfg)["predictor.beta"] == 5.0             # eq 11's distance prior is on
-    with pytest.raises(ValueError, match="name"):
-        pointing.option(cfg, "nope")
 
 
-def test_pointing_options_select_paper001s_setup(paper001_schema, monkeypatch):
+def test_pointing_options_select_paper001s_setup(monkeypatch):
     cfg = C.load("pointing").replace(**{"task.layout": "paper001", "task.blend": "joint", "task.skeleton": True,
                                         "task.skeleton_bias_var": 0.01, "task.skeleton_noise_var": 0.03})
     task = pointing.make_task(cfg)
@@ -307,7 +294,9 @@ def test_pointing_options_select_paper001s_setup(paper001_schema, monkeypatch):
 def test_peg_setup_reports_the_assist_target_error_beside_the_clearance(runs):
     out, res = runs
     setup = json.loads((out / "peg_in_hole" / "results.json").read_text())["setup"]
-    assert setup["options"] == peg_in_hole.OPTIONS                         # all off in the shipped config
+    # all off in the shipped config: the schema's defaults (the one home of the defaults)
+    assert setup["options"] == {k: C.SCHEMAS["peg_in_hole"]["task"][k].default for k in peg_in_hole.ISSUE12_OPTIONS}
+    assert setup["options"]["contacts"] is False and setup["options"]["wrist_aim_std"] == 0.0
     a = setup["assist_target"]
     assert a["radial_clearance"] == pytest.approx(0.016 - 0.012, abs=1e-12)  # bore half-width - peg radius (MJCF)
     for k in ("error_total", "error_lateral", "error_axial"):
@@ -326,8 +315,6 @@ def test_peg_assist_target_error_against_a_direct_computation():
     goal = np.asarray(s.goals[0])
     mu = np.asarray(assistance.tphsmm_assist_commands(loop.model, tphsmm.paper_frames(s.goal_frames), s.goals[0], 3))[0]
     np.testing.assert_allclose(err["total"][1], np.linalg.norm(mu - goal), rtol=1e-6)
-    with pytest.raises(ValueError, match="name"):
-        peg_in_hole.option(cfg, "tilt")
     assert peg_in_hole.make_task(cfg) == tasks.peg_in_hole(
         left_jitter=cfg.task.left_jitter, start_jitter=cfg.task.start_jitter, near_radius=cfg.task.near_radius,
         timeout=cfg.task.timeout, lateral_tolerance=cfg.task.lateral_tolerance)   # options off: the old task

@@ -4,8 +4,8 @@ The pipeline of the reach with K = 4 and the left end-effector as the task frame
 assistance level for each value of ``[arbiter] alphas`` (one goal: the confidence switch with
 threshold 0 is a fixed alpha), all on the same trials; the insertion-phase duration per alpha.
 
-Issue-12 options of ``[task]`` (``OPTIONS``; all off by default, read from the config when its
-schema has them): wrist_aim_std / wrist_tremor_std [rad], wrist_tremor_time [s] (the operator
+Issue-12 options of ``[task]`` (``ISSUE12_OPTIONS``, read as ``cfg.task.<name>``; all off by
+default, the defaults in the config schema ``jaxtele.config.SCHEMAS``): wrist_aim_std / wrist_tremor_std [rad], wrist_tremor_time [s] (the operator
 commands the peg's orientation, ``jaxtele.sim.orientation.WristNoise``); hand_drift_std [m],
 hand_drift_time [s] (the left hand holding the slot drifts, ``HandDrift``); contacts (MJX
 contacts between the peg and the slot: a misaligned peg jams). The TP-HSMM assistance corrects
@@ -30,32 +30,21 @@ import time
 import jax
 import numpy as np
 
-from jaxtele import config as C
 from jaxtele import pipeline, report
 from jaxtele import results as R
 from jaxtele.recipes import builders as B
 from jaxtele.recipes.registry import Recipe, register
 from jaxtele.sim import orientation, tasks, trial
 
-__all__ = ["make_task", "groups", "run", "RECIPE", "OPTIONS", "option", "fit", "radial_clearance",
+__all__ = ["make_task", "groups", "run", "RECIPE", "ISSUE12_OPTIONS", "fit", "radial_clearance",
            "assist_target_error"]
 
-OPTIONS = {"wrist_aim_std": 0.0, "wrist_tremor_std": 0.0, "wrist_tremor_time": 0.1, "hand_drift_std": 0.0,
-           "hand_drift_time": 2.0, "contacts": False}
-"""The issue-12 options of ``[task]`` and their defaults (off)."""
+ISSUE12_OPTIONS = ("wrist_aim_std", "wrist_tremor_std", "wrist_tremor_time", "hand_drift_std", "hand_drift_time",
+                   "contacts")
+"""The names of the issue-12 options of ``[task]`` (reported in ``setup["options"]``)."""
 
 TABLE = (("success", "inserted", ""), ("phase_insertion", "insertion phase", "s"),
          ("completion_time", "completion time", "s"), ("path_length", "path length", "m"))
-
-
-def option(cfg, name: str):
-    """The value of an issue-12 option of ``[task]``: the config's when its schema has the key,
-    else ``OPTIONS[name]``."""
-    if name not in OPTIONS:
-        raise ValueError(f"name: expected one of {sorted(OPTIONS)}, got {name!r}")
-    if name in C.SCHEMAS[cfg.experiment]["task"]:
-        return getattr(cfg.task, name)
-    return OPTIONS[name]
 
 
 def _base_task(cfg, **options):
@@ -65,13 +54,13 @@ def _base_task(cfg, **options):
 
 
 def make_task(cfg):
-    o = {name: option(cfg, name) for name in OPTIONS}
+    t = cfg.task
     wrist = hand = None
-    if o["wrist_aim_std"] > 0 or o["wrist_tremor_std"] > 0:
-        wrist = orientation.WristNoise(o["wrist_aim_std"], o["wrist_tremor_std"], o["wrist_tremor_time"])
-    if o["hand_drift_std"] > 0:
-        hand = orientation.HandDrift(o["hand_drift_std"], o["hand_drift_time"])
-    return _base_task(cfg, wrist=wrist, hand_drift=hand, contacts=bool(o["contacts"]))
+    if t.wrist_aim_std > 0 or t.wrist_tremor_std > 0:
+        wrist = orientation.WristNoise(t.wrist_aim_std, t.wrist_tremor_std, t.wrist_tremor_time)
+    if t.hand_drift_std > 0:
+        hand = orientation.HandDrift(t.hand_drift_std, t.hand_drift_time)
+    return _base_task(cfg, wrist=wrist, hand_drift=hand, contacts=bool(t.contacts))
 
 
 def fit(key, demos_table, model_table, task):
@@ -142,7 +131,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
                                               else 0.0, "n": int(ins.size)}
     s = loop.settings
     err = assist_target_error(loop, keys)
-    setup = {"options": {name: option(cfg, name) for name in OPTIONS},
+    setup = {"options": {name: getattr(cfg.task, name) for name in ISSUE12_OPTIONS},
              "assist_target": {"radial_clearance": radial_clearance(),
                                "lateral_tolerance": float(loop.task.params["lateral_tolerance"]),
                                "error_total": _describe(err["total"]), "error_lateral": _describe(err["lateral"]),

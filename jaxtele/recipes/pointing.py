@@ -7,8 +7,8 @@ differences of Table I with one-sided paired t-tests; the Fig. 8 analogue (P_IOC
 P_distance(true goal)); hold breaks (``hold_breaks``: exits from the 0.13 m ball before the trial
 ends, ``hold_broken``: trials with at least one).
 
-Paper 001's setup, selected by the ``[task]`` options of ``OPTIONS`` (each read from the config
-when its schema has the key, else the default here, which keeps the old loop):
+Paper 001's setup, selected by ``[task]`` options (``cfg.task.<name>``; their defaults, in the
+config schema ``jaxtele.config.SCHEMAS``, keep the old loop):
 
 - ``layout = "paper001"``: goals 0.92-0.97 m from the neutral pose, beyond the 0.6 m gate, and
   training goals different from the test goals (``jaxtele.sim.tasks``, "paper001" layout; paper
@@ -37,20 +37,13 @@ import jax
 import numpy as np
 
 from jaxtele import arbitration, pipeline, predictors, report
-from jaxtele import config as C
 from jaxtele import results as R
 from jaxtele.recipes import builders as B
 from jaxtele.recipes.registry import Recipe, register
 from jaxtele.sim import skeleton, tasks, trial
 from jaxtele.static import FrozenMap
 
-__all__ = ["make_task", "fit", "option", "OPTIONS", "hold_breaks", "GROUPS", "run", "RECIPE"]
-
-OPTIONS = {"layout": "scene", "blend": "cartesian", "skeleton": False,
-           "skeleton_bias_var": skeleton.SkeletonNoise().bias_var,
-           "skeleton_noise_var": skeleton.SkeletonNoise().noise_var,
-           "skeleton_corr_time": skeleton.SkeletonNoise().corr_time}
-"""The paper-001 options of ``[task]`` and their defaults (see the module docstring)."""
+__all__ = ["make_task", "fit", "hold_breaks", "GROUPS", "run", "RECIPE"]
 
 GROUPS = {"no_assist": {"arbiter.method": "none"}, "sigmoid": {"arbiter.method": "sigmoid"},
           "step": {"arbiter.method": "step"}}
@@ -59,27 +52,16 @@ TABLE = (("success", "success", ""), ("completion_time", "completion time", "s")
          ("hold_broken", "hold broken", ""), ("hold_breaks", "hold breaks", "per trial"))
 
 
-def option(cfg, name: str):
-    """The value of a paper-001 option of ``[task]``: the config's when its schema has the key,
-    else ``OPTIONS[name]``."""
-    if name not in OPTIONS:
-        raise ValueError(f"name: expected one of {sorted(OPTIONS)}, got {name!r}")
-    if name in C.SCHEMAS[cfg.experiment]["task"]:
-        return getattr(cfg.task, name)
-    return OPTIONS[name]
-
-
 def make_task(cfg):
     t = cfg.task
-    layout, blend = option(cfg, "layout"), option(cfg, "blend")
+    layout, blend = t.layout, t.blend
     base = tasks.pointing(goal_jitter=t.goal_jitter, radius=t.radius, hold_time=t.hold_time, timeout=t.timeout,
                           layout=layout)
     joint_input = None
-    if option(cfg, "skeleton"):
+    if t.skeleton:
         if blend != "joint":
             raise ValueError(f"{cfg.source}: [task] skeleton: the skeleton path needs blend = \"joint\"")
-        noise = skeleton.SkeletonNoise(option(cfg, "skeleton_bias_var"), option(cfg, "skeleton_noise_var"),
-                                       option(cfg, "skeleton_corr_time"))
+        noise = skeleton.SkeletonNoise(t.skeleton_bias_var, t.skeleton_noise_var, t.skeleton_corr_time)
         joint_input, _ = skeleton.fit(base.scene, base.params["train_goals"], noise=noise)
     return tasks.pointing(goal_jitter=t.goal_jitter, radius=t.radius, hold_time=t.hold_time, timeout=t.timeout,
                           layout=layout, blend=blend, joint_input=joint_input)
