@@ -1,25 +1,44 @@
 """The `jaxtele` command line: run the experiments of papers 000 and 001 in simulation.
 
   jaxtele demo                      the main job: reach trials direct vs assisted, a table, figures
-  jaxtele run CONFIG [--trials N] [--seed S] [--out DIR]
-                                    run an experiment config (a TOML path or a shipped name)
+  jaxtele run CONFIG [--trials N] [--seed S] [--out DIR] [--set KEY=VALUE ...]
+                      [--model PATH] [--demos PATH] [--overwrite]
+                                    run an experiment config (a TOML path or a shipped name);
+                                    the run folder keeps its fitted model and demonstrations
   jaxtele sweep CONFIG [--trials N] [--chunk C] [--out DIR]
                                     a grid / random parameter sweep ([sweep] of the config),
                                     vmapped and sharded over every device, resumable
   jaxtele tune CONFIG [--steps S] [--out DIR]
                                     gradient tuning of [tune] params (optax, orbax checkpoints)
   jaxtele list                      the shipped configs
+  jaxtele config show CONFIG [--set KEY=VALUE ...]
+                                    the effective config as TOML (defaults filled in)
+  jaxtele config keys EXPERIMENT    every key of an experiment's config, its type and default
   jaxtele real-demo                 a TP-HSMM on real reach demonstrations (= jaxtele demo --real)
+
+Overrides: --set table.key=value (repeatable; the value read as TOML: 0.3, true, [0.1, 0.2],
+"text"; a bare word is a string), e.g. --set arbiter.alpha=0.3 --set arbiter.method=step.
+physics "auto" (the default): MJX on an accelerator, the kinematic plant on a CPU.
+A run never replaces an earlier result folder unless --overwrite: it goes to <name>-2, -3, ...
 """
 from __future__ import annotations
 
 import argparse
+import functools
+import json
+import os
 import sys
 
 import jax
 
+import jaxtele
 from jaxtele import config, demo, recipes, sweep, tune
+from jaxtele import results as R
+from jaxtele.recipes import builders as B
 from jaxtele.sim import trial
+
+PHYSICS_CHOICES = ("auto",) + tuple(trial.PHYSICS)
+say = functools.partial(print, flush=True)
 
 
 def _real_demo_args(d):
@@ -33,6 +52,7 @@ def _real_demo_args(d):
 def _parser():
     parser = argparse.ArgumentParser(prog="jaxtele", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action="version", version=f"jaxtele {jaxtele.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     d = sub.add_parser("demo", help="the main job: simulated reach trials, direct vs assisted",
@@ -72,8 +92,14 @@ def _parser():
     run.add_argument("--trials", type=int, default=None, help="trials per group (default: the config's n_trials)")
     run.add_argument("--seed", type=int, default=None, help="random seed (default: the config's seed)")
     run.add_argument("--out", default="results", help="output directory (default: %(default)s)")
-    run.add_argument("--physics", choices=trial.PHYSICS, default=None, help="override the config's physics")
+    run.add_argument("--physics", choices=PHYSICS_CHOICES, default=None, help="override the config's physics")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--model", default=None, metavar="PATH",
+                     help="use a saved model (a run folder or its model/ checkpoint) instead of fitting: "
+                          "the same seed gives the same trials")
+    run.add_argument("--demos", default=None, metavar="PATH",
+                     help="fit on these demonstrations (an npz of the jaxtele.demos/1 schema, or a run folder "
+                          "holding demos.npz) instead of recording them")
 
     sw = sub.add_parser("sweep", help="a parameter sweep of a config's [sweep] table",
                         description="Evaluate every point of the config's [sweep] (a grid or random design "
@@ -86,10 +112,15 @@ def _parser():
                                     "(differentiable) trial cost, with orbax checkpoints (rerunning resumes), "
                                     "then evaluate the initial and tuned parameters on held-out trials with "
                                     "the hard metrics. Writes <out>/<name>-tune/.")
+    for p in (run, sw, tu):
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                       help="override a config key, e.g. arbiter.alpha=0.3 (repeatable)")
+        p.add_argument("--overwrite", action="store_true",
+                       help="replace an existing result folder (default: keep it, write <name>-2, ...)")
     for p in (sw, tu):
         p.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name")
         p.add_argument("--out", default="results", help="output directory (default: %(default)s)")
-        p.add_argument("--physics", choices=trial.PHYSICS, default=None,
+        p.add_argument("--physics", choices=PHYSICS_CHOICES, default=None,
                        help="override the config's physics (tune: for the held-out evaluation)")
         p.add_argument("--seed", type=int, default=None, help="override the config's seed")
         p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -102,7 +133,49 @@ def _parser():
     tu.add_argument("--steps", type=int, default=None, help="optimiser steps (default: [tune] steps)")
 
     sub.add_parser("list", help="list the shipped configs", description="List the configs shipped with jaxtele.")
+    c = sub.add_parser("config", help="show a config or the keys of an experiment",
+                       description="`config show CONFIG`: the effective config as TOML (defaults filled in, "
+                                   "--set overrides applied); `config keys EXPERIMENT`: every key with its type "
+                                   "and default.")
+    csub = c.add_subparsers(dest="config_command", required=True)
+    show = csub.add_parser("show", help="the effective config as TOML")
+    show.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name")
+    show.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                      help="override a config key (repeatable)")
+    keys = csub.add_parser("keys", help="the keys of an experiment's config")
+    keys.add_argument("experiment", choices=config.EXPERIMENTS)
     return parser
+
+
+def _path_arg(value: str) -> str:
+    return os.path.abspath(os.path.expanduser(value))
+
+
+def _load(args):
+    """The effective config of a command: the file, --set overrides (path keys relative to the
+    working folder), --physics and --seed."""
+    cfg = config.load(args.config)
+    sets = []
+    for text in getattr(args, "sets", []):
+        key, value = config.parse_set(text)
+        if tuple(key.split(".")) in config.PATH_KEYS and isinstance(value, str) and value:
+            text = f"{key}={json.dumps(_path_arg(value))}"
+        sets.append(text)
+    cfg = config.apply_sets(cfg, sets)
+    if getattr(args, "physics", None):
+        cfg = cfg.replace(physics=args.physics)
+    if getattr(args, "seed", None) is not None:
+        if args.seed < 0:
+            raise ValueError(f"--seed: expected >= 0, got {args.seed}")
+        cfg = cfg.replace(seed=args.seed)
+    if getattr(args, "model", None):
+        cfg = cfg.replace(**{"model.path": _path_arg(args.model)})
+    if getattr(args, "demos", None):
+        d = _path_arg(args.demos)
+        if os.path.isdir(d):
+            d = os.path.join(d, "demos.npz")
+        cfg = cfg.replace(**{"demos.path": d})
+    return cfg
 
 
 def _real_demo(args) -> int:
@@ -125,22 +198,17 @@ def _sweep_or_tune(args) -> int:
         if args.num_processes is None or args.process_id is None:
             raise ValueError("--coordinator: expected --num-processes and --process-id too")
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
-    cfg = config.load(args.config)
-    if args.physics:
-        cfg = cfg.replace(physics=args.physics)
-    if args.seed is not None:
-        if args.seed < 0:
-            raise ValueError(f"--seed: expected >= 0, got {args.seed}")
-        cfg = cfg.replace(seed=args.seed)
+    cfg = _load(args)
     if args.command == "sweep":
         res = sweep.run(cfg, out=args.out, n_trials=args.trials, chunk=args.chunk,
-                        progress=not args.no_progress, print_fn=print)
+                        progress=not args.no_progress, print_fn=say, overwrite=args.overwrite)
         print(res["table"])
         print(f"{res['evaluations']} trial evaluations in {res['wall_seconds']:.1f} s "
               f"({res['evaluations_per_second']:.0f}/s; {res['chunks_resumed']} chunk(s) resumed)"
               + (f"; results: {res['out']}" if "out" in res else ""))
         return 0
-    res = tune.run(cfg, out=args.out, steps=args.steps, progress=not args.no_progress, print_fn=print)
+    res = tune.run(cfg, out=args.out, steps=args.steps, progress=not args.no_progress, print_fn=say,
+                   overwrite=args.overwrite)
     print(res["table"])
     print(f"{res['wall_seconds']:.1f} s; results: {res['out']}")
     return 0
@@ -155,6 +223,12 @@ def main(argv=None) -> int:
             demo.run_main_demo(args.out, n_trials=args.trials, seed=args.seed, physics=args.physics,
                           progress=not args.no_progress)
             return 0
+        if args.command == "config":
+            if args.config_command == "keys":
+                print(config.describe(args.experiment))
+            else:
+                print(config.to_toml(_load(args)), end="")
+            return 0
         if args.command == "list":
             for name, path in config.shipped().items():
                 cfg = config.load(path)
@@ -164,11 +238,17 @@ def main(argv=None) -> int:
         if args.command in ("sweep", "tune"):
             return _sweep_or_tune(args)
         if args.command == "run":
-            cfg = config.load(args.config)
-            if args.physics:
-                cfg = cfg.replace(physics=args.physics)
-            res = recipes.run(cfg, n_trials=args.trials, seed=args.seed, out=args.out,
-                                         progress=not args.no_progress, print_fn=print)
+            cfg = _load(args)
+            if not args.overwrite:
+                R.check_out(args.out)
+                name = R.free_name(args.out, cfg.name)
+                if name != cfg.name:
+                    say(f"{os.path.join(args.out, cfg.name)} exists (an earlier run, kept): this run writes "
+                        f"{os.path.join(args.out, name)} (--overwrite replaces it instead)")
+                    cfg = cfg.replace(name=name)
+            with B.progress_to(say):
+                res = recipes.run(cfg, n_trials=args.trials, seed=args.seed, out=args.out,
+                                  progress=not args.no_progress, print_fn=say)
             print(res["table"])
             if res.get("table_i"):
                 print(res["table_i"])

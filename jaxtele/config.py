@@ -14,7 +14,8 @@ Top level (all experiments)::
     seed = 0                   # jax.random.PRNGKey(seed): demonstrations, fits, trials
     n_trials = 1000            # randomized trials (per alpha / per method)
     batch_size = 256           # trials per compiled call (one progress-bar update per chunk)
-    physics = "mjx"            # "mjx" | "kinematic" for the trials
+    physics = "auto"           # "auto" | "mjx" | "kinematic" for the trials; auto: MJX on an
+                               # accelerator, kinematic on a CPU (``resolve_physics``)
     n_steps = 0                # control steps per trial; 0: the task's timeout / dt
 
 Tables: ``[task]`` (the task's constructor arguments), ``[operator]`` (``OperatorParams`` fields,
@@ -22,6 +23,24 @@ plus ``device`` = "vr_controller" | "depth_camera" | "ideal" and the device's ``
 ``mapping_gamma``, ``mirror``; every float key range-checked by ``operators.RANGES``), ``[demos]`` (n_demos, physics),
 ``[model]`` (the fit), ``[predictor]``, ``[arbiter]``; their keys per experiment are in
 ``SCHEMAS`` (``jaxtele.config.describe(experiment)`` prints them).
+
+Bring your own (every experiment):
+
+- ``[demos] path = "my_demos.npz"``: demonstrations in the ``jaxtele.demos/1`` schema
+  (``jaxtele.sim.demos``; ``demos.from_arrays`` converts a plain (N, T, D) array and frames) are
+  fitted instead of recorded ones; ``[model] path = "results/reach"``: a saved model (a run
+  folder, or its ``model/`` checkpoint) is used instead of fitting. Relative paths are relative
+  to the config file.
+- ``[predictor] builder = "package.module:function"`` / ``[arbiter] builder = ...``: a loop
+  builder by import path (``make_predictor(loop, sample, values, soft) -> Predictor``,
+  ``make_arbiter(loop, values, soft) -> Arbiter``; ``jaxtele.recipes.registry.resolve``), or a
+  built-in name (``registry.PREDICTORS`` / ``registry.ARBITERS``); empty: the experiment's own.
+  A module next to the config file is found too. ``[predictor] params`` / ``[arbiter] params``:
+  {name = float} extra parameters of such a builder, traced as ``predictor.<name>`` /
+  ``arbiter.<name>`` (sweepable and tunable like the built-in ones).
+
+``parse_set("arbiter.alpha=0.3") -> (key, value)`` reads a command-line override (the value as a
+TOML value, else a string); ``to_toml(cfg)`` writes a config back as TOML (``jaxtele config show``).
 
 ``load(path_or_name) -> Config`` returns the typed, frozen config (defaults filled in; see
 ``Config``); ``shipped()`` lists the configs that come with the package (``jaxtele list``). Inner
@@ -32,6 +51,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import json
 import math
 import os
 import tomllib
@@ -40,12 +60,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, NamedTuple, Optional
 
+import jax
+
 from jaxtele.sim import operators as ops
 from jaxtele.sim.trial import PHYSICS
 from jaxtele.static import FrozenMap, static_dataclass
 
 __all__ = ["Field", "Config", "SCHEMAS", "EXPERIMENTS", "DEVICES", "DEVICE_KEYS", "load", "loads", "validate", "shipped",
-           "shipped_path", "describe", "operator_params", "device_params", "table_type"]
+           "shipped_path", "describe", "operator_params", "device_params", "table_type",
+           "parse_set", "apply_sets", "to_toml", "resolve_physics", "PATH_KEYS"]
 
 
 class Field(NamedTuple):
@@ -113,14 +136,30 @@ _TOP = {
     "seed": Field(int, 0, _nonneg),
     "n_trials": Field(int, 1000, _pos),
     "batch_size": Field(int, 256, _pos),
-    "physics": Field(str, "mjx", _one_of(*PHYSICS)),
+    "physics": Field(str, "auto", _one_of("auto", *PHYSICS), "auto: mjx on an accelerator, kinematic on a CPU"),
     "n_steps": Field(int, 0, _nonneg),
 }
 
+def _float_table(v):
+    bad = [k for k, x in v.items() if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)]
+    if bad:
+        return f"expected a table of finite floats, got non-numbers for {bad}"
+    bad = [k for k in v if not str(k).isidentifier()]
+    return f"expected identifiers as names, got {bad}" if bad else None
+
+
+_PATH = Field(str, "", None, "")
 _DEMOS = {
     "n_demos": Field(int, 15, _pos, "demonstrations recorded by the noise-free operator"),
     "physics": Field(str, "kinematic", _one_of(*PHYSICS)),
+    "path": _PATH._replace(help="an npz of demonstrations (jaxtele.demos/1) to fit instead of recording them"),
 }
+_MODEL_PATH = {"path": _PATH._replace(help="a saved model (a run folder or its model/ checkpoint) instead of fitting")}
+_BUILDER = {"builder": Field(str, "", None, "'package.module:function' or a built-in name; empty: the experiment's"),
+            "params": Field(dict, {}, _float_table, "extra float parameters of the builder (traced, by name)")}
+
+PATH_KEYS = (("demos", "path"), ("model", "path"))
+"""Keys holding file paths: relative ones are relative to the config file (``load``)."""
 
 _TPHSMM = {
     "n_states": Field(int, 3, _pos, "K"),
@@ -137,7 +176,9 @@ _SMOOTH = {
 _SWEEP = {
     **_SMOOTH,
     "mode": Field(str, "grid", _one_of("grid", "random"), "grid: the product of every parameter's "
-                  "values; random: n_points uniform draws in [low, high]"),
+                  "values; random: n_points points of the design in [low, high]"),
+    "design": Field(str, "sobol", _one_of("sobol", "lhs", "uniform"), "random mode: scrambled Sobol, Latin "
+                    "hypercube (scipy.stats.qmc) or independent uniform draws"),
     "n_points": Field(int, 100, _pos, "random mode: parameter points"),
     "n_trials": Field(int, 256, _pos, "trials per point (the same trials at every point)"),
     "chunk": Field(int, 4096, _pos, "trial evaluations per compiled call (a multiple of the devices)"),
@@ -226,6 +267,10 @@ def _schemas():
                                     "the arbiter of sweeps and tuning")},
     }
     for schema in (reach, peg, pointing):
+        schema["demos"].update(path=_DEMOS["path"])
+        schema["model"].update(_MODEL_PATH)
+        schema["predictor"].update(_BUILDER)
+        schema["arbiter"].update(_BUILDER)
         schema["sweep"] = dict(_SWEEP)
         schema["tune"] = dict(_TUNE)
     return {"reach": reach, "peg_in_hole": peg, "pointing": pointing}
@@ -313,6 +358,7 @@ class Config:
     n_steps: int
     tables: FrozenMap
     source: str = dataclasses.field(default="config", compare=False)
+    base_dir: str = dataclasses.field(default="", compare=False)
 
     def __getattr__(self, name):
         if name.startswith("__"):
@@ -342,12 +388,13 @@ class Config:
                 raw[table][k] = _thaw_value(value)
             else:
                 raw[key] = _thaw_value(value)
-        return validate(raw, self.source)
+        return validate(raw, self.source, self.base_dir)
 
 
-def validate(raw: dict, source: str = "config") -> Config:
+def validate(raw: dict, source: str = "config", base_dir=None) -> Config:
     """Check a parsed config against its experiment's schema; returns the typed ``Config`` with the
-    defaults filled in. source: the name used in error messages (the file name)."""
+    defaults filled in. source: the name used in error messages (the file name); base_dir: the
+    folder relative paths (``PATH_KEYS``) are read from (default: the working folder)."""
     if isinstance(raw, Config):
         raw = raw.as_dict()
     if not isinstance(raw, dict):
@@ -375,22 +422,30 @@ def validate(raw: dict, source: str = "config") -> Config:
         out.setdefault(key, copy.deepcopy(field.default))
     if out["name"] is None:
         out["name"] = Path(source).stem if source != "config" else exp
+    base_dir = os.path.abspath(os.fspath(base_dir)) if base_dir else ""
     tables = {}
     for section, fields in schema.items():
         table = out.pop(section, {})
         for k, field in fields.items():
             table.setdefault(k, copy.deepcopy(field.default))
+        if (section, "path") in PATH_KEYS and table.get("path"):
+            table["path"] = os.path.join(base_dir or os.getcwd(), os.path.expanduser(table["path"]))
         tables[section] = table_type(exp, section)(**{k: _freeze_value(table[k]) for k in fields})
-    return Config(**{k: out[k] for k in _TOP}, tables=FrozenMap(tables), source=source)
+    for section in ("predictor", "arbiter"):
+        clash = sorted(set(tables[section].params) & set(schema[section]))
+        if clash:
+            raise ValueError(f"{source}: [{section}] params: {clash} are keys of [{section}] itself; "
+                             f"choose other names")
+    return Config(**{k: out[k] for k in _TOP}, tables=FrozenMap(tables), source=source, base_dir=base_dir)
 
 
-def loads(text: str, source: str = "config") -> Config:
-    """Parse and validate TOML text."""
+def loads(text: str, source: str = "config", base_dir=None) -> Config:
+    """Parse and validate TOML text (relative paths relative to base_dir, default the working folder)."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{source}: not valid TOML: {e}") from None
-    return validate(raw, source)
+    return validate(raw, source, base_dir)
 
 
 def shipped_dir():
@@ -424,7 +479,7 @@ def load(path_or_name) -> Config:
         if p.parent != Path(".") or os.sep in os.fspath(path_or_name):
             raise ValueError(f"config: no such file {os.fspath(path_or_name)!r}")
         p = shipped_path(stem)
-    return loads(p.read_text(), p.name)
+    return loads(p.read_text(), p.name, base_dir=p.parent if p.is_file() else None)
 
 
 def describe(experiment: str) -> str:
@@ -451,3 +506,81 @@ def device_params(cfg: Config) -> ops.DeviceParams:
     """The ``DeviceParams`` named by [operator] device, with [operator]'s vr_mapping, mapping_gamma
     and mirror."""
     return DEVICES[cfg.operator.device]()._replace(**{k: getattr(cfg.operator, k) for k in DEVICE_KEYS})
+
+
+def parse_set(text: str):
+    """A command-line override ``"table.key=value"`` (or ``"key=value"`` for a top-level key) ->
+    (key, value): the value read as a TOML value (``0.3``, ``true``, ``[0.1, 0.2]``, ``"x"``), else
+    taken as a string (``arbiter.method=step``)."""
+    if not isinstance(text, str) or "=" not in text:
+        raise ValueError(f"--set: expected KEY=VALUE (e.g. arbiter.alpha=0.3), got {text!r}")
+    key, value = (t.strip() for t in text.split("=", 1))
+    if not key or any(not part.isidentifier() for part in key.split(".")):
+        raise ValueError(f"--set: expected a key like arbiter.alpha or seed, got {key!r}")
+    try:
+        return key, tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        return key, value
+
+
+def apply_sets(cfg: Config, sets) -> Config:
+    """cfg with the ``--set`` overrides (strings "key=value", in order); validated like a file. A
+    key into a table of tables (``sweep.params.x``, ``arbiter.params.gain``) sets that entry."""
+    changes: dict = {}
+    for text in sets or ():
+        key, value = parse_set(text)
+        parts = key.split(".")
+        if len(parts) > 2:
+            table, sub, rest = parts[0], parts[1], ".".join(parts[2:])
+            current = changes.get(f"{table}.{sub}")
+            if current is None:
+                current = _thaw_value(getattr(getattr(cfg, table), sub)) if table in cfg.tables else {}
+            if not isinstance(current, dict):
+                raise ValueError(f"--set {key}: [{table}] {sub} is not a table")
+            current[rest] = value
+            changes[f"{table}.{sub}"] = current
+        else:
+            changes[key] = value
+    return cfg.replace(**changes) if changes else cfg
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)          # a TOML basic string: JSON's escapes are TOML's
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    raise ValueError(f"value: {v!r} has no TOML form")
+
+
+def _toml_key(k: str) -> str:
+    return k if k.replace("_", "a").replace("-", "a").isalnum() else json.dumps(k)
+
+
+def to_toml(cfg: Config) -> str:
+    """The config as TOML text (every key, defaults filled in); ``loads(to_toml(cfg)) == cfg``."""
+    d = cfg.as_dict()
+    lines = [f"{k} = {_toml_value(d[k])}" for k in _TOP]
+    for table, values in d.items():
+        if table in _TOP:
+            continue
+        lines.append(f"\n[{table}]")
+        for k, v in values.items():
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def resolve_physics(physics: str, backend=None) -> str:
+    """"auto" -> "mjx" on an accelerator (jax's default backend is not the CPU), "kinematic" on a
+    CPU; any other physics is returned as it is. backend: default ``jax.default_backend()``."""
+    if physics != "auto":
+        return physics
+    backend = jax.default_backend() if backend is None else backend
+    return "kinematic" if backend == "cpu" else "mjx"

@@ -36,26 +36,45 @@ gradient against finite differences of the MJX simulator.
 
 The cost of a trial (lower is better): ``completion_time + path_weight * path_length`` (hard; a
 timeout counts as the horizon) and its soft counterpart from the soft metrics (``cost``).
+
+Artefacts and reuse. ``fit(cfg) -> Fit(model, settings, demos)`` is the fit ``build`` uses (cached
+per settings). Every results folder of a run gets the fitted model (``model/``, an orbax checkpoint
+of ``jaxtele.checkpoint`` whose metadata holds the experiment, the settings and the fit's
+description) and the demonstrations it was fitted on (``demos.npz``, ``jaxtele.demos/1``): the
+writer ``save_artefacts`` is registered with ``jaxtele.results.add_writer``. ``[model] path`` (a run
+folder or its ``model/``) skips the fit: the same seed then gives the same trials with the saved
+model; ``[demos] path`` fits on given demonstrations. ``[predictor] builder`` / ``[arbiter] builder``
+replace the experiment's predictor / arbiter (``jaxtele.recipes.registry.resolve``); the tables'
+``params`` add traced parameters (``predictor.<name>``, ``arbiter.<name>``).
 """
 from __future__ import annotations
 
 import functools
-from typing import Optional
+import os
+from typing import Any, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from jaxtele import _validate as V
+from jaxtele import checkpoint
 from jaxtele import config as C
+from jaxtele import results as R
+from jaxtele.recipes import builders as B
 from jaxtele.recipes import registry
+from jaxtele.sim import demos as sim_demos
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 from jaxtele.sim.trial import Loop, Soft
 from jaxtele.static import FrozenMap
 
 __all__ = ["Soft", "Loop", "build", "parameters", "evaluate", "cost", "trial_keys", "seed_keys", "STATIC",
-           "categorical", "encode", "n_steps", "check_values", "metric_names"]
+           "categorical", "encode", "n_steps", "check_values", "metric_names", "Fit", "fit", "load_model",
+           "save_artefacts", "builders_of", "MODEL_DIR", "DEMOS_FILE"]
+
+MODEL_DIR = "model"
+DEMOS_FILE = "demos.npz"
 
 STATIC = ("physics",)
 
@@ -76,6 +95,8 @@ def parameters(cfg: C.Config) -> dict:
                 base[name] = float(getattr(cfg.tables[table], k))
             elif name in cats:
                 base[name] = float(cats[name].index(getattr(cfg.tables[table], k)))
+        for k, v in cfg.tables[table].params.items():
+            base[f"{table}.{k}"] = float(v)
     base.update(trial.parameter_defaults(C.operator_params(cfg), C.device_params(cfg)))
     return base
 
@@ -112,13 +133,115 @@ def n_steps(cfg: C.Config, task) -> int:
     return cfg.n_steps or max(1, int(round(task.timeout / trial.ControlParams().dt)))
 
 
+_DEMOS_OF: dict = {}
+
+
 @functools.lru_cache(maxsize=8)
 def fitted(experiment: str, seed: int, task, demos, model_table):
     """(model, settings): the recipe's fit, once per (experiment, seed, task, demos, model) settings
     (the typed config tables hash by value)."""
     recipe = registry.get(experiment)
     k_model = jax.random.split(jax.random.PRNGKey(seed), recipe.key_split)[0]
-    return recipe.fit(k_model, demos, model_table, task)
+    with B.collect_demos() as got:
+        model, settings = recipe.fit(k_model, demos, model_table, task)
+    if got:
+        _DEMOS_OF[(experiment, seed, task, demos, model_table)] = got[-1]
+        while len(_DEMOS_OF) > 8:
+            _DEMOS_OF.pop(next(iter(_DEMOS_OF)))
+    return model, settings
+
+
+class Fit(NamedTuple):
+    """A config's fitted model: model (a pytree), settings (dict, the builders' static values),
+    demos (``jaxtele.sim.demos.Demos`` it was fitted on, None for a loaded model), source:
+    "fitted" or the checkpoint's path."""
+    model: Any
+    settings: dict
+    demos: Any
+    source: str
+
+
+def _model_dir(path: str) -> str:
+    p = os.path.abspath(os.fspath(path))
+    if os.path.isdir(os.path.join(p, MODEL_DIR)):
+        return os.path.join(p, MODEL_DIR)
+    return p
+
+
+def load_model(path, experiment: Optional[str] = None):
+    """(model, settings, metadata) of a saved model: a run folder or its ``model/`` checkpoint.
+    experiment: refuse a model of another experiment (ValueError)."""
+    d = _model_dir(path)
+    try:
+        model, meta = checkpoint.load(d)
+    except ValueError as e:
+        raise ValueError(f"[model] path: {path}: {e}") from None
+    if experiment is not None and meta.get("experiment") != experiment:
+        raise ValueError(f"[model] path: {path} holds a model of experiment {meta.get('experiment')!r}, "
+                         f"not {experiment!r}")
+    return model, dict(meta.get("settings", {})), meta
+
+
+def fit(cfg: C.Config, task=None) -> Fit:
+    """The fitted model of a config: loaded from ``[model] path`` when set, else the recipe's fit
+    (on ``[demos] path`` or recorded demonstrations; cached per settings)."""
+    if task is None:
+        task = registry.get(cfg.experiment).make_task(cfg)
+    if cfg.model.path:
+        model, settings, _ = load_model(cfg.model.path, cfg.experiment)
+        B.say(f"model: read from {_model_dir(cfg.model.path)} (no fit)")
+        return Fit(model, settings, None, _model_dir(cfg.model.path))
+    key = (cfg.experiment, int(cfg.seed), task, cfg.demos, cfg.model)
+    model, settings = fitted(*key)
+    return Fit(model, settings, _DEMOS_OF.get(key), "fitted")
+
+
+def builders_of(cfg: C.Config):
+    """(make_predictor, make_arbiter, make_assistant) of a config: the recipe's, or the
+    ``[predictor] builder`` / ``[arbiter] builder`` it names."""
+    recipe = registry.get(cfg.experiment)
+    pred, arb = recipe.make_predictor, recipe.make_arbiter
+    if cfg.predictor.builder:
+        pred = registry.resolve(cfg.predictor.builder, registry.PREDICTORS, where=f"{cfg.source}: [predictor] builder",
+                                base_dir=cfg.base_dir)
+    if cfg.arbiter.builder:
+        arb = registry.resolve(cfg.arbiter.builder, registry.ARBITERS, where=f"{cfg.source}: [arbiter] builder",
+                               base_dir=cfg.base_dir)
+    return pred, arb, recipe.make_assistant
+
+
+def _fit_description(cfg: C.Config) -> dict:
+    d = cfg.as_dict()
+    return {"experiment": cfg.experiment, "seed": int(cfg.seed), "task": d["task"], "demos": d["demos"],
+            "model": d["model"]}
+
+
+def save_artefacts(results: dict, folder) -> list:
+    """The ``jaxtele.results.add_writer`` writer of runs: the fitted model of the run's config
+    (``model/``, no new fit: the fit ``build`` cached) and its demonstrations (``demos.npz``) into
+    folder. Returns the names written (nothing for sweeps and tuning, or where the config's fit is
+    not in this process: a run that loaded its model keeps the model it loaded)."""
+    if results.get("kind", "run") != "run" or "config" not in results:
+        return []
+    cfg = C.validate(results["config"], results.get("name", "config"))
+    if cfg.model.path:
+        model, settings, meta = load_model(cfg.model.path, cfg.experiment)
+        demos, fit_info = None, {**meta.get("fit", {}), "loaded_from": _model_dir(cfg.model.path)}
+    else:
+        key = (cfg.experiment, int(cfg.seed), registry.get(cfg.experiment).make_task(cfg), cfg.demos, cfg.model)
+        model, settings = fitted(*key)
+        demos, fit_info = _DEMOS_OF.get(key), _fit_description(cfg)
+    names = []
+    checkpoint.save(os.path.join(os.fspath(folder), MODEL_DIR), model,
+                    metadata=R.to_json({"experiment": cfg.experiment, "settings": dict(settings), "fit": fit_info}))
+    names.append(MODEL_DIR)
+    if demos is not None:
+        sim_demos.save_demos(os.path.join(os.fspath(folder), DEMOS_FILE), demos)
+        names.append(DEMOS_FILE)
+    return names
+
+
+R.add_writer(save_artefacts)
 
 
 def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0) -> Loop:
@@ -130,7 +253,8 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
     if not isinstance(cfg, C.Config):
         raise ValueError(f"cfg: expected a validated config (jaxtele.config.load), got {type(cfg).__name__}")
     if physics is not None:
-        cfg = cfg.replace(physics=trial.check_physics(physics))
+        cfg = cfg.replace(physics=physics if physics == "auto" else trial.check_physics(physics))
+    cfg = B.resolve_physics(cfg)
     control = trial.ControlParams()
     op = C.operator_params(cfg)
     try:
@@ -140,12 +264,15 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
         raise ValueError(f"{cfg.source}: [operator] {e}") from None
     buffer = max(ops.MAX_DELAY_STEPS, ops.delay_steps(op, control.dt), int(delay_steps))
     recipe = registry.get(cfg.experiment)
+    make_predictor, make_arbiter, make_assistant = builders_of(cfg)
     task = recipe.make_task(cfg)
-    model, settings = fitted(cfg.experiment, int(cfg.seed), task, cfg.demos, cfg.model)
+    model, settings, _, _ = fit(cfg, task)
     trial.check_physics_timestep(task, cfg.physics, control)
+    B.say(f"closed loop ready ({cfg.physics} physics); the first batch of trials compiles it"
+          + (" (tens of seconds on a CPU)" if cfg.physics == "mjx" else ""))
     return Loop(task=task, physics=cfg.physics, n_steps=n_steps(cfg, task), control=control,
-                make_predictor=recipe.make_predictor, make_arbiter=recipe.make_arbiter,
-                make_assistant=recipe.make_assistant, base=FrozenMap(parameters(cfg)), model=model,
+                make_predictor=make_predictor, make_arbiter=make_arbiter,
+                make_assistant=make_assistant, base=FrozenMap(parameters(cfg)), model=model,
                 settings=FrozenMap({**settings, "experiment": cfg.experiment}), operator=ops.human(buffer))
 
 

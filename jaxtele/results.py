@@ -1,113 +1,227 @@
-"""Results of an experiment run: statistics with confidence intervals, and atomic writing to disk.
+"""Results of runs, sweeps and tuning: statistics with confidence intervals, provenance, atomic
+writing to disk and reading back (``load``).
 
 A run writes the folder ``<out>/<name>/`` with
 
-``results.json`` (schema ``jaxtele.results/1``)::
+``results.json`` (schema ``jaxtele.results.run/2``; sweeps ``jaxtele.results.sweep/2``, tuning
+``jaxtele.results.tune/2``: ``SCHEMAS``)::
 
     {
-      "schema": "jaxtele.results/1",
+      "schema": str,                  # SCHEMAS[kind]
+      "kind": "run" | "sweep" | "tune",
       "name": str,                    # the config's name (the folder's name)
       "experiment": str,              # "reach" | "peg_in_hole" | "pointing"
-      "config": {...},                # the full validated config (defaults filled in)
-      "seed": int, "n_trials": int,
-      "versions": {"jaxtele": str, "jax": str, "mujoco": str, "python": str},
+      "config": {...},                # the effective config: the file, then --set / --trials / --seed /
+                                      # --physics overrides, defaults filled in (n_trials: the actual)
+      "seed": int, "n_trials": int,   # the trials actually run (per group)
+      "versions": {package: version}, # jaxtele, jax, jaxlib, mujoco, mujoco-mjx, numpy, scipy, optax,
+                                      # orbax-checkpoint, chex, matplotlib, python (``versions``)
       "device": {"platform": str, "kind": str, "count": int},
+      "provenance": {"argv": [str], "cwd": str, "git": {"commit", "dirty"} | None, "host": str,
+                     "created": str},
       "created": str,                 # ISO 8601 UTC
       "wall_seconds": float,
       "metrics": {group: {metric: STAT}},   # group: a method / alpha / case, e.g. "assisted"
+      "intervals": {metric: METHOD},  # how each metric's interval was made (``interval_method``)
       "tests": [TEST, ...],           # paired comparisons (pointing: Table I), may be empty
       "curves": {name: {...}},        # figure data (e.g. accuracy against fraction observed)
-      "figures": [file names], "trials_csv": "trials.csv",
+      "figures": [file names], "trials_csv": "trials.csv", "join_key": "group" | "point",
+      "artefacts": [names],           # e.g. "model" (orbax checkpoint), "demos.npz" (jaxtele.demos/1)
       "physics": "mjx" | "kinematic",
       "model": {...},                 # a summary of the fitted model (sizes, demonstrations, seconds)
       "table": str,                   # the metrics as a markdown table (mean [95% CI])
       "table_i": str                  # pointing only: Table I (paired differences and p-values)
     }
-    STAT = {"kind": "mean", "mean", "std", "n", "ci_low", "ci_high", "level": 0.95}   # t-interval
+    STAT = {"kind": "mean", "mean", "std", "n", "ci_low", "ci_high", "level"}   # t or bootstrap
          | {"kind": "proportion", "mean", "n", "successes", "ci_low", "ci_high", "level"}  # Wilson
          | {"kind": "variance", "mean", "n"}            # peg-in-hole: insertion_variance
+    METHOD = "wilson" | "t" | "bootstrap-bca" | "bootstrap-percentile"
     TEST = {"name", "metric", "a", "b", "n", "mean_diff", "std_diff", "ci_low", "ci_high",
             "t", "p", "alternative"}     # paired t-test of d = a - b; "greater": H1 mean(d) > 0,
                                          # i.e. b improves on a (shorter time / path)
 
-``trials.csv``: one row per trial and group, the columns ``group, trial`` then the per-trial
-metrics (``jaxtele.sim.metrics``); the same trial index in two groups is the same randomized trial.
+``trials.csv``: one row per trial and group, the columns ``group, trial`` (a sweep: ``point,
+trial``, the point as in ``points.csv``; ``join_key`` in results.json names it), the trial's
+conditions where the recipe records them (``goal``: the goal index the operator is told,
+``goal_final``: the one intended at the end, ``mind_change``), then the per-trial metrics
+(``jaxtele.sim.metrics``); the same trial index in two groups is the same randomized trial.
 
-PNG figures (matplotlib, Agg).
+PNG figures (matplotlib; ``jaxtele.report.pyplot`` leaves the user's backend alone).
 
-Statistics: ``mean_ci`` (mean with a Student-t 95 % interval), ``wilson_ci`` (a proportion with
-the Wilson score interval), ``paired_ttest`` (``scipy.stats.ttest_rel`` with a one-sided
-alternative), ``summarize`` (every metric of a dict of per-trial arrays; booleans as proportions).
+Statistics. ``mean_ci``: the Student-t interval (``scipy.stats.ttest_1samp(x).confidence_interval``);
+``wilson_ci``: a proportion's Wilson score interval (``scipy.stats.binomtest(k, n).proportion_ci(
+method="wilson")``); ``bootstrap_ci``: ``scipy.stats.bootstrap`` of the mean (BCa, percentile where
+BCa is undefined), for metrics that are bounded or skewed (a mass at zero: time assisted toward a
+wrong goal, hold breaks, mean alpha), whose t-interval can leave the metric's range (e.g. below 0);
+a bootstrap interval of the mean lies within [min x, max x], so within any range the metric has.
+``interval_method(name, x)`` is the per-metric choice (``BOOTSTRAP_METRICS``), ``summarize`` applies
+it to every metric, ``paired_ttest`` is ``scipy.stats.ttest_rel`` with a one-sided alternative.
 
-Atomicity: ``write_run`` writes everything into a temporary folder next to the target and renames
-it into place only when everything was written; a run that fails leaves the previous result as it
-was (a stale temporary folder of a killed run starts with ``.tmp-``).
+Atomicity and keeping earlier runs: ``write_run`` writes everything into a temporary folder next
+to the target and renames it into place only when everything was written; a run that fails leaves
+the previous result as it was (a stale temporary folder of a killed run starts with ``.tmp-``).
+With ``overwrite=False`` an existing folder is kept and the run goes to ``<name>-2``, ``-3``, ...
+(``free_name``); the command line never replaces a run unless ``--overwrite``.
+
+Reading back: ``load(path) -> Results`` (the document, the trials table, a sweep's points table:
+pandas DataFrames when pandas is installed, else {column: NumPy array}).
 """
 from __future__ import annotations
 
 import csv
 import datetime
+import getpass
 import hashlib
+import importlib.metadata
 import json
 import math
 import os
 import platform
 import shutil
+import socket
+import subprocess
+import sys
 import tempfile
+import warnings
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, NamedTuple
 
 import jax
-import mujoco
 import numpy as np
 from scipy import stats
 
 import jaxtele
 
-__all__ = ["SCHEMA", "mean_ci", "wilson_ci", "summarize", "paired_ttest", "versions", "device_info",
-           "write_run", "to_json", "fingerprint", "claim", "check_out"]
+__all__ = ["SCHEMA", "SCHEMAS", "mean_ci", "wilson_ci", "bootstrap_ci", "interval_method", "BOOTSTRAP_METRICS",
+           "summarize", "intervals", "paired_ttest", "versions", "device_info", "provenance", "git_info",
+           "write_run", "free_name", "add_writer", "load", "Results", "to_json", "fingerprint", "claim",
+           "check_out", "CONDITION_COLUMNS"]
 
-SCHEMA = "jaxtele.results/1"
+SCHEMAS = {"run": "jaxtele.results.run/2", "sweep": "jaxtele.results.sweep/2", "tune": "jaxtele.results.tune/2"}
+SCHEMA = SCHEMAS["run"]
+
+BOOTSTRAP_METRICS = ("time_wrong_assist", "time_assisted", "hold_breaks", "mean_alpha", "frac_correct",
+                     "correction_effort")
+"""Metrics with a bootstrap interval: bounded ([0, 1]: mean_alpha, frac_correct) or non-negative with a
+mass at zero (seconds of wrong / any assistance, hold breaks, correction effort), where the t-interval
+of a small or zero-inflated sample leaves the range."""
+
+CONDITION_COLUMNS = ("goal", "goal_final", "mind_change")
+"""The trial-condition columns of trials.csv (first after the join key and the trial index)."""
+
+N_RESAMPLES = 2000
+
+
+def _finite(name, x) -> np.ndarray:
+    x = np.asarray(x, dtype=np.float64).ravel()
+    if x.size == 0 or not np.all(np.isfinite(x)):
+        raise ValueError(f"{name}: expected a non-empty finite array, got {x.size} values"
+                         + ("" if x.size == 0 else f", {int(np.sum(~np.isfinite(x)))} not finite"))
+    return x
+
+
+def _check_level(level):
+    if isinstance(level, bool) or not isinstance(level, (int, float)) or not 0 < level < 1:
+        raise ValueError(f"level: expected a number in (0, 1), got {level!r}")
+    return float(level)
 
 
 def mean_ci(x, level: float = 0.95) -> dict:
-    """Mean of x (N,) with the Student-t confidence interval mean +- t_{(1+level)/2, N-1} s / sqrt(N).
-    N = 1: the interval is the point. Non-finite entries are an error."""
-    x = np.asarray(x, dtype=np.float64).ravel()
-    if x.size == 0 or not np.all(np.isfinite(x)):
-        raise ValueError(f"x: expected a non-empty finite array, got {x.size} values")
-    n = x.size
-    mean = float(x.mean())
+    """Mean of x (N,) with the Student-t confidence interval mean +- t_{(1+level)/2, N-1} s / sqrt(N)
+    (``scipy.stats.ttest_1samp(x, 0).confidence_interval(level)``). N = 1 or zero spread: the
+    interval is the point. Non-finite entries are an error."""
+    x = _finite("x", x)
+    level = _check_level(level)
+    n, mean = x.size, float(x.mean())
     std = float(x.std(ddof=1)) if n > 1 else 0.0
-    half = float(stats.t.ppf(0.5 + level / 2, n - 1) * std / math.sqrt(n)) if n > 1 else 0.0
-    return {"kind": "mean", "mean": mean, "std": std, "n": n, "ci_low": mean - half,
-            "ci_high": mean + half, "level": level}
+    lo = hi = mean
+    if n > 1 and std > 0:
+        ci = stats.ttest_1samp(x, 0.0).confidence_interval(level)
+        lo, hi = float(ci.low), float(ci.high)
+    return {"kind": "mean", "mean": mean, "std": std, "n": n, "ci_low": lo, "ci_high": hi, "level": level}
 
 
 def wilson_ci(successes: int, n: int, level: float = 0.95) -> dict:
-    """Proportion successes / n with the Wilson score interval."""
-    if n <= 0 or not 0 <= successes <= n:
+    """Proportion successes / n with the Wilson score interval
+    (``scipy.stats.binomtest(successes, n).proportion_ci(level, method="wilson")``)."""
+    if isinstance(n, bool) or isinstance(successes, bool) or n <= 0 or not 0 <= successes <= n:
         raise ValueError(f"successes, n: expected 0 <= successes <= n, n > 0, got {successes}, {n}")
-    z = float(stats.norm.ppf(0.5 + level / 2))
-    p = successes / n
-    den = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / den
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return {"kind": "proportion", "mean": p, "n": int(n), "successes": int(successes),
-            "ci_low": max(0.0, centre - half), "ci_high": min(1.0, centre + half), "level": level}
+    level = _check_level(level)
+    ci = stats.binomtest(int(successes), int(n)).proportion_ci(level, method="wilson")
+    return {"kind": "proportion", "mean": successes / n, "n": int(n), "successes": int(successes),
+            "ci_low": max(0.0, float(ci.low)), "ci_high": min(1.0, float(ci.high)), "level": level}
 
 
-def summarize(metrics: dict, level: float = 0.95) -> dict:
-    """{name: STAT} for a dict of per-trial arrays (N,): booleans as Wilson proportions, the rest as
-    t-interval means."""
+def bootstrap_ci(x, level: float = 0.95, *, n_resamples: int = N_RESAMPLES, method: str = "BCa",
+                 seed: int = 0) -> dict:
+    """Mean of x (N,) with a bootstrap interval (``scipy.stats.bootstrap`` of ``np.mean``, the
+    resampling seeded by ``seed``, so a result file is reproducible). method: "BCa" (falls back to
+    "percentile" where BCa is undefined: too few distinct values) or "percentile". Constant x or
+    N = 1: the point. The interval of a mean of resamples lies in [min x, max x]. Returns STAT
+    (kind "mean") with "method": "bootstrap-bca" | "bootstrap-percentile"."""
+    x = _finite("x", x)
+    level = _check_level(level)
+    if method not in ("BCa", "percentile"):
+        raise ValueError(f"method: expected 'BCa' or 'percentile', got {method!r}")
+    n, mean = x.size, float(x.mean())
+    std = float(x.std(ddof=1)) if n > 1 else 0.0
+    out = {"kind": "mean", "mean": mean, "std": std, "n": n, "ci_low": mean, "ci_high": mean, "level": level,
+           "method": f"bootstrap-{method.lower()}"}
+    if n < 2 or np.all(x == x[0]):
+        return out
+    for m in ((method, "percentile") if method == "BCa" else (method,)):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")     # BCa's degenerate-data warning: the fallback handles it
+            ci = stats.bootstrap((x,), np.mean, n_resamples=int(n_resamples), confidence_level=level, method=m,
+                                 rng=np.random.default_rng(seed), vectorized=True).confidence_interval
+        if np.isfinite(ci.low) and np.isfinite(ci.high):
+            lo, hi = float(ci.low), float(ci.high)
+            # the interval is built from resampled means, which lie in [min x, max x]; clip float noise
+            out.update(ci_low=max(min(lo, mean), float(x.min())), ci_high=min(max(hi, mean), float(x.max())),
+                       method=f"bootstrap-{m.lower()}")
+            return out
+    return out
+
+
+def interval_method(name: str, x) -> str:
+    """The interval of a metric: "wilson" for booleans, "bootstrap" for ``BOOTSTRAP_METRICS``,
+    else "t"."""
+    if np.asarray(x).dtype == bool:
+        return "wilson"
+    return "bootstrap" if name in BOOTSTRAP_METRICS else "t"
+
+
+def summarize(metrics: dict, level: float = 0.95, *, n_resamples: int = N_RESAMPLES,
+              bootstrap_method: str = "BCa") -> dict:
+    """{name: STAT} for a dict of per-trial arrays (N,), each metric with its interval
+    (``interval_method``): booleans as Wilson proportions, ``BOOTSTRAP_METRICS`` with a bootstrap
+    interval of the mean, the rest with the t-interval."""
     out = {}
     for k, v in metrics.items():
         v = np.asarray(v)
-        if v.dtype == bool:
+        how = interval_method(k, v)
+        if how == "wilson":
             out[k] = wilson_ci(int(v.sum()), v.size, level)
+        elif how == "bootstrap":
+            s = bootstrap_ci(v, level, n_resamples=n_resamples, method=bootstrap_method)
+            s.pop("method")
+            out[k] = s
         else:
             out[k] = mean_ci(v, level)
     return out
+
+
+def intervals(trials: dict, *, bootstrap_method: str = "BCa") -> dict:
+    """{metric: METHOD} of the metrics of trials {group: {metric: (N,)}} (the ``intervals`` of
+    results.json)."""
+    out = {}
+    for group in trials.values():
+        for k, v in group.items():
+            if k in CONDITION_COLUMNS:
+                continue
+            how = interval_method(k, v)
+            out[k] = f"bootstrap-{bootstrap_method.lower()}" if how == "bootstrap" else how
+    return dict(sorted(out.items()))
 
 
 def paired_ttest(a, b, alternative: str = "greater", level: float = 0.95, *, name: str = "",
@@ -135,14 +249,53 @@ def paired_ttest(a, b, alternative: str = "greater", level: float = 0.95, *, nam
             "ci_high": ci["ci_high"], "t": float(t), "p": float(p), "alternative": alternative}
 
 
+PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy", "optax", "orbax-checkpoint", "chex",
+            "matplotlib")
+
+
 def versions() -> dict:
-    return {"jaxtele": jaxtele.__version__, "jax": jax.__version__, "mujoco": mujoco.__version__,
-            "python": platform.python_version()}
+    """{package: version} of jaxtele, the packages it runs on (``PACKAGES``; None where one is not
+    installed) and python."""
+    out = {"jaxtele": jaxtele.__version__}
+    for name in PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = None
+    out["python"] = platform.python_version()
+    return out
 
 
 def device_info() -> dict:
     devs = jax.devices()
     return {"platform": devs[0].platform, "kind": getattr(devs[0], "device_kind", ""), "count": len(devs)}
+
+
+def git_info(directory=None):
+    """{"commit", "dirty"} of the git checkout holding ``directory`` (default: the jaxtele package),
+    or None outside a checkout (an installed package) or without git."""
+    directory = os.path.dirname(os.path.abspath(jaxtele.__file__)) if directory is None else os.fspath(directory)
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=directory, capture_output=True, text=True,
+                                timeout=10)
+        if commit.returncode != 0:
+            return None
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=directory,
+                                capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip()) if status.returncode == 0 else None}
+
+
+def provenance(argv=None) -> dict:
+    """Where a result came from: the command line (``argv``, default ``sys.argv``), the working
+    folder, the git commit of the jaxtele checkout (None when installed), the host and the time."""
+    try:
+        user = getpass.getuser()
+    except Exception:  # noqa: BLE001 - no user name is no reason to fail a run
+        user = None
+    return {"argv": [str(a) for a in (sys.argv if argv is None else argv)], "cwd": os.getcwd(),
+            "git": git_info(), "host": socket.gethostname(), "user": user, "created": now()}
 
 
 def to_json(x):
@@ -169,34 +322,67 @@ def to_json(x):
     return str(x)
 
 
-def _write_csv(path, trials: dict):
-    """trials: {group: {metric: (N,)}}."""
+def _cell(v):
+    return int(v) if v.dtype == bool else (f"{float(v):.9g}" if v.dtype.kind == "f" else v)
+
+
+def _write_csv(path, trials: dict, key: str = "group"):
+    """trials: {group: {metric: (N,)}}; the condition columns (``CONDITION_COLUMNS``) first."""
     groups = list(trials)
-    cols = sorted({k for g in groups for k in trials[g]})
+    names = {k for g in groups for k in trials[g]}
+    conds = [c for c in CONDITION_COLUMNS if c in names]
+    cols = conds + sorted(names - set(conds))
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["group", "trial"] + cols)
+        w.writerow([key, "trial"] + cols)
         for g in groups:
             arrays = {k: np.asarray(trials[g][k]) for k in trials[g]}
             n = len(next(iter(arrays.values())))
             for i in range(n):
-                row = [g, i]
-                for k in cols:
-                    if k not in arrays:
-                        row.append("")
-                        continue
-                    v = arrays[k][i]
-                    row.append(int(v) if v.dtype == bool else (f"{float(v):.9g}" if v.dtype.kind == "f" else v))
-                w.writerow(row)
+                w.writerow([g, i] + ["" if k not in arrays else _cell(arrays[k][i]) for k in cols])
 
 
-def write_run(out, name: str, results: dict, trials: dict, figures: dict[str, Callable] | None = None) -> Path:
-    """Write ``<out>/<name>/`` atomically: results.json (``results`` plus schema, figure and csv
-    names), trials.csv from ``trials`` {group: {metric: (N,)}}, and each figure by calling
-    ``figures[file_name](path)``. Returns the final folder. Any exception leaves an existing
-    ``<out>/<name>/`` untouched."""
+def free_name(out, name: str) -> str:
+    """``name`` if ``<out>/<name>`` does not exist, else the first free ``name-2``, ``name-3``, ..."""
+    out = Path(os.fspath(out))
+    if not (out / name).exists():
+        return name
+    i = 2
+    while (out / f"{name}-{i}").exists():
+        i += 1
+    return f"{name}-{i}"
+
+
+_WRITERS: list = []
+
+
+def add_writer(fn: Callable) -> Callable:
+    """Register ``fn(results, folder) -> [names]``, called by ``write_run`` inside the temporary
+    folder before it is renamed into place (the pipeline saves the fitted model and the
+    demonstrations of a run this way); returns fn. Registering the same function twice keeps one."""
+    if not callable(fn):
+        raise ValueError(f"fn: expected a callable fn(results, folder), got {fn!r}")
+    if fn not in _WRITERS:
+        _WRITERS.append(fn)
+    return fn
+
+
+def write_run(out, name: str, results: dict, trials: dict, figures: dict[str, Callable] | None = None, *,
+              kind: str | None = None, key: str = "group", overwrite: bool = True) -> Path:
+    """Write ``<out>/<name>/`` atomically: results.json (``results`` plus schema, kind, provenance,
+    intervals, figure, csv and artefact names), trials.csv from ``trials`` {group: {metric: (N,)}}
+    with ``key`` naming the group column, each figure by calling ``figures[file_name](path)`` and
+    the registered artefact writers (``add_writer``). kind: "run" | "sweep" | "tune" (default
+    ``results["kind"]``, else "run"). overwrite: replace an existing ``<out>/<name>/`` (atomically),
+    or False: keep it and write ``free_name(out, name)``. Returns the final folder. Any exception
+    leaves an existing folder untouched."""
+    kind = kind or results.get("kind", "run")
+    if kind not in SCHEMAS:
+        raise ValueError(f"kind: expected one of {tuple(SCHEMAS)}, got {kind!r}")
     out = Path(os.fspath(out))
     out.mkdir(parents=True, exist_ok=True)
+    if not overwrite:
+        name = free_name(out, name)
     final = out / name
     tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{name}-", dir=out))
     umask = os.umask(0)
@@ -206,11 +392,20 @@ def write_run(out, name: str, results: dict, trials: dict, figures: dict[str, Ca
         figures = figures or {}
         for fname, draw in figures.items():
             draw(tmp / fname)
-        _write_csv(tmp / "trials.csv", trials)
-        doc = {"schema": SCHEMA, **results, "figures": sorted(figures), "trials_csv": "trials.csv"}
+        _write_csv(tmp / "trials.csv", trials, key)
+        doc = {"schema": SCHEMAS[kind], "kind": kind, **results}
+        doc.setdefault("provenance", provenance())
+        doc.setdefault("intervals", intervals(trials))
+        doc.update(figures=sorted(figures), trials_csv="trials.csv", join_key=key)
+        artefacts = []
+        for writer in _WRITERS:
+            artefacts += list(writer(doc, tmp) or [])
+        doc["artefacts"] = sorted(set(doc.get("artefacts", [])) | set(artefacts))
         (tmp / "results.json").write_text(json.dumps(to_json(doc), indent=2) + "\n")
         old = None
         if final.exists():
+            if not overwrite:   # taken while this run was writing
+                raise ValueError(f"out: {final} appeared while this run was writing; rerun")
             old = out / f".old-{name}-{os.getpid()}"
             if old.exists():
                 shutil.rmtree(old)
@@ -222,6 +417,54 @@ def write_run(out, name: str, results: dict, trials: dict, figures: dict[str, Ca
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return final
+
+
+class Results(NamedTuple):
+    """A results folder read back: doc (results.json), trials (trials.csv), points (a sweep's
+    points.csv, else None), folder. Tables are pandas DataFrames when pandas is installed, else
+    {column: NumPy array} (numbers as float64, the join key and other text as str)."""
+    doc: dict
+    trials: Any
+    points: Any
+    folder: Path
+
+
+def _read_csv(path):
+    try:
+        import pandas as pd   # optional: a DataFrame where pandas is there
+    except ImportError:
+        pd = None
+    if pd is not None:
+        return pd.read_csv(path)
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, body = rows[0], rows[1:]
+    cols = {}
+    for j, name in enumerate(header):
+        raw = [r[j] for r in body]
+        try:
+            cols[name] = np.array([float(v) if v != "" else np.nan for v in raw], dtype=np.float64)
+        except ValueError:
+            cols[name] = np.array(raw, dtype=str)
+    return cols
+
+
+def load(path) -> Results:
+    """Read a run, sweep or tuning folder written by ``write_run`` (or its results.json)."""
+    p = Path(os.fspath(path))
+    folder = p.parent if p.name == "results.json" else p
+    f = folder / "results.json"
+    if not f.is_file():
+        raise ValueError(f"path: {folder} has no results.json (not a jaxtele results folder)")
+    try:
+        doc = json.loads(f.read_text())
+    except ValueError as e:
+        raise ValueError(f"path: {f} is not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or not str(doc.get("schema", "")).startswith("jaxtele.results"):
+        raise ValueError(f"path: {f} is not a jaxtele results document (schema {doc.get('schema')!r})")
+    trials = _read_csv(folder / doc.get("trials_csv", "trials.csv")) if (folder / "trials.csv").is_file() else None
+    points = _read_csv(folder / "points.csv") if (folder / "points.csv").is_file() else None
+    return Results(doc, trials, points, folder)
 
 
 def fingerprint(doc) -> str:

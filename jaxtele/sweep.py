@@ -11,8 +11,9 @@ its parameter values.
 
 The ``[sweep]`` table::
 
-    mode = "grid"          # grid: the product of the parameters' values; random: n_points draws
+    mode = "grid"          # grid: the product of the parameters' values; random: n_points points
     n_points = 100         # random mode
+    design = "sobol"       # random mode: "sobol" (scrambled), "lhs" (Latin hypercube), "uniform"
     n_trials = 256         # trials per point
     chunk = 4096           # evaluations per compiled call (rounded up to a multiple of the devices)
     metric = "cost"        # ranks the points, colours the heatmaps
@@ -21,7 +22,7 @@ The ``[sweep]`` table::
     [sweep.params]
     "arbiter.sigmoid_o" = {low = -5.0, high = 15.0, n = 10}   # grid: n values, linspace
     "arbiter.alpha_min" = {values = [0.0, 0.3, 0.6]}           # explicit values (grid and random)
-    "operator.delay" = {low = 0.0, high = 0.5}                  # random: uniform in [low, high]
+    "operator.delay" = {low = 0.0, high = 0.5}                  # random: the design over [low, high]
     "arbiter.method" = {values = ["sigmoid", "step"]}           # categorical: by name, one compilation
 
 Names are those of ``jaxtele.pipeline.parameters`` (``table.key``; categorical ones such as
@@ -39,8 +40,17 @@ every device of every process, each process feeds its devices' slices of each ch
 results (``multihost_utils.process_allgather``); process 0 writes the files, on storage that all
 processes see.
 
-Outputs (``<out>/<name>-sweep/``): results.json (the points, per-point mean and 95 % CI of every metric,
-the best point), points.csv (one row per point), trials.csv (one row per trial evaluation) and
+Random designs (``scipy.stats.qmc``, seeded by the config's seed): the continuous parameters
+({low, high}) are the columns of one d-dimensional design in the unit cube, scaled to their
+ranges: a scrambled Sobol sequence ("sobol", the default; balanced when n_points is a power of
+two), a Latin hypercube ("lhs": every parameter's range cut into n_points strata, one point in
+each) or independent uniform draws ("uniform"); parameters given by ``values`` are drawn
+uniformly among their values.
+
+Outputs (``<out>/<name>-sweep/``, schema ``jaxtele.results.sweep/2``): results.json (the points, per-point
+mean and 95 % CI of every metric (``jaxtele.results.summarize``; bootstrap intervals by the percentile
+method with 1,000 resamples), the best point), points.csv (one row per point, ``point`` its index),
+trials.csv (one row per trial evaluation: ``point, trial``, the same ``point`` as points.csv) and
 heatmaps (``heatmap_<metric>.png``: the metric over the first two swept parameters, other swept
 parameters at their best values; a line plot for one parameter).
 """
@@ -58,15 +68,18 @@ from typing import Optional
 import jax
 import numpy as np
 from jax.experimental import multihost_utils
+from scipy.stats import qmc
 
+from jaxtele import _validate as V
 from jaxtele import config as C
 from jaxtele import pipeline as PL
 from jaxtele import report
 from jaxtele import results as R
+from jaxtele.recipes import builders as B
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 
-__all__ = ["space", "points", "run", "mesh", "evaluate_sharded", "summary_table", "save_chunk", "load_chunk"]
+__all__ = ["space", "points", "design", "DESIGNS", "run", "mesh", "evaluate_sharded", "summary_table", "save_chunk", "load_chunk"]
 
 
 # ----------------------------------------------------------------------------- the design
@@ -121,23 +134,48 @@ def space(cfg: C.Config, params: Optional[dict] = None) -> dict:
     return out
 
 
+DESIGNS = ("sobol", "lhs", "uniform")
+
+
+def design(kind: str, n: int, d: int, seed: int) -> np.ndarray:
+    """(n, d) points in the unit cube [0, 1)^d: a scrambled Sobol sequence (``qmc.Sobol``), a Latin
+    hypercube (``qmc.LatinHypercube``) or uniform draws, seeded by ``seed``."""
+    if kind not in DESIGNS:
+        raise ValueError(f"kind: expected one of {DESIGNS}, got {kind!r}")
+    n, d = V.positive_int("n", n), V.positive_int("d", d)
+    rng = np.random.default_rng(seed)
+    if kind == "uniform":
+        return rng.uniform(size=(n, d))
+    if kind == "lhs":
+        return qmc.LatinHypercube(d, rng=rng).random(n)
+    sobol = qmc.Sobol(d, scramble=True, rng=rng)
+    m = int(np.ceil(np.log2(n)))
+    # the first n points of a balanced 2^m sequence (all of it when n is a power of two)
+    return sobol.random_base2(m)[:n]
+
+
 def points(cfg: C.Config, spec: Optional[dict] = None) -> dict:
     """{name: list of P values}: the grid's product (first parameter slowest) or ``n_points``
-    uniform draws (numpy Generator seeded by the config's seed; explicit values drawn uniformly)."""
+    points of the ``[sweep] design`` (see the module docstring; seeded by the config's seed;
+    explicit values drawn uniformly among them)."""
     spec = space(cfg) if spec is None else spec
     if cfg.sweep.mode == "grid":
         axes = [s["values"] if "values" in s else np.linspace(s["low"], s["high"], s["n"]).tolist()
                 for s in spec.values()]
         prod = list(itertools.product(*axes))
         return {name: [p[i] for p in prod] for i, name in enumerate(spec)}
-    rng = np.random.default_rng(cfg.seed)
     n = cfg.sweep.n_points
+    kind = getattr(cfg.sweep, "design", "uniform")
+    ranged = [name for name, s in spec.items() if "values" not in s]
+    rng = np.random.default_rng([cfg.seed, 1])      # the explicit values' draws, apart from the design
+    unit = design(kind, n, len(ranged), cfg.seed) if ranged else np.zeros((n, 0))
     out = {}
     for name, s in spec.items():
         if "values" in s:
             out[name] = [s["values"][i] for i in rng.integers(0, len(s["values"]), n)]
         else:
-            out[name] = rng.uniform(s["low"], s["high"], n).tolist()
+            u = unit[:, ranged.index(name)]
+            out[name] = (s["low"] + (s["high"] - s["low"]) * u).tolist()
     return out
 
 
@@ -228,11 +266,19 @@ def _delay_steps(cfg, pts) -> int:
 
 
 def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, print_fn=None,
-        the_mesh=None) -> dict:
+        the_mesh=None, overwrite=True) -> dict:
     """Run the config's sweep (see the module docstring). n_trials, chunk: override ``[sweep]``'s.
-    Returns the results dict (also written to ``<out>/<name>/`` when out is given)."""
+    Returns the results dict (also written to ``<out>/<name>-sweep/`` when out is given; with
+    overwrite=False an existing folder is kept and the results go to ``<name>-sweep-2``, ...)."""
+    with B.progress_to(print_fn):
+        return _run(cfg, out, n_trials=n_trials, chunk=chunk, progress=progress, print_fn=print_fn,
+                    the_mesh=the_mesh, overwrite=overwrite)
+
+
+def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
     t0 = time.perf_counter()
     say = print_fn or (lambda *a: None)
+    cfg = B.resolve_physics(cfg)
     sw = cfg.sweep
     spec = space(cfg)
     pts = points(cfg, spec)
@@ -308,7 +354,7 @@ def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, p
         for j, p in enumerate(members):
             metrics[p] = {k: v[j * N:(j + 1) * N] for k, v in per_eval.items()}
 
-    summaries = [R.summarize(m) for m in metrics]
+    summaries = [R.summarize(m, n_resamples=1000, bootstrap_method="percentile") for m in metrics]
     score = np.array([s[metric]["mean"] for s in summaries])
     best = int(np.argmax(score)) if _higher_is_better(metric) else int(np.argmin(score))
     res = {"name": cfg.name, "experiment": cfg.experiment, "kind": "sweep",
@@ -317,14 +363,16 @@ def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, p
            "processes": jax.process_count(), "evaluations": P * N, "chunks_run": counts["run"],
            "chunks_resumed": counts["resumed"], "chunks_damaged": counts["damaged"], "metric": metric,
            "best": {"index": best, **{n: pts[n][best] for n in spec}, "stats": summaries[best][metric]},
-           "summaries": summaries, "versions": R.versions(), "device": R.device_info(), "created": R.now()}
+           "summaries": summaries, "intervals": R.intervals({0: metrics[0]}, bootstrap_method="percentile"),
+           "versions": R.versions(), "device": R.device_info(), "created": R.now(), "provenance": R.provenance()}
     res["wall_seconds"] = time.perf_counter() - t0
     res["evaluations_per_second"] = P * N / res["wall_seconds"]
     res["table"] = summary_table(res)
     if folder is not None and jax.process_index() == 0:
-        trials = {f"p{p:04d}": metrics[p] for p in range(P)}
+        trials = {p: metrics[p] for p in range(P)}
         figures = report.sweep_heatmaps(res, metrics, PL.STATIC + tuple(cats))
-        final = R.write_run(out, f"{cfg.name}-sweep", res, trials, figures)
+        final = R.write_run(out, f"{cfg.name}-sweep", res, trials, figures, kind="sweep", key="point",
+                            overwrite=overwrite)
         _write_points_csv(final / "points.csv", res)
         res["out"] = str(final)
     return res

@@ -40,6 +40,7 @@ from jaxtele import config as C
 from jaxtele import pipeline as PL
 from jaxtele import report
 from jaxtele import results as R
+from jaxtele.recipes import builders as B
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 from jaxtele.static import static_dataclass
@@ -143,12 +144,21 @@ def _manager(directory: Path):
         max_to_keep=2, create=True), item_names=("state", "history"))
 
 
-def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, stop_after=None) -> dict:
+def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, stop_after=None,
+        overwrite=True) -> dict:
     """Tune the config's ``[tune.params]`` (see the module docstring); returns the results dict.
     steps: override ``[tune] steps``; stop_after: end (as if killed) after this many steps of this
-    call, before the evaluation (for tests of resuming)."""
+    call, before the evaluation (for tests of resuming); overwrite=False: an existing
+    ``<name>-tune/`` is kept and the results go to ``<name>-tune-2``, ..."""
+    with B.progress_to(print_fn):
+        return _run(cfg, out, steps=steps, progress=progress, print_fn=print_fn, stop_after=stop_after,
+                    overwrite=overwrite)
+
+
+def _run(cfg, out, *, steps, progress, print_fn, stop_after, overwrite):
     t0 = time.perf_counter()
     say = print_fn or (lambda *a: None)
+    cfg = B.resolve_physics(cfg)
     t = cfg.tune
     spec = space(cfg)
     names = list(spec)
@@ -256,12 +266,14 @@ def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, s
     res["metrics"] = {g: R.summarize(m) for g, m in trials.items()}
     res["tests"] = [R.paired_ttest(trials["initial"][k], trials["tuned"][k], "greater", name="initial -> tuned",
                                    metric=k) for k in ("cost", "completion_time")]
-    res.update(test_evaluations=2 * t.n_test, versions=R.versions(), device=R.device_info(), created=R.now())
+    res.update(test_evaluations=2 * t.n_test, versions=R.versions(), device=R.device_info(), created=R.now(),
+               provenance=R.provenance())
     res["wall_seconds"] = time.perf_counter() - t0
     res["table"] = _table(res)
     if out is not None:
         res["out"] = str(R.write_run(out, f"{cfg.name}-tune", res, trials,
-                                     {"tune_history.png": lambda p: report.tune_history(res, p)}))
+                                     {"tune_history.png": lambda p: report.tune_history(res, p)}, kind="tune",
+                                     overwrite=overwrite))
     return res
 
 

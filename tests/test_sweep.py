@@ -42,7 +42,7 @@ def _free_port():
 
 
 def _spawn(out, chunk, devices, *extra, fitted):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}",
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={devices}",
                JAXTELE_TEST_FITTED=str(fitted))
     return subprocess.Popen([sys.executable, str(HELPER), str(out), str(chunk), *map(str, extra)], cwd=ROOT,
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -190,7 +190,7 @@ def test_each_point_equals_pipeline_evaluate(runs, reference):
     rows = list(csv.DictReader(open(Path(res["out"]) / "trials.csv")))
     assert len(rows) == P * N
     for row in rows:
-        p, i = int(row["group"][1:]), int(row["trial"])
+        p, i = int(row["point"]), int(row["trial"])
         for k in ("completion_time", "path_length", "mean_alpha", "cost"):
             np.testing.assert_allclose(float(row[k]), ref[k][p, i], rtol=1e-8, atol=1e-12, err_msg=k)
         assert int(row["success"]) == int(ref["success"][p, i])

@@ -5,26 +5,87 @@ Loop builders have the signatures of ``jaxtele.sim.trial.Loop``: ``make_predicto
 values, soft)``, ``make_arbiter(loop, values, soft)``, ``make_assistant(loop)``; ``values`` holds
 the traced parameters by name (``predictor.beta``, ``arbiter.alpha``, ...), ``loop.model`` the
 fitted model and ``loop.settings`` the fit's static settings.
+
+Demonstrations (``record_demos``): recorded by the noise-free operator, or read from ``[demos] path``
+(an npz of the ``jaxtele.demos/1`` schema, ``jaxtele.sim.demos``). Progress lines of the slow
+phases (recording, fitting; ``say``) go to the print function of the run in progress
+(``start_run`` / ``progress_to``); ``collect_demos()`` hands the demonstrations a fit used to its
+caller (``jaxtele.pipeline`` saves them beside the model).
 """
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import time
 
 import jax
 import numpy as np
 
 from jaxtele import arbitration, assistance, goals, ioc, tphsmm
+from jaxtele import config as C
 from jaxtele import results as R
 from jaxtele.sim import demos as sim_demos
 
-__all__ = ["record_demos", "fit_tphsmm", "tphsmm_predictor", "tphsmm_assistant", "confidence_switch_arbiter",
+__all__ = ["record_demos", "say", "progress_to", "collect_demos", "fit_tphsmm", "tphsmm_predictor", "tphsmm_assistant", "confidence_switch_arbiter",
            "fit_ioc", "ioc_predictor", "goal_assistant", "paper001_arbiter", "start_run", "run_args", "header",
-           "paired"]
+           "paired", "trial_conditions", "resolve_physics"]
+
+
+_PROGRESS: contextvars.ContextVar = contextvars.ContextVar("jaxtele_progress", default=None)
+_COLLECT: contextvars.ContextVar = contextvars.ContextVar("jaxtele_collect_demos", default=None)
+
+
+def say(message: str) -> None:
+    """A progress line to the print function of the run in progress (silent without one)."""
+    fn = _PROGRESS.get()
+    if fn is not None:
+        fn(message)
+
+
+@contextlib.contextmanager
+def progress_to(print_fn):
+    """Progress lines (``say``) go to print_fn (None: silent) within the block."""
+    token = _PROGRESS.set(print_fn)
+    try:
+        yield
+    finally:
+        _PROGRESS.reset(token)
+
+
+@contextlib.contextmanager
+def collect_demos():
+    """Within the block, every demonstration set a fit uses is appended to the yielded list."""
+    got: list = []
+    token = _COLLECT.set(got)
+    try:
+        yield got
+    finally:
+        _COLLECT.reset(token)
 
 
 def record_demos(key, demos_table, task):
-    """Demonstrations of the noise-free operator on an ideal device (``[demos]`` n_demos, physics)."""
-    return sim_demos.record_demos(key, task, demos_table.n_demos, physics=demos_table.physics)
+    """Demonstrations for a fit: read from ``[demos] path`` when set (checked against the task: its
+    number of frames P), else recorded by the noise-free operator on an ideal device (``[demos]``
+    n_demos, physics)."""
+    t0 = time.perf_counter()
+    path = getattr(demos_table, "path", "")
+    if path:
+        d = sim_demos.load_demos(path)
+        P = d.frames.A.shape[1]
+        if P != task.n_frames:
+            raise ValueError(f"[demos] path: {path} has {P} task frame(s) per demonstration; the {task.name} task "
+                             f"has {task.n_frames} (frames_A: expected (N, {task.n_frames}, 3, 3))")
+        say(f"demonstrations: {d.positions.shape[0]} read from {path} (T = {d.positions.shape[1]}, "
+            f"dt = {d.dt:g} s)")
+    else:
+        say(f"recording {demos_table.n_demos} demonstrations ({demos_table.physics} physics) ...")
+        d = sim_demos.record_demos(key, task, demos_table.n_demos, physics=demos_table.physics)
+        say(f"  {demos_table.n_demos} demonstrations in {time.perf_counter() - t0:.1f} s "
+            f"({int(np.sum(d.success))} completed)")
+    got = _COLLECT.get()
+    if got is not None:
+        got.append(d)
+    return d
 
 
 # ----------------------------------------------------------------------------- paper 000
@@ -39,10 +100,13 @@ def fit_tphsmm(key, demos_table, model_table, task):
     T = int(d.lengths.max())
     K = model_table.n_states
     max_duration = model_table.max_duration or max(2, int(2 * T / K))
+    say(f"fitting the TP-HSMM (K = {K}, {model_table.n_iter} EM iterations, {model_table.n_restarts} restart(s)) ...")
+    t1 = time.perf_counter()
     x2, f2 = tphsmm.paper_layout(d.positions[:, :T], d.frames)
     f32 = lambda a: np.asarray(a, np.float32)  # noqa: E731
     model = tphsmm.fit(k_fit, f32(x2), tphsmm.Frames(f32(f2.A), f32(f2.b)), K, max_duration, model_table.n_iter,
                        lengths=d.lengths, n_restarts=model_table.n_restarts)
+    say(f"  fitted in {time.perf_counter() - t1:.1f} s")
     return model, {"max_duration": int(max_duration), "demo_dt": float(d.dt), "n_demos": int(d.positions.shape[0]),
                    "demo_success": float(np.mean(d.success)), "seconds": time.perf_counter() - t0}
 
@@ -81,8 +145,11 @@ def fit_ioc(key, demos_table, model_table, task):
     k_demo, k_fit = jax.random.split(key)
     d = record_demos(k_demo, demos_table, task)
     H = min(model_table.horizon, d.positions.shape[1])
+    say(f"fitting the inverse LQR ({model_table.n_iter} Adam steps on {d.positions.shape[0]} demonstrations) ...")
+    t1 = time.perf_counter()
     model = ioc.fit(k_fit, np.asarray(d.positions[:, :H], np.float32), np.asarray(d.goals, np.float32),
                     float(d.dt), model_table.n_iter, learning_rate=model_table.learning_rate)
+    say(f"  fitted in {time.perf_counter() - t1:.1f} s")
     return model, {"demo_dt": float(d.dt), "n_demos": int(d.positions.shape[0]),
                    "demo_success": float(np.mean(d.success)), "seconds": time.perf_counter() - t0}
 
@@ -114,13 +181,27 @@ def paper001_arbiter(loop, values, soft):
 
 def start_run(cfg, n_trials, seed, out, print_fn, message):
     """The head of every recipe's ``run``: checks the arguments and the output folder before any
-    work, prints ``message`` through print_fn (None: silent); returns (cfg with the run's seed,
-    n_trials, seed, say)."""
+    work, resolves physics "auto" (``jaxtele.config.resolve_physics``, said in one line), prints
+    ``message`` through print_fn (None: silent) and sends the progress lines of the run to it;
+    returns (the effective cfg: with the run's seed, n_trials and physics; n_trials, seed, say)."""
     n_trials, seed = run_args(cfg, n_trials, seed)
     R.check_out(out)
-    say = print_fn or (lambda *a: None)
-    say(message)
-    return cfg.replace(seed=seed), n_trials, seed, say
+    out_fn = print_fn or (lambda *a: None)
+    _PROGRESS.set(print_fn)
+    cfg = resolve_physics(cfg)
+    out_fn(message)
+    return cfg.replace(seed=seed, n_trials=n_trials), n_trials, seed, out_fn
+
+
+def resolve_physics(cfg):
+    """cfg with physics "auto" resolved (MJX on an accelerator, kinematic on a CPU), said in one
+    progress line; other physics unchanged."""
+    if cfg.physics != "auto":
+        return cfg
+    physics = C.resolve_physics("auto")
+    backend = jax.default_backend()
+    say(f"physics auto -> {physics} ({'no accelerator: jax runs on the CPU; --physics mjx for the full robot' if physics == 'kinematic' else f'jax backend {backend}: the full MJX robot'})")
+    return cfg.replace(physics=physics)
 
 
 def run_args(cfg, n_trials, seed):
@@ -136,9 +217,21 @@ def run_args(cfg, n_trials, seed):
 
 def header(cfg, n_trials, seed, t0) -> dict:
     """The common head of a run's results dict."""
-    return {"name": cfg.name, "experiment": cfg.experiment, "config": cfg.as_dict(), "seed": int(seed),
+    return {"kind": "run", "name": cfg.name, "experiment": cfg.experiment,
+            "config": cfg.replace(seed=int(seed), n_trials=int(n_trials)).as_dict(), "seed": int(seed),
             "n_trials": int(n_trials), "versions": R.versions(), "device": R.device_info(), "created": R.now(),
-            "physics": cfg.physics, "wall_seconds": time.perf_counter() - t0}
+            "provenance": R.provenance(), "physics": cfg.physics, "wall_seconds": time.perf_counter() - t0}
+
+
+def trial_conditions(true_goal, k_end) -> dict:
+    """The per-trial conditions of trials.csv (``jaxtele.results.CONDITION_COLUMNS``) from the
+    recorded intended goal true_goal (N, T) int and the last valid step k_end (N,)
+    (``jaxtele.report.k_end``): ``goal`` (told at the start), ``goal_final`` (intended at k_end) and
+    ``mind_change`` (they differ)."""
+    tg = np.asarray(true_goal)
+    first = tg[:, 0].astype(np.int64)
+    last = tg[np.arange(tg.shape[0]), np.asarray(k_end)].astype(np.int64)
+    return {"goal": first, "goal_final": last, "mind_change": first != last}
 
 
 def paired(trials, a, b, metric, alternative):

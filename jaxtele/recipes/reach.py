@@ -48,8 +48,8 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     """The reach experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
     cfg, n_trials, seed, _ = B.start_run(
-        cfg, n_trials, seed, out, print_fn, f"recording {cfg.demos.n_demos} demonstrations and fitting the TP-HSMM "
-        f"(K={cfg.model.n_states}, P=1 object frame, paper layout) ...")
+        cfg, n_trials, seed, out, print_fn, f"reach: TP-HSMM (K={cfg.model.n_states}, P=1 object frame, paper layout), "
+        f"{n_trials or cfg.n_trials} trials per group")
     loop = pipeline.build(cfg)
     t_model = time.perf_counter() - t0
     _, k_case, _ = pipeline.seed_keys(cfg)
@@ -59,14 +59,15 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     dt = loop.control.dt
 
     def reduce(rec, samples, m):
-        return report.accuracy_curve(rec.probs, rec.true_goal, report.k_end(m, dt, loop.n_steps), fractions)
+        k_end = report.k_end(m, dt, loop.n_steps)
+        return report.accuracy_curve(rec.probs, rec.true_goal, k_end, fractions), B.trial_conditions(rec.true_goal, k_end)
 
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     groups, trials, curves = {}, {}, {}
     for g, values in GROUPS.items():
-        m, correct = trial.run(loop, values, keys, batch_size=cfg.batch_size, reduce=reduce,
-                               progress=f"reach {g}" if progress else None)
-        trials[g], groups[g] = m, R.summarize(m)
+        m, (correct, conditions) = trial.run(loop, values, keys, batch_size=cfg.batch_size, reduce=reduce,
+                                             progress=f"reach {g}" if progress else None)
+        trials[g], groups[g] = {**conditions, **m}, R.summarize(m)
         curves[f"accuracy_{g}"] = {"fractions": fractions.tolist(),
                                    "stats": [R.wilson_ci(int(c.sum()), c.size) for c in correct.T]}
     s = loop.settings

@@ -17,14 +17,67 @@ and figures are made:
 
 Adding an experiment: a module with its recipe (``register(Recipe(...))`` at import) and a TOML file
 whose ``experiment`` names it; its config schema goes into ``jaxtele.config.SCHEMAS``.
+
+Bringing a predictor or an arbiter without touching jaxtele: ``[predictor] builder`` / ``[arbiter]
+builder`` in the config name a loop builder by import path, ``"package.module:function"``, or a
+built-in one by name (``PREDICTORS``, ``ARBITERS``); ``resolve`` finds it (a module next to the
+config file is found too). The function has the builder signature above and reads its parameters
+from ``values`` (the experiment's own, e.g. ``values["arbiter.alpha"]``, and the ``params`` table
+of its config section, e.g. ``[arbiter] params = {gain = 0.5}`` -> ``values["arbiter.gain"]``).
 """
 from __future__ import annotations
 
+import importlib
+import os
+import sys
 from typing import Callable, NamedTuple
 
+from jaxtele.recipes import builders as B
 from jaxtele.static import FrozenMap
 
-__all__ = ["Recipe", "RECIPES", "register", "get"]
+__all__ = ["Recipe", "RECIPES", "register", "get", "resolve", "PREDICTORS", "ARBITERS"]
+
+PREDICTORS = {"tphsmm": B.tphsmm_predictor, "ioc": B.ioc_predictor}
+"""Built-in predictor builders by name (paper 000's TP-HSMM predictor, paper 001's inverse LQR)."""
+
+ARBITERS = {"confidence_switch": B.confidence_switch_arbiter, "paper001": B.paper001_arbiter}
+"""Built-in arbiter builders by name (paper 000 eq 21 / 29, paper 001 eq 12-14)."""
+
+
+def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str = "") -> Callable:
+    """The function a config names: a key of ``builtins`` or ``"package.module:function"``
+    (``package.module`` importable, or a module file in ``base_dir``: the config's folder).
+    Raises ValueError naming ``where`` when it cannot be found or is not callable."""
+    if not isinstance(spec, str) or not spec:
+        raise ValueError(f"{where}: expected a built-in name ({', '.join(builtins)}) or 'package.module:function', "
+                         f"got {spec!r}")
+    if spec in builtins:
+        return builtins[spec]
+    module, sep, attr = spec.partition(":")
+    if not sep or not module or not attr:
+        raise ValueError(f"{where}: {spec!r} is neither a built-in name ({', '.join(builtins)}) nor an import path "
+                         f"'package.module:function'")
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        top = module.split(".")[0]
+        local = base_dir and (os.path.isfile(os.path.join(base_dir, top + ".py"))
+                              or os.path.isdir(os.path.join(base_dir, top)))
+        if e.name != top or not local:
+            raise ValueError(f"{where}: cannot import {module!r} ({e})") from None
+        sys.path.insert(0, base_dir)
+        try:
+            mod = importlib.import_module(module)
+        finally:
+            sys.path.remove(base_dir)
+    obj = mod
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"{where}: module {module!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ValueError(f"{where}: {spec!r} is not callable (got {type(obj).__name__})")
+    return obj
 
 
 class Recipe(NamedTuple):
