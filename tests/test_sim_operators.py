@@ -399,16 +399,19 @@ OLD_CASES = {      # name: (params, device, goal, tau, key, alpha, assist), as r
 }
 
 
-def test_new_stages_off_reproduce_the_old_operators_trials_bit_for_bit():
+def test_new_stages_off_reproduce_the_old_operators_trials():
+    """To rounding, not bitwise: the fixture was recorded at XLA's default optimization level and the
+    suite compiles at level 0 (conftest), which moves float64 results by ulps (1e-14 here), float32
+    ones by rounding compounded over the trial (6e-6 here)."""
     ref = np.load(FIXTURE)
     for name, (p, d, g, tau, key, alpha, assist) in OLD_CASES.items():
         rec = run(p, d, goal=g, tau=tau, key=key, alpha=alpha, assist=assist)
-        np.testing.assert_array_equal(rec.cmd, ref[name + "/cmd"], err_msg=name)
-        np.testing.assert_array_equal(rec.goal, ref[name + "/goal"], err_msg=name)
+        np.testing.assert_allclose(rec.cmd, ref[name + "/cmd"], rtol=1e-12, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(rec.goal, ref[name + "/goal"], rtol=1e-12, atol=1e-12, err_msg=name)
     rec = run(ops.OperatorParams(change_prob=1.0, delay=0.5), ops.depth_camera(), goal=2, tau=0.1, key=5,
               start=START.astype(np.float32), goals=GOALS.astype(np.float32))
     assert rec.cmd.dtype == np.float32
-    np.testing.assert_array_equal(rec.cmd, ref["f32_camera/cmd"])
+    np.testing.assert_allclose(rec.cmd, ref["f32_camera/cmd"], rtol=1e-4, atol=2e-5)   # float32 rounding over 400 steps
 
 
 def _axis_np(az, el):
@@ -648,3 +651,31 @@ def test_new_fields_are_config_keys_swept_and_checked_by_the_one_range():
         PL.check_values(cfg, {"device.mirror": 0.3})
     with pytest.raises(ValueError, match="max_delay_steps"):     # a long device latency needs a bigger buffer
         PL.check_values(cfg, {"operator.device_latency": 9.0}, max_delay_steps=100)
+
+
+@pytest.mark.parametrize("task", sorted(ops.REALISTIC_TASKS))
+def test_realistic_operators_are_fitts_calibrated_and_valid(task):
+    over, device = ops.realistic(task)
+    setup, W, D, perception = ops.REALISTIC_TASKS[task]
+    p = ops.OperatorParams(**over)
+    ops.validate(p)
+    assert p.target_width == W and all(getattr(p, k) == v for k, v in setup.items())
+    # closed form of the endpoint variance at the end of the primary movement (calibrate_motor_noise's
+    # docstring), in float64 NumPy: it equals Fitts' effective width (W / 4.133)^2
+    lag = p.delay + p.device_latency + p.display_latency
+    T = p.fitts_a + (p.fitts_b + p.fitts_lag_slope * lag) * np.log2(1.0 + D / W)
+    m = np.exp(0.5 * p.speed_cv ** 2)
+    var = p.bias_std ** 2 + p.motor_noise_floor ** 2 * (p.reaction_time + T * m) \
+        + p.motor_noise_gain ** 2 * 10.0 / 7.0 * D ** 2 * m / T
+    np.testing.assert_allclose(var, (W / 4.133) ** 2, rtol=1e-12)
+    # the headset tasks map the Vive through paper 000's eq 1-5 and look through a compressing HMD
+    headset = setup is ops.VR_HEADSET
+    assert device == ({"vr_mapping": 1.0} if headset else {})
+    assert p.depth_compression == (0.73 if headset else 1.0)
+    if perception is not None:
+        assert (p.perception_noise_lateral, p.perception_noise_depth) == perception
+
+
+def test_realistic_refuses_an_unknown_task():
+    with pytest.raises(ValueError, match="task"):
+        ops.realistic("juggling")

@@ -121,7 +121,7 @@ __all__ = ["OperatorParams", "DeviceParams", "OperatorObservation", "OperatorSta
            "human", "true_goal", "noise_free", "vr_controller", "depth_camera", "ideal_device",
            "validate", "minimum_jerk", "delay_steps", "RANGES", "Range", "field_error", "view_frame",
            "perception_noise", "perceived_offset", "perceived_position", "motor_noise_increment",
-           "calibrate_motor_noise", "vr_arm_mapping", "vr_hand_position", "vr_device_sample", "plan_trial",
+           "calibrate_motor_noise", "VR_HEADSET", "FACING_ROBOT", "REALISTIC_TASKS", "realistic", "vr_arm_mapping", "vr_hand_position", "vr_device_sample", "plan_trial",
            "perceive", "change_intention", "bump_and_wait", "visual_correction", "tremor", "motor_noise",
            "device_output", "Human", "Segment", "MAX_DELAY_STEPS"]
 
@@ -584,6 +584,54 @@ def calibrate_motor_noise(params, distance, target_width=None) -> float:
         raise ValueError(f"calibrate_motor_noise: bias_std and motor_noise_floor alone give an endpoint std of "
                          f"{np.sqrt(sd ** 2 - rest):.4g} m >= W / 4.133 = {sd:.4g} m")
     return float(np.sqrt(rest * T / (10.0 / 7.0 * d * d * m)))
+
+
+VR_HEADSET = {"view_azimuth": 0.0, "view_elevation": -0.5, "view_distance": 0.8, "depth_compression": 0.73,
+              "display_latency": 0.1, "device_latency": 0.03, "bias_std": 0.0, "motor_noise_floor": 1e-3}
+"""Paper 000's VR set-up (Vive controller, headset showing the robot-mounted Kinect's video, Fig. 2a):
+the view forward and down on the table (elevation, distance: OUR VALUES), Renner et al. 2013's mean
+HMD depth compression 0.73, Kinect-video-to-headset lag 0.1 s and Vive-to-robot lag 0.03 s (OUR
+VALUES), no separate aiming bias (the endpoint scatter is the calibrated motor noise), a motor-noise
+floor of 1 mm/sqrt(s) (OUR VALUE). With ``vr_mapping = 1`` on the device."""
+
+FACING_ROBOT = {"view_azimuth": math.pi, "view_elevation": -0.2, "view_distance": 2.0, "depth_compression": 1.0,
+                "display_latency": 0.0, "device_latency": 0.1, "bias_std": 0.0, "motor_noise_floor": 1e-3,
+                "perception_noise_lateral": 0.01, "perception_noise_depth": 0.03}
+"""Paper 001's set-up (Sec. IV: the operator stands facing the robot and sees it and the goals, a
+Kinect in front): view along -x, about 2 m away (OUR VALUE), a direct view (no compression, no
+display lag), the skeleton pipeline's latency 0.1 s at 30 fps (OUR VALUE), perceived-position
+errors of 1 cm across / 3 cm along the view at 2 m (OUR VALUES, small beside the 0.13 m ball)."""
+
+REALISTIC_TASKS = {
+    # task: (set-up, W = the task's real tolerance [m], mean start-to-goal distance D [m], perception
+    # (lateral, depth) [m] or None: the set-up's)
+    "reach": (VR_HEADSET, 0.06, 0.289, (0.001, 0.002)),
+    "peg_in_hole": (VR_HEADSET, 0.008, 0.246, (0.001, 0.002)),
+    "pointing": (FACING_ROBOT, 0.26, 0.95, None),
+}
+"""The realistic operator per task (issue 12; values and sources in
+experiments/results/operator_calibration.md): W is twice the success radius (reach, 3 cm), twice
+the peg's radial clearance (4 mm) or the goal ball's diameter (pointing, 0.13 m); D the tasks' mean
+distance (pointing: paper 001's goals, 0.92-0.97 m from the neutral pose); the headset's
+perception noise 1 mm across / 2 mm along the view (OUR VALUES, checked against the direct-mode
+constraint of the calibration: a direct-mode operator still inserts the peg)."""
+
+
+def realistic(task: str) -> tuple[dict, dict]:
+    """The realistic operator of ``task`` ("reach", "peg_in_hole", "pointing"; ``REALISTIC_TASKS``):
+    (OperatorParams field overrides, DeviceParams field overrides), dicts of Python floats.
+    ``target_width`` is the task's tolerance W and ``motor_noise_gain`` is solved by
+    ``calibrate_motor_noise`` (Fitts' effective width W / 4.133 at the task's mean distance), never
+    typed in. The device overrides turn paper 000's VR mapping on for the headset tasks."""
+    if task not in REALISTIC_TASKS:
+        raise ValueError(f"task: expected one of {sorted(REALISTIC_TASKS)}, got {task!r}")
+    setup, width, distance, perception = REALISTIC_TASKS[task]
+    over = dict(setup, target_width=width)
+    if perception is not None:
+        over.update(perception_noise_lateral=perception[0], perception_noise_depth=perception[1])
+    over["motor_noise_gain"] = calibrate_motor_noise(OperatorParams(**over), distance, width)
+    device = {"vr_mapping": 1.0} if setup is VR_HEADSET else {}
+    return over, device
 
 
 def vr_arm_mapping(device, start) -> mapping.ArmMapping:
