@@ -32,6 +32,11 @@ npz schema (version 1, ``SCHEMA``)
 ``jaxtele.tphsmm.fit`` (demos in the base frame, one set of frames per demonstration).
 ``load_demos`` validates every key (presence, dtype, shape, finiteness, ranges) and raises
 ValueError naming the key.
+
+Bringing your own demonstrations: ``from_arrays(positions, frames, dt, ...)`` converts a plain
+(N, T, 3) array (or a list of N arrays (T_i, 3) of different lengths) and the task frames of each
+demonstration into ``Demos`` (edge padding, lengths, goals and success filled in), and
+``save_demos`` writes the npz that ``[demos] path`` of a config reads.
 """
 from __future__ import annotations
 
@@ -46,7 +51,7 @@ from jaxtele.sim import operators as ops
 from jaxtele.sim import trial as _trial
 from jaxtele.tphsmm import Frames
 
-__all__ = ["Demos", "SCHEMA", "record_demos", "save_demos", "load_demos", "check_demos",
+__all__ = ["Demos", "SCHEMA", "record_demos", "save_demos", "load_demos", "check_demos", "from_arrays",
            "NO_ASSIST", "uniform_predictor"]
 
 SCHEMA = "jaxtele.demos/1"
@@ -124,6 +129,41 @@ def check_demos(demos: Demos, name: str = "demos") -> Demos:
     if not isinstance(demos.task, str):
         raise ValueError(f"{name}.task: expected a str, got {type(demos.task).__name__}")
     return Demos(pos, lengths, Frames(A, b), goals, dt, demos.task, success)
+
+
+def from_arrays(positions, frames, dt, *, lengths=None, goals=None, success=None, task: str = "user") -> Demos:
+    """Demonstrations from plain arrays.
+
+    positions: (N, T, 3) [m], or a list of N arrays (T_i, 3) (padded to the longest by repeating
+    each one's last sample; lengths T_i); frames: ``jaxtele.tphsmm.Frames`` (A (N, P, 3, 3),
+    b (N, P, 3)), a pair (A, b), or b alone (N, P, 3): frame origins with A = I; dt: s, the
+    sampling period; lengths: (N,) int (default: all T, or the list's T_i); goals: (N, 3)
+    (default: each demonstration's last valid sample); success: (N,) bool (default all True);
+    task: a name. Returns validated ``Demos`` (``check_demos``)."""
+    if isinstance(positions, (list, tuple)):
+        seqs = [V.array(f"positions[{i}]", p, ("T", 3)).astype(np.float64) for i, p in enumerate(positions)]
+        if not seqs:
+            raise ValueError("positions: expected at least one demonstration")
+        given = np.array([s.shape[0] for s in seqs])
+        T = int(given.max())
+        positions = np.stack([np.concatenate([s, np.repeat(s[-1:], T - s.shape[0], 0)]) for s in seqs])
+        lengths = given if lengths is None else lengths
+    positions = V.array("positions", positions, ("N", "T", 3)).astype(np.float64)
+    N, T = positions.shape[:2]
+    lengths = np.full(N, T, np.int64) if lengths is None else np.asarray(lengths)
+    if isinstance(frames, Frames) or (isinstance(frames, (tuple, list)) and len(frames) == 2):
+        A, b = frames
+    else:
+        b = V.array("frames", frames, ("N", "P", 3))
+        A = np.broadcast_to(np.eye(3), b.shape[:2] + (3, 3))
+    lengths_ok = V.lengths("lengths", np.asarray(lengths), N, T).astype(np.int64)
+    pad = np.arange(T)[None, :] >= lengths_ok[:, None]
+    last = positions[np.arange(N), lengths_ok - 1]
+    positions = np.where(pad[..., None], last[:, None], positions)
+    goals = last if goals is None else goals
+    success = np.ones(N, bool) if success is None else np.asarray(success)
+    return check_demos(Demos(positions, lengths_ok, Frames(np.asarray(A), np.asarray(b)), np.asarray(goals),
+                             float(V.positive_float("dt", dt)), str(task), success))
 
 
 def save_demos(path, demos: Demos) -> None:
