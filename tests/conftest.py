@@ -10,6 +10,14 @@ import os
 import pathlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# The suite's time is mostly XLA compiling closed loops on a 2-core CPU; at the lowest backend
+# optimization level they compile ~35 % faster and run a little slower, which tiny test sizes do not
+# feel. Float64 results move by ulps, not more (tests compare with tolerances, not bitwise against
+# numbers recorded at another level). Appended, so that a user's own XLA_FLAGS still apply; inherited
+# by the tests' subprocesses.
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if TEST_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
 CACHE = pathlib.Path(__file__).resolve().parent.parent / ".jax-cache"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(CACHE))   # inherited by the tests' subprocesses
 
@@ -42,3 +50,29 @@ def pytest_collection_modifyitems(config, items):
     items.sort(key=lambda it: rank.get(group_of(it), len(rank)))     # stable: file order kept within
     for item in items:
         item.add_marker(pytest.mark.xdist_group(group_of(item)))
+
+
+# JAXTELE_TEST_PROFILE=DIR: every worker appends one JSON line per JAX compile event (the test that
+# was running, fixtures included, the event, the jitted function's name, seconds) to DIR/<worker>.jsonl;
+# for finding what the suite's time goes to (python tests/profile_report.py DIR sums it up).
+PROFILE = os.environ.get("JAXTELE_TEST_PROFILE")
+CURRENT = {"test": "<collection>"}
+
+if PROFILE:
+    import json
+
+    pathlib.Path(PROFILE).mkdir(parents=True, exist_ok=True)
+    LOG = open(pathlib.Path(PROFILE) / f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.jsonl", "a")
+
+    def _record(event, duration, **kwargs):
+        if event.startswith("/jax/core/compile") or event.startswith("/jax/compilation_cache"):
+            LOG.write(json.dumps({"test": CURRENT["test"], "event": event.rsplit("/", 1)[-1],
+                                  "fun": kwargs.get("fun_name", ""), "s": duration}) + "\n")
+
+    jax.monitoring.register_event_duration_secs_listener(_record)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        CURRENT["test"] = item.nodeid
+        yield
+        LOG.flush()

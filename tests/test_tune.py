@@ -4,7 +4,8 @@ pointing config of tests/_multiprocess_sweep.py.
 Gradients: jax.grad of pipeline.cost with respect to arbiter.alpha_min, arbiter.sigmoid_o and
 predictor.beta, with an ideal device passed as values, against central finite differences of the
 same soft cost in float64, per trial (one trial per gradient call), on the trials where the soft
-cost is locally smooth (two step sizes agree; see the note at the test). Tuning: [tune.params]
+cost is locally smooth (two step sizes agree, no kink; see locally_smooth); the tuning default's
+biased gradient still a descent direction. Tuning: [tune.params]
 validation; a run killed after 3 steps (stop_after) and resumed from its orbax checkpoint ends
 exactly where an uninterrupted run ends (history, tuned parameters, held-out metrics); a checkpoint
 folder of another setup is refused; the results and the output folder; Adam's first step goes
@@ -25,7 +26,7 @@ from jaxtele import pipeline as PL, tune
 IDEAL = {"device.noise_std": 0.0, "device.dropout_prob": 0.0, "device.offset_std": 0.0, "device.sample_rate": 0.0}
 NAMES = ("arbiter.alpha_min", "arbiter.sigmoid_o", "predictor.beta")
 STEPS = {"arbiter.alpha_min": (1e-3, 3e-4), "arbiter.sigmoid_o": (1e-2, 3e-3), "predictor.beta": (1e-2, 3e-3)}
-N_TRIALS = 8
+N_TRIALS = 12
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +52,8 @@ def test_pipeline_validation(setup):
 
 @pytest.fixture(scope="module")
 def derivatives(setup):
-    """Per trial: jax.grad of pipeline.cost (one trial per call) and the central finite differences
-    of the same soft cost at two step sizes (every point of every trial in one evaluation)."""
+    """Per trial: jax.grad of pipeline.cost (one trial per call), and the soft cost at x0 and at
+    x0 +- h for two step sizes h of each name (every point of every trial in one evaluation)."""
     cfg, pipe, soft = setup
     keys = np.asarray(PL.trial_keys(cfg, 0, N_TRIALS))
     x0 = {n: float(pipe.base[n]) for n in NAMES}
@@ -62,43 +63,65 @@ def derivatives(setup):
         grad = jax.jit(jax.grad(lambda v, k: PL.cost(pipe, {**IDEAL, **v}, k, s)))
         per = [grad({n: jnp.asarray(x) for n, x in x0.items()}, keys[i:i + 1]) for i in range(N_TRIALS)]
         g[exact] = {n: np.array([float(gi[n]) for gi in per]) for n in NAMES}
-    pts = [{**x0, n: x0[n] + s * h} for n in NAMES for h in STEPS[n] for s in (1, -1)]
+    pts = [x0] + [{**x0, n: x0[n] + s * h} for n in NAMES for h in STEPS[n] for s in (1, -1)]
     values = {n: np.repeat([p[n] for p in pts], N_TRIALS) for n in NAMES}
     m = PL.evaluate(pipe, {**IDEAL, **values}, np.tile(keys, (len(pts), 1)), soft=soft)
-    c = np.asarray(m["soft_cost"]).reshape(len(NAMES), 2, 2, N_TRIALS)     # (name, h, sign, trial)
-    fd = {n: (c[i, :, 0] - c[i, :, 1]) / np.asarray(STEPS[n])[:, None] / 2 for i, n in enumerate(NAMES)}
+    c = np.asarray(m["soft_cost"]).reshape(len(pts), N_TRIALS)
+    c0, c = c[0], c[1:].reshape(len(NAMES), 2, 2, N_TRIALS)                 # (name, h, sign, trial)
+    h = {n: np.asarray(STEPS[n])[:, None] for n in NAMES}
+    sides = {n: ((c[i, :, 0] - c0) / h[n], (c0 - c[i, :, 1]) / h[n]) for i, n in enumerate(NAMES)}  # right, left
     horizon = pipe.n_steps * pipe.control.dt
-    return g, fd, c, horizon
+    return g, sides, c, horizon
 
 
-BIASED = pytest.mark.xfail(strict=True, reason=(
-    "belief_gradient=False (the tuning default) stop_gradient()s the belief's dependence on the path, "
-    "so on trials where that path matters jax.grad is not the derivative of the soft cost (here "
-    "trial 4: grad 3.2e-4, finite differences 1.16e-3, smooth at both step sizes)"))
+def locally_smooth(right, left):
+    """(trial,) True where the soft cost is differentiable within the steps: the central differences
+    of both step sizes agree within 2 %, and the right and left slopes of the smaller step agree
+    within 25 % (a kink, such as a clamp switching inside the step, makes central differences of
+    any size agree on the mean of two slopes that jax.grad does not see). Tolerances are relative
+    to the name's largest slope, so trials with a near-zero slope count as smooth."""
+    central = (right + left) / 2
+    scale = 1e-3 * np.abs(central).max()
+    agree = np.abs(central[0] - central[1]) <= 0.02 * np.abs(central).max(0) + scale
+    no_kink = np.abs(right[1] - left[1]) <= 0.25 * np.maximum(np.abs(right[1]), np.abs(left[1])) + scale
+    return agree & no_kink
 
 
-@pytest.mark.parametrize("exact, name", [
-    (True, "arbiter.alpha_min"), (True, "arbiter.sigmoid_o"), (True, "predictor.beta"),
-    (False, "arbiter.alpha_min"), (False, "arbiter.sigmoid_o"),
-    pytest.param(False, "predictor.beta", marks=BIASED)])
-def test_grad_of_soft_cost_matches_finite_differences(derivatives, exact, name):
+@pytest.mark.parametrize("name", NAMES)
+def test_grad_of_soft_cost_matches_finite_differences(derivatives, name):
     """The soft cost of a closed-loop trial is smooth almost everywhere but not everywhere: the
     simulated operator has discrete events (a trial whose cost jumps between two nearby parameter
-    values). Trials are kept where the two finite-difference step sizes agree within 2 % (locally
-    smooth), at least 3 of 8; on them the mean gradient must match the mean finite difference
-    within 5 % (the gradient check of the issue: the same surrogate, float64). exact:
-    Soft.belief_gradient (True: the exact gradient; False: the tuning default, biased)."""
-    g, fd, c, horizon = derivatives
-    g = g[exact]
-    fd1, fd2 = fd[name]
-    smooth = np.abs(fd1 - fd2) <= 0.02 * np.maximum(np.abs(fd1), np.abs(fd2)) + 1e-9
-    assert smooth.sum() >= 3, (name, fd1, fd2)
-    assert np.all(np.isfinite(g[name]))
-    want, got = fd1[smooth].mean(), g[name][smooth].mean()
+    values). On the trials where it is locally smooth (``locally_smooth``), at least 4 of 12, the
+    mean exact gradient (Soft.belief_gradient=True) matches the mean finite difference within 5 %
+    (the same surrogate, float64)."""
+    g, sides, c, horizon = derivatives
+    right, left = sides[name]
+    smooth = locally_smooth(right, left)
+    fd = (right[0] + left[0]) / 2
+    assert smooth.sum() >= 4, (name, right, left)
+    assert np.all(np.isfinite(g[True][name]))
+    want, got = fd[smooth].mean(), g[True][name][smooth].mean()
     assert abs(want) > {"arbiter.alpha_min": 1e-2}.get(name, 1e-6), (name, want)   # not a vacuous check
-    np.testing.assert_allclose(got, want, rtol=0.05, err_msg=f"{name}: grad {g[name]}, fd {fd1}, smooth {smooth}")
+    np.testing.assert_allclose(got, want, rtol=0.05, err_msg=f"{name}: grad {g[True][name]}, fd {fd}, smooth {smooth}")
     # the soft cost is the trials' soft completion time here (path_weight 0), in (0, horizon]
     assert np.all((0 < c) & (c <= horizon + 1e-9))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_default_gradient_is_a_biased_descent_direction(derivatives, name):
+    """belief_gradient=False (the tuning default) stop_gradient()s the belief's dependence on the path,
+    so on trials where that path matters jax.grad is not the derivative of the soft cost (e.g. the
+    alpha_min slope of a trial: -0.21 against -0.76 by finite differences). Over the smooth trials it
+    still points the way of the finite differences (cosine > 0.8), and the exact gradient is the
+    closer of the two."""
+    g, sides, _, _ = derivatives
+    right, left = sides[name]
+    smooth = locally_smooth(right, left)
+    fd = ((right[0] + left[0]) / 2)[smooth]
+    biased, exact = g[False][name][smooth], g[True][name][smooth]
+    assert np.all(np.isfinite(g[False][name]))
+    assert biased @ fd / (np.linalg.norm(biased) * np.linalg.norm(fd)) > 0.8, (name, biased, fd)
+    assert np.abs(exact - fd).sum() <= np.abs(biased - fd).sum(), (name, exact, biased, fd)
 
 
 # ----------------------------------------------------------------------------- tuning
