@@ -80,3 +80,13 @@ def test_every_listed_submodule_loads_lazily():
     import jaxtele
     for name in jaxtele._SUBMODULES:
         assert getattr(jaxtele, name).__name__ == f"jaxtele.{name}"
+
+
+def test_every_package_is_in_the_wheel():
+    """pyproject lists the packages by hand: a subpackage missing there imports from a checkout (editable
+    install) but is absent from a wheel (`pip install .`)."""
+    import tomllib
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(("jaxtele",) + p.parent.relative_to(ROOT / "jaxtele").parts)
+             for p in (ROOT / "jaxtele").glob("**/__init__.py")}
+    assert found <= listed, sorted(found - listed)

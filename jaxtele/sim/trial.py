@@ -637,12 +637,8 @@ def run(loop: Loop, values: dict, keys, *, batch_size: int, soft: Optional[Soft]
     keep = with_records or reduce is not None
 
     def fn(idx):
-        out = evaluate(loop, {k: v[idx] for k, v in full.items()}, keys[idx], soft, path_weight=path_weight,
-                       with_records=keep, samples=None if samples is None else jax.tree.map(lambda x: x[idx], samples))
-        if reduce is None:
-            return out
-        m, rec, smp = out
-        return m, rec, smp
+        return evaluate(loop, {k: v[idx] for k, v in full.items()}, keys[idx], soft, path_weight=path_weight,
+                        with_records=keep, samples=None if samples is None else jax.tree.map(lambda x: x[idx], samples))
 
     post = None
     if reduce is not None:
