@@ -1,0 +1,153 @@
+"""Bring your own work: demonstrations from plain arrays (the jaxtele.demos/1 converter), the
+example round trip (a user npz fitted and used, an arbiter by import path, the run folder's
+model and demonstrations, a second run that keeps the first, --model skipping the fit with the
+same trials, results.load), and refusals that name the key."""
+import importlib.util
+import json
+import os
+import pathlib
+
+import numpy as np
+import pytest
+
+from jaxtele import checkpoint, pipeline
+from jaxtele import config as C
+from jaxtele import results as R
+from jaxtele.recipes import registry
+from jaxtele.sim import demos
+from jaxtele.tphsmm import Frames
+
+EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "examples"
+
+
+def _example(name):
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_from_arrays_pads_ragged_demonstrations_and_fills_the_schema(tmp_path):
+    rng = np.random.default_rng(0)
+    paths = [rng.normal(size=(5, 3)), rng.normal(size=(3, 3))]
+    origins = rng.normal(size=(2, 1, 3))
+    d = demos.from_arrays(paths, origins, dt=0.02)
+    assert d.positions.shape == (2, 5, 3) and d.lengths.tolist() == [5, 3]
+    np.testing.assert_array_equal(d.positions[1, :3], paths[1])
+    np.testing.assert_array_equal(d.positions[1, 3:], np.repeat(paths[1][-1:], 2, 0))   # edge padding
+    np.testing.assert_array_equal(d.goals, [paths[0][-1], paths[1][-1]])                 # the last valid sample
+    np.testing.assert_array_equal(d.frames.A, np.broadcast_to(np.eye(3), (2, 1, 3, 3)))   # origins only: A = I
+    assert d.success.all() and d.dt == 0.02
+    demos.save_demos(tmp_path / "d.npz", d)
+    back = demos.load_demos(tmp_path / "d.npz")
+    for a, b in zip(back, d):
+        if isinstance(a, Frames):
+            np.testing.assert_array_equal(a.A, b.A) and np.testing.assert_array_equal(a.b, b.b)
+        else:
+            np.testing.assert_array_equal(a, b)
+    full = demos.from_arrays(np.zeros((2, 4, 3)), Frames(np.broadcast_to(np.eye(3), (2, 1, 3, 3)), origins), 0.1,
+                             lengths=[4, 2])
+    assert full.lengths.tolist() == [4, 2]
+    with pytest.raises(ValueError, match="positions"):
+        demos.from_arrays(np.zeros((2, 4, 2)), origins, 0.1)
+    with pytest.raises(ValueError, match="lengths"):
+        demos.from_arrays(np.zeros((2, 4, 3)), origins, 0.1, lengths=[5, 1])
+
+
+def test_import_paths_resolve_or_name_the_key(tmp_path):
+    assert registry.resolve("paper001", registry.ARBITERS) is registry.ARBITERS["paper001"]
+    fn = registry.resolve("belief_arbiter:make_arbiter", {}, base_dir=str(EXAMPLES))   # a module beside the config
+    assert fn.__name__ == "make_arbiter"
+    assert registry.resolve("jaxtele.recipes.builders:ioc_predictor", {}) is registry.PREDICTORS["ioc"]
+    for spec, msg in (("nope", "neither a built-in name"), ("no_such_module_x:f", "cannot import"),
+                      ("jaxtele.recipes.builders:nope", "no attribute"), ("jaxtele:__version__", "not callable")):
+        with pytest.raises(ValueError, match=msg):
+            registry.resolve(spec, registry.ARBITERS, where="[arbiter] builder")
+    cfg = C.loads('experiment = "reach"\n[arbiter]\nbuilder = "no_such_module_x:f"\n', "u.toml")
+    with pytest.raises(ValueError, match=r"u.toml: \[arbiter\] builder: cannot import"):
+        pipeline.builders_of(cfg)
+    with pytest.raises(ValueError, match=r"\[arbiter\] params: \['alpha'\] are keys"):
+        C.loads('experiment = "reach"\n[arbiter]\nparams = {alpha = 0.2}\n', "u.toml")
+    with pytest.raises(ValueError, match=r"\[arbiter\] params: expected a table of finite floats"):
+        C.loads('experiment = "reach"\n[arbiter]\nparams = {gain = "x"}\n', "u.toml")
+    cfg = C.loads('experiment = "reach"\n[arbiter]\nparams = {power = 2}\n', "u.toml")
+    assert pipeline.parameters(cfg)["arbiter.power"] == 2.0                # a traced parameter by name
+
+
+@pytest.fixture(scope="module")
+def example(tmp_path_factory):
+    out = tmp_path_factory.mktemp("byo")
+    capture = []
+    import builtins
+    real = builtins.print
+
+    def tee(*a, **k):
+        capture.append(" ".join(map(str, a)))
+        real(*a, **k)
+
+    builtins.print = tee
+    try:
+        got = _example("byo_run").main(["--out", str(out), "--tiny", "--trials", "4"])
+    finally:
+        builtins.print = real
+    return out, got, "\n".join(capture)
+
+
+def test_user_demonstrations_and_arbiter_run_and_the_folder_keeps_model_and_demos(example):
+    out, got, log = example
+    first = got["first"]
+    doc = first.doc
+    assert doc["schema"] == R.SCHEMAS["run"] and doc["kind"] == "run" and doc["join_key"] == "group"
+    assert doc["config"]["demos"]["path"] == str(out / "my_demos.npz")
+    assert doc["config"]["arbiter"]["builder"] == "belief_arbiter:make_arbiter"
+    assert doc["config"]["n_trials"] == doc["n_trials"] == 4 and doc["config"]["physics"] == "kinematic"
+    assert {"jaxlib", "mujoco-mjx", "numpy", "optax", "orbax-checkpoint"} <= set(doc["versions"])
+    assert doc["provenance"]["argv"] and "git" in doc["provenance"]
+    assert doc["intervals"]["time_wrong_assist"].startswith("bootstrap") and doc["intervals"]["success"] == "wilson"
+    # the user's demonstrations were fitted: the folder keeps exactly them, and the model fitted on them
+    mine = demos.load_demos(out / "my_demos.npz")
+    kept = demos.load_demos(first.folder / "demos.npz")
+    np.testing.assert_array_equal(kept.positions, mine.positions)
+    assert "demonstrations: 3 read from" in log and "recording" not in log.split("exists (an earlier run")[0]
+    model, meta = checkpoint.load(first.folder / "model")
+    assert meta["experiment"] == "reach" and meta["settings"]["n_demos"] == 3
+    assert meta["fit"]["demos"]["path"] == str(out / "my_demos.npz")
+    # the import-path arbiter ran, and kept the recipe's groups: direct unassisted, assisted not
+    t = first.trials
+    alpha = np.asarray(t["mean_alpha"], float)
+    groups = np.asarray(t["group"])
+    assert np.all(alpha[groups == "direct"] == 0) and np.all(alpha[groups == "assisted"] > 0)
+    assert {"goal", "goal_final", "mind_change"} <= set(t)
+
+
+def test_model_reuse_skips_the_fit_gives_the_same_trials_and_keeps_the_first_run(example):
+    out, got, log = example
+    first, second = got["first"], got["second"]
+    assert second.folder.name == "my_reach-2" and first.folder.name == "my_reach"
+    second_log = log.split("exists (an earlier run, kept)")[1]
+    assert "model: read from" in second_log and "fitting" not in second_log
+    assert (first.folder / "trials.csv").read_text() == (second.folder / "trials.csv").read_text()
+    assert second.doc["config"]["model"]["path"] == str(first.folder)
+    a, _ = checkpoint.load(first.folder / "model")
+    b, meta = checkpoint.load(second.folder / "model")                  # the loaded model, kept as used
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert meta["fit"]["loaded_from"] == str(first.folder / "model")
+
+
+def test_results_load_round_trips_the_tables(example):
+    _, got, _ = example
+    r = got["first"]
+    doc = json.loads((r.folder / "results.json").read_text())
+    assert r.doc == doc
+    t = r.trials
+    groups = np.asarray(t["group"])
+    for g in ("direct", "assisted"):
+        for k in ("completion_time", "path_length"):
+            vals = np.asarray(t[k], float)[groups == g]
+            assert vals.mean() == pytest.approx(doc["metrics"][g][k]["mean"], rel=1e-7)
+        assert np.asarray(t["success"], float)[groups == g].sum() == doc["metrics"][g]["success"]["successes"]
+    with pytest.raises(ValueError, match="no results.json"):
+        R.load(r.folder / "model")
+    with pytest.raises(ValueError, match="holds a model of experiment"):
+        pipeline.load_model(r.folder, experiment="pointing")
