@@ -13,5 +13,9 @@ _SUBMODULES = ("gaussian", "hmm", "hsmm", "tphsmm", "lqr", "checkpoint", "datase
 def __getattr__(name):
     # Submodules load on first use so that `import jaxtele` stays cheap (no MJX unless asked for).
     if name in _SUBMODULES:
-        return _import_module(f"jaxtele.{name}")
+        try:
+            return _import_module(f"jaxtele.{name}")
+        except AttributeError as e:
+            # an AttributeError raised while a submodule imports would read as "no attribute <name>"
+            raise ImportError(f"jaxtele.{name} failed to import: {type(e).__name__}: {e}") from e
     raise AttributeError(f"module 'jaxtele' has no attribute {name!r}")

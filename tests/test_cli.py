@@ -53,3 +53,34 @@ def test_run_a_tiny_config_end_to_end(tmp_path, capsys):
     doc = json.loads((tmp_path / "o" / "tiny_peg" / "results.json").read_text())
     assert doc["seed"] == 3 and doc["n_trials"] == 6 and doc["name"] == "tiny_peg"
     assert set(doc["metrics"]) == {"alpha=0", "alpha=0.5"}
+
+
+# ----------------------------------------------------------------------------- issue 15
+
+def test_version_and_config_show_with_overrides(capsys, tmp_path):
+    import jaxtele
+    from jaxtele import config as C
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"jaxtele {jaxtele.__version__}"
+    assert cli.main(["config", "show", "pointing", "--set", "arbiter.alpha_min=0.25", "--set", "arbiter.method=step",
+                     "--set", "demos.path=d.npz"]) == 0
+    text = capsys.readouterr().out
+    cfg = C.loads(text, "pointing.toml")
+    assert cfg == C.load("pointing").replace(**{"arbiter.alpha_min": 0.25, "arbiter.method": "step",
+                                                "demos.path": str(tmp_path.cwd() / "d.npz")})
+    assert cli.main(["config", "show", "pointing", "--set", "arbiter.alpha_min=7"]) == 2
+    assert "[arbiter] alpha_min: expected a value in [0, 1]" in capsys.readouterr().err
+    assert cli.main(["config", "keys", "reach"]) == 0
+    assert "[arbiter]" in capsys.readouterr().out
+
+
+def test_no_stdout_line_starts_with_failed_to_import_and_every_lazy_submodule_loads():
+    import subprocess
+    import sys
+    code = ("import jaxtele\nfor n in jaxtele._SUBMODULES:\n    getattr(jaxtele, n)\n"
+            "from jaxtele import cli\ncli.main(['list'])\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "reach" in r.stdout
+    assert not [line for line in r.stdout.splitlines() if line.startswith("Failed to import")]

@@ -1,6 +1,7 @@
 """Experiment configs: every shipped config loads into a frozen typed Config hashed by value;
 invalid configs give errors naming the key."""
 import dataclasses
+import pathlib
 
 import pytest
 
@@ -92,3 +93,49 @@ def test_invalid_experiment_toml_and_missing_file(tmp_path):
 def test_describe_lists_keys():
     text = C.describe("pointing")
     assert "[arbiter]" in text and "gate_distance (float) = 0.6" in text
+
+
+# ----------------------------------------------------------------------------- issue 15: overrides, TOML, physics auto
+
+def test_every_shipped_config_round_trips_through_toml():
+    for name in C.shipped():
+        cfg = C.load(name)
+        assert C.loads(C.to_toml(cfg), f"{name}.toml") == cfg
+
+
+def test_dotted_overrides_parse_toml_values_and_revalidate():
+    assert C.parse_set("arbiter.alpha=0.3") == ("arbiter.alpha", 0.3)
+    assert C.parse_set("arbiter.method = step") == ("arbiter.method", "step")          # a bare word: a string
+    assert C.parse_set("analysis.fractions=[0.5, 1.0]") == ("analysis.fractions", [0.5, 1.0])
+    assert C.parse_set("seed=3") == ("seed", 3)
+    cfg = C.apply_sets(C.load("reach"), ["arbiter.alpha=0.3", "seed=4", "arbiter.params.power=2.0",
+                                         'sweep.params.arbiter.alpha={low = 0.0, high = 1.0, n = 3}'])
+    assert (cfg.arbiter.alpha, cfg.seed, dict(cfg.arbiter.params)) == (0.3, 4, {"power": 2.0})
+    assert dict(cfg.sweep.params["arbiter.alpha"]) == {"low": 0.0, "high": 1.0, "n": 3}     # one entry replaced
+    assert set(cfg.sweep.params) == set(C.load("reach").sweep.params)
+    for bad, msg in (("alpha", "expected KEY=VALUE"), ("arbiter.alpha=2.0", r"\[arbiter\] alpha: expected a value"),
+                     ("a b=1", "expected a key like")):
+        with pytest.raises(ValueError, match=msg):
+            C.apply_sets(C.load("reach"), [bad])
+
+
+def test_physics_auto_is_the_default_and_resolves_by_backend(tmp_path):
+    cfg = C.loads(BASE, "x.toml")
+    assert cfg.physics == "auto"
+    assert C.resolve_physics("auto", backend="cpu") == "kinematic"
+    assert C.resolve_physics("auto", backend="gpu") == "mjx" and C.resolve_physics("mjx", backend="cpu") == "mjx"
+    from jaxtele.recipes import builders as B
+    lines = []
+    with B.progress_to(lines.append):
+        assert B.resolve_physics(cfg).physics == "kinematic"                 # this suite runs on the CPU
+    assert len(lines) == 1 and lines[0].startswith("physics auto -> kinematic")
+
+
+def test_paths_are_relative_to_the_config_file(tmp_path):
+    (tmp_path / "sub").mkdir()
+    f = tmp_path / "sub" / "mine.toml"
+    f.write_text(BASE + '[demos]\npath = "my_demos.npz"\n[model]\npath = "../runs/reach"\n')
+    cfg = C.load(f)
+    assert cfg.demos.path == str(tmp_path / "sub" / "my_demos.npz")
+    assert pathlib.Path(cfg.model.path).resolve() == (tmp_path / "runs" / "reach").resolve()
+    assert cfg.base_dir == str(tmp_path / "sub") and C.loads(BASE, "x.toml").demos.path == ""
