@@ -81,6 +81,7 @@ class Field(NamedTuple):
 
 
 FLOATS = "list of float"
+STRS = "list of str"
 
 
 def _pos(v):
@@ -158,7 +159,7 @@ _MODEL_PATH = {"path": _PATH._replace(help="a saved model (a run folder or its m
 _BUILDER = {"builder": Field(str, "", None, "'package.module:function' or a built-in name; empty: the experiment's"),
             "params": Field(dict, {}, _float_table, "extra float parameters of the builder (traced, by name)")}
 
-PATH_KEYS = (("demos", "path"), ("model", "path"))
+PATH_KEYS = (("demos", "path"), ("model", "path"), ("robot", "mjcf"))
 """Keys holding file paths: relative ones are relative to the config file (``load``)."""
 
 _TPHSMM = {
@@ -203,6 +204,23 @@ _TUNE = {
 }
 
 
+def _vec3(v):
+    return None if len(v) == 3 else f"expected 3 values (x, y, z), got {len(v)}"
+
+
+_ROBOT = {
+    "mjcf": Field(str, "", None, "your robot's MJCF file (empty: the shipped dual UR3); relative to the config file"),
+    "joints": Field(STRS, [], None, "the arm's hinge joints, base to tip (full names in the MJCF)"),
+    "actuators": Field(STRS, [], None, "their position actuators (default: named as the joints)"),
+    "ee_site": Field(str, "ee", None, "the end-effector site"),
+    "base_site": Field(str, "", None, "the arm's base-frame site (optional)"),
+    "home": Field(FLOATS, [], None, "rad, the start pose (default: 0 for every joint)"),
+    "vel_limit": Field(FLOATS, [], None, "rad/s per joint (default 3.0 each)"),
+    "goal_low": Field(FLOATS, [0.2, -0.2, 0.1], _vec3, "m, the corner of the box the objects are drawn in"),
+    "goal_high": Field(FLOATS, [0.4, 0.2, 0.1], _vec3, "m, its opposite corner (equal z: objects at one height)"),
+}
+
+
 def _schemas():
     op = _operator_fields()
     reach = {
@@ -216,6 +234,7 @@ def _schemas():
         "arbiter": {"alpha": Field(float, 0.5, _unit, "eq 29 assistance level"),
                     "threshold": Field(float, 0.5, _unit, "eq 21 confidence threshold"),
                     "case_change_prob": Field(float, 1.0, _unit, "Fig. 4 mind-change case")},
+        "robot": dict(_ROBOT),
         "analysis": {"fractions": Field(FLOATS, [0.1 * i for i in range(1, 11)], _unit_list,
                                         "observed fractions for the accuracy curve")},
     }
@@ -286,7 +305,11 @@ def _type_name(v):
 
 def _coerce(where, key, field: Field, v):
     want = field.type
-    if want is FLOATS:
+    if want is STRS:
+        if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+            raise ValueError(f"{where} {key}: expected list of str, got {_type_name(v)}")
+        v = list(v)
+    elif want is FLOATS:
         if not isinstance(v, list):
             raise ValueError(f"{where} {key}: expected list of float, got {_type_name(v)}")
         out = []
@@ -333,7 +356,7 @@ def _thaw_value(v):
 def table_type(experiment: str, table: str) -> type:
     """The frozen dataclass of one table of an experiment's config (fields typed by the schema)."""
     fields = SCHEMAS[experiment][table]
-    py = {float: float, int: int, str: str, bool: bool, dict: Mapping, FLOATS: tuple}
+    py = {float: float, int: int, str: str, bool: bool, dict: Mapping, FLOATS: tuple, STRS: tuple}
     return dataclasses.make_dataclass(
         "".join(p.capitalize() for p in f"{experiment}_{table}".split("_")) + "Table",
         [(k, py.get(f.type, Any)) for k, f in fields.items()], frozen=True)
@@ -428,8 +451,9 @@ def validate(raw: dict, source: str = "config", base_dir=None) -> Config:
         table = out.pop(section, {})
         for k, field in fields.items():
             table.setdefault(k, copy.deepcopy(field.default))
-        if (section, "path") in PATH_KEYS and table.get("path"):
-            table["path"] = os.path.join(base_dir or os.getcwd(), os.path.expanduser(table["path"]))
+        for sec, key in PATH_KEYS:
+            if sec == section and table.get(key):
+                table[key] = os.path.join(base_dir or os.getcwd(), os.path.expanduser(table[key]))
         tables[section] = table_type(exp, section)(**{k: _freeze_value(table[k]) for k in fields})
     for section in ("predictor", "arbiter"):
         clash = sorted(set(tables[section].params) & set(schema[section]))

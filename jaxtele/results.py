@@ -52,7 +52,7 @@ Statistics. ``mean_ci``: the Student-t interval (``scipy.stats.ttest_1samp(x).co
 ``wilson_ci``: a proportion's Wilson score interval (``scipy.stats.binomtest(k, n).proportion_ci(
 method="wilson")``); ``bootstrap_ci``: ``scipy.stats.bootstrap`` of the mean (BCa, percentile where
 BCa is undefined), for metrics that are bounded or skewed (a mass at zero: time assisted toward a
-wrong goal, hold breaks, mean alpha), whose t-interval can leave the metric's range (e.g. below 0);
+wrong goal, time to a correct prediction, hold breaks, mean alpha), whose t-interval can leave the metric's range (e.g. below 0);
 a bootstrap interval of the mean lies within [min x, max x], so within any range the metric has.
 ``interval_method(name, x)`` is the per-metric choice (``BOOTSTRAP_METRICS``), ``summarize`` applies
 it to every metric, ``paired_ttest`` is ``scipy.stats.ttest_rel`` with a one-sided alternative.
@@ -100,11 +100,12 @@ __all__ = ["SCHEMA", "SCHEMAS", "mean_ci", "wilson_ci", "bootstrap_ci", "interva
 SCHEMAS = {"run": "jaxtele.results.run/2", "sweep": "jaxtele.results.sweep/2", "tune": "jaxtele.results.tune/2"}
 SCHEMA = SCHEMAS["run"]
 
-BOOTSTRAP_METRICS = ("time_wrong_assist", "time_assisted", "hold_breaks", "mean_alpha", "frac_correct",
-                     "correction_effort")
+BOOTSTRAP_METRICS = ("time_wrong_assist", "time_assisted", "time_first_correct", "time_stable_correct",
+                     "hold_breaks", "mean_alpha", "frac_correct", "correction_effort")
 """Metrics with a bootstrap interval: bounded ([0, 1]: mean_alpha, frac_correct) or non-negative with a
-mass at zero (seconds of wrong / any assistance, hold breaks, correction effort), where the t-interval
-of a small or zero-inflated sample leaves the range."""
+mass at zero (seconds of wrong / any assistance, the time to a correct prediction, which is 0 when the
+first prediction is right, hold breaks, correction effort), where the t-interval of a small or
+zero-inflated sample leaves the range."""
 
 CONDITION_COLUMNS = ("goal", "goal_final", "mind_change")
 """The trial-condition columns of trials.csv (first after the join key and the trial index)."""

@@ -151,3 +151,94 @@ def test_results_load_round_trips_the_tables(example):
         R.load(r.folder / "model")
     with pytest.raises(ValueError, match="holds a model of experiment"):
         pipeline.load_model(r.folder, experiment="pointing")
+
+
+# ----------------------------------------------------------------------------- your own robot
+
+ARM3 = """<mujoco model="arm3">
+  <option timestep="0.002"><flag contact="disable"/></option>
+  <worldbody>
+    <site name="base" pos="0 0 0"/>
+    <body name="link1" pos="0 0 0.1">
+      <joint name="yaw" type="hinge" axis="0 0 1" range="-3 3"/>
+      <geom type="capsule" fromto="0 0 0 0 0 0.1" size="0.02" mass="1"/>
+      <body name="link2" pos="0 0 0.1">
+        <joint name="shoulder" type="hinge" axis="0 1 0" range="-2 2"/>
+        <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.02" mass="0.5"/>
+        <body name="link3" pos="0.25 0 0">
+          <joint name="elbow" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
+          <geom type="capsule" fromto="0 0 0 0.25 0 0" size="0.02" mass="0.3"/>
+          <site name="tip" pos="0.25 0 0"/>
+        </body>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <position name="yaw_servo" joint="yaw" kp="60" kv="4"/>
+    <position name="shoulder_servo" joint="shoulder" kp="60" kv="4"/>
+    <position name="elbow_servo" joint="elbow" kp="40" kv="3"/>
+  </actuator>
+</mujoco>
+"""
+
+ARM_TOML = """experiment = "reach"
+physics = "kinematic"
+n_steps = 100
+[task]
+timeout = 2.0
+[robot]
+mjcf = "arm3.xml"
+joints = ["yaw", "shoulder", "elbow"]
+actuators = ["yaw_servo", "shoulder_servo", "elbow_servo"]
+ee_site = "tip"
+base_site = "base"
+home = [0.0, -0.6, 1.4]
+goal_low = [0.25, -0.15, 0.12]
+goal_high = [0.40, 0.15, 0.12]
+[demos]
+path = "arm_demos.npz"
+[model]
+n_iter = 3
+"""
+
+
+def _tip(yaw, shoulder, elbow):
+    # forward kinematics of ARM3 by hand: a rotation by q about +y takes x to (cos q, 0, -sin q)
+    r = 0.25 * np.cos(shoulder) + 0.25 * np.cos(shoulder + elbow)
+    z = 0.2 - 0.25 * np.sin(shoulder) - 0.25 * np.sin(shoulder + elbow)
+    return np.array([r * np.cos(yaw), r * np.sin(yaw), z])
+
+
+def test_a_users_mjcf_arm_runs_a_reach_through_the_config(tmp_path):
+    from jaxtele.recipes import reach
+    from jaxtele.sim import robots, trial
+    (tmp_path / "arm3.xml").write_text(ARM3)
+    (tmp_path / "arm.toml").write_text(ARM_TOML)
+    cfg = C.load(tmp_path / "arm.toml")
+    task = reach.make_task(cfg)
+    assert task.scene.startswith("user:arm3-") and task.scene in robots.SCENES
+    start = _tip(0.0, -0.6, 1.4)
+    sample = task.sample(pipeline.trial_keys(cfg, 0, 1)[0])
+    np.testing.assert_allclose(np.asarray(sample.ee_start[0]), start, atol=1e-9)   # the user's home pose
+    g = np.asarray(sample.goals)
+    assert np.all((g >= [0.25, -0.15, 0.12]) & (g <= [0.40, 0.15, 0.12])) and g.shape == (2, 3)
+    # the user's demonstrations of this arm: minimum-jerk reaches from its home pose to objects in the box
+    # (3 of them, the longest 81 samples: the shapes of the example's demonstrations, so that the
+    # TP-HSMM fit reuses its compilation in this module)
+    rng = np.random.default_rng(0)
+    goals = np.column_stack([rng.uniform(0.25, 0.4, 3), rng.uniform(-0.15, 0.15, 3), np.full(3, 0.12)])
+    paths = [start + (gl - start) * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5)
+             for gl, s in zip(goals, (np.linspace(0, 1, n)[:, None] for n in (81, 70, 64)))]
+    yaw = rng.uniform(-np.pi, np.pi, 3)
+    A = np.stack([[[[np.cos(y), -np.sin(y), 0], [np.sin(y), np.cos(y), 0], [0, 0, 1]]] for y in yaw])
+    demos.save_demos(tmp_path / "arm_demos.npz", demos.from_arrays(paths, (A, goals[:, None]), 0.02))
+    loop = pipeline.build(cfg)
+    assert loop.task.scene == task.scene and loop.settings["n_demos"] == 3
+    m = trial.run(loop, {}, pipeline.trial_keys(cfg, 0, 4), batch_size=4)
+    assert m["success"].any() and np.all(m["path_length"] > 0)
+    for old, bad, msg in (('joints = ["yaw", "shoulder", "elbow"]', "joints = []", "joints: expected the arm's hinge"),
+                          ('ee_site = "tip"', 'ee_site = "nope"', "no site named 'nope'"),
+                          ("home = [0.0, -0.6, 1.4]", "home = [0.0]", "home: expected 3 values")):
+        (tmp_path / "bad.toml").write_text(ARM_TOML.replace(old, bad))
+        with pytest.raises(ValueError, match=msg):
+            reach.make_task(C.load(tmp_path / "bad.toml"))

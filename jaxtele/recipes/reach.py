@@ -5,6 +5,14 @@ frame), the paper-000 predictor (beta) and assistance (eq 22-28) with the confid
 (eq 21). Groups: "direct" (alpha = 0) and "assisted" (the config's alpha), on the same trials; the
 three cases of Fig. 4 on one scene (straight to object 1, straight to object 2, a mind change);
 the accuracy of the predicted object against the fraction of the trajectory observed.
+
+Your own robot (``[robot]`` of the config): ``mjcf = "my_arm.xml"`` (relative to the config file)
+with the arm's hinge ``joints`` (base to tip), their position ``actuators`` (default: named as the
+joints), the end-effector ``ee_site``, ``home`` angles and ``vel_limit``; the reach then runs on
+that robot (``user_task``: one arm, ``[task] n_objects`` virtual objects drawn in the box
+``goal_low`` .. ``goal_high`` with a random yaw, the same success, phases and object frame as the
+shipped reach; mocap bodies of the file, if any, are placed at the objects). The MJX physics runs
+its IK (position only) and position servos; the kinematic physics only needs its home pose.
 """
 from __future__ import annotations
 
@@ -13,22 +21,111 @@ import time
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 
 from jaxtele import pipeline, report
 from jaxtele import results as R
 from jaxtele.recipes import builders as B
 from jaxtele.recipes.registry import Recipe, register
-from jaxtele.sim import tasks, trial
+from jaxtele.sim import robots, tasks, trial
+from jaxtele.tphsmm import Frames
 
-__all__ = ["make_task", "run", "RECIPE", "GROUPS"]
+__all__ = ["make_task", "run", "RECIPE", "GROUPS", "robot_spec", "user_task"]
 
 # the groups: value dicts over the config's base values (direct = no assistance)
 GROUPS = {"direct": {"arbiter.alpha": 0.0}, "assisted": {}}
 
 
+def robot_spec(cfg) -> robots.RobotSpec:
+    """The ``RobotSpec`` of a config's ``[robot]`` (one arm, explicit names)."""
+    r = cfg.robot
+    where = f"{cfg.source}: [robot]"
+    if not r.joints:
+        raise ValueError(f"{where} joints: expected the arm's hinge joints (names in {r.mjcf}), got none")
+    J = len(r.joints)
+    for key, default in (("home", 0.0), ("vel_limit", 3.0)):
+        v = getattr(r, key)
+        if v and len(v) != J:
+            raise ValueError(f"{where} {key}: expected {J} values (one per joint), got {len(v)}")
+    if r.actuators and len(r.actuators) != J:
+        raise ValueError(f"{where} actuators: expected {J} names (one per joint), got {len(r.actuators)}")
+    if any(v <= 0 for v in r.vel_limit):
+        raise ValueError(f"{where} vel_limit: expected values > 0")
+    return robots.RobotSpec(name="user", arms=("arm",), joints=tuple(r.joints),
+                            vel_limit=tuple(r.vel_limit) or (3.0,) * J, home=(tuple(r.home) or (0.0,) * J,),
+                            joint_names=(tuple(r.joints),), actuator_names=(tuple(r.actuators or r.joints),),
+                            ee_sites=(r.ee_site,), base_sites=(r.base_site,))
+
+
+def _rz(yaw):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    z, o = jnp.zeros_like(yaw), jnp.ones_like(yaw)
+    return jnp.stack([jnp.stack([c, -s, z], -1), jnp.stack([s, c, z], -1), jnp.stack([z, z, o], -1)], -2)
+
+
+def user_task(cfg, max_tries: int = 64) -> tasks.Task:
+    """The reach on the config's own robot (see the module docstring)."""
+    t, r = cfg.task, cfg.robot
+    lo, hi = np.asarray(r.goal_low, np.float64), np.asarray(r.goal_high, np.float64)
+    if np.any(lo > hi):
+        raise ValueError(f"{cfg.source}: [robot] goal_low: expected <= goal_high per axis, got {lo} and {hi}")
+    scene = robots.register_user_scene(r.mjcf, robot_spec(cfg))
+    info = tasks.scene_info(scene)
+    robot = info.robot
+    G, sep = int(t.n_objects), float(t.min_separation)
+    arm = robot.arms[0]
+    home_pos = np.array([arm.home_pos])
+    home_quat = np.array([arm.home_quat])
+    home_rot = np.zeros(9)
+    mujoco.mju_quat2Mat(home_rot, home_quat[0])
+    home_rot = home_rot.reshape(1, 3, 3)
+    n_slots = len(robot.mocap_names)
+    dtype = jnp.result_type(float)
+    f = lambda x: jnp.asarray(np.asarray(x, np.float64), dtype)  # noqa: E731
+    near, radius = float(t.near_radius), float(t.success_radius)
+
+    def dist(a, b):
+        return jnp.sqrt(jnp.sum((a - b) ** 2, -1) + jnp.finfo(dtype).tiny)
+
+    def sample(key):
+        k_pos, k_yaw, k_goal = jax.random.split(key, 3)
+        pos = jax.random.uniform(k_pos, (max_tries, G, 3), dtype, f(lo), f(hi))
+        d = dist(pos[:, :, None], pos[:, None]) + f(np.eye(G) * 1e9)
+        closest = jnp.min(d, axis=(1, 2))
+        ok = closest >= sep
+        pos = pos[jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(closest))]   # the first try apart enough
+        yaw = jax.random.uniform(k_yaw, (G,), dtype, -np.pi, np.pi)
+        quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
+        k = min(G, n_slots)
+        mocap_pos = jnp.broadcast_to(f([0.0, 0.0, -1.0]), (n_slots, 3)).at[:k].set(pos[:k])
+        mocap_quat = jnp.broadcast_to(f([1.0, 0, 0, 0]), (n_slots, 4)).at[:k].set(quat[:k])
+        return tasks.TaskSample(
+            goals=pos, goal_frames=Frames(_rz(yaw)[:, None], pos[:, None]),
+            goal_index=jax.random.randint(k_goal, (), 0, G).astype(jnp.int32), arm=jnp.asarray(0, jnp.int32),
+            ee_start=f(home_pos), hold_pos=f(home_pos), ee_quat=f(home_quat), ee_rot=f(home_rot),
+            gripper=f(np.zeros(1)), mocap_pos=mocap_pos, mocap_quat=mocap_quat, extras={"yaw": yaw})
+
+    def margins(sample, goal, ee, ee_rot):
+        d = dist(ee[sample.arm], sample.goals[goal])
+        return {"near": near - d, "at_goal": radius - d}
+
+    if not t.hold_time < t.timeout:
+        raise ValueError(f"{cfg.source}: [task] hold_time: expected < timeout = {t.timeout}, got {t.hold_time}")
+    return tasks.Task(name="reach", scene=scene, n_goals=G, n_frames=1, n_arms=1, timeout=float(t.timeout),
+                      success_condition="at_goal", hold_time=float(t.hold_time),
+                      phases=(("approach", "start", "near"), ("homing", "near", "done")),
+                      condition_names=("near", "at_goal"), start_ik_iters=0, rot_weight=0.0,
+                      params=dict(n_objects=G, goal_low=tuple(lo), goal_high=tuple(hi), min_separation=sep,
+                                  success_radius=radius, near_radius=near, hold_time=float(t.hold_time),
+                                  timeout=float(t.timeout), robot=scene, max_tries=max_tries),
+                      sample=sample, margins=margins)
+
+
 def make_task(cfg):
     t = cfg.task
+    if cfg.robot.mjcf:
+        return user_task(cfg)
     return tasks.reach(t.n_objects, success_radius=t.success_radius, near_radius=t.near_radius,
                        hold_time=t.hold_time, timeout=t.timeout, min_separation=t.min_separation)
 

@@ -8,6 +8,12 @@ Naming conventions the specs rely on (see the XML headers): arm joints and their
 actuators are both named ``<arm>_<joint>``; the end-effector site is ``<arm>_ee`` and the arm's base
 frame site ``<arm>_base``; gripper finger joints/actuators are ``<arm>_<finger>``.
 
+A robot of your own (``register_user_scene``): any MJCF file (an absolute path) whose joints,
+actuators and sites are named explicitly in a ``RobotSpec`` (``joint_names``, ``actuator_names``,
+``ee_sites``, ``base_sites``) instead of by the conventions, registered at run time under a name
+derived from the file and the spec (``user:<stem>-<hash>``); the reach recipe does this for
+``[robot] mjcf = "my_arm.xml"`` of a config.
+
 ``Robot`` and ``Arm`` are frozen dataclasses of Python ints, floats and tuples: hashable, so they
 are passed to jitted functions as static arguments (or closed over); they are not pytrees.
 """
@@ -16,9 +22,11 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import hashlib
 import importlib
 import io
 import math
+import os
 import sys
 import xml.etree.ElementTree as ET
 from importlib import resources
@@ -135,7 +143,9 @@ class RobotSpec:
 
     joints: joint suffixes of one arm, base to tip; vel_limit: (J,) rad/s; home: per arm, (J,)
     home angles; fingers: finger joint suffixes (empty: no gripper); finger_open / finger_closed:
-    finger joint targets.
+    finger joint targets. Explicit names instead of the conventions (a user's MJCF): joint_names,
+    actuator_names: per arm, (J,) full names (actuators default to the joints' names); ee_sites,
+    base_sites: per arm, a site name (base "": none).
     """
 
     name: str
@@ -146,17 +156,24 @@ class RobotSpec:
     fingers: tuple[str, ...] = ()
     finger_open: tuple[float, ...] = ()
     finger_closed: tuple[float, ...] = ()
+    joint_names: tuple[tuple[str, ...], ...] = ()
+    actuator_names: tuple[tuple[str, ...], ...] = ()
+    ee_sites: tuple[str, ...] = ()
+    base_sites: tuple[str, ...] = ()
+
+    def _joints_of(self, i: int, arm: str) -> tuple:
+        return tuple(self.joint_names[i]) if self.joint_names else tuple(f"{arm}_{j}" for j in self.joints)
 
     def build(self, m: mujoco.MjModel, scene: str) -> Robot:
         qpos = np.array(m.qpos0, dtype=np.float64)
         adr = lambda names: [m.jnt_qposadr[_id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] for n in names]
-        for arm, home in zip(self.arms, self.home):
-            qpos[adr(f"{arm}_{j}" for j in self.joints)] = home
+        for i, (arm, home) in enumerate(zip(self.arms, self.home)):
+            qpos[adr(self._joints_of(i, arm))] = home
             qpos[adr(f"{arm}_{f}" for f in self.fingers)] = self.finger_open
         d = mujoco.MjData(m)
         d.qpos[:] = qpos
         mujoco.mj_kinematics(m, d)
-        arms = tuple(self._arm(m, d, arm, home) for arm, home in zip(self.arms, self.home))
+        arms = tuple(self._arm(m, d, i, arm, home) for i, (arm, home) in enumerate(zip(self.arms, self.home)))
         ctrl = np.zeros(m.nu)
         for a in arms:
             ctrl[list(a.actuator_idx)] = a.home
@@ -169,14 +186,16 @@ class RobotSpec:
                      home_qpos=tuple(map(float, qpos)), home_ctrl=tuple(map(float, ctrl)),
                      mocap_names=tuple(mocap))
 
-    def _arm(self, m: mujoco.MjModel, d: mujoco.MjData, arm: str, home) -> Arm:
-        names = tuple(f"{arm}_{j}" for j in self.joints)
+    def _arm(self, m: mujoco.MjModel, d: mujoco.MjData, i: int, arm: str, home) -> Arm:
+        names = self._joints_of(i, arm)
         jnt = tuple(_id(m, mujoco.mjtObj.mjOBJ_JOINT, n) for n in names)
         for n, j in zip(names, jnt):
             if m.jnt_type[j] != mujoco.mjtJoint.mjJNT_HINGE:
                 raise ValueError(f"{self.name}: arm joint {n!r} must be a hinge")
-        act = tuple(_actuator_of(m, n, j) for n, j in zip(names, jnt))
-        ee = _id(m, mujoco.mjtObj.mjOBJ_SITE, f"{arm}_ee")
+        act_names = tuple(self.actuator_names[i]) if self.actuator_names else names
+        act = tuple(_actuator_of(m, a, j, n) for a, n, j in zip(act_names, names, jnt))
+        ee_name = self.ee_sites[i] if self.ee_sites else f"{arm}_ee"
+        ee = _id(m, mujoco.mjtObj.mjOBJ_SITE, ee_name)
         # The Jacobian in control.py sums over these joints only: each must move the end effector.
         ancestors = set()
         b = int(m.site_bodyid[ee])
@@ -185,9 +204,11 @@ class RobotSpec:
             b = int(m.body_parentid[b])
         for n, j in zip(names, jnt):
             if int(m.jnt_bodyid[j]) not in ancestors:
-                raise ValueError(f"{self.name}: joint {n!r} is not on the chain of site {arm}_ee")
+                raise ValueError(f"{self.name}: joint {n!r} is not on the chain of site {ee_name}")
         fingers = tuple(f"{arm}_{f}" for f in self.fingers)
-        f_act = tuple(_actuator_of(m, n, _id(m, mujoco.mjtObj.mjOBJ_JOINT, n)) for n in fingers)
+        f_act = tuple(_actuator_of(m, n, _id(m, mujoco.mjtObj.mjOBJ_JOINT, n), n) for n in fingers)
+        base_name = self.base_sites[i] if self.base_sites else f"{arm}_base"
+        base = _id(m, mujoco.mjtObj.mjOBJ_SITE, base_name) if base_name else -1
         home_quat = np.zeros(4)
         mujoco.mju_mat2Quat(home_quat, d.site_xmat[ee])
         return Arm(
@@ -195,7 +216,7 @@ class RobotSpec:
             qpos_idx=tuple(int(m.jnt_qposadr[j]) for j in jnt),
             dof_idx=tuple(int(m.jnt_dofadr[j]) for j in jnt),
             actuator_idx=act, ee_site=ee,
-            base_site=_id(m, mujoco.mjtObj.mjOBJ_SITE, f"{arm}_base"),
+            base_site=base,
             lo=tuple(float(m.jnt_range[j, 0]) for j in jnt),
             hi=tuple(float(m.jnt_range[j, 1]) for j in jnt),
             vel_limit=tuple(map(float, self.vel_limit)), home=tuple(map(float, home)),
@@ -248,9 +269,40 @@ SCENES: dict[str, SceneSpec] = {
 }
 
 
+def register_user_scene(mjcf, spec: RobotSpec) -> str:
+    """Register a user's MJCF file (its robot read by ``spec``, explicit names allowed) as a scene;
+    returns its name in ``SCENES`` (``user:<stem>-<hash of the file's bytes and the spec>``; the
+    same file and spec give the same name). The file is checked by compiling it and reading the
+    robot (ValueError naming what is missing)."""
+    path = os.path.abspath(os.fspath(mjcf))
+    if not os.path.isfile(path):
+        raise ValueError(f"[robot] mjcf: no file {path!r}")
+    if not isinstance(spec, RobotSpec):
+        raise ValueError(f"spec: expected a RobotSpec, got {type(spec).__name__}")
+    with open(path, "rb") as f:
+        digest = hashlib.sha256(f.read() + repr(spec).encode()).hexdigest()[:12]
+    name = f"user:{os.path.splitext(os.path.basename(path))[0]}-{digest}"
+    if name in SCENES:
+        return name
+    try:
+        m = mujoco.MjModel.from_xml_path(path)
+    except Exception as e:  # noqa: BLE001 - MuJoCo's compiler raises a ValueError or its own error
+        raise ValueError(f"[robot] mjcf: {path} does not compile ({e})") from None
+    robot_key = f"{name}/robot"
+    try:
+        spec.build(m, name)
+    except ValueError as e:
+        raise ValueError(f"[robot] {path}: {e}") from None
+    ROBOTS[robot_key] = spec
+    SCENES[name] = SceneSpec(path, robot_key)
+    return name
+
+
 def load_mj_model(name: str) -> mujoco.MjModel:
     """The compiled CPU model of scene ``name`` (a key of SCENES)."""
     spec = _scene_spec(name)
+    if os.path.isabs(spec.xml):                       # a user's file (register_user_scene)
+        return mujoco.MjModel.from_xml_path(spec.xml)
     with resources.as_file(resources.files("jaxtele.sim") / "assets" / spec.xml) as path:
         mj = mujoco.MjSpec.from_file(str(path))
         root = ET.parse(path).getroot() if spec.attach else None
@@ -299,10 +351,10 @@ def _id(m, obj, name: str) -> int:
     return int(i)
 
 
-def _actuator_of(m, name: str, jnt: int) -> int:
+def _actuator_of(m, name: str, jnt: int, joint: str) -> int:
     a = _id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
     if m.actuator_trntype[a] != mujoco.mjtTrn.mjTRN_JOINT or m.actuator_trnid[a, 0] != jnt:
-        raise ValueError(f"actuator {name!r} must drive joint {name!r}")
+        raise ValueError(f"actuator {name!r} must drive joint {joint!r}")
     return a
 
 
