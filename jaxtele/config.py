@@ -8,7 +8,7 @@ is expected; booleans are never taken for numbers.
 
 Top level (all experiments)::
 
-    experiment = "reach"       # "reach" | "peg_in_hole" | "pointing" (required)
+    experiment = "reach"       # "reach" | "peg_in_hole" | "pointing", or "package.module:RECIPE" (required)
     name = "reach"             # output folder <out>/<name>/ (default: the file's stem)
     description = ""
     seed = 0                   # jax.random.PRNGKey(seed): demonstrations, fits, trials
@@ -26,6 +26,10 @@ plus ``device`` = "vr_controller" | "depth_camera" | "ideal" and the device's ``
 
 Bring your own (every experiment):
 
+- ``experiment = "package.module:RECIPE"``: an experiment of your own, a
+  ``jaxtele.recipes.Recipe`` by import path (a module next to the config file is found too) whose
+  ``schema`` names the built-in experiment whose config keys it takes (``"reach"``, ...);
+  ``experiment_schema`` registers that schema under the import path.
 - ``[demos] path = "my_demos.npz"``: demonstrations in the ``jaxtele.demos/1`` schema
   (``jaxtele.sim.demos``; ``demos.from_arrays`` converts a plain (N, T, D) array and frames) are
   fitted instead of recorded ones; ``[model] path = "results/reach"``: a saved model (a run
@@ -51,9 +55,11 @@ from __future__ import annotations
 import copy
 import dataclasses
 import functools
+import importlib
 import json
 import math
 import os
+import sys
 import tomllib
 from collections.abc import Mapping
 from importlib import resources
@@ -68,7 +74,8 @@ from jaxtele.static import FrozenMap, static_dataclass
 
 __all__ = ["Field", "Config", "SCHEMAS", "EXPERIMENTS", "DEVICES", "DEVICE_KEYS", "load", "loads", "validate", "shipped",
            "shipped_path", "describe", "operator_params", "device_params", "table_type",
-           "parse_set", "apply_sets", "to_toml", "resolve_physics", "PATH_KEYS"]
+           "parse_set", "apply_sets", "to_toml", "resolve_physics", "PATH_KEYS", "import_object",
+           "experiment_schema"]
 
 
 class Field(NamedTuple):
@@ -357,8 +364,9 @@ def table_type(experiment: str, table: str) -> type:
     """The frozen dataclass of one table of an experiment's config (fields typed by the schema)."""
     fields = SCHEMAS[experiment][table]
     py = {float: float, int: int, str: str, bool: bool, dict: Mapping, FLOATS: tuple, STRS: tuple}
+    words = "".join(c if c.isalnum() else "_" for c in f"{experiment}_{table}").split("_")
     return dataclasses.make_dataclass(
-        "".join(p.capitalize() for p in f"{experiment}_{table}".split("_")) + "Table",
+        "".join(p.capitalize() for p in words) + "Table",
         [(k, py.get(f.type, Any)) for k, f in fields.items()], frozen=True)
 
 
@@ -424,11 +432,18 @@ def validate(raw: dict, source: str = "config", base_dir=None) -> Config:
         raise ValueError(f"{source}: expected a table, got {_type_name(raw)}")
     if "experiment" not in raw:
         raise ValueError(f"{source}: experiment: missing (expected one of {EXPERIMENTS})")
-    exp = _coerce(source + ":", "experiment", _TOP["experiment"], raw["experiment"])
+    exp = raw["experiment"]
+    base_dir = os.path.abspath(os.fspath(base_dir)) if base_dir else ""
+    if isinstance(exp, str) and ":" in exp:
+        experiment_schema(exp, base_dir, where=f"{source}: experiment")
+    else:
+        exp = _coerce(source + ":", "experiment", _TOP["experiment"], exp)
     schema = SCHEMAS[exp]
     out: dict = {}
     for key, value in raw.items():
-        if key in _TOP:
+        if key == "experiment":
+            out[key] = exp
+        elif key in _TOP:
             out[key] = _coerce(source + ":", key, _TOP[key], value)
         elif key in schema:
             if not isinstance(value, dict):
@@ -445,7 +460,6 @@ def validate(raw: dict, source: str = "config", base_dir=None) -> Config:
         out.setdefault(key, copy.deepcopy(field.default))
     if out["name"] is None:
         out["name"] = Path(source).stem if source != "config" else exp
-    base_dir = os.path.abspath(os.fspath(base_dir)) if base_dir else ""
     tables = {}
     for section, fields in schema.items():
         table = out.pop(section, {})
@@ -608,3 +622,47 @@ def resolve_physics(physics: str, backend=None) -> str:
         return physics
     backend = jax.default_backend() if backend is None else backend
     return "kinematic" if backend == "cpu" else "mjx"
+
+
+def import_object(spec: str, *, where: str = "import path", base_dir: str = ""):
+    """The object named ``"package.module:attr"`` (attr may be dotted): ``package.module``
+    importable, or a module file (or package) in ``base_dir`` (a config's folder). Raises
+    ValueError naming ``where``."""
+    module, sep, attr = spec.partition(":") if isinstance(spec, str) else ("", "", "")
+    if not sep or not module or not attr:
+        raise ValueError(f"{where}: expected an import path 'package.module:name', got {spec!r}")
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        top = module.split(".")[0]
+        local = base_dir and (os.path.isfile(os.path.join(base_dir, top + ".py"))
+                              or os.path.isdir(os.path.join(base_dir, top)))
+        if e.name != top or not local:
+            raise ValueError(f"{where}: cannot import {module!r} ({e})") from None
+        sys.path.insert(0, os.fspath(base_dir))
+        importlib.invalidate_caches()
+        try:
+            mod = importlib.import_module(module)
+        finally:
+            sys.path.remove(os.fspath(base_dir))
+    obj = mod
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"{where}: module {module!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
+def experiment_schema(experiment: str, base_dir: str = "", *, where: str = "experiment") -> dict:
+    """The config schema of an experiment: a built-in one's, or for an import path
+    ``"package.module:RECIPE"`` the schema of the built-in experiment its recipe names
+    (``RECIPE.schema``), registered in ``SCHEMAS`` under the import path."""
+    if experiment in SCHEMAS:
+        return SCHEMAS[experiment]
+    recipe = import_object(experiment, where=where, base_dir=base_dir)
+    base = getattr(recipe, "schema", None)
+    if base not in EXPERIMENTS:
+        raise ValueError(f"{where}: {experiment!r} must be a jaxtele.recipes.Recipe whose schema names a built-in "
+                         f"experiment's config keys (one of {EXPERIMENTS}), got schema {base!r}")
+    SCHEMAS[experiment] = SCHEMAS[base]
+    return SCHEMAS[experiment]

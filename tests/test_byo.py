@@ -242,3 +242,36 @@ def test_a_users_mjcf_arm_runs_a_reach_through_the_config(tmp_path):
         (tmp_path / "bad.toml").write_text(ARM_TOML.replace(old, bad))
         with pytest.raises(ValueError, match=msg):
             reach.make_task(C.load(tmp_path / "bad.toml"))
+
+
+MY_EXPERIMENT = '''
+from jaxtele.recipes import Recipe, builders as B, reach
+
+
+def run(cfg, n_trials, seed, out, progress, print_fn):
+    cfg, n_trials, seed, _ = B.start_run(cfg, n_trials, seed, out, print_fn, "my experiment")
+    return {"name": cfg.name, "n_trials": n_trials, "task": reach.make_task(cfg).name, "alpha": cfg.arbiter.alpha}
+
+
+RECIPE = Recipe(name="mine", make_task=reach.make_task, fit=B.fit_tphsmm, make_predictor=B.tphsmm_predictor,
+                make_arbiter=B.confidence_switch_arbiter, make_assistant=B.tphsmm_assistant, run=run, key_split=3,
+                schema="reach")
+NOT_A_RECIPE = 3
+NO_SCHEMA = RECIPE._replace(schema="")
+'''
+
+
+def test_an_experiment_by_import_path_takes_a_builtin_schema_and_runs(tmp_path):
+    from jaxtele import recipes
+    (tmp_path / "my_experiment_15.py").write_text(MY_EXPERIMENT)
+    (tmp_path / "mine.toml").write_text('experiment = "my_experiment_15:RECIPE"\n[arbiter]\nalpha = 0.25\n')
+    cfg = C.load(tmp_path / "mine.toml")
+    assert cfg.experiment == "my_experiment_15:RECIPE" and cfg.arbiter.alpha == 0.25 and cfg.name == "mine"
+    assert set(pipeline.parameters(cfg)) == set(pipeline.parameters(C.loads('experiment = "reach"\n')))
+    res = recipes.run(cfg, n_trials=2)
+    assert res == {"name": "mine", "n_trials": 2, "task": "reach", "alpha": 0.25}
+    assert C.loads(C.to_toml(cfg), "mine.toml", base_dir=tmp_path) == cfg
+    for attr, msg in (("NO_SCHEMA", "whose schema names a built-in"), ("NOT_A_RECIPE", "whose schema names"),
+                      ("NOPE", "has no attribute")):
+        with pytest.raises(ValueError, match=msg):
+            C.loads(f'experiment = "my_experiment_15:{attr}"\n', "x.toml", base_dir=tmp_path)

@@ -13,7 +13,10 @@ and figures are made:
 - ``key_split``: how many keys the seed's key is split into; the first fits the model, the last is
   the trial stream (``jaxtele.pipeline.trial_keys``);
 - ``categorical``: {parameter name: choices} of parameters that take one of a few names and enter
-  the loop as their index (``arbiter.method`` of pointing).
+  the loop as their index (``arbiter.method`` of pointing);
+- ``schema``: for an experiment of your own, the built-in experiment whose config keys it takes
+  (``"reach"``, ``"peg_in_hole"``, ``"pointing"``); a config names it by import path,
+  ``experiment = "package.module:RECIPE"``, and ``get`` imports and registers it under that name.
 
 Adding an experiment: a module with its recipe (``register(Recipe(...))`` at import) and a TOML file
 whose ``experiment`` names it; its config schema goes into ``jaxtele.config.SCHEMAS``.
@@ -27,11 +30,9 @@ of its config section, e.g. ``[arbiter] params = {gain = 0.5}`` -> ``values["arb
 """
 from __future__ import annotations
 
-import importlib
-import os
-import sys
 from typing import Callable, NamedTuple
 
+from jaxtele import config as C
 from jaxtele.recipes import builders as B
 from jaxtele.static import FrozenMap
 
@@ -53,28 +54,10 @@ def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str 
                          f"got {spec!r}")
     if spec in builtins:
         return builtins[spec]
-    module, sep, attr = spec.partition(":")
-    if not sep or not module or not attr:
+    if ":" not in spec:
         raise ValueError(f"{where}: {spec!r} is neither a built-in name ({', '.join(builtins)}) nor an import path "
                          f"'package.module:function'")
-    try:
-        mod = importlib.import_module(module)
-    except ModuleNotFoundError as e:
-        top = module.split(".")[0]
-        local = base_dir and (os.path.isfile(os.path.join(base_dir, top + ".py"))
-                              or os.path.isdir(os.path.join(base_dir, top)))
-        if e.name != top or not local:
-            raise ValueError(f"{where}: cannot import {module!r} ({e})") from None
-        sys.path.insert(0, base_dir)
-        try:
-            mod = importlib.import_module(module)
-        finally:
-            sys.path.remove(base_dir)
-    obj = mod
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise ValueError(f"{where}: module {module!r} has no attribute {attr!r}")
-        obj = getattr(obj, part)
+    obj = C.import_object(spec, where=where, base_dir=base_dir)
     if not callable(obj):
         raise ValueError(f"{where}: {spec!r} is not callable (got {type(obj).__name__})")
     return obj
@@ -90,6 +73,7 @@ class Recipe(NamedTuple):
     run: Callable
     key_split: int = 2
     categorical: FrozenMap = FrozenMap()
+    schema: str = ""
 
 
 RECIPES: dict[str, Recipe] = {}
@@ -104,6 +88,13 @@ def register(recipe: Recipe) -> Recipe:
 
 
 def get(name: str) -> Recipe:
+    """The recipe of an experiment: a registered name, or an import path ``"package.module:RECIPE"``
+    (imported, checked and registered under that path)."""
+    if name not in RECIPES and isinstance(name, str) and ":" in name:
+        obj = C.import_object(name, where="experiment")
+        if not isinstance(obj, Recipe):
+            raise ValueError(f"experiment: {name!r} is not a jaxtele.recipes.Recipe (got {type(obj).__name__})")
+        RECIPES[name] = obj
     if name not in RECIPES:
         raise ValueError(f"experiment: no recipe named {name!r} (known: {', '.join(sorted(RECIPES))})")
     return RECIPES[name]
