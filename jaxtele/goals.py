@@ -58,7 +58,7 @@ should pass ``start=`` or ``plans=`` (``experiments/bench_goals.py predictor_upd
 three).
 
 ``**kw`` are the planning and DTW settings of ``Config`` (horizon, dt, order, control_cost, reg,
-n_in, gamma, band, absorbing); ``make_config`` validates them. The model may be either layout of
+n_in, gamma, band, absorbing, normalise, align); ``make_config`` validates them. The model may be either layout of
 ``jaxtele.tphsmm``: the general one (n_in=None) or the paper's 2d-dimensional one (n_in=d).
 """
 from __future__ import annotations
@@ -93,7 +93,11 @@ class Config(NamedTuple):
     ``jaxtele.tphsmm.reproduce`` (dt is the sampling period of the observed positions, i.e. of the
     demonstrations); n_in: None, or d for a model in the paper's layout; gamma: None (DTW) or the
     soft-DTW smoothing; band: None or a Sakoe-Chiba half-width (batch / recompute only);
-    absorbing: make the state reached last absorbing in the planner.
+    absorbing: make the state reached last absorbing in the planner; normalise: divide the DTW
+    cost by n |D_end - S|^2 (n observed points, D_end the plan's last point), so beta is unitless
+    and does not grow with the sampling rate or the squared length unit (issue 13; default False
+    is paper 000's eq 17); align: "closest" (paper 000: D is the plan point closest to C) or
+    "time" (D is the plan point at the step of C, plan[min(n - 1, M - 1)]).
     """
     max_duration: int
     horizon: int
@@ -105,6 +109,8 @@ class Config(NamedTuple):
     gamma: Optional[float] = None
     band: Optional[int] = None
     absorbing: bool = True
+    normalise: bool = False
+    align: str = "closest"
 
 
 def _model_dim(model):
@@ -112,7 +118,7 @@ def _model_dim(model):
 
 
 def make_config(model, max_duration, *, horizon=None, dt=0.05, order=2, control_cost=1e-3, reg=1e-6,
-                n_in=None, gamma=None, band=None, absorbing=True) -> Config:
+                n_in=None, gamma=None, band=None, absorbing=True, normalise=False, align="closest") -> Config:
     """Validated ``Config``. horizon=None: ceil(1.25 * sum(model.dur_mean)) (needs a concrete model).
 
     Raises ValueError naming the bad argument.
@@ -141,7 +147,12 @@ def make_config(model, max_duration, *, horizon=None, dt=0.05, order=2, control_
         gamma = V.positive_float("gamma", gamma)
     if band is not None:
         band = V.positive_int("band", band, minimum=0)
-    return Config(max_duration, horizon, dt, order, control_cost, reg, n_in, gamma, band, bool(absorbing))
+    if align not in ("closest", "time"):
+        raise ValueError(f"align: expected 'closest' or 'time', got {align!r}")
+    if band is not None and align != "closest":
+        raise ValueError("align: a band is drawn for the closest plan point; use align='closest'")
+    return Config(max_duration, horizon, dt, order, control_cost, reg, n_in, gamma, band, bool(absorbing),
+                  bool(normalise), align)
 
 
 def check_goal_frames(goal_frames, dim, n_frames=None, name="goal_frames") -> Frames:
@@ -295,12 +306,20 @@ def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None):
     return rows
 
 
-@boundary_jit
-def posterior_from_rows(rows, plans, position, beta, log_p):
+@partial(boundary_jit, static_argnames=("normalise", "align"))
+def posterior_from_rows(rows, plans, position, beta, log_p, n_observed=None, normalise=False, align="closest"):
     """Eq 17-19 from the DTW rows: probs (G,) = softmax(log P(G) - beta * row[g, 1 + idx_g]),
-    idx_g = ``closest_index(plans, position)``."""
-    idx = closest_index(plans, position)
+    idx_g = ``closest_index(plans, position)`` (align="closest") or min(n_observed - 1, M - 1)
+    (align="time"); normalise: the cost divided by n_observed |plans[g, -1] - plans[g, 0]|^2.
+    n_observed: () int, needed by normalise and align="time"."""
+    if align == "time":
+        idx = jnp.full(plans.shape[:1], jnp.clip(n_observed - 1, 0, plans.shape[1] - 1), jnp.int32)
+    else:
+        idx = closest_index(plans, position)
     dist = jnp.take_along_axis(rows, (idx + 1)[:, None], axis=1)[:, 0]
+    if normalise:
+        scale2 = jnp.sum((plans[:, -1] - plans[:, 0]) ** 2, axis=-1) + jnp.finfo(rows.dtype).tiny
+        dist = dist / (jnp.maximum(n_observed, 1) * scale2)
     logits = log_p - beta * dist
     # beta * BIG (an unreachable prefix) may overflow to -inf in float32; keep the softmax finite.
     lo = jnp.asarray(jnp.finfo(logits.dtype).min / 4, logits.dtype)
@@ -313,7 +332,8 @@ def _posterior(model, observed, goal_frames, beta, log_p, config):
     n = observed.shape[0]
     idx = closest_index(plans, observed[-1]) if config.band is not None else None
     rows = prefix_rows(observed, jnp.asarray(n), plans, config.gamma, config.band, idx)
-    return posterior_from_rows(rows, plans, observed[-1], beta, log_p)
+    return posterior_from_rows(rows, plans, observed[-1], beta, log_p, jnp.asarray(n), config.normalise,
+                               config.align)
 
 
 def _validate_call(model, observed, goal_frames, beta, prior, kw, max_duration):
@@ -422,7 +442,10 @@ def predictor_update(state, position, model, goal_frames, beta, log_p, config: C
         idx = closest_index(plans, position) if config.band is not None else None
         full = prefix_rows(buffer, jnp.minimum(state.count + 1, cap), plans, config.gamma, config.band, idx)
         rows = state.rows
-    probs = posterior_from_rows(full, plans, position, beta, log_p)
+    n_seen = state.count + 1
+    if not streaming:
+        n_seen = jnp.minimum(n_seen, state.buffer.shape[0])
+    probs = posterior_from_rows(full, plans, position, beta, log_p, n_seen, config.normalise, config.align)
     new = PredictorState(plans, rows, buffer, state.count + 1)
     return new, Belief(probs, confidence(probs))
 

@@ -49,6 +49,17 @@ observed step t is scored under pi_t (time-to-go H - t). Steps past the
 horizon (a slower operator) reuse the last policy pi_{H-1}. ``with_horizon`` sets another horizon
 (e.g. the typical duration of the teleoperated reach, in steps of dt).
 
+Unknown duration (issue 13)
+---------------------------
+A fixed horizon assumes every reach takes the demonstrations' duration; reaches of another
+duration are then scored under policies with the wrong time-to-go. ``horizons=(H_1, ..., H_J)``
+marginalises the duration: P(g | s_0..s_t) is proportional to exp(-beta ||p_t - g||) times
+(1/J) sum_j prod_k pi^{H_j}_{k,g}(a_k | s_k)^tau, where pi^{H_j}_k is the policy with time-to-go
+H_j - k (one recursion of max H_j steps serves all of them: pi^{H_j}_k = pi^{H_max}_{H_max - H_j + k}).
+``temperature`` tau in (0, 1] tempers the per-step likelihoods (the policy is a model of one
+demonstrator; tau < 1 lets the distance prior and the motion share the evidence). horizons=None
+and tau = 1 give eq 10 exactly.
+
 Goal posterior (eq 10-11)
 -------------------------
 log P(g | s_0..s_t) = -beta ||p_t - g|| + sum_{k<t} log pi_{k,g}(a_k | s_k) + const, normalised
@@ -83,7 +94,7 @@ from jaxtele.predictors import Predictor, belief_from_logits, distance_log_prior
 __all__ = ["IOCModel", "dynamics", "initial_state", "states_from_positions", "augment",
            "augmented_problem", "policy", "step_log_likelihoods", "log_likelihood", "goal_posterior",
            "goal_posterior_path", "most_likely_intent", "fit", "sample_trajectories",
-           "ioc_predictor", "with_horizon", "check_model", "N_STATE", "N_ACTION"]
+           "ioc_predictor", "with_horizon", "check_model", "causal_smooth", "N_STATE", "N_ACTION"]
 
 N_POS = 3
 N_KIN = 9       # p, v, acc
@@ -291,6 +302,60 @@ def _goal_logliks(model, observed, goals, dt):
     return jax.vmap(_policy_logpdfs, in_axes=(None, None, None, 0))(pol, states, actions, goals)
 
 
+def _plain(horizons, temperature, smoothing):
+    """True for eq 10 exactly (no mixture, no tempering, no smoothing): the paper's code path."""
+    return (horizons is None and _validate.is_concrete(temperature, smoothing)
+            and float(temperature) == 1.0 and float(smoothing) == 1.0)
+
+
+def _check_horizons(horizons, temperature, smoothing=1.0):
+    if horizons is not None:
+        try:
+            hs = tuple(sorted({_validate.positive_int("horizons", h) for h in horizons}))
+        except TypeError:
+            raise ValueError(f"horizons: expected None or a sequence of integers >= 1, got {horizons!r}") from None
+        if not hs:
+            raise ValueError("horizons: expected at least one horizon")
+        horizons = hs
+    if np.ndim(temperature) != 0:
+        raise ValueError(f"temperature: expected a scalar in (0, 1], got shape {np.shape(temperature)}")
+    if _validate.is_concrete(temperature):
+        t = _validate.positive_float("temperature", temperature)
+        if t > 1.0:
+            raise ValueError(f"temperature: expected a number in (0, 1], got {t}")
+    if np.ndim(smoothing) != 0:
+        raise ValueError(f"smoothing: expected a scalar in (0, 1], got shape {np.shape(smoothing)}")
+    if _validate.is_concrete(smoothing):
+        r = _validate.positive_float("smoothing", smoothing)
+        if r > 1.0:
+            raise ValueError(f"smoothing: expected a number in (0, 1], got {r}")
+    return horizons
+
+
+def _policy_index(k, horizons, H_max):
+    """(J,) policy rows for step k under each horizon of the tuple (static)."""
+    hs = np.asarray(horizons)
+    return jnp.asarray(H_max - hs) + jnp.minimum(k, jnp.asarray(hs - 1))
+
+
+def _mixture_logliks(model, observed, goals, dt, horizons):
+    # (G, J, T-1) step log-likelihoods under each horizon of the mixture.
+    H_max = max(horizons)
+    pol = _policy(with_horizon(model, H_max))
+    states, actions = states_from_positions(observed, dt)
+    idx = jax.vmap(lambda k: _policy_index(k, horizons, H_max))(jnp.arange(actions.shape[0])).T   # (J, T-1)
+
+    def one(goal, rows):
+        x = jax.vmap(augment, in_axes=(0, None))(states[:-1], goal)
+        return jax.vmap(maxent_lqr.policy_logpdf)(pol.K[rows], pol.H[rows], pol.log_norm[rows], x, actions)
+    return jax.vmap(lambda g: jax.vmap(lambda r: one(g, r))(idx))(goals)
+
+
+def _mixture_total(cum, temperature):
+    # cum (G, J): per-horizon sums -> (G,) log of the mixture of tempered likelihoods.
+    return jax.scipy.special.logsumexp(temperature * cum, axis=-1) - jnp.log(cum.shape[-1])
+
+
 @boundary_jit
 def _goal_posterior_path(model, observed, goals, dt, beta):
     ll = _goal_logliks(model, observed, goals, dt)
@@ -299,24 +364,50 @@ def _goal_posterior_path(model, observed, goals, dt, beta):
     return jax.nn.softmax(cum + prior, axis=-1)
 
 
-def goal_posterior_path(model: IOCModel, observed, goals, dt, beta=0.0):
+@partial(boundary_jit, static_argnames=("horizons",))
+def _mixture_posterior_path(model, observed, goals, dt, beta, horizons, temperature, smoothing):
+    ll = _mixture_logliks(model, causal_smooth(observed, smoothing), goals, dt, horizons)   # (G, J, T-1)
+    cum = jnp.concatenate([jnp.zeros_like(ll[..., :1]), jnp.cumsum(ll, axis=-1)], axis=-1)
+    total = jax.vmap(_mixture_total, in_axes=(2, None))(cum, temperature)                 # (T, G)
+    prior = jax.vmap(distance_log_prior, in_axes=(0, None, None))(observed, goals, beta)
+    return jax.nn.softmax(total + prior, axis=-1)
+
+
+def goal_posterior_path(model: IOCModel, observed, goals, dt, beta=0.0, *, horizons=None, temperature=1.0,
+                        smoothing=1.0):
     """Posterior after each prefix: observed (T, 3), goals (G, 3) -> (T, G); row t uses s_0..s_t.
-    beta: () >= 0."""
+    beta: () >= 0; horizons: None (the model's) or a sequence of ints, the durations marginalised
+    (module doc, "Unknown duration"); temperature: () in (0, 1]; smoothing: () in (0, 1], the
+    ``causal_smooth`` rate applied to the positions whose actions are scored (1: none; the
+    distance prior uses the raw position)."""
     _check_posterior_inputs(model, observed, goals, dt, beta)
-    return _goal_posterior_path(model, _validate.as_array(observed), _validate.as_array(goals), dt, beta)
+    horizons = _check_horizons(horizons, temperature, smoothing)
+    observed, goals = _validate.as_array(observed), _validate.as_array(goals)
+    if _plain(horizons, temperature, smoothing):
+        return _goal_posterior_path(model, observed, goals, dt, beta)
+    horizons = (model.horizon,) if horizons is None else horizons
+    return _mixture_posterior_path(model, observed, goals, dt, beta, horizons, temperature, smoothing)
 
 
-def goal_posterior(model: IOCModel, observed, goals, dt, beta=0.0, length=None):
+def goal_posterior(model: IOCModel, observed, goals, dt, beta=0.0, length=None, *, horizons=None,
+                   temperature=1.0, smoothing=1.0):
     """P(g | observed) for each goal (paper 001 eq 10-11): observed (T, 3), goals (G, 3) -> (G,).
 
     log P(g | s_0..s_t) = -beta ||p_t - g|| + sum_k log pi_{k,g}(a_k | s_k), normalised over goals.
     beta: () >= 0 (0: the uniform prior). length: optional () int in 1..T, the number of valid
     leading rows of observed (the rest is padding), so trials of different lengths can be vmapped
-    at one padded shape (a traced length is clamped to 1..T).
+    at one padded shape (a traced length is clamped to 1..T). horizons, temperature, smoothing: the
+    duration mixture, tempering and causal smoothing of the module doc ("Unknown duration",
+    ``goal_posterior_path``); the defaults give eq 10.
     """
     _check_posterior_inputs(model, observed, goals, dt, beta, length)
+    horizons = _check_horizons(horizons, temperature, smoothing)
     length = None if length is None else jnp.asarray(length)
-    return _goal_posterior(model, _validate.as_array(observed), _validate.as_array(goals), dt, beta, length)
+    observed, goals = _validate.as_array(observed), _validate.as_array(goals)
+    if _plain(horizons, temperature, smoothing):
+        return _goal_posterior(model, observed, goals, dt, beta, length)
+    horizons = (model.horizon,) if horizons is None else horizons
+    return _mixture_posterior(model, observed, goals, dt, beta, length, horizons, temperature, smoothing)
 
 
 @boundary_jit
@@ -333,6 +424,19 @@ def _goal_posterior(model, observed, goals, dt, beta, length):
     return jax.nn.softmax(total + distance_log_prior(last, goals, beta))
 
 
+@partial(boundary_jit, static_argnames=("horizons",))
+def _mixture_posterior(model, observed, goals, dt, beta, length, horizons, temperature, smoothing):
+    T = observed.shape[0]
+    ll = _mixture_logliks(model, causal_smooth(observed, smoothing), goals, dt, horizons)
+    if length is None:
+        last, cum = observed[-1], jnp.sum(ll, axis=-1)
+    else:
+        length = jnp.clip(jnp.asarray(length), 1, T)
+        last = observed[length - 1]
+        cum = jnp.sum(jnp.where(jnp.arange(T - 1) < length - 1, ll, 0.0), axis=-1)
+    return jax.nn.softmax(_mixture_total(cum, temperature) + distance_log_prior(last, goals, beta))
+
+
 def most_likely_intent(probs):
     """I of eq 10: the probability of the most likely goal, probs (G,) -> (). argmax gives which goal."""
     return jnp.max(probs, axis=-1)
@@ -345,42 +449,50 @@ def most_likely_intent(probs):
 class IOCPredictorState(NamedTuple):
     t: jnp.ndarray        # () int, number of positions seen
     state: jnp.ndarray    # (10,) last state s_{t-1}
-    loglik: jnp.ndarray   # (G,) sum of log pi over the actions seen
+    loglik: jnp.ndarray   # (G, J) sum of log pi over the actions seen, per horizon of the mixture
 
 
-def ioc_predictor(model: IOCModel, goals, dt, beta=0.0) -> Predictor:
+def ioc_predictor(model: IOCModel, goals, dt, beta=0.0, *, horizons=None, temperature=1.0,
+                  smoothing=1.0) -> Predictor:
     """Streaming goal_posterior: Predictor(init, update) with update(state, position (3,)).
 
-    The policy is computed once here; each update adds one log pi per goal (O(G)) and returns
-    Belief(goal_posterior of the positions seen so far, 1 - H / log G). init() takes no argument:
-    feed the first position too (it sets s_0 at rest and returns the distance prior).
+    The policy is computed once here; each update adds one log pi per goal and horizon (O(G J))
+    and returns Belief(goal_posterior of the positions seen so far, 1 - H / log G). init() takes no
+    argument: feed the first position too (it sets s_0 at rest and returns the distance prior).
+    horizons, temperature, smoothing: as in ``goal_posterior`` (the defaults give eq 10).
     """
     _check_posterior_inputs(model, np.zeros((1, N_POS)), goals, dt, beta)
+    horizons = _check_horizons(horizons, temperature, smoothing)
+    hs = (model.horizon,) if horizons is None else horizons
+    H_max = max(hs)
     goals = jnp.asarray(goals)
-    pol = _policy(model)
-    H = model.horizon
+    pol = _policy(with_horizon(model, H_max) if H_max != model.horizon else model)
     dtype = pol.K.dtype
     goals = goals.astype(dtype)
+    plain = _plain(horizons, temperature, smoothing)
 
     def init():
         return IOCPredictorState(jnp.array(0, jnp.int32), jnp.zeros(N_STATE, dtype),
-                                 jnp.zeros(goals.shape[0], dtype))
+                                 jnp.zeros((goals.shape[0], len(hs)), dtype))
 
     def update(st: IOCPredictorState, position):
-        position = jnp.asarray(position, dtype)
+        raw = jnp.asarray(position, dtype)
         prev = st.state
-        # Same arithmetic as states_from_positions, so streaming and batch agree to rounding.
+        # causal_smooth's step (the first position passes unchanged), then the same arithmetic as
+        # states_from_positions, so streaming and batch agree to rounding.
+        position = raw if plain else jnp.where(st.t == 0, raw, prev[0:3] + smoothing * (raw - prev[0:3]))
         v = (position - prev[0:3]) / dt
         acc = (v - prev[3:6]) / dt
-        k = jnp.clip(st.t - 1, 0, H - 1)
-        x = jax.vmap(augment, in_axes=(None, 0))(prev, goals)
-        step_ll = jax.vmap(maxent_lqr.policy_logpdf, in_axes=(None, None, None, 0, None))(
-            pol.K[k], pol.H[k], pol.log_norm[k], x, v)
+        idx = _policy_index(st.t - 1, hs, H_max)                                        # (J,)
+        x = jax.vmap(augment, in_axes=(None, 0))(prev, goals)                           # (G, 13)
+        per_h = jax.vmap(maxent_lqr.policy_logpdf, in_axes=(0, 0, 0, None, None))
+        step_ll = jax.vmap(lambda xg: per_h(pol.K[idx], pol.H[idx], pol.log_norm[idx], xg, v))(x)   # (G, J)
         first = st.t == 0
         loglik = jnp.where(first, st.loglik, st.loglik + step_ll)
         new_state = jnp.where(first, initial_state(position),
                               jnp.concatenate([position, v, acc, jnp.ones(1, dtype)]))
-        logits = loglik + distance_log_prior(position, goals, beta)
+        total = loglik[:, 0] if plain else _mixture_total(loglik, temperature)
+        logits = total + distance_log_prior(raw, goals, beta)
         return IOCPredictorState(st.t + 1, new_state, loglik), belief_from_logits(logits)
 
     return Predictor(init, update)
@@ -454,7 +566,7 @@ def _model_from_params(params, scale_M, scale_F, reg, A, B, Sigma_w, dt, horizon
                     A, B, Sigma_w, dt, horizon, history)
 
 
-def _fit_impl(key, states, actions, goals, dt, learning_rate, reg, process_noise, n_iter, horizon):
+def _fit_impl(key, states, actions, goals, dt, learning_rate, reg, process_noise, n_iter, horizon, lengths=None):
     dtype = states.dtype
     A, B = dynamics(dt)
     A, B = A.astype(dtype), B.astype(dtype)
@@ -476,8 +588,11 @@ def _fit_impl(key, states, actions, goals, dt, learning_rate, reg, process_noise
     def loss(params):
         model = _model_from_params(params, scale_M, scale_F, reg, A, B, Sigma_w, dt, horizon, empty)
         pol = _policy(model)
-        ll = jax.vmap(_policy_logpdfs, in_axes=(None, 0, 0, 0))(pol, states, actions, goals)
-        return -jnp.mean(ll)
+        if lengths is None:
+            ll = jax.vmap(_policy_logpdfs, in_axes=(None, 0, 0, 0))(pol, states, actions, goals)
+            return -jnp.mean(ll)
+        ll, mask = jax.vmap(_own_horizon_logpdfs, in_axes=(None, 0, 0, 0, 0))(pol, states, actions, goals, lengths)
+        return -jnp.sum(jnp.where(mask, ll, 0.0)) / jnp.sum(mask)
 
     opt = optax.adam(learning_rate)
     value_and_grad = jax.value_and_grad(loss)
@@ -501,14 +616,43 @@ def _fit_impl(key, states, actions, goals, dt, learning_rate, reg, process_noise
 _fit_jit = jax.jit(_fit_impl, static_argnames=("n_iter", "horizon"))
 
 
-def fit(key, demos, goals, dt, n_iter, *, learning_rate=0.05, reg=1e-6, process_noise=0.0) -> IOCModel:
+def _own_horizon_logpdfs(pol: SoftPolicy, states, actions, goal, length):
+    # A demonstration of `length` positions has length - 1 actions and ends at its own final cost:
+    # step k is scored under the row with time-to-go length - 1 - k; padded steps are masked.
+    H = pol.K.shape[0]
+    k = jnp.arange(actions.shape[0])
+    idx = jnp.clip(H - (length - 1) + k, 0, H - 1)
+    x = jax.vmap(augment, in_axes=(0, None))(states[:-1], goal)
+    ll = jax.vmap(maxent_lqr.policy_logpdf)(pol.K[idx], pol.H[idx], pol.log_norm[idx], x, actions)
+    return ll, k < length - 1
+
+
+def causal_smooth(positions, rate):
+    """First-order causal low-pass of positions (T, D): q_0 = p_0, q_t = q_{t-1} + rate (p_t - q_{t-1});
+    rate: () in (0, 1] (1: unchanged). Velocities and accelerations of q are what the predictor
+    differences when ``smoothing`` is set (noisy samples make the backward differences of eq 7
+    noise-dominated: sd(v) ~ sqrt(2) sd(p) / dt, sd(acc) ~ sqrt(6) sd(p) / dt^2)."""
+    positions = jnp.asarray(positions)
+
+    def step(q, p):
+        q = q + rate * (p - q)
+        return q, q
+    _, out = lax.scan(step, positions[0], positions[1:])
+    return jnp.concatenate([positions[:1], out], axis=0)
+
+
+def fit(key, demos, goals, dt, n_iter, *, learning_rate=0.05, reg=1e-6, process_noise=0.0,
+        lengths=None) -> IOCModel:
     """Learn M and M_F from demonstrations by maximum causal entropy (paper 001 III-B).
 
     key: PRNG key (initial Cholesky factors); demos: (N, T, 3) end-effector positions every dt,
     each starting at rest and ending at its goal, T >= 2; goals: (N, 3) the goal of each demo;
     dt: () > 0 sampling period; n_iter: Adam steps (one jitted lax.scan); learning_rate: Adam step
     on the Cholesky factors; reg: added to the diagonal of M and M_F; process_noise: variance of
-    Sigma_w on the kinematic components (only moves the value constants).
+    Sigma_w on the kinematic components (only moves the value constants); lengths: None (every
+    demonstration ends its reach at step T - 1) or (N,) ints in 2..T, the valid positions of each
+    (padded after with anything finite): demonstration i's step k is then scored under the policy
+    with time-to-go lengths[i] - 1 - k (its own duration), padded steps not at all.
     Returns IOCModel with horizon T - 1 and fit_history (n_iter,), the mean negative
     log-likelihood per action at each step; the best iterate is returned.
     """
@@ -522,13 +666,19 @@ def fit(key, demos, goals, dt, n_iter, *, learning_rate=0.05, reg=1e-6, process_
     learning_rate = _validate.positive_float("learning_rate", learning_rate)
     reg = _validate.positive_float("reg", reg, strict=False)
     process_noise = _validate.positive_float("process_noise", process_noise, strict=False)
+    if lengths is not None:
+        lengths = _validate.lengths("lengths", lengths, demos.shape[0], demos.shape[1])
+        if np.any(lengths < 2):
+            raise ValueError("lengths: expected lengths >= 2 (at least one action per demonstration)")
+        lengths = jnp.asarray(lengths)
     demos_j = jnp.asarray(demos)
     dtype = demos_j.dtype if jnp.issubdtype(demos_j.dtype, jnp.floating) else jnp.float32
     demos_j = demos_j.astype(dtype)
     states, actions = jax.vmap(states_from_positions, in_axes=(0, None))(demos_j, jnp.asarray(dt, dtype))
     model = _fit_jit(key, states, actions, jnp.asarray(goals, dtype), jnp.asarray(dt, dtype),
                      jnp.asarray(learning_rate, dtype), jnp.asarray(reg, dtype),
-                     jnp.asarray(process_noise, dtype), n_iter=n_iter, horizon=demos.shape[1] - 1)
+                     jnp.asarray(process_noise, dtype), n_iter=n_iter, horizon=demos.shape[1] - 1,
+                     lengths=lengths)
     history = np.asarray(model.fit_history)
     if not np.all(np.isfinite(history)):
         first = int(np.argmin(np.isfinite(history)))

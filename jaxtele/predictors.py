@@ -18,6 +18,18 @@ Baselines:
   scores are averaged over the last ``window`` displacements (steps with no motion, |d_t| below
   ``min_step``, are skipped so that a pause keeps the belief instead of resetting it), and the
   belief is softmax(kappa * mean cosine). Before any motion the belief is uniform.
+- ``heading_predictor``: the goal nearest the current direction of motion, the rule a user writes
+  in one line: the heading h_t = p_t - p_{t-w} (the net displacement over the last ``window``
+  steps, p_t - p_0 before w steps exist) scores each goal by cos(h_t, g - p_t); belief
+  softmax(kappa * cos). No motion yet (|h_t| <= ``min_step``): uniform.
+- ``nearest_demo_predictor``: oracle-free "nearest demonstration". Each training demonstration i
+  (start s_i, end e_i) is moved onto every candidate goal g by the similarity transform that maps
+  s_i to the observed start S and e_i to g (``retarget``: the plane rotation taking e_i - s_i to
+  g - S, any D, and a uniform scale); a goal's distance is the smallest over the demonstrations of
+  DTW(observed S..C, template prefix up to the template point closest to C), divided by the number
+  of observed points and by |g - S|^2 (so beta is unitless: the mean squared deviation in units of
+  the reach length; it does not depend on the sampling rate or on metres). Belief
+  softmax(-beta * distance). Streaming: one DTW row per (goal, demonstration), O(G N M) per update.
 """
 from __future__ import annotations
 
@@ -26,11 +38,14 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
-from jaxtele import _validate
+from jaxtele import _validate, dtw
 
 __all__ = ["Belief", "Predictor", "confidence", "belief_from_logits", "distance_log_prior",
-           "distance_predictor", "moving_towards_predictor", "check_goals"]
+           "distance_predictor", "moving_towards_predictor", "check_goals", "heading_predictor",
+           "heading_probs", "plane_rotation", "retarget", "templates", "nearest_demo_predictor",
+           "nearest_demo_probs", "run_predictor"]
 
 
 class Belief(NamedTuple):
@@ -149,3 +164,185 @@ def moving_towards_predictor(goals, kappa=10.0, window: int = 10, min_step=1e-6)
         return new, belief_from_logits(kappa * mean_cos)
 
     return Predictor(init, update)
+
+
+class _HeadingState(NamedTuple):
+    buffer: jnp.ndarray   # (W+1, D) ring buffer of the last W+1 positions
+    count: jnp.ndarray    # () int, positions seen
+
+
+def heading_predictor(goals, kappa=10.0, window: int = 5, min_step=1e-9) -> Predictor:
+    """Baseline: softmax(kappa * cos(p_t - p_{t-window}, g - p_t)) (module docstring).
+
+    goals: (G, D); kappa: () (traceable); window: static int >= 1 steps of the heading; min_step:
+    headings no longer than this count as no motion (uniform belief). O(G D) per update.
+    """
+    goals = jnp.asarray(check_goals(goals))
+    window = _validate.positive_int("window", window)
+    G, D = goals.shape
+    W = window + 1
+
+    def init():
+        return _HeadingState(jnp.zeros((W, D), goals.dtype), jnp.array(0, jnp.int32))
+
+    def update(state, position):
+        buffer = state.buffer.at[state.count % W].set(position)
+        # p_{t-w}, or p_0 while fewer than w earlier positions exist.
+        back = jnp.where(state.count >= window, (state.count - window) % W, 0)
+        h = position - buffer[back]
+        to_goal = goals - position
+        tiny = jnp.finfo(goals.dtype).tiny
+        hn = jnp.sqrt(jnp.sum(h ** 2) + tiny)
+        gn = jnp.sqrt(jnp.sum(to_goal ** 2, axis=-1) + tiny)
+        cos = jnp.where(hn > min_step, (to_goal @ h) / (gn * hn), 0.0)
+        return _HeadingState(buffer, state.count + 1), belief_from_logits(kappa * cos)
+
+    return Predictor(init, update)
+
+
+def heading_probs(observed, goals, kappa=10.0, window: int = 5, min_step=1e-9):
+    """Batch form of ``heading_predictor`` for the whole prefix: observed (T, D), goals (G, D) -> (G,)."""
+    observed = jnp.asarray(observed)
+    T = observed.shape[0]
+    h = observed[-1] - observed[max(T - 1 - window, 0)]
+    to_goal = jnp.asarray(goals) - observed[-1]
+    tiny = jnp.finfo(to_goal.dtype).tiny
+    hn = jnp.sqrt(jnp.sum(h ** 2) + tiny)
+    cos = jnp.where(hn > min_step, (to_goal @ h) / (jnp.sqrt(jnp.sum(to_goal ** 2, -1) + tiny) * hn), 0.0)
+    return jax.nn.softmax(kappa * cos)
+
+
+def plane_rotation(a, b):
+    """The rotation (D, D) taking the direction of a (D,) to that of b (D,) in the plane they span
+    (identity on its complement): R = I + K + K^2 / (1 + c), K = b a' - a b' for unit a, b,
+    c = a.b. Opposite directions (c = -1) have no unique such rotation; c is floored at -1 + 1e-6."""
+    tiny = jnp.finfo(jnp.result_type(a, float)).tiny
+    a = a / jnp.sqrt(jnp.sum(a ** 2) + tiny)
+    b = b / jnp.sqrt(jnp.sum(b ** 2) + tiny)
+    c = jnp.maximum(a @ b, -1.0 + 1e-6)
+    K = jnp.outer(b, a) - jnp.outer(a, b)
+    return jnp.eye(a.shape[0], dtype=a.dtype) + K + K @ K / (1.0 + c)
+
+
+def retarget(demo, demo_start, demo_end, start, goal):
+    """The similarity transform of demo (M, D) mapping demo_start -> start and demo_end -> goal:
+    start + s R (x - demo_start), R = plane_rotation(demo_end - demo_start, goal - start),
+    s = |goal - start| / |demo_end - demo_start|. Returns (M, D)."""
+    u, w = demo_end - demo_start, goal - start
+    tiny = jnp.finfo(jnp.result_type(demo, float)).tiny
+    scale = jnp.sqrt(jnp.sum(w ** 2) + tiny) / jnp.sqrt(jnp.sum(u ** 2) + tiny)
+    R = plane_rotation(u, w)
+    return start + scale * (demo - demo_start) @ R.T
+
+
+def templates(demos, lengths, start, goals):
+    """Every demonstration retargeted onto every goal from start: demos (N, M, D) padded after
+    lengths (N,) with their last sample; start (D,); goals (G, D) -> (G, N, M, D)."""
+    last = jnp.take_along_axis(demos, (lengths - 1)[:, None, None], axis=1)[:, 0]
+    one = lambda d, s, e, g: retarget(d, s, e, start, g)  # noqa: E731
+    over_demos = jax.vmap(one, in_axes=(0, 0, 0, None))
+    return jax.vmap(over_demos, in_axes=(None, None, None, 0))(demos, demos[:, 0], last, goals)
+
+
+def _nearest_logits(rows, temps, position, start, goals, count, beta):
+    # rows (G, N, M+1): DTW of the n observed points against template prefixes; the prefix ends at
+    # the template point closest to C (the first of ties, so edge padding never wins).
+    d2 = jnp.sum((temps - position) ** 2, axis=-1)                      # (G, N, M)
+    idx = jnp.argmin(d2, axis=-1)
+    dist = jnp.take_along_axis(rows, (idx + 1)[..., None], axis=-1)[..., 0]   # (G, N)
+    scale2 = jnp.sum((goals - start) ** 2, axis=-1) + jnp.finfo(rows.dtype).tiny
+    norm = jnp.min(dist, axis=1) / (count * scale2)
+    return -beta * norm
+
+
+class _NearestState(NamedTuple):
+    temps: jnp.ndarray    # (G, N, M, D) templates (made at the first update)
+    rows: jnp.ndarray     # (G, N, M+1) streaming DTW rows
+    start: jnp.ndarray    # (D,)
+    count: jnp.ndarray    # () int32
+
+
+def _check_demos(demos, lengths, dim):
+    if not _validate.is_concrete(demos, lengths):   # built inside jit / vmap: shapes only
+        N = np.shape(demos)[0]
+        if np.ndim(demos) != 3 or np.shape(demos)[2] != dim or (lengths is not None and np.shape(lengths) != (N,)):
+            raise ValueError(f"demos, lengths: expected shapes (N, M, {dim}) and (N,), got "
+                             f"{np.shape(demos)} and {np.shape(lengths)}")
+        return demos, jnp.full((N,), np.shape(demos)[1], jnp.int32) if lengths is None else lengths
+    dims: dict[str, int] = {}
+    demos = _validate.array("demos", demos, ("N", None, dim), dims=dims)
+    return demos, _validate.lengths("lengths", lengths, dims["N"], demos.shape[1])
+
+
+def nearest_demo_predictor(demos, lengths, goals, beta) -> Predictor:
+    """Baseline: the nearest retargeted training demonstration (module docstring).
+
+    demos: (N, M, D) training demonstrations, each padded after its length with its last sample;
+    lengths: (N,) int or None (all M); goals: (G, D) candidate goals; beta: () >= 0 (traceable).
+    Feed every position, the first (S) included; the templates are made at the first update.
+    """
+    goals = jnp.asarray(check_goals(goals))
+    demos, lengths = _check_demos(demos, lengths, goals.shape[1])
+    demos = jnp.asarray(demos, goals.dtype)
+    lengths = jnp.asarray(lengths, jnp.int32)
+    G, (N, M, D) = goals.shape[0], demos.shape
+
+    def init():
+        temps = jnp.zeros((G, N, M, D), goals.dtype)
+        rows = jnp.zeros((G, N, M + 1), goals.dtype)
+        return _NearestState(temps, rows, jnp.zeros(D, goals.dtype), jnp.array(0, jnp.int32))
+
+    def update(state, position):
+        first = state.count == 0
+        start = jnp.where(first, position, state.start)
+        temps = lax.cond(first, lambda: templates(demos, lengths, position, goals), lambda: state.temps)
+        rows0 = jax.vmap(jax.vmap(dtw.dtw_init_row))(temps)
+        rows = jnp.where(first, rows0, state.rows)
+        step = jax.vmap(jax.vmap(lambda r, y: dtw.dtw_step(r, position, y)))
+        rows = step(rows, temps)
+        count = state.count + 1
+        logits = _nearest_logits(rows, temps, position, start, goals, count, beta)
+        return _NearestState(temps, rows, start, count), belief_from_logits(logits)
+
+    return Predictor(init, update)
+
+
+def nearest_demo_probs(observed, demos, lengths, goals, beta):
+    """Batch form of ``nearest_demo_predictor`` on the whole prefix observed (T, D) -> (G,):
+    the DTW table of the prefix against every template, computed afresh."""
+    goals = jnp.asarray(check_goals(goals))
+    demos, lengths = _check_demos(demos, lengths, goals.shape[1])
+    observed = jnp.asarray(observed, goals.dtype)
+    return _nearest_batch(observed, jnp.asarray(demos, goals.dtype), jnp.asarray(lengths), goals, beta)
+
+
+@jax.jit
+def _nearest_batch(observed, demos, lengths, goals, beta):
+    temps = templates(demos, lengths, observed[0], goals)
+    step = jax.vmap(jax.vmap(lambda r, y, x: dtw.dtw_step(r, x, y), in_axes=(0, 0, None)), in_axes=(0, 0, None))
+    rows, _ = lax.scan(lambda r, x: (step(r, temps, x), None), jax.vmap(jax.vmap(dtw.dtw_init_row))(temps),
+                       observed)
+    logits = _nearest_logits(rows, temps, observed[-1], observed[0], goals, observed.shape[0], beta)
+    return jax.nn.softmax(logits)
+
+
+def run_predictor(predictor: Predictor, trajectory, length=None):
+    """Feed trajectory (T, D) through a predictor by lax.scan: Belief with probs (T, G), confidence
+    (T,); row t is the belief after positions 0..t. length: optional () valid rows; rows past it
+    repeat the belief at length - 1 (the state stops advancing)."""
+    T = trajectory.shape[0]
+    n = T if length is None else length
+
+    def body(carry, inp):
+        state, last = carry
+        t, x = inp
+        new_state, belief = predictor.update(state, x)
+        keep = t < n
+        state = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), new_state, state)
+        belief = jax.tree_util.tree_map(lambda a, b: jnp.where(keep, a, b), belief, last)
+        return (state, belief), belief
+
+    state0 = predictor.init()
+    _, b0 = predictor.update(state0, trajectory[0])
+    _, beliefs = lax.scan(body, (state0, b0), (jnp.arange(T), trajectory))
+    return beliefs
