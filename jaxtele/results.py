@@ -92,6 +92,11 @@ from scipy import stats
 
 import jaxtele
 
+try:
+    import pandas as pd   # optional: load() returns DataFrames where pandas is installed
+except ImportError:
+    pd = None
+
 __all__ = ["SCHEMA", "SCHEMAS", "mean_ci", "wilson_ci", "bootstrap_ci", "interval_method", "BOOTSTRAP_METRICS",
            "summarize", "intervals", "paired_ttest", "versions", "device_info", "provenance", "git_info",
            "write_run", "free_name", "add_writer", "load", "Results", "to_json", "fingerprint", "claim",
@@ -431,10 +436,6 @@ class Results(NamedTuple):
 
 
 def _read_csv(path):
-    try:
-        import pandas as pd   # optional: a DataFrame where pandas is there
-    except ImportError:
-        pd = None
     if pd is not None:
         return pd.read_csv(path)
     with open(path, newline="") as f:

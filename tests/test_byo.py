@@ -275,3 +275,13 @@ def test_an_experiment_by_import_path_takes_a_builtin_schema_and_runs(tmp_path):
                       ("NOPE", "has no attribute")):
         with pytest.raises(ValueError, match=msg):
             C.loads(f'experiment = "my_experiment_15:{attr}"\n', "x.toml", base_dir=tmp_path)
+
+
+def test_the_shipped_example_robot_config_builds_its_reach():
+    from jaxtele.recipes import reach
+    cfg = C.load(EXAMPLES / "my_arm.toml")
+    assert cfg.robot.mjcf == str(EXAMPLES / "arm3.xml") and cfg.physics == "auto"
+    task = reach.make_task(cfg)
+    sample = task.sample(pipeline.trial_keys(cfg, 0, 1)[0])
+    np.testing.assert_allclose(np.asarray(sample.ee_start[0]), _tip(0.0, -0.6, 1.4), atol=1e-9)
+    assert (EXAMPLES / "arm3.xml").read_text().split("-->", 1)[1].strip() == ARM3.strip()   # the test's arm
