@@ -23,11 +23,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxtele
-from jaxtele import config, datasets, recipes, report, tphsmm
+from jaxtele import config, datasets, pipeline, recipes, report, tphsmm
+from jaxtele import results as R
 from jaxtele.dtw import dtw_path
-from jaxtele.sim import trial
+from jaxtele.sim import operators, trial
 
-__all__ = ["DEFAULTS", "MAIN_DEFAULTS", "aligned_distance", "run_demo", "run_main_demo"]
+__all__ = ["DEFAULTS", "MAIN_DEFAULTS", "aligned_distance", "run_demo", "run_main_demo", "realistic_values",
+           "run_realistic_groups"]
 
 # The settings the demo and its test share. dt: the recording's sample period (the stored
 # velocities are the position differences divided by 0.05 s).
@@ -214,6 +216,40 @@ def run_main_demo(out: str | os.PathLike | None = "jaxtele-demo", *, n_trials: i
     if physics == "kinematic":
         p("  (kinematic physics: a first-order end-effector lag, no joint limits; MJX costs 10 physics "
           "substeps per control step and compiles for tens of seconds on a CPU: `--physics mjx` on a GPU)")
+    t1 = time.perf_counter()
+    real = run_realistic_groups(cfg.replace(seed=seed, n_trials=n_trials), n_trials)
+    res["realistic_operator"] = real
+    p("")
+    p("The realistic operator (issue 12, jaxtele.sim.operators.realistic('reach'): perceived end effector and "
+      "goal through a VR headset, depth compression 0.73, display / device latency 0.1 / 0.03 s, Fitts-calibrated "
+      "signal-dependent motor noise, paper 000's VR mapping), the same trials:")
+    p(real["table"])
+    p(f"  ({time.perf_counter() - t1:.1f} s, the same compiled trials: its parameters are traced values)")
     if res.get("out"):
         p(f"results and figures: {res['out']}")
     return res
+
+
+def realistic_values(task: str) -> dict:
+    """The realistic operator of ``task`` (``operators.realistic``) as the loop's named values
+    (``operator.<field>``, ``device.<field>``)."""
+    params, device = operators.realistic(task)
+    return {**{f"operator.{k}": v for k, v in params.items()}, **{f"device.{k}": v for k, v in device.items()}}
+
+
+def run_realistic_groups(cfg: config.Config, n_trials: int) -> dict:
+    """The reach groups (direct, assisted) with the realistic operator on trials 0 .. n_trials - 1 of
+    ``cfg``'s stream (those of the run with the shipped operator): ``pipeline.build(cfg)`` (the fit
+    cached by the run) and the run's compiled trials (the operator's parameters are traced values).
+    Returns {"metrics": {group: summary}, "table": markdown}."""
+    loop = pipeline.build(cfg)
+    real = realistic_values("reach")
+    pipeline.check_values(loop, real)
+    keys = pipeline.trial_keys(cfg, 0, n_trials)
+    metrics = {}
+    for g, values in recipes.reach.GROUPS.items():
+        # with a reduce, as the recipe's run: the same compiled program (records kept per chunk)
+        m, _ = trial.run(loop, {**values, **real}, keys, batch_size=cfg.batch_size, reduce=lambda r, s, m: None)
+        metrics[g] = R.summarize(m)
+    rows = tuple(r for r in report.REACH_TABLE if r[0] in ("success", "completion_time", "path_length"))
+    return {"metrics": metrics, "table": report.metric_table(metrics, rows)}

@@ -7,6 +7,7 @@ import pytest
 from jaxtele import cli, demo
 from jaxtele.demo import DEFAULTS, aligned_distance
 from jaxtele.dtw import dtw_path
+from jaxtele.sim import operators as ops
 
 
 def _all_paths(n, m):
@@ -78,5 +79,14 @@ def test_main_demo_at_a_tiny_size(tmp_path):
     assert not [line for line in lines if line.startswith("Failed to import")]
     assert set(res["metrics"]) == {"direct", "assisted"} and res["n_trials"] == 6
     assert (tmp_path / "reach" / "fig4_cases.png").is_file() and (tmp_path / "reach" / "results.json").is_file()
+    # the realistic operator's groups: on the same trials, with its values reaching the loop
+    real = res["realistic_operator"]["metrics"]
+    assert "The realistic operator" in text and res["realistic_operator"]["table"] in text
+    assert set(real) == {"direct", "assisted"} and real["direct"]["completion_time"]["n"] == 6
+    assert real["direct"]["path_length"]["mean"] != res["metrics"]["direct"]["path_length"]["mean"]
+    over, device = ops.realistic("reach")
+    values = demo.realistic_values("reach")
+    assert values["operator.motor_noise_gain"] == over["motor_noise_gain"] and values["device.vr_mapping"] == 1.0
+    assert len(values) == len(over) + len(device)
     with pytest.raises(ValueError, match="physics"):
         demo.run_main_demo(None, physics="euler")
