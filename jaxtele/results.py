@@ -98,7 +98,7 @@ except ImportError:
     pd = None
 
 __all__ = ["SCHEMA", "SCHEMAS", "mean_ci", "wilson_ci", "bootstrap_ci", "interval_method", "BOOTSTRAP_METRICS",
-           "summarize", "intervals", "paired_ttest", "versions", "device_info", "provenance", "git_info",
+           "summarize", "summarize_many", "intervals", "paired_ttest", "versions", "device_info", "provenance", "git_info",
            "write_run", "free_name", "add_writer", "load", "Results", "to_json", "fingerprint", "claim",
            "check_out", "CONDITION_COLUMNS"]
 
@@ -215,6 +215,39 @@ def summarize(metrics: dict, level: float = 0.95, *, n_resamples: int = N_RESAMP
         else:
             out[k] = mean_ci(v, level)
     return out
+
+
+def summarize_many(metrics_list, level: float = 0.95, *, n_resamples: int = 1000) -> list:
+    """``summarize`` of many groups of the same metrics and trial count (a sweep's points), the
+    bootstrap intervals of each metric computed for all groups in one vectorised
+    ``scipy.stats.bootstrap`` call (percentile method, resampling seeded as ``bootstrap_ci``'s)."""
+    metrics_list = list(metrics_list)
+    out = [summarize({k: v for k, v in m.items() if interval_method(k, v) != "bootstrap"}, level)
+           for m in metrics_list]
+    if not metrics_list:
+        return out
+    level = _check_level(level)
+    for k, v0 in metrics_list[0].items():
+        if interval_method(k, v0) != "bootstrap":
+            continue
+        x = np.stack([_finite(f"{k}[{i}]", m[k]) for i, m in enumerate(metrics_list)])     # (P, N)
+        mean = x.mean(axis=1)
+        std = x.std(axis=1, ddof=1) if x.shape[1] > 1 else np.zeros(len(x))
+        lo, hi = mean.copy(), mean.copy()
+        if x.shape[1] > 1:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ci = stats.bootstrap((x,), np.mean, n_resamples=int(n_resamples), confidence_level=level,
+                                     method="percentile", axis=-1, rng=np.random.default_rng(0),
+                                     vectorized=True).confidence_interval
+            ok = np.isfinite(ci.low) & np.isfinite(ci.high) & (std > 0)
+            lo = np.where(ok, np.clip(np.minimum(ci.low, mean), x.min(1), None), mean)
+            hi = np.where(ok, np.clip(np.maximum(ci.high, mean), None, x.max(1)), mean)
+        for i, o in enumerate(out):
+            o[k] = {"kind": "mean", "mean": float(mean[i]), "std": float(std[i]), "n": int(x.shape[1]),
+                    "ci_low": float(lo[i]), "ci_high": float(hi[i]), "level": level}
+    keys = list(metrics_list[0])
+    return [{k: o[k] for k in keys} for o in out]
 
 
 def intervals(trials: dict, *, bootstrap_method: str = "BCa") -> dict:

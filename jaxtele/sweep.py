@@ -354,7 +354,7 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
         for j, p in enumerate(members):
             metrics[p] = {k: v[j * N:(j + 1) * N] for k, v in per_eval.items()}
 
-    summaries = [R.summarize(m, n_resamples=1000, bootstrap_method="percentile") for m in metrics]
+    summaries = R.summarize_many(metrics, n_resamples=1000)
     score = np.array([s[metric]["mean"] for s in summaries])
     best = int(np.argmax(score)) if _higher_is_better(metric) else int(np.argmin(score))
     res = {"name": cfg.name, "experiment": cfg.experiment, "kind": "sweep",

@@ -98,3 +98,19 @@ def test_random_sweep_designs_are_scipy_qmc_and_cover_the_space_better():
     assert sweep.points(_random_cfg("lhs", 10)) != sweep.points(_random_cfg("uniform", 10))
     with pytest.raises(ValueError, match="design: expected one of"):
         _random_cfg("halton")
+
+
+def test_summarize_many_is_summarize_per_point_with_vectorised_bootstraps():
+    rng = np.random.default_rng(4)
+    points = [{"time_wrong_assist": _zero_inflated(40, i), "completion_time": rng.normal(2.0, 0.2, 40),
+               "success": rng.random(40) < 0.7} for i in range(6)]
+    many = R.summarize_many(points, n_resamples=999)
+    for m, s in zip(points, many):
+        ref = R.summarize(m)
+        assert s["completion_time"] == ref["completion_time"] and s["success"] == ref["success"]
+        one = R.bootstrap_ci(m["time_wrong_assist"], n_resamples=999, method="percentile")
+        x = m["time_wrong_assist"]
+        assert x.min() <= s["time_wrong_assist"]["ci_low"] <= s["time_wrong_assist"]["ci_high"] <= x.max()
+        assert (s["time_wrong_assist"]["ci_low"], s["time_wrong_assist"]["ci_high"]) == pytest.approx(
+            (one["ci_low"], one["ci_high"]), abs=0.05 * x.max())
+        assert list(s) == list(m)
