@@ -30,6 +30,9 @@ Bring your own (every experiment):
   ``jaxtele.recipes.Recipe`` by import path (a module next to the config file is found too) whose
   ``schema`` names the built-in experiment whose config keys it takes (``"reach"``, ...);
   ``experiment_schema`` registers that schema under the import path.
+- ``[robot] mjcf = "my_arm.xml"`` (reach): your robot's MJCF with its arm named in the table
+  (``joints``, ``actuators``, ``ee_site``, ``home``, ``vel_limit``) and the box the objects are
+  drawn in (``goal_low``, ``goal_high``); see ``jaxtele.recipes.reach``.
 - ``[demos] path = "my_demos.npz"``: demonstrations in the ``jaxtele.demos/1`` schema
   (``jaxtele.sim.demos``; ``demos.from_arrays`` converts a plain (N, T, D) array and frames) are
   fitted instead of recorded ones; ``[model] path = "results/reach"``: a saved model (a run
