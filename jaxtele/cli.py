@@ -84,10 +84,12 @@ def _parser():
 
     run = sub.add_parser("run", help="run an experiment config",
                          description="Run an experiment: CONFIG is a TOML file or the name of a shipped config "
-                                     "(see `jaxtele list`). Writes <out>/<name>/results.json (config, seed, "
-                                     "versions, device, metrics with 95% confidence intervals, paired tests), "
-                                     "trials.csv (one row per trial) and PNG figures; a failed run leaves a "
-                                     "previous result untouched.")
+                                     "(see `jaxtele list`). Writes <out>/<name>/results.json (the effective config, "
+                                     "seed, versions, device, provenance, metrics with 95% confidence intervals, "
+                                     "paired tests), trials.csv (one row per trial), PNG figures, the fitted model "
+                                     "(model/) and its demonstrations (demos.npz). A failed run leaves nothing "
+                                     "behind; an existing folder is kept (the run goes to <name>-2) unless "
+                                     "--overwrite.")
     run.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name (reach, peg_in_hole, pointing)")
     run.add_argument("--trials", type=int, default=None, help="trials per group (default: the config's n_trials)")
     run.add_argument("--seed", type=int, default=None, help="random seed (default: the config's seed)")
