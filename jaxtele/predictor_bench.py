@@ -43,9 +43,11 @@ import numpy as np
 from jaxtele import datasets, goals, ioc, predictors, tphsmm
 from jaxtele.tphsmm import Frames
 
-__all__ = ["FRACTIONS", "Demos", "Trials", "Dataset", "start_goal_frames", "rotate_scene",
-           "rotation_2d", "trials_by_rotation", "pbdlib_reach", "letters", "operator_reaches", "make_datasets",
-           "prefix_index", "scores", "stable_correct_fraction"]
+__all__ = ["FRACTIONS", "Demos", "Trials", "Dataset", "PredictorSpec", "start_goal_frames", "rotate_scene",
+           "rotation_2d", "trials_by_rotation", "pbdlib_reach", "letters", "operator_reaches",
+           "operator_dataset", "make_datasets", "duration_grid", "reach_scale", "make_specs", "fit_spec",
+           "beliefs", "run_spec", "run_dataset", "summary", "margins", "paired_margin", "tuning_score",
+           "prefix_index", "scores", "stable_correct_fraction", "main"]
 
 FRACTIONS = (0.05, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 
@@ -257,7 +259,10 @@ def operator_reaches(key, starts, goals, goal_index, device, dt=0.02, duration=2
             for p, (e0, e1) in zip(paths, ends)]
 
 
-def _operator_dataset(name, key, device, n_fit=48, n_tune=40, n_test=120, dt=0.02) -> Dataset:
+def operator_dataset(name, key, device, n_fit=48, n_tune=40, n_test=120, dt=0.02, params=None) -> Dataset:
+    """Simulated operator reaches (module docstring): fit and tune reaches to training goals from
+    training starts, test reaches to held-out goals from held-out starts. params: OperatorParams
+    (default via_std 0.05 m, the rest the defaults)."""
     centre = np.array([0.35, 0.0])
     train_goals = _arc_goals(centre, 0.45, [-60, -30, 0, 30, 60], 0.25)
     test_goals = _arc_goals(centre, 0.45, [-45, -15, 15, 45, 75], 0.25)
@@ -269,7 +274,7 @@ def _operator_dataset(name, key, device, n_fit=48, n_tune=40, n_test=120, dt=0.0
     starts = np.where(is_test[:, None], test_starts[rng.integers(0, 2, n)], train_starts[rng.integers(0, 2, n)])
     goal_sets = np.where(is_test[:, None, None], test_goals, train_goals)
     gi = rng.integers(0, 5, n)
-    paths = operator_reaches(key, starts, goal_sets, gi, device, dt)
+    paths = operator_reaches(key, starts, goal_sets, gi, device, dt, params=params)
 
     def trials(ids):
         p, lengths = _pad([paths[i] for i in ids])
@@ -301,8 +306,8 @@ def make_datasets(key=None, quick=False) -> dict:
     folds = PBDLIB_FOLDS[:1] if quick else PBDLIB_FOLDS
     return {"pbdlib_reach": [pbdlib_reach(test=t, tune=u) for t, u in folds],
             "letters": [letters("CS" if quick else "CJS")],
-            "operator_vr": [_operator_dataset("operator_vr", k1, ops.vr_controller(), **n)],
-            "operator_camera": [_operator_dataset("operator_camera", k2, ops.depth_camera(), **n)]}
+            "operator_vr": [operator_dataset("operator_vr", k1, ops.vr_controller(), **n)],
+            "operator_camera": [operator_dataset("operator_camera", k2, ops.depth_camera(), **n)]}
 
 
 # ----------------------------------------------------------------------------- scores

@@ -33,6 +33,7 @@ Baselines:
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
@@ -202,10 +203,17 @@ def heading_predictor(goals, kappa=10.0, window: int = 5, min_step=1e-9) -> Pred
 
 def heading_probs(observed, goals, kappa=10.0, window: int = 5, min_step=1e-9):
     """Batch form of ``heading_predictor`` for the whole prefix: observed (T, D), goals (G, D) -> (G,)."""
-    observed = jnp.asarray(observed)
+    goals = jnp.asarray(check_goals(goals))
+    window = _validate.positive_int("window", window)
+    observed = jnp.asarray(observed, goals.dtype)
+    return _heading_probs(observed, goals, kappa, window, min_step)
+
+
+@partial(jax.jit, static_argnames=("window",))
+def _heading_probs(observed, goals, kappa, window, min_step):
     T = observed.shape[0]
     h = observed[-1] - observed[max(T - 1 - window, 0)]
-    to_goal = jnp.asarray(goals) - observed[-1]
+    to_goal = goals - observed[-1]
     tiny = jnp.finfo(to_goal.dtype).tiny
     hn = jnp.sqrt(jnp.sum(h ** 2) + tiny)
     cos = jnp.where(hn > min_step, (to_goal @ h) / (jnp.sqrt(jnp.sum(to_goal ** 2, -1) + tiny) * hn), 0.0)
