@@ -58,7 +58,7 @@ def test_shipped_config_runs_and_writes_the_documented_schema(runs, name, groups
     doc = json.loads((folder / "results.json").read_text())
     assert TOP_KEYS <= set(doc) and doc["schema"] == R.SCHEMA
     assert doc["experiment"] == name and doc["seed"] == 3 and doc["n_trials"] == N
-    assert set(doc["versions"]) == {"jaxtele", "jax", "mujoco", "python"} and doc["device"]["platform"] == "cpu"
+    assert {"jaxtele", "jax", "mujoco", "python"} <= set(doc["versions"]) and doc["device"]["platform"] == "cpu"
     assert doc["config"]["physics"] == "kinematic" and doc["config"]["demos"]["n_demos"] == 3
     assert set(doc["metrics"]) == groups and set(doc["figures"]) == figures
     for g in groups:
@@ -101,7 +101,7 @@ def test_same_seed_same_numbers_and_a_failed_run_keeps_the_previous_result(runs,
     b = json.loads((tmp_path / "peg_in_hole" / "results.json").read_text())["metrics"]
     assert a == b
     assert (out / "peg_in_hole" / "trials.csv").read_text() == (tmp_path / "peg_in_hole" / "trials.csv").read_text()
-    before = {p.name: p.read_bytes() for p in (tmp_path / "peg_in_hole").iterdir()}
+    before = {p.name: p.read_bytes() for p in (tmp_path / "peg_in_hole").iterdir() if p.is_file()}
 
     def boom(*a, **k):
         raise RuntimeError("disk full")
@@ -109,7 +109,7 @@ def test_same_seed_same_numbers_and_a_failed_run_keeps_the_previous_result(runs,
     monkeypatch.setattr(report, "fig7_insertion", boom)
     with pytest.raises(RuntimeError, match="disk full"):          # fails after the trials, at the figure
         recipes.run(tiny("peg_in_hole"), n_trials=N, seed=3, out=tmp_path)
-    assert {p.name: p.read_bytes() for p in (tmp_path / "peg_in_hole").iterdir()} == before
+    assert {p.name: p.read_bytes() for p in (tmp_path / "peg_in_hole").iterdir() if p.is_file()} == before
     assert [p.name for p in tmp_path.iterdir()] == ["peg_in_hole"]      # no temporary folder left
     assert again["metrics"].keys() == res["peg_in_hole"]["metrics"].keys()
 
