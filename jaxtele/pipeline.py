@@ -71,7 +71,7 @@ from jaxtele.static import FrozenMap
 
 __all__ = ["Soft", "Loop", "build", "parameters", "evaluate", "cost", "trial_keys", "seed_keys", "STATIC",
            "categorical", "encode", "n_steps", "check_values", "metric_names", "Fit", "fit", "load_model",
-           "save_artefacts", "builders_of", "MODEL_DIR", "DEMOS_FILE"]
+           "save_artefacts", "builders_of", "trial_goals", "MODEL_DIR", "DEMOS_FILE"]
 
 MODEL_DIR = "model"
 DEMOS_FILE = "demos.npz"
@@ -313,6 +313,19 @@ def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
         ops.validate(dev)
     except ValueError as e:
         raise ValueError(f"values: {e}") from None
+
+
+def trial_goals(loop: Loop, keys) -> np.ndarray:
+    """(E,) int: the goal the operator is told in each trial keys (E,) (the scene's draw, as the
+    trial driver samples it from the key), without running the trials: the ``goal`` condition
+    column of sweeps' and tuning's trials.csv."""
+    keys = jnp.asarray(keys)
+    return np.asarray(_goals_jit(loop.task, keys)).astype(np.int64)
+
+
+@functools.partial(jax.jit, static_argnames=("task",))
+def _goals_jit(task, keys):
+    return jax.vmap(lambda k: task.sample(jax.random.split(k)[0]).goal_index)(keys)
 
 
 def metric_names(loop: Loop) -> tuple:

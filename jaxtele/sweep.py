@@ -369,7 +369,8 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
     res["evaluations_per_second"] = P * N / res["wall_seconds"]
     res["table"] = summary_table(res)
     if folder is not None and jax.process_index() == 0:
-        trials = {p: metrics[p] for p in range(P)}
+        goals = PL.trial_goals(next(iter(loops.values())), trial_keys)     # the same trials at every point
+        trials = {p: {"goal": goals, **metrics[p]} for p in range(P)}
         figures = report.sweep_heatmaps(res, metrics, PL.STATIC + tuple(cats))
         final = R.write_run(out, f"{cfg.name}-sweep", res, trials, figures, kind="sweep", key="point",
                             overwrite=overwrite)

@@ -40,7 +40,7 @@ from jaxtele import config as C
 from jaxtele import pipeline as PL
 from jaxtele import report
 from jaxtele import results as R
-from jaxtele.recipes import builders as B
+from jaxtele.recipes import builders
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 from jaxtele.static import static_dataclass
@@ -150,7 +150,7 @@ def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, s
     steps: override ``[tune] steps``; stop_after: end (as if killed) after this many steps of this
     call, before the evaluation (for tests of resuming); overwrite=False: an existing
     ``<name>-tune/`` is kept and the results go to ``<name>-tune-2``, ..."""
-    with B.progress_to(print_fn):
+    with builders.progress_to(print_fn):
         return _run(cfg, out, steps=steps, progress=progress, print_fn=print_fn, stop_after=stop_after,
                     overwrite=overwrite)
 
@@ -158,7 +158,7 @@ def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, s
 def _run(cfg, out, *, steps, progress, print_fn, stop_after, overwrite):
     t0 = time.perf_counter()
     say = print_fn or (lambda *a: None)
-    cfg = B.resolve_physics(cfg)
+    cfg = builders.resolve_physics(cfg)
     t = cfg.tune
     spec = space(cfg)
     names = list(spec)
@@ -264,6 +264,8 @@ def _run(cfg, out, *, steps, progress, print_fn, stop_after, overwrite):
     for g, xv in (("initial", x0), ("tuned", x_tuned)):
         trials[g] = trial.run(hard, dict(zip(names, xv)), keys, batch_size=cfg.batch_size, path_weight=t.path_weight)
     res["metrics"] = {g: R.summarize(m) for g, m in trials.items()}
+    goals = PL.trial_goals(hard, keys)
+    trials = {g: {"goal": goals, **m} for g, m in trials.items()}
     res["tests"] = [R.paired_ttest(trials["initial"][k], trials["tuned"][k], "greater", name="initial -> tuned",
                                    metric=k) for k in ("cost", "completion_time")]
     res.update(test_evaluations=2 * t.n_test, versions=R.versions(), device=R.device_info(), created=R.now(),
