@@ -3,7 +3,10 @@
 ``run_main_demo``: the simulated shared-control demo (paper 000's reach): record demonstrations,
 learn the TP-HSMM, run about 1,000 reach trials direct and assisted (the same trials), print the
 table and write the figures (``jaxtele.recipes.reach`` on the shipped reach config, kinematic
-physics by default so that it runs in well under 3 minutes on a CPU).
+physics by default so that it runs in well under 3 minutes on a CPU); then the same two groups on
+the same trials with the realistic operator of issue 12 (``operators.realistic("reach")``,
+``run_realistic_groups``: the fit and the compiled trials of the run, its parameters being traced
+values).
 
 ``run_demo``: a TP-HSMM learned from real reaching demonstrations reproduces a held-out one
 (paper 000, eq 6-14): fit a TP-HSMM with P = 2 frames (start, target) on 8 of the 9 pbdlib reach
