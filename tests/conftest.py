@@ -6,8 +6,10 @@ so that its module fixtures are built once) that share JAX's persistent
 compilation cache (``.jax-cache/`` in the checkout, ignored by git): a closed loop compiled by one
 worker or by a test's subprocess is read back by the others instead of compiled again.
 """
+import json
 import os
 import pathlib
+import time
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # The suite's time is mostly XLA compiling closed loops on a 2-core CPU; at the lowest backend
@@ -34,7 +36,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # CLI's tiny run; the tiny pointing config of the driver, sweep and tuning tests. Every other file
 # is a group of its own (its module fixtures are built once). The heaviest groups start first, so
 # the two workers finish together.
-SHARED_GROUPS = {"test_recipes": "recipes", "test_demo": "recipes", "test_cli": "recipes",
+SHARED_GROUPS = {"test_recipes": "recipes", "test_demo": "recipes", "test_cli": "recipes", "test_byo": "recipes",
                  "test_driver": "tiny_pointing", "test_sweep": "tiny_pointing", "test_tune": "tiny_pointing"}
 HEAVY_FIRST = ("recipes", "tiny_pointing", "test_sim_control", "test_sap", "test_sim_trial", "test_hmm",
                "test_intent", "test_assistance", "test_manifold", "test_sim_robots", "test_shared_control")
@@ -59,8 +61,6 @@ PROFILE = os.environ.get("JAXTELE_TEST_PROFILE")
 CURRENT = {"test": "<collection>"}
 
 if PROFILE:
-    import json
-
     pathlib.Path(PROFILE).mkdir(parents=True, exist_ok=True)
     LOG = open(pathlib.Path(PROFILE) / f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}.jsonl", "a")
 
@@ -73,6 +73,11 @@ if PROFILE:
 
     @pytest.hookimpl(hookwrapper=True)
     def pytest_runtest_protocol(item, nextitem):
+        # CPU seconds of this process (all its threads) as well as wall seconds: on a shared, loaded
+        # machine the CPU time of a test is what it would take on an idle one, its wall time is not
         CURRENT["test"] = item.nodeid
+        cpu, wall = time.process_time(), time.perf_counter()
         yield
+        LOG.write(json.dumps({"test": item.nodeid, "event": "test_cpu", "fun": "", "s": time.process_time() - cpu,
+                              "wall": time.perf_counter() - wall}) + "\n")
         LOG.flush()

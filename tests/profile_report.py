@@ -18,6 +18,13 @@ def main(folder, n=30):
         print(f"\n# backend compile seconds per {title} (total {sum(total.values()):.0f} s, {len(compiles)} compiles)")
         for k, s in total.most_common(n):
             print(f"{s:8.1f} {count[k]:5d}  {k}")
+    cpu = collections.Counter()
+    for r in rows:
+        if r["event"] == "test_cpu":
+            cpu[r["test"].split("::")[0]] += r["s"]
+    print(f"\n# CPU seconds per file, fixtures included (total {sum(cpu.values()):.0f} s)")
+    for k, s in cpu.most_common(n):
+        print(f"{s:8.1f}  {k}")
     other = collections.Counter()
     for r in rows:
         other[r["event"]] += r["s"]

@@ -130,12 +130,14 @@ def make_task(cfg):
                        hold_time=t.hold_time, timeout=t.timeout, min_separation=t.min_separation)
 
 
-def fig4_cases(loop, cfg, k_case):
-    """The three Fig. 4 cases on one scene (sampled from k_case): records of (3, T)."""
+def fig4_cases(loop, cfg, k_case, batch_size=3):
+    """The three Fig. 4 cases on one scene (sampled from k_case): records of (3, T). batch_size: the
+    cases are padded to it (the main run's chunk, whose compiled loop they then reuse)."""
     sample = loop.task.sample(jax.random.split(k_case)[0])
     samples = jax.tree.map(lambda x: jnp.stack([x] * 3), sample)._replace(goal_index=jnp.array([0, 1, 0], jnp.int32))
     values = {"operator.change_prob": np.array([0.0, 0.0, cfg.arbiter.case_change_prob])}
-    _, rec, _ = trial.evaluate(loop, values, jnp.stack([k_case] * 3), with_records=True, samples=samples)
+    _, rec, _ = trial.run(loop, values, jnp.stack([k_case] * 3), batch_size=batch_size, multiple=batch_size,
+                          with_records=True, samples=samples)
     return {"time": np.asarray(rec.time[0]), "probs": np.asarray(rec.probs), "confidence": np.asarray(rec.confidence),
             "alpha": np.asarray(rec.alpha), "true_goal": np.asarray(rec.true_goal),
             "labels": ["straight to object 1", "straight to object 2", "mind change (object 1 -> 2)"]}
@@ -150,7 +152,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     loop = pipeline.build(cfg)
     t_model = time.perf_counter() - t0
     _, k_case, _ = pipeline.seed_keys(cfg)
-    cases = fig4_cases(loop, cfg, k_case)
+    cases = fig4_cases(loop, cfg, k_case, batch_size=min(cfg.batch_size, n_trials))
 
     fractions = np.asarray(cfg.analysis.fractions)
     dt = loop.control.dt

@@ -567,6 +567,16 @@ def evaluate_traced(loop: Loop, values: dict, keys, soft: Optional[Soft] = None,
 _evaluate_jit = jax.jit(evaluate_traced, static_argnames=("loop", "soft", "path_weight", "with_records"))
 
 
+def sample_scenes(loop: Loop, keys):
+    """The TaskSamples (E,) of trial keys (E,): the scenes ``evaluate`` runs (each key's first split)."""
+    return jax.vmap(lambda k: loop.task.sample(jax.random.split(k)[0]))(keys)
+
+
+# evaluate samples the scenes in a program of their own and always runs the closed loop on given
+# scenes: hand-made cases (samples=...) and sampled trials then share one compiled loop per shape
+_sample_jit = jax.jit(sample_scenes, static_argnames=("loop",))
+
+
 def compiled_loops() -> int:
     """How many compiled batches of trials the driver holds (one per loop, smoothing, batch shape)."""
     return _evaluate_jit._cache_size()
@@ -592,6 +602,8 @@ def evaluate(loop: Loop, values: dict, keys, soft: Optional[Soft] = None, *, pat
     keys = jnp.asarray(keys)
     if keys.ndim != 2 or keys.shape[-1] != 2 or keys.dtype != jnp.uint32:
         raise ValueError(f"keys: expected (E, 2) uint32 PRNG keys (trial_keys), got {keys.shape} {keys.dtype}")
+    if samples is None:
+        samples = _sample_jit(loop, keys)
     return _evaluate_jit(loop=loop, values=full_values(loop, values, keys.shape[0]), keys=keys, soft=soft,
                          path_weight=float(path_weight), with_records=bool(with_records), samples=samples)
 
@@ -626,11 +638,12 @@ def map_chunks(fn: Callable, n: int, size: int, *, multiple: int = 1, post: Opti
 
 def run(loop: Loop, values: dict, keys, *, batch_size: int, soft: Optional[Soft] = None, path_weight: float = 0.0,
         with_records: bool = False, reduce: Optional[Callable] = None, samples=None,
-        progress: Optional[str] = None):
+        progress: Optional[str] = None, multiple: int = 1):
     """``evaluate`` in chunks of ``batch_size`` (one compilation): metrics {name: (E,)} NumPy.
     values: {name: (E,) or ()}. With with_records: (metrics, records, samples); with ``reduce``
     (records, samples, metrics of a chunk -> pytree), records are kept per chunk only and
-    (metrics, reduced) is returned."""
+    (metrics, reduced) is returned. multiple: chunks padded to a multiple of it (``map_chunks``;
+    e.g. a few hand-made cases padded to another run's batch, to reuse its compiled loop)."""
     keys = np.asarray(keys)
     E = keys.shape[0]
     full = {k: np.asarray(v) for k, v in full_values(loop, values, E).items()}
@@ -643,7 +656,7 @@ def run(loop: Loop, values: dict, keys, *, batch_size: int, soft: Optional[Soft]
     post = None
     if reduce is not None:
         post = lambda out, start, stop: (out[0], reduce(out[1], out[2], out[0]))  # noqa: E731
-    return map_chunks(fn, E, batch_size, post=post, progress=progress)
+    return map_chunks(fn, E, batch_size, multiple=multiple, post=post, progress=progress)
 
 
 def trial_keys(key, start: int, n: int):
