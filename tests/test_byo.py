@@ -2,7 +2,9 @@
 example round trip (a user npz fitted and used, an arbiter by import path, the run folder's
 model and demonstrations, a second run that keeps the first, --model skipping the fit with the
 same trials, results.load), and refusals that name the key."""
+import contextlib
 import importlib.util
+import io
 import json
 import os
 import pathlib
@@ -77,20 +79,10 @@ def test_import_paths_resolve_or_name_the_key(tmp_path):
 @pytest.fixture(scope="module")
 def example(tmp_path_factory):
     out = tmp_path_factory.mktemp("byo")
-    capture = []
-    import builtins
-    real = builtins.print
-
-    def tee(*a, **k):
-        capture.append(" ".join(map(str, a)))
-        real(*a, **k)
-
-    builtins.print = tee
-    try:
+    log = io.StringIO()
+    with contextlib.redirect_stdout(log):          # the CLI prints to the sys.stdout of the moment
         got = _example("byo_run").main(["--out", str(out), "--tiny", "--trials", "4"])
-    finally:
-        builtins.print = real
-    return out, got, "\n".join(capture)
+    return out, got, log.getvalue()
 
 
 def test_user_demonstrations_and_arbiter_run_and_the_folder_keeps_model_and_demos(example):
@@ -285,3 +277,13 @@ def test_the_shipped_example_robot_config_builds_its_reach():
     sample = task.sample(pipeline.trial_keys(cfg, 0, 1)[0])
     np.testing.assert_allclose(np.asarray(sample.ee_start[0]), _tip(0.0, -0.6, 1.4), atol=1e-9)
     assert (EXAMPLES / "arm3.xml").read_text().split("-->", 1)[1].strip() == ARM3.strip()   # the test's arm
+
+
+def test_trial_goals_are_the_goals_the_trials_recorded(example):
+    out, got, _ = example
+    first = got["first"]
+    cfg = C.load(out / "my_reach.toml").replace(seed=first.doc["seed"])
+    loop = pipeline.build(cfg)                            # the fit is cached from the example's first run
+    goals = pipeline.trial_goals(loop, pipeline.trial_keys(cfg, 0, first.doc["n_trials"]))
+    recorded = np.asarray(first.trials["goal"], float)[np.asarray(first.trials["group"]) == "direct"]
+    np.testing.assert_array_equal(goals, recorded.astype(int))
