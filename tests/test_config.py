@@ -18,7 +18,7 @@ def test_every_shipped_config_loads_with_defaults_filled():
         assert cfg == C.load(path)                      # by name or by path, the same
         assert hash(cfg) == hash(C.load(path))
         assert cfg.name == name and cfg.experiment == name
-        assert cfg.physics == "mjx"                     # paper configs default to MJX
+        assert cfg.physics == "auto"                    # MJX on an accelerator, kinematic on a CPU
         d = cfg.as_dict()
         assert set(d) == set(C._TOP) | set(C.SCHEMAS[name])
         for section, fields in C.SCHEMAS[name].items():
