@@ -37,22 +37,22 @@ PEG_ALPHAS = (0.0, 0.1, 0.2, 0.3, 0.5, 0.7)
 POINTING_DEPTH_CM = (1.0, 3.0, 6.0, 12.0)
 
 
-def _setup(task, n):
+def _setup(task, n, depths=None, motor=MOTOR_SCALE, chunk=2048):
     if task == "peg":
         cfg = H.peg_config().replace(name="assistance_map_peg")
         settings = {"arbiter.alpha": {"values": list(PEG_ALPHAS)}}
         direct = ("arbiter.alpha", 0.0)
-        depth = [1e-3 * d for d in DEPTH_MM]
+        depth = [1e-3 * d for d in (depths or DEPTH_MM)]
     else:
         cfg = H.pointing_config().replace(name="assistance_map_pointing")
         settings = {"arbiter.method": {"values": ["none", "sigmoid", "step"]}}
         direct = ("arbiter.method", "none")
-        depth = [1e-2 * d for d in POINTING_DEPTH_CM]      # the facing operator sees 2 m away: cm, not mm
+        depth = [1e-2 * d for d in (depths or POINTING_DEPTH_CM)]  # the facing operator sees 2 m away: cm
     gain = cfg.operator.motor_noise_gain
     params = {"operator.perception_noise_depth": {"values": depth},
-              "operator.motor_noise_gain": {"values": [s * gain for s in MOTOR_SCALE]}, **settings}
+              "operator.motor_noise_gain": {"values": [s * gain for s in motor]}, **settings}
     cfg = cfg.replace(**{"sweep.params": params, "sweep.n_trials": n, "sweep.mode": "grid", "sweep.metric": "cost",
-                         "sweep.chunk": 2048})
+                         "sweep.chunk": chunk})
     return cfg, direct
 
 
@@ -64,8 +64,8 @@ def _trial_costs(folder: Path, P: int, N: int) -> np.ndarray:
     return cost
 
 
-def run(task, n, out):
-    cfg, _ = _setup(task, n)
+def run(task, n, out, depths=None, motor=MOTOR_SCALE, chunk=2048):
+    cfg, _ = _setup(task, n, depths, motor, chunk)
     t0 = time.perf_counter()
     res = sweep.run(cfg, out=out, progress=True, print_fn=print)
     return analyse(task, Path(res["out"]), time.perf_counter() - t0)
@@ -146,7 +146,12 @@ if __name__ == "__main__":
     ap.add_argument("--trials", type=int, default=48)
     ap.add_argument("--out", default="/tmp/jaxtele-assistance-map")
     ap.add_argument("--analyse", default=None, help="a finished sweep folder: redo the map from it, no trials")
+    ap.add_argument("--depths", default=None, help="perception noise values (peg: mm, pointing: cm), comma-separated")
+    ap.add_argument("--motor", default=None, help="motor-noise gain multiples, comma-separated")
+    ap.add_argument("--chunk", type=int, default=2048)
     a = ap.parse_args()
-    d = run(a.task, a.trials, a.out) if a.analyse is None else analyse(a.task, Path(a.analyse))
+    floats = lambda t: None if t is None else tuple(float(x) for x in t.split(","))  # noqa: E731
+    d = run(a.task, a.trials, a.out, floats(a.depths), floats(a.motor) or MOTOR_SCALE, a.chunk) if a.analyse is None \
+        else analyse(a.task, Path(a.analyse))
     for r in d["rows"]:
         print(json.dumps(r))
