@@ -32,7 +32,7 @@ import sys
 import jax
 
 import jaxtele
-from jaxtele import config, demo, recipes, sweep, tune
+from jaxtele import config, demo, predictor_bench, recipes, sweep, tune
 from jaxtele import results as R
 from jaxtele.recipes import builders as B
 from jaxtele.sim import trial
@@ -134,6 +134,14 @@ def _parser():
     sw.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     tu.add_argument("--steps", type=int, default=None, help="optimiser steps (default: [tune] steps)")
 
+    bp = sub.add_parser("bench-predict", help="every goal predictor on the same trajectories (issue 13's benchmark)",
+                        description="Every goal predictor on the same held-out trajectories of four data sets "
+                                    "(pbdlib reach, rotated letters, simulated VR / depth-camera operators): "
+                                    "accuracy and log-loss against the fraction observed, with intervals "
+                                    "(jaxtele.predictor_bench). Writes results.json and the raw beliefs to --out.")
+    bp.add_argument("--quick", action="store_true", help="small data sets and grids (a smoke run)")
+    bp.add_argument("--only", nargs="*", default=None, metavar="NAME", help="data set names")
+    bp.add_argument("--out", default="jaxtele-predict", help="output folder (default: jaxtele-predict)")
     sub.add_parser("list", help="list the shipped configs", description="List the configs shipped with jaxtele.")
     c = sub.add_parser("config", help="show a config or the keys of an experiment",
                        description="`config show CONFIG`: the effective config as TOML (defaults filled in, "
@@ -230,6 +238,10 @@ def main(argv=None) -> int:
                 print(config.describe(args.experiment))
             else:
                 print(config.to_toml(_load(args)), end="")
+            return 0
+        if args.command == "bench-predict":
+            predictor_bench.main((["--quick"] if args.quick else []) + (["--only", *args.only] if args.only else [])
+                                 + ["--out", args.out])
             return 0
         if args.command == "list":
             for name, path in config.shipped().items():

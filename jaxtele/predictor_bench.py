@@ -32,15 +32,23 @@ Run it: ``python -m jaxtele.predictor_bench [--quick] [--out experiments/results
 """
 from __future__ import annotations
 
+import argparse
+import json
 import math
+import pickle
+import time
 from functools import partial
+from pathlib import Path
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from scipy import stats
 
 from jaxtele import datasets, goals, ioc, predictors, tphsmm
+from jaxtele.results import wilson_ci
+from jaxtele.sim import operators as ops
 from jaxtele.tphsmm import Frames
 
 __all__ = ["FRACTIONS", "Demos", "Trials", "Dataset", "PredictorSpec", "start_goal_frames", "rotate_scene",
@@ -231,7 +239,6 @@ def operator_reaches(key, starts, goals, goal_index, device, dt=0.02, duration=2
     Returns a list of paths (T_i, 3): the device's commands from the onset of the operator's
     planned movement (after the reaction time) to its end (the Fitts-law duration), at most
     duration s."""
-    from jaxtele.sim import operators as ops
     params = ops.OperatorParams(via_std=0.05) if params is None else params
     op = ops.human()
     steps = int(round(duration / dt))
@@ -298,7 +305,6 @@ def operator_dataset(name, key, device, n_fit=48, n_tune=40, n_test=120, dt=0.02
 
 
 def make_datasets(key=None, quick=False) -> dict:
-    from jaxtele.sim import operators as ops
     key = jax.random.PRNGKey(13) if key is None else key
     k1, k2 = jax.random.split(key)
     n = dict(n_fit=24, n_tune=20, n_test=30) if quick else {}
@@ -345,7 +351,6 @@ def scores(probs, lengths, truth, fractions=FRACTIONS):
 
 
 def _mean_t_ci(x, level=0.95):
-    from scipy import stats
     x = np.asarray(x, np.float64)
     m = float(np.mean(x))
     if len(x) < 2 or np.std(x) == 0:
@@ -357,7 +362,6 @@ def _mean_t_ci(x, level=0.95):
 def summary(probs, trials: Trials, fractions=FRACTIONS) -> dict:
     """Accuracy (Wilson CI), log-loss (t CI) per fraction and the stable-correct fraction of one
     predictor on trials; also the per-trial correctness for paired margins."""
-    from jaxtele.results import wilson_ci
     correct, loss = scores(probs, trials.lengths, trials.truth, fractions)
     M = len(trials.truth)
     acc = [wilson_ci(int(c.sum()), M) for c in correct]
@@ -596,7 +600,6 @@ def fit_spec(spec, ds: Dataset, key, fit_kw=None):
 def run_spec(spec, ds: Dataset, key, log=print):
     """Fit on ds.fit (for each fit setting of spec.fit_grid), choose the fit setting and theta on
     ds.tune by ``tuning_score``, score the chosen one on ds.test."""
-    import time
     t0 = time.perf_counter()
     scale = reach_scale(ds.fit)
     best, best_score, grid_scores = None, None, []
@@ -675,11 +678,6 @@ def margins(results: dict, names, against=SIMPLE):
 
 
 def main(argv=None):
-    import argparse
-    import json
-    import pickle
-    import time
-    from pathlib import Path
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", nargs="*", default=None, help="data set names")

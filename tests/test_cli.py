@@ -17,6 +17,7 @@ def test_list_shows_the_shipped_configs(capsys):
     (["run", "--help"], ("CONFIG", "--trials", "--seed", "--out", "results.json")),
     (["demo", "--help"], ("--trials", "--real", "TP-HSMM")),
     (["list", "--help"], ("shipped",)),
+    (["bench-predict", "--help"], ("--quick", "--only", "fraction observed")),
     (["--help"], ("jaxtele run CONFIG", "jaxtele demo")),
 ])
 def test_help_explains_each_command(capsys, command, words):
