@@ -317,18 +317,11 @@ def _check_horizons(horizons, temperature, smoothing=1.0):
         if not hs:
             raise ValueError("horizons: expected at least one horizon")
         horizons = hs
-    if np.ndim(temperature) != 0:
-        raise ValueError(f"temperature: expected a scalar in (0, 1], got shape {np.shape(temperature)}")
-    if _validate.is_concrete(temperature):
-        t = _validate.positive_float("temperature", temperature)
-        if t > 1.0:
-            raise ValueError(f"temperature: expected a number in (0, 1], got {t}")
-    if np.ndim(smoothing) != 0:
-        raise ValueError(f"smoothing: expected a scalar in (0, 1], got shape {np.shape(smoothing)}")
-    if _validate.is_concrete(smoothing):
-        r = _validate.positive_float("smoothing", smoothing)
-        if r > 1.0:
-            raise ValueError(f"smoothing: expected a number in (0, 1], got {r}")
+    for name, v in (("temperature", temperature), ("smoothing", smoothing)):
+        if np.ndim(v) != 0:
+            raise ValueError(f"{name}: expected a scalar in (0, 1], got shape {np.shape(v)}")
+        if _validate.is_concrete(v) and _validate.positive_float(name, v) > 1.0:
+            raise ValueError(f"{name}: expected a number in (0, 1], got {float(v)}")
     return horizons
 
 

@@ -72,6 +72,8 @@ def test_shipped_config_runs_and_writes_the_documented_schema(runs, name, groups
     rows = (folder / "trials.csv").read_text().splitlines()
     header = rows[0].split(",")
     assert header[:2] == ["group", "trial"] and "completion_time" in header
+    if name != "peg_in_hole":                   # one goal there: nothing to condition on
+        assert header[2:5] == ["goal", "goal_final", "mind_change"], header
     assert len(rows) == 1 + N * len(groups)
     # the csv holds the same numbers as the summary
     col = header.index("completion_time")

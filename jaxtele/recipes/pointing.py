@@ -103,17 +103,19 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         p_dist = np.asarray(jax.nn.softmax(logits, axis=-1))
         tg = rec.true_goal[rows, ks]
         p_ioc = np.take_along_axis(rec.probs[rows, ks], tg[..., None], -1)[..., 0]
-        breaks = hold_breaks(rec.conditions["within"], report.k_end(m, dt, loop.n_steps))
-        return p_ioc - np.take_along_axis(p_dist, tg[..., None], -1)[..., 0], breaks
+        k_end = report.k_end(m, dt, loop.n_steps)
+        breaks = hold_breaks(rec.conditions["within"], k_end)
+        return (p_ioc - np.take_along_axis(p_dist, tg[..., None], -1)[..., 0], breaks,
+                B.trial_conditions(rec.true_goal, k_end))
 
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     groups, trials, fig8 = {}, {}, None
     for g, values in GROUPS.items():
-        m, (diff, breaks) = trial.run(loop, pipeline.encode(RECIPE.categorical, values), keys,
-                                      batch_size=cfg.batch_size, reduce=reduce,
-                                      progress=f"pointing {g}" if progress else None)
+        m, (diff, breaks, conditions) = trial.run(loop, pipeline.encode(RECIPE.categorical, values), keys,
+                                                  batch_size=cfg.batch_size, reduce=reduce,
+                                                  progress=f"pointing {g}" if progress else None)
         m = {**m, "hold_breaks": breaks.astype(np.float64), "hold_broken": breaks > 0}
-        trials[g], groups[g] = m, R.summarize(m)
+        trials[g], groups[g] = {**conditions, **m}, R.summarize(m)
         if g == "no_assist":
             fig8 = {"fractions": fractions.tolist(), "stats": [R.mean_ci(c) for c in diff.T]}
     tests = [B.paired(trials, a, b, metric, "greater")
