@@ -92,6 +92,8 @@ def test_user_demonstrations_and_arbiter_run_and_the_folder_keeps_model_and_demo
     assert doc["schema"] == R.SCHEMAS["run"] and doc["kind"] == "run" and doc["join_key"] == "group"
     assert doc["config"]["demos"]["path"] == str(out / "my_demos.npz")
     assert doc["config"]["arbiter"]["builder"] == "belief_arbiter:make_arbiter"
+    assert doc["config"]["predictor"]["builder"] == "heading_example:make_predictor"
+    assert doc["config"]["predictor"]["params"] == {"kappa": 10.0}
     assert doc["config"]["n_trials"] == doc["n_trials"] == 4 and doc["config"]["physics"] == "kinematic"
     assert {"jaxlib", "mujoco-mjx", "numpy", "optax", "orbax-checkpoint"} <= set(doc["versions"])
     assert doc["provenance"]["argv"] and "git" in doc["provenance"]

@@ -1,4 +1,4 @@
-"""Bring your own demonstrations and arbiter to a jaxtele run, then reuse the run's model.
+"""Bring your own demonstrations, predictor and arbiter to a jaxtele run, then reuse the run's model.
 
     python experiments/examples/byo_run.py [--out DIR] [--trials N] [--demos N] [--tiny]
 
@@ -7,8 +7,9 @@
    for recordings of your own, converted by ``jaxtele.sim.demos.from_arrays`` (positions (N, T, 3)
    and the object frames) and saved as ``my_demos.npz`` (schema ``jaxtele.demos/1``).
 2. A config (``my_reach.toml``, written next to them) that fits the TP-HSMM on those
-   demonstrations (``[demos] path``) and runs the reach with the arbiter of ``belief_arbiter.py``
-   by import path (``[arbiter] builder``, its parameter ``power`` in ``[arbiter] params``).
+   demonstrations (``[demos] path``) and runs the reach with the predictor of ``heading_example.py``
+   and the arbiter of ``belief_arbiter.py`` by import path (``[predictor] builder`` /
+   ``[arbiter] builder``, their parameters ``kappa`` / ``power`` in ``params``).
 3. ``jaxtele run my_reach.toml``: the run folder keeps the fitted model (``model/``, orbax) and the
    demonstrations (``demos.npz``); then ``jaxtele run my_reach.toml --model <run folder>`` skips the
    fit and gives the same trials, into a new folder (the first run is kept).
@@ -65,6 +66,10 @@ path = "my_demos.npz"          # relative to this file
 [model]
 n_iter = {n_iter}
 
+[predictor]
+builder = "heading_example:make_predictor"
+params = {{kappa = 10.0}}
+
 [arbiter]
 builder = "belief_arbiter:make_arbiter"
 params = {{power = 2.0}}
@@ -81,7 +86,8 @@ def main(argv=None) -> dict:
     os.makedirs(a.out, exist_ok=True)
     n_demos, n_iter, n_steps, batch = (3, 3, 150, 4) if a.tiny else (a.demos, 10, 0, 256)
     demos.save_demos(os.path.join(a.out, "my_demos.npz"), my_demonstrations(n_demos))
-    shutil.copy(os.path.join(HERE, "belief_arbiter.py"), a.out)
+    for module in ("heading_example.py", "belief_arbiter.py"):           # found next to the config
+        shutil.copy(os.path.join(HERE, module), a.out)
     cfg = os.path.join(a.out, "my_reach.toml")
     with open(cfg, "w") as f:
         f.write(CONFIG.format(batch=batch, n_steps=n_steps, n_iter=n_iter))
