@@ -535,9 +535,7 @@ def _cut_belief_gradient(pred: Predictor) -> Predictor:
 
 
 def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weight: float, with_records: bool):
-    k_sample, k_operator = jax.random.split(key)
-    if sample is None:
-        sample = loop.task.sample(k_sample)
+    k_operator = jax.random.split(key)[1]           # the first split is the scene's (sample_scenes)
     op, device = operator_values(values)
     pred = loop.make_predictor(loop, sample, values, soft)
     if soft is not None and not soft.belief_gradient:
@@ -560,21 +558,22 @@ def evaluate_traced(loop: Loop, values: dict, keys, soft: Optional[Soft] = None,
     """``evaluate`` without jit or checks, for use inside a caller's jit / grad: values are the
     full (E,) arrays of every name of ``loop.base`` (``full_values``)."""
     if samples is None:
-        return jax.vmap(lambda v, k: _one(loop, v, k, None, soft, path_weight, with_records))(values, keys)
+        samples = sample_scenes(loop.task, keys)
     return jax.vmap(lambda v, k, s: _one(loop, v, k, s, soft, path_weight, with_records))(values, keys, samples)
 
 
 _evaluate_jit = jax.jit(evaluate_traced, static_argnames=("loop", "soft", "path_weight", "with_records"))
 
 
-def sample_scenes(loop: Loop, keys):
-    """The TaskSamples (E,) of trial keys (E,): the scenes ``evaluate`` runs (each key's first split)."""
-    return jax.vmap(lambda k: loop.task.sample(jax.random.split(k)[0]))(keys)
+def sample_scenes(task: Task, keys):
+    """The TaskSamples (E,) of trial keys (E,): the scenes the trials run (each key's first split)."""
+    return jax.vmap(lambda k: task.sample(jax.random.split(k)[0]))(keys)
 
 
-# evaluate samples the scenes in a program of their own and always runs the closed loop on given
-# scenes: hand-made cases (samples=...) and sampled trials then share one compiled loop per shape
-_sample_jit = jax.jit(sample_scenes, static_argnames=("loop",))
+# evaluate samples the scenes in a program of their own (one per task and batch, whatever the loop)
+# and always runs the closed loop on given scenes: hand-made cases (samples=...) and sampled trials
+# then share one compiled loop per shape
+_sample_jit = jax.jit(sample_scenes, static_argnames=("task",))
 
 
 def compiled_loops() -> int:
@@ -603,7 +602,7 @@ def evaluate(loop: Loop, values: dict, keys, soft: Optional[Soft] = None, *, pat
     if keys.ndim != 2 or keys.shape[-1] != 2 or keys.dtype != jnp.uint32:
         raise ValueError(f"keys: expected (E, 2) uint32 PRNG keys (trial_keys), got {keys.shape} {keys.dtype}")
     if samples is None:
-        samples = _sample_jit(loop, keys)
+        samples = _sample_jit(loop.task, keys)
     return _evaluate_jit(loop=loop, values=full_values(loop, values, keys.shape[0]), keys=keys, soft=soft,
                          path_weight=float(path_weight), with_records=bool(with_records), samples=samples)
 
