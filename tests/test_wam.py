@@ -19,10 +19,8 @@ BASE = np.array([0.0, 0.0, 1.0])
 TOOL = 0.14
 JOINTS = tuple(f"j{i}" for i in range(1, 8))
 HOME = (0.0, 0.6, 0.0, 1.8, 0.0, 0.75, 0.0)
-# the registration the lead adds to jaxtele.sim.robots (checked here against the files)
-SPEC = robots.RobotSpec(name="wam", arms=("wam",), joints=JOINTS, vel_limit=(2.0,) * 4 + (4.0,) * 3,
-                        home=(HOME,), fingers=("f1", "f2", "f3"), finger_open=(0.0, 0.0, 0.0),
-                        finger_closed=(1.2, 1.2, 1.2))
+# the registration in jaxtele.sim.robots, checked here against the files
+SPEC = robots.ROBOTS["wam"]
 
 
 def _load(name):
@@ -135,7 +133,14 @@ def _ik(m, d, site, target_pos, target_z, q0, iters=300):
     return q, np.linalg.norm(err[:3]), float(z @ target_z)
 
 
-@pytest.mark.parametrize("site_name", ["P1", "P2"])
+def test_wam_and_collimator_are_registered():
+    assert robots.SCENES["collimator"].robot == "wam"
+    assert SPEC.joints == JOINTS and SPEC.home == (HOME,)
+    _, _, robot = robots.load_scene("collimator")
+    assert robot.mocap_names == ("collimator", "cap") and robot.arm("wam").n_joints == 7
+
+
+@pytest.mark.parametrize("site_name", ["P0", "P1", "P2"])
 def test_cap_is_reachable_from_above_at_both_locations(collimator, site_name):
     m = collimator
     d = mujoco.MjData(m)

@@ -255,6 +255,14 @@ ROBOTS: dict[str, RobotSpec] = {
         joints=("s0", "s1", "e0", "e1", "w0", "w1", "w2"),
         vel_limit=(2.5,) * 4 + (5.0,) * 3,
         home=((0.0, -0.55, 0.0, 0.75, 0.0, 1.26, 0.0),) * 2),
+    # Barrett WAM 7-DoF with a BH8-280-like hand (wam.xml; paper 002).  Speeds: 2 rad/s for J1-J4 and
+    # 4 rad/s for the wrist (OUR VALUES: Barrett publishes no per-joint limits; libbarrett's default
+    # velocity limits are of this order).  Home: the tool pointing down in front of the robot.
+    # Fingers: 0 open, 1.2 rad closed (the BH8 flexes 0..2.44 rad; 1.2 closes on the cap's handle).
+    "wam": RobotSpec(
+        name="wam", arms=("wam",), joints=tuple(f"j{i}" for i in range(1, 8)),
+        vel_limit=(2.0,) * 4 + (4.0,) * 3, home=((0.0, 0.6, 0.0, 1.8, 0.0, 0.75, 0.0),),
+        fingers=("f1", "f2", "f3"), finger_open=(0.0, 0.0, 0.0), finger_closed=(1.2, 1.2, 1.2)),
 }
 
 SCENES: dict[str, SceneSpec] = {
@@ -266,6 +274,7 @@ SCENES: dict[str, SceneSpec] = {
     "peg_in_hole_contact": SceneSpec("scene_peg_in_hole_contact.xml", "ur3_dual",
                                      attach=(("peg", "right_gripper"), ("slot", "left_gripper"))),
     "pointing": SceneSpec("scene_pointing.xml", "baxter_dual"),
+    "collimator": SceneSpec("collimator.xml", "wam"),
 }
 
 

@@ -15,6 +15,8 @@
   Locations: the sites P1 and P2 (world frame, not moved by anything) mark the two collimator
   poses of the experiment; the XML places the collimator and its cap at P1.
     P1: pos (0.60, 0.20, 0.55), yaw 0          P2: pos (0.45, -0.35, 0.45), yaw +0.8 rad
+  P0 (the site P0) is the training location of the paper ("The training phase is conducted on location
+  P0"), where jaxtele records the demonstrations: pos (0.55, -0.05, 0.50), yaw +0.3 rad.
   The manipulation zone of Sec. IV-D is a sphere of 0.08 m around the cap site.
   No contacts (as in every jaxtele scene): the task decides grasping and locking from poses.
 -->
@@ -24,6 +26,7 @@
   <worldbody>
     <site name="P1" pos="0.60 0.20 0.55" size="0.01" rgba="0 1 0 0.5"/>
     <site name="P2" pos="0.45 -0.35 0.45" euler="0 0 0.8" size="0.01" rgba="0 1 0 0.5"/>
+    <site name="P0" pos="0.55 -0.05 0.50" euler="0 0 0.3" size="0.01" rgba="0 1 0 0.5"/>
     <body name="collimator" mocap="true" pos="0.60 0.20 0.55">
       <site name="collimator" size="0.01"/>
       <!-- the tank (1.0 x 0.3 x 0.2 m) and its stand down to the floor -->
