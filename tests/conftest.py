@@ -9,6 +9,8 @@ worker or by a test's subprocess is read back by the others instead of compiled 
 import json
 import os
 import pathlib
+import subprocess
+import sys
 import time
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -17,9 +19,23 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # feel. Float64 results move by ulps, not more (tests compare with tolerances, not bitwise against
 # numbers recorded at another level). Appended, so that a user's own XLA_FLAGS still apply; inherited
 # by the tests' subprocesses.
+# XLA:CPU's legacy elemental emitters (``--xla_cpu_use_fusion_emitters=false``) compile a closed loop in
+# 0.4x the CPU time of the MLIR fusion emitters (reach, pointing and peg-in-hole trial programs: 7.6 ->
+# 3.6 s, 9.8 -> 4.2 s, 12.8 -> 4.3 s at level 0). An XLA flag this jaxlib does not know aborts the
+# process, so that one is asked of a child process first (once: the workers inherit XLA_FLAGS).
 TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+OPTIONAL_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+
+
+def xla_flag_supported(flag: str) -> bool:
+    env = dict(os.environ, XLA_FLAGS=flag, JAX_PLATFORMS="cpu")
+    probe = "import jax.numpy as jnp; jnp.zeros(1).block_until_ready()"
+    return subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True).returncode == 0
+
+
 if TEST_XLA_FLAGS not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+    flags = TEST_XLA_FLAGS + (f" {OPTIONAL_XLA_FLAG}" if xla_flag_supported(OPTIONAL_XLA_FLAG) else "")
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {flags}".strip()
 CACHE = pathlib.Path(__file__).resolve().parent.parent / ".jax-cache"
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(CACHE))   # inherited by the tests' subprocesses
 
