@@ -536,6 +536,8 @@ def _cut_belief_gradient(pred: Predictor) -> Predictor:
 
 def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weight: float, with_records: bool):
     k_operator = jax.random.split(key)[1]           # the first split is the scene's (sample_scenes)
+    if getattr(loop.task, "own_trial", None) is not None:
+        return _own(loop, values, k_operator, sample, soft, path_weight, with_records)
     op, device = operator_values(values)
     pred = loop.make_predictor(loop, sample, values, soft)
     if soft is not None and not soft.belief_gradient:
@@ -544,6 +546,23 @@ def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weigh
                     loop.make_assistant(loop), loop.control, task=loop.task, n_steps=loop.n_steps,
                     physics=loop.physics, operator=loop.operator, smooth_select=soft is not None)
     m = sim_metrics.compute(rec, loop.task.metric_spec)
+    m["cost"] = m["completion_time"] + path_weight * m["path_length"]
+    if soft is not None:
+        s = sim_metrics.soft(rec, loop.task.metric_spec, temperature=soft.temperature)
+        m.update(s, soft_cost=s["soft_completion_time"] + path_weight * s["soft_path_length"])
+    if with_records:
+        return m, rec, sample
+    return m
+
+
+def _own(loop: Loop, values: dict, k_operator, sample, soft: Optional[Soft], path_weight: float, with_records: bool):
+    """A task that brings its own closed loop (``task.own_trial``: a loop that is not the operator ->
+    predictor -> arbiter position loop above, e.g. the pose commands of ``jaxtele.sim.collimator``):
+    own_trial(loop, values, key, sample, soft) -> (record, extra metrics {name: ()}); the record has
+    the fields ``sim_metrics.compute`` reads (those of TrialRecord), the metrics and cost as above."""
+    rec, extra = loop.task.own_trial(loop, values, k_operator, sample, soft)
+    m = sim_metrics.compute(rec, loop.task.metric_spec)
+    m.update(extra)
     m["cost"] = m["completion_time"] + path_weight * m["path_length"]
     if soft is not None:
         s = sim_metrics.soft(rec, loop.task.metric_spec, temperature=soft.temperature)
