@@ -316,6 +316,18 @@ def _table_and_clutter(w: _World, keep_out, n_clutter):
         placed += 1
 
 
+def _draw_apart(rng, n, low, high, avoid, min_avoid, min_between):
+    """n table positions (2,) drawn uniformly in [low, high] by rejection: farther than min_avoid
+    from avoid (2,) and than min_between from each other (the draws of rng are those of a loop
+    that redraws one position until it fits)."""
+    out: list = []
+    while len(out) < n:
+        p = np.array([rng.uniform(low[0], high[0]), rng.uniform(low[1], high[1])])
+        if np.linalg.norm(p - avoid) > min_avoid and all(np.linalg.norm(p - q) > min_between for q in out):
+            out.append(p)
+    return out
+
+
 def _yaw_rot(R, yaw):
     return Rotation.from_euler("z", yaw).as_matrix() @ R
 
@@ -324,13 +336,7 @@ def _jar(w: _World):
     rng = w.rng
     c = np.array([rng.uniform(0.4, 0.65), rng.uniform(-0.2, 0.2)])
     r, hh = rng.uniform(0.04, 0.055), rng.uniform(0.05, 0.07)
-    others = []
-    for _ in range(int(rng.integers(1, 3))):
-        while True:
-            o = np.array([rng.uniform(0.3, 0.75), rng.uniform(-0.3, 0.3)])
-            if np.linalg.norm(o - c) > 0.13 and all(np.linalg.norm(o - q) > 0.13 for q in others):
-                break
-        others.append(o)
+    others = _draw_apart(rng, int(rng.integers(1, 3)), (0.3, -0.3), (0.75, 0.3), c, 0.13, 0.13)
     _table_and_clutter(w, [c, *others], int(rng.integers(2, 5)))
     w.add_cyl([c[0], c[1], hh], r, hh)
     lid = w.add_cyl([c[0], c[1], 2 * hh + 0.01], r + 0.004, 0.01)
@@ -360,13 +366,7 @@ def _animal(w: _World):
     rng = w.rng
     board_c = np.array([rng.uniform(0.55, 0.7), rng.uniform(-0.15, 0.15)])
     n_pieces = int(rng.integers(6, 9))
-    pieces = []
-    for _ in range(n_pieces):
-        while True:
-            p = np.array([rng.uniform(0.25, 0.5), rng.uniform(-0.35, 0.35)])
-            if np.linalg.norm(p - board_c) > 0.22 and all(np.linalg.norm(p - q) > 0.08 for q in pieces):
-                break
-        pieces.append(p)
+    pieces = _draw_apart(rng, n_pieces, (0.25, -0.35), (0.5, 0.35), board_c, 0.22, 0.08)
     _table_and_clutter(w, [board_c, *pieces], int(rng.integers(1, 3)))
     tilt = rng.uniform(0.15, 0.35)
     board_rot = Rotation.from_euler("zy", [rng.uniform(-0.3, 0.3), -tilt]).as_matrix()

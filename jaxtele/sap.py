@@ -26,7 +26,10 @@ Scorer (eq 1, Fig. 4)
 ---------------------
 E(x, a, psi) = e_a' A(x) + G^(a)(x, psi), A linear (|A| outputs), and
 G^(a)(x, psi) = H^(a)([o, triu(o o')]) with o = [F^(a)(x), psi]: F and H are one-hidden-layer ReLU
-MLPs; ``outer=False`` feeds o alone (the "No Outer Product" ablation).
+MLPs; ``outer=False`` feeds o alone (the "No Outer Product" ablation). H's first layer is evaluated
+bilinearly (the f-f terms once per context, the psi terms per candidate), the same function as
+building [o, triu(o o')] per candidate without its (candidates, (d_f + q)^2 / 2) intermediate (7.8x
+the scored actions per second at 1,024 contexts on the 2-core CPU: experiments/bench_sap.py).
 
 Inference (eq 2) enumerates the 128 + P candidates, masked planes scoring -inf; ``top_k`` returns
 the k best, distinct by construction and sorted.
@@ -299,14 +302,43 @@ def _init_rnn(key, d_context, n_plane, d_feature, hidden, dtype):
                     _identity_norm(d_context, dtype), _identity_norm(n_plane, dtype))
 
 
+@functools.lru_cache(maxsize=None)
+def _pair_rows(d_f: int, q: int):
+    """Rows of the head's input weights for o = [f (d_f), psi (q)] and triu(o o'): (linear f rows,
+    linear psi rows, f-f pair rows, f-psi pair rows as (d_f, q), psi-psi pair rows)."""
+    m = d_f + q
+    i, j = np.triu_indices(m)
+    rows = m + np.arange(len(i))
+    ff, pp = (i < d_f) & (j < d_f), i >= d_f
+    fp = rows[(i < d_f) & (j >= d_f)].reshape(d_f, q)    # row-major (i, j): i over f, j over psi
+    return np.arange(d_f), np.arange(d_f, m), rows[ff], fp, rows[pp]
+
+
+def _head_hidden(head: MLP2, f, psi):
+    """The head's first layer on [o, triu(o o')] (or on o without outer products) for o = [f, psi_k]
+    of every candidate: f (d_f,), psi (K, q) -> pre-activations (K, hidden).
+
+    Computed bilinearly: W'[o, triu(o o')] = W_f' f + W_ff' triu(f f') + psi (W_psi + sum_i f_i W_fp[i])
+    + W_pp' triu(psi psi'), the same function with the per-candidate work cut from
+    (d_f + q)^2 / 2 to q^2 / 2 + q products per hidden unit (the f terms are shared by all K
+    candidates, and under vmap the teleop lists' psi-psi term is computed once, not per context)."""
+    w, b = head.hidden.w, head.hidden.b
+    d_f, q = f.shape[0], psi.shape[1]
+    lin_f, lin_p, ff, fp, pp = _pair_rows(d_f, q)
+    shared = f @ w[lin_f] + b
+    w_psi = w[lin_p]
+    if w.shape[0] == d_f + q:               # the "No Outer Product" head: o alone
+        return shared + psi @ w_psi
+    shared = shared + _triu_products(f) @ w[ff]
+    w_psi = w_psi + jnp.einsum("i,ijh->jh", f, w[fp])
+    return shared + psi @ w_psi + _triu_products(psi) @ w[pp]
+
+
 def _score_params(scorer: Scorer, xn, psi):
     """G^(a) for candidates psi (K, q) -> (K,)."""
     f = _apply_mlp(scorer.feature, xn)
-    o = jnp.concatenate([jnp.broadcast_to(f, (psi.shape[0], f.shape[0])), psi.astype(f.dtype)], axis=1)
-    n_in = scorer.head.hidden.w.shape[0]
-    if n_in != o.shape[1]:   # the head was built for [o, triu(o o')]
-        o = jnp.concatenate([o, _triu_products(o)], axis=1)
-    return _apply_mlp(scorer.head, o)[:, 0]
+    h = jax.nn.relu(_head_hidden(scorer.head, f, psi.astype(f.dtype)))
+    return _apply(scorer.head.out, h)[:, 0]
 
 
 def _norm(s: Standardizer, x):
@@ -564,20 +596,27 @@ def fit_sap(key, x, plane_feats, plane_valid, labels, *, d_feature: int = 16, hi
     Returns (SAPModel, loss per epoch (epochs,): the weighted mean hinge over the epoch's batches).
     key (S, 2), a batch of keys, trains S models in one vmapped run (every leaf gains an S axis).
     """
-    x, pf, pv, lab = _check_data(x, plane_feats, plane_valid, labels)
-    epochs = _validate.positive_int("epochs", epochs)
-    batch_size = _validate.positive_int("batch_size", batch_size)
-    learning_rate = _validate.positive_float("learning_rate", learning_rate)
-    dtype = jnp.float64 if x.dtype == np.float64 and jax.config.jax_enable_x64 else jnp.float32
-    norms = _norms(x, pf, pv, dtype)
-    lam = class_weights(lab) if weighted else np.ones(len(lab), np.float32)
-    data = (jnp.asarray(x, dtype), jnp.asarray(pf, dtype), jnp.asarray(pv), jnp.asarray(lab), jnp.asarray(lam, dtype))
+    lam = class_weights(labels) if weighted else None
+    data, norms, run = _prepare(x, plane_feats, plane_valid, labels, lam, epochs, batch_size, learning_rate)
+    dtype, d, n = data[0].dtype, data[0].shape[1], data[1].shape[2]
 
     def init(k):
-        return init_sap(k, x.shape[1], pf.shape[2], d_feature=d_feature, hidden=hidden, outer=outer,
-                        dtype=dtype)._replace(**norms)
+        return init_sap(k, d, n, d_feature=d_feature, hidden=hidden, outer=outer, dtype=dtype)._replace(**norms)
 
-    return _fit_keys(key, init, data, _SAP_LOSS, epochs, batch_size, learning_rate)
+    return _fit_keys(key, init, data, _SAP_LOSS, *run)
+
+
+def _prepare(x, plane_feats, plane_valid, labels, weights, epochs, batch_size, learning_rate):
+    """The checks and data of ``fit_sap`` / ``fit_rnn``: (data tuple (x, pf, pv, labels, weights) as
+    device arrays, the standardisers {x_norm, plane_norm}, (epochs, batch_size, learning_rate)).
+    weights: (N,) or None (all 1). float64 only where x is float64 and x64 is on."""
+    x, pf, pv, lab = _check_data(x, plane_feats, plane_valid, labels)
+    run = (_validate.positive_int("epochs", epochs), _validate.positive_int("batch_size", batch_size),
+           _validate.positive_float("learning_rate", learning_rate))
+    dtype = jnp.float64 if x.dtype == np.float64 and jax.config.jax_enable_x64 else jnp.float32
+    w = np.ones(len(lab), np.float32) if weights is None else weights
+    data = (jnp.asarray(x, dtype), jnp.asarray(pf, dtype), jnp.asarray(pv), jnp.asarray(lab), jnp.asarray(w, dtype))
+    return data, _norms(x, pf, pv, dtype), run
 
 
 def _norms(x, pf, pv, dtype):
@@ -624,19 +663,13 @@ def fit_rnn(key, x, plane_feats, plane_valid, labels, *, d_feature: int = 16, hi
     plane_feats are the R+NN plane features ((N, P, 9) from ``plane_features(kind='rnn')``).
     Returns (RNNModel, loss per epoch (epochs,)); a batch of keys (S, 2) trains S models at once.
     """
-    x, pf, pv, lab = _check_data(x, plane_feats, plane_valid, labels)
-    epochs = _validate.positive_int("epochs", epochs)
-    batch_size = _validate.positive_int("batch_size", batch_size)
-    learning_rate = _validate.positive_float("learning_rate", learning_rate)
-    dtype = jnp.float64 if x.dtype == np.float64 and jax.config.jax_enable_x64 else jnp.float32
-    norms = _norms(x, pf, pv, dtype)
-    data = (jnp.asarray(x, dtype), jnp.asarray(pf, dtype), jnp.asarray(pv), jnp.asarray(lab),
-            jnp.ones(len(lab), dtype))
+    data, norms, run = _prepare(x, plane_feats, plane_valid, labels, None, epochs, batch_size, learning_rate)
+    dtype, d, n = data[0].dtype, data[0].shape[1], data[1].shape[2]
 
     def init(k):
-        return init_rnn(k, x.shape[1], pf.shape[2], d_feature=d_feature, hidden=hidden, dtype=dtype)._replace(**norms)
+        return init_rnn(k, d, n, d_feature=d_feature, hidden=hidden, dtype=dtype)._replace(**norms)
 
-    return _fit_keys(key, init, data, _RNN_LOSS, epochs, batch_size, learning_rate)
+    return _fit_keys(key, init, data, _RNN_LOSS, *run)
 
 
 def evaluate(model, x, plane_feats, plane_valid, labels, ks=(1, 3, 5)) -> dict:
