@@ -276,8 +276,9 @@ def test_sharded_over_4_devices_equals_1_device(subprocesses, runs):
     doc = _result(subprocesses, "sharded")
     assert doc["devices"] == 4 and doc["local_devices"] == 4 and doc["processes"] == 1 and doc["chunk"] == 8
     assert doc["points"] == runs["c2"]["points"]
-    # the same per-device batch (2): bitwise identical
-    assert doc["summaries"] == json.loads(json.dumps(runs["c2"]["summaries"]))
+    # the same per-device batch (2): equal to the last ulps (bitwise under XLA's fusion emitters; the
+    # suite's legacy emitters, tests/conftest.py, round the partitioned program differently)
+    _assert_summaries_close(doc["summaries"], runs["c2"]["summaries"], 1e-9)
     # the same chunk on one device (a batch of 8): equal to rounding
     _assert_summaries_close(doc["summaries"], runs["c8"]["summaries"], 1e-5)
 
