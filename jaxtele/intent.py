@@ -64,7 +64,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtele import _validate, hmm, numerics
+from jaxtele import _validate, checkpoint, hmm, numerics
 from jaxtele import trajectory_features as tf
 from jaxtele.predictors import Belief, Predictor, confidence
 
@@ -842,3 +842,9 @@ def fit_amm(trajectories, lengths, labels, objects, object_types=None, *, n_bins
                            n_resample=n_resample, min_count=min_count)
     track = _amm_batch_many(model, x, ln, obj, types)
     return model._replace(thresholds=_tune(track, lab, ln, types, n_types).astype(dt))
+
+
+# saved with the run folders of the handrail experiment (jaxtele.checkpoint)
+checkpoint.register(TemplateModel)
+checkpoint.register(HMMIntentModel)
+checkpoint.register(AMMModel)

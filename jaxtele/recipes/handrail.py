@@ -1,0 +1,331 @@
+"""Paper 003: which handrail is the operator reaching for, early and without false alarms (Table 1),
+and what an early classification buys: autonomous completion against bump-and-wait teleoperation.
+
+The scene, the operator and the recording days are ``jaxtele.sim.handrail``'s (dual Baxter, right
+arm, a vertical and a horizontal handrail; bump-and-wait under the delay, the approach curving
+away from the shoulder axis and coming up to the rail from below; start poses varying by day).
+
+``fit``: reaches recorded on the training days (``[demos]`` train_days x n_per_day trials at the
+``[demos]`` delay, through the trial driver), and the four classifiers of ``jaxtele.intent`` fitted
+on them (mean trajectory, nearest neighbour, one Gaussian HMM per rail, the Approach Manifold
+Method), each with its zero-false-alarm thresholds tuned on the training reaches.
+
+``run``:
+1. Table 1: every classifier, streaming, on the reaches of each test set (``[analysis]``
+   test_days, plus the swapped-handrail set: the first test day with the rails' positions
+   exchanged after training), ``n_trials`` reaches per set at the ``[operator]`` delay: total,
+   classified correct, failed to classify, classified wrong, and the mean time from the
+   classification to the grasp (paper 003's "Avg. Time Delta"), with intervals; the paper's
+   numbers beside them.
+2. Closed loop: on the first test day, at each of ``[analysis] delays``, the same trials twice
+   through the trial driver: bump-and-wait teleoperation (alpha 0) and the ``[model] method``
+   classifier triggering the robot's autonomous completion (alpha = ``[arbiter] alpha``, 1);
+   completion time (a trial that never grasps counts as the horizon) with intervals, the paired
+   difference, success and wrong-rail rates.
+
+Sweeps (``jaxtele sweep handrail``): ``operator.delay``, ``arbiter.alpha`` and
+``predictor.threshold_scale`` (the factor on the tuned thresholds: below 1 classifies earlier and
+risks false alarms) are traced parameters of the loop.
+"""
+from __future__ import annotations
+
+import functools
+import time
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxtele import checkpoint
+from jaxtele import config as C
+from jaxtele import hmm, intent, pipeline
+from jaxtele import results as R
+from jaxtele.recipes import builders as B
+from jaxtele.recipes.registry import Recipe, register
+from jaxtele.sim import handrail as H
+from jaxtele.sim import operators as ops
+from jaxtele.sim import trial
+from jaxtele.static import FrozenMap
+
+__all__ = ["RECIPE", "HandrailModels", "PAPER_TABLE1", "make_task", "task_params", "fit", "make_predictor", "make_loop",
+           "record_days", "table1", "classify", "run"]
+
+PAPER_TABLE1 = {
+    "HMM 6/16": {"total": 28, "correct": 26, "failed": 2, "wrong": 0, "time_delta": 6.9},
+    "AMM 6/16": {"total": 28, "correct": 28, "failed": 0, "wrong": 0, "time_delta": 7.2},
+    "AMM 10/7": {"total": 20, "correct": 20, "failed": 0, "wrong": 0, "time_delta": 5.0},
+}
+"""Paper 003, Table 1 (models trained on other days; time delta in s from classification to grasp)."""
+
+
+class HandrailModels(NamedTuple):
+    """The four fitted classifiers (``jaxtele.intent``): mean trajectory, nearest neighbour, the
+    Approach Manifold Method, and the HMMs per rail (``hmm``: the HMMIntentModel of the hmm_*
+    fields, kept flat because a checkpoint's GaussianHMM holds one model, not a stack)."""
+    mean: intent.TemplateModel
+    nn: intent.TemplateModel
+    amm: intent.AMMModel
+    hmm_init: jax.Array
+    hmm_trans: jax.Array
+    hmm_means: jax.Array
+    hmm_covs: jax.Array
+    hmm_feature_dims: jax.Array
+    hmm_thresholds: jax.Array
+
+    @property
+    def hmm(self) -> intent.HMMIntentModel:
+        return intent.HMMIntentModel(hmm.GaussianHMM(self.hmm_init, self.hmm_trans, self.hmm_means, self.hmm_covs),
+                                     self.hmm_feature_dims, self.hmm_thresholds)
+
+    def with_thresholds(self, method, scale):
+        """The models with ``method``'s thresholds times scale."""
+        if method == "hmm":
+            return self._replace(hmm_thresholds=self.hmm_thresholds * scale)
+        m = getattr(self, method)
+        return self._replace(**{method: m._replace(thresholds=m.thresholds * scale)})
+
+
+checkpoint.register(HandrailModels)
+
+
+def task_params(cfg) -> H.HandrailParams:
+    t = cfg.task
+    return H.HandrailParams(**{k: getattr(t, k) for k in H.HandrailParams._fields})
+
+
+def _test_days(cfg):
+    days = tuple(int(round(d)) for d in cfg.task.test_days)
+    if not days:
+        raise ValueError(f"{cfg.source}: [task] test_days: expected at least one day")
+    return days
+
+
+def make_task(cfg):
+    return H.handrail_task(task_params(cfg), days=_test_days(cfg))
+
+
+def _buffer(delays, dt):
+    return max(ops.MAX_DELAY_STEPS, max(ops.delay_steps(ops.OperatorParams(delay=float(d)), dt) for d in delays))
+
+
+def make_loop(task, op_params, device, *, model=None, settings=None, n_steps=None, buffer=None, alpha=0.0,
+              threshold_scale=1.0, physics="kinematic"):
+    """The handrail closed loop (the approach operator of the task): model None records (uniform
+    belief), else the settings' classifier triggers the robot's completion at ``arbiter.alpha``."""
+    control = trial.ControlParams()
+    p = H.task_params(task)
+    buffer = buffer or _buffer([float(op_params.delay)], control.dt)
+    base = {**trial.parameter_defaults(op_params, device), "arbiter.alpha": float(alpha),
+            "predictor.threshold_scale": float(threshold_scale)}
+    return trial.Loop(task=task, physics=physics, n_steps=int(n_steps or round(task.timeout / control.dt)),
+                      control=control, make_predictor=make_predictor, make_arbiter=H.make_arbiter,
+                      make_assistant=H.make_assistant, base=FrozenMap(base), model=model,
+                      settings=FrozenMap(settings or {"method": "amm", "sample_every": 10}),
+                      operator=H.approach_operator(p, buffer))
+
+
+def make_predictor(loop, sample, values, soft):
+    """The loop's classifier (``settings["method"]``) with its thresholds times
+    ``predictor.threshold_scale``; the uniform belief without a model (recordings)."""
+    if loop.model is None:
+        return H.uniform_predictor(sample.goals.shape[0])
+    scale = values.get("predictor.threshold_scale", 1.0)
+    method = loop.settings["method"]
+    model = loop.model.with_thresholds(method, scale)
+    return H.intent_predictor(H.classifier(method, model, sample), H.task_params(loop.task), sample,
+                              int(loop.settings["sample_every"]))
+
+
+def record_days(loop, key, days, per_day, *, swapped=False, values=None, batch_size=250, progress=None):
+    """Reaches recorded by ``loop`` on each of days (per_day trials each; trial keys from key):
+    ``jaxtele.sim.handrail.HandrailData`` of len(days) * per_day reaches."""
+    n = len(days) * per_day
+    keys = trial.trial_keys(key, 0, n)
+    day_of = np.repeat(np.asarray(days, np.int32), per_day)
+    samples = H.scenes(loop.task, keys, day_of, swapped)
+    return H.record(loop, keys, samples, values=values, sample_every=int(loop.settings["sample_every"]),
+                    batch_size=min(batch_size, n), progress=progress)
+
+
+def fit(key, demos_table, model_table, task):
+    """Training reaches on the ``[demos]`` train days and the four classifiers (module docstring).
+    Returns ({method: model}, settings)."""
+    t0 = time.perf_counter()
+    k_rec, k_hmm = jax.random.split(key)
+    d = demos_table
+    days = tuple(range(int(d.train_days)))
+    if set(days) & set(task.params["days"]):
+        raise ValueError(f"[demos] train_days: the first {d.train_days} days overlap the test days "
+                         f"{task.params['days']} ([task] test_days)")
+    op = ops.OperatorParams(delay=float(d.delay))
+    settings = {"method": model_table.method, "sample_every": int(d.sample_every)}
+    loop = make_loop(task, op, ops.ideal_device(), settings=settings)
+    B.say(f"recording {len(days)} training days x {d.n_per_day} reaches (delay {d.delay:g} s) ...")
+    data = record_days(loop, k_rec, days, int(d.n_per_day))
+    ok = data.success
+    B.say(f"  {int(ok.sum())} of {ok.size} grasped in {time.perf_counter() - t0:.1f} s; fitting the classifiers ...")
+    x, ln, lab, obj = (data.poses[ok], data.lengths[ok], data.labels[ok], data.objects[ok])
+    x = np.asarray(x, np.float32)
+    m = model_table
+    hm = intent.fit_hmm(k_hmm, x, ln, lab, m.n_states, m.n_iter, n_restarts=m.n_restarts)[0]
+    models = HandrailModels(
+        mean=intent.fit_mean_trajectory(x, ln, lab, n_points=m.n_points),
+        nn=intent.fit_nearest_neighbour(x, ln, lab, n_points=m.n_points),
+        amm=intent.fit_amm(x, ln, lab, obj[0], n_bins=m.n_bins, score_threshold=m.score_threshold,
+                           stability_rate=m.stability_rate),
+        hmm_init=hm.hmms.init, hmm_trans=hm.hmms.trans, hmm_means=hm.hmms.means, hmm_covs=hm.hmms.covs,
+        hmm_feature_dims=hm.feature_dims, hmm_thresholds=hm.thresholds)
+    settings.update(n_train=int(ok.sum()), train_days=len(days), seconds=time.perf_counter() - t0,
+                    demo_dt=float(data.sample_dt), n_demos=int(ok.size), demo_success=float(ok.mean()))
+    return models, settings
+
+
+# ----------------------------------------------------------------------------- Table 1
+
+def classify(method, model, data: H.HandrailData):
+    """The streaming classifier of ``method`` over the recorded reaches: (label (N,) committed at the
+    end, -1 none; commit index (N,), -1 none)."""
+    x = jnp.asarray(data.poses, jnp.float32)
+    if method in ("mean", "nn"):
+        track = intent.template_stream(model, x, data.lengths)
+    elif method == "hmm":
+        track = intent.hmm_stream(model, x, data.lengths)
+    else:
+        track = intent.amm_stream(model, x, jnp.asarray(data.objects, jnp.float32), length=data.lengths)
+    lab = np.asarray(track.decision.label)
+    final = lab[np.arange(lab.shape[0]), data.lengths - 1]
+    first = np.where(final >= 0, np.argmax(lab >= 0, axis=1), -1)
+    return final, first
+
+
+def table1(models, data: H.HandrailData) -> dict:
+    """Table 1's rows for every classifier on one test set (reaches that grasped): total, correct,
+    failed, wrong (with Wilson intervals) and the mean time from classification to grasp of the
+    correct ones (t interval)."""
+    ok = data.success & np.isfinite(data.grasp_time)
+    sub = H.HandrailData(*[a[ok] if isinstance(a, np.ndarray) and a.shape[:1] == ok.shape else a for a in data])
+    out = {}
+    for method in H.METHODS:
+        label, first = classify(method, getattr(models, method), sub)
+        n = label.size
+        correct, wrong = label == sub.labels, (label >= 0) & (label != sub.labels)
+        delta = sub.grasp_time - first * sub.sample_dt
+        row = {"total": int(n), "correct": int(correct.sum()), "failed": int((label < 0).sum()),
+               "wrong": int(wrong.sum()), "correct_rate": R.wilson_ci(int(correct.sum()), n),
+               "wrong_rate": R.wilson_ci(int(wrong.sum()), n)}
+        row["time_delta"] = R.mean_ci(delta[correct]) if correct.sum() > 1 else None
+        out[method] = row
+    out["not_grasped"] = int((~ok).sum())
+    return out
+
+
+def _table_md(tables: dict) -> str:
+    names = {"mean": "mean trajectory", "nn": "nearest neighbour", "hmm": "HMM per rail", "amm": "AMM"}
+    lines = ["| method | test set | total | correct | failed | wrong | time delta [s] (95 % CI) |",
+             "|---|---|---|---|---|---|---|"]
+    for label, row in PAPER_TABLE1.items():
+        lines.append(f"| paper: {label.split()[0]} | {label.split()[1]} | {row['total']} | {row['correct']} | "
+                     f"{row['failed']} | {row['wrong']} | {row['time_delta']} |")
+    for set_name, tab in tables.items():
+        for m in H.METHODS:
+            r = tab[m]
+            td = r["time_delta"]
+            tds = "-" if td is None else f"{td['mean']:.1f} ({td['ci_low']:.1f}-{td['ci_high']:.1f})"
+            lines.append(f"| {names[m]} | {set_name} | {r['total']} | {r['correct']} | {r['failed']} | "
+                         f"{r['wrong']} | {tds} |")
+    return "\n".join(lines)
+
+
+def _delay_figure(closed, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    delays = [c["delay"] for c in closed]
+    for g, style in (("teleoperation", "o-"), ("autonomous", "s-")):
+        m = np.array([c[g]["completion_time"]["mean"] for c in closed])
+        lo = np.array([c[g]["completion_time"]["ci_low"] for c in closed])
+        hi = np.array([c[g]["completion_time"]["ci_high"] for c in closed])
+        ax.errorbar(delays, m, yerr=[m - lo, hi - m], fmt=style, capsize=3,
+                    label="bump-and-wait teleoperation" if g == "teleoperation" else "classification + autonomous completion")
+    ax.set_xlabel("round-trip delay [s]")
+    ax.set_ylabel("completion time [s] (95 % CI)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
+    """The handrail experiment (module docstring). Returns the results dict."""
+    t0 = time.perf_counter()
+    cfg, n_trials, seed, say = B.start_run(
+        cfg, n_trials, seed, out, print_fn,
+        f"handrail: 4 classifiers, Table 1 on {len(_test_days(cfg)) + 1} test sets x {n_trials or cfg.n_trials} "
+        f"reaches, closed loop at delays {list(cfg.analysis.delays)} s")
+    cfg = cfg.replace(physics="kinematic") if cfg.physics != "kinematic" else cfg
+    task = make_task(cfg)
+    fitted = pipeline.fit(cfg, task)
+    models, settings = fitted.model, dict(fitted.settings)
+    t_model = time.perf_counter() - t0
+    op, dev = C.operator_params(cfg), C.device_params(cfg)
+    delays = [float(d) for d in cfg.analysis.delays]
+    dt = trial.ControlParams().dt
+    loop = make_loop(task, op, dev, model=models, settings=settings, n_steps=pipeline.n_steps(cfg, task),
+                     buffer=_buffer(delays + [op.delay], dt), alpha=cfg.arbiter.alpha,
+                     threshold_scale=cfg.predictor.threshold_scale)
+    keys_all = pipeline.seed_keys(cfg)
+    k_trials = keys_all[-1]
+    days = _test_days(cfg)
+    bs = min(cfg.batch_size, n_trials)
+    teleop = {"arbiter.alpha": 0.0}
+
+    # 1. Table 1: teleoperated reaches of each test set, classified offline by the streaming forms
+    sets = {f"day {d}": (d, False) for d in days}
+    sets[f"day {days[0]} swapped"] = (days[0], True)
+    tables, trials = {}, {}
+    for i, (name, (day, swapped)) in enumerate(sets.items()):
+        say(f"recording the test set {name} ({n_trials} reaches, delay {op.delay:g} s) ...")
+        data = record_days(loop, jax.random.fold_in(k_trials, 100 + i), [day], n_trials, swapped=swapped,
+                           values=teleop, batch_size=bs, progress=f"handrail {name}" if progress else None)
+        tables[name] = table1(models, data)
+    # 2. closed loop: teleoperation vs classification + autonomous completion, the same trials
+    keys = trial.trial_keys(k_trials, 0, n_trials)
+    samples = H.scenes(task, keys, days[0])
+    closed = []
+    for delay in delays:
+        row = {"delay": delay}
+        for g, alpha in (("teleoperation", 0.0), ("autonomous", float(cfg.arbiter.alpha))):
+            say(f"closed loop: {g} at {delay:g} s delay ({n_trials} trials) ...")
+            m = trial.run(loop, {"operator.delay": delay, "arbiter.alpha": alpha}, keys, batch_size=bs,
+                          samples=samples, progress=f"handrail {g} {delay:g} s" if progress else None)
+            m = {k: np.asarray(v) for k, v in m.items() if k != "cost"}
+            trials[f"{g} {delay:g} s"] = m
+            row[g] = {"completion_time": R.mean_ci(m["completion_time"]),
+                      "success": R.wilson_ci(int(m["success"].sum()), m["success"].size)}
+        row["difference"] = R.paired_ttest(trials[f"teleoperation {delay:g} s"]["completion_time"],
+                                           trials[f"autonomous {delay:g} s"]["completion_time"], "greater",
+                                           name="teleoperation - autonomous", metric="completion_time",
+                                           labels=("teleoperation", "autonomous"))
+        closed.append(row)
+    res = B.header(cfg, n_trials, seed, t0)
+    res.update(table1=tables, paper_table1=PAPER_TABLE1, table1_markdown=_table_md(tables), closed_loop=closed,
+               model={**{k: v for k, v in settings.items()}, "seconds": t_model},
+               metrics={k: R.summarize(v) for k, v in trials.items()})
+    res["wall_seconds"] = time.perf_counter() - t0
+    say(res["table1_markdown"])
+    for row in closed:
+        a, b = row["teleoperation"]["completion_time"], row["autonomous"]["completion_time"]
+        say(f"delay {row['delay']:g} s: teleoperation {a['mean']:.1f} s, autonomous {b['mean']:.1f} s "
+            f"(paired difference {row['difference']['mean_diff']:.1f} s, 95 % CI {row['difference']['ci_low']:.1f}-"
+            f"{row['difference']['ci_high']:.1f})")
+    figures = {"handrail_delay.png": functools.partial(_delay_figure, closed)}
+    if out is not None:
+        res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
+    return res
+
+
+RECIPE = register(Recipe(name="handrail", make_task=make_task, fit=fit, make_predictor=make_predictor,
+                         make_arbiter=H.make_arbiter, make_assistant=H.make_assistant, run=run, key_split=2))
