@@ -34,10 +34,14 @@ SECTION = "## SAP: scored actions per second"
 def outer_product_top_k(model, x, pf, pv, k):
     """Baseline: eq 1 with the head input [o, triu(o o')] materialised per candidate, then top-k;
     x (B, d), pf (B, P, n), pv (B, P) -> (scores (B, k), indices (B, k))."""
+    def mlp(m, v):
+        return jax.nn.relu(v @ m.hidden.w + m.hidden.b) @ m.out.w + m.out.b
+
     def g(scorer, xn, psi):
-        f = sap._apply_mlp(scorer.feature, xn)
+        f = mlp(scorer.feature, xn)
         o = jnp.concatenate([jnp.broadcast_to(f, (psi.shape[0], f.shape[0])), psi], axis=1)
-        return sap._apply_mlp(scorer.head, jnp.concatenate([o, sap._triu_products(o)], axis=1))[:, 0]
+        i, j = np.triu_indices(o.shape[1])
+        return mlp(scorer.head, jnp.concatenate([o, o[:, i] * o[:, j]], axis=1))[:, 0]
 
     def one(x, pf, pv):
         xn = (x - model.x_norm.mean) / model.x_norm.std

@@ -39,7 +39,7 @@ from scipy.spatial.transform import Rotation
 
 from jaxtele import _validate, planes as pl, sap
 
-__all__ = ["HOME_ROT", "D_SNAP", "TOOL_OFFSET", "TASKS", "SPLITS", "rpy_from_rot", "rot_from_rpy",
+__all__ = ["HOME_ROT", "D_SNAP", "TOOL_OFFSET", "TASKS", "SPLITS", "rpy_from_rot", "rot_from_rpy", "log_rot", "exp_rot",
            "teleop_target", "snap_target", "Demo", "demonstration", "dataset", "stack"]
 
 # Tool axis (x) pointing down: columns x = -z_base, y = y_base, z = x_base.
@@ -76,7 +76,7 @@ def rot_from_rpy(a):
                       [-sp, cp * sr, cp * cr]])
 
 
-def _log_rot(R):
+def log_rot(R):
     """Rotation matrix -> axis * angle (3,), for angles < pi."""
     c = jnp.clip((jnp.trace(R) - 1) / 2, -1.0, 1.0)
     theta = jnp.arccos(c)
@@ -86,7 +86,8 @@ def _log_rot(R):
     return v * scale
 
 
-def _exp_rot(w):
+def exp_rot(w):
+    """Axis * angle (3,) -> rotation matrix (Rodrigues)."""
     theta = jnp.linalg.norm(w)
     safe = jnp.where(theta > 1e-12, theta, 1.0)
     k = w / safe
@@ -103,7 +104,7 @@ def teleop_target(start, dp, dR, params):
     scale = jnp.where(params[0] == 1, 0.25, 1.0)
     R0, p0 = start[:3, :3], start[:3, 3]
     p = p0 + scale * dp
-    R = _exp_rot(scale * _log_rot(dR)) @ R0
+    R = exp_rot(scale * log_rot(dR)) @ R0
     held = params[1:] == 1
     p = jnp.where(held[:3], p0, p)
     home = jnp.asarray(HOME_ROT, R.dtype)
@@ -122,7 +123,7 @@ def snap_target(tool, normal, centroid, d_s=D_SNAP):
     n = jnp.where(jnp.dot(axis, n) >= 0, n, -n)
     w = jnp.cross(axis, n)
     s, c = jnp.linalg.norm(w), jnp.clip(jnp.dot(axis, n), -1.0, 1.0)
-    rot = _exp_rot(w / jnp.where(s > 1e-12, s, 1.0) * jnp.arctan2(s, c))
+    rot = exp_rot(w / jnp.where(s > 1e-12, s, 1.0) * jnp.arctan2(s, c))
     proj = p - jnp.dot(p - centroid, n) * n
     return pl.pose(rot @ R, proj - d_s * n)
 

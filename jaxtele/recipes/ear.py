@@ -1,0 +1,559 @@
+"""Paper 004: the expert action recommender (Tables IV, V, VI, Fig. 6 and a closed loop) as a recipe.
+
+``jaxtele run ear`` (configs/ear.toml; keys in ``jaxtele.config.SCHEMAS["ear"]``):
+
+1. Demonstrations of the scripted expert (``jaxtele.ear_tasks``; ``[task]``: the wrist camera's
+   cloud size and the plane slots) for the three tasks with the ``[demos] splits`` (Table III by
+   default), generated in ``[demos] workers`` processes, or read from the ``[demos] path`` npz
+   cache (written when it does not exist; a cache of other settings is refused).
+2. Every cell trains ``[model] n_seeds`` models in one vmapped run (seeds vary the initialisation
+   and the batch order; the demonstrations are fixed): SAP (``sap_epochs``, paper 200) and R+NN
+   (``rnn_epochs``, paper 500), Adam, ``learning_rate`` (1e-3), ``batch_size`` (10). The run's
+   model (``fit``, saved in the run folder's ``model/`` checkpoint like every recipe's) is the
+   pair of Known-task recommenders of Table V (``Recommenders``: every seed, stacked); ``[model]
+   path`` evaluates saved ones instead of training them (Table V's Known rows and the closed loop).
+3. ``[analysis] tables``: "iv" single task (top 1 / 3 / 5), "v" multi-task with the task one-hot
+   (Known) or not (Unknown), top 5 by action type, plus the top-5 accuracy on labels that the
+   script's nominal modes explain and on the expert's off-script choices (``OFF_SCRIPT``); "vi"
+   SAP ablations (Known); "fig6" few shot on the jar task (0..``few_shot`` jar demonstrations
+   added to the animal and erase training sets, task unknown); "closed_loop": the operator who
+   accepts the top recommendation of SAP / R+NN vs one who picks every action in the menu
+   (``jaxtele.sim.ear_arena``), ``n_trials`` trials per group.
+
+Each cell: the mean over the seeds with its 95 % Student-t interval (``jaxtele.results.mean_ci``).
+results.json holds every table (per-seed values too), ``table`` the markdown beside the paper's
+numbers; trials.csv the per-seed accuracies (group ``<table>/<cell>``) and the closed-loop trials;
+figures: fig6_few_shot.png, closed_loop_completion.png.
+"""
+from __future__ import annotations
+
+import functools
+import multiprocessing
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import jax
+import numpy as np
+
+from typing import NamedTuple
+
+from jaxtele import checkpoint, ear_tasks, pipeline, report, sap
+from jaxtele import results as R
+from jaxtele.recipes import builders as B
+from jaxtele.recipes.registry import Recipe, register
+from jaxtele.sim import ear_arena
+
+__all__ = ["PAPER_IV", "PAPER_V", "PAPER_VI", "OFF_SCRIPT", "Recommenders", "splits", "demonstrations",
+           "generate_demos", "save_demos", "load_demos", "arrays", "train_eval", "nominal_label", "make_task", "fit",
+           "recommenders", "table_iv", "table_v", "table_vi", "fig6", "markdown", "run", "RECIPE"]
+
+PAPER_IV = {"jar": {"rnn": (65.4, 67.9, 69.1), "sap": (82.7, 85.2, 87.7)},
+            "animal": {"rnn": (73.2, 82.1, 84.8), "sap": (79.5, 89.3, 91.1)},
+            "erase": {"rnn": (72.0, 76.0, 82.0), "sap": (84.0, 90.0, 90.0)}}
+PAPER_V = {("known", "rnn"): (84.7, 56.6, 78.6), ("known", "sap"): (90.5, 90.6, 90.5),
+           ("unknown", "rnn"): (86.3, 58.5, 80.2), ("unknown", "sap"): (88.9, 94.3, 90.1)}
+PAPER_VI = {"full": 90.5, "history": 65.0, "gripper": 86.8, "vision": 88.1, "outer": 89.7}
+MODELS = {"rnn": "R+NN", "sap": "SAP"}
+SPLIT_NAMES = ("train", "val", "test")
+ABLATIONS = (("Full SAP", "full", {}), ("No History", "history", {"drop": ("history",)}),
+             ("No Gripper", "gripper", {"drop": ("gripper",)}), ("No Vision", "vision", {"drop": ("vision",)}),
+             ("No Outer Product", "outer", {"outer": False}))
+
+OFF_SCRIPT = "labels outside the script's nominal modes"
+"""The teleop parameter lists the scripted expert intends (``ear_tasks``: FREE, TRANSLATE, Z_ONLY,
+..., the erase strokes and the Sensitive free alignment that replaces a snap without a plane); a
+teleop label outside them is one of the expert's random one-parameter flips (``p_variant``), which
+no context feature can foretell."""
+
+
+def _nominal_set():
+    modes = (ear_tasks.FREE, ear_tasks.TRANSLATE, ear_tasks.Z_ONLY, ear_tasks.Z_ONLY_FINE, ear_tasks.YAW_ONLY,
+             ear_tasks.XY_ONLY, ear_tasks.XY_ONLY_FINE, (0, 1, 0, 0, 1, 1, 1), (1, 1, 0, 0, 1, 1, 1),
+             (1, 0, 0, 0, 0, 0, 0))
+    return frozenset(sap.teleop_index(m) for m in modes)
+
+
+def nominal_label(labels) -> np.ndarray:
+    """(N,) bool: the label is a snap or one of the script's nominal teleop modes (``OFF_SCRIPT``)."""
+    lab = np.asarray(labels)
+    return (lab >= sap.N_TELEOP) | np.isin(lab, sorted(_nominal_set()))
+
+
+def _no_loop(*_args, **_kwargs):
+    raise ValueError("experiment ear: it has no goal-prediction trial loop (no predictor / arbiter builders; "
+                     "jaxtele sweep / tune do not apply); run it with `jaxtele run ear`")
+
+
+# ---------------------------------------------------------------------------------------------
+# Demonstrations
+
+
+class Recommenders(NamedTuple):
+    """The Known-task SAP and R+NN models of Table V, every seed stacked on the leading axis."""
+    sap: sap.SAPModel
+    rnn: sap.RNNModel
+
+
+checkpoint.register(Recommenders)
+
+
+def splits(demos_table) -> dict:
+    """{task: (train, val, test)} of a ``[demos]`` table."""
+    return {t: tuple(int(n) for n in demos_table.splits[t]) for t in ear_tasks.TASKS}
+
+
+def _demo_seed(seed, t_i, i):
+    return seed * 100_000 + t_i * 10_000 + i
+
+
+def _one_demo(args):
+    seed, task, kw = args
+    return ear_tasks.demonstration(seed, task, **kw)
+
+
+def _cpu_worker_init():
+    os.environ["JAX_PLATFORMS"] = "cpu"
+    jax.config.update("jax_platforms", "cpu")
+
+
+def generate_demos(split_counts: dict, seed: int = 0, workers: int = 1, **kw) -> dict:
+    """{task: {"train" | "val" | "test": [Demo]}}: demonstration i of task t from seed
+    ``seed * 100000 + t * 10000 + i``, in ``workers`` CPU processes (kw: ``ear_tasks.demonstration``'s)."""
+    jobs, where = [], []
+    for t_i, task in enumerate(ear_tasks.TASKS):
+        counts = split_counts[task]
+        for i in range(sum(counts)):
+            jobs.append((_demo_seed(seed, t_i, i), task, kw))
+            where.append((task, SPLIT_NAMES[int(np.searchsorted(np.cumsum(counts), i, side="right"))]))
+    demos = _map_demos(jobs, workers)
+    out = {t: {s: [] for s in SPLIT_NAMES} for t in ear_tasks.TASKS}
+    for d, (task, split) in zip(demos, where):
+        out[task][split].append(d)
+    return out
+
+
+_FIELDS = ("x", "plane_sap", "plane_rnn", "plane_valid", "labels", "tool")
+
+
+def save_demos(path, data: dict, meta: dict) -> None:
+    """Write the demonstrations to an npz (atomically); meta: the settings that made them."""
+    arrays_, i = {}, 0
+    for task in ear_tasks.TASKS:
+        for s_i, split in enumerate(SPLIT_NAMES):
+            for d in data[task][split]:
+                for f in _FIELDS:
+                    arrays_[f"{i}_{f}"] = getattr(d, f)
+                arrays_[f"{i}_meta"] = np.array([d.task, s_i])
+                i += 1
+    tmp = str(path) + ".tmp.npz"
+    np.savez_compressed(tmp, n=np.array(i), settings=np.array(repr(sorted(meta.items()))), **arrays_)
+    os.replace(tmp, path)
+
+
+def load_demos(path):
+    """(data {task: {split: [Demo]}}, the settings string or None (a cache written before settings
+    were stored), whether every demonstration has its tool poses)."""
+    z = np.load(path)
+    out = {t: {s: [] for s in SPLIT_NAMES} for t in ear_tasks.TASKS}
+    has_tool = True
+    for i in range(int(z["n"])):
+        task, split = (int(v) for v in z[f"{i}_meta"])
+        tool = z[f"{i}_tool"] if f"{i}_tool" in z else None
+        has_tool &= tool is not None
+        if tool is None:
+            tool = np.full((len(z[f"{i}_labels"]), 4, 4), np.nan, np.float32)
+        d = ear_tasks.Demo(*(z[f"{i}_{f}"] for f in _FIELDS[:5]), tool=tool, task=task)
+        out[ear_tasks.TASKS[task]][SPLIT_NAMES[split]].append(d)
+    settings = str(z["settings"]) if "settings" in z else None
+    return out, settings, has_tool
+
+
+def _with_test_tools(data, meta, workers):
+    """The test demonstrations regenerated (with their tool poses) into a cache that lacks them;
+    each must equal the cached one in every other array (the generator is deterministic)."""
+    jobs, where = [], []
+    kw = {k: meta[k] for k in ("n_points", "max_planes", "p_variant")}
+    for t_i, task in enumerate(ear_tasks.TASKS):
+        n_tr, n_va, n_te = meta["splits"][task]
+        for j in range(n_te):
+            jobs.append((_demo_seed(meta["seed"], t_i, n_tr + n_va + j), task, kw))
+            where.append((task, j))
+    demos = _map_demos(jobs, workers)
+    out = {t: dict(v) for t, v in data.items()}
+    for task in ear_tasks.TASKS:
+        out[task]["test"] = list(out[task]["test"])
+    for d, (task, j) in zip(demos, where):
+        old = out[task]["test"][j]
+        if not all(np.array_equal(getattr(d, f), getattr(old, f)) for f in _FIELDS[:5]):
+            raise ValueError(f"[demos] path: the cache's {task} test demonstration {j} differs from a regenerated "
+                             f"one (settings changed?): delete the cache")
+        out[task]["test"][j] = d
+    return out
+
+
+def _map_demos(jobs, workers):
+    if workers > 1 and len(jobs) > 1:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_cpu_worker_init) as ex:
+            return list(ex.map(_one_demo, jobs))
+    return [_one_demo(j) for j in jobs]
+
+
+def _demo_settings(demos_table, task) -> dict:
+    return {"seed": int(demos_table.seed), "splits": splits(demos_table), "n_points": int(task.n_points),
+            "max_planes": int(task.max_planes), "p_variant": float(demos_table.p_variant)}
+
+
+@functools.lru_cache(maxsize=2)
+def demonstrations(demos_table, task) -> tuple[dict, dict]:
+    """The demonstrations of a ``[demos]`` table on a ``[task]`` table and how they were obtained
+    ({"source", "seconds", "tool_poses"}); cached per settings (the fit and the tables share them).
+    Progress lines go to ``builders.say``."""
+    say = B.say
+    t0 = time.perf_counter()
+    meta = _demo_settings(demos_table, task)
+    path = demos_table.path
+    if path and os.path.exists(path):
+        data, settings, has_tool = load_demos(path)
+        counts = {t: tuple(len(data[t][s]) for s in SPLIT_NAMES) for t in ear_tasks.TASKS}
+        if settings is not None and settings != repr(sorted(meta.items())):
+            raise ValueError(f"[demos] path: {path} holds demonstrations of other settings ({settings}); "
+                             f"this config asks for {meta}: delete it or name another path")
+        if counts != meta["splits"]:
+            raise ValueError(f"[demos] path: {path} holds splits {counts}, the config asks for {meta['splits']}")
+        if not has_tool:
+            say(f"{path}: a cache without tool poses; regenerating the test demonstrations for the closed loop ...")
+            data = _with_test_tools(data, meta, demos_table.workers)
+            save_demos(path, data, meta)
+        say(f"demonstrations read from {path}")
+        return data, {"source": str(path), "seconds": time.perf_counter() - t0,
+                      "tool_poses": "test demonstrations regenerated" if not has_tool else True}
+    n = sum(sum(v) for v in meta["splits"].values())
+    say(f"generating {n} demonstrations of the scripted expert in {demos_table.workers} process(es) ...")
+    data = generate_demos(meta["splits"], meta["seed"], demos_table.workers, n_points=meta["n_points"],
+                          max_planes=meta["max_planes"], p_variant=meta["p_variant"])
+    if path:
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        save_demos(path, data, meta)
+    return data, {"source": "generated", "seconds": time.perf_counter() - t0, "tool_poses": True}
+
+
+# ---------------------------------------------------------------------------------------------
+# Training and the tables
+
+
+def arrays(demos, known=False, drop=(), kind="sap"):
+    """(x (N, d'), plane features (N, P, n) of ``kind``, plane_valid (N, P), labels (N,)) with the
+    task one-hot appended when ``known`` and the ``drop`` groups of ``sap.CONTEXT_GROUPS`` removed."""
+    x, ps, pr, pv, lab = ear_tasks.stack(demos, task_onehot=known)
+    cols = sap.select_columns(drop, task_dims=4 if known else 0)
+    return x[:, cols], (ps if kind == "sap" else pr), pv, lab
+
+
+def _train(kind, train, model_table, key, known=False, drop=(), outer=True):
+    """``model_table.n_seeds`` models of ``kind`` ("sap" | "rnn") trained in one vmapped run (stacked)."""
+    m = model_table
+    x, pf, pv, lab = arrays(train, known, drop, kind)
+    keys = jax.random.split(key, m.n_seeds)
+    common = dict(d_feature=m.d_feature, hidden=m.hidden, batch_size=m.batch_size, learning_rate=m.learning_rate)
+    if kind == "sap":
+        return sap.fit_sap(keys, x, pf, pv, lab, outer=outer, epochs=m.sap_epochs, **common)[0]
+    return sap.fit_rnn(keys, x, pf, pv, lab, epochs=m.rnn_epochs, **common)[0]
+
+
+def _evaluate(models, kind, test, known=False, drop=(), ks=(1, 3, 5)):
+    tx, tpf, tpv, tlab = arrays(test, known, drop, kind)
+    n = jax.tree.leaves(models)[0].shape[0]
+    return [sap.evaluate(jax.tree.map(lambda a: a[s], models), tx, tpf, tpv, tlab, ks) for s in range(n)]
+
+
+def train_eval(kind, train, test, cfg, key, *, known=False, drop=(), outer=True, ks=(1, 3, 5)):
+    """Train ``cfg.model.n_seeds`` models of ``kind`` ("sap" | "rnn") on the ``train`` demonstrations
+    (one vmapped run) -> (per-seed ``sap.evaluate`` dicts on ``test``, the stacked models)."""
+    models = _train(kind, train, cfg.model, key, known, drop, outer)
+    return _evaluate(models, kind, test, known, drop, ks), models
+
+
+def _all(data, split):
+    return sum((data[t][split] for t in ear_tasks.TASKS), [])
+
+
+def make_task(cfg):
+    """The ear "task": its ``[task]`` table (perception bounds), a static value (no trial loop)."""
+    return cfg.task
+
+
+def fit(key, demos_table, model_table, task):
+    """The run's model: the Known-task SAP and R+NN recommenders of Table V (``Recommenders``),
+    ``n_seeds`` each, trained on every task's training demonstrations. Settings: {"n_seeds"}."""
+    data, _ = demonstrations(demos_table, task)
+    k_sap, k_rnn = jax.random.split(key)
+    train = _all(data, "train")
+    model = Recommenders(_train("sap", train, model_table, k_sap, known=True),
+                         _train("rnn", train, model_table, k_rnn, known=True))
+    return model, {"n_seeds": int(model_table.n_seeds)}
+
+
+def recommenders(cfg) -> tuple[Recommenders, str]:
+    """The run's recommenders and where they came from: loaded from ``[model] path`` (a run folder
+    or its model/ checkpoint) or the (cached) fit."""
+    if cfg.model.path:
+        model, _, _ = pipeline.load_model(cfg.model.path, "ear")
+        if not isinstance(model, Recommenders):
+            raise ValueError(f"[model] path: {cfg.model.path} holds a {type(model).__name__}, not ear Recommenders")
+        return model, cfg.model.path
+    return pipeline.fitted(cfg.experiment, int(cfg.seed), make_task(cfg), cfg.demos, cfg.model)[0], "fitted"
+
+
+def _stats(per_seed, metric):
+    v = np.array([r[metric] for r in per_seed], float)
+    return None if not np.all(np.isfinite(v)) else {**R.mean_ci(v), "values": v.tolist()}
+
+
+def _cell(per_seed, metrics, **labels):
+    return {**labels, **{m: _stats(per_seed, m) for m in metrics}, "n_test": per_seed[0]["n"]}
+
+
+def table_iv(data, cfg, key) -> list:
+    """Single task: train and test on one task; rows {task, model, top1, top3, top5}."""
+    rows = []
+    for t_i, task in enumerate(ear_tasks.TASKS):
+        for kind in MODELS:
+            res, _ = train_eval(kind, data[task]["train"], data[task]["test"], cfg, jax.random.fold_in(key, t_i))
+            rows.append(_cell(res, ("top1", "top3", "top5"), task=task, model=kind, paper=PAPER_IV[task][kind]))
+            B.say(f"Table IV {task} {MODELS[kind]}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
+    return rows
+
+
+def _split_by_label(per_seed_models, test, known, kind):
+    """Top-5 accuracy of each seed's model on nominal and on off-script labels of ``test``."""
+    tx, tpf, tpv, tlab = arrays(test, known, (), kind)
+    nominal = nominal_label(tlab)
+    out = []
+    for s in range(jax.tree.leaves(per_seed_models)[0].shape[0]):
+        model = jax.tree.map(lambda a: a[s], per_seed_models)
+        idx, _, ok = (np.asarray(a) for a in sap.top_k(model, tx, tpf, tpv, 5))
+        hit = np.any((idx == tlab[:, None]) & ok, axis=1)
+        out.append({"top5_nominal": float(hit[nominal].mean()) if nominal.any() else float("nan"),
+                    "top5_off_script": float(hit[~nominal].mean()) if (~nominal).any() else float("nan")})
+    return out, {"n_nominal": int(nominal.sum()), "n_off_script": int((~nominal).sum())}
+
+
+def table_v(data, cfg, key, known_models: Recommenders) -> tuple[list, list]:
+    """Multi-task, Known (task one-hot; the run's ``known_models``) and Unknown (trained here);
+    rows {setting, model, top5_teleop, top5_snap, top5, top5_nominal, top5_off_script}; and the
+    Known SAP per-seed results (Table VI's full row)."""
+    train_all, test_all = _all(data, "train"), _all(data, "test")
+    rows, full_known = [], None
+    for setting in ("known", "unknown"):
+        for kind in MODELS:
+            known = setting == "known"
+            m = getattr(known_models, kind) if known else _train(kind, train_all, cfg.model, key)
+            res = _evaluate(m, kind, test_all, known)
+            split, counts = _split_by_label(m, test_all, known, kind)
+            res = [{**r, **s} for r, s in zip(res, split)]
+            if known and kind == "sap":
+                full_known = res
+            rows.append({**_cell(res, ("top5_teleop", "top5_snap", "top5", "top5_nominal", "top5_off_script"),
+                                 setting=setting, model=kind, paper=PAPER_V[(setting, kind)]), **counts})
+            B.say(f"Table V {setting} {MODELS[kind]}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
+    return rows, full_known
+
+
+def table_vi(data, cfg, key, full_known=None) -> list:
+    """SAP ablations, Known task; rows {treatment, top5}."""
+    train_all, test_all = _all(data, "train"), _all(data, "test")
+    rows = []
+    for name, k, kw in ABLATIONS:
+        if k == "full" and full_known is not None:
+            res = full_known
+        else:
+            res, _ = train_eval("sap", train_all, test_all, cfg, key, known=True, **kw)
+        rows.append(_cell(res, ("top5",), treatment=name, key=k, paper=PAPER_VI[k]))
+        B.say(f"Table VI {name}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
+    return rows
+
+
+def fig6(data, cfg, key) -> list:
+    """Few shot: SAP on the animal and erase training demonstrations plus the first k jar ones,
+    tested on the jar test set (task unknown); rows {k, top1, top3, top5}."""
+    base = data["animal"]["train"] + data["erase"]["train"]
+    rows = []
+    for k in range(min(cfg.analysis.few_shot, len(data["jar"]["train"])) + 1):
+        res, _ = train_eval("sap", base + data["jar"]["train"][:k], data["jar"]["test"], cfg, key)
+        rows.append(_cell(res, ("top1", "top3", "top5"), k=k))
+        B.say(f"Fig. 6 k = {k}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
+    return rows
+
+
+# ---------------------------------------------------------------------------------------------
+# Report
+
+
+def _pct(s):
+    if s is None:
+        return "n/a"
+    if s["n"] == 1 or s["ci_low"] == s["ci_high"]:
+        return f"{100 * s['mean']:.1f}"
+    return f"{100 * s['mean']:.1f} [{100 * s['ci_low']:.1f}, {100 * s['ci_high']:.1f}]"
+
+
+def _paper(values):
+    return " / ".join(f"{v:.1f}" for v in values)
+
+
+def markdown(tables: dict, counts: dict | None = None) -> str:
+    """The tables beside the paper's numbers (cells: mean [95 % t-interval] over the seeds, %)."""
+    out = []
+    if counts:
+        out += ["Demonstrations (Table III splits)", "", "| Task | Train | Val | Test | Avg. actions per demo | "
+                "snap share |", "| --- | --- | --- | --- | --- | --- |"]
+        for task, c in counts.items():
+            out.append(f"| {task} | {c['train']} | {c['val']} | {c['test']} | {c['actions_per_demo']:.1f} "
+                       f"(paper {dict(jar=9.4, animal=52.0, erase=8.7)[task]}) | {100 * c['snap_share']:.0f} % |")
+        out.append("")
+    if "v" in tables:
+        out += ["Table V: multi-task, top-5 test accuracy (%) by action type", "",
+                "| Task type known? | Model | teleop | snap | Total | paper teleop / snap / Total | "
+                "nominal labels | off-script labels (n) |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for r in tables["v"]:
+            out.append(f"| {r['setting'].capitalize()} | {MODELS[r['model']]} | {_pct(r['top5_teleop'])} | "
+                       f"{_pct(r['top5_snap'])} | {_pct(r['top5'])} | {_paper(r['paper'])} | "
+                       f"{_pct(r['top5_nominal'])} | {_pct(r['top5_off_script'])} ({r['n_off_script']}) |")
+        out.append("")
+    if "vi" in tables:
+        out += ["Table VI: SAP ablations, Known task, top-5 test accuracy (%)", "",
+                "| Treatment | Test accuracy | paper |", "| --- | --- | --- |"]
+        out += [f"| {r['treatment']} | {_pct(r['top5'])} | {r['paper']} |" for r in tables["vi"]]
+        out.append("")
+    if "iv" in tables:
+        out += ["Table IV: single task, top-1 / 3 / 5 test accuracy (%)", "",
+                "| Task | Model | Top 1 | Top 3 | Top 5 | paper Top 1 / 3 / 5 |", "| --- | --- | --- | --- | --- | --- |"]
+        out += [f"| {r['task']} | {MODELS[r['model']]} | {_pct(r['top1'])} | {_pct(r['top3'])} | {_pct(r['top5'])} | "
+                f"{_paper(r['paper'])} |" for r in tables["iv"]]
+        out.append("")
+    if "fig6" in tables:
+        out += ["Fig. 6: few shot on the jar task (SAP, task unknown), jar test accuracy (%)", "",
+                "| jar demos k | Top 1 | Top 3 | Top 5 |", "| --- | --- | --- | --- |"]
+        out += [f"| {r['k']} | {_pct(r['top1'])} | {_pct(r['top3'])} | {_pct(r['top5'])} |" for r in tables["fig6"]]
+        out.append("")
+    if "closed_loop" in tables:
+        cl = tables["closed_loop"]
+        out += ["Closed loop: task completion time (s) per test demonstration, mean [95 % CI]", "",
+                "| operator | completion time (s) | selection time (s) | motion time (s) | top-1 accepted and "
+                "right | menu fallbacks per demo |", "| --- | --- | --- | --- | --- | --- |"]
+        for g, s in cl["metrics"].items():
+            right = "" if s["top1_right"] is None else report.format_stat(s["top1_right"], 3)
+            out.append(f"| {g} | {report.format_stat(s['completion_time'], 1)} | "
+                       f"{report.format_stat(s['selection_time'], 1)} | {report.format_stat(s['motion_time'], 1)} | "
+                       f"{right} | {report.format_stat(s['fallbacks'], 2)} |")
+        for t in cl["tests"]:
+            out.append(f"\n{t['name']}: completion time {t['mean_diff']:+.2f} s (paired, p = {t['p']:.1e})")
+        out.append("")
+    return "\n".join(out)
+
+
+def _counts(data):
+    out = {}
+    for task in ear_tasks.TASKS:
+        d = data[task]
+        alld = d["train"] + d["val"] + d["test"]
+        labels = np.concatenate([x.labels for x in alld]) if alld else np.zeros(0, int)
+        out[task] = {"train": len(d["train"]), "val": len(d["val"]), "test": len(d["test"]),
+                     "actions_per_demo": float(np.mean([len(x.labels) for x in alld])) if alld else 0.0,
+                     "snap_share": float(np.mean(labels >= sap.N_TELEOP)) if labels.size else 0.0}
+    return out
+
+
+def _fig6_plot(rows, path):
+    plt = report.pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    k = [r["k"] for r in rows]
+    for j in (1, 3, 5):
+        s = [r[f"top{j}"] for r in rows]
+        m = np.array([100 * v["mean"] for v in s])
+        ax.plot(k, m, marker="o", label=f"top {j}")
+        ax.fill_between(k, [100 * v["ci_low"] for v in s], [100 * v["ci_high"] for v in s], alpha=0.2)
+    ax.set_xlabel("jar demonstrations in the training set")
+    ax.set_ylabel("jar test accuracy (%)")
+    ax.set_title("Fig. 6 analogue: SAP few shot (task unknown)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    report.save(fig, path)
+
+
+def _closed_loop_plot(cl, path):
+    plt = report.pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    names = list(cl["metrics"])
+    s = [cl["metrics"][g]["completion_time"] for g in names]
+    m = np.array([v["mean"] for v in s])
+    err = np.array([[v["mean"] - v["ci_low"] for v in s], [v["ci_high"] - v["mean"] for v in s]])
+    ax.bar(names, m, yerr=err, capsize=6, color=["0.6", "tab:blue", "tab:orange"][:len(names)])
+    ax.set_ylabel("task completion time per demonstration (s)")
+    ax.set_title("Closed loop: accepting the top recommendation vs the menu")
+    ax.grid(alpha=0.3, axis="y")
+    report.save(fig, path)
+
+
+# ---------------------------------------------------------------------------------------------
+# The run
+
+
+def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
+    """The ear experiment (see the module docstring). Returns the results dict."""
+    t0 = time.perf_counter()
+    cfg, n_trials, seed, say = B.start_run(cfg, n_trials, seed, out, print_fn, "expert action recommender (paper 004)")
+    data, data_info = demonstrations(cfg.demos, cfg.task)
+    k_iv, k_v, k_vi, k_fig6, k_loop = jax.random.split(jax.random.split(jax.random.PRNGKey(cfg.seed))[1], 5)
+    wanted = set(cfg.analysis.tables)
+    tables, timings, trials = {}, {}, {}
+
+    def timed(name, fn, *args):
+        t = time.perf_counter()
+        value = fn(*args)
+        timings[name] = time.perf_counter() - t
+        return value
+
+    known_models, source = timed("fit", recommenders, cfg)
+    full_known = None
+    if "v" in wanted:
+        tables["v"], full_known = timed("v", table_v, data, cfg, k_v, known_models)
+    if "vi" in wanted:
+        tables["vi"] = timed("vi", table_vi, data, cfg, k_vi, full_known)
+    if "iv" in wanted:
+        tables["iv"] = timed("iv", table_iv, data, cfg, k_iv)
+    if "fig6" in wanted:
+        tables["fig6"] = timed("fig6", fig6, data, cfg, k_fig6)
+    if "closed_loop" in wanted:
+        cl, cl_trials = timed("closed_loop", ear_arena.experiment, cfg, _all(data, "test"), known_models, n_trials,
+                              k_loop, say)
+        tables["closed_loop"] = cl
+        trials.update(cl_trials)
+    for name, rows in tables.items():
+        if name == "closed_loop":
+            continue
+        for i, r in enumerate(rows):
+            label = "/".join(str(r[k]) for k in ("task", "setting", "model", "key", "k") if k in r) or str(i)
+            trials[f"{name}/{label}"] = {m: np.asarray(s["values"]) for m, s in r.items()
+                                         if isinstance(s, dict) and "values" in s}
+    counts = _counts(data)
+    res = B.header(cfg, n_trials, seed, t0)
+    res.update(tables=tables, demonstrations={**data_info, "counts": counts}, timings=timings,
+               model={"source": source, "n_seeds": int(jax.tree.leaves(known_models)[0].shape[0])},
+               table=markdown(tables, counts))
+    res["wall_seconds"] = time.perf_counter() - t0
+    if out is not None:
+        figures = {}
+        if "fig6" in tables:
+            figures["fig6_few_shot.png"] = functools.partial(_fig6_plot, tables["fig6"])
+        if "closed_loop" in tables:
+            figures["closed_loop_completion.png"] = functools.partial(_closed_loop_plot, tables["closed_loop"])
+        res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
+    return res
+
+
+RECIPE = register(Recipe(name="ear", make_task=make_task, fit=fit, make_predictor=_no_loop, make_arbiter=_no_loop,
+                         make_assistant=_no_loop, run=run))
