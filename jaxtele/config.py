@@ -72,6 +72,7 @@ from typing import Any, Callable, NamedTuple, Optional
 import jax
 
 from jaxtele.sim import operators as ops
+from jaxtele.sim.handrail import HandrailParams
 from jaxtele.sim.trial import PHYSICS
 from jaxtele.static import FrozenMap, static_dataclass
 
@@ -306,6 +307,45 @@ def _schemas():
 
 
 SCHEMAS = _schemas()
+
+
+def _handrail_schema():
+    """Paper 003 (``jaxtele.recipes.handrail``, ``jaxtele.sim.handrail``: every default there with its
+    source); top-level n_trials: reaches per Table 1 test set and trials per closed-loop group."""
+    task = {k: Field(int if isinstance(v, int) else float, v, _nonneg, "jaxtele.sim.handrail.HandrailParams")
+            for k, v in HandrailParams()._asdict().items()}
+    task["test_days"] = Field(FLOATS, [8.0, 9.0], None, "recording days of the test sets (Table 1's 6/16, 10/7)")
+    op = _operator_fields()
+    op["device"] = Field(str, "ideal", op["device"].check, "the input device model (jaxtele.sim.operators)")
+    op["delay"] = Field(float, 5.0, op["delay"].check, "s, round trip (paper 003: 2-10 s)")
+    schema = {
+        "task": task,
+        "operator": op,
+        "demos": {"train_days": Field(int, 8, _pos, "days 0 .. train_days-1 record the training reaches"),
+                  "n_per_day": Field(int, 25, _pos, "training reaches per day"),
+                  "delay": Field(float, 5.0, _nonneg, "s, the delay of the training reaches"),
+                  "sample_every": Field(int, 10, _pos, "control steps per tracker sample (10: 5 Hz)"),
+                  "path": _DEMOS["path"]},
+        "model": {"method": Field(str, "amm", _one_of("mean", "nn", "hmm", "amm"), "the closed loop's classifier"),
+                  "n_points": Field(int, 32, _pos, "template points (mean trajectory, nearest neighbour)"),
+                  "n_states": Field(int, 4, _pos, "HMM states per rail"), "n_iter": Field(int, 20, _pos, "HMM EM"),
+                  "n_restarts": Field(int, 2, _pos), "n_bins": Field(int, 20, _pos, "AMM distance bins"),
+                  "score_threshold": Field(float, 0.01, _unit, "AMM candidate score"),
+                  "stability_rate": Field(float, 0.8, _unit, "AMM moving-average rate"), **_MODEL_PATH},
+        "predictor": {"threshold_scale": Field(float, 1.0, _nonneg, "factor on the zero-false-alarm thresholds"),
+                      **_BUILDER},
+        "arbiter": {"alpha": Field(float, 1.0, _unit, "control to the robot once classified (1: autonomous)"),
+                    **_BUILDER},
+        "analysis": {"delays": Field(FLOATS, [2.0, 5.0, 10.0], None, "s, the closed-loop delays")},
+        "sweep": dict(_SWEEP),
+        "tune": dict(_TUNE),
+    }
+    return schema
+
+
+SCHEMAS["handrail"] = _handrail_schema()
+EXPERIMENTS = EXPERIMENTS + ("handrail",)
+_TOP["experiment"] = Field(str, None, _one_of(*EXPERIMENTS))
 
 
 def _type_name(v):
