@@ -41,7 +41,7 @@ from jaxtele.arbitration import Arbiter
 from jaxtele.numerics import safe_norm
 
 __all__ = ["operator_cov", "identity_pose", "add_variant", "automation", "automation_in_frame",
-           "ssc", "ssc_alpha", "hsc_system", "hsc_gain", "hsc_torque", "fighting",
+           "ssc", "ssc_alpha", "hsc_system", "hsc_gain", "hsc_gain_isotropic", "hsc_torque", "fighting",
            "orientation_assistant", "SSCState", "ssc_arbiter", "HSCState", "hsc_arbiter",
            "PAPER_SIGMA_H", "PAPER_R_H", "PAPER_VARIANT_COV"]
 
@@ -227,6 +227,72 @@ def _hsc_gain(cov_a, R, A, B, n_iter):
     P = lqr.dare(A, B, Q, R, n_iter)
     H = R + B.T @ P @ B
     return cho_solve((jnp.linalg.cholesky(0.5 * (H + H.T)), True), B.T @ P @ A)
+
+
+def hsc_gain_isotropic(cov_a, r_h, A, B, *, n_iter=12):
+    """``hsc_gain`` for an isotropic interface and a diagonal R_H, without a 6 x 6 Riccati solve.
+
+    With A = a (x) I_3, B = b (x) I_3 (``hsc_system`` of scalar inertia and damping) and R_H =
+    diag(r), the whitened error e~ = R_H^1/2 e and control u~ = R_H^1/2 u see the same dynamics and
+    the costs e~' R^-1/2 Sigma_A^-1 R^-1/2 e~ + |u~|^2; in the eigenvectors V of that matrix
+    (eigenvalues lambda_i) the problem splits into three 2-state LQRs (state cost diag(lambda_i, 0),
+    control cost 1), each solved by structure-preserving doubling with explicit 2 x 2 inverses.
+    Then K = [R^-1/2 V diag(kp) V' R^1/2, R^-1/2 V diag(kd) V' R^1/2]. The same K as ``hsc_gain``
+    (see the tests) at a fraction of its cost inside a closed loop.
+
+    cov_a: (3, 3) SPD; r_h: (3,) positive (the diagonal of R_H); A: (6, 6), B: (6, 3) isotropic
+    (checked when concrete); n_iter: doubling steps (quadratic convergence; 12 is ample for the
+    paper's costs). Returns K (3, 6).
+    """
+    cov_a, r_h, A, B = jnp.asarray(cov_a), jnp.asarray(r_h), jnp.asarray(A), jnp.asarray(B)
+    if V.is_concrete(cov_a, r_h, A, B):
+        V.spd("cov_a", cov_a)
+        V.array("r_h", r_h, (3,))
+        if np.any(np.asarray(r_h) <= 0):
+            raise ValueError(f"r_h: expected positive control costs, got {np.asarray(r_h)}")
+        V.array("A", A, (6, 6))
+        V.array("B", B, (6, 3))
+        a, b = np.asarray(A, np.float64), np.asarray(B, np.float64)
+        iso_a = np.kron(a[::3, ::3], np.eye(3))
+        iso_b = np.kron(b[::3, :1], np.eye(3))
+        if not (np.allclose(a, iso_a, atol=1e-12) and np.allclose(b, iso_b, atol=1e-12)):
+            raise ValueError("A, B: expected an isotropic interface (hsc_system of scalar inertia and damping)")
+    dtype = jnp.result_type(cov_a, r_h, A, B, float)
+    return _hsc_gain_iso(cov_a.astype(dtype), r_h.astype(dtype), A.astype(dtype), B.astype(dtype),
+                         V.positive_int("n_iter", n_iter))
+
+
+def _inv2(m):
+    det = m[..., 0, 0] * m[..., 1, 1] - m[..., 0, 1] * m[..., 1, 0]
+    adj = jnp.stack([jnp.stack([m[..., 1, 1], -m[..., 0, 1]], -1), jnp.stack([-m[..., 1, 0], m[..., 0, 0]], -1)], -2)
+    return adj / det[..., None, None]
+
+
+@partial(jax.jit, static_argnums=4)
+def _hsc_gain_iso(cov_a, r_h, A, B, n_iter):
+    a = A[::3, ::3]                       # (2, 2)
+    b = B[::3, :1]                        # (2, 1)
+    s = jnp.sqrt(r_h)
+    prec = cho_solve((jnp.linalg.cholesky(cov_a), True), jnp.eye(3, dtype=cov_a.dtype))
+    w = prec / (s[:, None] * s[None, :])
+    lam, vec = jnp.linalg.eigh(0.5 * (w + w.T))
+    eye = jnp.eye(2, dtype=cov_a.dtype)
+    Ak = jnp.broadcast_to(a, (3, 2, 2))
+    Gk = jnp.broadcast_to(b @ b.T, (3, 2, 2))
+    Hk = jnp.zeros((3, 2, 2), cov_a.dtype).at[:, 0, 0].set(lam)
+
+    def step(c, _):
+        Ak, Gk, Hk = c
+        W = _inv2(eye + Gk @ Hk)
+        At = jnp.swapaxes(Ak, -1, -2)
+        return (Ak @ W @ Ak, Gk + Ak @ W @ Gk @ At, Hk + At @ Hk @ W @ Ak), None
+
+    (_, _, P), _ = jax.lax.scan(step, (Ak, Gk, Hk), None, length=n_iter)
+    bt = jnp.broadcast_to(b.T, (3, 1, 2))
+    k = (bt @ P @ a) / (1.0 + bt @ P @ b)                    # (3, 1, 2): [kp_i, kd_i]
+    kp, kd = k[:, 0, 0], k[:, 0, 1]
+    left, right = vec / s[:, None], vec.T * s[None, :]
+    return jnp.concatenate([left @ (kp[:, None] * right), left @ (kd[:, None] * right)], axis=1)
 
 
 def hsc_torque(K, mean_a, q_s, omega_s=None):

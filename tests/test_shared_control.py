@@ -113,6 +113,29 @@ def test_hsc_gain_matches_scipy_dare():
     assert np.linalg.norm(K_soft[:, :3]) < np.linalg.norm(K[:, :3])
 
 
+def test_isotropic_hsc_gain_equals_the_full_dare():
+    """hsc_gain_isotropic (three 2-state Riccati problems) against scipy's 6 x 6 DARE, and refusals."""
+    rng = np.random.default_rng(4)
+    inertia, damping, dt = 0.05, 0.5, 0.02
+    A, B = sc.hsc_system(inertia, damping, dt)
+    A_ref, B_ref = _np_zoh(inertia * np.eye(3), damping * np.eye(3), dt)
+    for scale, r in ((0.05, sc.PAPER_R_H), (0.005, (1.0, 30.0, 400.0))):
+        L = rng.normal(size=(3, 3)) * scale
+        cov_a = L @ L.T + 1e-5 * np.eye(3)
+        R = np.diag(r)
+        Q = np.zeros((6, 6))
+        Q[:3, :3] = np.linalg.inv(cov_a)
+        P = scipy.linalg.solve_discrete_are(A_ref, B_ref, Q, R)
+        K_ref = np.linalg.solve(R + B_ref.T @ P @ B_ref, B_ref.T @ P @ A_ref)
+        K = np.asarray(sc.hsc_gain_isotropic(cov_a, np.asarray(r), A, B))
+        np.testing.assert_allclose(K, K_ref, rtol=1e-7, atol=1e-9 * np.abs(K_ref).max())
+    A2, B2 = sc.hsc_system(np.array([0.02, 0.03, 0.01]), 0.2, dt)
+    with pytest.raises(ValueError, match="isotropic"):
+        sc.hsc_gain_isotropic(cov_a, np.asarray(sc.PAPER_R_H), A2, B2)
+    with pytest.raises(ValueError, match="r_h"):
+        sc.hsc_gain_isotropic(cov_a, np.array([1.0, -1.0, 1.0]), A, B)
+
+
 def test_variant_turns_assistance_off_outside_the_demonstrations(skill):
     mean, cov, gmm = skill
     assert gmm.weights.shape == (2,)

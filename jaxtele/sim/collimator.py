@@ -1,0 +1,669 @@
+"""Paper 002's collimator task: a teleoperated WAM removes and replaces a protection cap, its
+orientation assisted by state (SSC) or haptic (HSC) shared control. Pose commands, one closed loop.
+
+The scene (``collimator.xml``, registered as ``robots.SCENES["collimator"]`` on the Barrett WAM of
+``wam.xml``): the collimator at one of the locations P0 (training, demonstrations), P1, P2 (the
+experiment: "by changing the location of the collimator, the movements required to remove the
+cap change significantly"), its cap seated on two locking pins. Everything task-related is in the
+collimator frame (the paper's task context: demonstrations are "projected in the collimator
+frame"); ``SEAT`` is the cap's grasp point seated, ``g`` the grasp orientation (tool down).
+
+The task (paper 002 Sec. IV-A: "moving towards it, grasping it, unlocking it using a 10 degree
+clockwise rotation, and sliding it from the locking pins"; then replacing it) as kinematic
+constraints on the slave, no contacts (as every jaxtele scene):
+- grasp: succeeds when the tool centre point is within ``grasp_pos_tol`` of the cap's grasp point
+  and its orientation within ``grasp_rot_tol`` of the cap's (geodesic angle); the cap then moves
+  with the hand (its yaw = the hand's yaw minus the yaw offset at the grasp).
+- on the pins (grasped, the cap less than ``pin_length`` above its seat, over the seat): the pins
+  hold the cap's horizontal position at the seat; its yaw is held by the bayonet's stops to
+  [-unlock_angle, 0] (locked at 0, unlocked at -10 deg, clockwise seen from above); it slides up
+  only when unlocked (yaw within ``yaw_tol`` of -unlock_angle) and not tilted (tilt of the hand
+  <= ``pin_tilt_tol``), otherwise it jams (no upward motion);
+- replacing: lowered over the seat, the cap goes onto the pins only when its horizontal offset is
+  within ``pin_xy_tol``, its tilt within ``pin_tilt_tol`` and its yaw within ``yaw_tol`` of the
+  unlocked yaw (the pins must meet the slots), otherwise it rests on the pins' tops; seated, it is
+  locked by turning it back to yaw 0 (within ``lock_tol``) and released.
+The plant is the kinematic one of ``jaxtele.sim.trial`` made pose-aware: position and orientation
+follow the slave's targets through the first-order lag of ``ControlParams.lag_time`` (the
+orientation on S^3: q <- Exp_q(gain Log_q(target))), then the constraints above. The MJX WAM is
+not in this loop (its IK with orientation exists in ``jaxtele.sim.control``; wiring it is left).
+
+Phases (Sec. IV-D, the 0.08 m manipulation zone around the cap): GRASPING from entering the zone to
+the grasp, REMOVAL from the grasp to leaving the zone with the cap, REPLACING from entering the zone
+again to releasing the locked cap. They are latched events of the loop (``entered``, ``grasped``,
+``removed``, ``reentered``, ``released``); ``jaxtele.sim.metrics`` derives ``phase_grasping``,
+``phase_removal``, ``phase_replacing`` and success (= released) from them.
+
+The operator (``PoseOperator`` parameters in ``PoseParams`` and the issue-11/12 ``OperatorParams``)
+controls position and orientation of the haptic interface (the master WAM's handle), stage by stage:
+approach above the cap, descend, grasp, unlock (turn -10 deg), lift, carry the cap out to a park
+point, hold it there (``park_time``), return above the seat, lower, lock (turn +10 deg), release.
+Per stage a minimum-jerk movement (``operators.minimum_jerk``; Flash & Hogan 1985) in position and,
+on S^3, in orientation, from the current plan to the perceived target, duration from Fitts' law
+``speed * (fitts_a + fitts_b * log2(1 + max(D / target_width, theta / rot_width)))`` with the
+per-trial speed factor exp(speed_cv z) and a via point (``via_std``) as ``operators.human``. The
+stage ends when the plan has ended and what the operator sees has been still for ``settle_time``
+(``park_time`` at the park point); then the operator acts (grasp, release) or moves on, judging
+from what they see whether the step worked (lifted? seated?). A failed grasp, a jammed lift, a
+cap that does not go onto the pins or a release refused because the cap is not locked make the
+operator look again (a fresh perception draw) and retry: the failure counts are metrics.
+- Perception (issue 12 stage 7, per look): the target's position is seen with an error of
+  covariance ``view_frame`` diag(lateral^2, lateral^2, depth^2) (``perception_noise_lateral`` /
+  ``_depth`` and the view angles of OperatorParams), its orientation with an error rotation of
+  ``tilt_std`` per horizontal axis and ``yaw_std`` about the vertical (collimator frame).
+- Feedback (stage 2): the operator sees the slave L = round((delay + reaction_time +
+  display_latency) / dt) steps late and, once a planned movement has ended, corrects
+  u <- u + (1 - exp(-correction_gain dt)) (D - u) with D = expected(t - L) - seen(t - L) in position
+  and the rotation vector from the seen to the expected orientation, where expected is their forward
+  model of the slave (Miall et al. 1993; the command through the slave's known lag), as
+  ``operators.visual_correction``; |u| <= max_correction / ``max_rot_correction``.
+- Motor noise (stage 8): the position's random walk of ``operators.motor_noise_increment`` and an
+  orientation random walk of ``rot_motor_noise`` rad/sqrt(s) per axis, worked off by the correction.
+- Device (stage 6): the position gets ``DeviceParams.noise_std`` white noise (the master WAM's
+  encoders: ``ideal`` by default in configs/collimator.toml).
+
+Shared control of the orientation (``jaxtele.shared_control``; the automation N_A = P(q | x) of the
+GMM in the collimator frame at the slave's position, ``automation_in_frame``), by ``method``:
+- MAN (0): the slave's target orientation is the interface's.
+- HSC (1): the LQR torque of eq 13-14, u_A = -K [e; e_dot] with the gain of ``hsc_gain`` on the
+  interface model of eq 9 (``interface_inertia``, ``interface_damping``) and R_H = diag(r_h), acts on
+  the operator's hand. The hand holds the handle through the wrist's impedance: the interface
+  orientation is the operator's intended one turned by a deflection delta with
+  I delta'' = tau_world - k delta - c delta' (I = interface_inertia, k = ``wrist_stiffness``,
+  c = interface_damping + ``wrist_damping``; integrated in ``hsc_substeps`` substeps). The slave
+  follows the interface (HSC mixes at the interface). How the operator meets the force: their
+  correction works against what the force moved, except for the fraction ``hsc_yield`` of the
+  deflection that they accept: D_rot = command - seen + hsc_yield * delta (0: they resist and hold
+  their own target, 1: they let the force place the handle). Fighting (Table III, question B):
+  ``fight_work`` = sum max(0, -tau . omega) dt and ``fight_impulse`` = sum |tau| dt over the steps
+  where the operator's intended rotation omega runs against the torque tau (body frame,
+  ``shared_control.fighting``); ``assist_impulse`` = sum |tau| dt.
+- SSC (2): the slave's target orientation is the product N_A N_H on S^3 with N_H = N(interface
+  orientation, diag(sigma_h)) (eq 11-12, ``shared_control.ssc``); position is the operator's.
+Outside the demonstrated region the variant Gaussian wins (``shared_control.add_variant``): HSC is
+compliant there and SSC follows the operator.
+
+``alpha`` (recorded, ``mean_alpha`` in the metrics): how far the slave's orientation was moved from
+the operator's intention toward the automation, |rv(intended -> slave target)| / |rv(intended ->
+mu_A)| clipped to [0, 1] (0 for MAN).
+
+Parameters of ``PoseParams`` (all OUR VALUES unless a source is named; the paper prints none of its
+tolerances or its operators' skill):
+  tilt_std 0.03 rad, yaw_std 0.03 rad: per-look error of the perceived cap orientation (about
+    1.7 deg): the subjects saw the slave directly, partly occluded by the hand ("part of the scene
+    is still occluded by the hand and arm of the slave").
+  rot_motor_noise 0.01 rad/sqrt(s); max_rot_correction 0.5 rad; rot_width 0.1 rad (Fitts' width of
+    a rotation, twice grasp_rot_tol's order).
+  grasp_pos_tol 0.01 m, grasp_rot_tol 0.087 rad (5 deg): the BH8 hand closing on the cap's handle.
+  pin_length 0.04 m, unlock_angle 10 deg: the pins' height in collimator.xml and the paper's
+    "10 degree clockwise rotation"; pin_tilt_tol 0.07 rad (4 deg), pin_xy_tol 0.006 m,
+    yaw_tol 0.035 rad (2 deg), lock_tol 0.035 rad: the cap's play on its pins.
+  settle_time 0.3 s, still_speed 0.01 m/s, still_rate 0.05 rad/s: the operator's "it has stopped"
+    (the seen motion over 0.1 s below both);
+    park_time 1.0 s: the cap held out of the zone before it is put back.
+  wrist_stiffness 1.0 N m/rad: passive wrist stiffness is of this order (Formica et al. 2012,
+    J Neurophysiol 108, as we recall it: about 0.5-1.5 N m/rad; a grip on the handle stiffens it);
+    wrist_damping 0.05 N m s/rad; interface_inertia 0.05 kg m^2 and interface_damping 0.5 N m s/rad:
+    the master WAM's wrist with the haptic ball (no Barrett figure used); hsc_substeps 5.
+  hsc_yield 0.5: the operator accepts half of the haptic deflection (no data; Table III's subjects
+    report having to fight HSC, mean 0.55 on [-2, 2]).
+  demo_std 0.01 rad: the demonstrator's per-demonstration orientation variability (kinesthetic
+    teaching holds a tool's orientation to about a degree); it replaces tilt_std / yaw_std in the
+    demonstrations, which are otherwise noise-free (``operators.noise_free``).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from jax import lax
+
+from jaxtele import _validate as V
+from jaxtele import manifold as mf
+from jaxtele import shared_control as sc
+from jaxtele.numerics import safe_norm
+from jaxtele.sim import operators as ops
+from jaxtele.sim import orientation, robots, trial
+from jaxtele.sim.tasks import Task, TaskSample
+from jaxtele.static import static_dataclass
+from jaxtele.tphsmm import Frames
+
+__all__ = ["PoseParams", "PoseTask", "PoseRecord", "Geometry", "geometry", "LOCATIONS", "METHODS", "STAGES",
+           "collimator", "collimator_trial", "to_frame", "yaw_tilt", "GRASP_QUAT", "frame_poses"]
+
+LOCATIONS = ("P0", "P1", "P2")
+METHODS = ("man", "hsc", "ssc")
+STAGES = ("approach", "descend", "unlock", "lift", "park", "return", "lower", "lock", "done")
+CONDITIONS = ("entered", "grasped", "removed", "reentered", "released")
+PHASES = (("grasping", "entered", "grasped"), ("removal", "grasped", "removed"), ("replacing", "reentered", "released"))
+GRASP_QUAT = (0.0, 1.0, 0.0, 0.0)
+"""g: the grasp orientation in the collimator frame (tool z down, tool x along the collimator's x)."""
+
+
+class PoseParams(NamedTuple):
+    """The orientation operator, the hand on the haptic interface and the task's tolerances (floats;
+    units and values in the module docstring)."""
+    tilt_std: float = 0.03
+    yaw_std: float = 0.03
+    rot_motor_noise: float = 0.01
+    max_rot_correction: float = 0.5
+    rot_width: float = 0.1
+    grasp_pos_tol: float = 0.01
+    grasp_rot_tol: float = 0.087
+    pin_length: float = 0.04
+    unlock_angle: float = math.radians(10.0)
+    pin_tilt_tol: float = 0.07
+    pin_xy_tol: float = 0.006
+    yaw_tol: float = 0.035
+    lock_tol: float = 0.035
+    settle_time: float = 0.3
+    still_speed: float = 0.01
+    still_rate: float = 0.05
+    park_time: float = 1.0
+    wrist_stiffness: float = 1.0
+    wrist_damping: float = 0.05
+    interface_inertia: float = 0.05
+    interface_damping: float = 0.5
+    hsc_substeps: int = 5
+    hsc_yield: float = 0.5
+    demo_std: float = 0.01
+
+
+class Geometry(NamedTuple):
+    """Read from collimator.xml: seat (3,) the cap's grasp point seated, collimator frame; cap_radius
+    (m); pin_top (m, collimator z of the pins' tops); locations {name: (pos (3,), yaw)}; home_pos (3,),
+    home_quat (4,): the WAM's tool centre point at its home pose (world)."""
+    seat: tuple
+    cap_radius: float
+    pin_top: float
+    locations: dict
+    home_pos: tuple
+    home_quat: tuple
+
+
+@functools.lru_cache(maxsize=1)
+def geometry() -> Geometry:
+    """The scene's geometry (see ``Geometry``), read once from the compiled model."""
+    m = robots.load_mj_model("collimator")
+    d = mujoco.MjData(m)
+    mujoco.mj_kinematics(m, d)
+    col, cap = m.body("collimator").id, m.body("cap").id
+    seat = d.xpos[cap] - d.xpos[col]          # the XML places both at P1, yaw 0
+    radius = max(float(m.geom_size[g, 0]) for g in range(m.ngeom)
+                 if m.geom_bodyid[g] == cap and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER)
+    pins = [g for g in range(m.ngeom) if m.geom_bodyid[g] == col and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER]
+    pin_top = max(float(m.geom_pos[g, 2] + m.geom_size[g, 1]) for g in pins)
+    locs = {}
+    for name in LOCATIONS:
+        s = m.site(name).id
+        x = d.site_xmat[s].reshape(3, 3)[:, 0]
+        locs[name] = (tuple(map(float, d.site_xpos[s])), float(math.atan2(x[1], x[0])))
+    _, _, robot = robots.load_scene("collimator")
+    arm = robot.arm("wam")
+    return Geometry(tuple(map(float, seat)), radius, pin_top, locs, arm.home_pos, arm.home_quat)
+
+
+@static_dataclass
+class PoseTask(Task):
+    """A ``jaxtele.sim.tasks.Task`` with its own closed loop (``own_trial``, run by
+    ``jaxtele.sim.trial`` in place of its position loop); hashed like a Task (by name and params)."""
+    own_trial: Callable = dataclasses.field(compare=False, default=None)
+
+
+class PoseRecord(NamedTuple):
+    """Per-step record of a collimator trial (T steps): the fields of ``trial.TrialRecord`` that the
+    metrics read, plus quat (T, 4) the slave's orientation, operator_quat (T, 4) the operator's
+    intended orientation, interface_quat (T, 4) the interface's, torque (T, 3) the HSC torque on the
+    hand (body frame, N m), omega (T, 3) the operator's intended rotation rate (body frame, rad/s),
+    stage (T,) int32 (``STAGES``), grasped (T,) bool."""
+    time: jax.Array
+    dt: jax.Array
+    ee: jax.Array
+    operator_cmd: jax.Array
+    command: jax.Array
+    alpha: jax.Array
+    probs: jax.Array
+    confidence: jax.Array
+    true_goal: jax.Array
+    hand: jax.Array
+    correction: jax.Array
+    conditions: Any
+    margins: Any
+    quat: jax.Array
+    operator_quat: jax.Array
+    interface_quat: jax.Array
+    torque: jax.Array
+    omega: jax.Array
+    stage: jax.Array
+    grasped: jax.Array
+
+
+# ----------------------------------------------------------------------------- rotations
+
+def _rz(yaw):
+    """(4,) rotation by yaw about z."""
+    h = 0.5 * yaw
+    z = jnp.zeros_like(h)
+    return jnp.stack([jnp.cos(h), z, z, jnp.sin(h)])
+
+
+def _rv(q_from, q_to):
+    """(3,) world-frame rotation vector r with q_to = Exp(r) q_from (the shorter way)."""
+    e = jnp.zeros_like(q_from).at[0].set(1.0)
+    return 2.0 * mf.log(mf.S3, e, mf.quat_mul(q_to, mf.quat_conj(q_from)))
+
+
+def _turn(q, r):
+    """(4,) q turned by the world-frame rotation vector r (3,)."""
+    return orientation.rotate_quat(q, r)
+
+
+def _body_rate(q_prev, q, dt):
+    """(3,) body-frame rotation rate from q_prev to q over dt."""
+    e = jnp.zeros_like(q).at[0].set(1.0)
+    return 2.0 * mf.log(mf.S3, e, mf.quat_mul(mf.quat_conj(q_prev), q)) / dt
+
+
+def yaw_tilt(q_loc, g):
+    """(yaw (), swing (4,), tilt (3,)) of an orientation q_loc (4,) in the collimator frame relative to
+    g (4,): q_loc = swing Rz(yaw) g, swing a rotation about a horizontal axis; tilt its rotation
+    vector (3,) (its length the tilt angle)."""
+    d = mf.quat_mul(q_loc, mf.quat_conj(g))
+    d = jnp.where(d[0] < 0, -d, d)
+    yaw = 2.0 * jnp.arctan2(d[3], d[0])
+    swing = mf.quat_mul(d, mf.quat_conj(_rz(yaw)))
+    e = jnp.zeros_like(q_loc).at[0].set(1.0)
+    return yaw, swing, 2.0 * mf.log(mf.S3, e, swing)
+
+
+def to_frame(frame_pos, frame_quat, pos, quat):
+    """(pos (3,), quat (4,)) of a world pose in the frame (frame_pos (3,), frame_quat (4,))."""
+    R = orientation.quat_mat(frame_quat)
+    return R.T @ (pos - frame_pos), mf.quat_mul(mf.quat_conj(frame_quat), quat)
+
+
+def frame_poses(frame_pos, frame_quat, pos, quat):
+    """(T, 7) poses [p, q] in the frame of world poses pos (T, 3), quat (T, 4) (w >= 0)."""
+    p, q = jax.vmap(lambda a, b: to_frame(frame_pos, frame_quat, a, b))(pos, quat)
+    q = jnp.where(q[:, :1] < 0, -q, q)
+    return jnp.concatenate([p, q], axis=-1)
+
+
+# ----------------------------------------------------------------------------- the task
+
+def collimator(location: str = "P1", *, timeout: float = 30.0, location_jitter: float = 0.0,
+               park=(0.0, -0.15, 0.16), pose: PoseParams = PoseParams(), zone_radius: float = 0.08) -> PoseTask:
+    """The collimator task at ``location`` ("P0", "P1", "P2"; see the module docstring).
+
+    timeout: s; location_jitter: m, uniform +- per horizontal axis on the collimator's position (0:
+    the fixed locations of the paper); park: (3,) the park point relative to the seat, collimator
+    frame (0.22 m from it: out of the 0.08 m zone); pose: PoseParams; zone_radius: m, the
+    manipulation zone (paper 002 Sec. IV-D: 0.08 m). One goal (G = 1): the cap's grasp point, its
+    task frame the collimator frame."""
+    if location not in LOCATIONS:
+        raise ValueError(f"location: expected one of {LOCATIONS}, got {location!r}")
+    V.positive_float("timeout", timeout)
+    V.positive_float("location_jitter", location_jitter, strict=False)
+    V.positive_float("zone_radius", zone_radius)
+    park = tuple(float(x) for x in V.array("park", np.asarray(park, float), (3,)))
+    if not isinstance(pose, PoseParams):
+        raise ValueError(f"pose: expected PoseParams, got {type(pose).__name__}")
+    for name, v in zip(pose._fields, pose):
+        if name == "hsc_substeps":
+            V.positive_int("pose.hsc_substeps", v)
+        elif name == "hsc_yield":
+            if not 0.0 <= float(v) <= 1.0:
+                raise ValueError(f"pose.hsc_yield: expected a value in [0, 1], got {v!r}")
+        else:
+            V.positive_float(f"pose.{name}", v, strict=name not in ("tilt_std", "yaw_std", "rot_motor_noise",
+                                                                    "demo_std", "wrist_damping"))
+    geo = geometry()
+    pos, yaw = geo.locations[location]
+    params = {"location": location, "location_pos": pos, "location_yaw": yaw, "location_jitter": float(location_jitter),
+              "park": park, "pose": tuple(float(x) for x in pose), "zone_radius": float(zone_radius),
+              "timeout": float(timeout)}
+    seat = np.asarray(geo.seat)
+
+    def sample(key) -> TaskSample:
+        dtype = jnp.result_type(float)
+        jit = jax.random.uniform(key, (2,), dtype, -1.0, 1.0) * location_jitter
+        c_p = jnp.asarray(pos, dtype) + jnp.concatenate([jit, jnp.zeros((1,), dtype)])
+        c_q = _rz(jnp.asarray(yaw, dtype))
+        R = orientation.quat_mat(c_q)
+        cap = c_p + R @ jnp.asarray(seat, dtype)
+        home_p = jnp.asarray(geo.home_pos, dtype)
+        home_q = jnp.asarray(geo.home_quat, dtype)
+        return TaskSample(goals=cap[None], goal_frames=Frames(R[None, None], c_p[None, None]),
+                          goal_index=jnp.zeros((), jnp.int32), arm=jnp.zeros((), jnp.int32),
+                          ee_start=home_p[None], hold_pos=home_p[None], ee_quat=home_q[None],
+                          ee_rot=orientation.quat_mat(home_q)[None], gripper=jnp.zeros((1,), dtype),
+                          mocap_pos=jnp.stack([c_p, cap]), mocap_quat=jnp.stack([c_q, c_q]),
+                          extras={"frame_pos": c_p, "frame_quat": c_q})
+
+    def margins(sample, goal, ee, ee_rot):
+        return {"in_zone": zone_radius - safe_norm(ee[0] - sample.goals[0])}
+
+    return PoseTask(name="collimator", scene="collimator", n_goals=1, n_frames=1, n_arms=1, timeout=float(timeout),
+                    success_condition="released", hold_time=0.0, phases=PHASES, condition_names=CONDITIONS,
+                    start_ik_iters=0, rot_weight=0.1, params=params, sample=sample, margins=margins,
+                    own_trial=collimator_trial)
+
+
+# ----------------------------------------------------------------------------- the loop
+
+class _Plan(NamedTuple):
+    p0: jax.Array
+    q0: jax.Array
+    p1: jax.Array
+    q1: jax.Array
+    t0: jax.Array
+    T: jax.Array
+    via: jax.Array
+
+
+class _State(NamedTuple):
+    ee: jax.Array            # (3,) slave position
+    q: jax.Array             # (4,) slave orientation
+    grasped: jax.Array       # () bool
+    cap_yaw: jax.Array       # () rad, the cap's yaw relative to its seat
+    yaw_off: jax.Array       # () rad, hand yaw minus cap yaw at the grasp
+    stage: jax.Array         # () int32
+    plan: _Plan
+    e_p: jax.Array           # (3,) perception error of the target position (world)
+    e_r: jax.Array           # (3,) perception error of the target orientation (collimator frame)
+    u_p: jax.Array           # (3,) position correction
+    u_r: jax.Array           # (3,) orientation correction (world rotation vector)
+    m_p: jax.Array           # (3,) position motor-noise walk
+    m_r: jax.Array           # (3,) orientation motor-noise walk
+    still: jax.Array         # () int32 steps the seen slave has been still after the plan
+    fwd_p: jax.Array         # (3,) the operator's forward model of the slave: the command through the lag
+    fwd_q: jax.Array         # (4,)
+    buf_cmd_p: jax.Array     # (S, 3) ring buffers of the forward model's pose ...
+    buf_cmd_q: jax.Array     # (S, 4)
+    buf_seen_p: jax.Array    # (S, 3) ... of the slave's pose ...
+    buf_seen_q: jax.Array    # (S, 4)
+    buf_defl: jax.Array      # (S, 3) ... and of the haptic deflection
+    defl: jax.Array          # (3,) haptic deflection of the hand (world rotation vector)
+    defl_rate: jax.Array     # (3,)
+    qs_prev: jax.Array       # (4,) interface orientation at the previous step
+    cmd_q_prev: jax.Array    # (4,)
+    events: jax.Array        # (5,) bool, CONDITIONS latched
+    fails: jax.Array         # (4,) int32: grasp failures, lift jams, seat jams, lock failures
+    grasp_tilt: jax.Array    # () rad, the hand's tilt at the grasp
+    key: jax.Array
+
+
+_S = ops.MAX_DELAY_STEPS + 1
+_STILL_WINDOW = 5        # steps over which the operator judges "it has stopped" (0.1 s at 50 Hz)
+
+
+def _targets(geo_seat, park, unlock):
+    """(9, 3) target positions and (9,) yaws of the stages, collimator frame."""
+    seat = np.asarray(geo_seat)
+    above = seat + np.array([0.0, 0.0, 0.06])
+    out = seat + np.asarray(park)
+    P = np.stack([above, seat, seat, above, out, above, seat, seat, seat])
+    Y = np.array([0.0, 0.0, -unlock, -unlock, -unlock, -unlock, -unlock, 0.0, 0.0])
+    return P, Y
+
+
+def _look(key, op, pp, frame, R_c, dtype):
+    """A fresh look: (e_p (3,) world, e_r (3,) collimator frame)."""
+    k1, k2 = jax.random.split(key)
+    e_p = ops.perception_noise(k1, frame, op.perception_noise_lateral, op.perception_noise_depth)
+    z = jax.random.normal(k2, (3,), dtype)
+    e_r = z * jnp.stack([pp.tilt_std, pp.tilt_std, pp.yaw_std]).astype(dtype)
+    return e_p.astype(dtype), e_r
+
+
+def _plan_eval(plan: _Plan, t):
+    tau = jnp.clip((t - plan.t0) / plan.T, 0.0, 1.0)
+    s = ops.minimum_jerk(tau)
+    p = plan.p0 + s * (plan.p1 - plan.p0) + plan.via * 64.0 * tau ** 3 * (1.0 - tau) ** 3
+    q = _turn(plan.q0, s * _rv(plan.q0, plan.q1))
+    return p, q, tau
+
+
+def _new_plan(key, op, pp, speed, p_now, q_now, p1, q1, t, dtype):
+    dist = safe_norm(p1 - p_now)
+    ang = safe_norm(_rv(q_now, q1))
+    ID = jnp.log2(1.0 + jnp.maximum(dist / op.target_width, ang / pp.rot_width))
+    T = jnp.maximum(speed * (op.fitts_a + op.fitts_b * ID), 0.05)
+    raw = jax.random.normal(key, (3,), dtype) * op.via_std
+    axis = (p1 - p_now) / jnp.maximum(dist, 1e-9)
+    via = jnp.where(dist > 1e-6, raw - (raw @ axis) * axis, 0.0)
+    return _Plan(p_now, q_now, p1, q1, jnp.asarray(t, dtype), T, via)
+
+
+def _constrain(pp, seat, cap_radius, c_p, c_q, grasped, yaw_off, cap_yaw, ee_old, ee_new, q_new):
+    """The pins and the bayonet (module docstring) on the slave's next pose. Returns (ee, q, cap_yaw)."""
+    R = orientation.quat_mat(c_q)
+    g = jnp.asarray(GRASP_QUAT, q_new.dtype)
+    x_old = R.T @ (ee_old - c_p)
+    x_new = R.T @ (ee_new - c_p)
+    q_loc = mf.quat_mul(mf.quat_conj(c_q), q_new)
+    yaw_h, swing, tilt_v = yaw_tilt(q_loc, g)
+    tilt = safe_norm(tilt_v)
+    seat = jnp.asarray(seat, ee_new.dtype)
+    h_old = x_old[2] - seat[2]
+    r_old = safe_norm(x_old[:2] - seat[:2])
+    on_pins = grasped & (h_old < pp.pin_length - 1e-6) & (r_old < cap_radius)
+    # on the pins: held at the seat, the stops on the yaw, a jam unless unlocked and straight
+    yaw_pinned = jnp.clip(yaw_h - yaw_off, -pp.unlock_angle, 0.0)
+    free = (yaw_pinned <= -pp.unlock_angle + pp.yaw_tol) & (tilt <= pp.pin_tilt_tol)
+    z_pinned = jnp.maximum(jnp.where(free, x_new[2], jnp.minimum(x_new[2], x_old[2])), seat[2])
+    x_a = jnp.stack([seat[0], seat[1], z_pinned])
+    # coming down onto the pins: it fits, or rests on the pins' tops
+    r_new = safe_norm(x_new[:2] - seat[:2])
+    yaw_c = yaw_h - yaw_off
+    entering = grasped & ~on_pins & (r_new < cap_radius) & (x_new[2] - seat[2] < pp.pin_length)
+    fits = (r_new <= pp.pin_xy_tol) & (tilt <= pp.pin_tilt_tol) & (jnp.abs(yaw_c + pp.unlock_angle) <= pp.yaw_tol)
+    x_b = jnp.where(fits, jnp.stack([seat[0], seat[1], x_new[2]]),
+                    jnp.stack([x_new[0], x_new[1], seat[2] + pp.pin_length]))
+    x = jnp.where(on_pins, x_a, jnp.where(entering, x_b, x_new))
+    yaw = jnp.where(on_pins, yaw_pinned + yaw_off, yaw_h)
+    q_loc = mf.quat_mul(mf.quat_mul(swing, _rz(yaw)), g)
+    cap_yaw = jnp.where(grasped, yaw - yaw_off, cap_yaw)
+    return c_p + R @ x, mf.quat_mul(c_q, q_loc), cap_yaw
+
+
+def _grasp_ok(pp, seat_w, c_q, cap_yaw, ee, q):
+    required = mf.quat_mul(c_q, mf.quat_mul(_rz(cap_yaw), jnp.asarray(GRASP_QUAT, q.dtype)))
+    return (safe_norm(ee - seat_w) <= pp.grasp_pos_tol) & (safe_norm(_rv(q, required)) <= pp.grasp_rot_tol)
+
+
+def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
+    """One collimator trial (the module docstring): ``PoseTask.own_trial``, run by
+    ``jaxtele.sim.trial.evaluate``. values: the loop's traced parameters (``arbiter.method`` an index
+    into ``METHODS``, ``arbiter.sigma_h_{x,y,z}``, ``arbiter.r_h_{x,y,z}``, ``operator.*``,
+    ``device.*``); loop.model: the task GMM on R3S3 in the collimator frame (variant included).
+    Returns (PoseRecord of loop.n_steps steps, extra metrics {name: ()})."""
+    if loop.physics != "kinematic":
+        raise ValueError(f"physics: the collimator loop runs on the kinematic plant only, got {loop.physics!r}")
+    task = loop.task
+    P = task.params
+    pp = PoseParams(*P["pose"])
+    geo = geometry()
+    op, dev = trial.operator_values(values)
+    dtype = jnp.result_type(sample.goals.dtype, float)
+    dt = jnp.asarray(loop.control.dt, dtype)
+    gain = 1.0 - math.exp(-loop.control.dt / loop.control.lag_time)
+    method = jnp.round(values["arbiter.method"]).astype(jnp.int32)
+    cov_h = jnp.diag(jnp.stack([values["arbiter.sigma_h_x"], values["arbiter.sigma_h_y"],
+                                values["arbiter.sigma_h_z"]]).astype(dtype))
+    r_h = jnp.stack([values["arbiter.r_h_x"], values["arbiter.r_h_y"], values["arbiter.r_h_z"]]).astype(dtype)
+    A, B = sc.hsc_system(pp.interface_inertia, pp.interface_damping, loop.control.dt)
+    A, B = A.astype(dtype), B.astype(dtype)
+    gmm = jax.tree.map(lambda x: jnp.asarray(x, dtype), loop.model)
+    c_p, c_q = sample.extras["frame_pos"].astype(dtype), sample.extras["frame_quat"].astype(dtype)
+    R_c = orientation.quat_mat(c_q)
+    seat_w = sample.goals[0].astype(dtype)
+    TP, TY = _targets(geo.seat, P["park"], pp.unlock_angle)
+    TP, TY = jnp.asarray(TP, dtype), jnp.asarray(TY, dtype)
+    g = jnp.asarray(GRASP_QUAT, dtype)
+    frame = ops.view_frame(op.view_azimuth, op.view_elevation).astype(dtype)
+    L = jnp.clip(jnp.round((op.delay + op.reaction_time + op.display_latency) / dt).astype(jnp.int32), 0,
+                 _S - 1 - _STILL_WINDOW)
+    k_corr = 1.0 - jnp.exp(-op.correction_gain * dt)
+    settle = jnp.round(pp.settle_time / dt).astype(jnp.int32)
+    park_steps = jnp.round(pp.park_time / dt).astype(jnp.int32)
+    I_h = pp.interface_inertia
+    c_h = pp.interface_damping + pp.wrist_damping
+    h_sub = dt / pp.hsc_substeps
+
+    def target(stage, e_p, e_r):
+        s = jnp.minimum(stage, len(STAGES) - 2)
+        p = c_p + R_c @ TP[s] + e_p
+        q = mf.quat_mul(c_q, mf.quat_mul(_rz(TY[s]), g))
+        return p, _turn(q, R_c @ e_r)
+
+    k_look, k_speed, k_plan, k_run = jax.random.split(key, 4)
+    e_p0, e_r0 = _look(k_look, op, pp, frame, R_c, dtype)
+    speed = jnp.exp(op.speed_cv * jax.random.normal(k_speed, (), dtype))
+    ee0 = sample.ee_start[0].astype(dtype)
+    q0 = sample.ee_quat[0].astype(dtype)
+    p1, q1 = target(jnp.zeros((), jnp.int32), e_p0, e_r0)
+    plan0 = _new_plan(k_plan, op, pp, speed, ee0, q0, p1, q1, op.reaction_time, dtype)
+    z3 = jnp.zeros((3,), dtype)
+    state = _State(ee=ee0, q=q0, grasped=jnp.array(False), cap_yaw=jnp.zeros((), dtype), yaw_off=jnp.zeros((), dtype),
+                   stage=jnp.zeros((), jnp.int32), plan=plan0, e_p=e_p0, e_r=e_r0, u_p=z3, u_r=z3, m_p=z3, m_r=z3,
+                   still=jnp.zeros((), jnp.int32), fwd_p=ee0, fwd_q=q0, buf_cmd_p=jnp.broadcast_to(ee0, (_S, 3)),
+                   buf_cmd_q=jnp.broadcast_to(q0, (_S, 4)), buf_seen_p=jnp.broadcast_to(ee0, (_S, 3)),
+                   buf_seen_q=jnp.broadcast_to(q0, (_S, 4)), buf_defl=jnp.zeros((_S, 3), dtype), defl=z3,
+                   defl_rate=z3, qs_prev=q0, cmd_q_prev=q0, events=jnp.zeros((5,), bool),
+                   fails=jnp.zeros((4,), jnp.int32), grasp_tilt=jnp.zeros((), dtype), key=k_run)
+
+    def body(st: _State, k):
+        t = k.astype(dtype) * dt
+        key, k_mp, k_mr, k_dev, k_look, k_via = jax.random.split(st.key, 6)
+        # --- the task's events at t_k, from the slave's pose
+        in_zone = safe_norm(st.ee - seat_w) < P["zone_radius"]
+        ev = st.events
+        entered = ev[0] | in_zone
+        grasped_ev = ev[1] | st.grasped
+        removed = ev[2] | (grasped_ev & st.grasped & ~in_zone)
+        reentered = ev[3] | (removed & in_zone)
+        events = jnp.stack([entered, grasped_ev, removed, reentered, ev[4]])
+        # --- the operator: what they see, L steps late
+        i_now = k % _S
+        i_then = (k - L) % _S
+        i_before = (k - L - _STILL_WINDOW) % _S
+        seen_p, seen_q = st.buf_seen_p[i_then], st.buf_seen_q[i_then]
+        moving = safe_norm(seen_p - st.buf_seen_p[i_before]) / (_STILL_WINDOW * dt)
+        turning = safe_norm(_rv(st.buf_seen_q[i_before], seen_q)) / (_STILL_WINDOW * dt)
+        plan_p, plan_q, tau = _plan_eval(st.plan, t)
+        ended = tau >= 1.0
+        still = jnp.where(ended & (moving < pp.still_speed) & (turning < pp.still_rate), st.still + 1, 0)
+        need = jnp.where(st.stage == 4, park_steps, settle)
+        ready = ended & (still >= need) & (st.stage < 8)
+        # what the step achieved, as they see it (and, for grasp and release, as the task decides)
+        x_seen = R_c.T @ (seen_p - c_p)
+        lifted = x_seen[2] >= geo.seat[2] + pp.pin_length + 0.005
+        seated = x_seen[2] <= geo.seat[2] + 0.005
+        ok_grasp = _grasp_ok(pp, seat_w, c_q, st.cap_yaw, st.ee, st.q)
+        locked = st.cap_yaw >= -pp.lock_tol
+        s = st.stage
+        success = jnp.select([s == 1, s == 3, s == 6, s == 7], [ok_grasp, lifted, seated, locked], True)
+        retry_stage = jnp.select([s == 3, s == 6], [2, 5], s)
+        nxt = jnp.where(success, s + 1, retry_stage)
+        stage = jnp.where(ready, nxt, s)
+        fail_idx = jnp.select([s == 1, s == 3, s == 6, s == 7], [0, 1, 2, 3], -1)
+        failed = ready & ~success & (fail_idx >= 0)
+        fails = st.fails.at[jnp.maximum(fail_idx, 0)].add(failed.astype(jnp.int32))
+        grasp_now = ready & success & (s == 1)
+        release_now = ready & success & (s == 7)
+        events = events.at[4].set(events[4] | release_now)
+        yaw_hand = yaw_tilt(mf.quat_mul(mf.quat_conj(c_q), st.q), g)
+        grasp_tilt = jnp.where(grasp_now, safe_norm(yaw_hand[2]), st.grasp_tilt)
+        yaw_off = jnp.where(grasp_now, yaw_hand[0] - st.cap_yaw, st.yaw_off)
+        grasped = (st.grasped | grasp_now) & ~release_now
+        new_e_p, new_e_r = _look(k_look, op, pp, frame, R_c, dtype)
+        e_p = jnp.where(failed, new_e_p, st.e_p)
+        e_r = jnp.where(failed, new_e_r, st.e_r)
+        p1, q1 = target(stage, e_p, e_r)
+        replanned = _new_plan(k_via, op, pp, speed, plan_p, plan_q, p1, q1, t, dtype)
+        plan = jax.tree.map(lambda a, b: jnp.where(ready, a, b), replanned, st.plan)
+        still = jnp.where(ready, 0, still)
+        # visual correction once the movement has ended (forward model: command vs seen of then)
+        d_p = st.buf_cmd_p[i_then] - seen_p
+        d_r = _rv(seen_q, st.buf_cmd_q[i_then]) + pp.hsc_yield * st.buf_defl[i_then]
+        u_p = jnp.where(ended, st.u_p + k_corr * (d_p - st.u_p), st.u_p)
+        u_r = jnp.where(ended, st.u_r + k_corr * (d_r - st.u_r), st.u_r)
+        u_p = u_p * jnp.minimum(1.0, op.max_correction / jnp.maximum(safe_norm(u_p), 1e-12))
+        u_r = u_r * jnp.minimum(1.0, pp.max_rot_correction / jnp.maximum(safe_norm(u_r), 1e-12))
+        # motor noise and the device
+        plan_speed = safe_norm(_plan_eval(st.plan, t + dt)[0] - plan_p) / dt
+        m_p = st.m_p + ops.motor_noise_increment(k_mp, op, plan_speed, dt).astype(dtype)
+        m_r = st.m_r + jnp.sqrt(dt) * pp.rot_motor_noise * jax.random.normal(k_mr, (3,), dtype)
+        hand_p = plan_p + u_p + m_p
+        cmd_p = hand_p + dev.noise_std * jax.random.normal(k_dev, (3,), dtype)
+        cmd_q = _turn(plan_q, u_r + m_r)
+        # --- shared control of the orientation
+        mu_a, cov_a, _ = sc.automation_in_frame(gmm, c_p, c_q, st.ee)
+        q_s = _turn(cmd_q, st.defl)                                     # the interface
+        omega_s = -mf.log(mf.S3, q_s, st.qs_prev) / dt
+        K = sc.hsc_gain_isotropic(cov_a, r_h, A, B)
+        u_a = sc.hsc_torque(K, mu_a, q_s, omega_s)
+        is_hsc = method == 1
+        tau_b = jnp.where(is_hsc, 0.5 * u_a, 0.0)                      # body-frame torque, N m
+        tau_w = orientation.quat_mat(q_s) @ tau_b
+
+        def hand_step(c, _):
+            d, v = c
+            v = v + h_sub * (tau_w - pp.wrist_stiffness * d - c_h * v) / I_h
+            return (d + h_sub * v, v), None
+
+        (defl, defl_rate), _ = lax.scan(hand_step, (st.defl, st.defl_rate), None, length=pp.hsc_substeps)
+        defl = jnp.where(is_hsc, defl, 0.0)
+        defl_rate = jnp.where(is_hsc, defl_rate, 0.0)
+        q_ssc, _, _ = sc.ssc(mu_a, cov_a, q_s, cov_h)
+        q_target = jnp.where(method == 2, q_ssc, q_s)
+        reach = safe_norm(_rv(cmd_q, mu_a))
+        alpha = jnp.where(method == 0, 0.0, jnp.clip(safe_norm(_rv(cmd_q, q_target)) / jnp.maximum(reach, 1e-6), 0, 1))
+        omega_b = _body_rate(st.cmd_q_prev, cmd_q, dt)
+        fwd_p = st.fwd_p + gain * (cmd_p - st.fwd_p)
+        fwd_q = _turn(st.fwd_q, gain * _rv(st.fwd_q, cmd_q))
+        # --- the slave
+        ee_free = st.ee + gain * (cmd_p - st.ee)
+        q_free = _turn(st.q, gain * _rv(st.q, q_target))
+        ee_n, q_n, cap_yaw = _constrain(pp, geo.seat, geo.cap_radius, c_p, c_q, grasped, yaw_off, st.cap_yaw,
+                                        st.ee, ee_free, q_free)
+        nst = _State(ee=ee_n, q=q_n / safe_norm(q_n), grasped=grasped, cap_yaw=cap_yaw, yaw_off=yaw_off, stage=stage,
+                     plan=plan, e_p=e_p, e_r=e_r, u_p=u_p, u_r=u_r, m_p=m_p, m_r=m_r, still=still,
+                     fwd_p=fwd_p, fwd_q=fwd_q / safe_norm(fwd_q),
+                     buf_cmd_p=st.buf_cmd_p.at[i_now].set(st.fwd_p), buf_cmd_q=st.buf_cmd_q.at[i_now].set(st.fwd_q),
+                     buf_seen_p=st.buf_seen_p.at[i_now].set(st.ee), buf_seen_q=st.buf_seen_q.at[i_now].set(st.q),
+                     buf_defl=st.buf_defl.at[i_now].set(st.defl), defl=defl, defl_rate=defl_rate, qs_prev=q_s,
+                     cmd_q_prev=cmd_q, events=events, fails=fails, grasp_tilt=grasp_tilt, key=key)
+        conds = {name: events[i] for i, name in enumerate(CONDITIONS)}
+        margins = {"released": jnp.where(events[4], 1.0, -1.0).astype(dtype),
+                   "in_zone": (P["zone_radius"] - safe_norm(st.ee - seat_w)).astype(dtype)}
+        rec = PoseRecord(time=t, dt=dt, ee=st.ee, operator_cmd=cmd_p, command=cmd_p, alpha=alpha.astype(dtype),
+                         probs=jnp.ones((1,), dtype), confidence=jnp.ones((), dtype), true_goal=jnp.zeros((), jnp.int32),
+                         hand=hand_p, correction=u_p, conditions=conds, margins=margins, quat=st.q,
+                         operator_quat=cmd_q, interface_quat=q_s, torque=tau_b, omega=omega_b, stage=st.stage,
+                         grasped=st.grasped)
+        return nst, rec
+
+    final, rec = lax.scan(body, state, jnp.arange(loop.n_steps))
+    rec = rec._replace(dt=dt)
+    done = rec.conditions["released"]
+    k_done = jnp.where(jnp.any(done), jnp.argmax(done), loop.n_steps - 1)
+    valid = (jnp.arange(loop.n_steps) <= k_done)[:, None]
+    work, impulse = sc.fighting(jnp.where(valid, rec.torque, 0.0), rec.omega, dt)
+    extra = {"fight_work": work, "fight_impulse": impulse,
+             "assist_impulse": dt * jnp.sum(jnp.where(valid[:, 0], safe_norm_rows(rec.torque), 0.0)),
+             "grasp_failures": final.fails[0], "lift_jams": final.fails[1], "seat_jams": final.fails[2],
+             "lock_failures": final.fails[3], "grasp_tilt": final.grasp_tilt}
+    return rec, extra
+
+
+def safe_norm_rows(x):
+    """(N,) norms of the rows of x (N, d), finite gradient at zero rows."""
+    return jax.vmap(safe_norm)(x)
