@@ -139,7 +139,7 @@ def _operator_fields():
     return fields
 
 
-EXPERIMENTS = ("reach", "peg_in_hole", "pointing")
+EXPERIMENTS = ("reach", "peg_in_hole", "pointing", "ear")
 
 _TOP = {
     "experiment": Field(str, None, _one_of(*EXPERIMENTS)),
@@ -303,7 +303,54 @@ def _schemas():
         schema["arbiter"].update(_BUILDER)
         schema["sweep"] = dict(_SWEEP)
         schema["tune"] = dict(_TUNE)
-    return {"reach": reach, "peg_in_hole": peg, "pointing": pointing}
+    return {"reach": reach, "peg_in_hole": peg, "pointing": pointing, "ear": _ear_schema()}
+
+
+def _splits(v):
+    bad = [k for k, s in v.items() if not (isinstance(s, list) and len(s) == 3
+                                           and all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in s))]
+    if bad:
+        return f"expected task = [train, val, test] counts (ints >= 0), got {bad}"
+    if set(v) != {"jar", "animal", "erase"}:
+        return f"expected the tasks jar, animal, erase, got {sorted(v)}"
+    return None
+
+
+def _ear_schema():
+    """Paper 004 (``jaxtele.recipes.ear``): the perception bounds, the scripted expert's
+    demonstrations, SAP / R+NN training, the tables and the closed loop (top-level n_trials:
+    closed-loop trials per operator)."""
+    ear_tables = ("iv", "v", "vi", "fig6", "closed_loop")
+    return {
+        "task": {"n_points": Field(int, 8192, _pos, "wrist-camera point cloud size"),
+                 "max_planes": Field(int, 16, _pos, "plane slots (the dynamic domain's bound)")},
+        "demos": {"splits": Field(dict, {"jar": [25, 5, 9], "animal": [4, 1, 2], "erase": [15, 4, 6]}, _splits,
+                                  "demonstrations per task [train, val, test] (Table III)"),
+                  "seed": Field(int, 0, _nonneg, "demonstration i of task t from seed * 100000 + t * 10000 + i"),
+                  "p_variant": Field(float, 0.1, _unit, "probability the expert flips one parameter"),
+                  "workers": Field(int, 1, _pos, "processes generating demonstrations"),
+                  "path": _PATH._replace(help="an npz cache of the demonstrations: read when it exists, else written")},
+        "model": {"d_feature": Field(int, 16, _pos, "d_f"), "hidden": Field(int, 32, _pos),
+                  "sap_epochs": Field(int, 200, _pos), "rnn_epochs": Field(int, 500, _pos),
+                  "batch_size": Field(int, 10, _pos), "learning_rate": Field(float, 1e-3, _pos),
+                  "n_seeds": Field(int, 5, _pos, "models per cell (initialisation and batch order)"),
+                  **_MODEL_PATH},
+        "analysis": {"tables": Field(STRS, list(ear_tables),
+                                     lambda v: None if set(v) <= set(ear_tables) else f"expected a subset of {ear_tables}"),
+                     "few_shot": Field(int, 8, _nonneg, "Fig. 6: 0..few_shot jar demonstrations")},
+        "closed_loop": {"dt": Field(float, 0.05, _pos, "s"), "accept_time": Field(float, 0.5, _nonneg,
+                                                                                 "s, one button press (OUR VALUE)"),
+                        "menu_time": Field(float, 4.0, _nonneg, "s, an action chosen in the standard menu (OUR VALUE)"),
+                        "hand_speed": Field(float, 0.25, _pos, "m/s, controller speed (OUR VALUE)"),
+                        "hand_rot_speed": Field(float, 1.0, _pos, "rad/s (OUR VALUE)"),
+                        "tremor": Field(float, 0.004, _nonneg, "m, controller jitter per axis (OUR VALUE)"),
+                        "tremor_rot": Field(float, 0.02, _nonneg, "rad, per axis (OUR VALUE)"),
+                        "pos_tol": Field(float, 0.005, _pos, "m, the action's goal reached (OUR VALUE)"),
+                        "rot_tol": Field(float, 0.05, _pos, "rad (OUR VALUE)"),
+                        "action_timeout": Field(float, 10.0, _pos, "s, the operator gives up on a mode"),
+                        "snap_speed": Field(float, 0.1, _pos, "m/s, the arm's snap motion"),
+                        "snap_rot_speed": Field(float, 0.5, _pos, "rad/s")},
+    }
 
 
 SCHEMAS = _schemas()
@@ -513,6 +560,8 @@ def validate(raw: dict, source: str = "config", base_dir=None) -> Config:
                 table[key] = os.path.join(base_dir or os.getcwd(), os.path.expanduser(table[key]))
         tables[section] = table_type(exp, section)(**{k: _freeze_value(table[k]) for k in fields})
     for section in ("predictor", "arbiter"):
+        if section not in tables:       # an experiment without a goal-prediction loop (ear)
+            continue
         clash = sorted(set(tables[section].params) & set(schema[section]))
         if clash:
             raise ValueError(f"{source}: [{section}] params: {clash} are keys of [{section}] itself; "
