@@ -91,9 +91,11 @@ def exp_rot(w):
     theta = jnp.linalg.norm(w)
     safe = jnp.where(theta > 1e-12, theta, 1.0)
     k = w / safe
-    K = jnp.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    R = jnp.eye(3) + jnp.sin(theta) * K + (1 - jnp.cos(theta)) * K @ K
-    return jnp.where(theta > 1e-12, R, jnp.eye(3))
+    zero = jnp.zeros((), k.dtype)
+    K = jnp.array([[zero, -k[2], k[1]], [k[2], zero, -k[0]], [-k[1], k[0], zero]])
+    eye = jnp.eye(3, dtype=k.dtype)
+    R = eye + jnp.sin(theta) * K + (1 - jnp.cos(theta)) * K @ K
+    return jnp.where(theta > 1e-12, R, eye)
 
 
 @jax.jit

@@ -12,7 +12,7 @@ differences are paired by construction.
 """
 from __future__ import annotations
 
-from jaxtele.recipes import peg_in_hole, pointing, reach
+from jaxtele.recipes import ear, peg_in_hole, pointing, reach
 from jaxtele.recipes import handrail  # noqa: F401  (paper 003)
 from jaxtele.recipes.registry import RECIPES, Recipe, get, register
 

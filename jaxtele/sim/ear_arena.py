@@ -102,7 +102,7 @@ def _clip_norm(v, limit):
 
 def _teleop_motion(key, start, goal, params, p: ArenaParams, n_steps: int):
     params = jnp.asarray(params)
-    scale = jnp.where(params[0] == 1, 0.25, 1.0)
+    scale = jnp.where(params[0] == 1, 0.25, 1.0).astype(start.dtype)
     flags = params[1:]
     noise = jax.random.normal(key, (n_steps, 6), start.dtype) * jnp.concatenate(
         [jnp.full(3, p.tremor), jnp.full(3, p.tremor_rot)]).astype(start.dtype)
