@@ -81,9 +81,9 @@ class HandrailModels(NamedTuple):
     def with_thresholds(self, method, scale):
         """The models with ``method``'s thresholds times scale."""
         if method == "hmm":
-            return self._replace(hmm_thresholds=self.hmm_thresholds * scale)
+            return self._replace(hmm_thresholds=(self.hmm_thresholds * scale).astype(self.hmm_thresholds.dtype))
         m = getattr(self, method)
-        return self._replace(**{method: m._replace(thresholds=m.thresholds * scale)})
+        return self._replace(**{method: m._replace(thresholds=(m.thresholds * scale).astype(m.thresholds.dtype))})
 
 
 checkpoint.register(HandrailModels)

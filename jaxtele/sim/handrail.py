@@ -388,7 +388,7 @@ def classifier(method: str, model, sample: TaskSample) -> Predictor:
     if method == "hmm":
         return intent.hmm_predictor(m)
     if method == "amm":
-        rails = sample.extras["rails"]
+        rails = sample.extras["rails"].astype(m.mean.dtype)
         return Predictor(lambda: intent.amm_init(m, rails),
                          lambda s, pose: intent.amm_update(m, rails, jnp.arange(rails.shape[0]), s, pose))
     raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
