@@ -395,6 +395,59 @@ EXPERIMENTS = EXPERIMENTS + ("handrail",)
 _TOP["experiment"] = Field(str, None, _one_of(*EXPERIMENTS))
 
 
+def _collimator_schema():
+    """Paper 002 (``jaxtele.recipes.collimator``): the task and the operator's orientation
+    (``jaxtele.sim.collimator.PoseParams``, the same defaults), the skill GMM, Sigma_H and R_H."""
+    rad = "rad (jaxtele.sim.collimator.PoseParams)"
+    return {
+        "task": {"location": Field(str, "P1", _one_of("P0", "P1", "P2"), "the collimator's location of sweeps and "
+                                   "tuning (a run does every one of locations)"),
+                 "locations": Field(STRS, ["P1", "P2"], None, "the locations of a run (paper 002: P1, P2)"),
+                 "timeout": Field(float, 30.0, _pos), "location_jitter": Field(float, 0.0, _nonneg, "m"),
+                 "zone_radius": Field(float, 0.08, _pos, "m, the manipulation zone (paper 002 Sec. IV-D)"),
+                 "tilt_std": Field(float, 0.03, _nonneg, rad), "yaw_std": Field(float, 0.03, _nonneg, rad),
+                 "rot_motor_noise": Field(float, 0.01, _nonneg, "rad/sqrt(s)"),
+                 "max_rot_correction": Field(float, 0.5, _pos, rad), "rot_width": Field(float, 0.1, _pos, rad),
+                 "grasp_pos_tol": Field(float, 0.01, _pos, "m"), "grasp_rot_tol": Field(float, 0.087, _pos, rad),
+                 "pin_length": Field(float, 0.04, _pos, "m"),
+                 "unlock_angle": Field(float, math.radians(10.0), _pos, "rad (10 deg)"),
+                 "pin_tilt_tol": Field(float, 0.07, _pos, rad), "pin_xy_tol": Field(float, 0.006, _pos, "m"),
+                 "yaw_tol": Field(float, 0.035, _pos, rad), "lock_tol": Field(float, 0.035, _pos, rad),
+                 "settle_time": Field(float, 0.3, _pos, "s"), "still_speed": Field(float, 0.01, _pos, "m/s"),
+                 "still_rate": Field(float, 0.05, _pos, "rad/s"), "park_time": Field(float, 1.0, _pos, "s"),
+                 "wrist_stiffness": Field(float, 1.0, _pos, "N m/rad"),
+                 "wrist_damping": Field(float, 0.05, _nonneg, "N m s/rad"),
+                 "interface_inertia": Field(float, 0.05, _pos, "kg m^2"),
+                 "interface_damping": Field(float, 0.5, _pos, "N m s/rad"),
+                 "hsc_substeps": Field(int, 5, _pos), "hsc_yield": Field(float, 0.5, _unit),
+                 "demo_std": Field(float, 0.01, _nonneg, rad)},
+        "operator": {**_operator_fields(), "device": Field(str, "ideal", _one_of("vr_controller", "depth_camera", "ideal"),
+                                                            "the input device model (jaxtele.sim.operators)")},
+        "demos": {**_DEMOS, "n_demos": Field(int, 10, _pos)},
+        "model": {"n_components": Field(int, 1, _pos, "skill Gaussians (paper 002: one) besides the variant"),
+                  "n_iter": Field(int, 50, _pos, "EM iterations"), "n_restarts": Field(int, 2, _pos),
+                  "reg": Field(float, 1e-3, _pos, "relative covariance regularisation (manifold.fit_gmm)"),
+                  "keep_radius": Field(float, 0.15, _pos, "m, demonstration poses kept around the cap"),
+                  "stride": Field(int, 2, _pos, "every stride-th demonstration step"),
+                  "variant_cov": Field(float, 10.0, _pos, "Sigma_var = variant_cov I_6 (paper 002 Sec. IV-C)"),
+                  "variant_weight": Field(float, 0.5, _unit, "the variant's prior (paper: equal priors)"),
+                  **_MODEL_PATH},
+        "predictor": {**_BUILDER},
+        "arbiter": {"method": Field(str, "ssc", _one_of("man", "hsc", "ssc"), "the condition of sweeps and tuning"),
+                    "sigma_h_x": Field(float, 0.5, _pos, "Sigma_H (SSC, S^3 coordinates; paper 002: 0.5, 0.5, 0.001)"),
+                    "sigma_h_y": Field(float, 0.5, _pos), "sigma_h_z": Field(float, 0.001, _pos),
+                    "r_h_x": Field(float, 75.0, _pos, "R_H (HSC; paper 002: 75, 75, 150)"),
+                    "r_h_y": Field(float, 75.0, _pos), "r_h_z": Field(float, 150.0, _pos), **_BUILDER},
+        "sweep": dict(_SWEEP),
+        "tune": dict(_TUNE),
+    }
+
+
+SCHEMAS["collimator"] = _collimator_schema()
+EXPERIMENTS = EXPERIMENTS + ("collimator",)
+_TOP["experiment"] = Field(str, None, _one_of(*EXPERIMENTS))
+
+
 def _type_name(v):
     return {bool: "bool", int: "int", float: "float", str: "str", list: "list", dict: "table"}.get(
         type(v), type(v).__name__)
