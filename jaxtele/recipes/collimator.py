@@ -1,0 +1,252 @@
+"""Paper 002: shared control of the end-effector orientation on the collimator task (Fig. 6, Table II).
+
+The pipeline: demonstrations of cap removal and replacement by the noise-free operator at the
+training location P0 (``jaxtele.sim.collimator``: the operator without perception, motor or device
+noise, speed and via-point variability kept, orientation held to ``[task] demo_std``), recorded
+in the collimator frame; the poses within ``[model] keep_radius`` of the cap fitted by a Riemannian
+GMM on R^3 x S^3 (``jaxtele.manifold.fit_gmm``, ``[model] n_components`` skill Gaussians, the paper's
+one by default) and the variant Gaussian N(origin, 10 I_6) added with equal priors
+(``shared_control.add_variant``) at the collimator base's origin with the tool-down orientation g
+(the frame's own identity orientation would be a tool pointing up: 180 deg from every demonstrated
+orientation, on the cut locus of S^3, where Log has no direction and the wide Gaussian pulls the
+product of SSC and the GMR mean in erratic directions). The assistance is P(q | x) at the slave's
+position.
+
+Conditions (``[arbiter]``): MAN, HSC (R_H = diag(r_h_x, r_h_y, r_h_z), the paper's diag(75, 75,
+150)), SSC (Sigma_H = diag(sigma_h_x, sigma_h_y, sigma_h_z), the paper's diag(0.5, 0.5, 0.001)), at
+every location of ``[task] locations`` (P1, P2), all on the SAME trials (the same keys: the same
+operator noise and perception draws for every condition and location). Per trial the phase
+durations GRASPING / REMOVAL / REPLACING (the 0.08 m zone), success, the operator's retries
+(grasp failures, lift jams, seat jams, lock failures) and, for HSC, the fighting metrics.
+
+Outputs: ``fig6_phase_durations.png`` (Fig. 6 analogue: the phase durations per condition and
+location), ``table_ii`` (paired two-sided t-tests, scipy ``ttest_rel``, MAN against HSC and SSC per
+phase and location, on the trials where both completed the phase, beside the paper's p-values), the
+fighting table (Table III's question B: ``fight_impulse`` / ``fight_work`` of HSC), the metric table
+per group. Physics: the kinematic pose plant (the module docstring of ``jaxtele.sim.collimator``);
+``physics`` "auto" resolves to it here on any machine.
+
+``[arbiter] method`` (man / hsc / ssc) is the condition of ``jaxtele sweep`` and ``jaxtele tune``;
+``[task] location`` their location. The traced parameters are R_H and Sigma_H (``arbiter.r_h_*``,
+``arbiter.sigma_h_*``) and the operator's ``operator.*``. Tuning: the soft cost of this loop is
+piecewise constant in them (its events are latched decisions of the operator), so the gradient is
+zero and ``jaxtele tune collimator`` returns its start; use ``jaxtele sweep collimator``.
+"""
+from __future__ import annotations
+
+import functools
+import time
+
+import jax
+import numpy as np
+from scipy import stats
+
+from jaxtele import manifold as mf
+from jaxtele import pipeline, report
+from jaxtele import results as R
+from jaxtele import shared_control as sc
+from jaxtele.recipes import builders as B
+from jaxtele.recipes.registry import Recipe, register
+from jaxtele.sim import collimator as col
+from jaxtele.sim import operators as ops
+from jaxtele.sim import trial
+from jaxtele.static import FrozenMap
+
+__all__ = ["make_task", "fit", "groups", "run", "RECIPE", "PAPER_TABLE_II", "PHASES", "demonstrations",
+           "pose_params", "table_ii", "fig6"]
+
+PHASES = ("grasping", "removal", "replacing")
+PAPER_TABLE_II = {("MAN", "HSC"): {"grasping": (0.62, 0.21), "removal": (0.47, 0.16), "replacing": (0.69, 0.24)},
+                  ("MAN", "SSC"): {"grasping": (0.06, 0.25), "removal": (0.64, 0.40), "replacing": (0.63, 0.75)}}
+"""Paper 002 Table II: paired t-test p-values (P1, P2) of the phase durations, MAN against HSC / SSC."""
+
+CONDITIONS = {"MAN": 0.0, "HSC": 1.0, "SSC": 2.0}
+TABLE = (("success", "completed", ""), ("phase_grasping", "grasping", "s"), ("phase_removal", "removal", "s"),
+         ("phase_replacing", "replacing", "s"), ("completion_time", "completion time", "s"),
+         ("grasp_failures", "grasp failures", ""), ("lift_jams", "lift jams", ""), ("seat_jams", "seat jams", ""),
+         ("lock_failures", "lock failures", ""), ("mean_alpha", "mean alpha", ""),
+         ("fight_impulse", "HSC: |u_A| against the operator", "N m s"),
+         ("fight_work", "HSC: work against u_A", "J"), ("assist_impulse", "HSC: |u_A| total", "N m s"))
+
+
+def pose_params(task_table) -> col.PoseParams:
+    """``PoseParams`` of a config's ``[task]`` (every field is a key of it)."""
+    return col.PoseParams(**{f: getattr(task_table, f) for f in col.PoseParams._fields})
+
+
+def make_task(cfg):
+    t = cfg.task
+    return col.collimator(t.location, timeout=t.timeout, location_jitter=t.location_jitter,
+                          zone_radius=t.zone_radius, pose=pose_params(t))
+
+
+def _no_builder(*args):
+    raise ValueError("the collimator loop (jaxtele.sim.collimator) has no goal predictor, arbiter or position "
+                     "assistant: its conditions are [arbiter] method / sigma_h_* / r_h_*")
+
+
+def _demo_loop(task, n_steps):
+    """The demonstrator's loop: the noise-free operator on an ideal device, MAN, at P0."""
+    base = {"arbiter.method": 0.0, **{f"arbiter.{k}": 1.0 for k in ("sigma_h_x", "sigma_h_y", "sigma_h_z",
+                                                                     "r_h_x", "r_h_y", "r_h_z")}}
+    base.update(trial.parameter_defaults(ops.noise_free(ops.OperatorParams()), ops.ideal_device()))
+    dtype = np.float32
+    variant = mf.GMM(np.ones((1,), dtype), np.asarray(sc.identity_pose(), dtype)[None], 10 * np.eye(6, dtype=dtype)[None])
+    return trial.Loop(task=task, physics="kinematic", n_steps=n_steps, control=trial.ControlParams(),
+                      make_predictor=_no_builder, make_arbiter=_no_builder, make_assistant=_no_builder,
+                      base=FrozenMap(base), model=variant)
+
+
+def demonstrations(key, task, n_demos: int, *, keep_radius: float, stride: int):
+    """Demonstrations at P0 by the noise-free operator (module docstring): (poses (N, 7) in the
+    collimator frame within keep_radius of the cap, every stride-th step of the completed part of
+    each demonstration; success (n_demos,) bool)."""
+    pp = col.PoseParams(*task.params["pose"])._replace(rot_motor_noise=0.0)
+    pp = pp._replace(tilt_std=pp.demo_std, yaw_std=pp.demo_std)
+    p0 = col.collimator("P0", timeout=task.params["timeout"], zone_radius=task.params["zone_radius"],
+                        park=task.params["park"], pose=pp)
+    loop = _demo_loop(p0, max(1, int(round(p0.timeout / trial.ControlParams().dt))))
+    m, rec, smp = trial.run(loop, {}, trial.trial_keys(key, 0, n_demos), batch_size=n_demos, with_records=True)
+    k_end = report.k_end(m, trial.ControlParams().dt, loop.n_steps)
+    poses = []
+    for i in range(n_demos):
+        if not m["success"][i]:
+            continue
+        ee, q = rec.ee[i, :k_end[i] + 1:stride], rec.quat[i, :k_end[i] + 1:stride]
+        near = np.linalg.norm(ee - smp.goals[i, 0], axis=-1) <= keep_radius
+        poses.append(np.asarray(col.frame_poses(smp.extras["frame_pos"][i], smp.extras["frame_quat"][i],
+                                                ee[near], q[near])))
+    x = np.concatenate(poses) if poses else np.zeros((0, 7), np.float32)
+    return x.astype(np.float32), np.asarray(m["success"])
+
+
+def fit(key, demos_table, model_table, task):
+    """Demonstrations (``demonstrations``) and the task GMM with the variant. Returns (GMM, settings)."""
+    if getattr(demos_table, "path", ""):
+        raise ValueError("[demos] path: the collimator records its own demonstrations (pose demonstrations are not "
+                         "in the jaxtele.demos/1 schema)")
+    t0 = time.perf_counter()
+    k_demo, k_fit = jax.random.split(key)
+    B.say(f"recording {demos_table.n_demos} demonstrations at P0 (kinematic pose plant) ...")
+    x, success = demonstrations(k_demo, task, demos_table.n_demos, keep_radius=model_table.keep_radius,
+                                stride=model_table.stride)
+    if x.shape[0] < 10 * model_table.n_components:
+        raise ValueError(f"demonstrations: only {x.shape[0]} poses near the cap from {int(success.sum())} completed "
+                         f"demonstrations; expected at least {10 * model_table.n_components}")
+    B.say(f"  {int(success.sum())} / {success.size} completed, {x.shape[0]} poses; fitting the GMM on R3 x S3 "
+          f"(K = {model_table.n_components} + the variant) ...")
+    gmm, curve, used = mf.fit_gmm(k_fit, mf.R3S3, x, model_table.n_components, model_table.n_iter,
+                                  n_restarts=model_table.n_restarts, reg=model_table.reg)
+    origin = np.r_[np.zeros(3), np.asarray(col.GRASP_QUAT)].astype(np.float32)
+    model = sc.add_variant(gmm, origin=origin, cov=model_table.variant_cov, weight=model_table.variant_weight)
+    model = mf.GMM(*(np.asarray(a, np.float32) for a in model))
+    return model, {"n_demos": int(success.size), "demo_success": float(np.mean(success)), "n_points": int(x.shape[0]),
+                   "em_iterations": int(used), "loglik": float(np.asarray(curve)[-1]),
+                   "seconds": time.perf_counter() - t0}
+
+
+def groups(cfg) -> dict:
+    """{"MAN": values, "HSC": values, "SSC": values}: the three conditions (the config's Sigma_H, R_H)."""
+    return {name: {"arbiter.method": v} for name, v in CONDITIONS.items()}
+
+
+def table_ii(trials: dict, locations) -> dict:
+    """{f"{a} != {b}": {phase: {location: {p, t, n, mean_diff}}}}: paired two-sided t-tests of the
+    phase durations, MAN against HSC / SSC, on the trials where both completed the phase."""
+    out = {}
+    for other in ("HSC", "SSC"):
+        row = {}
+        for phase in PHASES:
+            cell = {}
+            for loc in locations:
+                a, b = trials[f"{loc}/MAN"], trials[f"{loc}/{other}"]
+                both = np.asarray(a[f"phase_{phase}_complete"]) & np.asarray(b[f"phase_{phase}_complete"])
+                x, y = np.asarray(a[f"phase_{phase}"], float)[both], np.asarray(b[f"phase_{phase}"], float)[both]
+                if x.size < 2:
+                    cell[loc] = {"p": float("nan"), "t": float("nan"), "n": int(x.size), "mean_diff": float("nan")}
+                    continue
+                r = stats.ttest_rel(x, y)
+                cell[loc] = {"p": float(r.pvalue), "t": float(r.statistic), "n": int(x.size),
+                             "mean_diff": float(np.mean(y - x))}
+            row[phase] = cell
+        out[f"MAN != {other}"] = row
+    return out
+
+
+def _table_ii_markdown(t2: dict, locations) -> str:
+    lines = ["| test | " + " | ".join(PHASES) + " |", "| --- |" + " --- |" * len(PHASES)]
+    for name, row in t2.items():
+        cells = []
+        for phase in PHASES:
+            ours = ", ".join("n/a" if np.isnan(row[phase][loc]["p"]) else f"{row[phase][loc]['p']:.2g}"
+                             for loc in locations)
+            diff = ", ".join("n/a" if np.isnan(row[phase][loc]["mean_diff"]) else f"{row[phase][loc]['mean_diff']:+.2f} s"
+                             for loc in locations)
+            paper = PAPER_TABLE_II[("MAN", name.split()[-1])][phase]
+            cells.append(f"p = {ours} (paper {paper[0]:.2f}, {paper[1]:.2f}); diff {diff}")
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def fig6(trials: dict, locations, path):
+    """Fig. 6 analogue: the phase durations (completed phases) per condition and location."""
+    plt = report.pyplot()
+    fig, axes = plt.subplots(1, len(PHASES), figsize=(12, 4), sharey=False)
+    for ax, phase in zip(np.atleast_1d(axes), PHASES):
+        data, labels = [], []
+        for loc in locations:
+            for c in CONDITIONS:
+                m = trials[f"{loc}/{c}"]
+                v = np.asarray(m[f"phase_{phase}"], float)[np.asarray(m[f"phase_{phase}_complete"])]
+                data.append(v if v.size else np.zeros(1))
+                labels.append(f"{loc}\n{c}")
+        ax.boxplot(data, showmeans=True, showfliers=False)
+        ax.set_xticks(range(1, len(labels) + 1), labels, fontsize=8)
+        ax.set_title(phase.upper())
+        ax.set_ylabel("duration (s)")
+    fig.suptitle("Fig. 6 analogue: phase durations (simulated operators, same trials per condition)")
+    report.save(fig, path)
+
+
+def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
+    """The collimator experiment (see the module docstring). Returns the results dict."""
+    t0 = time.perf_counter()
+    cfg = cfg.replace(physics="kinematic")
+    cfg, n_trials, seed, say = B.start_run(cfg, n_trials, seed, out, print_fn,
+                                           f"collimator: {cfg.demos.n_demos} demonstrations at P0, the GMM on R3 x S3, "
+                                           f"MAN / HSC / SSC at {', '.join(cfg.task.locations)} (kinematic pose plant)")
+    locations = tuple(cfg.task.locations)
+    if not locations or any(loc not in col.LOCATIONS for loc in locations):
+        raise ValueError(f"{cfg.source}: [task] locations: expected a non-empty list of {col.LOCATIONS}, got "
+                         f"{list(locations)}")
+    keys = pipeline.trial_keys(cfg, 0, n_trials)
+    trials, summaries, settings = {}, {}, {}
+    for loc in locations:
+        loop = pipeline.build(cfg.replace(**{"task.location": loc}))
+        settings = dict(loop.settings)
+        for name, values in groups(cfg).items():
+            g = f"{loc}/{name}"
+            m = trial.run(loop, values, keys, batch_size=cfg.batch_size,
+                          progress=f"collimator {g}" if progress else None)
+            m = {k: v for k, v in m.items() if k != "cost"}
+            trials[g], summaries[g] = m, R.summarize(m)
+    t2 = table_ii(trials, locations)
+    fighting = {loc: {k: summaries[f"{loc}/HSC"][k] for k in ("fight_impulse", "fight_work", "assist_impulse")}
+                for loc in locations}
+    res = B.header(cfg, n_trials, seed, t0)
+    res.update(metrics=summaries, tests=[], table=report.metric_table(summaries, TABLE),
+               table_ii=t2, table_ii_markdown=_table_ii_markdown(t2, locations), paper_table_ii={
+                   f"MAN != {b}": {p: list(v) for p, v in row.items()} for (_, b), row in PAPER_TABLE_II.items()},
+               fighting=fighting, model={k: v for k, v in settings.items() if k != "experiment"},
+               conditions={"sigma_h": [cfg.arbiter.sigma_h_x, cfg.arbiter.sigma_h_y, cfg.arbiter.sigma_h_z],
+                           "r_h": [cfg.arbiter.r_h_x, cfg.arbiter.r_h_y, cfg.arbiter.r_h_z]})
+    res["wall_seconds"] = time.perf_counter() - t0
+    if out is not None:
+        res["out"] = str(R.write_run(out, cfg.name, res, trials,
+                                     {"fig6_phase_durations.png": functools.partial(fig6, trials, locations)}))
+    return res
+
+
+RECIPE = register(Recipe(name="collimator", make_task=make_task, fit=fit, make_predictor=_no_builder,
+                         make_arbiter=_no_builder, make_assistant=_no_builder, run=run,
+                         categorical=FrozenMap({"arbiter.method": col.METHODS})))
