@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from jaxtele.recipes import ear, peg_in_hole, pointing, reach
 from jaxtele.recipes import handrail  # noqa: F401  (paper 003)
+from jaxtele.recipes import collimator  # noqa: F401  (paper 002)
 from jaxtele.recipes.registry import RECIPES, Recipe, get, register
 
 __all__ = ["run", "Recipe", "RECIPES", "get", "register", "reach", "peg_in_hole", "pointing"]
