@@ -326,7 +326,8 @@ def collimator(location: str = "P1", *, timeout: float = 30.0, location_jitter: 
     geo = geometry()
     pos, yaw = geo.locations[location]
     params = {"location": location, "location_pos": pos, "location_yaw": yaw, "location_jitter": float(location_jitter),
-              "park": park, "pose": tuple(float(x) for x in pose), "zone_radius": float(zone_radius),
+              "park": park,
+              "pose": tuple(int(v) if n == "hsc_substeps" else float(v) for n, v in zip(pose._fields, pose)), "zone_radius": float(zone_radius),
               "timeout": float(timeout)}
     seat = np.asarray(geo.seat)
 
