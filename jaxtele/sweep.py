@@ -200,8 +200,13 @@ def _gather(x) -> np.ndarray:
 def evaluate_sharded(pipeline, values: dict, keys, *, path_weight=0.0, the_mesh=None) -> dict:
     """``jaxtele.pipeline.evaluate`` of E evaluations (values {name: (E,)} floats, keys (E, 2)
     uint32) with the evaluations sharded over the mesh (E must be a multiple of its size).
-    Returns {metric: (E,) numpy} on every process."""
+    Returns {metric: (E,) numpy} on every process. On a one-device mesh the arrays are not placed:
+    the evaluation is the same program as ``pipeline.evaluate``'s (a placed array is another jit cache
+    entry), so a sweep after a run in one process compiles no loop again."""
     the_mesh = mesh() if the_mesh is None else the_mesh
+    if the_mesh.size == 1:
+        out = trial.evaluate(pipeline, values, np.asarray(keys), path_weight=float(path_weight))
+        return {k: np.asarray(v) for k, v in out.items()}
     sharding = jax.sharding.NamedSharding(the_mesh, jax.sharding.PartitionSpec("e"))
     keys = np.asarray(keys)
     n = keys.shape[0]

@@ -201,7 +201,9 @@ def _run(cfg, out, *, steps, progress, print_fn, stop_after, overwrite):
             try:
                 got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
                                                                  history=ocp.args.JsonRestore()))
-                u, opt_state = jnp.asarray(got.state["u"]), got.state["opt_state"]
+                # as host copies: orbax returns arrays committed to a device, and a committed argument
+                # is another jit cache entry of the step (a resume would compile the step again)
+                u, opt_state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), (got.state["u"], got.state["opt_state"]))
                 history = dict(got.history)
                 if len(history.get("step", [])) != int(step):
                     raise ValueError(f"its history holds {len(history.get('step', []))} steps")

@@ -4,6 +4,7 @@ import json
 import pytest
 
 from jaxtele import cli
+from jaxtele import config as C
 
 
 def test_list_shows_the_shipped_configs(capsys):
@@ -42,11 +43,11 @@ def test_run_reports_config_errors(tmp_path, capsys):
 
 
 def test_run_a_tiny_config_end_to_end(tmp_path, capsys):
-    # the settings of tests/test_experiments.py's tiny peg-in-hole run, so that in one pytest
-    # session the compiled trials are reused
+    # tests/test_recipes.py's tiny peg-in-hole config, so that in one pytest session (one xdist group)
+    # its compiled trials are reused
+    from test_recipes import tiny
     cfg = tmp_path / "tiny_peg.toml"
-    cfg.write_text('experiment = "peg_in_hole"\nphysics = "kinematic"\nbatch_size = 4\nn_steps = 150\n'
-                   '[demos]\nn_demos = 3\n[model]\nn_iter = 3\n[arbiter]\nalphas = [0.0, 0.5]\n')
+    cfg.write_text(C.to_toml(tiny("peg_in_hole").replace(name="tiny_peg")))
     assert cli.main(["run", str(cfg), "--trials", "6", "--seed", "3", "--out", str(tmp_path / "o"),
                      "--no-progress"]) == 0
     out = capsys.readouterr().out

@@ -65,13 +65,18 @@ def test_map_chunks_pads_with_the_first_index_and_cuts():
 
 
 def test_chunked_run_equals_one_evaluation_and_validates(loop):
-    keys = pipeline.trial_keys(H.tiny_cfg(), 0, 3)
-    values = {"arbiter.alpha_min": np.linspace(0.0, 0.4, 3)}
+    # 7 trials in chunks of 2 (the last padded) against one evaluation of 8, the batch shapes of
+    # test_sweep's chunks (one compiled loop each for the whole group)
+    keys = pipeline.trial_keys(H.tiny_cfg(), 0, 8)
+    values = {"arbiter.alpha_min": np.linspace(0.0, 0.4, 8)}
     one = pipeline.evaluate(loop, values, keys)
-    chunked = trial.run(loop, values, keys, batch_size=2)
-    chex.assert_shape([one["success"], chunked["completion_time"]], (3,))
+    one = {k: np.asarray(v)[:7] for k, v in one.items()}
+    chunked = trial.run(loop, {k: v[:7] for k, v in values.items()}, keys[:7], batch_size=2)
+    chex.assert_shape([one["success"], chunked["completion_time"]], (7,))
     for k in one:
-        np.testing.assert_array_equal(np.asarray(one[k]), chunked[k], err_msg=k)
+        # to the last ulp: XLA may round a batch of 8 and one of 2 differently (it does at the
+        # suite's backend level, tests/conftest.py)
+        np.testing.assert_allclose(np.asarray(one[k]), chunked[k], rtol=1e-13, atol=0, err_msg=k)
     with pytest.raises(ValueError, match="unknown parameter"):
         trial.run(loop, {"arbiter.nope": 1.0}, keys, batch_size=2)
     with pytest.raises(ValueError, match="keys: expected"):

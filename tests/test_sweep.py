@@ -22,6 +22,7 @@ import pytest
 
 import _multiprocess_sweep as H
 from jaxtele import cli, pipeline as PL, results as R, sweep
+from jaxtele.sim import trial
 
 P, N = 4, 5                      # the tiny config's 2 x 2 grid, 5 trials per point
 HELPER = Path(__file__).with_name("_multiprocess_sweep.py")
@@ -164,12 +165,13 @@ def runs(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def reference(runs):
-    """pipeline.evaluate of every point on trial_keys(cfg, 0, N), in one call."""
+    """The driver's own chunked run (trial.run, which test_driver checks against one evaluation) of
+    every point on trial_keys(cfg, 0, N), in chunks of the sweep's 8 (one compiled loop for both)."""
     cfg = runs["cfg"]
     pts = sweep.points(cfg)
     keys = np.asarray(PL.trial_keys(cfg, 0, N))
     values = {k: np.repeat(np.asarray(v, float), N) for k, v in pts.items()}
-    m = PL.evaluate(PL.build(cfg), values, np.tile(keys, (P, 1)))
+    m = trial.run(PL.build(cfg), values, np.tile(keys, (P, 1)), batch_size=8)
     return pts, {k: np.asarray(v).reshape(P, N) for k, v in m.items()}
 
 
