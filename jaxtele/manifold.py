@@ -50,7 +50,7 @@ from jax import lax
 from jax.scipy.linalg import solve_triangular
 
 from jaxtele import _validate as V
-from jaxtele import _em, gaussian
+from jaxtele import _em, checkpoint, gaussian
 from jaxtele.cluster import kmeans
 from jaxtele.numerics import floored_log, safe_norm
 
@@ -753,6 +753,9 @@ class GMM(NamedTuple):
     means: jax.Array
     covs: jax.Array
 
+
+checkpoint.register(GMM, shapes={"weights": ("K",), "means": ("K", "P"), "covs": ("K", "D", "D")}, spd=("covs",),
+                    probabilities=("weights",))
 
 # Expected-count floor of the M-step: no component's prior reaches exactly zero.
 _COUNT_FLOOR = 1e-10

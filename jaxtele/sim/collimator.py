@@ -487,6 +487,11 @@ def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
     Returns (PoseRecord of loop.n_steps steps, extra metrics {name: ()})."""
     if loop.physics != "kinematic":
         raise ValueError(f"physics: the collimator loop runs on the kinematic plant only, got {loop.physics!r}")
+    # The loop's outcomes are latched decisions (grasp, lift, seat, release): piecewise constant in
+    # the parameters, so their exact derivative is zero; it is made so explicitly, because the
+    # automatic one is NaN where the GMR's covariance has repeated eigenvalues (the variant's
+    # 10 I_6 far from the cap: the derivative of eigh in hsc_gain_isotropic divides by their gaps).
+    values = jax.lax.stop_gradient(values)
     task = loop.task
     P = task.params
     pp = PoseParams(*P["pose"])
