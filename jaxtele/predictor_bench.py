@@ -46,8 +46,10 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-from jaxtele import datasets, goals, ioc, predictors, tphsmm
+from jaxtele import datasets, goals, intent, ioc, predictors, tphsmm
 from jaxtele.results import wilson_ci
+from jaxtele.recipes import handrail as RH
+from jaxtele.sim import handrail as H
 from jaxtele.sim import operators as ops
 from jaxtele.tphsmm import Frames
 
@@ -91,6 +93,8 @@ class Dataset(NamedTuple):
     group: np.ndarray | None = None   # (M,) per-test-trial model index (letters: which letter)
     fit_group: np.ndarray | None = None
     tune_group: np.ndarray | None = None
+    fit_poses: np.ndarray | None = None   # (N, T, 6) handrail: the fit reaches' 6-D poses (fit has positions)
+    fit_labels: np.ndarray | None = None  # (N,) handrail: the rail each fit reach went to
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -304,16 +308,65 @@ def operator_dataset(name, key, device, n_fit=48, n_tune=40, n_test=120, dt=0.02
                    split)
 
 
-def make_datasets(key=None, quick=False) -> dict:
+HANDRAIL_FIT_DAYS = 8
+
+
+def handrail_dataset(key, n_per_day=10, n_tune=40, n_test=60, delay=5.0) -> Dataset:
+    """Paper 003's handrail reaches (``jaxtele.sim.handrail``, recorded through the trial driver
+    by ``jaxtele.recipes.handrail``: bump and wait at ``delay`` s, 5 Hz hand poses up to the
+    grasp): fit = days 0-7 (n_per_day each), tune = day 8, test = day 9 and day 9 with the rails
+    swapped (n_test each, the swap unseen in training). Paths are 6-D hand poses (x, y, z, roll,
+    pitch, yaw) and the goals the rails' 6-D grasp poses: paper 003's classifiers see them all;
+    every position predictor sees the first three (``_positions_only``)."""
+    task = H.handrail_task(H.HandrailParams(), days=(8, 9))
+    loop = RH.make_loop(task, ops.OperatorParams(delay=float(delay)), ops.ideal_device(),
+                        settings={"method": "amm", "sample_every": 10})
+    k_fit, k_tune, k_test, k_swap = jax.random.split(key, 4)
+    parts = [RH.record_days(loop, k_fit, list(range(HANDRAIL_FIT_DAYS)), n_per_day),
+             RH.record_days(loop, k_tune, [8], n_tune), RH.record_days(loop, k_test, [9], n_test),
+             RH.record_days(loop, k_swap, [9], n_test, swapped=True)]
+    T = max(int(p.lengths.max()) for p in parts)
+
+    def trials(d, offset):
+        keep = np.nonzero(d.success)[0]
+        paths = np.asarray(d.poses[keep][:, :T], np.float64)
+        if paths.shape[1] < T:
+            paths = np.pad(paths, ((0, 0), (0, T - paths.shape[1]), (0, 0)), mode="edge")
+        ln = d.lengths[keep]
+        paths = np.where(np.arange(T)[None, :, None] < ln[:, None, None], paths,
+                         paths[np.arange(len(keep)), ln - 1][:, None])
+        goals = np.asarray(d.objects[keep], np.float64)                                   # (M, G, 6)
+        fr = [start_goal_frames(x[0, :3], g[:3]) for x, gs in zip(paths, goals) for g in gs]
+        m, G = len(keep), goals.shape[1]
+        frames = Frames(np.stack([f.A for f in fr]).reshape(m, G, 2, 3, 3), np.stack([f.b for f in fr]).reshape(m, G, 2, 3))
+        return Trials(paths, ln, goals, d.labels[keep].astype(np.int32), frames, offset + keep)
+
+    fit_t = trials(parts[0], 0)
+    fr = [start_goal_frames(x[0, :3], gs[t, :3]) for x, gs, t in zip(fit_t.paths, fit_t.goals, fit_t.truth)]
+    fit = Demos(fit_t.paths[..., :3], fit_t.lengths, fit_t.goals[np.arange(len(fit_t.truth)), fit_t.truth, :3],
+                Frames(np.stack([f.A for f in fr]), np.stack([f.b for f in fr])))
+    test = _concat_trials([trials(parts[2], 10_000), trials(parts[3], 20_000)])
+    split = (f"handrail reaches (jaxtele.sim.handrail, bump and wait at {delay:g} s, 5 Hz 6-D hand poses up to the "
+             f"grasp): fit = days 0-{HANDRAIL_FIT_DAYS - 1} x {n_per_day}, tune = day 8 x {n_tune}, test = day 9 x "
+             f"{n_test} + day 9 with the rails swapped x {n_test} (reaches that grasped)")
+    return Dataset("handrail", 10 * 0.02, fit, trials(parts[1], 5_000), test, split, fit_poses=fit_t.paths,
+                   fit_labels=fit_t.truth)
+
+
+def make_datasets(key=None, quick=False, only=None) -> dict:
+    """{name: [Dataset, ...]}: one Dataset per fold (pbdlib_reach has three); only: the names to
+    build (default all)."""
     key = jax.random.PRNGKey(13) if key is None else key
     k1, k2 = jax.random.split(key)
     n = dict(n_fit=24, n_tune=20, n_test=30) if quick else {}
-    """{name: [Dataset, ...]}: one Dataset per fold (pbdlib_reach has three)."""
     folds = PBDLIB_FOLDS[:1] if quick else PBDLIB_FOLDS
-    return {"pbdlib_reach": [pbdlib_reach(test=t, tune=u) for t, u in folds],
-            "letters": [letters("CS" if quick else "CJS")],
-            "operator_vr": [operator_dataset("operator_vr", k1, ops.vr_controller(), **n)],
-            "operator_camera": [operator_dataset("operator_camera", k2, ops.depth_camera(), **n)]}
+    makers = {"pbdlib_reach": lambda: [pbdlib_reach(test=t, tune=u) for t, u in folds],
+              "letters": lambda: [letters("CS" if quick else "CJS")],
+              "operator_vr": lambda: [operator_dataset("operator_vr", k1, ops.vr_controller(), **n)],
+              "operator_camera": lambda: [operator_dataset("operator_camera", k2, ops.depth_camera(), **n)],
+              "handrail": lambda: [handrail_dataset(jax.random.fold_in(key, 3),
+                                                    **(dict(n_per_day=4, n_tune=16, n_test=20) if quick else {}))]}
+    return {name: make() for name, make in makers.items() if only is None or name in only}
 
 
 # ----------------------------------------------------------------------------- scores
@@ -507,6 +560,56 @@ def _ioc_build(model, theta, goals_, frames, start, *, static):
     return predictors.Predictor(inner.init, lambda s, x: inner.update(s, _embed3(x)))
 
 
+def _positions_only(art, theta, goals_, frames, start, *, build, **kw):
+    """A position predictor on 6-D poses (handrail): it sees x, y, z of the path and the goals."""
+    pred = build(art, theta, goals_[:, :3], frames, start[:3], **kw)
+    return predictors.Predictor(pred.init, lambda s, x: pred.update(s, x[:3]))
+
+
+def _intent_data(ds):
+    return np.asarray(ds.fit_poses, np.float32), ds.fit.lengths, ds.fit_labels
+
+
+def _mean_traj_fit(ds, key, rows):
+    return intent.fit_mean_trajectory(*_intent_data(ds), n_points=32)
+
+
+def _nn_traj_fit(ds, key, rows):
+    return intent.fit_nearest_neighbour(*_intent_data(ds), n_points=32)
+
+
+def _template_build(model, theta, goals_, frames, start):
+    return intent.template_predictor(model._replace(temperature=model.temperature * theta["temperature"]))
+
+
+def _hmm_intent_fit(ds, key, rows, n_states=4):
+    return intent.fit_hmm(key, *_intent_data(ds), n_states, 20, n_restarts=2)[0]
+
+
+def _hmm_intent_build(model, theta, goals_, frames, start):
+    return intent.hmm_predictor(model)
+
+
+def _amm_fit(ds, key, rows):
+    return intent.fit_amm(*_intent_data(ds), H.rail_poses(False).astype(jnp.float32), n_bins=20)
+
+
+def _amm_build(model, theta, goals_, frames, start):
+    return intent.amm_predictor(model, goals_)
+
+
+def intent_specs() -> list[PredictorSpec]:
+    """Paper 003's classifiers (``jaxtele.intent``) on 6-D poses: the belief each gives (the
+    decision's thresholds do not enter the benchmark's scores); the templates' softmax
+    temperature (a factor on the fitted one) and the HMMs' number of states are chosen on tune."""
+    temps = [{"temperature": t} for t in (0.3, 1.0, 3.0)]
+    return [PredictorSpec("mean_trajectory", "paper", _mean_traj_fit, _template_build, temps),
+            PredictorSpec("nearest_trajectory", "paper", _nn_traj_fit, _template_build, temps),
+            PredictorSpec("hmm_per_target", "paper", _hmm_intent_fit, _hmm_intent_build, [{"t": 1.0}],
+                          tuple({"n_states": k} for k in (3, 4))),
+            PredictorSpec("amm", "paper", _amm_fit, _amm_build, [{"t": 1.0}])]
+
+
 def make_specs(ds: Dataset, include=None) -> list[PredictorSpec]:
     """The predictors of the benchmark for one data set (grids in units of the reach length L)."""
     betas_d = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0]
@@ -531,6 +634,8 @@ def make_specs(ds: Dataset, include=None) -> list[PredictorSpec]:
                       [{"beta": b, "temperature": t} for b in (0.0, 2.0, 8.0) for t in (1.0, 0.3)],
                       tuple({"smoothing": 1.0, "own_lengths": o} for o in (False, True))),
     ]
+    if ds.fit_poses is not None:      # 6-D poses (handrail): positions for these, every pose for paper 003's
+        specs = [s._replace(build=partial(_positions_only, build=s.build)) for s in specs] + intent_specs()
     return [s for s in specs if include is None or s.name in include]
 
 
@@ -539,7 +644,7 @@ _FIT_CACHE: dict = {}   # fits shared by the predictors that use the same model 
 
 
 def _runner(spec: PredictorSpec, static, batched: bool):
-    key = (spec.name, static, batched)
+    key = (spec.name, static, batched, spec.build)
     if key not in _COMPILED:
         build = spec.build if static is None else partial(spec.build, static=static)
 
@@ -685,7 +790,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    all_sets = make_datasets(quick=args.quick)
+    all_sets = make_datasets(quick=args.quick, only=args.only or None)
     for name, folds in all_sets.items():
         if args.only and name not in args.only:
             continue

@@ -237,6 +237,19 @@ def _table_md(tables: dict) -> str:
     return "\n".join(lines)
 
 
+def _closed_md(closed) -> str:
+    def ci(x, f="{:.1f}"):
+        return f"{f.format(x['mean'])} ({f.format(x['ci_low'])}-{f.format(x['ci_high'])})"
+    lines = ["| delay [s] | teleoperation [s] | autonomous completion [s] | paired difference [s] | "
+             "success teleop. | success auton. |", "|---|---|---|---|---|---|"]
+    for r in closed:
+        d = r["difference"]
+        lines.append(f"| {r['delay']:g} | {ci(r['teleoperation']['completion_time'])} | "
+                     f"{ci(r['autonomous']['completion_time'])} | {d['mean_diff']:.1f} ({d['ci_low']:.1f}-{d['ci_high']:.1f}) | "
+                     f"{ci(r['teleoperation']['success'], '{:.3f}')} | {ci(r['autonomous']['success'], '{:.3f}')} |")
+    return "\n".join(lines)
+
+
 def _delay_figure(closed, path):
     import matplotlib
     matplotlib.use("Agg")
@@ -315,12 +328,8 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
                model={**{k: v for k, v in settings.items()}, "seconds": t_model},
                metrics={k: R.summarize(v) for k, v in trials.items()})
     res["wall_seconds"] = time.perf_counter() - t0
-    say(res["table1_markdown"])
-    for row in closed:
-        a, b = row["teleoperation"]["completion_time"], row["autonomous"]["completion_time"]
-        say(f"delay {row['delay']:g} s: teleoperation {a['mean']:.1f} s, autonomous {b['mean']:.1f} s "
-            f"(paired difference {row['difference']['mean_diff']:.1f} s, 95 % CI {row['difference']['ci_low']:.1f}-"
-            f"{row['difference']['ci_high']:.1f})")
+    res["closed_loop_markdown"] = _closed_md(closed)
+    res["table"] = res["table1_markdown"] + "\n\n" + res["closed_loop_markdown"]
     figures = {"handrail_delay.png": functools.partial(_delay_figure, closed)}
     if out is not None:
         res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
