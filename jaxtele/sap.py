@@ -539,33 +539,38 @@ def _check_data(x, plane_feats, plane_valid, labels):
     return x, pf, pv, lab.astype(np.int32)
 
 
-def _epoch_batches(key, n, batch_size, dtype):
-    """(n_batches, batch_size) indices and weights: a permutation padded with weight-0 repeats."""
-    n_batches = -(-n // batch_size)
-    perm = jax.random.permutation(key, n)
-    pad = n_batches * batch_size - n
+def _epoch_batches(key, n_rows, n_valid, batch_size, dtype):
+    """(n_batches, batch_size) indices and weights of one epoch: a random permutation of the first
+    n_valid rows (traced) in batches, the rest of the last batch and any later batches filled with
+    weight-0 rows; n_batches = ceil(n_rows / batch_size) (static)."""
+    n_batches = -(-n_rows // batch_size)
+    valid = jnp.arange(n_rows) < n_valid
+    perm = jnp.argsort(jnp.where(valid, jax.random.uniform(key, (n_rows,)), 2.0))
+    pad = n_batches * batch_size - n_rows
     idx = jnp.concatenate([perm, jnp.zeros((pad,), perm.dtype)])
-    w = jnp.concatenate([jnp.ones((n,), dtype), jnp.zeros((pad,), dtype)])
+    w = (jnp.arange(n_batches * batch_size) < n_valid).astype(dtype)
     return idx.reshape(n_batches, batch_size), w.reshape(n_batches, batch_size)
 
 
 @functools.partial(jax.jit, static_argnames=("loss_fn", "epochs", "batch_size", "learning_rate"))
-def _train(params, key, data, *, loss_fn, epochs, batch_size, learning_rate):
+def _train(params, key, data, n_valid, *, loss_fn, epochs, batch_size, learning_rate):
     opt = optax.adam(learning_rate)
     n = data[0].shape[0]
 
     def batch_step(carry, bw):
-        params, state = carry
         b, w = bw
         batch = jax.tree.map(lambda a: a[b], data)
-        loss, g = jax.value_and_grad(lambda p: jnp.sum(w * loss_fn(p, *batch)) / batch_size)(params)
-        upd, state = opt.update(g, state, params)
-        return (optax.apply_updates(params, upd), state), loss * batch_size / jnp.maximum(jnp.sum(w), 1.0)
+        loss, g = jax.value_and_grad(lambda p: jnp.sum(w * loss_fn(p, *batch)) / batch_size)(carry[0])
+        upd, state = opt.update(g, carry[1], carry[0])
+        new = (optax.apply_updates(carry[0], upd), state)
+        # A batch of padding rows only (fits padded to a common size) is no step at all.
+        carry = jax.tree.map(lambda a, b_: jnp.where(jnp.sum(w) > 0, a, b_), new, carry)
+        return carry, loss * batch_size / jnp.maximum(jnp.sum(w), 1.0)
 
     def epoch(carry, k):
-        idx, w = _epoch_batches(k, n, batch_size, data[0].dtype)
+        idx, w = _epoch_batches(k, n, n_valid, batch_size, data[0].dtype)
         carry, losses = lax.scan(batch_step, carry, (idx, w))
-        return carry, jnp.mean(losses)
+        return carry, jnp.sum(losses) / jnp.ceil(n_valid / batch_size)
 
     (params, _), hist = lax.scan(epoch, (params, opt.init(params)), jax.random.split(key, epochs))
     return params, hist
@@ -588,16 +593,19 @@ _SAP_LOSS = _frozen_norms(_sap_loss)
 
 def fit_sap(key, x, plane_feats, plane_valid, labels, *, d_feature: int = 16, hidden: int = 32,
             outer: bool = True, epochs: int = 200, batch_size: int = 10, learning_rate: float = 1e-3,
-            weighted: bool = True):
+            weighted: bool = True, pad_to: int = 0):
     """Train SAP by the structured SVM loss (eq 3-6) with Adam.
 
     x: (N, d) contexts; plane_feats: (N, P, n) SAP plane features; plane_valid: (N, P) bool;
     labels: (N,) flat candidate indices. weighted: use lambda_i = |D| / c_{a_i} (else 1).
     Returns (SAPModel, loss per epoch (epochs,): the weighted mean hinge over the epoch's batches).
     key (S, 2), a batch of keys, trains S models in one vmapped run (every leaf gains an S axis).
+    pad_to (>= N, or 0: off): the data padded to pad_to rows that never enter an update (the same
+    training: each epoch a permutation of the N rows in ceil(N / batch_size) batches); fits of
+    different N padded to one size share one compilation.
     """
     lam = class_weights(labels) if weighted else None
-    data, norms, run = _prepare(x, plane_feats, plane_valid, labels, lam, epochs, batch_size, learning_rate)
+    data, norms, run = _prepare(x, plane_feats, plane_valid, labels, lam, epochs, batch_size, learning_rate, pad_to)
     dtype, d, n = data[0].dtype, data[0].shape[1], data[1].shape[2]
 
     def init(k):
@@ -606,17 +614,24 @@ def fit_sap(key, x, plane_feats, plane_valid, labels, *, d_feature: int = 16, hi
     return _fit_keys(key, init, data, _SAP_LOSS, *run)
 
 
-def _prepare(x, plane_feats, plane_valid, labels, weights, epochs, batch_size, learning_rate):
+def _prepare(x, plane_feats, plane_valid, labels, weights, epochs, batch_size, learning_rate, pad_to=0):
     """The checks and data of ``fit_sap`` / ``fit_rnn``: (data tuple (x, pf, pv, labels, weights) as
-    device arrays, the standardisers {x_norm, plane_norm}, (epochs, batch_size, learning_rate)).
-    weights: (N,) or None (all 1). float64 only where x is float64 and x64 is on."""
+    device arrays padded to ``pad_to`` rows (copies of row 0), the standardisers {x_norm,
+    plane_norm} of the N real rows, (n_valid = N, epochs, batch_size, learning_rate)). weights: (N,)
+    or None (all 1). float64 only where x is float64 and x64 is on."""
     x, pf, pv, lab = _check_data(x, plane_feats, plane_valid, labels)
-    run = (_validate.positive_int("epochs", epochs), _validate.positive_int("batch_size", batch_size),
+    n = len(lab)
+    if isinstance(pad_to, bool) or not isinstance(pad_to, (int, np.integer)) or (pad_to != 0 and pad_to < n):
+        raise ValueError(f"pad_to: expected 0 (no padding) or at least the {n} examples, got {pad_to}")
+    run = (n, _validate.positive_int("epochs", epochs), _validate.positive_int("batch_size", batch_size),
            _validate.positive_float("learning_rate", learning_rate))
     dtype = jnp.float64 if x.dtype == np.float64 and jax.config.jax_enable_x64 else jnp.float32
-    w = np.ones(len(lab), np.float32) if weights is None else weights
-    data = (jnp.asarray(x, dtype), jnp.asarray(pf, dtype), jnp.asarray(pv), jnp.asarray(lab), jnp.asarray(w, dtype))
-    return data, _norms(x, pf, pv, dtype), run
+    w = np.ones(n, np.float32) if weights is None else weights
+    norms = _norms(x, pf, pv, dtype)
+    rows = np.concatenate([np.arange(n), np.zeros(max(int(pad_to) - n, 0), int)])
+    data = tuple(jnp.asarray(a[rows], t) for a, t in ((x, dtype), (pf, dtype), (pv, bool), (lab, jnp.int32),
+                                                       (np.asarray(w), dtype)))
+    return data, norms, run
 
 
 def _norms(x, pf, pv, dtype):
@@ -625,7 +640,7 @@ def _norms(x, pf, pv, dtype):
     return {"x_norm": cast(_standardizer(x)), "plane_norm": cast(_standardizer(planes))}
 
 
-def _fit_keys(key, init, data, loss_fn, epochs, batch_size, learning_rate):
+def _fit_keys(key, init, data, loss_fn, n_valid, epochs, batch_size, learning_rate):
     """Train from one key (2,) or, vmapped, from a batch of keys (S, 2) (stacked models)."""
     key = jnp.asarray(key)
     if key.ndim not in (1, 2) or key.shape[-1] != 2:
@@ -633,8 +648,8 @@ def _fit_keys(key, init, data, loss_fn, epochs, batch_size, learning_rate):
 
     def one(k):
         k_init, k_train = jax.random.split(k)
-        return _train(init(k_init), k_train, data, loss_fn=loss_fn, epochs=epochs, batch_size=batch_size,
-                      learning_rate=learning_rate)
+        return _train(init(k_init), k_train, data, jnp.int32(n_valid), loss_fn=loss_fn, epochs=epochs,
+                      batch_size=batch_size, learning_rate=learning_rate)
 
     return jax.vmap(one)(key) if key.ndim == 2 else one(key)
 
@@ -657,13 +672,15 @@ _RNN_LOSS = _frozen_norms(_rnn_loss)
 
 
 def fit_rnn(key, x, plane_feats, plane_valid, labels, *, d_feature: int = 16, hidden: int = 32,
-            epochs: int = 500, batch_size: int = 10, learning_rate: float = 1e-3):
+            epochs: int = 500, batch_size: int = 10, learning_rate: float = 1e-3, pad_to: int = 0):
     """Train the R+NN baseline (section IV-B): cross-entropy on the action type plus eq 7.
 
     plane_feats are the R+NN plane features ((N, P, 9) from ``plane_features(kind='rnn')``).
-    Returns (RNNModel, loss per epoch (epochs,)); a batch of keys (S, 2) trains S models at once.
+    Returns (RNNModel, loss per epoch (epochs,)); a batch of keys (S, 2) trains S models at once;
+    pad_to as in ``fit_sap``.
     """
-    data, norms, run = _prepare(x, plane_feats, plane_valid, labels, None, epochs, batch_size, learning_rate)
+    data, norms, run = _prepare(x, plane_feats, plane_valid, labels, None, epochs, batch_size, learning_rate,
+                                pad_to)
     dtype, d, n = data[0].dtype, data[0].shape[1], data[1].shape[2]
 
     def init(k):

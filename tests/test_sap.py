@@ -189,6 +189,20 @@ def test_rnn_fits_and_checkpoint_roundtrip(trained, tmp_path):
         np.testing.assert_array_equal(sap.scores(back, x[0], pf[0], pv[0]), sap.scores(m, x[0], pf[0], pv[0]))
 
 
+def test_padded_fit_is_the_same_training(trained):
+    """pad_to adds rows that never enter an update: the same batches, models and losses (to float32
+    rounding: XLA may order a sum differently for the larger arrays)."""
+    _, _, (x, pf, pv, lab) = trained
+    kw = dict(d_feature=3, hidden=6, epochs=3, batch_size=4)
+    a, ha = sap.fit_rnn(jax.random.PRNGKey(8), x, pf, pv, lab, **kw)
+    b, hb = sap.fit_rnn(jax.random.PRNGKey(8), x, pf, pv, lab, pad_to=len(lab) + 7, **kw)
+    np.testing.assert_allclose(ha, hb, rtol=1e-5)
+    for u, v in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(u, v, rtol=1e-5, atol=1e-7)
+    with pytest.raises(ValueError, match="pad_to"):
+        sap.fit_rnn(jax.random.PRNGKey(8), x, pf, pv, lab, pad_to=len(lab) - 1, **kw)
+
+
 def test_context_features_against_numpy():
     rng = np.random.default_rng(7)
     pts = rng.uniform(-0.1, 0.1, (60, 3))

@@ -244,19 +244,33 @@ def demonstrations(demos_table, task) -> tuple[dict, dict]:
 
 
 def arrays(demos, known=False, drop=(), kind="sap"):
-    """(x (N, d'), plane features (N, P, n) of ``kind``, plane_valid (N, P), labels (N,)) with the
-    task one-hot appended when ``known`` and the ``drop`` groups of ``sap.CONTEXT_GROUPS`` removed."""
-    x, ps, pr, pv, lab = ear_tasks.stack(demos, task_onehot=known)
-    cols = sap.select_columns(drop, task_dims=4 if known else 0)
-    return x[:, cols], (ps if kind == "sap" else pr), pv, lab
+    """(x (N, d + 4), plane features (N, P, n) of ``kind``, plane_valid (N, P), labels (N,)).
+
+    x ends with the four-element task one-hot of paper 004 section V-B (jar, animal, erase,
+    unknown): the demonstration's task when ``known``, else "unknown" for every example; the
+    ``drop`` groups of ``sap.CONTEXT_GROUPS`` are zeroed. A column that is constant in the
+    training set standardises to 0 (``sap.fit_sap``), so the model is the one without those
+    inputs, and every setting of one training set keeps one shape: one compilation of the
+    training run serves Table V's Known and Unknown models and the ablations of Table VI."""
+    x, ps, pr, pv, lab = ear_tasks.stack(demos, task_onehot=True)
+    x = x.copy()
+    if not known:
+        x[:, -4:] = np.eye(4, dtype=x.dtype)[3]
+    keep = np.zeros(x.shape[1], bool)
+    keep[sap.select_columns(drop, task_dims=4)] = True
+    x[:, ~keep] = 0.0
+    return x, (ps if kind == "sap" else pr), pv, lab
 
 
-def _train(kind, train, model_table, key, known=False, drop=(), outer=True):
-    """``model_table.n_seeds`` models of ``kind`` ("sap" | "rnn") trained in one vmapped run (stacked)."""
+def _train(kind, train, model_table, key, known=False, drop=(), outer=True, pad_to=0):
+    """``model_table.n_seeds`` models of ``kind`` ("sap" | "rnn") trained in one vmapped run
+    (stacked); pad_to: the training set padded to that many rows (``sap.fit_sap``), so that the
+    run's fits share one compilation."""
     m = model_table
     x, pf, pv, lab = arrays(train, known, drop, kind)
     keys = jax.random.split(key, m.n_seeds)
-    common = dict(d_feature=m.d_feature, hidden=m.hidden, batch_size=m.batch_size, learning_rate=m.learning_rate)
+    common = dict(d_feature=m.d_feature, hidden=m.hidden, batch_size=m.batch_size, learning_rate=m.learning_rate,
+                  pad_to=pad_to)
     if kind == "sap":
         return sap.fit_sap(keys, x, pf, pv, lab, outer=outer, epochs=m.sap_epochs, **common)[0]
     return sap.fit_rnn(keys, x, pf, pv, lab, epochs=m.rnn_epochs, **common)[0]
@@ -268,15 +282,20 @@ def _evaluate(models, kind, test, known=False, drop=(), ks=(1, 3, 5)):
     return [sap.evaluate(jax.tree.map(lambda a: a[s], models), tx, tpf, tpv, tlab, ks) for s in range(n)]
 
 
-def train_eval(kind, train, test, cfg, key, *, known=False, drop=(), outer=True, ks=(1, 3, 5)):
+def train_eval(kind, train, test, cfg, key, *, known=False, drop=(), outer=True, ks=(1, 3, 5), pad_to=0):
     """Train ``cfg.model.n_seeds`` models of ``kind`` ("sap" | "rnn") on the ``train`` demonstrations
     (one vmapped run) -> (per-seed ``sap.evaluate`` dicts on ``test``, the stacked models)."""
-    models = _train(kind, train, cfg.model, key, known, drop, outer)
+    models = _train(kind, train, cfg.model, key, known, drop, outer, pad_to)
     return _evaluate(models, kind, test, known, drop, ks), models
 
 
 def _all(data, split):
     return sum((data[t][split] for t in ear_tasks.TASKS), [])
+
+
+def _pad(data) -> int:
+    """The run's common training-set size: every training example of every task (the largest set)."""
+    return int(sum(len(d.labels) for d in _all(data, "train")))
 
 
 def make_task(cfg):
@@ -290,8 +309,8 @@ def fit(key, demos_table, model_table, task):
     data, _ = demonstrations(demos_table, task)
     k_sap, k_rnn = jax.random.split(key)
     train = _all(data, "train")
-    model = Recommenders(_train("sap", train, model_table, k_sap, known=True),
-                         _train("rnn", train, model_table, k_rnn, known=True))
+    model = Recommenders(_train("sap", train, model_table, k_sap, known=True, pad_to=_pad(data)),
+                         _train("rnn", train, model_table, k_rnn, known=True, pad_to=_pad(data)))
     return model, {"n_seeds": int(model_table.n_seeds)}
 
 
@@ -320,7 +339,8 @@ def table_iv(data, cfg, key) -> list:
     rows = []
     for t_i, task in enumerate(ear_tasks.TASKS):
         for kind in MODELS:
-            res, _ = train_eval(kind, data[task]["train"], data[task]["test"], cfg, jax.random.fold_in(key, t_i))
+            res, _ = train_eval(kind, data[task]["train"], data[task]["test"], cfg, jax.random.fold_in(key, t_i),
+                                pad_to=_pad(data))
             rows.append(_cell(res, ("top1", "top3", "top5"), task=task, model=kind, paper=PAPER_IV[task][kind]))
             B.say(f"Table IV {task} {MODELS[kind]}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
     return rows
@@ -349,7 +369,7 @@ def table_v(data, cfg, key, known_models: Recommenders) -> tuple[list, list]:
     for setting in ("known", "unknown"):
         for kind in MODELS:
             known = setting == "known"
-            m = getattr(known_models, kind) if known else _train(kind, train_all, cfg.model, key)
+            m = getattr(known_models, kind) if known else _train(kind, train_all, cfg.model, key, pad_to=_pad(data))
             res = _evaluate(m, kind, test_all, known)
             split, counts = _split_by_label(m, test_all, known, kind)
             res = [{**r, **s} for r, s in zip(res, split)]
@@ -369,7 +389,7 @@ def table_vi(data, cfg, key, full_known=None) -> list:
         if k == "full" and full_known is not None:
             res = full_known
         else:
-            res, _ = train_eval("sap", train_all, test_all, cfg, key, known=True, **kw)
+            res, _ = train_eval("sap", train_all, test_all, cfg, key, known=True, pad_to=_pad(data), **kw)
         rows.append(_cell(res, ("top5",), treatment=name, key=k, paper=PAPER_VI[k]))
         B.say(f"Table VI {name}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
     return rows
@@ -381,7 +401,7 @@ def fig6(data, cfg, key) -> list:
     base = data["animal"]["train"] + data["erase"]["train"]
     rows = []
     for k in range(min(cfg.analysis.few_shot, len(data["jar"]["train"])) + 1):
-        res, _ = train_eval("sap", base + data["jar"]["train"][:k], data["jar"]["test"], cfg, key)
+        res, _ = train_eval("sap", base + data["jar"]["train"][:k], data["jar"]["test"], cfg, key, pad_to=_pad(data))
         rows.append(_cell(res, ("top1", "top3", "top5"), k=k))
         B.say(f"Fig. 6 k = {k}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
     return rows
