@@ -95,6 +95,7 @@ class Dataset(NamedTuple):
     tune_group: np.ndarray | None = None
     fit_poses: np.ndarray | None = None   # (N, T, 6) handrail: the fit reaches' 6-D poses (fit has positions)
     fit_labels: np.ndarray | None = None  # (N,) handrail: the rail each fit reach went to
+    fit_objects: np.ndarray | None = None  # (G, 6) handrail: the rails' poses in the fit reaches' layout
 
 
 # ----------------------------------------------------------------------------- geometry
@@ -350,7 +351,7 @@ def handrail_dataset(key, n_per_day=10, n_tune=40, n_test=60, delay=5.0) -> Data
              f"grasp): fit = days 0-{HANDRAIL_FIT_DAYS - 1} x {n_per_day}, tune = day 8 x {n_tune}, test = day 9 x "
              f"{n_test} + day 9 with the rails swapped x {n_test} (reaches that grasped)")
     return Dataset("handrail", 10 * 0.02, fit, trials(parts[1], 5_000), test, split, fit_poses=fit_t.paths,
-                   fit_labels=fit_t.truth)
+                   fit_labels=fit_t.truth, fit_objects=np.asarray(H.rail_poses(False)))
 
 
 def make_datasets(key=None, quick=False, only=None) -> dict:
@@ -591,7 +592,7 @@ def _hmm_intent_build(model, theta, goals_, frames, start):
 
 
 def _amm_fit(ds, key, rows):
-    return intent.fit_amm(*_intent_data(ds), H.rail_poses(False).astype(jnp.float32), n_bins=20)
+    return intent.fit_amm(*_intent_data(ds), np.asarray(ds.fit_objects, np.float32), n_bins=20)
 
 
 def _amm_build(model, theta, goals_, frames, start):

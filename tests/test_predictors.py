@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from contextlib import nullcontext as enable_x64   # conftest turns float64 on for the whole suite
 
-from jaxtele import goals, ioc, predictor_bench, predictors
+from jaxtele import goals, intent, ioc, predictor_bench, predictors
 from jaxtele.tphsmm import TPHSMM, Frames
 
 import reference
@@ -312,3 +312,42 @@ def test_rotated_scene_trials_keep_the_candidates_equidistant():
     for k in range(3):
         np.testing.assert_allclose(t.paths[k, -1], t.goals[k, k], atol=1e-12)
         np.testing.assert_allclose(t.frames.b[k, k, 1], t.goals[k, k], atol=1e-12)
+
+
+def test_six_d_poses_position_predictors_see_xyz_and_paper003_specs_match_intent():
+    """The handrail layout of the benchmark (6-D poses): a position predictor's belief is its own
+    on x, y, z (NumPy distance rule), and the AMM spec's belief is ``intent.amm_stream``'s."""
+    rng = np.random.default_rng(0)
+    goals6 = np.array([[0.8, -0.4, 0.35, 0.0, 0.0, 0.25], [0.8, -0.7, 0.22, -1.3, 0.25, 0.1]])
+    lab = np.array([0, 1] * 4)
+    T = 12
+    paths = []
+    for g in lab:
+        p = _reach(rng, np.array([0.5, -0.6, 0.05]), goals6[g, :3], T=T, noise=0.002)
+        tau = np.linspace(0, 1, T)[:, None]
+        rpy = np.array([0.0, 0.35, -0.3]) + tau * (goals6[g, 3:] - np.array([0.0, 0.35, -0.3]))
+        paths.append(np.concatenate([p, rpy + 0.01 * rng.normal(size=(T, 3))], 1))
+    paths = np.asarray(paths)
+    lengths = np.full(len(lab), T)
+    fr = [predictor_bench.start_goal_frames(x[0, :3], g[:3]) for x in paths for g in goals6]
+    frames = Frames(np.stack([f.A for f in fr]).reshape(len(lab), 2, 2, 3, 3),
+                    np.stack([f.b for f in fr]).reshape(len(lab), 2, 2, 3))
+    trials = predictor_bench.Trials(paths, lengths, np.broadcast_to(goals6, (len(lab), 2, 6)).copy(), lab, frames,
+                                    np.arange(len(lab)))
+    fit = predictor_bench.Demos(paths[..., :3], lengths, goals6[lab, :3], Frames(frames.A[:, 0], frames.b[:, 0]))
+    ds = predictor_bench.Dataset("six_d", 0.2, fit, trials, trials, "test", fit_poses=paths, fit_labels=lab,
+                                  fit_objects=goals6)
+    specs = {s.name: s for s in predictor_bench.make_specs(ds, include=["distance", "amm"])}
+    assert set(specs) == {"distance", "amm"}
+    key = jax.random.PRNGKey(0)
+    art, static = predictor_bench.fit_spec(specs["distance"], ds, key)
+    scale = predictor_bench.reach_scale(fit)
+    probs = predictor_bench.beliefs(specs["distance"], art, static, {"beta": 2.0, "scale": scale}, trials)
+    d = np.linalg.norm(paths[:, :, None, :3] - goals6[None, None, :, :3], axis=-1)
+    want = np.exp(-2.0 / scale * d)
+    np.testing.assert_allclose(probs, want / want.sum(-1, keepdims=True), atol=2e-5)
+    art, static = predictor_bench.fit_spec(specs["amm"], ds, key)
+    probs = predictor_bench.beliefs(specs["amm"], art, static, {"t": 1.0}, trials)
+    track = intent.amm_stream(art, jnp.asarray(paths, jnp.float32), jnp.asarray(goals6, jnp.float32),
+                              length=lengths)
+    np.testing.assert_allclose(probs, np.asarray(track.belief.probs), atol=1e-5)
