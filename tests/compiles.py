@@ -36,3 +36,10 @@ def assert_compiles_once(fn, *calls):
         outs += [fn(*args) for args in calls[1:]]
     assert c["n"] == 0, f"{getattr(fn, '__name__', fn)} compiled {c['n']} more times for new values of the same shapes"
     return outs
+
+
+# The suite compiles at XLA's lowest backend level (tests/conftest.py). A program that a file runs
+# many times on large batches pays that back in run time: compile it at level 2 with
+# ``jax.jit(..., compiler_options=RUN_OPTIMIZED)``. test_sim_operators' batch of 1,000 operator
+# rollouts of 400 steps: compile 6.9 -> 10.9 s, each run 7.0 -> 2.5 s (CPU seconds, 2-core machine).
+RUN_OPTIMIZED = {"xla_backend_optimization_level": 2, "xla_llvm_disable_expensive_passes": False}

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from compiles import RUN_OPTIMIZED
 from jaxtele import config as C
 from jaxtele import mapping
 from jaxtele import pipeline as PL
@@ -56,7 +57,8 @@ def _rollout(key, params, device, start, goals, goal_index, plant_tau, alpha=0.0
 
 
 rollout = jax.jit(_rollout)
-batch = jax.jit(jax.vmap(_rollout, in_axes=(0, None, None, None, None, 0, None, None, None)))
+batch = jax.jit(jax.vmap(_rollout, in_axes=(0, None, None, None, None, 0, None, None, None)),
+                compiler_options=RUN_OPTIMIZED)   # run by a dozen tests
 KEYS = jax.random.split(jax.random.PRNGKey(0), N)
 GIDX = jnp.arange(N) % 3
 
