@@ -1,64 +1,106 @@
-"""The collimator experiment's write-up (paper 002) from a ``jaxtele run collimator`` folder.
+"""The collimator experiment's write-up (paper 002) from one or more ``jaxtele run collimator`` folders.
 
     jaxtele run collimator --out experiments/results/collimator_run --no-progress
     python experiments/collimator_report.py experiments/results/collimator_run/collimator \
-        --md experiments/results/collimator.md --figures experiments/figures
+        --md experiments/results/collimator_tables.md --figures experiments/figures
 
-Writes the markdown tables (the metric table per condition and location, Table II beside the
-paper's, the HSC fighting table) and copies the Fig. 6 analogue to ``<figures>/collimator_fig6.png``.
+Several folders (e.g. one per location, ``--set 'task.locations=["P1"]'`` and ``["P2"]``, run as two
+processes; the same seed gives the same model and the same trials) are merged: their trials.csv
+are read back (``jaxtele.results.load``) and the tables recomputed from them (the metric table per
+condition and location, Table II beside the paper's, the HSC fighting table); the Fig. 6 analogue
+is drawn to ``<figures>/collimator_fig6.png``.
 """
 from __future__ import annotations
 
 import argparse
-import json
-import shutil
 from pathlib import Path
 
+import numpy as np
+
 from jaxtele import report
+from jaxtele import results as R
+from jaxtele.recipes import collimator as rc
 
-PHASES = ("grasping", "removal", "replacing")
+
+def read_trials(folders) -> tuple[dict, list]:
+    """({"P1/MAN": {metric: (N,)}}, [results.json docs]) of the run folders."""
+    trials, docs = {}, []
+    for folder in folders:
+        r = R.load(folder)
+        docs.append(r.doc)
+        t = r.trials
+        cols = {k: np.asarray(t[k]) for k in (t.columns if hasattr(t, "columns") else t)}
+        groups = cols.pop("group").astype(str)
+        for g in np.unique(groups):
+            sel = groups == g
+            m = {}
+            for k, v in cols.items():
+                if v.dtype.kind not in "fiub":
+                    continue
+                v = v[sel]
+                m[k] = v.astype(bool) if (k == "success" or k.endswith("_complete") or k.startswith("reached_")) else v
+            trials[g] = m
+    return trials, docs
 
 
-def fighting_table(res) -> str:
-    lines = ["| location | fight_impulse (N m s) | fight_work (J) | assist_impulse (N m s) |", "| --- | ---: | ---: | ---: |"]
-    for loc, row in res["fighting"].items():
-        lines.append(f"| {loc} | " + " | ".join(report.format_stat(row[k]) for k in
-                                                ("fight_impulse", "fight_work", "assist_impulse")) + " |")
+def completed_phases(m: dict) -> dict:
+    """The metrics with each phase duration kept only where the phase completed (the recipe's
+    phase_* count an unfinished phase up to the end of the trial)."""
+    out = dict(m)
+    for p in rc.PHASES:
+        out[f"phase_{p}"] = np.asarray(m[f"phase_{p}"])[np.asarray(m[f"phase_{p}_complete"], bool)]
+    return out
+
+
+def fighting_table(summaries, locations) -> str:
+    keys = ("fight_impulse", "fight_work", "assist_impulse")
+    lines = ["| location | fight_impulse (N m s) | fight_work (J) | assist_impulse (N m s) |",
+             "| --- | ---: | ---: | ---: |"]
+    for loc in locations:
+        lines.append(f"| {loc} | " + " | ".join(report.format_stat(summaries[f"{loc}/HSC"][k]) for k in keys) + " |")
     return "\n".join(lines)
 
 
-def markdown(res) -> str:
-    m = res["model"]
+def markdown(trials, docs) -> str:
+    locations = sorted({g.split("/")[0] for g in trials})
+    summaries = {g: R.summarize(completed_phases(trials[g])) for g in (f"{loc}/{c}" for loc in locations
+                                                                       for c in rc.CONDITIONS)}
+    t2 = rc.table_ii(trials, locations)
+    d0 = docs[0]
+    m = d0["model"]
+    runs = "; ".join(f"{', '.join(d['config']['task']['locations'])}: {d['wall_seconds']:.0f} s wall, {d['created']}"
+                     for d in docs)
     return "\n\n".join([
-        f"Run: seed {res['seed']}, {res['n_trials']} trials per condition and location (the same trials for "
-        f"every one), physics {res['physics']}, {res['wall_seconds']:.0f} s wall on {res['device'].get('backend', '?')} "
-        f"({res['created']}).",
+        f"Runs: seed {d0['seed']}, {d0['n_trials']} trials per condition and location (the same trials for every "
+        f"one), physics {d0['physics']} ({runs}).",
         f"Model: {m.get('n_demos')} demonstrations at P0 ({100 * m.get('demo_success', 0):.0f} % completed), "
         f"{m.get('n_points')} poses within the kept radius, one skill Gaussian + the variant; Sigma_H = "
-        f"diag{tuple(res['conditions']['sigma_h'])}, R_H = diag{tuple(res['conditions']['r_h'])}.",
-        "### Per condition and location (mean [95 % CI])\n\n" + res["table"],
-        "### Table II analogue: paired two-sided t-tests of the phase durations (p for P1, P2; mean "
-        "difference shared control minus MAN)\n\n" + res["table_ii_markdown"],
-        "### HSC: how much the operator fights the assistance (Table III question B)\n\n" + fighting_table(res),
-    ])
+        f"diag{tuple(d0['conditions']['sigma_h'])}, R_H = diag{tuple(d0['conditions']['r_h'])}.",
+        "Per condition and location (mean [95 % CI]; phases over the trials that completed them):\n\n"
+        + report.metric_table(summaries, rc.TABLE),
+        "Table II analogue: paired two-sided t-tests (scipy ttest_rel) of the phase durations on the trials that "
+        "completed the phase in both conditions (p for " + ", ".join(locations) + "; mean difference shared "
+        "control minus MAN):\n\n" + rc.table_ii_markdown(t2, locations),
+        "HSC, how much the operator fights the assistance (Table III question B):\n\n"
+        + fighting_table(summaries, locations),
+    ]), locations
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", help="the run folder (holding results.json)")
+    ap.add_argument("runs", nargs="+", help="run folders (holding results.json and trials.csv)")
     ap.add_argument("--md", default=None, help="write the markdown here (default: print)")
-    ap.add_argument("--figures", default=None, help="copy the figure into this folder")
+    ap.add_argument("--figures", default=None, help="draw the Fig. 6 analogue into this folder")
     a = ap.parse_args(argv)
-    run = Path(a.run)
-    res = json.loads((run / "results.json").read_text())
-    text = markdown(res)
+    trials, docs = read_trials(a.runs)
+    text, locations = markdown(trials, docs)
     if a.md:
         Path(a.md).write_text(text + "\n")
     else:
         print(text)
     if a.figures:
         Path(a.figures).mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(run / "fig6_phase_durations.png", Path(a.figures) / "collimator_fig6.png")
+        rc.fig6(trials, locations, Path(a.figures) / "collimator_fig6.png")
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ from jaxtele.sim import trial
 from jaxtele.static import FrozenMap
 
 __all__ = ["make_task", "fit", "groups", "run", "RECIPE", "PAPER_TABLE_II", "PHASES", "demonstrations",
-           "pose_params", "table_ii", "fig6"]
+           "pose_params", "table_ii", "table_ii_markdown", "fig6"]
 
 PHASES = ("grasping", "removal", "replacing")
 PAPER_TABLE_II = {("MAN", "HSC"): {"grasping": (0.62, 0.21), "removal": (0.47, 0.16), "replacing": (0.69, 0.24)},
@@ -173,7 +173,7 @@ def table_ii(trials: dict, locations) -> dict:
     return out
 
 
-def _table_ii_markdown(t2: dict, locations) -> str:
+def table_ii_markdown(t2: dict, locations) -> str:
     lines = ["| test | " + " | ".join(PHASES) + " |", "| --- |" + " --- |" * len(PHASES)]
     for name, row in t2.items():
         cells = []
@@ -235,7 +235,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
                 for loc in locations}
     res = B.header(cfg, n_trials, seed, t0)
     res.update(metrics=summaries, tests=[], table=report.metric_table(summaries, TABLE),
-               table_ii=t2, table_ii_markdown=_table_ii_markdown(t2, locations), paper_table_ii={
+               table_ii=t2, table_ii_markdown=table_ii_markdown(t2, locations), paper_table_ii={
                    f"MAN != {b}": {p: list(v) for p, v in row.items()} for (_, b), row in PAPER_TABLE_II.items()},
                fighting=fighting, model={k: v for k, v in settings.items() if k != "experiment"},
                conditions={"sigma_h": [cfg.arbiter.sigma_h_x, cfg.arbiter.sigma_h_y, cfg.arbiter.sigma_h_z],
