@@ -58,13 +58,12 @@ def test_scene_days_swap_and_wrist_against_numpy():
     # the wrist: grasp orientation at the rail, the start's beyond turn_distance, linear between
     one = jax.tree.map(lambda a: a[0], s)
     start_rpy = np.asarray(one.extras["start_rpy"])
-    for g in (0, 1):
-        rail = H.RAIL_POSITIONS[g]
-        for d in (0.0, 0.1, 0.2, 0.45):
-            x = rail + d * np.array([-1.0, 0.0, 0.0])
-            want = H.GRASP_RPY[g] + (start_rpy - H.GRASP_RPY[g]) * min(d / p.turn_distance, 1.0)
-            got = np.asarray(H.hand_rpy(p, one, jax.numpy.asarray(x), g, 0))
-            np.testing.assert_allclose(got, (want + np.pi) % (2 * np.pi) - np.pi, atol=1e-5)
+    gs = np.repeat([0, 1], 4)
+    ds = np.tile([0.0, 0.1, 0.2, 0.45], 2)
+    xs = H.RAIL_POSITIONS[gs] + ds[:, None] * np.array([-1.0, 0.0, 0.0])
+    got = np.asarray(jax.jit(jax.vmap(lambda x, g: H.hand_rpy(p, one, x, g, 0)))(xs, gs))
+    want = H.GRASP_RPY[gs] + (start_rpy - H.GRASP_RPY[gs]) * np.minimum(ds / p.turn_distance, 1.0)[:, None]
+    np.testing.assert_allclose(got, (want + np.pi) % (2 * np.pi) - np.pi, atol=1e-5)
     with pytest.raises(ValueError, match="days"):
         H.handrail_task(p, days=(10,))
     with pytest.raises(ValueError, match="grasp_radius"):
