@@ -11,7 +11,7 @@ on them (mean trajectory, nearest neighbour, one Gaussian HMM per rail, the Appr
 Method), each with its zero-false-alarm thresholds tuned on the training reaches.
 
 ``run``:
-1. Table 1: every classifier, streaming, on the reaches of each test set (``[analysis]``
+1. Table 1: every classifier, streaming, on the reaches of each test set (``[task]``
    test_days, plus the swapped-handrail set: the first test day with the rails' positions
    exchanged after training), ``n_trials`` reaches per set at the ``[operator]`` delay: total,
    classified correct, failed to classify, classified wrong, and the mean time from the

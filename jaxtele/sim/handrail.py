@@ -58,7 +58,6 @@ classifier's: the classifier only sees the pose.
 from __future__ import annotations
 
 import functools
-import math
 from typing import Any, NamedTuple
 
 import jax
@@ -70,7 +69,7 @@ from jaxtele import arbitration, intent
 from jaxtele import trajectory_features as tf
 from jaxtele.predictors import Belief, Predictor
 from jaxtele.sim import operators as ops
-from jaxtele.sim import tasks
+from jaxtele.sim import tasks, trial
 from jaxtele.sim.tasks import Task, TaskSample
 from jaxtele.static import static_dataclass
 from jaxtele.tphsmm import Frames
@@ -78,7 +77,8 @@ from jaxtele.tphsmm import Frames
 __all__ = ["SCENE", "ARM", "RAIL_TYPES", "RAIL_POSITIONS", "GRASP_RPY", "START_POS", "START_RPY",
            "APPROACH_OFFSET", "HandrailParams", "handrail_task", "handrail_sample", "day_offsets",
            "approach_points", "ApproachOperator", "approach_operator", "hand_rpy", "hand_pose",
-           "rail_poses", "intent_predictor", "autonomous_assistant", "uniform_predictor"]
+           "rail_poses", "intent_predictor", "autonomous_assistant", "uniform_predictor", "task_params",
+           "METHODS", "classifier", "make_arbiter", "make_assistant", "HandrailData", "scenes", "record"]
 
 SCENE = "baxter_dual"
 ARM = "right"
@@ -366,11 +366,6 @@ def autonomous_assistant(speed: float, dt: float):
     return assistant
 
 
-def switch_arbiter():
-    """Control to the robot (alpha 1) once the belief's confidence reaches 0.5 (a commit)."""
-    return arbitration.confidence_switch(1.0, 0.5)
-
-
 # ----------------------------------------------------------------------------- loop builders and recordings
 
 METHODS = ("mean", "nn", "hmm", "amm")
@@ -455,7 +450,6 @@ def record(loop, keys, samples, *, values=None, sample_every: int = 10, batch_si
     """Run the trials keys (E,) on samples (E,) (``scenes``) through the trial driver
     (``trial.run``) with values (default: the loop's base) and keep the hand poses every
     sample_every control steps up to the first grasp (inclusive). Returns HandrailData."""
-    from jaxtele.sim import trial
     params = task_params(loop.task)
     every = V.positive_int("sample_every", sample_every)
     dt = float(loop.control.dt)
