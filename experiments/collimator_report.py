@@ -52,6 +52,28 @@ def completed_phases(m: dict) -> dict:
     return out
 
 
+def power_at_n(trials, locations, n=11, n_draws=2000, seed=0) -> str:
+    """The paper's sample size: the fraction of n-pair subsamples (paired trials drawn without
+    replacement from the completed ones) whose paired t-test gives p < 0.05, per test and location."""
+    from scipy import stats
+    rng = np.random.default_rng(seed)
+    lines = [f"| test (n = {n} pairs) | " + " | ".join(rc.PHASES) + " |", "| --- |" + " ---: |" * len(rc.PHASES)]
+    for other in ("HSC", "SSC"):
+        cells = []
+        for phase in rc.PHASES:
+            rates = []
+            for loc in locations:
+                a, b = trials[f"{loc}/MAN"], trials[f"{loc}/{other}"]
+                both = np.asarray(a[f"phase_{phase}_complete"], bool) & np.asarray(b[f"phase_{phase}_complete"], bool)
+                x, y = np.asarray(a[f"phase_{phase}"])[both], np.asarray(b[f"phase_{phase}"])[both]
+                idx = np.stack([rng.choice(x.size, n, replace=False) for _ in range(n_draws)])
+                p = stats.ttest_rel(x[idx], y[idx], axis=1).pvalue
+                rates.append(f"{100 * np.mean(p < 0.05):.0f} %")
+            cells.append(", ".join(rates))
+        lines.append(f"| MAN != {other} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def fighting_table(summaries, locations) -> str:
     keys = ("fight_impulse", "fight_work", "assist_impulse")
     lines = ["| location | fight_impulse (N m s) | fight_work (J) | assist_impulse (N m s) |",
@@ -83,6 +105,8 @@ def markdown(trials, docs) -> str:
         "control minus MAN):\n\n" + rc.table_ii_markdown(t2, locations),
         "HSC, how much the operator fights the assistance (Table III question B):\n\n"
         + fighting_table(summaries, locations),
+        "At the paper's sample size (11 subjects): how often a paired t-test on 11 of these pairs finds p < 0.05 "
+        "(2,000 subsamples; " + ", ".join(locations) + "):\n\n" + power_at_n(trials, locations),
     ]), locations
 
 
