@@ -135,10 +135,10 @@ def _parser():
     tu.add_argument("--steps", type=int, default=None, help="optimiser steps (default: [tune] steps)")
 
     bp = sub.add_parser("bench-predict", help="every goal predictor on the same trajectories (issue 13's benchmark)",
-                        description="Every goal predictor on the same held-out trajectories of four data sets "
-                                    "(pbdlib reach, rotated letters, simulated VR / depth-camera operators): "
-                                    "accuracy and log-loss against the fraction observed, with intervals "
-                                    "(jaxtele.predictor_bench). Writes results.json and the raw beliefs to --out.")
+                        description="Every goal predictor on the same held-out trajectories of five data sets "
+                                    "(pbdlib reach, rotated letters, simulated VR / depth-camera operators, "
+                                    "paper 003's handrails): accuracy and log-loss against the fraction observed, "
+                                    "with intervals (jaxtele.predictor_bench). Writes results.json and the raw beliefs to --out.")
     bp.add_argument("--quick", action="store_true", help="small data sets and grids (a smoke run)")
     bp.add_argument("--only", nargs="*", default=None, metavar="NAME", help="data set names")
     bp.add_argument("--out", default="jaxtele-predict", help="output folder (default: jaxtele-predict)")

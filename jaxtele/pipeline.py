@@ -273,7 +273,8 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
     return Loop(task=task, physics=cfg.physics, n_steps=n_steps(cfg, task), control=control,
                 make_predictor=make_predictor, make_arbiter=make_arbiter,
                 make_assistant=make_assistant, base=FrozenMap(parameters(cfg)), model=model,
-                settings=FrozenMap({**settings, "experiment": cfg.experiment}), operator=ops.human(buffer))
+                settings=FrozenMap({**settings, "experiment": cfg.experiment}),
+                operator=ops.human(buffer) if recipe.make_operator is None else recipe.make_operator(task, buffer))
 
 
 def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:

@@ -12,13 +12,15 @@ BASE = 'experiment = "reach"\n'
 
 def test_every_shipped_config_loads_with_defaults_filled():
     cfgs = C.shipped()
-    assert set(cfgs) == {"reach", "peg_in_hole", "pointing"}
+    assert set(cfgs) == {"reach", "peg_in_hole", "pointing", "collimator", "handrail", "ear"}
     for name, path in cfgs.items():
         cfg = C.load(name)
         assert cfg == C.load(path)                      # by name or by path, the same
         assert hash(cfg) == hash(C.load(path))
         assert cfg.name == name and cfg.experiment == name
-        assert cfg.physics == "auto"                    # MJX on an accelerator, kinematic on a CPU
+        # MJX on an accelerator, kinematic on a CPU; the collimator and handrail loops have a kinematic
+        # plant only (their configs say so)
+        assert cfg.physics == ("kinematic" if name in ("collimator", "handrail") else "auto"), name
         d = cfg.as_dict()
         assert set(d) == set(C._TOP) | set(C.SCHEMAS[name])
         for section, fields in C.SCHEMAS[name].items():

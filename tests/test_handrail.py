@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxtele import config as C
-from jaxtele import recipes, sweep
+from jaxtele import pipeline, recipes, sweep
 from jaxtele.recipes import handrail as RH
 from jaxtele.sim import handrail as H
 from jaxtele.sim import operators as ops
@@ -122,3 +122,5 @@ def test_sweep_over_delay_and_threshold_scale(run, tmp_path):
     assert sorted(set(res["points"]["predictor.threshold_scale"])) == [1.0, 3.0]
     assert all(np.isfinite(s["completion_time"]["mean"]) for s in res["summaries"])
     assert (tmp_path / "handrail-sweep" / "results.json").exists()
+    # the sweep's loop runs the run's operator (the recipe's make_operator), not the plain one
+    assert isinstance(pipeline.build(cfg).operator, H.ApproachOperator)

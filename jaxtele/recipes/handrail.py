@@ -48,8 +48,8 @@ from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 from jaxtele.static import FrozenMap
 
-__all__ = ["RECIPE", "HandrailModels", "PAPER_TABLE1", "make_task", "task_params", "fit", "make_predictor", "make_loop",
-           "record_days", "table1", "classify", "run"]
+__all__ = ["RECIPE", "HandrailModels", "PAPER_TABLE1", "make_task", "task_params", "fit", "make_operator",
+           "make_predictor", "make_loop", "record_days", "table1", "classify", "run"]
 
 PAPER_TABLE1 = {
     "HMM 6/16": {"total": 28, "correct": 26, "failed": 2, "wrong": 0, "time_delta": 6.9},
@@ -114,7 +114,6 @@ def make_loop(task, op_params, device, *, model=None, settings=None, n_steps=Non
     """The handrail closed loop (the approach operator of the task): model None records (uniform
     belief), else the settings' classifier triggers the robot's completion at ``arbiter.alpha``."""
     control = trial.ControlParams()
-    p = H.task_params(task)
     buffer = buffer or _buffer([float(op_params.delay)], control.dt)
     base = {**trial.parameter_defaults(op_params, device), "arbiter.alpha": float(alpha),
             "predictor.threshold_scale": float(threshold_scale)}
@@ -122,7 +121,13 @@ def make_loop(task, op_params, device, *, model=None, settings=None, n_steps=Non
                       control=control, make_predictor=make_predictor, make_arbiter=H.make_arbiter,
                       make_assistant=H.make_assistant, base=FrozenMap(base), model=model,
                       settings=FrozenMap(settings or {"method": "amm", "sample_every": 10}),
-                      operator=H.approach_operator(p, buffer))
+                      operator=make_operator(task, buffer))
+
+
+def make_operator(task, buffer):
+    """The task's approach operator with a delay buffer of ``buffer`` steps: the operator of the run,
+    of ``pipeline.build`` and so of sweeps and tuning (``Recipe.make_operator``)."""
+    return H.approach_operator(H.task_params(task), buffer)
 
 
 def make_predictor(loop, sample, values, soft):
@@ -337,4 +342,5 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
 
 
 RECIPE = register(Recipe(name="handrail", make_task=make_task, fit=fit, make_predictor=make_predictor,
-                         make_arbiter=H.make_arbiter, make_assistant=H.make_assistant, run=run, key_split=2))
+                         make_arbiter=H.make_arbiter, make_assistant=H.make_assistant, run=run, key_split=2,
+                         make_operator=make_operator))

@@ -30,7 +30,7 @@ of its config section, e.g. ``[arbiter] params = {gain = 0.5}`` -> ``values["arb
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Callable, NamedTuple, Optional
 
 from jaxtele import config as C
 from jaxtele.recipes import builders as B
@@ -74,6 +74,7 @@ class Recipe(NamedTuple):
     key_split: int = 2
     categorical: FrozenMap = FrozenMap()
     schema: str = ""
+    make_operator: Optional[Callable] = None     # (task, max_delay_steps) -> operator; None: operators.human
 
 
 RECIPES: dict[str, Recipe] = {}
