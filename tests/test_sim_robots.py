@@ -116,7 +116,7 @@ def test_scene_metadata(scenes, scene):
     spec = robots.ROBOTS[robots.SCENES[scene].robot]
     assert isinstance(mjx_model, mjx.Model)
     assert hash(robot) == hash(robots.ROBOTS[spec.name].build(mj_model, scene))
-    assert [a.name for a in robot.arms] == ["left", "right"]
+    assert [a.name for a in robot.arms] == (["wam"] if spec.name == "wam" else ["left", "right"])   # the one-arm WAM
     assert (robot.nq, robot.nu) == (mj_model.nq, mj_model.nu)
     if scene == "peg_in_hole_contact":
         # the one contact pair family: the peg (contype 2) against the slot's five boxes (conaffinity 2)

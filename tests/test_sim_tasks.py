@@ -48,9 +48,11 @@ def test_sample_shapes_and_determinism(all_tasks, samples, name):
                        2 * (v[..., 1] * v[..., 2] - w[..., 0] * v[..., 0]),
                        1 - 2 * (v[..., 0] ** 2 + v[..., 1] ** 2)], -1)
     np.testing.assert_allclose(np.asarray(s.ee_rot)[..., :, 2], z_axis, atol=1e-12)
+    # one key alone gives the batch's scene: to the last ulp (eager and the vmapped program are rounded
+    # differently at the suite's XLA backend level)
     again = task.sample(jax.random.split(jax.random.PRNGKey(0), N)[3])
     for a, b in zip(jax.tree.leaves(again), jax.tree.leaves(jax.tree.map(lambda x: x[3], s))):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-14, atol=1e-15)
 
 
 def test_reach_objects(all_tasks, samples):
