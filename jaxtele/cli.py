@@ -90,7 +90,7 @@ def _parser():
                                      "(model/) and its demonstrations (demos.npz). A failed run leaves nothing "
                                      "behind; an existing folder is kept (the run goes to <name>-2) unless "
                                      "--overwrite.")
-    run.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name (reach, peg_in_hole, pointing)")
+    run.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name (jaxtele list)")
     run.add_argument("--trials", type=int, default=None, help="trials per group (default: the config's n_trials)")
     run.add_argument("--seed", type=int, default=None, help="random seed (default: the config's seed)")
     run.add_argument("--out", default="results", help="output directory (default: %(default)s)")
