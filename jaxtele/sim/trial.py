@@ -545,14 +545,7 @@ def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weigh
     rec = run_trial(k_operator, sample, op, device, pred, loop.make_arbiter(loop, values, soft),
                     loop.make_assistant(loop), loop.control, task=loop.task, n_steps=loop.n_steps,
                     physics=loop.physics, operator=loop.operator, smooth_select=soft is not None)
-    m = sim_metrics.compute(rec, loop.task.metric_spec)
-    m["cost"] = m["completion_time"] + path_weight * m["path_length"]
-    if soft is not None:
-        s = sim_metrics.soft(rec, loop.task.metric_spec, temperature=soft.temperature)
-        m.update(s, soft_cost=s["soft_completion_time"] + path_weight * s["soft_path_length"])
-    if with_records:
-        return m, rec, sample
-    return m
+    return _trial_metrics(loop, rec, sample, soft, path_weight, with_records)
 
 
 def _own(loop: Loop, values: dict, k_operator, sample, soft: Optional[Soft], path_weight: float, with_records: bool):
@@ -561,8 +554,15 @@ def _own(loop: Loop, values: dict, k_operator, sample, soft: Optional[Soft], pat
     own_trial(loop, values, key, sample, soft) -> (record, extra metrics {name: ()}); the record has
     the fields ``sim_metrics.compute`` reads (those of TrialRecord), the metrics and cost as above."""
     rec, extra = loop.task.own_trial(loop, values, k_operator, sample, soft)
+    return _trial_metrics(loop, rec, sample, soft, path_weight, with_records, extra)
+
+
+def _trial_metrics(loop: Loop, rec, sample, soft: Optional[Soft], path_weight: float, with_records: bool,
+                   extra: Optional[dict] = None):
+    """One trial's metrics from its record (plus ``extra``), its cost, with soft its soft metrics and
+    soft cost; with with_records (metrics, record, sample)."""
     m = sim_metrics.compute(rec, loop.task.metric_spec)
-    m.update(extra)
+    m.update(extra or {})
     m["cost"] = m["completion_time"] + path_weight * m["path_length"]
     if soft is not None:
         s = sim_metrics.soft(rec, loop.task.metric_spec, temperature=soft.temperature)
