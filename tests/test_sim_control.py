@@ -1,6 +1,6 @@
 """End-effector control: quaternion error vs SciPy, the IK Jacobian vs CPU mujoco.mj_jacSite,
 IK reaching FK-sampled targets within limits, gradients through the IK vs finite differences,
-control_step tracking, rate limits and gripper, and vmap == single runs.
+control_step tracking, rate limits and gripper, and batched trials kept apart.
 
 MJX compiles slowly on CPU: every jitted function below is module level and sees one shape."""
 import functools
@@ -171,7 +171,7 @@ def _step(mjx_model, robot, data, target_pos, gripper):
                                 n_substeps=N_SUB, n_iter=3)
 
 
-_step_single = jax.jit(_step, static_argnames=("robot",))
+# one compiled control step for the file (MJX compiles slowly): the batched one, as trials run it
 _step_batch = jax.jit(jax.vmap(_step, in_axes=(None, None, 0, 0, 0)), static_argnames=("robot",))
 
 
@@ -181,37 +181,49 @@ def _committed(tree):
     return jax.device_put(tree, jax.devices()[0])
 
 
+def _home_batch(mjx_model, robot, n):
+    d0 = jax.device_get(robots.home_data(mjx_model, robot))     # NumPy leaves: no compile per leaf shape
+    return _committed(jax.tree_util.tree_map(lambda x: np.stack([x] * n), d0))
+
+
+def _row(tree, i):
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
 @pytest.fixture(scope="module")
 def tracking(reach):
-    """Run 40 control steps (0.8 s) toward FK-sampled targets with the grippers closing."""
+    """Run 40 control steps (0.8 s) from home toward two FK-sampled targets (a batch of 2) with
+    the grippers closing. Returns targets (2, A, 3) and the per-trial histories (41 Data each)."""
     mj_model, mjx_model, robot = reach
-    q_goal = _sample_configs(robot, np.random.default_rng(5), 1, 0.5)[0]
-    target, _ = _cpu_ee(mj_model, robot, q_goal)
-    data = _committed(robots.home_data(mjx_model, robot))
+    q_goals = _sample_configs(robot, np.random.default_rng(5), 2, 0.5)
+    targets = np.array([_cpu_ee(mj_model, robot, q)[0] for q in q_goals])
+    data = _home_batch(mjx_model, robot, 2)
     hist = [data]
     for _ in range(40):
-        hist.append(_step_single(mjx_model, robot, hist[-1], target, np.ones(2)))
-    return target, hist
+        hist.append(_step_batch(mjx_model, robot, hist[-1], targets, np.ones((2, 2))))
+    hist = jax.device_get(hist)
+    return targets, [[_row(d, i) for d in hist] for i in range(2)]
 
 
 def test_control_step_drives_the_end_effectors_to_the_target(reach, tracking):
     mj_model, _, robot = reach
-    target, hist = tracking
-    err = [np.linalg.norm(_cpu_ee(mj_model, robot, np.asarray(d.qpos))[0] - target, axis=-1)
-           for d in hist]
-    assert err[0].min() > 0.05
-    assert np.all(err[-1] < 0.01)
-    assert np.all(np.isfinite(np.asarray(hist[-1].qvel)))
-    # orientation kept: target_quat None holds the home orientation (the start pose here)
-    r0 = _cpu_ee(mj_model, robot, np.asarray(hist[0].qpos))[1]
-    r1 = _cpu_ee(mj_model, robot, np.asarray(hist[-1].qpos))[1]
-    for a in range(2):
-        assert np.linalg.norm(Rotation.from_matrix(r1[a] @ r0[a].T).as_rotvec()) < 0.01
+    targets, hists = tracking
+    for target, hist in zip(targets, hists):
+        err = [np.linalg.norm(_cpu_ee(mj_model, robot, np.asarray(d.qpos))[0] - target, axis=-1)
+               for d in hist]
+        assert err[0].min() > 0.05
+        assert np.all(err[-1] < 0.01)
+        assert np.all(np.isfinite(np.asarray(hist[-1].qvel)))
+        # orientation kept: target_quat None holds the home orientation (the start pose here)
+        r0 = _cpu_ee(mj_model, robot, np.asarray(hist[0].qpos))[1]
+        r1 = _cpu_ee(mj_model, robot, np.asarray(hist[-1].qpos))[1]
+        for a in range(2):
+            assert np.linalg.norm(Rotation.from_matrix(r1[a] @ r0[a].T).as_rotvec()) < 0.01
 
 
 def test_control_step_rate_limits_and_grippers(reach, tracking):
     mj_model, mjx_model, robot = reach
-    _, hist = tracking
+    _, (hist, _) = tracking
     dt = N_SUB * float(mjx_model.opt.timestep)
     ctrl = np.array([np.asarray(d.ctrl) for d in hist])
     moved = False
@@ -227,20 +239,24 @@ def test_control_step_rate_limits_and_grippers(reach, tracking):
     assert moved  # the limit was active at some step
 
 
-def test_vmapped_control_step_equals_single_runs(reach):
+def test_batched_control_step_keeps_trials_apart(reach):
+    """A trial's step does not depend on the other trials of its batch: each of two trials stepped
+    beside the other, beside itself, and in the swapped order gives the same state (the suite's one
+    compiled control step is the batched one)."""
     mj_model, mjx_model, robot = reach
     rng = np.random.default_rng(6)
     targets = np.array([_cpu_ee(mj_model, robot, q)[0] for q in _sample_configs(robot, rng, 2, 0.5)])
     grip = np.array([[0.0, 1.0], [1.0, 0.3]])
-    d0 = _committed(robots.home_data(mjx_model, robot))
-    batch = _committed(jax.jit(lambda d: jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), d))(d0))
-    singles = [d0, d0]
+    orders = ([0, 1], [1, 0], [0, 0], [1, 1])
+    batches = [_home_batch(mjx_model, robot, 2) for _ in orders]
     for _ in range(3):
-        batch = _step_batch(mjx_model, robot, batch, targets, grip)
-        singles = [_step_single(mjx_model, robot, s, targets[i], grip[i])
-                   for i, s in enumerate(singles)]
-    qb, cb = np.asarray(batch.qpos), np.asarray(batch.ctrl)
+        batches = [_step_batch(mjx_model, robot, b, targets[o], grip[o]) for b, o in zip(batches, orders)]
+    got = {i: [] for i in range(2)}
+    for b, o in zip(batches, orders):
+        for row, i in enumerate(o):
+            got[i].append((np.asarray(b.qpos[row]), np.asarray(b.ctrl[row])))
     for i in range(2):
-        np.testing.assert_allclose(qb[i], singles[i].qpos, atol=1e-9)
-        np.testing.assert_allclose(cb[i], singles[i].ctrl, atol=1e-9)
-    assert np.abs(qb[0] - qb[1]).max() > 1e-3
+        for q, c in got[i][1:]:
+            np.testing.assert_allclose(q, got[i][0][0], atol=1e-12)
+            np.testing.assert_allclose(c, got[i][0][1], atol=1e-12)
+    assert np.abs(got[0][0][0] - got[1][0][0]).max() > 1e-3
