@@ -117,6 +117,12 @@ def _apply_step(u, opt_state, keys, *, step: Step):
     return u_new, opt_state, value, dict(zip(step.names, g / span)), dict(zip(step.names, lo + span * u))
 
 
+def compiled_steps() -> int:
+    """How many compiled tuning steps this process holds (one per Step and batch shape): a resumed
+    run reuses the step that the interrupted one compiled (``trial.compiled_loops`` for the loops)."""
+    return _apply_step._cache_size()
+
+
 def make_step(loop, spec: dict, soft: PL.Soft, optimizer: str = "adam", learning_rate: float = 0.05, *,
               path_weight=0.0) -> Step:
     """The tuning step on the normalised parameters u in [0, 1]^n (names in the order of spec):

@@ -171,12 +171,14 @@ def reference(runs):
     pts = sweep.points(cfg)
     keys = np.asarray(PL.trial_keys(cfg, 0, N))
     values = {k: np.repeat(np.asarray(v, float), N) for k, v in pts.items()}
+    loops = trial.compiled_loops()
     m = trial.run(PL.build(cfg), values, np.tile(keys, (P, 1)), batch_size=8)
-    return pts, {k: np.asarray(v).reshape(P, N) for k, v in m.items()}
+    return pts, {k: np.asarray(v).reshape(P, N) for k, v in m.items()}, trial.compiled_loops() - loops
 
 
 def test_each_point_equals_pipeline_evaluate(runs, reference):
-    pts, ref = reference
+    pts, ref, new_loops = reference
+    assert new_loops == 0       # a one-device sweep runs the run's compiled loop (unplaced arrays)
     res = runs["c8"]
     assert res["points"] == pts and res["n_points"] == P and res["n_trials"] == N and res["evaluations"] == P * N
     assert pts == {"arbiter.alpha_min": [0.0, 0.0, 0.6, 0.6], "arbiter.sigmoid_o": [0.0, 4.0, 0.0, 4.0]}

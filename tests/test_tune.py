@@ -22,6 +22,7 @@ import pytest
 
 import _multiprocess_sweep as H
 from jaxtele import pipeline as PL, tune
+from jaxtele.sim import trial
 
 IDEAL = {"device.noise_std": 0.0, "device.dropout_prob": 0.0, "device.offset_std": 0.0, "device.sample_rate": 0.0}
 NAMES = ("arbiter.alpha_min", "arbiter.sigmoid_o", "predictor.beta")
@@ -155,9 +156,13 @@ def runs(setup, tmp_path_factory):
     cfg = setup[0]
     a, b = tmp_path_factory.mktemp("killed"), tmp_path_factory.mktemp("straight")
     killed = tune.run(cfg, out=a, stop_after=3)          # checkpoint at step 2; step 3 is lost
+    compiled = [(tune.compiled_steps(), trial.compiled_loops())]
     resumed = tune.run(cfg, out=a)
+    compiled.append((tune.compiled_steps(), trial.compiled_loops()))
     straight = tune.run(cfg, out=b)
-    return {"cfg": cfg, "a": a, "b": b, "killed": killed, "resumed": resumed, "straight": straight}
+    compiled.append((tune.compiled_steps(), trial.compiled_loops()))
+    return {"cfg": cfg, "a": a, "b": b, "killed": killed, "resumed": resumed, "straight": straight,
+            "compiled": compiled}
 
 
 def test_resumed_run_equals_uninterrupted(runs):
@@ -170,6 +175,10 @@ def test_resumed_run_equals_uninterrupted(runs):
     assert resumed["tuned"] == straight["tuned"] and resumed["initial"] == straight["initial"]
     for g in ("initial", "tuned"):
         assert resumed["metrics"][g] == straight["metrics"][g]
+    # (tuning steps, trial loops) compiled after each run: the resumed run compiles no step (a resume
+    # from orbax's committed arrays would be another jit entry), the second run nothing at all
+    after_killed, after_resumed, after_straight = runs["compiled"]
+    assert after_resumed[0] == after_killed[0] and after_straight == after_resumed, runs["compiled"]
 
 
 def test_results_and_output_folder(runs):
