@@ -229,7 +229,7 @@ def _hsc_gain(cov_a, R, A, B, n_iter):
     return cho_solve((jnp.linalg.cholesky(0.5 * (H + H.T)), True), B.T @ P @ A)
 
 
-def hsc_gain_isotropic(cov_a, r_h, A, B, *, n_iter=12):
+def hsc_gain_isotropic(cov_a, r_h, A, B, *, n_iter=12, smooth=False):
     """``hsc_gain`` for an isotropic interface and a diagonal R_H, without a 6 x 6 Riccati solve.
 
     With A = a (x) I_3, B = b (x) I_3 (``hsc_system`` of scalar inertia and damping) and R_H =
@@ -243,6 +243,15 @@ def hsc_gain_isotropic(cov_a, r_h, A, B, *, n_iter=12):
     cov_a: (3, 3) SPD; r_h: (3,) positive (the diagonal of R_H); A: (6, 6), B: (6, 3) isotropic
     (checked when concrete); n_iter: doubling steps (quadratic convergence; 12 is ample for the
     paper's costs). Returns K (3, 6).
+
+    smooth: for gradients. The derivative of ``eigh``'s eigenvectors divides by the eigenvalue gaps
+    (NaN where two coincide, e.g. the variant's 10 I with R_H = diag(75, 75, 150)); with smooth=True
+    the two matrix functions V diag(kp) V', V diag(kd) V' of the whitened precision are
+    differentiated instead by the Daleckii-Krein formula, V (D o (V' dW V)) V' with the divided
+    differences D_ij = (k_i - k_j) / (lambda_i - lambda_j), and the mean of the two eigenvalues'
+    derivatives dk/dlambda where |lambda_i - lambda_j| <= 1e-3 max |lambda| (finite everywhere,
+    exact at ties). The value is the same K to rounding (smooth=False is kept bit for bit for the
+    results already computed with it).
     """
     cov_a, r_h, A, B = jnp.asarray(cov_a), jnp.asarray(r_h), jnp.asarray(A), jnp.asarray(B)
     if V.is_concrete(cov_a, r_h, A, B):
@@ -258,8 +267,9 @@ def hsc_gain_isotropic(cov_a, r_h, A, B, *, n_iter=12):
         if not (np.allclose(a, iso_a, atol=1e-12) and np.allclose(b, iso_b, atol=1e-12)):
             raise ValueError("A, B: expected an isotropic interface (hsc_system of scalar inertia and damping)")
     dtype = jnp.result_type(cov_a, r_h, A, B, float)
-    return _hsc_gain_iso(cov_a.astype(dtype), r_h.astype(dtype), A.astype(dtype), B.astype(dtype),
-                         V.positive_int("n_iter", n_iter))
+    core = _hsc_gain_iso_smooth if smooth else _hsc_gain_iso
+    return core(cov_a.astype(dtype), r_h.astype(dtype), A.astype(dtype), B.astype(dtype),
+                V.positive_int("n_iter", n_iter))
 
 
 def _inv2(m):
@@ -293,6 +303,69 @@ def _hsc_gain_iso(cov_a, r_h, A, B, n_iter):
     kp, kd = k[:, 0, 0], k[:, 0, 1]
     left, right = vec / s[:, None], vec.T * s[None, :]
     return jnp.concatenate([left @ (kp[:, None] * right), left @ (kd[:, None] * right)], axis=1)
+
+
+def _iso_lqr(lam, a, b, n_iter):
+    """(kp (n,), kd (n,)): the gains of n 2-state LQRs x+ = a x + b u, state cost diag(lam_i, 0),
+    control cost 1 (structure-preserving doubling, as ``_hsc_gain_iso``); elementwise in lam (n,)."""
+    n = lam.shape[0]
+    eye = jnp.eye(2, dtype=lam.dtype)
+    Ak = jnp.broadcast_to(a, (n, 2, 2))
+    Gk = jnp.broadcast_to(b @ b.T, (n, 2, 2))
+    Hk = jnp.zeros((n, 2, 2), lam.dtype).at[:, 0, 0].set(lam)
+
+    def step(c, _):
+        Ak, Gk, Hk = c
+        W = _inv2(eye + Gk @ Hk)
+        At = jnp.swapaxes(Ak, -1, -2)
+        return (Ak @ W @ Ak, Gk + Ak @ W @ Gk @ At, Hk + At @ Hk @ W @ Ak), None
+
+    (_, _, P), _ = jax.lax.scan(step, (Ak, Gk, Hk), None, length=n_iter)
+    bt = jnp.broadcast_to(b.T, (n, 1, 2))
+    k = (bt @ P @ a) / (1.0 + bt @ P @ b)
+    return k[:, 0, 0], k[:, 0, 1]
+
+
+_TIE = 1e-3        # relative eigenvalue gap below which the divided difference is the mean derivative
+
+
+@partial(jax.custom_jvp, nondiff_argnums=(3,))
+def _spectral_gains(w, a, b, n_iter):
+    """(Fp (3, 3), Fd (3, 3)) = V diag(kp(lambda)) V', V diag(kd(lambda)) V' for the symmetric w = V
+    diag(lambda) V' (``_iso_lqr``'s gains as matrix functions of w)."""
+    lam, vec = jnp.linalg.eigh(0.5 * (w + w.T))
+    kp, kd = _iso_lqr(lam, a, b, n_iter)
+    return (vec * kp) @ vec.T, (vec * kd) @ vec.T
+
+
+@_spectral_gains.defjvp
+def _spectral_gains_jvp(n_iter, primals, tangents):
+    w, a, b = primals
+    dw, da, db = tangents
+    lam, vec = jnp.linalg.eigh(0.5 * (w + w.T))
+    gains = lambda l, a_, b_: _iso_lqr(l, a_, b_, n_iter)        # noqa: E731
+    (kp, kd), (dkp, dkd) = jax.jvp(gains, (lam, a, b), (jnp.zeros_like(lam), da, db))
+    _, (kp1, kd1) = jax.jvp(lambda l: gains(l, a, b), (lam,), (jnp.ones_like(lam),))   # dk_i / dlambda_i
+    gap = lam[:, None] - lam[None, :]
+    tie = jnp.abs(gap) <= _TIE * jnp.max(jnp.abs(lam))
+    safe_gap = jnp.where(tie, 1.0, gap)
+    dwv = vec.T @ (0.5 * (dw + dw.T)) @ vec
+
+    def tangent(k, k1, dk):
+        dd = jnp.where(tie, 0.5 * (k1[:, None] + k1[None, :]), (k[:, None] - k[None, :]) / safe_gap)
+        return vec @ (dd * dwv + jnp.diag(dk)) @ vec.T
+
+    out = ((vec * kp) @ vec.T, (vec * kd) @ vec.T)
+    return out, (tangent(kp, kp1, dkp), tangent(kd, kd1, dkd))
+
+
+@partial(jax.jit, static_argnums=4)
+def _hsc_gain_iso_smooth(cov_a, r_h, A, B, n_iter):
+    s = jnp.sqrt(r_h)
+    prec = cho_solve((jnp.linalg.cholesky(cov_a), True), jnp.eye(3, dtype=cov_a.dtype))
+    fp, fd = _spectral_gains(prec / (s[:, None] * s[None, :]), A[::3, ::3], B[::3, :1], n_iter)
+    scale = s[None, :] / s[:, None]                           # R^-1/2 F R^1/2
+    return jnp.concatenate([fp * scale, fd * scale], axis=1)
 
 
 def hsc_torque(K, mean_a, q_s, omega_s=None):

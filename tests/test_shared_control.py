@@ -136,6 +136,44 @@ def test_isotropic_hsc_gain_equals_the_full_dare():
         sc.hsc_gain_isotropic(cov_a, np.array([1.0, -1.0, 1.0]), A, B)
 
 
+def test_smooth_isotropic_gain_differentiates_through_repeated_eigenvalues():
+    """hsc_gain_isotropic(smooth=True): the same K (the scipy DARE reference), and its derivative in
+    R_H and Sigma_A equal to central differences of the scipy reference, also at the variant's 10 I
+    with R_H = diag(75, 75, 150) (tied eigenvalues), where the derivative through eigh is NaN."""
+    A, B = sc.hsc_system(0.05, 0.5, 0.02)
+    A_ref, B_ref = _np_zoh(0.05 * np.eye(3), 0.5 * np.eye(3), 0.02)
+    w = np.arange(18.0).reshape(3, 6) / 18.0
+
+    def ref(cov_a, r):
+        Q = np.zeros((6, 6))
+        Q[:3, :3] = np.linalg.inv(cov_a)
+        P = scipy.linalg.solve_discrete_are(A_ref, B_ref, Q, np.diag(r))
+        return np.sum(w * np.linalg.solve(np.diag(r) + B_ref.T @ P @ B_ref, B_ref.T @ P @ A_ref))
+
+    rng = np.random.default_rng(7)
+    L = rng.normal(size=(3, 3)) * 0.05
+    r = np.asarray(sc.PAPER_R_H)
+    D = rng.normal(size=(3, 3))
+    D = D + D.T
+    n = 24             # doubling steps: converged also at the variant's small state cost (12 is 2.5e-4 off there)
+    for cov_a in (10.0 * np.eye(3), L @ L.T + 1e-4 * np.eye(3)):
+        K = sc.hsc_gain_isotropic(cov_a, r, A, B, smooth=True, n_iter=n)
+        np.testing.assert_allclose(K, sc.hsc_gain_isotropic(cov_a, r, A, B, n_iter=n), rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(np.sum(w * np.asarray(K)), ref(cov_a, r), rtol=1e-8)
+        f = jax.grad(lambda c, rr: jnp.sum(w * sc.hsc_gain_isotropic(c, rr, A, B, smooth=True, n_iter=n)),
+                     argnums=(0, 1))
+        g_cov, g_r = f(jnp.asarray(cov_a), jnp.asarray(r))
+        for i in range(3):
+            h = 1e-4 * r[i]
+            e = np.eye(3)[i] * h
+            assert float(g_r[i]) == pytest.approx((ref(cov_a, r + e) - ref(cov_a, r - e)) / (2 * h), rel=1e-5)
+        h = 1e-6 * np.abs(cov_a).max()
+        fd = (ref(cov_a + h * D, r) - ref(cov_a - h * D, r)) / (2 * h)
+        assert float(jnp.sum(g_cov * D)) == pytest.approx(fd, rel=1e-4)
+    plain = jax.grad(lambda rr: jnp.sum(w * sc.hsc_gain_isotropic(10.0 * jnp.eye(3), rr, A, B)))(jnp.asarray(r))
+    assert np.all(np.isnan(np.asarray(plain)))            # why the loop's soft trials need smooth=True
+
+
 def test_variant_turns_assistance_off_outside_the_demonstrations(skill):
     mean, cov, gmm = skill
     assert gmm.weights.shape == (2,)
