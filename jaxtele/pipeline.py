@@ -16,7 +16,9 @@ Parameters are named ``table.key`` after the config tables they override (``para
 lists them with their base values): every float key of ``[arbiter]`` and ``[predictor]`` (e.g.
 ``arbiter.alpha``, ``arbiter.threshold``, ``arbiter.sigmoid_a``, ``arbiter.alpha_min``,
 ``predictor.beta``), every ``OperatorParams`` field (``operator.delay``, ...) and every
-``DeviceParams`` field of the configured device (``device.noise_std``, ...). A recipe's categorical
+``DeviceParams`` field of the configured device (``device.noise_std``, ...), and where the config's
+task uses paper 001's skeleton (``[task] skeleton = true``) the residual's variances
+``task.skeleton_bias_var`` / ``task.skeleton_noise_var`` (``jaxtele.sim.skeleton.PARAMETERS``). A recipe's categorical
 parameters (``arbiter.method`` of pointing: "none", "sigmoid", "step") take their names and enter
 the loop as their index, so they too share one compilation. ``physics`` changes the compiled
 function: it is the one *static* parameter (``STATIC``); a sweep over it builds one loop per value.
@@ -65,6 +67,7 @@ from jaxtele.recipes import builders as B
 from jaxtele.recipes import registry
 from jaxtele.sim import demos as sim_demos
 from jaxtele.sim import operators as ops
+from jaxtele.sim import skeleton
 from jaxtele.sim import trial
 from jaxtele.sim.trial import Loop, Soft
 from jaxtele.static import FrozenMap
@@ -98,6 +101,8 @@ def parameters(cfg: C.Config) -> dict:
         for k, v in cfg.tables[table].params.items():
             base[f"{table}.{k}"] = float(v)
     base.update(trial.parameter_defaults(C.operator_params(cfg), C.device_params(cfg)))
+    if getattr(cfg.task, "skeleton", False):
+        base.update({name: float(getattr(cfg.task, name.partition(".")[2])) for name in skeleton.PARAMETERS})
     return base
 
 
@@ -279,7 +284,7 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
 
 def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
     """Range-check concrete parameter values {name: () or (E,)} before any trial runs, with the one
-    definition of each range: the config schema's check for ``arbiter.*`` / ``predictor.*`` and
+    definition of each range: the config schema's check for ``arbiter.*`` / ``predictor.*`` / ``task.*`` and
     ``operators.validate`` for ``operator.*`` / ``device.*`` (including the delay buffer).
     target: a Loop (its base values and operator buffer) or a Config (its parameters, and the
     buffer ``build`` would give it, at least max_delay_steps). Traced values are not checked."""
@@ -294,7 +299,7 @@ def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
     cats = registry.get(exp).categorical if exp else {}
     for name, v in values.items():
         table, _, key = name.partition(".")
-        if name in cats or table not in ("arbiter", "predictor") or exp is None:
+        if name in cats or table not in ("arbiter", "predictor", "task") or exp is None:
             continue
         arr = np.asarray(v, dtype=float).ravel()
         if not np.all(np.isfinite(arr)):
