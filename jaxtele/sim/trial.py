@@ -89,6 +89,7 @@ tuning) the gradient through the belief's dependence on the observed path is cut
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, Callable, NamedTuple, Optional
 
@@ -542,8 +543,12 @@ def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weigh
     pred = loop.make_predictor(loop, sample, values, soft)
     if soft is not None and not soft.belief_gradient:
         pred = _cut_belief_gradient(pred)
+    task = loop.task
+    if hasattr(task.joint_input, "with_values"):
+        # a joint input stage with traced parameters (the skeleton's variances, jaxtele.sim.skeleton)
+        task = dataclasses.replace(task, joint_input=task.joint_input.with_values(values))
     rec = run_trial(k_operator, sample, op, device, pred, loop.make_arbiter(loop, values, soft),
-                    loop.make_assistant(loop), loop.control, task=loop.task, n_steps=loop.n_steps,
+                    loop.make_assistant(loop), loop.control, task=task, n_steps=loop.n_steps,
                     physics=loop.physics, operator=loop.operator, smooth_select=soft is not None)
     return _trial_metrics(loop, rec, sample, soft, path_weight, with_records)
 
