@@ -37,11 +37,19 @@ task's ``joint_input`` is a Skeleton, ``jaxtele.sim.trial``):
 4. The active arm's 7 joints of joints_hat + error replace the pose's; the other arm keeps the
    pose's joints (paper 001 enables only the selected goal's arm controller).
 
+Traced variances. ``PARAMETERS`` names the residual's two variances as traced parameters of the
+closed loop, ``task.skeleton_bias_var`` and ``task.skeleton_noise_var`` (the config's ``[task]``
+keys): ``jaxtele.pipeline.parameters`` lists them when the config's task uses the skeleton, and the
+trial driver replaces the stage's static values by the trial's traced ones (``Skeleton.with_values``),
+so a sweep over them shares one compiled loop. The correlation time stays a static setting (it sets
+the AR(1) coefficient).
+
 Shapes: nbody bodies and nq joint positions of the scene's model; J = 14 regression outputs (both
 arms, ``qpos_idx``). Everything is jit / vmap friendly; ``fit`` runs once on the host (CPU MuJoCo).
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from typing import NamedTuple
@@ -56,7 +64,7 @@ from jaxtele import correspondence
 from jaxtele.sim import tasks
 from jaxtele.static import static_dataclass
 
-__all__ = ["OPENNI_POINTS", "PAPER001_JOINT_VARIANCE", "SkeletonNoise", "NoiseState", "Skeleton",
+__all__ = ["OPENNI_POINTS", "PAPER001_JOINT_VARIANCE", "PARAMETERS", "SkeletonNoise", "NoiseState", "Skeleton",
            "ar1_coefficient", "noise_init", "noise_step", "features", "fit", "training_poses"]
 
 OPENNI_POINTS = ("head", "neck", "torso", "left_shoulder", "left_elbow", "left_hand", "right_shoulder",
@@ -64,6 +72,8 @@ OPENNI_POINTS = ("head", "neck", "torso", "left_shoulder", "left_elbow", "left_h
                  "right_knee", "right_foot")
 PAPER001_JOINT_VARIANCE = 0.04
 """rad^2: paper 001 Sec. III-A, the correspondence model's average validation variance per joint."""
+PARAMETERS = {"task.skeleton_bias_var": "bias_var", "task.skeleton_noise_var": "noise_var"}
+"""{traced parameter name: SkeletonNoise field} of the residual's variances (module docstring)."""
 
 _ARM_BODIES = ("lower_shoulder", "lower_elbow", "wrist")          # shoulder, elbow, hand
 # a standing operator facing the robot (robot frame, before mirroring), metres: OUR POSE (constant
@@ -141,6 +151,14 @@ class Skeleton:
     @property
     def model(self) -> correspondence.CorrespondenceModel:
         return correspondence.CorrespondenceModel(jnp.asarray(self.W), jnp.asarray(self.b))
+
+    def with_values(self, values) -> "Skeleton":
+        """The stage with the residual variances of ``values`` ({name: ()}, traced or not) where
+        they name ``PARAMETERS``; itself when they name none (the trial driver's override)."""
+        given = {field: values[name] for name, field in PARAMETERS.items() if name in values}
+        if not given:
+            return self
+        return dataclasses.replace(self, noise=self.noise._replace(**given))
 
     def init(self, key, dtype=jnp.float32) -> NoiseState:
         return noise_init(key, self.noise, len(self.qpos_idx), dtype)
