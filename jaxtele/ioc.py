@@ -60,6 +60,20 @@ H_j - k (one recursion of max H_j steps serves all of them: pi^{H_j}_k = pi^{H_m
 demonstrator; tau < 1 lets the distance prior and the motion share the evidence). horizons=None
 and tau = 1 give eq 10 exactly.
 
+Goal frame (issue 13, ours)
+---------------------------
+The learned cost is quadratic in WORLD coordinates; only the terminal cost depends on the goal,
+so a motion whose shape carries the goal (a letter drawn toward one of several goals around the
+start) gives almost no goal evidence until its end, and a model fitted on one orientation does
+not transfer to a rotated one. ``goal_frame=True`` scores the motion toward goal g in g's
+start -> goal frame: positions p -> R_g' (p - S), R_g = plane_rotation(e1, g - S) (S the first
+observed position; ``to_goal_frame``), the goal -> (|g - S|, 0, 0). The map is a rigid motion
+(Jacobian 1), so the per-goal likelihoods stay comparable: P(g | path) is proportional to
+exp(-beta ||p_t - g||) (world distance) times the policy likelihood of the path expressed in g's
+frame. The model must then be fitted on demonstrations in their own start -> goal frames
+(``to_goal_frame(demo, demo[0], goal)``). With goal_frame=True the posterior takes the mixture
+code path (``horizons=None`` means the model's horizon alone).
+
 Goal posterior (eq 10-11)
 -------------------------
 log P(g | s_0..s_t) = -beta ||p_t - g|| + sum_{k<t} log pi_{k,g}(a_k | s_k) + const, normalised
@@ -89,12 +103,13 @@ from jaxtele import _validate, checkpoint
 from jaxtele._validate import boundary_jit
 from jaxtele.kernels import maxent_lqr
 from jaxtele.kernels.maxent_lqr import SoftPolicy
-from jaxtele.predictors import Predictor, belief_from_logits, distance_log_prior
+from jaxtele.predictors import Predictor, belief_from_logits, distance_log_prior, plane_rotation
 
 __all__ = ["IOCModel", "dynamics", "initial_state", "states_from_positions", "augment",
            "augmented_problem", "policy", "step_log_likelihoods", "log_likelihood", "goal_posterior",
            "goal_posterior_path", "most_likely_intent", "fit", "sample_trajectories",
-           "ioc_predictor", "with_horizon", "check_model", "causal_smooth", "N_STATE", "N_ACTION"]
+           "ioc_predictor", "with_horizon", "check_model", "causal_smooth", "goal_frame_rotation",
+           "to_goal_frame", "N_STATE", "N_ACTION"]
 
 N_POS = 3
 N_KIN = 9       # p, v, acc
@@ -308,6 +323,12 @@ def _plain(horizons, temperature, smoothing):
             and float(temperature) == 1.0 and float(smoothing) == 1.0)
 
 
+def _check_goal_frame(goal_frame):
+    if not isinstance(goal_frame, (bool, np.bool_)):
+        raise ValueError(f"goal_frame: expected True or False, got {goal_frame!r}")
+    return bool(goal_frame)
+
+
 def _check_horizons(horizons, temperature, smoothing=1.0):
     if horizons is not None:
         try:
@@ -344,6 +365,36 @@ def _mixture_logliks(model, observed, goals, dt, horizons):
     return jax.vmap(lambda g: jax.vmap(lambda r: one(g, r))(idx))(goals)
 
 
+def goal_frame_rotation(start, goal):
+    """R (3, 3) of goal's start -> goal frame: the plane rotation taking e1 to goal - start
+    (``jaxtele.predictors.plane_rotation``). start, goal: (3,)."""
+    e1 = jnp.zeros_like(goal).at[0].set(1.0)
+    return plane_rotation(e1, goal - start)
+
+
+def to_goal_frame(positions, start, goal):
+    """positions (..., 3) in goal's start -> goal frame (module doc, "Goal frame"): R' (p - start)
+    and the goal there, R' (goal - start) = (|goal - start|, 0, 0) up to rounding. start, goal:
+    (3,). Returns (positions (..., 3), goal (3,)). Traceable; vmap over goals at the call site."""
+    positions, start, goal = jnp.asarray(positions), jnp.asarray(start), jnp.asarray(goal)
+    R = goal_frame_rotation(start, goal)
+    return (positions - start) @ R, (goal - start) @ R
+
+
+def _frame_mixture_logliks(model, observed, goals, dt, horizons):
+    # (G, J, T-1): each goal's step log-likelihoods of the path in that goal's frame.
+    def one(goal):
+        local, g_local = to_goal_frame(observed, observed[0], goal)
+        return _mixture_logliks(model, local, g_local[None], dt, horizons)[0]
+    return jax.vmap(one)(goals)
+
+
+def _any_logliks(model, observed, goals, dt, horizons, goal_frame):
+    if goal_frame:
+        return _frame_mixture_logliks(model, observed, goals, dt, horizons)
+    return _mixture_logliks(model, observed, goals, dt, horizons)
+
+
 def _mixture_total(cum, temperature):
     # cum (G, J): per-horizon sums -> (G,) log of the mixture of tempered likelihoods.
     return jax.scipy.special.logsumexp(temperature * cum, axis=-1) - jnp.log(cum.shape[-1])
@@ -357,9 +408,9 @@ def _goal_posterior_path(model, observed, goals, dt, beta):
     return jax.nn.softmax(cum + prior, axis=-1)
 
 
-@partial(boundary_jit, static_argnames=("horizons",))
-def _mixture_posterior_path(model, observed, goals, dt, beta, horizons, temperature, smoothing):
-    ll = _mixture_logliks(model, causal_smooth(observed, smoothing), goals, dt, horizons)   # (G, J, T-1)
+@partial(boundary_jit, static_argnames=("horizons", "goal_frame"))
+def _mixture_posterior_path(model, observed, goals, dt, beta, horizons, temperature, smoothing, goal_frame=False):
+    ll = _any_logliks(model, causal_smooth(observed, smoothing), goals, dt, horizons, goal_frame)   # (G, J, T-1)
     cum = jnp.concatenate([jnp.zeros_like(ll[..., :1]), jnp.cumsum(ll, axis=-1)], axis=-1)
     total = jax.vmap(_mixture_total, in_axes=(2, None))(cum, temperature)                 # (T, G)
     prior = jax.vmap(distance_log_prior, in_axes=(0, None, None))(observed, goals, beta)
@@ -367,23 +418,25 @@ def _mixture_posterior_path(model, observed, goals, dt, beta, horizons, temperat
 
 
 def goal_posterior_path(model: IOCModel, observed, goals, dt, beta=0.0, *, horizons=None, temperature=1.0,
-                        smoothing=1.0):
+                        smoothing=1.0, goal_frame=False):
     """Posterior after each prefix: observed (T, 3), goals (G, 3) -> (T, G); row t uses s_0..s_t.
     beta: () >= 0; horizons: None (the model's) or a sequence of ints, the durations marginalised
     (module doc, "Unknown duration"); temperature: () in (0, 1]; smoothing: () in (0, 1], the
     ``causal_smooth`` rate applied to the positions whose actions are scored (1: none; the
-    distance prior uses the raw position)."""
+    distance prior uses the raw position); goal_frame: score each goal's motion in its start -> goal
+    frame (module doc, "Goal frame"; the model fitted in those frames)."""
     _check_posterior_inputs(model, observed, goals, dt, beta)
     horizons = _check_horizons(horizons, temperature, smoothing)
+    goal_frame = _check_goal_frame(goal_frame)
     observed, goals = _validate.as_array(observed), _validate.as_array(goals)
-    if _plain(horizons, temperature, smoothing):
+    if _plain(horizons, temperature, smoothing) and not goal_frame:
         return _goal_posterior_path(model, observed, goals, dt, beta)
     horizons = (model.horizon,) if horizons is None else horizons
-    return _mixture_posterior_path(model, observed, goals, dt, beta, horizons, temperature, smoothing)
+    return _mixture_posterior_path(model, observed, goals, dt, beta, horizons, temperature, smoothing, goal_frame)
 
 
 def goal_posterior(model: IOCModel, observed, goals, dt, beta=0.0, length=None, *, horizons=None,
-                   temperature=1.0, smoothing=1.0):
+                   temperature=1.0, smoothing=1.0, goal_frame=False):
     """P(g | observed) for each goal (paper 001 eq 10-11): observed (T, 3), goals (G, 3) -> (G,).
 
     log P(g | s_0..s_t) = -beta ||p_t - g|| + sum_k log pi_{k,g}(a_k | s_k), normalised over goals.
@@ -391,16 +444,19 @@ def goal_posterior(model: IOCModel, observed, goals, dt, beta=0.0, length=None, 
     leading rows of observed (the rest is padding), so trials of different lengths can be vmapped
     at one padded shape (a traced length is clamped to 1..T). horizons, temperature, smoothing: the
     duration mixture, tempering and causal smoothing of the module doc ("Unknown duration",
-    ``goal_posterior_path``); the defaults give eq 10.
+    ``goal_posterior_path``); goal_frame: each goal's motion in its start -> goal frame (module doc,
+    "Goal frame"); the defaults give eq 10.
     """
     _check_posterior_inputs(model, observed, goals, dt, beta, length)
     horizons = _check_horizons(horizons, temperature, smoothing)
+    goal_frame = _check_goal_frame(goal_frame)
     length = None if length is None else jnp.asarray(length)
     observed, goals = _validate.as_array(observed), _validate.as_array(goals)
-    if _plain(horizons, temperature, smoothing):
+    if _plain(horizons, temperature, smoothing) and not goal_frame:
         return _goal_posterior(model, observed, goals, dt, beta, length)
     horizons = (model.horizon,) if horizons is None else horizons
-    return _mixture_posterior(model, observed, goals, dt, beta, length, horizons, temperature, smoothing)
+    return _mixture_posterior(model, observed, goals, dt, beta, length, horizons, temperature, smoothing,
+                              goal_frame)
 
 
 @boundary_jit
@@ -417,10 +473,10 @@ def _goal_posterior(model, observed, goals, dt, beta, length):
     return jax.nn.softmax(total + distance_log_prior(last, goals, beta))
 
 
-@partial(boundary_jit, static_argnames=("horizons",))
-def _mixture_posterior(model, observed, goals, dt, beta, length, horizons, temperature, smoothing):
+@partial(boundary_jit, static_argnames=("horizons", "goal_frame"))
+def _mixture_posterior(model, observed, goals, dt, beta, length, horizons, temperature, smoothing, goal_frame=False):
     T = observed.shape[0]
-    ll = _mixture_logliks(model, causal_smooth(observed, smoothing), goals, dt, horizons)
+    ll = _any_logliks(model, causal_smooth(observed, smoothing), goals, dt, horizons, goal_frame)
     if length is None:
         last, cum = observed[-1], jnp.sum(ll, axis=-1)
     else:
@@ -446,16 +502,19 @@ class IOCPredictorState(NamedTuple):
 
 
 def ioc_predictor(model: IOCModel, goals, dt, beta=0.0, *, horizons=None, temperature=1.0,
-                  smoothing=1.0) -> Predictor:
+                  smoothing=1.0, goal_frame=False) -> Predictor:
     """Streaming goal_posterior: Predictor(init, update) with update(state, position (3,)).
 
     The policy is computed once here; each update adds one log pi per goal and horizon (O(G J))
     and returns Belief(goal_posterior of the positions seen so far, 1 - H / log G). init() takes no
     argument: feed the first position too (it sets s_0 at rest and returns the distance prior).
-    horizons, temperature, smoothing: as in ``goal_posterior`` (the defaults give eq 10).
+    horizons, temperature, smoothing, goal_frame: as in ``goal_posterior`` (the defaults give eq 10;
+    goal_frame=True: ``_frame_predictor``, one state per goal in that goal's frame).
     """
     _check_posterior_inputs(model, np.zeros((1, N_POS)), goals, dt, beta)
     horizons = _check_horizons(horizons, temperature, smoothing)
+    if _check_goal_frame(goal_frame):
+        return _frame_predictor(model, goals, dt, beta, horizons, temperature, smoothing)
     hs = (model.horizon,) if horizons is None else horizons
     H_max = max(hs)
     goals = jnp.asarray(goals)
@@ -487,6 +546,52 @@ def ioc_predictor(model: IOCModel, goals, dt, beta=0.0, *, horizons=None, temper
         total = loglik[:, 0] if plain else _mixture_total(loglik, temperature)
         logits = total + distance_log_prior(raw, goals, beta)
         return IOCPredictorState(st.t + 1, new_state, loglik), belief_from_logits(logits)
+
+    return Predictor(init, update)
+
+
+class IOCFramePredictorState(NamedTuple):
+    t: jnp.ndarray        # () int, number of positions seen
+    start: jnp.ndarray    # (3,) S, the first position
+    last: jnp.ndarray     # (3,) the last (smoothed) world position
+    states: jnp.ndarray   # (G, 10) last state s_{t-1} of each goal, in that goal's frame
+    loglik: jnp.ndarray   # (G, J) sum of log pi over the actions seen, per horizon of the mixture
+
+
+def _frame_predictor(model, goals, dt, beta, horizons, temperature, smoothing) -> Predictor:
+    """The streaming form of goal_posterior(..., goal_frame=True): the world position is smoothed
+    as ``causal_smooth`` does, mapped into every goal's frame (``to_goal_frame``, S fixed at the first
+    update) and differenced there, the same arithmetic as the batch form."""
+    hs = (model.horizon,) if horizons is None else horizons
+    H_max = max(hs)
+    pol = _policy(with_horizon(model, H_max) if H_max != model.horizon else model)
+    dtype = pol.K.dtype
+    goals = jnp.asarray(goals).astype(dtype)
+    G = goals.shape[0]
+
+    def init():
+        z3 = jnp.zeros(N_POS, dtype)
+        return IOCFramePredictorState(jnp.array(0, jnp.int32), z3, z3, jnp.zeros((G, N_STATE), dtype),
+                                      jnp.zeros((G, len(hs)), dtype))
+
+    def update(st: IOCFramePredictorState, position):
+        raw = jnp.asarray(position, dtype)
+        first = st.t == 0
+        start = jnp.where(first, raw, st.start)
+        q = jnp.where(first, raw, st.last + smoothing * (raw - st.last))
+        local, g_local = jax.vmap(lambda g: to_goal_frame(q, start, g))(goals)             # (G, 3) each
+        prev = st.states
+        v = (local - prev[:, 0:3]) / dt
+        acc = (v - prev[:, 3:6]) / dt
+        idx = _policy_index(st.t - 1, hs, H_max)                                        # (J,)
+        per_h = jax.vmap(maxent_lqr.policy_logpdf, in_axes=(0, 0, 0, None, None))
+        step_ll = jax.vmap(lambda s, g, a: per_h(pol.K[idx], pol.H[idx], pol.log_norm[idx], augment(s, g), a))(
+            prev, g_local, v)                                                           # (G, J)
+        loglik = jnp.where(first, st.loglik, st.loglik + step_ll)
+        ones = jnp.ones((G, 1), dtype)
+        states = jnp.where(first, jax.vmap(initial_state)(local), jnp.concatenate([local, v, acc, ones], axis=1))
+        logits = _mixture_total(loglik, temperature) + distance_log_prior(raw, goals, beta)
+        return IOCFramePredictorState(st.t + 1, start, q, states, loglik), belief_from_logits(logits)
 
     return Predictor(init, update)
 

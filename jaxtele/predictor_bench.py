@@ -530,13 +530,17 @@ def _embed3(x):
         if x.shape[-1] < 3 else x
 
 
-def _ioc_fit(ds, key, rows, n_iter=300, smoothing=1.0, own_lengths=False):
+def _ioc_fit(ds, key, rows, n_iter=300, smoothing=1.0, own_lengths=False, goal_frame=False):
     d = _rows(ds.fit, rows)
     demos = np.asarray(_embed3(jnp.asarray(d.positions)), np.float64)
     if smoothing < 1.0:
         demos = np.stack([np.asarray(ioc.causal_smooth(jnp.asarray(x), smoothing)) for x in demos])
-    model = ioc.fit(key, demos, np.asarray(_embed3(jnp.asarray(d.goals)), np.float64), ds.dt, n_iter,
-                    lengths=d.lengths if own_lengths else None)
+    fit_goals = np.asarray(_embed3(jnp.asarray(d.goals)), np.float64)
+    if goal_frame:   # every demonstration in its own start -> goal frame (ioc module doc, "Goal frame")
+        local, local_goals = jax.vmap(ioc.to_goal_frame)(jnp.asarray(demos), jnp.asarray(demos[:, 0]),
+                                                         jnp.asarray(fit_goals))
+        demos, fit_goals = np.asarray(local, np.float64), np.asarray(local_goals, np.float64)
+    model = ioc.fit(key, demos, fit_goals, ds.dt, n_iter, lengths=d.lengths if own_lengths else None)
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), model)
 
 
@@ -555,8 +559,10 @@ class _Embedded(NamedTuple):
 
 def _ioc_build(model, theta, goals_, frames, start, *, static):
     kw = {}
-    if len(static) == 3:   # the fixed form: duration mixture, tempering, smoothing
+    if len(static) >= 3:   # the fixed form: duration mixture, tempering, smoothing (and the goal frame)
         kw = dict(horizons=static[1], temperature=theta["temperature"], smoothing=static[2])
+    if len(static) == 4:
+        kw["goal_frame"] = static[3]
     inner = ioc.ioc_predictor(model, _embed3(goals_), static[0], theta["beta"] / theta["scale"], **kw)
     return predictors.Predictor(inner.init, lambda s, x: inner.update(s, _embed3(x)))
 
@@ -634,6 +640,9 @@ def make_specs(ds: Dataset, include=None) -> list[PredictorSpec]:
         PredictorSpec("ioc_fixed", "ours", _ioc_fit, _ioc_build,
                       [{"beta": b, "temperature": t} for b in (0.0, 2.0, 8.0) for t in (1.0, 0.3)],
                       tuple({"smoothing": 1.0, "own_lengths": o} for o in (False, True))),
+        PredictorSpec("ioc_goal_frame", "ours", _ioc_fit, _ioc_build,
+                      [{"beta": b, "temperature": t} for b in (0.0, 2.0, 8.0) for t in (1.0, 0.3)],
+                      tuple({"smoothing": 1.0, "own_lengths": o, "goal_frame": True} for o in (False, True))),
     ]
     if ds.fit_poses is not None:      # 6-D poses (handrail): positions for these, every pose for paper 003's
         specs = [s._replace(build=partial(_positions_only, build=s.build)) for s in specs] + intent_specs()
@@ -692,6 +701,8 @@ def fit_spec(spec, ds: Dataset, key, fit_kw=None):
         static = (ds.dt,)
         if spec.name == "ioc_fixed":
             static = (ds.dt, duration_grid(ds.fit.lengths), float((fit_kw or {}).get("smoothing", 1.0)))
+        elif spec.name == "ioc_goal_frame":
+            static = (ds.dt, duration_grid(ds.fit.lengths), float((fit_kw or {}).get("smoothing", 1.0)), True)
     if base is _nearest_fit and len(arts) > 1:   # equal shapes: repeat a demonstration (min unchanged)
         n = max(a[0].shape[0] for a in arts)
         t = max(a[0].shape[1] for a in arts)
@@ -788,24 +799,51 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", nargs="*", default=None, help="data set names")
     ap.add_argument("--out", default="experiments/results")
+    ap.add_argument("--predictors", nargs="*", default=None,
+                    help="predictor names to run (default all); with --merge, the simple rules are run too")
+    ap.add_argument("--merge", default=None, help="a folder of an earlier full run: its results for the "
+                    "predictors not run now are kept (same data sets and splits, checked)")
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     all_sets = make_datasets(quick=args.quick, only=args.only or None)
+    include = None
+    if args.predictors:
+        include = set(args.predictors) | (set(SIMPLE) if args.merge else set())
     for name, folds in all_sets.items():
         if args.only and name not in args.only:
             continue
         t0 = time.perf_counter()
-        res, test, probs = run_dataset(folds)
+        res, test, probs = run_dataset(folds, make_specs(folds[0], include))
         doc = {"name": name, "split": [f.split for f in folds], "seconds": time.perf_counter() - t0,
                "n_test": len(test.truth), "n_goals": int(test.goals.shape[1]),
                "results": {k: {kk: vv for kk, vv in v.items() if kk != "correct"} for k, v in res.items()},
                "margins": margins(res, [k for k in res if res[k]["family"] in ("paper", "ours", "demo")])}
+        correct = {k: v["correct"] for k, v in res.items()}
+        if args.merge:
+            doc, correct = _merged(Path(args.merge), name, doc, correct)
         (out / f"predictor_bench_{name}.json").write_text(json.dumps(doc, indent=1, default=float))
         with open(out / f"predictor_bench_{name}.pkl", "wb") as fh:
-            pickle.dump({"correct": {k: v["correct"] for k, v in res.items()}, "lengths": test.lengths,
-                         "truth": test.truth}, fh)
+            pickle.dump({"correct": correct, "lengths": test.lengths, "truth": test.truth}, fh)
         print(f"{name}: {time.perf_counter() - t0:.0f} s", flush=True)
+
+
+def _merged(folder: Path, name, doc, correct):
+    """doc and correct with an earlier run's results for the predictors not in this run. The two
+    runs must share the data set (split text, trial count) and give the same simple rules'
+    accuracies (the same trials): else ValueError."""
+    old = json.loads((folder / f"predictor_bench_{name}.json").read_text())
+    if old["split"] != doc["split"] or old["n_test"] != doc["n_test"]:
+        raise ValueError(f"--merge: {folder} holds another split of {name}")
+    for b in SIMPLE:
+        if b in doc["results"] and not np.allclose(old["results"][b]["accuracy"], doc["results"][b]["accuracy"]):
+            raise ValueError(f"--merge: {b} on {name} differs from the run in {folder}")
+    pkl = folder / f"predictor_bench_{name}.pkl"
+    old_correct = pickle.loads(pkl.read_bytes())["correct"] if pkl.exists() else {}
+    results = dict(old["results"], **doc["results"])
+    merged = dict(doc, results=results, margins=dict(old["margins"], **doc["margins"]),
+                  seconds=old["seconds"], seconds_merged=doc["seconds"], merged_from=str(folder))
+    return merged, dict(old_correct, **correct)
 
 
 if __name__ == "__main__":
