@@ -45,6 +45,12 @@ def test_a_rebuilt_loop_is_equal_and_compiles_once(loop):
     size = trial.compiled_loops()
     pipeline.evaluate(again, {"arbiter.alpha_min": np.array([0.1, 0.2]), "arbiter.method": "step"}, keys)
     assert trial.compiled_loops() == size
+    # the cost's path weight is a traced input too: cost = completion_time + path_weight * path_length
+    weighted = pipeline.evaluate(loop, {}, keys, path_weight=0.7)
+    assert trial.compiled_loops() == size
+    t, d = np.asarray(weighted["completion_time"], np.float64), np.asarray(weighted["path_length"], np.float64)
+    assert np.all(d > 0.1)
+    np.testing.assert_allclose(np.asarray(weighted["cost"]), t + 0.7 * d, rtol=1e-12)
 
 
 def test_map_chunks_pads_with_the_first_index_and_cuts():

@@ -28,6 +28,7 @@ IDEAL = {"device.noise_std": 0.0, "device.dropout_prob": 0.0, "device.offset_std
 NAMES = ("arbiter.alpha_min", "arbiter.sigmoid_o", "predictor.beta")
 STEPS = {"arbiter.alpha_min": (1e-3, 3e-4), "arbiter.sigmoid_o": (1e-2, 3e-3), "predictor.beta": (1e-2, 3e-3)}
 N_TRIALS = 12
+PATH_WEIGHT = 0.5   # the finite-difference evaluation's soft cost adds 0.5 x the soft path length
 
 
 @pytest.fixture(scope="module")
@@ -66,8 +67,12 @@ def derivatives(setup):
         g[exact] = {n: np.array([float(gi[n]) for gi in per]) for n in NAMES}
     pts = [x0] + [{**x0, n: x0[n] + s * h} for n in NAMES for h in STEPS[n] for s in (1, -1)]
     values = {n: np.repeat([p[n] for p in pts], N_TRIALS) for n in NAMES}
-    m = PL.evaluate(pipe, {**IDEAL, **values}, np.tile(keys, (len(pts), 1)), soft=soft)
-    c = np.asarray(m["soft_cost"]).reshape(len(pts), N_TRIALS)
+    m = PL.evaluate(pipe, {**IDEAL, **values}, np.tile(keys, (len(pts), 1)), soft=soft, path_weight=PATH_WEIGHT)
+    # the gradients are of the cost at path weight 0: the soft completion time
+    c = np.asarray(m["soft_completion_time"]).reshape(len(pts), N_TRIALS)
+    weighted = np.asarray(m["soft_completion_time"], np.float64) + PATH_WEIGHT * np.asarray(m["soft_path_length"])
+    np.testing.assert_allclose(np.asarray(m["soft_cost"]), weighted, rtol=1e-12)
+    assert np.asarray(m["soft_path_length"]).min() > 0.1
     c0, c = c[0], c[1:].reshape(len(NAMES), 2, 2, N_TRIALS)                 # (name, h, sign, trial)
     h = {n: np.asarray(STEPS[n])[:, None] for n in NAMES}
     sides = {n: ((c[i, :, 0] - c0) / h[n], (c0 - c[i, :, 1]) / h[n]) for i, n in enumerate(NAMES)}  # right, left
@@ -104,7 +109,7 @@ def test_grad_of_soft_cost_matches_finite_differences(derivatives, name):
     want, got = fd[smooth].mean(), g[True][name][smooth].mean()
     assert abs(want) > {"arbiter.alpha_min": 1e-2}.get(name, 1e-6), (name, want)   # not a vacuous check
     np.testing.assert_allclose(got, want, rtol=0.05, err_msg=f"{name}: grad {g[True][name]}, fd {fd}, smooth {smooth}")
-    # the soft cost is the trials' soft completion time here (path_weight 0), in (0, horizon]
+    # the soft completion time is in (0, horizon]
     assert np.all((0 < c) & (c <= horizon + 1e-9))
 
 

@@ -586,7 +586,8 @@ def evaluate_traced(loop: Loop, values: dict, keys, soft: Optional[Soft] = None,
     return jax.vmap(lambda v, k, s: _one(loop, v, k, s, soft, path_weight, with_records))(values, keys, samples)
 
 
-_evaluate_jit = jax.jit(evaluate_traced, static_argnames=("loop", "soft", "path_weight", "with_records"))
+# path_weight is traced: runs that differ only in it (a sweep's or a tuning run's cost) share a program
+_evaluate_jit = jax.jit(evaluate_traced, static_argnames=("loop", "soft", "with_records"))
 
 
 def sample_scenes(task: Task, keys):
