@@ -14,13 +14,14 @@ from pathlib import Path
 from benchmd import machine
 
 ORDER = ["distance", "moving_towards", "heading", "nearest_demo", "tphsmm_dtw", "tphsmm_dtw_norm",
-         "tphsmm_dtw_time", "ioc", "ioc_distance", "ioc_fixed"]
+         "tphsmm_dtw_time", "ioc", "ioc_distance", "ioc_fixed", "ioc_frame"]
 LABEL = {"distance": "distance prior (eq 11)", "moving_towards": "moving towards (paper 003)",
          "heading": "heading", "nearest_demo": "nearest demonstration (DTW)",
          "tphsmm_dtw": "TP-HSMM + DTW (paper 000)", "tphsmm_dtw_norm": "TP-HSMM + DTW, unitless cost (ours)",
          "tphsmm_dtw_time": "TP-HSMM + DTW, unitless, time-aligned (ours)",
          "ioc": "inverse LQR (paper 001, no prior)", "ioc_distance": "inverse LQR + distance prior (paper 001)",
-         "ioc_fixed": "inverse LQR, duration mixture (ours)"}
+         "ioc_fixed": "inverse LQR, duration mixture (ours)",
+         "ioc_frame": "inverse LQR, duration mixture, frame chosen on tune (ours)"}
 SHOW = (2, 3, 4, 5, 6, 8, 10)   # fractions 0.2 0.3 0.4 0.5 0.6 0.8 1.0
 
 
@@ -61,6 +62,14 @@ def thetas(doc):
             out.append(f"{name}: " + "; ".join(", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                                           for k, v in t.items()) for t in th))
     return "\n".join(f"- {t}" for t in out)
+
+
+def merged(doc):
+    """The note of a run merged into an earlier one (``predictor_bench --merge``)."""
+    if "merged_from" not in doc:
+        return ""
+    return (f" (the earlier run's; {', '.join(doc.get('merged_names', []))} run again in "
+            f"{doc['seconds_merged']:.0f} s and merged into it, the simple rules identical in both)")
 
 
 def figure(doc, path):
@@ -114,7 +123,7 @@ def main():
         fig = Path(args.figures) / f"predictor_{doc['name']}.png"
         figure(doc, fig)
         parts.append(f"## {doc['name']}\n\nSplit: " + " | ".join(doc["split"]) + f"\n\n{doc['n_test']} test trials, "
-                     f"{doc['n_goals']} candidate goals each; {doc['seconds']:.0f} s.\n\n{table(doc)}\n\n"
+                     f"{doc['n_goals']} candidate goals each; {doc['seconds']:.0f} s{merged(doc)}.\n\n{table(doc)}\n\n"
                      f"{margin_table(doc)}\n\nChosen on the tune trials:\n{thetas(doc)}\n\n![{doc['name']}](../figures/{fig.name})")
     Path(args.md).write_text("\n\n".join(parts) + "\n")
     print(f"wrote {args.md} and {len(docs)} figures")

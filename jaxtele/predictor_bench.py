@@ -640,9 +640,11 @@ def make_specs(ds: Dataset, include=None) -> list[PredictorSpec]:
         PredictorSpec("ioc_fixed", "ours", _ioc_fit, _ioc_build,
                       [{"beta": b, "temperature": t} for b in (0.0, 2.0, 8.0) for t in (1.0, 0.3)],
                       tuple({"smoothing": 1.0, "own_lengths": o} for o in (False, True))),
-        PredictorSpec("ioc_goal_frame", "ours", _ioc_fit, _ioc_build,
+        # ioc_fixed with the frame of the cost (world, or each goal's start -> goal frame) chosen on tune
+        PredictorSpec("ioc_frame", "ours", _ioc_fit, _ioc_build,
                       [{"beta": b, "temperature": t} for b in (0.0, 2.0, 8.0) for t in (1.0, 0.3)],
-                      tuple({"smoothing": 1.0, "own_lengths": o, "goal_frame": True} for o in (False, True))),
+                      tuple({"smoothing": 1.0, "own_lengths": o, "goal_frame": f} for f in (False, True)
+                            for o in (False, True))),
     ]
     if ds.fit_poses is not None:      # 6-D poses (handrail): positions for these, every pose for paper 003's
         specs = [s._replace(build=partial(_positions_only, build=s.build)) for s in specs] + intent_specs()
@@ -701,8 +703,9 @@ def fit_spec(spec, ds: Dataset, key, fit_kw=None):
         static = (ds.dt,)
         if spec.name == "ioc_fixed":
             static = (ds.dt, duration_grid(ds.fit.lengths), float((fit_kw or {}).get("smoothing", 1.0)))
-        elif spec.name == "ioc_goal_frame":
-            static = (ds.dt, duration_grid(ds.fit.lengths), float((fit_kw or {}).get("smoothing", 1.0)), True)
+        elif spec.name == "ioc_frame":
+            static = (ds.dt, duration_grid(ds.fit.lengths), float((fit_kw or {}).get("smoothing", 1.0)),
+                      bool((fit_kw or {}).get("goal_frame", False)))
     if base is _nearest_fit and len(arts) > 1:   # equal shapes: repeat a demonstration (min unchanged)
         n = max(a[0].shape[0] for a in arts)
         t = max(a[0].shape[1] for a in arts)
@@ -800,7 +803,7 @@ def main(argv=None):
     ap.add_argument("--only", nargs="*", default=None, help="data set names")
     ap.add_argument("--out", default="experiments/results")
     ap.add_argument("--predictors", nargs="*", default=None,
-                    help="predictor names to run (default all); with --merge, the simple rules are run too")
+                    help="predictor names to run (default all); the simple rules are run too")
     ap.add_argument("--merge", default=None, help="a folder of an earlier full run: its results for the "
                     "predictors not run now are kept (same data sets and splits, checked)")
     args = ap.parse_args(argv)
@@ -808,8 +811,8 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     all_sets = make_datasets(quick=args.quick, only=args.only or None)
     include = None
-    if args.predictors:
-        include = set(args.predictors) | (set(SIMPLE) if args.merge else set())
+    if args.predictors:   # the simple rules always run: the margins are taken against them
+        include = set(args.predictors) | set(SIMPLE)
     for name, folds in all_sets.items():
         if args.only and name not in args.only:
             continue
@@ -842,7 +845,8 @@ def _merged(folder: Path, name, doc, correct):
     old_correct = pickle.loads(pkl.read_bytes())["correct"] if pkl.exists() else {}
     results = dict(old["results"], **doc["results"])
     merged = dict(doc, results=results, margins=dict(old["margins"], **doc["margins"]),
-                  seconds=old["seconds"], seconds_merged=doc["seconds"], merged_from=str(folder))
+                  seconds=old["seconds"], seconds_merged=doc["seconds"], merged_from=str(folder),
+                  merged_names=sorted(doc["results"]))
     return merged, dict(old_correct, **correct)
 
 
