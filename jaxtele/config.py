@@ -349,7 +349,16 @@ def _ear_schema():
                         "rot_tol": Field(float, 0.05, _pos, "rad (OUR VALUE)"),
                         "action_timeout": Field(float, 10.0, _pos, "s, the operator gives up on a mode"),
                         "snap_speed": Field(float, 0.1, _pos, "m/s, the arm's snap motion"),
-                        "snap_rot_speed": Field(float, 0.5, _pos, "rad/s")},
+                        "snap_rot_speed": Field(float, 0.5, _pos, "rad/s"),
+                        "tasks": Field(STRS, ["jar", "animal", "erase"],
+                                       lambda v: None if v and set(v) <= {"jar", "animal", "erase"}
+                                       else "expected a non-empty subset of jar, animal, erase",
+                                       "the tasks whose test demonstrations the closed loop runs")},
+        "arm": {"scene": Field(str, "collimator", None, "physics = mjx: the scene whose robot's arm holds the tool"),
+                "arm": Field(int, 0, _nonneg, "the arm of the robot (the others hold their home poses)"),
+                "frame": Field(FLOATS, [-0.1, 0.0, 0.75], _vec3, "m, the EAR base frame's world position"),
+                "n_iter": Field(int, 3, _pos, "IK iterations per control step"),
+                "start_ik_iters": Field(int, 60, _nonneg, "IK iterations from home to an episode's start")},
     }
 
 
