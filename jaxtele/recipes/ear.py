@@ -18,7 +18,9 @@
    SAP ablations (Known); "fig6" few shot on the jar task (0..``few_shot`` jar demonstrations
    added to the animal and erase training sets, task unknown); "closed_loop": the operator who
    accepts the top recommendation of SAP / R+NN vs one who picks every action in the menu
-   (``jaxtele.sim.ear_arena``), ``n_trials`` trials per group.
+   (``jaxtele.sim.ear_arena``), ``n_trials`` trials per group, on the test demonstrations of the
+   ``[closed_loop] tasks``; the tool is a kinematic tool pose (physics "kinematic") or an arm in the
+   MJX arena (physics "mjx": ``[arm]``, ``jaxtele.sim.ear_mjx``; "auto": MJX on an accelerator).
 
 Each cell: the mean over the seeds with its 95 % Student-t interval (``jaxtele.results.mean_ci``).
 results.json holds every table (per-seed values too), ``table`` the markdown beside the paper's
@@ -42,7 +44,7 @@ from jaxtele import checkpoint, ear_tasks, pipeline, report, sap
 from jaxtele import results as R
 from jaxtele.recipes import builders as B
 from jaxtele.recipes.registry import Recipe, register
-from jaxtele.sim import ear_arena
+from jaxtele.sim import ear_arena, ear_mjx
 
 __all__ = ["PAPER_IV", "PAPER_V", "PAPER_VI", "OFF_SCRIPT", "Recommenders", "splits", "demonstrations",
            "generate_demos", "save_demos", "load_demos", "arrays", "train_eval", "nominal_label", "make_task", "fit",
@@ -460,7 +462,11 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
         out.append("")
     if "closed_loop" in tables:
         cl = tables["closed_loop"]
-        out += ["Closed loop: task completion time (s) per test demonstration, mean [95 % CI]", "",
+        plant = cl.get("plant", {"physics": "kinematic"})
+        where = ("the kinematic tool pose" if plant["physics"] == "kinematic"
+                 else f"the arm {plant['arm']} of scene {plant['scene']} in MJX")
+        out += [f"Closed loop ({where}; tasks {', '.join(cl.get('tasks', ear_tasks.TASKS))}): task completion time (s) "
+                "per test demonstration, mean [95 % CI]", "",
                 "| operator | completion time (s) | selection time (s) | motion time (s) | top-1 accepted and "
                 "right | menu fallbacks per demo |", "| --- | --- | --- | --- | --- | --- |"]
         for g, s in cl["metrics"].items():
@@ -522,6 +528,17 @@ def _closed_loop_plot(cl, path):
 # The run
 
 
+def closed_loop_plant(cfg):
+    """The closed loop's tool plant: physics "mjx": the arm of ``[arm]`` in the MJX arena
+    (``jaxtele.sim.ear_mjx``); "kinematic": the kinematic tool pose (``ear_arena.KINEMATIC``).
+    cfg.physics resolved (not "auto")."""
+    if cfg.physics == "mjx":
+        a = cfg.arm
+        return ear_mjx.arm_plant(a.scene, a.frame, cfg.closed_loop.dt, arm=a.arm, n_iter=a.n_iter,
+                                 start_ik_iters=a.start_ik_iters)
+    return ear_arena.KINEMATIC
+
+
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The ear experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
@@ -549,7 +566,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         tables["fig6"] = timed("fig6", fig6, data, cfg, k_fig6)
     if "closed_loop" in wanted:
         cl, cl_trials = timed("closed_loop", ear_arena.experiment, cfg, _all(data, "test"), known_models, n_trials,
-                              k_loop, say)
+                              k_loop, say, closed_loop_plant(cfg))
         tables["closed_loop"] = cl
         trials.update(cl_trials)
     for name, rows in tables.items():

@@ -49,8 +49,9 @@ import numpy as np
 from jaxtele import _validate, ear_tasks, planes as pl, sap
 from jaxtele import results as R
 
-__all__ = ["ArenaParams", "params_from_config", "free_error", "teleop_motion", "snap_motion", "Episode",
-           "episodes", "completion_times", "experiment", "GROUPS"]
+__all__ = ["ArenaParams", "params_from_config", "free_error", "within", "clip_norm", "teleop_motion", "snap_motion", "Episode",
+           "episodes", "completion_times", "experiment", "GROUPS", "execute_action", "action_goal", "Kinematic",
+           "KINEMATIC", "run_episode", "run_actions"]
 
 GROUPS = ("menu", "accept_sap", "accept_rnn")
 
@@ -90,12 +91,15 @@ def free_error(T, goal, flags):
     return e_p, e_a
 
 
-def _within(T, goal, flags, p: ArenaParams):
+def within(T, goal, flags, p: ArenaParams):
+    """Whether pose T (4, 4) is within ``p.pos_tol`` / ``p.rot_tol`` of goal in the degrees of
+    freedom that flags (6,) leave free (``free_error``)."""
     e_p, e_a = free_error(T, goal, flags)
     return (jnp.linalg.norm(e_p) < p.pos_tol) & (jnp.linalg.norm(e_a) < p.rot_tol)
 
 
-def _clip_norm(v, limit):
+def clip_norm(v, limit):
+    """v (n,) shortened to norm at most ``limit``."""
     n = jnp.linalg.norm(v)
     return v * jnp.minimum(1.0, limit / jnp.maximum(n, 1e-12))
 
@@ -111,10 +115,10 @@ def _teleop_motion(key, start, goal, params, p: ArenaParams, n_steps: int):
         c, w, T, done, k = carry
         e_p = goal[:3, 3] - T[:3, 3]
         e_r = ear_tasks.log_rot(goal[:3, :3] @ T[:3, :3].T)
-        c_new = c + _clip_norm(e_p / scale, p.hand_speed * p.dt)
-        w_new = w + _clip_norm(e_r / scale, p.hand_rot_speed * p.dt)
+        c_new = c + clip_norm(e_p / scale, p.hand_speed * p.dt)
+        w_new = w + clip_norm(e_r / scale, p.hand_rot_speed * p.dt)
         T_new = ear_tasks.teleop_target(start, c_new + n_k[:3], ear_tasks.exp_rot(w_new + n_k[3:]), params)
-        reached = _within(T_new, goal, flags, p)
+        reached = within(T_new, goal, flags, p)
         keep = done
         c, w = jnp.where(keep, c, c_new), jnp.where(keep, w, w_new)
         T = jnp.where(keep, T, T_new)
@@ -122,7 +126,7 @@ def _teleop_motion(key, start, goal, params, p: ArenaParams, n_steps: int):
         return (c, w, T, done | reached, k), None
 
     zero = jnp.zeros(3, start.dtype)
-    done0 = _within(start, goal, flags, p)
+    done0 = within(start, goal, flags, p)
     (_, _, T, done, k), _ = jax.lax.scan(step, (zero, zero, start, done0, jnp.int32(0)), noise)
     return T, k.astype(start.dtype) * p.dt, done
 
@@ -212,8 +216,10 @@ def episodes(demos) -> Episode:
     return Episode(*(jnp.asarray(a) for a in (label, motion, normal, centroid, valid, start)))
 
 
-def _execute(key, T, goal, index, normal, centroid, p, n_steps):
-    """Action ``index`` (flat) from pose T toward goal: (pose, duration)."""
+def execute_action(key, T, goal, index, normal, centroid, p: ArenaParams, n_steps: int):
+    """Action ``index`` (flat, ``jaxtele.sap``) on the kinematic plant from tool pose T (4, 4)
+    toward goal (4, 4); a snap to plane slot index - N_TELEOP of normal, centroid (P, 3):
+    (pose (4, 4), duration (s)). Traced; n_steps = ceil(action_timeout / dt)."""
     is_snap = index >= sap.N_TELEOP
     params = jnp.asarray(sap.TELEOP_PARAMS)[jnp.minimum(index, sap.N_TELEOP - 1)]
     T_tel, t_tel, _ = _teleop_motion(key, T, goal, params, p, n_steps)
@@ -222,57 +228,123 @@ def _execute(key, T, goal, index, normal, centroid, p, n_steps):
     return jnp.where(is_snap, T_snap, T_tel), jnp.where(is_snap, t_snap, t_tel)
 
 
-def _episode(key, ep_one, rec, p: ArenaParams, n_steps: int):
-    """One trial of one episode: rec (T,) the accepted top-1 flat index per action, -1: the menu
-    operator. Returns (completion, selection, motion time, actions whose top-1 was the intended one,
-    menu fallbacks)."""
+def action_goal(T, index, motion, normal, centroid):
+    """The goal (4, 4) of action ``index`` (flat) from tool pose T (4, 4): the demonstrated motion
+    (4, 4; position offset, base-frame rotation) applied to T, or the snap to plane slot index -
+    N_TELEOP of normal, centroid (P, 3)."""
+    j = jnp.clip(index - sap.N_TELEOP, 0, normal.shape[0] - 1)
+    teleop_goal = pl.pose(motion[:3, :3] @ T[:3, :3], T[:3, 3] + motion[:3, 3])
+    return jnp.where(index >= sap.N_TELEOP, ear_tasks.snap_target(T, normal[j], centroid[j]), teleop_goal)
+
+
+class Kinematic(NamedTuple):
+    """The kinematic tool-pose plant (the module docstring) as a plant of ``run_episode``: its
+    state is the tool pose (4, 4)."""
+
+    def build(self, start, p: ArenaParams, n_steps: int):
+        def execute(key, T, goal, index, normal, centroid, active):
+            del active      # both motions are computed and selected (cheap here)
+            T_new, duration = execute_action(key, T, goal, index, normal, centroid, p, n_steps)
+            return T_new, duration, {}
+        return start, (lambda T: T), execute
+
+
+KINEMATIC = Kinematic()
+
+
+def run_episode(key, ep_one, rec, p: ArenaParams, n_steps: int, plant=KINEMATIC):
+    """One trial of one episode (``Episode`` of one demonstration): rec (T,) the accepted top-1
+    flat index per action, -1: the menu operator. plant (static): ``plant.build(start (4, 4), p,
+    n_steps) -> (state, pose(state) -> tool pose (4, 4), execute(key, state, goal, index, normal
+    (P, 3), centroid (P, 3), active ()) -> (state, duration, info dict))`` (an inactive call, a padded action or
+    an unneeded fallback, may skip the motion: its result is not used): ``KINEMATIC`` or an MJX arm
+    (``jaxtele.sim.ear_mjx``). Returns (completion, selection, motion time, actions whose top-1 was
+    the intended one, menu fallbacks)."""
     label, motion, normal, centroid, valid, start = ep_one
+    state0, pose, execute = plant.build(start, p, n_steps)
     none = jnp.zeros((), start.dtype)
 
     def act(carry, inp):
-        T, sel, mot, right, fall, prev = carry
+        S, sel, mot, right, fall, prev = carry
+        T = pose(S)
         k, lab, mo, nrm, cen, ok, r = inp
         k1, k2 = jax.random.split(k)
         is_snap = lab >= sap.N_TELEOP
-        j = jnp.clip(lab - sap.N_TELEOP, 0, nrm.shape[0] - 1)
-        teleop_goal = pl.pose(mo[:3, :3] @ T[:3, :3], T[:3, 3] + mo[:3, 3])
-        goal = jnp.where(is_snap, ear_tasks.snap_target(T, nrm[j], cen[j]), teleop_goal)
+        goal = action_goal(T, lab, mo, nrm, cen)
         menu_op = r < 0
         first = jnp.where(menu_op, lab, r)
-        T1, t1 = _execute(k1, T, goal, first, nrm, cen, p, n_steps)
+        S1, t1, _ = execute(k1, S, goal, first, nrm, cen, ok)
+        T1 = pose(S1)
         hit = first == lab
-        fine = hit | _within(T1, goal, jnp.zeros(6, jnp.int32), p)
-        T2, t2 = _execute(k2, T1, goal, lab, nrm, cen, p, n_steps)
+        fine = hit | within(T1, goal, jnp.zeros(6, jnp.int32), p)
         fallback = ~fine
-        T_end = jnp.where(fallback, T2, T1)
+        S2, t2, _ = execute(k2, S1, goal, lab, nrm, cen, ok & fallback)
+        S_end = jax.tree.map(lambda a, b: jnp.where(fallback, a, b), S2, S1)
         # The menu operator keeps a configured teleop mode: repeating it is one button press.
         repeat = menu_op & (lab == prev) & ~is_snap
         s = jnp.where(menu_op & ~repeat, p.menu_time, p.accept_time) + jnp.where(fallback, p.menu_time, 0.0)
         m = t1 + jnp.where(fallback, t2, 0.0)
         upd = lambda old, new: jnp.where(ok, new, old)
         last = jnp.where(fallback | menu_op, lab, first)
-        return (upd(T, T_end), sel + jnp.where(ok, s, 0.0), mot + jnp.where(ok, m, 0.0),
+        return (jax.tree.map(upd, S, S_end), sel + jnp.where(ok, s, 0.0), mot + jnp.where(ok, m, 0.0),
                 right + jnp.where(ok & ~menu_op & hit, 1.0, 0.0), fall + jnp.where(ok & fallback, 1.0, 0.0),
                 upd(prev, last)), None
 
     keys = jax.random.split(key, label.shape[0])
-    (_, sel, mot, right, fall, _), _ = jax.lax.scan(act, (start, none, none, none, none, jnp.int32(-1)),
+    (_, sel, mot, right, fall, _), _ = jax.lax.scan(act, (state0, none, none, none, none, jnp.int32(-1)),
                                                  (keys, label, motion, normal, centroid, valid, rec))
     n = jnp.maximum(jnp.sum(valid), 1)
     return sel + mot, sel, mot, right / n, fall
 
 
-@functools.partial(jax.jit, static_argnames=("p", "n_steps"))
-def _trials(keys, ep: Episode, which, rec, p, n_steps):
+@functools.partial(jax.jit, static_argnames=("p", "n_steps", "plant"))
+def _trials(keys, ep: Episode, which, rec, p, n_steps, plant):
     def one(k, e):
         ep_one = jax.tree.map(lambda a: a[e], ep)
-        return _episode(k, ep_one, rec[e], p, n_steps)
+        return run_episode(k, ep_one, rec[e], p, n_steps, plant)
     return jax.vmap(one)(keys, which)
 
 
-def completion_times(keys, ep: Episode, which, rec, p: ArenaParams = ArenaParams()) -> dict:
+@functools.partial(jax.jit, static_argnames=("p", "n_steps", "plant"))
+def _actions(key, start, index, motion, normal, centroid, p, n_steps, plant):
+    state0, pose, execute = plant.build(start, p, n_steps)
+
+    def act(S, inp):
+        k, i, mo, nrm, cen = inp
+        T = pose(S)
+        goal = action_goal(T, i, mo, nrm, cen)
+        S_new, duration, info = execute(k, S, goal, i, nrm, cen, jnp.bool_(True))
+        return S_new, {"start": T, "goal": goal, "pose": pose(S_new), "duration": duration, **info}
+
+    _, out = jax.lax.scan(act, state0, (jax.random.split(key, index.shape[0]), index, motion, normal, centroid))
+    return out
+
+
+def run_actions(key, start, index, motion, normal, centroid, p: ArenaParams = ArenaParams(), plant=KINEMATIC) -> dict:
+    """A sequence of T actions executed one after the other on ``plant`` (no operator choice):
+    start (4, 4) the tool pose; index (T,) flat actions; motion (T, 4, 4) each teleop goal as in
+    ``Episode``; normal, centroid (T, P, 3) the planes. Returns {"start", "goal", "pose" (T, 4, 4):
+    the tool at each action's start, its goal, the tool at its end; "duration" (T,); and the
+    plant's extra records (``jaxtele.sim.ear_mjx.ArmPlant``)}, NumPy."""
+    n_steps = _n_steps(p)
+    index = np.asarray(index)
+    T = index.shape[0] if index.ndim == 1 else -1
+    if T < 1 or np.any((index < 0) | (index >= sap.N_TELEOP + np.shape(normal)[-2])):
+        raise ValueError(f"index: expected (T,) flat actions in 0..{sap.N_TELEOP + np.shape(normal)[-2] - 1}")
+    start = _validate.array("start", start, (4, 4))
+    motion = _validate.array("motion", motion, (T, 4, 4))
+    normal = _validate.array("normal", normal, (T, None, 3))
+    centroid = _validate.array("centroid", centroid, (T, normal.shape[1], 3))
+    dt = jnp.asarray(0.0).dtype
+    out = _actions(key, jnp.asarray(start, dt), jnp.asarray(index, jnp.int32), jnp.asarray(motion, dt),
+                   jnp.asarray(normal, dt), jnp.asarray(centroid, dt), p, n_steps, plant)
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+def completion_times(keys, ep: Episode, which, rec, p: ArenaParams = ArenaParams(), plant=KINEMATIC) -> dict:
     """Trials: keys (N, 2), which (N,) the episode of each trial, rec (E, T) the accepted top-1
-    flat index per action (-1 everywhere: the menu operator). Returns {"completion_time",
+    flat index per action (-1 everywhere: the menu operator); plant: ``KINEMATIC`` or an MJX arm
+    (``jaxtele.sim.ear_mjx.ArmPlant``), static (hashable). Returns {"completion_time",
     "selection_time", "motion_time", "top1_right", "fallbacks"}, each (N,)."""
     n_steps = _n_steps(p)
     which = np.asarray(which)
@@ -281,7 +353,7 @@ def completion_times(keys, ep: Episode, which, rec, p: ArenaParams = ArenaParams
     rec = np.asarray(rec)
     if rec.shape != tuple(ep.label.shape):
         raise ValueError(f"rec: expected shape {tuple(ep.label.shape)}, got {rec.shape}")
-    out = _trials(jnp.asarray(keys), ep, jnp.asarray(which), jnp.asarray(rec, jnp.int32), p, n_steps)
+    out = _trials(jnp.asarray(keys), ep, jnp.asarray(which), jnp.asarray(rec, jnp.int32), p, n_steps, plant)
     names = ("completion_time", "selection_time", "motion_time", "top1_right", "fallbacks")
     return {k: np.asarray(v, np.float64) for k, v in zip(names, out)}
 
@@ -298,13 +370,18 @@ def _recommendations(model, demos, ep: Episode, known: bool, kind: str):
     return rec
 
 
-def experiment(cfg, test_demos, models: dict, n_trials: int, key, say=lambda *_: None):
+def experiment(cfg, test_demos, models: dict, n_trials: int, key, say=lambda *_: None, plant=KINEMATIC):
     """The closed loop of the ear recipe: ``n_trials`` trials per operator (``GROUPS``), trial i on
-    test demonstration i mod E with its own key, the same trials for every operator; the
-    recommenders are seed 0 of the Known-task SAP and R+NN models (``models``: the recipe's
-    ``Recommenders``, seeds stacked; Table V). Returns (table
-    {"metrics", "tests", "n_actions", "params"}, trials {group: metrics})."""
+    test demonstration i mod E (those of the tasks ``cfg.closed_loop.tasks``) with its own key, the
+    same trials for every operator; the recommenders are seed 0 of the Known-task SAP and R+NN
+    models (``models``: the recipe's ``Recommenders``, seeds stacked; Table V); plant:
+    ``KINEMATIC`` or an arm (``jaxtele.sim.ear_mjx.ArmPlant``). Returns (table
+    {"metrics", "tests", "n_actions", "params", "plant", "tasks"}, trials {group: metrics})."""
     p = params_from_config(cfg)
+    tasks = tuple(getattr(cfg.closed_loop, "tasks", ear_tasks.TASKS))
+    test_demos = [d for d in test_demos if ear_tasks.TASKS[int(d.task)] in tasks]
+    if not test_demos:
+        raise ValueError(f"closed_loop.tasks: no test demonstrations of the tasks {list(tasks)}")
     ep = episodes(test_demos)
     E = ep.label.shape[0]
     which = np.arange(n_trials) % E
@@ -315,7 +392,7 @@ def experiment(cfg, test_demos, models: dict, n_trials: int, key, say=lambda *_:
         recs[f"accept_{kind}"] = _recommendations(model, test_demos, ep, True, kind)
     trials, metrics = {}, {}
     for g in GROUPS:
-        m = completion_times(keys, ep, which, recs[g], p)
+        m = completion_times(keys, ep, which, recs[g], p, plant)
         if g == "menu":
             m.pop("top1_right")
         trials[g] = {"demo": which.astype(np.int64), **m}
@@ -326,5 +403,6 @@ def experiment(cfg, test_demos, models: dict, n_trials: int, key, say=lambda *_:
              for g in GROUPS[1:]]
     for g in GROUPS:
         metrics[g].setdefault("top1_right", None)
+    plant_info = {"physics": "kinematic"} if isinstance(plant, Kinematic) else {"physics": "mjx", **plant._asdict()}
     return ({"metrics": metrics, "tests": tests, "n_actions": int(np.asarray(ep.valid).sum()),
-             "n_episodes": int(E), "params": p._asdict()}, trials)
+             "n_episodes": int(E), "params": p._asdict(), "plant": plant_info, "tasks": list(tasks)}, trials)
