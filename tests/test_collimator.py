@@ -1,11 +1,13 @@
 """Paper 002's collimator task and loop (jaxtele.sim.collimator) and its recipe (jaxtele.recipes.collimator).
 
-One closed-loop shape: a hand-made task model (one skill Gaussian at the cap + the variant) and
-MAN / HSC / SSC on the same three trials at P1, recorded; the checks recompute from the records,
-independently of the loop: the SSC product (shared_control.ssc), the HSC torque with the full 6 x 6
-DARE gain (shared_control.hsc_gain, not the loop's isotropic split), the fighting metric in NumPy,
-the lag plant step, the pins' constraint, the phase durations from the event times. The recipe
-and the CLI commands (run, sweep, tune) at a tiny size share one fitted model.
+One closed loop, batch 2, for every test: the CLI's tiny run (demonstrations at P0, the fitted GMM
++ the variant) builds it; MAN / HSC / SSC on the same two trials at P1 through it, recorded; the
+checks recompute from the records, independently of the loop: the SSC product (shared_control.ssc),
+the HSC torque with the full 6 x 6 DARE gain (shared_control.hsc_gain, not the loop's isotropic
+split), the fighting metric in NumPy, the lag plant step, the pins' constraint, the phase durations
+from the event times, the soft completion time (a NumPy reference and its hard limit). The CLI's
+sweep reuses the loop; its tiny tune (HSC, R_H) compiles the one soft gradient step, which the
+central-difference check calls again.
 """
 import json
 import math
@@ -15,17 +17,22 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from scipy.special import expit
 
+from jaxtele import cli
 from jaxtele import config as C
 from jaxtele import manifold as mf
+from jaxtele import pipeline as PL
 from jaxtele import shared_control as sc
+from jaxtele import tune
+from jaxtele.recipes import builders
 from jaxtele.sim import collimator as col
+from jaxtele.sim import metrics
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
-from jaxtele.static import FrozenMap
 
-N_STEPS = 1100         # 22 s: most trials complete (about 13-20 s)
-N = 3
+N_STEPS = 1100         # 22 s (task.timeout of TINY): most trials complete (about 13-20 s)
+N = 2
 
 
 def _rot(q):
@@ -70,25 +77,34 @@ def test_config_schema_defaults_are_the_loop_defaults():
     assert cfg.n_trials >= 1000 and tuple(cfg.task.locations) == ("P1", "P2")
 
 
+TINY = ["--set", "demos.n_demos=3", "--set", 'task.locations=["P1"]', "--set", "task.timeout=22.0",
+        "--set", "batch_size=2", "--set", "sweep.chunk=2", "--set", "tune.batch=2", "--set", "tune.n_test=2",
+        "--no-progress"]
+TUNE = ["--set", 'arbiter.method="hsc"', "--set",
+        'tune.params={"arbiter.r_h_x" = {low = 10.0, high = 600.0}, "arbiter.r_h_z" = {low = 10.0, high = 600.0}}']
+
+
+def _sets(args):
+    return [a for a, prev in zip(args[1:], args) if prev == "--set"]
+
+
 @pytest.fixture(scope="module")
-def loop_records():
-    pp = col.PoseParams()
-    task = col.collimator("P1", pose=pp)
-    seat = np.asarray(col.geometry().seat)
-    mean = np.r_[seat + np.array([0, 0, 0.03]), np.asarray(col.GRASP_QUAT)]
-    cov = np.diag([2e-3, 2e-3, 2e-3, 1e-4, 1e-4, 2e-3])
-    cov[2, 5] = cov[5, 2] = -1.5e-3            # higher up, the unlocked yaw (clockwise: negative)
-    origin = np.r_[np.zeros(3), np.asarray(col.GRASP_QUAT)]     # as the recipe's (not the cut locus)
-    gmm = sc.add_variant(mf.GMM(jnp.ones((1,)), jnp.asarray(mean)[None], jnp.asarray(cov)[None]), origin=origin)
-    base = {"arbiter.method": 0.0, "arbiter.sigma_h_x": 0.5, "arbiter.sigma_h_y": 0.5, "arbiter.sigma_h_z": 0.001,
-            "arbiter.r_h_x": 75.0, "arbiter.r_h_y": 75.0, "arbiter.r_h_z": 150.0}
-    base.update(trial.parameter_defaults(ops.OperatorParams(perception_noise_lateral=0.003,
-                                                            perception_noise_depth=0.006), ops.ideal_device()))
-    loop = trial.Loop(task=task, physics="kinematic", n_steps=N_STEPS, control=trial.ControlParams(),
-                      make_predictor=None, make_arbiter=None, make_assistant=None, base=FrozenMap(base), model=gmm)
+def tiny_run(tmp_path_factory):
+    """The CLI's tiny run (demonstrations at P0, the fitted GMM + the variant, MAN / HSC / SSC at P1):
+    its loop (the fit is cached per process) is the one loop every test here runs, batch 2."""
+    out = tmp_path_factory.mktemp("collimator")
+    assert cli.main(["run", "collimator", "--trials", "2", "--out", str(out)] + TINY) == 0
+    return json.loads((out / "collimator" / "results.json").read_text()), out
+
+
+@pytest.fixture(scope="module")
+def loop_records(tiny_run):
+    """MAN / HSC / SSC on the same N trials at P1 through the tiny run's loop, recorded."""
+    cfg = C.apply_sets(C.load(C.shipped()["collimator"]), _sets(TINY))
+    loop = PL.build(cfg)
     keys = trial.trial_keys(jax.random.PRNGKey(3), 0, N)
-    m, rec, smp = trial.evaluate(loop, {"arbiter.method": jnp.repeat(jnp.arange(3.0), N)},
-                                 jnp.concatenate([keys] * 3), with_records=True)
+    m, rec, smp = trial.run(loop, {"arbiter.method": np.repeat(np.arange(3.0), N)}, jnp.concatenate([keys] * 3),
+                            batch_size=2, with_records=True)
     return loop, jax.tree.map(np.asarray, m), jax.tree.map(np.asarray, rec), jax.tree.map(np.asarray, smp)
 
 
@@ -170,19 +186,6 @@ def test_man_ssc_hsc_recomputed_from_the_records(loop_records):
     assert np.all(m["fight_impulse"][list(hsc)] > 0) and np.all(m["mean_alpha"][list(ssc)] > 0)
 
 
-TINY = ["--set", "demos.n_demos=3", "--set", 'task.locations=["P1"]', "--set", "task.timeout=18.0",
-        "--set", "batch_size=2", "--set", "sweep.chunk=2", "--set", "tune.batch=2", "--set", "tune.n_test=2",
-        "--no-progress"]
-
-
-@pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    from jaxtele import cli
-    out = tmp_path_factory.mktemp("collimator")
-    assert cli.main(["run", "collimator", "--trials", "2", "--out", str(out)] + TINY) == 0
-    return json.loads((out / "collimator" / "results.json").read_text()), out
-
-
 def test_jaxtele_run_collimator_tiny(tiny_run):
     res, out = tiny_run
     assert set(res["metrics"]) == {"P1/MAN", "P1/HSC", "P1/SSC"}
@@ -195,13 +198,96 @@ def test_jaxtele_run_collimator_tiny(tiny_run):
     assert len(lines) == 1 + 3 * 2
 
 
-def test_jaxtele_sweep_and_tune_collimator_tiny(tiny_run, tmp_path):
-    from jaxtele import cli
+def test_jaxtele_sweep_collimator_tiny(tiny_run, tmp_path):
     assert cli.main(["sweep", "collimator", "--trials", "2", "--out", str(tmp_path),
                      "--set", 'sweep.params={"arbiter.sigma_h_z" = {values = [0.001, 0.01]}}'] + TINY) == 0
     doc = json.loads((tmp_path / "collimator-sweep" / "results.json").read_text())
     assert doc["n_points"] == 2
-    assert cli.main(["tune", "collimator", "--steps", "1", "--out", str(tmp_path)] + TINY) == 0
-    doc = json.loads((tmp_path / "collimator-tune" / "results.json").read_text())
-    # the loop's outcomes are latched: the gradient is zero and tuning keeps its start
-    assert doc["tuned"]["arbiter.sigma_h_z"] == pytest.approx(0.001)
+
+
+def _np_soft_completion(time, decision, outcome, margin, completion, horizon, temperature):
+    """NumPy reference of collimator.soft_completion_time, attempt by attempt."""
+    total = completion
+    for g in range(len(col.DECISIONS)):
+        idx = np.nonzero(decision == g)[0]
+        if idx.size == 0:
+            continue
+        surv, e = 1.0, 0.0
+        for i in idx:
+            m = max(margin[i], col.MARGIN_FLOOR) if outcome[i] else min(margin[i], -col.MARGIN_FLOOR)
+            c = float(expit(m / temperature))
+            e += time[i] * c * surv
+            surv *= 1.0 - c
+        done = bool(outcome[idx].any())
+        tau = time[idx[-1]] if done else horizon
+        total += e + (tau + col.RETRY_TIME if done else horizon) * surv - tau
+    return total
+
+
+def test_soft_completion_time_reference_and_its_hard_limit(loop_records):
+    """The surrogate against its NumPy reference on the recorded decisions, and |soft - hard| falling
+    to 0 with the temperature; the soft release margin gives metrics.soft the surrogate's time."""
+    loop, m, rec, smp = loop_records
+    horizon = N_STEPS * 0.02
+    f = jax.jit(col.soft_completion_time)
+    assert np.sum(rec.decision >= 0) > 3 * 3 * N           # at least the four checks of most trials
+    gaps = []
+    for temp in (0.3, 0.1, 0.01, 1e-3, 1e-4, 1e-5):
+        soft = np.array([float(f(rec.time[i], rec.decision[i], rec.outcome[i], rec.margin[i],
+                                 m["completion_time"][i], horizon, temp)) for i in range(3 * N)])
+        ref = [_np_soft_completion(rec.time[i], rec.decision[i], rec.outcome[i], rec.margin[i],
+                                   m["completion_time"][i], horizon, temp) for i in range(3 * N)]
+        np.testing.assert_allclose(soft, ref, rtol=1e-10)
+        gaps.append(np.abs(soft - m["completion_time"]).max())
+    # not monotone (a retry's cost and an earlier success pull opposite ways), but to 0 once the
+    # temperature is below the margins (|margin| >= MARGIN_FLOOR = 1e-3)
+    assert gaps[0] > 0.05 and gaps[-2] < 1e-3 and gaps[-1] < 1e-9, gaps
+    r0 = jax.tree.map(lambda x: x[0], rec)
+    for tau in (13.37, 21.999):
+        margin = col.release_margin(jnp.asarray(tau), N_STEPS, 0.02, 0.1)
+        got = metrics.soft(r0._replace(margins={"released": margin}), loop.task.metric_spec, temperature=0.1)
+        assert float(got["soft_completion_time"]) == pytest.approx(tau, rel=1e-9)
+
+
+@pytest.fixture(scope="module")
+def tiny_tune(tiny_run, tmp_path_factory):
+    """`jaxtele tune collimator` at the tiny size: HSC, R_H's x and z, 2 steps of 2 trials."""
+    out = tmp_path_factory.mktemp("collimator-tune")
+    assert cli.main(["tune", "collimator", "--steps", "2", "--out", str(out)] + TINY + TUNE) == 0
+    return json.loads((out / "collimator-tune" / "results.json").read_text())
+
+
+def test_jaxtele_tune_collimator_moves_r_h(tiny_tune):
+    doc = tiny_tune
+    grads = np.array([doc["history"][f"grad.{n}"] for n in ("arbiter.r_h_x", "arbiter.r_h_z")])
+    assert np.all(np.isfinite(grads)) and np.all(np.abs(grads).sum(axis=0) > 0), grads
+    for n in ("arbiter.r_h_x", "arbiter.r_h_z"):
+        assert abs(doc["tuned"][n] - doc["initial"][n]) > 1.0, (n, doc["tuned"][n], doc["initial"][n])
+
+
+def test_soft_objective_gradient_against_central_differences(tiny_tune):
+    """The tuning step's gradient (the same compiled step as the CLI's tune) against central
+    differences of the same soft objective (float64), finite where the variant's gain has tied
+    eigenvalues; the tuned R_H has a lower soft objective than the start on the first step's trials."""
+    cfg = builders.resolve_physics(C.apply_sets(C.load(C.shipped()["collimator"]), _sets(TINY + TUNE)))
+    spec = tune.space(cfg)
+    delay = ops.delay_steps(C.operator_params(cfg), trial.ControlParams().dt)
+    step = tune.make_step(PL.build(cfg, physics="kinematic", delay_steps=delay), spec, tune.soft_settings(cfg),
+                          cfg.tune.optimizer, cfg.tune.learning_rate, path_weight=cfg.tune.path_weight)
+    lo = np.array([spec[n]["low"] for n in spec])
+    span = np.array([spec[n]["high"] - spec[n]["low"] for n in spec])
+    u0 = jnp.asarray((np.array(list(tiny_tune["initial"].values())) - lo) / span)
+    keys = PL.trial_keys(cfg, 0, cfg.tune.batch)
+    opt = step.transformation().init(u0)
+
+    def loss(u):
+        return float(step(jnp.asarray(u), opt, keys)[2])
+
+    _, _, value, grad_x, _ = step(u0, opt, keys)
+    g_u = np.array([float(grad_x[n]) for n in spec]) * span
+    assert np.isfinite(float(value)) and np.all(np.isfinite(g_u)) and np.all(g_u != 0), g_u
+    h = 1e-6
+    fd = np.array([(loss(u0 + h * e) - loss(u0 - h * e)) / (2 * h) for e in np.eye(len(spec))])
+    np.testing.assert_allclose(g_u, fd, rtol=1e-4)
+    u1 = (np.array(list(tiny_tune["tuned"].values())) - lo) / span
+    assert loss(u1) < float(value), (loss(u1), float(value))

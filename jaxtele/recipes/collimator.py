@@ -28,9 +28,10 @@ per group. Physics: the kinematic pose plant (the module docstring of ``jaxtele.
 
 ``[arbiter] method`` (man / hsc / ssc) is the condition of ``jaxtele sweep`` and ``jaxtele tune``;
 ``[task] location`` their location. The traced parameters are R_H and Sigma_H (``arbiter.r_h_*``,
-``arbiter.sigma_h_*``) and the operator's ``operator.*``. Tuning: the soft cost of this loop is
-piecewise constant in them (its events are latched decisions of the operator), so the gradient is
-zero and ``jaxtele tune collimator`` returns its start; use ``jaxtele sweep collimator``.
+``arbiter.sigma_h_*``) and the operator's ``operator.*``. Tuning (``jaxtele tune collimator``) runs
+on the soft completion time of ``jaxtele.sim.collimator.soft_completion_time`` (the operator's
+checked decisions as sigmoids of their margins; the loop's events stay latched) and differentiates
+R_H and Sigma_H only; ``[arbiter] method`` decides which of them act.
 """
 from __future__ import annotations
 

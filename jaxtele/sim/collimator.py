@@ -83,6 +83,24 @@ GMM in the collimator frame at the slave's position, ``automation_in_frame``), b
 Outside the demonstrated region the variant Gaussian wins (``shared_control.add_variant``): HSC is
 compliant there and SSC follows the operator.
 
+Soft trials (``jaxtele tune collimator``; ``soft`` given): the loop runs as above (its decisions
+stay hard), the derivatives of R_H and Sigma_H (``TUNED``) are kept, every other value's cut, and
+the success margin is replaced by a soft release at the surrogate time of ``soft_completion_time``
+(``release_margin``). The surrogate: the operator's checked decisions (``DECISIONS``: grasp, lift,
+seat, lock; each failure is retried) succeed with probability sigmoid(margin / temperature), the
+margin of each in units of its tolerances (grasp: position and orientation within grasp_pos_tol /
+grasp_rot_tol; lift: the best bayonet release of the attempt, yaw within yaw_tol of unlocked and
+tilt within pin_tilt_tol; seat: the best fit onto the pins, offset / tilt / yaw; lock: the cap's yaw
+within lock_tol), its sign forced to the loop's outcome; an earlier success moves every later event
+with it, a failure of the last attempt costs ``RETRY_TIME``. RETRY_TIME 1.5 s: OUR VALUE, the
+order of a retry in this loop (a fresh look, a small correction movement by Fitts' law and
+settle_time). The stage timings (plan ends, the "it has stopped" counters) are not smoothed: they
+stay integer step counts, so the soft objective is piecewise smooth, with small steps where a
+parameter moves a decision by a step. Not differentiated either: the automation's dependence on
+the slave's position (its GMR fixed point per step). The HSC gain is differentiated through its
+eigendecomposition by divided differences (``shared_control.hsc_gain_isotropic(smooth=True)``:
+eigh's own derivative is NaN at the variant's tied eigenvalues).
+
 ``alpha`` (recorded, ``mean_alpha`` in the metrics): how far the slave's orientation was moved from
 the operator's intention toward the automation, |rv(intended -> slave target)| / |rv(intended ->
 mu_A)| clipped to [0, 1] (0 for MAN).
@@ -135,12 +153,22 @@ from jaxtele.static import static_dataclass
 from jaxtele.tphsmm import Frames
 
 __all__ = ["PoseParams", "PoseTask", "PoseRecord", "Geometry", "geometry", "LOCATIONS", "METHODS", "STAGES",
-           "collimator", "collimator_trial", "to_frame", "yaw_tilt", "GRASP_QUAT", "frame_poses"]
+           "collimator", "collimator_trial", "to_frame", "yaw_tilt", "GRASP_QUAT", "frame_poses", "DECISIONS",
+           "TUNED", "MARGIN_FLOOR", "RETRY_TIME", "soft_completion_time", "release_margin"]
 
 LOCATIONS = ("P0", "P1", "P2")
 METHODS = ("man", "hsc", "ssc")
 STAGES = ("approach", "descend", "unlock", "lift", "park", "return", "lower", "lock", "done")
 CONDITIONS = ("entered", "grasped", "removed", "reentered", "released")
+DECISIONS = ("grasp", "lift", "seat", "lock")
+"""The operator's checked decisions (stages descend, lift, lower, lock; their failures are retried)."""
+TUNED = ("arbiter.sigma_h_x", "arbiter.sigma_h_y", "arbiter.sigma_h_z", "arbiter.r_h_x", "arbiter.r_h_y",
+         "arbiter.r_h_z")
+"""The parameters a soft trial differentiates (R_H, Sigma_H); every other value is cut."""
+MARGIN_FLOOR = 1e-3
+"""The smallest |margin| of a decision in soft trials (its sign is the loop's outcome)."""
+RETRY_TIME = 1.5
+"""s, the soft surrogate's cost of a failed last attempt (module docstring, OUR VALUE)."""
 PHASES = (("grasping", "entered", "grasped"), ("removal", "grasped", "removed"), ("replacing", "reentered", "released"))
 GRASP_QUAT = (0.0, 1.0, 0.0, 0.0)
 """g: the grasp orientation in the collimator frame (tool z down, tool x along the collimator's x)."""
@@ -221,7 +249,9 @@ class PoseRecord(NamedTuple):
     metrics read, plus quat (T, 4) the slave's orientation, operator_quat (T, 4) the operator's
     intended orientation, interface_quat (T, 4) the interface's, torque (T, 3) the HSC torque on the
     hand (body frame, N m), omega (T, 3) the operator's intended rotation rate (body frame, rad/s),
-    stage (T,) int32 (``STAGES``), grasped (T,) bool."""
+    stage (T,) int32 (``STAGES``), grasped (T,) bool; decision (T,) int32 the checked decision taken
+    at the step (an index into ``DECISIONS``, -1 none), outcome (T,) bool its result, margin (T,) its
+    margin in units of its tolerances (``soft_completion_time``)."""
     time: jax.Array
     dt: jax.Array
     ee: jax.Array
@@ -242,6 +272,9 @@ class PoseRecord(NamedTuple):
     omega: jax.Array
     stage: jax.Array
     grasped: jax.Array
+    decision: jax.Array
+    outcome: jax.Array
+    margin: jax.Array
 
 
 # ----------------------------------------------------------------------------- rotations
@@ -398,9 +431,12 @@ class _State(NamedTuple):
     fails: jax.Array         # (4,) int32: grasp failures, lift jams, seat jams, lock failures
     grasp_tilt: jax.Array    # () rad, the hand's tilt at the grasp
     key: jax.Array
+    free_max: jax.Array      # () the best bayonet-release margin of the current lift attempt
+    fits_max: jax.Array      # () the best pin-fit margin of the current lowering attempt
 
 
 _S = ops.MAX_DELAY_STEPS + 1
+_NO_MARGIN = -1e3        # "no margin seen in this attempt" (finite: its gradient stays 0, not NaN)
 _STILL_WINDOW = 5        # steps over which the operator judges "it has stopped" (0.1 s at 50 Hz)
 
 
@@ -443,7 +479,10 @@ def _new_plan(key, op, pp, speed, p_now, q_now, p1, q1, t, dtype):
 
 
 def _constrain(pp, seat, cap_radius, c_p, c_q, grasped, yaw_off, cap_yaw, ee_old, ee_new, q_new):
-    """The pins and the bayonet (module docstring) on the slave's next pose. Returns (ee, q, cap_yaw)."""
+    """The pins and the bayonet (module docstring) on the slave's next pose. Returns (ee, q, cap_yaw,
+    (on_pins, free margin, entering, fit margin)): the margins, in units of each tolerance, of the
+    cap's release from the pins' stops (> 0: it slides up) and of its fit onto the pins (> 0: it goes
+    on), for the soft surrogate of the lift and seat decisions."""
     R = orientation.quat_mat(c_q)
     g = jnp.asarray(GRASP_QUAT, q_new.dtype)
     x_old = R.T @ (ee_old - c_p)
@@ -471,12 +510,23 @@ def _constrain(pp, seat, cap_radius, c_p, c_q, grasped, yaw_off, cap_yaw, ee_old
     yaw = jnp.where(on_pins, yaw_pinned + yaw_off, yaw_h)
     q_loc = mf.quat_mul(mf.quat_mul(swing, _rz(yaw)), g)
     cap_yaw = jnp.where(grasped, yaw - yaw_off, cap_yaw)
-    return c_p + R @ x, mf.quat_mul(c_q, q_loc), cap_yaw
+    m_free = jnp.minimum((-pp.unlock_angle + pp.yaw_tol - yaw_pinned) / pp.yaw_tol,
+                         (pp.pin_tilt_tol - tilt) / pp.pin_tilt_tol)
+    m_fits = jnp.minimum(jnp.minimum((pp.pin_xy_tol - r_new) / pp.pin_xy_tol, (pp.pin_tilt_tol - tilt) / pp.pin_tilt_tol),
+                         (pp.yaw_tol - jnp.abs(yaw_c + pp.unlock_angle)) / pp.yaw_tol)
+    return c_p + R @ x, mf.quat_mul(c_q, q_loc), cap_yaw, (on_pins, m_free, entering, m_fits)
 
 
 def _grasp_ok(pp, seat_w, c_q, cap_yaw, ee, q):
     required = mf.quat_mul(c_q, mf.quat_mul(_rz(cap_yaw), jnp.asarray(GRASP_QUAT, q.dtype)))
     return (safe_norm(ee - seat_w) <= pp.grasp_pos_tol) & (safe_norm(_rv(q, required)) <= pp.grasp_rot_tol)
+
+
+def _grasp_margin(pp, seat_w, c_q, cap_yaw, ee, q):
+    """() the grasp's margin in units of its tolerances (> 0 exactly where ``_grasp_ok``)."""
+    required = mf.quat_mul(c_q, mf.quat_mul(_rz(cap_yaw), jnp.asarray(GRASP_QUAT, q.dtype)))
+    return jnp.minimum((pp.grasp_pos_tol - safe_norm(ee - seat_w)) / pp.grasp_pos_tol,
+                       (pp.grasp_rot_tol - safe_norm(_rv(q, required))) / pp.grasp_rot_tol)
 
 
 def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
@@ -488,10 +538,10 @@ def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
     if loop.physics != "kinematic":
         raise ValueError(f"physics: the collimator loop runs on the kinematic plant only, got {loop.physics!r}")
     # The loop's outcomes are latched decisions (grasp, lift, seat, release): piecewise constant in
-    # the parameters, so their exact derivative is zero; it is made so explicitly, because the
-    # automatic one is NaN where the GMR's covariance has repeated eigenvalues (the variant's
-    # 10 I_6 far from the cap: the derivative of eigh in hsc_gain_isotropic divides by their gaps).
-    values = jax.lax.stop_gradient(values)
+    # the parameters. Hard trials cut every derivative; soft trials keep those of R_H and Sigma_H
+    # (the paper's free parameters) for the soft completion time (``soft_completion_time``), with the
+    # HSC gain's eigendecomposition differentiated safely (hsc_gain_isotropic(smooth=True)).
+    values = {k: v if soft is not None and k in TUNED else jax.lax.stop_gradient(v) for k, v in values.items()}
     task = loop.task
     P = task.params
     pp = PoseParams(*P["pose"])
@@ -543,7 +593,8 @@ def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
                    buf_cmd_q=jnp.broadcast_to(q0, (_S, 4)), buf_seen_p=jnp.broadcast_to(ee0, (_S, 3)),
                    buf_seen_q=jnp.broadcast_to(q0, (_S, 4)), buf_defl=jnp.zeros((_S, 3), dtype), defl=z3,
                    defl_rate=z3, qs_prev=q0, cmd_q_prev=q0, events=jnp.zeros((5,), bool),
-                   fails=jnp.zeros((4,), jnp.int32), grasp_tilt=jnp.zeros((), dtype), key=k_run)
+                   fails=jnp.zeros((4,), jnp.int32), grasp_tilt=jnp.zeros((), dtype), key=k_run,
+                   free_max=jnp.asarray(_NO_MARGIN, dtype), fits_max=jnp.asarray(_NO_MARGIN, dtype))
 
     def body(st: _State, k):
         t = k.astype(dtype) * dt
@@ -611,10 +662,12 @@ def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
         cmd_p = hand_p + dev.noise_std * jax.random.normal(k_dev, (3,), dtype)
         cmd_q = _turn(plan_q, u_r + m_r)
         # --- shared control of the orientation
-        mu_a, cov_a, _ = sc.automation_in_frame(gmm, c_p, c_q, st.ee)
+        # the automation's dependence on the slave's position is not differentiated (a GMR fixed point per
+        # step; R_H and Sigma_H move the orientation, the position only through the pins)
+        mu_a, cov_a, _ = sc.automation_in_frame(gmm, c_p, c_q, lax.stop_gradient(st.ee))
         q_s = _turn(cmd_q, st.defl)                                     # the interface
         omega_s = -mf.log(mf.S3, q_s, st.qs_prev) / dt
-        K = sc.hsc_gain_isotropic(cov_a, r_h, A, B)
+        K = sc.hsc_gain_isotropic(cov_a, r_h, A, B, smooth=soft is not None)
         u_a = sc.hsc_torque(K, mu_a, q_s, omega_s)
         is_hsc = method == 1
         tau_b = jnp.where(is_hsc, 0.5 * u_a, 0.0)                      # body-frame torque, N m
@@ -638,15 +691,27 @@ def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
         # --- the slave
         ee_free = st.ee + gain * (cmd_p - st.ee)
         q_free = _turn(st.q, gain * _rv(st.q, q_target))
-        ee_n, q_n, cap_yaw = _constrain(pp, geo.seat, geo.cap_radius, c_p, c_q, grasped, yaw_off, st.cap_yaw,
-                                        st.ee, ee_free, q_free)
+        ee_n, q_n, cap_yaw, pins = _constrain(pp, geo.seat, geo.cap_radius, c_p, c_q, grasped, yaw_off, st.cap_yaw,
+                                              st.ee, ee_free, q_free)
+        # the checked decision of this step (if any) and its margin, for the soft surrogate
+        decision = jnp.where(ready & (fail_idx >= 0), fail_idx, -1)
+        margin = jnp.select([s == 1, s == 3, s == 6, s == 7],
+                            [_grasp_margin(pp, seat_w, c_q, st.cap_yaw, st.ee, st.q), st.free_max, st.fits_max,
+                             (st.cap_yaw + pp.lock_tol) / pp.lock_tol], _NO_MARGIN)
+        on_pins, m_free, entering, m_fits = pins
+        keep = ~ready                                       # a decision or a new stage starts a new attempt
+        free_max = jnp.maximum(jnp.where(keep, st.free_max, _NO_MARGIN),
+                               jnp.where(on_pins & (stage == 3), m_free, _NO_MARGIN))
+        fits_max = jnp.maximum(jnp.where(keep, st.fits_max, _NO_MARGIN),
+                               jnp.where(entering & (stage == 6), m_fits, _NO_MARGIN))
         nst = _State(ee=ee_n, q=q_n / safe_norm(q_n), grasped=grasped, cap_yaw=cap_yaw, yaw_off=yaw_off, stage=stage,
                      plan=plan, e_p=e_p, e_r=e_r, u_p=u_p, u_r=u_r, m_p=m_p, m_r=m_r, still=still,
                      fwd_p=fwd_p, fwd_q=fwd_q / safe_norm(fwd_q),
                      buf_cmd_p=st.buf_cmd_p.at[i_now].set(st.fwd_p), buf_cmd_q=st.buf_cmd_q.at[i_now].set(st.fwd_q),
                      buf_seen_p=st.buf_seen_p.at[i_now].set(st.ee), buf_seen_q=st.buf_seen_q.at[i_now].set(st.q),
                      buf_defl=st.buf_defl.at[i_now].set(st.defl), defl=defl, defl_rate=defl_rate, qs_prev=q_s,
-                     cmd_q_prev=cmd_q, events=events, fails=fails, grasp_tilt=grasp_tilt, key=key)
+                     cmd_q_prev=cmd_q, events=events, fails=fails, grasp_tilt=grasp_tilt, key=key,
+                     free_max=free_max, fits_max=fits_max)
         conds = {name: events[i] for i, name in enumerate(CONDITIONS)}
         margins = {"released": jnp.where(events[4], 1.0, -1.0).astype(dtype),
                    "in_zone": (P["zone_radius"] - safe_norm(st.ee - seat_w)).astype(dtype)}
@@ -654,7 +719,7 @@ def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
                          probs=jnp.ones((1,), dtype), confidence=jnp.ones((), dtype), true_goal=jnp.zeros((), jnp.int32),
                          hand=hand_p, correction=u_p, conditions=conds, margins=margins, quat=st.q,
                          operator_quat=cmd_q, interface_quat=q_s, torque=tau_b, omega=omega_b, stage=st.stage,
-                         grasped=st.grasped)
+                         grasped=st.grasped, decision=decision, outcome=success, margin=margin.astype(dtype))
         return nst, rec
 
     final, rec = lax.scan(body, state, jnp.arange(loop.n_steps))
@@ -667,7 +732,59 @@ def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
              "assist_impulse": dt * jnp.sum(jnp.where(valid[:, 0], safe_norm_rows(rec.torque), 0.0)),
              "grasp_failures": final.fails[0], "lift_jams": final.fails[1], "seat_jams": final.fails[2],
              "lock_failures": final.fails[3], "grasp_tilt": final.grasp_tilt}
+    if soft is not None:
+        horizon = loop.n_steps * dt
+        completion = jnp.where(jnp.any(done), k_done * dt, horizon)
+        tau = soft_completion_time(rec.time, rec.decision, rec.outcome, rec.margin, completion, horizon,
+                                   soft.temperature)
+        rec = rec._replace(margins={**rec.margins, "released": release_margin(tau, loop.n_steps, dt, soft.temperature)})
     return rec, extra
+
+
+def release_margin(tau, n_steps: int, dt, temperature):
+    """(n_steps,) the success margin of a soft trial: the release as a soft event at time tau.
+
+    ``jaxtele.sim.metrics.soft`` turns a margin into the survival S_k = prod_{j <= k} (1 - c_j),
+    c_j = sigmoid(margin_j / temperature), and soft_completion_time = dt sum_k S_k. With K =
+    floor(tau / dt) and f = tau / dt - K the margin is -1e3 temperature before step K (c ~ 0), +1e3
+    temperature after it (c = 1) and temperature logit(1 - f) at it (S_K = f): so dt sum_k S_k = tau
+    (to c's floor of exp(-30)), soft_path_length is the path up to tau and soft_success is 1 when
+    tau is within the horizon; differentiable in tau (f is kept in [1e-6, 1 - 1e-6])."""
+    x = tau / dt
+    K = jnp.floor(lax.stop_gradient(x))
+    f = jnp.clip(x - K, 1e-6, 1.0 - 1e-6)
+    k = jnp.arange(n_steps, dtype=tau.dtype)
+    at = temperature * (jnp.log1p(-f) - jnp.log(f))
+    return jnp.where(k < K, -1e3 * temperature, jnp.where(k > K, 1e3 * temperature, at)).astype(tau.dtype)
+
+
+def soft_completion_time(time, decision, outcome, margin, completion, horizon, temperature):
+    """() a smooth surrogate of the completion time, from one trial's checked decisions.
+
+    time (T,) s; decision (T,) int32 the decision group taken at each step (``DECISIONS``, -1 none);
+    outcome (T,) bool the loop's result; margin (T,) its margin in units of the tolerances;
+    completion, horizon: () s, the trial's (hard) completion time and its horizon; temperature: ()
+    dimensionless. An attempt i of a group succeeds with c_i = sigmoid(m_i / temperature), m_i the
+    margin with its sign forced to the outcome's (|m_i| >= ``MARGIN_FLOOR``); per group, with
+    S_i = prod_{l <= i} (1 - c_l) over its n attempts at times t_i, the soft time of its success is
+    E = sum_i t_i c_i S_{i-1} + tau' S_n, tau' = t_n + ``RETRY_TIME`` if the group succeeded (its last
+    attempt) and the horizon if not. Every later event is taken to move with it, so the surrogate is
+    completion + sum_groups (E - tau), tau the group's hard success time (the horizon if none).
+    With hard c (0 for the failed attempts, 1 for the successful one) E = tau: as the temperature
+    falls it tends to ``completion``. Differentiable in margin; a group never tried adds 0."""
+    dtype = margin.dtype
+    m = jnp.where(outcome, jnp.maximum(margin, MARGIN_FLOOR), jnp.minimum(margin, -MARGIN_FLOOR))
+    z = m / temperature
+    groups = decision[None, :] == jnp.arange(len(DECISIONS))[:, None]          # (4, T)
+    log_fail = jnp.where(groups, jax.nn.log_sigmoid(-z), 0.0)                    # log(1 - c)
+    log_s = jnp.cumsum(log_fail, axis=1)                                         # log S_i
+    acc = jnp.sum(jnp.where(groups, time * jax.nn.sigmoid(z) * jnp.exp(log_s - log_fail), 0.0), axis=1)
+    surv = jnp.exp(log_s[:, -1])
+    done = jnp.any(groups & outcome, axis=1)
+    t_last = jnp.max(jnp.where(groups, time, -jnp.inf), axis=1)
+    tau = jnp.where(done, t_last, horizon)
+    after = jnp.where(done, t_last + RETRY_TIME, horizon)
+    return (completion + jnp.sum(acc + after * surv - tau)).astype(dtype)
 
 
 def safe_norm_rows(x):
