@@ -8,7 +8,11 @@ its own. The default arm is the Barrett WAM (7 DoF) of the ``collimator`` scene 
 are inert mocap bodies: no contacts in any jaxtele scene). Why the WAM: the EAR workspace of the
 scripted expert (``jaxtele.ear_tasks``, tool tip 0.24-0.98 m in front of the base, 0.01-0.35 m over
 the table, the tool down or tilted to horizontal at the whiteboard) is twice the UR3's 0.5 m reach;
-the WAM reaches about 1 m (paper 004's UR5e 0.85 m).
+the WAM reaches about 1 m (paper 004's UR5e 0.85 m). A one-off damped least-squares check on the
+17 test demonstrations' tool poses (seeded from the previous pose, this frame): every jar pose (90)
+reachable within 2 mm / 0.02 rad, 15 of the 89 animal poses not (close in front of the base), 23 of
+the 47 erase poses not (the tool horizontal at the far whiteboard): the closed loop on the arm runs
+the jar task (``[closed_loop] tasks``).
 
 Frames. The EAR base frame (``ear_tasks``: the table, x forward, z up) sits at world position
 ``frame`` with the world's axes (default 0.1 m behind and 0.25 m below the WAM's shoulder, frame 0
@@ -49,13 +53,12 @@ import numpy as np
 
 from jaxtele import _validate, ear_tasks, planes as pl, sap
 from jaxtele.sim import ear_arena as A
-from jaxtele.sim import control as ctl
 from jaxtele.sim import robots, trial
 from jaxtele.sim.orientation import quat_mat, rotate_quat
 from jaxtele.sim.tasks import Task, TaskSample
 from jaxtele.tphsmm import Frames
 
-__all__ = ["ArmPlant", "arm_plant", "reachability"]
+__all__ = ["ArmPlant", "arm_plant"]
 
 
 class ArmPlant(NamedTuple):
@@ -190,27 +193,3 @@ def arm_plant(scene: str = "collimator", frame=(-0.1, 0.0, 0.75), dt: float = 0.
                     n_iter=_validate.positive_int("n_iter", n_iter),
                     start_ik_iters=_validate.positive_int("start_ik_iters", start_ik_iters, 0), n_substeps=n_substeps)
 
-
-def reachability(arm: ArmPlant, tools, pos_tol: float = 0.005, rot_tol: float = 0.05, n_iter: int = 200) -> np.ndarray:
-    """Whether each EAR tool pose of tools (N, 4, 4) is reachable by the arm: damped least-squares
-    IK (``control.solve_ik``, ``n_iter`` iterations) from the robot's home pose, then its site
-    within pos_tol / rot_tol (rotation angle) of the pose. Returns (N,) bool."""
-    tools = _validate.array("tools", tools, (None, 4, 4))
-    _, mjx_model, robot = robots.load_scene(arm.scene)
-    a = robot.arms[arm.arm]
-    dtype = jnp.asarray(0.0).dtype
-    home_rot = quat_mat(jnp.asarray(a.home_quat, dtype))
-    q_home = jnp.asarray(robot.home_qpos, dtype)
-    frame = jnp.asarray(arm.frame, dtype)
-
-    @jax.jit
-    def one(T):
-        tool_home = jnp.asarray(ear_tasks.HOME_ROT, dtype)
-        quat = rotate_quat(jnp.asarray(a.home_quat, dtype), ear_tasks.log_rot(T[:3, :3] @ tool_home.T))
-        q = ctl.solve_ik(mjx_model, q_home, a, frame + T[:3, 3], quat, n_iter=n_iter)
-        pos, qt = ctl.ee_poses(mjx_model, q, a)
-        R = quat_mat(qt[0]) @ home_rot.T @ tool_home
-        angle = jnp.linalg.norm(ear_tasks.log_rot(R @ T[:3, :3].T))
-        return (jnp.linalg.norm(pos[0] - frame - T[:3, 3]) < pos_tol) & (angle < rot_tol)
-
-    return np.asarray(jax.lax.map(one, jnp.asarray(tools, dtype)))
