@@ -1,7 +1,7 @@
 """Paper 002's collimator task and loop (jaxtele.sim.collimator) and its recipe (jaxtele.recipes.collimator).
 
-One closed loop, batch 2, for every test: the CLI's tiny run (demonstrations at P0, the fitted GMM
-+ the variant) builds it; MAN / HSC / SSC on the same two trials at P1 through it, recorded; the
+One closed loop, batch 2, for the tests (besides the demonstrator's at P0): the CLI's tiny run
+(demonstrations at P0, the fitted GMM + the variant) builds it; MAN / HSC / SSC on the same two trials at P1 through it, recorded; the
 checks recompute from the records, independently of the loop: the SSC product (shared_control.ssc),
 the HSC torque with the full 6 x 6 DARE gain (shared_control.hsc_gain, not the loop's isotropic
 split), the fighting metric in NumPy, the lag plant step, the pins' constraint, the phase durations

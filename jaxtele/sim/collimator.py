@@ -84,7 +84,7 @@ Outside the demonstrated region the variant Gaussian wins (``shared_control.add_
 compliant there and SSC follows the operator.
 
 Soft trials (``jaxtele tune collimator``; ``soft`` given): the loop runs as above (its decisions
-stay hard), the derivatives of R_H and Sigma_H (``TUNED``) are kept, every other value's cut, and
+stay hard), the derivatives of R_H and Sigma_H (``TUNED``) are kept, every other value's are cut, and
 the success margin is replaced by a soft release at the surrogate time of ``soft_completion_time``
 (``release_margin``). The surrogate: the operator's checked decisions (``DECISIONS``: grasp, lift,
 seat, lock; each failure is retried) succeed with probability sigmoid(margin / temperature), the
