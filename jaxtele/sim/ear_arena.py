@@ -400,7 +400,7 @@ def experiment(cfg, test_demos, models: dict, n_trials: int, key, say=lambda *_:
         say(f"closed loop {g}: completion {metrics[g]['completion_time']['mean']:.1f} s")
     tests = [R.paired_ttest(trials["menu"]["completion_time"], trials[g]["completion_time"], "greater",
                             name=f"menu -> {g}", metric="completion_time", labels=("menu", g))
-             for g in GROUPS[1:]]
+             for g in GROUPS[1:]] if n_trials >= 2 else []      # a paired test needs two trials
     for g in GROUPS:
         metrics[g].setdefault("top1_right", None)
     plant_info = {"physics": "kinematic"} if isinstance(plant, Kinematic) else {"physics": "mjx", **plant._asdict()}
