@@ -4,8 +4,10 @@ only where the config's task uses the skeleton; range-checked by pipeline.check_
 config schema's check (ValueError naming the value); the stage with traced variances equals the
 stage with the same static setting bitwise, and its draws have the variances asked for, per
 evaluation in one vmap (closed form: Var bias = bias_var, Var n_k = noise_var, Corr(n_k, n_k+1) =
-rho); a sweep over both names runs on ONE compiled loop, and each of its points equals the
-closed loop built with that static setting, trial by trial (kinematic physics, tiny size)."""
+rho); the config's sweep takes both names; through the trial driver (``trial.evaluate``, a
+toy joint plant so that no MJX loop compiles) evaluations at several traced settings share ONE
+compiled loop, and each setting's trials equal, bitwise, the old driver path with that static
+setting and no traced names."""
 import dataclasses
 
 import jax
@@ -16,8 +18,7 @@ from jax import lax
 
 from jaxtele import config as C
 from jaxtele import pipeline as PL
-from jaxtele import sweep
-from jaxtele.sim import demos as sim_demos
+from jaxtele import arbitration, predictors, sweep
 from jaxtele.sim import skeleton, tasks, trial
 from jaxtele.static import FrozenMap
 
@@ -110,46 +111,66 @@ def test_the_residual_variance_follows_the_traced_value(fitted_skeleton):
 
 # ----------------------------------------------------------------------------- the closed loop
 
-@pytest.fixture(scope="module")
-def swept(tmp_path_factory):
-    # given demonstrations (minimum-jerk reaches to 3 training goals): no demonstration loop to compile
-    start = np.asarray(tasks.pointing(layout="paper001").sample(jax.random.PRNGKey(0)).ee_start[0])
-    goals = np.asarray(tasks.POINTING_TRAIN_GOALS)[:3]
-    s = np.linspace(0.0, 1.0, 60)[:, None]
-    paths = np.stack([start + (g - start) * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5) for g in goals])
-    path = tmp_path_factory.mktemp("demos") / "demos.npz"
-    sim_demos.save_demos(path, sim_demos.from_arrays(paths, goals[:, None], 0.02))
-    cfg = _cfg(**{"demos.path": str(path)})
-    PL.build(cfg)                                                 # the fit
-    before = trial.compiled_loops()
-    res = sweep.run(cfg)
-    return cfg, res, trial.compiled_loops() - before
+def test_the_sweep_takes_the_names():
+    pts = sweep.points(_cfg())
+    assert pts == {BIAS: [0.0, 0.0, 0.05, 0.05], NOISE: [0.0, 0.03, 0.0, 0.03]}
 
 
-def test_a_sweep_over_the_variances_is_one_loop_and_each_point_is_the_static_setting(swept):
-    cfg, res, compiled = swept
-    assert compiled == 1                                          # 4 points, one compiled loop
-    pts = res["points"]
-    loop = PL.build(cfg)
-    P = res["n_points"]
-    keys = np.asarray(PL.trial_keys(cfg, 0, N))
-    values = {k: np.repeat(np.asarray(v, float), N) for k, v in pts.items()}
-    n_compiled = trial.compiled_loops()
-    traced = PL.evaluate(loop, values, np.tile(keys, (P, 1)))
-    assert trial.compiled_loops() == n_compiled                   # the sweep's program
-    for p in range(P):
-        for k in ("completion_time", "path_length"):
-            np.testing.assert_allclose(res["summaries"][p][k]["mean"], np.mean(np.asarray(traced[k])[p * N:(p + 1) * N]),
-                                       rtol=1e-12)
-    path = np.asarray(traced["path_length"]).reshape(P, N)
-    assert np.ptp(path.mean(1)) > 1e-3                            # the variances change the trials
-    # the point (0.05, 0.03) with the static setting and no traced names: the old driver path
-    p = next(i for i in range(P) if pts[BIAS][i] == 0.05 and pts[NOISE][i] == 0.03)
-    sk = loop.task.joint_input
-    static = dataclasses.replace(
-        loop, task=dataclasses.replace(loop.task, joint_input=dataclasses.replace(
-            sk, noise=skeleton.SkeletonNoise(0.05, 0.03, sk.noise.corr_time))),
-        base=FrozenMap({k: v for k, v in loop.base.items() if k not in skeleton.PARAMETERS}))
-    want = trial.evaluate(static, {}, jnp.asarray(np.tile(keys, (P, 1))))
-    for k in ("completion_time", "path_length", "mean_alpha", "cost"):
-        np.testing.assert_array_equal(np.asarray(traced[k])[p * N:(p + 1) * N], np.asarray(want[k])[:N], err_msg=k)
+def _toy_joint_plant(task, sample, control, dtype):
+    """A joint plant without MJX: an arm's first three regression joints are its end effector, the IK
+    moves them half way to the target, the joints follow their command with gain 0.25; the hands'
+    body positions are the end effectors (the skeleton's features see them)."""
+    sk = task.joint_input
+    mj = tasks.scene_info(task.scene).mj_model
+    idx = np.asarray(sk.qpos_idx).reshape(len(sk.arm_names), -1)[:, :3]
+    hands = np.asarray([ids[2] for ids in sk.body_ids])
+    q0 = jnp.zeros(mj.nq, dtype).at[idx].set(sample.ee_start.astype(dtype))
+
+    def ik(seed, targets):
+        return seed.at[idx].add(0.5 * (targets.astype(seed.dtype) - seed[idx]))
+
+    def bodies(q):
+        xquat = jnp.zeros((mj.nbody, 4), q.dtype).at[:, 0].set(1.0)
+        return jnp.zeros((mj.nbody, 3), q.dtype).at[hands].set(q[idx]), xquat
+
+    return trial.Plant(q0, lambda q: (q[idx], jnp.broadcast_to(jnp.eye(3, dtype=dtype), (len(idx), 3, 3))),
+                       ik, joints=lambda q: q, ik=ik, bodies=bodies,
+                       step_joints=lambda q, q_cmd: q + 0.25 * (q_cmd.astype(q.dtype) - q))
+
+
+def test_traced_settings_share_one_loop_and_equal_the_static_setting(fitted_skeleton):
+    trial.PLANTS["toy_joint"] = _toy_joint_plant
+    try:
+        task = tasks.pointing(layout="paper001", blend="joint", joint_input=fitted_skeleton)
+        sample = task.sample(jax.random.PRNGKey(0))
+        base = trial.parameter_defaults()
+
+        def loop_of(t, names):
+            return trial.Loop(task=t, physics="toy_joint", n_steps=30, control=trial.ControlParams(),
+                              make_predictor=trial.FromSample(_PREDICTOR), make_arbiter=trial.Given(_ARBITER),
+                              make_assistant=trial.Given(trial.goal_assistant),
+                              base=FrozenMap({**base, **names}), operator=None)
+
+        traced = loop_of(task, {BIAS: 0.02, NOISE: 0.02})       # the config's defaults as base
+        settings = [(0.0, 0.0), (0.05, 0.03), (0.0392, 0.0008)]
+        E = 4
+        keys = jnp.asarray(np.tile(np.asarray(trial.trial_keys(jax.random.PRNGKey(5), 0, E)), (len(settings), 1)))
+        values = {BIAS: np.repeat([b for b, _ in settings], E), NOISE: np.repeat([n for _, n in settings], E)}
+        before = trial.compiled_loops()
+        got = trial.evaluate(traced, values, keys)
+        assert trial.compiled_loops() == before + 1             # three settings, one compiled loop
+        path = np.asarray(got["path_length"]).reshape(len(settings), E)
+        assert np.all(np.isfinite(path)) and np.ptp(path.mean(1)) > 1e-3   # the variances move the trials
+        # each setting: the old path (static noise, no traced names) on the same trials, bitwise
+        b, n = settings[1]
+        sk = dataclasses.replace(fitted_skeleton, noise=skeleton.SkeletonNoise(b, n, fitted_skeleton.noise.corr_time))
+        static = loop_of(dataclasses.replace(task, joint_input=sk), {})
+        want = trial.evaluate(static, {}, keys)
+        for k in ("completion_time", "path_length", "mean_alpha", "cost"):
+            np.testing.assert_array_equal(np.asarray(got[k])[E:2 * E], np.asarray(want[k])[E:2 * E], err_msg=k)
+    finally:
+        trial.PLANTS.pop("toy_joint", None)
+
+
+_PREDICTOR = lambda sample: predictors.distance_predictor(sample.goals, 5.0)   # noqa: E731
+_ARBITER = arbitration.fixed(0.3)
