@@ -28,7 +28,9 @@ correct prediction (the first fraction from which the most likely goal stays the
 end; 1.0 for a trial that ends wrong). Margins between two predictors are paired (the same
 trials): the mean difference of per-trial correctness with its 95 % t interval.
 
-Run it: ``python -m jaxtele.predictor_bench [--quick] [--out experiments/results]``.
+Run it: ``python -m jaxtele.predictor_bench [--quick] [--out experiments/results]``; ``--predictors NAME ...``
+runs only those (and the simple rules), ``--merge DIR`` keeps an earlier run's results for the others
+(same data sets and splits; the simple rules must come out equal).
 """
 from __future__ import annotations
 
