@@ -4,7 +4,9 @@ recommendation vs one who chooses every action in the standard menu, task comple
 The default plant (``KINEMATIC``) is kinematic: the tool tip pose (4, 4, robot base frame)
 follows its target exactly (no arm dynamics, no contacts; cheap enough for CI and the full-size
 run). ``run_episode`` / ``completion_times`` / ``run_actions`` take any plant with ``build``: the
-arm in the MJX arena is ``jaxtele.sim.ear_mjx.ArmPlant`` (physics "mjx" in configs/ear.toml). The actions act as paper 004 states (``jaxtele.ear_tasks``):
+arm in the MJX arena is ``jaxtele.sim.ear_mjx.ArmPlant`` (physics "mjx" in configs/ear.toml).
+
+The actions act as paper 004 states (``jaxtele.ear_tasks``):
 
 - teleop(s, flags): the operator's controller pose relative to the action's start drives the tool
   through ``ear_tasks.teleop_target``: Sensitive scales the controller motion (and the hand's
