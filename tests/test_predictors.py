@@ -214,7 +214,8 @@ def test_goal_frame_posterior_against_numpy_streaming_and_batch():
     """goal_frame=True: P(g | s_0..s_k) = softmax_g(log mean_j exp(tau sum_{i<k} log pi^{H_j}_i of the
     smoothed path in g's start -> goal frame, R_g' (q - S) with R_g e1 = (g - S)/|g - S| and the goal
     at R_g' (g - S)) - beta ||p_k - g|| (world distance)); the rotation by an orthonormal basis of
-    the plane (``np_rotation``), the soft LQR in float64 NumPy; batch, path and streaming forms."""
+    the plane (``np_rotation``), the soft LQR in float64 NumPy; batch (padded, with length) and
+    streaming forms (the path form shares the batch form's code)."""
     rng = np.random.default_rng(6)
     start = np.array([0.2, -0.1, 0.05])
     traj = _reach(rng, start, ARC[1], T=14, noise=0.01)
@@ -241,7 +242,6 @@ def test_goal_frame_posterior_against_numpy_streaming_and_batch():
         steps = np.array(steps)                                                        # (G, J, T-1)
         kw = dict(horizons=hs, temperature=tau, smoothing=rate, goal_frame=True)
         stream = np.asarray(predictors.run_predictor(ioc.ioc_predictor(m, ARC, DT, beta, **kw), jnp.asarray(traj)).probs)
-        path = np.asarray(ioc.goal_posterior_path(m, traj, ARC, DT, beta, **kw))
 
         def ref(k, scale=1.0, steps=steps):
             cum = scale * tau * steps[:, :, :k].sum(-1)
@@ -253,7 +253,6 @@ def test_goal_frame_posterior_against_numpy_streaming_and_batch():
             want = ref(k)
             np.testing.assert_allclose(ioc.goal_posterior(m, traj, ARC, DT, beta, length=k + 1, **kw), want, rtol=1e-9)
             np.testing.assert_allclose(stream[k], want, rtol=1e-9, atol=1e-14)
-            np.testing.assert_allclose(path[k], want, rtol=1e-9, atol=1e-14)
             discriminates |= np.max(np.abs(ref(k, 0.5) - want)) > 1e-3   # half the log-likelihood fails
             in_frame |= np.max(np.abs(ref(k, steps=world) - want)) > 1e-3   # not the world-frame posterior
         assert discriminates and in_frame
@@ -261,27 +260,19 @@ def test_goal_frame_posterior_against_numpy_streaming_and_batch():
         ioc.goal_posterior(_model(), traj, ARC, DT, 0.1, goal_frame="yes")
 
 
-def test_paper_predictors_true_goals_own_prefix_beats_chance_at_20_percent(tiny_tphsmm):
-    """Given 20 % of a motion toward the true goal made by the predictor's own model (the inverse
-    LQR's sampled policy; the TP-HSMM's plan plus noise), the paper predictors name the true goal
-    more often than chance."""
+def test_tphsmm_true_goals_own_prefix_beats_chance_at_20_percent(tiny_tphsmm):
+    """Given 20 % of the TP-HSMM's own plan toward the true goal (plus noise), eq 17-19 name the true
+    goal more often than chance (1/3). (The inverse LQR's counterpart: test_ioc's test_mind_change.)"""
+    model, frames, _, plans = tiny_tphsmm
+    rng = np.random.default_rng(7)
+    n = int(np.ceil(0.2 * plans.shape[1]))
+    obs = np.stack([plans[g, :n] + rng.normal(size=(n, 2)) * 0.05 for g in range(3) for _ in range(2)])
+    obs[:, 0] = plans[0, 0]
     with enable_x64():
-        m = _model()
-        keys = jax.random.split(jax.random.PRNGKey(2), 3 * len(ARC))
-        gi = np.repeat(np.arange(len(ARC)), 3)
-        s0 = ioc.initial_state(jnp.zeros(3))
-        trajs = jax.vmap(ioc.sample_trajectories, in_axes=(0, None, 0, None, None))(keys, m, jnp.asarray(ARC[gi]), s0, 16)
-        k = int(np.ceil(0.2 * 16))
-        probs = jax.vmap(lambda x: ioc.goal_posterior(m, x, ARC, DT, 0.0))(trajs[:, :k])
-        ioc_acc = np.mean(np.argmax(np.asarray(probs), axis=1) == gi)
-        model, frames, _, plans = tiny_tphsmm
-        rng = np.random.default_rng(7)
-        n = int(np.ceil(0.2 * plans.shape[1]))
-        obs = np.stack([plans[g, :n] + rng.normal(size=(n, 2)) * 0.05 for g in range(3) for _ in range(2)])
-        obs[:, 0] = plans[0, 0]
-        tp = jax.vmap(lambda x: goals.tphsmm_dtw_posterior(model, x, frames, 5.0, 8, horizon=12))(jnp.asarray(obs))
-        tp_acc = np.mean(np.argmax(np.asarray(tp), axis=1) == np.repeat(np.arange(3), 2))
-    assert ioc_acc > 0.5 and tp_acc > 0.5, (ioc_acc, tp_acc)
+        # on the fixture's plans (the planner itself: test_goals), one compilation for the six
+        tp = [goals.posterior_from_rows(goals.prefix_rows(x, n, plans), plans, x[-1], 5.0, np.zeros(3)) for x in obs]
+    tp_acc = np.mean(np.argmax(np.asarray(tp), axis=1) == np.repeat(np.arange(3), 2))
+    assert tp_acc > 0.5, tp_acc
 
 
 def test_fit_with_lengths_scores_each_demo_under_its_own_horizon():
