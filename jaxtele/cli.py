@@ -142,6 +142,10 @@ def _parser():
     bp.add_argument("--quick", action="store_true", help="small data sets and grids (a smoke run)")
     bp.add_argument("--only", nargs="*", default=None, metavar="NAME", help="data set names")
     bp.add_argument("--out", default="jaxtele-predict", help="output folder (default: jaxtele-predict)")
+    bp.add_argument("--predictors", nargs="*", default=None, metavar="NAME",
+                    help="run only these predictors (the simple rules always run)")
+    bp.add_argument("--merge", default=None, metavar="DIR",
+                    help="an earlier full run's folder: its other predictors' results are kept")
     sub.add_parser("list", help="list the shipped configs", description="List the configs shipped with jaxtele.")
     c = sub.add_parser("config", help="show a config or the keys of an experiment",
                        description="`config show CONFIG`: the effective config as TOML (defaults filled in, "
@@ -241,7 +245,8 @@ def main(argv=None) -> int:
             return 0
         if args.command == "bench-predict":
             predictor_bench.main((["--quick"] if args.quick else []) + (["--only", *args.only] if args.only else [])
-                                 + ["--out", args.out])
+                                 + (["--predictors", *args.predictors] if args.predictors else [])
+                                 + (["--merge", args.merge] if args.merge else []) + ["--out", args.out])
             return 0
         if args.command == "list":
             for name, path in config.shipped().items():

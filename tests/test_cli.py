@@ -18,7 +18,7 @@ def test_list_shows_the_shipped_configs(capsys):
     (["run", "--help"], ("CONFIG", "--trials", "--seed", "--out", "results.json")),
     (["demo", "--help"], ("--trials", "--real", "TP-HSMM")),
     (["list", "--help"], ("shipped",)),
-    (["bench-predict", "--help"], ("--quick", "--only", "fraction observed")),
+    (["bench-predict", "--help"], ("--quick", "--only", "--predictors", "--merge", "fraction observed")),
     (["--help"], ("jaxtele run CONFIG", "jaxtele demo")),
 ])
 def test_help_explains_each_command(capsys, command, words):
@@ -28,6 +28,16 @@ def test_help_explains_each_command(capsys, command, words):
     out = " ".join(capsys.readouterr().out.split())
     for w in words:
         assert w in out
+
+
+def test_bench_predict_passes_its_options_on(monkeypatch):
+    seen = []
+    monkeypatch.setattr(cli.predictor_bench, "main", seen.append)
+    assert cli.main(["bench-predict", "--only", "letters", "--predictors", "ioc_frame", "--merge", "old",
+                     "--out", "new"]) == 0
+    assert cli.main(["bench-predict", "--quick"]) == 0
+    assert seen == [["--only", "letters", "--predictors", "ioc_frame", "--merge", "old", "--out", "new"],
+                    ["--quick", "--out", "jaxtele-predict"]]
 
 
 def test_run_reports_config_errors(tmp_path, capsys):
