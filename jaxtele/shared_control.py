@@ -286,28 +286,14 @@ def _hsc_gain_iso(cov_a, r_h, A, B, n_iter):
     prec = cho_solve((jnp.linalg.cholesky(cov_a), True), jnp.eye(3, dtype=cov_a.dtype))
     w = prec / (s[:, None] * s[None, :])
     lam, vec = jnp.linalg.eigh(0.5 * (w + w.T))
-    eye = jnp.eye(2, dtype=cov_a.dtype)
-    Ak = jnp.broadcast_to(a, (3, 2, 2))
-    Gk = jnp.broadcast_to(b @ b.T, (3, 2, 2))
-    Hk = jnp.zeros((3, 2, 2), cov_a.dtype).at[:, 0, 0].set(lam)
-
-    def step(c, _):
-        Ak, Gk, Hk = c
-        W = _inv2(eye + Gk @ Hk)
-        At = jnp.swapaxes(Ak, -1, -2)
-        return (Ak @ W @ Ak, Gk + Ak @ W @ Gk @ At, Hk + At @ Hk @ W @ Ak), None
-
-    (_, _, P), _ = jax.lax.scan(step, (Ak, Gk, Hk), None, length=n_iter)
-    bt = jnp.broadcast_to(b.T, (3, 1, 2))
-    k = (bt @ P @ a) / (1.0 + bt @ P @ b)                    # (3, 1, 2): [kp_i, kd_i]
-    kp, kd = k[:, 0, 0], k[:, 0, 1]
+    kp, kd = _iso_lqr(lam, a, b, n_iter)
     left, right = vec / s[:, None], vec.T * s[None, :]
     return jnp.concatenate([left @ (kp[:, None] * right), left @ (kd[:, None] * right)], axis=1)
 
 
 def _iso_lqr(lam, a, b, n_iter):
     """(kp (n,), kd (n,)): the gains of n 2-state LQRs x+ = a x + b u, state cost diag(lam_i, 0),
-    control cost 1 (structure-preserving doubling, as ``_hsc_gain_iso``); elementwise in lam (n,)."""
+    control cost 1 (structure-preserving doubling; ``_hsc_gain_iso``'s core); elementwise in lam (n,)."""
     n = lam.shape[0]
     eye = jnp.eye(2, dtype=lam.dtype)
     Ak = jnp.broadcast_to(a, (n, 2, 2))

@@ -54,8 +54,10 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # the two workers finish together.
 SHARED_GROUPS = {"test_recipes": "recipes", "test_demo": "recipes", "test_cli": "recipes", "test_byo": "recipes",
                  "test_driver": "tiny_pointing", "test_sweep": "tiny_pointing", "test_tune": "tiny_pointing"}
-HEAVY_FIRST = ("recipes", "tiny_pointing", "test_sim_control", "test_sap", "test_sim_trial", "test_hmm",
-               "test_intent", "test_assistance", "test_manifold", "test_sim_robots", "test_shared_control")
+HEAVY_FIRST = ("test_collimator", "tiny_pointing", "recipes", "test_sim_control", "test_sim_operators", "test_sim_tasks",
+               "test_sim_trial", "test_ear_mjx", "test_handrail", "test_hsmm", "test_predictors", "test_ear", "test_sap",
+               "test_intent", "test_hmm", "test_dtw", "test_assistance", "test_manifold", "test_sim_robots",
+               "test_shared_control")
 
 
 def group_of(item) -> str:
