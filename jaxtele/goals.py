@@ -82,7 +82,8 @@ from jaxtele.tphsmm import Frames
 
 __all__ = ["Config", "PredictorState", "make_config", "plan_goals", "init_rows", "prefix_rows", "closest_index",
            "posterior_from_rows", "tphsmm_dtw_posterior", "tphsmm_predictor", "predictor_init",
-           "predictor_update", "confidence", "mode", "check_goal_frames", "check_model", "log_prior"]
+           "predictor_update", "confidence", "mode", "check_goal_frames", "check_model", "log_prior",
+           "check_discount", "discounted_count"]
 
 
 class Config(NamedTuple):
@@ -207,6 +208,20 @@ def _check_beta(beta):
         V.positive_float("beta", beta, strict=False)
 
 
+def check_discount(discount):
+    """Validate the forgetting discount at the Python boundary: None, or a scalar in (0, 1] (traced
+    values: the shape only). Raises ValueError naming ``discount``."""
+    if discount is None:
+        return None
+    if np.ndim(discount) != 0:
+        raise ValueError(f"discount: expected a scalar in (0, 1], got shape {np.shape(discount)}")
+    if V.is_concrete(discount):
+        value = float(np.asarray(discount))
+        if not (0.0 < value <= 1.0):
+            raise ValueError(f"discount: expected a value in (0, 1] (1: no forgetting), got {value}")
+    return discount
+
+
 def check_model(model):
     """Check the TP-HSMM of a predictor: the type and shapes always, the values (``jaxtele.tphsmm.
     check_model``: probabilities, SPD covariances, ...) when concrete. Returns (P, D)."""
@@ -248,8 +263,27 @@ def _step(row, x_new, plan, gamma):
     return dtw.soft_dtw_step(row, x_new, plan, gamma)
 
 
-def _step_all(rows, x_new, plans, gamma):
+def _step_all(rows, x_new, plans, gamma, discount=None):
+    # The discount scales every earlier observed row once per new point, so a cell of row i weighs
+    # discount^(n - i) in row n (module docstring); row[0] stays 0 (start) or BIG (border, reset by the step).
+    if discount is not None:
+        rows = rows * discount
     return jax.vmap(lambda r, p: _step(r, x_new, p, gamma))(rows, plans)
+
+
+def discounted_count(n, discount=None):
+    """The weight of n observed points under the forgetting discount: sum_{i<n} discount^i
+    ((1 - discount^n) / (1 - discount); n itself without a discount or at discount 1). n: () int;
+    discount: None or () in (0, 1]. The normaliser of ``normalise`` with forgetting."""
+    n = jnp.asarray(n)
+    if discount is None:
+        return n
+    lam = jnp.asarray(discount)
+    one = jnp.abs(1.0 - lam) < 1e-6
+    # the where keeps the 0/0 of discount 1 out of the value and the gradient
+    safe = jnp.where(one, 0.5, lam)
+    geometric = (1.0 - safe ** n) / (1.0 - safe)
+    return jnp.where(one, n.astype(geometric.dtype), geometric)
 
 
 @boundary_jit
@@ -276,12 +310,14 @@ def _in_band(i, n, m_prefix, band, m):
 
 
 @partial(boundary_jit, static_argnames=("gamma", "band"))
-def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None):
+def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None, discount=None):
     """The DTW row of the first n_valid observed points against every plan: (G, M+1), row[g, j] =
     DTW(observed[:n_valid], plans[g, :j]) (soft-DTW when gamma is a float).
 
     observed: (B, d) (rows past n_valid are ignored); n_valid: () int in 1..B; plans: (G, M, d);
-    band: None or int; idx: (G,) the prefix end (0-based) the band is drawn for (needed with band).
+    band: None or int; idx: (G,) the prefix end (0-based) the band is drawn for (needed with band);
+    discount: None (paper 000) or () in (0, 1], the forgetting DTW (module docstring): a cost of
+    observed point i (1-based) weighs discount^(n_valid - i).
     O(B M) work per goal (a scan over the B rows, each O(M)).
     """
     rows0 = init_rows(plans)
@@ -294,11 +330,11 @@ def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None):
     def body(rows, inp):
         i, x = inp
         if band is None:
-            new = _step_all(rows, x, plans, gamma)
+            new = _step_all(rows, x, plans, gamma, discount)
         else:
             keep = _in_band(i, n_valid, idx + 1, band, m)                    # (G, M)
             moved = jnp.where(keep[..., None], plans, x + far)
-            new = jnp.minimum(_step_all(rows, x, moved, gamma), big)
+            new = jnp.minimum(_step_all(rows, x, moved, gamma, discount), big)
         return jnp.where(i <= n_valid, new, rows), None
 
     steps = jnp.arange(1, observed.shape[0] + 1)
@@ -307,10 +343,12 @@ def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None):
 
 
 @partial(boundary_jit, static_argnames=("normalise", "align"))
-def posterior_from_rows(rows, plans, position, beta, log_p, n_observed=None, normalise=False, align="closest"):
+def posterior_from_rows(rows, plans, position, beta, log_p, n_observed=None, normalise=False, align="closest",
+                        discount=None):
     """Eq 17-19 from the DTW rows: probs (G,) = softmax(log P(G) - beta * row[g, 1 + idx_g]),
     idx_g = ``closest_index(plans, position)`` (align="closest") or min(n_observed - 1, M - 1)
-    (align="time"); normalise: the cost divided by n_observed |plans[g, -1] - plans[g, 0]|^2.
+    (align="time"); normalise: the cost divided by n |plans[g, -1] - plans[g, 0]|^2 with
+    n = ``discounted_count(n_observed, discount)`` (n_observed without a discount).
     n_observed: () int, needed by normalise and align="time"."""
     if align == "time":
         idx = jnp.full(plans.shape[:1], jnp.clip(n_observed - 1, 0, plans.shape[1] - 1), jnp.int32)
@@ -319,7 +357,8 @@ def posterior_from_rows(rows, plans, position, beta, log_p, n_observed=None, nor
     dist = jnp.take_along_axis(rows, (idx + 1)[:, None], axis=1)[:, 0]
     if normalise:
         scale2 = jnp.sum((plans[:, -1] - plans[:, 0]) ** 2, axis=-1) + jnp.finfo(rows.dtype).tiny
-        dist = dist / (jnp.maximum(n_observed, 1) * scale2)
+        n_eff = jnp.maximum(n_observed, 1) if discount is None else discounted_count(jnp.maximum(n_observed, 1), discount)
+        dist = dist / (n_eff * scale2)
     logits = log_p - beta * dist
     # beta * BIG (an unreachable prefix) may overflow to -inf in float32; keep the softmax finite.
     lo = jnp.asarray(jnp.finfo(logits.dtype).min / 4, logits.dtype)
@@ -327,13 +366,13 @@ def posterior_from_rows(rows, plans, position, beta, log_p, n_observed=None, nor
 
 
 @partial(jax.jit, static_argnames=("config",))
-def _posterior(model, observed, goal_frames, beta, log_p, config):
+def _posterior(model, observed, goal_frames, beta, log_p, config, discount=None):
     plans = plan_goals(model, goal_frames, observed[0], config)
     n = observed.shape[0]
     idx = closest_index(plans, observed[-1]) if config.band is not None else None
-    rows = prefix_rows(observed, jnp.asarray(n), plans, config.gamma, config.band, idx)
+    rows = prefix_rows(observed, jnp.asarray(n), plans, config.gamma, config.band, idx, discount)
     return posterior_from_rows(rows, plans, observed[-1], beta, log_p, jnp.asarray(n), config.normalise,
-                               config.align)
+                               config.align, discount)
 
 
 def _validate_call(model, observed, goal_frames, beta, prior, kw, max_duration):
@@ -353,7 +392,7 @@ def _validate_call(model, observed, goal_frames, beta, prior, kw, max_duration):
     return config, goal_frames, prior, d, G
 
 
-def tphsmm_dtw_posterior(model, observed, goal_frames, beta, max_duration, prior=None, **kw):
+def tphsmm_dtw_posterior(model, observed, goal_frames, beta, max_duration, prior=None, *, discount=None, **kw):
     """Paper 000 eq 15-19: P(G | S -> C) for every candidate goal from the observed path.
 
     model: ``jaxtele.tphsmm.TPHSMM`` (K states, P frames, dimension Dm = d, or 2d in the paper
@@ -364,6 +403,9 @@ def tphsmm_dtw_posterior(model, observed, goal_frames, beta, max_duration, prior
     kw: horizon (default ceil(1.25 sum dur_mean)), dt=0.05, order=2, control_cost=1e-3, reg=1e-6
     (the LQR of the plan), n_in=None, gamma=None (hard DTW; a float: soft-DTW), band=None,
     absorbing=True; see ``Config`` and the module docstring.
+    discount: None (paper 000's eq 17: every observed point counts alike) or () in (0, 1] (may be
+    traced): the forgetting DTW, the cost of the i-th of n observed points weighted discount^(n - i)
+    (module docstring); 1.0 gives the same numbers as None.
 
     Returns (G,) probabilities summing to one. Jitted on the inside (static settings); differentiable
     in beta (and, with gamma set, smoothly in the positions and frames). Raises ValueError naming the
@@ -371,10 +413,12 @@ def tphsmm_dtw_posterior(model, observed, goal_frames, beta, max_duration, prior
     """
     config, goal_frames, prior, d, G = _validate_call(model, observed, goal_frames, beta, prior, kw,
                                                       max_duration)
+    check_discount(discount)
     dtype = _dtype(model, observed, goal_frames)
     cast = lambda t: type(t)(*(jnp.asarray(a, dtype) for a in t))  # noqa: E731
     return _posterior(cast(model), jnp.asarray(observed, dtype), cast(goal_frames),
-                      jnp.asarray(beta, dtype), log_prior(prior, G, dtype), config)
+                      jnp.asarray(beta, dtype), log_prior(prior, G, dtype), config,
+                      None if discount is None else jnp.asarray(discount, dtype))
 
 
 # ----------------------------------------------------------------------------- predictor (optax pattern)
@@ -402,7 +446,7 @@ def predictor_init(n_goals, dim, config: Config, dtype, *, streaming=True, max_s
 
 @partial(boundary_jit, static_argnames=("config", "streaming", "planned", "replan"))
 def predictor_update(state, position, model, goal_frames, beta, log_p, config: Config, *,
-                     streaming=True, planned=False, replan=False):
+                     streaming=True, planned=False, replan=False, discount=None):
     """One step of the paper-000 predictor. Pure; jit / vmap / scan friendly.
 
     state: ``PredictorState``; position: (d,) the newest observed position C (the first call gets
@@ -415,6 +459,7 @@ def predictor_update(state, position, model, goal_frames, beta, log_p, config: C
     the cond into a select, which then plans at every step: make the plans in advance for speed).
     replan (static, recompute only): plan again from S = buffer[0] with the given goal_frames at
     every step (frames that move during the trial; the streaming rows would not match new plans).
+    discount: None or () in (0, 1], the forgetting DTW (``tphsmm_dtw_posterior``).
     Returns (state, Belief(probs (G,), confidence ())).
     """
     if streaming and replan:
@@ -430,7 +475,7 @@ def predictor_update(state, position, model, goal_frames, beta, log_p, config: C
 
     if streaming:
         plans = made_plans(position)
-        rows = _step_all(state.rows, position, plans, config.gamma)
+        rows = _step_all(state.rows, position, plans, config.gamma, discount)
         buffer = state.buffer
         full = rows
     else:
@@ -440,18 +485,19 @@ def predictor_update(state, position, model, goal_frames, beta, log_p, config: C
         buffer = state.buffer.at[jnp.minimum(state.count, cap - 1)].set(position)
         plans = made_plans(buffer[0])
         idx = closest_index(plans, position) if config.band is not None else None
-        full = prefix_rows(buffer, jnp.minimum(state.count + 1, cap), plans, config.gamma, config.band, idx)
+        full = prefix_rows(buffer, jnp.minimum(state.count + 1, cap), plans, config.gamma, config.band, idx, discount)
         rows = state.rows
     n_seen = state.count + 1
     if not streaming:
         n_seen = jnp.minimum(n_seen, state.buffer.shape[0])
-    probs = posterior_from_rows(full, plans, position, beta, log_p, n_seen, config.normalise, config.align)
+    probs = posterior_from_rows(full, plans, position, beta, log_p, n_seen, config.normalise, config.align,
+                                discount)
     new = PredictorState(plans, rows, buffer, state.count + 1)
     return new, Belief(probs, confidence(probs))
 
 
 def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, streaming=True,
-                     max_steps=128, start=None, plans=None, **kw) -> Predictor:
+                     max_steps=128, start=None, plans=None, discount=None, **kw) -> Predictor:
     """The paper-000 predictor in the ``jaxtele.predictors.Predictor`` form.
 
     ``init() -> state``; ``update(state, position (d,), goal_frames=None) -> (state, Belief)``:
@@ -475,6 +521,8 @@ def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, stre
     plans: None or (G, horizon + 1, d) plans made in advance (``plan_goals`` with the same
     settings, e.g. for a batch of trials in one call before the closed loop); as with ``start``,
     ``update`` then never plans.
+    discount: None (paper 000) or () in (0, 1] (traceable: sweeps and tuning), the forgetting DTW
+    (``tphsmm_dtw_posterior``; both forms).
     Construction validates concrete arguments; it also works inside jit / vmap with traced goal
     frames, beta and start (give ``horizon`` when the model is traced).
     """
@@ -488,6 +536,7 @@ def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, stre
     P = np.shape(model.means)[1]
     goal_frames = check_goal_frames(goal_frames, dm, P)
     _check_beta(beta)
+    check_discount(discount)
     G = int(np.shape(goal_frames.A)[0])
     prior = _check_prior(prior, G)
     if start is not None and V.is_concrete(start):
@@ -504,6 +553,7 @@ def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, stre
     cast = lambda t: type(t)(*(jnp.asarray(a, dtype) for a in t))  # noqa: E731
     model_c, frames_c = cast(model), cast(goal_frames)
     beta_c = jnp.asarray(beta, dtype)
+    discount_c = None if discount is None else jnp.asarray(discount, dtype)
     log_p = log_prior(prior, G, dtype)
 
     given = None if plans is None else jnp.asarray(plans, dtype)
@@ -519,6 +569,6 @@ def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, stre
         return predictor_update(state, jnp.asarray(position, dtype), model_c, frames, beta_c, log_p,
                                 config, streaming=streaming,
                                 planned=start is not None or plans is not None,
-                                replan=(not streaming) and goal_frames is not None)
+                                replan=(not streaming) and goal_frames is not None, discount=discount_c)
 
     return Predictor(init, update)
