@@ -113,11 +113,13 @@ def fit_tphsmm(key, demos_table, model_table, task):
 
 def tphsmm_predictor(loop, sample, values, soft):
     """Paper 000's predictor (eq 15-19) on the sample's goal frames; beta = ``predictor.beta``;
-    soft-DTW (``soft.gamma``) in soft trials."""
+    soft-DTW (``soft.gamma``) in soft trials; the forgetting DTW's ``predictor.discount`` where the
+    experiment has one (reach; ``goals.tphsmm_predictor``'s discount)."""
     s = loop.settings
     return goals.tphsmm_predictor(loop.model, tphsmm.paper_frames(sample.goal_frames), values["predictor.beta"],
                                   s["max_duration"], start=sample.ee_start[sample.arm], n_in=3, dt=s["demo_dt"],
-                                  gamma=None if soft is None else soft.gamma)
+                                  gamma=None if soft is None else soft.gamma,
+                                  discount=values.get("predictor.discount"))
 
 
 def tphsmm_assistant(loop):
