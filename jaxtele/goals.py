@@ -28,6 +28,16 @@ Details the paper leaves open, and what jaxtele does:
   makes that state absorbing (``jaxtele.tphsmm.absorbing_last_state``), so a plan longer than the
   expected total duration waits at the goal instead of jumping back. The default horizon is
   ceil(1.25 * sum_i dur_mean_i), the expected total duration plus a margin for the LQR to settle.
+- Forgetting DTW (``discount``, ours, issue 13; default None, paper 000's eq 17). With a discount
+  lambda in (0, 1] the cost of a warping path is sum over its cells (i, j) of lambda^(n - i) c(i, j)
+  (n observed points, i = 1..n the observed index), so the minimum is still one row recursion:
+  R_n[j] = c(n, j) + min(lambda R_{n-1}[j-1], lambda R_{n-1}[j], R_n[j-1]) (the previous row scaled
+  once per new point; R_n[0] stays the border). lambda = 1 is the paper's DTW (the same numbers:
+  the scaling multiplies by 1.0); a small lambda keeps about 1 / (1 - lambda) recent points, and as
+  lambda -> 0 the cost is the squared distance of C to D alone. With soft-DTW the same scaled
+  recursion is used (it tends to the hard one as gamma -> 0). ``normalise`` then divides by the
+  discounted count sum_{i<n} lambda^i (``discounted_count``). The discount may be traced (sweeps,
+  ``jaxtele tune``): the reach recipe's ``[predictor] discount``.
 - The optional Sakoe-Chiba ``band`` (the definition of ``jaxtele.dtw``, applied to the observed
   path against the prefix S -> D) is available in the batch and recompute forms only; a band too
   narrow for some goal leaves that goal at distance ``jaxtele.dtw.BIG`` (probability ~0).
@@ -44,9 +54,9 @@ its scale maps to T = 1 + T_paper / log|G|.
 Public functions:
 
     tphsmm_dtw_posterior(model, observed (T,D), goal_frames (Frames with leading axis G), beta,
-                         max_duration, prior=None, **kw) -> (G,)
+                         max_duration, prior=None, *, discount=None, **kw) -> (G,)
     tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, streaming=True,
-                     max_steps=128, start=None, plans=None, **kw) -> Predictor
+                     max_steps=128, start=None, plans=None, discount=None, **kw) -> Predictor
     plan_goals(model, goal_frames, start, config) -> (G, M, D)
     confidence(probs) -> ();  mode(conf, threshold, smooth=False, sharpness=50.0) -> ()
 
