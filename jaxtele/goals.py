@@ -289,11 +289,13 @@ def discounted_count(n, discount=None):
     if discount is None:
         return n
     lam = jnp.asarray(discount)
-    one = jnp.abs(1.0 - lam) < 1e-6
-    # the where keeps the 0/0 of discount 1 out of the value and the gradient
-    safe = jnp.where(one, 0.5, lam)
+    near_one = jnp.abs(1.0 - lam) < 1e-3
+    # Near 1 the closed form is 0/0: its first-order expansion n - (1 - lam) n (n - 1) / 2 instead
+    # (the right value and derivative at 1); the where keeps the 0/0 out of the gradient.
+    safe = jnp.where(near_one, 0.5, lam)
     geometric = (1.0 - safe ** n) / (1.0 - safe)
-    return jnp.where(one, n.astype(geometric.dtype), geometric)
+    nf = n.astype(geometric.dtype)
+    return jnp.where(near_one, nf - (1.0 - lam) * nf * (nf - 1.0) / 2.0, geometric)
 
 
 @boundary_jit

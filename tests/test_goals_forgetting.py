@@ -132,7 +132,10 @@ def test_discounted_rows_are_the_minimum_over_warping_paths():
         rows3 = np.asarray(goals.prefix_rows(x, 3, plans, discount=lam))
         np.testing.assert_allclose(rows3[0, 1:], _path_minimum(x[:3], plans[0], lam), rtol=1e-12)
     np.testing.assert_allclose(goals.discounted_count(4, 0.6), 1 + 0.6 + 0.36 + 0.216, rtol=1e-12)
-    assert int(goals.discounted_count(4, 1.0)) == 4 and int(goals.discounted_count(4)) == 4
+    assert float(goals.discounted_count(4, 1.0)) == 4.0 and int(goals.discounted_count(4)) == 4
+    # near 1 (the expansion) and its derivative at 1: d/dlam sum_i lam^i = sum_i i lam^(i-1) = 6 for n = 4
+    np.testing.assert_allclose(goals.discounted_count(4, 0.9995), sum(0.9995 ** i for i in range(4)), rtol=1e-6)
+    np.testing.assert_allclose(jax.grad(lambda lam: goals.discounted_count(4, lam))(1.0), 6.0, rtol=1e-12)
 
 
 @pytest.mark.parametrize("lam,normalise", [(0.5, False), (0.8, True)])
