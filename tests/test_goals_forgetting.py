@@ -88,6 +88,32 @@ def _weighted_dtw(x, y, lam):
     return r[n, 1:]
 
 
+def _scaled_soft_dtw(x, y, lam, gamma):
+    """Plain-loop soft-DTW with the earlier row scaled by lam at each new point (the soft form of
+    the forgetting recursion): R[i, j] = c(i, j) + softmin_gamma(lam R[i-1, j-1], lam R[i-1, j],
+    R[i, j-1]). Its last row."""
+    n, m = len(x), len(y)
+    r = np.full((n + 1, m + 1), np.inf)
+    r[0, 0] = 0.0
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            a = np.array([lam * r[i - 1, j - 1], lam * r[i - 1, j], r[i, j - 1]])
+            lo = a.min()
+            soft = lo - gamma * np.log(np.sum(np.exp(-(a - lo) / gamma))) if np.isfinite(lo) else lo
+            r[i, j] = np.sum((x[i - 1] - y[j - 1]) ** 2) + soft
+    return r[n, 1:]
+
+
+def test_soft_dtw_with_discount_matches_numpy_and_tends_to_the_hard_one(tiny):
+    _, _, observed, plans = tiny
+    rows = np.asarray(goals.prefix_rows(observed, T_OBS, plans, gamma=0.1, discount=0.6))
+    for g in range(G):
+        np.testing.assert_allclose(rows[g, 1:], _scaled_soft_dtw(observed, plans[g], 0.6, 0.1), rtol=1e-10)
+    hard = np.asarray(goals.prefix_rows(observed, T_OBS, plans, discount=0.6))
+    near = np.asarray(goals.prefix_rows(observed, T_OBS, plans, gamma=1e-6, discount=0.6))
+    np.testing.assert_allclose(near, hard, rtol=1e-4)
+
+
 def _np_posterior(observed, plans, beta, lam, prior=None, normalise=False):
     """Eq 17-19 with the forgetting cost in NumPy: D = the plan point closest to C, the weighted DTW
     of the path to the prefix S..D, softmax(log prior - beta * cost)."""
