@@ -23,7 +23,13 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 # 0.4x the CPU time of the MLIR fusion emitters (reach, pointing and peg-in-hole trial programs: 7.6 ->
 # 3.6 s, 9.8 -> 4.2 s, 12.8 -> 4.3 s at level 0). An XLA flag this jaxlib does not know aborts the
 # process, so that one is asked of a child process first (once: the workers inherit XLA_FLAGS).
-TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+# The three while-loop passes of XLA's simplification fixpoint (dead loop-carried values, invariant
+# code motion, constant sinking) make loops cheaper to run, not to compile: without them the suite's
+# closed loops compile in ~12 % less CPU time (tests/test_sim_trial.py, test_driver.py and
+# test_sim_tasks.py: 233 -> 206 CPU s, the mean of two runs each), the same tests passing.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                  "--xla_disable_hlo_passes=simplify-while-loops,while-loop-invariant-code-motion,"
+                  "while-loop-constant-sinking")
 OPTIONAL_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
