@@ -56,14 +56,15 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # Files that compile the same closed loops run in one worker, so that each loop compiles once per
 # session (jit's in-memory cache; the Loops are equal by value): the tiny recipes, the demo and the
 # CLI's tiny run; the tiny pointing config of the driver, sweep and tuning tests. Every other file
-# is a group of its own (its module fixtures are built once). The heaviest groups start first, so
-# the two workers finish together.
+# is a group of its own (its module fixtures are built once). The heaviest groups (by CPU seconds in
+# a profiled run) start first, so that the two workers finish together: pyproject's
+# --no-loadscope-reorder keeps this order (xdist would otherwise sort the groups by their number of tests).
 SHARED_GROUPS = {"test_recipes": "recipes", "test_demo": "recipes", "test_cli": "recipes", "test_byo": "recipes",
                  "test_driver": "tiny_pointing", "test_sweep": "tiny_pointing", "test_tune": "tiny_pointing"}
-HEAVY_FIRST = ("test_collimator", "tiny_pointing", "recipes", "test_sim_control", "test_sim_operators", "test_sim_tasks",
-               "test_sim_trial", "test_ear_mjx", "test_handrail", "test_hsmm", "test_predictors", "test_ear", "test_sap",
-               "test_intent", "test_hmm", "test_dtw", "test_assistance", "test_manifold", "test_sim_robots",
-               "test_shared_control")
+HEAVY_FIRST = ("test_collimator", "recipes", "tiny_pointing", "test_sim_control", "test_sim_tasks", "test_sim_trial",
+               "test_sim_operators", "test_handrail", "test_ear_mjx", "test_hsmm", "test_ear", "test_predictors",
+               "test_dtw", "test_hmm", "test_sap", "test_ioc", "test_goals", "test_manifold", "test_sim_robots",
+               "test_tphsmm", "test_planes", "test_skeleton_params", "test_shared_control", "test_lqr", "test_intent")
 
 
 def group_of(item) -> str:
