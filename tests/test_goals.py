@@ -22,7 +22,7 @@ T_OBS = 8
 G = 3
 
 
-def _rot(th):
+def rot2d(th):
     return np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
 
 
@@ -47,7 +47,7 @@ def tiny():
                    means, covs, np.array([3.0, 4.0, 3.0]), np.array([1.0, 1.0, 1.0]))
     S = np.array([0.1, -0.2])
     goal_pos = np.array([[4.0, 1.0], [3.5, -2.0], [1.0, 3.5]])
-    A = np.stack([np.stack([np.eye(D), _rot(0.3 * g)]) for g in range(G)])
+    A = np.stack([np.stack([np.eye(D), rot2d(0.3 * g)]) for g in range(G)])
     b = np.stack([np.stack([S, goal_pos[g]]) for g in range(G)])
     frames = Frames(A, b)
     cfg = goals.make_config(model, MAXD, horizon=HORIZON)

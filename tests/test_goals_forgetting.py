@@ -14,15 +14,8 @@ from jax import lax
 from jaxtele import config, goals, pipeline
 from jaxtele.tphsmm import TPHSMM, Frames
 
-K, P, D = 3, 2, 2
-MAXD = 8
-HORIZON = 12
-T_OBS = 8
-G = 3
-
-
-def _rot(th):
-    return np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+# the tiny model's sizes and frame rotation of tests/test_goals.py
+from test_goals import D, G, HORIZON, K, MAXD, P, T_OBS, rot2d
 
 
 @functools.lru_cache(maxsize=1)
@@ -42,7 +35,7 @@ def _tiny():
                    means, covs, np.array([3.0, 4.0, 3.0]), np.array([1.0, 1.0, 1.0]))
     S = np.array([0.1, -0.2])
     goal_pos = np.array([[4.0, 1.0], [3.5, -2.0], [1.0, 3.5]])
-    frames = Frames(np.stack([np.stack([np.eye(D), _rot(0.3 * g)]) for g in range(G)]),
+    frames = Frames(np.stack([np.stack([np.eye(D), rot2d(0.3 * g)]) for g in range(G)]),
                     np.stack([np.stack([S, goal_pos[g]]) for g in range(G)]))
     plans = np.asarray(goals.plan_goals(model, frames, S, goals.make_config(model, MAXD, horizon=HORIZON)))
     observed = plans[1, :T_OBS] + rng.normal(size=(T_OBS, D)) * 0.05
