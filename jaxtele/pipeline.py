@@ -279,7 +279,8 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
                 make_predictor=make_predictor, make_arbiter=make_arbiter,
                 make_assistant=make_assistant, base=FrozenMap(parameters(cfg)), model=model,
                 settings=FrozenMap({**settings, "experiment": cfg.experiment}),
-                operator=ops.human(buffer) if recipe.make_operator is None else recipe.make_operator(task, buffer))
+                operator=ops.human(buffer) if recipe.make_operator is None else recipe.make_operator(task, buffer),
+                build=recipe.build_loop)
 
 
 def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:

@@ -75,6 +75,7 @@ class Recipe(NamedTuple):
     categorical: FrozenMap = FrozenMap()
     schema: str = ""
     make_operator: Optional[Callable] = None     # (task, max_delay_steps) -> operator; None: operators.human
+    build_loop: Optional[Callable] = None        # Loop.build (jaxtele.sim.closed_loop); None: the position loop
 
 
 RECIPES: dict[str, Recipe] = {}

@@ -6,7 +6,7 @@ Submodules load on first use so that ``import jaxtele.sim`` does not pull MuJoCo
 """
 from importlib import import_module as _import_module
 
-_SUBMODULES = ("robots", "control", "operators", "tasks", "trial", "metrics", "demos", "skeleton")
+_SUBMODULES = ("robots", "control", "operators", "tasks", "trial", "closed_loop", "metrics", "demos", "skeleton")
 _LAZY = {"run_trials": "trial"}
 
 

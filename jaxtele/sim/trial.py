@@ -492,7 +492,8 @@ class Loop:
     make_arbiter, make_assistant: the builders; base: FrozenMap {name: float}, every traced
     parameter with its default; model: the fitted model (a pytree of arrays) the builders read;
     settings: FrozenMap of static settings for the builders; operator: the simulated operator
-    (``operators.human()``).
+    (``operators.human()``); build: None (the position loop) or a builder
+    ``build(loop, sample, values, soft) -> jaxtele.sim.closed_loop.ClosedLoop``.
     """
     task: Task
     physics: str
@@ -505,6 +506,7 @@ class Loop:
     model: Any = None
     settings: FrozenMap = FrozenMap()
     operator: Any = None
+    build: Optional[Callable] = None
 
     @property
     def names(self) -> tuple:
@@ -544,6 +546,14 @@ def _cut_belief_gradient(pred: Predictor, keep=False) -> Predictor:
 
 def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weight: float, with_records: bool):
     k_operator = jax.random.split(key)[1]           # the first split is the scene's (sample_scenes)
+    if loop.build is not None:
+        cl = loop.build(loop, sample, values, soft)
+        _, rec = lax.scan(cl.step, cl.init(k_operator), jnp.arange(loop.n_steps))
+        m = dict(cl.metrics(rec))
+        m["cost"] = m["completion_time"] + path_weight * m["path_length"]
+        if soft is not None:
+            m["soft_cost"] = m["soft_completion_time"] + path_weight * m["soft_path_length"]
+        return (m, rec, sample) if with_records else m
     if getattr(loop.task, "own_trial", None) is not None:
         return _own(loop, values, k_operator, sample, soft, path_weight, with_records)
     op, device = operator_values(values)
