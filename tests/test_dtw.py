@@ -131,6 +131,47 @@ def test_dtw_matches_brute_force_over_all_paths(n, m):
     assert np.allclose(gx, rx, atol=1e-12) and np.allclose(gy, ry, atol=1e-12)
 
 
+def ref_tie_path(x, y, order=("diag", "up", "left")):
+    """The optimal path backtracked from the end on the float64 table, exact ties broken in
+    ``order`` (the kernel's: the diagonal step, then the step from the row above)."""
+    r = reference.dtw_table(x, y)
+    i, j, path = len(x), len(y), []
+    steps = {"diag": (-1, -1), "up": (-1, 0), "left": (0, -1)}
+    while True:
+        path.append((i - 1, j - 1))
+        if (i, j) == (1, 1):
+            return path
+        cand = {k: r[i + di, j + dj] for k, (di, dj) in steps.items()}
+        lo = min(cand.values())
+        di, dj = steps[next(k for k in order if cand[k] == lo)]
+        i, j = i + di, j + dj
+
+
+def path_gradient(x, y, path):
+    gx, gy = np.zeros_like(x), np.zeros_like(y)
+    for i, j in path:
+        gx[i] += 2 * (x[i] - y[j])
+        gy[j] -= 2 * (x[i] - y[j])
+    return gx, gy
+
+
+def test_dtw_subgradient_breaks_exact_ties_diagonal_first_then_from_the_row_above():
+    # integer-valued sequences: the table's sums are exact, so optimal paths tie exactly
+    cases = [(np.array([[0.0], [1.0], [1.0], [2.0]]), np.array([[0.0], [1.0], [2.0]])),
+             (np.array([[0.0], [2.0], [0.0]]), np.array([[1.0], [1.0], [1.0], [1.0]])),
+             (np.array([[0.0, 1.0], [1.0, 0.0], [1.0, 1.0]]), np.array([[1.0, 1.0], [0.0, 0.0]]))]
+    discriminating = 0
+    for x, y in cases:
+        want = path_gradient(x, y, ref_tie_path(x, y))
+        others = [path_gradient(x, y, ref_tie_path(x, y, o)) for o in
+                  [("up", "diag", "left"), ("left", "diag", "up"), ("diag", "left", "up")]]
+        discriminating += any(not np.allclose(o[0], want[0]) or not np.allclose(o[1], want[1]) for o in others)
+        _, (gx, gy) = hard_vg(x, y)
+        np.testing.assert_array_equal(np.asarray(gx), want[0])
+        np.testing.assert_array_equal(np.asarray(gy), want[1])
+    assert discriminating >= 2          # the cases do tell the tie orders apart
+
+
 def test_soft_tends_to_hard_as_gamma_vanishes():
     x, y = pair(5, 7)
     hv, (hx, hy) = hard_vg(x, y)

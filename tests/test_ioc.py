@@ -189,6 +189,25 @@ def test_log_likelihood_matches_per_goal_numpy(true_model, data):
         assert float(V0) == pytest.approx(S[0] @ Ps[0] @ S[0] + cs[0], rel=1e-9)
 
 
+def test_mean_log_likelihood_is_the_mean_of_numpy_step_log_densities(true_model, data):
+    """log_likelihood is the mean over demonstrations and steps of log pi(a_k | s_k, g): its scale
+    matters (fit's history and model comparison read it), so it is checked against NumPy, not
+    against the library's own per-step function."""
+    _, _, test, gi = data
+    model = true_model._replace(Sigma_w=jnp.eye(10).at[9, 9].set(0.0) * 1e-3)
+    A, B, M, MF = (np.asarray(x) for x in (model.A, model.B, model.M, model.M_F))
+    want = []
+    for traj, g in zip(test[:2], GOALS[gi[:2]]):
+        v = np.vstack([np.zeros(3), np.diff(traj, axis=0) / DT])
+        acc = np.vstack([np.zeros(3), np.diff(v, axis=0) / DT])
+        S = np.hstack([traj, v, acc, np.ones((T, 1))])
+        E = np.hstack([np.eye(9), -np.r_[g, np.zeros(6)][:, None]])
+        K, Hs, _, _, _ = np_soft_riccati(A, B, M, E.T @ MF @ E, np.asarray(model.Sigma_w), T - 1)
+        want += [reference.gauss_logpdf(v[k + 1], -K[k] @ S[k], np.linalg.inv(2 * Hs[k])) for k in range(T - 1)]
+    got = loglik(model, jnp.asarray(test[:2]), jnp.asarray(GOALS[gi[:2]]), DT)
+    assert float(got) == pytest.approx(np.mean(want), rel=1e-9)
+
+
 def test_fit_history_and_best_iterate(fitted, data):
     demos, gi, _, _ = data
     h = np.asarray(fitted.fit_history)

@@ -288,3 +288,35 @@ def test_gradients_wrt_the_operator_confidence_match_finite_differences(skill):
         g = np.asarray(jax.jit(jax.grad(f))(x0))
         fd = [(f(x0 + eps * e) - f(x0 - eps * e)) / (2 * eps) for e in np.eye(3)]   # cached cores
         np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-8)
+
+
+def test_add_variant_weights_the_variant_and_shares_the_rest_in_proportion(skill):
+    mean, cov, _ = skill
+    gmm = mf.GMM(np.array([0.25, 0.75]), np.stack([mean, mean]), np.stack([cov, cov]))
+    for w in (0.3, 0.9):
+        out = sc.add_variant(gmm, weight=w)
+        np.testing.assert_allclose(out.weights, [0.25 * (1 - w), 0.75 * (1 - w), w], rtol=1e-12)
+        np.testing.assert_allclose(out.means[-1], sc.identity_pose(np.float64))
+        np.testing.assert_allclose(out.covs[-1], sc.PAPER_VARIANT_COV * np.eye(6))
+
+
+def test_ssc_and_hsc_assist_toward_the_most_probable_of_several_goals():
+    """With two goals, each arbiter uses the Gaussian of the goal the belief ranks first, whichever
+    index it has (the references: the pure ssc / hsc_torque on that goal's N_A)."""
+    rng = np.random.default_rng(7)
+    q_h = _quat(rng)
+    means = np.stack([_quat(rng), _quat(rng)])
+    covs = np.stack([0.05 * np.eye(3), np.diag([0.02, 0.08, 0.04])])
+    assist = mf.Gaussian(jnp.asarray(means), jnp.asarray(covs))
+    cmd = jnp.concatenate([jnp.asarray([0.1, 0.0, 0.05]), jnp.asarray(q_h)])
+    ssc_arb = sc.ssc_arbiter()
+    hsc_arb = sc.hsc_arbiter(inertia=0.02, damping=0.2, dt=0.02)
+    A, B = sc.hsc_system(0.02, 0.2, 0.02)
+    for g, probs in ((1, [0.2, 0.8]), (0, [0.7, 0.3])):
+        belief = Belief(jnp.asarray(probs), jnp.asarray(max(probs)))
+        _, c_ssc, _ = ssc_arb.update(ssc_arb.init(cmd), belief, cmd, assist)
+        q_ref, _, _ = sc.ssc(means[g], covs[g], q_h, sc.operator_cov(sc.PAPER_SIGMA_H))
+        np.testing.assert_allclose(abs(float(np.asarray(c_ssc[3:]) @ np.asarray(q_ref))), 1.0, atol=1e-10)
+        s1, _, _ = hsc_arb.update(hsc_arb.init(cmd), belief, cmd, assist)
+        K = sc.hsc_gain(covs[g], sc.PAPER_R_H, A, B)
+        np.testing.assert_allclose(s1.torque, sc.hsc_torque(K, means[g], q_h), atol=1e-8)
