@@ -10,6 +10,9 @@
                                     vmapped and sharded over every device, resumable
   jaxtele tune CONFIG [--steps S] [--out DIR]
                                     gradient tuning of [tune] params (optax, orbax checkpoints)
+  jaxtele sensitivity CONFIG [--param NAME=LO:HI ...] [--metric M] [--baseline KEY=VALUE ...]
+                                    Sobol indices: which values decide an outcome (default: every
+                                    value of the config marked ours, over its stated range)
   jaxtele list                      the shipped configs
   jaxtele config show CONFIG [--set KEY=VALUE ...]
                                     the effective config as TOML (defaults filled in)
@@ -32,7 +35,7 @@ import sys
 import jax
 
 import jaxtele
-from jaxtele import config, demo, predictor_bench, recipes, sweep, tune
+from jaxtele import config, demo, predictor_bench, recipes, sensitivity, sweep, tune
 from jaxtele import results as R
 from jaxtele.recipes import builders as B
 from jaxtele.sim import trial
@@ -114,12 +117,19 @@ def _parser():
                                     "(differentiable) trial cost, with orbax checkpoints (rerunning resumes), "
                                     "then evaluate the initial and tuned parameters on held-out trials with "
                                     "the hard metrics. Writes <out>/<name>-tune/.")
-    for p in (run, sw, tu):
+    se = sub.add_parser("sensitivity", help="global sensitivity (Sobol indices) of an outcome to the config's values",
+                        description="First-order and total Sobol indices (Saltelli / Jansen estimators, scipy) of "
+                                    "the mean of a metric, or of its paired gain over a baseline setting, over the "
+                                    "ranges of the named parameters (default: every parameter of the config marked "
+                                    "ours, over its stated range), with bootstrap intervals. Every point runs on the "
+                                    "same trials; chunks are saved (rerunning resumes). Writes "
+                                    "<out>/<name>-sensitivity/ (results.json, trials.csv, sensitivity.png).")
+    for p in (run, sw, tu, se):
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                        help="override a config key, e.g. arbiter.alpha=0.3 (repeatable)")
         p.add_argument("--overwrite", action="store_true",
                        help="replace an existing result folder (default: keep it, write <name>-2, ...)")
-    for p in (sw, tu):
+    for p in (sw, tu, se):
         p.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name")
         p.add_argument("--out", default="results", help="output directory (default: %(default)s)")
         p.add_argument("--physics", choices=PHYSICS_CHOICES, default=None,
@@ -133,6 +143,17 @@ def _parser():
     sw.add_argument("--num-processes", type=int, default=None, help="multi-host: number of processes")
     sw.add_argument("--process-id", type=int, default=None, help="multi-host: this process's index")
     tu.add_argument("--steps", type=int, default=None, help="optimiser steps (default: [tune] steps)")
+    se.add_argument("--param", action="append", default=[], metavar="NAME=LO:HI", dest="params",
+                    help="a parameter and its range, e.g. operator.correction_gain=1.5:6 (repeatable; "
+                         "default: the config's values marked ours)")
+    se.add_argument("--metric", default="cost", help="the trial metric (default: %(default)s)")
+    se.add_argument("--baseline", action="append", default=[], metavar="KEY=VALUE", dest="baseline",
+                    help="compare against this setting on the same trials, e.g. arbiter.method=none "
+                         "(repeatable); the output is then the paired gain")
+    se.add_argument("--n", type=int, default=16, help="rows of the Saltelli design, a power of 2: n (d + 2) points "
+                                                       "(default: %(default)s)")
+    se.add_argument("--trials", type=int, default=None, help="trials per point (default: [sweep] n_trials)")
+    se.add_argument("--chunk", type=int, default=None, help="evaluations per compiled call (default: [sweep] chunk)")
 
     bp = sub.add_parser("bench-predict", help="every goal predictor on the same trajectories (issue 13's benchmark)",
                         description="Every goal predictor on the same held-out trajectories of five data sets "
@@ -207,6 +228,34 @@ def _real_demo(args) -> int:
     return 0
 
 
+def _range_arg(text: str) -> tuple:
+    name, eq, rng = text.partition("=")
+    low, colon, high = rng.partition(":")
+    try:
+        if not (eq and colon):
+            raise ValueError
+        return name.strip(), (float(low), float(high))
+    except ValueError:
+        raise ValueError(f"--param: expected NAME=LOW:HIGH (e.g. operator.correction_gain=1.5:6), got {text!r}") from None
+
+
+def _sensitivity(args) -> int:
+    params = dict(_range_arg(t) for t in args.params) or None
+    try:
+        baseline = dict(config.parse_set(t) for t in args.baseline)
+    except ValueError as e:
+        raise ValueError(str(e).replace("--set", "--baseline", 1)) from None
+    cfg = _load(args)
+    res = sensitivity.run(cfg, params, n=args.n, metric=args.metric, baseline=baseline, n_trials=args.trials,
+                          chunk=args.chunk, out=args.out, progress=not args.no_progress, print_fn=say,
+                          overwrite=args.overwrite)
+    print(f"{res['output']} ({res['n_points']} points): mean {res['output_mean']:.4g}, std {res['output_std']:.4g}")
+    print(res["table"])
+    print(f"{res['evaluations']} trial evaluations in {res['wall_seconds']:.1f} s "
+          f"({res['evaluations_per_second']:.0f}/s; {res['chunks_resumed']} chunk(s) resumed); results: {res['out']}")
+    return 0
+
+
 def _sweep_or_tune(args) -> int:
     if args.command == "sweep" and args.coordinator is not None:
         if args.num_processes is None or args.process_id is None:
@@ -256,6 +305,8 @@ def main(argv=None) -> int:
             return 0
         if args.command in ("sweep", "tune"):
             return _sweep_or_tune(args)
+        if args.command == "sensitivity":
+            return _sensitivity(args)
         if args.command == "run":
             cfg = _load(args)
             if not args.overwrite:

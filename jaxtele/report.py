@@ -208,6 +208,29 @@ def sweep_heatmaps(res, metrics, static_names=()) -> dict:
     return {f"heatmap_{metric}.png": draw}
 
 
+def sensitivity_bars(res: dict, path) -> None:
+    """First-order and total Sobol indices per parameter (``jaxtele.sensitivity.run``'s results),
+    bars with their bootstrap intervals as whiskers, the most influential parameter on top."""
+    plt = pyplot()
+    names = list(res["params"])
+    order = np.argsort(res["total"])
+    y = np.arange(len(names))
+    fig, ax = plt.subplots(figsize=(7, 1.2 + 0.45 * len(names)))
+    for shift, key, label in ((0.2, "first", "first-order S"), (-0.2, "total", "total S_T")):
+        v = np.asarray(res[key])[order]
+        iv = np.asarray(res[f"{key}_interval"])[order]
+        err = np.abs(np.stack([v - iv[:, 0], iv[:, 1] - v]))
+        ax.barh(y + shift, v, height=0.38, xerr=err, capsize=2, label=label)
+    ax.set_yticks(y)
+    ax.set_yticklabels([names[i] for i in order])
+    ax.axvline(0.0, color="k", lw=0.6)
+    pct = int(round(100 * res["confidence_level"]))
+    ax.set_xlabel(f"Sobol index (share of the output's variance; whiskers: {pct} % bootstrap interval)")
+    ax.set_title(f"{res['name']}: {res['output']}", fontsize=9)
+    ax.legend(loc="lower right", fontsize=8)
+    save(fig, path)
+
+
 def cell_edges(v):
     v = np.asarray(v, float)
     if v.size == 1:

@@ -102,7 +102,8 @@ __all__ = ["SCHEMA", "SCHEMAS", "mean_ci", "wilson_ci", "bootstrap_ci", "interva
            "write_run", "free_name", "add_writer", "load", "Results", "to_json", "fingerprint", "claim",
            "check_out", "CONDITION_COLUMNS"]
 
-SCHEMAS = {"run": "jaxtele.results.run/2", "sweep": "jaxtele.results.sweep/2", "tune": "jaxtele.results.tune/2"}
+SCHEMAS = {"run": "jaxtele.results.run/2", "sweep": "jaxtele.results.sweep/2", "tune": "jaxtele.results.tune/2",
+           "sensitivity": "jaxtele.results.sensitivity/1"}
 SCHEMA = SCHEMAS["run"]
 
 BOOTSTRAP_METRICS = ("time_wrong_assist", "time_assisted", "time_first_correct", "time_stable_correct",

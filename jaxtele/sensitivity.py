@@ -15,10 +15,19 @@ intervals.
 
 The design and the estimate are separate steps (``design``, ``indices``), so that the n (d + 2)
 evaluations can run anywhere in between: ``sobol_indices(fn, bounds, n, key)`` calls a vectorised
-function on all of them at once; the experiment-level entry runs them as the points of one sweep.
+function on all of them at once; the experiment-level entry ``run(cfg, ...)`` (``jaxtele
+sensitivity``) runs them as the points of one sweep (``jaxtele.sweep.evaluate_points``): every
+point on the same trials (paired), chunked, sharded over the devices and resumable. Its output at a
+point is the mean of a metric over the trials or, with a ``baseline`` (e.g. direct control,
+``{"arbiter.alpha": 0.0}``), the mean paired difference metric(point) - metric(point with the
+baseline's values) over the same trials: the gain of the assisted setting, as a function of the
+values that are ours.
 """
 from __future__ import annotations
 
+import os
+import time
+from pathlib import Path
 from typing import Callable, NamedTuple, Optional
 
 import jax
@@ -27,8 +36,15 @@ from scipy import stats
 from scipy.stats import qmc
 
 from jaxtele import _validate as V
+from jaxtele import pipeline as PL
+from jaxtele import report
+from jaxtele import results as R
+from jaxtele import sweep
+from jaxtele.recipes import builders as B
+from jaxtele.recipes import registry
+from jaxtele.sim import operators as ops
 
-__all__ = ["SobolIndices", "design", "indices", "sobol_indices", "seed_of"]
+__all__ = ["SobolIndices", "design", "indices", "sobol_indices", "seed_of", "our_values", "run", "table"]
 
 
 class SobolIndices(NamedTuple):
@@ -143,3 +159,153 @@ def sobol_indices(fn: Callable, bounds, n: int, key, *, confidence_level: float 
     if out.shape != (pts.shape[0],):
         raise ValueError(f"fn: expected values of shape ({pts.shape[0]},) for points {pts.shape}, got {out.shape}")
     return indices(out, b.shape[0], n, k_boot, confidence_level=confidence_level, n_resamples=n_resamples)
+
+
+# ----------------------------------------------------------------------------- an experiment's values
+
+def our_values(cfg) -> dict:
+    """{parameter: (low, high)}: the config's traced parameters whose values are ours, each with its
+    stated range: the operator's (``jaxtele.sim.operators.OUR_VALUE_RANGES``) and the recipe's own
+    (``Recipe.our_values``)."""
+    known = PL.parameters(cfg)
+    out = {f"operator.{k}": v for k, v in ops.OUR_VALUE_RANGES.items() if f"operator.{k}" in known}
+    out.update({k: tuple(v) for k, v in registry.get(cfg.experiment).our_values.items() if k in known})
+    return out
+
+
+def _check_params(cfg, params) -> dict:
+    known, cats = PL.parameters(cfg), PL.categorical(cfg)
+    if params is None:
+        params = our_values(cfg)
+        if not params:
+            raise ValueError(f"params: the {cfg.experiment} config has no parameter marked ours with a range; "
+                             "name them (--param NAME=LO:HI)")
+    if not isinstance(params, dict) or not params:
+        raise ValueError(f"params: expected {{name: (low, high)}} with at least one parameter, got {params!r}")
+    out = {}
+    for name, rng in params.items():
+        if name not in known or name in cats:
+            raise ValueError(f"params: {name!r} is not a continuous traced parameter of the {cfg.experiment} "
+                             f"config (known: {', '.join(n for n in known if n not in cats)})")
+        try:
+            low, high = (float(x) for x in rng)
+        except (TypeError, ValueError):
+            raise ValueError(f"params[{name!r}]: expected (low, high), got {rng!r}") from None
+        if not (np.isfinite(low) and np.isfinite(high) and low < high):
+            raise ValueError(f"params[{name!r}]: expected finite low < high, got ({low}, {high})")
+        out[name] = (low, high)
+    return out
+
+
+def _check_baseline(cfg, baseline, params) -> dict:
+    if not baseline:
+        return {}
+    if not isinstance(baseline, dict):
+        raise ValueError(f"baseline: expected {{name: value}}, got {baseline!r}")
+    known, cats = PL.parameters(cfg), PL.categorical(cfg)
+    for name, v in baseline.items():
+        if name not in known:
+            raise ValueError(f"baseline: {name!r} is not a traced parameter of the {cfg.experiment} config")
+        if name in params:
+            raise ValueError(f"baseline: {name!r} is also varied (params); a baseline sets what the varied "
+                             "values are compared against")
+        if name in cats and v not in cats[name]:
+            raise ValueError(f"baseline[{name!r}]: expected one of {tuple(cats[name])}, got {v!r}")
+        if name not in cats and (isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v)):
+            raise ValueError(f"baseline[{name!r}]: expected a finite number, got {v!r}")
+    return dict(baseline)
+
+
+def run(cfg, params: Optional[dict] = None, *, n: int = 16, metric: str = "cost", baseline: Optional[dict] = None,
+        n_trials: Optional[int] = None, chunk: Optional[int] = None, out=None, progress: bool = False,
+        print_fn=None, the_mesh=None, overwrite: bool = True) -> dict:
+    """Sobol indices of an experiment's outcome over the ranges of its values (module docstring).
+
+    params: {name: (low, high)} of continuous traced parameters (default ``our_values(cfg)``); n: a
+    power of 2, the design's rows (n (d + 2) points, twice that with a baseline); metric: the trial
+    metric whose mean (or paired gain over ``baseline`` {name: value}) is the output; n_trials,
+    chunk: default ``[sweep]``'s. The design and the intervals are seeded by the config's seed; the
+    trials are those of ``jaxtele run`` (trial i of every point is trial i). With ``out`` the
+    chunks are saved (``<out>/<name>-sensitivity-chunks/``, a rerun resumes) and the results written
+    to ``<out>/<name>-sensitivity/`` (results.json, trials.csv: every evaluation, sensitivity.png).
+    Returns the results dict: first, total (d,), their intervals, the outputs (n (d + 2),).
+    """
+    t0 = time.perf_counter()
+    with B.progress_to(print_fn):
+        cfg = B.resolve_physics(cfg)
+        spec = _check_params(cfg, params)
+        base = _check_baseline(cfg, baseline, spec)
+        n = _check_n(n)
+        N = cfg.sweep.n_trials if n_trials is None else V.positive_int("n_trials", n_trials)
+        R.check_out(out)
+        names = list(spec)
+        d = len(names)
+        root = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 0x5E7)  # apart from the trial keys
+        k_design, k_boot = jax.random.split(root)
+        x = design(np.array([spec[k] for k in names]), n, k_design)                    # (n (d + 2), d)
+        M = x.shape[0]
+        cats = PL.categorical(cfg)
+        start = PL.parameters(cfg)
+        pts = {k: x[:, j].tolist() for j, k in enumerate(names)}
+        for k, v in base.items():      # the setting under study at the first M points, the baseline at the next M
+            own = cats[k][int(start[k])] if k in cats else start[k]
+            pts[k] = [own] * M + [v] * M
+        if base:
+            pts.update({k: pts[k] * 2 for k in names})
+
+        def check_metric(loops):
+            known = PL.metric_names(next(iter(loops.values())))
+            if metric not in known:
+                raise ValueError(f"metric: {metric!r} is not a metric (known: {', '.join(known)})")
+
+        chunks_dir = None if out is None else Path(os.fspath(out)) / f"{cfg.name}-sensitivity-chunks"
+        metrics, info = sweep.evaluate_points(cfg, pts, N, chunk=cfg.sweep.chunk if chunk is None else chunk,
+                                              chunks_dir=chunks_dir, progress=f"sensitivity {cfg.name}" if progress else None,
+                                              print_fn=print_fn, the_mesh=the_mesh, check_loops=check_metric)
+        per_trial = np.stack([np.asarray(m[metric], np.float64) for m in metrics])        # (M or 2M, N)
+        if base:
+            per_trial = per_trial[:M] - per_trial[M:]
+        outputs = per_trial.mean(axis=1)
+        if np.var(outputs[:2 * n]) == 0.0:
+            raise ValueError(f"metric: {metric!r} does not vary over the ranges of {', '.join(names)} "
+                             "(zero variance): no index is defined; widen the ranges or choose another metric")
+        idx = indices(outputs, d, n, k_boot)
+        wall = time.perf_counter() - t0
+        res = {"name": cfg.name, "experiment": cfg.experiment, "kind": "sensitivity", "config": cfg.as_dict(),
+               "params": {k: list(spec[k]) for k in names}, "metric": metric, "baseline": base,
+               "output": (f"mean paired difference of {metric} (the config's setting - the baseline's) over "
+                          f"the same {N} trials") if base else f"mean {metric} over {N} trials",
+               "n": n, "n_trials": N, "n_points": len(metrics), "evaluations": len(metrics) * N,
+               "first": idx.first.tolist(), "total": idx.total.tolist(),
+               "first_interval": idx.first_interval.tolist(), "total_interval": idx.total_interval.tolist(),
+               "confidence_level": idx.confidence_level, "outputs": outputs.tolist(),
+               "output_mean": float(outputs[:2 * n].mean()), "output_std": float(outputs[:2 * n].std()),
+               "points": pts, "chunk": info["chunk"], "devices": info["devices"], "chunks_run": info["run"],
+               "chunks_resumed": info["resumed"], "wall_seconds": wall,
+               "evaluations_per_second": len(metrics) * N / wall,
+               "versions": R.versions(), "device": R.device_info(), "created": R.now(),
+               "provenance": R.provenance()}
+        res["table"] = table(res)
+        if out is not None and jax.process_index() == 0:
+            trials = {p: metrics[p] for p in range(len(metrics))}
+            figures = {"sensitivity.png": lambda path: report.sensitivity_bars(res, path)}
+            final = R.write_run(out, f"{cfg.name}-sensitivity", res, trials, figures, kind="sensitivity",
+                                key="point", overwrite=overwrite)
+            res["out"] = str(final)
+    return res
+
+
+def table(res: dict) -> str:
+    """Markdown: per parameter its range, first-order and total index with their intervals, most
+    total influence first."""
+    names = list(res["params"])
+    order = np.argsort(res["total"])[::-1]
+    pct = int(round(100 * res["confidence_level"]))
+    lines = [f"| parameter | range | first-order S [{pct} % interval] | total S_T [{pct} % interval] |",
+             "| --- | --- | ---: | ---: |"]
+    for i in order:
+        lo, hi = res["params"][names[i]]
+        f, t = res["first"][i], res["total"][i]
+        (fl, fh), (tl, th) = res["first_interval"][i], res["total_interval"][i]
+        lines.append(f"| {names[i]} | {lo:.4g} to {hi:.4g} | {f:.2f} [{fl:.2f}, {fh:.2f}] | {t:.2f} [{tl:.2f}, {th:.2f}] |")
+    return "\n".join(lines)

@@ -79,7 +79,7 @@ from jaxtele.recipes import builders as B
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 
-__all__ = ["space", "points", "design", "DESIGNS", "run", "mesh", "evaluate_sharded", "summary_table", "save_chunk", "load_chunk"]
+__all__ = ["space", "points", "design", "DESIGNS", "run", "evaluate_points", "mesh", "evaluate_sharded", "summary_table", "save_chunk", "load_chunk"]
 
 
 # ----------------------------------------------------------------------------- the design
@@ -280,33 +280,42 @@ def run(cfg: C.Config, out=None, *, n_trials=None, chunk=None, progress=False, p
                     the_mesh=the_mesh, overwrite=overwrite)
 
 
-def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
-    t0 = time.perf_counter()
+def evaluate_points(cfg: C.Config, pts: dict, n_trials: int, *, chunk: int, chunks_dir=None, progress=None,
+                    print_fn=None, the_mesh=None, check_loops=None) -> tuple:
+    """Every point of ``pts`` {name: list of P values} on the same n_trials trials (trial i of every
+    point is trial i of ``jaxtele run``), as one flat list of P x N evaluations in chunks of ``chunk``
+    (rounded up to a multiple of the devices), sharded over the mesh, one loop per combination of
+    the static parameters. With ``chunks_dir`` every finished chunk is saved there and a rerun of
+    the same points skips it (a folder of other points is refused). Returns (metrics, info):
+    metrics a list of P {metric: (N,)}, info {"chunk", "devices", "run", "resumed", "damaged",
+    "loops"} (loops {static values: pipeline}). ``check_loops(loops)``, when given, runs after the
+    loops are built and before any trial (e.g. to refuse an unknown metric). ``cfg`` has its
+    physics resolved (``resolve_physics``)."""
     say = print_fn or (lambda *a: None)
-    cfg = B.resolve_physics(cfg)
-    sw = cfg.sweep
-    spec = space(cfg)
-    pts = points(cfg, spec)
     P = len(next(iter(pts.values())))
-    N = sw.n_trials if n_trials is None else int(n_trials)
+    N = int(n_trials)
     if N < 1:
         raise ValueError(f"n_trials: expected >= 1, got {N}")
-    R.check_out(out)
     delay = _delay_steps(cfg, pts)
     the_mesh = mesh() if the_mesh is None else the_mesh
     D = the_mesh.size
-    C_ = sw.chunk if chunk is None else int(chunk)
+    C_ = int(chunk)
     if C_ < 1:
         raise ValueError(f"chunk: expected >= 1, got {C_}")
     C_ = -(-min(C_, P * N) // D) * D  # a multiple of the devices
-    static_names = [n for n in spec if n in PL.STATIC]
-    traced = [n for n in spec if n not in PL.STATIC]
-    metric = sw.metric
-
-    folder = None
-    if out is not None:
-        folder = Path(os.fspath(out)) / f"{cfg.name}-sweep"
-        chunks_dir = Path(os.fspath(out)) / f"{cfg.name}-sweep-chunks"  # outside the atomically replaced folder
+    static_names = [n for n in pts if n in PL.STATIC]
+    traced = [n for n in pts if n not in PL.STATIC]
+    cats = PL.categorical(cfg)
+    values = PL.encode(cats, {n: np.asarray(pts[n]) for n in traced})
+    values = {n: np.asarray(v, dtype=np.float64) for n, v in values.items()}
+    # everything that can be checked is checked before the first fit or trial, and before the
+    # chunk folder is claimed (a refused request leaves nothing behind)
+    try:
+        PL.check_values(cfg, values, max_delay_steps=delay)
+    except ValueError as e:
+        raise ValueError(f"[sweep.params]: {e}") from None
+    if chunks_dir is not None:
+        chunks_dir = Path(os.fspath(chunks_dir))
         R.claim(chunks_dir, _fingerprint(cfg, pts, N, C_), "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
 
     # groups of points that share the static parameters: one loop (one compilation) each
@@ -316,18 +325,9 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
     say(f"sweep: {P} points x {N} trials = {P * N} trial evaluations in chunks of {C_} on {D} device(s)"
         + (f", {len(groups)} static group(s)" if static_names else ""))
     trial_keys = np.asarray(PL.trial_keys(cfg, 0, N))
-    cats = PL.categorical(cfg)
-    values = PL.encode(cats, {n: np.asarray(pts[n]) for n in traced})
-    values = {n: np.asarray(v, dtype=np.float64) for n, v in values.items()}
-    # everything that can be checked is checked before the first fit or trial
-    try:
-        PL.check_values(cfg, values, max_delay_steps=delay)
-    except ValueError as e:
-        raise ValueError(f"[sweep.params]: {e}") from None
     loops = {sv: PL.build(cfg.replace(**dict(zip(static_names, sv))), delay_steps=delay) for sv in groups}
-    names = PL.metric_names(next(iter(loops.values())))
-    if metric not in names:
-        raise ValueError(f"[sweep] metric: {metric!r} is not a metric (known: {', '.join(names)})")
+    if check_loops is not None:
+        check_loops(loops)
 
     metrics = [None] * P
     counts = {"run": 0, "resumed": 0, "damaged": 0}
@@ -338,7 +338,7 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
         trial_of = np.tile(np.arange(N), members.size)
 
         def chunk_fn(idx, gi=gi, pipe=pipe, point_of=point_of, trial_of=trial_of):
-            path = None if folder is None else chunks_dir / f"group{gi:03d}-chunk{idx[0] // C_:06d}.npz"
+            path = None if chunks_dir is None else chunks_dir / f"group{gi:03d}-chunk{idx[0] // C_:06d}.npz"
             valid = min(idx.size, point_of.size - idx[0])
             if path is not None and path.exists():
                 saved = load_chunk(path, valid)
@@ -348,16 +348,47 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
                 say(f"sweep: {path} is damaged (unreadable or its checksum does not match); recomputing it")
                 counts["damaged"] += 1
             res = evaluate_sharded(pipe, {n: v[point_of[idx]] for n, v in values.items()}, trial_keys[trial_of[idx]],
-                                   path_weight=sw.path_weight, the_mesh=the_mesh)
+                                   path_weight=cfg.sweep.path_weight, the_mesh=the_mesh)
             if path is not None and jax.process_index() == 0:
                 save_chunk(path, {k: v[:valid] for k, v in res.items()})
             counts["run"] += 1
             return res
 
-        per_eval = trial.map_chunks(chunk_fn, point_of.size, C_, multiple=D,
-                                    progress=f"sweep {cfg.name}" if progress else None)
+        per_eval = trial.map_chunks(chunk_fn, point_of.size, C_, multiple=D, progress=progress)
         for j, p in enumerate(members):
             metrics[p] = {k: v[j * N:(j + 1) * N] for k, v in per_eval.items()}
+    return metrics, {"chunk": C_, "devices": D, **counts, "loops": loops}
+
+
+def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
+    t0 = time.perf_counter()
+    cfg = B.resolve_physics(cfg)
+    sw = cfg.sweep
+    spec = space(cfg)
+    pts = points(cfg, spec)
+    P = len(next(iter(pts.values())))
+    N = sw.n_trials if n_trials is None else int(n_trials)
+    if N < 1:
+        raise ValueError(f"n_trials: expected >= 1, got {N}")
+    R.check_out(out)
+    metric = sw.metric
+    cats = PL.categorical(cfg)
+    folder = chunks_dir = None
+    if out is not None:
+        folder = Path(os.fspath(out)) / f"{cfg.name}-sweep"
+        chunks_dir = Path(os.fspath(out)) / f"{cfg.name}-sweep-chunks"  # outside the atomically replaced folder
+
+    def check_metric(loops):
+        names = PL.metric_names(next(iter(loops.values())))
+        if metric not in names:
+            raise ValueError(f"[sweep] metric: {metric!r} is not a metric (known: {', '.join(names)})")
+
+    metrics, info = evaluate_points(cfg, pts, N, chunk=sw.chunk if chunk is None else chunk, chunks_dir=chunks_dir,
+                                    progress=f"sweep {cfg.name}" if progress else None, print_fn=print_fn,
+                                    the_mesh=the_mesh, check_loops=check_metric)
+    loops = info["loops"]
+    C_, D = info["chunk"], info["devices"]
+    trial_keys = np.asarray(PL.trial_keys(cfg, 0, N))
 
     summaries = R.summarize_many(metrics, n_resamples=1000)
     score = np.array([s[metric]["mean"] for s in summaries])
@@ -365,8 +396,8 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
     res = {"name": cfg.name, "experiment": cfg.experiment, "kind": "sweep",
            "config": cfg.as_dict(),
            "params": spec, "points": pts, "n_points": P, "n_trials": N, "chunk": C_, "devices": D,
-           "processes": jax.process_count(), "evaluations": P * N, "chunks_run": counts["run"],
-           "chunks_resumed": counts["resumed"], "chunks_damaged": counts["damaged"], "metric": metric,
+           "processes": jax.process_count(), "evaluations": P * N, "chunks_run": info["run"],
+           "chunks_resumed": info["resumed"], "chunks_damaged": info["damaged"], "metric": metric,
            "best": {"index": best, **{n: pts[n][best] for n in spec}, "stats": summaries[best][metric]},
            "summaries": summaries, "intervals": R.intervals({0: metrics[0]}, bootstrap_method="percentile"),
            "versions": R.versions(), "device": R.device_info(), "created": R.now(), "provenance": R.provenance()}

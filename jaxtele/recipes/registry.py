@@ -76,6 +76,8 @@ class Recipe(NamedTuple):
     schema: str = ""
     make_operator: Optional[Callable] = None     # (task, max_delay_steps) -> operator; None: operators.human
     build_loop: Optional[Callable] = None        # Loop.build (jaxtele.sim.closed_loop); None: the position loop
+    our_values: FrozenMap = FrozenMap()          # {parameter: (low, high)}: its values marked OUR VALUE, with
+                                                 # the range a sensitivity analysis varies them over
 
 
 RECIPES: dict[str, Recipe] = {}

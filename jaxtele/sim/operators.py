@@ -117,7 +117,7 @@ from jaxtele import mapping
 from jaxtele.numerics import safe_norm
 from jaxtele.static import static_dataclass
 
-__all__ = ["OperatorParams", "DeviceParams", "OperatorObservation", "OperatorState", "Operator",
+__all__ = ["OperatorParams", "DeviceParams", "OUR_VALUE_RANGES", "OperatorObservation", "OperatorState", "Operator",
            "human", "true_goal", "noise_free", "vr_controller", "depth_camera", "ideal_device",
            "validate", "minimum_jerk", "delay_steps", "RANGES", "Range", "field_error", "view_frame",
            "perception_noise", "perceived_offset", "perceived_position", "motor_noise_increment",
@@ -264,6 +264,25 @@ class OperatorParams(NamedTuple):
     motor_noise_floor: float = 0.0
     device_latency: float = 0.0
     fitts_lag_slope: float = 0.0
+
+
+OUR_VALUE_RANGES = {
+    # field: (low, high): the range over which a sensitivity analysis varies a value marked OUR
+    # ASSUMPTION / OUR VALUE above (``jaxtele sensitivity``'s default), and why that range
+    "fitts_a": (0.15, 0.45),            # s: direct arm pointing's 0.1-0.2 s up to 1.5x ours
+    "fitts_b": (0.15, 0.45),            # s/bit: as fitts_a
+    "speed_cv": (0.10, 0.20),           # the 10-20 % trial-to-trial movement-time variability
+    "via_std": (0.0, 0.04),             # m: straight paths to twice ours
+    "bias_std": (0.005, 0.02),          # m: half to twice ours
+    "correction_gain": (1.5, 6.0),      # 1/s: half to twice ours, within human crossover frequencies
+    "max_correction": (0.25, 1.0),      # m: half to twice ours
+    "tremor_amplitude": (0.0, 5e-4),    # m: physiological tremor is sub-millimetre
+    "perception_noise_lateral": (0.0, 0.01),   # m: none to 1 cm across the viewing axis
+    "perception_noise_depth": (0.0, 0.04),     # m: none to 4 cm along it (depth is the noisy axis)
+    "display_latency": (0.0, 0.1),      # s: a Kinect-to-headset video path 0.05-0.1 s
+    "device_latency": (0.0, 0.05),      # s: tens of ms from a tracker to the robot command
+}
+"""{field of OperatorParams: (low, high)}: the sensitivity ranges of the operator values that are ours."""
 
 
 class DeviceParams(NamedTuple):
