@@ -681,3 +681,56 @@ def test_realistic_operators_are_fitts_calibrated_and_valid(task):
 def test_realistic_refuses_an_unknown_task():
     with pytest.raises(ValueError, match="task"):
         ops.realistic("juggling")
+
+
+def _np_adaptation_target(seen, expected, goal, relaxed, stiff, deviation):
+    d = np.asarray(seen, np.float64) - np.asarray(expected, np.float64)
+    size = np.linalg.norm(d)
+    to_goal = np.asarray(goal, np.float64) - np.asarray(seen, np.float64)
+    h = 0.0 if size == 0 else d @ (to_goal / np.linalg.norm(to_goal)) / size
+    w = size / (size + deviation)
+    return 1.0 + w * ((relaxed - 1.0) * max(h, 0.0) + (stiff - 1.0) * max(-h, 0.0))
+
+
+@pytest.mark.parametrize("d", [np.array([0.01, 0.0, 0.0]), np.array([-0.03, 0.0, 0.0]), np.array([0.0, 0.02, 0.0]),
+                               np.array([0.004, -0.004, 0.002]), np.zeros(3)])
+def test_the_adaptation_target_follows_the_gain_law(d):
+    expected, goal = np.array([0.1, 0.2, 0.3]), np.array([0.6, 0.2, 0.3])      # the goal along +x
+    got = ops.adaptation_target(jnp.asarray(expected + d), jnp.asarray(expected), jnp.asarray(goal), 0.3, 2.0, 0.01)
+    np.testing.assert_allclose(float(got), _np_adaptation_target(expected + d, expected, goal, 0.3, 2.0, 0.01),
+                               rtol=1e-12, atol=1e-12)
+    if d[0] == 0.01 and not d[1:].any():      # toward the goal at the half-way deviation: half of the relaxing
+        np.testing.assert_allclose(float(got), 1.0 + 0.5 * (0.3 - 1.0), rtol=1e-12)
+
+
+def test_the_gain_factor_relaxes_toward_its_target_at_the_adaptation_rate():
+    p = QUIET._replace(adaptation_rate=2.0)
+    state = OP.init(jax.random.PRNGKey(0), p, IDEAL, START, GOALS, 0, DT)
+    seen, expected = jnp.asarray(START + np.array([0.0, 0.0, 0.02])), jnp.asarray(START)
+    target = _np_adaptation_target(START + np.array([0.0, 0.0, 0.02]), START, GOALS[0], p.adaptation_relaxed,
+                                   p.adaptation_stiff, p.adaptation_deviation)
+    f = []
+    for _ in range(20):
+        state = state._replace(gain_factor=ops.adapt_to_assistance(state, 0, seen, expected))
+        f.append(float(state.gain_factor))
+    k = np.arange(1, 21)
+    np.testing.assert_allclose(f, target + (1.0 - target) * np.exp(-2.0 * k * DT), rtol=1e-10)
+
+
+def test_adaptation_off_is_the_operator_without_it_and_stiffening_fights_a_wrong_assistance_sooner():
+    wrong = dict(alpha=0.4, assist=GOALS[1])          # a constant blend toward another goal
+    base = run(QUIET, **wrong)
+    off = run(QUIET._replace(adaptation_relaxed=0.1, adaptation_stiff=3.0, adaptation_deviation=0.02), **wrong)
+    np.testing.assert_array_equal(off.cmd, base.cmd)
+    stiff = run(QUIET._replace(adaptation_rate=5.0, adaptation_relaxed=1.0, adaptation_stiff=3.0), **wrong)
+
+    def time_to(rec, tol):
+        near = np.linalg.norm(rec.ee - GOALS[0], axis=1) < tol
+        return np.argmax(near) if near.any() else STEPS
+    assert time_to(stiff, 0.02) < time_to(base, 0.02) < STEPS
+    # helping: an assistance toward the intended goal meets softer corrections (less correction effort)
+    help_ = dict(alpha=0.4, assist=GOALS[0] + np.array([0.0, 0.05, 0.0]))
+    relaxed = run(QUIET._replace(adaptation_rate=5.0, adaptation_stiff=1.0), **help_)
+    plain = run(QUIET, **help_)
+    effort = lambda rec: np.abs(np.diff(rec.hand, axis=0)).sum()       # noqa: E731
+    assert effort(relaxed) < effort(plain)

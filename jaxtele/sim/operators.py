@@ -89,6 +89,18 @@ operator before them bit for bit; parameters and sources in ``OperatorParams``):
    compares with the command of the whole loop lag before. With ``fitts_lag_slope`` the plan slows
    with the lag (MacKenzie & Ware 1993: lag multiplies the index of difficulty).
 
+10. Adaptation to the assistance (off by default: ``adaptation_rate = 0``). People do not
+   correct a helping robot as hard as one that pulls them away: they relax their corrections while
+   the assistance does what they want and stiffen them when it does not (co-contraction against an
+   unhelpful or destabilising pull, Burdet et al. 2001, Nature 414; Franklin et al. 2003, J
+   Neurophysiol 90; reliance that grows with the automation's seen reliability, Lee & See 2004,
+   Human Factors 46). The correction gain is ``correction_gain * f`` with a factor f that follows
+   ``adaptation_target`` at ``adaptation_rate``: the seen deviation of the robot from what the
+   operator expected, d = seen - expected, judged by its cosine h with the direction from the seen
+   end effector to the intended goal, weighted by w = |d| / (|d| + adaptation_deviation) (a deviation well below the
+   scale is not noticed): f* = 1 + w ((adaptation_relaxed - 1) max(h, 0) + (adaptation_stiff - 1)
+   max(-h, 0)), f <- f + (1 - exp(-adaptation_rate dt)) (f* - f).
+
 ``delay`` is the round-trip communication delay, all of it applied on the feedback path (the
 robot receives the command at once); for a time-invariant robot this is the same loop as a split
 delay, only the robot's trajectory is shifted in time. ``device_latency`` is on the output path,
@@ -120,7 +132,7 @@ from jaxtele.static import static_dataclass
 __all__ = ["OperatorParams", "DeviceParams", "OUR_VALUE_RANGES", "OperatorObservation", "OperatorState", "Operator",
            "human", "true_goal", "noise_free", "vr_controller", "depth_camera", "ideal_device",
            "validate", "minimum_jerk", "delay_steps", "RANGES", "Range", "field_error", "view_frame",
-           "perception_noise", "perceived_offset", "perceived_position", "motor_noise_increment",
+           "perception_noise", "perceived_offset", "adaptation_target", "adapt_to_assistance", "perceived_position", "motor_noise_increment",
            "calibrate_motor_noise", "VR_HEADSET", "FACING_ROBOT", "REALISTIC_TASKS", "realistic", "vr_arm_mapping", "vr_hand_position", "vr_device_sample", "plan_trial",
            "perceive", "change_intention", "bump_and_wait", "visual_correction", "tremor", "motor_noise",
            "device_output", "Human", "Segment", "MAX_DELAY_STEPS"]
@@ -233,6 +245,15 @@ class OperatorParams(NamedTuple):
         (1.03 as we recall it, not checked against the paper's text here). Off by default because
         the closed loop already slows under lag (the corrections come later); turning it on models
         the operator's deliberate slowing on top (risk of counting the lag twice).
+    Adaptation to the assistance (``adapt_to_assistance``; model item 10 of the module docstring)
+      adaptation_rate: 0.0 1/s (off). Rate at which the correction gain's factor follows its
+        target; 1.0 (a time constant of 1 s, a few corrective submovements) is OUR VALUE for "on".
+      adaptation_relaxed: 0.3. The factor when the robot is seen to deviate toward the intended
+        goal (OUR VALUE; Burdet et al. and Franklin et al. measure stiffness changes of this order
+        against destabilising and stable force fields, not in teleoperation).
+      adaptation_stiff: 2.0. The factor when it is seen to deviate away from the goal (OUR VALUE).
+      adaptation_deviation: 0.01 m, > 0. The seen deviation at which half of the factor's change is
+        made (OUR VALUE: a noticeable centimetre).
     """
     fitts_a: float = 0.3
     fitts_b: float = 0.3
@@ -264,6 +285,10 @@ class OperatorParams(NamedTuple):
     motor_noise_floor: float = 0.0
     device_latency: float = 0.0
     fitts_lag_slope: float = 0.0
+    adaptation_rate: float = 0.0
+    adaptation_relaxed: float = 0.3
+    adaptation_stiff: float = 2.0
+    adaptation_deviation: float = 0.01
 
 
 OUR_VALUE_RANGES = {
@@ -281,6 +306,9 @@ OUR_VALUE_RANGES = {
     "perception_noise_depth": (0.0, 0.04),     # m: none to 4 cm along it (depth is the noisy axis)
     "display_latency": (0.0, 0.1),      # s: a Kinect-to-headset video path 0.05-0.1 s
     "device_latency": (0.0, 0.05),      # s: tens of ms from a tracker to the robot command
+    "adaptation_relaxed": (0.1, 1.0),   # no relaxing to 10x softer corrections
+    "adaptation_stiff": (1.0, 3.0),     # no stiffening to 3x
+    "adaptation_deviation": (0.005, 0.02),     # m: half to twice ours
 }
 """{field of OperatorParams: (low, high)}: the sensitivity ranges of the operator values that are ours."""
 
@@ -426,6 +454,7 @@ class OperatorState(NamedTuple):
     output: jax.Array          # (3,) last device output (before the device latency)
     motor: jax.Array           # (3,) accumulated motor noise of the hand
     output_buf: jax.Array      # (S, 3) past device outputs (device latency)
+    gain_factor: jax.Array     # () the correction gain's factor (adaptation to the assistance)
 
 
 class Operator(NamedTuple):
@@ -752,7 +781,8 @@ def plan_trial(key, params, device, start, goals, goal_index, dt, S: int) -> Ope
         correction=zero3, expected_prev=start, seen_buf=buf, expected_buf=buf, seen=start,
         hand=start, tremor_phase=2.0 * jnp.pi * jax.random.uniform(k_phase, (3,), dtype),
         offset=offset, dropped=jnp.array(False), sample_index=jnp.array(-1.0, dtype),
-        output=start + offset, motor=zero3, output_buf=jnp.broadcast_to(start + offset, (S, 3)))
+        output=start + offset, motor=zero3, output_buf=jnp.broadcast_to(start + offset, (S, 3)),
+        gain_factor=jnp.ones((), dtype))
 
 
 class Segment(NamedTuple):
@@ -821,10 +851,32 @@ def bump_and_wait(state: OperatorState, t, seg: Segment, change, goal, bias, see
     return seg, next_bump_time, primary & ~make
 
 
-def visual_correction(state: OperatorState, t, seg: Segment, seen, expected_then):
+def adaptation_target(seen, expected, goal, relaxed, stiff, deviation):
+    """The correction gain's target factor f* (model item 10): seen (3,), expected (3,) the
+    end effector seen and what the operator expected to see then, goal (3,) the intended goal as
+    believed; relaxed, stiff, deviation: the ``adaptation_*`` parameters. Returns f* ()."""
+    d = seen - expected
+    size = safe_norm(d)
+    # judged against the way still to go from where the robot is seen: a lead toward the goal
+    # relaxes, a pull aside, back or past the goal stiffens
+    h = jnp.dot(d, _unit(goal - seen, jnp.zeros_like(d))) / jnp.maximum(size, 1e-12)
+    w = size / (size + deviation)
+    return 1.0 + w * ((relaxed - 1.0) * jnp.maximum(h, 0.0) + (stiff - 1.0) * jnp.maximum(-h, 0.0))
+
+
+def adapt_to_assistance(state: OperatorState, goal, seen, expected_then):
+    """Stage 3b: the correction gain's factor one step on toward ``adaptation_target`` (stays 1
+    with adaptation_rate 0). Returns the factor ()."""
+    p = state.params
+    target = adaptation_target(seen, expected_then, state.seen_goals[goal], p.adaptation_relaxed,
+                               p.adaptation_stiff, p.adaptation_deviation)
+    return state.gain_factor + (1.0 - jnp.exp(-p.adaptation_rate * state.dt)) * (target - state.gain_factor)
+
+
+def visual_correction(state: OperatorState, t, seg: Segment, seen, expected_then, gain_factor=1.0):
     """Stage 4: move the correction u toward the seen discrepancy, across the path while the seen
-    plan moves, fully once it has ended (off in bump mode). Returns (u (3,), intended (3,),
-    executed (3,)) positions of the plan now."""
+    plan moves, fully once it has ended (off in bump mode), at the rate correction_gain *
+    gain_factor. Returns (u (3,), intended (3,), executed (3,)) positions of the plan now."""
     p = state.params
     x, _, _ = _eval(seg.coef, seg.t0, seg.T, t)
     pi, pm = x[:3], x[3:]
@@ -836,7 +888,7 @@ def visual_correction(state: OperatorState, t, seg: Segment, seen, expected_then
     u = state.correction
     err = (expected_then - seen) - u
     err = err - jnp.where(moving, jnp.dot(err, d_hat), 0.0) * d_hat
-    gain = jnp.where(state.bump_mode, 0.0, 1.0 - jnp.exp(-p.correction_gain * state.dt))
+    gain = jnp.where(state.bump_mode, 0.0, 1.0 - jnp.exp(-p.correction_gain * gain_factor * state.dt))
     return _clip_norm(u + gain * err, p.max_correction), pi, pm
 
 
@@ -885,7 +937,7 @@ def device_output(state: OperatorState, hand, t, k_noise, k_drop, S: int = MAX_D
 class Human:
     """The simulated operator of the module docstring, as a chain of named stages:
     ``plan_trial`` (init), then per step ``perceive -> change_intention -> bump_and_wait ->
-    visual_correction -> tremor -> motor_noise -> device_output``.
+    adapt_to_assistance -> visual_correction -> tremor -> motor_noise -> device_output``.
 
     max_delay_steps: static size of the delay buffers; ``delay_steps(params, dt)`` =
       round((delay + reaction_time + display_latency) / dt) + round(device_latency / dt) must not
@@ -915,7 +967,8 @@ class Human:
         seen_buf, expected_buf, seen, expected_then = perceive(state, observation, S, z_see)
         change, goal, bias, seg = change_intention(state, t)
         seg, next_bump_time, primary = bump_and_wait(state, t, seg, change, goal, bias, seen)
-        u, pi, pm = visual_correction(state, t, seg, seen, expected_then)
+        gain_factor = adapt_to_assistance(state, goal, seen, expected_then)
+        u, pi, pm = visual_correction(state, t, seg, seen, expected_then, gain_factor)
         motor = motor_noise(state, t, seg, z_motor)
         hand = pm + u + tremor(state, t) + motor
         output, dropped, sample_index, output_buf, command = device_output(state, hand, t, k_noise, k_drop, S)
@@ -924,7 +977,8 @@ class Human:
             bias=bias, coef=seg.coef, seg_t0=seg.t0, seg_T=seg.T,
             primary=primary, next_bump_time=next_bump_time, correction=u, expected_prev=pi + u,
             seen_buf=seen_buf, expected_buf=expected_buf, seen=seen, hand=hand, dropped=dropped,
-            sample_index=sample_index, output=output, motor=motor, output_buf=output_buf)
+            sample_index=sample_index, output=output, motor=motor, output_buf=output_buf,
+            gain_factor=gain_factor)
         return new_state, command
 
 
@@ -963,7 +1017,8 @@ RANGES = {
         "view_distance": _POS, "depth_compression": Range(0, 2, lo_open=True),
         "perception_noise_lateral": _NONNEG, "perception_noise_depth": _NONNEG, "display_latency": _LATENCY,
         "motor_noise_gain": _NONNEG, "motor_noise_floor": _NONNEG, "device_latency": _LATENCY,
-        "fitts_lag_slope": _NONNEG,
+        "fitts_lag_slope": _NONNEG, "adaptation_rate": _NONNEG, "adaptation_relaxed": _NONNEG,
+        "adaptation_stiff": _NONNEG, "adaptation_deviation": _POS,
     },
     DeviceParams: {
         "noise_std": _NONNEG, "dropout_prob": Range(0.0, 1.0, hi_open=True), "dropout_duration": _NONNEG,
