@@ -1,0 +1,174 @@
+"""Hindsight optimisation (jaxtele.hindsight): the cost-to-go and its damped gradient against
+closed forms and finite differences, the MaxEnt belief update against a float64 NumPy reference
+(with the reference code's probability clip), the hindsight action against a brute-force
+minimisation of the expected cost-to-go over a fine grid of actions on a 2-goal point mass, the
+reduction to one goal's action under a concentrated belief, and the arbiter's jit / vmap / grad."""
+import chex
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxtele import hindsight as H
+
+P = H.HindsightParams()
+TAU = 0.02
+GOALS = np.array([[0.30, 0.10], [0.25, -0.12]])      # a point mass in the plane, two goals
+
+
+def np_value(d, p=P):
+    m, delta, c0 = p.linear_multiplier, p.delta, p.constant_add
+    return np.where(d <= delta, 0.5 * m / delta * d ** 2 + c0 * d, (m + c0) * d - 0.5 * m * delta)
+
+
+def np_cost_rate(d, p=P):
+    return np.where(d <= p.delta, p.linear_multiplier / p.delta * d + p.constant_add, p.linear_multiplier + p.constant_add)
+
+
+def np_damped_value(d, p=P, n=4001):
+    """The integral of V'(s) min(s / damping, 1) from 0 to d by the trapezoid rule (independent of
+    the closed form)."""
+    s = np.linspace(0.0, d, n)
+    f = np_cost_rate(s, p) * np.minimum(s / p.damping_distance, 1.0)
+    return np.trapezoid(f, s)
+
+
+def np_belief_update(log_b, x, u, goals, p=P, tau=TAU):
+    d_now = np.linalg.norm(x[None] - goals, axis=1)
+    d_next = np.linalg.norm(x[None] + tau * u[None] - goals, axis=1)
+    lb = log_b - (tau * np_cost_rate(d_now, p) + np_value(d_next, p) - np_value(d_now, p))
+    probs = np.exp(lb - np.logaddexp.reduce(lb))
+    top = np.argmax(probs)
+    if probs[top] > p.max_prob:
+        excess = probs[top] - p.max_prob
+        probs = probs + excess / (len(probs) - 1)
+        probs[top] -= excess + excess / (len(probs) - 1)
+    return np.log(probs)
+
+
+@pytest.mark.parametrize("d", [0.0, 0.005, 0.02, 0.05, 0.07, 0.2])
+def test_the_cost_to_go_is_the_integral_of_the_cost_rate_and_the_damped_one_of_its_damped_slope(d):
+    s = np.linspace(0.0, d, 20001)
+    np.testing.assert_allclose(float(H.value(jnp.asarray(d), P)), np.trapezoid(np_cost_rate(s), s), rtol=1e-6, atol=1e-10)
+    np.testing.assert_allclose(float(H.damped_value(jnp.asarray(d), P)), np_damped_value(d), rtol=1e-5, atol=1e-10)
+
+
+def test_the_damped_gradient_is_the_gradient_of_the_damped_cost_to_go():
+    rng = np.random.default_rng(0)
+    goal = jnp.asarray([0.1, -0.2, 0.3])
+    for r in (0.003, 0.015, 0.04, 0.3):
+        x = goal + r * rng.normal(size=3) / np.sqrt(3)
+        g = jax.grad(lambda y: H.damped_value(jnp.linalg.norm(y - goal), P))(jnp.asarray(x))
+        np.testing.assert_allclose(H.damped_gradient(jnp.asarray(x), goal, P), g, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("u", [np.array([0.3, 0.1]), np.array([-0.2, 0.4]), np.zeros(2), np.array([5.0, 1.0])])
+def test_the_belief_update_equals_a_numpy_reference(u):
+    x = np.array([0.02, 0.01])
+    lb = np.log(np.array([0.6, 0.4]))
+    for _ in range(30):      # the strong last case drives the clip
+        ref = np_belief_update(lb, x, u, GOALS)
+        got = H.belief_update(jnp.asarray(lb), jnp.asarray(x), jnp.asarray(u), jnp.asarray(GOALS), P, TAU)
+        np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12)
+        lb = ref
+    assert np.exp(lb).max() <= P.max_prob + 1e-12
+    np.testing.assert_allclose(np.exp(lb).sum(), 1.0, rtol=1e-12)
+
+
+def _np_objective(a, probs, y, goals, p=P, tau=TAU):
+    """sum_g b(g) Vd_g(y + tau a) + tau k |a|^2 / 2 on a grid of actions a (..., 2)."""
+    total = 0.5 * tau * p.robot_cost * np.sum(a * a, axis=-1)
+    for b, g in zip(probs, goals):
+        d = np.linalg.norm(y + tau * a - g, axis=-1)
+        total = total + b * np.interp(d, DGRID, VD)
+    return total
+
+
+DGRID = np.linspace(0.0, 0.6, 6001)
+VD = np.concatenate([[0.0], np.cumsum(np.diff(DGRID) * 0.5 * (
+    (np_cost_rate(DGRID) * np.minimum(DGRID / P.damping_distance, 1.0))[1:]
+    + (np_cost_rate(DGRID) * np.minimum(DGRID / P.damping_distance, 1.0))[:-1]))])
+
+
+@pytest.mark.parametrize("probs, y", [([0.7, 0.3], [0.05, 0.0]), ([0.5, 0.5], [0.2, -0.01]),
+                                      ([0.1, 0.9], [0.26, -0.118])])
+def test_the_hindsight_action_is_the_brute_force_minimiser_of_the_expected_cost_to_go(probs, y):
+    probs, y = np.array(probs), np.array(y)
+    a = np.asarray(H.hindsight_action(jnp.asarray(probs), jnp.asarray(y), jnp.asarray(GOALS), P, TAU))
+    axis = np.linspace(-0.08, 0.08, 641)            # 0.25 mm/s apart
+    grid = np.stack(np.meshgrid(axis, axis, indexing="ij"), axis=-1)
+    f = _np_objective(grid, probs, y, GOALS)
+    i = np.unravel_index(np.argmin(f), f.shape)
+    np.testing.assert_allclose(a, grid[i], atol=2.5e-4 * 1.5)
+    assert _np_objective(a, probs, y, GOALS) <= f[i] + 1e-9
+    # the first-order action (one step) is the reference code's: -(1/k) sum_g b(g) grad Vd_g(y)
+    first = H.hindsight_action(jnp.asarray(probs), jnp.asarray(y), jnp.asarray(GOALS), P, TAU, iterations=1)
+    grads = np.stack([np.asarray(H.damped_gradient(jnp.asarray(y), jnp.asarray(g), P)) for g in GOALS])
+    np.testing.assert_allclose(first, -(probs @ grads) / P.robot_cost, rtol=1e-12)
+
+
+def test_a_belief_concentrated_on_one_goal_gives_that_goals_action():
+    y = jnp.asarray([0.05, 0.02])
+    both = H.hindsight_action(jnp.asarray([1.0, 0.0]), y, jnp.asarray(GOALS), P, TAU)
+    alone = H.hindsight_action(jnp.asarray([1.0]), y, jnp.asarray(GOALS[:1]), P, TAU)
+    np.testing.assert_allclose(both, alone, rtol=1e-14)
+    direction = (GOALS[0] - np.asarray(y)) / np.linalg.norm(GOALS[0] - np.asarray(y))
+    np.testing.assert_allclose(np.asarray(both) / np.linalg.norm(both), direction, rtol=1e-3)
+
+
+def _episode(arb, goals, velocity, n=40):
+    def step(carry, _):
+        st, cmd, ee = carry
+        cmd = cmd + TAU * velocity
+        st, command, alpha = arb.update(st, None, cmd, goals, ee)
+        return (st, cmd, command), (command, alpha)
+    st0 = arb.init(jnp.zeros(2, goals.dtype))
+    (st, _, _), (commands, alphas) = jax.lax.scan(step, (st0, jnp.zeros(2, goals.dtype), jnp.zeros(2, goals.dtype)),
+                                                  None, length=n)
+    return st, commands, alphas
+
+
+class TestArbiter(chex.TestCase):
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_the_belief_follows_the_operator_and_the_assistance_pulls_toward_the_likely_goal(self):
+        goals = jnp.asarray(GOALS)
+        st, commands, alphas = self.variant(lambda v: _episode(H.hindsight(TAU, 2), goals, v))(jnp.asarray([0.3, 0.1]))
+        chex.assert_shape(commands, (40, 2))
+        probs = np.asarray(H.belief(st).probs)
+        assert probs[0] > 0.6 > probs[1]            # from a uniform 0.5 in 0.8 s of motion toward goal 0
+        operator_end = 40 * TAU * np.array([0.3, 0.1])        # short of goal 0
+        pull = np.asarray(commands[-1]) - operator_end
+        assert pull @ (GOALS[0] - operator_end) > 0 and np.all((np.asarray(alphas) >= 0) & (np.asarray(alphas) <= 1))
+
+    def test_vmap_and_grad(self):
+        goals = jnp.asarray(GOALS)
+        vs = jnp.asarray([[0.3, 0.1], [0.2, -0.15]])
+        batched = jax.vmap(lambda v: _episode(H.hindsight(TAU, 2), goals, v)[1])(vs)
+        for i in range(2):
+            np.testing.assert_allclose(batched[i], _episode(H.hindsight(TAU, 2), goals, vs[i])[1], rtol=1e-12)
+
+        def end(k):
+            return _episode(H.hindsight(TAU, 2, P._replace(robot_cost=k)), goals, vs[0])[1][-1, 0]
+        g = jax.grad(end)(40.0)
+        fd = (end(40.0 + 1e-4) - end(40.0 - 1e-4)) / 2e-4
+        assert np.isfinite(g) and g < 0           # a dearer robot action assists less
+        np.testing.assert_allclose(g, fd, rtol=1e-4)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(n_goals=0), "n_goals"),
+    (dict(params=P._replace(damping_distance=0.1)), "damping_distance: expected at most delta"),
+    (dict(params=P._replace(max_prob=0.0)), "max_prob"),
+    (dict(params=P._replace(robot_cost=-1.0)), "robot_cost"),
+    (dict(tau=0.0), "tau"),
+])
+def test_bad_parameters_are_refused_naming_them(kwargs, match):
+    args = {"tau": TAU, "n_goals": 2, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        H.hindsight(args.pop("tau"), args.pop("n_goals"), **args)
+
+
+def test_a_goal_count_that_is_not_the_arbiters_is_refused():
+    arb = H.hindsight(TAU, 3)
+    with pytest.raises(ValueError, match="assist_cmds: expected 3 goals"):
+        arb.update(arb.init(jnp.zeros(2)), None, jnp.zeros(2), jnp.asarray(GOALS), jnp.zeros(2))
