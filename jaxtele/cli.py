@@ -157,7 +157,8 @@ def _parser():
     show.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                       help="override a config key (repeatable)")
     keys = csub.add_parser("keys", help="the keys of an experiment's config")
-    keys.add_argument("experiment", choices=config.EXPERIMENTS)
+    keys.add_argument("experiment", metavar="EXPERIMENT",
+                      help="a built-in experiment (reach, pointing, ...) or package.module:RECIPE")
     return parser
 
 
@@ -172,7 +173,7 @@ def _load(args):
     sets = []
     for text in getattr(args, "sets", []):
         key, value = config.parse_set(text)
-        if tuple(key.split(".")) in config.PATH_KEYS and isinstance(value, str) and value:
+        if tuple(key.split(".")) in cfg.schema.path_keys and isinstance(value, str) and value:
             text = f"{key}={json.dumps(_path_arg(value))}"
         sets.append(text)
     cfg = config.apply_sets(cfg, sets)
@@ -239,7 +240,7 @@ def main(argv=None) -> int:
             return 0
         if args.command == "config":
             if args.config_command == "keys":
-                print(config.describe(args.experiment))
+                print(config.describe(args.experiment, base_dir=os.getcwd()))
             else:
                 print(config.to_toml(_load(args)), end="")
             return 0

@@ -62,8 +62,8 @@ import numpy as np
 from jaxtele import _validate as V
 from jaxtele import checkpoint
 from jaxtele import config as C
+from jaxtele import progress
 from jaxtele import results as R
-from jaxtele.recipes import builders as B
 from jaxtele.recipes import registry
 from jaxtele.sim import demos as sim_demos
 from jaxtele.sim import operators as ops
@@ -74,7 +74,7 @@ from jaxtele.static import FrozenMap
 
 __all__ = ["Soft", "Loop", "build", "parameters", "evaluate", "cost", "trial_keys", "seed_keys", "STATIC",
            "categorical", "encode", "n_steps", "check_values", "metric_names", "Fit", "fit", "load_model",
-           "save_artefacts", "builders_of", "trial_goals", "MODEL_DIR", "DEMOS_FILE"]
+           "save_artefacts", "builders_of", "resolve_physics", "trial_goals", "MODEL_DIR", "DEMOS_FILE"]
 
 MODEL_DIR = "model"
 DEMOS_FILE = "demos.npz"
@@ -92,7 +92,7 @@ def parameters(cfg: C.Config) -> dict:
     cats = categorical(cfg)
     base = {}
     for table in ("arbiter", "predictor"):
-        for k, field in C.SCHEMAS[cfg.experiment][table].items():
+        for k, field in cfg.schema[table].items():
             name = f"{table}.{k}"
             if field.type is float:
                 base[name] = float(getattr(cfg.tables[table], k))
@@ -147,7 +147,7 @@ def fitted(experiment: str, seed: int, task, demos, model_table):
     (the typed config tables hash by value)."""
     recipe = registry.get(experiment)
     k_model = jax.random.split(jax.random.PRNGKey(seed), recipe.key_split)[0]
-    with B.collect_demos() as got:
+    with progress.collect_demos() as got:
         model, settings = recipe.fit(k_model, demos, model_table, task)
     if got:
         _DEMOS_OF[(experiment, seed, task, demos, model_table)] = got[-1]
@@ -194,7 +194,7 @@ def fit(cfg: C.Config, task=None) -> Fit:
         task = registry.get(cfg.experiment).make_task(cfg)
     if cfg.model.path:
         model, settings, _ = load_model(cfg.model.path, cfg.experiment)
-        B.say(f"model: read from {_model_dir(cfg.model.path)} (no fit)")
+        progress.say(f"model: read from {_model_dir(cfg.model.path)} (no fit)")
         return Fit(model, settings, None, _model_dir(cfg.model.path))
     key = (cfg.experiment, int(cfg.seed), task, cfg.demos, cfg.model)
     model, settings = fitted(*key)
@@ -249,6 +249,17 @@ def save_artefacts(results: dict, folder) -> list:
 R.add_writer(save_artefacts)
 
 
+def resolve_physics(cfg):
+    """cfg with physics "auto" resolved (MJX on an accelerator, kinematic on a CPU), said in one
+    progress line; other physics unchanged."""
+    if cfg.physics != "auto":
+        return cfg
+    physics = C.resolve_physics("auto")
+    backend = jax.default_backend()
+    progress.say(f"physics auto -> {physics} ({'no accelerator: jax runs on the CPU; --physics mjx for the full robot' if physics == 'kinematic' else f'jax backend {backend}: the full MJX robot'})")
+    return cfg.replace(physics=physics)
+
+
 def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0) -> Loop:
     """The closed loop of a validated config (``jaxtele.config.load``); physics overrides the
     config's. The operator's delay buffer holds the config's delay plus reaction time (at least
@@ -259,7 +270,7 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
         raise ValueError(f"cfg: expected a validated config (jaxtele.config.load), got {type(cfg).__name__}")
     if physics is not None:
         cfg = cfg.replace(physics=physics if physics == "auto" else trial.check_physics(physics))
-    cfg = B.resolve_physics(cfg)
+    cfg = resolve_physics(cfg)
     control = trial.ControlParams()
     op = C.operator_params(cfg)
     try:
@@ -273,7 +284,7 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
     task = recipe.make_task(cfg)
     model, settings, _, _ = fit(cfg, task)
     trial.check_physics_timestep(task, cfg.physics, control)
-    B.say(f"closed loop ready ({cfg.physics} physics); the first batch of trials compiles it"
+    progress.say(f"closed loop ready ({cfg.physics} physics); the first batch of trials compiles it"
           + (" (tens of seconds on a CPU)" if cfg.physics == "mjx" else ""))
     return Loop(task=task, physics=cfg.physics, n_steps=n_steps(cfg, task), control=control,
                 make_predictor=make_predictor, make_arbiter=make_arbiter,
@@ -297,7 +308,7 @@ def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
     else:
         exp, base, dt = target.settings.get("experiment"), target.base, target.control.dt
         buffer = target.operator.max_delay_steps
-    cats = registry.get(exp).categorical if exp else {}
+    cats, schema = (registry.get(exp).categorical, registry.get(exp).schema) if exp else ({}, {})
     for name, v in values.items():
         table, _, key = name.partition(".")
         if name in cats or table not in ("arbiter", "predictor", "task") or exp is None:
@@ -305,7 +316,7 @@ def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
         arr = np.asarray(v, dtype=float).ravel()
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"values[{name!r}]: expected finite values, got {arr[~np.isfinite(arr)][:3].tolist()}")
-        field = C.SCHEMAS[exp][table].get(key)
+        field = schema.get(table, {}).get(key)
         for x in ([] if field is None or field.check is None else np.unique(arr)):
             msg = field.check(float(x))
             if msg:

@@ -15,6 +15,7 @@ import pytest
 from jaxtele import checkpoint, pipeline
 from jaxtele import config as C
 from jaxtele import results as R
+from jaxtele.recipes import builders as B
 from jaxtele.recipes import registry
 from jaxtele.sim import demos
 from jaxtele.tphsmm import Frames
@@ -57,10 +58,11 @@ def test_from_arrays_pads_ragged_demonstrations_and_fills_the_schema(tmp_path):
 
 
 def test_import_paths_resolve_or_name_the_key(tmp_path):
-    assert registry.resolve("paper001", registry.ARBITERS) is registry.ARBITERS["paper001"]
+    assert registry.resolve("paper001", registry.ARBITERS) is B.paper001_arbiter
     fn = registry.resolve("belief_arbiter:make_arbiter", {}, base_dir=str(EXAMPLES))   # a module beside the config
     assert fn.__name__ == "make_arbiter"
-    assert registry.resolve("jaxtele.recipes.builders:ioc_predictor", {}) is registry.PREDICTORS["ioc"]
+    assert registry.resolve("jaxtele.recipes.builders:ioc_predictor", {}) is B.ioc_predictor
+    assert registry.resolve("ioc", registry.PREDICTORS) is B.ioc_predictor
     for spec, msg in (("nope", "neither a built-in name"), ("no_such_module_x:f", "cannot import"),
                       ("jaxtele.recipes.builders:nope", "no attribute"), ("jaxtele:__version__", "not callable")):
         with pytest.raises(ValueError, match=msg):
@@ -239,33 +241,57 @@ def test_a_users_mjcf_arm_runs_a_reach_through_the_config(tmp_path):
 
 
 MY_EXPERIMENT = '''
+from jaxtele import config as C
 from jaxtele.recipes import Recipe, builders as B, reach
 
 
 def run(cfg, n_trials, seed, out, progress, print_fn):
     cfg, n_trials, seed, _ = B.start_run(cfg, n_trials, seed, out, print_fn, "my experiment")
-    return {"name": cfg.name, "n_trials": n_trials, "task": reach.make_task(cfg).name, "alpha": cfg.arbiter.alpha}
+    return {"name": cfg.name, "n_trials": n_trials, "task": reach.make_task(cfg).name, "alpha": cfg.arbiter.alpha,
+            "repeats": cfg.analysis.repeats}
 
 
+SCHEMA = reach.SCHEMA.extend({"analysis": {"repeats": C.Field(int, 2, C.positive, "runs per group")}}, name="mine")
 RECIPE = Recipe(name="mine", make_task=reach.make_task, fit=B.fit_tphsmm, make_predictor=B.tphsmm_predictor,
                 make_arbiter=B.confidence_switch_arbiter, make_assistant=B.tphsmm_assistant, run=run, key_split=3,
-                schema="reach")
+                schema=SCHEMA)
 NOT_A_RECIPE = 3
-NO_SCHEMA = RECIPE._replace(schema="")
+NO_SCHEMA = RECIPE._replace(schema="reach")
 '''
 
 
-def test_an_experiment_by_import_path_takes_a_builtin_schema_and_runs(tmp_path):
+def test_an_experiment_by_import_path_brings_its_own_schema_and_runs(tmp_path):
     from jaxtele import recipes
+    from jaxtele.recipes import reach
     (tmp_path / "my_experiment_15.py").write_text(MY_EXPERIMENT)
     (tmp_path / "mine.toml").write_text('experiment = "my_experiment_15:RECIPE"\n[arbiter]\nalpha = 0.25\n')
     cfg = C.load(tmp_path / "mine.toml")
     assert cfg.experiment == "my_experiment_15:RECIPE" and cfg.arbiter.alpha == 0.25 and cfg.name == "mine"
+    assert cfg.schema is registry.get("my_experiment_15:RECIPE").schema and cfg.schema.name == "mine"
+    assert cfg.analysis.repeats == 2                                        # its own key, its default
+    assert cfg.analysis.fractions == tuple(reach.SCHEMA["analysis"]["fractions"].default)   # the built-in's keys
+    assert set(cfg.as_dict()["analysis"]) == {"fractions", "repeats"}
     assert set(pipeline.parameters(cfg)) == set(pipeline.parameters(C.loads('experiment = "reach"\n')))
+    assert "repeats (int) = 2" in C.describe("my_experiment_15:RECIPE")
+    mine = C.loads('experiment = "my_experiment_15:RECIPE"\n[analysis]\nrepeats = 5\n', "m.toml", base_dir=tmp_path)
+    assert mine.analysis.repeats == 5 and mine.replace(**{"analysis.repeats": 3}).analysis.repeats == 3
+    assert C.apply_sets(mine, ["analysis.repeats=4"]).analysis.repeats == 4
+    for value, msg in (("0", r"m.toml: \[analysis\] repeats: expected > 0"),
+                       ('"two"', r"m.toml: \[analysis\] repeats: expected int, got str"),
+                       ("1.5", r"m.toml: \[analysis\] repeats: expected int, got float")):
+        with pytest.raises(ValueError, match=msg):
+            C.loads(f'experiment = "my_experiment_15:RECIPE"\n[analysis]\nrepeats = {value}\n', "m.toml",
+                    base_dir=tmp_path)
+    with pytest.raises(ValueError, match=r"m.toml: \[analysis\] repeat: unknown key"):
+        C.loads('experiment = "my_experiment_15:RECIPE"\n[analysis]\nrepeat = 5\n', "m.toml", base_dir=tmp_path)
+    # the built-in experiment's schema is not changed by the one built on it
+    assert "repeats" not in reach.SCHEMA["analysis"]
+    with pytest.raises(ValueError, match=r"r.toml: \[analysis\] repeats: unknown key"):
+        C.loads('experiment = "reach"\n[analysis]\nrepeats = 5\n', "r.toml")
     res = recipes.run(cfg, n_trials=2)
-    assert res == {"name": "mine", "n_trials": 2, "task": "reach", "alpha": 0.25}
+    assert res == {"name": "mine", "n_trials": 2, "task": "reach", "alpha": 0.25, "repeats": 2}
     assert C.loads(C.to_toml(cfg), "mine.toml", base_dir=tmp_path) == cfg
-    for attr, msg in (("NO_SCHEMA", "whose schema names a built-in"), ("NOT_A_RECIPE", "whose schema names"),
+    for attr, msg in (("NO_SCHEMA", "brings no config schema"), ("NOT_A_RECIPE", "is not a jaxtele.recipes.Recipe"),
                       ("NOPE", "has no attribute")):
         with pytest.raises(ValueError, match=msg):
             C.loads(f'experiment = "my_experiment_15:{attr}"\n', "x.toml", base_dir=tmp_path)

@@ -85,6 +85,9 @@ def test_version_and_config_show_with_overrides(capsys, tmp_path):
     assert "[arbiter] alpha_min: expected a value in [0, 1]" in capsys.readouterr().err
     assert cli.main(["config", "keys", "reach"]) == 0
     assert "[arbiter]" in capsys.readouterr().out
+    assert cli.main(["config", "keys", "nope"]) == 2                 # the built-in experiments are named
+    err = capsys.readouterr().err
+    assert "experiment: expected one of" in err and "'reach'" in err and "'ear'" in err and "'nope'" in err
 
 
 def test_no_stdout_line_starts_with_failed_to_import_and_every_lazy_submodule_loads():

@@ -68,10 +68,10 @@ def test_yaw_tilt_decomposition_and_the_geometry():
 
 
 def test_config_schema_defaults_are_the_loop_defaults():
-    task = C.SCHEMAS["collimator"]["task"]
+    task = C.schema_of("collimator")["task"]
     for name, value in zip(col.PoseParams._fields, col.PoseParams()):
         assert task[name].default == pytest.approx(value), name
-    arb = C.SCHEMAS["collimator"]["arbiter"]
+    arb = C.schema_of("collimator")["arbiter"]
     assert (arb["sigma_h_x"].default, arb["sigma_h_y"].default, arb["sigma_h_z"].default) == sc.PAPER_SIGMA_H
     assert (arb["r_h_x"].default, arb["r_h_y"].default, arb["r_h_z"].default) == sc.PAPER_R_H
     cfg = C.load(C.shipped()["collimator"])

@@ -6,13 +6,14 @@ import pathlib
 import pytest
 
 from jaxtele import config as C
+from jaxtele.recipes import registry
 
 BASE = 'experiment = "reach"\n'
 
 
 def test_every_shipped_config_loads_with_defaults_filled():
     cfgs = C.shipped()
-    assert set(cfgs) == {"reach", "peg_in_hole", "pointing", "collimator", "handrail", "ear"}
+    assert set(cfgs) == set(registry.builtin()) == {"reach", "peg_in_hole", "pointing", "collimator", "handrail", "ear"}
     for name, path in cfgs.items():
         cfg = C.load(name)
         assert cfg == C.load(path)                      # by name or by path, the same
@@ -22,8 +23,9 @@ def test_every_shipped_config_loads_with_defaults_filled():
         # plant only (their configs say so)
         assert cfg.physics == ("kinematic" if name in ("collimator", "handrail") else "auto"), name
         d = cfg.as_dict()
-        assert set(d) == set(C._TOP) | set(C.SCHEMAS[name])
-        for section, fields in C.SCHEMAS[name].items():
+        assert cfg.schema is C.schema_of(name) is registry.get(name).schema
+        assert set(d) == set(C.TOP) | set(cfg.schema)
+        for section, fields in cfg.schema.items():
             assert set(d[section]) == set(fields)
             assert {f.name for f in dataclasses.fields(getattr(cfg, section))} == set(fields)
     assert C.load("reach").model.n_states == 3 and C.load("peg_in_hole").model.n_states == 4

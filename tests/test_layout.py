@@ -90,3 +90,59 @@ def test_every_package_is_in_the_wheel():
     found = {".".join(("jaxtele",) + p.parent.relative_to(ROOT / "jaxtele").parts)
              for p in (ROOT / "jaxtele").glob("**/__init__.py")}
     assert found <= listed, sorted(found - listed)
+
+
+def _import_graph():
+    """{module: the jaxtele modules its top level imports}; importing a.b.c runs a.b's __init__ too."""
+    def name(p):
+        parts = list(p.relative_to(ROOT).with_suffix("").parts)
+        parts = ["jaxtele", *parts] if parts[0] == "kernels" else parts
+        return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+    mods = {name(p): p for p in FILES}
+    graph = {}
+    for m, p in mods.items():
+        deps = set()
+        for n in ast.parse(p.read_text()).body:
+            if isinstance(n, ast.ImportFrom) and n.module and not n.level:
+                deps |= {f"{n.module}.{a.name}" if f"{n.module}.{a.name}" in mods else n.module for a in n.names}
+            elif isinstance(n, ast.Import):
+                deps |= {a.name for a in n.names}
+        parents = {".".join(d.split(".")[:i]) for d in deps for i in range(2, d.count(".") + 2)}
+        graph[m] = {d for d in parents if d in mods and d != m and not m.startswith(d + ".")}
+    return graph
+
+
+def test_the_pipeline_imports_no_recipe_and_no_import_runs_in_a_cycle():
+    """The recipes sit above the pipeline: they import it, it finds a recipe by name in the registry
+    (which, like the recipes package itself, imports no recipe), so the package's imports form no cycle."""
+    graph = _import_graph()
+    below = {"jaxtele.pipeline", "jaxtele.config", "jaxtele.progress", "jaxtele.recipes", "jaxtele.recipes.registry"}
+    for m in below:
+        recipes = {d for d in graph[m] if d.startswith("jaxtele.recipes.") and d != "jaxtele.recipes.registry"}
+        assert not recipes, f"{m} imports {sorted(recipes)}"
+    assert not graph["jaxtele.recipes.registry"] & {"jaxtele.pipeline", "jaxtele.config"}
+
+    state, path, cycles = {}, [], []
+
+    def visit(m):
+        state[m] = "open"
+        path.append(m)
+        for d in sorted(graph[m]):
+            if state.get(d) == "open":
+                cycles.append(" -> ".join(path[path.index(d):] + [d]))
+            elif d not in state:
+                visit(d)
+        path.pop()
+        state[m] = "done"
+
+    for m in sorted(graph):
+        if m not in state:
+            visit(m)
+    assert not cycles, "\n".join(cycles)
+
+    code = ("import sys, jaxtele.pipeline, jaxtele.config\n"
+            "print(sorted(m for m in sys.modules if m.startswith('jaxtele.recipes.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         env={"JAX_PLATFORMS": "cpu", "PATH": ""})
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.splitlines()[-1] == "['jaxtele.recipes.registry']"

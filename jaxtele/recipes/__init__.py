@@ -1,5 +1,7 @@
 """The experiments of jaxtele as recipes (``jaxtele.recipes.registry``), one module each:
-``reach`` and ``peg_in_hole`` (paper 000), ``pointing`` (paper 001).
+``reach`` and ``peg_in_hole`` (paper 000), ``pointing`` (paper 001), ``collimator`` (paper 002),
+``handrail`` (paper 003), ``ear`` (paper 004). Each module holds its experiment whole: its config
+schema, its closed loop's builders and its run.
 
 ``run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> results dict`` runs
 the experiment a validated config names (``jaxtele.config.load``): n_trials / seed override the
@@ -9,17 +11,28 @@ and the PNG figures (``jaxtele.results.write_run``, atomic).
 Every group of an experiment runs on the SAME trials: the groups are value dicts evaluated by the
 one trial driver (``jaxtele.sim.trial.run``) on the keys of ``jaxtele.pipeline.trial_keys``, so
 differences are paired by construction.
+
+Importing this package imports no recipe (the registry imports a recipe's module when a config
+names it), so ``jaxtele.pipeline`` and ``jaxtele.config`` may read the registry without importing
+the recipes, which import them.
 """
 from __future__ import annotations
 
-from jaxtele.recipes import ear, peg_in_hole, pointing, reach
-from jaxtele.recipes import handrail  # noqa: F401  (paper 003)
-from jaxtele.recipes import collimator  # noqa: F401  (paper 002)
+import importlib
+import importlib.util
+
 from jaxtele.recipes.registry import RECIPES, Recipe, get, register
 
-__all__ = ["run", "Recipe", "RECIPES", "get", "register", "reach", "peg_in_hole", "pointing"]
+__all__ = ["run", "Recipe", "RECIPES", "get", "register"]
 
 
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """Run the experiment a config names (see the module docstring)."""
-    return get(cfg.experiment).run(cfg, n_trials, seed, out, progress, print_fn)
+    return get(cfg.experiment, base_dir=cfg.base_dir).run(cfg, n_trials, seed, out, progress, print_fn)
+
+
+def __getattr__(name):
+    # `jaxtele.recipes.reach` after `import jaxtele.recipes`: the module, imported on first use
+    if not name.startswith("_") and importlib.util.find_spec(f"{__name__}.{name}") is not None:
+        return importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

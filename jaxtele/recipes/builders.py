@@ -10,12 +10,11 @@ Demonstrations (``record_demos``): recorded by the noise-free operator, or read 
 (an npz of the ``jaxtele.demos/1`` schema, ``jaxtele.sim.demos``). Progress lines of the slow
 phases (recording, fitting; ``say``) go to the print function of the run in progress
 (``start_run`` / ``progress_to``); ``collect_demos()`` hands the demonstrations a fit used to its
-caller (``jaxtele.pipeline`` saves them beside the model).
+caller (``jaxtele.pipeline`` saves them beside the model): ``say``, ``progress_to``,
+``collect_demos`` are ``jaxtele.progress``'s, ``resolve_physics`` is ``jaxtele.pipeline``'s.
 """
 from __future__ import annotations
 
-import contextlib
-import contextvars
 import time
 
 import jax
@@ -23,44 +22,15 @@ import numpy as np
 
 from jaxtele import arbitration, assistance, goals, ioc, tphsmm
 from jaxtele import config as C
+from jaxtele import progress
 from jaxtele import results as R
+from jaxtele.pipeline import resolve_physics
+from jaxtele.progress import collect_demos, progress_to, say
 from jaxtele.sim import demos as sim_demos
 
-__all__ = ["record_demos", "say", "progress_to", "collect_demos", "fit_tphsmm", "tphsmm_predictor", "tphsmm_assistant", "confidence_switch_arbiter",
+__all__ = ["TPHSMM_MODEL", "record_demos", "say", "progress_to", "collect_demos", "fit_tphsmm", "tphsmm_predictor", "tphsmm_assistant", "confidence_switch_arbiter",
            "fit_ioc", "ioc_predictor", "goal_assistant", "paper001_arbiter", "start_run", "run_args", "header",
            "paired", "trial_conditions", "resolve_physics"]
-
-
-_PROGRESS: contextvars.ContextVar = contextvars.ContextVar("jaxtele_progress", default=None)
-_COLLECT: contextvars.ContextVar = contextvars.ContextVar("jaxtele_collect_demos", default=None)
-
-
-def say(message: str) -> None:
-    """A progress line to the print function of the run in progress (silent without one)."""
-    fn = _PROGRESS.get()
-    if fn is not None:
-        fn(message)
-
-
-@contextlib.contextmanager
-def progress_to(print_fn):
-    """Progress lines (``say``) go to print_fn (None: silent) within the block."""
-    token = _PROGRESS.set(print_fn)
-    try:
-        yield
-    finally:
-        _PROGRESS.reset(token)
-
-
-@contextlib.contextmanager
-def collect_demos():
-    """Within the block, every demonstration set a fit uses is appended to the yielded list."""
-    got: list = []
-    token = _COLLECT.set(got)
-    try:
-        yield got
-    finally:
-        _COLLECT.reset(token)
 
 
 def record_demos(key, demos_table, task):
@@ -82,13 +52,20 @@ def record_demos(key, demos_table, task):
         d = sim_demos.record_demos(key, task, demos_table.n_demos, physics=demos_table.physics)
         say(f"  {demos_table.n_demos} demonstrations in {time.perf_counter() - t0:.1f} s "
             f"({int(np.sum(d.success))} completed)")
-    got = _COLLECT.get()
-    if got is not None:
-        got.append(d)
+    progress.keep_demos(d)
     return d
 
 
 # ----------------------------------------------------------------------------- paper 000
+
+TPHSMM_MODEL = {
+    "n_states": C.Field(int, 3, C.positive, "K"),
+    "max_duration": C.Field(int, 0, C.nonnegative, "longest state duration in steps; 0: 2 T / K"),
+    "n_iter": C.Field(int, 10, C.positive, "EM iterations"),
+    "n_restarts": C.Field(int, 1, C.positive),
+}
+"""The [model] keys of ``fit_tphsmm`` (a config schema block: ``jaxtele.config.Schema``)."""
+
 
 def fit_tphsmm(key, demos_table, model_table, task):
     """Demonstrations and a TP-HSMM in the paper layout (``[model]`` n_states, max_duration
@@ -189,21 +166,10 @@ def start_run(cfg, n_trials, seed, out, print_fn, message):
     n_trials, seed = run_args(cfg, n_trials, seed)
     R.check_out(out)
     out_fn = print_fn or (lambda *a: None)
-    _PROGRESS.set(print_fn)
+    progress.send_to(print_fn)
     cfg = resolve_physics(cfg)
     out_fn(message)
     return cfg.replace(seed=seed, n_trials=n_trials), n_trials, seed, out_fn
-
-
-def resolve_physics(cfg):
-    """cfg with physics "auto" resolved (MJX on an accelerator, kinematic on a CPU), said in one
-    progress line; other physics unchanged."""
-    if cfg.physics != "auto":
-        return cfg
-    physics = C.resolve_physics("auto")
-    backend = jax.default_backend()
-    say(f"physics auto -> {physics} ({'no accelerator: jax runs on the CPU; --physics mjx for the full robot' if physics == 'kinematic' else f'jax backend {backend}: the full MJX robot'})")
-    return cfg.replace(physics=physics)
 
 
 def run_args(cfg, n_trials, seed):

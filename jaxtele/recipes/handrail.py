@@ -341,6 +341,43 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     return res
 
 
+def _schema():
+    """Paper 003 (``jaxtele.sim.handrail``: every default there with its source); top-level n_trials:
+    reaches per Table 1 test set and trials per closed-loop group."""
+    task = {k: C.Field(int if isinstance(v, int) else float, v, C.nonnegative, "jaxtele.sim.handrail.HandrailParams")
+            for k, v in H.HandrailParams()._asdict().items()}
+    task["test_days"] = C.Field(C.FLOATS, [8.0, 9.0], None, "recording days of the test sets (Table 1's 6/16, 10/7)")
+    op = C.operator_table(device="ideal")
+    op["delay"] = C.Field(float, 5.0, op["delay"].check, "s, round trip (paper 003: 2-10 s)")
+    return C.Schema("handrail", {
+        "task": task,
+        "operator": op,
+        "demos": {"train_days": C.Field(int, 8, C.positive, "days 0 .. train_days-1 record the training reaches"),
+                  "n_per_day": C.Field(int, 25, C.positive, "training reaches per day"),
+                  "delay": C.Field(float, 5.0, C.nonnegative, "s, the delay of the training reaches"),
+                  "sample_every": C.Field(int, 10, C.positive, "control steps per tracker sample (10: 5 Hz)"),
+                  "path": C.DEMOS["path"]},
+        "model": {"method": C.Field(str, "amm", C.one_of("mean", "nn", "hmm", "amm"), "the closed loop's classifier"),
+                  "n_points": C.Field(int, 32, C.positive, "template points (mean trajectory, nearest neighbour)"),
+                  "n_states": C.Field(int, 4, C.positive, "HMM states per rail"),
+                  "n_iter": C.Field(int, 20, C.positive, "HMM EM"), "n_restarts": C.Field(int, 2, C.positive),
+                  "n_bins": C.Field(int, 20, C.positive, "AMM distance bins"),
+                  "score_threshold": C.Field(float, 0.01, C.unit, "AMM candidate score"),
+                  "stability_rate": C.Field(float, 0.8, C.unit, "AMM moving-average rate"), **C.MODEL_PATH},
+        "predictor": {"threshold_scale": C.Field(float, 1.0, C.nonnegative, "factor on the zero-false-alarm "
+                                                 "thresholds"), **C.BUILDER},
+        "arbiter": {"alpha": C.Field(float, 1.0, C.unit, "control to the robot once classified (1: autonomous)"),
+                    **C.BUILDER},
+        "analysis": {"delays": C.Field(C.FLOATS, [2.0, 5.0, 10.0], None, "s, the closed-loop delays")},
+        "sweep": dict(C.SWEEP),
+        "tune": dict(C.TUNE),
+    })
+
+
+SCHEMA = _schema()
+"""The config keys of the handrail experiment (configs/handrail.toml; ``jaxtele config keys handrail``)."""
+
+
 RECIPE = register(Recipe(name="handrail", make_task=make_task, fit=fit, make_predictor=make_predictor,
                          make_arbiter=H.make_arbiter, make_assistant=H.make_assistant, run=run, key_split=2,
-                         make_operator=make_operator))
+                         make_operator=make_operator, schema=SCHEMA))

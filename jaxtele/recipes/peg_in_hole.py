@@ -5,7 +5,7 @@ assistance level for each value of ``[arbiter] alphas`` (one goal: the confidenc
 threshold 0 is a fixed alpha), all on the same trials; the insertion-phase duration per alpha.
 
 Issue-12 options of ``[task]`` (``ISSUE12_OPTIONS``, read as ``cfg.task.<name>``; all off by
-default, the defaults in the config schema ``jaxtele.config.SCHEMAS``): wrist_aim_std / wrist_tremor_std [rad], wrist_tremor_time [s] (the operator
+default, the defaults in the config schema ``SCHEMA``): wrist_aim_std / wrist_tremor_std [rad], wrist_tremor_time [s] (the operator
 commands the peg's orientation, ``jaxtele.sim.orientation.WristNoise``); hand_drift_std [m],
 hand_drift_time [s] (the left hand holding the slot drifts, ``HandDrift``); contacts (MJX
 contacts between the peg and the slot: a misaligned peg jams). The TP-HSMM assistance corrects
@@ -30,6 +30,7 @@ import time
 import jax
 import numpy as np
 
+from jaxtele import config as C
 from jaxtele import pipeline, report
 from jaxtele import results as R
 from jaxtele.recipes import builders as B
@@ -149,6 +150,34 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     return res
 
 
+SCHEMA = C.Schema("peg_in_hole", {
+    "task": {"left_jitter": C.Field(float, 0.03, C.nonnegative), "start_jitter": C.Field(float, 0.0, C.nonnegative),
+             "near_radius": C.Field(float, 0.10, C.positive), "timeout": C.Field(float, 15.0, C.positive),
+             "lateral_tolerance": C.Field(float, 0.004, C.positive),
+             "wrist_aim_std": C.Field(float, 0.0, C.nonnegative, "rad, per-trial orientation aiming error of the "
+                                      "operator's wrist (sim.orientation; 0: off)"),
+             "wrist_tremor_std": C.Field(float, 0.0, C.nonnegative, "rad, correlated orientation noise (0: off)"),
+             "wrist_tremor_time": C.Field(float, 0.1, C.positive, "s, its correlation time"),
+             "hand_drift_std": C.Field(float, 0.0, C.nonnegative, "m, drift of the left hand holding the slot "
+                                       "(0: off)"),
+             "hand_drift_time": C.Field(float, 2.0, C.positive, "s, its correlation time"),
+             "contacts": C.Field(bool, False, None, "MJX contacts between the peg and the slot (a misaligned "
+                                 "peg jams)")},
+    "operator": C.operator_table(),
+    "demos": dict(C.DEMOS),
+    "model": {**B.TPHSMM_MODEL, "n_states": C.Field(int, 4, C.positive, "K"), **C.MODEL_PATH},
+    "predictor": {"beta": C.Field(float, 50.0, C.nonnegative), **C.BUILDER},
+    "arbiter": {"alphas": C.Field(C.FLOATS, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5], C.unit_list,
+                                  "fixed assistance levels (Fig. 7)"),
+                "alpha": C.Field(float, 0.3, C.unit, "assistance level of sweeps and tuning"),
+                "threshold": C.Field(float, 0.0, C.unit, "eq 21 confidence threshold (one goal: "
+                                     "confidence 1, so 0 is a fixed alpha)"), **C.BUILDER},
+    "sweep": dict(C.SWEEP),
+    "tune": dict(C.TUNE),
+})
+"""The config keys of the peg-in-hole (configs/peg_in_hole.toml; ``jaxtele config keys peg_in_hole``)."""
+
+
 RECIPE = register(Recipe(name="peg_in_hole", make_task=make_task, fit=fit,
                          make_predictor=B.tphsmm_predictor, make_arbiter=B.confidence_switch_arbiter,
-                         make_assistant=B.tphsmm_assistant, run=run))
+                         make_assistant=B.tphsmm_assistant, run=run, schema=SCHEMA))

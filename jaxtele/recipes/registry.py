@@ -1,8 +1,10 @@
 """The registry of experiment recipes: each experiment of jaxtele is one ``Recipe`` plus one TOML file.
 
-A recipe says how an experiment's closed loop is built from its config, and how its groups, tables
-and figures are made:
+A recipe says how an experiment's config looks, how its closed loop is built from it, and how its
+groups, tables and figures are made:
 
+- ``schema``: its config schema (``jaxtele.config.Schema``: tables, keys, types, defaults, ranges);
+  ``jaxtele.config.load`` validates a config against the schema of the recipe it names;
 - ``make_task(cfg) -> Task``;
 - ``fit(key, cfg, task) -> (model, settings)``: record demonstrations and fit the model (settings: a
   dict of static values the builders need, e.g. max_duration);
@@ -13,51 +15,93 @@ and figures are made:
 - ``key_split``: how many keys the seed's key is split into; the first fits the model, the last is
   the trial stream (``jaxtele.pipeline.trial_keys``);
 - ``categorical``: {parameter name: choices} of parameters that take one of a few names and enter
-  the loop as their index (``arbiter.method`` of pointing);
-- ``schema``: for an experiment of your own, the built-in experiment whose config keys it takes
-  (``"reach"``, ``"peg_in_hole"``, ``"pointing"``); a config names it by import path,
-  ``experiment = "package.module:RECIPE"``, and ``get`` imports and registers it under that name.
+  the loop as their index (``arbiter.method`` of pointing).
 
-Adding an experiment: a module with its recipe (``register(Recipe(...))`` at import) and a TOML file
-whose ``experiment`` names it; its config schema goes into ``jaxtele.config.SCHEMAS``.
+Finding a recipe (``get``): a config's ``experiment`` is a built-in name, the module of that name in
+``jaxtele.recipes`` (imported on first use; it registers its recipe under its name), or an
+import path ``"package.module:RECIPE"`` of an experiment of your own (imported, checked and
+registered under that path; a module next to the config file is found too). This module knows no
+experiment and imports no recipe: the pipeline and the config read it, the recipes fill it, so no
+import runs from the pipeline up to the recipes.
+
+Adding an experiment: a module in ``jaxtele/recipes/`` whose ``Recipe`` (with its ``schema``) is
+registered at import under the module's name, and a TOML file whose ``experiment`` names it.
 
 Bringing a predictor or an arbiter without touching jaxtele: ``[predictor] builder`` / ``[arbiter]
 builder`` in the config name a loop builder by import path, ``"package.module:function"``, or a
-built-in one by name (``PREDICTORS``, ``ARBITERS``); ``resolve`` finds it (a module next to the
-config file is found too). The function has the builder signature above and reads its parameters
-from ``values`` (the experiment's own, e.g. ``values["arbiter.alpha"]``, and the ``params`` table
-of its config section, e.g. ``[arbiter] params = {gain = 0.5}`` -> ``values["arbiter.gain"]``).
+built-in one by name (``PREDICTORS``, ``ARBITERS``: names for import paths); ``resolve`` finds it (a
+module next to the config file is found too). The function has the builder signature above and
+reads its parameters from ``values`` (the experiment's own, e.g. ``values["arbiter.alpha"]``, and
+the ``params`` table of its config section, e.g. ``[arbiter] params = {gain = 0.5}`` ->
+``values["arbiter.gain"]``).
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional
+import importlib
+import importlib.util
+import os
+import pkgutil
+import sys
+from typing import Any, Callable, NamedTuple, Optional
 
-from jaxtele import config as C
-from jaxtele.recipes import builders as B
 from jaxtele.static import FrozenMap
 
-__all__ = ["Recipe", "RECIPES", "register", "get", "resolve", "PREDICTORS", "ARBITERS"]
+__all__ = ["Recipe", "RECIPES", "PACKAGE", "register", "get", "builtin", "resolve", "import_object", "PREDICTORS",
+           "ARBITERS"]
 
-PREDICTORS = {"tphsmm": B.tphsmm_predictor, "ioc": B.ioc_predictor}
+PACKAGE = "jaxtele.recipes"
+"""The package whose modules are the built-in experiments (``experiment = "reach"``: its module ``reach``)."""
+
+PREDICTORS = {"tphsmm": "jaxtele.recipes.builders:tphsmm_predictor", "ioc": "jaxtele.recipes.builders:ioc_predictor"}
 """Built-in predictor builders by name (paper 000's TP-HSMM predictor, paper 001's inverse LQR)."""
 
-ARBITERS = {"confidence_switch": B.confidence_switch_arbiter, "paper001": B.paper001_arbiter}
+ARBITERS = {"confidence_switch": "jaxtele.recipes.builders:confidence_switch_arbiter",
+            "paper001": "jaxtele.recipes.builders:paper001_arbiter"}
 """Built-in arbiter builders by name (paper 000 eq 21 / 29, paper 001 eq 12-14)."""
 
 
+def import_object(spec: str, *, where: str = "import path", base_dir: str = ""):
+    """The object named ``"package.module:attr"`` (attr may be dotted): ``package.module``
+    importable, or a module file (or package) in ``base_dir`` (a config's folder). Raises
+    ValueError naming ``where``."""
+    module, sep, attr = spec.partition(":") if isinstance(spec, str) else ("", "", "")
+    if not sep or not module or not attr:
+        raise ValueError(f"{where}: expected an import path 'package.module:name', got {spec!r}")
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        top = module.split(".")[0]
+        local = base_dir and (os.path.isfile(os.path.join(base_dir, top + ".py"))
+                              or os.path.isdir(os.path.join(base_dir, top)))
+        if e.name != top or not local:
+            raise ValueError(f"{where}: cannot import {module!r} ({e})") from None
+        sys.path.insert(0, os.fspath(base_dir))
+        importlib.invalidate_caches()
+        try:
+            mod = importlib.import_module(module)
+        finally:
+            sys.path.remove(os.fspath(base_dir))
+    obj = mod
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ValueError(f"{where}: module {module!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    return obj
+
+
 def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str = "") -> Callable:
-    """The function a config names: a key of ``builtins`` or ``"package.module:function"``
-    (``package.module`` importable, or a module file in ``base_dir``: the config's folder).
-    Raises ValueError naming ``where`` when it cannot be found or is not callable."""
+    """The function a config names: a key of ``builtins`` (a name for an import path) or
+    ``"package.module:function"`` (``package.module`` importable, or a module file in ``base_dir``:
+    the config's folder). Raises ValueError naming ``where`` when it cannot be found or is not
+    callable."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"{where}: expected a built-in name ({', '.join(builtins)}) or 'package.module:function', "
                          f"got {spec!r}")
-    if spec in builtins:
-        return builtins[spec]
-    if ":" not in spec:
+    path = builtins.get(spec, spec)
+    if ":" not in path:
         raise ValueError(f"{where}: {spec!r} is neither a built-in name ({', '.join(builtins)}) nor an import path "
                          f"'package.module:function'")
-    obj = C.import_object(spec, where=where, base_dir=base_dir)
+    obj = import_object(path, where=where, base_dir=base_dir)
     if not callable(obj):
         raise ValueError(f"{where}: {spec!r} is not callable (got {type(obj).__name__})")
     return obj
@@ -73,7 +117,7 @@ class Recipe(NamedTuple):
     run: Callable
     key_split: int = 2
     categorical: FrozenMap = FrozenMap()
-    schema: str = ""
+    schema: Any = None                            # jaxtele.config.Schema: the experiment's config keys
     make_operator: Optional[Callable] = None     # (task, max_delay_steps) -> operator; None: operators.human
     build_loop: Optional[Callable] = None        # Loop.build (jaxtele.sim.closed_loop); None: the position loop
 
@@ -89,14 +133,36 @@ def register(recipe: Recipe) -> Recipe:
     return recipe
 
 
-def get(name: str) -> Recipe:
-    """The recipe of an experiment: a registered name, or an import path ``"package.module:RECIPE"``
-    (imported, checked and registered under that path)."""
-    if name not in RECIPES and isinstance(name, str) and ":" in name:
-        obj = C.import_object(name, where="experiment")
+def _module_names() -> list:
+    return sorted(m.name for m in pkgutil.iter_modules(importlib.import_module(PACKAGE).__path__))
+
+
+def builtin() -> tuple:
+    """The names of the built-in experiments: the modules of ``PACKAGE`` that register a recipe of
+    their name (imports them)."""
+    names = _module_names()
+    for name in names:
+        importlib.import_module(f"{PACKAGE}.{name}")
+    return tuple(n for n in names if n in RECIPES)
+
+
+def get(name: str, *, base_dir: str = "", where: str = "experiment") -> Recipe:
+    """The recipe of an experiment: a registered name, a built-in one (its module in ``PACKAGE``,
+    imported on first use) or an import path ``"package.module:RECIPE"`` (imported, checked and
+    registered under that path; base_dir: a folder its module may sit in, a config's)."""
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"{where}: expected a built-in experiment or 'package.module:RECIPE', got {name!r}")
+    if name in RECIPES:
+        return RECIPES[name]
+    if ":" in name:
+        obj = import_object(name, where=where, base_dir=base_dir)
         if not isinstance(obj, Recipe):
-            raise ValueError(f"experiment: {name!r} is not a jaxtele.recipes.Recipe (got {type(obj).__name__})")
+            raise ValueError(f"{where}: {name!r} is not a jaxtele.recipes.Recipe (got {type(obj).__name__})")
         RECIPES[name] = obj
+        return obj
+    if name.isidentifier() and importlib.util.find_spec(f"{PACKAGE}.{name}") is not None:
+        importlib.import_module(f"{PACKAGE}.{name}")
     if name not in RECIPES:
-        raise ValueError(f"experiment: no recipe named {name!r} (known: {', '.join(sorted(RECIPES))})")
+        raise ValueError(f"{where}: expected one of {builtin()} or an import path 'package.module:RECIPE', "
+                         f"got {name!r}")
     return RECIPES[name]
