@@ -74,6 +74,7 @@ from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 
+from jaxtele import progress
 from jaxtele.recipes import registry
 from jaxtele.recipes.registry import import_object
 from jaxtele.sim import operators as ops
@@ -84,7 +85,7 @@ __all__ = ["Field", "Schema", "Config", "TOP", "FLOATS", "STRS", "positive", "no
            "one_of", "vec3", "float_table", "range_check", "operator_table", "DEMOS", "MODEL_PATH", "BUILDER",
            "SWEEP", "TUNE", "DEVICES", "DEVICE_KEYS", "load", "loads", "validate", "schema_of", "shipped",
            "shipped_path", "describe", "operator_params", "device_params", "parse_set", "apply_sets", "to_toml",
-           "resolve_physics", "import_object"]
+           "resolve_physics", "physics_resolved", "import_object"]
 
 
 class Field(NamedTuple):
@@ -626,3 +627,15 @@ def resolve_physics(physics: str, backend=None) -> str:
         return physics
     backend = jax.default_backend() if backend is None else backend
     return "kinematic" if backend == "cpu" else "mjx"
+
+
+def physics_resolved(cfg: Config) -> Config:
+    """cfg with physics "auto" resolved (``resolve_physics``: MJX on an accelerator, kinematic on a
+    CPU), said in one progress line (``jaxtele.progress.say``); other physics unchanged."""
+    if cfg.physics != "auto":
+        return cfg
+    physics = resolve_physics("auto")
+    why = ("no accelerator: jax runs on the CPU; --physics mjx for the full robot" if physics == "kinematic"
+           else f"jax backend {jax.default_backend()}: the full MJX robot")
+    progress.say(f"physics auto -> {physics} ({why})")
+    return cfg.replace(physics=physics)

@@ -74,7 +74,7 @@ from jaxtele.static import FrozenMap
 
 __all__ = ["Soft", "Loop", "build", "parameters", "evaluate", "cost", "trial_keys", "seed_keys", "STATIC",
            "categorical", "encode", "n_steps", "check_values", "metric_names", "Fit", "fit", "load_model",
-           "save_artefacts", "builders_of", "resolve_physics", "trial_goals", "MODEL_DIR", "DEMOS_FILE"]
+           "save_artefacts", "builders_of", "trial_goals", "MODEL_DIR", "DEMOS_FILE"]
 
 MODEL_DIR = "model"
 DEMOS_FILE = "demos.npz"
@@ -249,17 +249,6 @@ def save_artefacts(results: dict, folder) -> list:
 R.add_writer(save_artefacts)
 
 
-def resolve_physics(cfg):
-    """cfg with physics "auto" resolved (MJX on an accelerator, kinematic on a CPU), said in one
-    progress line; other physics unchanged."""
-    if cfg.physics != "auto":
-        return cfg
-    physics = C.resolve_physics("auto")
-    backend = jax.default_backend()
-    progress.say(f"physics auto -> {physics} ({'no accelerator: jax runs on the CPU; --physics mjx for the full robot' if physics == 'kinematic' else f'jax backend {backend}: the full MJX robot'})")
-    return cfg.replace(physics=physics)
-
-
 def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0) -> Loop:
     """The closed loop of a validated config (``jaxtele.config.load``); physics overrides the
     config's. The operator's delay buffer holds the config's delay plus reaction time (at least
@@ -270,7 +259,7 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
         raise ValueError(f"cfg: expected a validated config (jaxtele.config.load), got {type(cfg).__name__}")
     if physics is not None:
         cfg = cfg.replace(physics=physics if physics == "auto" else trial.check_physics(physics))
-    cfg = resolve_physics(cfg)
+    cfg = C.physics_resolved(cfg)
     control = trial.ControlParams()
     op = C.operator_params(cfg)
     try:
@@ -285,7 +274,7 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
     model, settings, _, _ = fit(cfg, task)
     trial.check_physics_timestep(task, cfg.physics, control)
     progress.say(f"closed loop ready ({cfg.physics} physics); the first batch of trials compiles it"
-          + (" (tens of seconds on a CPU)" if cfg.physics == "mjx" else ""))
+                 + (" (tens of seconds on a CPU)" if cfg.physics == "mjx" else ""))
     return Loop(task=task, physics=cfg.physics, n_steps=n_steps(cfg, task), control=control,
                 make_predictor=make_predictor, make_arbiter=make_arbiter,
                 make_assistant=make_assistant, base=FrozenMap(parameters(cfg)), model=model,

@@ -11,7 +11,7 @@ Demonstrations (``record_demos``): recorded by the noise-free operator, or read 
 phases (recording, fitting; ``say``) go to the print function of the run in progress
 (``start_run`` / ``progress_to``); ``collect_demos()`` hands the demonstrations a fit used to its
 caller (``jaxtele.pipeline`` saves them beside the model): ``say``, ``progress_to``,
-``collect_demos`` are ``jaxtele.progress``'s, ``resolve_physics`` is ``jaxtele.pipeline``'s.
+``collect_demos`` are ``jaxtele.progress``'s, ``resolve_physics`` is ``jaxtele.config.physics_resolved``.
 """
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from jaxtele import arbitration, assistance, goals, ioc, tphsmm
 from jaxtele import config as C
 from jaxtele import progress
 from jaxtele import results as R
-from jaxtele.pipeline import resolve_physics
+from jaxtele.config import physics_resolved as resolve_physics
 from jaxtele.progress import collect_demos, progress_to, say
 from jaxtele.sim import demos as sim_demos
 
@@ -160,7 +160,7 @@ def paper001_arbiter(loop, values, soft):
 
 def start_run(cfg, n_trials, seed, out, print_fn, message):
     """The head of every recipe's ``run``: checks the arguments and the output folder before any
-    work, resolves physics "auto" (``jaxtele.config.resolve_physics``, said in one line), prints
+    work, resolves physics "auto" (``jaxtele.config.physics_resolved``, said in one line), prints
     ``message`` through print_fn (None: silent) and sends the progress lines of the run to it;
     returns (the effective cfg: with the run's seed, n_trials and physics; n_trials, seed, say)."""
     n_trials, seed = run_args(cfg, n_trials, seed)

@@ -8,7 +8,7 @@ P_distance(true goal)); hold breaks (``hold_breaks``: exits from the 0.13 m ball
 ends, ``hold_broken``: trials with at least one).
 
 Paper 001's setup, selected by ``[task]`` options (``cfg.task.<name>``; their defaults, in the
-config schema ``SCHEMA``, keep the old loop):
+config schema ``SCHEMA``, keep the scene layout and the Cartesian blend):
 
 - ``layout = "paper001"``: goals 0.92-0.97 m from the neutral pose, beyond the 0.6 m gate, and
   training goals different from the test goals (``jaxtele.sim.tasks``, "paper001" layout; paper
