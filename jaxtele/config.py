@@ -67,6 +67,7 @@ import json
 import math
 import os
 import tomllib
+import types
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
@@ -199,7 +200,7 @@ class Schema(Mapping):
         self._types: dict = {}
 
     def __getitem__(self, table):
-        return self._tables[table]
+        return types.MappingProxyType(self._tables[table])
 
     def __iter__(self):
         return iter(self._tables)

@@ -143,3 +143,28 @@ def test_paths_are_relative_to_the_config_file(tmp_path):
     assert cfg.demos.path == str(tmp_path / "sub" / "my_demos.npz")
     assert pathlib.Path(cfg.model.path).resolve() == (tmp_path / "runs" / "reach").resolve()
     assert cfg.base_dir == str(tmp_path / "sub") and C.loads(BASE, "x.toml").demos.path == ""
+
+
+def test_a_schema_checks_its_tables_and_extends_without_changing_its_base():
+    base = C.schema_of("reach")
+    mine = base.extend({"analysis": {"repeats": C.Field(int, 2, C.positive)}, "extra": {"label": C.Field(str, "a")}},
+                       name="mine")
+    assert list(mine) == list(base) + ["extra"] and mine.name == "mine"
+    assert list(mine["analysis"]) == ["fractions", "repeats"] and list(base["analysis"]) == ["fractions"]
+    assert mine["arbiter"]["alpha"] is base["arbiter"]["alpha"]
+    with pytest.raises(TypeError):
+        base["analysis"]["repeats"] = C.Field(int, 2)                   # read-only: a built-in stays as it is
+    t = mine.table_type("analysis")
+    assert t is mine.table_type("analysis") and t is not base.table_type("analysis")
+    assert [f.name for f in dataclasses.fields(t)] == ["fractions", "repeats"]
+    for tables, msg in (({"seed": {}}, "not a top-level key"), ({"1x": {}}, "expected an identifier"),
+                        ({"t": {"k": 3}}, r"\[t\] k: expected a Field"),
+                        ({"t": {"k": C.Field(complex, 0j)}}, r"\[t\] k: expected a Field of type"),
+                        ({"t": []}, r"\[t\]: expected \{key: Field\}")):
+        with pytest.raises(ValueError, match=msg):
+            C.Schema("bad", tables)
+    with pytest.raises(ValueError, match="Schema name: expected a non-empty str"):
+        C.Schema("", {})
+    with pytest.raises(ValueError, match=r"tables\['t'\]: expected \{key: Field\}"):
+        base.extend({"t": 3})
+    assert [(t, k) for t, k in base.path_keys] == [("demos", "path"), ("model", "path"), ("robot", "mjcf")]
