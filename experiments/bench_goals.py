@@ -233,8 +233,9 @@ def bench_predictor_update(n_goals=8, n_trials=4096, plan_points=128, buffer=128
     rows = jax.jit(jax.vmap(lambda o, p: goals.prefix_rows(o, seen, p)))(observed, plans)
     count = jnp.full((n_trials,), seen, jnp.int32)
     empty = lambda *shape: jnp.zeros((n_trials,) + shape, dtype)  # noqa: E731
-    streaming_state = goals.PredictorState(plans, rows, empty(0, dim), count)
-    recompute_state = goals.PredictorState(plans, empty(n_goals, 0), observed, count)
+    last = goals.Belief(jnp.full((n_trials, n_goals), 1.0 / n_goals, dtype), empty())
+    streaming_state = goals.PredictorState(plans, rows, empty(0, dim), count, last)
+    recompute_state = goals.PredictorState(plans, empty(n_goals, 0), observed, count, last)
 
     def make(streaming, planned):
         def one(state, x, f):

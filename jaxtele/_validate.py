@@ -1,6 +1,9 @@
 """Input validation at the Python boundary (fit, load, CLI and config entry points).
 
-Every check raises ``ValueError`` whose message names the argument and what was expected. These
+Every check raises ``ValueError`` whose message names the argument and what was expected.
+Arrays must be real: complex values are refused (no result of jaxtele is complex), and so is
+float16 (refused, not promoted: its 3 significant digits break the Cholesky factorisations and
+log-space recursions, and LAPACK has no float16 kernels; pass float32 or float64). These
 functions run on concrete arrays only (``is_symmetric`` excepted: the traced form of a test, for
 jitted cores that report a bad value through their output). A public function's later calls
 should cost what its work costs, so the checks are cheap where they run on every call (shape
@@ -122,12 +125,82 @@ def array(name: str, x, shape: Sequence[int | str | None] | None = None, *, ndim
         a = np.asarray(x)
     except Exception as e:  # pragma: no cover - exotic inputs
         raise ValueError(f"{name}: expected an array, got {type(x).__name__} ({e})") from None
-    if a.dtype.kind not in _NUMERIC_KINDS:
-        raise ValueError(f"{name}: expected a numeric array, got dtype {a.dtype}")
+    real_dtype(name, a.dtype)
     check_shape(name, a.shape, shape, ndim=ndim, dims=dims)
     if finite and not all_finite(a):
         raise ValueError(f"{name}: contains non-finite values (NaN or inf)")
     return a
+
+
+def real_dtype(name: str, dtype) -> None:
+    """Refuse a dtype that is not bool, integer, float32 or float64 (complex, float16, text,
+    objects), naming the argument (the module docstring says why float16 is refused)."""
+    dtype = np.dtype(dtype)
+    if dtype.kind not in _NUMERIC_KINDS:
+        raise ValueError(f"{name}: expected a numeric array, got dtype {dtype}")
+    if dtype.kind == "c":
+        raise ValueError(f"{name}: expected real numbers, got dtype {dtype} (complex values are refused)")
+    if dtype.kind == "f" and dtype.itemsize < 4:
+        raise ValueError(f"{name}: dtype {dtype} is refused (too few digits for jaxtele's numerics); "
+                         f"expected float32 or float64")
+
+
+def number(name: str, v, low: float | None = None, high: float | None = None, *, open_low: bool = False,
+           open_high: bool = False):
+    """Check that the concrete real value(s) ``v`` (a scalar or an array) are finite and within
+    [low, high] (``open_low`` / ``open_high``: the bound itself excluded; None: no bound).
+    Traced values pass unchecked (jitted code cannot raise). Returns v unchanged."""
+    if not is_concrete(v):
+        return v
+    if isinstance(v, bool) or v is None:
+        raise ValueError(f"{name}: expected a number, got {v!r}")
+    if type(v) in (int, float):
+        a = np.asarray(float(v))
+    else:
+        try:
+            a = np.asarray(v)
+        except Exception:  # noqa: BLE001 - anything that is not an array
+            raise ValueError(f"{name}: expected a number, got {type(v).__name__}") from None
+        real_dtype(name, a.dtype)
+        if a.dtype.kind == "b":
+            raise ValueError(f"{name}: expected a number, got dtype {a.dtype}")
+    if a.size == 0:
+        raise ValueError(f"{name}: expected a number, got an empty array")
+    if not all_finite(np.asarray(a, np.float64)):
+        raise ValueError(f"{name}: expected a finite number, got {_show(v)}")
+    lo_bad = low is not None and (np.any(a <= low) if open_low else np.any(a < low))
+    hi_bad = high is not None and (np.any(a >= high) if open_high else np.any(a > high))
+    if lo_bad or hi_bad:
+        lo = "" if low is None else f"{'(' if open_low else '['}{low:g}"
+        hi = "" if high is None else f"{high:g}{')' if open_high else ']'}"
+        want = (f"in {lo}, {hi}" if low is not None and high is not None
+                else (f"{'>' if open_low else '>='} {low:g}" if low is not None
+                      else f"{'<' if open_high else '<='} {high:g}"))
+        raise ValueError(f"{name}: expected a number {want}, got {_show(v)}")
+    return v
+
+
+def _show(v) -> str:
+    a = np.asarray(v)
+    return repr(v) if a.ndim == 0 else f"an array with values {a.min():.4g}..{a.max():.4g}"
+
+
+def index(name: str, i, n: int, what: str = "index"):
+    """Check that the concrete integer(s) ``i`` lie in 0..n-1 (n >= 1); traced values pass.
+    Returns i unchanged."""
+    if not is_concrete(i):
+        return i
+    a = np.asarray(i)
+    if a.dtype.kind == "f" and a.size and all_finite(a) and np.all(a == np.round(a)):
+        a = a.astype(np.int64)
+    if a.dtype.kind not in "iu" or isinstance(i, bool):
+        raise ValueError(f"{name}: expected an integer {what} in 0..{n - 1}, got {i!r}")
+    if a.size == 0:
+        raise ValueError(f"{name}: expected at least one {what}, got an empty array")
+    if np.any(a < 0) or np.any(a >= n):
+        got = repr(i) if a.ndim == 0 else f"values {a.min()}..{a.max()}"
+        raise ValueError(f"{name}: expected {what}(es) in 0..{n - 1}, got {got}")
+    return i
 
 
 def positive_int(name: str, n, minimum: int = 1) -> int:
@@ -305,7 +378,8 @@ def sequence(name: str, x, dim: int, values: bool = True) -> None:
         raise ValueError(f"{name}: expected shape (T, {dim}) with T >= 1, one sequence, got {shape}")
     if values and is_concrete(x):
         a = np.asarray(x)
-        if a.dtype.kind not in _NUMERIC_KINDS or not all_finite(a):
+        if a.dtype.kind not in "biuf" or (a.dtype.kind == "f" and a.dtype.itemsize < 4) \
+                or not all_finite(a):
             array(name, x)      # raises, naming the argument
 
 

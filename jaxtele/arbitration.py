@@ -31,6 +31,12 @@ Arbiters follow the optax pattern: ``Arbiter(init, update)`` with
 ``init(operator_cmd (C,)) -> state`` and
 ``update(state, belief, operator_cmd (C,), assist_cmds (G, C), position=None) -> (state, command (C,), alpha ())``
 where ``belief`` has ``probs (G,)`` and ``confidence ()`` (``jaxtele.predictors.Belief``).
+
+Every constructor validates its concrete parameters (assistance levels, thresholds and alpha_min
+in [0, 1], finite sigmoid parameters, gate_distance >= 0 or None, sharpness > 0, method 0, 1 or
+2) and raises ``ValueError`` naming the parameter; traced parameters (sweeps, tuning) pass
+unchecked. ``update`` checks the shapes (G >= 1 assistive commands, one per belief entry, of the
+operator command's size) at trace time.
 """
 from __future__ import annotations
 
@@ -39,6 +45,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxtele import _validate as V
 from jaxtele.numerics import safe_norm
 
 __all__ = ["Arbiter", "ArbiterState", "blend", "select_assist", "switch", "fixed", "confidence_switch",
@@ -85,8 +92,26 @@ def switch(x, threshold, smooth=False, sharpness=50.0):
     return (x >= threshold).astype(jnp.result_type(x, float))
 
 
+def _check_common(gate_distance, sharpness) -> None:
+    if gate_distance is not None:
+        V.number("gate_distance", gate_distance, 0.0)
+    V.number("sharpness", sharpness, 0.0, open_low=True)
+
+
+def _check_shapes(belief, operator_cmd, assist_cmds) -> None:
+    """Static shape checks of an update (run at trace time, so free inside a compiled loop)."""
+    probs, op, assist = V.shape_of(belief.probs), V.shape_of(operator_cmd), V.shape_of(assist_cmds)
+    if len(assist) != 2 or assist[0] < 1:
+        raise ValueError(f"assist_cmds: expected shape (G, C) with G >= 1, got {assist}")
+    if probs[-1:] != assist[:1]:
+        raise ValueError(f"assist_cmds: expected one command per goal of belief.probs {probs}, got shape {assist}")
+    if op[-1:] != assist[1:]:
+        raise ValueError(f"operator_cmd: expected shape ({assist[1]},) like each assistive command, got {op}")
+
+
 def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -> Arbiter:
     """Wrap an alpha rule of the belief into an arbiter with the travel gate."""
+    _check_common(gate_distance, sharpness)
 
     def init(operator_cmd):
         operator_cmd = jnp.asarray(operator_cmd)
@@ -94,6 +119,7 @@ def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -
         return ArbiterState(travelled=zero, last_position=operator_cmd, started=jnp.array(False))
 
     def update(state, belief, operator_cmd, assist_cmds, position=None):
+        _check_shapes(belief, operator_cmd, assist_cmds)
         here = state.last_position if position is None else position
         step = jnp.where(state.started, safe_norm(here - state.last_position), 0.0)
         travelled = state.travelled + step
@@ -109,7 +135,8 @@ def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -
 
 
 def fixed(alpha, *, gate_distance=None, smooth=False, sharpness=50.0) -> Arbiter:
-    """Constant assistance level alpha (alpha = 0: no assist; paper 000 Fig. 7 sweeps 0..0.5)."""
+    """Constant assistance level alpha in [0, 1] (alpha = 0: no assist; paper 000 Fig. 7 sweeps 0..0.5)."""
+    V.number("alpha", alpha, 0.0, 1.0)
     return _make(lambda belief: jnp.asarray(alpha, belief.probs.dtype), gate_distance, smooth,
                  sharpness, smooth)
 
@@ -117,8 +144,11 @@ def fixed(alpha, *, gate_distance=None, smooth=False, sharpness=50.0) -> Arbiter
 def confidence_switch(alpha, threshold, *, gate_distance=None, smooth=False, sharpness=50.0) -> Arbiter:
     """Paper 000 eq 21: direct mode while conf < T, assist with level alpha once conf >= T.
 
-    conf is the normalised confidence 1 - H(probs) / log G in [0, 1] of ``Belief.confidence``.
+    conf is the normalised confidence 1 - H(probs) / log G in [0, 1] of ``Belief.confidence``;
+    alpha and threshold in [0, 1].
     """
+    V.number("alpha", alpha, 0.0, 1.0)
+    V.number("threshold", threshold, 0.0, 1.0)
 
     def alpha_fn(belief):
         return alpha * switch(belief.confidence, threshold, smooth, sharpness)
@@ -132,7 +162,11 @@ def paper001_sigmoid(a, o, alpha_min=0.0, *, gate_distance=0.6, smooth=False, sh
 
     (a, o, alpha_min) are the paper's parameters as printed; gate_distance is its 0.6 m.
     The sigmoid itself is smooth; ``smooth`` softens the travel gate and the goal choice.
+    a, o: finite; alpha_min in [0, 1].
     """
+    V.number("a", a)
+    V.number("o", o)
+    V.number("alpha_min", alpha_min, 0.0, 1.0)
 
     def alpha_fn(belief):
         alpha_paper = jax.nn.sigmoid(a * (1.0 - intent(belief.probs)) - o)
@@ -144,7 +178,10 @@ def paper001_sigmoid(a, o, alpha_min=0.0, *, gate_distance=0.6, smooth=False, sh
 def paper001_step(i_threshold, c, alpha_min=0.0, *, gate_distance=0.6, smooth=False,
                   sharpness=50.0) -> Arbiter:
     """Paper 001 eq 14 in our convention: alpha = 0 while I < I_threshold, else
-    min(1 - c, 1 - alpha_min)."""
+    min(1 - c, 1 - alpha_min). i_threshold, c, alpha_min in [0, 1]."""
+    V.number("i_threshold", i_threshold, 0.0, 1.0)
+    V.number("c", c, 0.0, 1.0)
+    V.number("alpha_min", alpha_min, 0.0, 1.0)
 
     def alpha_fn(belief):
         on = switch(intent(belief.probs), i_threshold, smooth, sharpness)
@@ -162,12 +199,14 @@ def paper001(method, a, o, i_threshold, c, alpha_min=0.0, *, gate_distance=0.6, 
     that may be traced: 0 no assist (alpha = 0), 1 the sigmoid (eq 13, ``paper001_sigmoid``),
     2 the step (eq 14, ``paper001_step``). One compiled loop serves all three methods, so they can
     be groups of one experiment or points of one sweep."""
+    V.index("method", method, len(PAPER001_METHODS), "method index")
     sig = paper001_sigmoid(a, o, alpha_min, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
     step = paper001_step(i_threshold, c, alpha_min, gate_distance=gate_distance, smooth=smooth,
                          sharpness=sharpness)
     off = fixed(0.0, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
 
     def update(state, belief, operator_cmd, assist_cmds, position=None):
+        _check_shapes(belief, operator_cmd, assist_cmds)
         outs = [arb.update(state, belief, operator_cmd, assist_cmds, position=position) for arb in (off, sig, step)]
         m = jnp.asarray(method)
         return jax.tree.map(lambda x0, x1, x2: jnp.where(m == 2, x2, jnp.where(m == 1, x1, x0)), *outs)

@@ -214,7 +214,8 @@ def shared_control_init(params, goal_frames, config: SharedControlConfig, start=
     if start is not None:
         plans = goals.plan_goals(params.model, goal_frames, jnp.asarray(start, dtype), cfg)
     pred = goals.predictor_init(G, d, cfg, dtype, streaming=config.streaming,
-                                max_steps=config.max_steps, plans=plans)
+                                max_steps=config.max_steps, plans=plans,
+                                log_p=goals.log_prior(params.prior, G, dtype))
     arb = arbitration.confidence_switch(0.0, 0.0).init(jnp.zeros((d,), dtype))
     return SharedControlState(pred, arb)
 

@@ -205,7 +205,11 @@ def dtw_step(row, x_new, y, method="auto"):
 def dtw_path(x: np.ndarray, y: np.ndarray) -> list[tuple[int, int]]:
     """The optimal DTW alignment of x (N, D) and y (M, D) under the (unsquared) Euclidean cost:
     the monotone path [(i, j), ...] from (0, 0) to (N-1, M-1). NumPy on the host, O(N M): for
-    reporting (e.g. a mean aligned distance), not for jitted code, which uses ``dtw``."""
+    reporting (e.g. a mean aligned distance), not for jitted code, which uses ``dtw``.
+    x, y: finite, non-empty, of the same D (ValueError naming the argument)."""
+    dims: dict[str, int] = {}
+    x = np.asarray(_validate.array("x", x, ("N", "D"), dims=dims), np.float64)
+    y = np.asarray(_validate.array("y", y, ("M", "D"), dims=dims), np.float64)
     cost = np.linalg.norm(x[:, None, :] - y[None, :, :], axis=-1)
     n, m = cost.shape
     acc = np.full((n + 1, m + 1), np.inf)

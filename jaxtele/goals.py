@@ -86,7 +86,7 @@ from jaxtele import _validate as V
 from jaxtele import dtw, tphsmm
 from jaxtele._validate import boundary_jit
 from jaxtele.arbitration import switch as mode
-from jaxtele.predictors import Belief, Predictor, confidence
+from jaxtele.predictors import Belief, Predictor, confidence, hold_if_nonfinite, uniform_belief
 from jaxtele.numerics import exprel, floored_log, log1p_ratio
 from jaxtele.tphsmm import Frames
 
@@ -438,22 +438,31 @@ def tphsmm_dtw_posterior(model, observed, goal_frames, beta, max_duration, prior
 class PredictorState(NamedTuple):
     """State of ``tphsmm_predictor``: plans (G, M, d) (valid once count > 0 or when planned at init);
     rows (G, M+1) the streaming DTW rows ((G, 0) when recomputing); buffer (B, d) the observed
-    positions when recomputing ((0, d) when streaming); count () int32 positions seen so far."""
+    positions when recomputing ((0, d) when streaming); count () int32 positions seen so far;
+    belief the last belief (returned again on a non-finite position)."""
     plans: jax.Array
     rows: jax.Array
     buffer: jax.Array
     count: jax.Array
+    belief: Belief
 
 
-def predictor_init(n_goals, dim, config: Config, dtype, *, streaming=True, max_steps=128, plans=None):
+def predictor_init(n_goals, dim, config: Config, dtype, *, streaming=True, max_steps=128, plans=None,
+                   log_p=None):
     """Initial ``PredictorState`` (static shapes). plans: (G, M, d) made in advance, or None (the
-    first update makes them)."""
+    first update makes them); log_p: (G,) the log prior, the belief before any position (None:
+    uniform)."""
     m = config.horizon + 1
     if plans is None:
         plans = jnp.zeros((n_goals, m, dim), dtype)
     rows = init_rows(plans) if streaming else jnp.zeros((n_goals, 0), dtype)
     buffer = jnp.zeros((0 if streaming else max_steps, dim), dtype)
-    return PredictorState(plans, rows, buffer, jnp.zeros((), jnp.int32))
+    if log_p is None:
+        belief = uniform_belief(n_goals, dtype)
+    else:
+        probs = jax.nn.softmax(jnp.asarray(log_p, dtype))
+        belief = Belief(probs, confidence(probs))
+    return PredictorState(plans, rows, buffer, jnp.zeros((), jnp.int32), belief)
 
 
 @partial(boundary_jit, static_argnames=("config", "streaming", "planned", "replan"))
@@ -472,7 +481,8 @@ def predictor_update(state, position, model, goal_frames, beta, log_p, config: C
     replan (static, recompute only): plan again from S = buffer[0] with the given goal_frames at
     every step (frames that move during the trial; the streaming rows would not match new plans).
     discount: None or () in (0, 1], the forgetting DTW (``tphsmm_dtw_posterior``).
-    Returns (state, Belief(probs (G,), confidence ())).
+    Returns (state, Belief(probs (G,), confidence ())); a non-finite position returns the state
+    unchanged and its last belief (``jaxtele.predictors.hold_if_nonfinite``).
     """
     if streaming and replan:
         raise ValueError("replan: needs the recompute form (streaming=False)")
@@ -504,8 +514,9 @@ def predictor_update(state, position, model, goal_frames, beta, log_p, config: C
         n_seen = jnp.minimum(n_seen, state.buffer.shape[0])
     probs = posterior_from_rows(full, plans, position, beta, log_p, n_seen, config.normalise, config.align,
                                 discount)
-    new = PredictorState(plans, rows, buffer, state.count + 1)
-    return new, Belief(probs, confidence(probs))
+    belief = Belief(probs, confidence(probs))
+    new = PredictorState(plans, rows, buffer, state.count + 1, belief)
+    return hold_if_nonfinite(position, state, new, state.belief, belief)
 
 
 def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, streaming=True,
@@ -574,7 +585,8 @@ def tphsmm_predictor(model, goal_frames, beta, max_duration, prior=None, *, stre
         made = given
         if start is not None:
             made = plan_goals(model_c, frames_c, jnp.asarray(start, dtype), config)
-        return predictor_init(G, d, config, dtype, streaming=streaming, max_steps=max_steps, plans=made)
+        return predictor_init(G, d, config, dtype, streaming=streaming, max_steps=max_steps, plans=made,
+                              log_p=log_p)
 
     def update(state, position, goal_frames=None):
         frames = frames_c if goal_frames is None else cast(Frames(*goal_frames))

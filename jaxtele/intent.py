@@ -137,6 +137,15 @@ def zero_false_alarm_thresholds(evidence, group, wrong, n_groups: int):
     for padding). Returns (n_groups,): per group the largest evidence of a wrong leader (0 if none;
     commit needs evidence > threshold), with a relative slack of 1e-5 against rounding."""
     n_groups = _validate.positive_int("n_groups", n_groups)
+    if _validate.is_concrete(evidence, group, wrong):
+        m = np.size(evidence)
+        for name, v in (("group", group), ("wrong", wrong)):
+            if np.size(v) != m:
+                raise ValueError(f"{name}: expected {m} entries, one per entry of evidence, got {np.size(v)}")
+        _validate.array("evidence", evidence)
+        _validate.index("group", group, n_groups, "group index")
+        if np.asarray(wrong).dtype.kind != "b":
+            raise ValueError(f"wrong: expected booleans, got dtype {np.asarray(wrong).dtype}")
     return _zfa_core(jnp.ravel(evidence), jnp.ravel(group), jnp.ravel(wrong), n_groups=n_groups)
 
 

@@ -146,7 +146,14 @@ def euclidean(d: int) -> Manifold:
 # ----------------------------------------------------------------------------- quaternions
 
 def quat_mul(a, b):
-    """Hamilton product a b of quaternions [w, x, y, z]. a, b: (..., 4) -> (..., 4)."""
+    """Hamilton product a b of quaternions [w, x, y, z]. a, b: (..., 4) -> (..., 4) (shapes
+    broadcast; concrete values must be finite: ValueError naming the argument)."""
+    for name, q in (("a", a), ("b", b)):
+        shape = V.shape_of(q)
+        if not shape or shape[-1] != 4:
+            raise ValueError(f"{name}: expected quaternions of shape (..., 4), got {shape}")
+        if V.is_concrete(q):
+            V.array(name, q)
     aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
     bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
     return jnp.stack([aw * bw - ax * bx - ay * by - az * bz,

@@ -174,7 +174,13 @@ def _support_hull(q, labels, n_planes, n_directions):
 
 
 def hull_area(points2d, n_directions: int = 128):
-    """Convex-hull area of 2D points (N, 2) from the support function (module docstring)."""
+    """Convex-hull area of 2D points (N, 2) from the support function (module docstring).
+    Concrete points must be finite (ValueError naming ``points2d``)."""
+    n_directions = _validate.positive_int("n_directions", n_directions, 3)
+    if _validate.is_concrete(points2d):
+        _validate.array("points2d", points2d, (None, 2))
+    elif len(_validate.shape_of(points2d)) != 2 or _validate.shape_of(points2d)[-1] != 2:
+        raise ValueError(f"points2d: expected shape (N, 2), got {_validate.shape_of(points2d)}")
     q = jnp.asarray(points2d)
     q = q - q.mean(axis=0)
     area, _ = _support_hull(q, jnp.zeros(q.shape[0], jnp.int32), 1, n_directions)

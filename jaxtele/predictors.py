@@ -5,6 +5,12 @@ A predictor is ``Predictor(init, update)``: ``init() -> state`` and
 end-effector position, the first one included, in time order; the state is a fixed-shape pytree,
 so a closed-loop trial can carry any predictor in a ``lax.scan``.
 
+A non-finite position (NaN or inf: a lost tracker sample) is not evidence: every predictor of
+this module (and ``jaxtele.goals.tphsmm_predictor``) then returns its state unchanged and the last
+belief again (the uniform belief before any finite position), instead of NaN probabilities.
+Constructors validate their concrete parameters (beta, kappa, min_step finite and >= 0, window
+>= 1) and raise ``ValueError`` naming the parameter; traced parameters pass unchecked.
+
 Confidence is the normalised negative entropy 1 - H(probs) / log G, in [0, 1]: 0 for the uniform
 belief, 1 for a point mass (paper 000 eq 20 prints sum p log p, which is <= 0; this is that sum
 divided by log G, plus one). With a single goal the confidence is 1.
@@ -45,7 +51,7 @@ from jaxtele import _validate, dtw
 
 __all__ = ["Belief", "Predictor", "confidence", "belief_from_logits", "distance_log_prior",
            "distance_predictor", "moving_towards_predictor", "check_goals", "heading_predictor",
-           "heading_probs", "plane_rotation", "retarget", "templates", "nearest_demo_predictor",
+           "heading_probs", "uniform_belief", "hold_if_nonfinite", "plane_rotation", "retarget", "templates", "nearest_demo_predictor",
            "nearest_demo_probs", "run_predictor"]
 
 
@@ -76,6 +82,24 @@ def belief_from_logits(logits):
     """Belief from unnormalised log-probabilities logits (G,)."""
     probs = jax.nn.softmax(logits, axis=-1)
     return Belief(probs, confidence(probs))
+
+
+def uniform_belief(n_goals: int, dtype) -> Belief:
+    """The belief before any evidence: probs 1/G each, confidence 0 (1 when G == 1)."""
+    probs = jnp.full((n_goals,), 1.0 / n_goals, dtype)
+    return Belief(probs, confidence(probs))
+
+
+def hold_if_nonfinite(position, state, new_state, last_belief, belief):
+    """(new_state, belief) when every entry of position is finite, else (state, last_belief):
+    a non-finite position leaves a predictor's state and belief as they were. Traceable."""
+    ok = jnp.all(jnp.isfinite(position))
+    pick = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
+    return jax.tree_util.tree_map(pick, new_state, state), jax.tree_util.tree_map(pick, belief, last_belief)
+
+
+def _check_rate(name, v):
+    _validate.number(name, v, 0.0)
 
 
 def distance_log_prior(position, goals, beta):
@@ -112,15 +136,19 @@ class _DistanceState(NamedTuple):
 def distance_predictor(goals, beta) -> Predictor:
     """Baseline: belief = softmax(-beta * ||p_t - g||) from the current position alone (eq 11).
 
-    goals: (G, D); beta: () >= 0 (may be traced, so it can be tuned by gradient).
+    goals: (G, D); beta: () >= 0 (may be traced, so it can be tuned by gradient). A non-finite
+    position keeps the last belief (module docstring).
     """
     goals = jnp.asarray(check_goals(goals))
+    _check_rate("beta", beta)
 
     def init():
         return _DistanceState(jnp.zeros(goals.shape[0], dtype=goals.dtype))
 
     def update(state, position):
-        logits = distance_log_prior(position, goals, beta)
+        # the last logits stand for the last belief (zeros: uniform) on a non-finite position
+        logits = jnp.where(jnp.all(jnp.isfinite(position)), distance_log_prior(position, goals, beta),
+                           state.logits)
         return _DistanceState(logits), belief_from_logits(logits)
 
     return Predictor(init, update)
@@ -132,6 +160,7 @@ class _MovingState(NamedTuple):
     cosines: jnp.ndarray  # (W, G) ring buffer of per-step cosines
     valid: jnp.ndarray    # (W,) bool, which buffer slots hold a moving step
     head: jnp.ndarray     # () int, next slot to write
+    belief: Belief        # the last belief (kept on a non-finite position)
 
 
 def moving_towards_predictor(goals, kappa=10.0, window: int = 10, min_step=1e-6) -> Predictor:
@@ -139,15 +168,18 @@ def moving_towards_predictor(goals, kappa=10.0, window: int = 10, min_step=1e-6)
 
     goals: (G, D); kappa: () inverse temperature (traceable); window: static number of steps;
     min_step: displacements shorter than this count as no motion. Each update is O(G * window).
+    kappa, min_step: finite, >= 0. A non-finite position keeps the last belief (module docstring).
     """
     goals = jnp.asarray(check_goals(goals))
+    _check_rate("kappa", kappa)
+    _check_rate("min_step", min_step)
     window = _validate.positive_int("window", window)
     G, D = goals.shape
 
     def init():
         return _MovingState(jnp.zeros(D, goals.dtype), jnp.array(False),
                             jnp.zeros((window, G), goals.dtype), jnp.zeros(window, bool),
-                            jnp.array(0, jnp.int32))
+                            jnp.array(0, jnp.int32), uniform_belief(G, goals.dtype))
 
     def update(state, position):
         d = position - state.prev
@@ -161,8 +193,9 @@ def moving_towards_predictor(goals, kappa=10.0, window: int = 10, min_step=1e-6)
         head = jnp.where(moving, (state.head + 1) % window, state.head)
         count = jnp.sum(valid)
         mean_cos = jnp.sum(jnp.where(valid[:, None], cosines, 0.0), axis=0) / jnp.maximum(count, 1)
-        new = _MovingState(position, jnp.array(True), cosines, valid, head)
-        return new, belief_from_logits(kappa * mean_cos)
+        belief = belief_from_logits(kappa * mean_cos)
+        new = _MovingState(position, jnp.array(True), cosines, valid, head, belief)
+        return hold_if_nonfinite(position, state, new, state.belief, belief)
 
     return Predictor(init, update)
 
@@ -170,6 +203,7 @@ def moving_towards_predictor(goals, kappa=10.0, window: int = 10, min_step=1e-6)
 class _HeadingState(NamedTuple):
     buffer: jnp.ndarray   # (W+1, D) ring buffer of the last W+1 positions
     count: jnp.ndarray    # () int, positions seen
+    belief: Belief        # the last belief (kept on a non-finite position)
 
 
 def heading_predictor(goals, kappa=10.0, window: int = 5, min_step=1e-9) -> Predictor:
@@ -177,14 +211,18 @@ def heading_predictor(goals, kappa=10.0, window: int = 5, min_step=1e-9) -> Pred
 
     goals: (G, D); kappa: () (traceable); window: static int >= 1 steps of the heading; min_step:
     headings no longer than this count as no motion (uniform belief). O(G D) per update.
+    kappa, min_step: finite, >= 0. A non-finite position keeps the last belief (module docstring).
     """
     goals = jnp.asarray(check_goals(goals))
+    _check_rate("kappa", kappa)
+    _check_rate("min_step", min_step)
     window = _validate.positive_int("window", window)
     G, D = goals.shape
     W = window + 1
 
     def init():
-        return _HeadingState(jnp.zeros((W, D), goals.dtype), jnp.array(0, jnp.int32))
+        return _HeadingState(jnp.zeros((W, D), goals.dtype), jnp.array(0, jnp.int32),
+                             uniform_belief(G, goals.dtype))
 
     def update(state, position):
         buffer = state.buffer.at[state.count % W].set(position)
@@ -196,7 +234,9 @@ def heading_predictor(goals, kappa=10.0, window: int = 5, min_step=1e-9) -> Pred
         hn = jnp.sqrt(jnp.sum(h ** 2) + tiny)
         gn = jnp.sqrt(jnp.sum(to_goal ** 2, axis=-1) + tiny)
         cos = jnp.where(hn > min_step, (to_goal @ h) / (gn * hn), 0.0)
-        return _HeadingState(buffer, state.count + 1), belief_from_logits(kappa * cos)
+        belief = belief_from_logits(kappa * cos)
+        return hold_if_nonfinite(position, state, _HeadingState(buffer, state.count + 1, belief),
+                                 state.belief, belief)
 
     return Predictor(init, update)
 
@@ -204,7 +244,10 @@ def heading_predictor(goals, kappa=10.0, window: int = 5, min_step=1e-9) -> Pred
 def heading_probs(observed, goals, kappa=10.0, window: int = 5, min_step=1e-9):
     """Batch form of ``heading_predictor`` for the whole prefix: observed (T, D), goals (G, D) -> (G,)."""
     goals = jnp.asarray(check_goals(goals))
+    _check_rate("kappa", kappa)
+    _check_rate("min_step", min_step)
     window = _validate.positive_int("window", window)
+    _validate.sequence("observed", observed, goals.shape[1])
     observed = jnp.asarray(observed, goals.dtype)
     return _heading_probs(observed, goals, kappa, window, min_step)
 
@@ -268,6 +311,7 @@ class _NearestState(NamedTuple):
     rows: jnp.ndarray     # (G, N, M+1) streaming DTW rows
     start: jnp.ndarray    # (D,)
     count: jnp.ndarray    # () int32
+    belief: Belief        # the last belief (kept on a non-finite position)
 
 
 def _check_demos(demos, lengths, dim):
@@ -288,8 +332,10 @@ def nearest_demo_predictor(demos, lengths, goals, beta) -> Predictor:
     demos: (N, M, D) training demonstrations, each padded after its length with its last sample;
     lengths: (N,) int or None (all M); goals: (G, D) candidate goals; beta: () >= 0 (traceable).
     Feed every position, the first (S) included; the templates are made at the first update.
+    A non-finite position keeps the last belief (module docstring).
     """
     goals = jnp.asarray(check_goals(goals))
+    _check_rate("beta", beta)
     demos, lengths = _check_demos(demos, lengths, goals.shape[1])
     demos = jnp.asarray(demos, goals.dtype)
     lengths = jnp.asarray(lengths, jnp.int32)
@@ -298,9 +344,13 @@ def nearest_demo_predictor(demos, lengths, goals, beta) -> Predictor:
     def init():
         temps = jnp.zeros((G, N, M, D), goals.dtype)
         rows = jnp.zeros((G, N, M + 1), goals.dtype)
-        return _NearestState(temps, rows, jnp.zeros(D, goals.dtype), jnp.array(0, jnp.int32))
+        return _NearestState(temps, rows, jnp.zeros(D, goals.dtype), jnp.array(0, jnp.int32),
+                             uniform_belief(G, goals.dtype))
 
     def update(state, position):
+        given = position
+        # the DTW step refuses a concrete NaN; the result of a non-finite position is dropped anyway
+        position = jnp.where(jnp.all(jnp.isfinite(position)), position, state.start)
         first = state.count == 0
         start = jnp.where(first, position, state.start)
         temps = lax.cond(first, lambda: templates(demos, lengths, position, goals), lambda: state.temps)
@@ -310,7 +360,9 @@ def nearest_demo_predictor(demos, lengths, goals, beta) -> Predictor:
         rows = step(rows, temps)
         count = state.count + 1
         logits = _nearest_logits(rows, temps, position, start, goals, count, beta)
-        return _NearestState(temps, rows, start, count), belief_from_logits(logits)
+        belief = belief_from_logits(logits)
+        return hold_if_nonfinite(given, state, _NearestState(temps, rows, start, count, belief),
+                                 state.belief, belief)
 
     return Predictor(init, update)
 
@@ -319,7 +371,9 @@ def nearest_demo_probs(observed, demos, lengths, goals, beta):
     """Batch form of ``nearest_demo_predictor`` on the whole prefix observed (T, D) -> (G,):
     the DTW table of the prefix against every template, computed afresh."""
     goals = jnp.asarray(check_goals(goals))
+    _check_rate("beta", beta)
     demos, lengths = _check_demos(demos, lengths, goals.shape[1])
+    _validate.sequence("observed", observed, goals.shape[1])
     observed = jnp.asarray(observed, goals.dtype)
     return _nearest_batch(observed, jnp.asarray(demos, goals.dtype), jnp.asarray(lengths), goals, beta)
 
@@ -338,7 +392,11 @@ def run_predictor(predictor: Predictor, trajectory, length=None):
     """Feed trajectory (T, D) through a predictor by lax.scan: Belief with probs (T, G), confidence
     (T,); row t is the belief after positions 0..t. length: optional () valid rows; rows past it
     repeat the belief at length - 1 (the state stops advancing)."""
+    shape = _validate.shape_of(trajectory)
+    if len(shape) != 2 or shape[0] < 1:
+        raise ValueError(f"trajectory: expected shape (T, D) with T >= 1, got {shape}")
     T = trajectory.shape[0]
+    _validate.length("length", length, T)
     n = T if length is None else length
 
     def body(carry, inp):

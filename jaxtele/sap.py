@@ -418,7 +418,12 @@ _scores_jit = jax.jit(_scores)
 
 
 def hamming(label, n_candidates: int):
-    """Delta(y', label) of eq 5-6 for every candidate y' (n_candidates,) (traceable in label)."""
+    """Delta(y', label) of eq 5-6 for every candidate y' (n_candidates,) (traceable in label).
+
+    n_candidates: int >= 128 (the teleoperation candidates, then the planes); a concrete label
+    must lie in 0..n_candidates-1 (ValueError naming the argument)."""
+    n_candidates = _validate.positive_int("n_candidates", n_candidates, N_TELEOP)
+    _validate.index("label", label, n_candidates, "candidate index")
     tp = jnp.asarray(TELEOP_PARAMS)
     idx = jnp.arange(n_candidates)
     is_teleop = idx < N_TELEOP
@@ -467,8 +472,14 @@ _ssvm_batch = jax.jit(jax.vmap(_ssvm, in_axes=(None, 0, 0, 0, 0)))
 
 
 def class_weights(labels) -> np.ndarray:
-    """lambda_i = |D| / c_{a_i} (eq 3) for flat labels (N,)."""
+    """lambda_i = |D| / c_{a_i} (eq 3) for flat labels (N,) of candidate indices >= 0
+    (ValueError naming ``labels`` otherwise)."""
     labels = np.asarray(labels)
+    if labels.ndim != 1:
+        raise ValueError(f"labels: expected shape (N,), got {labels.shape}")
+    if labels.dtype.kind not in "iu" or (labels.size and labels.min() < 0):
+        raise ValueError(f"labels: expected integer candidate indices >= 0, got dtype {labels.dtype}"
+                         + (f", smallest {labels.min()}" if labels.size and labels.dtype.kind in "iuf" else ""))
     types = (labels >= N_TELEOP).astype(int)
     counts = np.bincount(types, minlength=N_TYPES)
     return (len(labels) / np.maximum(counts[types], 1)).astype(np.float32)

@@ -53,22 +53,24 @@ PAPER_VARIANT_COV = 10.0
 _POS, _ROT = (0,), (1,)        # the parts of R3S3: position in, orientation out
 
 
-def operator_cov(sigma, dim: int = 3):
+def operator_cov(sigma, dim: int = 3, *, name: str = "sigma"):
     """The operator's confidence as a covariance (Fig. 3): sigma () -> sigma I (isotropic),
-    (dim,) -> diag(sigma) (diagonal), (dim, dim) -> sigma itself (full, SPD). Returns (dim, dim)."""
+    (dim,) -> diag(sigma) (diagonal), (dim, dim) -> sigma itself (full, SPD). Returns (dim, dim).
+    name: the caller's name of sigma, for the messages of a concrete bad value."""
     s = jnp.asarray(sigma)
     if V.is_concrete(sigma):
         a = np.asarray(sigma, dtype=np.float64)
+        V.real_dtype(name, np.asarray(sigma).dtype)
         if a.ndim == 0:
-            V.positive_float("sigma", float(a))
+            V.positive_float(name, float(a))
         elif a.shape == (dim,):
-            V.array("sigma", a, (dim,))
+            V.array(name, a, (dim,))
             if np.any(a <= 0):
-                raise ValueError(f"sigma: expected positive variances, got {a}")
+                raise ValueError(f"{name}: expected positive variances, got {a}")
         elif a.shape == (dim, dim):
-            V.spd("sigma", a)
+            V.spd(name, a)
         else:
-            raise ValueError(f"sigma: expected (), ({dim},) or ({dim}, {dim}), got shape {a.shape}")
+            raise ValueError(f"{name}: expected (), ({dim},) or ({dim}, {dim}), got shape {a.shape}")
     s = s.astype(jnp.result_type(s, float))
     if s.ndim == 0:
         return s * jnp.eye(dim, dtype=s.dtype)
@@ -141,7 +143,14 @@ def ssc(mean_a, cov_a, mean_h, cov_h, *, tol=None, max_iter=50):
 def ssc_alpha(q_d, cov_d, mean_h, cov_h):
     """The automation's share of the SSC product, 1 - tr(Sigma_d Lambda_H) / 3 in [0, 1] (Lambda_H
     transported to q_d): 0 when the operator's command passes unchanged, 1 when the automation's
-    does; with isotropic covariances it is the weight of mu_A in the product. () summary only."""
+    does; with isotropic covariances it is the weight of mu_A in the product. () summary only.
+    q_d, mean_h: (4,) quaternions; cov_d: (3, 3); cov_h: (3, 3) positive-definite. Concrete
+    inputs are validated (ValueError naming the argument)."""
+    if V.is_concrete(q_d, cov_d, mean_h, cov_h):
+        for name, q in (("q_d", q_d), ("mean_h", mean_h)):
+            V.array(name, q, (4,))
+        V.array("cov_d", cov_d, (3, 3))
+        V.spd("cov_h", V.array("cov_h", cov_h, (3, 3)))
     A = mf.transport_matrix(mf.S3, mean_h, q_d)
     cov_h = jnp.asarray(cov_h)
     lam_h = A @ cho_solve((jnp.linalg.cholesky(cov_h), True), jnp.eye(3, dtype=cov_h.dtype)) @ A.T
@@ -409,8 +418,12 @@ def ssc_arbiter(sigma_h=PAPER_SIGMA_H, *, tol=None, max_iter=50) -> Arbiter:
 
     assist: the ``orientation_assistant`` output for the G goals; the most probable goal's N_A is
     multiplied with N_H(operator quat, operator_cov(sigma_h)); the command keeps the operator's
-    position and takes the product's orientation; alpha is ``ssc_alpha``."""
-    cov_h = operator_cov(sigma_h)
+    position and takes the product's orientation; alpha is ``ssc_alpha``. sigma_h as
+    ``operator_cov``'s sigma; tol None or > 0; max_iter int >= 1 (ValueError naming the argument)."""
+    cov_h = operator_cov(sigma_h, name="sigma_h")
+    if tol is not None:
+        V.number("tol", tol, 0.0, open_low=True)
+    max_iter = V.positive_int("max_iter", max_iter)
 
     def init(operator_cmd):
         return SSCState(jnp.zeros((), jnp.int32))
@@ -442,9 +455,11 @@ def hsc_arbiter(r_h=PAPER_R_H, *, inertia, damping, dt) -> Arbiter:
     gain of ``hsc_gain`` on ``hsc_system(inertia, damping, dt)`` recomputed from Sigma_A at every
     update, and the interface velocity estimated as -Log_{q_now}(q_prev) / dt. The caller applies the
     torque to the operator's hand (the simulated operator decides whether to yield). alpha is 0:
-    the command is never blended."""
+    the command is never blended. r_h: (), (3,) or (3, 3) positive as ``operator_cov``'s sigma
+    (ValueError naming the argument)."""
+    r = operator_cov(r_h, name="r_h")
     A, B = hsc_system(inertia, damping, dt)
-    r = _matrix(r_h, 3, A.dtype)
+    r = r.astype(A.dtype)
 
     def init(operator_cmd):
         operator_cmd = jnp.asarray(operator_cmd)

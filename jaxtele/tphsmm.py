@@ -144,7 +144,28 @@ def emission_logpdf(means, covs, xi):
     return -0.5 * jnp.sum(per_frame, axis=1).T
 
 
-@partial(boundary_jit, static_argnames=("n_in",))
+def _check_frames(frames, name):
+    """Concrete frames: finite A (P, D, D), b (P, D), each A invertible (eq 7 solves by it)."""
+    dims: dict[str, int] = {}
+    A = V.array(f"{name}.A", frames.A, (None, "D", "D"), dims=dims)
+    V.array(f"{name}.b", frames.b, (A.shape[0], "D"), dims=dims)
+    check_invertible(f"{name}.A", A)
+
+
+def _check_planning(model, frames, name="frames"):
+    """The checks of a plan's concrete inputs (model and one set of frames), once per JAX array
+    object; returns frames as ``Frames``."""
+    frames = _as_frames(frames, name)
+    if V.is_concrete(model, frames):
+        V.once(check_model, model, "model")
+        V.once(_check_frames, frames, name)
+        P, D = V.shape_of(model.means)[1:]
+        if V.shape_of(frames.b) != (P, D):
+            raise ValueError(f"{name}.b: expected shape ({P}, {D}), one origin per frame of the model, "
+                             f"got {V.shape_of(frames.b)}")
+    return frames
+
+
 def in_frames(model, frames, n_in=None):
     """The model moved to new frames (eq 8) and fused by the product of Gaussians (eq 10-11).
 
@@ -160,7 +181,18 @@ def in_frames(model, frames, n_in=None):
     input Gaussian N(mu^I, Sigma^I) once with the P output Gaussians N(mu^Oj, Sigma^Oj). EM learns
     the same input block for every frame (same data, shared state posteriors); the mean of the P
     moved input blocks is used, which is that block. The result has dimension d.
+
+    Concrete inputs are validated (``check_model``; frames finite and invertible, one per frame
+    of the model); ValueError naming the argument.
     """
+    frames = _check_planning(model, frames)
+    if n_in is not None:
+        n_in = V.positive_int("n_in", n_in)
+    return _in_frames(model, frames, n_in=n_in)
+
+
+@partial(boundary_jit, static_argnames=("n_in",))
+def _in_frames(model, frames, n_in=None):
     move = jax.vmap(gaussian.transform)                  # over frames
     moved_means, moved_covs = jax.vmap(lambda m, c: move(m, c, frames.A, frames.b))(model.means, model.covs)
     if n_in is not None:
@@ -224,7 +256,19 @@ def most_likely_state(hsmm_model, x):
     return jnp.argmax(floored_log(hsmm_model.init) + log_lik).astype(jnp.int32)
 
 
-@partial(boundary_jit, static_argnames=("horizon", "max_duration"))
+def _check_hsmm_dynamics(hsmm_model, name="hsmm_model"):
+    """Concrete transitions (K, K) non-negative and finite, durations finite with dur_std > 0
+    (a row without outgoing mass is allowed: ``absorbing_last_state`` makes one)."""
+    dims: dict[str, int] = {}
+    trans = V.array(f"{name}.trans", hsmm_model.trans, ("K", "K"), dims=dims)
+    if np.any(trans < 0):
+        raise ValueError(f"{name}.trans: expected non-negative transition probabilities")
+    V.array(f"{name}.dur_mean", hsmm_model.dur_mean, ("K",), dims=dims)
+    std = V.array(f"{name}.dur_std", hsmm_model.dur_std, ("K",), dims=dims)
+    if not np.all(std > 0):
+        raise ValueError(f"{name}.dur_std: expected values > 0, smallest {std.min():.3g}")
+
+
 def state_probabilities(hsmm_model, s0, horizon, max_duration):
     """The HSMM forward variable without observations: P(state at t = i | a segment of s0 starts at 0).
 
@@ -236,7 +280,18 @@ def state_probabilities(hsmm_model, s0, horizon, max_duration):
     hsmm_model: GaussianHSMM (only trans, dur_mean and dur_std are used); s0: () int;
     horizon, max_duration: static ints >= 1. Returns alpha (horizon, K), rows summing to one
     (a state without outgoing transitions, e.g. the only state of K = 1, keeps its mass at the end).
+    Concrete s0 must lie in 0..K-1; ValueError naming the argument.
     """
+    horizon = V.positive_int("horizon", horizon)
+    max_duration = V.positive_int("max_duration", max_duration)
+    if V.is_concrete(hsmm_model):
+        V.once(_check_hsmm_dynamics, hsmm_model)
+    V.index("s0", s0, V.shape_of(hsmm_model.trans)[0], "state index")
+    return _state_probabilities(hsmm_model, s0, horizon=horizon, max_duration=max_duration)
+
+
+@partial(boundary_jit, static_argnames=("horizon", "max_duration"))
+def _state_probabilities(hsmm_model, s0, horizon, max_duration):
     K = hsmm_model.trans.shape[0]
     dtype = jnp.result_type(hsmm_model.trans, hsmm_model.dur_mean, float)
     pd = jnp.exp(hsmm.duration_log_pmf(hsmm_model.dur_mean, hsmm_model.dur_std, max_duration)).astype(dtype)
@@ -302,33 +357,59 @@ def absorbing_last_state(hsmm_model):
     return hsmm_model._replace(trans=jnp.where(keep, hsmm_model.trans, 0.0))
 
 
-@partial(boundary_jit, static_argnames=("horizon", "max_duration", "absorbing"))
 def state_sequence(hsmm_model, x0, horizon, max_duration, absorbing=False):
     """Paper 000 eq 12-13: s_0 from x0 by eq 12, then s_t = argmax_i alpha[t, i] of
-    ``state_probabilities``. x0: (D,); horizon, max_duration: static ints; absorbing: static bool,
-    True makes the state reached last absorbing (``absorbing_last_state``) so that the sequence
-    never jumps back. Returns (horizon,) int32."""
+    ``state_probabilities``. x0: (D,); horizon, max_duration: static ints >= 1; absorbing: static
+    bool, True makes the state reached last absorbing (``absorbing_last_state``) so that the
+    sequence never jumps back. Returns (horizon,) int32. Concrete inputs are validated (x0 finite
+    of the model's dimension, the model's dynamics); ValueError naming the argument."""
+    horizon = V.positive_int("horizon", horizon)
+    max_duration = V.positive_int("max_duration", max_duration)
+    _check_x0("x0", x0, V.shape_of(hsmm_model.means)[-1])
+    if V.is_concrete(hsmm_model):
+        V.once(_check_hsmm_dynamics, hsmm_model)
+    return _state_sequence(hsmm_model, x0, horizon=horizon, max_duration=max_duration,
+                           absorbing=bool(absorbing))
+
+
+def _check_x0(name, x0, d):
+    """x0 (d,): the shape always (static), finite values when concrete."""
+    if V.shape_of(x0) != (d,):
+        raise ValueError(f"{name}: expected shape ({d},), a start position of the model's dimension, "
+                         f"got {V.shape_of(x0)}")
+    if V.is_concrete(x0):
+        V.array(name, x0)
+
+
+@partial(boundary_jit, static_argnames=("horizon", "max_duration", "absorbing"))
+def _state_sequence(hsmm_model, x0, horizon, max_duration, absorbing=False):
     s0 = most_likely_state(hsmm_model, x0)
     if absorbing:
         hsmm_model = absorbing_last_state(hsmm_model)
-    alpha = state_probabilities(hsmm_model, s0, horizon, max_duration)
+    alpha = _state_probabilities(hsmm_model, s0, horizon, max_duration)
     return jnp.argmax(alpha, axis=1).astype(jnp.int32)
 
 
-@boundary_jit
 def reference(hsmm_model, states):
     """Paper 000 eq 14: the stepwise reference N(mu_{s_t}, Sigma_{s_t}).
 
-    states: (T,) ints. Returns means (T, D), covs (T, D, D)."""
+    states: (T,) ints, concrete ones in 0..K-1 (ValueError naming ``states``). Returns means
+    (T, D), covs (T, D, D)."""
+    V.index("states", states, V.shape_of(hsmm_model.means)[0], "state index")
+    return _reference(hsmm_model, states)
+
+
+@boundary_jit
+def _reference(hsmm_model, states):
     return hsmm_model.means[states], hsmm_model.covs[states]
 
 
 @partial(jax.jit, static_argnames=("horizon", "max_duration", "order", "n_in", "absorbing"))
 def _reproduce(model, frames, x0, dt, control_cost, reg, *, horizon, max_duration, order, n_in=None,
                absorbing=False):
-    h = in_frames(model, frames, n_in)
-    states = state_sequence(h, x0, horizon, max_duration, absorbing)
-    means, covs = reference(h, states)
+    h = _in_frames(model, frames, n_in)
+    states = _state_sequence(h, x0, horizon, max_duration, absorbing)
+    means, covs = _reference(h, states)
     d = x0.shape[-1]
     start = jnp.concatenate([x0, jnp.zeros(((order - 1) * d,), x0.dtype)])
     tr = lqr.track_gaussian(means, covs, start, dt, order, control_cost, reg)
@@ -345,7 +426,9 @@ def reproduce(model, frames, x0, horizon, max_duration, dt, order=2, control_cos
     paper layout's input dimension (see ``in_frames``); absorbing: static, make the state reached
     last absorbing (see ``state_sequence``). Returns ``Reproduction`` (positions (horizon, d),
     means (horizon, d), covs (horizon, d, d)). Jitted; vmap it over a leading axis of frames (and
-    x0) for several goal sets.
+    x0) for several goal sets. Concrete inputs are validated (the model by ``check_model``,
+    transitions included; frames finite and invertible; x0 finite; dt > 0; control_cost, reg
+    >= 0); ValueError naming the argument.
     """
     horizon = V.positive_int("horizon", horizon)
     max_duration = V.positive_int("max_duration", max_duration)
@@ -354,7 +437,11 @@ def reproduce(model, frames, x0, horizon, max_duration, dt, order=2, control_cos
         raise ValueError(f"order: expected 1, 2 or 3, got {order}")
     if n_in is not None:
         n_in = V.positive_int("n_in", n_in)
-    frames = _as_frames(frames)
+    frames = _check_planning(model, frames)
+    _check_x0("x0", x0, V.shape_of(model.means)[-1] if n_in is None else n_in)
+    V.number("dt", dt, 0.0, open_low=True)
+    V.number("control_cost", control_cost, 0.0)
+    V.number("reg", reg, 0.0)
     leaves = [jnp.asarray(a) for a in (*model, *frames, x0)]
     dtype = jnp.result_type(*leaves, float)
     cast = lambda t: type(t)(*(jnp.asarray(a, dtype) for a in t))  # noqa: E731
