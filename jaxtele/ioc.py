@@ -103,7 +103,8 @@ from jaxtele import _validate, checkpoint
 from jaxtele._validate import boundary_jit
 from jaxtele.kernels import maxent_lqr
 from jaxtele.kernels.maxent_lqr import SoftPolicy
-from jaxtele.predictors import Predictor, belief_from_logits, distance_log_prior, plane_rotation
+from jaxtele.predictors import (Belief, Predictor, belief_from_logits, distance_log_prior, hold_if_nonfinite,
+                                plane_rotation, uniform_belief)
 
 __all__ = ["IOCModel", "dynamics", "initial_state", "states_from_positions", "augment",
            "augmented_problem", "policy", "step_log_likelihoods", "log_likelihood", "goal_posterior",
@@ -499,6 +500,7 @@ class IOCPredictorState(NamedTuple):
     t: jnp.ndarray        # () int, number of positions seen
     state: jnp.ndarray    # (10,) last state s_{t-1}
     loglik: jnp.ndarray   # (G, J) sum of log pi over the actions seen, per horizon of the mixture
+    belief: Belief        # the last belief (kept on a non-finite position)
 
 
 def ioc_predictor(model: IOCModel, goals, dt, beta=0.0, *, horizons=None, temperature=1.0,
@@ -509,7 +511,8 @@ def ioc_predictor(model: IOCModel, goals, dt, beta=0.0, *, horizons=None, temper
     and returns Belief(goal_posterior of the positions seen so far, 1 - H / log G). init() takes no
     argument: feed the first position too (it sets s_0 at rest and returns the distance prior).
     horizons, temperature, smoothing, goal_frame: as in ``goal_posterior`` (the defaults give eq 10;
-    goal_frame=True: ``_frame_predictor``, one state per goal in that goal's frame).
+    goal_frame=True: ``_frame_predictor``, one state per goal in that goal's frame). A non-finite
+    position keeps the state and the last belief (``jaxtele.predictors.hold_if_nonfinite``).
     """
     _check_posterior_inputs(model, np.zeros((1, N_POS)), goals, dt, beta)
     horizons = _check_horizons(horizons, temperature, smoothing)
@@ -525,7 +528,7 @@ def ioc_predictor(model: IOCModel, goals, dt, beta=0.0, *, horizons=None, temper
 
     def init():
         return IOCPredictorState(jnp.array(0, jnp.int32), jnp.zeros(N_STATE, dtype),
-                                 jnp.zeros((goals.shape[0], len(hs)), dtype))
+                                 jnp.zeros((goals.shape[0], len(hs)), dtype), uniform_belief(goals.shape[0], dtype))
 
     def update(st: IOCPredictorState, position):
         raw = jnp.asarray(position, dtype)
@@ -545,7 +548,8 @@ def ioc_predictor(model: IOCModel, goals, dt, beta=0.0, *, horizons=None, temper
                               jnp.concatenate([position, v, acc, jnp.ones(1, dtype)]))
         total = loglik[:, 0] if plain else _mixture_total(loglik, temperature)
         logits = total + distance_log_prior(raw, goals, beta)
-        return IOCPredictorState(st.t + 1, new_state, loglik), belief_from_logits(logits)
+        belief = belief_from_logits(logits)
+        return hold_if_nonfinite(raw, st, IOCPredictorState(st.t + 1, new_state, loglik, belief), st.belief, belief)
 
     return Predictor(init, update)
 
@@ -556,6 +560,7 @@ class IOCFramePredictorState(NamedTuple):
     last: jnp.ndarray     # (3,) the last (smoothed) world position
     states: jnp.ndarray   # (G, 10) last state s_{t-1} of each goal, in that goal's frame
     loglik: jnp.ndarray   # (G, J) sum of log pi over the actions seen, per horizon of the mixture
+    belief: Belief        # the last belief (kept on a non-finite position)
 
 
 def _frame_predictor(model, goals, dt, beta, horizons, temperature, smoothing) -> Predictor:
@@ -572,7 +577,7 @@ def _frame_predictor(model, goals, dt, beta, horizons, temperature, smoothing) -
     def init():
         z3 = jnp.zeros(N_POS, dtype)
         return IOCFramePredictorState(jnp.array(0, jnp.int32), z3, z3, jnp.zeros((G, N_STATE), dtype),
-                                      jnp.zeros((G, len(hs)), dtype))
+                                      jnp.zeros((G, len(hs)), dtype), uniform_belief(G, dtype))
 
     def update(st: IOCFramePredictorState, position):
         raw = jnp.asarray(position, dtype)
@@ -591,7 +596,9 @@ def _frame_predictor(model, goals, dt, beta, horizons, temperature, smoothing) -
         ones = jnp.ones((G, 1), dtype)
         states = jnp.where(first, jax.vmap(initial_state)(local), jnp.concatenate([local, v, acc, ones], axis=1))
         logits = _mixture_total(loglik, temperature) + distance_log_prior(raw, goals, beta)
-        return IOCFramePredictorState(st.t + 1, start, q, states, loglik), belief_from_logits(logits)
+        belief = belief_from_logits(logits)
+        return hold_if_nonfinite(raw, st, IOCFramePredictorState(st.t + 1, start, q, states, loglik, belief),
+                                 st.belief, belief)
 
     return Predictor(init, update)
 

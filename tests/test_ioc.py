@@ -313,6 +313,21 @@ def test_streaming_equals_batch(fitted, data):
     np.testing.assert_allclose(np.asarray(beliefs.confidence), 1 - ent / np.log(4), atol=1e-9)
 
 
+@pytest.mark.parametrize("goal_frame", [False, True])
+def test_a_nan_position_keeps_the_last_belief(true_model, goal_frame):
+    """NaN positions interleaved: each returns the belief before it, and the rest of the stream is
+    the stream without them (the state does not advance)."""
+    traj = np.cumsum(np.full((6, 3), 0.02), axis=0)
+    with_nan = np.insert(traj, [0, 3, 6], np.nan, axis=0)
+    run = jax.jit(run_predictor, static_argnums=0)
+    pred = ioc.ioc_predictor(true_model, GOALS, DT, 0.5, goal_frame=goal_frame)
+    clean, held = np.asarray(run(pred, traj).probs), np.asarray(run(pred, with_nan).probs)
+    np.testing.assert_allclose(held[0], 0.25)
+    np.testing.assert_allclose(np.delete(held, [0, 4, 8], axis=0), clean, rtol=1e-12)
+    np.testing.assert_array_equal(held[4], held[3])
+    np.testing.assert_array_equal(held[8], held[7])
+
+
 def test_mind_change(true_model):
     """Head for goal 0, then switch to goal 3: the streaming belief follows."""
     pol = ioc.policy(true_model)
