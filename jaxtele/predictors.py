@@ -92,10 +92,13 @@ def uniform_belief(n_goals: int, dtype) -> Belief:
 
 def hold_if_nonfinite(position, state, new_state, last_belief, belief):
     """(new_state, belief) when every entry of position is finite, else (state, last_belief):
-    a non-finite position leaves a predictor's state and belief as they were. Traceable."""
+    a non-finite position leaves a predictor's state and belief as they were. Traceable. The state
+    keeps the dtypes of ``state`` (a scan's carry: a belief made wider by a float64 parameter is
+    stored at the state's precision); the belief returned has the dtype of ``belief``'s promotion."""
     ok = jnp.all(jnp.isfinite(position))
+    keep = lambda new, old: jnp.where(ok, new, old).astype(old.dtype)  # noqa: E731
     pick = lambda new, old: jnp.where(ok, new, old)  # noqa: E731
-    return jax.tree_util.tree_map(pick, new_state, state), jax.tree_util.tree_map(pick, belief, last_belief)
+    return jax.tree_util.tree_map(keep, new_state, state), jax.tree_util.tree_map(pick, belief, last_belief)
 
 
 def _check_rate(name, v):
