@@ -39,6 +39,9 @@ from jaxtele.sim import trial
 
 PHYSICS_CHOICES = ("auto",) + tuple(trial.PHYSICS)
 say = functools.partial(print, flush=True)
+# OUR VALUE: a 32-bit seed; the seeds derived from it (seed * 100000 + ..., jaxtele.config) then
+# stay within JAX's int64 seeds
+SEED_MAX = 2 ** 32 - 1
 
 
 def _real_demo_args(d):
@@ -179,8 +182,6 @@ def _load(args):
     if getattr(args, "physics", None):
         cfg = cfg.replace(physics=args.physics)
     if getattr(args, "seed", None) is not None:
-        if args.seed < 0:
-            raise ValueError(f"--seed: expected >= 0, got {args.seed}")
         cfg = cfg.replace(seed=args.seed)
     if getattr(args, "model", None):
         cfg = cfg.replace(**{"model.path": _path_arg(args.model)})
@@ -194,17 +195,30 @@ def _load(args):
 
 def _real_demo(args) -> int:
     # `jaxtele demo --real` has no model options: the defaults
-    try:
-        demo.run_demo(None if args.no_figure else args.out, holdout=getattr(args, "holdout", demo.DEFAULTS["holdout"]),
-                 n_states=getattr(args, "states", demo.DEFAULTS["n_states"]),
-                 max_duration=getattr(args, "max_duration", demo.DEFAULTS["max_duration"]),
-                 n_iter=getattr(args, "iters", demo.DEFAULTS["n_iter"]),
-                 n_restarts=getattr(args, "restarts", demo.DEFAULTS["n_restarts"]),
-                 seed=args.seed, figure=not args.no_figure)
-    except ValueError as e:
-        print(f"jaxtele {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    demo.run_demo(None if args.no_figure else args.out, holdout=getattr(args, "holdout", demo.DEFAULTS["holdout"]),
+                  n_states=getattr(args, "states", demo.DEFAULTS["n_states"]),
+                  max_duration=getattr(args, "max_duration", demo.DEFAULTS["max_duration"]),
+                  n_iter=getattr(args, "iters", demo.DEFAULTS["n_iter"]),
+                  n_restarts=getattr(args, "restarts", demo.DEFAULTS["n_restarts"]),
+                  seed=args.seed, figure=not args.no_figure)
     return 0
+
+
+def _check_args(args) -> None:
+    """The checks of the command line itself, before any work: the seed's range and an output
+    folder that can be written (not a file, not under a file, writable)."""
+    seed = getattr(args, "seed", None)
+    if seed is not None and not 0 <= seed <= SEED_MAX:
+        raise ValueError(f"--seed: expected an integer in 0..{SEED_MAX}, got {seed}")
+    real = args.command == "real-demo" or getattr(args, "real", False)
+    writes = args.command in ("demo", "real-demo", "run", "sweep", "tune", "bench-predict")
+    if writes and not (real and args.no_figure):
+        R.check_out(args.out)
+
+
+def _os_message(e: OSError) -> str:
+    where = e.filename if e.filename is not None else "a file"
+    return f"{where}: {e.strerror or e}; check that the path exists and that this user may read or write it"
 
 
 def _sweep_or_tune(args) -> int:
@@ -229,10 +243,13 @@ def _sweep_or_tune(args) -> int:
 
 
 def main(argv=None) -> int:
+    """The command line; an error it can foresee (a bad value, a file that cannot be read or
+    written, a number out of range) is one line on stderr naming the input, exit code 2."""
     args = _parser().parse_args(argv)
-    if args.command == "real-demo" or (args.command == "demo" and args.real):
-        return _real_demo(args)
     try:
+        _check_args(args)
+        if args.command == "real-demo" or (args.command == "demo" and args.real):
+            return _real_demo(args)
         if args.command == "demo":
             demo.run_main_demo(args.out, n_trials=args.trials, seed=args.seed, physics=args.physics,
                           progress=not args.no_progress)
@@ -273,9 +290,15 @@ def main(argv=None) -> int:
                 print(res["table_i"])
             print(f"{res['wall_seconds']:.1f} s; results: {res['out']}")
             return 0
-    except ValueError as e:
-        print(f"jaxtele {args.command}: error: {e}", file=sys.stderr)
+    except (ValueError, OverflowError) as e:
+        message = str(e)
+    except OSError as e:
+        message = _os_message(e)
+    except MemoryError:
+        message = "out of memory: choose fewer trials (--trials) or a smaller chunk (--chunk)"
+    else:
         return 2
+    print(f"jaxtele {args.command}: error: {message}", file=sys.stderr)
     return 2
 
 

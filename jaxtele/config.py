@@ -673,7 +673,12 @@ def load(path_or_name) -> Config:
         if p.parent != Path(".") or os.sep in os.fspath(path_or_name):
             raise ValueError(f"config: no such file {os.fspath(path_or_name)!r}")
         p = shipped_path(stem)
-    return loads(p.read_text(), p.name, base_dir=p.parent if p.is_file() else None)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"config: {p} is not a text file (byte {e.start} is not UTF-8); expected a TOML "
+                         f"config") from None
+    return loads(text, p.name, base_dir=p.parent if p.is_file() else None)
 
 
 def describe(experiment: str) -> str:

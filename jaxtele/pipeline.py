@@ -208,10 +208,10 @@ def builders_of(cfg: C.Config):
     pred, arb = recipe.make_predictor, recipe.make_arbiter
     if cfg.predictor.builder:
         pred = registry.resolve(cfg.predictor.builder, registry.PREDICTORS, where=f"{cfg.source}: [predictor] builder",
-                                base_dir=cfg.base_dir)
+                                base_dir=cfg.base_dir, arguments=("loop", "sample", "values", "soft"))
     if cfg.arbiter.builder:
         arb = registry.resolve(cfg.arbiter.builder, registry.ARBITERS, where=f"{cfg.source}: [arbiter] builder",
-                               base_dir=cfg.base_dir)
+                               base_dir=cfg.base_dir, arguments=("loop", "values", "soft"))
     return pred, arb, recipe.make_assistant
 
 

@@ -508,12 +508,22 @@ def fingerprint(doc) -> str:
 
 
 def check_out(out) -> None:
-    """Refuse an output folder that cannot be one (an existing file) before any work is done."""
+    """Refuse an output folder that cannot be one before any work is done: an existing file, a
+    path under a file, or a place where this process cannot create or write files (checked on
+    the nearest existing folder, with the permission bits: no file is made)."""
     if out is None:
         return
-    p = Path(os.fspath(out))
+    p = Path(os.path.abspath(os.fspath(out)))
     if p.exists() and not p.is_dir():
         raise ValueError(f"out: {p} is a file; expected a folder (it is created if missing)")
+    here = p
+    while not here.exists():
+        here = here.parent
+    if not here.is_dir():
+        raise ValueError(f"out: {p} lies under the file {here}; choose a folder that is not inside a file")
+    if not os.access(here, os.W_OK | os.X_OK):
+        raise ValueError(f"out: {here} is not writable by this user, so {p} cannot be written; "
+                         f"choose another --out")
 
 
 def claim(directory, fingerprint_: str, what: str, info: dict | None = None) -> None:

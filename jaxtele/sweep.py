@@ -307,7 +307,6 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
     if out is not None:
         folder = Path(os.fspath(out)) / f"{cfg.name}-sweep"
         chunks_dir = Path(os.fspath(out)) / f"{cfg.name}-sweep-chunks"  # outside the atomically replaced folder
-        R.claim(chunks_dir, _fingerprint(cfg, pts, N, C_), "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
 
     # groups of points that share the static parameters: one loop (one compilation) each
     groups: dict = {}
@@ -329,6 +328,8 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
     if metric not in names:
         raise ValueError(f"[sweep] metric: {metric!r} is not a metric (known: {', '.join(names)})")
 
+    if folder is not None:   # claimed only now that every value is checked: a refused sweep leaves nothing
+        R.claim(chunks_dir, _fingerprint(cfg, pts, N, C_), "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
     metrics = [None] * P
     counts = {"run": 0, "resumed": 0, "damaged": 0}
     for gi, (static_vals, members) in enumerate(groups.items()):

@@ -351,6 +351,12 @@ def test_damaged_chunks_are_recomputed_and_said(runs, capsys):
     assert res["summaries"] == first["summaries"] and res["table"] == first["table"]
 
 
+def test_a_sweep_refused_for_its_values_claims_no_folder(tmp_path):
+    with pytest.raises(ValueError, match=r"\[sweep.params\].*delay"):
+        sweep.run(_cfg(params={"operator.delay": {"values": [-0.1]}}), out=tmp_path)
+    assert not (tmp_path / "tiny-sweep-chunks").exists() and not list(tmp_path.iterdir())
+
+
 def test_metric_is_checked_before_any_trial_and_is_not_in_the_fingerprint(runs, tmp_path):
     with pytest.raises(ValueError, match=r"\[sweep\] metric: 'cots' is not a metric"):
         sweep.run(_cfg(metric="cots"), out=tmp_path)

@@ -30,6 +30,7 @@ of its config section, e.g. ``[arbiter] params = {gain = 0.5}`` -> ``values["arb
 """
 from __future__ import annotations
 
+import inspect
 from typing import Callable, NamedTuple, Optional
 
 from jaxtele import config as C
@@ -45,10 +46,13 @@ ARBITERS = {"confidence_switch": B.confidence_switch_arbiter, "paper001": B.pape
 """Built-in arbiter builders by name (paper 000 eq 21 / 29, paper 001 eq 12-14)."""
 
 
-def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str = "") -> Callable:
+def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str = "",
+            arguments: tuple = ()) -> Callable:
     """The function a config names: a key of ``builtins`` or ``"package.module:function"``
     (``package.module`` importable, or a module file in ``base_dir``: the config's folder).
-    Raises ValueError naming ``where`` when it cannot be found or is not callable."""
+    arguments: the names of the positional arguments it is called with (a builder's signature),
+    checked against the function's signature before any work. Raises ValueError naming ``where``
+    when it cannot be found, is not callable or cannot take those arguments."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"{where}: expected a built-in name ({', '.join(builtins)}) or 'package.module:function', "
                          f"got {spec!r}")
@@ -60,6 +64,16 @@ def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str 
     obj = C.import_object(spec, where=where, base_dir=base_dir)
     if not callable(obj):
         raise ValueError(f"{where}: {spec!r} is not callable (got {type(obj).__name__})")
+    if arguments:
+        try:
+            sig = inspect.signature(obj)
+        except (TypeError, ValueError):        # some C functions have no signature: called as given
+            return obj
+        try:
+            sig.bind(*arguments)
+        except TypeError as e:
+            raise ValueError(f"{where}: {spec!r} is not a builder: it cannot be called as "
+                             f"f({', '.join(arguments)}) ({e}); name a function of that signature") from None
     return obj
 
 
