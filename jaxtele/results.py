@@ -26,6 +26,7 @@ A run writes the folder ``<out>/<name>/`` with
       "tests": [TEST, ...],           # paired comparisons (pointing: Table I), may be empty
       "curves": {name: {...}},        # figure data (e.g. accuracy against fraction observed)
       "figures": [file names], "trials_csv": "trials.csv", "join_key": "group" | "point",
+      "trials_rows": int,             # the data rows of trials.csv (``load`` checks them)
       "artefacts": [names],           # e.g. "model" (orbax checkpoint), "demos.npz" (jaxtele.demos/1)
       "physics": "mjx" | "kinematic",
       "model": {...},                 # a summary of the fitted model (sizes, demonstrations, seconds)
@@ -83,6 +84,7 @@ import subprocess
 import sys
 import tempfile
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
@@ -100,7 +102,7 @@ except ImportError:
 __all__ = ["SCHEMA", "SCHEMAS", "mean_ci", "wilson_ci", "bootstrap_ci", "interval_method", "BOOTSTRAP_METRICS",
            "summarize", "summarize_many", "intervals", "paired_ttest", "versions", "device_info", "provenance", "git_info",
            "write_run", "free_name", "add_writer", "load", "Results", "to_json", "fingerprint", "claim",
-           "check_out", "CONDITION_COLUMNS"]
+           "check_out", "checksum", "CONDITION_COLUMNS"]
 
 SCHEMAS = {"run": "jaxtele.results.run/2", "sweep": "jaxtele.results.sweep/2", "tune": "jaxtele.results.tune/2"}
 SCHEMA = SCHEMAS["run"]
@@ -365,12 +367,14 @@ def _cell(v):
     return int(v) if v.dtype == bool else (f"{float(v):.9g}" if v.dtype.kind == "f" else v)
 
 
-def _write_csv(path, trials: dict, key: str = "group"):
-    """trials: {group: {metric: (N,)}}; the condition columns (``CONDITION_COLUMNS``) first."""
+def _write_csv(path, trials: dict, key: str = "group") -> int:
+    """trials: {group: {metric: (N,)}}; the condition columns (``CONDITION_COLUMNS``) first.
+    Returns the number of data rows written."""
     groups = list(trials)
     names = {k for g in groups for k in trials[g]}
     conds = [c for c in CONDITION_COLUMNS if c in names]
     cols = conds + sorted(names - set(conds))
+    rows = 0
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow([key, "trial"] + cols)
@@ -379,6 +383,8 @@ def _write_csv(path, trials: dict, key: str = "group"):
             n = len(next(iter(arrays.values())))
             for i in range(n):
                 w.writerow([g, i] + ["" if k not in arrays else _cell(arrays[k][i]) for k in cols])
+            rows += n
+    return rows
 
 
 def free_name(out, name: str) -> str:
@@ -431,11 +437,11 @@ def write_run(out, name: str, results: dict, trials: dict, figures: dict[str, Ca
         figures = figures or {}
         for fname, draw in figures.items():
             draw(tmp / fname)
-        _write_csv(tmp / "trials.csv", trials, key)
+        n_rows = _write_csv(tmp / "trials.csv", trials, key)
         doc = {"schema": SCHEMAS[kind], "kind": kind, **results}
         doc.setdefault("provenance", provenance())
         doc.setdefault("intervals", intervals(trials))
-        doc.update(figures=sorted(figures), trials_csv="trials.csv", join_key=key)
+        doc.update(figures=sorted(figures), trials_csv="trials.csv", join_key=key, trials_rows=n_rows)
         artefacts = []
         for writer in _WRITERS:
             artefacts += list(writer(doc, tmp) or [])
@@ -497,9 +503,53 @@ def load(path) -> Results:
         raise ValueError(f"path: {f} is not valid JSON ({e})") from None
     if not isinstance(doc, dict) or not str(doc.get("schema", "")).startswith("jaxtele.results"):
         raise ValueError(f"path: {f} is not a jaxtele results document (schema {doc.get('schema')!r})")
-    trials = _read_csv(folder / doc.get("trials_csv", "trials.csv")) if (folder / "trials.csv").is_file() else None
+    trials = None
+    if "trials_csv" in doc:
+        csv_path = folder / doc["trials_csv"]
+        if not csv_path.is_file():
+            raise ValueError(f"path: {folder} has no {doc['trials_csv']} although its results.json names it "
+                             f"(deleted?); restore it or rerun")
+        _check_rows(csv_path, doc.get("trials_rows"))
+        trials = _read_csv(csv_path)
+    elif (folder / "trials.csv").is_file():
+        trials = _read_csv(folder / "trials.csv")
     points = _read_csv(folder / "points.csv") if (folder / "points.csv").is_file() else None
     return Results(doc, trials, points, folder)
+
+
+def _check_rows(path: Path, want) -> None:
+    """Refuse a trials.csv that was cut short: a last row without its line end (truncated mid-row),
+    a row with another number of cells than the header, or fewer or more rows than results.json
+    records (``trials_rows``, when recorded)."""
+    with open(path, newline="") as f:
+        text = f.read()
+    if text and not text.endswith("\n"):
+        raise ValueError(f"path: {path} is truncated (its last row has no line end); restore it or rerun")
+    rows = list(csv.reader(text.splitlines()))
+    if not rows:
+        raise ValueError(f"path: {path} is empty; restore it or rerun")
+    short = [i for i, r in enumerate(rows[1:], 2) if len(r) != len(rows[0])]
+    if short:
+        raise ValueError(f"path: {path} line {short[0]} has {len(rows[short[0] - 1])} cells, the header "
+                         f"{len(rows[0])}; restore it or rerun")
+    if want is not None and len(rows) - 1 != int(want):
+        raise ValueError(f"path: {path} has {len(rows) - 1} trial rows, results.json records {want} "
+                         f"(truncated or edited); restore it or rerun")
+
+
+def checksum(binding: str, arrays, doc=None) -> str:
+    """SHA-256 (hex) of a saved state: the text ``binding`` (what the state belongs to: a run's
+    fingerprint, a chunk's index, a step), the arrays ({name: array}, or a sequence of arrays in
+    order) with their dtypes and shapes, and a JSON-able ``doc`` (e.g. a loss history)."""
+    h = hashlib.sha256(binding.encode())
+    items = sorted(arrays.items()) if isinstance(arrays, Mapping) else enumerate(arrays)
+    for k, a in items:
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
+        h.update(a.tobytes())
+    if doc is not None:
+        h.update(json.dumps(to_json(doc), sort_keys=True).encode())
+    return h.hexdigest()
 
 
 def fingerprint(doc) -> str:

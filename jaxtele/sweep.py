@@ -57,7 +57,6 @@ parameters at their best values; a line plot for one parameter).
 from __future__ import annotations
 
 import csv
-import hashlib
 import itertools
 import os
 import time
@@ -229,33 +228,28 @@ def _fingerprint(cfg, pts, n_trials, chunk):
                           "points": pts, "n_trials": n_trials, "chunk": chunk})
 
 
-def _checksum(arrays: dict) -> str:
-    h = hashlib.sha256()
-    for k in sorted(arrays):
-        a = np.ascontiguousarray(arrays[k])
-        h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def save_chunk(path: Path, arrays: dict):
-    """A finished chunk, atomically, with the SHA-256 of its arrays."""
+def save_chunk(path: Path, arrays: dict, fingerprint: str):
+    """A finished chunk, atomically, with the SHA-256 of its arrays, the sweep's fingerprint and
+    the chunk's file name (which names its group and index)."""
+    path = Path(path)
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
     with open(tmp, "wb") as f:
-        np.savez(f, **arrays, checksum=np.array(_checksum(arrays)))
+        np.savez(f, **arrays, checksum=np.array(R.checksum(f"{fingerprint}:{path.name}", arrays)))
     os.replace(tmp, path)
 
 
-def load_chunk(path: Path, n: int) -> Optional[dict]:
+def load_chunk(path: Path, n: int, fingerprint: str) -> Optional[dict]:
     """The arrays of a saved chunk of n evaluations, or None when the file is damaged (unreadable,
-    truncated, a wrong length or a checksum that does not match its arrays)."""
+    truncated, a wrong length, or a checksum that does not match its arrays, this sweep's
+    fingerprint and this file name: a chunk moved to another index or from another sweep)."""
+    path = Path(path)
     try:
         with np.load(path) as z:
             arrays = {k: z[k] for k in z.files if k != "checksum"}
             stored = str(z["checksum"])
     except Exception:  # noqa: BLE001 - any unreadable file is a damaged chunk
         return None
-    if not arrays or _checksum(arrays) != stored or any(v.shape[:1] != (n,) for v in arrays.values()):
+    if not arrays or R.checksum(f"{fingerprint}:{path.name}", arrays) != stored or any(v.shape[:1] != (n,) for v in arrays.values()):
         return None
     return arrays
 
@@ -328,8 +322,9 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
     if metric not in names:
         raise ValueError(f"[sweep] metric: {metric!r} is not a metric (known: {', '.join(names)})")
 
+    fp = _fingerprint(cfg, pts, N, C_)
     if folder is not None:   # claimed only now that every value is checked: a refused sweep leaves nothing
-        R.claim(chunks_dir, _fingerprint(cfg, pts, N, C_), "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
+        R.claim(chunks_dir, fp, "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
     metrics = [None] * P
     counts = {"run": 0, "resumed": 0, "damaged": 0}
     for gi, (static_vals, members) in enumerate(groups.items()):
@@ -342,16 +337,17 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite):
             path = None if folder is None else chunks_dir / f"group{gi:03d}-chunk{idx[0] // C_:06d}.npz"
             valid = min(idx.size, point_of.size - idx[0])
             if path is not None and path.exists():
-                saved = load_chunk(path, valid)
+                saved = load_chunk(path, valid, fp)
                 if saved is not None:
                     counts["resumed"] += 1
                     return saved
-                say(f"sweep: {path} is damaged (unreadable or its checksum does not match); recomputing it")
+                say(f"sweep: {path} is damaged (unreadable, or its checksum does not match this chunk of this "
+                    f"sweep); recomputing it")
                 counts["damaged"] += 1
             res = evaluate_sharded(pipe, {n: v[point_of[idx]] for n, v in values.items()}, trial_keys[trial_of[idx]],
                                    path_weight=sw.path_weight, the_mesh=the_mesh)
             if path is not None and jax.process_index() == 0:
-                save_chunk(path, {k: v[:valid] for k, v in res.items()})
+                save_chunk(path, {k: v[:valid] for k, v in res.items()}, fp)
             counts["run"] += 1
             return res
 

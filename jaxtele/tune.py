@@ -147,7 +147,13 @@ def _empty_history(names) -> dict:
 
 def _manager(directory: Path):
     return ocp.CheckpointManager(os.path.abspath(directory), options=ocp.CheckpointManagerOptions(
-        max_to_keep=2, create=True), item_names=("state", "history"))
+        max_to_keep=2, create=True), item_names=("state", "history", "integrity"))
+
+
+def _checkpoint_sum(fingerprint: str, step: int, state: dict, history: dict) -> str:
+    """The checksum of a whole checkpoint: the run's fingerprint, the step, every array of the
+    optimiser state and the loss history (an edited history or state does not match)."""
+    return R.checksum(f"{fingerprint}:{step}", [np.asarray(a) for a in jax.tree.leaves(state)], history)
 
 
 def run(cfg: C.Config, out=None, *, steps=None, progress=False, print_fn=None, stop_after=None,
@@ -199,29 +205,42 @@ def _run(cfg, out, *, steps, progress, print_fn, stop_after, overwrite):
     mngr = None
     if out is not None:
         ck_dir = Path(os.fspath(out)) / f"{cfg.name}-tune-checkpoints"
-        R.claim(ck_dir, _fingerprint(cfg, spec), "tuning checkpoints", {"params": spec})
+        fp = _fingerprint(cfg, spec)
+        R.claim(ck_dir, fp, "tuning checkpoints", {"params": spec})
         mngr = _manager(ck_dir)
         state0 = {"u": u, "opt_state": opt_state}
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state0)
+        damaged = []
         for step in sorted(mngr.all_steps(), reverse=True):   # the newest readable checkpoint
             try:
                 got = mngr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract),
-                                                                 history=ocp.args.JsonRestore()))
+                                                                 history=ocp.args.JsonRestore(),
+                                                                 integrity=ocp.args.JsonRestore()))
                 # as host copies: orbax returns arrays committed to a device, and a committed argument
                 # is another jit cache entry of the step (a resume would compile the step again)
                 u, opt_state = jax.tree.map(lambda a: jnp.asarray(np.asarray(a)), (got.state["u"], got.state["opt_state"]))
                 history = dict(got.history)
                 if len(history.get("step", [])) != int(step):
                     raise ValueError(f"its history holds {len(history.get('step', []))} steps")
+                if _checkpoint_sum(fp, int(step), got.state, history) != dict(got.integrity).get("checksum"):
+                    raise ValueError("its checksum does not match its state and history (edited?)")
             except Exception as e:  # noqa: BLE001 - any unreadable checkpoint falls back to the previous
                 say(f"tune: checkpoint {step} in {ck_dir} is damaged ({type(e).__name__}: {e}); "
                     "trying the previous one")
+                damaged.append(step)
                 u, opt_state = state0["u"], state0["opt_state"]
                 history = _empty_history(names)
                 continue
             start = int(step)
+            if start > n_steps:
+                mngr.close()
+                raise ValueError(f"steps: {ck_dir} already holds {start} steps of this tuning, more than the "
+                                 f"{n_steps} asked; ask --steps {start} or more to continue it, or choose "
+                                 f"another --out for a {n_steps}-step run")
             say(f"tune: resumed at step {start} from {ck_dir}")
             break
+        for step in damaged:    # recomputed from the step resumed: their slots are written again
+            mngr.delete(step)
 
     say(f"tune: {', '.join(names)} by {t.optimizer} (lr {t.learning_rate} of each range), "
         f"{n_steps} steps x {B} trials, soft pipeline on kinematic physics")
@@ -244,9 +263,10 @@ def _run(cfg, out, *, steps, progress, print_fn, stop_after, overwrite):
                 history[f"grad.{n}"].append(float(grad_x[n]))
             ran += 1
             if mngr is not None and ((s + 1) % t.checkpoint_every == 0 or s + 1 == n_steps):
+                state = {"u": u, "opt_state": opt_state}
                 mngr.save(s + 1, args=ocp.args.Composite(
-                    state=ocp.args.StandardSave({"u": u, "opt_state": opt_state}),
-                    history=ocp.args.JsonSave(history)))
+                    state=ocp.args.StandardSave(state), history=ocp.args.JsonSave(history),
+                    integrity=ocp.args.JsonSave({"checksum": _checkpoint_sum(fp, s + 1, state, history)})))
             if bar is not None:
                 bar.update(1)
     finally:

@@ -1,7 +1,8 @@
 """The CLI's foreseeable errors are one line naming the input and the fix, exit code 2, no
-traceback, checked before any work."""
+traceback, checked before any work; results.load refuses a trials.csv cut short or deleted."""
 import os
 
+import numpy as np
 import pytest
 
 from jaxtele import cli, recipes
@@ -71,3 +72,40 @@ def test_an_os_error_is_one_line_naming_the_path(capsys, tmp_path, monkeypatch):
         raise PermissionError(13, "Permission denied", "/somewhere/trials.csv")
     monkeypatch.setattr(recipes, "run", denied)
     _error(capsys, ["run", "reach", "--out", str(tmp_path)], "/somewhere/trials.csv", "Permission denied")
+
+
+# ----------------------------------------------------------------------------- results.load
+
+@pytest.fixture
+def folder(tmp_path):
+    trials = {"a": {"cost": np.arange(3.0), "success": np.array([True, False, True])},
+              "b": {"cost": np.arange(2.0) + 0.5, "success": np.array([True, True])}}
+    return R.write_run(tmp_path, "tiny", {"name": "tiny"}, trials)
+
+
+def test_load_checks_the_rows_results_json_records(folder):
+    res = R.load(folder)
+    assert res.doc["trials_rows"] == 5
+    cost = res.trials["cost"]
+    np.testing.assert_allclose(np.asarray(cost), [0.0, 1.0, 2.0, 0.5, 1.5])
+
+
+def test_load_refuses_a_csv_truncated_mid_row(folder):
+    f = folder / "trials.csv"
+    f.write_bytes(f.read_bytes()[:-4])
+    with pytest.raises(ValueError, match="path: .*trials.csv is truncated"):
+        R.load(folder)
+
+
+def test_load_refuses_missing_rows(folder):
+    f = folder / "trials.csv"
+    lines = f.read_bytes().splitlines(keepends=True)
+    f.write_bytes(b"".join(lines[:-2]))                  # two whole rows gone: row boundaries intact
+    with pytest.raises(ValueError, match="has 3 trial rows, results.json records 5"):
+        R.load(folder)
+
+
+def test_load_refuses_a_deleted_csv(folder):
+    (folder / "trials.csv").unlink()
+    with pytest.raises(ValueError, match="path: .* has no trials.csv"):
+        R.load(folder)

@@ -351,6 +351,19 @@ def test_damaged_chunks_are_recomputed_and_said(runs, capsys):
     assert res["summaries"] == first["summaries"] and res["table"] == first["table"]
 
 
+def test_swapped_chunks_are_recomputed(runs):
+    """Two chunk files of the same size swapped: each checksum is bound to its chunk's index (and
+    the sweep's fingerprint), so both are recomputed and the results are those of the first run."""
+    out, cfg, first = runs["out"], runs["cfg"], runs["c8"]
+    files = sorted((out / "tiny-sweep-chunks").glob("group000-chunk*.npz"))
+    a, b = files[0].read_bytes(), files[1].read_bytes()
+    files[0].write_bytes(b)
+    files[1].write_bytes(a)
+    res = sweep.run(cfg, out=out)
+    assert res["chunks_damaged"] == 2 and res["chunks_run"] == 2 and res["chunks_resumed"] == 1
+    assert res["summaries"] == first["summaries"] and res["table"] == first["table"]
+
+
 def test_a_sweep_refused_for_its_values_claims_no_folder(tmp_path):
     with pytest.raises(ValueError, match=r"\[sweep.params\].*delay"):
         sweep.run(_cfg(params={"operator.delay": {"values": [-0.1]}}), out=tmp_path)

@@ -279,6 +279,43 @@ def test_a_damaged_newest_checkpoint_falls_back_to_the_previous_one(runs, tmp_pa
     assert any("damaged" in line and str(steps[-1]) in line for line in lines)
 
 
+def _copy_of(runs, tmp_path):
+    import shutil
+    d = tmp_path / "copy"
+    shutil.copytree(runs["b"], d)
+    ck = d / "tiny-tune-checkpoints"
+    return d, ck, sorted(int(p.name) for p in ck.iterdir() if p.name.isdigit())
+
+
+def test_an_edited_history_is_refused_and_the_previous_checkpoint_used(runs, tmp_path):
+    """The newest checkpoint's loss history edited (its state untouched): the whole-checkpoint
+    checksum does not match, so the run resumes from the previous checkpoint, says why, and the
+    edited numbers appear nowhere."""
+    d, ck, steps = _copy_of(runs, tmp_path)
+    edited = 0
+    for f in (ck / str(steps[-1]) / "history").rglob("*"):
+        try:
+            doc = json.loads(f.read_text())
+        except (ValueError, UnicodeDecodeError):
+            continue
+        if isinstance(doc, dict) and "loss" in doc:
+            doc["loss"][0] += 1.0
+            f.write_text(json.dumps(doc))
+            edited += 1
+    assert edited == 1
+    lines = []
+    res = tune.run(runs["cfg"], out=d, stop_after=0, print_fn=lines.append)
+    assert res["resumed_from"] == steps[0]
+    assert res["history"]["loss"] == runs["straight"]["history"]["loss"][:steps[0]]
+    assert any("damaged" in line and "checksum" in line and str(steps[-1]) in line for line in lines)
+
+
+def test_fewer_steps_than_the_folder_holds_are_refused(runs, tmp_path):
+    d, _, steps = _copy_of(runs, tmp_path)
+    with pytest.raises(ValueError, match=f"steps: .*already holds {steps[-1]} steps.*--steps {steps[-1]} or more"):
+        tune.run(runs["cfg"], out=d, steps=steps[-1] - 1)
+
+
 def test_bounds_outside_a_parameters_range_are_refused():
     cfg = H.tiny_cfg().replace(**{"tune.params": {"arbiter.alpha_min": {"low": 0.0, "high": 1.5}}})
     with pytest.raises(ValueError, match=r"\[tune.params\].*arbiter.alpha_min"):
