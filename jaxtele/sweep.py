@@ -57,7 +57,6 @@ parameters at their best values; a line plot for one parameter).
 from __future__ import annotations
 
 import csv
-import hashlib
 import itertools
 import os
 import time
@@ -229,33 +228,28 @@ def _fingerprint(cfg, pts, n_trials, chunk):
                           "points": pts, "n_trials": n_trials, "chunk": chunk})
 
 
-def _checksum(arrays: dict) -> str:
-    h = hashlib.sha256()
-    for k in sorted(arrays):
-        a = np.ascontiguousarray(arrays[k])
-        h.update(f"{k}:{a.dtype.str}:{a.shape}".encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
-
-
-def save_chunk(path: Path, arrays: dict):
-    """A finished chunk, atomically, with the SHA-256 of its arrays."""
+def save_chunk(path: Path, arrays: dict, fingerprint: str):
+    """A finished chunk, atomically, with the SHA-256 of its arrays, the sweep's fingerprint and
+    the chunk's file name (which names its group and index)."""
+    path = Path(path)
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
     with open(tmp, "wb") as f:
-        np.savez(f, **arrays, checksum=np.array(_checksum(arrays)))
+        np.savez(f, **arrays, checksum=np.array(R.checksum(f"{fingerprint}:{path.name}", arrays)))
     os.replace(tmp, path)
 
 
-def load_chunk(path: Path, n: int) -> Optional[dict]:
+def load_chunk(path: Path, n: int, fingerprint: str) -> Optional[dict]:
     """The arrays of a saved chunk of n evaluations, or None when the file is damaged (unreadable,
-    truncated, a wrong length or a checksum that does not match its arrays)."""
+    truncated, a wrong length, or a checksum that does not match its arrays, this sweep's
+    fingerprint and this file name: a chunk moved to another index or from another sweep)."""
+    path = Path(path)
     try:
         with np.load(path) as z:
             arrays = {k: z[k] for k in z.files if k != "checksum"}
             stored = str(z["checksum"])
     except Exception:  # noqa: BLE001 - any unreadable file is a damaged chunk
         return None
-    if not arrays or _checksum(arrays) != stored or any(v.shape[:1] != (n,) for v in arrays.values()):
+    if not arrays or R.checksum(f"{fingerprint}:{path.name}", arrays) != stored or any(v.shape[:1] != (n,) for v in arrays.values()):
         return None
     return arrays
 
@@ -309,14 +303,11 @@ def evaluate_points(cfg: C.Config, pts: dict, n_trials: int, *, chunk: int, chun
     values = PL.encode(cats, {n: np.asarray(pts[n]) for n in traced})
     values = {n: np.asarray(v, dtype=np.float64) for n, v in values.items()}
     # everything that can be checked is checked before the first fit or trial, and before the
-    # chunk folder is claimed (a refused request leaves nothing behind)
+    # chunk folder is claimed (a refused request leaves nothing behind: see check_loops below)
     try:
         PL.check_values(cfg, values, max_delay_steps=delay)
     except ValueError as e:
         raise ValueError(f"[sweep.params]: {e}") from None
-    if chunks_dir is not None:
-        chunks_dir = Path(os.fspath(chunks_dir))
-        R.claim(chunks_dir, _fingerprint(cfg, pts, N, C_), "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
 
     # groups of points that share the static parameters: one loop (one compilation) each
     groups: dict = {}
@@ -328,6 +319,10 @@ def evaluate_points(cfg: C.Config, pts: dict, n_trials: int, *, chunk: int, chun
     loops = {sv: PL.build(cfg.replace(**dict(zip(static_names, sv))), delay_steps=delay) for sv in groups}
     if check_loops is not None:
         check_loops(loops)
+    fp = _fingerprint(cfg, pts, N, C_)
+    if chunks_dir is not None:   # claimed only now that every value is checked: a refused sweep leaves nothing
+        chunks_dir = Path(os.fspath(chunks_dir))
+        R.claim(chunks_dir, fp, "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
 
     metrics = [None] * P
     counts = {"run": 0, "resumed": 0, "damaged": 0}
@@ -341,16 +336,17 @@ def evaluate_points(cfg: C.Config, pts: dict, n_trials: int, *, chunk: int, chun
             path = None if chunks_dir is None else chunks_dir / f"group{gi:03d}-chunk{idx[0] // C_:06d}.npz"
             valid = min(idx.size, point_of.size - idx[0])
             if path is not None and path.exists():
-                saved = load_chunk(path, valid)
+                saved = load_chunk(path, valid, fp)
                 if saved is not None:
                     counts["resumed"] += 1
                     return saved
-                say(f"sweep: {path} is damaged (unreadable or its checksum does not match); recomputing it")
+                say(f"sweep: {path} is damaged (unreadable, or its checksum does not match this chunk of this "
+                    f"sweep); recomputing it")
                 counts["damaged"] += 1
             res = evaluate_sharded(pipe, {n: v[point_of[idx]] for n, v in values.items()}, trial_keys[trial_of[idx]],
                                    path_weight=cfg.sweep.path_weight, the_mesh=the_mesh)
             if path is not None and jax.process_index() == 0:
-                save_chunk(path, {k: v[:valid] for k, v in res.items()})
+                save_chunk(path, {k: v[:valid] for k, v in res.items()}, fp)
             counts["run"] += 1
             return res
 

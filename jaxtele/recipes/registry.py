@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import inspect
 import os
 import pkgutil
 import sys
@@ -89,11 +90,13 @@ def import_object(spec: str, *, where: str = "import path", base_dir: str = ""):
     return obj
 
 
-def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str = "") -> Callable:
-    """The function a config names: a key of ``builtins`` (a name for an import path) or
-    ``"package.module:function"`` (``package.module`` importable, or a module file in ``base_dir``:
-    the config's folder). Raises ValueError naming ``where`` when it cannot be found or is not
-    callable."""
+def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str = "",
+            arguments: tuple = ()) -> Callable:
+    """The function a config names: a key of ``builtins`` or ``"package.module:function"``
+    (``package.module`` importable, or a module file in ``base_dir``: the config's folder).
+    arguments: the names of the positional arguments it is called with (a builder's signature),
+    checked against the function's signature before any work. Raises ValueError naming ``where``
+    when it cannot be found, is not callable or cannot take those arguments."""
     if not isinstance(spec, str) or not spec:
         raise ValueError(f"{where}: expected a built-in name ({', '.join(builtins)}) or 'package.module:function', "
                          f"got {spec!r}")
@@ -104,6 +107,16 @@ def resolve(spec: str, builtins: dict, *, where: str = "builder", base_dir: str 
     obj = import_object(path, where=where, base_dir=base_dir)
     if not callable(obj):
         raise ValueError(f"{where}: {spec!r} is not callable (got {type(obj).__name__})")
+    if arguments:
+        try:
+            sig = inspect.signature(obj)
+        except (TypeError, ValueError):        # some C functions have no signature: called as given
+            return obj
+        try:
+            sig.bind(*arguments)
+        except TypeError as e:
+            raise ValueError(f"{where}: {spec!r} is not a builder: it cannot be called as "
+                             f"f({', '.join(arguments)}) ({e}); name a function of that signature") from None
     return obj
 
 
