@@ -46,18 +46,22 @@ __all__ = ["BIG", "soft_dtw", "soft_dtw_batch", "Settings", "DEFAULT"]
 BIG = 1e30
 """Stands in for +inf on the borders (as in ``jaxtele.kernels.soft_dtw``)."""
 
-_CHUNK = 32768  # pairs per kernel launch: keeps every offset into R inside int32
+_INDEX_LIMIT = 2 ** 31  # offsets into R (rows x columns x pairs of one launch) stay inside int32
 
 
 class Settings(tuple):
     """(pairs per program, forward strip width, backward strip width, rows per step, warps,
-    interpret, fast): static kernel settings; hashable. interpret None: on any backend but the
-    GPU. fast: the GPU's approximate ex2 / lg2 / rcp instructions (relative error about 2^-22)
-    instead of libdevice's exp / log / division; the interpreter always uses the exact ones."""
+    interpret, fast, chunk): static kernel settings; hashable. interpret None: on any backend but
+    the GPU. fast: the GPU's approximate ex2 / lg2 / rcp instructions (relative error about 2^-22)
+    instead of libdevice's exp / log / division; the interpreter always uses the exact ones.
+    chunk: the most pairs per kernel launch; None: the most whose offsets into the stored R fit
+    in int32 (131,040 pairs at 128 x 128); a batch above it runs as equal launches (tests set it
+    small to exercise that path)."""
 
     def __new__(cls, pairs=32, strip=32, strip_bwd=16, rows_per_step=2, warps=1, interpret=None,
-                fast=True):
-        return super().__new__(cls, (pairs, strip, strip_bwd, rows_per_step, warps, interpret, fast))
+                fast=True, chunk=None):
+        return super().__new__(cls, (pairs, strip, strip_bwd, rows_per_step, warps, interpret, fast,
+                                     chunk))
 
     pairs = property(lambda s: s[0])
     strip = property(lambda s: s[1])
@@ -66,6 +70,7 @@ class Settings(tuple):
     warps = property(lambda s: s[4])
     interpret = property(lambda s: s[5])
     fast = property(lambda s: s[6])
+    chunk = property(lambda s: s[7])
 
 
 DEFAULT = Settings()
@@ -286,19 +291,33 @@ def _bwd_call(xt, yt, r, n, m, gamma, st: Settings):
     return dx, dy
 
 
+def _launches(bsz, np_, mp, st: Settings):
+    """(launches, pairs per launch) for a batch of bsz: equal launches, each a multiple of the
+    pairs per program and within the settings' chunk / the int32 offsets of R."""
+    p = st.pairs
+    limit = st.chunk if st.chunk is not None else _INDEX_LIMIT // (np_ * mp) - 1
+    limit = max(p, limit // p * p)
+    bpad = -(-bsz // p) * p
+    k = -(-bpad // limit)
+    return k, -(-(-(-bpad // k)) // p) * p
+
+
 def _layout(x, y, st: Settings):
-    """Batch-leading (B, N, D), (B, M, D) -> per launch chunk, padded batch-minor (rows, D, C)."""
+    """Batch-leading (B, N, D), (B, M, D) -> per launch, padded batch-minor (rows, D, C)."""
     bsz, n, _ = x.shape
     m = y.shape[1]
     np_, mp = _padded(n, m, st)
-    bpad = -(-bsz // st.pairs) * st.pairs
-    x = jnp.pad(x.astype(jnp.float32), ((0, bpad - bsz), (0, np_ - n), (0, 0)))
-    y = jnp.pad(y.astype(jnp.float32), ((0, bpad - bsz), (0, mp - m), (0, 0)))
+    k, c = _launches(bsz, np_, mp, st)
+    x = jnp.pad(x.astype(jnp.float32), ((0, k * c - bsz), (0, np_ - n), (0, 0)))
+    y = jnp.pad(y.astype(jnp.float32), ((0, k * c - bsz), (0, mp - m), (0, 0)))
     xt, yt = jnp.transpose(x, (1, 2, 0)), jnp.transpose(y, (1, 2, 0))
-    return [(xt[..., a:a + _CHUNK], yt[..., a:a + _CHUNK]) for a in range(0, bpad, _CHUNK)]
+    return [(xt[..., a * c:(a + 1) * c], yt[..., a * c:(a + 1) * c]) for a in range(k)]
 
 
 def _fwd_batch(x, y, gamma, keep, st: Settings):
+    """(values (B,), R (launches, rows, columns, C) or None). R is one array whatever the number
+    of launches: the residual of the custom-vmapped forward must have the unbatched call's pytree
+    structure (one launch), so several launches' R are stacked (a copy, only above the chunk)."""
     n, m = x.shape[1], y.shape[1]
     vals, rs = [], []
     for xt, yt in _layout(x, y, st):
@@ -306,15 +325,17 @@ def _fwd_batch(x, y, gamma, keep, st: Settings):
         vals.append(v)
         rs.append(r)
     value = jnp.concatenate(vals)[:x.shape[0]]
-    return value, (tuple(rs) if keep else None)
+    if not keep:
+        return value, None
+    return value, (rs[0][None] if len(rs) == 1 else jnp.stack(rs))
 
 
-def _bwd_batch(x, y, rs, g, gamma, st: Settings):
+def _bwd_batch(x, y, r, g, gamma, st: Settings):
     bsz, n, _ = x.shape
     m = y.shape[1]
     dxs, dys = [], []
-    for (xt, yt), r in zip(_layout(x, y, st), rs):
-        dx, dy = _bwd_call(xt, yt, r, n, m, gamma, st)
+    for a, (xt, yt) in enumerate(_layout(x, y, st)):
+        dx, dy = _bwd_call(xt, yt, r[a], n, m, gamma, st)
         dxs.append(dx)
         dys.append(dy)
     dx = jnp.transpose(jnp.concatenate(dxs, axis=2), (2, 0, 1))[:bsz, :n]
@@ -353,13 +374,13 @@ def _fns(gamma, st: Settings):
     @fwd.def_vmap
     def _(axis_size, in_batched, x, y):
         x, y = _bcast(axis_size, in_batched, (x, y))
-        v, rs = _fwd_batch(x, y, gamma, True, st)
+        v, r = _fwd_batch(x, y, gamma, True, st)
         # R stays in the kernel's layout: the whole batch's, passed on as one unbatched value
-        return (v, rs), (True, tuple(False for _ in rs))
+        return (v, r), (True, False)
 
     @bwd.def_vmap
     def _(axis_size, in_batched, x, y, rs, g):
-        if any(jax.tree_util.tree_leaves(in_batched[2])):
+        if in_batched[2]:
             raise NotImplementedError("soft_dtw_pallas: one level of vmap only")
         x, y, g = _bcast(axis_size, (in_batched[0], in_batched[1], in_batched[3]), (x, y, g))
         return _bwd_batch(x, y, rs, g, gamma, st), (True, True)

@@ -107,3 +107,20 @@ def test_rejects_bad_arguments():
         P.soft_dtw(x, jnp.zeros((4, 2)), 0.1)
     with pytest.raises(ValueError, match="strip"):
         P.soft_dtw(x, x, 0.1, P.Settings(strip=4, strip_bwd=8, interpret=True))
+
+
+def test_value_and_grad_over_several_launches():
+    """A batch above the settings' chunk runs as several launches (on the GPU: above ~131,000
+    pairs of 128 x 128). The custom-vmap rule of the forward must return R with the unbatched
+    call's pytree structure (a per-launch tuple of R raised 'structure of output returned by custom
+    vmap rule' at 100,000 pairs); value and gradient agree with the reference on every launch."""
+    chunked = P.Settings(pairs=4, strip=4, strip_bwd=2, rows_per_step=2, interpret=True, chunk=4)
+    x, y = batch(5, 7, 9, seed=3)      # 9 pairs: 3 launches of 4 (the last padded)
+    f = jax.vmap(jax.value_and_grad(lambda a, b: P.soft_dtw(a, b, GAMMA, chunked), argnums=(0, 1)))
+    v, (gx, gy) = jax.jit(f)(jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32))
+    for k in range(9):
+        rv, rgx, rgy = ref_value_grad(x[k], y[k], GAMMA)
+        np.testing.assert_allclose(float(v[k]), rv, rtol=2e-6, atol=1e-5)
+        np.testing.assert_allclose(np.asarray(gx[k]), rgx, rtol=1e-4, atol=1e-5 * np.abs(rgx).max())
+        np.testing.assert_allclose(np.asarray(gy[k]), rgy, rtol=1e-4, atol=1e-5 * np.abs(rgy).max())
+
