@@ -2,7 +2,9 @@
 
     . experiments/gpu_setup.sh && python experiments/bench_gpu.py [--tiny] [--budget 540] [--mjx-batches 4096,16384]
         [--only floors,soft_dtw,mjx,hsmm,sweep,riccati] [--out DIR]
-    python experiments/bench_gpu.py --render DIR/gpu_results.json --write     (here, afterwards)
+    python experiments/bench_gpu.py --render experiments/results/gpu [--commit HASH] --write
+        (here, afterwards: every run's raw files copied under experiments/results/gpu/; runs of one
+        card and date merge into one section per card)
     python experiments/bench_gpu.py --unrun REASON      (no GPU could be had: say so in BENCHMARKS.md)
 
 Sections, each guarded (an exception or an out-of-memory is recorded and the next one runs) and
@@ -567,7 +569,9 @@ def render_tables(res) -> str:
         out += [f"### Soft-DTW, {c['length']} x {c['length']} x {c['dim']}, gamma {c['gamma']}, float32", "",
                 "Floor: 3 transcendentals per cell (2 exp + 1 log at the least) over XLA's measured "
                 "exp/log rate, or the bytes of x and y over the copy bandwidth, whichever is larger. "
-                "Gcells/s = pairs x 128 x 128 / time.", "",
+                "Gcells/s = pairs x 128 x 128 / time."
+                + ("" if f else " This run measured no ceilings: the floor uses the script's assumed "
+                   "3,000 GB/s, 50 TFLOP/s and 2,000 G/s exp/log."), "",
                 "| pairs | method | value ms | value Gcells/s | value+grad ms | value+grad Gcells/s | "
                 "floor value / grad ms | gap value / grad | vs ott-jax value / grad |",
                 "| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
@@ -759,19 +763,69 @@ def card(res) -> str:
     return "H200" if "H200" in kinds else "H100" if "H100" in kinds else (kinds or "unknown")
 
 
-def render(res, write=False):
-    text = (f"## GPU benchmarks (bench_gpu.py) [{card(res)}]\n\n"
-            f"`python experiments/bench_gpu.py` (one process, {res.get('elapsed_s', 0):.0f} s)\n\n"
-            f"Machine: {res['machine']}; ott-jax {res.get('ott_jax', '-')}; {res['date']}."
+def load_runs(paths) -> list:
+    """The results dicts of ``paths`` (gpu_results.json files, or folders searched for *.json
+    written by this script), runs of one card and date merged into one dict in the order given:
+    a later run's entries replace an earlier one's, section by section. Sorted by (date, card)."""
+    files = []
+    for p in map(Path, paths):
+        files += sorted(p.rglob("*.json")) if p.is_dir() else [p]
+    merged: dict = {}
+    for f in files:
+        res = json.loads(f.read_text())
+        if not isinstance(res, dict) or "sections" not in res or "devices" not in res:
+            continue                                     # another script's output
+        key = (res["date"], card(res))
+        if key not in merged:
+            merged[key] = {**res, "sections": {}, "runs": []}
+        m = merged[key]
+        for name, sec in res["sections"].items():
+            m["sections"].setdefault(name, {}).update(sec)
+        m["runs"].append({"argv": res.get("argv", []), "elapsed_s": res.get("elapsed_s", 0.0),
+                          "file": f.name, "commit": res.get("commit")})
+        m["tiny"] = m.get("tiny") or res.get("tiny", False)
+    return [merged[k] for k in sorted(merged)]
+
+
+def run_line(res, commit=None) -> str:
+    """Card, date, commit and each run's command line of a (merged) results dict."""
+    runs = res.get("runs") or [{"argv": res.get("argv", []), "elapsed_s": res.get("elapsed_s", 0.0),
+                                "commit": res.get("commit")}]
+    commits = sorted({r.get("commit") or commit or "unknown" for r in runs})
+    cmds = "; ".join(f"`bench_gpu.py {' '.join(a for a in r['argv'] if not a.startswith('/'))}`"
+                     f" ({r['elapsed_s']:.0f} s)" for r in runs)
+    return (f"Card: {', '.join(sorted(set(res.get('devices', []))))}; {res['date']}; commit "
+            f"{', '.join(commits)}; {len(runs)} run(s): {cmds}.")
+
+
+def render_one(res, commit=None) -> tuple:
+    """(main section, Pallas section) of one card's merged results."""
+    text = (f"## GPU benchmarks (bench_gpu.py) [{card(res)}, {res['date']}]\n\n"
+            f"{run_line(res, commit)}\n\n"
+            f"Machine: {res['machine']}; ott-jax {res.get('ott_jax', '-')}."
             + (" TINY RUN: smoke test, not a measurement." if res.get("tiny") else "") + "\n\n"
             + render_tables(res))
-    pallas = render_pallas(res)
-    print(text)
-    print(pallas)
-    if write and not res.get("tiny"):
-        from benchmd import write_section
-        write_section(f"bench_gpu.{card(res)}", text)
-        write_section(f"bench_gpu.soft_dtw_pallas.{card(res)}", pallas)
+    return text, render_pallas(res)
+
+
+def render(paths, write=False, commit=None, path=None):
+    """Print the sections of the runs in ``paths`` (see ``load_runs``); with write, replace the
+    card's sections of BENCHMARKS.md (``path``: another file, for tests) and drop the section
+    that said no run was made. Tiny runs are printed, never written."""
+    from benchmd import BENCH_MD, drop_section, write_section
+    target = Path(path) if path else BENCH_MD
+    runs = load_runs(paths)
+    if not runs:
+        raise SystemExit(f"--render: no results of bench_gpu.py in {', '.join(map(str, paths))}")
+    for res in runs:
+        text, pallas = render_one(res, commit)
+        print(text)
+        print(pallas)
+        if write and not res.get("tiny"):
+            write_section(f"bench_gpu.{card(res)}", text, target)
+            write_section(f"bench_gpu.soft_dtw_pallas.{card(res)}", pallas, target)
+    if write and not all(r.get("tiny") for r in runs):
+        drop_section("bench_gpu.gpu", target)
     return 0
 
 
@@ -782,6 +836,17 @@ SECTIONS = {"floors": (bench_floors, 20, 10), "soft_dtw": (bench_soft_dtw, 60, 1
             "sweep": (bench_sweep, 60, 50), "riccati": (bench_riccati, 30, 20)}
 
 
+def git_commit():
+    """The checkout's short commit hash, or None outside a git checkout (a plain copy on a card)."""
+    import subprocess
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiny", action="store_true", help="tiny sizes: a CPU smoke run of every section")
@@ -789,12 +854,15 @@ def main(argv=None):
     ap.add_argument("--only", default=",".join(SECTIONS))
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
     ap.add_argument("--mjx-batches", default="4096,16384", help="bare and closed-loop batches")
-    ap.add_argument("--render", help="a gpu_results.json: print (and with --write, write) the sections")
+    ap.add_argument("--render", nargs="+", metavar="PATH",
+                    help="results files or folders (experiments/results/gpu): print (and with "
+                         "--write, write) each card's sections")
     ap.add_argument("--write", action="store_true")
+    ap.add_argument("--commit", help="the commit the runs were made at, where their files do not say")
     ap.add_argument("--unrun", help="write the GPU section saying why no run was made (REASON)")
     a = ap.parse_args(argv)
     if a.render:
-        return render(json.loads(Path(a.render).read_text()), write=a.write)
+        return render(a.render, write=a.write, commit=a.commit)
     if a.unrun:
         return record_unrun(a.unrun)
     STATE.update(budget=a.budget, out=Path(a.out), tiny=a.tiny,
@@ -803,7 +871,7 @@ def main(argv=None):
     from benchmd import machine
     RESULTS.update(machine=machine(), date=datetime.date.today().isoformat(), tiny=a.tiny,
                    devices=[d.device_kind for d in jax.devices()], jax=jax.__version__,
-                   argv=sys.argv[1:])
+                   argv=sys.argv[1:], commit=a.commit or git_commit())
     try:
         import ott
         RESULTS["ott_jax"] = ott.__version__

@@ -72,3 +72,18 @@ def write_section(name: str, body: str, path: Path = BENCH_MD) -> None:
     tmp.write_text(text)
     os.replace(tmp, path)
     print(f"updated {path} [{name}]")
+
+
+def drop_section(name: str, path: Path = BENCH_MD) -> None:
+    """Remove section ``name`` (its markers included) from BENCHMARKS.md, if present."""
+    if not path.exists():
+        return
+    start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+    pattern = re.compile(r"\n?" + re.escape(start) + r".*?" + re.escape(end) + r"\n?", re.S)
+    text = path.read_text()
+    if not pattern.search(text):
+        return
+    tmp = path.with_suffix(".md.tmp")
+    tmp.write_text(pattern.sub("\n", text, count=1))
+    os.replace(tmp, path)
+    print(f"updated {path} [{name} removed]")
