@@ -58,7 +58,7 @@ from jaxtele import _validate
 from jaxtele._validate import boundary_jit
 from jaxtele.kernels import soft_dtw as _k
 
-__all__ = ["BIG", "dtw_path", "soft_dtw", "dtw", "soft_dtw_init_row", "soft_dtw_step", "dtw_init_row",
+__all__ = ["BIG", "dtw_path", "soft_dtw", "soft_dtw_path", "dtw", "soft_dtw_init_row", "soft_dtw_step", "dtw_init_row",
            "dtw_step", "band_mask"]
 
 BIG = _k.BIG
@@ -135,15 +135,44 @@ def _check_pair(x, y):
     return dims["N"], dims["M"]
 
 
+def soft_dtw_path(x, y, gamma, band=None, backend=None) -> str:
+    """Which kernel ``soft_dtw`` runs for these arguments: "pallas" or "scan".
+
+    "pallas" (``jaxtele.kernels.soft_dtw_pallas``, one fused kernel per direction) on a GPU for
+    float32 inputs without a band and with a concrete gamma: on the H100 and H200 it is faster
+    than the lax.scan wavefront at every batch measured, 1,000 to 100,000 pairs of 128 x 128
+    (experiments/BENCHMARKS.md, bench_gpu sections); it computes in float32, has no band and
+    takes gamma as a static number (so no gradient in gamma). "scan" (the lax.scan wavefront of
+    ``jaxtele.kernels.soft_dtw``) everywhere else, and always on a CPU or TPU.
+    backend: None (``jax.default_backend()``) or a backend name.
+    """
+    backend = jax.default_backend() if backend is None else backend
+    if backend != "gpu" or band is not None or _is_traced(gamma):
+        return "scan"
+    if not all(np.dtype(a.dtype) == np.float32 for a in (x, y) if hasattr(a, "dtype")):
+        return "scan"
+    return "pallas"
+
+
+@lru_cache(maxsize=None)
+def _pallas():
+    from jaxtele.kernels import soft_dtw_pallas
+    return boundary_jit(soft_dtw_pallas.soft_dtw, static_argnames=("gamma",))
+
+
 def soft_dtw(x, y, gamma, band=None):
     """Soft-DTW between x: (N, D) and y: (M, D) with smoothing gamma: () > 0. Returns ().
 
     band: None or a static int (Sakoe-Chiba half-width, see the module docstring).
-    Differentiable with respect to x, y and gamma.
+    Differentiable with respect to x, y and gamma (gamma only when traced, e.g. differentiated:
+    on a GPU a concrete gamma selects the fused kernel, see ``soft_dtw_path``).
     """
     n, m = _check_pair(x, y)
     _check_gamma(gamma)
-    return _soft_dtw(x, y, gamma, _check_band(band, n, m))
+    band = _check_band(band, n, m)
+    if soft_dtw_path(x, y, gamma, band) == "pallas":
+        return _pallas()(x, y, gamma=float(gamma))
+    return _soft_dtw(x, y, gamma, band)
 
 
 def dtw(x, y, band=None):

@@ -88,3 +88,41 @@ def soft_lqr_step_logliks(M, M_F, A, B, positions, goal, dt, horizon):
         r = a + Ks[i] @ s[k]
         out.append(0.5 * np.linalg.slogdet(Hs[i])[1] - 0.5 * m * np.log(np.pi) - r @ Hs[i] @ r)
     return np.array(out)
+
+
+def soft_dtw_value_grad(x, y, gamma):
+    """Soft-DTW value and its gradients wrt x and y, float64, batched over leading axes: x
+    (..., N, D), y (..., M, D) -> value (...), dx (..., N, D), dy (..., M, D). The double-loop DP
+    of ``dtw_table`` for R (every pair's cell (i, j) at once) and Cuturi and Blondel's backward
+    recursion (their Algorithm 2) for the expected alignment E, dx_i = sum_j 2 E_ij (x_i - y_j)."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    n, m = x.shape[-2], y.shape[-2]
+    batch = np.broadcast_shapes(x.shape[:-2], y.shape[:-2])
+    c = ((x[..., :, None, :] - y[..., None, :, :]) ** 2).sum(-1)          # (..., N, M)
+    r = np.full(batch + (n + 2, m + 2), np.inf)
+    r[..., 0, 0] = 0.0
+    for i in range(1, n + 1):
+        for j in range(1, m + 1):
+            a = np.stack([r[..., i - 1, j - 1], r[..., i - 1, j], r[..., i, j - 1]], -1)
+            lo = a.min(-1)
+            with np.errstate(invalid="ignore"):
+                soft = lo - gamma * np.log(np.exp(-(a - lo[..., None]) / gamma).sum(-1))
+            r[..., i, j] = c[..., i - 1, j - 1] + np.where(np.isfinite(lo), soft, lo)
+    value = r[..., n, m].copy()
+    d = np.zeros(batch + (n + 2, m + 2))
+    d[..., 1:n + 1, 1:m + 1] = c
+    r[..., :, m + 1] = -np.inf
+    r[..., n + 1, :] = -np.inf
+    r[..., n + 1, m + 1] = r[..., n, m]
+    e = np.zeros(batch + (n + 2, m + 2))
+    e[..., n + 1, m + 1] = 1.0
+    for j in range(m, 0, -1):
+        for i in range(n, 0, -1):
+            rij = r[..., i, j]
+            e[..., i, j] = (e[..., i + 1, j] * np.exp((r[..., i + 1, j] - rij - d[..., i + 1, j]) / gamma)
+                            + e[..., i, j + 1] * np.exp((r[..., i, j + 1] - rij - d[..., i, j + 1]) / gamma)
+                            + e[..., i + 1, j + 1] * np.exp((r[..., i + 1, j + 1] - rij - d[..., i + 1, j + 1]) / gamma))
+    e = e[..., 1:n + 1, 1:m + 1]
+    dx = 2.0 * (e.sum(-1)[..., None] * x - e @ y)
+    dy = 2.0 * (e.sum(-2)[..., None] * y - np.swapaxes(e, -1, -2) @ x)
+    return value, dx, dy

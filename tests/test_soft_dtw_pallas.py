@@ -1,7 +1,9 @@
 """The fused Pallas soft-DTW kernel (jaxtele.kernels.soft_dtw_pallas) in interpret mode on CPU.
 
-Reference: the float64 double-loop DP for the value and Cuturi and Blondel's backward recursion
-(their Algorithm 2) for the gradient, in plain NumPy here. Tiny sizes whose padding exercises
+Reference: ``reference.soft_dtw_value_grad``, the float64 double-loop DP for the value and Cuturi and
+Blondel's backward recursion (their Algorithm 2) for the gradient. The lax.scan wavefront
+(``jaxtele.kernels.soft_dtw``, the path ``jaxtele.dtw`` takes on a CPU) is checked against the same
+reference on the bench's kind of data; ``jaxtele.dtw``'s choice of path is checked per backend. Tiny sizes whose padding exercises
 every path of the kernel: rows not a multiple of the rows per step, columns not a multiple of
 the strip, several forward and backward strips, the sequences swapped (N > M).
 """
@@ -10,48 +12,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from jaxtele import dtw as D
+from jaxtele.kernels import soft_dtw as K
 from jaxtele.kernels import soft_dtw_pallas as P
+
+import reference
 
 GAMMA = 0.7
 # 2 rows per step over 5 rows (one padding row); strips of 4 forward, 2 backward over 7 columns
 SETTINGS = P.Settings(pairs=8, strip=4, strip_bwd=2, rows_per_step=2, interpret=True)
 
 
-def softmin(vals, gamma):
-    vals = np.asarray(vals)
-    mn = vals.min()
-    if not np.isfinite(mn):
-        return np.inf
-    return mn - gamma * np.log(np.sum(np.exp(-(vals - mn) / gamma)))
-
-
 def ref_value_grad(x, y, gamma):
-    """float64 soft-DTW value and gradients wrt x and y."""
-    n, m = len(x), len(y)
-    d = ((x[:, None, :] - y[None, :, :]) ** 2).sum(-1)
-    r = np.full((n + 2, m + 2), np.inf)
-    r[0, 0] = 0.0
-    for i in range(1, n + 1):
-        for j in range(1, m + 1):
-            r[i, j] = d[i - 1, j - 1] + softmin([r[i - 1, j - 1], r[i - 1, j], r[i, j - 1]], gamma)
-    value = r[n, m]
-    dd = np.zeros((n + 2, m + 2))
-    dd[1:n + 1, 1:m + 1] = d
-    r[:, m + 1] = -np.inf
-    r[n + 1, :] = -np.inf
-    r[n + 1, m + 1] = r[n, m]
-    e = np.zeros((n + 2, m + 2))
-    e[n + 1, m + 1] = 1.0
-    for j in range(m, 0, -1):
-        for i in range(n, 0, -1):
-            a = np.exp((r[i + 1, j] - r[i, j] - dd[i + 1, j]) / gamma)
-            b = np.exp((r[i, j + 1] - r[i, j] - dd[i, j + 1]) / gamma)
-            c = np.exp((r[i + 1, j + 1] - r[i, j] - dd[i + 1, j + 1]) / gamma)
-            e[i, j] = e[i + 1, j] * a + e[i, j + 1] * b + e[i + 1, j + 1] * c
-    e = e[1:n + 1, 1:m + 1]
-    gx = 2.0 * (e.sum(1)[:, None] * x - e @ y)
-    gy = 2.0 * (e.sum(0)[:, None] * y - e.T @ x)
-    return value, gx, gy
+    """float64 soft-DTW value and gradients wrt x and y of one pair."""
+    return reference.soft_dtw_value_grad(x, y, gamma)
 
 
 def batch(n, m, b, seed):
@@ -124,3 +98,76 @@ def test_value_and_grad_over_several_launches():
         np.testing.assert_allclose(np.asarray(gx[k]), rgx, rtol=1e-4, atol=1e-5 * np.abs(rgx).max())
         np.testing.assert_allclose(np.asarray(gy[k]), rgy, rtol=1e-4, atol=1e-5 * np.abs(rgy).max())
 
+
+
+def random_walks(b, n, m, seed):
+    """The bench's data (experiments/bench_gpu.py): 3-D random walks of steps N(0, 0.1^2)."""
+    rng = np.random.default_rng(seed)
+    return (np.cumsum(rng.normal(size=(b, n, 3)) * 0.1, axis=1),
+            np.cumsum(rng.normal(size=(b, m, 3)) * 0.1, axis=1))
+
+
+@pytest.mark.parametrize("path", ["pallas", "scan"])
+def test_float32_paths_match_float64_on_random_walks(path):
+    """gamma 0.1 on random walks (the bench's setting, small): both float32 paths within float32
+    rounding of the float64 value and gradient, and nested vmap (2 x 3 pairs) equal to one vmap."""
+    gamma = 0.1
+    x, y = random_walks(6, 9, 11, seed=5)
+    if path == "pallas":
+        one = lambda a, b: P.soft_dtw(a, b, gamma, SETTINGS)  # noqa: E731
+    else:
+        one = lambda a, b: K.soft_dtw(a, b, gamma)  # noqa: E731
+    vg = jax.value_and_grad(one, argnums=(0, 1))
+    xf, yf = jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)
+    v, (gx, gy) = jax.jit(jax.vmap(vg))(xf, yf)
+    rv, rgx, rgy = reference.soft_dtw_value_grad(x, y, gamma)
+    np.testing.assert_allclose(np.asarray(v), rv, rtol=1e-5, atol=1e-5)
+    for k in range(6):
+        for got, want in ((gx[k], rgx[k]), (gy[k], rgy[k])):
+            np.testing.assert_allclose(np.asarray(got), want, rtol=1e-3, atol=2e-5 * np.abs(want).max())
+    v2, (gx2, _) = jax.jit(jax.vmap(jax.vmap(vg)))(xf.reshape(2, 3, 9, 3), yf.reshape(2, 3, 11, 3))
+    np.testing.assert_allclose(np.asarray(v2).ravel(), np.asarray(v), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(gx2).reshape(gx.shape), np.asarray(gx), rtol=1e-5, atol=1e-6)
+
+
+def test_reference_batched_equals_per_pair():
+    x, y = random_walks(3, 4, 6, seed=6)
+    v, gx, gy = reference.soft_dtw_value_grad(x, y, 0.3)
+    for k in range(3):
+        table = reference.dtw_table(x[k], y[k], 0.3)
+        np.testing.assert_allclose(v[k], table[-1, -1], rtol=1e-12)
+        # the gradient by central differences of the float64 value
+        eps, num = 1e-6, np.zeros_like(x[k])
+        for i in range(4):
+            for d in range(3):
+                xp, xm = x[k].copy(), x[k].copy()
+                xp[i, d] += eps
+                xm[i, d] -= eps
+                num[i, d] = (reference.dtw_table(xp, y[k], 0.3)[-1, -1]
+                             - reference.dtw_table(xm, y[k], 0.3)[-1, -1]) / (2 * eps)
+        np.testing.assert_allclose(gx[k], num, rtol=1e-5, atol=1e-8)
+
+
+@pytest.mark.parametrize("backend, dtype, band, traced, want", [
+    ("cpu", jnp.float32, None, False, "scan"),        # CPU: unchanged, the scan wavefront
+    ("gpu", jnp.float32, None, False, "pallas"),      # GPU: the fused kernel (faster at every size)
+    ("gpu", jnp.float64, None, False, "scan"),        # the kernel computes in float32 only
+    ("gpu", jnp.float32, 3, False, "scan"),           # no Sakoe-Chiba band in the kernel
+    ("gpu", jnp.float32, None, True, "scan"),         # gamma traced (e.g. differentiated): static there
+    ("tpu", jnp.float32, None, False, "scan"),
+])
+def test_soft_dtw_path_choice(backend, dtype, band, traced, want):
+    x = jnp.zeros((5, 3), dtype)
+    if not traced:
+        assert D.soft_dtw_path(x, x, 0.1, band, backend=backend) == want
+        return
+    got = []
+    jax.jit(lambda g: got.append(D.soft_dtw_path(x, x, g, band, backend=backend)) or g)(0.1)
+    assert got == [want]
+
+
+def test_soft_dtw_on_cpu_is_the_scan_kernel():
+    x, y = random_walks(1, 6, 8, seed=7)
+    xf, yf = jnp.asarray(x[0], jnp.float32), jnp.asarray(y[0], jnp.float32)
+    assert jax.default_backend() == "cpu"
+    np.testing.assert_array_equal(np.asarray(D.soft_dtw(xf, yf, 0.1)), np.asarray(jax.jit(K.soft_dtw)(xf, yf, 0.1)))
