@@ -1,32 +1,39 @@
-"""GPU benchmarks of issue 19 in one process: every hot path against its floor and its peer.
+"""GPU benchmarks in one process: every hot path against its floor and its peer.
 
-    . experiments/gpu_setup.sh && python experiments/bench_gpu.py [--tiny] [--budget 540] [--mjx-batches 4096,16384]
-        [--only floors,soft_dtw,mjx,hsmm,sweep,riccati] [--out DIR]
+    . experiments/gpu_setup.sh && python experiments/bench_gpu.py [--tiny] [--budget 530]
+        [--only floors,soft_dtw,hsmm,riccati,mjx,sweep] [--dtw-sizes 10000,100000]
+        [--mjx-batches 65536] [--sweep-physics kinematic] [--commit HASH] [--out DIR]
     python experiments/bench_gpu.py --render experiments/results/gpu [--commit HASH] --write
         (here, afterwards: every run's raw files copied under experiments/results/gpu/; runs of one
         card and date merge into one section per card)
     python experiments/bench_gpu.py --unrun REASON      (no GPU could be had: say so in BENCHMARKS.md)
 
 Sections, each guarded (an exception or an out-of-memory is recorded and the next one runs) and
-given a share of the time budget; raw results go to OUT/gpu_results.json after every
-measurement (OUT: --out, else $OUT, else .), a log to OUT/gpu_log.txt.
+given a share of the time budget (SECTIONS; the defaults fit one run in 9 minutes on an H100 or
+H200); raw results go to OUT/gpu_results.json after every measurement (OUT: --out, else $OUT,
+else .), a log to OUT/gpu_log.txt. --tiny: tiny sizes, a CPU smoke run of every section.
 
 floors: the card's ceilings, measured: device copy bandwidth (x + 1 over 1 GiB, bytes read +
     written), float32 matrix rate (8192^3 at precision HIGHEST, and the default precision), and
     the rate of XLA's transcendentals (a fused chain of log(1 + exp(-x)) over 16 M elements).
 soft_dtw: value and value+gradient (wrt x and y) of 128 x 128 pairs in 3-D, gamma 0.1, float32,
-    at 1,000 / 10,000 / 100,000 pairs: ``jaxtele.dtw.soft_dtw`` vmapped (the lax.scan wavefront of
-    ``jaxtele.kernels.soft_dtw``), the fused Pallas kernel ``jaxtele.kernels.soft_dtw_pallas``
-    where it imports, and ott-jax's ``SoftDTW`` on the same data; agreement with ott-jax.
+    at 10,000 / 100,000 pairs: the fused Pallas kernel ``jaxtele.kernels.soft_dtw_pallas`` (the
+    path ``jaxtele.dtw.soft_dtw`` takes on a GPU), ott-jax's ``SoftDTW`` and the lax.scan
+    wavefront ``jaxtele.kernels.soft_dtw``; first calls split into lowering and compiling; the
+    per-pair difference to ott-jax (median, 99th percentile, largest); a float64 check of a few
+    pairs on the host (``float64_check``), ott-jax again at matmul precision "highest"; the
+    kernel's compile time at a smaller unrolling, if time is left.
 hsmm: the explicit-duration HSMM forward pass (``jaxtele.kernels.hsmm.forward`` vmapped over
     sequences, K=6, Dmax=60, T=200) against its bandwidth and transcendental floors; EM
     (``jaxtele.hsmm.fit``, 15 x 200 x 6, K=6, Dmax=60) with 1,000 restarts vmapped vs 1 restart.
 riccati: ``jaxtele.lqr.riccati`` (n=6, m=3, horizon 100) vmapped over batches of problems.
-mjx: bare MJX physics of the pointing scene (``vmap(mjx.step)`` in a scan) at 4,096 / 16,384
-    worlds, and closed-loop pointing trials (15 s, MJX physics, the paper-001 loop) at 4,096 and
-    16,384 trials through ``jaxtele.pipeline`` (``closed_loop`` below is the only place that
-    touches it), with the ratio to bare physics.
-sweep: 100 points (arbiter.alpha_min) x 1,024 trials, kinematic and MJX, trial evaluations/s.
+mjx: the pointing scene at the shipped MJX settings and faster ones (MJX_SETTINGS): bare physics
+    at 65,536 worlds (the ceiling, and the joint trajectories against the shipped settings'), then
+    closed-loop pointing trials (15 s, the paper-001 loop through ``jaxtele.pipeline``) at 65,536
+    trials for the shipped settings and the fastest setting that tracks them, on the same trials:
+    wall time, compile time, trials per minute, the metrics with their 95 % intervals.
+sweep: 100 points (arbiter.alpha_min) x 1,024 trials, kinematic (and MJX with --sweep-physics),
+    trial evaluations/s.
 """
 from __future__ import annotations
 
@@ -203,11 +210,13 @@ def floor_s(bytes_=0.0, flops=0.0, transc=0.0):
 
 
 def soft_dtw_methods(gamma):
-    """{name: (value fn, value+grad fn)} of the batched methods: ours, Pallas (if present), ott."""
-    from jaxtele import dtw
-    ours = lambda a, b: dtw.soft_dtw(a, b, gamma)  # noqa: E731
+    """{name: one-pair fn (x, y) -> ()}: the fused Pallas kernel (if it imports), ott-jax (if
+    installed), the lax.scan wavefront ("jaxtele": ``jaxtele.kernels.soft_dtw``, the path
+    ``jaxtele.dtw`` takes off the GPU). The fused kernel first: when time runs short, the slower
+    methods are the ones left out."""
+    from jaxtele.kernels import soft_dtw as K
     out = {}
-    try:  # the fused kernel first: when time runs short, the slower methods are the ones left out
+    try:
         from jaxtele.kernels import soft_dtw_pallas as P
         out["jaxtele pallas"] = lambda a, b: P.soft_dtw(a, b, gamma)  # noqa: E731
     except ImportError as e:
@@ -218,15 +227,95 @@ def soft_dtw_methods(gamma):
         out["ott-jax"] = lambda a, b: ott(a, b)  # noqa: E731
     except ImportError as e:
         log(f"soft_dtw: no ott-jax ({e})")
-    out["jaxtele"] = ours
-    return {k: (jax.jit(jax.vmap(f)), jax.jit(jax.vmap(jax.value_and_grad(f, argnums=(0, 1)))))
-            for k, f in out.items()}
+    out["jaxtele"] = lambda a, b: K.soft_dtw(a, b, gamma)  # noqa: E731
+    return out
+
+
+def batched(f):
+    """(value fn, value+grad fn) of a one-pair fn, vmapped, not yet jitted."""
+    return jax.vmap(f), jax.vmap(jax.value_and_grad(f, argnums=(0, 1)))
+
+
+def measure_split(section, key, fn, *args, repeats=3, extra=None):
+    """Like ``measure`` with the first call split: lower_s (tracing and lowering), compile_s
+    (XLA and, for Pallas, Triton), then the steady best of ``repeats`` runs."""
+    try:
+        t = time.perf_counter()
+        lowered = jax.jit(fn).lower(*args)
+        lower_s = time.perf_counter() - t
+        t = time.perf_counter()
+        compiled = lowered.compile()
+        compile_s = time.perf_counter() - t
+        _, best, out = timed(compiled, *args, repeats=repeats)
+    except Exception as e:  # noqa: BLE001
+        log(f"  {key}: {err_text(e)}")
+        record(section, key, {"error": err_text(e), "oom": is_oom(e)})
+        return None
+    row = {"lower_s": lower_s, "compile_s": compile_s, "first_s": lower_s + compile_s, "s": best,
+           **(extra or {})}
+    record(section, key, row)
+    log(f"  {key}: {best * 1e3:.3f} ms (lower {lower_s:.1f} s, compile {compile_s:.1f} s)")
+    return out
+
+
+def per_pair_rel(v, g, ref_v, ref_g):
+    """Per-pair relative differences (NumPy): value |v - r| / (1 + |r|); each gradient
+    max_i |g - r| / max_i |r| over the pair's entries. Returns {value, dx, dy} arrays (pairs,)."""
+    out = {"value": np.abs(np.asarray(v, np.float64) - ref_v) / (1.0 + np.abs(ref_v))}
+    if g is not None and ref_g is not None:
+        for name, a, b in (("dx", g[0], ref_g[0]), ("dy", g[1], ref_g[1])):
+            a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+            out[name] = np.abs(a - b).max(axis=(1, 2)) / np.abs(b).max(axis=(1, 2))
+    return out
+
+
+def summary(rel):
+    """{name_median, name_p99, name_max} of per_pair_rel's arrays."""
+    return {f"{k}_{q}": float(f(v)) for k, v in rel.items()
+            for q, f in (("median", np.median), ("p99", lambda a: np.quantile(a, 0.99)), ("max", np.max))}
+
+
+def float64_check(s, pairs, x, y, gamma, outs, methods):
+    """Which path is right: a few pairs recomputed in float64 on the host (tests/reference.py),
+    each method's float32 result on those pairs compared with it, and ott-jax again at matmul
+    precision "highest" (its squared Euclidean cost is |x|^2 + |y|^2 - 2 <x, y>, a dot product:
+    at the GPU's default precision that runs in TF32, 10 mantissa bits). The pairs: the 4 where
+    the Pallas kernel and ott-jax differ most in value, the 4 where their x-gradients differ most,
+    and the first 4 (12 or fewer)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    import reference
+    pick = list(range(min(4, pairs)))
+    a, b = outs.get(("jaxtele pallas", "grad")) or outs.get(("jaxtele", "grad")), outs.get(("ott-jax", "grad"))
+    if a is not None and b is not None:
+        rel = per_pair_rel(a[0], a[1], np.asarray(b[0], np.float64), b[1])
+        pick += [int(i) for i in np.argsort(rel["value"])[-4:]] + [int(i) for i in np.argsort(rel["dx"])[-4:]]
+    pick = sorted(set(pick))
+    xs, ys = np.asarray(x[np.asarray(pick)], np.float64), np.asarray(y[np.asarray(pick)], np.float64)
+    t = time.perf_counter()
+    rv, rdx, rdy = reference.soft_dtw_value_grad(xs, ys, gamma)
+    row = {"pairs": pick, "reference_s": time.perf_counter() - t}
+    idx = jnp.asarray(pick)
+    for name in methods:
+        g = outs.get((name, "grad"))
+        if g is None:
+            continue
+        rel = per_pair_rel(g[0][idx], (g[1][0][idx], g[1][1][idx]), rv, (rdx, rdy))
+        row[name] = {k: float(v.max()) for k, v in rel.items()}
+    if "ott-jax" in methods:
+        with jax.default_matmul_precision("highest"):
+            f = jax.jit(batched(methods["ott-jax"])[1])
+            v, g = f(jnp.asarray(xs, jnp.float32), jnp.asarray(ys, jnp.float32))
+        rel = per_pair_rel(v, g, rv, (rdx, rdy))
+        row["ott-jax highest"] = {k: float(v.max()) for k, v in rel.items()}
+    record(s, f"{pairs}/float64", row)
+    log(f"  float64 check on {len(pick)} pairs: " + "; ".join(
+        f"{k} {v}" for k, v in row.items() if isinstance(v, dict)))
 
 
 def bench_soft_dtw():
     s = "soft_dtw"
     length, dim, gamma = (16, 3, 0.1) if STATE["tiny"] else (128, 3, 0.1)
-    sizes = (8, 24) if STATE["tiny"] else (1000, 10000, 100000)
+    sizes = (8, 24) if STATE["tiny"] else STATE["dtw_sizes"]
     record(s, "config", {"length": length, "dim": dim, "gamma": gamma, "sizes": sizes})
     methods = soft_dtw_methods(gamma)
     rng = np.random.default_rng(0)
@@ -246,33 +335,55 @@ def bench_soft_dtw():
         record(s, f"{pairs}/floor", {"value_s": fl, "value_terms": terms, "grad_s": fl_g,
                                      "grad_terms": terms_g, "cells": cells})
         outs = {}
-        for name, (fv, fg) in methods.items():
+        for name, f in methods.items():
+            fv, fg = batched(f)
             reps = 5 if pairs <= 1000 else 3
-            outs[name, "value"] = measure(s, f"{pairs}/{name}/value", fv, x, y, repeats=reps,
-                                          extra={"cells": cells})
-            outs[name, "grad"] = measure(s, f"{pairs}/{name}/value+grad", fg, x, y, repeats=reps,
-                                         extra={"cells": cells})
+            v = measure_split(s, f"{pairs}/{name}/value", fv, x, y, repeats=reps, extra={"cells": cells})
+            free(v)
+            outs[name, "grad"] = measure_split(s, f"{pairs}/{name}/value+grad", fg, x, y, repeats=reps,
+                                               extra={"cells": cells})
             if left() < 30:
                 break
-        ref = outs.get(("ott-jax", "value"))
-        refg = outs.get(("ott-jax", "grad"))
+        ref = outs.get(("ott-jax", "grad"))
         for name in methods:
-            v, g = outs.get((name, "value")), outs.get((name, "grad"))
-            if name == "ott-jax" or v is None:
+            g = outs.get((name, "grad"))
+            if name == "ott-jax" or g is None:
                 continue
             agree = {}
             if ref is not None:
-                agree["value_rel"] = float(jnp.max(jnp.abs(v - ref) / (1.0 + jnp.abs(ref))))
-            if g is not None and refg is not None:
-                agree["dx_rel"] = float(jnp.max(jnp.abs(g[1][0] - refg[1][0])) / jnp.max(jnp.abs(refg[1][0])))
-                agree["dy_rel"] = float(jnp.max(jnp.abs(g[1][1] - refg[1][1])) / jnp.max(jnp.abs(refg[1][1])))
-            if name != "jaxtele" and outs.get(("jaxtele", "value")) is not None:
-                agree["value_vs_jaxtele"] = float(jnp.max(jnp.abs(v - outs["jaxtele", "value"])
-                                                          / (1.0 + jnp.abs(outs["jaxtele", "value"]))))
+                agree.update(summary(per_pair_rel(g[0], g[1], np.asarray(ref[0], np.float64), ref[1])))
+            if name != "jaxtele" and outs.get(("jaxtele", "grad")) is not None:
+                sc = outs["jaxtele", "grad"]
+                agree.update({f"vs_jaxtele_{k}": v for k, v in summary(
+                    per_pair_rel(g[0], g[1], np.asarray(sc[0], np.float64), sc[1])).items()
+                    if k.endswith("max")})
             record(s, f"{pairs}/{name}/agreement", agree)
             log(f"  {name} agreement {agree}")
-        del outs, ref, refg
+        if left() > 20:
+            try:
+                float64_check(s, pairs, x, y, gamma, outs, methods)
+            except Exception as e:  # noqa: BLE001
+                log(f"  float64 check: {err_text(e)}")
+                record(s, f"{pairs}/float64", {"error": err_text(e)})
+        del outs, ref
         free(x, y)
+    if left() > 90 and "jaxtele pallas" in methods:
+        pallas_compile_profile(s, length, dim, gamma, sizes[0])
+
+
+def pallas_compile_profile(s, length, dim, gamma, pairs):
+    """Compile time of the fused kernel against its unrolling: strips of 16 columns (8 backward)
+    and one row per step instead of 32 (16) and 2, at the first size; its steady time too."""
+    from jaxtele.kernels import soft_dtw_pallas as P
+    st = P.Settings(strip=16, strip_bwd=8, rows_per_step=1)
+    rng = np.random.default_rng(1)
+    x = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
+    y = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
+    fv, fg = batched(lambda a, b: P.soft_dtw(a, b, gamma, st))
+    cells = pairs * length * length
+    free(measure_split(s, f"{pairs}/pallas strip16 rows1/value", fv, x, y, extra={"cells": cells}))
+    if left() > 45:
+        measure_split(s, f"{pairs}/pallas strip16 rows1/value+grad", fg, x, y, extra={"cells": cells})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -369,27 +480,82 @@ def bench_riccati():
 # (e) MJX: bare physics and the closed loop
 
 
-def bare_physics(batch, n_steps):
-    """Steps/s of a bare vmap(mjx.step) scan over ``batch`` worlds of the pointing scene."""
+# MJX settings of the pointing scene, (name, physics substeps per 20 ms control period, flags
+# disabled): the shipped scene (2 ms, 10 substeps: its geoms have contype = conaffinity = 0 and
+# its joint limits are disabled, so the constraint solver has no rows and its iterations do not
+# matter) and faster ones with the same 20 ms period: contact and constraint code paths off, and
+# 5 / 4 / 2 substeps of 4 / 5 / 10 ms (implicitfast integrates the actuators' damping implicitly,
+# not their stiffness: kp 1000 on the shoulder joints limits the timestep).
+MJX_SETTINGS = (("shipped", 10, ()), ("4ms", 5, ("contact", "constraint")),
+                ("5ms", 4, ("contact", "constraint")), ("10ms", 2, ("contact", "constraint")))
+# rad: a screen, not the test. The fastest setting whose bare joint trajectories stay within it of
+# the shipped ones (a sharp start from the home pose included) goes to the closed loop, where the
+# metrics on the same trials decide; on the CPU smoke run (5 periods) 4 ms differed by 0.10 rad
+# (OUR VALUE)
+TRACK_TOL = 0.2
+
+
+def pointing_scene(name, substeps, disabled):
+    """The scene name of the pointing scene at these settings ("pointing" for the shipped ones):
+    a copy of its MJCF with the timestep 20 ms / substeps and the named flags disabled,
+    registered through ``robots.register_user_scene``."""
+    import re
+    import tempfile
+    from importlib import resources
+
+    from jaxtele.sim import robots
+    if name == "shipped":
+        return "pointing"
+    out = Path(tempfile.mkdtemp(prefix=f"pointing-{name}-"))
+    assets = resources.files("jaxtele.sim") / "assets"
+    # the top file's name differs per setting: register_user_scene names a scene by it (and by
+    # its bytes, which the included file's settings do not change)
+    top = out / f"scene_pointing_{name}.xml"
+    top.write_text((assets / "scene_pointing.xml").read_text())
+    (out / "baxter_dual.xml").write_text((assets / "baxter_dual.xml").read_text())
+    xml = (out / "baxter_dual.xml").read_text()
+    dt = 0.02 / substeps
+    xml, n = re.subn(r'timestep="[0-9.]+"', f'timestep="{dt:g}"', xml, count=1)
+    flags = " ".join(f'{k}="disable"' for k in ("limit",) + tuple(disabled))
+    xml, n2 = re.subn(r'<flag limit="disable"/>', f"<flag {flags}/>", xml, count=1)
+    if n != 1 or n2 != 1:
+        raise RuntimeError("pointing scene: option line not found")
+    (out / "baxter_dual.xml").write_text(xml)
+    return robots.register_user_scene(top, robots.ROBOTS["baxter_dual"])
+
+
+def bare_physics(scene, batch, periods, substeps):
+    """Bare ``vmap(mjx.step)`` over ``batch`` worlds of ``scene`` for ``periods`` control periods
+    of ``substeps`` steps, each world's actuator targets a sinusoid held per period (the same for
+    every setting). Returns (row, qpos per period of the first 256 worlds (periods, 256, nq))."""
     from mujoco import mjx
 
     from jaxtele.sim import robots
-    mj_model, mjx_model, _ = robots.load_scene("pointing")
+    mj_model, mjx_model, robot = robots.load_scene(scene)
     rng = np.random.default_rng(0)
     lo, hi = mj_model.actuator_ctrlrange[:, 0], mj_model.actuator_ctrlrange[:, 1]
-    ctrl = jnp.asarray(rng.uniform(lo, hi, (batch, mj_model.nu)) * 0.3, jnp.float32)
-    d0 = mjx.make_data(mjx_model)
-    data = jax.vmap(lambda u: d0.replace(ctrl=u))(ctrl)
+    mid, amp = (lo + hi) / 2, (hi - lo) / 2 * 0.3
+    phase = jnp.asarray(rng.uniform(0, 2 * np.pi, (batch, mj_model.nu)), jnp.float32)
+    d0 = robots.home_data(mjx_model, robot)
+    data = jax.vmap(lambda _: d0)(jnp.arange(batch))
+    t_k = jnp.arange(periods, dtype=jnp.float32) * 0.02
 
     @jax.jit
     def rollout(d):
         step = jax.vmap(lambda d: mjx.step(mjx_model, d))
-        return jax.lax.scan(lambda d, _: (step(d), None), d, None, length=n_steps)[0].qpos
 
-    first, best, q = timed(rollout, data, repeats=2)
-    return {"batch": batch, "steps": n_steps, "first_s": first, "s": best,
-            "steps_per_s": batch * n_steps / best, "finite": bool(jnp.all(jnp.isfinite(q))),
-            "timestep": float(mj_model.opt.timestep)}
+        def period(d, t):
+            d = d.replace(ctrl=jnp.asarray(mid + amp * jnp.sin(2 * np.pi * 0.5 * t + phase), d.ctrl.dtype))
+            d = jax.lax.scan(lambda d, _: (step(d), None), d, None, length=substeps)[0]
+            return d, d.qpos[:256]
+        return jax.lax.scan(period, d, t_k)[1]
+
+    first, best, q = timed(rollout, data, repeats=1)
+    steps = batch * periods * substeps
+    return ({"batch": batch, "periods": periods, "substeps": substeps, "first_s": first, "s": best,
+             "steps_per_s": steps / best, "sim_s_per_s": batch * periods * 0.02 / best,
+             "finite": bool(jnp.all(jnp.isfinite(q))), "timestep": float(mj_model.opt.timestep)},
+            np.asarray(q))
 
 
 def closed_loop(cfg, physics, n, values=None, start=0):
@@ -423,54 +589,84 @@ def cfg_get(cfg, table, key, default=None):
         return default
 
 
+def interval(a):
+    """(mean, half-width of the normal 95 % interval of the mean) of a 1-D array."""
+    a = np.asarray(a, np.float64)
+    return float(a.mean()), float(1.96 * a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else 0.0
+
+
 def bench_mjx():
+    """Bare physics at each setting (its ceiling, and its joint trajectories against the shipped
+    settings'), then the closed loop at the shipped settings and at the fastest setting that
+    tracks them within TRACK_TOL, on the same trials: wall time, compile time (first call minus
+    the steady call), and the metrics with their 95 % intervals and the paired differences."""
+    import dataclasses
     s = "mjx"
-    batches = (16, 32) if STATE["tiny"] else STATE["mjx_batches"]
-    n_steps = 20 if STATE["tiny"] else 500
-    for b in batches:
+    batch = 32 if STATE["tiny"] else max(STATE["mjx_batches"])
+    periods = 5 if STATE["tiny"] else 50
+    scenes, q_ref, ok = {}, None, []
+    for name, substeps, disabled in MJX_SETTINGS:
         if left() < 30:
             break
         try:
-            r = bare_physics(b, n_steps)
-            record(s, f"bare/{b}", r)
-            log(f"bare MJX {b} worlds: {r['steps_per_s'] / 1e6:.1f} M steps/s (first {r['first_s']:.1f} s)")
+            scenes[name] = pointing_scene(name, substeps, disabled)
+            r, q = bare_physics(scenes[name], batch, periods, substeps)
+            if q_ref is None:
+                q_ref = q
+            r["max_dq_vs_shipped"] = float(np.abs(q - q_ref).max())
+            r.update(disabled=list(disabled))
+            record(s, f"bare/{name}/{batch}", r)
+            log(f"bare MJX {name} {batch} worlds: {r['steps_per_s'] / 1e6:.1f} M steps/s, "
+                f"{r['sim_s_per_s']:,.0f} simulated s/s, max |dq| {r['max_dq_vs_shipped']:.2e} (first {r['first_s']:.1f} s)")
+            if r["finite"] and r["max_dq_vs_shipped"] <= TRACK_TOL:
+                ok.append((r["sim_s_per_s"], name, substeps))
         except Exception as e:  # noqa: BLE001
-            record(s, f"bare/{b}", {"error": err_text(e), "oom": is_oom(e)})
-            log(f"bare MJX {b}: {err_text(e)}")
+            record(s, f"bare/{name}/{batch}", {"error": err_text(e), "oom": is_oom(e)})
+            log(f"bare MJX {name}: {err_text(e)}")
     cfg = pointing_cfg()
     t = time.perf_counter()
     p, run, _ = closed_loop(cfg, "mjx", 1)
     record(s, "build_s", time.perf_counter() - t)
-    horizon_s = cfg_get(cfg, "task", "timeout")
-    n_ctrl = getattr(p, "n_steps", None) or (cfg.get("n_steps") if isinstance(cfg, dict) else getattr(cfg, "n_steps", None))
-    if not n_ctrl and horizon_s:
-        n_ctrl = int(round(float(horizon_s) / 0.02))   # 50 Hz control
-    n_ctrl = int(n_ctrl) if n_ctrl else None
-    substeps = int(getattr(getattr(p, "control", None), "n_substeps", 10))
-    record(s, "loop", {"control_steps": n_ctrl, "substeps": substeps, "horizon_s": horizon_s})
+    n_ctrl = int(p.n_steps)
+    record(s, "loop", {"control_steps": n_ctrl, "substeps": int(p.control.n_substeps),
+                       "horizon_s": cfg_get(cfg, "task", "timeout"), "track_tol": TRACK_TOL})
     from jaxtele import pipeline
-    for b in batches:
+    keys = pipeline.trial_keys(cfg, 0, batch)
+    fastest = [x for x in sorted(ok, reverse=True) if x[1] != "shipped"][:1]
+    metrics = {}
+    for name, substeps in [("shipped", int(p.control.n_substeps))] + [(n, k) for _, n, k in fastest]:
         if left() < 60:
-            record(s, f"closed/{b}", {"skipped": "budget"})
+            record(s, f"closed/{name}/{batch}", {"skipped": "budget"})
             break
-        keys = pipeline.trial_keys(cfg, 0, b)
+        loop = p if name == "shipped" else dataclasses.replace(
+            p, task=dataclasses.replace(p.task, scene=scenes[name]),
+            control=p.control._replace(n_substeps=substeps))
         try:
-            first, best, m = timed(lambda k: run({}, k), keys, repeats=1)
+            first, best, m = timed(lambda k, loop=loop: pipeline.evaluate(loop, {}, k), keys, repeats=1)
         except Exception as e:  # noqa: BLE001
-            record(s, f"closed/{b}", {"error": err_text(e), "oom": is_oom(e)})
-            log(f"closed loop {b}: {err_text(e)}")
+            record(s, f"closed/{name}/{batch}", {"error": err_text(e), "oom": is_oom(e)})
+            log(f"closed loop {name} {batch}: {err_text(e)}")
             continue
-        row = {"trials": b, "first_s": first, "s": best, "trials_per_s": b / best,
-               "physics_steps_per_s": b * (n_ctrl or 0) * substeps / best}
-        for key in ("success", "completion_time"):
-            if key in m:
-                row[key] = float(jnp.mean(jnp.asarray(m[key], jnp.float32)))
-        bare = RESULTS["sections"][s].get(f"bare/{b}", {}).get("steps_per_s")
+        metrics[name] = {k: np.asarray(m[k], np.float64) for k in ("success", "completion_time", "path_length")
+                         if k in m}
+        row = {"trials": batch, "first_s": first, "s": best, "compile_s": first - best,
+               "trials_per_s": batch / best, "trials_per_min": 60 * batch / best,
+               "physics_steps_per_s": batch * n_ctrl * substeps / best, "substeps": substeps}
+        for k, v in metrics[name].items():
+            row[k], row[f"{k}_ci"] = interval(v)
+        bare = RESULTS["sections"][s].get(f"bare/{name}/{batch}", {}).get("steps_per_s")
         if bare:
             row["vs_bare"] = row["physics_steps_per_s"] / bare
-        record(s, f"closed/{b}", row)
-        log(f"closed loop {b} trials: {best:.1f} s wall ({first:.1f} s first call), "
-            f"{row['physics_steps_per_s'] / 1e6:.2f} M physics steps/s, vs bare {row.get('vs_bare')}")
+        if name != "shipped" and "shipped" in metrics:
+            for k, v in metrics[name].items():
+                d_mean, d_ci = interval(v - metrics["shipped"][k])
+                row[f"{k}_diff"], row[f"{k}_diff_ci"] = d_mean, d_ci
+                ref_mean, ref_ci = interval(metrics["shipped"][k])
+                row[f"{k}_within"] = bool(abs(row[k] - ref_mean) <= ref_ci)
+        record(s, f"closed/{name}/{batch}", row)
+        log(f"closed loop {name} {batch} trials: {best:.1f} s wall (compile {first - best:.1f} s), "
+            f"{row['trials_per_min']:,.0f} trials/min, vs bare {row.get('vs_bare')}, "
+            + ", ".join(f"{k} {row[k]:.4f} +- {row[k + '_ci']:.4f}" for k in metrics[name]))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -491,8 +687,9 @@ def bench_sweep():
     mjx_chunks = [big] * -(-total // big)      # the last chunk padded: no compile of a new size
     plans = {"kinematic": [total // 5] * 5 if not STATE["tiny"] else [16, 16],
              "mjx": mjx_chunks if not STATE["tiny"] else [16, 16]}
-    for physics, chunks in plans.items():
-        if left() < 60:
+    for physics in STATE["sweep_physics"]:
+        chunks = plans[physics]
+        if left() < 30:
             record(s, physics, {"skipped": "budget"})
             continue
         try:
@@ -542,6 +739,48 @@ def _ms(row):
     if "error" in row:
         return "OOM" if row.get("oom") else "failed"
     return f"{row['s'] * 1e3:,.2f}"
+
+
+def render_mjx_settings(m) -> list:
+    """Lines of the MJX-settings tables (bare/<setting>/<batch>, closed/<setting>/<batch>)."""
+    bare = {k: v for k, v in m.items() if k.startswith("bare/") and k.count("/") == 2}
+    closed = {k: v for k, v in m.items() if k.startswith("closed/") and k.count("/") == 2}
+    if not bare and not closed:
+        return []
+    loop = m.get("loop", {})
+    out = ["#### MJX settings of the pointing scene: bare ceiling, and the closed loop on the same trials", "",
+           "| setting | substeps x timestep | flags off | worlds | bare M steps/s | bare simulated s/s | "
+           "max joint difference to shipped, rad |", "| --- | --- | --- | ---: | ---: | ---: | ---: |"]
+    for k, r in bare.items():
+        name, b = k.split("/")[1:]
+        if "s" not in r:
+            out.append(f"| {name} | | | {int(b):,} | {_ms(r)} | | |")
+            continue
+        out.append(f"| {name} | {r['substeps']} x {r['timestep'] * 1e3:g} ms | {', '.join(['limit'] + r.get('disabled', []))} | "
+                   f"{int(b):,} | {r['steps_per_s'] / 1e6:,.1f} | {r['sim_s_per_s']:,.0f} | {r['max_dq_vs_shipped']:.1e} |")
+    out += ["", f"Bare: {next(iter(bare.values()), {}).get('periods', '')} control periods of 20 ms, each world's "
+            "actuator targets a 0.5 Hz sinusoid of random phase (30 % of the range) held per period; the joint "
+            "difference is over the first 256 worlds and every period. A setting goes to the closed loop when it "
+            f"stays within {loop.get('track_tol', TRACK_TOL)} rad (OUR VALUE); the fastest such one is run.", ""]
+    if closed:
+        out += ["| setting | trials | wall s | compile s | trials / min | loop / bare | success | completion time s | "
+                "path length m | paired difference to shipped (completion s / path m) |",
+                "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"]
+        for k, r in closed.items():
+            name, b = k.split("/")[1:]
+            if "s" not in r:
+                out.append(f"| {name} | {int(b):,} | {r.get('skipped') or _ms(r)} | | | | | | | |")
+                continue
+            ci = lambda n, f="{:.3f}": (f"{f.format(r[n])} +- {f.format(r[n + '_ci'])}" if n in r else "")  # noqa: E731
+            diff = " / ".join(f"{r[n + '_diff']:+.3f} +- {r[n + '_diff_ci']:.3f}" + (" (within)" if r.get(n + "_within") else " (outside)")
+                              for n in ("completion_time", "path_length") if n + "_diff" in r)
+            out.append(f"| {name} | {int(b):,} | {r['s']:.1f} | {r['compile_s']:.1f} | {r['trials_per_min']:,.0f} | "
+                       f"{_f(r.get('vs_bare'), '{:.0%}')} | {ci('success')} | {ci('completion_time')} | "
+                       f"{ci('path_length')} | {diff} |")
+        out += ["", "+- : half-width of the 95 % interval of the mean (normal); paired: the per-trial differences "
+                "on the same trial keys; \"within\": the setting's mean lies inside the shipped setting's interval. "
+                "Compile s = first call - steady call.", ""]
+    return out
 
 
 def render_tables(res) -> str:
@@ -598,10 +837,39 @@ def render_tables(res) -> str:
                 out.append(f"| {pairs:,} | {name} | {_ms(v)} | {gc(v)} | {_ms(g)} | {gc(g)} | "
                            f"{fl['value_s'] * 1e3:.3f} / {fl['grad_s'] * 1e3:.3f} | {gap} | {peer} |")
         agree = [(k, v) for k, v in d.items() if k.endswith("/agreement") and v]
-        if agree:
-            out += ["", "Agreement: " + "; ".join(
+        old = [(k, v) for k, v in agree if "value_rel" in v]
+        if old:
+            out += ["", "Agreement (the largest over the pairs): " + "; ".join(
                 f"{k.split('/')[1]} at {int(k.split('/')[0]):,} pairs " + ", ".join(f"{a} {b:.1e}" for a, b in v.items())
-                for k, v in agree) + " (value relative to 1 + |value|, gradients relative to max |grad|)."]
+                for k, v in old) + " (value relative to 1 + |value|, gradients relative to max |grad|)."]
+        new = [(k, v) for k, v in agree if "value_median" in v]
+        if new:
+            out += ["", "Difference to ott-jax per pair, median / 99th percentile / largest over the pairs "
+                    "(value relative to 1 + |value|; each gradient max |difference| / max |ott's gradient| "
+                    "of the pair):", "",
+                    "| pairs | method | value | dx | dy | largest vs the lax.scan kernel (value / dx / dy) |",
+                    "| ---: | --- | ---: | ---: | ---: | ---: |"]
+            for k, v in new:
+                q = lambda n: " / ".join(f"{v.get(f'{n}_{x}', math.nan):.1e}" for x in ("median", "p99", "max"))  # noqa: E731
+                sc = " / ".join(f"{v[f'vs_jaxtele_{n}_max']:.1e}" for n in ("value", "dx", "dy")
+                                if f"vs_jaxtele_{n}_max" in v)
+                out.append(f"| {int(k.split('/')[0]):,} | {k.split('/')[1]} | {q('value')} | {q('dx')} | {q('dy')} | {sc} |")
+        checks = [(k, v) for k, v in d.items() if k.endswith("/float64") and isinstance(v, dict) and "pairs" in v]
+        if checks:
+            out += ["", "Against float64 (tests/reference.py on the host), the largest over the checked pairs "
+                    "(those where the Pallas kernel and ott-jax differ most, and the first 4); "
+                    "\"ott-jax highest\": ott-jax recomputed at matmul precision highest:", "",
+                    "| pairs (checked) | method | value | dx | dy |", "| ---: | --- | ---: | ---: | ---: |"]
+            for k, v in checks:
+                for name, r in v.items():
+                    if isinstance(r, dict):
+                        out.append(f"| {int(k.split('/')[0]):,} ({len(v['pairs'])}) | {name} | {r['value']:.1e} | "
+                                   f"{r.get('dx', math.nan):.1e} | {r.get('dy', math.nan):.1e} |")
+        splits = [(k, v) for k, v in d.items() if isinstance(v, dict) and "compile_s" in v]
+        if splits:
+            out += ["", "First calls, s (tracing and lowering / XLA + Triton compile): " + "; ".join(
+                f"{k.split('/')[1]} {k.split('/')[2]} at {int(k.split('/')[0]):,} pairs {v['lower_s']:.1f} / {v['compile_s']:.1f}"
+                for k, v in splits) + "."]
         out.append("")
     h = sec.get("hsmm", {})
     if h.get("forward/config"):
@@ -660,7 +928,8 @@ def render_tables(res) -> str:
                 "| batch | bare MJX steps/s | closed loop wall s | first call s | trials/s | "
                 "physics steps/s in the loop | loop / bare | success |",
                 "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-        for b in sorted({int(k.split("/")[1]) for k in m if k.startswith(("bare/", "closed/"))}):
+        for b in sorted({int(k.split("/")[1]) for k in m if k.startswith(("bare/", "closed/"))
+                         and k.split("/")[1].isdigit()}):
             br, cr = m.get(f"bare/{b}", {}), m.get(f"closed/{b}", {})
             bare = f"{br['steps_per_s'] / 1e6:,.1f} M" if "steps_per_s" in br else _ms(br)
             if "s" in cr:
@@ -675,6 +944,7 @@ def render_tables(res) -> str:
         out += ["", f"Bare: a jitted scan of vmap(mjx.step) over the pointing scene (500 steps); loop: "
                 f"{loop.get('control_steps')} control steps x {loop.get('substeps')} physics substeps per trial, "
                 "through jaxtele.pipeline.evaluate; wall = steady-state call (the first call compiles).", ""]
+        out += render_mjx_settings(m)
     sw = sec.get("sweep", {})
     if sw:
         out += ["### Sweep: 100 points (arbiter.alpha_min) x 1,024 pointing trials", "",
@@ -830,10 +1100,14 @@ def render(paths, write=False, commit=None, path=None):
 
 
 # name: (function, seconds it needs to start, its share of the budget); a section's deadline is
-# the running sum of the shares of the sections run, in the order given, scaled to the budget
-SECTIONS = {"floors": (bench_floors, 20, 10), "soft_dtw": (bench_soft_dtw, 60, 150),
-            "mjx": (bench_mjx, 90, 140), "hsmm": (bench_hsmm, 40, 50),
-            "sweep": (bench_sweep, 60, 50), "riccati": (bench_riccati, 30, 20)}
+# the running sum of the shares of the sections run, in the order given, scaled to the budget.
+# The shares: what each section took on the H200 / H100 at the default sizes (first calls
+# included), rounded up: soft-DTW about 90 s of Pallas compiles per size (10,000 and 100,000
+# pairs: at the last size the other paths run only if time is left), the closed loop about 130 s
+# at 65,536 trials and the fast settings about half of it; the sweep last, the first to go.
+SECTIONS = {"floors": (bench_floors, 20, 15), "soft_dtw": (bench_soft_dtw, 60, 200),
+            "hsmm": (bench_hsmm, 30, 25), "riccati": (bench_riccati, 20, 10),
+            "mjx": (bench_mjx, 90, 270), "sweep": (bench_sweep, 30, 15)}
 
 
 def git_commit():
@@ -850,10 +1124,12 @@ def git_commit():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiny", action="store_true", help="tiny sizes: a CPU smoke run of every section")
-    ap.add_argument("--budget", type=float, default=540.0, help="seconds for the whole run")
+    ap.add_argument("--budget", type=float, default=530.0, help="seconds for the whole run")
     ap.add_argument("--only", default=",".join(SECTIONS))
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
-    ap.add_argument("--mjx-batches", default="4096,16384", help="bare and closed-loop batches")
+    ap.add_argument("--mjx-batches", default="65536", help="bare and closed-loop batch (the largest is used)")
+    ap.add_argument("--dtw-sizes", default="10000,100000", help="soft-DTW batches (pairs)")
+    ap.add_argument("--sweep-physics", default="kinematic", help="kinematic and / or mjx")
     ap.add_argument("--render", nargs="+", metavar="PATH",
                     help="results files or folders (experiments/results/gpu): print (and with "
                          "--write, write) each card's sections")
@@ -866,7 +1142,9 @@ def main(argv=None):
     if a.unrun:
         return record_unrun(a.unrun)
     STATE.update(budget=a.budget, out=Path(a.out), tiny=a.tiny,
-                 mjx_batches=tuple(int(b) for b in a.mjx_batches.split(",")))
+                 mjx_batches=tuple(int(b) for b in a.mjx_batches.split(",")),
+                 dtw_sizes=tuple(int(b) for b in a.dtw_sizes.split(",")),
+                 sweep_physics=tuple(a.sweep_physics.split(",")))
     STATE["out"].mkdir(parents=True, exist_ok=True)
     from benchmd import machine
     RESULTS.update(machine=machine(), date=datetime.date.today().isoformat(), tiny=a.tiny,

@@ -34,11 +34,36 @@ def runs(tmp_path):
     mjx_a = {"bare/4096": {"steps_per_s": 8.1e6}, "loop": {"control_steps": 750, "substeps": 10},
              "closed/4096": {"skipped": "budget"}}
     mjx_b = {"closed/4096": {"trials": 4096, "first_s": 50.0, "s": 5.0, "trials_per_s": 819.2,
-                             "physics_steps_per_s": 6.1e6, "vs_bare": 0.75, "success": 1.0}}
+                             "physics_steps_per_s": 6.1e6, "vs_bare": 0.75, "success": 1.0},
+             # the settings comparison: bare ceilings, and two closed loops on the same trials
+             "bare/shipped/65536": {"substeps": 10, "timestep": 0.002, "disabled": [], "steps_per_s": 1.35e7,
+                                    "sim_s_per_s": 27000.0, "max_dq_vs_shipped": 0.0, "s": 2.4, "periods": 50},
+             "bare/4ms/65536": {"substeps": 5, "timestep": 0.004, "disabled": ["contact", "constraint"],
+                                "steps_per_s": 1.3e7, "sim_s_per_s": 52000.0, "max_dq_vs_shipped": 0.05,
+                                "s": 1.3, "periods": 50},
+             "closed/shipped/65536": {"s": 40.0, "compile_s": 50.0, "trials_per_min": 98304.0, "vs_bare": 0.92,
+                                      "success": 1.0, "success_ci": 0.0, "completion_time": 5.1,
+                                      "completion_time_ci": 0.01},
+             "closed/4ms/65536": {"s": 20.0, "compile_s": 45.0, "trials_per_min": 196608.0, "vs_bare": 0.9,
+                                  "success": 1.0, "success_ci": 0.0, "completion_time": 5.105,
+                                  "completion_time_ci": 0.01, "completion_time_diff": 0.005,
+                                  "completion_time_diff_ci": 0.002, "completion_time_within": True}}
+    soft = {"config": {"length": 128, "dim": 3, "gamma": 0.1, "sizes": [10000]},
+            "10000/floor": {"value_s": 5e-4, "grad_s": 5e-4, "cells": 163840000},
+            "10000/jaxtele pallas/value": {"lower_s": 2.0, "compile_s": 30.0, "first_s": 32.0, "s": 1.3e-3},
+            "10000/jaxtele pallas/value+grad": {"lower_s": 3.0, "compile_s": 50.0, "first_s": 53.0, "s": 5e-3},
+            "10000/jaxtele pallas/agreement": {"value_median": 1e-4, "value_p99": 2e-3, "value_max": 3e-3,
+                                               "dx_median": 1e-2, "dx_p99": 4e-2, "dx_max": 5e-2,
+                                               "dy_median": 1e-2, "dy_p99": 5e-2, "dy_max": 7e-2},
+            "10000/float64": {"pairs": [0, 1, 2], "reference_s": 3.0,
+                              "jaxtele pallas": {"value": 4e-8, "dx": 3e-7, "dy": 4e-7},
+                              "ott-jax": {"value": 2e-3, "dx": 5e-2, "dy": 6e-2},
+                              "ott-jax highest": {"value": 5e-8, "dx": 4e-7, "dy": 5e-7}}}
     folder = tmp_path / "runs"
     (folder / "a").mkdir(parents=True)
     (folder / "a" / "run1.json").write_text(json.dumps(run(["NVIDIA H200"], "2026-12-24", ["--budget", "530"],
-                                                           {"floors": floors, "riccati": riccati, "mjx": mjx_a})))
+                                                           {"floors": floors, "riccati": riccati, "mjx": mjx_a,
+                                                            "soft_dtw": soft})))
     (folder / "a" / "run2.json").write_text(json.dumps(run(["NVIDIA H200"], "2026-12-24", ["--only", "mjx"],
                                                            {"mjx": mjx_b})))
     (folder / "a" / "map.json").write_text(json.dumps({"points": [1, 2]}))      # another script's
@@ -77,3 +102,16 @@ def test_render_writes_each_card_and_drops_the_unrun_section(runs, capsys):
         assert text.count(f"<!-- {name}:start -->") == 1
     bench_gpu.render([folder], write=True, commit="ded1b8b", path=md)   # idempotent
     assert md.read_text() == text
+
+
+def test_render_new_tables(runs):
+    """The float64 check, the per-pair agreement, the compile split and the MJX settings."""
+    folder, md = runs
+    bench_gpu.render([folder], write=True, commit="ded1b8b", path=md)
+    text = md.read_text()
+    assert "| 10,000 (3) | ott-jax highest | 5.0e-08 | 4.0e-07 | 5.0e-07 |" in text
+    assert "| 10,000 | jaxtele pallas | 1.0e-04 / 2.0e-03 / 3.0e-03 | 1.0e-02 / 4.0e-02 / 5.0e-02 |" in text
+    assert "jaxtele pallas value+grad at 10,000 pairs 3.0 / 50.0" in text
+    assert "| 4ms | 5 x 4 ms | limit, contact, constraint | 65,536 | 13.0 | 52,000 | 5.0e-02 |" in text
+    assert ("| 4ms | 65,536 | 20.0 | 45.0 | 196,608 | 90% | 1.000 +- 0.000 | 5.105 +- 0.010 |  | "
+            "+0.005 +- 0.002 (within) |") in text
