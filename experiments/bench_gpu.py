@@ -1101,13 +1101,14 @@ def render(paths, write=False, commit=None, path=None):
 
 # name: (function, seconds it needs to start, its share of the budget); a section's deadline is
 # the running sum of the shares of the sections run, in the order given, scaled to the budget.
-# The shares: what each section took on the H200 / H100 at the default sizes (first calls
-# included), rounded up: soft-DTW about 90 s of Pallas compiles per size (10,000 and 100,000
-# pairs: at the last size the other paths run only if time is left), the closed loop about 130 s
-# at 65,536 trials and the fast settings about half of it; the sweep last, the first to go.
-SECTIONS = {"floors": (bench_floors, 20, 15), "soft_dtw": (bench_soft_dtw, 60, 200),
-            "hsmm": (bench_hsmm, 30, 25), "riccati": (bench_riccati, 20, 10),
-            "mjx": (bench_mjx, 90, 270), "sweep": (bench_sweep, 30, 15)}
+# The shares: what each section took on an H200 at the default sizes (first calls included):
+# floors 18 s, HSMM 20 s, Riccati 5 s, soft-DTW 208 s (the Pallas kernel's compiles, about 35 s
+# for the value and 58 s for value+grad at each size, are most of it: at the last size the other
+# paths run only if time is left), MJX about 60 s of bare physics and 130 s for the closed loop at
+# 65,536 trials plus the fast setting's; the cheap sections first, the sweep last.
+SECTIONS = {"floors": (bench_floors, 20, 20), "hsmm": (bench_hsmm, 30, 22),
+            "riccati": (bench_riccati, 20, 8), "soft_dtw": (bench_soft_dtw, 60, 205),
+            "mjx": (bench_mjx, 90, 260), "sweep": (bench_sweep, 30, 15)}
 
 
 def git_commit():
