@@ -438,7 +438,7 @@ def bench_hsmm():
     record(s, "em/config", {"demos": n_demo, "T": t_max, "D": dim, "K": k, "Dmax": dmax,
                             "n_iter": n_iter, "restarts": restarts})
     for r in restarts:
-        if left() < 30:
+        if left() < 10:
             break
         fit = lambda d, r=r: hsmm.fit(jax.random.PRNGKey(0), d, k, dmax, n_iter, n_restarts=r)[1]  # noqa: E731
         measure(s, f"em/{r}", fit, data, repeats=2, extra={"restarts": r, "n_iter": n_iter})
@@ -459,7 +459,7 @@ def bench_riccati():
     rng = np.random.default_rng(0)
     record(s, "config", {"n": n, "m": m, "horizon": horizon, "batches": batches})
     for bsz in batches:
-        if left() < 25:
+        if left() < 5:
             break
         L = rng.normal(size=(bsz, n, n)) * 0.3
         Q = jnp.asarray(np.einsum("bij,bkj->bik", L, L) + 1e-2 * np.eye(n), jnp.float32)
@@ -603,7 +603,7 @@ def bench_mjx():
     import dataclasses
     s = "mjx"
     batch = 32 if STATE["tiny"] else max(STATE["mjx_batches"])
-    periods = 5 if STATE["tiny"] else 50
+    periods = 5 if STATE["tiny"] else 25
     scenes, q_ref, ok = {}, None, []
     for name, substeps, disabled in MJX_SETTINGS:
         if left() < 30:
@@ -642,14 +642,21 @@ def bench_mjx():
             p, task=dataclasses.replace(p.task, scene=scenes[name]),
             control=p.control._replace(n_substeps=substeps))
         try:
-            first, best, m = timed(lambda k, loop=loop: pipeline.evaluate(loop, {}, k), keys, repeats=1)
+            # one program (the scene sampling and the trials), compiled first, then one steady run
+            t = time.perf_counter()
+            compiled = jax.jit(lambda k, loop=loop: pipeline.evaluate(loop, {}, k)).lower(keys).compile()
+            compile_s = time.perf_counter() - t
+            t = time.perf_counter()
+            m = jax.block_until_ready(compiled(keys))
+            best = time.perf_counter() - t
+            first = compile_s + best
         except Exception as e:  # noqa: BLE001
             record(s, f"closed/{name}/{batch}", {"error": err_text(e), "oom": is_oom(e)})
             log(f"closed loop {name} {batch}: {err_text(e)}")
             continue
         metrics[name] = {k: np.asarray(m[k], np.float64) for k in ("success", "completion_time", "path_length")
                          if k in m}
-        row = {"trials": batch, "first_s": first, "s": best, "compile_s": first - best,
+        row = {"trials": batch, "first_s": first, "s": best, "compile_s": compile_s,
                "trials_per_s": batch / best, "trials_per_min": 60 * batch / best,
                "physics_steps_per_s": batch * n_ctrl * substeps / best, "substeps": substeps}
         for k, v in metrics[name].items():
@@ -664,7 +671,7 @@ def bench_mjx():
                 ref_mean, ref_ci = interval(metrics["shipped"][k])
                 row[f"{k}_within"] = bool(abs(row[k] - ref_mean) <= ref_ci)
         record(s, f"closed/{name}/{batch}", row)
-        log(f"closed loop {name} {batch} trials: {best:.1f} s wall (compile {first - best:.1f} s), "
+        log(f"closed loop {name} {batch} trials: {best:.1f} s wall (compile {compile_s:.1f} s), "
             f"{row['trials_per_min']:,.0f} trials/min, vs bare {row.get('vs_bare')}, "
             + ", ".join(f"{k} {row[k]:.4f} +- {row[k + '_ci']:.4f}" for k in metrics[name]))
 
@@ -779,7 +786,8 @@ def render_mjx_settings(m) -> list:
                        f"{ci('path_length')} | {diff} |")
         out += ["", "+- : half-width of the 95 % interval of the mean (normal); paired: the per-trial differences "
                 "on the same trial keys; \"within\": the setting's mean lies inside the shipped setting's interval. "
-                "Compile s = first call - steady call.", ""]
+                "Compile s: jax.jit(...).lower(keys).compile() of the whole batch (earlier runs: first call - steady call); "
+                "wall s: the one run after it.", ""]
     return out
 
 
@@ -1101,14 +1109,15 @@ def render(paths, write=False, commit=None, path=None):
 
 # name: (function, seconds it needs to start, its share of the budget); a section's deadline is
 # the running sum of the shares of the sections run, in the order given, scaled to the budget.
-# The shares: what each section took on an H200 at the default sizes (first calls included):
-# floors 18 s, HSMM 20 s, Riccati 5 s, soft-DTW 208 s (the Pallas kernel's compiles, about 35 s
-# for the value and 58 s for value+grad at each size, are most of it: at the last size the other
-# paths run only if time is left), MJX about 60 s of bare physics and 130 s for the closed loop at
-# 65,536 trials plus the fast setting's; the cheap sections first, the sweep last.
-SECTIONS = {"floors": (bench_floors, 20, 20), "hsmm": (bench_hsmm, 30, 22),
-            "riccati": (bench_riccati, 20, 8), "soft_dtw": (bench_soft_dtw, 60, 205),
-            "mjx": (bench_mjx, 90, 260), "sweep": (bench_sweep, 30, 15)}
+# The shares: what each section took on an H100 / H200 at the default sizes (first calls
+# included): floors 18 s, HSMM about 25 s, Riccati about 5 s, MJX about 80 s of bare physics, the
+# model's fit, and per closed loop at 65,536 trials its compile (about 45 s) and one run (50 s
+# shipped), soft-DTW about 200 s (the Pallas kernel's compiles, 26-36 s for the value and 45-58 s
+# for value+grad at each size, are most of it: at the last size the other paths run only if time
+# is left); the cheap sections first, the sweep last.
+SECTIONS = {"floors": (bench_floors, 20, 20), "hsmm": (bench_hsmm, 20, 30),
+            "riccati": (bench_riccati, 10, 10), "mjx": (bench_mjx, 90, 255),
+            "soft_dtw": (bench_soft_dtw, 60, 200), "sweep": (bench_sweep, 30, 15)}
 
 
 def git_commit():
