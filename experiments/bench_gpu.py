@@ -745,7 +745,7 @@ def _ms(row):
         return ""
     if "error" in row:
         return "OOM" if row.get("oom") else "failed"
-    return f"{row['s'] * 1e3:,.2f}"
+    return f"{row['s'] * 1e3:,.2f}" if "s" in row else ""
 
 
 def render_mjx_settings(m) -> list:
@@ -930,14 +930,14 @@ def render_tables(res) -> str:
                        f"{t['bytes_s'] * 1e3:.4f} / {t['flops_s'] * 1e3:.4f} | {r['s'] / r['floor_s']:,.0f}x |")
         out.append("")
     m = sec.get("mjx", {})
-    if m:
-        loop = m.get("loop", {})
+    loop = m.get("loop", {})
+    legacy = sorted({int(k.split("/")[1]) for k in m if k.startswith(("bare/", "closed/")) and k.split("/")[1].isdigit()})
+    if legacy:
         out += ["### MJX: bare physics and closed-loop pointing trials (paper-001 loop, 15 s, MJX physics)", "",
                 "| batch | bare MJX steps/s | closed loop wall s | first call s | trials/s | "
                 "physics steps/s in the loop | loop / bare | success |",
                 "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-        for b in sorted({int(k.split("/")[1]) for k in m if k.startswith(("bare/", "closed/"))
-                         and k.split("/")[1].isdigit()}):
+        for b in legacy:
             br, cr = m.get(f"bare/{b}", {}), m.get(f"closed/{b}", {})
             bare = f"{br['steps_per_s'] / 1e6:,.1f} M" if "steps_per_s" in br else _ms(br)
             if "s" in cr:
@@ -947,12 +947,15 @@ def render_tables(res) -> str:
             else:
                 why = cr.get("skipped") or ("OOM" if cr.get("oom") else cr.get("error", "not run")[:80])
                 out.append(f"| {b:,} | {bare} | {why} | | | | | |")
-        if "error" in m:
-            out += ["", f"Closed loop failed: {m['error'][:300]}"]
         out += ["", f"Bare: a jitted scan of vmap(mjx.step) over the pointing scene (500 steps); loop: "
                 f"{loop.get('control_steps')} control steps x {loop.get('substeps')} physics substeps per trial, "
                 "through jaxtele.pipeline.evaluate; wall = steady-state call (the first call compiles).", ""]
+    if m:
+        out += [f"### MJX, the pointing scene (paper-001 loop, {loop.get('control_steps')} control steps of 20 ms)", ""] \
+            if not legacy and loop else []
         out += render_mjx_settings(m)
+        if "error" in m:
+            out += [f"MJX section failed: {m['error'][:300]}", ""]
     sw = sec.get("sweep", {})
     if sw:
         out += ["### Sweep: 100 points (arbiter.alpha_min) x 1,024 pointing trials", "",
@@ -1041,10 +1044,11 @@ def card(res) -> str:
     return "H200" if "H200" in kinds else "H100" if "H100" in kinds else (kinds or "unknown")
 
 
-def load_runs(paths) -> list:
+def load_runs(paths, commit=None) -> list:
     """The results dicts of ``paths`` (gpu_results.json files, or folders searched for *.json
-    written by this script), runs of one card and date merged into one dict in the order given:
-    a later run's entries replace an earlier one's, section by section. Sorted by (date, card)."""
+    written by this script), runs of one card, date and commit (the file's, else ``commit``)
+    merged into one dict in the order given: a later run's entries replace an earlier one's,
+    section by section. Sorted by (date, card, commit)."""
     files = []
     for p in map(Path, paths):
         files += sorted(p.rglob("*.json")) if p.is_dir() else [p]
@@ -1053,14 +1057,15 @@ def load_runs(paths) -> list:
         res = json.loads(f.read_text())
         if not isinstance(res, dict) or "sections" not in res or "devices" not in res:
             continue                                     # another script's output
-        key = (res["date"], card(res))
+        c = res.get("commit") or commit or "unknown"
+        key = (res["date"], card(res), c)
         if key not in merged:
-            merged[key] = {**res, "sections": {}, "runs": []}
+            merged[key] = {**res, "sections": {}, "runs": [], "commit": c}
         m = merged[key]
         for name, sec in res["sections"].items():
             m["sections"].setdefault(name, {}).update(sec)
         m["runs"].append({"argv": res.get("argv", []), "elapsed_s": res.get("elapsed_s", 0.0),
-                          "file": f.name, "commit": res.get("commit")})
+                          "file": f.name, "commit": c})
         m["tiny"] = m.get("tiny") or res.get("tiny", False)
     return [merged[k] for k in sorted(merged)]
 
@@ -1078,7 +1083,7 @@ def run_line(res, commit=None) -> str:
 
 def render_one(res, commit=None) -> tuple:
     """(main section, Pallas section) of one card's merged results."""
-    text = (f"## GPU benchmarks (bench_gpu.py) [{card(res)}, {res['date']}]\n\n"
+    text = (f"## GPU benchmarks (bench_gpu.py) [{card(res)}, {res['date']}, {res.get('commit') or commit or 'unknown'}]\n\n"
             f"{run_line(res, commit)}\n\n"
             f"Machine: {res['machine']}; ott-jax {res.get('ott_jax', '-')}."
             + (" TINY RUN: smoke test, not a measurement." if res.get("tiny") else "") + "\n\n"
@@ -1087,21 +1092,26 @@ def render_one(res, commit=None) -> tuple:
 
 
 def render(paths, write=False, commit=None, path=None):
-    """Print the sections of the runs in ``paths`` (see ``load_runs``); with write, replace the
-    card's sections of BENCHMARKS.md (``path``: another file, for tests) and drop the section
-    that said no run was made. Tiny runs are printed, never written."""
+    """Print the sections of the runs in ``paths`` (see ``load_runs``); with write, replace each
+    run's section of BENCHMARKS.md (``bench_gpu.<card>.<commit>``; ``path``: another file, for
+    tests), the Pallas prediction-and-outcome section of each card from its latest run, and drop
+    the section that said no run was made. Tiny runs are printed, never written."""
     from benchmd import BENCH_MD, drop_section, write_section
     target = Path(path) if path else BENCH_MD
-    runs = load_runs(paths)
+    runs = load_runs(paths, commit)
     if not runs:
         raise SystemExit(f"--render: no results of bench_gpu.py in {', '.join(map(str, paths))}")
+    latest = {card(r): r for r in runs if r["sections"].get("soft_dtw", {}).get("config")}
     for res in runs:
         text, pallas = render_one(res, commit)
         print(text)
-        print(pallas)
         if write and not res.get("tiny"):
-            write_section(f"bench_gpu.{card(res)}", text, target)
-            write_section(f"bench_gpu.soft_dtw_pallas.{card(res)}", pallas, target)
+            drop_section(f"bench_gpu.{card(res)}", target)       # a card's section named without a commit
+            write_section(f"bench_gpu.{card(res)}.{res['commit']}", text, target)
+        if latest.get(card(res)) is res:
+            print(pallas)
+            if write and not res.get("tiny"):
+                write_section(f"bench_gpu.soft_dtw_pallas.{card(res)}", pallas, target)
     if write and not all(r.get("tiny") for r in runs):
         drop_section("bench_gpu.gpu", target)
     return 0

@@ -77,7 +77,7 @@ def runs(tmp_path):
 
 def test_load_runs_merges_one_card_and_skips_other_files(runs):
     folder, _ = runs
-    got = bench_gpu.load_runs([folder])
+    got = bench_gpu.load_runs([folder], commit="ded1b8b")
     assert [(r["date"], bench_gpu.card(r)) for r in got] == [("2026-12-24", "H200"), ("2026-12-25", "H100")]
     h200 = got[0]
     assert len(h200["runs"]) == 2
@@ -91,14 +91,14 @@ def test_render_writes_each_card_and_drops_the_unrun_section(runs, capsys):
     text = md.read_text()
     assert "not measured" not in text and "bench_gpu.gpu:start" not in text
     assert "<!-- other.cpu:start -->\nCPU figures\n<!-- other.cpu:end -->" in text
-    assert "## GPU benchmarks (bench_gpu.py) [H200, 2026-12-24]" in text
+    assert "## GPU benchmarks (bench_gpu.py) [H200, 2026-12-24, ded1b8b]" in text
     assert "Card: NVIDIA H200; 2026-12-24; commit ded1b8b; 2 run(s)" in text
     assert "Card: NVIDIA H100 80GB HBM3; 2026-12-25; commit abc1234; 1 run(s)" in text   # its own
     assert "| 2,000 GB/s |" in text and "| 50.0 TFLOP/s |" in text
     # 4,096 trials, 5.0 s, 8.1 M bare steps/s, 75 % of bare; Riccati 8 ms over an 8 us floor = 1,000x
     assert "| 4,096 | 8.1 M | 5.0 | 50.0 | 819 | 6.10 M | 75% | 100% |" in text
     assert "| 1,024 | 8.000 | 12,800,000 | 0.0080 / 0.0030 | 1,000x |" in text
-    for name in ("bench_gpu.H200", "bench_gpu.H100", "bench_gpu.soft_dtw_pallas.H200"):
+    for name in ("bench_gpu.H200.ded1b8b", "bench_gpu.H100.abc1234", "bench_gpu.soft_dtw_pallas.H200"):
         assert text.count(f"<!-- {name}:start -->") == 1
     bench_gpu.render([folder], write=True, commit="ded1b8b", path=md)   # idempotent
     assert md.read_text() == text
