@@ -1,5 +1,9 @@
 """Gaussian hidden Markov model: likelihood, smoothing, Viterbi, sampling and Baum-Welch EM.
 
+A second emission model, ``GMMHMM``, has a Gaussian mixture per state (paper 003's "Gaussian
+mixture emissions"; Rabiner 1989, Sec. IV-D, eqs. 49-54 for its Baum-Welch re-estimation):
+``gmm_log_emission``, ``gmm_log_likelihood`` and ``fit_gmm`` on the same kernels and EM engine.
+
 The recursions live in ``jaxtele.kernels.hmm`` (log space, on a log-emission matrix); this module
 adds the Gaussian emissions and the fit. ``fit`` runs the whole EM loop inside one jitted function
 (``fit_core``, on the EM engine ``jaxtele._em.fit``, to which this module supplies its E-step
@@ -29,7 +33,8 @@ from jaxtele.numerics import safe_log
 from jaxtele.kernels import hmm as _k
 
 __all__ = ["GaussianHMM", "log_emission", "log_likelihood", "forward", "posteriors", "viterbi",
-           "sample", "check_model", "fit", "fit_core"]
+           "sample", "check_model", "fit", "fit_core",
+           "GMMHMM", "gmm_log_emission", "gmm_log_likelihood", "fit_gmm", "fit_gmm_core"]
 
 # Expected-count floor of the M-step: keeps every row of trans (and init) strictly positive, so no
 # state becomes unreachable for good; small enough not to move the likelihood measurably.
@@ -325,3 +330,150 @@ def fit(key, data, n_states, n_iter, lengths=None, *, n_restarts=4, reg=1e-6, in
     x = _em.as_float(a.data)
     return fit_core(key, x, jnp.asarray(a.lengths), jnp.asarray(a.reg, x.dtype), n_states=a.n_states,
                     n_iter=a.n_iter, n_restarts=a.n_restarts, init=init)
+
+
+# ----------------------------------------------------------------------------------------------
+# Gaussian-mixture emissions
+
+
+class GMMHMM(NamedTuple):
+    """An HMM whose state k emits the mixture sum_m weights[k, m] N(means[k, m], covs[k, m]).
+    init: (K,); trans: (K, K) at [i, j] = P(z_{t+1}=j | z_t=i); weights: (K, M); means: (K, M, D);
+    covs: (K, M, D, D). Probabilities, not logs. M = 1 is a ``GaussianHMM``."""
+    init: jax.Array
+    trans: jax.Array
+    weights: jax.Array
+    means: jax.Array
+    covs: jax.Array
+
+
+checkpoint.register(GMMHMM, shapes={"init": ("K",), "trans": ("K", "K"), "weights": ("K", "M"),
+                                    "means": ("K", "M", "D"), "covs": ("K", "M", "D", "D")},
+                    spd=("covs",), probabilities=("init", "trans", "weights"))
+
+
+def _gmm_component_log_emission(model, x):
+    """log w_km + log N(x; means_km, covs_km) for x (..., D): (..., K, M)."""
+    K, M, D = model.means.shape
+    comp = _log_emission(model.means.reshape(K * M, D), model.covs.reshape(K * M, D, D), x)
+    return comp.reshape(comp.shape[:-1] + (K, M)) + safe_log(model.weights)
+
+
+def _gmm_log_emission(model, x):
+    return jax.nn.logsumexp(_gmm_component_log_emission(model, x), axis=-1)
+
+
+def _prepare_gmm(model, x, length=None):
+    if _validate.is_concrete(model):
+        if not isinstance(model, GMMHMM):
+            raise ValueError(f"model: expected a jaxtele.hmm.GMMHMM, got {type(model).__name__}")
+        _validate.once(checkpoint.check, model, "model")
+    _validate.sequence("x", x, jnp.shape(model.means)[-1])
+    _validate.length("length", length, jnp.shape(x)[0])
+    length = None if length is None else jnp.asarray(length)
+    return _as_model(model), _validate.as_array(x), length
+
+
+@boundary_jit
+def _gmm_log_emission_core(model, x):
+    return _gmm_log_emission(model, x)
+
+
+@boundary_jit
+def _gmm_log_likelihood(model, x, length):
+    li, lt = _logs(model)
+    return _k.forward(li, lt, _gmm_log_emission(model, x), length)[1]
+
+
+def gmm_log_emission(model: GMMHMM, x):
+    """log sum_m w_km N(x_t; means_km, covs_km) at [t, k]. x: (T, D). Returns (T, K)."""
+    model, x, _ = _prepare_gmm(model, x)
+    return _gmm_log_emission_core(model, x)
+
+
+def gmm_log_likelihood(model: GMMHMM, x, length=None):
+    """log p(x_0..x_{length-1}) under the mixture-emission model. x: (T, D); length: () in 1..T
+    (None: T). Returns ()."""
+    return _gmm_log_likelihood(*_prepare_gmm(model, x, length))
+
+
+def _gmm_initial_model(key, data, lengths, mask, k, n_mix, init, reg_abs, gcov):
+    """The Gaussian initial model of ``fit`` with each state's mean split into n_mix components,
+    jittered by half the data's standard deviation per dimension (so EM can pull them apart)."""
+    k_init, k_jit = jax.random.split(key)
+    base = _initial_model(k_init, data, lengths, mask, k, init, reg_abs, gcov)
+    d = data.shape[-1]
+    sd = jnp.sqrt(jnp.diagonal(gcov))
+    jitter = 0.5 * sd * jax.random.normal(k_jit, (k, n_mix, d), data.dtype)
+    means = base.means[:, None, :] + jnp.where(n_mix > 1, jitter, 0.0)
+    covs = jnp.broadcast_to(base.covs[:, None], (k, n_mix, d, d))
+    weights = jnp.full((k, n_mix), 1.0 / n_mix, data.dtype)
+    return GMMHMM(base.init, base.trans, weights, means, covs)
+
+
+def _gmm_e_step(model, data_tn, lengths):
+    """Statistics (gamma (T, K, N), component responsibilities (T, N, K, M), xi_sum (K, K, N))
+    and the total log-likelihood ()."""
+    li, lt = _logs(model)
+    comp = _gmm_component_log_emission(model, data_tn)                        # (T, N, K, M)
+    log_e = jax.nn.logsumexp(comp, axis=-1)                                   # (T, N, K)
+    gamma, xi_sum, ll = _k.posteriors(li, lt, jnp.swapaxes(log_e, 1, 2), lengths)
+    within = jnp.exp(comp - log_e[..., None])                                 # P(m | k, x_t)
+    resp = jnp.swapaxes(gamma, 1, 2)[..., None] * within                      # (T, N, K, M), 0 on padding
+    return (gamma, resp, xi_sum), jnp.sum(ll)
+
+
+def _gmm_total_loglik(model, data_tn, lengths):
+    li, lt = _logs(model)
+    log_e = _gmm_log_emission(model, data_tn)
+    return jnp.sum(_k.forward(li, lt, jnp.swapaxes(log_e, 1, 2), lengths)[1])
+
+
+def _gmm_m_step(model, stats, data_tn, reg_abs):
+    gamma, resp, xi_sum = stats
+    K, M, D = model.means.shape
+    init = jnp.sum(gamma[0], axis=1) + _COUNT_FLOOR
+    trans = jnp.sum(xi_sum, axis=2) + _COUNT_FLOOR
+    flat = data_tn.reshape(-1, D)
+    r = resp.reshape(-1, K * M)                                               # rows in (t, n) order
+    means, covs = jax.vmap(gaussian.weighted_mean_cov, in_axes=(None, 1, None))(flat, r, reg_abs)
+    count = jnp.sum(r, axis=0).reshape(K, M)
+    weights = count + _COUNT_FLOOR
+    alive = (count > jnp.finfo(data_tn.dtype).tiny)[..., None]
+    return GMMHMM(init / jnp.sum(init), trans / jnp.sum(trans, axis=1, keepdims=True),
+                  weights / jnp.sum(weights, axis=1, keepdims=True),
+                  jnp.where(alive, means.reshape(K, M, D), model.means),
+                  jnp.where(alive[..., None], covs.reshape(K, M, D, D), model.covs))
+
+
+@partial(jax.jit, static_argnames=("n_states", "n_mix", "n_iter", "n_restarts", "init"))
+def fit_gmm_core(key, data, lengths, reg, *, n_states, n_mix, n_iter, n_restarts, init="kmeans"):
+    """``fit_gmm`` without validation (under jit / vmap). Returns (GMMHMM, loglik_per_iter (n_iter,))."""
+    n, t_max, d = data.shape
+    mask = jnp.arange(t_max)[None, :] < lengths[:, None]
+    w = mask.reshape(-1).astype(data.dtype)
+    gmean, gcov, scale = gaussian.data_scale(data.reshape(-1, d), w)
+    reg_abs = reg * scale
+    data = data - gmean
+    data_tn = jnp.swapaxes(data, 0, 1)
+    spec = _em.EMModel(
+        init=lambda k: _gmm_initial_model(k, data, lengths, mask, n_states, n_mix, init, reg_abs, gcov),
+        e_step=lambda m: _gmm_e_step(m, data_tn, lengths),
+        m_step=lambda m, stats: _gmm_m_step(m, stats, data_tn, reg_abs),
+        log_likelihood=lambda m: _gmm_total_loglik(m, data_tn, lengths))
+    model, curve, _ = _em.fit(spec, jax.random.split(key, n_restarts), n_iter)
+    return model._replace(means=model.means + gmean), curve
+
+
+def fit_gmm(key, data, n_states, n_mix, n_iter, lengths=None, *, n_restarts=4, reg=1e-6, init="kmeans"):
+    """Fit an HMM with n_mix full-covariance Gaussians per state by Baum-Welch EM (Rabiner 1989,
+    eqs. 52-54 for the mixture weights, means and covariances). Arguments and returns as ``fit``
+    (the initial states as there, each state's mean split into n_mix jittered components, equal
+    weights); returns (GMMHMM, loglik_per_iter (n_iter,)), the curve non-decreasing."""
+    a = _em.check_fit_args(data, n_states, n_iter, lengths, n_restarts, reg)
+    n_mix = _validate.positive_int("n_mix", n_mix)
+    if init not in _INITS:
+        raise ValueError(f"init: expected one of {_INITS}, got {init!r}")
+    x = _em.as_float(a.data)
+    return fit_gmm_core(key, x, jnp.asarray(a.lengths), jnp.asarray(a.reg, x.dtype), n_states=a.n_states,
+                        n_mix=n_mix, n_iter=a.n_iter, n_restarts=a.n_restarts, init=init)

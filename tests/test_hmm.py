@@ -448,3 +448,80 @@ def test_public_functions_compile_once_per_shape():
     other = model._replace(means=model.means + 1.0)   # a new model of the same shapes
     assert_compiles_once(hmm.viterbi, (model, xs[0]), (other, xs[1]))
     assert_compiles_once(hmm.sample, (jax.random.key(0), model, 5), (jax.random.key(1), other, 5))
+
+
+# ----------------------------------------------------------------------------------------------
+# Gaussian-mixture emissions
+
+
+def known_gmm_model(dtype=jnp.float64):
+    """Three states, two components each, 2-D."""
+    rng = np.random.default_rng(21)
+    trans = np.array([[0.8, 0.15, 0.05], [0.1, 0.8, 0.1], [0.05, 0.15, 0.8]])
+    weights = np.array([[0.7, 0.3], [0.5, 0.5], [0.2, 0.8]])
+    means = np.array([[[0.0, 0.0], [1.5, -1.0]], [[4.0, 1.0], [5.0, 3.0]], [[-1.0, 5.0], [-3.0, 4.0]]])
+    a = rng.normal(size=(3, 2, 2, 2)) * 0.4
+    covs = a @ np.swapaxes(a, -1, -2) + 0.2 * np.eye(2)
+    return hmm.GMMHMM(*(jnp.asarray(v, dtype) for v in (np.array([0.5, 0.3, 0.2]), trans, weights, means, covs)))
+
+
+def np_gmm_log_emission(model, x):
+    """(T, K): log sum_m w_km N(x_t; mu_km, S_km), float64 NumPy."""
+    w, mu, s = (np.asarray(a, np.float64) for a in (model.weights, model.means, model.covs))
+    K, M = w.shape
+    out = np.zeros((len(x), K))
+    for k in range(K):
+        comp = np.stack([np.log(w[k, m]) + np_gauss_logpdf(x, mu[k, m], s[k, m]) for m in range(M)], 1)
+        top = comp.max(1, keepdims=True)
+        out[:, k] = (top + np.log(np.exp(comp - top).sum(1, keepdims=True)))[:, 0]
+    return out
+
+
+def test_gmm_log_likelihood_against_numpy_forward():
+    model = known_gmm_model()
+    x = np.random.default_rng(22).normal(size=(25, 2)) * 3
+    le = np_gmm_log_emission(model, x)
+    np.testing.assert_allclose(hmm.gmm_log_emission(model, x), le, rtol=1e-12)
+    ll = np_forward_backward(np.log(model.init), np.log(model.trans), le)[3]
+    np.testing.assert_allclose(hmm.gmm_log_likelihood(model, x), ll, rtol=1e-12)
+    # a prefix, under jit and vmap over lengths
+    lengths = np.array([25, 7, 1])
+    got = jax.jit(jax.vmap(hmm.gmm_log_likelihood, in_axes=(None, None, 0)))(model, x, lengths)
+    want = [np_forward_backward(np.log(model.init), np.log(model.trans), le[:n])[3] for n in lengths]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # one component per state is the Gaussian HMM
+    g = known_model()
+    one = hmm.GMMHMM(g.init, g.trans, jnp.ones((3, 1)), g.means[:, None], g.covs[:, None])
+    np.testing.assert_allclose(hmm.gmm_log_likelihood(one, x), hmm.log_likelihood(g, x), rtol=1e-12)
+
+
+def test_gmm_grad_wrt_means_matches_finite_differences():
+    model = known_gmm_model()
+    x = np.random.default_rng(23).normal(size=(12, 2)) * 2
+    f = jax.jit(lambda m: hmm.gmm_log_likelihood(model._replace(means=m), x))
+    g = jax.grad(lambda m: hmm.gmm_log_likelihood(model._replace(means=m), x))(model.means)
+    h = 1e-6
+    e = np.zeros(model.means.shape)
+    e[0, 0, 1] = h
+    fd = (f(model.means + e) - f(model.means - e)) / (2 * h)
+    assert abs(float(g[0, 0, 1])) > 1e-2
+    np.testing.assert_allclose(g[0, 0, 1], fd, rtol=1e-6)
+
+
+def test_fit_gmm_is_monotone_and_recovers_a_bimodal_state():
+    """One state's emission is bimodal: a two-component fit finds both modes and beats a
+    one-component fit in likelihood; the EM curve never decreases."""
+    rng = np.random.default_rng(24)
+    n, t = 6, 50
+    z = rng.integers(0, 2, size=(n, t))
+    x = np.where(z[..., None] == 0, [-3.0, 0.0], [3.0, 0.0]) + 0.3 * rng.normal(size=(n, t, 2))
+    model, curve = hmm.fit_gmm(jax.random.key(5), x, 1, 2, 15, n_restarts=2)
+    curve = np.asarray(curve)
+    assert np.all(np.diff(curve) >= -1e-9 * np.abs(curve[:-1])), np.diff(curve).min()
+    mu = np.sort(np.asarray(model.means)[0, :, 0])
+    np.testing.assert_allclose(mu, [-3.0, 3.0], atol=0.15)
+    np.testing.assert_allclose(np.asarray(model.weights)[0], [0.5, 0.5], atol=0.1)
+    one, curve1 = hmm.fit(jax.random.key(5), x, 1, 15, n_restarts=1)
+    assert curve[-1] > np.asarray(curve1)[-1] + 100.0
+    with pytest.raises(ValueError, match="n_mix"):
+        hmm.fit_gmm(jax.random.key(5), x, 1, 0, 3)
