@@ -34,10 +34,13 @@ The classifiers (paper 003 gives no formulas; ours are stated here):
    template; a target's error is the smallest over its trajectories (thresholds tuned leave one out).
    Both use ``TemplateModel`` and ``template_*``. Belief: softmax(-A_g / temperature); the evidence is
    the gap from the best target's error to the second best.
-3. HMMs (``fit_hmm``): one Gaussian HMM per target (``jaxtele.hmm``) on the unwrapped pose
-   features; the winning model is the one of highest forward log-likelihood of the prefix; belief
-   softmax(log-likelihoods) (uniform prior); evidence the log-likelihood ratio of the winner to the
-   runner-up.
+3. HMMs (``fit_hmm``): one HMM per target (``jaxtele.hmm``: one Gaussian or a Gaussian mixture
+   per state) on selected features (``hmm_features``: the unwrapped pose and the hand-object
+   distances, paper 003 "Stochastic Approach"); the winning model is the one of highest forward
+   log-likelihood of the prefix; belief softmax(log-likelihoods) (uniform prior); evidence the
+   log-likelihood ratio of the winner to the runner-up. ``select_hmm_features`` picks the feature
+   set by cross-validation over recording sessions (paper 003: feature selection "a very important
+   factor").
 4. Approach Manifold Method (``fit_amm``, ``amm_*``): per object type, the mean and variance of each
    hand-pose variable in the object's frame, in bins of hand-object distance (from arc-length
    resampled training approaches, so the operator's speed does not weight them). At run time each
@@ -72,7 +75,7 @@ __all__ = ["Decision", "Track", "decision", "zero_false_alarm_thresholds",
            "TemplateModel", "TemplateState", "fit_mean_trajectory", "fit_nearest_neighbour",
            "template_init", "template_update", "template_predictor", "template_stream", "template_batch",
            "HMMIntentModel", "HMMState", "fit_hmm", "hmm_init", "hmm_update", "hmm_predictor",
-           "hmm_stream", "hmm_batch",
+           "hmm_stream", "hmm_batch", "hmm_features", "hmm_commits", "FeatureSelection", "select_hmm_features",
            "AMMModel", "AMMState", "fit_amm", "amm_init", "amm_update", "amm_predictor", "amm_stream",
            "amm_batch", "amm_scores"]
 
@@ -485,12 +488,16 @@ def fit_nearest_neighbour(trajectories, lengths, labels, *, n_points=32, arc_wei
 
 
 class HMMIntentModel(NamedTuple):
-    """hmms: a GaussianHMM with a leading target axis (init (G, K), trans (G, K, K), means (G, K, F),
-    covs (G, K, F, F)); feature_dims: (F,) int, which pose variables it sees (angles unwrapped);
-    thresholds: (G,) on the log-likelihood ratio of the winner to the runner-up."""
-    hmms: hmm.GaussianHMM
+    """hmms: a GaussianHMM or a GMMHMM (``jaxtele.hmm``) with a leading target axis (init (G, K),
+    trans (G, K, K), [weights (G, K, M)], means (G, K, [M,] F), covs (G, K, [M,] F, F));
+    feature_dims: (F,) int, which features it sees, indices into ``hmm_features`` (0..5 the pose,
+    angles unwrapped; 6 + j the distance to object j); thresholds: (G,) on the log-likelihood ratio
+    of the winner to the runner-up; objects: (J, 3) the object positions the distance features
+    refer to by default (the training scene's)."""
+    hmms: hmm.GaussianHMM | hmm.GMMHMM
     feature_dims: jnp.ndarray
     thresholds: jnp.ndarray
+    objects: jnp.ndarray
 
 
 class HMMState(NamedTuple):
@@ -500,6 +507,22 @@ class HMMState(NamedTuple):
     log_alpha: jnp.ndarray   # (G, K) normalised log forward variable per target model
     loglik: jnp.ndarray      # (G,) log p(x_0..x_t) per target model
     decision: Decision
+
+
+def hmm_features(pose, objects):
+    """The HMMs' candidate features (..., 6 + J) of unwrapped poses (..., 6): the pose, then the
+    Euclidean hand-object distances to objects (J, >= 3) (paper 003, "Stochastic Approach":
+    subsets of the pose and "Euclidean distances to the objects of interest")."""
+    return jnp.concatenate([pose, tf.object_distances(pose, objects)], -1)
+
+
+def _hmm_log_emission(m, f):
+    """(T, K) state log-emissions of one target's model for features f (T, F)."""
+    return hmm.gmm_log_emission(m, f) if isinstance(m, hmm.GMMHMM) else hmm.log_emission(m, f)
+
+
+def _hmm_log_likelihood(m, f, n):
+    return hmm.gmm_log_likelihood(m, f, n) if isinstance(m, hmm.GMMHMM) else hmm.log_likelihood(m, f, n)
 
 
 def _hmm_outputs(model, loglik):
@@ -515,12 +538,14 @@ def hmm_init(model: HMMIntentModel) -> HMMState:
                     jnp.zeros(G, dtype), _no_decision(dtype))
 
 
-def hmm_update(model: HMMIntentModel, state: HMMState, pose):
-    """One observed pose (6,) -> (state, Belief): one forward step of every target's HMM. O(G K^2)."""
+def hmm_update(model: HMMIntentModel, state: HMMState, pose, objects=None):
+    """One observed pose (6,) -> (state, Belief): one forward step of every target's HMM. O(G K^2 M).
+    objects: (J, 3) positions for the distance features (None: the model's)."""
     pose = jnp.asarray(pose, model.hmms.means.dtype)
+    objects = model.objects if objects is None else jnp.asarray(objects, pose.dtype)
     x = _unwrapped(state.started, state.prev_raw, state.prev, pose)
-    f = x[model.feature_dims]
-    log_e = jax.vmap(lambda m: hmm.log_emission(m, f[None])[0])(model.hmms)              # (G, K)
+    f = hmm_features(x, objects)[model.feature_dims]
+    log_e = jax.vmap(lambda m: _hmm_log_emission(m, f[None])[0])(model.hmms)             # (G, K)
     pred = jax.nn.logsumexp(state.log_alpha[:, :, None] + numerics.safe_log(model.hmms.trans), axis=1)
     la = jnp.where(state.started, pred, numerics.safe_log(model.hmms.init)) + log_e
     c = jax.nn.logsumexp(la, axis=-1)
@@ -530,78 +555,199 @@ def hmm_update(model: HMMIntentModel, state: HMMState, pose):
     return HMMState(jnp.array(True), pose[3:], x, la - c[:, None], loglik, dec), belief
 
 
-def hmm_predictor(model: HMMIntentModel) -> Predictor:
-    """Winning-model arbitration over per-target HMMs, as a Predictor of 6-D poses."""
-    return Predictor(lambda: hmm_init(model), partial(hmm_update, model))
+def hmm_predictor(model: HMMIntentModel, objects=None) -> Predictor:
+    """Winning-model arbitration over per-target HMMs, as a Predictor of 6-D poses; objects (J, 3):
+    the scene's object positions for the distance features (None: the model's)."""
+    return Predictor(lambda: hmm_init(model), partial(hmm_update, model, objects=objects))
 
 
-def _hmm_loglik_track(model, x_raw, length):
+def _hmm_loglik_track(model, x_raw, length, objects):
     """(T, G) log-likelihood of every prefix under every target's HMM, each by its own forward pass."""
-    f = tf.unwrap_pose(x_raw)[:, model.feature_dims]
+    f = hmm_features(tf.unwrap_pose(x_raw), objects)[:, model.feature_dims]
     T = x_raw.shape[0]
     prefix = jnp.minimum(jnp.arange(1, T + 1), length)
-    per_model = lambda m: jax.vmap(lambda n: hmm.log_likelihood(m, f, n))(prefix)  # noqa: E731
+    per_model = lambda m: jax.vmap(lambda n: _hmm_log_likelihood(m, f, n))(prefix)  # noqa: E731
     return jax.vmap(per_model, out_axes=1)(model.hmms)
 
 
-def _hmm_batch_one(model, x_raw, length):
-    belief, leader, gap = _hmm_outputs(model, _hmm_loglik_track(model, x_raw, length))
+def _hmm_batch_one(model, x_raw, length, objects):
+    belief, leader, gap = _hmm_outputs(model, _hmm_loglik_track(model, x_raw, length, objects))
     return Track(belief, _latch_track(leader, gap, model.thresholds[leader]))
 
 
-def _hmm_stream_one(model, x_raw, length):
+def _hmm_stream_one(model, x_raw, length, objects):
     def step(state, pose):
-        state, belief = hmm_update(model, state, pose)
+        state, belief = hmm_update(model, state, pose, objects)
         return state, (belief, state.decision)
 
     belief, dec = _run(hmm_init(model), step, x_raw, length)
     return Track(belief, dec)
 
 
-_hmm_batch_many = jax.jit(jax.vmap(_hmm_batch_one, in_axes=(None, 0, 0)))
-_hmm_stream_many = jax.jit(jax.vmap(_hmm_stream_one, in_axes=(None, 0, 0)))
+# objects: (N, J, 3), one scene per trajectory
+_hmm_batch_many = jax.jit(jax.vmap(_hmm_batch_one, in_axes=(None, 0, 0, 0)))
+_hmm_stream_many = jax.jit(jax.vmap(_hmm_stream_one, in_axes=(None, 0, 0, 0)))
 
 
-def hmm_batch(model: HMMIntentModel, trajectory, length=None) -> Track:
+def _hmm_objects(model, objects, n):
+    """objects None (the model's), (J, 3) or (n, J, 3) -> (n, J, 3)."""
+    J = model.objects.shape[0]
+    o = model.objects if objects is None else objects
+    if objects is not None and _validate.is_concrete(o):
+        o = _validate.array("objects", o)
+        if o.shape not in ((J, 3), (n, J, 3)):
+            raise ValueError(f"objects: expected ({J}, 3) or ({n}, {J}, 3) positions, got {o.shape}")
+    o = jnp.asarray(o, model.hmms.means.dtype)
+    return jnp.broadcast_to(o, (n, J, 3))
+
+
+def hmm_batch(model: HMMIntentModel, trajectory, length=None, objects=None) -> Track:
     """Recompute from scratch: every prefix's log-likelihoods by ``jaxtele.hmm.log_likelihood``
-    (O(T^2 G K^2) for all T prefixes); the same outputs as ``hmm_predictor``. trajectory: (T, 6)
-    or (N, T, 6)."""
+    (``gmm_log_likelihood`` for mixture emissions; O(T^2 G K^2 M) for all T prefixes); the same
+    outputs as ``hmm_predictor``. trajectory: (T, 6) or (N, T, 6); objects: None (the model's),
+    (J, 3) or (N, J, 3) one scene per trajectory."""
     x, length, single = _check_pose_traj(model.hmms.means.dtype, trajectory, length)
-    return _unbatch(_hmm_batch_many(model, x, length), single)
+    return _unbatch(_hmm_batch_many(model, x, length, _hmm_objects(model, objects, x.shape[0])), single)
 
 
-def hmm_stream(model: HMMIntentModel, trajectory, length=None) -> Track:
-    """``hmm_predictor`` run over trajectory (T, 6) or (N, T, 6) by lax.scan."""
+def hmm_stream(model: HMMIntentModel, trajectory, length=None, objects=None) -> Track:
+    """``hmm_predictor`` run over trajectory (T, 6) or (N, T, 6) by lax.scan (objects as ``hmm_batch``)."""
     x, length, single = _check_pose_traj(model.hmms.means.dtype, trajectory, length)
-    return _unbatch(_hmm_stream_many(model, x, length), single)
+    return _unbatch(_hmm_stream_many(model, x, length, _hmm_objects(model, objects, x.shape[0])), single)
+
+
+def _check_hmm_objects(objects, n):
+    """objects None, (J, 3+) or (n, J, 3+) -> (n, J, 3) NumPy (J = 0 for None)."""
+    if objects is None:
+        return np.zeros((n, 0, 3))
+    o = _validate.array("objects", objects)
+    if o.ndim == 2:
+        o = np.broadcast_to(o, (n,) + o.shape)
+    if o.ndim != 3 or o.shape[0] != n or o.shape[2] < 3:
+        raise ValueError(f"objects: expected (J, 3), or ({n}, J, 3) per trajectory, positions first; "
+                         f"got {np.shape(objects)}")
+    return np.asarray(o[..., :3])
+
+
+def _fit_hmm_models(key, feats, lengths, labels, G, n_states, n_iter, n_mix, n_restarts, reg, init):
+    """One HMM per target on the feature sequences feats (N, T, F) (NumPy), stacked."""
+    models, curves = [], []
+    for g, k in enumerate(jax.random.split(key, G)):
+        sel = labels == g
+        if n_mix == 1:
+            m, curve = hmm.fit(k, feats[sel], n_states, n_iter, lengths=lengths[sel], n_restarts=n_restarts,
+                               reg=reg, init=init)
+        else:
+            m, curve = hmm.fit_gmm(k, feats[sel], n_states, n_mix, n_iter, lengths=lengths[sel],
+                                   n_restarts=n_restarts, reg=reg, init=init)
+        models.append(m)
+        curves.append(curve)
+    return jax.tree_util.tree_map(lambda *a: jnp.stack(a), *models), jnp.stack(curves)
 
 
 def fit_hmm(key, trajectories, lengths, labels, n_states, n_iter, *, feature_dims=(0, 1, 2, 3, 4, 5),
-            n_restarts=4, reg=1e-6, init="kmeans"):
-    """One Gaussian HMM per target by ``jaxtele.hmm.fit`` on that target's trajectories.
+            n_mix=1, objects=None, n_restarts=4, reg=1e-6, init="kmeans"):
+    """One HMM per target by ``jaxtele.hmm.fit`` (n_mix = 1: one Gaussian per state) or
+    ``jaxtele.hmm.fit_gmm`` (n_mix Gaussians per state) on that target's trajectories.
 
     trajectories: (N, T, 6) poses (angles unwrapped here); lengths: (N,); labels: (N,) targets
-    0..G-1, G >= 2, each present. feature_dims: which pose variables the HMMs see (a subset of
-    0..5, e.g. (1, 5) for paper 003's Y and Yaw). n_states, n_iter, n_restarts, reg, init: as
+    0..G-1, G >= 2, each present. feature_dims: which features of ``hmm_features`` the HMMs see
+    (0..5 the pose, e.g. (1, 5) for paper 003's Y and Yaw; 6 + j the distance to object j, which
+    needs objects); objects: None, (J, 3+) or (N, J, 3+) the objects' positions (the model keeps
+    the first trajectory's as its default scene). n_states, n_iter, n_restarts, reg, init: as
     ``hmm.fit`` (the same K for every target). Thresholds: tuned on the training trajectories for
     zero false alarms. Returns (HMMIntentModel, loglik_per_iter (G, n_iter))."""
     x, ln, lab, G = _check_training(trajectories, lengths, labels)
+    obj = _check_hmm_objects(objects, x.shape[0])
+    n_feat = 6 + obj.shape[1]
     dims = tuple(int(d) for d in np.atleast_1d(np.asarray(feature_dims)))
-    if not dims or any(d < 0 or d > 5 for d in dims) or len(set(dims)) != len(dims):
-        raise ValueError(f"feature_dims: expected distinct pose indices in 0..5, got {feature_dims!r}")
-    feats = np.asarray(jax.vmap(tf.unwrap_pose)(x))[..., list(dims)]
+    if not dims or any(d < 0 or d >= n_feat for d in dims) or len(set(dims)) != len(dims):
+        raise ValueError(f"feature_dims: expected distinct feature indices in 0..{n_feat - 1} (0..5 the pose"
+                         f"{', 6.. the distances to the objects' if obj.shape[1] else '; no objects given'}), "
+                         f"got {feature_dims!r}")
+    n_mix = _validate.positive_int("n_mix", n_mix)
+    obj_j = jnp.asarray(obj, x.dtype)
+    feats = np.asarray(jax.vmap(hmm_features)(jax.vmap(tf.unwrap_pose)(x), obj_j))[..., list(dims)]
+    stacked, curves = _fit_hmm_models(key, feats, np.asarray(ln), np.asarray(lab), G, n_states, n_iter, n_mix,
+                                      n_restarts, reg, init)
+    model = HMMIntentModel(stacked, jnp.asarray(dims, jnp.int32), jnp.zeros(G, x.dtype), obj_j[0])
+    thr = _tune(_hmm_batch_many(model, x, ln, obj_j), lab, ln, jnp.arange(G), G)
+    return model._replace(thresholds=thr.astype(x.dtype)), curves
+
+
+def hmm_commits(model: HMMIntentModel, trajectories, lengths, labels, objects=None):
+    """Where the streaming HMM classifier commits on labelled trajectories: (label (N,) committed at
+    the end, -1 none; first committing step (N,), -1 none; correct (N,) bool; wrong (N,) bool)."""
+    track = hmm_stream(model, trajectories, lengths, objects)
+    lab = np.asarray(track.decision.label)
+    ln = np.asarray(lengths)
+    final = lab[np.arange(lab.shape[0]), ln - 1]
+    first = np.where(final >= 0, np.argmax(lab >= 0, axis=1), -1)
+    truth = np.asarray(labels)
+    return final, first, final == truth, (final >= 0) & (final != truth)
+
+
+class FeatureSelection(NamedTuple):
+    """best: the chosen candidate's feature_dims (tuple); scores: (C,) per candidate, correct -
+    wrong_cost * wrong commits summed over the held-out folds; correct, wrong: (C,) int those
+    counts; commit_fraction: (C,) mean fraction of a correctly classified reach's samples seen at
+    the commit (the tie-break: earlier wins)."""
+    best: tuple
+    scores: np.ndarray
+    correct: np.ndarray
+    wrong: np.ndarray
+    commit_fraction: np.ndarray
+
+
+def select_hmm_features(key, trajectories, lengths, labels, groups, candidates, n_states, n_iter, *,
+                        n_mix=1, objects=None, wrong_cost=2.0, n_restarts=1, reg=1e-6, init="kmeans"):
+    """Paper 003's feature selection for the per-target HMMs, by cross-validation over recording
+    sessions: for each fold (the trajectories of one group held out, groups (N,) int, e.g. the
+    recording day), ``fit_hmm`` with each candidate feature set (candidates: a sequence of
+    feature_dims) on the other groups, its zero-false-alarm thresholds tuned there, and the
+    held-out trajectories classified. Every fold fits the same number of trajectories per target
+    (the smallest over folds, the first ones of each target), so that one compilation serves all
+    folds of a candidate. A candidate's score is correct - wrong_cost * wrong commits over all
+    folds (wrong_cost: paper 003 "it is better to not classify than to give the wrong
+    classification"; its value is the caller's); the best score wins, ties by the earlier commit.
+    Other arguments as ``fit_hmm``. Returns a FeatureSelection."""
+    x, ln, lab, G = _check_training(trajectories, lengths, labels)
+    grp = np.asarray(groups)
+    if grp.shape != lab.shape:
+        raise ValueError(f"groups: expected shape {tuple(lab.shape)}, one group per trajectory, got {grp.shape}")
+    folds = np.unique(grp)
+    if folds.size < 2:
+        raise ValueError("groups: expected at least two groups (recording sessions) to hold out")
+    cands = [tuple(int(d) for d in np.atleast_1d(c)) for c in candidates]
+    if not cands:
+        raise ValueError("candidates: expected at least one feature set")
+    wrong_cost = _validate.positive_float("wrong_cost", wrong_cost, strict=False)
+    obj = _check_hmm_objects(objects, x.shape[0])
     lab_np, ln_np = np.asarray(lab), np.asarray(ln)
-    models, curves = [], []
-    for g, k in enumerate(jax.random.split(key, G)):
-        sel = lab_np == g
-        m, curve = hmm.fit(k, feats[sel], n_states, n_iter, lengths=ln_np[sel], n_restarts=n_restarts,
-                           reg=reg, init=init)
-        models.append(m)
-        curves.append(curve)
-    stacked = jax.tree_util.tree_map(lambda *a: jnp.stack(a), *models)
-    model = HMMIntentModel(stacked, jnp.asarray(dims, jnp.int32), jnp.zeros(G, x.dtype))
-    thr = _tune(_hmm_batch_many(model, x, ln), lab, ln, jnp.arange(G), G)
-    return model._replace(thresholds=thr.astype(x.dtype)), jnp.stack(curves)
+    rest = [np.flatnonzero(grp != f) for f in folds]
+    n_fit = min(int(np.sum(lab_np[r] == g)) for r in rest for g in range(G))
+    if n_fit < 1:
+        raise ValueError("groups: some target has no trajectory outside one of the groups")
+    C = len(cands)
+    correct, wrong, frac = np.zeros(C, int), np.zeros(C, int), np.zeros(C)
+    n_frac = np.zeros(C)
+    for c, dims in enumerate(cands):
+        for i, (f, r) in enumerate(zip(folds, rest)):
+            fit_idx = np.concatenate([r[lab_np[r] == g][:n_fit] for g in range(G)])
+            test_idx = np.flatnonzero(grp == f)
+            model, _ = fit_hmm(jax.random.fold_in(key, i), x[fit_idx], ln[fit_idx], lab[fit_idx], n_states,
+                               n_iter, feature_dims=dims, n_mix=n_mix, objects=obj[fit_idx] if obj.shape[1] else None,
+                               n_restarts=n_restarts, reg=reg, init=init)
+            _, first, ok, bad = hmm_commits(model, x[test_idx], ln[test_idx], lab[test_idx],
+                                            obj[test_idx] if obj.shape[1] else None)
+            correct[c] += int(ok.sum())
+            wrong[c] += int(bad.sum())
+            frac[c] += float(np.sum((first[ok] + 1) / ln_np[test_idx][ok]))
+            n_frac[c] += int(ok.sum())
+    scores = correct - wrong_cost * wrong
+    commit = np.where(n_frac > 0, frac / np.maximum(n_frac, 1), 1.0)
+    best = min(range(C), key=lambda c: (-scores[c], commit[c]))
+    return FeatureSelection(cands[best], scores, correct, wrong, commit)
 
 
 # ----------------------------------------------------------------------------------------------

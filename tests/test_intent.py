@@ -362,3 +362,110 @@ def test_bad_input_raises(data, models):
         intent.amm_predictor(models["amm"], OBJECTS, object_types=[0, 1, 7])
     with pytest.raises(ValueError, match="n_groups"):
         intent.zero_false_alarm_thresholds(np.zeros(3), np.zeros(3, int), np.zeros(3, bool), 0)
+
+
+# ---------------------------------------------------------------------------------------------- paper 003's optimized HMMs
+
+
+@pytest.fixture(scope="module")
+def gmm_case():
+    """Two targets, three reaches each; mixture-emission HMMs on Y, yaw and the two hand-object
+    distances (paper 003's feature examples)."""
+    X, L, lab = _reaches(np.random.default_rng(3), 3, TARGETS[:2])
+    model = intent.fit_hmm(jax.random.PRNGKey(1), X, L, lab, 2, 6, feature_dims=(1, 5, 6, 7), n_mix=2,
+                           objects=OBJECTS[:2], n_restarts=1)[0]
+    return X, L, lab, model
+
+
+def test_mixture_hmm_classifier_against_numpy_forward(gmm_case):
+    X, L, lab, m = gmm_case
+    hm = jax.tree_util.tree_map(np.asarray, m.hmms)
+    track = intent.hmm_stream(m, X, L)
+    batch = intent.hmm_batch(m, X, L)
+    for i in (0, 4):
+        n = int(L[i])
+        pose = _np_unwrap_pose(X[i, :n])
+        dist = np.linalg.norm(pose[:, None, :3] - OBJECTS[None, :2, :3], axis=-1)
+        f = np.concatenate([pose, dist], 1)[:, [1, 5, 6, 7]]
+        ll = np.zeros((n, 2))
+        for g in range(2):
+            K, M = hm.weights[g].shape
+            log_e = np.stack([logsumexp(np.stack([np.log(hm.weights[g, k, c]) + multivariate_normal(
+                hm.means[g, k, c], hm.covs[g, k, c]).logpdf(f) for c in range(M)], 1), axis=1) for k in range(K)], 1)
+            log_a = np.log(hm.init[g]) + log_e[0]
+            ll[0, g] = logsumexp(log_a)
+            for t in range(1, n):
+                log_a = logsumexp(log_a[:, None] + np.log(hm.trans[g]), axis=0) + log_e[t]
+                ll[t, g] = logsumexp(log_a)
+        want = np.exp(ll - ll.max(1, keepdims=True))
+        for tr in (track, batch):
+            np.testing.assert_allclose(np.asarray(tr.belief.probs[i, :n]), want / want.sum(1, keepdims=True), atol=1e-8)
+        gap = np.abs(ll[:, 0] - ll[:, 1])
+        np.testing.assert_allclose(np.asarray(track.decision.evidence[i, :n]),
+                                   gap - np.asarray(m.thresholds)[np.argmax(ll, 1)], rtol=1e-8, atol=1e-8)
+    # the scene's objects move: the distance features follow them
+    moved = OBJECTS[:2] + np.array([0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    a = intent.hmm_batch(m, X, L, objects=moved[:, :3])
+    b = intent.hmm_batch(m._replace(objects=jnp.asarray(moved[:, :3])), X, L)
+    np.testing.assert_allclose(np.asarray(a.belief.probs), np.asarray(b.belief.probs), atol=1e-12)
+    assert not np.allclose(np.asarray(a.belief.probs), np.asarray(batch.belief.probs))
+
+
+def test_zero_false_alarm_thresholds_against_brute_force(gmm_case):
+    """The tuned thresholds are the smallest whose every increase keeps zero false alarms of the
+    latched streaming classifier on the training reaches: brute force over a grid of threshold
+    pairs made of every leader evidence (the only values where a decision can change)."""
+    X, L, lab, m = gmm_case
+    raw = intent.hmm_batch(m._replace(thresholds=jnp.zeros(2)), X, L).decision
+    ev, leader = np.asarray(raw.evidence), np.asarray(raw.leader)
+    valid = np.arange(ev.shape[1])[None] < L[:, None]
+    grid = [np.unique(np.concatenate([[0.0], ev[valid & (leader == g)], [np.inf]])) for g in range(2)]
+
+    def wrong_commits(thr):
+        cross = valid & (ev > thr[leader])
+        first = np.argmax(cross, 1)
+        committed = cross.any(1)
+        return int(np.sum(committed & (leader[np.arange(len(L)), first] != lab)))
+
+    fa = np.array([[wrong_commits(np.array([a, b])) for b in grid[1]] for a in grid[0]])
+    # robust[i, j]: no false alarm at (grid0[i'], grid1[j']) for all i' >= i, j' >= j
+    robust = np.flip(np.maximum.accumulate(np.maximum.accumulate(np.flip(fa), 0), 1)) == 0
+    i_min = np.array([np.argmax(robust.any(1)), np.argmax(robust.any(0))])
+    assert robust[i_min[0], i_min[1]]                      # the robust set has a least element
+    assert np.array_equal(robust, (np.arange(len(grid[0]))[:, None] >= i_min[0]) &
+                          (np.arange(len(grid[1]))[None] >= i_min[1]))
+    want = np.array([grid[0][i_min[0]], grid[1][i_min[1]]])
+    np.testing.assert_allclose(np.asarray(m.thresholds), want, rtol=2e-5)
+    assert np.any(want > 0)
+    np.testing.assert_allclose(np.asarray(intent.zero_false_alarm_thresholds(
+        ev[valid], leader[valid], leader[valid] != np.broadcast_to(lab[:, None], ev.shape)[valid], 2)), want, rtol=2e-5)
+
+
+def _session_reaches(rng, n_per, sign):
+    """Two targets; Y separates them the same way every session, X the opposite way in a session
+    of sign -1 (a habit that does not carry over). (N, 20, 6), lengths, labels."""
+    T_s = 20
+    lab = np.repeat([0, 1], n_per)
+    s = np.linspace(0.25, 1.0, T_s)                       # apart from the first sample on
+    side = np.where(lab == 0, 1.0, -1.0)[:, None]
+    X = 0.01 * rng.normal(size=(len(lab), T_s, 6))
+    X[..., 0] += sign * 0.2 * side * s
+    X[..., 1] += 0.2 * side * s
+    return X, np.full(len(lab), T_s), lab
+
+
+def test_feature_selection_picks_the_feature_that_carries_over_sessions():
+    rng = np.random.default_rng(4)
+    parts = [_session_reaches(rng, 4, sign) for sign in (1.0, -1.0)]
+    X = np.concatenate([p[0] for p in parts])
+    L = np.concatenate([p[1] for p in parts])
+    lab = np.concatenate([p[2] for p in parts])
+    groups = np.repeat([0, 1], 8)
+    sel = intent.select_hmm_features(jax.random.PRNGKey(2), X, L, lab, groups, [(0,), (1,)], 2, 5)
+    assert sel.best == (1,)
+    n = len(lab)
+    assert sel.wrong[1] == 0 and sel.correct[1] >= 3 * n // 4
+    assert sel.wrong[0] > n // 2                           # X, trained on one session, flips in the other
+    np.testing.assert_allclose(sel.scores, sel.correct - 2.0 * sel.wrong)
+    with pytest.raises(ValueError, match="groups"):
+        intent.select_hmm_features(jax.random.PRNGKey(2), X, L, lab, np.zeros(n, int), [(1,)], 2, 5)
