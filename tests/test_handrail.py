@@ -95,8 +95,38 @@ def test_approach_operator_curves_through_the_approach_point_and_grasps(run):
     assert still.mean() > 0.4
 
 
+def test_continuous_reaches_share_the_lift_point_then_part(run):
+    """The paper's training regime: delay-free, continuous reaches whose first leg is the same for
+    both rails (the lift point), which then part toward their approach points and grasp."""
+    cfg = tiny_cfg()
+    task = RH.make_task(cfg)
+    p = H.task_params(task)
+    assert p.lift_fraction > 0
+    loop = RH.make_loop(task, ops.OperatorParams(delay=0.0), ops.ideal_device(),
+                        settings={"method": "amm", "sample_every": 10})
+    keys = trial.trial_keys(jax.random.PRNGKey(6), 0, N)
+    samples = H.scenes(task, keys, 0)
+    m, rec, smp = trial.run(loop, {}, keys, batch_size=N, with_records=True, samples=samples)
+    assert np.all(m["success"]) and np.all(np.asarray(m["completion_time"]) < 10.0)
+    ee, goals = np.asarray(rec.ee), np.asarray(smp.goals)
+    way = np.asarray(jax.vmap(lambda g: H.approach_points(g, loop.operator.push, np.asarray(loop.operator.base_xy)))(
+        smp.goals))
+    lift = ee[:, 0] + p.lift_fraction * (way.mean(1) - ee[:, 0])
+    assert np.all(np.linalg.norm(ee - lift[:, None], axis=-1).min(1) < 0.06)
+    mine = way[np.arange(N), smp.goal_index]
+    assert np.all(np.linalg.norm(ee - mine[:, None], axis=-1).min(1) < 0.06)
+    # continuous: the command keeps moving until the hand is at its rail
+    cmd = np.asarray(rec.operator_cmd)
+    at_rail = np.argmax(np.linalg.norm(ee - goals[np.arange(N), smp.goal_index][:, None], axis=-1) < 0.02, axis=1)
+    for i in range(N):
+        still = np.linalg.norm(np.diff(cmd[i, :at_rail[i]], axis=0), axis=-1) < 5e-4
+        assert still.mean() < 0.3, still.mean()
+
+
 def test_run_writes_table1_and_the_closed_loop(run):
     res, out = run
+    assert res["model"]["regime"] == "continuous" and res["model"]["train_delay"] == 0.0
+    assert tuple(res["model"]["hmm_features"]) in RH.HMM_FEATURE_SETS and res["model"]["hmm_selection"]
     tables = res["table1"]
     assert set(tables) == {"day 8", "day 8 swapped"}
     for tab in tables.values():

@@ -5,10 +5,16 @@ The scene, the operator and the recording days are ``jaxtele.sim.handrail``'s (d
 arm, a vertical and a horizontal handrail; bump-and-wait under the delay, the approach curving
 away from the shoulder axis and coming up to the rail from below; start poses varying by day).
 
-``fit``: reaches recorded on the training days (``[demos]`` train_days x n_per_day trials at the
-``[demos]`` delay, through the trial driver), and the four classifiers of ``jaxtele.intent`` fitted
-on them (mean trajectory, nearest neighbour, one Gaussian HMM per rail, the Approach Manifold
-Method), each with its zero-false-alarm thresholds tuned on the training reaches.
+``fit``: reaches recorded on the training days (``[demos]`` train_days x n_per_day trials through
+the trial driver) in the ``[demos] regime``: "continuous" (the paper's: its operators worked in a
+delay-free simulated environment, so the reaches are continuous; with the scene's shared lift
+point their early paths overlap) or "bump_and_wait" (at the ``[demos]`` delay); and the four
+classifiers of ``jaxtele.intent`` fitted on them (mean trajectory, nearest neighbour, the HMMs per
+rail, the Approach Manifold Method), each with its zero-false-alarm thresholds tuned on the
+training reaches. The HMMs are paper 003's "optimized" ones: the feature set chosen among
+``HMM_FEATURE_SETS`` by cross-validation over the training days (``intent.select_hmm_features``),
+``[model] n_mix`` Gaussians per state, the winning-model arbitration with thresholds for zero false
+alarms on the training reaches.
 
 ``run``:
 1. Table 1: every classifier, streaming, on the reaches of each test set (``[task]``
@@ -58,25 +64,64 @@ PAPER_TABLE1 = {
 }
 """Paper 003, Table 1 (models trained on other days; time delta in s from classification to grasp)."""
 
+HMM_FEATURE_SETS = ((1, 5), (1, 5, 6, 7), (6, 7), (0, 1, 2, 6, 7), (0, 1, 2, 3, 4, 5))
+"""The HMMs' candidate feature sets (indices into ``intent.hmm_features``: 0-5 x, y, z, roll, pitch,
+yaw; 6, 7 the distances to the vertical and the horizontal rail). Paper 003, "Stochastic Approach":
+"initially we considered looking only at Y and Yaw", "subsets of the pose vector", "Euclidean
+distances to the objects of interest"; the full pose is the baseline. The combinations are OUR
+VALUES (the paper names the ingredients, not its final set)."""
+SELECTION_FOLDS = 4
+"""Cross-validation folds of the feature selection: the training days in this many groups of
+consecutive days, each held out once (OUR VALUE; paper 003 trained on "other data sets")."""
+WRONG_COST = 2.0
+"""A wrong commit costs two correct ones in the feature selection's score (OUR VALUE; paper 003:
+"it is better to not classify than to give the wrong classification")."""
+CONTINUOUS_HORIZON = 30.0
+"""s, the trial horizon of delay-free recordings (OUR VALUE: a continuous reach takes a few
+seconds; reaches that have not grasped by then are dropped like any that never grasps)."""
+
+
+# ---- config keys of the training regime and the optimized HMMs (new in the handrail schema) ----
+
+def _regime_check(v):
+    return None if v in REGIMES else f"expected one of {REGIMES}, got {v!r}"
+
+
+REGIMES = ("continuous", "bump_and_wait")
+C.SCHEMAS["handrail"]["demos"]["regime"] = C.Field(
+    str, "continuous", _regime_check, "training reaches: continuous (delay-free, paper 003's simulated "
+    "environment) or bump_and_wait (at [demos] delay)")
+C.SCHEMAS["handrail"]["model"]["n_mix"] = C.Field(
+    int, 2, lambda v: None if v > 0 else "expected > 0", "Gaussians per HMM state (paper 003: mixture "
+    "emissions; the number is OUR VALUE)")
+C.SCHEMAS["handrail"]["model"]["select_features"] = C.Field(
+    bool, True, None, "choose the HMMs' features among HMM_FEATURE_SETS by cross-validation over the "
+    "training days (false: the full pose)")
+# ---- end of the new config keys ----
+
 
 class HandrailModels(NamedTuple):
     """The four fitted classifiers (``jaxtele.intent``): mean trajectory, nearest neighbour, the
     Approach Manifold Method, and the HMMs per rail (``hmm``: the HMMIntentModel of the hmm_*
-    fields, kept flat because a checkpoint's GaussianHMM holds one model, not a stack)."""
+    fields, kept flat because a checkpoint's GMMHMM holds one model, not a stack; one Gaussian per
+    state is a mixture of one)."""
     mean: intent.TemplateModel
     nn: intent.TemplateModel
     amm: intent.AMMModel
     hmm_init: jax.Array
     hmm_trans: jax.Array
+    hmm_weights: jax.Array
     hmm_means: jax.Array
     hmm_covs: jax.Array
     hmm_feature_dims: jax.Array
     hmm_thresholds: jax.Array
+    hmm_objects: jax.Array
 
     @property
     def hmm(self) -> intent.HMMIntentModel:
-        return intent.HMMIntentModel(hmm.GaussianHMM(self.hmm_init, self.hmm_trans, self.hmm_means, self.hmm_covs),
-                                     self.hmm_feature_dims, self.hmm_thresholds)
+        return intent.HMMIntentModel(hmm.GMMHMM(self.hmm_init, self.hmm_trans, self.hmm_weights, self.hmm_means,
+                                                self.hmm_covs), self.hmm_feature_dims, self.hmm_thresholds,
+                                     self.hmm_objects)
 
     def with_thresholds(self, method, scale):
         """The models with ``method``'s thresholds times scale."""
@@ -163,27 +208,63 @@ def fit(key, demos_table, model_table, task):
     if set(days) & set(task.params["days"]):
         raise ValueError(f"[demos] train_days: the first {d.train_days} days overlap the test days "
                          f"{task.params['days']} ([task] test_days)")
-    op = ops.OperatorParams(delay=float(d.delay))
+    continuous = d.regime == "continuous"
+    delay = 0.0 if continuous else float(d.delay)
+    op = ops.OperatorParams(delay=delay)
     settings = {"method": model_table.method, "sample_every": int(d.sample_every)}
-    loop = make_loop(task, op, ops.ideal_device(), settings=settings)
-    B.say(f"recording {len(days)} training days x {d.n_per_day} reaches (delay {d.delay:g} s) ...")
+    n_rec = int(round(min(CONTINUOUS_HORIZON, task.timeout) / trial.ControlParams().dt)) if continuous else None
+    loop = make_loop(task, op, ops.ideal_device(), settings=settings, n_steps=n_rec)
+    B.say(f"recording {len(days)} training days x {d.n_per_day} reaches ({d.regime}, delay {delay:g} s) ...")
     data = record_days(loop, k_rec, days, int(d.n_per_day))
     ok = data.success
     B.say(f"  {int(ok.sum())} of {ok.size} grasped in {time.perf_counter() - t0:.1f} s; fitting the classifiers ...")
-    x, ln, lab, obj = (data.poses[ok], data.lengths[ok], data.labels[ok], data.objects[ok])
-    x = np.asarray(x, np.float32)
+    x, ln, lab, obj, day = (data.poses[ok], data.lengths[ok], data.labels[ok], data.objects[ok], data.day[ok])
+    x = np.asarray(x[:, :int(ln.max())], np.float32)       # the padding after the longest reach carries nothing
     m = model_table
-    hm = intent.fit_hmm(k_hmm, x, ln, lab, m.n_states, m.n_iter, n_restarts=m.n_restarts)[0]
+    hm, selection = fit_hmms(k_hmm, x, ln, lab, obj[..., :3], day, m)
     models = HandrailModels(
         mean=intent.fit_mean_trajectory(x, ln, lab, n_points=m.n_points),
         nn=intent.fit_nearest_neighbour(x, ln, lab, n_points=m.n_points),
         amm=intent.fit_amm(x, ln, lab, obj[0], n_bins=m.n_bins, score_threshold=m.score_threshold,
                            stability_rate=m.stability_rate),
-        hmm_init=hm.hmms.init, hmm_trans=hm.hmms.trans, hmm_means=hm.hmms.means, hmm_covs=hm.hmms.covs,
-        hmm_feature_dims=hm.feature_dims, hmm_thresholds=hm.thresholds)
+        hmm_init=hm.hmms.init, hmm_trans=hm.hmms.trans, hmm_weights=hm.hmms.weights, hmm_means=hm.hmms.means,
+        hmm_covs=hm.hmms.covs, hmm_feature_dims=hm.feature_dims, hmm_thresholds=hm.thresholds,
+        hmm_objects=hm.objects)
     settings.update(n_train=int(ok.sum()), train_days=len(days), seconds=time.perf_counter() - t0,
-                    demo_dt=float(data.sample_dt), n_demos=int(ok.size), demo_success=float(ok.mean()))
+                    demo_dt=float(data.sample_dt), n_demos=int(ok.size), demo_success=float(ok.mean()),
+                    regime=d.regime, train_delay=delay, hmm_features=[int(v) for v in np.asarray(hm.feature_dims)],
+                    hmm_selection=selection)
     return models, settings
+
+
+def fit_hmms(key, x, lengths, labels, objects, day, model_table):
+    """Paper 003's optimized HMMs on the training reaches x (N, T, 6) (objects (N, G, 3) the rails,
+    day (N,) the recording day): the feature set of ``HMM_FEATURE_SETS`` chosen by cross-validation
+    over ``SELECTION_FOLDS`` groups of days (``[model] select_features``; else the full pose), then
+    ``[model] n_mix`` Gaussians per state on all training reaches, thresholds for zero false alarms
+    on them. Returns (HMMIntentModel, the selection's table {features: {correct, wrong, score}})."""
+    m = model_table
+    k_sel, k_fit = jax.random.split(key)
+    dims, table = (0, 1, 2, 3, 4, 5), {}
+    if m.select_features:
+        order = np.unique(day)
+        fold_of = {int(dd): i * SELECTION_FOLDS // len(order) for i, dd in enumerate(order)}
+        groups = np.array([fold_of[int(dd)] for dd in day])
+        B.say(f"  HMM feature selection: {len(HMM_FEATURE_SETS)} feature sets x {len(set(groups))} folds ...")
+        sel = intent.select_hmm_features(k_sel, x, lengths, labels, groups, HMM_FEATURE_SETS, m.n_states, m.n_iter,
+                                         n_mix=m.n_mix, objects=objects, wrong_cost=WRONG_COST,
+                                         n_restarts=m.n_restarts)
+        dims = sel.best
+        table = {",".join(str(v) for v in c): {"correct": int(sel.correct[i]), "wrong": int(sel.wrong[i]),
+                                               "score": float(sel.scores[i])} for i, c in enumerate(HMM_FEATURE_SETS)}
+        B.say(f"  chosen: {dims} ({table})")
+    hm = intent.fit_hmm(k_fit, x, lengths, labels, m.n_states, m.n_iter, feature_dims=dims, n_mix=m.n_mix,
+                        objects=objects, n_restarts=m.n_restarts)[0]
+    if not isinstance(hm.hmms, hmm.GMMHMM):
+        g = hm.hmms
+        hm = hm._replace(hmms=hmm.GMMHMM(g.init, g.trans, jnp.ones(g.means.shape[:2] + (1,), g.means.dtype),
+                                         g.means[:, :, None], g.covs[:, :, None]))
+    return hm, table
 
 
 # ----------------------------------------------------------------------------- Table 1
@@ -195,7 +276,7 @@ def classify(method, model, data: H.HandrailData):
     if method in ("mean", "nn"):
         track = intent.template_stream(model, x, data.lengths)
     elif method == "hmm":
-        track = intent.hmm_stream(model, x, data.lengths)
+        track = intent.hmm_stream(model, x, data.lengths, jnp.asarray(data.objects[..., :3], jnp.float32))
     else:
         track = intent.amm_stream(model, x, jnp.asarray(data.objects, jnp.float32), length=data.lengths)
     lab = np.asarray(track.decision.label)

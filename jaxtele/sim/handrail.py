@@ -18,16 +18,26 @@ the kinematic plant (``jaxtele.sim.trial``); reachability by the Baxter arm is n
 The operator
 ------------
 ``operators.human`` in **bump-and-wait** mode (delay > ``bump_threshold``, paper 003's 2-10 s),
-wrapped by ``approach_operator`` into two phases, the trained operator's habits of paper 003
+wrapped by ``approach_operator`` into three phases, the trained operator's habits of paper 003
 ("Deterministic Approach": operators "move in such a way as to avoid singularities", and prefer
 "underhand grasps so that the operator can see when the object is properly grasped"):
 
+0. toward the **lift point**, the same for both rails: ``lift_fraction`` of the way from the start
+   toward the midpoint of the two approach points (paper 003, "Technical Problem": "Since the
+   operator starts in approximately the same location for every motion, the initial segments of
+   all the trajectories are heavily overlapped", Fig. 2; the task's step 2, "Look down at hand ...
+   and then at hand rails", before the reach). The fraction is OUR VALUE; 0 skips the phase;
 1. toward the rail's **approach point** = rail + ``approach_offset`` of its type (below and in
    front of the rail: the hand comes up to it from underneath, OUR VALUES), pushed
    ``singular_push`` further away from the vertical axis through the right arm's base site (the
    shoulder-singularity region of the arm: paths curve away from it; OUR VALUE);
 2. once the operator *sees* the hand within ``switch_radius`` of that point, toward the rail
    itself (the inner operator is planned afresh from the current command, its clock restarted).
+   The switch from the lift point to the approach point is the same.
+
+Delay-free (``delay`` at most the operator's ``bump_threshold``) the operator moves continuously:
+paper 003's operators worked in "a simulated environment, so that the operators can perform tasks
+without regard for the time-delay", and its trajectories were recorded there.
 
 The hand orientation (the operator's wrist, which the kinematic plant follows at once) is not in
 the driver's 3-D command, so it is a function of the hand position (``hand_rpy``): the start
@@ -76,7 +86,7 @@ from jaxtele.tphsmm import Frames
 
 __all__ = ["SCENE", "ARM", "RAIL_TYPES", "RAIL_POSITIONS", "GRASP_RPY", "START_POS", "START_RPY",
            "APPROACH_OFFSET", "HandrailParams", "handrail_task", "handrail_sample", "day_offsets",
-           "approach_points", "ApproachOperator", "approach_operator", "hand_rpy", "hand_pose",
+           "approach_points", "lift_point", "ApproachOperator", "approach_operator", "hand_rpy", "hand_pose",
            "rail_poses", "intent_predictor", "autonomous_assistant", "uniform_predictor", "task_params",
            "METHODS", "classifier", "make_arbiter", "make_assistant", "HandrailData", "scenes", "record"]
 
@@ -106,7 +116,8 @@ class HandrailParams(NamedTuple):
     rad; wrist_noise: 0.01 rad per sample (tracker noise); turn_distance: 0.3 m, the wrist turns
     to the grasp over the last turn_distance; singular_push: 0.05 m; switch_radius: 0.04 m;
     grasp_radius: 0.02 m; near_radius: 0.10 m; hold_time: 0.5 s; timeout: 120 s; auto_speed:
-    0.2 m/s, the robot's autonomous completion; day_seed: 17; n_days: 10 recording days."""
+    0.2 m/s, the robot's autonomous completion; day_seed: 17; n_days: 10 recording days;
+    lift_fraction: 0.5, the shared first leg of every reach (phase 0 of the operator; 0: none)."""
     day_std: float = 0.05
     day_rpy_std: float = 0.15
     start_std: float = 0.01
@@ -122,6 +133,7 @@ class HandrailParams(NamedTuple):
     auto_speed: float = 0.2
     day_seed: int = 17
     n_days: int = 10
+    lift_fraction: float = 0.5
 
 
 def _check_params(p: HandrailParams) -> HandrailParams:
@@ -135,6 +147,8 @@ def _check_params(p: HandrailParams) -> HandrailParams:
     if p.hold_time >= p.timeout:
         raise ValueError(f"hold_time: expected < timeout = {p.timeout}, got {p.hold_time}")
     V.positive_int("n_days", p.n_days)
+    if not 0.0 <= float(p.lift_fraction) < 1.0:
+        raise ValueError(f"lift_fraction: expected a value in [0, 1), got {p.lift_fraction!r}")
     if isinstance(p.day_seed, bool) or not isinstance(p.day_seed, (int, np.integer)) or p.day_seed < 0:
         raise ValueError(f"day_seed: expected an integer >= 0, got {p.day_seed!r}")
     return p._replace(**{k: float(v) for k, v in p._asdict().items() if k not in ("day_seed", "n_days")},
@@ -173,6 +187,12 @@ def approach_points(goals, push: float, base_xy):
     away = p[:, :2] - jnp.asarray(base_xy, goals.dtype)
     away = away / jnp.linalg.norm(away, axis=-1, keepdims=True)
     return p.at[:, :2].add(push * away)
+
+
+def lift_point(start, way, fraction):
+    """(3,) the shared first waypoint: fraction of the way from start (3,) toward the mean of the
+    approach points way (G, 3)."""
+    return start + fraction * (jnp.mean(way, axis=0) - start)
 
 
 def handrail_sample(params: HandrailParams, key, day, swapped=False) -> TaskSample:
@@ -240,7 +260,8 @@ def task_params(task: Task) -> HandrailParams:
 
 class ApproachState(NamedTuple):
     inner: ops.OperatorState
-    phase: jax.Array        # () int32: 0 toward the approach point, 1 toward the rail
+    phase: jax.Array        # () int32: 0 toward the lift point, 1 the approach point, 2 the rail
+    way: jax.Array          # (G, 3) the approach points
     rails: jax.Array        # (G, 3)
     goal: jax.Array         # () int32 (``operators.true_goal``)
     hand: jax.Array         # (3,)
@@ -249,17 +270,20 @@ class ApproachState(NamedTuple):
 
 @static_dataclass
 class ApproachOperator:
-    """``operators.human`` in bump-and-wait mode through the rail's approach point first (module
-    docstring). The same interface as ``operators.Human``: init(key, params, device, start, goals,
+    """``operators.human`` through the lift point and the rail's approach point (module docstring). The same interface as ``operators.Human``: init(key, params, device, start, goals,
     goal_index, dt), update(state, OperatorObservation) -> (state, command); ``true_goal`` reads
     ``state.goal``. At the switch the inner operator's goals become the rails (its perceived goals
     keep their perception error) and its next bump is a primary one (it carries the aiming bias):
-    it bumps from what it sees toward the rail after the wait in progress. Only bump mode has the
-    approach point (a continuous-mode plan is not replanned at the switch)."""
+    it bumps from what it sees toward the rail after the wait in progress. In continuous mode (delay
+    at most ``bump_threshold``: the paper's delay-free simulated environment) the switch replans the
+    movement from the current command toward the rail at the next step, as an intention change of
+    ``operators.human`` does (its second aiming error and via point; a pending mind change of the
+    trial is overridden)."""
     max_delay_steps: int = ops.MAX_DELAY_STEPS
     push: float = 0.05
     switch_radius: float = 0.04
     base_xy: tuple = (0.0, 0.0)
+    lift_fraction: float = 0.0
 
     @property
     def human(self):
@@ -268,27 +292,37 @@ class ApproachOperator:
     def init(self, key, params, device, start, goals, goal_index, dt) -> ApproachState:
         goals = jnp.asarray(goals)
         way = approach_points(goals, self.push, np.asarray(self.base_xy))
-        inner = self.human.init(key, params, device, start, way, goal_index, dt)
-        return ApproachState(inner, jnp.zeros((), jnp.int32), inner.goals - way + goals, inner.goal, inner.hand,
-                             inner.correction)
+        lift = self.lift_fraction > 0
+        first = jnp.broadcast_to(lift_point(jnp.asarray(start, way.dtype), way, self.lift_fraction), way.shape) \
+            if lift else way
+        inner = self.human.init(key, params, device, start, first, goal_index, dt)
+        return ApproachState(inner, jnp.asarray(0 if lift else 1, jnp.int32), inner.goals - first + way,
+                             inner.goals - first + goals, inner.goal, inner.hand, inner.correction)
 
     def update(self, state: ApproachState, obs: ops.OperatorObservation):
         inner, cmd = self.human.update(state.inner, obs)
         seen_way = jnp.linalg.norm(inner.seen - inner.goals[inner.goal])
-        switch = (state.phase == 0) & (seen_way < self.switch_radius)
-        inner = inner._replace(goals=jnp.where(switch, state.rails, inner.goals),
-                               seen_goals=jnp.where(switch, inner.seen_goals - inner.goals + state.rails,
-                                                    inner.seen_goals),
-                               primary=inner.primary | switch)
-        phase = jnp.where(switch, 1, state.phase).astype(jnp.int32)
-        return ApproachState(inner, phase, state.rails, inner.goal, inner.hand, inner.correction), cmd
+        switch = (state.phase < 2) & (seen_way < self.switch_radius)
+        nxt = jnp.where(state.phase == 0, state.way, state.rails)
+        # continuous mode: the switch replans at the next step from the current command toward the
+        # rail (the intention-change stage of operators.human, its own aiming error and via point)
+        replan = switch & ~inner.bump_mode
+        inner = inner._replace(goals=jnp.where(switch, nxt, inner.goals),
+                               seen_goals=jnp.where(switch, inner.seen_goals - inner.goals + nxt, inner.seen_goals),
+                               primary=inner.primary | switch,
+                               change_pending=inner.change_pending | replan,
+                               change_time=jnp.where(replan, obs.time, inner.change_time),
+                               change_goal=jnp.where(replan, inner.goal, inner.change_goal).astype(jnp.int32))
+        phase = jnp.where(switch, state.phase + 1, state.phase).astype(jnp.int32)
+        return ApproachState(inner, phase, state.way, state.rails, inner.goal, inner.hand, inner.correction), cmd
 
 
 def approach_operator(params: HandrailParams, max_delay_steps: int = ops.MAX_DELAY_STEPS) -> ApproachOperator:
-    """The handrail operator of the task's habits (push, switch radius; base axis of the right arm)."""
+    """The handrail operator of the task's habits (push, switch radius, lift fraction; base axis of
+    the right arm)."""
     p = _check_params(params)
     return ApproachOperator(int(V.positive_int("max_delay_steps", max_delay_steps)), float(p.singular_push),
-                            float(p.switch_radius), tuple(float(v) for v in _base_axis()[:2]))
+                            float(p.switch_radius), tuple(float(v) for v in _base_axis()[:2]), float(p.lift_fraction))
 
 
 # ----------------------------------------------------------------------------- the wrist
@@ -381,7 +415,7 @@ def classifier(method: str, model, sample: TaskSample) -> Predictor:
     if method in ("mean", "nn"):
         return intent.template_predictor(m)
     if method == "hmm":
-        return intent.hmm_predictor(m)
+        return intent.hmm_predictor(m, objects=sample.extras["rails"][:, :3].astype(m.hmms.means.dtype))
     if method == "amm":
         rails = sample.extras["rails"].astype(m.mean.dtype)
         return Predictor(lambda: intent.amm_init(m, rails),
