@@ -8,7 +8,7 @@ import sys
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 FILES = sorted(ROOT.glob("jaxtele/**/*.py")) + sorted(ROOT.glob("kernels/**/*.py"))
-LAZY_OK = ("matplotlib", "mujoco")
+LAZY_OK = ("matplotlib", "mujoco", "jaxtele.kernels")   # the Pallas kernels load only where a GPU runs them
 
 
 def _modules_imported(tree):
@@ -63,7 +63,7 @@ def test_imports_are_at_the_top_of_files():
             for n in ast.walk(fn):
                 if isinstance(n, (ast.Import, ast.ImportFrom)):
                     names = [a.name for a in n.names] if isinstance(n, ast.Import) else [n.module or ""]
-                    if not all(x.split(".")[0] in LAZY_OK for x in names):
+                    if not all(x.split(".")[0] in LAZY_OK or x in LAZY_OK for x in names):
                         hits.append(f"{p.relative_to(ROOT)}:{n.lineno} {names}")
     assert not hits, "\n".join(hits)
 

@@ -81,23 +81,11 @@ CONTINUOUS_HORIZON = 30.0
 seconds; reaches that have not grasped by then are dropped like any that never grasps)."""
 
 
-# ---- config keys of the training regime and the optimized HMMs (new in the handrail schema) ----
-
 def _regime_check(v):
     return None if v in REGIMES else f"expected one of {REGIMES}, got {v!r}"
 
 
 REGIMES = ("continuous", "bump_and_wait")
-C.SCHEMAS["handrail"]["demos"]["regime"] = C.Field(
-    str, "continuous", _regime_check, "training reaches: continuous (delay-free, paper 003's simulated "
-    "environment) or bump_and_wait (at [demos] delay)")
-C.SCHEMAS["handrail"]["model"]["n_mix"] = C.Field(
-    int, 2, lambda v: None if v > 0 else "expected > 0", "Gaussians per HMM state (paper 003: mixture "
-    "emissions; the number is OUR VALUE)")
-C.SCHEMAS["handrail"]["model"]["select_features"] = C.Field(
-    bool, True, None, "choose the HMMs' features among HMM_FEATURE_SETS by cross-validation over the "
-    "training days (false: the full pose)")
-# ---- end of the new config keys ----
 
 
 class HandrailModels(NamedTuple):
@@ -437,6 +425,8 @@ def _schema():
                   "n_per_day": C.Field(int, 25, C.positive, "training reaches per day"),
                   "delay": C.Field(float, 5.0, C.nonnegative, "s, the delay of the training reaches"),
                   "sample_every": C.Field(int, 10, C.positive, "control steps per tracker sample (10: 5 Hz)"),
+                  "regime": C.Field(str, "continuous", _regime_check, "training reaches: continuous (delay-free, "
+                                    "paper 003's simulated environment) or bump_and_wait (at [demos] delay)"),
                   "path": C.DEMOS["path"]},
         "model": {"method": C.Field(str, "amm", C.one_of("mean", "nn", "hmm", "amm"), "the closed loop's classifier"),
                   "n_points": C.Field(int, 32, C.positive, "template points (mean trajectory, nearest neighbour)"),
@@ -444,7 +434,12 @@ def _schema():
                   "n_iter": C.Field(int, 20, C.positive, "HMM EM"), "n_restarts": C.Field(int, 2, C.positive),
                   "n_bins": C.Field(int, 20, C.positive, "AMM distance bins"),
                   "score_threshold": C.Field(float, 0.01, C.unit, "AMM candidate score"),
-                  "stability_rate": C.Field(float, 0.8, C.unit, "AMM moving-average rate"), **C.MODEL_PATH},
+                  "stability_rate": C.Field(float, 0.8, C.unit, "AMM moving-average rate"),
+                  "n_mix": C.Field(int, 2, C.positive, "Gaussians per HMM state (paper 003: mixture emissions; "
+                                   "the number is OUR VALUE)"),
+                  "select_features": C.Field(bool, True, None, "choose the HMMs' features among HMM_FEATURE_SETS by "
+                                             "cross-validation over the training days (false: the full pose)"),
+                  **C.MODEL_PATH},
         "predictor": {"threshold_scale": C.Field(float, 1.0, C.nonnegative, "factor on the zero-false-alarm "
                                                  "thresholds"), **C.BUILDER},
         "arbiter": {"alpha": C.Field(float, 1.0, C.unit, "control to the robot once classified (1: autonomous)"),
