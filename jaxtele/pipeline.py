@@ -69,6 +69,7 @@ from jaxtele.sim import demos as sim_demos
 from jaxtele.sim import operators as ops
 from jaxtele.sim import skeleton
 from jaxtele.sim import trial
+from jaxtele.sim.position_loop import position_loop
 from jaxtele.sim.trial import Loop, Soft
 from jaxtele.static import FrozenMap
 
@@ -280,7 +281,7 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
                 make_assistant=make_assistant, base=FrozenMap(parameters(cfg)), model=model,
                 settings=FrozenMap({**settings, "experiment": cfg.experiment}),
                 operator=ops.human(buffer) if recipe.make_operator is None else recipe.make_operator(task, buffer),
-                build=recipe.build_loop)
+                build=recipe.build_loop or position_loop)
 
 
 def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:

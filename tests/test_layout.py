@@ -3,6 +3,7 @@ imports sit at the top of files (lazily only for mujoco and matplotlib), and imp
 prints no "Failed to import warp" noise."""
 import ast
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -90,3 +91,40 @@ def test_every_package_is_in_the_wheel():
     found = {".".join(("jaxtele",) + p.parent.relative_to(ROOT / "jaxtele").parts)
              for p in (ROOT / "jaxtele").glob("**/__init__.py")}
     assert found <= listed, sorted(found - listed)
+
+
+SIM_MAY_NOT_IMPORT = ("jaxtele.recipes", "jaxtele.results", "jaxtele.config", "jaxtele.cli")
+
+
+def _jaxtele_imports(tree):
+    """The jaxtele modules (and module-level names) a file imports, dotted."""
+    for _, module, name, _ in _modules_imported(tree):
+        yield module if name is None else f"{module}.{name}"
+
+
+def test_the_simulator_imports_no_recipe_result_config_or_cli():
+    # the simulator runs closed loops; what an experiment is (its recipe, schema, tables) lives above it
+    hits = []
+    for p in sorted(ROOT.glob("jaxtele/sim/**/*.py")):
+        for dotted in _jaxtele_imports(ast.parse(p.read_text())):
+            if any(dotted == m or dotted.startswith(m + ".") for m in SIM_MAY_NOT_IMPORT):
+                hits.append(f"{p.relative_to(ROOT)}: {dotted}")
+    assert not hits, "\n".join(hits)
+
+
+def test_the_trial_driver_names_no_experiment():
+
+    from jaxtele.recipes import RECIPES
+    from jaxtele.sim import trial
+    names = {n for n in RECIPES if ":" not in n}
+    assert {"reach", "peg_in_hole", "pointing", "handrail"} <= names
+    words = names | {n.replace("_", "-") for n in names} | {n.replace("_", " ") for n in names}
+    text = pathlib.Path(trial.__file__).read_text().lower()
+    hits = sorted(w for w in words if re.search(rf"\b{re.escape(w)}\b", text))
+    assert not hits, hits
+    # nor imports a module of one: experiment-specific stages and plants live in their loops' modules
+    sim_modules = {p.stem for p in (ROOT / "jaxtele/sim").glob("*.py")}
+    allowed = {"closed_loop", "position_loop", "plants", "operators", "tasks"}
+    imported = {d.split(".")[2] for d in _jaxtele_imports(ast.parse(pathlib.Path(trial.__file__).read_text()))
+                if d.startswith("jaxtele.sim.") and d.split(".")[2] in sim_modules}
+    assert imported <= allowed, sorted(imported - allowed)
