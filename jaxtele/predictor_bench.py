@@ -53,10 +53,16 @@ from jaxtele.results import wilson_ci
 from jaxtele.recipes import handrail as RH
 from jaxtele.sim import handrail as H
 from jaxtele.sim import operators as ops
+from jaxtele.sim import position_loop as PL
+from jaxtele.sim import trial
+from jaxtele.sim.closed_loop import ClosedLoop
+from jaxtele.sim.plants import PLANTS
+from jaxtele.static import FrozenMap
 from jaxtele.tphsmm import Frames
 
 __all__ = ["FRACTIONS", "Demos", "Trials", "Dataset", "PredictorSpec", "start_goal_frames", "rotate_scene",
-           "rotation_2d", "trials_by_rotation", "pbdlib_reach", "letters", "operator_reaches",
+           "rotation_2d", "trials_by_rotation", "pbdlib_reach", "letters", "operator_reaches", "OperatorReach",
+           "operator_reach_loop",
            "operator_dataset", "make_datasets", "duration_grid", "reach_scale", "make_specs", "fit_spec",
            "beliefs", "run_spec", "run_dataset", "summary", "margins", "paired_margin", "tuning_score",
            "prefix_index", "scores", "stable_correct_fraction", "main"]
@@ -240,34 +246,69 @@ def _arc_goals(center, radius, angles_deg, height):
                      np.full_like(a, height)], axis=-1)
 
 
+class OperatorReach(NamedTuple):
+    """One reach of ``operator_reaches``: ee_start = hold_pos (1, 3) the start, arm () 0, goals (G, 3),
+    goal_index () int32 (the fields the position loop's stages and the exact plant read)."""
+    ee_start: jax.Array
+    hold_pos: jax.Array
+    arm: jax.Array
+    goals: jax.Array
+    goal_index: jax.Array
+
+
+def operator_reach_loop(loop, sample: OperatorReach, values, soft) -> ClosedLoop:
+    """The closed loop of ``operator_reaches`` (a ``Loop.build``): the operator's reach on the plant
+    ``PLANTS[loop.physics]`` without assistance, the position loop's stages (observe -> plan ->
+    operate -> direct -> hold -> actuate). The record per step: ``command`` (3,) the device output,
+    ``plan`` (2,) the onset and end [s] of the operator's planned movement before the step; metrics:
+    completion_time (the first plan's end), path_length (of the commands), plan_start, plan_end."""
+    op_params, device = PL.operator_values(values)
+    dtype = jnp.result_type(sample.goals.dtype, float)
+    dt = jnp.asarray(loop.control.dt, dtype)
+    plant = PLANTS[loop.physics](loop.task, sample, loop.control, dtype)
+
+    def plan(carry, x):
+        op = carry.operator
+        return carry, {**x, "plan": jnp.stack([op.seg_t0, op.seg_t0 + op.seg_T]).astype(dtype)}
+
+    def record(carry, x):
+        return carry, {**x, "record": {"command": x["operator_cmd"], "plan": x["plan"]}}
+
+    stages = [PL.observe(plant, 0, dtype), plan, PL.operate(loop.operator), PL.direct(dtype), PL.hold(sample, dtype),
+              PL.actuate(plant), record]
+
+    def init(key):
+        start = sample.ee_start[0].astype(dtype)
+        return PL.PositionCarry(plant.state, loop.operator.init(key, op_params, device, start, sample.goals,
+                                                                sample.goal_index, dt), None, None)
+
+    def metrics(rec):
+        p0, p1 = rec["plan"][0, 0], rec["plan"][0, 1]
+        length = jnp.sum(jnp.linalg.norm(jnp.diff(rec["command"], axis=0), axis=-1))
+        return {"completion_time": p1, "path_length": length, "plan_start": p0, "plan_end": p1}
+
+    return ClosedLoop(init, PL.chain(stages, dt), metrics)
+
+
 def operator_reaches(key, starts, goals, goal_index, device, dt=0.02, duration=2.5, params=None):
     """Reaches of the simulated operator (``jaxtele.sim.operators.human``) with the robot following
-    the command exactly: starts (n, 3), goals (n, G, 3), goal_index (n,). One compiled run for all.
-    Returns a list of paths (T_i, 3): the device's commands from the onset of the operator's
-    planned movement (after the reaction time) to its end (the Fitts-law duration), at most
-    duration s."""
+    the command exactly: starts (n, 3), goals (n, G, 3), goal_index (n,). One compiled run for all,
+    through the trial driver (``operator_reach_loop`` on the ``"point.exact"`` plant; reach i is
+    trial i of the stream of key, ``trial.trial_keys``). Returns a list of paths (T_i, 3): the
+    device's commands from the onset of the operator's planned movement (after the reaction time)
+    to its end (the Fitts-law duration), at most duration s."""
     params = ops.OperatorParams(via_std=0.05) if params is None else params
-    op = ops.human()
-    steps = int(round(duration / dt))
-
-    @jax.jit
-    def run(keys, start, goals_, gi):
-        def one(k, s, gs, g):
-            state = op.init(k, params, device, s, gs, g, dt)
-            end = jnp.stack([state.seg_t0, state.seg_t0 + state.seg_T])
-
-            def step(carry, t):
-                st, ee = carry
-                st, cmd = op.update(st, ops.OperatorObservation(t * dt, ee))
-                return (st, cmd), cmd
-            _, cmds = jax.lax.scan(step, (state, s), jnp.arange(steps, dtype=jnp.float32))
-            return jnp.concatenate([s[None], cmds], axis=0), end
-        return jax.vmap(one)(keys, start, goals_, gi)
-
     n = len(goal_index)
-    paths, ends = run(jax.random.split(key, n), jnp.asarray(starts, jnp.float32), jnp.asarray(goals, jnp.float32),
-                      jnp.asarray(goal_index, jnp.int32))
-    paths, ends = np.asarray(paths, np.float64), np.asarray(ends, np.float64)
+    start = jnp.asarray(starts, jnp.float32)[:, None]
+    samples = OperatorReach(start, start, jnp.zeros(n, jnp.int32), jnp.asarray(goals, jnp.float32),
+                            jnp.asarray(goal_index, jnp.int32))
+    loop = trial.Loop(task=None, physics="point.exact", n_steps=int(round(duration / dt)),
+                      control=trial.ControlParams(dt=float(dt)), base=FrozenMap(PL.parameter_defaults(params, device)),
+                      operator=ops.human(), build=operator_reach_loop)
+    metrics, rec, _ = trial.run(loop, {}, trial.trial_keys(key, 0, n), batch_size=n, with_records=True,
+                                samples=samples)
+    paths = np.concatenate([np.asarray(starts, np.float32)[:, None], rec["command"]], axis=1).astype(np.float64)
+    ends = np.stack([metrics["plan_start"], metrics["plan_end"]], axis=-1).astype(np.float64)
     # From the movement's onset (after the reaction time) to the end of its plan.
     return [p[int(round(e0 / dt)):int(min(len(p), max(round(e0 / dt) + 3, round(e1 / dt) + 1)))]
             for p, (e0, e1) in zip(paths, ends)]

@@ -9,6 +9,8 @@ import pytest
 from contextlib import nullcontext as enable_x64   # conftest turns float64 on for the whole suite
 
 from jaxtele import goals, intent, ioc, predictor_bench, predictors
+from jaxtele.sim import operators as ops
+from jaxtele.sim import trial
 from jaxtele.tphsmm import TPHSMM, Frames
 
 import reference
@@ -416,3 +418,35 @@ def test_six_d_poses_position_predictors_see_xyz_and_paper003_specs_match_intent
     track = intent.amm_stream(art, jnp.asarray(paths, jnp.float32), jnp.asarray(goals6, jnp.float32),
                               length=lengths)
     np.testing.assert_allclose(probs, np.asarray(track.belief.probs), atol=1e-5)
+
+
+def test_operator_reaches_run_through_the_driver_and_equal_a_direct_scan_of_the_operator():
+    """The benchmark's simulated reaches are trials of the one driver (one compiled loop): each equals
+    the operator alone scanned here with the trial's operator key, fed its own commands back (the
+    robot follows exactly), cut from the plan's onset to its end."""
+    key, dt, duration = jax.random.PRNGKey(3), 0.02, 1.2
+    starts = np.array([[0.35, 0.0, 0.25], [0.32, 0.04, 0.22], [0.33, 0.0, 0.30]])
+    goal_sets = np.broadcast_to(ARC * 0.4 + np.array([0.35, 0.0, 0.25]), (3, 4, 3)).copy()
+    gi = np.array([0, 2, 3])
+    device = ops.vr_controller()
+    before = trial.compiled_loops()
+    paths = predictor_bench.operator_reaches(key, starts, goal_sets, gi, device, dt, duration=duration)
+    assert trial.compiled_loops() == before + 1
+    params, op = ops.OperatorParams(via_std=0.05), ops.human()
+    dt32 = jnp.float32(dt)
+    for i, path in enumerate(paths):
+        k_op = jax.random.split(trial.trial_keys(key, 0, 3)[i])[1]
+        s = jnp.asarray(starts[i], jnp.float32)
+        state = op.init(k_op, params, device, s, jnp.asarray(goal_sets[i], jnp.float32), gi[i], dt32)
+
+        def step(carry, k):
+            st, ee = carry
+            st, cmd = op.update(st, ops.OperatorObservation(k.astype(jnp.float32) * dt32, ee))
+            return (st, cmd), cmd
+        cmds = jax.lax.scan(step, (state, s), jnp.arange(int(round(duration / dt))))[1]
+        full = np.concatenate([starts[i][None], np.asarray(cmds)])
+        e0, e1 = float(state.seg_t0), float(state.seg_t0 + state.seg_T)
+        want = full[int(round(e0 / dt)):int(min(len(full), max(round(e0 / dt) + 3, round(e1 / dt) + 1)))]
+        assert len(path) == len(want) >= 3
+        np.testing.assert_allclose(path, want, atol=1e-6)
+        assert np.linalg.norm(path[-1] - goal_sets[i, gi[i]]) < np.linalg.norm(path[0] - goal_sets[i, gi[i]])
