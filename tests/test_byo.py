@@ -9,14 +9,16 @@ import json
 import os
 import pathlib
 
+import jax
 import numpy as np
 import pytest
 
-from jaxtele import checkpoint, pipeline
+from jaxtele import arbitration, checkpoint, pipeline, predictors
 from jaxtele import config as C
 from jaxtele import results as R
 from jaxtele.recipes import registry
-from jaxtele.sim import demos
+from jaxtele.sim import demos, trial
+from jaxtele.sim import operators as ops
 from jaxtele.tphsmm import Frames
 
 EXAMPLES = pathlib.Path(__file__).resolve().parent.parent / "experiments" / "examples"
@@ -289,3 +291,36 @@ def test_trial_goals_are_the_goals_the_trials_recorded(example):
     goals = pipeline.trial_goals(loop, pipeline.trial_keys(cfg, 0, first.doc["n_trials"]))
     recorded = np.asarray(first.trials["goal"], float)[np.asarray(first.trials["group"]) == "direct"]
     np.testing.assert_array_equal(goals, recorded.astype(int))
+
+
+def test_a_loop_of_your_own_runs_through_the_one_driver():
+    """experiments/examples/own_loop.py at a tiny size: its loop (the position loop's stages with a
+    fixture stage of its own) runs through the driver; stiffness 0 is the position loop with a
+    fixed alpha of 0 on the same trials; a stiffness scales the command's part across
+    the line to the most likely goal (NumPy on the records); the soft gradient is finite."""
+    ex = _example("own_loop")
+    res, grad = ex.main(["--trials", "2", "--steps", "40"])
+    m0, r0 = res[0.0]
+    want_m, want_r, _ = trial.run_trials(jax.random.PRNGKey(0), ex.make_loop().task, ops.OperatorParams(),
+                                         # the loop's beta is a traced value of the driver's float dtype
+                                         lambda s: predictors.distance_predictor(s.goals, np.asarray(ex.BETA, float)),
+                                         arbitration.fixed(0.0), 2, device=ops.vr_controller(), physics="kinematic",
+                                         n_steps=40, return_records=True)
+    # the same trials in another batch shape (6 evaluations vs 2): equal to the last float64 digit
+    for name in ("ee", "operator_cmd", "command", "probs"):
+        np.testing.assert_allclose(getattr(r0, name), getattr(want_r, name), rtol=1e-12, atol=1e-12, err_msg=name)
+    for name in ("completion_time", "path_length"):
+        np.testing.assert_allclose(m0[name], want_m[name], rtol=1e-12, err_msg=name)
+    np.testing.assert_array_equal(m0["success"], want_m["success"])
+    goals = np.asarray(trial.sample_scenes(ex.make_loop().task, trial.trial_keys(jax.random.PRNGKey(0), 0, 2)).goals,
+                       np.float64)
+    for s in (0.5, 0.9):
+        _, r = res[s]
+        ee, cmd = np.asarray(r.ee, np.float64), np.asarray(r.operator_cmd, np.float64)
+        goal = np.take_along_axis(goals, np.argmax(np.asarray(r.probs), -1)[..., None], 1)    # (2, T, 3)
+        u = (goal - ee) / np.linalg.norm(goal - ee, axis=-1, keepdims=True)
+        delta = cmd - ee
+        across = delta - np.sum(delta * u, -1, keepdims=True) * u
+        np.testing.assert_allclose(r.command, cmd - s * across, atol=2e-6)
+        np.testing.assert_allclose(r.alpha, s, rtol=1e-6)
+    assert np.isfinite(float(grad))
