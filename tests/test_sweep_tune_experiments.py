@@ -1,0 +1,66 @@
+"""`jaxtele sweep NAME` and `jaxtele tune NAME` reach every experiment through the one trial driver:
+each shipped config at a tiny size (kinematic physics, a few control steps, 2 points x 2 trials, one
+Adam step), in process through the CLI. The sweep's points run the same trials (the trials.csv
+conditions agree point by point), the tuning step's loss and gradient are finite and the tuned
+value stays in its bounds. A sweep and a tune of one experiment share the fit (the same model
+tables) and the held-out trials' batch shape (``n_test`` = the sweep's evaluations)."""
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from jaxtele import cli
+
+COMMON = ["n_steps=3", "batch_size=4", "sweep.n_trials=2", "sweep.chunk=4", "tune.steps=1", "tune.batch=2",
+          "tune.n_test=4", "tune.checkpoint_every=1"]
+SMALL_FIT = ["demos.n_demos=3", "model.n_iter=3"]
+# 18 s trials at 1.2 s delay, 2 training days x 2 reaches (tests/test_handrail.py's recordings)
+HANDRAIL_FIT = ["task.timeout=18.0", "task.test_days=[8]", "demos.train_days=2", "demos.n_per_day=2",
+                "demos.delay=1.2", "operator.delay=1.2", "analysis.delays=[1.2]", "model.n_iter=3",
+                "model.n_restarts=1", "model.n_bins=6"]
+EXPERIMENTS = {
+    "reach": (SMALL_FIT, "arbiter.alpha", 0.0, 1.0),
+    "peg_in_hole": (SMALL_FIT, "arbiter.alpha", 0.0, 1.0),
+    "pointing": (SMALL_FIT + ["model.horizon=60"], "arbiter.alpha_min", 0.0, 0.9),
+    "handrail": (HANDRAIL_FIT, "predictor.threshold_scale", 0.5, 3.0),
+}
+
+
+def _sets(name):
+    fit, param, lo, hi = EXPERIMENTS[name]
+    space = f'{{"{param}" = {{low = {lo}, high = {hi}, n = 2}}}}'
+    bounds = f'{{"{param}" = {{low = {lo}, high = {hi}}}}}'
+    sets = COMMON + fit + [f"sweep.params={space}", f"tune.params={bounds}"]
+    return [a for s in sets for a in ("--set", s)] + ["--physics", "kinematic", "--no-progress"]
+
+
+@pytest.mark.parametrize("name", list(EXPERIMENTS))
+def test_sweep_and_tune_every_experiment(name, tmp_path, capsys):
+    _, param, lo, hi = EXPERIMENTS[name]
+    assert cli.main(["sweep", name, "--out", str(tmp_path)] + _sets(name)) == 0
+    assert "4 trial evaluations" in capsys.readouterr().out
+    folder = tmp_path / f"{name}-sweep"
+    doc = json.loads((folder / "results.json").read_text())
+    assert doc["n_points"] == 2 and doc["n_trials"] == 2
+    assert sorted(doc["points"][param]) == [lo, hi]
+    assert all(np.isfinite(s["cost"]["mean"]) for s in doc["summaries"])
+    rows = list(csv.DictReader(open(folder / "trials.csv")))
+    assert len(rows) == 4
+    # the same trials at every point: every column of a trial's conditions agrees between the points
+    by_point = {}
+    for r in rows:
+        by_point.setdefault(r["point"], []).append(r)
+    first, second = by_point.values()
+    conditions = [k for k in rows[0] if k in ("goal", "day", "true_goal", "target")]
+    assert conditions, list(rows[0])
+    for a, b in zip(first, second):
+        assert a["trial"] == b["trial"] and all(a[k] == b[k] for k in conditions)
+
+    assert cli.main(["tune", name, "--out", str(tmp_path)] + _sets(name)) == 0
+    doc = json.loads((tmp_path / f"{name}-tune" / "results.json").read_text())
+    assert doc["steps_done"] == 1 and np.isfinite(doc["history"]["loss"][0])
+    assert np.isfinite(doc["history"][f"grad.{param}"][0])
+    assert lo <= doc["tuned"][param] <= hi
+    for g in ("initial", "tuned"):
+        assert doc["metrics"][g]["cost"]["n"] == 4
