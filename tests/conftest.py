@@ -61,7 +61,8 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 # --no-loadscope-reorder keeps this order (xdist would otherwise sort the groups by their number of tests).
 SHARED_GROUPS = {"test_recipes": "recipes", "test_demo": "recipes", "test_cli": "recipes", "test_byo": "recipes",
                  "test_driver": "tiny_pointing", "test_sweep": "tiny_pointing", "test_tune": "tiny_pointing"}
-HEAVY_FIRST = ("test_collimator", "recipes", "tiny_pointing", "test_sweep_tune_experiments", "test_sim_control", "test_sim_tasks", "test_sim_trial",
+HEAVY_FIRST = ("test_collimator", "recipes", "tiny_pointing", "test_sweep_tune_experiments", "test_sim_control",
+               "test_sim_tasks", "test_sim_trial",
                "test_sim_operators", "test_handrail", "test_ear_mjx", "test_hsmm", "test_ear", "test_predictors",
                "test_dtw", "test_hmm", "test_sap", "test_ioc", "test_goals", "test_manifold", "test_sim_robots",
                "test_tphsmm", "test_planes", "test_skeleton_params", "test_shared_control", "test_lqr", "test_intent")
