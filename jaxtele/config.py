@@ -352,6 +352,8 @@ def _ear_schema():
                         "action_timeout": Field(float, 10.0, _pos, "s, the operator gives up on a mode"),
                         "snap_speed": Field(float, 0.1, _pos, "m/s, the arm's snap motion"),
                         "snap_rot_speed": Field(float, 0.5, _pos, "rad/s"),
+                        "operator": Field(str, "accept_sap", _one_of("menu", "accept_sap", "accept_rnn"),
+                                          "the operator of sweeps and tuning (a run does every one)"),
                         "tasks": Field(STRS, ["jar", "animal", "erase"],
                                        lambda v: None if v and set(v) <= {"jar", "animal", "erase"}
                                        else "expected a non-empty subset of jar, animal, erase",
@@ -361,6 +363,8 @@ def _ear_schema():
                 "frame": Field(FLOATS, [-0.1, 0.0, 0.75], _vec3, "m, the EAR base frame's world position"),
                 "n_iter": Field(int, 3, _pos, "IK iterations per control step"),
                 "start_ik_iters": Field(int, 60, _nonneg, "IK iterations from home to an episode's start")},
+        "sweep": dict(_SWEEP),
+        "tune": dict(_TUNE),
     }
 
 
@@ -692,7 +696,10 @@ DEVICES = {"vr_controller": ops.vr_controller, "depth_camera": ops.depth_camera,
 
 
 def operator_params(cfg: Config) -> ops.OperatorParams:
-    """The ``OperatorParams`` of a config's [operator] table."""
+    """The ``OperatorParams`` of a config's [operator] table (the defaults where it has none: an
+    experiment whose loop has no simulated operator of ``jaxtele.sim.operators``, ear)."""
+    if "operator" not in cfg.tables:
+        return ops.OperatorParams()
     return ops.OperatorParams(**{k: getattr(cfg.operator, k) for k in ops.OperatorParams._fields})
 
 

@@ -92,6 +92,8 @@ def parameters(cfg: C.Config) -> dict:
     cats = categorical(cfg)
     base = {}
     for table in ("arbiter", "predictor"):
+        if table not in cfg.tables:     # a recipe's own loop (ear: build_loop) reads its traced keys only
+            continue
         for k, field in C.SCHEMAS[cfg.experiment][table].items():
             name = f"{table}.{k}"
             if field.type is float:
@@ -100,7 +102,12 @@ def parameters(cfg: C.Config) -> dict:
                 base[name] = float(cats[name].index(getattr(cfg.tables[table], k)))
         for k, v in cfg.tables[table].params.items():
             base[f"{table}.{k}"] = float(v)
-    base.update(trial.parameter_defaults(C.operator_params(cfg), C.device_params(cfg)))
+    for name in registry.get(cfg.experiment).traced:
+        table, _, k = name.partition(".")
+        v = getattr(cfg.tables[table], k)
+        base[name] = float(cats[name].index(v)) if name in cats else float(v)
+    if "operator" in cfg.tables:
+        base.update(trial.parameter_defaults(C.operator_params(cfg), C.device_params(cfg)))
     if getattr(cfg.task, "skeleton", False):
         base.update({name: float(getattr(cfg.task, name.partition(".")[2])) for name in skeleton.PARAMETERS})
     return base
@@ -206,6 +213,8 @@ def builders_of(cfg: C.Config):
     ``[predictor] builder`` / ``[arbiter] builder`` it names."""
     recipe = registry.get(cfg.experiment)
     pred, arb = recipe.make_predictor, recipe.make_arbiter
+    if "predictor" not in cfg.tables:   # a recipe's own loop (build_loop)
+        return pred, arb, recipe.make_assistant
     if cfg.predictor.builder:
         pred = registry.resolve(cfg.predictor.builder, registry.PREDICTORS, where=f"{cfg.source}: [predictor] builder",
                                 base_dir=cfg.base_dir)
@@ -264,7 +273,8 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
     op = C.operator_params(cfg)
     try:
         ops.validate(op)
-        ops.validate(C.device_params(cfg))
+        if "operator" in cfg.tables:
+            ops.validate(C.device_params(cfg))
     except ValueError as e:
         raise ValueError(f"{cfg.source}: [operator] {e}") from None
     buffer = max(ops.MAX_DELAY_STEPS, ops.delay_steps(op, control.dt), int(delay_steps))
@@ -272,10 +282,11 @@ def build(cfg: C.Config, *, physics: Optional[str] = None, delay_steps: int = 0)
     make_predictor, make_arbiter, make_assistant = builders_of(cfg)
     task = recipe.make_task(cfg)
     model, settings, _, _ = fit(cfg, task)
+    control, steps = (control, n_steps(cfg, task)) if recipe.make_control is None else recipe.make_control(cfg, task)
     trial.check_physics_timestep(task, cfg.physics, control)
     B.say(f"closed loop ready ({cfg.physics} physics); the first batch of trials compiles it"
           + (" (tens of seconds on a CPU)" if cfg.physics == "mjx" else ""))
-    return Loop(task=task, physics=cfg.physics, n_steps=n_steps(cfg, task), control=control,
+    return Loop(task=task, physics=cfg.physics, n_steps=steps, control=control,
                 make_predictor=make_predictor, make_arbiter=make_arbiter,
                 make_assistant=make_assistant, base=FrozenMap(parameters(cfg)), model=model,
                 settings=FrozenMap({**settings, "experiment": cfg.experiment}),
@@ -298,9 +309,10 @@ def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
         exp, base, dt = target.settings.get("experiment"), target.base, target.control.dt
         buffer = target.operator.max_delay_steps
     cats = registry.get(exp).categorical if exp else {}
+    traced = registry.get(exp).traced if exp else ()
     for name, v in values.items():
         table, _, key = name.partition(".")
-        if name in cats or table not in ("arbiter", "predictor", "task") or exp is None:
+        if name in cats or (table not in ("arbiter", "predictor", "task") and name not in traced) or exp is None:
             continue
         arr = np.asarray(v, dtype=float).ravel()
         if not np.all(np.isfinite(arr)):
@@ -314,6 +326,8 @@ def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
     if unknown:
         raise ValueError(f"values: unknown parameter(s) {unknown} (known: {', '.join(base)})")
     full = {k: np.asarray(values.get(k, b), dtype=float) for k, b in base.items()}
+    if "operator.delay" not in full:    # a loop without the simulated operator of jaxtele.sim.operators
+        return
     op, dev = trial.operator_values(full)
     try:
         ops.validate(op, dt=dt, max_delay_steps=buffer)

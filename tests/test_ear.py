@@ -1,5 +1,6 @@
-"""Paper 004 closed loop (jaxtele.sim.ear_arena) against closed-form times, and the ear recipe at a
-tiny size (results, intervals over seeds, the saved recommenders reused)."""
+"""Paper 004 closed loop (jaxtele.sim.ear_arena, run by the trial driver) against closed-form times
+and gradients, and the ear recipe at a tiny size (results, intervals over seeds, the saved
+recommenders reused, a sweep and a tuning run on its traced parameters)."""
 import json
 
 import jax
@@ -7,9 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtele import config as C, ear_tasks as et, recipes, sap
+from jaxtele import config as C, ear_tasks as et, recipes, sap, sweep, tune
 from jaxtele.recipes import ear
 from jaxtele.sim import ear_arena as A
+from jaxtele.sim import trial
 
 QUIET = A.ArenaParams(tremor=0.0, tremor_rot=0.0, action_timeout=2.0)
 
@@ -78,28 +80,66 @@ def _episode():
                                                 start[None].astype(np.float32))))
 
 
+def _closed_form(p):
+    """(snap duration, snap travel) of the episode's second action, from the moved start."""
+    moved = _start()
+    moved[0, 3] += 0.1
+    T, t_snap = A.snap_motion(moved, np.array([0, 0, 1.0]), np.zeros(3), p)
+    return float(t_snap), float(np.linalg.norm(np.asarray(T)[:3, 3] - moved[:3, 3]))
+
+
 def test_completion_times_closed_form():
     """menu: 4 s per action + motion; right recommendations: 0.5 s each; a first recommendation
-    holding x: accepted (0.5 s), no motion in its free DOFs, the menu (4 s), then the free move."""
+    holding x: accepted (0.5 s), no motion in its free DOFs, the menu (4 s), then the free move.
+    The tool's path: the 10 cm move and the snap's straight line."""
     ep = _episode()
     p = QUIET
-    start = np.asarray(ep.start[0])
-    moved = start.copy()
-    moved[0, 3] += 0.1
-    _, t_snap = A.snap_motion(moved, np.array([0, 0, 1.0]), np.zeros(3), p)
+    t_snap, travel = _closed_form(p)
     move = 8 * p.dt
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
-    menu = A.completion_times(keys[:1], ep, [0], np.full((1, 2), -1), p)
+    menu = A.completion_times(keys[:1], ep, [0], None, p)
     right = A.completion_times(keys[1:2], ep, [0], np.asarray(ep.label), p)
     held_x = np.array([[sap.teleop_index([0, 1, 0, 0, 0, 0, 0]), sap.N_TELEOP + 1]])
     wrong = A.completion_times(keys[2:], ep, [0], held_x, p)
-    np.testing.assert_allclose(menu["completion_time"], 2 * p.menu_time + move + float(t_snap), rtol=1e-5)
-    np.testing.assert_allclose(right["completion_time"], 2 * p.accept_time + move + float(t_snap), rtol=1e-5)
+    np.testing.assert_allclose(menu["completion_time"], 2 * p.menu_time + move + t_snap, rtol=1e-5)
+    np.testing.assert_allclose(right["completion_time"], 2 * p.accept_time + move + t_snap, rtol=1e-5)
     np.testing.assert_allclose(right["top1_right"], 1.0)
-    np.testing.assert_allclose(wrong["completion_time"], 2 * p.accept_time + p.menu_time + move + float(t_snap),
-                               rtol=1e-5)
+    np.testing.assert_allclose(wrong["completion_time"], 2 * p.accept_time + p.menu_time + move + t_snap, rtol=1e-5)
     np.testing.assert_allclose(wrong["fallbacks"], 1.0)
     np.testing.assert_allclose(wrong["top1_right"], 0.5)
+    for m in (menu, right, wrong):
+        np.testing.assert_allclose(m["path_length"], 8 * 0.0125 + travel, rtol=1e-5)
+        np.testing.assert_allclose(m["success"], 1.0)
+    with pytest.raises(ValueError, match="recommended"):
+        A.ear_task(ep, p, recommended=np.zeros((1, 1, 3), int))
+    with pytest.raises(ValueError, match="which"):
+        A.completion_times(keys[:1], ep, [1], None, p)
+
+
+def test_gradients_of_the_traced_times_and_speeds():
+    """Through the driver's soft path (masked scans): d completion / d menu_time = 2 (two menu
+    selections), d / d accept_time = 0, d / d snap_speed = -travel / snap_speed^2 (the snap's
+    duration is its travel over the speed: no rotation), d / d hand_speed = 0 (step counts);
+    the same as one central difference of the hard trial in snap_speed."""
+    ep = _episode()
+    p = QUIET
+    task = A.ear_task(ep, p)
+    loop = A.make_loop(task)
+    keys = jax.random.split(jax.random.PRNGKey(2), 1)
+    samples = A._episode_samples(task, [0], 1)
+    names = ("closed_loop.menu_time", "closed_loop.accept_time", "closed_loop.snap_speed", "closed_loop.hand_speed")
+
+    def cost(x):
+        full = trial.full_values(loop, dict(zip(names, x)), 1)
+        return trial.evaluate_traced(loop, full, keys, trial.Soft(), samples=samples)["soft_cost"][0]
+
+    x0 = jnp.asarray([p.menu_time, p.accept_time, p.snap_speed, p.hand_speed])
+    g = np.asarray(jax.jit(jax.grad(cost))(x0))
+    _, travel = _closed_form(p)
+    np.testing.assert_allclose(g, [2.0, 0.0, -travel / p.snap_speed ** 2, 0.0], rtol=1e-4, atol=1e-6)
+    h = 1e-3
+    hard = lambda s: float(trial.evaluate(loop, {names[2]: s}, keys, samples=samples)["cost"][0])  # noqa: E731
+    assert (hard(p.snap_speed + h) - hard(p.snap_speed - h)) / (2 * h) == pytest.approx(g[2], rel=1e-2)
 
 
 TINY = {"demos.splits": {"jar": [1, 0, 1], "animal": [0, 0, 0], "erase": [1, 0, 1]}, "task.n_points": 512,
@@ -152,7 +192,35 @@ def test_config_and_bad_input():
         C.load("ear").replace(**{"demos.splits": {"jar": [1, 0]}})
     with pytest.raises(ValueError, match="tables"):
         C.load("ear").replace(**{"analysis.tables": ["vii"]})
-    with pytest.raises(ValueError, match="trial loop"):
-        ear.RECIPE.make_predictor(None, None, None, False)
+    with pytest.raises(ValueError, match="operator"):
+        C.load("ear").replace(**{"closed_loop.operator": "accept_best"})
     assert ear.nominal_label([0, sap.teleop_index(et.Z_ONLY), sap.teleop_index([1, 1, 0, 1, 0, 1, 0]), 130]).tolist() \
         == [True, True, False, True]
+
+
+def test_sweep_and_tune_on_the_traced_parameters(tiny_run):
+    """jaxtele sweep ear over menu_time x operator (the same trials at every point: the menu's
+    completion time grows by 2 s per second of menu_time and action exactly where nothing else
+    changes) and jaxtele tune ear on menu_time (its gradient is the number of menu selections:
+    one step moves it down), on the run's fit."""
+    cfg, _, _ = tiny_run
+    scfg = cfg.replace(**{"sweep.params": {"closed_loop.menu_time": {"low": 2.0, "high": 3.0, "n": 2},
+                                           "closed_loop.operator": {"values": ["menu", "accept_sap"]}},
+                          "sweep.n_trials": 3, "sweep.metric": "completion_time"})
+    res = sweep.run(scfg)
+    assert res["n_points"] == 4 and res["n_trials"] == 3
+    by = {(res["points"]["closed_loop.menu_time"][i], res["points"]["closed_loop.operator"][i]): s
+          for i, s in enumerate(res["summaries"])}
+    loop = ear.pipeline.build(cfg)
+    keys = ear.pipeline.trial_keys(cfg, 0, 3)
+    m = trial.evaluate(loop, {"closed_loop.operator": 0.0, "closed_loop.menu_time": 2.0}, keys)
+    assert by[(2.0, "menu")]["completion_time"]["mean"] == pytest.approx(float(np.mean(m["completion_time"])), rel=1e-5)
+    m3 = trial.evaluate(loop, {"closed_loop.operator": 0.0, "closed_loop.menu_time": 3.0}, keys)
+    sel2 = np.asarray(m["selection_time"])
+    n_menu = np.round((np.asarray(m3["selection_time"]) - sel2) / 1.0)
+    np.testing.assert_allclose(np.asarray(m3["completion_time"]) - np.asarray(m["completion_time"]), n_menu, atol=1e-3)
+    assert np.all(n_menu >= 1)
+    tcfg = cfg.replace(**{"tune.params": {"closed_loop.menu_time": {"low": 1.0, "high": 4.0}}, "tune.steps": 1,
+                          "tune.batch": 2, "tune.n_test": 2, "closed_loop.operator": "menu"})
+    out = tune.run(tcfg)
+    assert out["tuned"]["closed_loop.menu_time"] < cfg.closed_loop.menu_time

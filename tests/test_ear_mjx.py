@@ -1,6 +1,7 @@
-"""Paper 004's actions on the WAM in the MJX arena (jaxtele.sim.ear_mjx): one compiled MJX program
-(``ear_arena.run_actions`` on ``ArmPlant``, three actions) for the whole file, checked against the
-action definitions (closed form on the measured tool poses) and against the kinematic plant."""
+"""Paper 004's actions on the WAM in the MJX arena (jaxtele.sim.ear_mjx, the tool plant
+``PLANTS["tool.mjx"]``): one compiled MJX program (``ear_arena.run_actions``, the menu operator's
+episode of three actions through the trial driver) for the whole file, checked against the action
+definitions (closed form on the measured tool poses) and against the kinematic tool plant."""
 import jax
 import numpy as np
 import pytest
@@ -39,7 +40,7 @@ def runs():
     args = _sequence()
     key = jax.random.PRNGKey(3)
     arm = M.arm_plant("collimator", dt=P.dt)
-    return A.run_actions(key, *args, P, arm), A.run_actions(key, *args, P, A.KINEMATIC)
+    return A.run_actions(key, *args, P, "mjx", arm), A.run_actions(key, *args, P)
 
 
 def test_sensitive_scales_the_tool_motion_by_a_quarter(runs):
@@ -93,7 +94,7 @@ def test_mjx_and_kinematic_plants_agree(runs):
     for a, b in zip(mjx["pose"], kin["pose"]):
         assert np.linalg.norm(et.log_rot(a[:3, :3] @ b[:3, :3].T)) < 0.1
     np.testing.assert_allclose(mjx["duration"], kin["duration"], atol=0.2)
-    assert set(kin) == {"start", "goal", "pose", "duration"}
+    assert kin["reached"].all()
 
 
 def test_arm_plant_and_config_boundaries():
@@ -105,9 +106,7 @@ def test_arm_plant_and_config_boundaries():
         M.arm_plant("collimator", arm=1)
     with pytest.raises(ValueError, match="tasks"):
         C.load("ear").replace(**{"closed_loop.tasks": ["cook"]})
-    cfg = C.load("ear").replace(physics="mjx")
-    assert ear.closed_loop_plant(cfg) == M.ArmPlant(n_substeps=25)
-    assert ear.closed_loop_plant(C.load("ear").replace(physics="kinematic")) is A.KINEMATIC
+    assert ear.closed_loop_arm(C.load("ear")) == M.ArmPlant(n_substeps=25)
     with pytest.raises(ValueError, match="index"):
         A.run_actions(jax.random.PRNGKey(0), np.eye(4), [sap.N_TELEOP + 2], np.eye(4)[None], np.zeros((1, 2, 3)),
                       np.zeros((1, 2, 3)), P)

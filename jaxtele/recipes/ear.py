@@ -18,9 +18,12 @@
    SAP ablations (Known); "fig6" few shot on the jar task (0..``few_shot`` jar demonstrations
    added to the animal and erase training sets, task unknown); "closed_loop": the operator who
    accepts the top recommendation of SAP / R+NN vs one who picks every action in the menu
-   (``jaxtele.sim.ear_arena``), ``n_trials`` trials per group, on the test demonstrations of the
-   ``[closed_loop] tasks``; the tool is a kinematic tool pose (physics "kinematic") or an arm in the
-   MJX arena (physics "mjx": ``[arm]``, ``jaxtele.sim.ear_mjx``; "auto": MJX on an accelerator).
+   (``jaxtele.sim.ear_arena.episode_loop``, run by the trial driver: ``closed_loop``), ``n_trials``
+   trials per group, on the test demonstrations of the ``[closed_loop] tasks``; the tool is a
+   kinematic tool pose (physics "kinematic") or an arm in the MJX arena (physics "mjx": ``[arm]``,
+   ``jaxtele.sim.ear_mjx``; "auto": MJX on an accelerator). ``jaxtele sweep ear`` / ``jaxtele tune
+   ear`` vary its traced parameters (``ear_arena.TRACED``: ``closed_loop.operator``, the
+   operator of sweeps and tuning, and the ``[closed_loop]`` times, speeds, tremor and tolerances).
 
 Each cell: the mean over the seeds with its 95 % Student-t interval (``jaxtele.results.mean_ci``).
 results.json holds every table (per-seed values too), ``table`` the markdown beside the paper's
@@ -29,6 +32,7 @@ figures: fig6_few_shot.png, closed_loop_completion.png.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import multiprocessing
 import os
@@ -44,11 +48,13 @@ from jaxtele import checkpoint, ear_tasks, pipeline, report, sap
 from jaxtele import results as R
 from jaxtele.recipes import builders as B
 from jaxtele.recipes.registry import Recipe, register
-from jaxtele.sim import ear_arena, ear_mjx
+from jaxtele.sim import ear_arena, ear_mjx, trial
+from jaxtele.static import FrozenMap
 
 __all__ = ["PAPER_IV", "PAPER_V", "PAPER_VI", "OFF_SCRIPT", "Recommenders", "splits", "demonstrations",
            "generate_demos", "save_demos", "load_demos", "arrays", "train_eval", "nominal_label", "make_task", "fit",
-           "recommenders", "table_iv", "table_v", "table_vi", "fig6", "markdown", "run", "RECIPE"]
+           "recommenders", "table_iv", "table_v", "table_vi", "fig6", "markdown", "closed_loop", "closed_loop_arm",
+           "closed_loop_demos", "run", "RECIPE"]
 
 PAPER_IV = {"jar": {"rnn": (65.4, 67.9, 69.1), "sap": (82.7, 85.2, 87.7)},
             "animal": {"rnn": (73.2, 82.1, 84.8), "sap": (79.5, 89.3, 91.1)},
@@ -80,11 +86,6 @@ def nominal_label(labels) -> np.ndarray:
     """(N,) bool: the label is a snap or one of the script's nominal teleop modes (``OFF_SCRIPT``)."""
     lab = np.asarray(labels)
     return (lab >= sap.N_TELEOP) | np.isin(lab, sorted(_nominal_set()))
-
-
-def _no_loop(*_args, **_kwargs):
-    raise ValueError("experiment ear: it has no goal-prediction trial loop (no predictor / arbiter builders; "
-                     "jaxtele sweep / tune do not apply); run it with `jaxtele run ear`")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -300,15 +301,41 @@ def _pad(data) -> int:
     return int(sum(len(d.labels) for d in _all(data, "train")))
 
 
+def closed_loop_arm(cfg) -> ear_mjx.ArmPlant:
+    """The ``[arm]`` that holds the tool on physics "mjx" (``jaxtele.sim.ear_mjx``)."""
+    a = cfg.arm
+    return ear_mjx.arm_plant(a.scene, a.frame, cfg.closed_loop.dt, arm=a.arm, n_iter=a.n_iter,
+                             start_ik_iters=a.start_ik_iters)
+
+
+def closed_loop_demos(cfg, data) -> list:
+    """The test demonstrations of the ``[closed_loop] tasks``: the closed loop's episodes."""
+    tasks = tuple(cfg.closed_loop.tasks)
+    test = [d for d in _all(data, "test") if ear_tasks.TASKS[int(d.task)] in tasks]
+    if not test:
+        raise ValueError(f"closed_loop.tasks: no test demonstrations of the tasks {list(tasks)}")
+    return test
+
+
 def make_task(cfg):
-    """The ear "task": its ``[task]`` table (perception bounds), a static value (no trial loop)."""
-    return cfg.task
+    """The closed loop's task (``ear_arena.ear_task``): the episodes of ``closed_loop_demos``, the
+    ``[closed_loop]`` settings, the ``[arm]`` (used on physics "mjx"; in the task whatever the
+    physics, so that both share one fit), and the ``[task]`` table the fit's demonstrations are
+    perceived with (params["perception"])."""
+    data, _ = demonstrations(cfg.demos, cfg.task)
+    task = ear_arena.ear_task(ear_arena.episodes(closed_loop_demos(cfg, data)), ear_arena.params_from_config(cfg),
+                              arm=closed_loop_arm(cfg))
+    return dataclasses.replace(task, params={**task.params, "perception": cfg.task})
+
+
+def _loop_control(cfg, task):
+    return ear_arena.loop_control(task, cfg.physics)
 
 
 def fit(key, demos_table, model_table, task):
     """The run's model: the Known-task SAP and R+NN recommenders of Table V (``Recommenders``),
     ``n_seeds`` each, trained on every task's training demonstrations. Settings: {"n_seeds"}."""
-    data, _ = demonstrations(demos_table, task)
+    data, _ = demonstrations(demos_table, task.params["perception"])
     k_sap, k_rnn = jax.random.split(key)
     train = _all(data, "train")
     model = Recommenders(_train("sap", train, model_table, k_sap, known=True, pad_to=_pad(data)),
@@ -528,15 +555,32 @@ def _closed_loop_plot(cl, path):
 # The run
 
 
-def closed_loop_plant(cfg):
-    """The closed loop's tool plant: physics "mjx": the arm of ``[arm]`` in the MJX arena
-    (``jaxtele.sim.ear_mjx``); "kinematic": the kinematic tool pose (``ear_arena.KINEMATIC``).
-    cfg.physics resolved (not "auto")."""
-    if cfg.physics == "mjx":
-        a = cfg.arm
-        return ear_mjx.arm_plant(a.scene, a.frame, cfg.closed_loop.dt, arm=a.arm, n_iter=a.n_iter,
-                                 start_ik_iters=a.start_ik_iters)
-    return ear_arena.KINEMATIC
+def closed_loop(cfg, n_trials: int, say=lambda *_: None):
+    """The closed loop of the recipe through the trial driver (``pipeline.build``: the Known-task
+    recommenders of ``recommenders`` in ``ear_arena.episode_loop``): ``n_trials`` trials
+    (``pipeline.trial_keys``; each a test demonstration drawn from its key, ``ear_arena.ear_task``)
+    per operator of ``ear_arena.GROUPS``, the same trials for every operator. Returns (table
+    {"metrics": {group: {metric: mean_ci}}, "tests": paired t-tests menu -> accept, "n_actions",
+    "n_episodes", "params", "plant", "tasks"}, trials {group: {"demo", metric: (n_trials,)}})."""
+    loop = pipeline.build(cfg)
+    keys = pipeline.trial_keys(cfg, 0, n_trials)
+    demo = pipeline.trial_goals(loop, keys)
+    trials, metrics = {}, {}
+    for i, g in enumerate(ear_arena.GROUPS):
+        m = trial.run(loop, {ear_arena.OPERATOR: float(i)}, keys, batch_size=int(cfg.batch_size))
+        m = {k: np.asarray(m[k], np.float64) for k in ear_arena.METRICS if not (g == "menu" and k == "top1_right")}
+        trials[g] = {"demo": demo, **m}
+        metrics[g] = {k: R.mean_ci(v) for k, v in m.items()}
+        metrics[g].setdefault("top1_right", None)
+        say(f"closed loop {g}: completion {metrics[g]['completion_time']['mean']:.1f} s")
+    tests = [R.paired_ttest(trials["menu"]["completion_time"], trials[g]["completion_time"], "greater",
+                            name=f"menu -> {g}", metric="completion_time", labels=("menu", g))
+             for g in ear_arena.GROUPS[1:]] if n_trials >= 2 else []      # a paired test needs two trials
+    ep, arm = loop.task.params["episodes"], loop.task.params["arm"]
+    plant = {"physics": "kinematic"} if loop.physics == "kinematic" else {"physics": "mjx", **arm._asdict()}
+    return ({"metrics": metrics, "tests": tests, "n_actions": int(np.asarray(ep.valid).sum()),
+             "n_episodes": int(ep.label.shape[0]), "params": loop.task.params["arena"]._asdict(), "plant": plant,
+             "tasks": list(cfg.closed_loop.tasks)}, trials)
 
 
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
@@ -544,7 +588,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     t0 = time.perf_counter()
     cfg, n_trials, seed, say = B.start_run(cfg, n_trials, seed, out, print_fn, "expert action recommender (paper 004)")
     data, data_info = demonstrations(cfg.demos, cfg.task)
-    k_iv, k_v, k_vi, k_fig6, k_loop = jax.random.split(jax.random.split(jax.random.PRNGKey(cfg.seed))[1], 5)
+    k_iv, k_v, k_vi, k_fig6 = jax.random.split(jax.random.split(jax.random.PRNGKey(cfg.seed))[1], 5)[:4]
     wanted = set(cfg.analysis.tables)
     tables, timings, trials = {}, {}, {}
 
@@ -565,8 +609,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     if "fig6" in wanted:
         tables["fig6"] = timed("fig6", fig6, data, cfg, k_fig6)
     if "closed_loop" in wanted:
-        cl, cl_trials = timed("closed_loop", ear_arena.experiment, cfg, _all(data, "test"), known_models, n_trials,
-                              k_loop, say, closed_loop_plant(cfg))
+        cl, cl_trials = timed("closed_loop", closed_loop, cfg, n_trials, say)
         tables["closed_loop"] = cl
         trials.update(cl_trials)
     for name, rows in tables.items():
@@ -592,5 +635,6 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     return res
 
 
-RECIPE = register(Recipe(name="ear", make_task=make_task, fit=fit, make_predictor=_no_loop, make_arbiter=_no_loop,
-                         make_assistant=_no_loop, run=run))
+RECIPE = register(Recipe(name="ear", make_task=make_task, fit=fit, make_predictor=None, make_arbiter=None,
+                         make_assistant=None, run=run, categorical=FrozenMap({ear_arena.OPERATOR: ear_arena.GROUPS}),
+                         build_loop=ear_arena.episode_loop, traced=ear_arena.TRACED, make_control=_loop_control))

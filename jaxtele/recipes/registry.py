@@ -12,6 +12,11 @@ and figures are made:
 - ``run(cfg, n_trials, seed, out, progress, print_fn) -> results dict``: the experiment;
 - ``key_split``: how many keys the seed's key is split into; the first fits the model, the last is
   the trial stream (``jaxtele.pipeline.trial_keys``);
+- ``build_loop``: the ``Loop.build`` of a closed loop of the recipe's own (``jaxtele.sim.closed_loop``;
+  the predictor / arbiter / assistant builders may then be None), ``traced``: the config keys
+  ``table.key`` its loop reads as traced parameters (besides every float of ``[arbiter]`` and
+  ``[predictor]``), ``make_control(cfg, task) -> (ControlParams, n_steps)``: its control settings
+  and number of driver steps;
 - ``categorical``: {parameter name: choices} of parameters that take one of a few names and enter
   the loop as their index (``arbiter.method`` of pointing);
 - ``schema``: for an experiment of your own, the built-in experiment whose config keys it takes
@@ -76,6 +81,8 @@ class Recipe(NamedTuple):
     schema: str = ""
     make_operator: Optional[Callable] = None     # (task, max_delay_steps) -> operator; None: operators.human
     build_loop: Optional[Callable] = None        # Loop.build (jaxtele.sim.closed_loop); None: the position loop
+    traced: tuple = ()                           # config keys "table.key" traced besides [arbiter] / [predictor]'s
+    make_control: Optional[Callable] = None      # (cfg, task) -> (ControlParams, n_steps); None: defaults, timeout / dt
 
 
 RECIPES: dict[str, Recipe] = {}

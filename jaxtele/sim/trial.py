@@ -100,19 +100,22 @@ from jax import lax
 from tqdm import tqdm
 
 from jaxtele import _validate as V
-from jaxtele import arbitration
+from jaxtele import arbitration, ear_tasks
 from jaxtele.predictors import Predictor
 from jaxtele.sim import control as ctl
 from jaxtele.sim import metrics as sim_metrics
 from jaxtele.sim import operators as ops
 from jaxtele.sim import robots
+from jaxtele.sim.orientation import quat_mat, rotate_quat
 from jaxtele.sim.tasks import Task, TaskSample
 from jaxtele.static import FrozenMap, static_dataclass
+from jaxtele.tphsmm import Frames
 
 __all__ = ["ControlParams", "TrialRecord", "Soft", "Loop", "Plant", "PLANTS", "PHYSICS", "run_trial",
            "evaluate", "run", "map_chunks", "trial_keys", "run_trials", "goal_assistant",
            "operator_values", "parameter_defaults", "check_physics_timestep", "check_physics", "full_values",
            "evaluate_traced", "compiled_loops", "kinematic_plant", "mjx_plant", "joint_kinematic_plant",
+           "tool_kinematic_plant", "tool_mjx_plant",
            "joint_blend_step", "pose_tracks", "moved_sample", "POSE_TRACKS"]
 
 
@@ -326,12 +329,86 @@ def mjx_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
                  **_joint_parts(task, sample, control, mjx_model, robot, d))
 
 
-PLANTS = {"mjx": mjx_plant, "kinematic": kinematic_plant}
-PHYSICS = tuple(PLANTS)
+# ----------------------------------------------------------------------------- tool plants
+
+def tool_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """The kinematic tool pose (paper 004's tool, ``jaxtele.sim.ear_arena``): one arm whose tool pose
+    IS its commanded pose (no arm dynamics, no contacts). State (tip (1, 3), rotation (1, 3, 3)) in
+    the task's frame, starting at ``sample.ee_start`` / ``sample.ee_rot``; ``step_pose`` takes the
+    commanded rotations ``rots`` (``quats`` unused, may be None); ``step`` keeps the rotation."""
+    state = (sample.ee_start.astype(dtype), sample.ee_rot.astype(dtype))
+    return Plant(state, lambda s: s, lambda s, targets: (targets.astype(dtype), s[1]),
+                 step_pose=lambda s, targets, quats, rots: (targets.astype(dtype), rots.astype(dtype)))
+
+
+def _tool_arm_task(arm) -> Task:
+    _, _, robot = robots.load_scene(arm.scene)
+    return Task(name="tool_arm", scene=arm.scene, n_goals=1, n_frames=1, n_arms=len(robot.arms), timeout=0.0,
+                success_condition="reached", hold_time=0.0, phases=(), condition_names=("reached",),
+                start_ik_iters=arm.start_ik_iters, rot_weight=1.0, params={})
+
+
+def _tool_arm_sample(pos, quat, scene) -> TaskSample:
+    """The MJX plant's start: the arms' end-effector poses pos (A, 3), quat (A, 4); grippers open."""
+    mj_model, _, _ = robots.load_scene(scene)
+    n_arms, dtype = pos.shape[0], pos.dtype
+    bodies = np.flatnonzero(mj_model.body_mocapid >= 0)
+    bodies = bodies[np.argsort(mj_model.body_mocapid[bodies])]       # the scene's mocap bodies where its XML puts them
+    return TaskSample(goals=pos[:1], goal_frames=Frames(jnp.eye(3, dtype=dtype)[None, None], pos[:1, None]),
+                      goal_index=jnp.int32(0), arm=jnp.int32(0), ee_start=pos, hold_pos=pos, ee_quat=quat,
+                      ee_rot=jax.vmap(quat_mat)(quat), gripper=jnp.zeros(n_arms, dtype),
+                      mocap_pos=jnp.asarray(mj_model.body_pos[bodies], dtype),
+                      mocap_quat=jnp.asarray(mj_model.body_quat[bodies], dtype), extras={})
+
+
+def tool_mjx_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """The tool on an arm in the MJX arena (``jaxtele.sim.ear_mjx``): the ``"mjx"`` plant of the arm's
+    scene (``task.params["arm"]``, an ``ear_mjx.ArmPlant``: scene, arm, frame, IK settings), its
+    end-effector site the tool tip. The same interface as ``tool_kinematic_plant`` in the task's
+    frame (the EAR base frame at world position ``arm.frame``, world axes): observe(data) -> (tip
+    (1, 3), tool rotation (1, 3, 3)); step_pose(data, tips (1, 3), quats (unused), rots (1, 3, 3)):
+    one control period toward that tool pose. The tool rotation maps to the site's by the arm's
+    home, R_site = R_tool HOME_ROT^T R_site_home, so the arm's home is ``ear_tasks.HOME_ROT``.
+    The other arms hold their home poses; the arm starts at the IK of the sample's tool pose."""
+    arm = task.params["arm"]
+    _, _, robot = robots.load_scene(arm.scene)
+    home_rot = quat_mat(jnp.asarray(robot.arms[arm.arm].home_quat, dtype))
+    frame = jnp.asarray(arm.frame, dtype)
+    hold_pos = jnp.asarray([a.home_pos for a in robot.arms], dtype)
+    hold_quat = jnp.asarray([a.home_quat for a in robot.arms], dtype)
+    tool_home = jnp.asarray(ear_tasks.HOME_ROT, dtype)
+
+    def to_world(tip, rot):
+        q = rotate_quat(hold_quat[arm.arm], ear_tasks.log_rot(rot @ tool_home.T))
+        return hold_pos.at[arm.arm].set(frame + tip), hold_quat.at[arm.arm].set(q)
+
+    pos0, quat0 = to_world(sample.ee_start[0].astype(dtype), sample.ee_rot[0].astype(dtype))
+    mjx = mjx_plant(_tool_arm_task(arm), _tool_arm_sample(pos0, quat0, arm.scene), control, dtype)
+
+    def observe(d):
+        ee, rot = mjx.observe(d)
+        R = rot[arm.arm] @ home_rot.T @ tool_home
+        return (ee[arm.arm] - frame)[None].astype(dtype), R[None].astype(dtype)
+
+    def step_pose(d, targets, quats, rots):
+        pos, quat = to_world(targets[0].astype(dtype), rots[0].astype(dtype))
+        return mjx.step_pose(d, pos, quat)
+
+    def step(d, targets):
+        return step_pose(d, targets, None, observe(d)[1])
+
+    return Plant(mjx.state, observe, step, step_pose=step_pose)
+
+
+PLANTS = {"mjx": mjx_plant, "kinematic": kinematic_plant, "tool.kinematic": tool_kinematic_plant,
+          "tool.mjx": tool_mjx_plant}
+PHYSICS = ("mjx", "kinematic")
+"""The physics a config or a Loop names: the position loop's plants; a loop of another plant family
+maps it onto its own (EAR's tool: ``"tool." + physics``)."""
 
 
 def check_physics(physics) -> str:
-    if physics not in PLANTS:
+    if physics not in PHYSICS:
         raise ValueError(f"physics: expected one of {PHYSICS}, got {physics!r}")
     return physics
 
