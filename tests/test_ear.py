@@ -224,3 +224,18 @@ def test_sweep_and_tune_on_the_traced_parameters(tiny_run):
                           "tune.batch": 2, "tune.n_test": 2, "closed_loop.operator": "menu"})
     out = tune.run(tcfg)
     assert out["tuned"]["closed_loop.menu_time"] < cfg.closed_loop.menu_time
+
+
+def test_the_arena_knows_no_protocol():
+    """jaxtele.sim.ear_arena / ear_mjx import nothing of results, recipes, config or the CLI (the
+    statistics are the recipe's)."""
+    import ast
+    import inspect
+
+    from jaxtele.sim import ear_mjx
+    banned = ("jaxtele.results", "jaxtele.recipes", "jaxtele.config", "jaxtele.cli")
+    for module in (A, ear_mjx):
+        tree = ast.parse(inspect.getsource(module))
+        names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+        names += [f"{n.module}.{a.name}" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names]
+        assert names and not [n for n in names if n.startswith(banned)], module.__name__

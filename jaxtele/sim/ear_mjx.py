@@ -1,4 +1,4 @@
-"""The expert action recommender's actions on an arm in the MJX arena (paper 004, issue 18).
+"""The expert action recommender's actions on an arm in the MJX arena (paper 004).
 
 ``ArmPlant`` holds the settings of the plant ``jaxtele.sim.trial.PLANTS["tool.mjx"]``
 (``trial.tool_mjx_plant``, the physics "mjx" of ``jaxtele.sim.ear_arena.episode_loop``): the tool

@@ -51,6 +51,10 @@ ee_{k+1} = ee_k + (1 - exp(-dt / lag_time)) (target_k - ee_k), orientations are 
 sweeps, CI, gradient tuning of alpha/beta and for demonstrations. It ignores reachability, joint
 limits and speeds, so confirm conclusions with ``mjx``.
 
+``"tool.kinematic"`` / ``"tool.mjx"``: paper 004's tool (``jaxtele.sim.ear_arena``): one tool pose
+(tip, rotation) that is its command, or the arm of ``task.params["arm"]`` (``jaxtele.sim.ear_mjx``)
+through the ``"mjx"`` plant; ``step_pose`` drives them.
+
 The driver
 ----------
 A ``Loop`` is the static part of a batch of trials: the task, the plant, the number of steps, the
