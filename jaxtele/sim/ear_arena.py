@@ -7,10 +7,12 @@ driver step is one action of the demonstration, a chain of named stages
 
     intend -> choose -> act -> check -> fall back -> time
 
-on a tool plant of ``jaxtele.sim.trial.PLANTS``: ``"tool.kinematic"`` (physics "kinematic": the
+on a tool plant of ``jaxtele.sim.plants.PLANTS``: ``"tool.kinematic"`` (``tool_kinematic_plant``) (physics "kinematic": the
 tool tip pose (4, 4, robot base frame) follows its command exactly; no arm dynamics, no contacts;
 cheap enough for CI and the full-size run) or ``"tool.mjx"`` (physics "mjx": the arm of
-``jaxtele.sim.ear_mjx.ArmPlant`` in the MJX arena).
+``jaxtele.sim.ear_mjx.ArmPlant`` in the MJX arena, ``ear_mjx.tool_mjx_plant``). Both observe
+(tips (1, 3), rotations (1, 3, 3)) in the EAR base frame and step toward a tool pose with
+``step_pose(state, tips (1, 3), quats (unused, may be None), rots (1, 3, 3))``.
 
 The actions act as paper 004 states (``jaxtele.ear_tasks``; ``tool_motion``, one stage for either
 plant):
@@ -73,15 +75,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtele import _validate, ear_tasks, planes as pl, sap
+from jaxtele.sim import ear_mjx  # noqa: F401  (its import registers PLANTS["tool.mjx"])
 from jaxtele.sim import trial
 from jaxtele.sim.closed_loop import ClosedLoop
+from jaxtele.sim.plants import PLANTS, Plant
 from jaxtele.sim.orientation import rotvec_quat
 from jaxtele.sim.tasks import Task, TaskSample
 from jaxtele.static import FrozenMap
 from jaxtele.tphsmm import Frames
 
 __all__ = ["ArenaParams", "params_from_config", "free_error", "within", "clip_norm", "teleop_motion", "snap_motion",
-           "Episode", "episodes", "action_goal", "tool_pose", "tool_sample", "tool_motion", "ear_task",
+           "Episode", "episodes", "action_goal", "tool_kinematic_plant", "tool_pose", "tool_sample", "tool_motion", "ear_task",
            "episode_loop", "loop_control", "make_loop", "completion_times", "run_actions", "GROUPS",
            "RECOMMENDERS", "OPERATOR", "TRACED", "METRICS"]
 
@@ -168,6 +172,19 @@ def tool_pose(observed):
     """The tool pose (4, 4) of a tool plant's observation (tips (1, 3), rotations (1, 3, 3))."""
     tips, rots = observed
     return pl.pose(rots[0], tips[0])
+
+
+def tool_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """The kinematic tool pose (module docstring): one arm whose tool pose
+    IS its commanded pose (no arm dynamics, no contacts). State (tip (1, 3), rotation (1, 3, 3)) in
+    the task's frame, starting at ``sample.ee_start`` / ``sample.ee_rot``; ``step_pose`` takes the
+    commanded rotations ``rots`` (``quats`` unused, may be None); ``step`` keeps the rotation."""
+    state = (sample.ee_start.astype(dtype), sample.ee_rot.astype(dtype))
+    return Plant(state, lambda s: s, lambda s, targets: (targets.astype(dtype), s[1]),
+                 step_pose=lambda s, targets, quats, rots: (targets.astype(dtype), rots.astype(dtype)))
+
+
+PLANTS["tool.kinematic"] = tool_kinematic_plant
 
 
 def tool_sample(start, extras=None, goal_index=0) -> TaskSample:
@@ -291,7 +308,7 @@ def teleop_motion(key, start, goal, params, p: ArenaParams = ArenaParams()):
 
 @functools.partial(jax.jit, static_argnames=("p", "n_steps"))
 def _teleop_jit(key, start, goal, index, p, n_steps):
-    plant = trial.PLANTS["tool.kinematic"](None, tool_sample(start), None, start.dtype)
+    plant = PLANTS["tool.kinematic"](None, tool_sample(start), None, start.dtype)
     normal = jnp.zeros((1, 3), start.dtype).at[0, 2].set(1.0)
     S, rec = tool_motion(key, plant, plant.state, goal, index, normal, jnp.zeros((1, 3), start.dtype), jnp.bool_(True),
                          p, n_steps, exact_snap=True, early_exit=False)
@@ -458,7 +475,7 @@ def episode_loop(loop, sample, values, soft) -> ClosedLoop:
         # tool's path (the hand's speeds, tremor and tolerances move the tool by whole steps: their
         # path derivatives pass rotation logarithms at the identity, 0 * inf)
         p = p._replace(**{f: jax.lax.stop_gradient(getattr(p, f)) for f in _PATH_PARAMS})
-    plant = trial.PLANTS[f"tool.{loop.physics}"](loop.task, sample, loop.control, dtype)
+    plant = PLANTS[f"tool.{loop.physics}"](loop.task, sample, loop.control, dtype)
     rec = _recommendations(loop, sample)
     operator = jnp.round(jnp.asarray(values.get(OPERATOR, 0.0))).astype(jnp.int32)
     x = sample.extras

@@ -1,9 +1,9 @@
 """The expert action recommender's actions on an arm in the MJX arena (paper 004).
 
-``ArmPlant`` holds the settings of the plant ``jaxtele.sim.trial.PLANTS["tool.mjx"]``
-(``trial.tool_mjx_plant``, the physics "mjx" of ``jaxtele.sim.ear_arena.episode_loop``): the tool
+``ArmPlant`` holds the settings of the plant ``jaxtele.sim.plants.PLANTS["tool.mjx"]``
+(``tool_mjx_plant``, the physics "mjx" of ``jaxtele.sim.ear_arena.episode_loop``): the tool
 pose is the end-effector site of a registered robot's arm, driven through the MJX plant of
-``jaxtele.sim.trial.PLANTS["mjx"]`` (damped least-squares IK -> rate-limited joint targets ->
+``jaxtele.sim.plants.PLANTS["mjx"]`` (damped least-squares IK -> rate-limited joint targets ->
 position actuators -> ``n_substeps`` mjx.step per operator step of ``dt``), not a physics loop of
 its own. The default arm is the Barrett WAM (7 DoF) of the ``collimator`` scene (its tank and cap
 are inert mocap bodies: no contacts in any jaxtele scene). Why the WAM: the EAR workspace of the
@@ -49,15 +49,23 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
-from jaxtele import _validate
-from jaxtele.sim import robots
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-__all__ = ["ArmPlant", "arm_plant"]
+from jaxtele import _validate, ear_tasks
+from jaxtele.sim import robots
+from jaxtele.sim.orientation import quat_mat, rotate_quat
+from jaxtele.sim.plants import PLANTS, Plant, mjx_plant
+from jaxtele.sim.tasks import Task, TaskSample
+from jaxtele.tphsmm import Frames
+
+__all__ = ["ArmPlant", "arm_plant", "tool_mjx_plant"]
 
 
 class ArmPlant(NamedTuple):
     """An arm of a registered scene as the EAR tool plant (static, hashable; the settings that
-    ``jaxtele.sim.trial.tool_mjx_plant`` reads from ``task.params["arm"]``).
+    ``tool_mjx_plant`` reads from ``task.params["arm"]``).
 
     scene: a key of ``robots.SCENES``; arm: index of the arm in the robot (the others hold their
     home poses); frame: world position (3,) of the EAR base frame; n_iter: IK iterations per
@@ -90,3 +98,66 @@ def arm_plant(scene: str = "collimator", frame=(-0.1, 0.0, 0.75), dt: float = 0.
                     n_iter=_validate.positive_int("n_iter", n_iter),
                     start_ik_iters=_validate.positive_int("start_ik_iters", start_ik_iters, 0), n_substeps=n_substeps)
 
+
+# ----------------------------------------------------------------------------- the plant
+
+def _tool_arm_task(arm) -> Task:
+    _, _, robot = robots.load_scene(arm.scene)
+    return Task(name="tool_arm", scene=arm.scene, n_goals=1, n_frames=1, n_arms=len(robot.arms), timeout=0.0,
+                success_condition="reached", hold_time=0.0, phases=(), condition_names=("reached",),
+                start_ik_iters=arm.start_ik_iters, rot_weight=1.0, params={})
+
+
+def _tool_arm_sample(pos, quat, scene) -> TaskSample:
+    """The MJX plant's start: the arms' end-effector poses pos (A, 3), quat (A, 4); grippers open."""
+    mj_model, _, _ = robots.load_scene(scene)
+    n_arms, dtype = pos.shape[0], pos.dtype
+    bodies = np.flatnonzero(mj_model.body_mocapid >= 0)
+    bodies = bodies[np.argsort(mj_model.body_mocapid[bodies])]       # the scene's mocap bodies where its XML puts them
+    return TaskSample(goals=pos[:1], goal_frames=Frames(jnp.eye(3, dtype=dtype)[None, None], pos[:1, None]),
+                      goal_index=jnp.int32(0), arm=jnp.int32(0), ee_start=pos, hold_pos=pos, ee_quat=quat,
+                      ee_rot=jax.vmap(quat_mat)(quat), gripper=jnp.zeros(n_arms, dtype),
+                      mocap_pos=jnp.asarray(mj_model.body_pos[bodies], dtype),
+                      mocap_quat=jnp.asarray(mj_model.body_quat[bodies], dtype), extras={})
+
+
+def tool_mjx_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """The tool on an arm in the MJX arena (module docstring): the ``"mjx"`` plant of the arm's
+    scene (``task.params["arm"]``, an ``ArmPlant``: scene, arm, frame, IK settings), its
+    end-effector site the tool tip. The same interface as ``ear_arena.tool_kinematic_plant`` in the task's
+    frame (the EAR base frame at world position ``arm.frame``, world axes): observe(data) -> (tip
+    (1, 3), tool rotation (1, 3, 3)); step_pose(data, tips (1, 3), quats (unused), rots (1, 3, 3)):
+    one control period toward that tool pose. The tool rotation maps to the site's by the arm's
+    home, R_site = R_tool HOME_ROT^T R_site_home, so the arm's home is ``ear_tasks.HOME_ROT``.
+    The other arms hold their home poses; the arm starts at the IK of the sample's tool pose."""
+    arm = task.params["arm"]
+    _, _, robot = robots.load_scene(arm.scene)
+    home_rot = quat_mat(jnp.asarray(robot.arms[arm.arm].home_quat, dtype))
+    frame = jnp.asarray(arm.frame, dtype)
+    hold_pos = jnp.asarray([a.home_pos for a in robot.arms], dtype)
+    hold_quat = jnp.asarray([a.home_quat for a in robot.arms], dtype)
+    tool_home = jnp.asarray(ear_tasks.HOME_ROT, dtype)
+
+    def to_world(tip, rot):
+        q = rotate_quat(hold_quat[arm.arm], ear_tasks.log_rot(rot @ tool_home.T))
+        return hold_pos.at[arm.arm].set(frame + tip), hold_quat.at[arm.arm].set(q)
+
+    pos0, quat0 = to_world(sample.ee_start[0].astype(dtype), sample.ee_rot[0].astype(dtype))
+    mjx = mjx_plant(_tool_arm_task(arm), _tool_arm_sample(pos0, quat0, arm.scene), control, dtype)
+
+    def observe(d):
+        ee, rot = mjx.observe(d)
+        R = rot[arm.arm] @ home_rot.T @ tool_home
+        return (ee[arm.arm] - frame)[None].astype(dtype), R[None].astype(dtype)
+
+    def step_pose(d, targets, quats, rots):
+        pos, quat = to_world(targets[0].astype(dtype), rots[0].astype(dtype))
+        return mjx.step_pose(d, pos, quat)
+
+    def step(d, targets):
+        return step_pose(d, targets, None, observe(d)[1])
+
+    return Plant(mjx.state, observe, step, step_pose=step_pose)
+
+
+PLANTS["tool.mjx"] = tool_mjx_plant
