@@ -19,11 +19,16 @@ SMALL_FIT = ["demos.n_demos=3", "model.n_iter=3"]
 HANDRAIL_FIT = ["task.timeout=18.0", "task.test_days=[8]", "demos.train_days=2", "demos.n_per_day=2",
                 "demos.delay=1.2", "operator.delay=1.2", "analysis.delays=[1.2]", "model.n_iter=3",
                 "model.n_restarts=1", "model.n_bins=6"]
+# tests/test_ear.py's tiny run: 2 training and 2 test demonstrations, 2-epoch recommenders
+EAR_FIT = ["demos.splits={jar = [1, 0, 1], animal = [0, 0, 0], erase = [1, 0, 1]}", "task.n_points=512",
+           "task.max_planes=4", "demos.workers=1", "model.sap_epochs=2", "model.rnn_epochs=2", "model.n_seeds=2",
+           "model.hidden=8", "model.d_feature=4", "closed_loop.action_timeout=1.0"]
 EXPERIMENTS = {
     "reach": (SMALL_FIT, "arbiter.alpha", 0.0, 1.0),
     "peg_in_hole": (SMALL_FIT, "arbiter.alpha", 0.0, 1.0),
     "pointing": (SMALL_FIT + ["model.horizon=60"], "arbiter.alpha_min", 0.0, 0.9),
     "handrail": (HANDRAIL_FIT, "predictor.threshold_scale", 0.5, 3.0),
+    "ear": (EAR_FIT, "closed_loop.menu_time", 1.0, 4.0),
 }
 
 
