@@ -547,7 +547,10 @@ def describe(experiment: str, base_dir: str = "") -> str:
 
 
 def operator_params(cfg: Config) -> ops.OperatorParams:
-    """The ``OperatorParams`` of a config's [operator] table."""
+    """The ``OperatorParams`` of a config's [operator] table (the defaults where it has none: an
+    experiment whose loop has no simulated operator of ``jaxtele.sim.operators``, ear)."""
+    if "operator" not in cfg.tables:
+        return ops.OperatorParams()
     return ops.OperatorParams(**{k: getattr(cfg.operator, k) for k in ops.OperatorParams._fields})
 
 
