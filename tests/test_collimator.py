@@ -24,13 +24,17 @@ from jaxtele import cli
 from jaxtele import config as C
 from jaxtele import manifold as mf
 from jaxtele import pipeline as PL
+from jaxtele import report
+from jaxtele import results as R
 from jaxtele import shared_control as sc
 from jaxtele import tune
 from jaxtele.recipes import builders
+from jaxtele.recipes import collimator as rc
 from jaxtele.sim import collimator as col
 from jaxtele.sim import metrics
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
+from jaxtele.static import FrozenMap
 
 N_STEPS = 1100         # 22 s (task.timeout of TINY): most trials complete (about 13-20 s)
 N = 2
@@ -76,6 +80,71 @@ def test_config_schema_defaults_are_the_loop_defaults():
     assert (arb["r_h_x"].default, arb["r_h_y"].default, arb["r_h_z"].default) == sc.PAPER_R_H
     cfg = C.load(C.shipped()["collimator"])
     assert cfg.n_trials >= 1000 and tuple(cfg.task.locations) == ("P1", "P2")
+
+
+def _hand_record(events: dict, n_steps: int, dt: float) -> trial.TrialRecord:
+    """A TrialRecord of n_steps steps whose conditions latch at the given steps {condition: k}."""
+    k = np.arange(n_steps)
+    conds = {c: jnp.asarray(k >= events[c]) if c in events else jnp.zeros(n_steps, bool) for c in col.CONDITIONS}
+    z3 = jnp.zeros((n_steps, 3))
+    return trial.TrialRecord(time=jnp.asarray(k * dt), dt=jnp.asarray(dt), ee=z3, operator_cmd=z3, command=z3,
+                             alpha=jnp.zeros(n_steps), probs=jnp.ones((n_steps, 1)), confidence=jnp.ones(n_steps),
+                             true_goal=jnp.zeros(n_steps, jnp.int32), hand=z3, correction=z3, conditions=conds)
+
+
+def test_phase_table_censored_and_completed_only_means():
+    """Two hand-made trials of 10 steps of 0.5 s: one completes every phase (1 s each), the other
+    enters at 1 s, grasps at 2 s and never leaves the zone (its removal censored at the trial's end,
+    4.5 - 2 = 2.5 s; its replacing never starts: 0 s, not complete). The table's censored rows are
+    the plain means, its completed-only rows the means over the completing trial."""
+    spec = col.collimator("P1").metric_spec
+    recs = [_hand_record({"entered": 1, "grasped": 3, "removed": 5, "reentered": 6, "released": 8}, 10, 0.5),
+            _hand_record({"entered": 2, "grasped": 4}, 10, 0.5)]
+    ms = [metrics.compute(r, spec) for r in recs]
+    m = {k: np.stack([np.asarray(x[k]) for x in ms]) for k in ms[0]}
+    np.testing.assert_allclose(m["phase_removal"], [1.0, 2.5])
+    np.testing.assert_allclose(m["phase_replacing"], [1.0, 0.0])
+    summ = {**R.summarize(m), **rc.phase_summaries(m)}
+    expect = {"grasping": (1.0, 1.0), "removal": (1.75, 1.0), "replacing": (0.5, 1.0)}
+    for p, (censored, completed) in expect.items():
+        assert summ[f"phase_{p}"]["mean"] == pytest.approx(censored)
+        assert summ[f"phase_{p}_completed"]["mean"] == pytest.approx(completed)
+        assert summ[f"phase_{p}_completed"]["n"] == (2 if p == "grasping" else 1)
+    table = report.metric_table({"g": summ}, rc.TABLE).splitlines()
+    row = {line.split(" | ")[0].lstrip("| "): line.split(" | ")[1] for line in table[2:]}
+    assert row[f"removal, {rc.CENSORED} (s)"].startswith("1.750 [")
+    assert row[f"removal, {rc.COMPLETED} (s)"].startswith("1.000 [")
+    assert row["removal: trials that completed it"].startswith("50.0%")
+    # no trial completed a phase: its completed-only row stays empty rather than a mean of nothing
+    none = rc.phase_summaries({**m, "phase_removal_complete": np.zeros(2, bool)})
+    assert "phase_removal_completed" not in none and "phase_grasping_completed" in none
+
+
+def test_pose_plant_step_against_numpy():
+    """The "pose.kinematic" plant: one step toward a pose target against the lag in NumPy (position
+    and, on S^3, orientation); pose / place round-trip; a physics without a pose plant is an error."""
+    task = col.collimator("P1")
+    smp = task.sample(jax.random.PRNGKey(0))
+    control = trial.ControlParams()
+    plant = col.pose_kinematic_plant(task, smp, control, jnp.float64)
+    gain = 1.0 - math.exp(-control.dt / control.lag_time)
+    rng = np.random.default_rng(1)
+    target_p = np.asarray(smp.ee_start) + rng.normal(size=(1, 3)) * 0.1
+    q = Rotation.from_rotvec(rng.normal(size=3) * 0.8).as_quat()
+    target_q = np.r_[q[3], q[:3]][None]
+    ee, quat = plant.pose(plant.step_pose(plant.state, jnp.asarray(target_p), jnp.asarray(target_q)))
+    np.testing.assert_allclose(np.asarray(ee), np.asarray(smp.ee_start) + gain * (target_p - np.asarray(smp.ee_start)),
+                               atol=1e-12)
+    assert _same_rotation(quat[0], _step(np.asarray(smp.ee_quat[0]), target_q[0], gain), 1e-9)
+    ee_o, rot_o = plant.observe(plant.place(plant.state, jnp.asarray(target_p), jnp.asarray(target_q)))
+    np.testing.assert_allclose(np.asarray(ee_o), target_p, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(rot_o[0]), _rot(target_q[0]).as_matrix(), atol=1e-9)
+    held = plant.pose(plant.step(plant.state, jnp.asarray(target_p)))[1]     # positions only: orientation held
+    np.testing.assert_allclose(np.asarray(held), np.asarray(smp.ee_quat), atol=1e-12)
+    loop = trial.Loop(task=task, physics="mjx", n_steps=2, control=control, make_predictor=None, make_arbiter=None,
+                      make_assistant=None, base=FrozenMap({}), build=col.collimator_loop)
+    with pytest.raises(ValueError, match="physics"):
+        col.collimator_loop(loop, smp, {}, None)
 
 
 # [arbiter] method (the condition of sweep and tune; a run does all three) is HSC for every command
@@ -132,7 +201,7 @@ def test_events_phases_and_the_pins(loop_records):
         assert m["phase_grasping"][i] == pytest.approx(t[1] - t[0], abs=1e-5)
         assert m["phase_removal"][i] == pytest.approx(t[2] - t[1], abs=1e-5)
         assert m["phase_replacing"][i] == pytest.approx(t[4] - t[3], abs=1e-5)
-        d = np.linalg.norm(rec.ee[i] - smp.goals[i, 0], axis=-1)
+        d = np.linalg.norm(rec.trial.ee[i] - smp.goals[i, 0], axis=-1)
         k0 = int(round(t[0] / dt))
         assert d[k0] < 0.08 and np.all(d[:k0] >= 0.08)      # GRASPING starts at entering the 0.08 m zone
     # held by the pins: grasped, less than the pins' length up, the hand is over the seat
@@ -140,7 +209,7 @@ def test_events_phases_and_the_pins(loop_records):
     seat = np.asarray(col.geometry().seat)
     n_pinned = 0
     for i in range(3 * N):
-        x = _rot(c_q[i]).inv().apply(rec.ee[i] - c_p[i])
+        x = _rot(c_q[i]).inv().apply(rec.trial.ee[i] - c_p[i])
         pinned = rec.grasped[i] & (x[:, 2] - seat[2] < 0.04 - 1e-4)
         pinned[1:] &= pinned[:-1]
         n_pinned += pinned.sum()
@@ -155,7 +224,7 @@ def test_man_ssc_hsc_recomputed_from_the_records(loop_records):
     A, B = sc.hsc_system(pp.interface_inertia, pp.interface_damping, loop.control.dt)
     cov_h = np.diag(sc.PAPER_SIGMA_H)
     man, hsc, ssc = range(0, N), range(N, 2 * N), range(2 * N, 3 * N)
-    assert np.all(rec.alpha[list(man)] == 0) and np.all(rec.torque[list(man)] == 0)
+    assert np.all(rec.trial.alpha[list(man)] == 0) and np.all(rec.torque[list(man)] == 0)
     assert np.all(m["fight_impulse"][list(man) + list(ssc)] == 0)
     checked = {"man": 0, "ssc": 0, "hsc": 0}
     for i in list(man) + list(ssc) + list(hsc):
@@ -163,7 +232,7 @@ def test_man_ssc_hsc_recomputed_from_the_records(loop_records):
             if rec.grasped[i, k] or rec.grasped[i, k + 1]:
                 continue                                  # the constraints act: not the free lag step
             mu, cov, _ = sc.automation_in_frame(loop.model, smp.extras["frame_pos"][i], smp.extras["frame_quat"][i],
-                                                rec.ee[i, k])
+                                                rec.trial.ee[i, k])
             if i in ssc:
                 target, _, _ = sc.ssc(mu, cov, rec.interface_quat[i, k], cov_h)
                 kind = "ssc"
@@ -236,16 +305,16 @@ def test_soft_completion_time_reference_and_its_hard_limit(loop_records):
     assert np.sum(rec.decision >= 0) > 3 * 3 * N           # at least the four checks of most trials
     gaps = []
     for temp in (0.3, 0.1, 0.01, 1e-3, 1e-4, 1e-5):
-        soft = np.array([float(f(rec.time[i], rec.decision[i], rec.outcome[i], rec.margin[i],
+        soft = np.array([float(f(rec.trial.time[i], rec.decision[i], rec.outcome[i], rec.margin[i],
                                  m["completion_time"][i], horizon, temp)) for i in range(3 * N)])
-        ref = [_np_soft_completion(rec.time[i], rec.decision[i], rec.outcome[i], rec.margin[i],
+        ref = [_np_soft_completion(rec.trial.time[i], rec.decision[i], rec.outcome[i], rec.margin[i],
                                    m["completion_time"][i], horizon, temp) for i in range(3 * N)]
         np.testing.assert_allclose(soft, ref, rtol=1e-10)
         gaps.append(np.abs(soft - m["completion_time"]).max())
     # not monotone (a retry's cost and an earlier success pull opposite ways), but to 0 once the
     # temperature is below the margins (|margin| >= MARGIN_FLOOR = 1e-3)
     assert gaps[0] > 0.05 and gaps[-2] < 1e-3 and gaps[-1] < 1e-9, gaps
-    r0 = jax.tree.map(lambda x: x[0], rec)
+    r0 = jax.tree.map(lambda x: x[0], rec.trial)
     for tau in (13.37, 21.999):
         margin = col.release_margin(jnp.asarray(tau), N_STEPS, 0.02, 0.1)
         got = metrics.soft(r0._replace(margins={"released": margin}), loop.task.metric_spec, temperature=0.1)

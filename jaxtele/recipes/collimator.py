@@ -23,7 +23,9 @@ Outputs: ``fig6_phase_durations.png`` (Fig. 6 analogue: the phase durations per 
 location), ``table_ii`` (paired two-sided t-tests, scipy ``ttest_rel``, MAN against HSC and SSC per
 phase and location, on the trials where both completed the phase, beside the paper's p-values), the
 fighting table (Table III's question B: ``fight_impulse`` / ``fight_work`` of HSC), the metric table
-per group. Physics: the kinematic pose plant (the module docstring of ``jaxtele.sim.collimator``);
+per group, each phase's duration in it twice, labelled: the censored mean (an unfinished phase counted
+to the end of the trial, ``phase_<name>``) and the mean over the trials that completed it
+(``phase_<name>_completed``, ``phase_summaries``), with the share that completed it. Physics: the kinematic pose plant (the module docstring of ``jaxtele.sim.collimator``);
 ``physics`` "auto" resolves to it here on any machine.
 
 ``[arbiter] method`` (man / hsc / ssc) is the condition of ``jaxtele sweep`` and ``jaxtele tune``;
@@ -54,7 +56,7 @@ from jaxtele.sim import trial
 from jaxtele.static import FrozenMap
 
 __all__ = ["make_task", "fit", "groups", "run", "RECIPE", "PAPER_TABLE_II", "PHASES", "demonstrations",
-           "pose_params", "table_ii", "table_ii_markdown", "fig6"]
+           "pose_params", "phase_summaries", "TABLE", "table_ii", "table_ii_markdown", "fig6"]
 
 PHASES = ("grasping", "removal", "replacing")
 PAPER_TABLE_II = {("MAN", "HSC"): {"grasping": (0.62, 0.21), "removal": (0.47, 0.16), "replacing": (0.69, 0.24)},
@@ -62,12 +64,29 @@ PAPER_TABLE_II = {("MAN", "HSC"): {"grasping": (0.62, 0.21), "removal": (0.47, 0
 """Paper 002 Table II: paired t-test p-values (P1, P2) of the phase durations, MAN against HSC / SSC."""
 
 CONDITIONS = {"MAN": 0.0, "HSC": 1.0, "SSC": 2.0}
-TABLE = (("success", "completed", ""), ("phase_grasping", "grasping", "s"), ("phase_removal", "removal", "s"),
-         ("phase_replacing", "replacing", "s"), ("completion_time", "completion time", "s"),
+CENSORED = "censored mean: an unfinished phase counted to the end of the trial"
+COMPLETED = "mean over the trials that completed it"
+TABLE = (("success", "completed", ""),
+         *((row for p in PHASES for row in ((f"phase_{p}_complete", f"{p}: trials that completed it", ""),
+                                             (f"phase_{p}", f"{p}, {CENSORED}", "s"),
+                                             (f"phase_{p}_completed", f"{p}, {COMPLETED}", "s")))),
+         ("completion_time", "completion time", "s"),
          ("grasp_failures", "grasp failures", ""), ("lift_jams", "lift jams", ""), ("seat_jams", "seat jams", ""),
          ("lock_failures", "lock failures", ""), ("mean_alpha", "mean alpha", ""),
          ("fight_impulse", "HSC: |u_A| against the operator", "N m s"),
          ("fight_work", "HSC: work against u_A", "J"), ("assist_impulse", "HSC: |u_A| total", "N m s"))
+
+
+def phase_summaries(m: dict) -> dict:
+    """{f"phase_{p}_completed": mean [95 % CI]} of one group's trials m {metric: (N,)}: each phase's
+    duration over the trials that completed it (absent where none did). ``phase_{p}`` itself
+    (``jaxtele.sim.metrics``) is censored: an unfinished phase counts up to the end of the trial."""
+    out = {}
+    for p in PHASES:
+        done = np.asarray(m[f"phase_{p}_complete"], bool)
+        if done.any():
+            out[f"phase_{p}_completed"] = R.mean_ci(np.asarray(m[f"phase_{p}"], float)[done])
+    return out
 
 
 def pose_params(task_table) -> col.PoseParams:
@@ -81,11 +100,6 @@ def make_task(cfg):
                           zone_radius=t.zone_radius, pose=pose_params(t))
 
 
-def _no_builder(*args):
-    raise ValueError("the collimator loop (jaxtele.sim.collimator) has no goal predictor, arbiter or position "
-                     "assistant: its conditions are [arbiter] method / sigma_h_* / r_h_*")
-
-
 def _demo_loop(task, n_steps):
     """The demonstrator's loop: the noise-free operator on an ideal device, MAN, at P0."""
     base = {"arbiter.method": 0.0, **{f"arbiter.{k}": 1.0 for k in ("sigma_h_x", "sigma_h_y", "sigma_h_z",
@@ -94,8 +108,8 @@ def _demo_loop(task, n_steps):
     dtype = np.float32
     variant = mf.GMM(np.ones((1,), dtype), np.asarray(sc.identity_pose(), dtype)[None], 10 * np.eye(6, dtype=dtype)[None])
     return trial.Loop(task=task, physics="kinematic", n_steps=n_steps, control=trial.ControlParams(),
-                      make_predictor=_no_builder, make_arbiter=_no_builder, make_assistant=_no_builder,
-                      base=FrozenMap(base), model=variant)
+                      make_predictor=None, make_arbiter=None, make_assistant=None, base=FrozenMap(base), model=variant,
+                      build=col.collimator_loop)
 
 
 def demonstrations(key, task, n_demos: int, *, keep_radius: float, stride: int):
@@ -113,7 +127,7 @@ def demonstrations(key, task, n_demos: int, *, keep_radius: float, stride: int):
     for i in range(n_demos):
         if not m["success"][i]:
             continue
-        ee, q = rec.ee[i, :k_end[i] + 1:stride], rec.quat[i, :k_end[i] + 1:stride]
+        ee, q = rec.trial.ee[i, :k_end[i] + 1:stride], rec.quat[i, :k_end[i] + 1:stride]
         near = np.linalg.norm(ee - smp.goals[i, 0], axis=-1) <= keep_radius
         poses.append(np.asarray(col.frame_poses(smp.extras["frame_pos"][i], smp.extras["frame_quat"][i],
                                                 ee[near], q[near])))
@@ -230,7 +244,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             m = trial.run(loop, values, keys, batch_size=cfg.batch_size,
                           progress=f"collimator {g}" if progress else None)
             m = {k: v for k, v in m.items() if k != "cost"}
-            trials[g], summaries[g] = m, R.summarize(m)
+            trials[g], summaries[g] = m, {**R.summarize(m), **phase_summaries(m)}
     t2 = table_ii(trials, locations)
     fighting = {loc: {k: summaries[f"{loc}/HSC"][k] for k in ("fight_impulse", "fight_work", "assist_impulse")}
                 for loc in locations}
@@ -248,6 +262,8 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     return res
 
 
-RECIPE = register(Recipe(name="collimator", make_task=make_task, fit=fit, make_predictor=_no_builder,
-                         make_arbiter=_no_builder, make_assistant=_no_builder, run=run,
-                         categorical=FrozenMap({"arbiter.method": col.METHODS})))
+# no goal predictor, arbiter or position assistant: the loop is the collimator's own (build_loop), its
+# conditions [arbiter] method / sigma_h_* / r_h_*
+RECIPE = register(Recipe(name="collimator", make_task=make_task, fit=fit, make_predictor=None, make_arbiter=None,
+                         make_assistant=None, run=run, categorical=FrozenMap({"arbiter.method": col.METHODS}),
+                         build_loop=col.collimator_loop))

@@ -23,10 +23,11 @@ constraints on the slave, no contacts (as every jaxtele scene):
   within ``pin_xy_tol``, its tilt within ``pin_tilt_tol`` and its yaw within ``yaw_tol`` of the
   unlocked yaw (the pins must meet the slots), otherwise it rests on the pins' tops; seated, it is
   locked by turning it back to yaw 0 (within ``lock_tol``) and released.
-The plant is the kinematic one of ``jaxtele.sim.trial`` made pose-aware: position and orientation
-follow the slave's targets through the first-order lag of ``ControlParams.lag_time`` (the
-orientation on S^3: q <- Exp_q(gain Log_q(target))), then the constraints above. The MJX WAM is
-not in this loop (its IK with orientation exists in ``jaxtele.sim.control``; wiring it is left).
+The plant is "pose.kinematic" (``pose_kinematic_plant``), the kinematic plant made pose-aware:
+position and orientation follow the slave's targets through the first-order lag of
+``ControlParams.lag_time`` (the orientation on S^3: q <- Exp_q(gain Log_q(target))); the loop then
+applies the constraints above. The MJX WAM is not in this loop (its IK with orientation exists in
+``jaxtele.sim.control``; wiring it is left).
 
 Phases (Sec. IV-D, the 0.08 m manipulation zone around the cap): GRASPING from entering the zone to
 the grasp, REMOVAL from the grasp to leaving the zone with the cap, REPLACING from entering the zone
@@ -131,10 +132,9 @@ tolerances or its operators' skill):
 """
 from __future__ import annotations
 
-import dataclasses
 import functools
 import math
-from typing import Any, Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -146,15 +146,16 @@ from jaxtele import _validate as V
 from jaxtele import manifold as mf
 from jaxtele import shared_control as sc
 from jaxtele.numerics import safe_norm
+from jaxtele.sim import metrics as sim_metrics
 from jaxtele.sim import operators as ops
 from jaxtele.sim import orientation, robots, trial
+from jaxtele.sim.closed_loop import ClosedLoop
 from jaxtele.sim.tasks import Task, TaskSample
-from jaxtele.static import static_dataclass
 from jaxtele.tphsmm import Frames
 
-__all__ = ["PoseParams", "PoseTask", "PoseRecord", "Geometry", "geometry", "LOCATIONS", "METHODS", "STAGES",
-           "collimator", "collimator_trial", "to_frame", "yaw_tilt", "GRASP_QUAT", "frame_poses", "DECISIONS",
-           "TUNED", "MARGIN_FLOOR", "RETRY_TIME", "soft_completion_time", "release_margin"]
+__all__ = ["PoseParams", "CollimatorRecord", "Geometry", "geometry", "LOCATIONS", "METHODS", "STAGES", "CHECKS",
+           "RETRIES", "collimator", "collimator_loop", "pose_kinematic_plant", "to_frame", "yaw_tilt", "GRASP_QUAT",
+           "frame_poses", "DECISIONS", "FAILURES", "TUNED", "MARGIN_FLOOR", "RETRY_TIME", "soft_completion_time", "release_margin"]
 
 LOCATIONS = ("P0", "P1", "P2")
 METHODS = ("man", "hsc", "ssc")
@@ -162,6 +163,8 @@ STAGES = ("approach", "descend", "unlock", "lift", "park", "return", "lower", "l
 CONDITIONS = ("entered", "grasped", "removed", "reentered", "released")
 DECISIONS = ("grasp", "lift", "seat", "lock")
 """The operator's checked decisions (stages descend, lift, lower, lock; their failures are retried)."""
+FAILURES = ("grasp_failures", "lift_jams", "seat_jams", "lock_failures")
+"""The metrics counting each decision's failures (in the order of ``DECISIONS``)."""
 TUNED = ("arbiter.sigma_h_x", "arbiter.sigma_h_y", "arbiter.sigma_h_z", "arbiter.r_h_x", "arbiter.r_h_y",
          "arbiter.r_h_z")
 """The parameters a soft trial differentiates (R_H, Sigma_H); every other value is cut."""
@@ -237,46 +240,6 @@ def geometry() -> Geometry:
     return Geometry(tuple(map(float, seat)), radius, pin_top, locs, arm.home_pos, arm.home_quat)
 
 
-@static_dataclass
-class PoseTask(Task):
-    """A ``jaxtele.sim.tasks.Task`` with its own closed loop (``own_trial``, run by
-    ``jaxtele.sim.trial`` in place of its position loop); hashed like a Task (by name and params)."""
-    own_trial: Callable = dataclasses.field(compare=False, default=None)
-
-
-class PoseRecord(NamedTuple):
-    """Per-step record of a collimator trial (T steps): the fields of ``trial.TrialRecord`` that the
-    metrics read, plus quat (T, 4) the slave's orientation, operator_quat (T, 4) the operator's
-    intended orientation, interface_quat (T, 4) the interface's, torque (T, 3) the HSC torque on the
-    hand (body frame, N m), omega (T, 3) the operator's intended rotation rate (body frame, rad/s),
-    stage (T,) int32 (``STAGES``), grasped (T,) bool; decision (T,) int32 the checked decision taken
-    at the step (an index into ``DECISIONS``, -1 none), outcome (T,) bool its result, margin (T,) its
-    margin in units of its tolerances (``soft_completion_time``)."""
-    time: jax.Array
-    dt: jax.Array
-    ee: jax.Array
-    operator_cmd: jax.Array
-    command: jax.Array
-    alpha: jax.Array
-    probs: jax.Array
-    confidence: jax.Array
-    true_goal: jax.Array
-    hand: jax.Array
-    correction: jax.Array
-    conditions: Any
-    margins: Any
-    quat: jax.Array
-    operator_quat: jax.Array
-    interface_quat: jax.Array
-    torque: jax.Array
-    omega: jax.Array
-    stage: jax.Array
-    grasped: jax.Array
-    decision: jax.Array
-    outcome: jax.Array
-    margin: jax.Array
-
-
 # ----------------------------------------------------------------------------- rotations
 
 def _rz(yaw):
@@ -331,7 +294,7 @@ def frame_poses(frame_pos, frame_quat, pos, quat):
 # ----------------------------------------------------------------------------- the task
 
 def collimator(location: str = "P1", *, timeout: float = 30.0, location_jitter: float = 0.0,
-               park=(0.0, -0.15, 0.16), pose: PoseParams = PoseParams(), zone_radius: float = 0.08) -> PoseTask:
+               park=(0.0, -0.15, 0.16), pose: PoseParams = PoseParams(), zone_radius: float = 0.08) -> Task:
     """The collimator task at ``location`` ("P0", "P1", "P2"; see the module docstring).
 
     timeout: s; location_jitter: m, uniform +- per horizontal axis on the collimator's position (0:
@@ -383,10 +346,39 @@ def collimator(location: str = "P1", *, timeout: float = 30.0, location_jitter: 
     def margins(sample, goal, ee, ee_rot):
         return {"in_zone": zone_radius - safe_norm(ee[0] - sample.goals[0])}
 
-    return PoseTask(name="collimator", scene="collimator", n_goals=1, n_frames=1, n_arms=1, timeout=float(timeout),
-                    success_condition="released", hold_time=0.0, phases=PHASES, condition_names=CONDITIONS,
-                    start_ik_iters=0, rot_weight=0.1, params=params, sample=sample, margins=margins,
-                    own_trial=collimator_trial)
+    return Task(name="collimator", scene="collimator", n_goals=1, n_frames=1, n_arms=1, timeout=float(timeout),
+                success_condition="released", hold_time=0.0, phases=PHASES, condition_names=CONDITIONS,
+                start_ik_iters=0, rot_weight=0.1, params=params, sample=sample, margins=margins)
+
+
+# ----------------------------------------------------------------------------- the pose plant
+
+def pose_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> trial.Plant:
+    """The kinematic plant of pose commands ("pose.kinematic"): every end effector's position and
+    orientation follow their targets through the first-order lag of ``control.lag_time``,
+    ee <- ee + g (target - ee) and q <- Exp(g Log(target q^-1)) q on S^3 (g = 1 - exp(-dt /
+    lag_time)), the orientation the shorter way. Its state is (ee (A, 3), quat (A, 4)), from the
+    sample's ``ee_start`` / ``ee_quat``; ``step`` (positions only) holds the sample's orientations."""
+    gain = 1.0 - math.exp(-control.dt / control.lag_time)
+    state = (sample.ee_start.astype(dtype), sample.ee_quat.astype(dtype))
+
+    def turn_toward(q, target):
+        e = jnp.zeros_like(q).at[0].set(1.0)
+        rv = 2.0 * mf.log(mf.S3, e, mf.quat_mul(target, mf.quat_conj(q)))
+        return orientation.rotate_quat(q, gain * rv)
+
+    def step_pose(s, targets, quats, rots=None):
+        return s[0] + gain * (targets - s[0]), jax.vmap(turn_toward)(s[1], quats.astype(s[1].dtype))
+
+    def observe(s):
+        return s[0], jax.vmap(orientation.quat_mat)(s[1])
+
+    return trial.Plant(state, observe, lambda s, targets: step_pose(s, targets, state[1]), step_pose=step_pose,
+                       pose=lambda s: s, place=lambda s, ee, quat: (ee, quat))
+
+
+_PLANTS = {"pose.kinematic": pose_kinematic_plant}
+"""The pose plants by name, "pose.<physics>" (the loop's plant is ``_PLANTS["pose." + loop.physics]``)."""
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -401,21 +393,19 @@ class _Plan(NamedTuple):
     via: jax.Array
 
 
-class _State(NamedTuple):
-    ee: jax.Array            # (3,) slave position
-    q: jax.Array             # (4,) slave orientation
-    grasped: jax.Array       # () bool
-    cap_yaw: jax.Array       # () rad, the cap's yaw relative to its seat
-    yaw_off: jax.Array       # () rad, hand yaw minus cap yaw at the grasp
-    stage: jax.Array         # () int32
+class _Operator(NamedTuple):
+    """The operator: the stage they are at, their movement plan, their looks, corrections and
+    motor noise, their forward model of the slave and what they saw and felt (ring buffers)."""
+    stage: jax.Array         # () int32, an index into STAGES
+    still: jax.Array         # () int32 steps the seen slave has been still after the plan
     plan: _Plan
+    speed: jax.Array         # () the trial's speed factor exp(speed_cv z)
     e_p: jax.Array           # (3,) perception error of the target position (world)
     e_r: jax.Array           # (3,) perception error of the target orientation (collimator frame)
     u_p: jax.Array           # (3,) position correction
     u_r: jax.Array           # (3,) orientation correction (world rotation vector)
     m_p: jax.Array           # (3,) position motor-noise walk
     m_r: jax.Array           # (3,) orientation motor-noise walk
-    still: jax.Array         # () int32 steps the seen slave has been still after the plan
     fwd_p: jax.Array         # (3,) the operator's forward model of the slave: the command through the lag
     fwd_q: jax.Array         # (4,)
     buf_cmd_p: jax.Array     # (S, 3) ring buffers of the forward model's pose ...
@@ -423,31 +413,118 @@ class _State(NamedTuple):
     buf_seen_p: jax.Array    # (S, 3) ... of the slave's pose ...
     buf_seen_q: jax.Array    # (S, 4)
     buf_defl: jax.Array      # (S, 3) ... and of the haptic deflection
+    cmd_q_prev: jax.Array    # (4,) the intended orientation at the previous step
+    key: jax.Array
+
+
+class _Hand(NamedTuple):
+    """The hand on the haptic interface (HSC): its deflection by the assistance's torque."""
     defl: jax.Array          # (3,) haptic deflection of the hand (world rotation vector)
     defl_rate: jax.Array     # (3,)
     qs_prev: jax.Array       # (4,) interface orientation at the previous step
-    cmd_q_prev: jax.Array    # (4,)
-    events: jax.Array        # (5,) bool, CONDITIONS latched
-    fails: jax.Array         # (4,) int32: grasp failures, lift jams, seat jams, lock failures
+
+
+class _Cap(NamedTuple):
+    grasped: jax.Array       # () bool
+    cap_yaw: jax.Array       # () rad, the cap's yaw relative to its seat
+    yaw_off: jax.Array       # () rad, hand yaw minus cap yaw at the grasp
+
+
+class _Progress(NamedTuple):
+    """The task's latched events and what the soft surrogate keeps of the current attempt."""
+    events: jax.Array        # (len(CONDITIONS),) bool, latched
     grasp_tilt: jax.Array    # () rad, the hand's tilt at the grasp
-    key: jax.Array
     free_max: jax.Array      # () the best bayonet-release margin of the current lift attempt
     fits_max: jax.Array      # () the best pin-fit margin of the current lowering attempt
+
+
+class _Carry(NamedTuple):
+    plant: Any               # the pose plant's state ("pose.<physics>")
+    cap: _Cap
+    operator: _Operator
+    hand: _Hand
+    progress: _Progress
+
+
+class CollimatorRecord(NamedTuple):
+    """Per-step record of a collimator trial (T steps): trial, the ``jaxtele.sim.trial.TrialRecord``
+    of the position loop's fields that ``jaxtele.sim.metrics`` reads (the slave's position, the
+    operator's position command, alpha, the events as conditions; one goal, always "predicted");
+    quat (T, 4) the slave's orientation, operator_quat (T, 4) the operator's intended orientation,
+    interface_quat (T, 4) the interface's, torque (T, 3) the HSC torque on the hand (body frame,
+    N m), omega (T, 3) the operator's intended rotation rate (body frame, rad/s), stage (T,) int32
+    (``STAGES``), grasped (T,) bool; decision (T,) int32 the checked decision taken at the step (an
+    index into ``DECISIONS``, -1 none), outcome (T,) bool its result, margin (T,) its margin in
+    units of its tolerances (``soft_completion_time``); grasp_tilt (T,) the hand's tilt at the
+    grasp so far (rad, 0 before it)."""
+    trial: trial.TrialRecord
+    quat: jax.Array
+    operator_quat: jax.Array
+    interface_quat: jax.Array
+    torque: jax.Array
+    omega: jax.Array
+    stage: jax.Array
+    grasped: jax.Array
+    decision: jax.Array
+    outcome: jax.Array
+    margin: jax.Array
+    grasp_tilt: jax.Array
+
+
+class _Setting(NamedTuple):
+    """One trial's constants: the operator's, the task's and the shared control's (``collimator_loop``)."""
+    pp: PoseParams
+    op: Any                  # OperatorParams
+    dev: Any                 # DeviceParams
+    dtype: Any
+    dt: jax.Array
+    gain: float              # the slave's lag per step, 1 - exp(-dt / lag_time)
+    zone_radius: float
+    c_p: jax.Array           # (3,) the collimator frame's position ...
+    c_q: jax.Array           # (4,) ... and orientation (world)
+    R_c: jax.Array           # (3, 3)
+    seat_w: jax.Array        # (3,) the cap's grasp point seated (world)
+    seat: tuple              # the same in the collimator frame
+    cap_radius: float
+    TP: jax.Array            # (len(STAGES), 3) the stages' target positions (collimator frame)
+    TY: jax.Array            # (len(STAGES),) and yaws
+    g: jax.Array             # (4,) GRASP_QUAT
+    frame: jax.Array         # (3, 3) the operator's view frame
+    L: jax.Array             # () int32 steps the operator sees late
+    k_corr: jax.Array        # () the correction's gain per step
+    settle: jax.Array        # () int32 steps of "it has stopped"
+    park_steps: jax.Array    # () int32 steps held at the park point
+    method: jax.Array        # () int32, an index into METHODS
+    gmm: Any                 # the task GMM (collimator frame, variant included)
+    cov_h: jax.Array         # (3, 3) Sigma_H
+    r_h: jax.Array           # (3,) R_H's diagonal
+    A: jax.Array             # the interface model of eq 9, discrete
+    B: jax.Array
+    smooth: bool             # soft trials: the HSC gain's eigendecomposition differentiated safely
 
 
 _S = ops.MAX_DELAY_STEPS + 1
 _NO_MARGIN = -1e3        # "no margin seen in this attempt" (finite: its gradient stays 0, not NaN)
 _STILL_WINDOW = 5        # steps over which the operator judges "it has stopped" (0.1 s at 50 Hz)
+_STAGE = {name: i for i, name in enumerate(STAGES)}
+_METHOD = {name: i for i, name in enumerate(METHODS)}
+_RELEASED = CONDITIONS.index("released")
+CHECKS = (("descend", "grasp"), ("lift", "lift"), ("lower", "seat"), ("lock", "lock"))
+"""(stage, decision): the stages whose end the operator checks, in the order of ``DECISIONS``."""
+RETRIES = (("lift", "unlock"), ("lower", "return"))
+"""(stage, stage): where a failed check sends the operator back (a jammed lift turns again, a cap
+that does not go onto the pins comes back above the seat); the other checks retry their stage."""
 
 
 def _targets(geo_seat, park, unlock):
-    """(9, 3) target positions and (9,) yaws of the stages, collimator frame."""
+    """(len(STAGES), 3) target positions and (len(STAGES),) yaws of the stages, collimator frame."""
     seat = np.asarray(geo_seat)
     above = seat + np.array([0.0, 0.0, 0.06])
     out = seat + np.asarray(park)
-    P = np.stack([above, seat, seat, above, out, above, seat, seat, seat])
-    Y = np.array([0.0, 0.0, -unlock, -unlock, -unlock, -unlock, -unlock, 0.0, 0.0])
-    return P, Y
+    by_stage = {"approach": (above, 0.0), "descend": (seat, 0.0), "unlock": (seat, -unlock), "lift": (above, -unlock),
+                "park": (out, -unlock), "return": (above, -unlock), "lower": (seat, -unlock), "lock": (seat, 0.0),
+                "done": (seat, 0.0)}
+    return np.stack([by_stage[n][0] for n in STAGES]), np.array([by_stage[n][1] for n in STAGES])
 
 
 def _look(key, op, pp, frame, R_c, dtype):
@@ -529,14 +606,213 @@ def _grasp_margin(pp, seat_w, c_q, cap_yaw, ee, q):
                        (pp.grasp_rot_tol - safe_norm(_rv(q, required))) / pp.grasp_rot_tol)
 
 
-def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
-    """One collimator trial (the module docstring): ``PoseTask.own_trial``, run by
-    ``jaxtele.sim.trial.evaluate``. values: the loop's traced parameters (``arbiter.method`` an index
-    into ``METHODS``, ``arbiter.sigma_h_{x,y,z}``, ``arbiter.r_h_{x,y,z}``, ``operator.*``,
-    ``device.*``); loop.model: the task GMM on R3S3 in the collimator frame (variant included).
-    Returns (PoseRecord of loop.n_steps steps, extra metrics {name: ()})."""
-    if loop.physics != "kinematic":
-        raise ValueError(f"physics: the collimator loop runs on the kinematic plant only, got {loop.physics!r}")
+def _stage_target(st: _Setting, stage, e_p, e_r):
+    """(p (3,), q (4,)) the operator's perceived target of a stage (world), with the look's errors."""
+    s = jnp.minimum(stage, len(STAGES) - 2)
+    p = st.c_p + st.R_c @ st.TP[s] + e_p
+    q = mf.quat_mul(st.c_q, mf.quat_mul(_rz(st.TY[s]), st.g))
+    return p, _turn(q, st.R_c @ e_r)
+
+
+def _zone_events(st: _Setting, events, ee, grasped):
+    """(len(CONDITIONS),) bool: the phase events (CONDITIONS) latched at the slave's position ee (3,); the last
+    (released) is the operator's decision, set by ``_decide``."""
+    in_zone = safe_norm(ee - st.seat_w) < st.zone_radius
+    ev = dict(zip(CONDITIONS, events))
+    entered = ev["entered"] | in_zone
+    grasped_ev = ev["grasped"] | grasped
+    removed = ev["removed"] | (grasped_ev & grasped & ~in_zone)
+    reentered = ev["reentered"] | (removed & in_zone)
+    return jnp.stack([entered, grasped_ev, removed, reentered, ev["released"]])
+
+
+def _view(st: _Setting, o: _Operator, k):
+    """What the operator sees, L steps late: (seen position (3,), orientation (4,), its speed and
+    rotation rate over the still window, the buffers' index of then)."""
+    i_then = (k - st.L) % _S
+    i_before = (k - st.L - _STILL_WINDOW) % _S
+    seen_p, seen_q = o.buf_seen_p[i_then], o.buf_seen_q[i_then]
+    moving = safe_norm(seen_p - o.buf_seen_p[i_before]) / (_STILL_WINDOW * st.dt)
+    turning = safe_norm(_rv(o.buf_seen_q[i_before], seen_q)) / (_STILL_WINDOW * st.dt)
+    return seen_p, seen_q, moving, turning, i_then
+
+
+def _checks(st: _Setting, seen_p, cap: _Cap, ee, q):
+    """{decision: () bool} what each checked step achieved, as the operator sees it (lift, seat)
+    and as the task decides (grasp, lock)."""
+    x_seen = st.R_c.T @ (seen_p - st.c_p)
+    return {"grasp": _grasp_ok(st.pp, st.seat_w, st.c_q, cap.cap_yaw, ee, q),
+            "lift": x_seen[2] >= st.seat[2] + st.pp.pin_length + 0.005,
+            "seat": x_seen[2] <= st.seat[2] + 0.005,
+            "lock": cap.cap_yaw >= -st.pp.lock_tol}
+
+
+def _at_checks(stage):
+    """[() bool] the stage is each of CHECKS' stages."""
+    return [stage == _STAGE[name] for name, _ in CHECKS]
+
+
+class _Decision(NamedTuple):
+    stage: jax.Array         # () int32 the stage after this step
+    still: jax.Array         # () int32
+    ready: jax.Array         # () bool the stage ended at this step
+    success: jax.Array       # () bool its check passed (True for unchecked stages)
+    check: jax.Array         # () int32 the stage's check (an index into DECISIONS, -1 none)
+    failed: jax.Array        # () bool a check failed (the operator looks again and retries)
+    grasp: jax.Array         # () bool the hand closes on the cap
+    release: jax.Array       # () bool the hand lets go of the locked cap
+
+
+def _decide(st: _Setting, o: _Operator, ended, moving, turning, outcome: dict) -> _Decision:
+    """The phases: a stage ends when the plan has ended and what the operator sees has been still
+    for settle_time (park_time at the park point); then its check decides the next stage."""
+    s = o.stage
+    still = jnp.where(ended & (moving < st.pp.still_speed) & (turning < st.pp.still_rate), o.still + 1, 0)
+    need = jnp.where(s == _STAGE["park"], st.park_steps, st.settle)
+    ready = ended & (still >= need) & (s < _STAGE["done"])
+    at = _at_checks(s)
+    success = jnp.select(at, [outcome[d] for _, d in CHECKS], True)
+    retry = jnp.select([s == _STAGE[a] for a, _ in RETRIES], [_STAGE[b] for _, b in RETRIES], s)
+    stage = jnp.where(ready, jnp.where(success, s + 1, retry), s)
+    check = jnp.select(at, list(range(len(CHECKS))), -1)
+    failed = ready & ~success & (check >= 0)
+    return _Decision(stage=stage, still=jnp.where(ready, 0, still), ready=ready, success=success, check=check,
+                     failed=failed, grasp=ready & success & (s == _STAGE["descend"]),
+                     release=ready & success & (s == _STAGE["lock"]))
+
+
+def _grasp_or_release(st: _Setting, cap: _Cap, q, d: _Decision, grasp_tilt):
+    """(cap, grasp_tilt): the hand closes on the cap (its yaw offset and tilt kept) or lets it go."""
+    yaw, _, tilt = yaw_tilt(mf.quat_mul(mf.quat_conj(st.c_q), q), st.g)
+    grasp_tilt = jnp.where(d.grasp, safe_norm(tilt), grasp_tilt)
+    yaw_off = jnp.where(d.grasp, yaw - cap.cap_yaw, cap.yaw_off)
+    return cap._replace(grasped=(cap.grasped | d.grasp) & ~d.release, yaw_off=yaw_off), grasp_tilt
+
+
+def _look_again(st: _Setting, key, o: _Operator, failed):
+    """(e_p, e_r): a fresh perception draw after a failed check, else the current one."""
+    new_e_p, new_e_r = _look(key, st.op, st.pp, st.frame, st.R_c, st.dtype)
+    return jnp.where(failed, new_e_p, o.e_p), jnp.where(failed, new_e_r, o.e_r)
+
+
+def _replan(st: _Setting, key, o: _Operator, d: _Decision, e_p, e_r, plan_p, plan_q, t):
+    """The next stage's movement from where the plan is, when a stage has ended."""
+    p1, q1 = _stage_target(st, d.stage, e_p, e_r)
+    replanned = _new_plan(key, st.op, st.pp, o.speed, plan_p, plan_q, p1, q1, t, st.dtype)
+    return jax.tree.map(lambda a, b: jnp.where(d.ready, a, b), replanned, o.plan)
+
+
+def _visual_correction(st: _Setting, o: _Operator, seen_p, seen_q, i_then, ended):
+    """(u_p, u_r): once the movement has ended, the correction toward what the forward model
+    expected then minus what was seen then (HSC: but for the accepted share of the deflection)."""
+    d_p = o.buf_cmd_p[i_then] - seen_p
+    d_r = _rv(seen_q, o.buf_cmd_q[i_then]) + st.pp.hsc_yield * o.buf_defl[i_then]
+    u_p = jnp.where(ended, o.u_p + st.k_corr * (d_p - o.u_p), o.u_p)
+    u_r = jnp.where(ended, o.u_r + st.k_corr * (d_r - o.u_r), o.u_r)
+    u_p = u_p * jnp.minimum(1.0, st.op.max_correction / jnp.maximum(safe_norm(u_p), 1e-12))
+    u_r = u_r * jnp.minimum(1.0, st.pp.max_rot_correction / jnp.maximum(safe_norm(u_r), 1e-12))
+    return u_p, u_r
+
+
+def _operator_command(st: _Setting, keys, o: _Operator, plan_p, plan_q, u_p, u_r, t):
+    """(hand_p (3,), cmd_p (3,), cmd_q (4,), m_p, m_r): the plan plus correction plus motor noise
+    (the hand), through the device (cmd_p); the intended orientation cmd_q."""
+    k_mp, k_mr, k_dev = keys
+    plan_speed = safe_norm(_plan_eval(o.plan, t + st.dt)[0] - plan_p) / st.dt
+    m_p = o.m_p + ops.motor_noise_increment(k_mp, st.op, plan_speed, st.dt).astype(st.dtype)
+    m_r = o.m_r + jnp.sqrt(st.dt) * st.pp.rot_motor_noise * jax.random.normal(k_mr, (3,), st.dtype)
+    hand_p = plan_p + u_p + m_p
+    cmd_p = hand_p + st.dev.noise_std * jax.random.normal(k_dev, (3,), st.dtype)
+    return hand_p, cmd_p, _turn(plan_q, u_r + m_r), m_p, m_r
+
+
+def _hsc_hand(st: _Setting, h: _Hand, cmd_q, mu_a, cov_a):
+    """The interface under HSC: (q_s (4,) the interface orientation, tau_b (3,) the LQR torque on
+    the hand (body frame; 0 unless HSC), the hand's next state): the intended orientation turned by
+    the deflection, the torque of eq 13-14, the wrist's impedance integrated in hsc_substeps."""
+    pp = st.pp
+    q_s = _turn(cmd_q, h.defl)
+    omega_s = -mf.log(mf.S3, q_s, h.qs_prev) / st.dt
+    K = sc.hsc_gain_isotropic(cov_a, st.r_h, st.A, st.B, smooth=st.smooth)
+    u_a = sc.hsc_torque(K, mu_a, q_s, omega_s)
+    is_hsc = st.method == _METHOD["hsc"]
+    tau_b = jnp.where(is_hsc, 0.5 * u_a, 0.0)                      # body-frame torque, N m
+    tau_w = orientation.quat_mat(q_s) @ tau_b
+    c_h = pp.interface_damping + pp.wrist_damping
+    h_sub = st.dt / pp.hsc_substeps
+
+    def substep(c, _):
+        d, v = c
+        v = v + h_sub * (tau_w - pp.wrist_stiffness * d - c_h * v) / pp.interface_inertia
+        return (d + h_sub * v, v), None
+
+    (defl, defl_rate), _ = lax.scan(substep, (h.defl, h.defl_rate), None, length=pp.hsc_substeps)
+    return q_s, tau_b, _Hand(jnp.where(is_hsc, defl, 0.0), jnp.where(is_hsc, defl_rate, 0.0), q_s)
+
+
+def _mix(st: _Setting, q_s, cmd_q, mu_a, cov_a):
+    """(q_target (4,) the slave's target orientation, alpha ()): the interface's (MAN, HSC) or
+    its product with the automation (SSC, eq 11-12); alpha as the module docstring."""
+    q_ssc, _, _ = sc.ssc(mu_a, cov_a, q_s, st.cov_h)
+    q_target = jnp.where(st.method == _METHOD["ssc"], q_ssc, q_s)
+    reach = safe_norm(_rv(cmd_q, mu_a))
+    alpha = jnp.where(st.method == _METHOD["man"], 0.0,
+                      jnp.clip(safe_norm(_rv(cmd_q, q_target)) / jnp.maximum(reach, 1e-6), 0, 1))
+    return q_target, alpha
+
+
+def _forward_model(st: _Setting, o: _Operator, cmd_p, cmd_q):
+    """The operator's model of the slave: their command through the slave's known lag."""
+    fwd_p = o.fwd_p + st.gain * (cmd_p - o.fwd_p)
+    fwd_q = _turn(o.fwd_q, st.gain * _rv(o.fwd_q, cmd_q))
+    return fwd_p, fwd_q / safe_norm(fwd_q)
+
+
+def _slave(st: _Setting, plant, state, sample: TaskSample, cap: _Cap, ee, cmd_p, q_target):
+    """(the plant's next state, the cap's yaw, the pins' margins): the plant's step toward the
+    pose command (the other arms hold), then the pins and the bayonet (``_constrain``)."""
+    arm = sample.arm
+    targets = sample.hold_pos.astype(st.dtype).at[arm].set(cmd_p)
+    quats = sample.ee_quat.astype(st.dtype).at[arm].set(q_target)
+    free = plant.step_pose(state, targets, quats)
+    ee_all, q_all = plant.pose(free)
+    ee_n, q_n, cap_yaw, pins = _constrain(st.pp, st.seat, st.cap_radius, st.c_p, st.c_q, cap.grasped, cap.yaw_off,
+                                          cap.cap_yaw, ee, ee_all[arm], q_all[arm])
+    return plant.place(free, ee_all.at[arm].set(ee_n), q_all.at[arm].set(q_n / safe_norm(q_n))), cap_yaw, pins
+
+
+def _decision_margins(st: _Setting, o: _Operator, d: _Decision, p: _Progress, cap: _Cap, ee, q, pins):
+    """(margin (), free_max, fits_max): the margin of this step's check in units of its tolerances
+    (the soft surrogate's), and the best bayonet release / pin fit of the current attempt."""
+    margin = jnp.select(_at_checks(o.stage),
+                        [_grasp_margin(st.pp, st.seat_w, st.c_q, cap.cap_yaw, ee, q), p.free_max, p.fits_max,
+                         (cap.cap_yaw + st.pp.lock_tol) / st.pp.lock_tol], _NO_MARGIN)
+    on_pins, m_free, entering, m_fits = pins
+    keep = ~d.ready                                       # a decision or a new stage starts a new attempt
+    free_max = jnp.maximum(jnp.where(keep, p.free_max, _NO_MARGIN),
+                           jnp.where(on_pins & (d.stage == _STAGE["lift"]), m_free, _NO_MARGIN))
+    fits_max = jnp.maximum(jnp.where(keep, p.fits_max, _NO_MARGIN),
+                           jnp.where(entering & (d.stage == _STAGE["lower"]), m_fits, _NO_MARGIN))
+    return margin, free_max, fits_max
+
+
+def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> ClosedLoop:
+    """The collimator's closed loop (the module docstring), a ``Loop.build`` of ``jaxtele.sim.trial``.
+
+    values: the loop's traced parameters (``arbiter.method`` an index into ``METHODS``,
+    ``arbiter.sigma_h_{x,y,z}``, ``arbiter.r_h_{x,y,z}``, ``operator.*``, ``device.*``); loop.model:
+    the task GMM on R3S3 in the collimator frame (variant included); the plant is
+    ``"pose." + loop.physics`` (``pose_kinematic_plant``). Per step, the stages: the zone's events, what the
+    operator sees, the phase decision (grasp, release), a fresh look after a failure, the next
+    movement, the visual correction, the operator's command (motor noise, device), the automation
+    (GMR), the HSC hand, the mix (MAN / HSC / SSC), the operator's forward model, the plant and the
+    pins, the soft surrogate's margins. Records: ``CollimatorRecord``; metrics: those of
+    ``jaxtele.sim.metrics.compute`` with the fighting and retry metrics (and with soft, the soft
+    metrics of the surrogate release, ``release_margin``)."""
+    plant_name = "pose." + loop.physics
+    if plant_name not in _PLANTS:
+        raise ValueError(f"physics: the collimator loop needs a pose plant {plant_name!r}; there is none for "
+                         f"{loop.physics!r} (pose plants: {', '.join(_PLANTS)})")
     # The loop's outcomes are latched decisions (grasp, lift, seat, release): piecewise constant in
     # the parameters. Hard trials cut every derivative; soft trials keep those of R_H and Sigma_H
     # (the paper's free parameters) for the soft completion time (``soft_completion_time``), with the
@@ -549,196 +825,117 @@ def collimator_trial(loop, values: dict, key, sample: TaskSample, soft=None):
     op, dev = trial.operator_values(values)
     dtype = jnp.result_type(sample.goals.dtype, float)
     dt = jnp.asarray(loop.control.dt, dtype)
-    gain = 1.0 - math.exp(-loop.control.dt / loop.control.lag_time)
-    method = jnp.round(values["arbiter.method"]).astype(jnp.int32)
-    cov_h = jnp.diag(jnp.stack([values["arbiter.sigma_h_x"], values["arbiter.sigma_h_y"],
-                                values["arbiter.sigma_h_z"]]).astype(dtype))
-    r_h = jnp.stack([values["arbiter.r_h_x"], values["arbiter.r_h_y"], values["arbiter.r_h_z"]]).astype(dtype)
     A, B = sc.hsc_system(pp.interface_inertia, pp.interface_damping, loop.control.dt)
-    A, B = A.astype(dtype), B.astype(dtype)
-    gmm = jax.tree.map(lambda x: jnp.asarray(x, dtype), loop.model)
-    c_p, c_q = sample.extras["frame_pos"].astype(dtype), sample.extras["frame_quat"].astype(dtype)
-    R_c = orientation.quat_mat(c_q)
-    seat_w = sample.goals[0].astype(dtype)
+    c_q = sample.extras["frame_quat"].astype(dtype)
     TP, TY = _targets(geo.seat, P["park"], pp.unlock_angle)
-    TP, TY = jnp.asarray(TP, dtype), jnp.asarray(TY, dtype)
-    g = jnp.asarray(GRASP_QUAT, dtype)
-    frame = ops.view_frame(op.view_azimuth, op.view_elevation).astype(dtype)
-    L = jnp.clip(jnp.round((op.delay + op.reaction_time + op.display_latency) / dt).astype(jnp.int32), 0,
-                 _S - 1 - _STILL_WINDOW)
-    k_corr = 1.0 - jnp.exp(-op.correction_gain * dt)
-    settle = jnp.round(pp.settle_time / dt).astype(jnp.int32)
-    park_steps = jnp.round(pp.park_time / dt).astype(jnp.int32)
-    I_h = pp.interface_inertia
-    c_h = pp.interface_damping + pp.wrist_damping
-    h_sub = dt / pp.hsc_substeps
+    st = _Setting(
+        pp=pp, op=op, dev=dev, dtype=dtype, dt=dt, gain=1.0 - math.exp(-loop.control.dt / loop.control.lag_time),
+        zone_radius=P["zone_radius"], c_p=sample.extras["frame_pos"].astype(dtype), c_q=c_q,
+        R_c=orientation.quat_mat(c_q), seat_w=sample.goals[0].astype(dtype), seat=geo.seat, cap_radius=geo.cap_radius,
+        TP=jnp.asarray(TP, dtype), TY=jnp.asarray(TY, dtype), g=jnp.asarray(GRASP_QUAT, dtype),
+        frame=ops.view_frame(op.view_azimuth, op.view_elevation).astype(dtype),
+        L=jnp.clip(jnp.round((op.delay + op.reaction_time + op.display_latency) / dt).astype(jnp.int32), 0,
+                   _S - 1 - _STILL_WINDOW),
+        k_corr=1.0 - jnp.exp(-op.correction_gain * dt), settle=jnp.round(pp.settle_time / dt).astype(jnp.int32),
+        park_steps=jnp.round(pp.park_time / dt).astype(jnp.int32),
+        method=jnp.round(values["arbiter.method"]).astype(jnp.int32),
+        gmm=jax.tree.map(lambda x: jnp.asarray(x, dtype), loop.model),
+        cov_h=jnp.diag(jnp.stack([values["arbiter.sigma_h_x"], values["arbiter.sigma_h_y"],
+                                  values["arbiter.sigma_h_z"]]).astype(dtype)),
+        r_h=jnp.stack([values["arbiter.r_h_x"], values["arbiter.r_h_y"], values["arbiter.r_h_z"]]).astype(dtype),
+        A=A.astype(dtype), B=B.astype(dtype), smooth=soft is not None)
+    plant = _PLANTS[plant_name](task, sample, loop.control, dtype)
+    arm = sample.arm
 
-    def target(stage, e_p, e_r):
-        s = jnp.minimum(stage, len(STAGES) - 2)
-        p = c_p + R_c @ TP[s] + e_p
-        q = mf.quat_mul(c_q, mf.quat_mul(_rz(TY[s]), g))
-        return p, _turn(q, R_c @ e_r)
+    def init(key) -> _Carry:
+        k_look, k_speed, k_plan, k_run = jax.random.split(key, 4)
+        e_p0, e_r0 = _look(k_look, op, pp, st.frame, st.R_c, dtype)
+        speed = jnp.exp(op.speed_cv * jax.random.normal(k_speed, (), dtype))
+        ee_all, q_all = plant.pose(plant.state)
+        ee0, q0 = ee_all[arm], q_all[arm]
+        p1, q1 = _stage_target(st, jnp.zeros((), jnp.int32), e_p0, e_r0)
+        z3 = jnp.zeros((3,), dtype)
+        o = _Operator(stage=jnp.zeros((), jnp.int32), still=jnp.zeros((), jnp.int32),
+                      plan=_new_plan(k_plan, op, pp, speed, ee0, q0, p1, q1, op.reaction_time, dtype), speed=speed,
+                      e_p=e_p0, e_r=e_r0, u_p=z3, u_r=z3, m_p=z3, m_r=z3, fwd_p=ee0, fwd_q=q0,
+                      buf_cmd_p=jnp.broadcast_to(ee0, (_S, 3)), buf_cmd_q=jnp.broadcast_to(q0, (_S, 4)),
+                      buf_seen_p=jnp.broadcast_to(ee0, (_S, 3)), buf_seen_q=jnp.broadcast_to(q0, (_S, 4)),
+                      buf_defl=jnp.zeros((_S, 3), dtype), cmd_q_prev=q0, key=k_run)
+        return _Carry(plant=plant.state,
+                      cap=_Cap(jnp.array(False), jnp.zeros((), dtype), jnp.zeros((), dtype)),
+                      operator=o, hand=_Hand(z3, z3, q0),
+                      progress=_Progress(jnp.zeros((len(CONDITIONS),), bool), jnp.zeros((), dtype), jnp.asarray(_NO_MARGIN, dtype),
+                                         jnp.asarray(_NO_MARGIN, dtype)))
 
-    k_look, k_speed, k_plan, k_run = jax.random.split(key, 4)
-    e_p0, e_r0 = _look(k_look, op, pp, frame, R_c, dtype)
-    speed = jnp.exp(op.speed_cv * jax.random.normal(k_speed, (), dtype))
-    ee0 = sample.ee_start[0].astype(dtype)
-    q0 = sample.ee_quat[0].astype(dtype)
-    p1, q1 = target(jnp.zeros((), jnp.int32), e_p0, e_r0)
-    plan0 = _new_plan(k_plan, op, pp, speed, ee0, q0, p1, q1, op.reaction_time, dtype)
-    z3 = jnp.zeros((3,), dtype)
-    state = _State(ee=ee0, q=q0, grasped=jnp.array(False), cap_yaw=jnp.zeros((), dtype), yaw_off=jnp.zeros((), dtype),
-                   stage=jnp.zeros((), jnp.int32), plan=plan0, e_p=e_p0, e_r=e_r0, u_p=z3, u_r=z3, m_p=z3, m_r=z3,
-                   still=jnp.zeros((), jnp.int32), fwd_p=ee0, fwd_q=q0, buf_cmd_p=jnp.broadcast_to(ee0, (_S, 3)),
-                   buf_cmd_q=jnp.broadcast_to(q0, (_S, 4)), buf_seen_p=jnp.broadcast_to(ee0, (_S, 3)),
-                   buf_seen_q=jnp.broadcast_to(q0, (_S, 4)), buf_defl=jnp.zeros((_S, 3), dtype), defl=z3,
-                   defl_rate=z3, qs_prev=q0, cmd_q_prev=q0, events=jnp.zeros((5,), bool),
-                   fails=jnp.zeros((4,), jnp.int32), grasp_tilt=jnp.zeros((), dtype), key=k_run,
-                   free_max=jnp.asarray(_NO_MARGIN, dtype), fits_max=jnp.asarray(_NO_MARGIN, dtype))
-
-    def body(st: _State, k):
+    def step(c: _Carry, k):
         t = k.astype(dtype) * dt
-        key, k_mp, k_mr, k_dev, k_look, k_via = jax.random.split(st.key, 6)
-        # --- the task's events at t_k, from the slave's pose
-        in_zone = safe_norm(st.ee - seat_w) < P["zone_radius"]
-        ev = st.events
-        entered = ev[0] | in_zone
-        grasped_ev = ev[1] | st.grasped
-        removed = ev[2] | (grasped_ev & st.grasped & ~in_zone)
-        reentered = ev[3] | (removed & in_zone)
-        events = jnp.stack([entered, grasped_ev, removed, reentered, ev[4]])
-        # --- the operator: what they see, L steps late
-        i_now = k % _S
-        i_then = (k - L) % _S
-        i_before = (k - L - _STILL_WINDOW) % _S
-        seen_p, seen_q = st.buf_seen_p[i_then], st.buf_seen_q[i_then]
-        moving = safe_norm(seen_p - st.buf_seen_p[i_before]) / (_STILL_WINDOW * dt)
-        turning = safe_norm(_rv(st.buf_seen_q[i_before], seen_q)) / (_STILL_WINDOW * dt)
-        plan_p, plan_q, tau = _plan_eval(st.plan, t)
+        o, p = c.operator, c.progress
+        key, k_mp, k_mr, k_dev, k_look, k_via = jax.random.split(o.key, 6)
+        ee_all, q_all = plant.pose(c.plant)
+        ee, q = ee_all[arm], q_all[arm]
+        events = _zone_events(st, p.events, ee, c.cap.grasped)
+        seen_p, seen_q, moving, turning, i_then = _view(st, o, k)
+        plan_p, plan_q, tau = _plan_eval(o.plan, t)
         ended = tau >= 1.0
-        still = jnp.where(ended & (moving < pp.still_speed) & (turning < pp.still_rate), st.still + 1, 0)
-        need = jnp.where(st.stage == 4, park_steps, settle)
-        ready = ended & (still >= need) & (st.stage < 8)
-        # what the step achieved, as they see it (and, for grasp and release, as the task decides)
-        x_seen = R_c.T @ (seen_p - c_p)
-        lifted = x_seen[2] >= geo.seat[2] + pp.pin_length + 0.005
-        seated = x_seen[2] <= geo.seat[2] + 0.005
-        ok_grasp = _grasp_ok(pp, seat_w, c_q, st.cap_yaw, st.ee, st.q)
-        locked = st.cap_yaw >= -pp.lock_tol
-        s = st.stage
-        success = jnp.select([s == 1, s == 3, s == 6, s == 7], [ok_grasp, lifted, seated, locked], True)
-        retry_stage = jnp.select([s == 3, s == 6], [2, 5], s)
-        nxt = jnp.where(success, s + 1, retry_stage)
-        stage = jnp.where(ready, nxt, s)
-        fail_idx = jnp.select([s == 1, s == 3, s == 6, s == 7], [0, 1, 2, 3], -1)
-        failed = ready & ~success & (fail_idx >= 0)
-        fails = st.fails.at[jnp.maximum(fail_idx, 0)].add(failed.astype(jnp.int32))
-        grasp_now = ready & success & (s == 1)
-        release_now = ready & success & (s == 7)
-        events = events.at[4].set(events[4] | release_now)
-        yaw_hand = yaw_tilt(mf.quat_mul(mf.quat_conj(c_q), st.q), g)
-        grasp_tilt = jnp.where(grasp_now, safe_norm(yaw_hand[2]), st.grasp_tilt)
-        yaw_off = jnp.where(grasp_now, yaw_hand[0] - st.cap_yaw, st.yaw_off)
-        grasped = (st.grasped | grasp_now) & ~release_now
-        new_e_p, new_e_r = _look(k_look, op, pp, frame, R_c, dtype)
-        e_p = jnp.where(failed, new_e_p, st.e_p)
-        e_r = jnp.where(failed, new_e_r, st.e_r)
-        p1, q1 = target(stage, e_p, e_r)
-        replanned = _new_plan(k_via, op, pp, speed, plan_p, plan_q, p1, q1, t, dtype)
-        plan = jax.tree.map(lambda a, b: jnp.where(ready, a, b), replanned, st.plan)
-        still = jnp.where(ready, 0, still)
-        # visual correction once the movement has ended (forward model: command vs seen of then)
-        d_p = st.buf_cmd_p[i_then] - seen_p
-        d_r = _rv(seen_q, st.buf_cmd_q[i_then]) + pp.hsc_yield * st.buf_defl[i_then]
-        u_p = jnp.where(ended, st.u_p + k_corr * (d_p - st.u_p), st.u_p)
-        u_r = jnp.where(ended, st.u_r + k_corr * (d_r - st.u_r), st.u_r)
-        u_p = u_p * jnp.minimum(1.0, op.max_correction / jnp.maximum(safe_norm(u_p), 1e-12))
-        u_r = u_r * jnp.minimum(1.0, pp.max_rot_correction / jnp.maximum(safe_norm(u_r), 1e-12))
-        # motor noise and the device
-        plan_speed = safe_norm(_plan_eval(st.plan, t + dt)[0] - plan_p) / dt
-        m_p = st.m_p + ops.motor_noise_increment(k_mp, op, plan_speed, dt).astype(dtype)
-        m_r = st.m_r + jnp.sqrt(dt) * pp.rot_motor_noise * jax.random.normal(k_mr, (3,), dtype)
-        hand_p = plan_p + u_p + m_p
-        cmd_p = hand_p + dev.noise_std * jax.random.normal(k_dev, (3,), dtype)
-        cmd_q = _turn(plan_q, u_r + m_r)
-        # --- shared control of the orientation
+        d = _decide(st, o, ended, moving, turning, _checks(st, seen_p, c.cap, ee, q))
+        events = events.at[_RELEASED].set(events[_RELEASED] | d.release)
+        cap, grasp_tilt = _grasp_or_release(st, c.cap, q, d, p.grasp_tilt)
+        e_p, e_r = _look_again(st, k_look, o, d.failed)
+        plan = _replan(st, k_via, o, d, e_p, e_r, plan_p, plan_q, t)
+        u_p, u_r = _visual_correction(st, o, seen_p, seen_q, i_then, ended)
+        hand_p, cmd_p, cmd_q, m_p, m_r = _operator_command(st, (k_mp, k_mr, k_dev), o, plan_p, plan_q, u_p, u_r, t)
         # the automation's dependence on the slave's position is not differentiated (a GMR fixed point per
         # step; R_H and Sigma_H move the orientation, the position only through the pins)
-        mu_a, cov_a, _ = sc.automation_in_frame(gmm, c_p, c_q, lax.stop_gradient(st.ee))
-        q_s = _turn(cmd_q, st.defl)                                     # the interface
-        omega_s = -mf.log(mf.S3, q_s, st.qs_prev) / dt
-        K = sc.hsc_gain_isotropic(cov_a, r_h, A, B, smooth=soft is not None)
-        u_a = sc.hsc_torque(K, mu_a, q_s, omega_s)
-        is_hsc = method == 1
-        tau_b = jnp.where(is_hsc, 0.5 * u_a, 0.0)                      # body-frame torque, N m
-        tau_w = orientation.quat_mat(q_s) @ tau_b
-
-        def hand_step(c, _):
-            d, v = c
-            v = v + h_sub * (tau_w - pp.wrist_stiffness * d - c_h * v) / I_h
-            return (d + h_sub * v, v), None
-
-        (defl, defl_rate), _ = lax.scan(hand_step, (st.defl, st.defl_rate), None, length=pp.hsc_substeps)
-        defl = jnp.where(is_hsc, defl, 0.0)
-        defl_rate = jnp.where(is_hsc, defl_rate, 0.0)
-        q_ssc, _, _ = sc.ssc(mu_a, cov_a, q_s, cov_h)
-        q_target = jnp.where(method == 2, q_ssc, q_s)
-        reach = safe_norm(_rv(cmd_q, mu_a))
-        alpha = jnp.where(method == 0, 0.0, jnp.clip(safe_norm(_rv(cmd_q, q_target)) / jnp.maximum(reach, 1e-6), 0, 1))
-        omega_b = _body_rate(st.cmd_q_prev, cmd_q, dt)
-        fwd_p = st.fwd_p + gain * (cmd_p - st.fwd_p)
-        fwd_q = _turn(st.fwd_q, gain * _rv(st.fwd_q, cmd_q))
-        # --- the slave
-        ee_free = st.ee + gain * (cmd_p - st.ee)
-        q_free = _turn(st.q, gain * _rv(st.q, q_target))
-        ee_n, q_n, cap_yaw, pins = _constrain(pp, geo.seat, geo.cap_radius, c_p, c_q, grasped, yaw_off, st.cap_yaw,
-                                              st.ee, ee_free, q_free)
-        # the checked decision of this step (if any) and its margin, for the soft surrogate
-        decision = jnp.where(ready & (fail_idx >= 0), fail_idx, -1)
-        margin = jnp.select([s == 1, s == 3, s == 6, s == 7],
-                            [_grasp_margin(pp, seat_w, c_q, st.cap_yaw, st.ee, st.q), st.free_max, st.fits_max,
-                             (st.cap_yaw + pp.lock_tol) / pp.lock_tol], _NO_MARGIN)
-        on_pins, m_free, entering, m_fits = pins
-        keep = ~ready                                       # a decision or a new stage starts a new attempt
-        free_max = jnp.maximum(jnp.where(keep, st.free_max, _NO_MARGIN),
-                               jnp.where(on_pins & (stage == 3), m_free, _NO_MARGIN))
-        fits_max = jnp.maximum(jnp.where(keep, st.fits_max, _NO_MARGIN),
-                               jnp.where(entering & (stage == 6), m_fits, _NO_MARGIN))
-        nst = _State(ee=ee_n, q=q_n / safe_norm(q_n), grasped=grasped, cap_yaw=cap_yaw, yaw_off=yaw_off, stage=stage,
-                     plan=plan, e_p=e_p, e_r=e_r, u_p=u_p, u_r=u_r, m_p=m_p, m_r=m_r, still=still,
-                     fwd_p=fwd_p, fwd_q=fwd_q / safe_norm(fwd_q),
-                     buf_cmd_p=st.buf_cmd_p.at[i_now].set(st.fwd_p), buf_cmd_q=st.buf_cmd_q.at[i_now].set(st.fwd_q),
-                     buf_seen_p=st.buf_seen_p.at[i_now].set(st.ee), buf_seen_q=st.buf_seen_q.at[i_now].set(st.q),
-                     buf_defl=st.buf_defl.at[i_now].set(st.defl), defl=defl, defl_rate=defl_rate, qs_prev=q_s,
-                     cmd_q_prev=cmd_q, events=events, fails=fails, grasp_tilt=grasp_tilt, key=key,
-                     free_max=free_max, fits_max=fits_max)
+        mu_a, cov_a, _ = sc.automation_in_frame(st.gmm, st.c_p, st.c_q, lax.stop_gradient(ee))
+        q_s, tau_b, hand = _hsc_hand(st, c.hand, cmd_q, mu_a, cov_a)
+        q_target, alpha = _mix(st, q_s, cmd_q, mu_a, cov_a)
+        fwd_p, fwd_q = _forward_model(st, o, cmd_p, cmd_q)
+        state, cap_yaw, pins = _slave(st, plant, c.plant, sample, cap, ee, cmd_p, q_target)
+        margin, free_max, fits_max = _decision_margins(st, o, d, p, cap, ee, q, pins)
+        i_now = k % _S
+        o_next = _Operator(stage=d.stage, still=d.still, plan=plan, speed=o.speed, e_p=e_p, e_r=e_r, u_p=u_p, u_r=u_r,
+                           m_p=m_p, m_r=m_r, fwd_p=fwd_p, fwd_q=fwd_q, buf_cmd_p=o.buf_cmd_p.at[i_now].set(o.fwd_p),
+                           buf_cmd_q=o.buf_cmd_q.at[i_now].set(o.fwd_q), buf_seen_p=o.buf_seen_p.at[i_now].set(ee),
+                           buf_seen_q=o.buf_seen_q.at[i_now].set(q), buf_defl=o.buf_defl.at[i_now].set(c.hand.defl),
+                           cmd_q_prev=cmd_q, key=key)
+        carry = _Carry(plant=state, cap=cap._replace(cap_yaw=cap_yaw), operator=o_next, hand=hand,
+                       progress=_Progress(events, grasp_tilt, free_max, fits_max))
         conds = {name: events[i] for i, name in enumerate(CONDITIONS)}
-        margins = {"released": jnp.where(events[4], 1.0, -1.0).astype(dtype),
-                   "in_zone": (P["zone_radius"] - safe_norm(st.ee - seat_w)).astype(dtype)}
-        rec = PoseRecord(time=t, dt=dt, ee=st.ee, operator_cmd=cmd_p, command=cmd_p, alpha=alpha.astype(dtype),
-                         probs=jnp.ones((1,), dtype), confidence=jnp.ones((), dtype), true_goal=jnp.zeros((), jnp.int32),
-                         hand=hand_p, correction=u_p, conditions=conds, margins=margins, quat=st.q,
-                         operator_quat=cmd_q, interface_quat=q_s, torque=tau_b, omega=omega_b, stage=st.stage,
-                         grasped=st.grasped, decision=decision, outcome=success, margin=margin.astype(dtype))
-        return nst, rec
+        margins = {"released": jnp.where(events[_RELEASED], 1.0, -1.0).astype(dtype),
+                   "in_zone": (st.zone_radius - safe_norm(ee - st.seat_w)).astype(dtype)}
+        base = trial.TrialRecord(time=t, dt=dt, ee=ee, operator_cmd=cmd_p, command=cmd_p, alpha=alpha.astype(dtype),
+                                 probs=jnp.ones((1,), dtype), confidence=jnp.ones((), dtype),
+                                 true_goal=jnp.zeros((), jnp.int32), hand=hand_p, correction=u_p, conditions=conds,
+                                 margins=margins)
+        rec = CollimatorRecord(trial=base, quat=q, operator_quat=cmd_q, interface_quat=q_s, torque=tau_b,
+                               omega=_body_rate(o.cmd_q_prev, cmd_q, dt), stage=o.stage, grasped=c.cap.grasped,
+                               decision=jnp.where(d.ready & (d.check >= 0), d.check, -1), outcome=d.success,
+                               margin=margin.astype(dtype), grasp_tilt=grasp_tilt)
+        return carry, rec
 
-    final, rec = lax.scan(body, state, jnp.arange(loop.n_steps))
-    rec = rec._replace(dt=dt)
-    done = rec.conditions["released"]
-    k_done = jnp.where(jnp.any(done), jnp.argmax(done), loop.n_steps - 1)
-    valid = (jnp.arange(loop.n_steps) <= k_done)[:, None]
-    work, impulse = sc.fighting(jnp.where(valid, rec.torque, 0.0), rec.omega, dt)
-    extra = {"fight_work": work, "fight_impulse": impulse,
-             "assist_impulse": dt * jnp.sum(jnp.where(valid[:, 0], safe_norm_rows(rec.torque), 0.0)),
-             "grasp_failures": final.fails[0], "lift_jams": final.fails[1], "seat_jams": final.fails[2],
-             "lock_failures": final.fails[3], "grasp_tilt": final.grasp_tilt}
-    if soft is not None:
-        horizon = loop.n_steps * dt
-        completion = jnp.where(jnp.any(done), k_done * dt, horizon)
-        tau = soft_completion_time(rec.time, rec.decision, rec.outcome, rec.margin, completion, horizon,
-                                   soft.temperature)
-        rec = rec._replace(margins={**rec.margins, "released": release_margin(tau, loop.n_steps, dt, soft.temperature)})
-    return rec, extra
+    def metrics(rec: CollimatorRecord) -> dict:
+        base = rec.trial._replace(dt=dt)
+        n_steps = base.time.shape[0]
+        done = base.conditions["released"]
+        k_done = jnp.where(jnp.any(done), jnp.argmax(done), n_steps - 1)
+        valid = (jnp.arange(n_steps) <= k_done)[:, None]
+        work, impulse = sc.fighting(jnp.where(valid, rec.torque, 0.0), rec.omega, dt)
+        fails = {name: jnp.sum((rec.decision == i) & ~rec.outcome).astype(jnp.int32) for i, name in enumerate(FAILURES)}
+        m = sim_metrics.compute(base, task.metric_spec)
+        m.update(fight_work=work, fight_impulse=impulse,
+                 assist_impulse=dt * jnp.sum(jnp.where(valid[:, 0], safe_norm_rows(rec.torque), 0.0)), **fails,
+                 grasp_tilt=rec.grasp_tilt[-1])
+        if soft is not None:
+            horizon = n_steps * dt
+            completion = jnp.where(jnp.any(done), k_done * dt, horizon)
+            tau = soft_completion_time(base.time, rec.decision, rec.outcome, rec.margin, completion, horizon,
+                                       soft.temperature)
+            released = release_margin(tau, n_steps, dt, soft.temperature)
+            m.update(sim_metrics.soft(base._replace(margins={**base.margins, "released": released}), task.metric_spec,
+                                      temperature=soft.temperature))
+        return m
+
+    return ClosedLoop(init, step, metrics)
 
 
 def release_margin(tau, n_steps: int, dt, temperature):

@@ -198,7 +198,11 @@ class Plant(NamedTuple):
 
     A task whose sample carries an orientation track (``jaxtele.sim.orientation``, peg-in-hole's
     ``wrist`` option) needs step_pose(state, targets (A, 3), quats (A, 4), rots (A, 3, 3)) -> state:
-    the step toward those target orientations too (None otherwise)."""
+    the step toward those target orientations too (None otherwise).
+
+    A loop of pose commands (``jaxtele.sim.collimator``) reads and sets the end effectors' poses
+    around its kinematic constraints (pins, stops; None otherwise): pose(state) -> (ee (A, 3),
+    quat (A, 4)); place(state, ee (A, 3), quat (A, 4)) -> the state with the end effectors there."""
     state: Any
     observe: Callable
     step: Callable
@@ -207,6 +211,8 @@ class Plant(NamedTuple):
     bodies: Optional[Callable] = None
     step_joints: Optional[Callable] = None
     step_pose: Optional[Callable] = None
+    pose: Optional[Callable] = None
+    place: Optional[Callable] = None
 
 
 def kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
@@ -554,8 +560,6 @@ def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weigh
         if soft is not None:
             m["soft_cost"] = m["soft_completion_time"] + path_weight * m["soft_path_length"]
         return (m, rec, sample) if with_records else m
-    if getattr(loop.task, "own_trial", None) is not None:
-        return _own(loop, values, k_operator, sample, soft, path_weight, with_records)
     op, device = operator_values(values)
     pred = loop.make_predictor(loop, sample, values, soft)
     if soft is not None and not V.is_concrete(soft.belief_gradient):
@@ -572,21 +576,10 @@ def _one(loop: Loop, values: dict, key, sample, soft: Optional[Soft], path_weigh
     return _trial_metrics(loop, rec, sample, soft, path_weight, with_records)
 
 
-def _own(loop: Loop, values: dict, k_operator, sample, soft: Optional[Soft], path_weight: float, with_records: bool):
-    """A task that brings its own closed loop (``task.own_trial``: a loop that is not the operator ->
-    predictor -> arbiter position loop above, e.g. the pose commands of ``jaxtele.sim.collimator``):
-    own_trial(loop, values, key, sample, soft) -> (record, extra metrics {name: ()}); the record has
-    the fields ``sim_metrics.compute`` reads (those of TrialRecord), the metrics and cost as above."""
-    rec, extra = loop.task.own_trial(loop, values, k_operator, sample, soft)
-    return _trial_metrics(loop, rec, sample, soft, path_weight, with_records, extra)
-
-
-def _trial_metrics(loop: Loop, rec, sample, soft: Optional[Soft], path_weight: float, with_records: bool,
-                   extra: Optional[dict] = None):
-    """One trial's metrics from its record (plus ``extra``), its cost, with soft its soft metrics and
-    soft cost; with with_records (metrics, record, sample)."""
+def _trial_metrics(loop: Loop, rec, sample, soft: Optional[Soft], path_weight: float, with_records: bool):
+    """One trial's metrics from its record, its cost, with soft its soft metrics and soft cost;
+    with with_records (metrics, record, sample)."""
     m = sim_metrics.compute(rec, loop.task.metric_spec)
-    m.update(extra or {})
     m["cost"] = m["completion_time"] + path_weight * m["path_length"]
     if soft is not None:
         s = sim_metrics.soft(rec, loop.task.metric_spec, temperature=soft.temperature)
