@@ -132,14 +132,14 @@ def test_pose_plant_step_against_numpy():
     target_p = np.asarray(smp.ee_start) + rng.normal(size=(1, 3)) * 0.1
     q = Rotation.from_rotvec(rng.normal(size=3) * 0.8).as_quat()
     target_q = np.r_[q[3], q[:3]][None]
-    ee, quat = plant.pose(plant.step_pose(plant.state, jnp.asarray(target_p), jnp.asarray(target_q)))
+    ee, quat = plant.parts["pose"](plant.step_pose(plant.state, jnp.asarray(target_p), jnp.asarray(target_q)))
     np.testing.assert_allclose(np.asarray(ee), np.asarray(smp.ee_start) + gain * (target_p - np.asarray(smp.ee_start)),
                                atol=1e-12)
     assert _same_rotation(quat[0], _step(np.asarray(smp.ee_quat[0]), target_q[0], gain), 1e-9)
-    ee_o, rot_o = plant.observe(plant.place(plant.state, jnp.asarray(target_p), jnp.asarray(target_q)))
+    ee_o, rot_o = plant.observe(plant.parts["place"](plant.state, jnp.asarray(target_p), jnp.asarray(target_q)))
     np.testing.assert_allclose(np.asarray(ee_o), target_p, atol=1e-12)
     np.testing.assert_allclose(np.asarray(rot_o[0]), _rot(target_q[0]).as_matrix(), atol=1e-9)
-    held = plant.pose(plant.step(plant.state, jnp.asarray(target_p)))[1]     # positions only: orientation held
+    held = plant.parts["pose"](plant.step(plant.state, jnp.asarray(target_p)))[1]     # positions only: orientation held
     np.testing.assert_allclose(np.asarray(held), np.asarray(smp.ee_quat), atol=1e-12)
     loop = trial.Loop(task=task, physics="mjx", n_steps=2, control=control, make_predictor=None, make_arbiter=None,
                       make_assistant=None, base=FrozenMap({}), build=col.collimator_loop)
@@ -271,10 +271,22 @@ def test_jaxtele_run_collimator_tiny(tiny_run):
 
 
 def test_jaxtele_sweep_collimator_tiny(tiny_run, tmp_path):
-    assert cli.main(["sweep", "collimator", "--trials", "2", "--out", str(tmp_path),
-                     "--set", 'sweep.params={"arbiter.r_h_z" = {values = [75.0, 300.0]}}'] + TINY) == 0
-    doc = json.loads((tmp_path / "collimator-sweep" / "results.json").read_text())
-    assert doc["n_points"] == 2
+    """A grid of R_H's z and Sigma_H's z under HSC: Sigma_H acts on SSC only, so points that differ
+    in it alone run the same trials to the same per-trial metrics, and R_H's z moves them."""
+    assert cli.main(["sweep", "collimator", "--trials", "2", "--out", str(tmp_path), "--set",
+                     'sweep.params={"arbiter.r_h_z" = {values = [75.0, 300.0]}, '
+                     '"arbiter.sigma_h_z" = {values = [0.001, 0.5]}}'] + TINY) == 0
+    folder = tmp_path / "collimator-sweep"
+    doc = json.loads((folder / "results.json").read_text())
+    assert doc["n_points"] == 4
+    rows = R.load(folder).trials
+    rows = {k: np.asarray(rows[k]) for k in (rows.columns if hasattr(rows, "columns") else rows)}
+    per_point = {p: rows["fight_impulse"][rows["point"] == p] for p in range(4)}
+    r_h_z = np.asarray(doc["points"]["arbiter.r_h_z"])
+    for a in range(4):
+        for b in range(a + 1, 4):
+            same = np.array_equal(per_point[a], per_point[b])
+            assert same == (r_h_z[a] == r_h_z[b]), (a, b, per_point)
 
 
 def _np_soft_completion(time, decision, outcome, margin, completion, horizon, temperature):
@@ -314,7 +326,7 @@ def test_soft_completion_time_reference_and_its_hard_limit(loop_records):
     # not monotone (a retry's cost and an earlier success pull opposite ways), but to 0 once the
     # temperature is below the margins (|margin| >= MARGIN_FLOOR = 1e-3)
     assert gaps[0] > 0.05 and gaps[-2] < 1e-3 and gaps[-1] < 1e-9, gaps
-    r0 = jax.tree.map(lambda x: x[0], rec.trial)
+    r0 = jax.tree.map(lambda x: x[0], rec.trial)._replace(dt=0.02)
     for tau in (13.37, 21.999):
         margin = col.release_margin(jnp.asarray(tau), N_STEPS, 0.02, 0.1)
         got = metrics.soft(r0._replace(margins={"released": margin}), loop.task.metric_spec, temperature=0.1)

@@ -25,8 +25,9 @@ phase and location, on the trials where both completed the phase, beside the pap
 fighting table (Table III's question B: ``fight_impulse`` / ``fight_work`` of HSC), the metric table
 per group, each phase's duration in it twice, labelled: the censored mean (an unfinished phase counted
 to the end of the trial, ``phase_<name>``) and the mean over the trials that completed it
-(``phase_<name>_completed``, ``phase_summaries``), with the share that completed it. Physics: the kinematic pose plant (the module docstring of ``jaxtele.sim.collimator``);
-``physics`` "auto" resolves to it here on any machine.
+(``phase_<name>_completed``, ``phase_summaries``), with the share that completed it. Physics: the
+kinematic pose plant (the module docstring of ``jaxtele.sim.collimator``); ``physics`` "auto"
+resolves to it here on any machine.
 
 ``[arbiter] method`` (man / hsc / ssc) is the condition of ``jaxtele sweep`` and ``jaxtele tune``;
 ``[task] location`` their location. The traced parameters are R_H and Sigma_H (``arbiter.r_h_*``,

@@ -155,7 +155,8 @@ from jaxtele.tphsmm import Frames
 
 __all__ = ["PoseParams", "CollimatorRecord", "Geometry", "geometry", "LOCATIONS", "METHODS", "STAGES", "CHECKS",
            "RETRIES", "collimator", "collimator_loop", "pose_kinematic_plant", "to_frame", "yaw_tilt", "GRASP_QUAT",
-           "frame_poses", "DECISIONS", "FAILURES", "TUNED", "MARGIN_FLOOR", "RETRY_TIME", "soft_completion_time", "release_margin"]
+           "frame_poses", "DECISIONS", "FAILURES", "TUNED", "MARGIN_FLOOR", "RETRY_TIME", "soft_completion_time",
+           "release_margin"]
 
 LOCATIONS = ("P0", "P1", "P2")
 METHODS = ("man", "hsc", "ssc")
@@ -358,7 +359,11 @@ def pose_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> tria
     orientation follow their targets through the first-order lag of ``control.lag_time``,
     ee <- ee + g (target - ee) and q <- Exp(g Log(target q^-1)) q on S^3 (g = 1 - exp(-dt /
     lag_time)), the orientation the shorter way. Its state is (ee (A, 3), quat (A, 4)), from the
-    sample's ``ee_start`` / ``ee_quat``; ``step`` (positions only) holds the sample's orientations."""
+    sample's ``ee_start`` / ``ee_quat``; ``step`` (positions only) holds the sample's orientations.
+
+    The pose family's parts (``Plant.parts``), read by a loop that constrains the poses after the
+    step (the collimator's pins and stops): pose(state) -> (ee (A, 3), quat (A, 4));
+    place(state, ee (A, 3), quat (A, 4)) -> the state with the end effectors there."""
     gain = 1.0 - math.exp(-control.dt / control.lag_time)
     state = (sample.ee_start.astype(dtype), sample.ee_quat.astype(dtype))
 
@@ -374,7 +379,7 @@ def pose_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> tria
         return s[0], jax.vmap(orientation.quat_mat)(s[1])
 
     return trial.Plant(state, observe, lambda s, targets: step_pose(s, targets, state[1]), step_pose=step_pose,
-                       pose=lambda s: s, place=lambda s, ee, quat: (ee, quat))
+                       parts={"pose": lambda s: s, "place": lambda s, ee, quat: (ee, quat)})
 
 
 _PLANTS = {"pose.kinematic": pose_kinematic_plant}
@@ -775,10 +780,10 @@ def _slave(st: _Setting, plant, state, sample: TaskSample, cap: _Cap, ee, cmd_p,
     targets = sample.hold_pos.astype(st.dtype).at[arm].set(cmd_p)
     quats = sample.ee_quat.astype(st.dtype).at[arm].set(q_target)
     free = plant.step_pose(state, targets, quats)
-    ee_all, q_all = plant.pose(free)
+    ee_all, q_all = plant.parts["pose"](free)
     ee_n, q_n, cap_yaw, pins = _constrain(st.pp, st.seat, st.cap_radius, st.c_p, st.c_q, cap.grasped, cap.yaw_off,
                                           cap.cap_yaw, ee, ee_all[arm], q_all[arm])
-    return plant.place(free, ee_all.at[arm].set(ee_n), q_all.at[arm].set(q_n / safe_norm(q_n))), cap_yaw, pins
+    return plant.parts["place"](free, ee_all.at[arm].set(ee_n), q_all.at[arm].set(q_n / safe_norm(q_n))), cap_yaw, pins
 
 
 def _decision_margins(st: _Setting, o: _Operator, d: _Decision, p: _Progress, cap: _Cap, ee, q, pins):
@@ -801,9 +806,9 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
 
     values: the loop's traced parameters (``arbiter.method`` an index into ``METHODS``,
     ``arbiter.sigma_h_{x,y,z}``, ``arbiter.r_h_{x,y,z}``, ``operator.*``, ``device.*``); loop.model:
-    the task GMM on R3S3 in the collimator frame (variant included); the plant is
-    ``"pose." + loop.physics`` (``pose_kinematic_plant``). Per step, the stages: the zone's events, what the
-    operator sees, the phase decision (grasp, release), a fresh look after a failure, the next
+    the task GMM on R3S3 in the collimator frame (variant included); the plant is "pose." +
+    loop.physics (``pose_kinematic_plant``). Per step, the stages: the zone's events, what the operator
+    sees, the phase decision (grasp, release), a fresh look after a failure, the next
     movement, the visual correction, the operator's command (motor noise, device), the automation
     (GMR), the HSC hand, the mix (MAN / HSC / SSC), the operator's forward model, the plant and the
     pins, the soft surrogate's margins. Records: ``CollimatorRecord``; metrics: those of
@@ -851,7 +856,7 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
         k_look, k_speed, k_plan, k_run = jax.random.split(key, 4)
         e_p0, e_r0 = _look(k_look, op, pp, st.frame, st.R_c, dtype)
         speed = jnp.exp(op.speed_cv * jax.random.normal(k_speed, (), dtype))
-        ee_all, q_all = plant.pose(plant.state)
+        ee_all, q_all = plant.parts["pose"](plant.state)
         ee0, q0 = ee_all[arm], q_all[arm]
         p1, q1 = _stage_target(st, jnp.zeros((), jnp.int32), e_p0, e_r0)
         z3 = jnp.zeros((3,), dtype)
@@ -864,14 +869,14 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
         return _Carry(plant=plant.state,
                       cap=_Cap(jnp.array(False), jnp.zeros((), dtype), jnp.zeros((), dtype)),
                       operator=o, hand=_Hand(z3, z3, q0),
-                      progress=_Progress(jnp.zeros((len(CONDITIONS),), bool), jnp.zeros((), dtype), jnp.asarray(_NO_MARGIN, dtype),
-                                         jnp.asarray(_NO_MARGIN, dtype)))
+                      progress=_Progress(jnp.zeros((len(CONDITIONS),), bool), jnp.zeros((), dtype),
+                                         jnp.asarray(_NO_MARGIN, dtype), jnp.asarray(_NO_MARGIN, dtype)))
 
     def step(c: _Carry, k):
         t = k.astype(dtype) * dt
         o, p = c.operator, c.progress
         key, k_mp, k_mr, k_dev, k_look, k_via = jax.random.split(o.key, 6)
-        ee_all, q_all = plant.pose(c.plant)
+        ee_all, q_all = plant.parts["pose"](c.plant)
         ee, q = ee_all[arm], q_all[arm]
         events = _zone_events(st, p.events, ee, c.cap.grasped)
         seen_p, seen_q, moving, turning, i_then = _view(st, o, k)

@@ -200,9 +200,8 @@ class Plant(NamedTuple):
     ``wrist`` option) needs step_pose(state, targets (A, 3), quats (A, 4), rots (A, 3, 3)) -> state:
     the step toward those target orientations too (None otherwise).
 
-    A loop of pose commands (``jaxtele.sim.collimator``) reads and sets the end effectors' poses
-    around its kinematic constraints (pins, stops; None otherwise): pose(state) -> (ee (A, 3),
-    quat (A, 4)); place(state, ee (A, 3), quat (A, 4)) -> the state with the end effectors there."""
+    parts: None, or {name: function} of the further operations a loop of another family reads
+    (its entries document them)."""
     state: Any
     observe: Callable
     step: Callable
@@ -211,8 +210,7 @@ class Plant(NamedTuple):
     bodies: Optional[Callable] = None
     step_joints: Optional[Callable] = None
     step_pose: Optional[Callable] = None
-    pose: Optional[Callable] = None
-    place: Optional[Callable] = None
+    parts: Any = None
 
 
 def kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
