@@ -8,7 +8,8 @@ split), the fighting metric in NumPy, the lag plant step, the pins' constraint, 
 from the event times, the soft completion time (a NumPy reference and its hard limit). The CLI's
 sweep and the tune's held-out evaluation reuse the run's compiled batch; the tiny tune (HSC, R_H)
 compiles the one soft gradient step, which the finite-difference check calls again (its value and
-gradient at the start are the tune's first step).
+gradient at the start are the tune's first step). Without a loop: the "pose.kinematic" plant's step
+against NumPy, the phase table's censored and completed-only means on hand-made records.
 """
 import json
 import math
@@ -33,6 +34,7 @@ from jaxtele.recipes import collimator as rc
 from jaxtele.sim import collimator as col
 from jaxtele.sim import metrics
 from jaxtele.sim import operators as ops
+from jaxtele.sim import plants
 from jaxtele.sim import trial
 from jaxtele.static import FrozenMap
 
@@ -126,7 +128,7 @@ def test_pose_plant_step_against_numpy():
     task = col.collimator("P1")
     smp = task.sample(jax.random.PRNGKey(0))
     control = trial.ControlParams()
-    plant = col.pose_kinematic_plant(task, smp, control, jnp.float64)
+    plant = plants.pose_kinematic_plant(task, smp, control, jnp.float64)
     gain = 1.0 - math.exp(-control.dt / control.lag_time)
     rng = np.random.default_rng(1)
     target_p = np.asarray(smp.ee_start) + rng.normal(size=(1, 3)) * 0.1
@@ -141,8 +143,8 @@ def test_pose_plant_step_against_numpy():
     np.testing.assert_allclose(np.asarray(rot_o[0]), _rot(target_q[0]).as_matrix(), atol=1e-9)
     held = plant.parts["pose"](plant.step(plant.state, jnp.asarray(target_p)))[1]     # positions only: orientation held
     np.testing.assert_allclose(np.asarray(held), np.asarray(smp.ee_quat), atol=1e-12)
-    loop = trial.Loop(task=task, physics="mjx", n_steps=2, control=control, make_predictor=None, make_arbiter=None,
-                      make_assistant=None, base=FrozenMap({}), build=col.collimator_loop)
+    loop = trial.Loop(task=task, physics="mjx", n_steps=2, control=control, base=FrozenMap({}),
+                      build=col.collimator_loop)
     with pytest.raises(ValueError, match="physics"):
         col.collimator_loop(loop, smp, {}, None)
 
@@ -326,7 +328,7 @@ def test_soft_completion_time_reference_and_its_hard_limit(loop_records):
     # not monotone (a retry's cost and an earlier success pull opposite ways), but to 0 once the
     # temperature is below the margins (|margin| >= MARGIN_FLOOR = 1e-3)
     assert gaps[0] > 0.05 and gaps[-2] < 1e-3 and gaps[-1] < 1e-9, gaps
-    r0 = jax.tree.map(lambda x: x[0], rec.trial)._replace(dt=0.02)
+    r0 = jax.tree.map(lambda x: x[0], rec.trial)
     for tau in (13.37, 21.999):
         margin = col.release_margin(jnp.asarray(tau), N_STEPS, 0.02, 0.1)
         got = metrics.soft(r0._replace(margins={"released": margin}), loop.task.metric_spec, temperature=0.1)

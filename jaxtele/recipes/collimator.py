@@ -109,8 +109,7 @@ def _demo_loop(task, n_steps):
     dtype = np.float32
     variant = mf.GMM(np.ones((1,), dtype), np.asarray(sc.identity_pose(), dtype)[None], 10 * np.eye(6, dtype=dtype)[None])
     return trial.Loop(task=task, physics="kinematic", n_steps=n_steps, control=trial.ControlParams(),
-                      make_predictor=None, make_arbiter=None, make_assistant=None, base=FrozenMap(base), model=variant,
-                      build=col.collimator_loop)
+                      base=FrozenMap(base), model=variant, build=col.collimator_loop)
 
 
 def demonstrations(key, task, n_demos: int, *, keep_radius: float, stride: int):

@@ -23,8 +23,8 @@ constraints on the slave, no contacts (as every jaxtele scene):
   within ``pin_xy_tol``, its tilt within ``pin_tilt_tol`` and its yaw within ``yaw_tol`` of the
   unlocked yaw (the pins must meet the slots), otherwise it rests on the pins' tops; seated, it is
   locked by turning it back to yaw 0 (within ``lock_tol``) and released.
-The plant is "pose.kinematic" (``pose_kinematic_plant``), the kinematic plant made pose-aware:
-position and orientation follow the slave's targets through the first-order lag of
+The plant is "pose.kinematic" (``jaxtele.sim.plants.pose_kinematic_plant``), the kinematic plant
+made pose-aware: position and orientation follow the slave's targets through the first-order lag of
 ``ControlParams.lag_time`` (the orientation on S^3: q <- Exp_q(gain Log_q(target))); the loop then
 applies the constraints above. The MJX WAM is not in this loop (its IK with orientation exists in
 ``jaxtele.sim.control``; wiring it is left).
@@ -148,13 +148,13 @@ from jaxtele import shared_control as sc
 from jaxtele.numerics import safe_norm
 from jaxtele.sim import metrics as sim_metrics
 from jaxtele.sim import operators as ops
-from jaxtele.sim import orientation, robots, trial
+from jaxtele.sim import orientation, plants, robots, trial
 from jaxtele.sim.closed_loop import ClosedLoop
 from jaxtele.sim.tasks import Task, TaskSample
 from jaxtele.tphsmm import Frames
 
 __all__ = ["PoseParams", "CollimatorRecord", "Geometry", "geometry", "LOCATIONS", "METHODS", "STAGES", "CHECKS",
-           "RETRIES", "collimator", "collimator_loop", "pose_kinematic_plant", "to_frame", "yaw_tilt", "GRASP_QUAT",
+           "RETRIES", "collimator", "collimator_loop", "to_frame", "yaw_tilt", "GRASP_QUAT",
            "frame_poses", "DECISIONS", "FAILURES", "TUNED", "MARGIN_FLOOR", "RETRY_TIME", "soft_completion_time",
            "release_margin"]
 
@@ -350,40 +350,6 @@ def collimator(location: str = "P1", *, timeout: float = 30.0, location_jitter: 
     return Task(name="collimator", scene="collimator", n_goals=1, n_frames=1, n_arms=1, timeout=float(timeout),
                 success_condition="released", hold_time=0.0, phases=PHASES, condition_names=CONDITIONS,
                 start_ik_iters=0, rot_weight=0.1, params=params, sample=sample, margins=margins)
-
-
-# ----------------------------------------------------------------------------- the pose plant
-
-def pose_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> trial.Plant:
-    """The kinematic plant of pose commands ("pose.kinematic"): every end effector's position and
-    orientation follow their targets through the first-order lag of ``control.lag_time``,
-    ee <- ee + g (target - ee) and q <- Exp(g Log(target q^-1)) q on S^3 (g = 1 - exp(-dt /
-    lag_time)), the orientation the shorter way. Its state is (ee (A, 3), quat (A, 4)), from the
-    sample's ``ee_start`` / ``ee_quat``; ``step`` (positions only) holds the sample's orientations.
-
-    The pose family's parts (``Plant.parts``), read by a loop that constrains the poses after the
-    step (the collimator's pins and stops): pose(state) -> (ee (A, 3), quat (A, 4));
-    place(state, ee (A, 3), quat (A, 4)) -> the state with the end effectors there."""
-    gain = 1.0 - math.exp(-control.dt / control.lag_time)
-    state = (sample.ee_start.astype(dtype), sample.ee_quat.astype(dtype))
-
-    def turn_toward(q, target):
-        e = jnp.zeros_like(q).at[0].set(1.0)
-        rv = 2.0 * mf.log(mf.S3, e, mf.quat_mul(target, mf.quat_conj(q)))
-        return orientation.rotate_quat(q, gain * rv)
-
-    def step_pose(s, targets, quats, rots=None):
-        return s[0] + gain * (targets - s[0]), jax.vmap(turn_toward)(s[1], quats.astype(s[1].dtype))
-
-    def observe(s):
-        return s[0], jax.vmap(orientation.quat_mat)(s[1])
-
-    return trial.Plant(state, observe, lambda s, targets: step_pose(s, targets, state[1]), step_pose=step_pose,
-                       parts={"pose": lambda s: s, "place": lambda s, ee, quat: (ee, quat)})
-
-
-_PLANTS = {"pose.kinematic": pose_kinematic_plant}
-"""The pose plants by name, "pose.<physics>" (the loop's plant is ``_PLANTS["pose." + loop.physics]``)."""
 
 
 # ----------------------------------------------------------------------------- the loop
@@ -807,7 +773,7 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
     values: the loop's traced parameters (``arbiter.method`` an index into ``METHODS``,
     ``arbiter.sigma_h_{x,y,z}``, ``arbiter.r_h_{x,y,z}``, ``operator.*``, ``device.*``); loop.model:
     the task GMM on R3S3 in the collimator frame (variant included); the plant is "pose." +
-    loop.physics (``pose_kinematic_plant``). Per step, the stages: the zone's events, what the operator
+    loop.physics (``jaxtele.sim.plants.PLANTS``). Per step, the stages: the zone's events, what the operator
     sees, the phase decision (grasp, release), a fresh look after a failure, the next
     movement, the visual correction, the operator's command (motor noise, device), the automation
     (GMR), the HSC hand, the mix (MAN / HSC / SSC), the operator's forward model, the plant and the
@@ -815,9 +781,9 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
     ``jaxtele.sim.metrics.compute`` with the fighting and retry metrics (and with soft, the soft
     metrics of the surrogate release, ``release_margin``)."""
     plant_name = "pose." + loop.physics
-    if plant_name not in _PLANTS:
+    if plant_name not in plants.PLANTS:
         raise ValueError(f"physics: the collimator loop needs a pose plant {plant_name!r}; there is none for "
-                         f"{loop.physics!r} (pose plants: {', '.join(_PLANTS)})")
+                         f"{loop.physics!r} (pose plants: {', '.join(k for k in plants.PLANTS if k.startswith('pose.'))})")
     # The loop's outcomes are latched decisions (grasp, lift, seat, release): piecewise constant in
     # the parameters. Hard trials cut every derivative; soft trials keep those of R_H and Sigma_H
     # (the paper's free parameters) for the soft completion time (``soft_completion_time``), with the
@@ -849,7 +815,7 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
                                   values["arbiter.sigma_h_z"]]).astype(dtype)),
         r_h=jnp.stack([values["arbiter.r_h_x"], values["arbiter.r_h_y"], values["arbiter.r_h_z"]]).astype(dtype),
         A=A.astype(dtype), B=B.astype(dtype), smooth=soft is not None)
-    plant = _PLANTS[plant_name](task, sample, loop.control, dtype)
+    plant = plants.PLANTS[plant_name](task, sample, loop.control, dtype)
     arm = sample.arm
 
     def init(key) -> _Carry:
@@ -918,8 +884,12 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
                                margin=margin.astype(dtype), grasp_tilt=grasp_tilt)
         return carry, rec
 
+    def finish(rec: CollimatorRecord) -> CollimatorRecord:
+        # the control period is the trial's constant (TrialRecord.dt ()), not a per-step record
+        return rec._replace(trial=rec.trial._replace(dt=dt))
+
     def metrics(rec: CollimatorRecord) -> dict:
-        base = rec.trial._replace(dt=dt)
+        base = rec.trial
         n_steps = base.time.shape[0]
         done = base.conditions["released"]
         k_done = jnp.where(jnp.any(done), jnp.argmax(done), n_steps - 1)
@@ -940,7 +910,7 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
                                       temperature=soft.temperature))
         return m
 
-    return ClosedLoop(init, step, metrics)
+    return ClosedLoop(init, step, metrics, finish)
 
 
 def release_margin(tau, n_steps: int, dt, temperature):
