@@ -37,6 +37,10 @@ limits and speeds, so confirm conclusions with ``mjx``. With joint blending (``T
 ``sample.ee_start`` only): the robot that follows the command exactly, for loops that study the
 operator alone (``jaxtele.predictor_bench.operator_reaches``).
 
+``"pose.kinematic"``: the kinematic plant of pose commands (``pose_kinematic_plant``): position and
+orientation lag toward their targets (on S^3 the shorter way); its parts ``pose`` / ``place`` let a
+loop constrain the poses after the step (the collimator's pins and stops, ``jaxtele.sim.collimator``).
+
 ``ControlParams`` are the plants' settings (control period, substeps, IK); ``pose_tracks`` the
 per-step pose tracks a sample may carry (peg-in-hole's wrist and hand-drift options), which the
 plants and the position loop read.
@@ -46,15 +50,17 @@ from __future__ import annotations
 import math
 from typing import Any, Callable, NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxtele import manifold
 from jaxtele.sim import control as ctl
-from jaxtele.sim import robots
+from jaxtele.sim import orientation, robots
 from jaxtele.sim.tasks import Task, TaskSample
 
 __all__ = ["ControlParams", "Plant", "PLANTS", "PHYSICS", "kinematic_plant", "mjx_plant", "joint_kinematic_plant",
-           "exact_point_plant",
+           "exact_point_plant", "pose_kinematic_plant",
            "check_physics", "check_physics_timestep", "pose_tracks", "POSE_TRACKS"]
 
 
@@ -243,7 +249,36 @@ def exact_point_plant(task, sample, control, dtype) -> Plant:
                  lambda ee, targets: jnp.asarray(targets, dtype))
 
 
-PLANTS = {"mjx": mjx_plant, "kinematic": kinematic_plant, "point.exact": exact_point_plant}
+def pose_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """The kinematic plant of pose commands ("pose.kinematic"): every end effector's position and
+    orientation follow their targets through the first-order lag of ``control.lag_time``,
+    ee <- ee + g (target - ee) and q <- Exp(g Log(target q^-1)) q on S^3 (g = 1 - exp(-dt /
+    lag_time)), the orientation the shorter way. Its state is (ee (A, 3), quat (A, 4)), from the
+    sample's ``ee_start`` / ``ee_quat``; ``step`` (positions only) holds the sample's orientations.
+
+    The pose family's parts (``Plant.parts``), read by a loop that constrains the poses after the
+    step (the collimator's pins and stops): pose(state) -> (ee (A, 3), quat (A, 4));
+    place(state, ee (A, 3), quat (A, 4)) -> the state with the end effectors there."""
+    gain = 1.0 - math.exp(-control.dt / control.lag_time)
+    state = (sample.ee_start.astype(dtype), sample.ee_quat.astype(dtype))
+
+    def turn_toward(q, target):
+        e = jnp.zeros_like(q).at[0].set(1.0)
+        rv = 2.0 * manifold.log(manifold.S3, e, manifold.quat_mul(target, manifold.quat_conj(q)))
+        return orientation.rotate_quat(q, gain * rv)
+
+    def step_pose(s, targets, quats, rots=None):
+        return s[0] + gain * (targets - s[0]), jax.vmap(turn_toward)(s[1], quats.astype(s[1].dtype))
+
+    def observe(s):
+        return s[0], jax.vmap(orientation.quat_mat)(s[1])
+
+    return Plant(state, observe, lambda s, targets: step_pose(s, targets, state[1]), step_pose=step_pose,
+                 parts={"pose": lambda s: s, "place": lambda s, ee, quat: (ee, quat)})
+
+
+PLANTS = {"mjx": mjx_plant, "kinematic": kinematic_plant, "point.exact": exact_point_plant,
+          "pose.kinematic": pose_kinematic_plant}
 """The one table of plants: name -> plant(task, sample, control, dtype) -> Plant (see the module
 docstring; a loop of another family of plants adds its entries as "<family>.<physics>")."""
 PHYSICS = tuple(name for name in PLANTS if "." not in name)
