@@ -70,8 +70,9 @@ def main(argv=None):
         return [PL.evaluate(pipe, {k: pts[k][p] for k in PARAMS}, keys)["path_length"] for p in range(P)]
     per_point()
     looped, t_loop = _timed(per_point)
-    diff = max(float(np.max(np.abs(np.asarray(swept[p]["path_length"], np.float64) - np.asarray(looped[p], np.float64))))
-               for p in range(P))
+    diff = np.concatenate([np.abs(np.asarray(swept[p]["path_length"], np.float64) - np.asarray(looped[p], np.float64))
+                           for p in range(P)])
+    n_steps = pipe.n_steps
     mean_sweep = np.array([np.mean(np.asarray(m["path_length"], np.float64)) for m in swept])
     same_outputs = np.allclose(mean_sweep, res["outputs"], rtol=0, atol=1e-9)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
@@ -82,13 +83,15 @@ def main(argv=None):
              f"`python experiments/bench_sensitivity.py --n {a.n} --trials {N} --chunk {a.chunk}"
              + (" --quick" if a.quick else "") + "`", "",
              f"Machine: {machine()}; {datetime.date.today()}; commit {commit}; pointing, kinematic physics, "
-             f"{cfg.n_steps}-step trials; d = {len(PARAMS)} operator values, n = {a.n}: {P} points x {N} trials "
+             f"{n_steps}-step trials; d = {len(PARAMS)} operator values, n = {a.n}: {P} points x {N} trials "
              f"= {E} trial evaluations; steady state (the first call, compile included: {t_first:.1f} s).", "",
              "| computation | s | trial evaluations / s | vs plain sweep |", "| --- | ---: | ---: | ---: |"]
     lines += [f"| {name} | {t:.2f} | {rate:.0f} | {rate / (E / t_sweep):.2f}x |" for name, t, rate in rows]
-    lines += ["", f"The per-point loop's trials against the sweep's (other batch sizes, so float32 rounding may "
-              f"differ): largest difference of a trial's path length {diff:.2g} m; the analysis's outputs are the "
-              f"sweep's per-point means: {same_outputs}."]
+    lines += ["", f"The per-point loop's trials against the sweep's (batches of {N} against {a.chunk}: float32 "
+              f"rounding may differ, and a closed loop can amplify it): {int(np.sum(diff == 0))} of {diff.size} trials' "
+              f"path lengths equal, {int(np.sum(diff > 1e-3))} differ by more than 1 mm (median difference "
+              f"{np.median(diff):.2g} m, largest {diff.max():.2g} m); the analysis's outputs are the sweep's per-point "
+              f"means: {same_outputs}."]
     text = "\n".join(lines)
     print(text)
     if a.write:
