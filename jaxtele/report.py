@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import sys
+import textwrap
 
 import numpy as np
 
@@ -225,8 +226,8 @@ def sensitivity_bars(res: dict, path) -> None:
     ax.set_yticklabels([names[i] for i in order])
     ax.axvline(0.0, color="k", lw=0.6)
     pct = int(round(100 * res["confidence_level"]))
-    ax.set_xlabel(f"Sobol index (share of the output's variance; whiskers: {pct} % bootstrap interval)")
-    ax.set_title(f"{res['name']}: {res['output']}", fontsize=9)
+    ax.set_xlabel(f"Sobol index: share of the output's variance\n(whiskers: {pct} % bootstrap interval)")
+    ax.set_title(textwrap.fill(f"{res['name']}: {res['output']}", 60), fontsize=9)
     ax.legend(loc="lower right", fontsize=8)
     save(fig, path)
 
