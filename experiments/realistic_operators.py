@@ -3,7 +3,7 @@
 The operator itself is ``jaxtele.sim.operators.realistic(task)`` (its values and sources:
 experiments/results/operator_calibration.md); here, the task settings of the calibrated runs:
 paper 001's pointing set-up with the calibrated split of the skeleton's joint variance. Used by
-calibrate_operator.py, issue12_runs.py and assistance_map.py.
+calibrate_operator.py, realistic_operator_runs.py and assistance_map.py.
 """
 from __future__ import annotations
 

@@ -158,7 +158,7 @@ def _parser():
     se.add_argument("--trials", type=int, default=None, help="trials per point (default: [sweep] n_trials)")
     se.add_argument("--chunk", type=int, default=None, help="evaluations per compiled call (default: [sweep] chunk)")
 
-    bp = sub.add_parser("bench-predict", help="every goal predictor on the same trajectories (issue 13's benchmark)",
+    bp = sub.add_parser("bench-predict", help="every goal predictor on the same trajectories (the predictor benchmark)",
                         description="Every goal predictor on the same held-out trajectories of five data sets "
                                     "(pbdlib reach, rotated letters, simulated VR / depth-camera operators, "
                                     "paper 003's handrails): accuracy and log-loss against the fraction observed, "

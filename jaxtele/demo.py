@@ -4,7 +4,7 @@
 learn the TP-HSMM, run about 1,000 reach trials direct and assisted (the same trials), print the
 table and write the figures (``jaxtele.recipes.reach`` on the shipped reach config, kinematic
 physics by default so that it runs in well under 3 minutes on a CPU); then the same two groups on
-the same trials with the realistic operator of issue 12 (``operators.realistic("reach")``,
+the same trials with the realistic operator (``operators.realistic("reach")``,
 ``run_realistic_groups``: the fit and the compiled trials of the run, its parameters being traced
 values).
 
@@ -223,7 +223,7 @@ def run_main_demo(out: str | os.PathLike | None = "jaxtele-demo", *, n_trials: i
     real = run_realistic_groups(cfg.replace(seed=seed, n_trials=n_trials), n_trials)
     res["realistic_operator"] = real
     p("")
-    p("The realistic operator (issue 12, jaxtele.sim.operators.realistic('reach'): perceived end effector and "
+    p("The realistic operator (jaxtele.sim.operators.realistic('reach'): perceived end effector and "
       "goal through a VR headset, depth compression 0.73, display / device latency 0.1 / 0.03 s, Fitts-calibrated "
       "signal-dependent motor noise, paper 000's VR mapping), the same trials:")
     p(real["table"])

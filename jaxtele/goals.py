@@ -28,7 +28,7 @@ Details the paper leaves open, and what jaxtele does:
   makes that state absorbing (``jaxtele.tphsmm.absorbing_last_state``), so a plan longer than the
   expected total duration waits at the goal instead of jumping back. The default horizon is
   ceil(1.25 * sum_i dur_mean_i), the expected total duration plus a margin for the LQR to settle.
-- Forgetting DTW (``discount``, ours, issue 13; default None, paper 000's eq 17). With a discount
+- Forgetting DTW (``discount``, ours; default None, paper 000's eq 17). With a discount
   lambda in (0, 1] the cost of a warping path is sum over its cells (i, j) of lambda^(n - i) c(i, j)
   (n observed points, i = 1..n the observed index), so the minimum is still one row recursion:
   R_n[j] = c(n, j) + min(lambda R_{n-1}[j-1], lambda R_{n-1}[j], R_n[j-1]) (the previous row scaled
@@ -106,7 +106,7 @@ class Config(NamedTuple):
     soft-DTW smoothing; band: None or a Sakoe-Chiba half-width (batch / recompute only);
     absorbing: make the state reached last absorbing in the planner; normalise: divide the DTW
     cost by n |D_end - S|^2 (n observed points, D_end the plan's last point), so beta is unitless
-    and does not grow with the sampling rate or the squared length unit (issue 13; default False
+    and does not grow with the sampling rate or the squared length unit (default False
     is paper 000's eq 17); align: "closest" (paper 000: D is the plan point closest to C) or
     "time" (D is the plan point at the step of C, plan[min(n - 1, M - 1)]).
     """

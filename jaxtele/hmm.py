@@ -146,7 +146,7 @@ def log_likelihood(model: GaussianHMM, x, length=None):
         return _log_likelihood(*_prepare(model, x, length))
     # Without padding every row of x enters the likelihood, and a NaN or inf in x makes it
     # non-finite: x's values are looked at only then (one scalar fetched instead of x copied and
-    # scanned, most of a later call's cost at T = 60; issue 14's 2x of an explicit jit).
+    # scanned, most of a later call's cost at T = 60; the 2x of an explicit jit in BENCHMARKS.md).
     out = _log_likelihood(*_prepare(model, x, None, x_values=False))
     if _validate.is_concrete(model, x) and not _validate.all_finite(np.asarray(out)):
         _validate.sequence("x", x, jnp.shape(model.means)[-1])

@@ -39,7 +39,7 @@ The classifiers (paper 003 gives no formulas; ours are stated here):
    distances, paper 003 "Stochastic Approach"); the winning model is the one of highest forward
    log-likelihood of the prefix; belief softmax(log-likelihoods) (uniform prior); evidence the
    log-likelihood ratio of the winner to the runner-up. ``select_hmm_features`` picks the feature
-   set by cross-validation over recording sessions (paper 003: feature selection "a very important
+   set by cross-validation over recording days (paper 003: feature selection "a very important
    factor").
 4. Approach Manifold Method (``fit_amm``, ``amm_*``): per object type, the mean and variance of each
    hand-pose variable in the object's frame, in bins of hand-object distance (from arc-length
@@ -711,7 +711,7 @@ class FeatureSelection(NamedTuple):
 def select_hmm_features(key, trajectories, lengths, labels, groups, candidates, n_states, n_iter, *,
                         n_mix=1, objects=None, wrong_cost=2.0, n_restarts=1, reg=1e-6, init="kmeans"):
     """Paper 003's feature selection for the per-target HMMs, by cross-validation over recording
-    sessions: for each fold (the trajectories of one group held out, groups (N,) int, e.g. the
+    days: for each fold (the trajectories of one group held out, groups (N,) int, e.g. the
     recording day), ``fit_hmm`` with each candidate feature set (candidates: a sequence of
     feature_dims) on the other groups, its zero-false-alarm thresholds tuned there, and the
     held-out trajectories classified. Every fold fits the same number of trajectories per target
@@ -726,7 +726,7 @@ def select_hmm_features(key, trajectories, lengths, labels, groups, candidates, 
         raise ValueError(f"groups: expected shape {tuple(lab.shape)}, one group per trajectory, got {grp.shape}")
     folds = np.unique(grp)
     if folds.size < 2:
-        raise ValueError("groups: expected at least two groups (recording sessions) to hold out")
+        raise ValueError("groups: expected at least two groups (recording days) to hold out")
     cands = [tuple(int(d) for d in np.atleast_1d(c)) for c in candidates]
     if not cands:
         raise ValueError("candidates: expected at least one feature set")

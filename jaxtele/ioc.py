@@ -49,7 +49,7 @@ observed step t is scored under pi_t (time-to-go H - t). Steps past the
 horizon (a slower operator) reuse the last policy pi_{H-1}. ``with_horizon`` sets another horizon
 (e.g. the typical duration of the teleoperated reach, in steps of dt).
 
-Unknown duration (issue 13)
+Unknown duration
 ---------------------------
 A fixed horizon assumes every reach takes the demonstrations' duration; reaches of another
 duration are then scored under policies with the wrong time-to-go. ``horizons=(H_1, ..., H_J)``
@@ -60,7 +60,7 @@ H_j - k (one recursion of max H_j steps serves all of them: pi^{H_j}_k = pi^{H_m
 demonstrator; tau < 1 lets the distance prior and the motion share the evidence). horizons=None
 and tau = 1 give eq 10 exactly.
 
-Goal frame (issue 13, ours)
+Goal frame (ours)
 ---------------------------
 The learned cost is quadratic in WORLD coordinates; only the terminal cost depends on the goal,
 so a motion whose shape carries the goal (a letter drawn toward one of several goals around the

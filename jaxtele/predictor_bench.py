@@ -1,4 +1,4 @@
-"""One benchmark for every goal predictor (issue 13): the same trajectories, the same scores.
+"""One benchmark for every goal predictor: the same trajectories, the same scores.
 
 Data sets (``make_datasets``), each split BY DEMONSTRATION into three disjoint parts: ``fit``
 (the demonstrations the models learn from), ``tune`` (trials made from other demonstrations, on

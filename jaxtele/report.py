@@ -26,7 +26,7 @@ REACH_TABLE = (("success", "success", ""), ("completion_time", "completion time"
 
 def pyplot():
     """matplotlib.pyplot; the Agg backend only where no display can be opened (a headless Linux
-    shell with no backend chosen), never forced on a notebook or a desktop session."""
+    shell with no backend chosen), never forced on a notebook or a desktop."""
     import matplotlib
     if (sys.platform.startswith("linux") and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY")
             and not os.environ.get("MPLBACKEND") and "matplotlib.pyplot" not in sys.modules):

@@ -48,7 +48,7 @@ stage ends when the plan has ended and what the operator sees has been still for
 from what they see whether the step worked (lifted? seated?). A failed grasp, a jammed lift, a
 cap that does not go onto the pins or a release refused because the cap is not locked make the
 operator look again (a fresh perception draw) and retry: the failure counts are metrics.
-- Perception (issue 12 stage 7, per look): the target's position is seen with an error of
+- Perception (the operator's perception stage, per look): the target's position is seen with an error of
   covariance ``view_frame`` diag(lateral^2, lateral^2, depth^2) (``perception_noise_lateral`` /
   ``_depth`` and the view angles of OperatorParams), its orientation with an error rotation of
   ``tilt_std`` per horizontal axis and ``yaw_std`` about the vertical (collimator frame).

@@ -69,7 +69,7 @@ The model, per trial
    (``jaxtele.mapping.target_pose``, gain ``mapping_gamma``, left-right ``mirror``). The output
    reaches the robot ``device_latency`` later (a ring buffer of outputs).
 
-Human-like stages (issue 12; every one off by default, and then the trials are those of the
+Human-like stages (every one off by default, and then the trials are those of the
 operator before them bit for bit; parameters and sources in ``OperatorParams``):
 7. Perception. The operator sees through the task's display from an eye ``view_distance`` before
    the start along the viewing axis (``view_azimuth``, ``view_elevation``). What it sees of a
@@ -186,7 +186,7 @@ class OperatorParams(NamedTuple):
         ASSUMPTION; paper 003 gives no number).
       bump_min: 0.005 m. Bumps shorter than this are not made (OUR ASSUMPTION).
 
-    The stages below (issue 12) are all off by default: with their defaults the operator's trials
+    The stages below are all off by default: with their defaults the operator's trials
     are those of the operator before them, bit for bit (tests/data/operator_trials_5089189.npz).
     Perception (``perceived_offset``; the operator sees the scene through the task's display)
       view_azimuth: 0.0 rad, view_elevation: 0.0 rad. Direction of the viewing axis (from the eye
@@ -657,7 +657,7 @@ REALISTIC_TASKS = {
     "peg_in_hole": (VR_HEADSET, 0.008, 0.246, (0.001, 0.002)),
     "pointing": (FACING_ROBOT, 0.26, 0.95, None),
 }
-"""The realistic operator per task (issue 12; values and sources in
+"""The realistic operator per task (values and sources in
 experiments/results/operator_calibration.md): W is twice the success radius (reach, 3 cm), twice
 the peg's radial clearance (4 mm) or the goal ball's diameter (pointing, 0.13 m); D the tasks' mean
 distance (pointing: paper 001's goals, 0.92-0.97 m from the neutral pose); the headset's

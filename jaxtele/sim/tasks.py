@@ -417,7 +417,7 @@ def peg_in_hole(*, left_pos=(0.30, 0.10, 1.00), left_jitter=0.03, right_start=(0
     depth that counts as inserted (<= goal_depth <= slot depth); lateral_tolerance: m;
     axis_tolerance: rad; near_radius: m (insertion phase start); hold_time, timeout: s;
     start_ik_iters: IK iterations from home to the start poses (MJX physics).
-    Options (issue 12; all off by default, and off the scene and its draws are the old ones):
+    Options (all off by default, and off the scene and its draws are the old ones):
     wrist: None or ``jaxtele.sim.orientation.WristNoise``: the operator commands the peg's
     orientation with a per-trial tilt and tremor (``extras["ee_quat_track"] (T, A, 4)``,
     ``extras["ee_rot_track"] (T, A, 3, 3)``, T = round(timeout / dt) + 1; the trial driver sends

@@ -1,5 +1,5 @@
 <!--
-  The peg-in-hole scene with contacts between the peg and the slot (issue 12: a misaligned peg
+  The peg-in-hole scene with contacts between the peg and the slot (a misaligned peg
   must jam).  Identical to scene_peg_in_hole.xml except the contact bits: the peg's capsule has
   contype 2 / conaffinity 0, the slot's five boxes contype 0 / conaffinity 2, so the only contact
   pairs are peg-slot (capsule-box: MJX's capsule_convex); every robot geom keeps 0 / 0.  The

@@ -2,11 +2,11 @@
 analogues re-run with the calibrated realistic operators (experiments/realistic_operators.py),
 kinematic physics (MJX on this 2-core CPU is too slow for 1,000 trials per group).
 
-    python experiments/issue12_runs.py peg --trials 1000 --out experiments/results/issue12
-    python experiments/issue12_runs.py pointing --trials 1000 --out experiments/results/issue12
+    python experiments/realistic_operator_runs.py peg --trials 1000 --out experiments/results/issue12
+    python experiments/realistic_operator_runs.py pointing --trials 1000 --out experiments/results/issue12
 
 Each writes the recipe's run folder (results.json, trials.csv, figures) under ``--out`` and prints
-the summary rows used in experiments/results/issue12_runs.md.
+the summary rows used in experiments/results/realistic_operator_runs.md.
 """
 from __future__ import annotations
 
