@@ -177,3 +177,16 @@ def test_reproduce_check_fails_on_files_it_cannot_check(tmp_path, capsys):
     (tmp_path / "q.md").write_text("no file named here\n")
     ok, lines = R.check_reproducible(tmp_path / "q.md")
     assert not ok and "quotes no results file" in lines[0]
+
+
+def test_the_shipped_configs_are_found_in_a_checkout_that_is_not_installed(monkeypatch):
+    """A checkout on sys.path (no install, so no ``jaxtele.configs`` package): the repository's configs/."""
+    from importlib import resources
+
+    from jaxtele.engine import shipped
+
+    def not_installed(name):
+        raise ModuleNotFoundError(name)
+
+    monkeypatch.setattr(resources, "files", not_installed)
+    assert (shipped.shipped_dir() / "reach.toml").is_file()

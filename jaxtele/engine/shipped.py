@@ -11,12 +11,12 @@ __all__ = ["shipped", "shipped_dir", "shipped_path"]
 
 def shipped_dir():
     """The folder of the configs shipped with the package: ``jaxtele.configs`` (the repository's
-    configs/ folder, mapped by pyproject's package-dir), or configs/ next to the package (an
-    editable install made before that mapping existed)."""
+    configs/ folder, mapped by pyproject's package-dir), or the repository's configs/ beside the
+    package (a checkout on sys.path, not installed)."""
     try:
         return resources.files("jaxtele.configs")
     except ModuleNotFoundError:
-        return Path(__file__).resolve().parent.parent / "configs"
+        return Path(__file__).resolve().parents[2] / "configs"  # jaxtele/engine/ -> the repository
 
 
 def shipped() -> dict:
