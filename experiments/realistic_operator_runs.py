@@ -12,7 +12,8 @@ it also prints the assistance target's lateral error over the same trials (quant
 radial clearance, ``jaxtele.recipes.peg_in_hole.assist_target_error``), the insertion phase per
 alpha split by that trial's target error (lateral inside / beyond the clearance, bins of the total
 error), and with ``--target-figure PATH`` draws the error's histogram beside the clearance;
-``--from-run FOLDER`` prints only these rows for a run already made (the same trials and seed).
+``--from-run FOLDER`` prints only these rows for a run already made (the same trials and seed);
+``--set KEY=VALUE`` (repeatable) overrides the peg-in-hole config (e.g. ``task.left_jitter=0.005``).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from scipy import stats
 
 import realistic_operators as H
 from jaxtele import recipes
+from jaxtele.engine import config as C
 from jaxtele.engine import pipeline, report
 from jaxtele.engine import results as R
 from jaxtele.methods import arbitration
@@ -93,14 +95,17 @@ def target_error_rows(cfg, n, run_folder, figure=None):
     return out
 
 
-def peg_cfg(adaptation_rate=0.0):
-    return H.peg_config(**{"operator.adaptation_rate": adaptation_rate}).replace(
+def peg_cfg(adaptation_rate=0.0, sets=()):
+    """The realistic operator's peg-in-hole config with ``--set KEY=VALUE`` overrides ``sets``
+    (``jaxtele.engine.config.apply_sets``, e.g. ``task.left_jitter=0.005``) applied last."""
+    cfg = H.peg_config(**{"operator.adaptation_rate": adaptation_rate}).replace(
         name="peg_in_hole_realistic" + ("_adapting" if adaptation_rate > 0 else "")
     )
+    return C.apply_sets(cfg, sets)
 
 
-def peg(n, out, adaptation_rate=0.0, target_figure=None):
-    cfg = peg_cfg(adaptation_rate)
+def peg(n, out, adaptation_rate=0.0, target_figure=None, sets=()):
+    cfg = peg_cfg(adaptation_rate, sets)
     res = recipes.run(cfg, n_trials=n, seed=0, out=out, progress=True)
     rows = []
     for g, box in res["curves"]["insertion_phase"].items():
@@ -195,15 +200,20 @@ if __name__ == "__main__":
     ap.add_argument("--adaptation-rate", type=float, default=0.0, help="operator.adaptation_rate, 1/s (0: off)")
     ap.add_argument("--target-figure", default=None, help="peg: the target error's histogram (PNG) here")
     ap.add_argument("--from-run", default=None, help="peg: only the target error rows, for this run folder")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="peg: KEY=VALUE config override")
     a = ap.parse_args()
     if a.task == "peg" and a.from_run:
         print(
             json.dumps(
-                {"target_error": target_error_rows(peg_cfg(a.adaptation_rate), a.trials, a.from_run, a.target_figure)}
+                {
+                    "target_error": target_error_rows(
+                        peg_cfg(a.adaptation_rate, a.sets), a.trials, a.from_run, a.target_figure
+                    )
+                }
             ),
             flush=True,
         )
     elif a.task == "peg":
-        peg(a.trials, a.out, a.adaptation_rate, a.target_figure)
+        peg(a.trials, a.out, a.adaptation_rate, a.target_figure, a.sets)
     else:
         pointing(a.trials, a.out, a.adaptation_rate)

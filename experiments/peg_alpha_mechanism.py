@@ -1,0 +1,213 @@
+"""Peg-in-hole (paper 000, Fig. 7 analogue, realistic operator): what a fixed alpha does to the
+insertion phase, separated into the candidate causes, on the same trials.
+
+    python experiments/peg_alpha_mechanism.py [--trials 200] [--alphas 0,0.2,0.5]
+                                              [--set task.left_jitter=0.002 ...] [--out FILE.json]
+
+The config is the one of ``realistic_operator_runs.py peg`` (``peg_cfg``, the same ``--set``).
+Three measurements:
+
+1. The blend's gain on the operator's input near the goal. Eq 29 commands
+   c = (1 - alpha) p + alpha mu_hat(p), so dc / dp = (1 - alpha) I + alpha J with J = dmu_hat / dp
+   (eq 23-28, ``jax.jacfwd`` at p = the goal, per trial): the gain the operator's visual
+   correction loop sees. Reported along the slot's axis (a^T J a) and across it (half the trace of
+   the lateral block), with the target's error at the goal (the pull alpha (mu_hat - p) at p = goal).
+2. The insertion phase (0.10 m from the slot's mouth to inserted) split at the first step at
+   insertion depth (the peg tip ``insert_depth`` into the bore whatever its lateral offset; the
+   kinematic plant has no walls): "to depth" (the approach along the axis) and "at depth" (from
+   there to inside the lateral tolerance: the lateral homing), from the trials' records; and the
+   blend's displacement c - p over the insertion phase, its mean component along the axis (signed,
+   + out of the bore) and its mean lateral magnitude.
+3. "compensated": every alpha again with the operator's correction gain divided by that trial's
+   lateral blend gain (1 - alpha) + alpha j_lat, so the visual correction loop runs at the gain of
+   direct mode. If the slower correction loop is what costs the time, the cost disappears here.
+
+Per alpha and arm: the means with t intervals, and the paired per-trial difference from alpha = 0
+(95 % t) on the trials inserted in both. JSON lines on stdout; with ``--out`` one JSON file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import realistic_operator_runs as runs
+from jaxtele.engine import pipeline, results
+from jaxtele.recipes import builders, peg_in_hole
+from jaxtele.sim import trial
+
+PHASES = ("phase", "to_depth", "at_depth")
+
+
+def blend_gains(loop, keys) -> dict:
+    """Per trial of ``keys`` (E,): J's axial and lateral gain at the goal (see the module
+    docstring) and the target's lateral and axial error there [m]. {name: (E,)} NumPy."""
+    assistant = loop.make_assistant(loop, dict(loop.base))
+
+    def one(key):
+        s = loop.task.sample(jax.random.split(key)[0])  # the trial's scene (the driver's split)
+        goal, a = s.goals[0], s.extras["slot_axis"]
+        target = lambda p: assistant(s, p, p)[0]
+        J = jax.jacfwd(target)(goal)
+        lat = jnp.eye(3, dtype=a.dtype) - jnp.outer(a, a)
+        e = target(goal) - goal
+        return {
+            "j_axial": a @ J @ a,
+            "j_lateral": 0.5 * jnp.trace(lat @ J @ lat),
+            "error_lateral": jnp.linalg.norm(lat @ e),
+            "error_axial": e @ a,
+        }
+
+    return {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(keys).items()}
+
+
+def phase_split(depth_offset, dt):
+    """The ``trial.run`` reduce of the split: records, samples -> per trial (B,) the step indices of
+    near, at depth and inserted (-1 when never), the peg's lateral offset from the goal when it
+    reaches depth [m] and the blend's pull c - p over each part of the insertion phase [m].
+    depth_offset: m, goal_depth - insert_depth (the end effector at most this far out of the
+    goal along the axis is at insertion depth)."""
+
+    def reduce(rec, smp, metrics):
+        ee, cmd, op = (np.asarray(x) for x in (rec.ee, rec.command, rec.operator_cmd))
+        goal, axis = np.asarray(smp.goals)[:, 0], np.asarray(smp.extras["slot_axis"])
+        along = np.einsum("btk,bk->bt", ee - goal[:, None], axis)
+        near = np.asarray(rec.conditions["near_slot"])
+        inserted = np.asarray(rec.conditions["inserted"])
+        T = near.shape[1]
+        k = np.arange(T)
+
+        def first(mask):
+            return np.where(mask.any(1), mask.argmax(1), -1)
+
+        k_near = first(near)
+        after = k[None] >= np.where(k_near < 0, T, k_near)[:, None]
+        k_depth = first(after & (along <= depth_offset))
+        k_ins = first(after & inserted)
+        pull = cmd - op
+        pull_axial = np.einsum("btk,bk->bt", pull, axis)
+        pull_lateral = np.linalg.norm(pull - pull_axial[..., None] * axis[:, None], axis=-1)
+        end = lambda idx: np.where(idx < 0, T, idx)[:, None]
+        lateral = np.linalg.norm(ee - goal[:, None] - along[..., None] * axis[:, None], axis=-1)
+        at = np.take_along_axis(lateral, np.maximum(k_depth, 0)[:, None], 1)[:, 0]
+        # pull_* and lateral_* are averaged over the inserted trials by the caller
+        out = {"k_near": k_near, "k_depth": k_depth, "k_inserted": k_ins, "lateral_at_depth": at}
+        for part, lo, hi in (("to_depth", k_near, k_depth), ("at_depth", k_depth, k_ins)):
+            window = (k[None] >= end(lo)) & (k[None] < end(hi))
+            n = np.maximum(window.sum(1), 1)
+            out[f"pull_axial_{part}"] = (pull_axial * window).sum(1) / n
+            out[f"pull_lateral_{part}"] = (pull_lateral * window).sum(1) / n
+        return {
+            **out,
+            "dt": np.full(k_near.shape, dt),
+        }
+
+    return reduce
+
+
+def durations(split) -> dict:
+    """{phase: (E,) s, nan where not inserted} of a ``phase_split`` result."""
+    ok = (split["k_near"] >= 0) & (split["k_inserted"] >= 0)
+    dt = split["dt"]
+    nan = lambda x: np.where(ok, x * dt, np.nan)
+    return {
+        "phase": nan(split["k_inserted"] - split["k_near"]),
+        "to_depth": nan(split["k_depth"] - split["k_near"]),
+        "at_depth": nan(split["k_inserted"] - split["k_depth"]),
+    }
+
+
+def summary(d, base, mask) -> dict:
+    """Means (t 95 %) of every phase of ``d`` over the trials of ``mask`` (E,) bool and its paired
+    difference from ``base`` on those of them inserted in both."""
+    out = {}
+    for name in PHASES:
+        x, b = d[name], base[name]
+        both = np.isfinite(x) & np.isfinite(b) & mask
+        out[name] = results.mean_ci(x[np.isfinite(x) & mask])
+        diff = x[both] - b[both]
+        out[f"{name}_minus_alpha0"] = results.mean_ci(diff) if diff.size > 1 else None
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--trials", type=int, default=200)
+    ap.add_argument("--alphas", default="0,0.2,0.5")
+    ap.add_argument("--set", dest="sets", action="append", default=[], help="KEY=VALUE config override")
+    ap.add_argument("--out", default=None)
+    a = ap.parse_args(argv)
+    alphas = [float(x) for x in a.alphas.split(",")]
+    if alphas[0] != 0.0:
+        raise ValueError(f"--alphas: expected the list to start with 0 (the paired baseline), got {a.alphas!r}")
+    t0 = time.perf_counter()
+    cfg = runs.peg_cfg(0.0, a.sets)
+    loop = pipeline.build(cfg)
+    keys = pipeline.trial_keys(cfg, 0, a.trials)
+    gains = blend_gains(loop, keys)
+    clearance = peg_in_hole.radial_clearance()
+    # the trials whose target lies inside the clearance: what alpha costs where the target is good
+    subsets = {"all": np.ones(a.trials, bool), "target_inside": gains["error_lateral"] <= clearance}
+    p = loop.task.params
+    reduce = phase_split(float(p["goal_depth"]) - float(p["insert_depth"]), float(loop.control.dt))
+    g0 = float(cfg.operator.correction_gain)
+    method = builders.SWITCH_OR_HINDSIGHT.index("confidence_switch")
+    out = {
+        "sets": a.sets,
+        "n_trials": a.trials,
+        "radial_clearance": clearance,
+        "correction_gain": g0,
+        "gains": {
+            k: {"median": float(np.median(v)), "p10": float(np.quantile(v, 0.1)), "p90": float(np.quantile(v, 0.9))}
+            for k, v in gains.items()
+        },
+        "rows": [],
+    }
+    print(json.dumps({"gains": out["gains"]}), flush=True)
+    base = None
+    for arm in ("blend", "compensated"):
+        for alpha in alphas:
+            if arm == "compensated" and alpha == 0.0:
+                continue
+            lateral_gain = (1.0 - alpha) + alpha * gains["j_lateral"]
+            gain = g0 / lateral_gain if arm == "compensated" else np.full(a.trials, g0)
+            values = {
+                "arbiter.method": method,
+                "arbiter.alpha": alpha,
+                "arbiter.threshold": 0.0,
+                "operator.correction_gain": gain.astype(np.float32),
+            }
+            metrics, split = trial.run(loop, values, keys, batch_size=cfg.batch_size, reduce=reduce)
+            d = durations(split)
+            base = d if base is None else base
+            for subset, mask in subsets.items():
+                row = {
+                    "arm": arm,
+                    "alpha": alpha,
+                    "subset": subset,
+                    "n": int(mask.sum()),
+                    "lateral_blend_gain_median": float(np.median(lateral_gain[mask])),
+                    "inserted": results.wilson_ci(int(np.isfinite(d["phase"][mask]).sum()), int(mask.sum())),
+                    **{
+                        f"{k}_mm": 1e3 * float(np.mean(v[mask & np.isfinite(d["phase"])]))
+                        for k, v in split.items()
+                        if k.startswith(("pull_", "lateral_"))
+                    },
+                    **summary(d, base, mask),
+                }
+                out["rows"].append(row)
+                print(json.dumps(row), flush=True)
+    out["wall_s"] = time.perf_counter() - t0
+    out["provenance"] = results.provenance()
+    if a.out:
+        with open(a.out, "w") as f:
+            json.dump(out, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
