@@ -9,8 +9,8 @@ Three measurements:
 
 1. The blend's gain on the operator's input near the goal. Eq 29 commands
    c = (1 - alpha) p + alpha mu_hat(p), so dc / dp = (1 - alpha) I + alpha J with J = dmu_hat / dp
-   (eq 23-28, ``jax.jacfwd`` at p = the goal, per trial): the gain the operator's visual
-   correction loop sees. Reported along the slot's axis (a^T J a) and across it (half the trace of
+   (eq 23-28, ``jax.jacfwd`` at p = the goal, per trial; ``peg_target_error.blend_gains``): the gain
+   the operator's visual correction loop sees. Reported along the slot's axis (a^T J a) and across it (half the trace of
    the lateral block), with the target's error at the goal (the pull alpha (mu_hat - p) at p = goal).
 2. The insertion phase (0.10 m from the slot's mouth to inserted) split at the first step at
    insertion depth (the peg tip ``insert_depth`` into the bore whatever its lateral offset; the
@@ -32,38 +32,15 @@ import argparse
 import json
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 import realistic_operator_runs as runs
 from jaxtele.engine import pipeline, results
 from jaxtele.recipes import builders, peg_in_hole
 from jaxtele.sim import trial
+from peg_target_error import blend_gains
 
 PHASES = ("phase", "to_depth", "at_depth")
-
-
-def blend_gains(loop, keys) -> dict:
-    """Per trial of ``keys`` (E,): J's axial and lateral gain at the goal (see the module
-    docstring) and the target's lateral and axial error there [m]. {name: (E,)} NumPy."""
-    assistant = loop.make_assistant(loop, dict(loop.base))
-
-    def one(key):
-        s = loop.task.sample(jax.random.split(key)[0])  # the trial's scene (the driver's split)
-        goal, a = s.goals[0], s.extras["slot_axis"]
-        target = lambda p: assistant(s, p, p)[0]
-        J = jax.jacfwd(target)(goal)
-        lat = jnp.eye(3, dtype=a.dtype) - jnp.outer(a, a)
-        e = target(goal) - goal
-        return {
-            "j_axial": a @ J @ a,
-            "j_lateral": 0.5 * jnp.trace(lat @ J @ lat),
-            "error_lateral": jnp.linalg.norm(lat @ e),
-            "error_axial": e @ a,
-        }
-
-    return {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(keys).items()}
 
 
 def phase_split(depth_offset, dt):
@@ -146,6 +123,7 @@ def main(argv=None):
     if alphas[0] != 0.0:
         raise ValueError(f"--alphas: expected the list to start with 0 (the paired baseline), got {a.alphas!r}")
     t0 = time.perf_counter()
+    provenance = results.provenance()  # the tree the run starts from
     cfg = runs.peg_cfg(0.0, a.sets)
     loop = pipeline.build(cfg)
     keys = pipeline.trial_keys(cfg, 0, a.trials)
@@ -165,6 +143,7 @@ def main(argv=None):
         "gains": {
             k: {"median": float(np.median(v)), "p10": float(np.quantile(v, 0.1)), "p90": float(np.quantile(v, 0.9))}
             for k, v in gains.items()
+            if v.ndim == 1
         },
         "rows": [],
     }
@@ -203,7 +182,7 @@ def main(argv=None):
                 out["rows"].append(row)
                 print(json.dumps(row), flush=True)
     out["wall_s"] = time.perf_counter() - t0
-    out["provenance"] = results.provenance()
+    out["provenance"] = provenance
     if a.out:
         with open(a.out, "w") as f:
             json.dump(out, f, indent=1)

@@ -12,7 +12,8 @@ Kinematic demonstrations and trials of ``configs/peg_in_hole.toml`` (only [demos
 axial error's median magnitude, and the least-squares fit e = B (b - mean b) + e0 of the error
 vector on the left end-effector frame's offset b (the only task parameter that varies): its R^2,
 the constant e0 and B's largest singular value (an error that a frame displacement of 1 mm moves by
-that many mm).
+that many mm); and the medians of the target's gain J on the operator's input at the goal, across
+and along the axis (``blend_gains``).
 """
 
 from __future__ import annotations
@@ -23,11 +24,43 @@ import json
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from jaxtele.engine import config as C
 from jaxtele.engine import pipeline as PL
 from jaxtele.recipes import peg_in_hole as peg
+
+
+def blend_gains(loop, keys) -> dict:
+    """Per trial of ``keys`` (E,): the target's error at the goal ``error`` (E, 3) [m] (its lateral
+    magnitude ``error_lateral`` and signed axial part ``error_axial``, + out of the bore), the task
+    frame's offset ``frame`` (E, 3), the slot's axis ``axis`` (E, 3), and the target's gain on the
+    operator's input there, J = dmu_hat / dp at p = the goal (``jax.jacfwd``; eq 29's blend
+    (1 - alpha) p + alpha mu_hat(p) passes (1 - alpha) I + alpha J of a change of p to the robot):
+    ``j_axial`` a^T J a and ``j_lateral`` half the trace of its lateral block. J = I: the target
+    follows the operator (the blend only adds alpha times the error); J = 0: a fixed target (the
+    blend scales the operator's corrections by 1 - alpha). {name: NumPy array}."""
+    assistant = loop.make_assistant(loop, dict(loop.base))
+
+    def one(key):
+        s = loop.task.sample(jax.random.split(key)[0])  # the trial's scene (the driver's split)
+        goal, a = s.goals[0], s.extras["slot_axis"]
+        target = lambda p: assistant(s, p, p)[0]
+        J = jax.jacfwd(target)(goal)
+        lat = jnp.eye(3, dtype=a.dtype) - jnp.outer(a, a)
+        e = target(goal) - goal
+        return {
+            "error": e,
+            "frame": s.goal_frames.b[0, 0],
+            "axis": a,
+            "error_lateral": jnp.linalg.norm(lat @ e),
+            "error_axial": e @ a,
+            "j_axial": a @ J @ a,
+            "j_lateral": 0.5 * jnp.trace(lat @ J @ lat),
+        }
+
+    return {k: np.asarray(v) for k, v in jax.jit(jax.vmap(one))(keys).items()}
 
 
 def row(n_demos: int, n_states: int, n_trials: int, jitter: float) -> dict:
@@ -36,17 +69,8 @@ def row(n_demos: int, n_states: int, n_trials: int, jitter: float) -> dict:
         physics="kinematic", **{"demos.n_demos": n_demos, "model.n_states": n_states, "task.left_jitter": jitter}
     )
     loop = PL.build(cfg)
-    keys = PL.trial_keys(cfg, 0, n_trials)
-    assistant = loop.make_assistant(loop, dict(loop.base))
-
-    def one(key):
-        s = loop.task.sample(jax.random.split(key)[0])  # the trial's scene (the driver's split)
-        goal = s.goals[0]
-        return assistant(s, goal, goal)[0] - goal, s.goal_frames.b[0, 0], s.extras["slot_axis"]
-
-    e, b, axis = map(np.asarray, jax.jit(jax.vmap(one))(keys))
-    along = np.sum(e * axis, axis=1)
-    lateral = np.linalg.norm(e - along[:, None] * axis, axis=1)
+    g = blend_gains(loop, PL.trial_keys(cfg, 0, n_trials))
+    e, b, lateral = g["error"], g["frame"], g["error_lateral"]
     X = np.concatenate([b - b.mean(0), np.ones((len(b), 1))], axis=1)
     coef, *_ = np.linalg.lstsq(X, e, rcond=None)
     resid = e - X @ coef
@@ -59,7 +83,9 @@ def row(n_demos: int, n_states: int, n_trials: int, jitter: float) -> dict:
         "lateral_median_mm": 1e3 * float(np.median(lateral)),
         "lateral_p90_mm": 1e3 * float(np.percentile(lateral, 90)),
         "beyond_clearance": float(np.mean(lateral > clearance)),
-        "axial_median_mm": 1e3 * float(np.median(np.abs(along))),
+        "axial_median_mm": 1e3 * float(np.median(np.abs(g["error_axial"]))),
+        "j_lateral_median": float(np.median(g["j_lateral"])),
+        "j_axial_median": float(np.median(g["j_axial"])),
         "frame_fit_r2": float(1.0 - resid.var(0).sum() / e.var(0).sum()),
         "constant_mm": (1e3 * coef[-1]).tolist(),
         "frame_gain": float(np.linalg.svd(coef[:3], compute_uv=False)[0]),
@@ -79,9 +105,9 @@ def main(argv=None):
     rows = []
     print(
         "| left_jitter (m) | demos | K | lateral median (p90) mm | beyond the clearance | axial median mm | R^2 on the frame offset "
-        "| constant e0 (mm) | frame gain |"
+        "| constant e0 (mm) | frame gain | J lateral / axial |"
     )
-    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: |")
     for jit, nd, K in itertools.product(
         (float(x) for x in a.jitter.split(",")),
         (int(x) for x in a.demos.split(",")),
@@ -92,7 +118,8 @@ def main(argv=None):
         print(
             f"| {jit:g} | {nd} | {K} | {r['lateral_median_mm']:.2f} ({r['lateral_p90_mm']:.2f}) | {100 * r['beyond_clearance']:.0f} % "
             f"| {r['axial_median_mm']:.2f} | {r['frame_fit_r2']:.2f} | "
-            f"({', '.join(f'{v:.1f}' for v in r['constant_mm'])}) | {r['frame_gain']:.2f} |",
+            f"({', '.join(f'{v:.1f}' for v in r['constant_mm'])}) | {r['frame_gain']:.2f} "
+            f"| {r['j_lateral_median']:.2f} / {r['j_axial_median']:.2f} |",
             flush=True,
         )
     if a.out:
