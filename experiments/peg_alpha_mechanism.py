@@ -18,12 +18,18 @@ Three measurements:
    there to inside the lateral tolerance: the lateral homing), from the trials' records; and the
    blend's displacement c - p over the insertion phase, its mean component along the axis (signed,
    + out of the bore) and its mean lateral magnitude.
-3. "compensated": every alpha again with the operator's correction gain divided by that trial's
-   lateral blend gain (1 - alpha) + alpha j_lat, so the visual correction loop runs at the gain of
-   direct mode. If the slower correction loop is what costs the time, the cost disappears here.
+3. Arms (``ARMS``, ``--arms``): "compensated": every alpha again with the operator's correction
+   gain divided by that trial's lateral blend gain (1 - alpha) + alpha j_lat, so the visual
+   correction loop runs at the gain of direct mode; "lag_free": the operator without its loop lag
+   (reaction time, display and device latency 0: it compares what it sees with its command of the
+   same moment); "lag_free_compensated": both. The operator's forward model expects the robot to
+   follow its command; under the blend the robot follows (1 - alpha) + alpha J of it, and the
+   correction compares its command of one loop lag before with the robot's position, so the lag
+   slows the loop beyond the gain's share. If the gain and the lag are the whole mechanism, alpha
+   costs nothing in "lag_free_compensated".
 
-Per alpha and arm: the means with t intervals, and the paired per-trial difference from alpha = 0
-(95 % t) on the trials inserted in both. JSON lines on stdout; with ``--out`` one JSON file.
+Per alpha and arm: the means with t intervals, and the paired per-trial difference from the arm's
+own alpha = 0 (95 % t) on the trials inserted in both. JSON lines on stdout; with ``--out`` one JSON file.
 """
 
 from __future__ import annotations
@@ -41,6 +47,18 @@ from jaxtele.sim import trial
 from peg_target_error import blend_gains
 
 PHASES = ("phase", "to_depth", "at_depth")
+
+LAG_FREE = {"operator.reaction_time": 0.0, "operator.display_latency": 0.0, "operator.device_latency": 0.0}
+"""The operator's loop lag off (its delay is already 0): it sees the robot at once."""
+
+ARMS = {
+    "blend": ({}, False),
+    "compensated": ({}, True),
+    "lag_free": (LAG_FREE, False),
+    "lag_free_compensated": (LAG_FREE, True),
+}
+"""{arm: (operator values, compensate)}: the operator as configured or without its loop lag
+(``LAG_FREE``), with its correction gain as configured or divided by the lateral blend gain."""
 
 
 def phase_split(depth_offset, dt):
@@ -117,6 +135,7 @@ def main(argv=None):
     ap.add_argument("--trials", type=int, default=200)
     ap.add_argument("--alphas", default="0,0.2,0.5")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="KEY=VALUE config override")
+    ap.add_argument("--arms", default=",".join(ARMS), help=f"comma-separated, of {', '.join(ARMS)}")
     ap.add_argument("--out", default=None)
     a = ap.parse_args(argv)
     alphas = [float(x) for x in a.alphas.split(",")]
@@ -148,18 +167,20 @@ def main(argv=None):
         "rows": [],
     }
     print(json.dumps({"gains": out["gains"]}), flush=True)
-    base = None
-    for arm in ("blend", "compensated"):
+    for arm in a.arms.split(","):
+        if arm not in ARMS:
+            raise ValueError(f"--arms: expected names among {tuple(ARMS)}, got {arm!r}")
+        operator, compensate = ARMS[arm]
+        base = None  # the arm's own alpha = 0
         for alpha in alphas:
-            if arm == "compensated" and alpha == 0.0:
-                continue
             lateral_gain = (1.0 - alpha) + alpha * gains["j_lateral"]
-            gain = g0 / lateral_gain if arm == "compensated" else np.full(a.trials, g0)
+            gain = g0 / lateral_gain if compensate else np.full(a.trials, g0)
             values = {
                 "arbiter.method": method,
                 "arbiter.alpha": alpha,
                 "arbiter.threshold": 0.0,
                 "operator.correction_gain": gain.astype(np.float32),
+                **operator,
             }
             metrics, split = trial.run(loop, values, keys, batch_size=cfg.batch_size, reduce=reduce)
             d = durations(split)
