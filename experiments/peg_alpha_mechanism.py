@@ -147,7 +147,9 @@ def main(argv=None):
     loop = pipeline.build(cfg)
     keys = pipeline.trial_keys(cfg, 0, a.trials)
     gains = blend_gains(loop, keys)
-    clearance = peg_in_hole.radial_clearance()
+    # the kinematic plant has no walls: the insertion's lateral tolerance is the clearance (the
+    # scene's radial clearance, peg_in_hole.radial_clearance(), is the default tolerance)
+    clearance = float(loop.task.params["lateral_tolerance"])
     # the trials whose target lies inside the clearance: what alpha costs where the target is good
     subsets = {"all": np.ones(a.trials, bool), "target_inside": gains["error_lateral"] <= clearance}
     p = loop.task.params
@@ -157,7 +159,9 @@ def main(argv=None):
     out = {
         "sets": a.sets,
         "n_trials": a.trials,
-        "radial_clearance": clearance,
+        "clearance": clearance,
+        "scene_radial_clearance": peg_in_hole.radial_clearance(),
+        "target_beyond_clearance": float(np.mean(gains["error_lateral"] > clearance)),
         "correction_gain": g0,
         "gains": {
             k: {"median": float(np.median(v)), "p10": float(np.quantile(v, 0.1)), "p90": float(np.quantile(v, 0.9))}
@@ -166,7 +170,7 @@ def main(argv=None):
         },
         "rows": [],
     }
-    print(json.dumps({"gains": out["gains"]}), flush=True)
+    print(json.dumps({"gains": out["gains"], "target_beyond_clearance": out["target_beyond_clearance"]}), flush=True)
     for arm in a.arms.split(","):
         if arm not in ARMS:
             raise ValueError(f"--arms: expected names among {tuple(ARMS)}, got {arm!r}")
