@@ -87,23 +87,33 @@ def _t(t, scale=1.0, fmt="+.3f"):
     )
 
 
+HEADER = (
+    "| paired (a - b, same trials) | insertion phase s (both inserted) | phase variance s^2 [bootstrap] (Pitman-Morgan p) "
+    "| completion time s | inserted (pp) | n both |\n| --- | ---: | ---: | ---: | ---: | ---: |"
+)
+
+
+def _variance(v):
+    return f"{v['diff']:+.3f} [{v['ci_low']:+.3f}, {v['ci_high']:+.3f}] (p {v['p']:.2g})"
+
+
 def markdown(rows) -> str:
-    out = [
-        "| paired (a - b, same trials) | insertion phase s (both inserted) | phase variance s^2 [bootstrap] (Pitman-Morgan p) "
-        "| completion time s | inserted (pp) | n both |",
-        "| --- | ---: | ---: | ---: | ---: | ---: |",
-    ]
-    for r in rows:
-        v = r["phase_variance"]
-        out.append(
-            f"| {r['name']} | {_t(r['phase'])} | {v['diff']:+.3f} [{v['ci_low']:+.3f}, {v['ci_high']:+.3f}] (p {v['p']:.2g}) "
-            f"| {_t(r['completion_time'])} | {_t(r['inserted'], 100, '+.1f')} | {r['phase']['n']} |"
+    cells = (
+        (
+            r["name"],
+            _t(r["phase"]),
+            _variance(r["phase_variance"]),
+            _t(r["completion_time"]),
+            _t(r["inserted"], 100, "+.1f"),
+            str(r["phase"]["n"]),
         )
-    return "\n".join(out)
+        for r in rows
+    )
+    return "\n".join([HEADER, *("| " + " | ".join(c) + " |" for c in cells)])
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run")
     ap.add_argument("--reference", action="append", default=None, help="reference group (repeatable)")
     a = ap.parse_args(sys.argv[1:] if argv is None else argv)
