@@ -66,7 +66,7 @@ def _records():
     ee = np.stack([ee0, ee0 + [0.05, 0.0, 0.0]])
     op = ee - [0.0, 0.0, 0.001]  # the blend moved the command 1 mm out of the bore ...
     cmd = ee.copy()
-    cmd[:, :, 1] += 0.002  # ... and 2 mm sideways
+    cmd[:, :, 1] += 0.001 * np.arange(T)  # ... and k mm sideways at step k
     near = np.zeros((2, T), bool)
     near[0, 2:], near[1, 3:] = True, True
     inserted = np.zeros((2, T), bool)
@@ -85,9 +85,9 @@ def test_phase_split_finds_near_depth_and_inserted_and_averages_the_pull_per_par
     np.testing.assert_array_equal(split["k_depth"], [k_depth, k_depth])
     np.testing.assert_array_equal(split["k_inserted"], [10, -1])
     np.testing.assert_allclose(split["lateral_at_depth"], [0.02, 0.07], rtol=1e-12)
-    for part in ("to_depth", "at_depth"):
+    for part, steps in (("to_depth", range(2, k_depth)), ("at_depth", range(k_depth, 10))):
         np.testing.assert_allclose(split[f"pull_axial_{part}"][0], 0.001, rtol=1e-12)
-        np.testing.assert_allclose(split[f"pull_lateral_{part}"][0], 0.002, rtol=1e-12)
+        np.testing.assert_allclose(split[f"pull_lateral_{part}"][0], 0.001 * np.mean(steps), rtol=1e-12)
     d = MECH.durations(split)
     np.testing.assert_allclose(d["phase"][0], (10 - 2) * 0.02, rtol=1e-12)
     np.testing.assert_allclose(d["to_depth"][0], (k_depth - 2) * 0.02, rtol=1e-12)
@@ -116,25 +116,34 @@ def test_paired_variance_matches_numpy_and_the_pitman_morgan_closed_form():
     t = r * np.sqrt((a.size - 2) / (1.0 - r * r))
     assert v["p"] == pytest.approx(2.0 * stats.t.sf(abs(t), a.size - 2), rel=1e-6)
     assert 0.0 < v["ci_low"] < v["diff"] < v["ci_high"]
-    # equal variances in distribution: the interval covers 0 and the test does not reject
-    same = PAIRED.paired_variance(rng.normal(size=400), rng.normal(size=400))
-    assert same["ci_low"] < 0.0 < same["ci_high"] and same["p"] > 0.01
+    # the percentile interval of the paired bootstrap, resampled here in float64 with the same draws
+    idx = np.random.default_rng(0).integers(0, a.size, (PAIRED.N_RESAMPLES, a.size))
+    boot = np.array([np.var(a[i], ddof=1) - np.var(b[i], ddof=1) for i in idx])
+    assert (v["ci_low"], v["ci_high"]) == pytest.approx(tuple(np.quantile(boot, [0.025, 0.975])), rel=1e-12)
+    # equal variances, strongly correlated samples: the interval covers 0 and the test does not reject
+    x = rng.normal(size=400)
+    y = x + rng.normal(0.0, 0.05, 400)
+    y = (y - y.mean()) * x.std(ddof=1) / y.std(ddof=1) + y.mean()  # the same sample variance as x
+    same = PAIRED.paired_variance(y, x)
+    assert same["diff"] == pytest.approx(0.0, abs=1e-12)
+    assert same["ci_low"] < 0.0 < same["ci_high"] and same["p"] > 0.5
     with pytest.raises(ValueError, match="a, b"):
         PAIRED.paired_variance(a, b[:-1])
 
 
 def test_comparisons_pair_the_phase_on_trials_inserted_in_both_and_count_timeouts():
     trials = {
-        "group": np.array(["alpha=0"] * 4 + ["alpha=0.2"] * 4),
-        "trial": np.array([3, 2, 1, 0, 0, 1, 2, 3]),  # the order inside a group is not the trial order
-        "phase_insertion": np.array([4.0, 3.0, 2.0, 1.0, 1.5, 2.5, 3.5, 0.0]),
-        "phase_insertion_complete": np.array([1, 1, 1, 1, 1, 1, 1, 0], float),
-        "completion_time": np.array([5.0, 4.0, 3.0, 2.0, 2.5, 3.5, 4.5, 10.0]),
+        "group": np.array(["alpha=0"] * 5 + ["alpha=0.2"] * 5),
+        # the order inside a group is not the trial order; trial 4 is inserted only at alpha = 0.2
+        "trial": np.array([3, 2, 1, 0, 4, 0, 1, 2, 3, 4]),
+        "phase_insertion": np.array([4.0, 3.0, 2.0, 1.0, 0.0, 1.5, 2.5, 3.5, 0.0, 7.0]),
+        "phase_insertion_complete": np.array([1, 1, 1, 1, 0, 1, 1, 1, 0, 1], float),
+        "completion_time": np.array([5.0, 4.0, 3.0, 2.0, 10.0, 2.5, 3.5, 4.5, 10.0, 8.0]),
     }
     (row,) = PAIRED.comparisons(trials, "alpha=0")
     assert row["name"] == "alpha=0.2 -> alpha=0"
     assert row["phase"]["n"] == 3 and row["phase"]["mean_diff"] == pytest.approx(0.5)
-    assert row["completion_time"]["mean_diff"] == pytest.approx((0.5 + 0.5 + 0.5 + 5.0) / 4)
-    assert row["inserted"]["mean_diff"] == pytest.approx(-0.25)
+    assert row["completion_time"]["mean_diff"] == pytest.approx((0.5 + 0.5 + 0.5 + 5.0 - 2.0) / 5)
+    assert row["inserted"]["mean_diff"] == pytest.approx(0.0)
     with pytest.raises(ValueError, match="reference"):
         PAIRED.comparisons(trials, "alpha=0.5")
