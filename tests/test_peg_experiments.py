@@ -18,6 +18,7 @@ sys.path.insert(0, str(EXPERIMENTS))
 import peg_alpha_mechanism as MECH  # noqa: E402  (the experiments folder is put on sys.path first)
 import peg_fig7_paired as PAIRED  # noqa: E402  (the experiments folder is put on sys.path first)
 import peg_target_error as TARGET  # noqa: E402  (the experiments folder is put on sys.path first)
+import realistic_operator_runs as RUNS  # noqa: E402  (the experiments folder is put on sys.path first)
 
 
 def _linear_loop(M, e0, axis):
@@ -147,3 +148,14 @@ def test_comparisons_pair_the_phase_on_trials_inserted_in_both_and_count_timeout
     assert row["inserted"]["mean_diff"] == pytest.approx(0.0)
     with pytest.raises(ValueError, match="reference"):
         PAIRED.comparisons(trials, "alpha=0.5")
+
+
+def test_the_realistic_peg_config_takes_set_overrides_last():
+    cfg = RUNS.peg_cfg(0.0, ["task.left_jitter=0.002", "task.lateral_tolerance=0.008"])
+    assert cfg.task.left_jitter == pytest.approx(0.002) and cfg.task.lateral_tolerance == pytest.approx(0.008)
+    # the realistic operator's values stay (display latency 0.1 s, not the schema's 0)
+    assert cfg.operator.display_latency == pytest.approx(RUNS.peg_cfg().operator.display_latency)
+    assert cfg.operator.display_latency > 0.0
+    assert RUNS.peg_cfg().task.left_jitter == pytest.approx(0.03)
+    with pytest.raises(ValueError, match="no_such_key"):
+        RUNS.peg_cfg(0.0, ["task.no_such_key=1"])
