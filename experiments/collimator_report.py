@@ -18,8 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxtele.engine import report
-from jaxtele.engine import results as R
+from jaxtele.engine import report, results
 from jaxtele.recipes import collimator as rc
 
 
@@ -27,7 +26,7 @@ def read_trials(folders) -> tuple[dict, list]:
     """({"P1/MAN": {metric: (N,)}}, [results.json docs]) of the run folders."""
     trials, docs = {}, []
     for folder in folders:
-        r = R.load(folder)
+        r = results.load(folder)
         docs.append(r.doc)
         t = r.trials
         cols = {k: np.asarray(t[k]) for k in (t.columns if hasattr(t, "columns") else t)}
@@ -90,7 +89,8 @@ def fighting_table(summaries, locations) -> str:
 def markdown(trials, docs) -> str:
     locations = sorted({g.split("/")[0] for g in trials})
     summaries = {
-        g: R.summarize(completed_phases(trials[g])) for g in (f"{loc}/{c}" for loc in locations for c in rc.CONDITIONS)
+        g: results.summarize(completed_phases(trials[g]))
+        for g in (f"{loc}/{c}" for loc in locations for c in rc.CONDITIONS)
     }
     t2 = rc.table_ii(trials, locations)
     d0 = docs[0]

@@ -25,10 +25,8 @@ from scipy.special import expit
 from jaxtele import cli
 from jaxtele.core import manifold as mf
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import config as C
+from jaxtele.engine import config, report, results
 from jaxtele.engine import pipeline as PL
-from jaxtele.engine import report
-from jaxtele.engine import results as R
 from jaxtele.methods import shared_control as sc
 from jaxtele.recipes import builders
 from jaxtele.recipes import collimator as rc
@@ -74,13 +72,13 @@ def test_yaw_tilt_decomposition_and_the_geometry():
 
 
 def test_config_schema_defaults_are_the_loop_defaults():
-    task = C.schema_of("collimator")["task"]
+    task = config.schema_of("collimator")["task"]
     for name, value in zip(col.PoseParams._fields, col.PoseParams()):
         assert task[name].default == pytest.approx(value), name
-    arb = C.schema_of("collimator")["arbiter"]
+    arb = config.schema_of("collimator")["arbiter"]
     assert (arb["sigma_h_x"].default, arb["sigma_h_y"].default, arb["sigma_h_z"].default) == sc.PAPER_SIGMA_H
     assert (arb["r_h_x"].default, arb["r_h_y"].default, arb["r_h_z"].default) == sc.PAPER_R_H
-    cfg = C.load(C.shipped()["collimator"])
+    cfg = config.load(config.shipped()["collimator"])
     assert cfg.n_trials >= 1000 and tuple(cfg.task.locations) == ("P1", "P2")
 
 
@@ -119,7 +117,7 @@ def test_phase_table_censored_and_completed_only_means():
     m = {k: np.stack([np.asarray(x[k]) for x in ms]) for k in ms[0]}
     np.testing.assert_allclose(m["phase_removal"], [1.0, 2.5])
     np.testing.assert_allclose(m["phase_replacing"], [1.0, 0.0])
-    summ = {**R.summarize(m), **rc.phase_summaries(m)}
+    summ = {**results.summarize(m), **rc.phase_summaries(m)}
     expect = {"grasping": (1.0, 1.0), "removal": (1.75, 1.0), "replacing": (0.5, 1.0)}
     for p, (censored, completed) in expect.items():
         assert summ[f"phase_{p}"]["mean"] == pytest.approx(censored)
@@ -208,7 +206,7 @@ def tiny_run(tmp_path_factory):
 @pytest.fixture(scope="module")
 def loop_records(tiny_run):
     """MAN / HSC / SSC on the same N trials at P1 through the tiny run's loop, recorded."""
-    cfg = C.apply_sets(C.load(C.shipped()["collimator"]), _sets(TINY))
+    cfg = config.apply_sets(config.load(config.shipped()["collimator"]), _sets(TINY))
     loop = PL.build(cfg)
     keys = trial.trial_keys(jax.random.PRNGKey(3), 0, N)
     m, rec, smp = trial.run(
@@ -335,7 +333,7 @@ def test_jaxtele_sweep_collimator_tiny(tiny_run, tmp_path):
     folder = tmp_path / "collimator-sweep"
     doc = json.loads((folder / "results.json").read_text())
     assert doc["n_points"] == 4
-    rows = R.load(folder).trials
+    rows = results.load(folder).trials
     rows = {k: np.asarray(rows[k]) for k in (rows.columns if hasattr(rows, "columns") else rows)}
     per_point = {p: rows["fight_impulse"][rows["point"] == p] for p in range(4)}
     r_h_z = np.asarray(doc["points"]["arbiter.r_h_z"])
@@ -435,9 +433,9 @@ def test_soft_objective_gradient_against_finite_differences(tiny_tune):
     than the start on the first step's trials. The value and the gradient at the start are the
     CLI tune's first step (its history: trials 0 .. B - 1 from the initial R_H, a fresh optimiser),
     the differences evaluate the same compiled step (no new compilation)."""
-    cfg = builders.resolve_physics(C.apply_sets(C.load(C.shipped()["collimator"]), _sets(TINY + TUNE)))
+    cfg = builders.resolve_physics(config.apply_sets(config.load(config.shipped()["collimator"]), _sets(TINY + TUNE)))
     spec = tune.space(cfg)
-    delay = ops.delay_steps(C.operator_params(cfg), trial.ControlParams().dt)
+    delay = ops.delay_steps(config.operator_params(cfg), trial.ControlParams().dt)
     step = tune.make_step(
         PL.build(cfg, physics="kinematic", delay_steps=delay),
         spec,

@@ -91,6 +91,7 @@ lax.scan inside jit.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import partial
 from typing import NamedTuple
 
@@ -99,6 +100,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from jax import lax
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate, checkpoint
 from jaxtele.core._validate import boundary_jit
@@ -199,7 +201,7 @@ def with_horizon(model: IOCModel, horizon: int) -> IOCModel:
 # Dynamics and features
 
 
-def dynamics(dt):
+def dynamics(dt: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """A (10, 10), B (10, 3) of the module docstring for sampling period dt (traceable)."""
     dtype = jnp.result_type(dt, float)  # a Python float gives the default float width
     dt = jnp.asarray(dt, dtype)
@@ -211,13 +213,13 @@ def dynamics(dt):
     return A, B
 
 
-def initial_state(p0):
+def initial_state(p0: jax.Array) -> jax.Array:
     """State at rest at position p0 (3,) -> (10,)."""
     z = jnp.zeros(3, p0.dtype)
     return jnp.concatenate([p0, z, z, jnp.ones(1, p0.dtype)])
 
 
-def states_from_positions(positions, dt):
+def states_from_positions(positions: jax.Array, dt: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """positions (T, 3), dt () -> states (T, 10), actions (T-1, 3); starts at rest (see module doc)."""
     p = positions
     v = jnp.concatenate([jnp.zeros_like(p[:1]), (p[1:] - p[:-1]) / dt], axis=0)
@@ -226,12 +228,12 @@ def states_from_positions(positions, dt):
     return states, v[1:]
 
 
-def augment(state, goal):
+def augment(state: jax.Array, goal: jax.Array) -> jax.Array:
     """Goal-augmented state [s (10), g (3)] -> (13,) on which ``policy`` acts."""
     return jnp.concatenate([state, goal.astype(state.dtype)])
 
 
-def augmented_problem(model: IOCModel):
+def augmented_problem(model: IOCModel) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
     """(A_x (13, 13), B_x (13, 3), M_x (16, 16), P_H (13, 13), Sigma_x (13, 13)) on x = [s, g]."""
     n, m, ng = N_STATE, N_ACTION, N_POS
     dtype = model.M.dtype
@@ -300,7 +302,7 @@ def _step_log_likelihoods(model, positions, goal, dt):
     return _policy_logpdfs(_policy(model), states, actions, goal)
 
 
-def step_log_likelihoods(model: IOCModel, positions, goal, dt):
+def step_log_likelihoods(model: IOCModel, positions: ArrayLike, goal: ArrayLike, dt: ArrayLike) -> jax.Array:
     """log pi_k(a_k | s_k) for each step of positions (T, 3) under goal (3,) -> (T-1,)."""
     _checked(model)
     if _validate.is_concrete(positions, goal):
@@ -317,7 +319,7 @@ def _log_likelihood(model, demos, goals, dt):
     return jnp.mean(ll)
 
 
-def log_likelihood(model: IOCModel, demos, goals, dt):
+def log_likelihood(model: IOCModel, demos: ArrayLike, goals: ArrayLike, dt: ArrayLike) -> jax.Array:
     """Mean log-likelihood per action of demos (N, T, 3), each under its goal (N, 3) -> ()."""
     _checked(model)
     if _validate.is_concrete(demos, goals):
@@ -416,14 +418,14 @@ def _mixture_logliks(model, observed, goals, dt, horizons):
     return jax.vmap(lambda g: jax.vmap(lambda r: one(g, r))(idx))(goals)
 
 
-def goal_frame_rotation(start, goal):
+def goal_frame_rotation(start: jax.Array, goal: jax.Array) -> jax.Array:
     """R (3, 3) of goal's start -> goal frame: the plane rotation taking e1 to goal - start
     (``jaxtele.methods.predictors.plane_rotation``). start, goal: (3,)."""
     e1 = jnp.zeros_like(goal).at[0].set(1.0)
     return plane_rotation(e1, goal - start)
 
 
-def to_goal_frame(positions, start, goal):
+def to_goal_frame(positions: jax.Array, start: jax.Array, goal: jax.Array) -> tuple[jax.Array, jax.Array]:
     """positions (..., 3) in goal's start -> goal frame (module doc, "Goal frame"): R' (p - start)
     and the goal there, R' (goal - start) = (|goal - start|, 0, 0) up to rounding. start, goal:
     (3,). Returns (positions (..., 3), goal (3,)). Traceable; vmap over goals at the call site."""
@@ -470,8 +472,17 @@ def _mixture_posterior_path(model, observed, goals, dt, beta, horizons, temperat
 
 
 def goal_posterior_path(
-    model: IOCModel, observed, goals, dt, beta=0.0, *, horizons=None, temperature=1.0, smoothing=1.0, goal_frame=False
-):
+    model: IOCModel,
+    observed: ArrayLike,
+    goals: ArrayLike,
+    dt: ArrayLike,
+    beta: ArrayLike = 0.0,
+    *,
+    horizons: Sequence[int] | None = None,
+    temperature: ArrayLike = 1.0,
+    smoothing: ArrayLike = 1.0,
+    goal_frame: bool = False,
+) -> jax.Array:
     """Posterior after each prefix: observed (T, 3), goals (G, 3) -> (T, G); row t uses s_0..s_t.
     beta: () >= 0; horizons: None (the model's) or a sequence of ints, the durations marginalised
     (module doc, "Unknown duration"); temperature: () in (0, 1]; smoothing: () in (0, 1], the
@@ -490,17 +501,17 @@ def goal_posterior_path(
 
 def goal_posterior(
     model: IOCModel,
-    observed,
-    goals,
-    dt,
-    beta=0.0,
-    length=None,
+    observed: ArrayLike,
+    goals: ArrayLike,
+    dt: ArrayLike,
+    beta: ArrayLike = 0.0,
+    length: ArrayLike | None = None,
     *,
-    horizons=None,
-    temperature=1.0,
-    smoothing=1.0,
-    goal_frame=False,
-):
+    horizons: Sequence[int] | None = None,
+    temperature: ArrayLike = 1.0,
+    smoothing: ArrayLike = 1.0,
+    goal_frame: bool = False,
+) -> jax.Array:
     """P(g | observed) for each goal (paper 001 eq 10-11): observed (T, 3), goals (G, 3) -> (G,).
 
     log P(g | s_0..s_t) = -beta ||p_t - g|| + sum_k log pi_{k,g}(a_k | s_k), normalised over goals.
@@ -549,7 +560,7 @@ def _mixture_posterior(model, observed, goals, dt, beta, length, horizons, tempe
     return jax.nn.softmax(_mixture_total(cum, temperature) + distance_log_prior(last, goals, beta))
 
 
-def most_likely_intent(probs):
+def most_likely_intent(probs: ArrayLike) -> jax.Array:
     """I of eq 10: the probability of the most likely goal, probs (G,) -> (). argmax gives which goal."""
     return jnp.max(probs, axis=-1)
 
@@ -566,7 +577,15 @@ class IOCPredictorState(NamedTuple):
 
 
 def ioc_predictor(
-    model: IOCModel, goals, dt, beta=0.0, *, horizons=None, temperature=1.0, smoothing=1.0, goal_frame=False
+    model: IOCModel,
+    goals: ArrayLike,
+    dt: ArrayLike,
+    beta: ArrayLike = 0.0,
+    *,
+    horizons: Sequence[int] | None = None,
+    temperature: ArrayLike = 1.0,
+    smoothing: ArrayLike = 1.0,
+    goal_frame: bool = False,
 ) -> Predictor:
     """Streaming goal_posterior: Predictor(init, update) with update(state, position (3,)).
 
@@ -681,7 +700,7 @@ def _frame_predictor(model, goals, dt, beta, horizons, temperature, smoothing) -
 # Sampling
 
 
-def sample_trajectories(key, model: IOCModel, goal, s0, T: int):
+def sample_trajectories(key: jax.Array, model: IOCModel, goal: ArrayLike, s0: ArrayLike, T: int) -> jax.Array:
     """Sample positions (T, 3) from the maximum-entropy policy towards goal (3,), from state s0 (10,).
 
     Step t uses pi_min(t, horizon-1); s_{t+1} = A s_t + B a_t + w_t. T: static int >= 1. vmap over
@@ -814,7 +833,7 @@ def _own_horizon_logpdfs(pol: SoftPolicy, states, actions, goal, length):
     return ll, k < length - 1
 
 
-def causal_smooth(positions, rate):
+def causal_smooth(positions: jax.Array, rate: ArrayLike) -> jax.Array:
     """First-order causal low-pass of positions (T, D): q_0 = p_0, q_t = q_{t-1} + rate (p_t - q_{t-1});
     rate: () in (0, 1] (1: unchanged). Velocities and accelerations of q are what the predictor
     differences when ``smoothing`` is set (noisy samples make the backward differences of eq 7
@@ -829,7 +848,18 @@ def causal_smooth(positions, rate):
     return jnp.concatenate([positions[:1], out], axis=0)
 
 
-def fit(key, demos, goals, dt, n_iter, *, learning_rate=0.05, reg=1e-6, process_noise=0.0, lengths=None) -> IOCModel:
+def fit(
+    key: jax.Array,
+    demos: ArrayLike,
+    goals: ArrayLike,
+    dt: float,
+    n_iter: int,
+    *,
+    learning_rate: float = 0.05,
+    reg: float = 1e-6,
+    process_noise: float = 0.0,
+    lengths: ArrayLike | None = None,
+) -> IOCModel:
     """Learn M and M_F from demonstrations by maximum causal entropy (paper 001 III-B).
 
     key: PRNG key (initial Cholesky factors); demos: (N, T, 3) end-effector positions every dt,

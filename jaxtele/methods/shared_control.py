@@ -35,9 +35,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import cho_solve, expm
+from jax.typing import ArrayLike, DTypeLike
 
-from jaxtele.core import _validate as V
-from jaxtele.core import lqr
+from jaxtele.core import _validate, lqr
 from jaxtele.core import manifold as mf
 from jaxtele.core.numerics import safe_norm
 from jaxtele.methods.arbitration import Arbiter
@@ -73,22 +73,22 @@ PAPER_VARIANT_COV = 10.0
 _POS, _ROT = (0,), (1,)  # the parts of R3S3: position in, orientation out
 
 
-def operator_cov(sigma, dim: int = 3, *, name: str = "sigma"):
+def operator_cov(sigma: ArrayLike, dim: int = 3, *, name: str = "sigma") -> jax.Array:
     """The operator's confidence as a covariance (Fig. 3): sigma () -> sigma I (isotropic),
     (dim,) -> diag(sigma) (diagonal), (dim, dim) -> sigma itself (full, SPD). Returns (dim, dim).
     name: the caller's name of sigma, for the messages of a concrete bad value."""
     s = jnp.asarray(sigma)
-    if V.is_concrete(sigma):
+    if _validate.is_concrete(sigma):
         a = np.asarray(sigma, dtype=np.float64)
-        V.real_dtype(name, np.asarray(sigma).dtype)
+        _validate.real_dtype(name, np.asarray(sigma).dtype)
         if a.ndim == 0:
-            V.positive_float(name, float(a))
+            _validate.positive_float(name, float(a))
         elif a.shape == (dim,):
-            V.array(name, a, (dim,))
+            _validate.array(name, a, (dim,))
             if np.any(a <= 0):
                 raise ValueError(f"{name}: expected positive variances, got {a}")
         elif a.shape == (dim, dim):
-            V.spd(name, a)
+            _validate.spd(name, a)
         else:
             raise ValueError(f"{name}: expected (), ({dim},) or ({dim}, {dim}), got shape {a.shape}")
     s = s.astype(jnp.result_type(s, float))
@@ -99,12 +99,14 @@ def operator_cov(sigma, dim: int = 3, *, name: str = "sigma"):
     return s
 
 
-def identity_pose(dtype=jnp.float32):
+def identity_pose(dtype: DTypeLike = jnp.float32) -> jax.Array:
     """The origin of R^3 x S^3: (7,) [0, 0, 0, 1, 0, 0, 0]."""
     return jnp.asarray([0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0], dtype)
 
 
-def add_variant(gmm: mf.GMM, origin=None, cov=PAPER_VARIANT_COV, weight=0.5) -> mf.GMM:
+def add_variant(
+    gmm: mf.GMM, origin: ArrayLike | None = None, cov: ArrayLike = PAPER_VARIANT_COV, weight: ArrayLike = 0.5
+) -> mf.GMM:
     """The task model with the variant Gaussian N(origin, cov I_6) appended (paper 002 Sec. IV-C).
 
     gmm: a ``jaxtele.core.manifold.GMM`` on R3S3 (K components); origin: (7,) pose (default the task-frame
@@ -116,11 +118,11 @@ def add_variant(gmm: mf.GMM, origin=None, cov=PAPER_VARIANT_COV, weight=0.5) -> 
     origin = identity_pose(dtype) if origin is None else jnp.asarray(origin, dtype)
     c = jnp.asarray(cov, dtype)
     c = c * jnp.eye(6, dtype=dtype) if c.ndim == 0 else c
-    if V.is_concrete(weight):
+    if _validate.is_concrete(weight):
         w = float(weight)
         if not 0.0 < w < 1.0:
             raise ValueError(f"weight: expected a prior in (0, 1), got {weight!r}")
-        V.spd("cov", np.asarray(c))
+        _validate.spd("cov", np.asarray(c))
     w = jnp.asarray(weight, dtype)
     return mf.GMM(
         jnp.concatenate([gmm.weights * (1.0 - w), w[None]]),
@@ -129,13 +131,23 @@ def add_variant(gmm: mf.GMM, origin=None, cov=PAPER_VARIANT_COV, weight=0.5) -> 
     )
 
 
-def automation(gmm: mf.GMM, position, *, tol=None, max_iter=50):
+def automation(
+    gmm: mf.GMM, position: ArrayLike, *, tol: float | None = None, max_iter: int = 50
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """N_A = P(q | x = position) by GMR on R3S3 (eq 4-7): gmm on R3S3, position (3,) in the model's
     frame. Returns (mu_A (4,), Sigma_A (3, 3), n_iter)."""
     return mf.gmr(mf.R3S3, gmm.weights, gmm.means, gmm.covs, position, _POS, _ROT, tol=tol, max_iter=max_iter)
 
 
-def automation_in_frame(gmm: mf.GMM, frame_pos, frame_quat, position, *, tol=None, max_iter=50):
+def automation_in_frame(
+    gmm: mf.GMM,
+    frame_pos: ArrayLike,
+    frame_quat: ArrayLike,
+    position: ArrayLike,
+    *,
+    tol: float | None = None,
+    max_iter: int = 50,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """N_A for a model learned in a task frame (the collimator's), at a world position.
 
     frame_pos (3,), frame_quat (4,): the task frame in the world; position: (3,) world. The position
@@ -150,7 +162,15 @@ def automation_in_frame(gmm: mf.GMM, frame_pos, frame_quat, position, *, tol=Non
     return mf.quat_mul(frame_quat, q), cov, it
 
 
-def ssc(mean_a, cov_a, mean_h, cov_h, *, tol=None, max_iter=50):
+def ssc(
+    mean_a: ArrayLike,
+    cov_a: ArrayLike,
+    mean_h: ArrayLike,
+    cov_h: ArrayLike,
+    *,
+    tol: float | None = None,
+    max_iter: int = 50,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """State shared control (Sec. III-B1): N_d = N_A N_H on S^3 (Table I product).
 
     mean_a, mean_h: (4,) quaternions; cov_a, cov_h: (3, 3) in their own tangent spaces.
@@ -161,17 +181,17 @@ def ssc(mean_a, cov_a, mean_h, cov_h, *, tol=None, max_iter=50):
     return mf.product(mf.S3, means, covs, tol=tol, max_iter=max_iter)
 
 
-def ssc_alpha(q_d, cov_d, mean_h, cov_h):
+def ssc_alpha(q_d: ArrayLike, cov_d: ArrayLike, mean_h: ArrayLike, cov_h: ArrayLike) -> jax.Array:
     """The automation's share of the SSC product, 1 - tr(Sigma_d Lambda_H) / 3 in [0, 1] (Lambda_H
     transported to q_d): 0 when the operator's command passes unchanged, 1 when the automation's
     does; with isotropic covariances it is the weight of mu_A in the product. () summary only.
     q_d, mean_h: (4,) quaternions; cov_d: (3, 3); cov_h: (3, 3) positive-definite. Concrete
     inputs are validated (ValueError naming the argument)."""
-    if V.is_concrete(q_d, cov_d, mean_h, cov_h):
+    if _validate.is_concrete(q_d, cov_d, mean_h, cov_h):
         for name, q in (("q_d", q_d), ("mean_h", mean_h)):
-            V.array(name, q, (4,))
-        V.array("cov_d", cov_d, (3, 3))
-        V.spd("cov_h", V.array("cov_h", cov_h, (3, 3)))
+            _validate.array(name, q, (4,))
+        _validate.array("cov_d", cov_d, (3, 3))
+        _validate.spd("cov_h", _validate.array("cov_h", cov_h, (3, 3)))
     A = mf.transport_matrix(mf.S3, mean_h, q_d)
     cov_h = jnp.asarray(cov_h)
     lam_h = A @ cho_solve((jnp.linalg.cholesky(cov_h), True), jnp.eye(3, dtype=cov_h.dtype)) @ A.T
@@ -179,6 +199,18 @@ def ssc_alpha(q_d, cov_d, mean_h, cov_h):
 
 
 # ----------------------------------------------------------------------------- HSC
+
+
+def _check_weights(name: str, x, dim: int, expected: str, *, strict: bool = True) -> None:
+    """A concrete weight of ``_matrix``'s forms: () or (dim,) entries > 0 (>= 0 unless strict),
+    or a (dim, dim) matrix, SPD when strict; ValueError naming ``name`` and ``expected``."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim < 2:
+        low = np.broadcast_to(a, (dim,))
+        if np.any(low <= 0 if strict else low < 0):
+            raise ValueError(f"{name}: expected {expected}, got {a}")
+    elif strict:
+        _validate.spd(name, a)
 
 
 def _matrix(x, dim, dtype):
@@ -190,24 +222,17 @@ def _matrix(x, dim, dtype):
     return x
 
 
-def hsc_system(inertia, damping, dt, dim: int = 3):
+def hsc_system(inertia: ArrayLike, damping: ArrayLike, dt: ArrayLike, dim: int = 3) -> tuple[jax.Array, jax.Array]:
     """Eq 9 discretised by a zero-order hold at dt: state [e, e_dot] (2 dim,), control u (dim,).
 
     inertia M and damping C: () , (dim,) (diagonal) or (dim, dim), M positive-definite, C PSD;
     dt: () > 0. Continuous A_c = [[0, I], [0, -M^-1 C]], B_c = [[0], [M^-1]]. Returns A (2 dim, 2 dim),
     B (2 dim, dim).
     """
-    if V.is_concrete(inertia, damping, dt):
-        V.positive_float("dt", dt)
-        m = np.asarray(inertia, dtype=np.float64)
-        if m.ndim < 2:
-            if np.any(np.broadcast_to(m, (dim,)) <= 0):
-                raise ValueError(f"inertia: expected positive values, got {m}")
-        else:
-            V.spd("inertia", m)
-        c = np.asarray(damping, dtype=np.float64)
-        if c.ndim < 2 and np.any(np.broadcast_to(c, (dim,)) < 0):
-            raise ValueError(f"damping: expected non-negative values, got {c}")
+    if _validate.is_concrete(inertia, damping, dt):
+        _validate.positive_float("dt", dt)
+        _check_weights("inertia", inertia, dim, "positive values")
+        _check_weights("damping", damping, dim, "non-negative values", strict=False)
     inertia, damping, dt = jnp.asarray(inertia), jnp.asarray(damping), jnp.asarray(dt)
     dtype = jnp.result_type(inertia, damping, dt, float)
     return _hsc_system(_matrix(inertia, dim, dtype), _matrix(damping, dim, dtype), jnp.asarray(dt, dtype))
@@ -225,7 +250,7 @@ def _hsc_system(M, C, dt):
     return e[: 2 * d, : 2 * d], e[: 2 * d, 2 * d :]
 
 
-def hsc_gain(cov_a, r_h, A, B, *, n_iter=40):
+def hsc_gain(cov_a: ArrayLike, r_h: ArrayLike, A: ArrayLike, B: ArrayLike, *, n_iter: int = 40) -> jax.Array:
     """The LQR gain of eq 13 on the system (A, B) of ``hsc_system``: state cost
     Q = blockdiag(Sigma_A^-1, 0), control cost R_H; P = lqr.dare(A, B, Q, R_H) and
     K = (R_H + B'PB)^-1 B'PA, so that u = -K [e; e_dot] minimises the cost.
@@ -234,20 +259,19 @@ def hsc_gain(cov_a, r_h, A, B, *, n_iter=40):
     """
     cov_a = jnp.asarray(cov_a)
     d = cov_a.shape[-1]
-    if V.is_concrete(cov_a, r_h):
-        V.spd("cov_a", cov_a)
-        r = np.asarray(r_h, dtype=np.float64)
-        if r.ndim < 2:
-            if np.any(np.broadcast_to(r, (d,)) <= 0):
-                raise ValueError(f"r_h: expected positive control costs, got {r}")
-        else:
-            V.spd("r_h", r)
-        V.array("A", A, (2 * d, 2 * d))
-        V.array("B", B, (2 * d, d))
+    if _validate.is_concrete(cov_a, r_h):
+        _validate.spd("cov_a", cov_a)
+        _check_weights("r_h", r_h, d, "positive control costs")
+        _validate.array("A", A, (2 * d, 2 * d))
+        _validate.array("B", B, (2 * d, d))
     r_h, A, B = jnp.asarray(r_h), jnp.asarray(A), jnp.asarray(B)
     dtype = jnp.result_type(cov_a, r_h, A, B, float)
     return _hsc_gain(
-        cov_a.astype(dtype), _matrix(r_h, d, dtype), A.astype(dtype), B.astype(dtype), V.positive_int("n_iter", n_iter)
+        cov_a.astype(dtype),
+        _matrix(r_h, d, dtype),
+        A.astype(dtype),
+        B.astype(dtype),
+        _validate.positive_int("n_iter", n_iter),
     )
 
 
@@ -261,7 +285,9 @@ def _hsc_gain(cov_a, R, A, B, n_iter):
     return cho_solve((jnp.linalg.cholesky(0.5 * (H + H.T)), True), B.T @ P @ A)
 
 
-def hsc_gain_isotropic(cov_a, r_h, A, B, *, n_iter=12, smooth=False):
+def hsc_gain_isotropic(
+    cov_a: ArrayLike, r_h: ArrayLike, A: ArrayLike, B: ArrayLike, *, n_iter: int = 12, smooth: bool = False
+) -> jax.Array:
     """``hsc_gain`` for an isotropic interface and a diagonal R_H, without a 6 x 6 Riccati solve.
 
     With A = a (x) I_3, B = b (x) I_3 (``hsc_system`` of scalar inertia and damping) and R_H =
@@ -286,13 +312,13 @@ def hsc_gain_isotropic(cov_a, r_h, A, B, *, n_iter=12, smooth=False):
     results already computed with it).
     """
     cov_a, r_h, A, B = jnp.asarray(cov_a), jnp.asarray(r_h), jnp.asarray(A), jnp.asarray(B)
-    if V.is_concrete(cov_a, r_h, A, B):
-        V.spd("cov_a", cov_a)
-        V.array("r_h", r_h, (3,))
+    if _validate.is_concrete(cov_a, r_h, A, B):
+        _validate.spd("cov_a", cov_a)
+        _validate.array("r_h", r_h, (3,))
         if np.any(np.asarray(r_h) <= 0):
             raise ValueError(f"r_h: expected positive control costs, got {np.asarray(r_h)}")
-        V.array("A", A, (6, 6))
-        V.array("B", B, (6, 3))
+        _validate.array("A", A, (6, 6))
+        _validate.array("B", B, (6, 3))
         a, b = np.asarray(A, np.float64), np.asarray(B, np.float64)
         iso_a = np.kron(a[::3, ::3], np.eye(3))
         iso_b = np.kron(b[::3, :1], np.eye(3))
@@ -301,7 +327,11 @@ def hsc_gain_isotropic(cov_a, r_h, A, B, *, n_iter=12, smooth=False):
     dtype = jnp.result_type(cov_a, r_h, A, B, float)
     core = _hsc_gain_iso_smooth if smooth else _hsc_gain_iso
     return core(
-        cov_a.astype(dtype), r_h.astype(dtype), A.astype(dtype), B.astype(dtype), V.positive_int("n_iter", n_iter)
+        cov_a.astype(dtype),
+        r_h.astype(dtype),
+        A.astype(dtype),
+        B.astype(dtype),
+        _validate.positive_int("n_iter", n_iter),
     )
 
 
@@ -387,7 +417,7 @@ def _hsc_gain_iso_smooth(cov_a, r_h, A, B, n_iter):
     return jnp.concatenate([fp * scale, fd * scale], axis=1)
 
 
-def hsc_torque(K, mean_a, q_s, omega_s=None):
+def hsc_torque(K: ArrayLike, mean_a: ArrayLike, q_s: ArrayLike, omega_s: ArrayLike | None = None) -> jax.Array:
     """Eq 14: u_A = -K [e; e_dot] with e = -Log_{q_s}(mu_A) (the interface's error from mu_A, read
     at q_s) and e_dot = omega_s (the interface's velocity in the same coordinates, default 0).
 
@@ -398,7 +428,7 @@ def hsc_torque(K, mean_a, q_s, omega_s=None):
     return -K @ jnp.concatenate([e, w])
 
 
-def fighting(torques, velocities, dt):
+def fighting(torques: ArrayLike, velocities: ArrayLike, dt: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """How much the operator fights the haptic assistance: the work done against it,
     sum_t max(0, -u_t . v_t) dt, and the integral sum_t |u_t| dt over the steps where the operator
     moves against it (u_t . v_t < 0). torques, velocities: (T, 3) in the same coordinates; dt: ().
@@ -437,7 +467,7 @@ def _pick(belief, assist: mf.Gaussian):
     return assist.mean[g], assist.cov[g]
 
 
-def ssc_arbiter(sigma_h=PAPER_SIGMA_H, *, tol=None, max_iter=50) -> Arbiter:
+def ssc_arbiter(sigma_h: ArrayLike = PAPER_SIGMA_H, *, tol: float | None = None, max_iter: int = 50) -> Arbiter:
     """SSC as an Arbiter: update(state, belief, operator_cmd (7,) [pos, quat], assist, position=None)
     -> (state, command (7,), alpha ()).
 
@@ -447,8 +477,8 @@ def ssc_arbiter(sigma_h=PAPER_SIGMA_H, *, tol=None, max_iter=50) -> Arbiter:
     ``operator_cov``'s sigma; tol None or > 0; max_iter int >= 1 (ValueError naming the argument)."""
     cov_h = operator_cov(sigma_h, name="sigma_h")
     if tol is not None:
-        V.number("tol", tol, 0.0, open_low=True)
-    max_iter = V.positive_int("max_iter", max_iter)
+        _validate.number("tol", tol, 0.0, open_low=True)
+    max_iter = _validate.positive_int("max_iter", max_iter)
 
     def init(operator_cmd):
         return SSCState(jnp.zeros((), jnp.int32))
@@ -471,7 +501,7 @@ class HSCState(NamedTuple):
     velocity: jax.Array  # (3,) the interface velocity estimate used for it
 
 
-def hsc_arbiter(r_h=PAPER_R_H, *, inertia, damping, dt) -> Arbiter:
+def hsc_arbiter(r_h: ArrayLike = PAPER_R_H, *, inertia: ArrayLike, damping: ArrayLike, dt: float) -> Arbiter:
     """HSC as an Arbiter: update(state, belief, operator_cmd (7,) [pos, quat], assist, position=None)
     -> (state, command (7,), alpha ()).
 

@@ -53,11 +53,10 @@ from scipy import stats
 from jaxtele.core import manifold as mf
 from jaxtele.core.static import FrozenMap
 from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import shared_control as sc
-from jaxtele.recipes import builders as B
+from jaxtele.recipes import builders
 from jaxtele.sim import collimator as col
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
@@ -120,7 +119,7 @@ def phase_summaries(m: dict) -> dict:
     for p in PHASES:
         done = np.asarray(m[f"phase_{p}_complete"], bool)
         if done.any():
-            out[f"phase_{p}_completed"] = R.mean_ci(np.asarray(m[f"phase_{p}"], float)[done])
+            out[f"phase_{p}_completed"] = results.mean_ci(np.asarray(m[f"phase_{p}"], float)[done])
     return out
 
 
@@ -192,7 +191,7 @@ def fit(key, demos_table, model_table, task):
         )
     t0 = time.perf_counter()
     k_demo, k_fit = jax.random.split(key)
-    B.say(f"recording {demos_table.n_demos} demonstrations at P0 (kinematic pose plant) ...")
+    builders.say(f"recording {demos_table.n_demos} demonstrations at P0 (kinematic pose plant) ...")
     x, success = demonstrations(
         k_demo, task, demos_table.n_demos, keep_radius=model_table.keep_radius, stride=model_table.stride
     )
@@ -201,7 +200,7 @@ def fit(key, demos_table, model_table, task):
             f"demonstrations: only {x.shape[0]} poses near the cap from {int(success.sum())} completed "
             f"demonstrations; expected at least {10 * model_table.n_components}"
         )
-    B.say(
+    builders.say(
         f"  {int(success.sum())} / {success.size} completed, {x.shape[0]} poses; fitting the GMM on R3 x S3 "
         f"(K = {model_table.n_components} + the variant) ..."
     )
@@ -307,15 +306,11 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     """The collimator experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
     cfg = cfg.replace(physics="kinematic")
-    cfg, n_trials, seed, say = B.start_run(
-        cfg,
-        n_trials,
-        seed,
-        out,
-        print_fn,
+    banner = (
         f"collimator: {cfg.demos.n_demos} demonstrations at P0, the GMM on R3 x S3, "
-        f"MAN / HSC / SSC at {', '.join(cfg.task.locations)} (kinematic pose plant)",
+        f"MAN / HSC / SSC at {', '.join(cfg.task.locations)} (kinematic pose plant)"
     )
+    cfg, n_trials, seed, say = builders.start_run(cfg, n_trials, seed, out, print_fn, banner)
     locations = tuple(cfg.task.locations)
     if not locations or any(loc not in col.LOCATIONS for loc in locations):
         raise ValueError(
@@ -332,13 +327,13 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
                 loop, values, keys, batch_size=cfg.batch_size, progress=f"collimator {g}" if progress else None
             )
             m = {k: v for k, v in m.items() if k != "cost"}
-            trials[g], summaries[g] = m, {**R.summarize(m), **phase_summaries(m)}
+            trials[g], summaries[g] = m, {**results.summarize(m), **phase_summaries(m)}
     t2 = table_ii(trials, locations)
     fighting = {
         loc: {k: summaries[f"{loc}/HSC"][k] for k in ("fight_impulse", "fight_work", "assist_impulse")}
         for loc in locations
     }
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     res.update(
         metrics=summaries,
         tests=[],
@@ -356,7 +351,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     res["wall_seconds"] = time.perf_counter() - t0
     if out is not None:
         res["out"] = str(
-            R.write_run(
+            results.write_run(
                 out, cfg.name, res, trials, {"fig6_phase_durations.png": functools.partial(fig6, trials, locations)}
             )
         )

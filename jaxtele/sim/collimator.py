@@ -143,7 +143,7 @@ import mujoco
 import numpy as np
 from jax import lax
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core import manifold as mf
 from jaxtele.core.numerics import safe_norm
 from jaxtele.core.tphsmm import Frames
@@ -365,20 +365,20 @@ def collimator(
     task frame the collimator frame."""
     if location not in LOCATIONS:
         raise ValueError(f"location: expected one of {LOCATIONS}, got {location!r}")
-    V.positive_float("timeout", timeout)
-    V.positive_float("location_jitter", location_jitter, strict=False)
-    V.positive_float("zone_radius", zone_radius)
-    park = tuple(float(x) for x in V.array("park", np.asarray(park, float), (3,)))
+    _validate.positive_float("timeout", timeout)
+    _validate.positive_float("location_jitter", location_jitter, strict=False)
+    _validate.positive_float("zone_radius", zone_radius)
+    park = tuple(float(x) for x in _validate.array("park", np.asarray(park, float), (3,)))
     if not isinstance(pose, PoseParams):
         raise ValueError(f"pose: expected PoseParams, got {type(pose).__name__}")
     for name, v in zip(pose._fields, pose):
         if name == "hsc_substeps":
-            V.positive_int("pose.hsc_substeps", v)
+            _validate.positive_int("pose.hsc_substeps", v)
         elif name == "hsc_yield":
             if not 0.0 <= float(v) <= 1.0:
                 raise ValueError(f"pose.hsc_yield: expected a value in [0, 1], got {v!r}")
         else:
-            V.positive_float(
+            _validate.positive_float(
                 f"pose.{name}",
                 v,
                 strict=name not in ("tilt_std", "yaw_std", "rot_motor_noise", "demo_std", "wrist_damping"),
