@@ -1,5 +1,6 @@
 """Maximum-entropy inverse LQR goal prediction (paper 001 eq 1-11) and the baseline predictors."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -542,3 +543,94 @@ def test_posterior_compiles_once_per_shape(true_model, data):
     )
     assert not np.allclose(p[0], p[1])
     assert_compiles_once(ioc.policy, (true_model,), (other,))
+
+
+class TestJitAndEager(chex.TestCase):
+    """The public functions, traced under jit and run eagerly, against float64 NumPy (the module
+    docstring's equations, ``reference.soft_lqr_step_logliks``), with the docstrings' shapes."""
+
+    def setUp(self):
+        super().setUp()
+        self.model = generating_model()
+        rng = np.random.default_rng(40)
+        self.trajs = np.cumsum(rng.normal(scale=0.05, size=(2, T, 3)), axis=1)
+
+    def _steps(self, traj, goal):
+        m = self.model
+        return reference.soft_lqr_step_logliks(m.M, m.M_F, m.A, m.B, traj, goal, DT, m.horizon)
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_dynamics_states_and_augmentation(self):
+        A, B = self.variant(ioc.dynamics)(DT)
+        chex.assert_shape([A, B], [(10, 10), (10, 3)])
+        p = self.trajs[0]
+        states, actions = self.variant(ioc.states_from_positions)(jnp.asarray(p), DT)
+        chex.assert_shape([states, actions], [(T, 10), (T - 1, 3)])
+        v = np.vstack([np.zeros(3), np.diff(p, axis=0) / DT])
+        acc = np.vstack([np.zeros(3), np.diff(v, axis=0) / DT])
+        np.testing.assert_allclose(states, np.hstack([p, v, acc, np.ones((T, 1))]), rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(actions, v[1:], rtol=1e-12, atol=1e-12)
+        # p+ = p + dt a, v+ = a, acc+ = (a - v) / dt: the finite differences, exactly
+        s = np.hstack([p, v, acc, np.ones((T, 1))])
+        np.testing.assert_allclose(s[:-1] @ np.asarray(A).T + v[1:] @ np.asarray(B).T, s[1:], rtol=1e-10, atol=1e-10)
+        s0 = self.variant(ioc.initial_state)(jnp.asarray(p[0]))
+        np.testing.assert_array_equal(s0, np.r_[p[0], np.zeros(6), 1.0])
+        x = self.variant(ioc.augment)(s0, jnp.asarray(GOALS[1]))
+        np.testing.assert_array_equal(x, np.r_[p[0], np.zeros(6), 1.0, GOALS[1]])
+        A_x, B_x, M_x, P_H, S_x = self.variant(ioc.augmented_problem)(self.model)
+        chex.assert_shape([A_x, B_x, M_x, P_H, S_x], [(13, 13), (13, 3), (16, 16), (13, 13), (13, 13)])
+        # the terminal cost of x = [s, g] is (s[:9] - [g, 0, 0])' M_F (...)
+        xg = np.r_[s[-1], GOALS[2]]
+        dev = s[-1, :9] - np.r_[GOALS[2], np.zeros(6)]
+        assert float(xg @ np.asarray(P_H) @ xg) == pytest.approx(dev @ np.asarray(self.model.M_F) @ dev, rel=1e-12)
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_likelihoods_and_posteriors(self):
+        m, traj, beta = self.model, self.trajs[1], 0.4
+        steps = np.stack([self._steps(traj, g) for g in GOALS])  # (G, T-1)
+        got = self.variant(ioc.step_log_likelihoods)(m, jnp.asarray(traj), jnp.asarray(GOALS[0]), DT)
+        chex.assert_shape(got, (T - 1,))
+        np.testing.assert_allclose(got, steps[0], rtol=1e-9, atol=1e-9)
+        goals = GOALS[[0, 2]]
+        ll = self.variant(ioc.log_likelihood)(m, jnp.asarray(self.trajs), jnp.asarray(goals), DT)
+        chex.assert_shape(ll, ())
+        want = np.mean([self._steps(t, g) for t, g in zip(self.trajs, goals)])
+        assert float(ll) == pytest.approx(want, rel=1e-9)
+
+        def ref(k):
+            return reference.softmax(steps[:, :k].sum(axis=1) - beta * np.linalg.norm(traj[k] - GOALS, axis=1))
+
+        post = self.variant(ioc.goal_posterior)(m, jnp.asarray(traj), jnp.asarray(GOALS), DT, beta)
+        chex.assert_shape(post, (len(GOALS),))
+        np.testing.assert_allclose(post, ref(T - 1), rtol=1e-9, atol=1e-14)
+        path = self.variant(ioc.goal_posterior_path)(m, jnp.asarray(traj), jnp.asarray(GOALS), DT, beta)
+        chex.assert_shape(path, (T, len(GOALS)))
+        for k in (0, 3, T - 1):
+            np.testing.assert_allclose(path[k], ref(k), rtol=1e-9, atol=1e-14)
+        top = self.variant(ioc.most_likely_intent)(jnp.asarray(path))
+        np.testing.assert_array_equal(top, np.asarray(path).max(axis=-1))
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_goal_frame_smoothing_and_sampling(self):
+        p, start, goal = self.trajs[0], self.trajs[0][0], GOALS[3]
+        R = self.variant(ioc.goal_frame_rotation)(jnp.asarray(start), jnp.asarray(goal))
+        chex.assert_shape(R, (3, 3))
+        np.testing.assert_allclose(np.asarray(R).T @ np.asarray(R), np.eye(3), atol=1e-12)
+        assert float(np.linalg.det(np.asarray(R))) == pytest.approx(1.0, abs=1e-12)
+        local, g = self.variant(ioc.to_goal_frame)(jnp.asarray(p), jnp.asarray(start), jnp.asarray(goal))
+        chex.assert_shape([local, g], [(T, 3), (3,)])
+        np.testing.assert_allclose(g, [np.linalg.norm(goal - start), 0.0, 0.0], atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(local, axis=1), np.linalg.norm(p - start, axis=1), rtol=1e-12)
+        q = self.variant(ioc.causal_smooth)(jnp.asarray(p), 0.3)
+        want = [p[0]]
+        for x in p[1:]:
+            want.append(want[-1] + 0.3 * (x - want[-1]))
+        np.testing.assert_allclose(q, np.array(want), rtol=1e-12, atol=1e-14)
+        s0 = ioc.initial_state(jnp.asarray(start))
+        draw = self.variant(ioc.sample_trajectories, static_argnums=4)
+        x = draw(jax.random.PRNGKey(5), self.model, jnp.asarray(goal), s0, T)
+        chex.assert_shape(x, (T, 3))
+        np.testing.assert_allclose(
+            x, ioc.sample_trajectories(jax.random.PRNGKey(5), self.model, goal, s0, T), rtol=1e-10
+        )
+        np.testing.assert_allclose(x[0], start, atol=1e-12)

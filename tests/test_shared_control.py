@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.linalg
+from scipy.spatial.transform import Rotation
 
 from jaxtele.core import manifold as mf
 from jaxtele.methods import shared_control as sc
@@ -136,6 +137,45 @@ def test_isotropic_hsc_gain_equals_the_full_dare():
         sc.hsc_gain_isotropic(cov_a, np.asarray(sc.PAPER_R_H), A2, B2)
     with pytest.raises(ValueError, match="r_h"):
         sc.hsc_gain_isotropic(cov_a, np.array([1.0, -1.0, 1.0]), A, B)
+
+
+def test_interface_and_control_costs_are_refused_naming_the_argument():
+    """hsc_system's inertia (positive, SPD when full) and damping (non-negative), hsc_gain's R_H
+    (positive, SPD when full), in each of their forms."""
+    for bad in (0.0, -0.05, [0.05, 0.0, 0.05], np.diag([1.0, -1.0, 1.0])):
+        with pytest.raises(ValueError, match="inertia"):
+            sc.hsc_system(bad, 0.5, 0.02)
+    for bad in (-0.1, [0.5, -0.5, 0.5]):
+        with pytest.raises(ValueError, match="damping: expected non-negative values"):
+            sc.hsc_system(0.05, bad, 0.02)
+    A, B = sc.hsc_system(0.05, 0.0, 0.02)  # no damping is an interface too
+    np.testing.assert_allclose(A[:3, 3:], 0.02 * np.eye(3), rtol=1e-12)
+    for bad in (0.0, [75.0, 0.0, 150.0], -np.eye(3)):
+        with pytest.raises(ValueError, match="r_h"):
+            sc.hsc_gain(0.01 * np.eye(3), bad, A, B)
+
+
+def test_isotropic_gain_converges_by_default_over_the_interfaces_ranges():
+    """The loop's gain (hsc_gain_isotropic's default doubling steps) against scipy's DARE at the
+    corners of the master's inertia / damping ranges (``recipes.collimator.OUR_VALUES``) and from a
+    confident to the variant's wide Sigma_A; 12 steps are not enough at the well damped corner."""
+    r = np.asarray(sc.PAPER_R_H)
+    worst12 = 0.0
+    for inertia in (0.025, 0.1):
+        for damping in (0.25, 1.0):
+            A, B = sc.hsc_system(inertia, damping, 0.02)
+            A_ref, B_ref = _np_zoh(inertia * np.eye(3), damping * np.eye(3), 0.02)
+            for s in (1e-3, 1.0, 10.0, 20.0):
+                Q = np.zeros((6, 6))
+                Q[:3, :3] = np.eye(3) / s
+                P = scipy.linalg.solve_discrete_are(A_ref, B_ref, Q, np.diag(r))
+                K_ref = np.linalg.solve(np.diag(r) + B_ref.T @ P @ B_ref, B_ref.T @ P @ A_ref)
+                scale = np.abs(K_ref).max()
+                K = np.asarray(sc.hsc_gain_isotropic(s * np.eye(3), r, A, B))
+                np.testing.assert_allclose(K / scale, K_ref / scale, atol=1e-8, err_msg=f"{inertia} {damping} {s}")
+                K12 = np.asarray(sc.hsc_gain_isotropic(s * np.eye(3), r, A, B, n_iter=12))
+                worst12 = max(worst12, np.abs(K12 - K_ref).max() / scale)
+    assert worst12 > 0.01
 
 
 def test_smooth_isotropic_gain_differentiates_through_repeated_eigenvalues():
@@ -326,3 +366,91 @@ def test_ssc_and_hsc_assist_toward_the_most_probable_of_several_goals():
         s1, _, _ = hsc_arb.update(hsc_arb.init(cmd), belief, cmd, assist)
         K = sc.hsc_gain(covs[g], sc.PAPER_R_H, A, B)
         np.testing.assert_allclose(s1.torque, sc.hsc_torque(K, means[g], q_h), atol=1e-8)
+
+
+def _np_log_s3(base, q):
+    """Log_base(q) in the S^3 coordinates of ``jaxtele.core.manifold`` (body frame, half the rotation
+    vector), by scipy: rotvec(base^-1 q) / 2."""
+    to = lambda x: Rotation.from_quat([x[1], x[2], x[3], x[0]])
+    return 0.5 * (to(base).inv() * to(q)).as_rotvec()
+
+
+class TestJitAndEager(chex.TestCase):
+    """The public functions, traced under jit and run eagerly, against float64 references (scipy's
+    rotations, expm and DARE, NumPy), with the docstrings' shapes."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_operator_cov_ssc_and_its_alpha(self):
+        cov = self.variant(sc.operator_cov)(jnp.asarray(sc.PAPER_SIGMA_H))
+        chex.assert_shape(cov, (3, 3))
+        np.testing.assert_array_equal(cov, np.diag(sc.PAPER_SIGMA_H))
+        rng = np.random.default_rng(30)
+        q_a, q_h = _quat(rng), _quat(rng)
+        a, h = 0.02, 0.06
+        q, c, _ = self.variant(sc.ssc)(q_a, a * np.eye(3), q_h, h * np.eye(3))
+        chex.assert_shape([q, c], [(4,), (3, 3)])
+        # isotropic: the point a / (a + h) of the way from mu_A to mu_H, covariance (1/a + 1/h)^-1 I
+        np.testing.assert_allclose(_np_log_s3(q_a, q), a / (a + h) * _np_log_s3(q_a, q_h), atol=1e-9)
+        np.testing.assert_allclose(c, np.eye(3) / (1 / a + 1 / h), rtol=1e-8, atol=1e-15)
+        alpha = self.variant(sc.ssc_alpha)(q, c, q_h, h * np.eye(3))
+        chex.assert_shape(alpha, ())
+        assert float(alpha) == pytest.approx(h / (a + h), rel=1e-8)
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_hsc_system_gains_torque_and_fighting(self):
+        rng = np.random.default_rng(31)
+        A, B = self.variant(sc.hsc_system)(0.05, 0.5, 0.02)
+        chex.assert_shape([A, B], [(6, 6), (6, 3)])
+        A_ref, B_ref = _np_zoh(0.05 * np.eye(3), 0.5 * np.eye(3), 0.02)
+        np.testing.assert_allclose(A, A_ref, atol=1e-12)
+        np.testing.assert_allclose(B, B_ref, atol=1e-12)
+        L = rng.normal(size=(3, 3)) * 0.05
+        cov_a = L @ L.T + 1e-3 * np.eye(3)
+        R = np.diag(sc.PAPER_R_H)
+        Q = np.zeros((6, 6))
+        Q[:3, :3] = np.linalg.inv(cov_a)
+        P = scipy.linalg.solve_discrete_are(A_ref, B_ref, Q, R)
+        K_ref = np.linalg.solve(R + B_ref.T @ P @ B_ref, B_ref.T @ P @ A_ref)
+        K = self.variant(sc.hsc_gain)(cov_a, np.asarray(sc.PAPER_R_H), A, B)
+        chex.assert_shape(K, (3, 6))
+        np.testing.assert_allclose(K, K_ref, rtol=1e-7, atol=1e-10)
+        iso = self.variant(lambda c, r, a, b: sc.hsc_gain_isotropic(c, r, a, b, n_iter=24))
+        np.testing.assert_allclose(iso(cov_a, np.asarray(sc.PAPER_R_H), A, B), K_ref, rtol=1e-7, atol=1e-10)
+        q_a, w = _quat(rng), rng.normal(size=3)
+        q_s = np.asarray(mf.exp(S3, q_a, np.array([0.03, -0.02, 0.05])))
+        u = self.variant(sc.hsc_torque)(K_ref, q_a, q_s, w)
+        chex.assert_shape(u, (3,))
+        np.testing.assert_allclose(u, -K_ref @ np.r_[-_np_log_s3(q_s, q_a), w], rtol=1e-9, atol=1e-12)
+        tau, vel = rng.normal(size=(20, 3)), rng.normal(size=(20, 3))
+        work, impulse = self.variant(sc.fighting)(tau, vel, 0.02)
+        chex.assert_shape([work, impulse], [(), ()])
+        against = np.sum(tau * vel, axis=1) < 0
+        assert float(work) == pytest.approx(-0.02 * np.sum(tau[against] * vel[against]), rel=1e-12)
+        assert float(impulse) == pytest.approx(0.02 * np.linalg.norm(tau[against], axis=1).sum(), rel=1e-12)
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_variant_and_the_automation_in_a_frame(self):
+        rng = np.random.default_rng(32)
+        mean = np.concatenate([[0.1, 0.0, 0.05], _quat(rng)])
+        gmm = mf.GMM(np.ones(1), mean[None], (1e-3 * np.eye(6))[None])
+        np.testing.assert_array_equal(sc.identity_pose(jnp.float64), [0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+        model = self.variant(sc.add_variant)(gmm, mean, 10.0, 0.3)  # the variant on the skill's mean
+        chex.assert_shape([model.weights, model.means, model.covs], [(2,), (2, 7), (2, 6, 6)])
+        np.testing.assert_allclose(model.weights, [0.7, 0.3], rtol=1e-15)
+        np.testing.assert_array_equal(model.covs[1], 10.0 * np.eye(6))
+        # at the shared mean's position: the shared orientation, the covariances mixed by the
+        # responsibilities of the position marginals N(0; s I_3) = (2 pi s)^-3/2
+        dens = np.array([0.7 * (2 * np.pi * 1e-3) ** -1.5, 0.3 * (2 * np.pi * 10.0) ** -1.5])
+        h = dens / dens.sum()
+        c_ref = (h[0] * 1e-3 + h[1] * 10.0) * np.eye(3)
+        # the frame moves the position in and the orientation out
+        frame_q, frame_p = _quat(rng), rng.normal(size=3)
+        to = Rotation.from_quat([frame_q[1], frame_q[2], frame_q[3], frame_q[0]])
+        q_w, c_w, _ = self.variant(sc.automation_in_frame)(model, frame_p, frame_q, frame_p + to.apply(mean[:3]))
+        chex.assert_shape([q_w, c_w], [(4,), (3, 3)])
+        q_ref = np.asarray(mf.quat_mul(frame_q, mean[3:]))
+        assert abs(float(np.asarray(q_w) @ q_ref)) == pytest.approx(1.0, abs=1e-9)
+        q_l, c_l, _ = self.variant(sc.automation)(model, mean[:3])
+        np.testing.assert_allclose(c_w, c_l, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(c_l, c_ref, rtol=1e-9, atol=1e-15)
+        assert abs(float(np.asarray(q_l) @ mean[3:])) == pytest.approx(1.0, abs=1e-12)

@@ -582,18 +582,18 @@ def ioc_predictor(
     dt: ArrayLike,
     beta: ArrayLike = 0.0,
     *,
+    goal_frame: bool = False,
     horizons: Sequence[int] | None = None,
     temperature: ArrayLike = 1.0,
     smoothing: ArrayLike = 1.0,
-    goal_frame: bool = False,
 ) -> Predictor:
     """Streaming goal_posterior: Predictor(init, update) with update(state, position (3,)).
 
     The policy is computed once here; each update adds one log pi per goal and horizon (O(G J))
     and returns Belief(goal_posterior of the positions seen so far, 1 - H / log G). init() takes no
     argument: feed the first position too (it sets s_0 at rest and returns the distance prior).
-    horizons, temperature, smoothing, goal_frame: as in ``goal_posterior`` (the defaults give eq 10;
-    goal_frame=True: ``_frame_predictor``, one state per goal in that goal's frame). A non-finite
+    goal_frame: True gives ``_frame_predictor``, one state per goal in that goal's frame; horizons,
+    temperature, smoothing: as in ``goal_posterior`` (the defaults give eq 10). A non-finite
     position keeps the state and the last belief (``jaxtele.methods.predictors.hold_if_nonfinite``).
     """
     _check_posterior_inputs(model, np.zeros((1, N_POS)), goals, dt, beta)

@@ -286,7 +286,7 @@ def _hsc_gain(cov_a, R, A, B, n_iter):
 
 
 def hsc_gain_isotropic(
-    cov_a: ArrayLike, r_h: ArrayLike, A: ArrayLike, B: ArrayLike, *, n_iter: int = 12, smooth: bool = False
+    cov_a: ArrayLike, r_h: ArrayLike, A: ArrayLike, B: ArrayLike, *, n_iter: int = 16, smooth: bool = False
 ) -> jax.Array:
     """``hsc_gain`` for an isotropic interface and a diagonal R_H, without a 6 x 6 Riccati solve.
 
@@ -299,8 +299,9 @@ def hsc_gain_isotropic(
     (see the tests) at a fraction of its cost inside a closed loop.
 
     cov_a: (3, 3) SPD; r_h: (3,) positive (the diagonal of R_H); A: (6, 6), B: (6, 3) isotropic
-    (checked when concrete); n_iter: doubling steps (quadratic convergence; 12 is ample for the
-    paper's costs). Returns K (3, 6).
+    (checked when concrete); n_iter: doubling steps (quadratic convergence; the slow mode of a
+    wide Sigma_A on a well damped interface needs the most: with Sigma_A = 20 I and a damping /
+    inertia ratio of 40 /s, 12 steps leave K 7 % off and 16 converge, see the tests). Returns K (3, 6).
 
     smooth: for gradients. The derivative of ``eigh``'s eigenvectors divides by the eigenvalue gaps
     (NaN where two coincide, e.g. the variant's 10 I with R_H = diag(75, 75, 150)); with smooth=True
