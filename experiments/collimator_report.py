@@ -9,6 +9,13 @@ processes; the same seed gives the same model and the same trials) are merged: t
 are read back (``jaxtele.engine.results.load``) and the tables recomputed from them (the metric table per
 condition and location, Table II beside the paper's, the HSC fighting table); the Fig. 6 analogue
 is drawn to ``<figures>/collimator_fig6.png``.
+
+With ``--sensitivity FOLDER`` (a ``jaxtele sensitivity collimator`` folder with a baseline, e.g.
+``--set arbiter.method=hsc --baseline arbiter.method=man``) it prints what the paired output is
+made of instead (``mechanism``): per metric the setting's and the baseline's means over the
+design's independent rows A and B (2 n points, every trial), and per parameter, in the lower and
+the upper half of its range, the share of those points where the setting is faster and its paired
+differences in completion, lift jams and lock failures.
 """
 
 from __future__ import annotations
@@ -118,12 +125,72 @@ def markdown(trials, docs) -> str:
     ), locations
 
 
+MECHANISM = ("success", "completion_time", "grasp_failures", "lift_jams", "seat_jams", "lock_failures", "fight_impulse")
+
+
+def mechanism(folder) -> str:
+    """Markdown: what a sensitivity folder's paired output is made of (module docstring)."""
+    r = results.load(folder)
+    doc, t = r.doc, r.trials
+    if not doc.get("baseline"):
+        raise ValueError(f"folder: {folder} is a sensitivity analysis without a baseline (nothing is paired)")
+    n, N, M = int(doc["n"]), int(doc["n_trials"]), int(doc["n_points"]) // 2
+    point, trial = np.asarray(t["point"], int), np.asarray(t["trial"], int)
+
+    def grid(name):  # (2M, N) metric of every point and trial
+        g = np.full((2 * M, N), np.nan)
+        g[point, trial] = np.asarray(t[name], float)
+        return g
+
+    rows = np.arange(2 * n)  # the independent rows A and B of the design
+    m = {k: grid(k) for k in MECHANISM}
+    own, base = {k: v[rows] for k, v in m.items()}, {k: v[M + rows] for k, v in m.items()}
+    lines = [
+        f"Over the design's rows A and B ({2 * n} points x {N} trials, paired):",
+        "",
+        "| metric | the setting | the baseline | setting - baseline |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for k in MECHANISM:
+        a, b = own[k].mean(), base[k].mean()
+        lines.append(f"| {k} | {a:.3f} | {b:.3f} | {a - b:+.3f} |")
+    out = np.asarray(doc["outputs"], float)[rows]
+    diff = {k: (own[k] - base[k]).mean(axis=1) for k in ("success", "lift_jams", "lock_failures")}
+    lines += [
+        "",
+        "Per parameter, its lower / upper half (points of rows A and B):",
+        "",
+        "| parameter | setting faster | completion diff (s) | success diff | lift jams diff | lock failures diff |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name, (low, high) in doc["params"].items():
+        upper = np.asarray(doc["points"][name], float)[rows] >= 0.5 * (low + high)
+        cells = [
+            f"{fmt.format(v[~upper].mean())} / {fmt.format(v[upper].mean())}"
+            for v, fmt in (
+                (out < 0, "{:.0%}"),
+                (out, "{:+.2f}"),
+                (diff["success"], "{:+.2f}"),
+                (diff["lift_jams"], "{:+.2f}"),
+                (diff["lock_failures"], "{:+.2f}"),
+            )
+        ]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("runs", nargs="+", help="run folders (holding results.json and trials.csv)")
+    ap.add_argument("runs", nargs="*", help="run folders (holding results.json and trials.csv)")
+    ap.add_argument("--sensitivity", default=None, help="a sensitivity folder: print what its paired output is made of")
     ap.add_argument("--md", default=None, help="write the markdown here (default: print)")
     ap.add_argument("--figures", default=None, help="draw the Fig. 6 analogue into this folder")
     a = ap.parse_args(argv)
+    if a.sensitivity:
+        print(mechanism(a.sensitivity))
+        return
+    if not a.runs:
+        ap.error("expected run folders, or --sensitivity FOLDER")
     trials, docs = read_trials(a.runs)
     text, locations = markdown(trials, docs)
     if a.md:

@@ -14,6 +14,9 @@ against NumPy, the phase table's censored and completed-only means on hand-made 
 
 import json
 import math
+import re
+import sys
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -33,7 +36,7 @@ from jaxtele.recipes import collimator as rc
 from jaxtele.sim import collimator as col
 from jaxtele.sim import metrics, plants, trial
 from jaxtele.sim import operators as ops
-from jaxtele.studies import tune
+from jaxtele.studies import sensitivity, tune
 
 N_STEPS = 1100  # 22 s (task.timeout of TINY): most trials complete (about 13-20 s)
 N = 2
@@ -298,6 +301,107 @@ def test_man_ssc_hsc_recomputed_from_the_records(loop_records):
     assert np.all(m["fight_impulse"][list(hsc)] > 0) and np.all(m["mean_alpha"][list(ssc)] > 0)
 
 
+HSC_VALUES = (
+    "task.wrist_stiffness",
+    "task.wrist_damping",
+    "task.interface_inertia",
+    "task.interface_damping",
+    "task.hsc_yield",
+)
+
+
+def _wrist_map(stiffness, damping, inertia, dt, n_sub):
+    """(M (2, 2), b (2,)): one control step of the hand on the handle, [d, d'] -> M [d, d'] + b tau per
+    axis, for I d'' = tau - k d - c d' by n_sub semi-implicit Euler substeps (NumPy, float64)."""
+    h = dt / n_sub
+
+    def step(d, v, tau):
+        for _ in range(n_sub):
+            v = v + h * (tau - stiffness * d - damping * v) / inertia
+            d = d + h * v
+        return np.array([d, v])
+
+    return np.stack([step(1.0, 0.0, 0.0), step(0.0, 1.0, 0.0)], axis=1), step(0.0, 0.0, 1.0)
+
+
+def test_hsc_values_move_hsc_alone_through_the_hand_and_the_lqr(loop_records):
+    """The wrist, the master and hsc_yield (traced ``task.*``): MAN and SSC run every trial to the same
+    metrics at the upper ends of their ranges; HSC moves with each one alone; the recorded deflection
+    follows the wrist's dynamics at the trial's values (each step predicted from the two before) and
+    the torque is the full-DARE LQR on the trial's interface (eq 9, 13-14)."""
+    loop, m0, _, _ = loop_records
+    dt, n_sub = loop.control.dt, col.PoseParams().hsc_substeps
+    low = {k: rc.OUR_VALUES[k][0] for k in HSC_VALUES}
+    high = {k: rc.OUR_VALUES[k][1] for k in HSC_VALUES}
+    base = {k: float(loop.base[k]) for k in HSC_VALUES}
+    settings = [(0.0, high), (2.0, high), (1.0, low), (1.0, high)]
+    settings += [(1.0, {**base, k: high[k]}) for k in HSC_VALUES]  # one value at a time
+    values = {"arbiter.method": np.repeat([s[0] for s in settings], N)}
+    values.update({k: np.repeat([s[1][k] for s in settings], N) for k in HSC_VALUES})
+    keys = jnp.concatenate([trial.trial_keys(jax.random.PRNGKey(3), 0, N)] * len(settings))
+    m, rec, smp = trial.run(loop, values, keys, batch_size=2, with_records=True)
+    m, rec, smp = jax.tree.map(np.asarray, m), jax.tree.map(np.asarray, rec), jax.tree.map(np.asarray, smp)
+
+    def rows(j):
+        return slice(j * N, (j + 1) * N)
+
+    for j, method in ((0, 0), (1, 2)):  # MAN, SSC: as at the config's values, trial by trial
+        for name in m:
+            np.testing.assert_array_equal(m[name][rows(j)], m0[name][rows(method)], err_msg=name)
+    moved = ("fight_impulse", "fight_work", "assist_impulse", "completion_time")
+    for j in range(2, len(settings)):
+        assert any(not np.array_equal(m[n][rows(j)], m0[n][rows(1)]) for n in moved), settings[j]
+    n_checked = 0
+    for j in range(2, len(settings)):
+        v = settings[j][1]
+        M, b = _wrist_map(
+            v["task.wrist_stiffness"],
+            v["task.interface_damping"] + v["task.wrist_damping"],
+            v["task.interface_inertia"],
+            dt,
+            n_sub,
+        )
+        A, B = sc.hsc_system(v["task.interface_inertia"], v["task.interface_damping"], dt)
+        for i in range(j * N, (j + 1) * N):
+            # q_s = Exp(d) q_operator: the deflection d (world); the torque in the world frame
+            defl = np.stack(
+                [(_rot(s) * _rot(o).inv()).as_rotvec() for s, o in zip(rec.interface_quat[i], rec.operator_quat[i])]
+            )
+            tau = np.stack([_rot(s).apply(t) for s, t in zip(rec.interface_quat[i], rec.torque[i])])
+            assert np.abs(defl).max() > 1e-3
+            for k in range(30, N_STEPS - 2, 37):
+                rate = (defl[k + 1] - M[0, 0] * defl[k] - b[0] * tau[k]) / M[0, 1]
+                d2 = M[0, 0] * defl[k + 1] + M[0, 1] * (M[1, 0] * defl[k] + M[1, 1] * rate + b[1] * tau[k])
+                np.testing.assert_allclose(defl[k + 2], d2 + b[0] * tau[k + 1], rtol=0, atol=2e-5)
+                n_checked += 1
+            for k in range(60, N_STEPS - 1, 211):
+                mu, cov, _ = sc.automation_in_frame(
+                    loop.model, smp.extras["frame_pos"][i], smp.extras["frame_quat"][i], rec.trial.ee[i, k]
+                )
+                K = sc.hsc_gain(cov, np.asarray(sc.PAPER_R_H), A, B)
+                omega = -np.asarray(mf.log(mf.S3, rec.interface_quat[i, k], rec.interface_quat[i, k - 1])) / dt
+                u = np.asarray(sc.hsc_torque(K, mu, rec.interface_quat[i, k], omega))
+                np.testing.assert_allclose(rec.torque[i, k], 0.5 * u, rtol=2e-3, atol=2e-5)
+    assert n_checked > 100
+
+
+def test_values_marked_ours_say_so_with_their_range_and_are_refused_outside_their_domain():
+    """Every value of ``OUR_VALUES``: its config key's help says OUR VALUE with the same range; a value
+    outside the key's allowed values is refused before any trial, by a sweep's check and by a
+    sensitivity analysis whose range reaches it."""
+    cfg = config.load("collimator")
+    for name, (low, high) in rc.OUR_VALUES.items():
+        table, _, key = name.partition(".")
+        field = cfg.schema[table][key]
+        assert "OUR VALUE" in field.help and f"range {low:g}-{high:g}" in field.help, (name, field.help)
+        bad = [-1.0] + ([0.0] if field.check(0.0) else []) + ([1.5] if key == "hsc_yield" else [])
+        for v in bad:
+            with pytest.raises(ValueError, match=re.escape(name)):
+                PL.check_values(cfg, {name: [v]})
+    with pytest.raises(ValueError, match="hsc_yield"):
+        sensitivity.run(cfg, {"task.hsc_yield": (0.0, 2.0)}, n=2, metric="completion_time", n_trials=1)
+
+
 def test_jaxtele_run_collimator_tiny(tiny_run):
     res, out = tiny_run
     assert set(res["metrics"]) == {"P1/MAN", "P1/HSC", "P1/SSC"}
@@ -371,34 +475,12 @@ def test_soft_completion_time_reference_and_its_hard_limit(loop_records):
     assert np.sum(rec.decision >= 0) > 3 * 3 * N  # at least the four checks of most trials
     gaps = []
     for temp in (0.3, 0.1, 0.01, 1e-3, 1e-4, 1e-5):
-        soft = np.array(
-            [
-                float(
-                    f(
-                        rec.trial.time[i],
-                        rec.decision[i],
-                        rec.outcome[i],
-                        rec.margin[i],
-                        m["completion_time"][i],
-                        horizon,
-                        temp,
-                    )
-                )
-                for i in range(3 * N)
-            ]
-        )
-        ref = [
-            _np_soft_completion(
-                rec.trial.time[i],
-                rec.decision[i],
-                rec.outcome[i],
-                rec.margin[i],
-                m["completion_time"][i],
-                horizon,
-                temp,
-            )
+        cases = [
+            (rec.trial.time[i], rec.decision[i], rec.outcome[i], rec.margin[i], m["completion_time"][i], horizon, temp)
             for i in range(3 * N)
         ]
+        soft = np.array([float(f(*c)) for c in cases])
+        ref = [_np_soft_completion(*c) for c in cases]
         np.testing.assert_allclose(soft, ref, rtol=1e-10)
         gaps.append(np.abs(soft - m["completion_time"]).max())
     # not monotone (a retry's cost and an earlier success pull opposite ways), but to 0 once the
@@ -466,3 +548,48 @@ def test_soft_objective_gradient_against_finite_differences(tiny_tune):
     u1 = (np.array(list(tiny_tune["tuned"].values())) - lo) / span
     assert loss(u1) < value, (loss(u1), value)
     assert tune.compiled_steps() == n_compiled  # the CLI's compiled step
+
+
+def test_the_report_says_what_a_paired_sensitivity_output_is_made_of(tmp_path):
+    """experiments/collimator_report.py --sensitivity on a hand-made folder (n = 1, one parameter: rows
+    A and B are points 0 and 1, their baselines 3 and 4): the means per metric and the halves'
+    shares and paired differences, recomputed by hand."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import collimator_report
+
+    names = collimator_report.MECHANISM
+    rng = np.random.default_rng(7)
+    trials = {p: {k: rng.integers(0, 4, size=2).astype(float) for k in names} for p in range(6)}
+    for p in range(6):
+        trials[p]["completion_time"] = rng.uniform(10.0, 30.0, size=2)
+    ct = np.stack([trials[p]["completion_time"] for p in range(6)])
+    res = {
+        "kind": "sensitivity",
+        "n": 1,
+        "n_trials": 2,
+        "n_points": 6,
+        "baseline": {"arbiter.method": "man"},
+        "params": {"task.hsc_yield": [0.0, 1.0]},
+        "points": {"task.hsc_yield": [0.2, 0.8, 0.5] * 2},
+        "outputs": (ct[:3] - ct[3:]).mean(axis=1).tolist(),
+    }
+    folder = results.write_run(tmp_path, "s", res, trials, kind="sensitivity", key="point")
+    text = collimator_report.mechanism(folder)
+    for k in names:
+        own = np.mean([trials[p][k] for p in (0, 1)])
+        base = np.mean([trials[p][k] for p in (3, 4)])
+        assert f"| {k} | {own:.3f} | {base:.3f} | {own - base:+.3f} |" in text, k
+    out = (ct[:2] - ct[3:5]).mean(axis=1)
+    d = {
+        k: [np.mean(trials[p][k] - trials[p + 3][k]) for p in (0, 1)] for k in ("success", "lift_jams", "lock_failures")
+    }
+    row = (
+        f"| task.hsc_yield | {float(out[0] < 0):.0%} / {float(out[1] < 0):.0%} | {out[0]:+.2f} / {out[1]:+.2f} | "
+        + " | ".join(f"{d[k][0]:+.2f} / {d[k][1]:+.2f}" for k in ("success", "lift_jams", "lock_failures"))
+        + " |"
+    )
+    assert row in text, text
+    with pytest.raises(ValueError, match="baseline"):
+        collimator_report.mechanism(
+            results.write_run(tmp_path, "t", {**res, "baseline": {}}, trials, kind="sensitivity", key="point")
+        )

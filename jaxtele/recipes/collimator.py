@@ -377,29 +377,55 @@ def _schema():
                 "timeout": C.Field(float, 30.0, pos),
                 "location_jitter": C.Field(float, 0.0, nonneg, "m"),
                 "zone_radius": C.Field(float, 0.08, pos, "m, the manipulation zone (paper 002 Sec. IV-D)"),
-                "tilt_std": C.Field(float, 0.03, nonneg, rad),
-                "yaw_std": C.Field(float, 0.03, nonneg, rad),
+                "tilt_std": C.Field(
+                    float, 0.03, nonneg, "rad, per-look tilt error (OUR VALUE; range 0.015-0.06: an occluded view)"
+                ),
+                "yaw_std": C.Field(
+                    float, 0.03, nonneg, "rad, per-look yaw error (OUR VALUE; range 0.015-0.06, as tilt_std)"
+                ),
                 "rot_motor_noise": C.Field(float, 0.01, nonneg, "rad/sqrt(s)"),
                 "max_rot_correction": C.Field(float, 0.5, pos, rad),
                 "rot_width": C.Field(float, 0.1, pos, rad),
-                "grasp_pos_tol": C.Field(float, 0.01, pos, "m"),
-                "grasp_rot_tol": C.Field(float, 0.087, pos, rad),
+                "grasp_pos_tol": C.Field(
+                    float, 0.01, pos, "m, the hand's capture of the handle (OUR VALUE; range 0.005-0.02)"
+                ),
+                "grasp_rot_tol": C.Field(float, 0.087, pos, "rad (OUR VALUE; range 0.044-0.175: 2.5-10 deg)"),
                 "pin_length": C.Field(float, 0.04, pos, "m"),
                 "unlock_angle": C.Field(float, math.radians(10.0), pos, "rad (10 deg)"),
-                "pin_tilt_tol": C.Field(float, 0.07, pos, rad),
-                "pin_xy_tol": C.Field(float, 0.006, pos, "m"),
-                "yaw_tol": C.Field(float, 0.035, pos, rad),
-                "lock_tol": C.Field(float, 0.035, pos, rad),
+                "pin_tilt_tol": C.Field(
+                    float, 0.07, pos, "rad, the cap's play on its pins (OUR VALUE; range 0.035-0.14: 2-8 deg)"
+                ),
+                "pin_xy_tol": C.Field(
+                    float, 0.006, pos, "m, the cap's offset onto the pins (OUR VALUE; range 0.003-0.012)"
+                ),
+                "yaw_tol": C.Field(
+                    float, 0.035, pos, "rad, the bayonet's yaw play (OUR VALUE; range 0.0175-0.07: 1-4 deg)"
+                ),
+                "lock_tol": C.Field(
+                    float, 0.035, pos, "rad, the lock's yaw play (OUR VALUE; range 0.0175-0.07: 1-4 deg)"
+                ),
                 "settle_time": C.Field(float, 0.3, pos, "s"),
                 "still_speed": C.Field(float, 0.01, pos, "m/s"),
                 "still_rate": C.Field(float, 0.05, pos, "rad/s"),
                 "park_time": C.Field(float, 1.0, pos, "s"),
-                "wrist_stiffness": C.Field(float, 1.0, pos, "N m/rad"),
-                "wrist_damping": C.Field(float, 0.05, nonneg, "N m s/rad"),
-                "interface_inertia": C.Field(float, 0.05, pos, "kg m^2"),
-                "interface_damping": C.Field(float, 0.5, pos, "N m s/rad"),
+                "wrist_stiffness": C.Field(
+                    float,
+                    1.0,
+                    pos,
+                    "N m/rad (OUR VALUE, Formica et al. 2012's order; range 0.5-2: relaxed to gripping)",
+                ),
+                "wrist_damping": C.Field(float, 0.05, nonneg, "N m s/rad (OUR VALUE; range 0.025-0.1: half to twice)"),
+                "interface_inertia": C.Field(
+                    float, 0.05, pos, "kg m^2, the master's wrist and ball (OUR VALUE; range 0.025-0.1: half to twice)"
+                ),
+                "interface_damping": C.Field(float, 0.5, pos, "N m s/rad (OUR VALUE; range 0.25-1: half to twice)"),
                 "hsc_substeps": C.Field(int, 5, pos),
-                "hsc_yield": C.Field(float, 0.5, C.unit),
+                "hsc_yield": C.Field(
+                    float,
+                    0.5,
+                    C.unit,
+                    "the share of the haptic deflection accepted (OUR VALUE, no data; range 0-1: all)",
+                ),
                 "demo_std": C.Field(float, 0.01, nonneg, rad),
             },
             "operator": C.operator_table(device="ideal"),
