@@ -301,7 +301,8 @@ def hsc_gain_isotropic(
     cov_a: (3, 3) SPD; r_h: (3,) positive (the diagonal of R_H); A: (6, 6), B: (6, 3) isotropic
     (checked when concrete); n_iter: doubling steps (quadratic convergence; the slow mode of a
     wide Sigma_A on a well damped interface needs the most: with Sigma_A = 20 I and a damping /
-    inertia ratio of 40 /s, 12 steps leave K 7 % off and 16 converge, see the tests). Returns K (3, 6).
+    inertia ratio of 40 /s, 12 steps leave K more than 1 % off and 16 converge, see the tests). Returns K
+    (3, 6).
 
     smooth: for gradients. The derivative of ``eigh``'s eigenvectors divides by the eigenvalue gaps
     (NaN where two coincide, e.g. the variant's 10 I with R_H = diag(75, 75, 150)); with smooth=True
