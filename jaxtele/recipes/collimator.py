@@ -53,11 +53,10 @@ from scipy import stats
 from jaxtele.core import manifold as mf
 from jaxtele.core.static import FrozenMap
 from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import shared_control as sc
-from jaxtele.recipes import builders as B
+from jaxtele.recipes import builders
 from jaxtele.sim import collimator as col
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
@@ -120,7 +119,7 @@ def phase_summaries(m: dict) -> dict:
     for p in PHASES:
         done = np.asarray(m[f"phase_{p}_complete"], bool)
         if done.any():
-            out[f"phase_{p}_completed"] = R.mean_ci(np.asarray(m[f"phase_{p}"], float)[done])
+            out[f"phase_{p}_completed"] = results.mean_ci(np.asarray(m[f"phase_{p}"], float)[done])
     return out
 
 
@@ -192,7 +191,7 @@ def fit(key, demos_table, model_table, task):
         )
     t0 = time.perf_counter()
     k_demo, k_fit = jax.random.split(key)
-    B.say(f"recording {demos_table.n_demos} demonstrations at P0 (kinematic pose plant) ...")
+    builders.say(f"recording {demos_table.n_demos} demonstrations at P0 (kinematic pose plant) ...")
     x, success = demonstrations(
         k_demo, task, demos_table.n_demos, keep_radius=model_table.keep_radius, stride=model_table.stride
     )
@@ -201,7 +200,7 @@ def fit(key, demos_table, model_table, task):
             f"demonstrations: only {x.shape[0]} poses near the cap from {int(success.sum())} completed "
             f"demonstrations; expected at least {10 * model_table.n_components}"
         )
-    B.say(
+    builders.say(
         f"  {int(success.sum())} / {success.size} completed, {x.shape[0]} poses; fitting the GMM on R3 x S3 "
         f"(K = {model_table.n_components} + the variant) ..."
     )
@@ -307,15 +306,11 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     """The collimator experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
     cfg = cfg.replace(physics="kinematic")
-    cfg, n_trials, seed, say = B.start_run(
-        cfg,
-        n_trials,
-        seed,
-        out,
-        print_fn,
+    banner = (
         f"collimator: {cfg.demos.n_demos} demonstrations at P0, the GMM on R3 x S3, "
-        f"MAN / HSC / SSC at {', '.join(cfg.task.locations)} (kinematic pose plant)",
+        f"MAN / HSC / SSC at {', '.join(cfg.task.locations)} (kinematic pose plant)"
     )
+    cfg, n_trials, seed, say = builders.start_run(cfg, n_trials, seed, out, print_fn, banner)
     locations = tuple(cfg.task.locations)
     if not locations or any(loc not in col.LOCATIONS for loc in locations):
         raise ValueError(
@@ -332,13 +327,13 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
                 loop, values, keys, batch_size=cfg.batch_size, progress=f"collimator {g}" if progress else None
             )
             m = {k: v for k, v in m.items() if k != "cost"}
-            trials[g], summaries[g] = m, {**R.summarize(m), **phase_summaries(m)}
+            trials[g], summaries[g] = m, {**results.summarize(m), **phase_summaries(m)}
     t2 = table_ii(trials, locations)
     fighting = {
         loc: {k: summaries[f"{loc}/HSC"][k] for k in ("fight_impulse", "fight_work", "assist_impulse")}
         for loc in locations
     }
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     res.update(
         metrics=summaries,
         tests=[],
@@ -356,7 +351,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     res["wall_seconds"] = time.perf_counter() - t0
     if out is not None:
         res["out"] = str(
-            R.write_run(
+            results.write_run(
                 out, cfg.name, res, trials, {"fig6_phase_durations.png": functools.partial(fig6, trials, locations)}
             )
         )
@@ -382,29 +377,55 @@ def _schema():
                 "timeout": C.Field(float, 30.0, pos),
                 "location_jitter": C.Field(float, 0.0, nonneg, "m"),
                 "zone_radius": C.Field(float, 0.08, pos, "m, the manipulation zone (paper 002 Sec. IV-D)"),
-                "tilt_std": C.Field(float, 0.03, nonneg, rad),
-                "yaw_std": C.Field(float, 0.03, nonneg, rad),
+                "tilt_std": C.Field(
+                    float, 0.03, nonneg, "rad, per-look tilt error (OUR VALUE; range 0.015-0.06: an occluded view)"
+                ),
+                "yaw_std": C.Field(
+                    float, 0.03, nonneg, "rad, per-look yaw error (OUR VALUE; range 0.015-0.06, as tilt_std)"
+                ),
                 "rot_motor_noise": C.Field(float, 0.01, nonneg, "rad/sqrt(s)"),
                 "max_rot_correction": C.Field(float, 0.5, pos, rad),
                 "rot_width": C.Field(float, 0.1, pos, rad),
-                "grasp_pos_tol": C.Field(float, 0.01, pos, "m"),
-                "grasp_rot_tol": C.Field(float, 0.087, pos, rad),
+                "grasp_pos_tol": C.Field(
+                    float, 0.01, pos, "m, the hand's capture of the handle (OUR VALUE; range 0.005-0.02)"
+                ),
+                "grasp_rot_tol": C.Field(float, 0.087, pos, "rad (OUR VALUE; range 0.044-0.175: 2.5-10 deg)"),
                 "pin_length": C.Field(float, 0.04, pos, "m"),
                 "unlock_angle": C.Field(float, math.radians(10.0), pos, "rad (10 deg)"),
-                "pin_tilt_tol": C.Field(float, 0.07, pos, rad),
-                "pin_xy_tol": C.Field(float, 0.006, pos, "m"),
-                "yaw_tol": C.Field(float, 0.035, pos, rad),
-                "lock_tol": C.Field(float, 0.035, pos, rad),
+                "pin_tilt_tol": C.Field(
+                    float, 0.07, pos, "rad, the cap's play on its pins (OUR VALUE; range 0.035-0.14: 2-8 deg)"
+                ),
+                "pin_xy_tol": C.Field(
+                    float, 0.006, pos, "m, the cap's offset onto the pins (OUR VALUE; range 0.003-0.012)"
+                ),
+                "yaw_tol": C.Field(
+                    float, 0.035, pos, "rad, the bayonet's yaw play (OUR VALUE; range 0.0175-0.07: 1-4 deg)"
+                ),
+                "lock_tol": C.Field(
+                    float, 0.035, pos, "rad, the lock's yaw play (OUR VALUE; range 0.0175-0.07: 1-4 deg)"
+                ),
                 "settle_time": C.Field(float, 0.3, pos, "s"),
                 "still_speed": C.Field(float, 0.01, pos, "m/s"),
                 "still_rate": C.Field(float, 0.05, pos, "rad/s"),
                 "park_time": C.Field(float, 1.0, pos, "s"),
-                "wrist_stiffness": C.Field(float, 1.0, pos, "N m/rad"),
-                "wrist_damping": C.Field(float, 0.05, nonneg, "N m s/rad"),
-                "interface_inertia": C.Field(float, 0.05, pos, "kg m^2"),
-                "interface_damping": C.Field(float, 0.5, pos, "N m s/rad"),
+                "wrist_stiffness": C.Field(
+                    float,
+                    1.0,
+                    pos,
+                    "N m/rad (OUR VALUE, Formica et al. 2012's order; range 0.5-2: relaxed to gripping)",
+                ),
+                "wrist_damping": C.Field(float, 0.05, nonneg, "N m s/rad (OUR VALUE; range 0.025-0.1: half to twice)"),
+                "interface_inertia": C.Field(
+                    float, 0.05, pos, "kg m^2, the master's wrist and ball (OUR VALUE; range 0.025-0.1: half to twice)"
+                ),
+                "interface_damping": C.Field(float, 0.5, pos, "N m s/rad (OUR VALUE; range 0.25-1: half to twice)"),
                 "hsc_substeps": C.Field(int, 5, pos),
-                "hsc_yield": C.Field(float, 0.5, C.unit),
+                "hsc_yield": C.Field(
+                    float,
+                    0.5,
+                    C.unit,
+                    "the share of the haptic deflection accepted (OUR VALUE, no data; range 0-1: all)",
+                ),
                 "demo_std": C.Field(float, 0.01, nonneg, rad),
             },
             "operator": C.operator_table(device="ideal"),
