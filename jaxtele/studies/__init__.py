@@ -3,13 +3,6 @@
 Submodules load on first use.
 """
 
-from importlib import import_module as _import_module
+from jaxtele.core import lazy_submodules
 
-
-def __getattr__(name):
-    try:
-        return _import_module(f"{__name__}.{name}")
-    except ModuleNotFoundError as e:
-        if e.name != f"{__name__}.{name}":
-            raise
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}") from None
+__getattr__ = lazy_submodules(__name__)
