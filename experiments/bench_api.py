@@ -1,4 +1,4 @@
-"""Benchmark: the public core functions called from Python (issue 14), against an explicit jax.jit.
+"""Benchmark: the public core functions called from Python, against an explicit jax.jit.
 
     python experiments/bench_api.py [--repeats 100] [--models 16] [--prefixes 48] [--write]
 

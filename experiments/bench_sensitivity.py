@@ -21,10 +21,9 @@ import time
 
 import numpy as np
 
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 from jaxtele.engine import pipeline as PL
-from jaxtele.studies import sensitivity as S
-from jaxtele.studies import sweep
+from jaxtele.studies import sensitivity, sweep
 from jaxtele.studies.benchmarks import backend, machine, write_section
 
 PARAMS = {
@@ -49,13 +48,13 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="short trials and a small fit (a smoke run)")
     ap.add_argument("--write", action="store_true", help="write the section of BENCHMARKS.md")
     a = ap.parse_args(argv)
-    cfg = C.load("pointing").replace(physics="kinematic")
+    cfg = config.load("pointing").replace(physics="kinematic")
     if a.quick:
         cfg = cfg.replace(n_steps=100, **{"demos.n_demos": 10, "model.n_iter": 30})
     N = a.trials
 
     def sens():
-        return S.run(cfg, PARAMS, n=a.n, n_trials=N, chunk=a.chunk, metric="path_length")
+        return sensitivity.run(cfg, PARAMS, n=a.n, n_trials=N, chunk=a.chunk, metric="path_length")
 
     first, t_first = _timed(sens)
     res, t_sens = _timed(sens)

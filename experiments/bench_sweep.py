@@ -30,15 +30,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 from jaxtele.engine import pipeline as PL
 from jaxtele.sim import trial
-from jaxtele.studies import sweep as S
+from jaxtele.studies import sweep
 from jaxtele.studies.benchmarks import backend, best, machine, write_section
 
 
 def _cfg(physics, quick):
-    cfg = C.load("pointing").replace(physics=physics)
+    cfg = config.load("pointing").replace(physics=physics)
     if quick:
         cfg = cfg.replace(n_steps=100, **{"demos.n_demos": 10, "model.n_iter": 30})
     return cfg
@@ -78,11 +78,11 @@ def bench_throughput(physics, P, N, chunks, repeats, quick):
             out = None
             for c in range(n_chunks):
                 sl = slice(c * C_, (c + 1) * C_)
-                out = S.evaluate_sharded(pipe, {"arbiter.sigmoid_o": v["arbiter.sigmoid_o"][sl]}, k[sl])
+                out = sweep.evaluate_sharded(pipe, {"arbiter.sigmoid_o": v["arbiter.sigmoid_o"][sl]}, k[sl])
             return out["cost"]
 
         t0 = time.perf_counter()
-        S.evaluate_sharded(pipe, {"arbiter.sigmoid_o": v["arbiter.sigmoid_o"][:C_]}, k[:C_])
+        sweep.evaluate_sharded(pipe, {"arbiter.sigmoid_o": v["arbiter.sigmoid_o"][:C_]}, k[:C_])
         compile_s = time.perf_counter() - t0
         t = best(sweep_all, repeats)
         rows.append((f"jaxtele.studies.sweep, chunks of {C_} on {D} device(s)", C_, P * N / t, compile_s, t_loop / t))

@@ -29,10 +29,9 @@ import time
 
 import numpy as np
 
-import realistic_operators as H
+import realistic_operators
 from jaxtele import recipes
-from jaxtele.engine import pipeline
-from jaxtele.engine import results as R
+from jaxtele.engine import pipeline, results
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 from jaxtele.sim.skeleton import PAPER001_JOINT_VARIANCE
@@ -123,12 +122,12 @@ def fit_split(rows, target):
 
 
 def _row(m):
-    s = R.summarize({k: m[k] for k in ("success", "completion_time", "path_length")})
+    s = results.summarize({k: m[k] for k in ("success", "completion_time", "path_length")})
     return {k: {"mean": s[k]["mean"], "ci": [s[k]["ci_low"], s[k]["ci_high"]]} for k in s}
 
 
 def pointing(n, fractions, corr_time, reference=True):
-    cfg = H.pointing_config(corr_time=corr_time)
+    cfg = realistic_operators.pointing_config(corr_time=corr_time)
     loop = pipeline.build(cfg)  # one loop: the skeleton's variances are traced
     target, inputs = pointing_target(cfg, loop.control.lag_time)
     print(json.dumps({"direct_mode_target": target, **inputs}), flush=True)
@@ -158,7 +157,7 @@ def pointing(n, fractions, corr_time, reference=True):
 
 def peg(n, levels):
     rows = []
-    cfg = H.peg_config()
+    cfg = realistic_operators.peg_config()
     loop = pipeline.build(cfg)  # one loop: the perception noise is a traced value
     keys = pipeline.trial_keys(cfg, 0, n)
     for lat, depth in levels:

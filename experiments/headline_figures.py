@@ -17,8 +17,7 @@ import argparse
 import os
 import sys
 
-from jaxtele.engine import report
-from jaxtele.engine import results as R
+from jaxtele.engine import report, results
 
 
 def table(doc: dict, blocks: list) -> str:
@@ -63,7 +62,7 @@ def main(argv=None) -> int:
     os.makedirs(args.figures, exist_ok=True)
     out = []
     for folder in args.folders:
-        doc = R.load(folder).doc
+        doc = results.load(folder).doc
         blocks = report.headline_data(report.read_trials(os.path.join(folder, doc["trials_csv"])))
         if not blocks:
             print(f"{folder}: no group with a completion time; skipped", file=sys.stderr)

@@ -24,11 +24,10 @@ import time
 
 import numpy as np
 
-import realistic_operators as H
+import realistic_operators
 from jaxtele import recipes
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
-from jaxtele.recipes import pointing as P
+from jaxtele.engine import pipeline, report, results
+from jaxtele.recipes import pointing
 from jaxtele.sim import trial
 
 TABLE_I = (("no_assist", "sigmoid"), ("no_assist", "step"), ("step", "sigmoid"))
@@ -63,7 +62,7 @@ def assisted_time(rec, k_end, dt):
 
 
 def run(n, rate, out=None):
-    cfg = H.pointing_config().replace(name="pointing_adaptation")
+    cfg = realistic_operators.pointing_config().replace(name="pointing_adaptation")
     loop = pipeline.build(cfg)
     keys = pipeline.trial_keys(cfg, 0, n)
     cats = recipes.get("pointing").categorical
@@ -72,7 +71,7 @@ def run(n, rate, out=None):
     def reduce(rec, samples, m):
         k_end = report.k_end(m, dt, loop.n_steps)
         wrong, right = assisted_time(rec, k_end, dt)
-        return P.hold_breaks(rec.conditions["within"], k_end), wrong, right
+        return pointing.hold_breaks(rec.conditions["within"], k_end), wrong, right
 
     res = {
         "n_trials": n,
@@ -80,14 +79,14 @@ def run(n, rate, out=None):
         "adaptation_rate_on": rate,
         "operator": {k: float(loop.base[k]) for k in loop.base if k.startswith("operator.adaptation")},
         "skeleton": {k: float(loop.base[k]) for k in loop.base if k.startswith("task.skeleton")},
-        "provenance": R.provenance(),
+        "provenance": results.provenance(),
         "groups": {},
         "table_i": {},
         "adaptation_effect": {},
     }
     trials = {}
     for setting, r in (("off", 0.0), ("on", rate)):
-        for g, values in P.GROUPS.items():
+        for g, values in pointing.GROUPS.items():
             t0 = time.perf_counter()
             vals = {**pipeline.encode(cats, values), "operator.adaptation_rate": r}
             m, (breaks, wrong, right) = trial.run(
@@ -101,7 +100,7 @@ def run(n, rate, out=None):
                 "assisted_right_s": right,
             }
             trials[(setting, g)] = m
-            s = R.summarize({k: m[k] for k in METRICS})
+            s = results.summarize({k: m[k] for k in METRICS})
             res["groups"][f"{g}/{setting}"] = {
                 k: {"mean": s[k]["mean"], "ci": [s[k]["ci_low"], s[k]["ci_high"]]} for k in METRICS
             }
@@ -110,7 +109,7 @@ def run(n, rate, out=None):
             for a, b in TABLE_I:
                 if (setting, a) in trials and (setting, b) in trials:
                     for metric in ("completion_time", "path_length"):
-                        res["table_i"][f"{a}->{b}/{metric}/{setting}"] = R.paired_ttest(
+                        res["table_i"][f"{a}->{b}/{metric}/{setting}"] = results.paired_ttest(
                             trials[(setting, a)][metric],
                             trials[(setting, b)][metric],
                             "greater",
@@ -120,7 +119,7 @@ def run(n, rate, out=None):
                         )
             if setting == "on":
                 for metric in ("completion_time", "path_length", "success"):
-                    res["adaptation_effect"][f"{g}/{metric}"] = R.paired_ttest(
+                    res["adaptation_effect"][f"{g}/{metric}"] = results.paired_ttest(
                         np.asarray(m[metric], np.float64),
                         np.asarray(trials[("off", g)][metric], np.float64),
                         "two-sided",
@@ -195,7 +194,7 @@ def render(res) -> str:
             "| method | on - off: completion time (s) [95% CI] | p | distance (m) [95% CI] | p | success [95% CI] | p |",
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
-        for g in P.GROUPS:
+        for g in pointing.GROUPS:
             ts = [res["adaptation_effect"].get(f"{g}/{m}") for m in ("completion_time", "path_length", "success")]
             if ts[0] is not None:
                 lines.append(f"| {g} | " + " | ".join(" | ".join(_diff(t)) for t in ts) + " |")
@@ -205,7 +204,12 @@ def render(res) -> str:
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=1000)
-    ap.add_argument("--rate", type=float, default=H.ADAPTATION_RATE, help="adaptation_rate of the 'on' groups, 1/s")
+    ap.add_argument(
+        "--rate",
+        type=float,
+        default=realistic_operators.ADAPTATION_RATE,
+        help="adaptation_rate of the 'on' groups, 1/s",
+    )
     ap.add_argument("--out", default=None, help="write the results as JSON here")
     ap.add_argument("--render", default=None, help="print the markdown tables of this results JSON and exit")
     a = ap.parse_args()

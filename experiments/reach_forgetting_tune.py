@@ -1,4 +1,4 @@
-"""Issue 13: the forgetting DTW's discount and beta of the reach recipe, chosen on TUNE trials only.
+"""The forgetting DTW's discount and beta of the reach recipe, chosen on TUNE trials only.
 
 The demo's config, model (seed 0) and operator; the tune trials are trials 1000 .. 1000 + n - 1 of the
 reach trial stream, which `jaxtele demo` and its mind-change diagnosis (docs/diagnoses.md) never report

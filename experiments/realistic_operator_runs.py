@@ -26,10 +26,9 @@ import jax.numpy as jnp
 import numpy as np
 from scipy import stats
 
-import realistic_operators as H
+import realistic_operators
 from jaxtele import recipes
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import pipeline, report, results
 from jaxtele.methods import arbitration
 from jaxtele.methods.predictors import Belief, confidence
 from jaxtele.recipes import peg_in_hole as PEG
@@ -62,7 +61,7 @@ def target_error_rows(cfg, n, run_folder, figure=None):
     masks = {"lateral_inside": inside, "lateral_beyond": ~inside}
     for lo, hi in itertools.pairwise(TOTAL_BINS_MM):
         masks[f"total_{lo:g}-{hi:g}mm"] = (1e3 * total >= lo) & (1e3 * total < hi)
-    t = R.load(run_folder).trials
+    t = results.load(run_folder).trials
     for g in dict.fromkeys(t["group"]):
         sel = t["group"] == g
         idx = t["trial"][sel].astype(np.int64)
@@ -94,7 +93,7 @@ def target_error_rows(cfg, n, run_folder, figure=None):
 
 
 def peg_cfg(adaptation_rate=0.0):
-    return H.peg_config(**{"operator.adaptation_rate": adaptation_rate}).replace(
+    return realistic_operators.peg_config(**{"operator.adaptation_rate": adaptation_rate}).replace(
         name="peg_in_hole_realistic" + ("_adapting" if adaptation_rate > 0 else "")
     )
 
@@ -106,7 +105,7 @@ def peg(n, out, adaptation_rate=0.0, target_figure=None):
     for g, box in res["curves"]["insertion_phase"].items():
         box = np.asarray(box)
         s = res["metrics"][g]
-        ci = R.mean_ci(box) if box.size else None
+        ci = results.mean_ci(box) if box.size else None
         # variance CI: chi-square interval for the variance of the inserted trials
         v = float(np.var(box, ddof=1)) if box.size > 1 else float("nan")
         k = box.size - 1
@@ -176,7 +175,9 @@ def fig4_alpha_curves(cfg, path, n_goals=10):
 
 
 def pointing(n, out, adaptation_rate=0.0):
-    cfg = H.pointing_config(**{"operator.adaptation_rate": adaptation_rate}).replace(name="pointing_realistic")
+    cfg = realistic_operators.pointing_config(**{"operator.adaptation_rate": adaptation_rate}).replace(
+        name="pointing_realistic"
+    )
     fig4_alpha_curves(cfg, "experiments/figures/pointing_fig4_alpha_selection.png")
     res = recipes.run(cfg, n_trials=n, seed=0, out=out, progress=True)
     print(res["table"])

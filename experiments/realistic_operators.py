@@ -8,7 +8,7 @@ calibrate_operator.py, realistic_operator_runs.py and assistance_map.py.
 
 from __future__ import annotations
 
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 from jaxtele.sim import operators as ops
 
 # The skeleton residual's split, calibrated to the literature direct-mode time (calibrate_operator.py
@@ -33,7 +33,7 @@ def peg_config(perception_lateral=None, perception_depth=None, physics="kinemati
         o["operator.perception_noise_lateral"] = perception_lateral
     if perception_depth is not None:
         o["operator.perception_noise_depth"] = perception_depth
-    return C.load("peg_in_hole").replace(physics=physics, **o, **over)
+    return config.load("peg_in_hole").replace(physics=physics, **o, **over)
 
 
 def pointing_config(
@@ -45,7 +45,7 @@ def pointing_config(
 ):
     """configs/pointing.toml with paper 001's set-up (goal layout, joint blend, skeleton) and the
     realistic facing operator; device "ideal" (the skeleton's joint error is the tracking noise)."""
-    return C.load("pointing").replace(
+    return config.load("pointing").replace(
         physics=physics,
         **operator_overrides("pointing"),
         **{

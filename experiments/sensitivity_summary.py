@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxtele.studies import sensitivity as S
+from jaxtele.studies import sensitivity
 
 HERE = Path(__file__).resolve().parent
 
@@ -55,7 +55,7 @@ def failures(folder: Path, res: dict) -> dict:
 
 def main(folder: Path, name: str) -> dict:
     res = json.loads((folder / "results.json").read_text())
-    doc = S.summary(res)
+    doc = sensitivity.summary(res)
     doc["failures"] = failures(folder, res)
     (HERE / "results" / f"sensitivity_{name}.json").write_text(json.dumps(doc, indent=1))
     shutil.copyfile(folder / "sensitivity.png", HERE / "figures" / f"sensitivity_{name}.png")

@@ -1,4 +1,4 @@
-"""Gradient tuning against a 100-point grid sweep, on held-out trials (issue 7's experiment).
+"""Gradient tuning against a 100-point grid sweep, on held-out trials.
 
     python experiments/tune_vs_grid.py [--tasks pointing,peg_in_hole] [--quick] [--fd-trials 64]
                                        [--out experiments/results]
@@ -32,23 +32,21 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtele.engine import config as C
+from jaxtele.engine import config, results
 from jaxtele.engine import pipeline as PL
-from jaxtele.engine import results as R
-from jaxtele.studies import sweep as S
-from jaxtele.studies import tune as T
+from jaxtele.studies import sweep, tune
 
 FLAT = 1e-5  # |gradient| below which a parameter counts as having no effect at that point
 
 
 def _paired_ci(a, b):
     d = np.asarray(b, np.float64) - np.asarray(a, np.float64)
-    return R.mean_ci(d)
+    return results.mean_ci(d)
 
 
 def grad_check(cfg, x0: dict, n_trials: int, eps: dict, print_fn=print):
     """Kinematic soft gradient vs central differences of the MJX soft cost, on the same trials."""
-    soft = T.soft_settings(cfg)
+    soft = tune.soft_settings(cfg)
     keys = PL.trial_keys(cfg, 0, n_trials)
     x = {k: jnp.asarray(v) for k, v in x0.items()}
     kin = PL.build(cfg, physics="kinematic")
@@ -74,7 +72,7 @@ def grad_check(cfg, x0: dict, n_trials: int, eps: dict, print_fn=print):
 
 
 def run_task(name, out, quick, fd_trials, print_fn=print):
-    cfg = C.load(name).replace(physics="kinematic")
+    cfg = config.load(name).replace(physics="kinematic")
     if quick:
         params = {k: {**v, "n": min(v["n"], 3)} for k, v in cfg.sweep.params.items()}
         cfg = cfg.replace(
@@ -90,18 +88,18 @@ def run_task(name, out, quick, fd_trials, print_fn=print):
             },
         )
     t0 = time.perf_counter()
-    grid = S.run(cfg, out=out, print_fn=print_fn)
+    grid = sweep.run(cfg, out=out, print_fn=print_fn)
     t_grid = time.perf_counter() - t0
     best = {k: grid["best"][k] for k in grid["params"]}
     print_fn(f"{name}: grid best {best} ({grid['evaluations']} evaluations, {t_grid:.0f} s)")
     t0 = time.perf_counter()
-    tuned = T.run(cfg, out=out, print_fn=print_fn)
+    tuned = tune.run(cfg, out=out, print_fn=print_fn)
     t_tune = time.perf_counter() - t0
     print_fn(f"{name}: tuned {tuned['tuned']} ({tuned['train_evaluations']} evaluations, {t_tune:.0f} s)")
 
     hard = PL.build(cfg)
     n_test = cfg.tune.n_test
-    keys = PL.trial_keys(cfg, T.HELD_OUT, n_test)
+    keys = PL.trial_keys(cfg, tune.HELD_OUT, n_test)
     held = {}
     for g, x in (("initial", tuned["initial"]), ("grid best", best), ("tuned", tuned["tuned"])):
         m = PL.evaluate(hard, x, keys, path_weight=cfg.tune.path_weight)
@@ -126,22 +124,25 @@ def run_task(name, out, quick, fd_trials, print_fn=print):
             "seconds": t_tune,
         },
         "held_out": {
-            g: {"cost": R.mean_ci(m["cost"]), "success": R.wilson_ci(int(m["success"].sum()), m["success"].size)}
+            g: {
+                "cost": results.mean_ci(m["cost"]),
+                "success": results.wilson_ci(int(m["success"].sum()), m["success"].size),
+            }
             for g, m in held.items()
         },
         "n_test": n_test,
         "tuned_minus_grid": diff,
         "grad_check": gc,
-        "device": R.device_info(),
+        "device": results.device_info(),
     }
 
 
-def report(results) -> str:
+def report(runs) -> str:
     lines = [
         "| task | method | parameters | training trial evaluations | held-out cost (s) [95% CI] | held-out success |",
         "| --- | --- | --- | ---: | ---: | ---: |",
     ]
-    for r in results:
+    for r in runs:
         for g in ("initial", "grid best", "tuned"):
             x = (
                 r["tune"]["initial"]
@@ -162,7 +163,7 @@ def report(results) -> str:
                 f"{100 * s['mean']:.1f}% |"
             )
     lines += ["", "| task | tuned - grid best, paired (s) [95% CI] | held-out trials |", "| --- | ---: | ---: |"]
-    for r in results:
+    for r in runs:
         d = r["tuned_minus_grid"]
         lines.append(f"| {r['task']} | {d['mean']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}] | {r['n_test']} |")
     lines += [
@@ -170,7 +171,7 @@ def report(results) -> str:
         "| task | at | parameter | kinematic soft gradient (tuning) | FD, kinematic | FD, MJX | same sign as MJX FD | ratio |",
         "| --- | --- | --- | ---: | ---: | ---: | :---: | ---: |",
     ]
-    for r in results:
+    for r in runs:
         for at, gc in r["grad_check"].items():
             for k, v in gc.items():
                 flat = abs(v["fd_mjx"]) < FLAT and abs(v["grad_kinematic"]) < FLAT
@@ -190,13 +191,13 @@ def main(argv=None):
     ap.add_argument("--fd-trials", type=int, default=64)
     ap.add_argument("--out", default=str(Path(__file__).with_name("results")))
     a = ap.parse_args(argv)
-    results = []
+    runs = []
     for name in a.tasks.split(","):
-        results.append(run_task(name, a.out, a.quick, a.fd_trials))
-        text = report(results)
+        runs.append(run_task(name, a.out, a.quick, a.fd_trials))
+        text = report(runs)
         print(text, flush=True)
         Path(a.out).mkdir(parents=True, exist_ok=True)
-        (Path(a.out) / "tune_vs_grid.json").write_text(json.dumps(R.to_json(results), indent=1))
+        (Path(a.out) / "tune_vs_grid.json").write_text(json.dumps(results.to_json(runs), indent=1))
         (Path(a.out) / "tune_vs_grid.md").write_text(text + "\n")
     return 0
 

@@ -66,9 +66,9 @@ temperature = 0.01
 
 
 def tiny_cfg(name="tiny"):
-    from jaxtele.engine import config as C
+    from jaxtele.engine import config
 
-    return C.loads(TINY_TOML, f"{name}.toml")
+    return config.loads(TINY_TOML, f"{name}.toml")
 
 
 def main(argv):

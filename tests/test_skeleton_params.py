@@ -18,7 +18,7 @@ import pytest
 from jax import lax
 
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 from jaxtele.engine import pipeline as PL
 from jaxtele.methods import arbitration, predictors
 from jaxtele.sim import skeleton, tasks, trial
@@ -30,7 +30,7 @@ N = 3  # trials per sweep point
 
 def _cfg(**over):
     # paper 001's set-up with the skeleton, a tiny fit and 0.4 s trials (the residual acts from step 1)
-    return C.load("pointing").replace(
+    return config.load("pointing").replace(
         physics="kinematic",
         n_steps=20,
         **{
@@ -65,7 +65,12 @@ def test_parameters_list_the_variances_only_with_the_skeleton():
     base = PL.parameters(cfg)
     assert base[BIAS] == 0.03 and base[NOISE] == 0.01
     assert set(skeleton.PARAMETERS) == {BIAS, NOISE}
-    for plain in (C.load("pointing"), _cfg(**{"task.skeleton": False}), C.load("peg_in_hole"), C.load("reach")):
+    for plain in (
+        config.load("pointing"),
+        _cfg(**{"task.skeleton": False}),
+        config.load("peg_in_hole"),
+        config.load("reach"),
+    ):
         assert not any(n.startswith("task.") for n in PL.parameters(plain))
 
 

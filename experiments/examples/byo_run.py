@@ -25,7 +25,7 @@ import sys
 import numpy as np
 
 from jaxtele import cli
-from jaxtele.engine import results as R
+from jaxtele.engine import results
 from jaxtele.sim import demos, tasks
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -99,7 +99,7 @@ def main(argv=None) -> dict:
     first = os.path.join(runs, "my_reach")
     if cli.main(["run", cfg, *common, "--model", first]) != 0:
         sys.exit("the run with --model failed")
-    a_, b_ = R.load(first), R.load(first + "-2")
+    a_, b_ = results.load(first), results.load(first + "-2")
     print(
         f"first run: {a_.folder} (artefacts {a_.doc['artefacts']}); second: {b_.folder}, the model read from "
         f"{b_.doc['config']['model']['path']}"

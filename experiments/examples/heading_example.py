@@ -5,8 +5,8 @@
 ``tune`` predict with it; ``[predictor] params = {kappa = 10.0}`` adds the traced parameter
 ``predictor.kappa`` (sweepable and tunable). See ``byo_run.py`` for the whole round trip.
 
-The rule: the heading baseline of the predictor benchmark (``jaxtele.methods.predictors.heading_predictor``,
-issue 13): softmax over goals of kappa times the cosine between the last 5 steps' displacement and
+The rule: the heading baseline of the predictor benchmark (``jaxtele.methods.predictors.heading_predictor``):
+softmax over goals of kappa times the cosine between the last 5 steps' displacement and
 the direction to each goal. Any ``jaxtele.methods.predictors.Predictor(init, update)`` works the same way:
 ``update(state, position (D,)) -> (state, Belief)``.
 """

@@ -46,15 +46,12 @@ import numpy as np
 
 from jaxtele.core import checkpoint, hmm
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import config, pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import intent
-from jaxtele.recipes import builders as B
-from jaxtele.sim import handrail as H
+from jaxtele.recipes import builders
+from jaxtele.sim import handrail, trial
 from jaxtele.sim import operators as ops
-from jaxtele.sim import trial
 
 __all__ = [
     "RECIPE",
@@ -141,9 +138,9 @@ class HandrailModels(NamedTuple):
 checkpoint.register(HandrailModels)
 
 
-def task_params(cfg) -> H.HandrailParams:
+def task_params(cfg) -> handrail.HandrailParams:
     t = cfg.task
-    return H.HandrailParams(**{k: getattr(t, k) for k in H.HandrailParams._fields})
+    return handrail.HandrailParams(**{k: getattr(t, k) for k in handrail.HandrailParams._fields})
 
 
 def _test_days(cfg):
@@ -154,7 +151,7 @@ def _test_days(cfg):
 
 
 def make_task(cfg):
-    return H.handrail_task(task_params(cfg), days=_test_days(cfg))
+    return handrail.handrail_task(task_params(cfg), days=_test_days(cfg))
 
 
 def _buffer(delays, dt):
@@ -189,8 +186,8 @@ def make_loop(
         n_steps=int(n_steps or round(task.timeout / control.dt)),
         control=control,
         make_predictor=make_predictor,
-        make_arbiter=H.make_arbiter,
-        make_assistant=H.make_assistant,
+        make_arbiter=handrail.make_arbiter,
+        make_assistant=handrail.make_assistant,
         base=FrozenMap(base),
         model=model,
         settings=FrozenMap(settings or {"method": "amm", "sample_every": 10}),
@@ -201,19 +198,22 @@ def make_loop(
 def make_operator(task, buffer):
     """The task's approach operator with a delay buffer of ``buffer`` steps: the operator of the run,
     of ``pipeline.build`` and so of sweeps and tuning (``Recipe.make_operator``)."""
-    return H.approach_operator(H.task_params(task), buffer)
+    return handrail.approach_operator(handrail.task_params(task), buffer)
 
 
 def make_predictor(loop, sample, values, soft):
     """The loop's classifier (``settings["method"]``) with its thresholds times
     ``predictor.threshold_scale``; the uniform belief without a model (recordings)."""
     if loop.model is None:
-        return H.uniform_predictor(sample.goals.shape[0])
+        return handrail.uniform_predictor(sample.goals.shape[0])
     scale = values.get("predictor.threshold_scale", 1.0)
     method = loop.settings["method"]
     model = loop.model.with_thresholds(method, scale)
-    return H.intent_predictor(
-        H.classifier(method, model, sample), H.task_params(loop.task), sample, int(loop.settings["sample_every"])
+    return handrail.intent_predictor(
+        handrail.classifier(method, model, sample),
+        handrail.task_params(loop.task),
+        sample,
+        int(loop.settings["sample_every"]),
     )
 
 
@@ -223,8 +223,8 @@ def record_days(loop, key, days, per_day, *, swapped=False, values=None, batch_s
     n = len(days) * per_day
     keys = trial.trial_keys(key, 0, n)
     day_of = np.repeat(np.asarray(days, np.int32), per_day)
-    samples = H.scenes(loop.task, keys, day_of, swapped)
-    return H.record(
+    samples = handrail.scenes(loop.task, keys, day_of, swapped)
+    return handrail.record(
         loop,
         keys,
         samples,
@@ -253,10 +253,12 @@ def fit(key, demos_table, model_table, task):
     settings = {"method": model_table.method, "sample_every": int(d.sample_every)}
     n_rec = int(round(min(CONTINUOUS_HORIZON, task.timeout) / trial.ControlParams().dt)) if continuous else None
     loop = make_loop(task, op, ops.ideal_device(), settings=settings, n_steps=n_rec)
-    B.say(f"recording {len(days)} training days x {d.n_per_day} reaches ({d.regime}, delay {delay:g} s) ...")
+    builders.say(f"recording {len(days)} training days x {d.n_per_day} reaches ({d.regime}, delay {delay:g} s) ...")
     data = record_days(loop, k_rec, days, int(d.n_per_day))
     ok = data.success
-    B.say(f"  {int(ok.sum())} of {ok.size} grasped in {time.perf_counter() - t0:.1f} s; fitting the classifiers ...")
+    builders.say(
+        f"  {int(ok.sum())} of {ok.size} grasped in {time.perf_counter() - t0:.1f} s; fitting the classifiers ..."
+    )
     x, ln, lab, obj, day = (data.poses[ok], data.lengths[ok], data.labels[ok], data.objects[ok], data.day[ok])
     x = np.asarray(x[:, : int(ln.max())], np.float32)  # the padding after the longest reach carries nothing
     m = model_table
@@ -304,7 +306,7 @@ def fit_hmms(key, x, lengths, labels, objects, day, model_table):
         order = np.unique(day)
         fold_of = {int(dd): i * SELECTION_FOLDS // len(order) for i, dd in enumerate(order)}
         groups = np.array([fold_of[int(dd)] for dd in day])
-        B.say(f"  HMM feature selection: {len(HMM_FEATURE_SETS)} feature sets x {len(set(groups))} folds ...")
+        builders.say(f"  HMM feature selection: {len(HMM_FEATURE_SETS)} feature sets x {len(set(groups))} folds ...")
         sel = intent.select_hmm_features(
             k_sel,
             x,
@@ -328,7 +330,7 @@ def fit_hmms(key, x, lengths, labels, objects, day, model_table):
             }
             for i, c in enumerate(HMM_FEATURE_SETS)
         }
-        B.say(f"  chosen: {dims} ({table})")
+        builders.say(f"  chosen: {dims} ({table})")
     hm = intent.fit_hmm(
         k_fit,
         x,
@@ -358,7 +360,7 @@ def fit_hmms(key, x, lengths, labels, objects, day, model_table):
 # ----------------------------------------------------------------------------- Table 1
 
 
-def classify(method, model, data: H.HandrailData):
+def classify(method, model, data: handrail.HandrailData):
     """The streaming classifier of ``method`` over the recorded reaches: (label (N,) committed at the
     end, -1 none; commit index (N,), -1 none)."""
     x = jnp.asarray(data.poses, jnp.float32)
@@ -374,14 +376,14 @@ def classify(method, model, data: H.HandrailData):
     return final, first
 
 
-def table1(models, data: H.HandrailData) -> dict:
+def table1(models, data: handrail.HandrailData) -> dict:
     """Table 1's rows for every classifier on one test set (reaches that grasped): total, correct,
     failed, wrong (with Wilson intervals) and the mean time from classification to grasp of the
     correct ones (t interval)."""
     ok = data.success & np.isfinite(data.grasp_time)
-    sub = H.HandrailData(*[a[ok] if isinstance(a, np.ndarray) and a.shape[:1] == ok.shape else a for a in data])
+    sub = handrail.HandrailData(*[a[ok] if isinstance(a, np.ndarray) and a.shape[:1] == ok.shape else a for a in data])
     out = {}
-    for method in H.METHODS:
+    for method in handrail.METHODS:
         label, first = classify(method, getattr(models, method), sub)
         n = label.size
         correct, wrong = label == sub.labels, (label >= 0) & (label != sub.labels)
@@ -391,10 +393,10 @@ def table1(models, data: H.HandrailData) -> dict:
             "correct": int(correct.sum()),
             "failed": int((label < 0).sum()),
             "wrong": int(wrong.sum()),
-            "correct_rate": R.wilson_ci(int(correct.sum()), n),
-            "wrong_rate": R.wilson_ci(int(wrong.sum()), n),
+            "correct_rate": results.wilson_ci(int(correct.sum()), n),
+            "wrong_rate": results.wilson_ci(int(wrong.sum()), n),
         }
-        row["time_delta"] = R.mean_ci(delta[correct]) if correct.sum() > 1 else None
+        row["time_delta"] = results.mean_ci(delta[correct]) if correct.sum() > 1 else None
         out[method] = row
     out["not_grasped"] = int((~ok).sum())
     return out
@@ -412,7 +414,7 @@ def _table_md(tables: dict) -> str:
             f"{row['failed']} | {row['wrong']} | {row['time_delta']} |"
         )
     for set_name, tab in tables.items():
-        for m in H.METHODS:
+        for m in handrail.METHODS:
             r = tab[m]
             td = r["time_delta"]
             tds = "-" if td is None else report.format_interval(td["mean"], td["ci_low"], td["ci_high"], 1)
@@ -473,7 +475,7 @@ def _delay_figure(closed, path):
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The handrail experiment (module docstring). Returns the results dict."""
     t0 = time.perf_counter()
-    cfg, n_trials, seed, say = B.start_run(
+    cfg, n_trials, seed, say = builders.start_run(
         cfg,
         n_trials,
         seed,
@@ -487,7 +489,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     fitted = pipeline.fit(cfg, task)
     models, settings = fitted.model, dict(fitted.settings)
     t_model = time.perf_counter() - t0
-    op, dev = C.operator_params(cfg), C.device_params(cfg)
+    op, dev = config.operator_params(cfg), config.device_params(cfg)
     delays = [float(d) for d in cfg.analysis.delays]
     dt = trial.ControlParams().dt
     loop = make_loop(
@@ -526,7 +528,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         tables[name] = table1(models, data)
     # 2. closed loop: teleoperation vs classification + autonomous completion, the same trials
     keys = trial.trial_keys(k_trials, 0, n_trials)
-    samples = H.scenes(task, keys, days[0])
+    samples = handrail.scenes(task, keys, days[0])
     closed = []
     for delay in delays:
         row = {"delay": delay}
@@ -543,10 +545,10 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             m = {k: np.asarray(v) for k, v in m.items() if k != "cost"}
             trials[f"{g} {delay:g} s"] = m
             row[g] = {
-                "completion_time": R.mean_ci(m["completion_time"]),
-                "success": R.wilson_ci(int(m["success"].sum()), m["success"].size),
+                "completion_time": results.mean_ci(m["completion_time"]),
+                "success": results.wilson_ci(int(m["success"].sum()), m["success"].size),
             }
-        row["difference"] = R.paired_ttest(
+        row["difference"] = results.paired_ttest(
             trials[f"teleoperation {delay:g} s"]["completion_time"],
             trials[f"autonomous {delay:g} s"]["completion_time"],
             "greater",
@@ -555,21 +557,21 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             labels=("teleoperation", "autonomous"),
         )
         closed.append(row)
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     res.update(
         table1=tables,
         paper_table1=PAPER_TABLE1,
         table1_markdown=_table_md(tables),
         closed_loop=closed,
         model={**{k: v for k, v in settings.items()}, "seconds": t_model},
-        metrics={k: R.summarize(v) for k, v in trials.items()},
+        metrics={k: results.summarize(v) for k, v in trials.items()},
     )
     res["wall_seconds"] = time.perf_counter() - t0
     res["closed_loop_markdown"] = _closed_md(closed)
     res["table"] = res["table1_markdown"] + "\n\n" + res["closed_loop_markdown"]
     figures = {"handrail_delay.png": functools.partial(_delay_figure, closed)}
     if out is not None:
-        res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
+        res["out"] = str(results.write_run(out, cfg.name, res, trials, figures))
     return res
 
 
@@ -577,66 +579,78 @@ def _schema():
     """Paper 003 (``jaxtele.sim.handrail``: every default there with its source); top-level n_trials:
     reaches per Table 1 test set and trials per closed-loop group."""
     task = {
-        k: C.Field(int if isinstance(v, int) else float, v, C.nonnegative, "jaxtele.sim.handrail.HandrailParams")
-        for k, v in H.HandrailParams()._asdict().items()
+        k: config.Field(
+            int if isinstance(v, int) else float, v, config.nonnegative, "jaxtele.sim.handrail.HandrailParams"
+        )
+        for k, v in handrail.HandrailParams()._asdict().items()
     }
-    task["test_days"] = C.Field(C.FLOATS, [8.0, 9.0], None, "recording days of the test sets (Table 1's 6/16, 10/7)")
-    op = C.operator_table(device="ideal")
-    op["delay"] = C.Field(float, 5.0, op["delay"].check, "s, round trip (paper 003: 2-10 s)")
-    return C.Schema(
+    task["test_days"] = config.Field(
+        config.FLOATS, [8.0, 9.0], None, "recording days of the test sets (Table 1's 6/16, 10/7)"
+    )
+    op = config.operator_table(device="ideal")
+    op["delay"] = config.Field(float, 5.0, op["delay"].check, "s, round trip (paper 003: 2-10 s)")
+    return config.Schema(
         "handrail",
         {
             "task": task,
             "operator": op,
             "demos": {
-                "train_days": C.Field(int, 8, C.positive, "days 0 .. train_days-1 record the training reaches"),
-                "n_per_day": C.Field(int, 25, C.positive, "training reaches per day"),
-                "delay": C.Field(float, 5.0, C.nonnegative, "s, the delay of the training reaches"),
-                "sample_every": C.Field(int, 10, C.positive, "control steps per tracker sample (10: 5 Hz)"),
-                "regime": C.Field(
+                "train_days": config.Field(
+                    int, 8, config.positive, "days 0 .. train_days-1 record the training reaches"
+                ),
+                "n_per_day": config.Field(int, 25, config.positive, "training reaches per day"),
+                "delay": config.Field(float, 5.0, config.nonnegative, "s, the delay of the training reaches"),
+                "sample_every": config.Field(int, 10, config.positive, "control steps per tracker sample (10: 5 Hz)"),
+                "regime": config.Field(
                     str,
                     "continuous",
                     _regime_check,
                     "training reaches: continuous (delay-free, "
                     "paper 003's simulated environment) or bump_and_wait (at [demos] delay)",
                 ),
-                "path": C.DEMOS["path"],
+                "path": config.DEMOS["path"],
             },
             "model": {
-                "method": C.Field(str, "amm", C.one_of("mean", "nn", "hmm", "amm"), "the closed loop's classifier"),
-                "n_points": C.Field(int, 32, C.positive, "template points (mean trajectory, nearest neighbour)"),
-                "n_states": C.Field(int, 4, C.positive, "HMM states per rail"),
-                "n_iter": C.Field(int, 20, C.positive, "HMM EM"),
-                "n_restarts": C.Field(int, 2, C.positive),
-                "n_bins": C.Field(int, 20, C.positive, "AMM distance bins"),
-                "score_threshold": C.Field(float, 0.01, C.unit, "AMM candidate score"),
-                "stability_rate": C.Field(float, 0.8, C.unit, "AMM moving-average rate"),
-                "n_mix": C.Field(
+                "method": config.Field(
+                    str, "amm", config.one_of("mean", "nn", "hmm", "amm"), "the closed loop's classifier"
+                ),
+                "n_points": config.Field(
+                    int, 32, config.positive, "template points (mean trajectory, nearest neighbour)"
+                ),
+                "n_states": config.Field(int, 4, config.positive, "HMM states per rail"),
+                "n_iter": config.Field(int, 20, config.positive, "HMM EM"),
+                "n_restarts": config.Field(int, 2, config.positive),
+                "n_bins": config.Field(int, 20, config.positive, "AMM distance bins"),
+                "score_threshold": config.Field(float, 0.01, config.unit, "AMM candidate score"),
+                "stability_rate": config.Field(float, 0.8, config.unit, "AMM moving-average rate"),
+                "n_mix": config.Field(
                     int,
                     2,
-                    C.positive,
+                    config.positive,
                     "Gaussians per HMM state (paper 003: mixture emissions; the number is OUR VALUE)",
                 ),
-                "select_features": C.Field(
+                "select_features": config.Field(
                     bool,
                     True,
                     None,
                     "choose the HMMs' features among HMM_FEATURE_SETS by "
                     "cross-validation over the training days (false: the full pose)",
                 ),
-                **C.MODEL_PATH,
+                **config.MODEL_PATH,
             },
             "predictor": {
-                "threshold_scale": C.Field(float, 1.0, C.nonnegative, "factor on the zero-false-alarm thresholds"),
-                **C.BUILDER,
+                "threshold_scale": config.Field(
+                    float, 1.0, config.nonnegative, "factor on the zero-false-alarm thresholds"
+                ),
+                **config.BUILDER,
             },
             "arbiter": {
-                "alpha": C.Field(float, 1.0, C.unit, "control to the robot once classified (1: autonomous)"),
-                **C.BUILDER,
+                "alpha": config.Field(float, 1.0, config.unit, "control to the robot once classified (1: autonomous)"),
+                **config.BUILDER,
             },
-            "analysis": {"delays": C.Field(C.FLOATS, [2.0, 5.0, 10.0], None, "s, the closed-loop delays")},
-            "sweep": dict(C.SWEEP),
-            "tune": dict(C.TUNE),
+            "analysis": {"delays": config.Field(config.FLOATS, [2.0, 5.0, 10.0], None, "s, the closed-loop delays")},
+            "sweep": dict(config.SWEEP),
+            "tune": dict(config.TUNE),
         },
     )
 
@@ -651,8 +665,8 @@ RECIPE = register(
         make_task=make_task,
         fit=fit,
         make_predictor=make_predictor,
-        make_arbiter=H.make_arbiter,
-        make_assistant=H.make_assistant,
+        make_arbiter=handrail.make_arbiter,
+        make_assistant=handrail.make_assistant,
         run=run,
         key_split=2,
         make_operator=make_operator,

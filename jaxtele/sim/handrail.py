@@ -75,7 +75,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core.static import static_dataclass
 from jaxtele.core.tphsmm import Frames
 from jaxtele.methods import arbitration, intent
@@ -169,13 +169,13 @@ def _check_params(p: HandrailParams) -> HandrailParams:
     if not isinstance(p, HandrailParams):
         raise ValueError(f"params: expected HandrailParams, got {type(p).__name__}")
     for name in ("day_std", "day_rpy_std", "start_std", "trial_rpy_std", "wrist_noise", "singular_push"):
-        V.positive_float(name, getattr(p, name), strict=False)
+        _validate.positive_float(name, getattr(p, name), strict=False)
     for name in ("turn_distance", "switch_radius", "grasp_radius", "near_radius", "timeout", "auto_speed"):
-        V.positive_float(name, getattr(p, name))
-    V.positive_float("hold_time", p.hold_time, strict=False)
+        _validate.positive_float(name, getattr(p, name))
+    _validate.positive_float("hold_time", p.hold_time, strict=False)
     if p.hold_time >= p.timeout:
         raise ValueError(f"hold_time: expected < timeout = {p.timeout}, got {p.hold_time}")
-    V.positive_int("n_days", p.n_days)
+    _validate.positive_int("n_days", p.n_days)
     if not 0.0 <= float(p.lift_fraction) < 1.0:
         raise ValueError(f"lift_fraction: expected a value in [0, 1), got {p.lift_fraction!r}")
     if isinstance(p.day_seed, bool) or not isinstance(p.day_seed, (int, np.integer)) or p.day_seed < 0:
@@ -392,7 +392,7 @@ def approach_operator(params: HandrailParams, max_delay_steps: int = ops.MAX_DEL
     the right arm)."""
     p = _check_params(params)
     return ApproachOperator(
-        int(V.positive_int("max_delay_steps", max_delay_steps)),
+        int(_validate.positive_int("max_delay_steps", max_delay_steps)),
         float(p.singular_push),
         float(p.switch_radius),
         tuple(float(v) for v in _base_axis()[:2]),
@@ -569,7 +569,7 @@ def record(
     (``trial.run``) with values (default: the loop's base) and keep the hand poses every
     sample_every control steps up to the first grasp (inclusive). Returns HandrailData."""
     params = task_params(loop.task)
-    every = V.positive_int("sample_every", sample_every)
+    every = _validate.positive_int("sample_every", sample_every)
     dt = float(loop.control.dt)
 
     def reduce(rec, smp, m):

@@ -62,7 +62,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core.static import static_dataclass
 from jaxtele.methods import correspondence
 from jaxtele.sim import tasks
@@ -302,16 +302,16 @@ def fit(
     the ``jaxtele.methods.correspondence.CorrespondenceReport``. noise: SkeletonNoise (variances >= 0,
     corr_time >= 0); mirror_x: m. Cached per arguments (a task rebuilt from the same settings gets
     the same stage)."""
-    goals = V.array("train_goals", train_goals, (None, 3))
+    goals = _validate.array("train_goals", train_goals, (None, 3))
     noise = SkeletonNoise(
-        *(float(V.positive_float(f"noise.{k}", v, strict=False)) for k, v in zip(SkeletonNoise._fields, noise))
+        *(float(_validate.positive_float(f"noise.{k}", v, strict=False)) for k, v in zip(SkeletonNoise._fields, noise))
     )
     return _fit(
         scene,
         tuple(map(tuple, goals.tolist())),
         noise,
-        float(V.array("mirror_x", mirror_x, ())),
-        V.positive_int("n_per_goal", n_per_goal),
+        float(_validate.array("mirror_x", mirror_x, ())),
+        _validate.positive_int("n_per_goal", n_per_goal),
         int(seed),
     )
 
