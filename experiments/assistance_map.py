@@ -43,10 +43,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-import realistic_operators as H
-from jaxtele.engine import config as C
-from jaxtele.engine import report
-from jaxtele.engine import results as R
+import realistic_operators
+from jaxtele.engine import config, report, results
 from jaxtele.studies import sweep
 
 HERE = Path(__file__).resolve().parent
@@ -61,7 +59,6 @@ HANDRAIL_DELAY_S = (2.0, 5.0, 10.0)  # paper 003's delays
 HANDRAIL_BIAS_MM = (5.0, 10.0, 20.0)  # aiming error per bump: half to twice the operator's default
 EAR_HAND_SPEED = (0.125, 0.25, 0.5)  # m/s: half to twice the config's controller speed
 EAR_TREMOR_MM = (2.0, 4.0, 8.0)  # controller jitter: half to twice the config's
-TASKS = ("peg", "reach", "pointing", "collimator", "handrail", "ear")
 
 
 class Axis(NamedTuple):
@@ -75,7 +72,7 @@ class Axis(NamedTuple):
 
 def reach_config():
     """configs/reach.toml with the realistic VR-headset operator (kinematic physics)."""
-    return C.load("reach").replace(physics="kinematic", **H.operator_overrides("reach"))
+    return config.load("reach").replace(physics="kinematic", **realistic_operators.operator_overrides("reach"))
 
 
 def _motor_axis(cfg, motor):
@@ -85,91 +82,99 @@ def _motor_axis(cfg, motor):
     )
 
 
+# the figure's units: (the traced parameter's value of one unit, the figure's factor back)
+UNITS = {
+    "mm": (lambda v: 1e-3 * v, 1e3),
+    "cm": (lambda v: 1e-2 * v, 1e2),
+    "deg": (lambda v: float(np.radians(v)), float(np.degrees(1.0))),
+    "s": (lambda v: v, 1.0),
+    "m/s": (lambda v: v, 1.0),
+}
+
+
+class Setup(NamedTuple):
+    """A task's map: its config, the assistance setting compared with its values (the first: without
+    assistance), the x and y axes as (traced parameter, default values in the figure's units, unit,
+    label) (y None: the motor noise gain, x calibrated) and the cost metric."""
+
+    config: object
+    compared: tuple
+    x: tuple
+    y: tuple | None
+    metric: str
+
+
+def _along_the_view(values, unit="mm"):
+    return ("operator.perception_noise_depth", values, unit, "perception noise along the view")
+
+
+def _loaded(name):
+    return lambda: config.load(name)
+
+
+SETUPS = {
+    "peg": Setup(
+        realistic_operators.peg_config, ("arbiter.alpha", PEG_ALPHAS), _along_the_view(DEPTH_MM), None, "cost"
+    ),
+    "reach": Setup(reach_config, ("arbiter.alpha", PEG_ALPHAS), _along_the_view(REACH_DEPTH_MM), None, "cost"),
+    # the facing operator sees 2 m away: cm
+    "pointing": Setup(
+        realistic_operators.pointing_config,
+        ("arbiter.method", ("none", "sigmoid", "step")),
+        _along_the_view(POINTING_DEPTH_CM, "cm"),
+        None,
+        "cost",
+    ),
+    # the orientation is what the assistance acts on: its per-look error x the position's along the view
+    "collimator": Setup(
+        _loaded("collimator"),
+        ("arbiter.method", ("man", "hsc", "ssc")),
+        ("task.tilt_std", COLLIMATOR_TILT_DEG, "deg", "per-look tilt error of the cap"),
+        _along_the_view(COLLIMATOR_DEPTH_MM),
+        "completion_time",
+    ),
+    # the delay of paper 003 x the operator's aiming error per bump; autonomous completion once classified
+    "handrail": Setup(
+        _loaded("handrail"),
+        ("arbiter.alpha", (0.0, 1.0)),
+        ("operator.delay", HANDRAIL_DELAY_S, "s", "round-trip delay"),
+        ("operator.bias_std", HANDRAIL_BIAS_MM, "mm", "aiming error per movement"),
+        "completion_time",
+    ),
+    # the hand on the controller: its speed x its jitter; the menu against accepting a recommendation
+    "ear": Setup(
+        _loaded("ear"),
+        ("closed_loop.operator", ("menu", "accept_sap", "accept_rnn")),
+        ("closed_loop.hand_speed", EAR_HAND_SPEED, "m/s", "controller speed"),
+        ("closed_loop.tremor", EAR_TREMOR_MM, "mm", "controller jitter per axis"),
+        "completion_time",
+    ),
+}
+
+TASKS = tuple(SETUPS)
+
+
+def _axis(row, values):
+    """The Axis of a set-up's row with ``values`` (the figure's units; None: the row's defaults)."""
+    name, default, unit, label = row
+    to_value, scale = UNITS[unit]
+    return Axis(name, tuple(to_value(v) for v in (values or default)), scale, f"{label} ({unit})")
+
+
 def _setup(task, n, depths=None, motor=None, chunk=2048, overrides=None):
     """(config of the grid sweep, (direct setting's name, value), (x axis, y axis), the cost metric).
     depths / motor: the first / second axis's values in the figure's units (None: the task's own);
     overrides: config keys set on the task's config (e.g. a smaller fit)."""
     if task not in TASKS:
         raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
-    metric = "cost"
-    if task == "peg":
-        cfg = H.peg_config().replace(name="assistance_map_peg")
-        settings = {"arbiter.alpha": {"values": list(PEG_ALPHAS)}}
-        direct = ("arbiter.alpha", 0.0)
-        x = Axis(
-            "operator.perception_noise_depth",
-            tuple(1e-3 * d for d in (depths or DEPTH_MM)),
-            1e3,
-            "perception noise along the view (mm)",
-        )
-        y = _motor_axis(cfg, motor or MOTOR_SCALE)
-    elif task == "reach":
-        cfg = reach_config().replace(name="assistance_map_reach")
-        settings = {"arbiter.alpha": {"values": list(PEG_ALPHAS)}}
-        direct = ("arbiter.alpha", 0.0)
-        x = Axis(
-            "operator.perception_noise_depth",
-            tuple(1e-3 * d for d in (depths or REACH_DEPTH_MM)),
-            1e3,
-            "perception noise along the view (mm)",
-        )
-        y = _motor_axis(cfg, motor or MOTOR_SCALE)
-    elif task == "pointing":
-        cfg = H.pointing_config().replace(name="assistance_map_pointing")
-        settings = {"arbiter.method": {"values": ["none", "sigmoid", "step"]}}
-        direct = ("arbiter.method", "none")
-        # the facing operator sees 2 m away: cm
-        x = Axis(
-            "operator.perception_noise_depth",
-            tuple(1e-2 * d for d in (depths or POINTING_DEPTH_CM)),
-            1e2,
-            "perception noise along the view (cm)",
-        )
-        y = _motor_axis(cfg, motor or MOTOR_SCALE)
-    elif task == "collimator":
-        # the orientation is what the assistance acts on: its per-look error x the position's along the view
-        cfg = C.load("collimator").replace(name="assistance_map_collimator")
-        settings = {"arbiter.method": {"values": ["man", "hsc", "ssc"]}}
-        direct = ("arbiter.method", "man")
-        x = Axis(
-            "task.tilt_std",
-            tuple(float(np.radians(d)) for d in (depths or COLLIMATOR_TILT_DEG)),
-            float(np.degrees(1.0)),
-            "per-look tilt error of the cap (deg)",
-        )
-        y = Axis(
-            "operator.perception_noise_depth",
-            tuple(1e-3 * m for m in (motor or COLLIMATOR_DEPTH_MM)),
-            1e3,
-            "perception noise along the view (mm)",
-        )
-        metric = "completion_time"
-    elif task == "handrail":
-        # the delay of paper 003 x the operator's aiming error per bump; autonomous completion once classified
-        cfg = C.load("handrail").replace(name="assistance_map_handrail")
-        settings = {"arbiter.alpha": {"values": [0.0, 1.0]}}
-        direct = ("arbiter.alpha", 0.0)
-        x = Axis("operator.delay", tuple(depths or HANDRAIL_DELAY_S), 1.0, "round-trip delay (s)")
-        y = Axis(
-            "operator.bias_std",
-            tuple(1e-3 * m for m in (motor or HANDRAIL_BIAS_MM)),
-            1e3,
-            "aiming error per movement (mm)",
-        )
-        metric = "completion_time"
-    else:
-        # the hand on the controller: its speed x its jitter; the menu against accepting a recommendation
-        cfg = C.load("ear").replace(name="assistance_map_ear")
-        settings = {"closed_loop.operator": {"values": ["menu", "accept_sap", "accept_rnn"]}}
-        direct = ("closed_loop.operator", "menu")
-        x = Axis("closed_loop.hand_speed", tuple(depths or EAR_HAND_SPEED), 1.0, "controller speed (m/s)")
-        y = Axis(
-            "closed_loop.tremor",
-            tuple(1e-3 * m for m in (motor or EAR_TREMOR_MM)),
-            1e3,
-            "controller jitter per axis (mm)",
-        )
-        metric = "completion_time"
+    setup = SETUPS[task]
+    cfg = setup.config().replace(name=f"assistance_map_{task}")
+    setting, values = setup.compared
+    settings = {setting: {"values": list(values)}}
+    direct = (setting, values[0])
+    x = _axis(setup.x, depths)
+    y = _motor_axis(cfg, motor or MOTOR_SCALE) if setup.y is None else _axis(setup.y, motor)
+    metric = setup.metric
     params = {x.name: {"values": list(x.values)}, y.name: {"values": list(y.values)}, **settings}
     cfg = cfg.replace(
         **(overrides or {}),
@@ -216,7 +221,7 @@ def run(
 
 def _paired(a, b):
     """mean [95 % CI] of a - b (paired over the same trials)."""
-    ci = R.mean_ci(a - b)
+    ci = results.mean_ci(a - b)
     return [ci["mean"], ci["ci_low"], ci["ci_high"]]
 
 
@@ -247,7 +252,7 @@ def analyse(task, folder: Path, wall=None, command=None, results_dir=None, figur
         best = min(means, key=means.get)
         assisted = {s: m for s, m in means.items() if s != dval}
         best_a = min(assisted, key=assisted.get)
-        ci = R.mean_ci(cost[members[dval]] - cost[members[best_a]])
+        ci = results.mean_ci(cost[members[dval]] - cost[members[best_a]])
         ok = {s: float(np.mean(success[p] > 0.5)) for s, p in members.items()}
         row = {
             "x": xv,

@@ -40,18 +40,10 @@ MAX_ITER = 50
 
 
 def np_qmul(a, b):
-    """Hamilton products of (..., 4) quaternion arrays."""
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        -1,
-    )
+    """Hamilton products of (..., 4) quaternion arrays (w, v): (a_w b_w - a_v . b_v, a_w b_v + b_w a_v + a_v x b_v)."""
+    aw, av = a[..., :1], a[..., 1:]
+    bw, bv = b[..., :1], b[..., 1:]
+    return np.concatenate([aw * bw - np.sum(av * bv, -1, keepdims=True), aw * bv + bw * av + np.cross(av, bv)], -1)
 
 
 def np_log(mu, x):

@@ -109,20 +109,34 @@ def bench_bare_physics(scene, batch, n_steps, repeats):
 # ------------------------------------------------------------------------------ reporting
 
 
-def table_bare(rows):
-    lines = [
-        "| scene (robot, nv) | worlds | steps | compile (s) | MJX steps/s | "
-        "CPU MuJoCo 1 thread | CPU MuJoCo all threads | MJX / CPU all threads |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-    ]
+def _table(header, align, rows, cells):
+    """A markdown table: header cells, their alignments ("---" / "---:"), one line of ``cells(r)`` per
+    row r (its first cell flagged where the row's state was not finite)."""
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(align) + " |"]
     for r in rows:
-        flag = "" if r["finite"] else " (NaN!)"
-        lines.append(
-            f"| {r['scene']} ({r['robot']}, {r['nv']}){flag} | {r['batch']:,} | {r['steps']} | "
-            f"{r['compile_s']:.1f} | {r['mjx_sps']:,.0f} | {r['cpu1_sps']:,.0f} | "
-            f"{r['cpuN_sps']:,.0f} ({r['threads']}) | {r['ratio']:.2f}x |"
-        )
+        first, *rest = cells(r)
+        lines.append("| " + " | ".join([first + ("" if r["finite"] else " (NaN!)"), *rest]) + " |")
     return "\n".join(lines)
+
+
+def table_bare(rows):
+    header = ("scene (robot, nv)", "worlds", "steps", "compile (s)", "MJX steps/s", "CPU MuJoCo 1 thread")
+    header += ("CPU MuJoCo all threads", "MJX / CPU all threads")
+    return _table(
+        header,
+        ("---",) + ("---:",) * 7,
+        rows,
+        lambda r: [
+            f"{r['scene']} ({r['robot']}, {r['nv']})",
+            f"{r['batch']:,}",
+            f"{r['steps']}",
+            f"{r['compile_s']:.1f}",
+            f"{r['mjx_sps']:,.0f}",
+            f"{r['cpu1_sps']:,.0f}",
+            f"{r['cpuN_sps']:,.0f} ({r['threads']})",
+            f"{r['ratio']:.2f}x",
+        ],
+    )
 
 
 def write_block(name, body):
@@ -130,6 +144,23 @@ def write_block(name, body):
         f"{SECTION}.{name}.{backend()}",
         f"## Simulation: {name.replace('_', '-')} on {backend()} (bench_sim.py)\n\n{body}",
     )
+
+
+def _publish(name, sizes, args, heading, table, note, rows, what):
+    """Print a block (machine, date, sizes, the table under its heading, the note) and with --write put
+    it into BENCHMARKS.md; exit status 1 where a row was not finite (what: of which run)."""
+    quick = " (--quick smoke run)" if args.quick else ""
+    date = datetime.date.today().isoformat()
+    text = "\n".join(
+        [f"Machine: {machine()}", f"Date: {date}", f"Sizes: {sizes}{quick}", "", f"### {heading}", "", table, "", note]
+    )
+    print(text)
+    if not all(r["finite"] for r in rows):
+        print(f"error: non-finite {what}", file=sys.stderr)
+        return 1
+    if args.write:
+        write_block(name, text)
+    return 0
 
 
 def main(argv=None):
@@ -150,27 +181,13 @@ def main(argv=None):
         batches, steps, repeats = [8], 20, 1
     scenes = [s for s in args.scenes.split(",") if s]
     rows = [bench_bare_physics(s, b, steps, repeats) for s in scenes for b in batches]
-    out = [
-        f"Machine: {machine()}",
-        f"Date: {datetime.date.today().isoformat()}",
-        f"Sizes: worlds {', '.join(f'{b:,}' for b in batches)}; {steps} steps of 2 ms per "
-        f"timed rollout; float32" + (" (--quick smoke run)" if args.quick else ""),
-        "",
-        "### Bare MJX physics (ceiling for closed-loop trials)",
-        "",
-        table_bare(rows),
-        "",
+    sizes = f"worlds {', '.join(f'{b:,}' for b in batches)}; {steps} steps of 2 ms per timed rollout; float32"
+    note = (
         "Contact-free, constraint-free scenes (MJX skips its solver); position actuators "
-        "on every joint; compile time is lower + compile of the jitted rollout.",
-    ]
-    text = "\n".join(out)
-    print(text)
-    if not all(r["finite"] for r in rows):
-        print("error: non-finite state in an MJX rollout", file=sys.stderr)
-        return 1
-    if args.write:
-        write_block("bare", text)
-    return 0
+        "on every joint; compile time is lower + compile of the jitted rollout."
+    )
+    heading = "Bare MJX physics (ceiling for closed-loop trials)"
+    return _publish("bare", sizes, args, heading, table_bare(rows), note, rows, "state in an MJX rollout")
 
 
 # ------------------------------------------------------------------------------ closed loop
@@ -283,19 +300,25 @@ def bench_closed_loop(
 
 
 def table_closed(rows):
-    lines = [
-        "| task | predictor | trials x seconds | first call (s) | wall (s) | trials/s | "
-        "physics steps/s | bare MJX steps/s | closed loop / bare | success |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-    ]
-    for r in rows:
-        flag = "" if r["finite"] else " (NaN!)"
-        lines.append(
-            f"| {r['task']}{flag} | {r['predictor']} | {r['batch']:,} x {r['seconds']:g} | "
-            f"{r['first_s']:.1f} | {r['wall_s']:.2f} | {r['trials_per_s']:,.1f} | "
-            f"{r['physics_sps']:,.0f} | {r['bare_sps']:,.0f} | {r['ratio']:.0%} | {r['success']:.0%} |"
-        )
-    return "\n".join(lines)
+    header = ("task", "predictor", "trials x seconds", "first call (s)", "wall (s)", "trials/s", "physics steps/s")
+    header += ("bare MJX steps/s", "closed loop / bare", "success")
+    return _table(
+        header,
+        ("---", "---") + ("---:",) * 8,
+        rows,
+        lambda r: [
+            f"{r['task']}",
+            f"{r['predictor']}",
+            f"{r['batch']:,} x {r['seconds']:g}",
+            f"{r['first_s']:.1f}",
+            f"{r['wall_s']:.2f}",
+            f"{r['trials_per_s']:,.1f}",
+            f"{r['physics_sps']:,.0f}",
+            f"{r['bare_sps']:,.0f}",
+            f"{r['ratio']:.0%}",
+            f"{r['success']:.0%}",
+        ],
+    )
 
 
 def main_closed_loop(argv=None):
@@ -342,30 +365,19 @@ def main_closed_loop(argv=None):
             r["bare_sps"] = bare["mjx_sps"]
             r["ratio"] = r["physics_sps"] / bare["mjx_sps"]
             rows.append(r)
-    out = [
-        f"Machine: {machine()}",
-        f"Date: {datetime.date.today().isoformat()}",
-        f"Sizes: trials {', '.join(f'{b:,}' for b in batches)} of {seconds:g} s (50 Hz control, "
-        f"10 MJX substeps of 2 ms); float32" + (" (--quick smoke run)" if args.quick else ""),
-        "",
-        "### Closed-loop trials (operator -> predictor -> arbiter -> IK -> MJX, metrics included)",
-        "",
-        table_closed(rows),
-        "",
+    sizes = (
+        f"trials {', '.join(f'{b:,}' for b in batches)} of {seconds:g} s (50 Hz control, "
+        f"10 MJX substeps of 2 ms); float32"
+    )
+    note = (
         "Wall: `jaxtele.sim.run_trials` end to end, best of the repeats after a first (compiling) "
         "call. Physics steps/s = trials x control steps x 10 / wall; the baseline is "
         "bench_bare_physics (a bare `vmap(mjx.step)` scan) on the same scene and batch in the "
         "same run. Target on the GPU: 4,096 pointing trials of 15 s in < 60 s wall, closed loop "
-        ">= 30% of bare physics.",
-    ]
-    text = "\n".join(out)
-    print(text)
-    if not all(r["finite"] for r in rows):
-        print("error: non-finite metrics in a closed-loop run", file=sys.stderr)
-        return 1
-    if args.write:
-        write_block("closed_loop", text)
-    return 0
+        ">= 30% of bare physics."
+    )
+    heading = "Closed-loop trials (operator -> predictor -> arbiter -> IK -> MJX, metrics included)"
+    return _publish("closed_loop", sizes, args, heading, table_closed(rows), note, rows, "metrics in a closed-loop run")
 
 
 if __name__ == "__main__":

@@ -124,10 +124,9 @@ def _small_ioc_model():
     return ioc.fit(jax.random.PRNGKey(0), x.astype(np.float32), x[:, -1].astype(np.float32), 0.02, 2)
 
 
-def test_a_second_identical_run_does_not_fit_and_writes_the_same_trials(cache_dir, tmp_path, monkeypatch):
-    from test_recipes import tiny
-
-    cfg = tiny("reach")
+@pytest.fixture
+def reach_fits(monkeypatch):
+    """The calls of the reach recipe's fit, counted from here on (the list grows with each)."""
     recipe = registry.get("reach")
     calls = []
 
@@ -136,6 +135,14 @@ def test_a_second_identical_run_does_not_fit_and_writes_the_same_trials(cache_di
         return recipe.fit(*args)
 
     monkeypatch.setitem(registry.RECIPES, "reach", recipe._replace(fit=counting_fit))
+    return calls
+
+
+def test_a_second_identical_run_does_not_fit_and_writes_the_same_trials(cache_dir, tmp_path, reach_fits):
+    from test_recipes import tiny
+
+    cfg = tiny("reach")
+    calls = reach_fits
     first = recipes.run(cfg, n_trials=4, seed=3, out=tmp_path / "a")
     assert len(calls) == 1 and len(list((cache_dir / "fits").iterdir())) == 1
     pipeline.fitted.cache_clear()  # as a new process
@@ -154,20 +161,13 @@ def test_a_second_identical_run_does_not_fit_and_writes_the_same_trials(cache_di
     assert (tmp_path / "c" / cfg.name / "trials.csv").read_bytes() == (a / "trials.csv").read_bytes()
 
 
-def test_a_sweep_reads_the_fit_its_run_cached(cache_dir, tmp_path, monkeypatch):
+def test_a_sweep_reads_the_fit_its_run_cached(cache_dir, tmp_path, reach_fits):
     from test_recipes import tiny
 
     from jaxtele.studies import sweep
 
     cfg = tiny("reach").replace(**{"sweep.params": {"arbiter.alpha": {"low": 0.0, "high": 0.5, "n": 2}}})
-    recipe = registry.get("reach")
-    calls = []
-
-    def counting_fit(*args):
-        calls.append(args)
-        return recipe.fit(*args)
-
-    monkeypatch.setitem(registry.RECIPES, "reach", recipe._replace(fit=counting_fit))
+    calls = reach_fits
     pipeline.fit(cfg)
     assert len(calls) == 1
     pipeline.fitted.cache_clear()  # as a new process

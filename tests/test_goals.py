@@ -23,6 +23,9 @@ MAXD = 8
 HORIZON = 12
 T_OBS = 8
 G = 3
+START = np.array([0.1, -0.2])
+# each state hands over to the next, the last back to either of the first two
+LEFT_RIGHT = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.5, 0.0]])
 
 
 def rot2d(th):
@@ -34,36 +37,36 @@ def _spd(rng, *lead, d=D, scale=1.0):
     return scale * (m @ np.swapaxes(m, -1, -2) + 0.5 * np.eye(d))
 
 
-@pytest.fixture(scope="module")
-def tiny():
-    """A hand-made left-right TP-HSMM (K=3, P=2 frames, 2-D), 3 candidate goal frame sets and an
-    observed path of 8 points that follows the plan towards goal 1 with noise."""
-    rng = np.random.default_rng(0)
+def tiny_problem(covs, rng, angle=0.3):
+    """A hand-made left-right TP-HSMM (K=3, P=2 frames, 2-D) with covariances ``covs (K, P, D, D)``, 3
+    candidate goal frame sets (goal g's frame turned by ``angle * g``), their plans and a noisy observed
+    path of T_OBS points that follows the plan towards goal 1 (its noise drawn from ``rng``).
+    Returns (model, frames, observed (T_OBS, D), plans (G, HORIZON, D))."""
     means = np.zeros((K, P, D))
     # frame 0 (start) sees the motion leave its origin, frame 1 (goal) sees it arrive at its origin
     means[:, 0] = np.array([[0.0, 0.0], [2.0, 1.0], [4.0, 0.5]])
     means[:, 1] = np.array([[-4.0, -0.5], [-2.0, -1.0], [0.0, 0.0]])
+    durations = np.array([3.0, 4.0, 3.0])
+    model = TPHSMM(np.array([1.0, 0.0, 0.0]), LEFT_RIGHT, means, covs, durations, np.ones(K))
+    goal_pos = np.array([[4.0, 1.0], [3.5, -2.0], [1.0, 3.5]])
+    A = np.stack([np.stack([np.eye(D), rot2d(angle * g)]) for g in range(G)])
+    b = np.stack([np.stack([START, goal_pos[g]]) for g in range(G)])
+    frames = Frames(A, b)
+    cfg = goals.make_config(model, MAXD, horizon=HORIZON)
+    plans = np.asarray(_plan(model, frames, START, cfg))
+    observed = plans[1, :T_OBS] + rng.normal(size=(T_OBS, D)) * 0.05
+    observed[0] = START
+    return model, frames, observed, plans
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """``tiny_problem`` with random SPD covariances, two of them narrowed."""
+    rng = np.random.default_rng(0)
     covs = np.stack([_spd(rng, P, scale=0.2) for _ in range(K)])
     covs[0, 0] *= 0.1
     covs[2, 1] *= 0.1
-    model = TPHSMM(
-        np.array([1.0, 0.0, 0.0]),
-        np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.5, 0.0]]),
-        means,
-        covs,
-        np.array([3.0, 4.0, 3.0]),
-        np.array([1.0, 1.0, 1.0]),
-    )
-    S = np.array([0.1, -0.2])
-    goal_pos = np.array([[4.0, 1.0], [3.5, -2.0], [1.0, 3.5]])
-    A = np.stack([np.stack([np.eye(D), rot2d(0.3 * g)]) for g in range(G)])
-    b = np.stack([np.stack([S, goal_pos[g]]) for g in range(G)])
-    frames = Frames(A, b)
-    cfg = goals.make_config(model, MAXD, horizon=HORIZON)
-    plans = np.asarray(_plan(model, frames, S, cfg))
-    observed = plans[1, :T_OBS] + rng.normal(size=(T_OBS, D)) * 0.05
-    observed[0] = S
-    return model, frames, observed, plans
+    return tiny_problem(covs, rng)
 
 
 _plan = goals.plan_goals  # jitted (static config), compiled once per shape

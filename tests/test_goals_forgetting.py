@@ -12,45 +12,24 @@ import numpy as np
 import pytest
 from jax import lax
 
-# the tiny model's sizes and frame rotation of tests/test_goals.py
-from test_goals import HORIZON, MAXD, T_OBS, D, G, K, P, rot2d
+# the tiny problem of tests/test_goals.py and its sizes
+from test_goals import HORIZON, MAXD, T_OBS, D, G, K, P, tiny_problem
 
-from jaxtele.core.tphsmm import TPHSMM, Frames
+from jaxtele.core.tphsmm import Frames
 from jaxtele.engine import config, pipeline
 from jaxtele.methods import goals
 
 
 @functools.lru_cache(maxsize=1)
 def _tiny():
-    """A hand-made left-right TP-HSMM (K=3, P=2 frames, 2-D), 3 goal frame sets, their plans and a
-    noisy observed path of 8 points along the plan toward goal 1."""
+    """``test_goals.tiny_problem`` with other random SPD covariances."""
     rng = np.random.default_rng(3)
-    means = np.zeros((K, P, D))
-    means[:, 0] = np.array([[0.0, 0.0], [2.0, 1.0], [4.0, 0.5]])
-    means[:, 1] = np.array([[-4.0, -0.5], [-2.0, -1.0], [0.0, 0.0]])
     covs = np.zeros((K, P, D, D))
     for k in range(K):
         for p in range(P):
             m = rng.normal(size=(D, D))
             covs[k, p] = 0.2 * (m @ m.T + 0.5 * np.eye(D))
-    model = TPHSMM(
-        np.array([1.0, 0.0, 0.0]),
-        np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.5, 0.0]]),
-        means,
-        covs,
-        np.array([3.0, 4.0, 3.0]),
-        np.array([1.0, 1.0, 1.0]),
-    )
-    S = np.array([0.1, -0.2])
-    goal_pos = np.array([[4.0, 1.0], [3.5, -2.0], [1.0, 3.5]])
-    frames = Frames(
-        np.stack([np.stack([np.eye(D), rot2d(0.3 * g)]) for g in range(G)]),
-        np.stack([np.stack([S, goal_pos[g]]) for g in range(G)]),
-    )
-    plans = np.asarray(goals.plan_goals(model, frames, S, goals.make_config(model, MAXD, horizon=HORIZON)))
-    observed = plans[1, :T_OBS] + rng.normal(size=(T_OBS, D)) * 0.05
-    observed[0] = S
-    return model, frames, observed, plans
+    return tiny_problem(covs, rng)
 
 
 @pytest.fixture(scope="module")

@@ -9,17 +9,14 @@ import numpy as np
 import pytest
 
 from jaxtele import recipes
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline
+from jaxtele.engine import config, pipeline
 from jaxtele.recipes import handrail as RH
-from jaxtele.sim import handrail as H
+from jaxtele.sim import handrail, tasks, trial
 from jaxtele.sim import operators as ops
-from jaxtele.sim import tasks, trial
 from jaxtele.studies import sweep
 
-# 18 s trials at 1.2 s delay (bump and wait), 2 training days x 2 reaches, 4 reaches per test set:
-# every loop runs batches of 4, so the fit's recordings and the probe below share one compilation
-SETS = [
+# 18 s trials at 1.2 s delay (bump and wait), 2 training days x 2 reaches, 4 reaches per test set
+FIT = [
     "task.timeout=18.0",
     "task.test_days=[8]",
     "demos.train_days=2",
@@ -30,13 +27,14 @@ SETS = [
     "model.n_iter=3",
     "model.n_restarts=1",
     "model.n_bins=6",
-    "batch_size=4",
 ]
+# every loop runs batches of 4, so the fit's recordings and the probe below share one compilation
+SETS = [*FIT, "batch_size=4"]
 N = 4
 
 
 def tiny_cfg(*more):
-    return C.apply_sets(C.load("handrail"), SETS + list(more))
+    return config.apply_sets(config.load("handrail"), SETS + list(more))
 
 
 @pytest.fixture(scope="module")
@@ -47,41 +45,45 @@ def run(tmp_path_factory):
 
 
 def test_scene_days_swap_and_wrist_against_numpy():
-    p = H.HandrailParams(start_std=0.0, trial_rpy_std=0.0, wrist_noise=0.0)
-    task = H.handrail_task(p)
+    p = handrail.HandrailParams(start_std=0.0, trial_rpy_std=0.0, wrist_noise=0.0)
+    task = handrail.handrail_task(p)
     keys = trial.trial_keys(jax.random.PRNGKey(3), 0, 3)
-    s = H.scenes(task, keys, np.array([2, 2, 5]), np.array([False, True, False]))
+    s = handrail.scenes(task, keys, np.array([2, 2, 5]), np.array([False, True, False]))
     arm = int(s.arm[0])
     start = np.asarray(s.ee_start[:, arm])
-    off2 = np.asarray(H.day_offsets(p, 2)[0])
-    np.testing.assert_allclose(start[0], H.START_POS + off2, atol=1e-6)  # a day is its start offset
+    off2 = np.asarray(handrail.day_offsets(p, 2)[0])
+    np.testing.assert_allclose(start[0], handrail.START_POS + off2, atol=1e-6)  # a day is its start offset
     np.testing.assert_allclose(start[1], start[0], atol=1e-6)  # ... the same on that day
     assert np.linalg.norm(start[2] - start[0]) > 1e-3  # and another day's differs
     rails = np.asarray(s.extras["rails"])
-    np.testing.assert_allclose(rails[0, :, :3], H.RAIL_POSITIONS, atol=1e-6)
-    np.testing.assert_allclose(rails[1, :, :3], H.RAIL_POSITIONS[::-1], atol=1e-6)  # swapped positions
-    np.testing.assert_allclose(rails[1, :, 3:], H.GRASP_RPY, atol=1e-6)  # types keep their grasp
+    np.testing.assert_allclose(rails[0, :, :3], handrail.RAIL_POSITIONS, atol=1e-6)
+    np.testing.assert_allclose(rails[1, :, :3], handrail.RAIL_POSITIONS[::-1], atol=1e-6)  # swapped positions
+    np.testing.assert_allclose(rails[1, :, 3:], handrail.GRASP_RPY, atol=1e-6)  # types keep their grasp
     # approach points: rail + offset, pushed push metres away from the base axis (NumPy)
-    base = np.asarray(tasks.scene_info(H.SCENE).site_pos[tasks.scene_info(H.SCENE).robot.arms[arm].base_site])
-    way = H.RAIL_POSITIONS + H.APPROACH_OFFSET
+    base = np.asarray(
+        tasks.scene_info(handrail.SCENE).site_pos[tasks.scene_info(handrail.SCENE).robot.arms[arm].base_site]
+    )
+    way = handrail.RAIL_POSITIONS + handrail.APPROACH_OFFSET
     u = way[:, :2] - base[:2]
     way[:, :2] += 0.05 * u / np.linalg.norm(u, axis=1, keepdims=True)
     np.testing.assert_allclose(
-        np.asarray(H.approach_points(jax.numpy.asarray(H.RAIL_POSITIONS), 0.05, base[:2])), way, atol=1e-6
+        np.asarray(handrail.approach_points(jax.numpy.asarray(handrail.RAIL_POSITIONS), 0.05, base[:2])), way, atol=1e-6
     )
     # the wrist: grasp orientation at the rail, the start's beyond turn_distance, linear between
     one = jax.tree.map(lambda a: a[0], s)
     start_rpy = np.asarray(one.extras["start_rpy"])
     gs = np.repeat([0, 1], 4)
     ds = np.tile([0.0, 0.1, 0.2, 0.45], 2)
-    xs = H.RAIL_POSITIONS[gs] + ds[:, None] * np.array([-1.0, 0.0, 0.0])
-    got = np.asarray(jax.jit(jax.vmap(lambda x, g: H.hand_rpy(p, one, x, g, 0)))(xs, gs))
-    want = H.GRASP_RPY[gs] + (start_rpy - H.GRASP_RPY[gs]) * np.minimum(ds / p.turn_distance, 1.0)[:, None]
+    xs = handrail.RAIL_POSITIONS[gs] + ds[:, None] * np.array([-1.0, 0.0, 0.0])
+    got = np.asarray(jax.jit(jax.vmap(lambda x, g: handrail.hand_rpy(p, one, x, g, 0)))(xs, gs))
+    want = (
+        handrail.GRASP_RPY[gs] + (start_rpy - handrail.GRASP_RPY[gs]) * np.minimum(ds / p.turn_distance, 1.0)[:, None]
+    )
     np.testing.assert_allclose(got, (want + np.pi) % (2 * np.pi) - np.pi, atol=1e-5)
     with pytest.raises(ValueError, match="days"):
-        H.handrail_task(p, days=(10,))
+        handrail.handrail_task(p, days=(10,))
     with pytest.raises(ValueError, match="grasp_radius"):
-        H.handrail_task(p._replace(grasp_radius=0.0))
+        handrail.handrail_task(p._replace(grasp_radius=0.0))
 
 
 def test_approach_operator_curves_through_the_approach_point_and_grasps(run):
@@ -91,11 +93,13 @@ def test_approach_operator_curves_through_the_approach_point_and_grasps(run):
         task, ops.OperatorParams(delay=1.2), ops.ideal_device(), settings={"method": "amm", "sample_every": 10}
     )
     keys = trial.trial_keys(jax.random.PRNGKey(5), 0, N)
-    samples = H.scenes(task, keys, 0)
+    samples = handrail.scenes(task, keys, 0)
     m, rec, smp = trial.run(loop, {}, keys, batch_size=N, with_records=True, samples=samples)
     assert np.all(m["success"])
     way = np.asarray(
-        jax.vmap(lambda g: H.approach_points(g, loop.operator.push, np.asarray(loop.operator.base_xy)))(smp.goals)
+        jax.vmap(lambda g: handrail.approach_points(g, loop.operator.push, np.asarray(loop.operator.base_xy)))(
+            smp.goals
+        )
     )[np.arange(N), smp.goal_index]
     ee = np.asarray(rec.ee)
     near_way = np.linalg.norm(ee - way[:, None], axis=-1).min(axis=1)
@@ -116,18 +120,20 @@ def test_continuous_reaches_share_the_lift_point_then_part(run):
     both rails (the lift point), which then part toward their approach points and grasp."""
     cfg = tiny_cfg()
     task = RH.make_task(cfg)
-    p = H.task_params(task)
+    p = handrail.task_params(task)
     assert p.lift_fraction > 0
     loop = RH.make_loop(
         task, ops.OperatorParams(delay=0.0), ops.ideal_device(), settings={"method": "amm", "sample_every": 10}
     )
     keys = trial.trial_keys(jax.random.PRNGKey(6), 0, N)
-    samples = H.scenes(task, keys, 0)
+    samples = handrail.scenes(task, keys, 0)
     m, rec, smp = trial.run(loop, {}, keys, batch_size=N, with_records=True, samples=samples)
     assert np.all(m["success"]) and np.all(np.asarray(m["completion_time"]) < 10.0)
     ee, goals = np.asarray(rec.ee), np.asarray(smp.goals)
     way = np.asarray(
-        jax.vmap(lambda g: H.approach_points(g, loop.operator.push, np.asarray(loop.operator.base_xy)))(smp.goals)
+        jax.vmap(lambda g: handrail.approach_points(g, loop.operator.push, np.asarray(loop.operator.base_xy)))(
+            smp.goals
+        )
     )
     lift = ee[:, 0] + p.lift_fraction * (way.mean(1) - ee[:, 0])
     assert np.all(np.linalg.norm(ee - lift[:, None], axis=-1).min(1) < 0.06)
@@ -148,7 +154,7 @@ def test_run_writes_table1_and_the_closed_loop(run):
     tables = res["table1"]
     assert set(tables) == {"day 8", "day 8 swapped"}
     for tab in tables.values():
-        for m in H.METHODS:
+        for m in handrail.METHODS:
             r = tab[m]
             assert r["correct"] + r["failed"] + r["wrong"] == r["total"] == N - tab["not_grasped"]
     (row,) = res["closed_loop"]
@@ -172,4 +178,4 @@ def test_sweep_over_delay_and_threshold_scale(run, tmp_path):
     assert all(np.isfinite(s["completion_time"]["mean"]) for s in res["summaries"])
     assert (tmp_path / "handrail-sweep" / "results.json").exists()
     # the sweep's loop runs the run's operator (the recipe's make_operator), not the plain one
-    assert isinstance(pipeline.build(cfg).operator, H.ApproachOperator)
+    assert isinstance(pipeline.build(cfg).operator, handrail.ApproachOperator)

@@ -10,8 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import reference
+from test_goals import tiny_problem
 
-from jaxtele.core.tphsmm import TPHSMM, Frames
+from jaxtele.core.tphsmm import Frames
 from jaxtele.methods import goals, intent, ioc, predictors
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
@@ -337,28 +338,10 @@ def test_fit_with_lengths_scores_each_demo_under_its_own_horizon():
 
 @pytest.fixture(scope="module")
 def tiny_tphsmm():
+    """``test_goals.tiny_problem`` with isotropic covariances and unturned goal frames."""
     rng = np.random.default_rng(0)
-    K, P, D = 3, 2, 2
-    means = np.zeros((K, P, D))
-    means[:, 0] = [[0.0, 0.0], [2.0, 1.0], [4.0, 0.5]]
-    means[:, 1] = [[-4.0, -0.5], [-2.0, -1.0], [0.0, 0.0]]
-    covs = np.broadcast_to(0.2 * np.eye(D), (K, P, D, D)).copy()
-    model = TPHSMM(
-        np.array([1.0, 0.0, 0.0]),
-        np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.5, 0.5, 0.0]]),
-        means,
-        covs,
-        np.array([3.0, 4.0, 3.0]),
-        np.array([1.0, 1.0, 1.0]),
-    )
-    S = np.array([0.1, -0.2])
-    goal_pos = np.array([[4.0, 1.0], [3.5, -2.0], [1.0, 3.5]])
-    frames = Frames(np.broadcast_to(np.eye(D), (3, P, D, D)).copy(), np.stack([np.stack([S, g]) for g in goal_pos]))
-    cfg = goals.make_config(model, 8, horizon=12)
-    plans = np.asarray(goals.plan_goals(model, frames, S, cfg))
-    observed = plans[1, :8] + rng.normal(size=(8, D)) * 0.05
-    observed[0] = S
-    return model, frames, observed, plans
+    covs = np.broadcast_to(0.2 * np.eye(2), (3, 2, 2, 2)).copy()
+    return tiny_problem(covs, rng, angle=0.0)
 
 
 @pytest.mark.parametrize("align", ["closest", "time"])

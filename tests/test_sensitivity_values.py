@@ -11,25 +11,25 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline as PL
-from jaxtele.engine import registry
+from jaxtele.engine import config, pipeline, registry
 from jaxtele.sim import collimator as col
 from jaxtele.sim import trial
-from jaxtele.studies import sensitivity as S
+from jaxtele.studies import sensitivity
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import assistance_map as AM
+from test_ear import TINY
+
+import assistance_map
 
 EXPERIMENTS = ("collimator", "handrail", "ear")
 
 
 @pytest.mark.parametrize("experiment", EXPERIMENTS)
 def test_our_values_are_traced_and_inside_the_allowed_range(experiment):
-    cfg = C.load(experiment)
+    cfg = config.load(experiment)
     own = registry.get(experiment).our_values
     assert own, f"{experiment}: no value marked ours with a range"
-    known, cats = PL.parameters(cfg), PL.categorical(cfg)
+    known, cats = pipeline.parameters(cfg), pipeline.categorical(cfg)
     for name, (low, high) in own.items():
         assert name in known and name not in cats, name
         assert low < high, name
@@ -39,37 +39,28 @@ def test_our_values_are_traced_and_inside_the_allowed_range(experiment):
             assert field.check is None or field.check(float(v)) is None, (name, v, field.check(float(v)))
         assert low <= known[name] <= high, (name, known[name])
     # the default analysis of a config is the operator's values and the recipe's own
-    assert set(own) <= set(S.our_values(cfg))
+    assert set(own) <= set(sensitivity.our_values(cfg))
 
 
 def test_the_collimator_task_values_are_traced_with_the_config_values():
-    cfg = C.load("collimator")
-    known = PL.parameters(cfg)
+    cfg = config.load("collimator")
+    known = pipeline.parameters(cfg)
     for f in col.TRACED_POSE:
         assert known[f"task.{f}"] == pytest.approx(getattr(cfg.task, f))
     # the fields that fix step counts or targets stay static
     assert not {"hsc_substeps", "unlock_angle", "settle_time", "park_time"} & set(col.TRACED_POSE)
     with pytest.raises(ValueError, match="hsc_yield"):
-        PL.check_values(cfg, {"task.hsc_yield": [1.5]})
+        pipeline.check_values(cfg, {"task.hsc_yield": [1.5]})
 
 
-TINY_EAR = {
-    "demos.splits": {"jar": [1, 0, 1], "animal": [0, 0, 0], "erase": [1, 0, 1]},
-    "task.n_points": 512,
-    "task.max_planes": 4,
-    "demos.workers": 1,
-    "model.sap_epochs": 2,
-    "model.rnn_epochs": 2,
-    "model.n_seeds": 1,
-    "model.hidden": 8,
-    "model.d_feature": 4,
-    "closed_loop.action_timeout": 1.0,
-}
+# tests/test_ear.py's tiny run with one seed
+TINY_EAR = {k: v for k, v in TINY.items() if k not in ("analysis.tables", "n_trials")}
+TINY_EAR["model.n_seeds"] = 1
 
 
 def test_a_tiny_ear_map_pairs_the_trials_of_every_point(tmp_path):
     N = 3
-    doc = AM.run(
+    doc = assistance_map.run(
         "ear",
         N,
         tmp_path / "sweep",
@@ -84,9 +75,9 @@ def test_a_tiny_ear_map_pairs_the_trials_of_every_point(tmp_path):
     assert doc["points"] == 12 and doc["n_trials"] == N and len(doc["rows"]) == 4
     assert (tmp_path / "res" / "assistance_map_ear.json").is_file()
     assert (tmp_path / "fig" / "assistance_map_ear.png").is_file()
-    cfg = AM._setup("ear", N, (0.125, 0.5), (2.0, 8.0), 8, TINY_EAR)[0]
-    loop, keys = PL.build(cfg), PL.trial_keys(cfg, 0, N)
-    ops = PL.categorical(cfg)["closed_loop.operator"]
+    cfg = assistance_map._setup("ear", N, (0.125, 0.5), (2.0, 8.0), 8, TINY_EAR)[0]
+    loop, keys = pipeline.build(cfg), pipeline.trial_keys(cfg, 0, N)
+    ops = pipeline.categorical(cfg)["closed_loop.operator"]
     for row in doc["rows"]:
         ref = {}
         for op in ops:
@@ -124,10 +115,10 @@ def test_summary_keeps_the_indices_and_counts_the_sign_of_the_paired_output():
         "points": {"a": a.tolist()},
         "baseline": {"arbiter.alpha": 0.0},
     }
-    doc = S.summary(res)
+    doc = sensitivity.summary(res)
     low = a[:16] < 0.5  # the rows A and B: 2 n = 16
     assert doc["share_pays_by_half"]["a"] == pytest.approx([np.mean(v[:16][low] < 0), np.mean(v[:16][~low] < 0)])
     assert "outputs" not in doc and "points" not in doc and doc["first"] == [0.1, 0.2]
     assert doc["outputs_min"] == v.min() and doc["outputs_max"] == v.max()
     assert doc["share_of_points_where_assistance_pays"] == pytest.approx(np.sum(v < 0) / 40)
-    assert "share_of_points_where_assistance_pays" not in S.summary({**res, "baseline": {}})
+    assert "share_of_points_where_assistance_pays" not in sensitivity.summary({**res, "baseline": {}})

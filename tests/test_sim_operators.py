@@ -2,6 +2,7 @@
 wait, intention change, device noise. One compiled single rollout and one compiled batch of N
 trials are reused by every test (params are python floats, so new values do not recompile)."""
 
+import re
 from pathlib import Path
 from typing import NamedTuple
 
@@ -11,8 +12,7 @@ import numpy as np
 import pytest
 from compiles import RUN_OPTIMIZED
 
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline as PL
+from jaxtele.engine import config, pipeline
 from jaxtele.methods import mapping
 from jaxtele.sim import operators as ops
 
@@ -399,16 +399,12 @@ def test_minimum_jerk_closed_form():
 def test_operator_is_a_chain_of_named_stages_and_hashes_by_value():
     assert ops.human() == ops.human(ops.MAX_DELAY_STEPS) and hash(ops.human(8)) == hash(ops.Human(8))
     assert ops.human(8) != ops.human(9)
-    for stage in (
-        "plan_trial",
-        "perceive",
-        "change_intention",
-        "bump_and_wait",
-        "visual_correction",
-        "tremor",
-        "device_output",
-    ):
-        assert callable(getattr(ops, stage))
+    # the chain the operator's docstring gives is the one the module exports, stage by stage
+    doc = " ".join(ops.Human.__doc__.split())
+    chain = re.search(r"``plan_trial`` \(init\), then per step ``([^`]+)``", doc).group(1).split(" -> ")
+    assert chain[0] == "perceive" and chain[-1] == "device_output" and len(chain) == 8, chain
+    for stage in ("plan_trial", *chain):
+        assert callable(getattr(ops, stage)) and stage in ops.__all__, stage
     with pytest.raises(ValueError, match="max_delay_steps"):
         ops.human(0)
 
@@ -692,15 +688,15 @@ def test_noise_free_turns_the_new_noise_off():
 
 def test_new_fields_are_config_keys_swept_and_checked_by_the_one_range():
     base = 'experiment = "peg_in_hole"\n[operator]\n'
-    cfg = C.loads(
+    cfg = config.loads(
         base + "depth_compression = 0.73\nview_elevation = -0.5\nvr_mapping = 1\nmirror = 1\n"
         "mapping_gamma = 1.5\ndevice_latency = 0.03\n",
         "p.toml",
     )
-    assert C.operator_params(cfg).depth_compression == 0.73 and C.operator_params(cfg).view_elevation == -0.5
-    dev = C.device_params(cfg)
+    assert config.operator_params(cfg).depth_compression == 0.73 and config.operator_params(cfg).view_elevation == -0.5
+    dev = config.device_params(cfg)
     assert (dev.vr_mapping, dev.mirror, dev.mapping_gamma, dev.noise_std) == (1.0, 1.0, 1.5, 1e-3)
-    assert C.device_params(C.loads(base, "p.toml")) == ops.vr_controller()
+    assert config.device_params(config.loads(base, "p.toml")) == ops.vr_controller()
     for key, value in (
         ("depth_compression", 2.5),
         ("view_elevation", -2.0),
@@ -708,16 +704,16 @@ def test_new_fields_are_config_keys_swept_and_checked_by_the_one_range():
         ("perception_noise_depth", -0.01),
     ):
         with pytest.raises(ValueError, match=rf"p.toml: \[operator\] {key}: expected"):
-            C.loads(base + f"{key} = {value}\n", "p.toml")
-    params = PL.parameters(cfg)
+            config.loads(base + f"{key} = {value}\n", "p.toml")
+    params = pipeline.parameters(cfg)
     assert params["operator.motor_noise_gain"] == 0.0 and params["device.mirror"] == 1.0
-    PL.check_values(cfg, {"operator.display_latency": np.array([0.0, 0.1]), "device.mapping_gamma": 2.0})
+    pipeline.check_values(cfg, {"operator.display_latency": np.array([0.0, 0.1]), "device.mapping_gamma": 2.0})
     with pytest.raises(ValueError, match="depth_compression"):
-        PL.check_values(cfg, {"operator.depth_compression": np.array([0.7, 0.0])})
+        pipeline.check_values(cfg, {"operator.depth_compression": np.array([0.7, 0.0])})
     with pytest.raises(ValueError, match="mirror"):
-        PL.check_values(cfg, {"device.mirror": 0.3})
+        pipeline.check_values(cfg, {"device.mirror": 0.3})
     with pytest.raises(ValueError, match="max_delay_steps"):  # a long device latency needs a bigger buffer
-        PL.check_values(cfg, {"operator.device_latency": 9.0}, max_delay_steps=100)
+        pipeline.check_values(cfg, {"operator.device_latency": 9.0}, max_delay_steps=100)
 
 
 @pytest.mark.parametrize("task", sorted(ops.REALISTIC_TASKS))

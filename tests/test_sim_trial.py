@@ -186,17 +186,7 @@ def test_demos_round_trip(reach_demos, tmp_path):
 
 
 def _write(path, d, **changes):
-    fields = dict(
-        schema=np.array(demos.SCHEMA),
-        task=np.array(d.task),
-        dt=np.array(d.dt),
-        positions=d.positions,
-        lengths=d.lengths,
-        frames_A=d.frames.A,
-        frames_b=d.frames.b,
-        goals=d.goals,
-        success=d.success,
-    )
+    fields = demos.npz_fields(d)
     fields.update(changes)
     np.savez(path, **{k: v for k, v in fields.items() if v is not None})
 

@@ -10,6 +10,7 @@ import json
 
 import numpy as np
 import pytest
+from test_handrail import FIT as HANDRAIL_FIT
 
 from jaxtele import cli
 
@@ -24,19 +25,6 @@ COMMON = [
     "tune.checkpoint_every=1",
 ]
 SMALL_FIT = ["demos.n_demos=3", "model.n_iter=3"]
-# 18 s trials at 1.2 s delay, 2 training days x 2 reaches (tests/test_handrail.py's recordings)
-HANDRAIL_FIT = [
-    "task.timeout=18.0",
-    "task.test_days=[8]",
-    "demos.train_days=2",
-    "demos.n_per_day=2",
-    "demos.delay=1.2",
-    "operator.delay=1.2",
-    "analysis.delays=[1.2]",
-    "model.n_iter=3",
-    "model.n_restarts=1",
-    "model.n_bins=6",
-]
 # tests/test_ear.py's tiny run: 2 training and 2 test demonstrations, 2-epoch recommenders
 EAR_FIT = [
     "demos.splits={jar = [1, 0, 1], animal = [0, 0, 0], erase = [1, 0, 1]}",

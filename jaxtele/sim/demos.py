@@ -46,7 +46,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core.tphsmm import Frames
 from jaxtele.methods import arbitration, predictors
 from jaxtele.sim import operators as ops
@@ -56,6 +56,7 @@ __all__ = [
     "Demos",
     "SCHEMA",
     "record_demos",
+    "npz_fields",
     "save_demos",
     "load_demos",
     "check_demos",
@@ -143,19 +144,19 @@ def record_demos(
 def check_demos(demos: Demos, name: str = "demos") -> Demos:
     """Validate a Demos (shapes, finiteness, lengths, invertible frames, dt); returns it as NumPy."""
     dims = {}
-    pos = V.array(f"{name}.positions", demos.positions, ("N", "T", 3), dims=dims).astype(np.float64)
+    pos = _validate.array(f"{name}.positions", demos.positions, ("N", "T", 3), dims=dims).astype(np.float64)
     N, T = pos.shape[:2]
     lengths = np.asarray(demos.lengths)
     if not (np.issubdtype(lengths.dtype, np.integer)):
         raise ValueError(f"{name}.lengths: expected integers, got dtype {lengths.dtype}")
-    lengths = V.lengths(f"{name}.lengths", lengths, N, T).astype(np.int64)
-    A = V.array(f"{name}.frames_A", demos.frames.A, ("N", "P", 3, 3), dims=dims).astype(np.float64)
-    b = V.array(f"{name}.frames_b", demos.frames.b, ("N", "P", 3), dims=dims).astype(np.float64)
+    lengths = _validate.lengths(f"{name}.lengths", lengths, N, T).astype(np.int64)
+    A = _validate.array(f"{name}.frames_A", demos.frames.A, ("N", "P", 3, 3), dims=dims).astype(np.float64)
+    b = _validate.array(f"{name}.frames_b", demos.frames.b, ("N", "P", 3), dims=dims).astype(np.float64)
     det = np.abs(np.linalg.det(A))
     if np.any(det < 1e-9):
         raise ValueError(f"{name}.frames_A: expected invertible matrices, smallest |det| {det.min():.3g}")
-    goals = V.array(f"{name}.goals", demos.goals, ("N", 3), dims=dims).astype(np.float64)
-    dt = V.positive_float(f"{name}.dt", demos.dt)
+    goals = _validate.array(f"{name}.goals", demos.goals, ("N", 3), dims=dims).astype(np.float64)
+    dt = _validate.positive_float(f"{name}.dt", demos.dt)
     success = np.asarray(demos.success)
     if success.dtype != bool or success.shape != (N,):
         raise ValueError(f"{name}.success: expected bool of shape ({N},), got {success.dtype} {success.shape}")
@@ -174,22 +175,22 @@ def from_arrays(positions, frames, dt, *, lengths=None, goals=None, success=None
     (default: each demonstration's last valid sample); success: (N,) bool (default all True);
     task: a name. Returns validated ``Demos`` (``check_demos``)."""
     if isinstance(positions, (list, tuple)):
-        seqs = [V.array(f"positions[{i}]", p, ("T", 3)).astype(np.float64) for i, p in enumerate(positions)]
+        seqs = [_validate.array(f"positions[{i}]", p, ("T", 3)).astype(np.float64) for i, p in enumerate(positions)]
         if not seqs:
             raise ValueError("positions: expected at least one demonstration")
         given = np.array([s.shape[0] for s in seqs])
         T = int(given.max())
         positions = np.stack([np.concatenate([s, np.repeat(s[-1:], T - s.shape[0], 0)]) for s in seqs])
         lengths = given if lengths is None else lengths
-    positions = V.array("positions", positions, ("N", "T", 3)).astype(np.float64)
+    positions = _validate.array("positions", positions, ("N", "T", 3)).astype(np.float64)
     N, T = positions.shape[:2]
     lengths = np.full(N, T, np.int64) if lengths is None else np.asarray(lengths)
     if isinstance(frames, Frames) or (isinstance(frames, (tuple, list)) and len(frames) == 2):
         A, b = frames
     else:
-        b = V.array("frames", frames, ("N", "P", 3))
+        b = _validate.array("frames", frames, ("N", "P", 3))
         A = np.broadcast_to(np.eye(3), b.shape[:2] + (3, 3))
-    lengths_ok = V.lengths("lengths", np.asarray(lengths), N, T).astype(np.int64)
+    lengths_ok = _validate.lengths("lengths", np.asarray(lengths), N, T).astype(np.int64)
     pad = np.arange(T)[None, :] >= lengths_ok[:, None]
     last = positions[np.arange(N), lengths_ok - 1]
     positions = np.where(pad[..., None], last[:, None], positions)
@@ -201,29 +202,33 @@ def from_arrays(positions, frames, dt, *, lengths=None, goals=None, success=None
             lengths_ok,
             Frames(np.asarray(A), np.asarray(b)),
             np.asarray(goals),
-            float(V.positive_float("dt", dt)),
+            float(_validate.positive_float("dt", dt)),
             str(task),
             success,
         )
     )
 
 
+def npz_fields(demos: Demos) -> dict:
+    """{key: array} of the npz file of ``demos`` (the schema of the module docstring), unvalidated."""
+    d = demos
+    return dict(
+        schema=np.array(SCHEMA),
+        task=np.array(d.task),
+        dt=np.array(d.dt),
+        positions=d.positions,
+        lengths=d.lengths,
+        frames_A=d.frames.A,
+        frames_b=d.frames.b,
+        goals=d.goals,
+        success=d.success,
+    )
+
+
 def save_demos(path, demos: Demos) -> None:
     """Write demos to ``path`` (npz, the schema of the module docstring); validates first."""
-    d = check_demos(demos)
     with open(os.fspath(path), "wb") as f:
-        np.savez(
-            f,
-            schema=np.array(SCHEMA),
-            task=np.array(d.task),
-            dt=np.array(d.dt),
-            positions=d.positions,
-            lengths=d.lengths,
-            frames_A=d.frames.A,
-            frames_b=d.frames.b,
-            goals=d.goals,
-            success=d.success,
-        )
+        np.savez(f, **npz_fields(check_demos(demos)))
 
 
 _KEYS = ("schema", "task", "dt", "positions", "lengths", "frames_A", "frames_b", "goals", "success")

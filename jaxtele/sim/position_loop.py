@@ -63,7 +63,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.methods import arbitration
 from jaxtele.methods.predictors import Predictor
 from jaxtele.sim import metrics as sim_metrics
@@ -585,7 +585,7 @@ def position_loop(loop, sample: TaskSample, values: dict, soft) -> ClosedLoop:
             raise ValueError(f"loop.{name}: expected the position loop's builder, got {getattr(loop, name)!r}")
     op, device = operator_values(values)
     pred = loop.make_predictor(loop, sample, values, soft)
-    if soft is not None and not V.is_concrete(soft.belief_gradient):
+    if soft is not None and not _validate.is_concrete(soft.belief_gradient):
         pred = cut_belief_gradient(pred, keep=soft.belief_gradient)  # traced (inside the caller's jit)
     elif soft is not None and not soft.belief_gradient:
         pred = cut_belief_gradient(pred)
@@ -609,36 +609,10 @@ def position_loop(loop, sample: TaskSample, values: dict, soft) -> ClosedLoop:
     )
 
 
-def run_trial(
-    key,
-    sample: TaskSample,
-    operator_params,
-    device,
-    predictor,
-    arbiter,
-    assistant,
-    control: ControlParams = ControlParams(),
-    *,
-    task: Task,
-    n_steps: int,
-    physics: str = "kinematic",
-    operator=None,
-    smooth_select: bool = False,
-) -> TrialRecord:
-    """One position-loop trial of n_steps steps from the operator's key (``position_trial``'s
-    pieces; no validation, see ``jaxtele.sim.trial.run_trials``): its TrialRecord."""
-    cl = position_trial(
-        sample,
-        operator_params,
-        device,
-        predictor,
-        arbiter,
-        assistant,
-        control,
-        task=task,
-        physics=physics,
-        operator=operator,
-        smooth_select=smooth_select,
-    )
+def run_trial(key, sample: TaskSample, *pieces, n_steps: int, **options) -> TrialRecord:
+    """One position-loop trial of ``n_steps`` steps from the operator's key: ``pieces`` and ``options``
+    are ``position_trial``'s after the sample (no validation, see ``jaxtele.sim.trial.run_trials``).
+    Returns its TrialRecord."""
+    cl = position_trial(sample, *pieces, **options)
     _, rec = lax.scan(cl.step, cl.init(key), jnp.arange(n_steps))
     return cl.finish(rec)
