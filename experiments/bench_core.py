@@ -1,6 +1,6 @@
 """Core benchmark: Baum-Welch EM for a Gaussian HMM, jaxtele against a plain NumPy baseline.
 
-Sizes (issue 2): K = 6 states with full covariances, 15 demonstrations x 200 steps x 6 dims,
+Sizes (the benchmark's targets in BENCHMARKS.md): K = 6 states with full covariances, 15 demonstrations x 200 steps x 6 dims,
 50 EM iterations, the same data for every method in the same run. Reported per method: time per
 EM iteration (steady state, best of --repeats), compile time apart (first call minus a steady
 call), and the ratio to the NumPy baseline. The jaxtele time per iteration is the whole fit
@@ -148,17 +148,20 @@ def make_data(n_demos, t_max, dim, n_states, seed=0):
     return np.asarray(x, np.float64)
 
 
-def _timed(fn, repeats):
-    """(first-call seconds, best steady-call seconds, result)."""
+def _timed_fit(method, fit, seed, n_iter, repeats, **extra):
+    """A row of the tables: ``fit(key)`` (an EM fit returning (model, log-likelihood curve, ...)) timed
+    on fresh keys of ``seed``, once (compiling), then best of ``repeats``; its time per EM iteration,
+    the compile time (first call minus a steady one) and the final log-likelihood."""
+    keys = iter(jax.random.split(jax.random.key(seed), repeats + 1))
     t0 = time.perf_counter()
-    out = jax.block_until_ready(fn())
+    out = jax.block_until_ready(fit(next(keys)))
     first = time.perf_counter() - t0
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
-        out = jax.block_until_ready(fn())
+        out = jax.block_until_ready(fit(next(keys)))
         best = min(best, time.perf_counter() - t0)
-    return first, best, out
+    return dict(method=method, per_iter=best / n_iter, compile=first - best, loglik=float(out[1][-1]), **extra)
 
 
 def bench_hmm(data, n_states, n_iter, repeats, dtypes=("float32", "float64")):
@@ -175,16 +178,8 @@ def bench_hmm(data, n_states, n_iter, repeats, dtypes=("float32", "float64")):
         rows.append(dict(method=name, per_iter=t_np / n_iter, compile=0.0, loglik=float(curve_np[-1])))
     for dt in dtypes:
         x = jnp.asarray(data, dtype=dt)
-        keys = iter(jax.random.split(jax.random.key(1), repeats + 1))
-        first, best, (model, curve) = _timed(lambda: hmm.fit(next(keys), x, n_states, n_iter, n_restarts=1), repeats)
-        rows.append(
-            dict(
-                method=f"jaxtele.core.hmm.fit ({dt})",
-                per_iter=best / n_iter,
-                compile=first - best,
-                loglik=float(curve[-1]),
-            )
-        )
+        fit = lambda key: hmm.fit(key, x, n_states, n_iter, n_restarts=1)
+        rows.append(_timed_fit(f"jaxtele.core.hmm.fit ({dt})", fit, 1, n_iter, repeats))
     for r in rows:
         r["ratio"] = rows[0]["per_iter"] / r["per_iter"]
         r["ratio_per_demo"] = rows[1]["per_iter"] / r["per_iter"]
@@ -200,21 +195,11 @@ def bench_hsmm(data, n_states, n_iter, repeats, max_duration=60):
     except (ImportError, AttributeError) as e:
         print(f"HSMM skipped: jaxtele.core.hsmm.fit not importable ({e})", file=sys.stderr)
         return None
-    rows = []
-    for dt in ("float32",):
-        x = jnp.asarray(data, dtype=dt)
-        keys = iter(jax.random.split(jax.random.key(2), repeats + 1))
-        first, best, out = _timed(lambda: fit(next(keys), x, n_states, max_duration, n_iter, n_restarts=1), repeats)
-        curve = out[1]
-        rows.append(
-            dict(
-                method=f"jaxtele.core.hsmm.fit max_duration={max_duration} ({dt})",
-                per_iter=best / n_iter,
-                compile=first - best,
-                loglik=float(curve[-1]),
-            )
-        )
-    return rows
+    x = jnp.asarray(data, dtype="float32")
+    method = f"jaxtele.core.hsmm.fit max_duration={max_duration} (float32)"
+    return [
+        _timed_fit(method, lambda key: fit(key, x, n_states, max_duration, n_iter, n_restarts=1), 2, n_iter, repeats)
+    ]
 
 
 def bench_restarts(data, n_states, n_iter, n_restarts, repeats):
@@ -222,17 +207,9 @@ def bench_restarts(data, n_states, n_iter, n_restarts, repeats):
     x = jnp.asarray(data, dtype="float32")
     rows = []
     for r in (1, n_restarts):
-        keys = iter(jax.random.split(jax.random.key(3), repeats + 1))
-        first, best, (model, curve) = _timed(lambda: hmm.fit(next(keys), x, n_states, n_iter, n_restarts=r), repeats)
-        rows.append(
-            dict(
-                method=f"jaxtele.core.hmm.fit, {r} restart{'s' if r > 1 else ''} (float32)",
-                per_iter=best / n_iter,
-                compile=first - best,
-                loglik=float(curve[-1]),
-                per_restart_iter=best / n_iter / r,
-            )
-        )
+        fit = lambda key: hmm.fit(key, x, n_states, n_iter, n_restarts=r)
+        row = _timed_fit(f"jaxtele.core.hmm.fit, {r} restart{'s' if r > 1 else ''} (float32)", fit, 3, n_iter, repeats)
+        rows.append({**row, "per_restart_iter": row["per_iter"] / r})
     return rows
 
 

@@ -146,6 +146,15 @@ def write_block(name, body):
     )
 
 
+def _batches(args, quick_batch):
+    """The batch sizes of a run: --quick's one, else a --batches list, else --gpu's three, else --batch."""
+    if args.quick:
+        return [quick_batch]
+    if getattr(args, "batches", None):
+        return [int(b) for b in args.batches.split(",")]
+    return [1024, 4096, 16384] if args.gpu else [args.batch]
+
+
 def _publish(name, sizes, args, heading, table, note, rows, what):
     """Print a block (machine, date, sizes, the table under its heading, the note) and with --write put
     it into BENCHMARKS.md; exit status 1 where a row was not finite (what: of which run)."""
@@ -174,11 +183,8 @@ def main(argv=None):
     p.add_argument("--write", action="store_true", help="update experiments/BENCHMARKS.md")
     args = p.parse_args(argv)
 
-    batches, steps, repeats = [args.batch], args.steps, args.repeats
-    if args.gpu:
-        batches = [1024, 4096, 16384]
-    if args.quick:
-        batches, steps, repeats = [8], 20, 1
+    batches = _batches(args, 8)
+    steps, repeats = (20, 1) if args.quick else (args.steps, args.repeats)
     scenes = [s for s in args.scenes.split(",") if s]
     rows = [bench_bare_physics(s, b, steps, repeats) for s in scenes for b in batches]
     sizes = f"worlds {', '.join(f'{b:,}' for b in batches)}; {steps} steps of 2 ms per timed rollout; float32"
@@ -338,13 +344,8 @@ def main_closed_loop(argv=None):
     p.add_argument("--batches", default=None, help="comma-separated batch sizes (overrides --gpu)")
     p.add_argument("--write", action="store_true", help="update experiments/BENCHMARKS.md")
     args = p.parse_args(argv)
-    batches, seconds, repeats = [args.batch], args.seconds, args.repeats
-    if args.gpu:
-        batches = [1024, 4096, 16384]
-    if args.batches:
-        batches = [int(b) for b in args.batches.split(",")]
-    if args.quick:
-        batches, seconds, repeats = [4], 0.2, 1
+    batches = _batches(args, 4)
+    seconds, repeats = (0.2, 1) if args.quick else (args.seconds, args.repeats)
     names = [s for s in args.predictors.split(",") if s]
     pipeline = None
     if "tphsmm" in names:
