@@ -172,39 +172,25 @@ DTYPE_CASES = [
 ]
 
 
-def _table(cases):
-    return pytest.mark.parametrize("call, name", [c[1:] for c in cases], ids=[c[0] for c in cases])
+CASES = {
+    "tphsmm": TPHSMM_CASES,
+    "arbiter": ARBITER_CASES,
+    "predictor": PREDICTOR_CASES,
+    "paper": PAPER_CASES,
+    "dtype": DTYPE_CASES,
+}
 
 
-def _refused(call, name):
+@pytest.mark.parametrize(
+    "call, name",
+    [c[1:] for cases in CASES.values() for c in cases],
+    ids=[f"{group}-{c[0]}" for group, cases in CASES.items() for c in cases],
+)
+def test_bad_input_is_refused_naming_the_argument(call, name):
+    # the message starts with the argument's name (or names it after a prefix such as the function's)
     with pytest.raises(ValueError) as e:
         call()
     assert str(e.value).startswith(f"{name}:") or f" {name}:" in str(e.value), str(e.value)
-
-
-@_table(TPHSMM_CASES)
-def test_tphsmm_refuses(call, name):
-    _refused(call, name)
-
-
-@_table(ARBITER_CASES)
-def test_arbiters_refuse(call, name):
-    _refused(call, name)
-
-
-@_table(PREDICTOR_CASES)
-def test_predictors_refuse(call, name):
-    _refused(call, name)
-
-
-@_table(PAPER_CASES)
-def test_paper_helpers_refuse(call, name):
-    _refused(call, name)
-
-
-@_table(DTYPE_CASES)
-def test_float16_and_complex_refused(call, name):
-    _refused(call, name)
 
 
 def test_traced_parameters_pass_unchecked():

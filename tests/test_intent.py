@@ -59,20 +59,12 @@ def models(data):
     }
 
 
-def _stream(kind, model, x, n):
-    if kind == "hmm":
-        return intent.hmm_stream(model, x, n)
-    if kind == "amm":
-        return intent.amm_stream(model, x, OBJECTS, length=n)
-    return intent.template_stream(model, x, n)
-
-
-def _batch(kind, model, x, n):
-    if kind == "hmm":
-        return intent.hmm_batch(model, x, n)
-    if kind == "amm":
-        return intent.amm_batch(model, x, OBJECTS, length=n)
-    return intent.template_batch(model, x, n)
+def _classify(kind, form, model, x, n):
+    """The ``form`` ("stream" or "batch") classification by the ``kind`` classifier's model of x
+    (N, T, D) with lengths n (N,): its Track (N, T, ...)."""
+    family = {"hmm": "hmm", "amm": "amm"}.get(kind, "template")  # mean and nn are templates
+    fn = getattr(intent, f"{family}_{form}")
+    return fn(model, x, OBJECTS, length=n) if family == "amm" else fn(model, x, n)
 
 
 def _rows(track):
@@ -87,8 +79,8 @@ def tracks(data, models):
     out = {}
     for split, (X, L, _) in zip(("test", "train"), data[::-1]):
         for kind in KINDS:
-            for form, fn in (("stream", _stream), ("batch", _batch)):
-                out[kind, split, form] = _rows(fn(kind, models[kind], X, L))
+            for form in ("stream", "batch"):
+                out[kind, split, form] = _rows(_classify(kind, form, models[kind], X, L))
     return out
 
 
@@ -123,7 +115,7 @@ def test_zero_false_alarms_on_training_data_and_thresholds_are_tight(kind, data,
     thr = np.asarray(model.thresholds)
     assert np.any(thr > 0)
     loose = model._replace(thresholds=jnp.asarray(thr * 0.5))
-    labels = np.asarray(_batch(kind, loose, X, L).decision.label)
+    labels = np.asarray(_classify(kind, "batch", loose, X, L).decision.label)
     assert np.any((labels != -1) & (labels != lab[:, None]))  # halving the thresholds lets one through
 
 

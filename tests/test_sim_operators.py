@@ -669,21 +669,15 @@ def test_validation_of_the_new_fields_names_the_field(obj, field):
         ops.validate(obj)
 
 
-def test_noise_free_turns_the_new_noise_off():
-    p = ops.noise_free(
-        ops.OperatorParams(
-            motor_noise_gain=0.1,
-            motor_noise_floor=0.01,
-            perception_noise_depth=0.02,
-            perception_noise_lateral=0.01,
-            depth_compression=0.7,
-            display_latency=0.1,
-            device_latency=0.1,
-        )
-    )
-    assert p.motor_noise_gain == 0 and p.motor_noise_floor == 0 and p.perception_noise_depth == 0
-    assert p.perception_noise_lateral == 0 and p.depth_compression == 1 and p.display_latency == 0
-    assert p.device_latency == 0
+def test_noise_free_turns_every_noise_and_delay_off_and_keeps_the_rest():
+    # every field moved off its default: the demonstrator's are the ones noise_free leaves alone
+    noisy = ops.OperatorParams(*(2.0 * np.asarray(ops.OperatorParams()) + 0.05))
+    off = {"tremor_amplitude", "bias_std", "change_prob", "delay", "motor_noise_gain", "motor_noise_floor"}
+    off |= {"perception_noise_lateral", "perception_noise_depth", "display_latency", "device_latency"}
+    p = ops.noise_free(noisy)
+    for f in ops.OperatorParams._fields:
+        want = 0.0 if f in off else 1.0 if f == "depth_compression" else getattr(noisy, f)
+        assert getattr(p, f) == pytest.approx(want, abs=0), f
 
 
 def test_new_fields_are_config_keys_swept_and_checked_by_the_one_range():

@@ -184,42 +184,6 @@ def gripper_ctrl(ctrl, arms: Sequence[Arm], commands):
     return ctrl
 
 
-def joint_targets(
-    mjx_model,
-    robot: Robot,
-    data,
-    target_pos,
-    target_quat=None,
-    n_iter=3,
-    control_dt=0.02,
-    damping=0.05,
-    step_size=1.0,
-    rot_weight=1.0,
-    max_step=0.5,
-):
-    """Actuator targets ``ctrl (nu,)`` for end-effector targets of all arms (A = len(robot.arms)).
-
-    IK (solve_ik seeded at the measured data.qpos) gives the joint solution; each arm's joint
-    target then moves from its previous value (data.ctrl) toward it, the whole arm's step scaled
-    down so that no joint moves more than vel_limit * control_dt [rad]: commanded joint speeds
-    respect the robots' data-sheet limits.
-    """
-    q = solve_ik(
-        mjx_model,
-        data.qpos,
-        robot.arms,
-        target_pos,
-        target_quat,
-        n_iter,
-        damping,
-        step_size,
-        rot_weight,
-        max_step,
-        data,
-    )
-    return rate_limited_ctrl(robot, data.ctrl, q, control_dt)
-
-
 def rate_limited_ctrl(robot: Robot, ctrl, q, control_dt=0.02):
     """Actuator targets ``ctrl (nu,)`` moved from their previous values toward the joint solution
     ``q (nq,)``, each arm's step scaled so that no joint moves more than vel_limit * control_dt."""
@@ -235,18 +199,7 @@ def rate_limited_ctrl(robot: Robot, ctrl, q, control_dt=0.02):
 
 
 def control_step(
-    mjx_model,
-    robot: Robot,
-    data,
-    target_pos,
-    target_quat=None,
-    gripper=None,
-    n_substeps=10,
-    n_iter=3,
-    damping=0.05,
-    step_size=1.0,
-    rot_weight=1.0,
-    max_step=0.5,
+    mjx_model, robot: Robot, data, target_pos, target_quat=None, gripper=None, n_substeps=10, n_iter=3, **ik
 ):
     """One control period: IK -> rate-limited joint targets (+ gripper) -> n_substeps mjx.step.
 
@@ -255,21 +208,25 @@ def control_step(
     orientation drift with every step's tracking error (nothing remembers where it started) and
     can walk the arm into a singular pose; pass explicit quaternions for other orientations.
     gripper (A,) in [0, 1] (0 open, 1 closed) or None (leave the fingers' targets).  robot,
-    n_substeps, n_iter static.  The control period is n_substeps * timestep (10 * 2 ms = 50 Hz).
-    Returns the data after the last substep.
+    n_substeps, n_iter static; ik: ``solve_ik``'s damping, step_size, rot_weight, max_step (its
+    defaults where not given).  The control period is n_substeps * timestep (10 * 2 ms = 50 Hz).
+
+    IK (solve_ik seeded at the measured data.qpos) gives the joint solution; each arm's joint
+    target then moves from its previous value (data.ctrl) toward it, the whole arm's step scaled
+    down so that no joint moves more than vel_limit * control period [rad] (``rate_limited_ctrl``):
+    commanded joint speeds respect the robots' data-sheet limits.  Returns the data after the last
+    substep.
     """
     if target_quat is None:
         target_quat = jnp.asarray(np.array([a.home_quat for a in robot.arms]), data.qpos.dtype)
-    dt = n_substeps * mjx_model.opt.timestep
-    ctrl = joint_targets(
-        mjx_model, robot, data, target_pos, target_quat, n_iter, dt, damping, step_size, rot_weight, max_step
-    )
+    q = solve_ik(mjx_model, data.qpos, robot.arms, target_pos, target_quat, n_iter, data=data, **ik)
+    ctrl = rate_limited_ctrl(robot, data.ctrl, q, n_substeps * mjx_model.opt.timestep)
     return actuate_and_step(mjx_model, robot, data, ctrl, gripper, n_substeps)
 
 
 def joint_control_step(mjx_model, robot: Robot, data, q_target, gripper=None, n_substeps=10):
     """One control period from a joint command: ``q_target (nq,)`` (the arms' joint positions)
-    -> rate-limited actuator targets (as in ``joint_targets``) (+ gripper) -> n_substeps mjx.step.
+    -> rate-limited actuator targets (as in ``control_step``) (+ gripper) -> n_substeps mjx.step.
     For drivers that blend in joint space (paper 001 Sec. III-C). Returns the data after the last
     substep."""
     dt = n_substeps * mjx_model.opt.timestep

@@ -429,20 +429,11 @@ def noise_free(params: OperatorParams) -> OperatorParams:
     Speed and via-point variability are kept: they are the natural variation that demonstrations
     for learning should show. Use it with ``ideal_device()``.
     """
+    # x * 0 keeps each field's type and dtype (a Python float, an array, a tracer)
     zero = jax.tree.map(lambda x: x * 0, params)
-    return params._replace(
-        tremor_amplitude=zero.tremor_amplitude,
-        bias_std=zero.bias_std,
-        change_prob=zero.change_prob,
-        delay=zero.delay,
-        motor_noise_gain=zero.motor_noise_gain,
-        motor_noise_floor=zero.motor_noise_floor,
-        perception_noise_lateral=zero.perception_noise_lateral,
-        perception_noise_depth=zero.perception_noise_depth,
-        depth_compression=zero.depth_compression + 1.0,
-        display_latency=zero.display_latency,
-        device_latency=zero.device_latency,
-    )
+    off = ("tremor_amplitude", "bias_std", "change_prob", "delay", "motor_noise_gain", "motor_noise_floor")
+    off += ("perception_noise_lateral", "perception_noise_depth", "display_latency", "device_latency")
+    return params._replace(**{f: getattr(zero, f) for f in off}, depth_compression=zero.depth_compression + 1.0)
 
 
 class OperatorObservation(NamedTuple):

@@ -92,7 +92,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core.static import static_dataclass
 from jaxtele.core.tphsmm import Frames
 from jaxtele.sim import orientation, robots
@@ -303,26 +303,38 @@ def _home(robot):
     return pos, quat, rot.reshape(-1, 3, 3)
 
 
-def _gripper(robot):
-    return np.zeros(len(robot.arms))
+def _at_home(pos, quat, rot, robot):
+    """The TaskSample fields of a trial that starts and holds at the home pose (``_home``'s pos, quat,
+    rot) with the grippers open, as arrays of the default float dtype."""
+    return dict(
+        ee_start=_f(pos), hold_pos=_f(pos), ee_quat=_f(quat), ee_rot=_f(rot), gripper=_f(np.zeros(len(robot.arms)))
+    )
 
 
 def _check_range(name, lo_hi, *, positive_width=True):
-    a = V.array(name, lo_hi, (2,))
+    a = _validate.array(name, lo_hi, (2,))
     if positive_width and not a[0] < a[1]:
         raise ValueError(f"{name}: expected (low, high) with low < high, got {tuple(a)}")
     return a
 
 
 def _check_timing(timeout, hold_time):
-    timeout = V.positive_float("timeout", timeout)
-    hold_time = V.positive_float("hold_time", hold_time, strict=False)
+    timeout = _validate.positive_float("timeout", timeout)
+    hold_time = _validate.positive_float("hold_time", hold_time, strict=False)
     if hold_time >= timeout:
         raise ValueError(f"hold_time: expected < timeout = {timeout}, got {hold_time}")
     return timeout, hold_time
 
 
 # ----------------------------------------------------------------------------- reach
+
+# the reach's success and phases (``MetricSpec``'s fields but the hold time, a setting of the task):
+# the same on every robot it runs on
+REACH_CONDITIONS = dict(
+    success_condition="at_goal",
+    phases=(("approach", "start", "near"), ("homing", "near", "done")),
+    condition_names=("near", "at_goal"),
+)
 
 
 def reach(
@@ -362,12 +374,12 @@ def reach(
     G = int(n_objects)
     xr = _check_range("x_range", x_range)
     yr = _check_range("y_range", y_range)
-    sep = V.positive_float("min_separation", min_separation, strict=False)
-    yaw_range = V.positive_float("yaw_range", yaw_range, strict=False)
-    success_radius = V.positive_float("success_radius", success_radius)
-    near_radius = V.positive_float("near_radius", near_radius)
+    sep = _validate.positive_float("min_separation", min_separation, strict=False)
+    yaw_range = _validate.positive_float("yaw_range", yaw_range, strict=False)
+    success_radius = _validate.positive_float("success_radius", success_radius)
+    near_radius = _validate.positive_float("near_radius", near_radius)
     timeout, hold_time = _check_timing(timeout, hold_time)
-    max_tries = V.positive_int("max_tries", max_tries)
+    max_tries = _validate.positive_int("max_tries", max_tries)
     a_idx = _arm_index(robot, arm)
     # a try draws G centres; it succeeds when all pairs are >= sep apart
     rng = np.random.default_rng(0)
@@ -405,11 +417,7 @@ def reach(
             goal_frames=Frames(rot[:, None], pos[:, None]),
             goal_index=jax.random.randint(k_goal, (), 0, G).astype(jnp.int32),
             arm=jnp.asarray(a_idx, jnp.int32),
-            ee_start=_f(home_pos),
-            hold_pos=_f(home_pos),
-            ee_quat=_f(home_quat),
-            ee_rot=_f(home_rot),
-            gripper=_f(_gripper(robot)),
+            **_at_home(home_pos, home_quat, home_rot, robot),
             mocap_pos=mocap_pos,
             mocap_quat=mocap_quat,
             extras={"yaw": yaw},
@@ -426,10 +434,8 @@ def reach(
         n_frames=1,
         n_arms=len(robot.arms),
         timeout=timeout,
-        success_condition="at_goal",
         hold_time=hold_time,
-        phases=(("approach", "start", "near"), ("homing", "near", "done")),
-        condition_names=("near", "at_goal"),
+        **REACH_CONDITIONS,
         start_ik_iters=0,
         rot_weight=1.0,
         params=dict(
@@ -459,7 +465,7 @@ def _check_noise(name, value, cls):
     if not isinstance(value, cls):
         raise ValueError(f"{name}: expected None or jaxtele.sim.orientation.{cls.__name__}, got {value!r}")
     for f, x in zip(value._fields, value):
-        V.positive_float(f"{name}.{f}", x, strict=f.endswith("_time"))
+        _validate.positive_float(f"{name}.{f}", x, strict=f.endswith("_time"))
     return cls(*map(float, value))
 
 
@@ -516,22 +522,22 @@ def peg_in_hole(
     """
     info = scene_info("peg_in_hole")
     robot = info.robot
-    left_pos = V.array("left_pos", left_pos, (3,))
-    right_start = V.array("right_start", right_start, (3,))
-    left_jitter = V.positive_float("left_jitter", left_jitter, strict=False)
-    start_jitter = V.positive_float("start_jitter", start_jitter, strict=False)
-    goal_depth = V.positive_float("goal_depth", goal_depth)
-    insert_depth = V.positive_float("insert_depth", insert_depth)
-    lateral_tolerance = V.positive_float("lateral_tolerance", lateral_tolerance)
-    axis_tolerance = V.positive_float("axis_tolerance", axis_tolerance)
-    near_radius = V.positive_float("near_radius", near_radius)
+    left_pos = _validate.array("left_pos", left_pos, (3,))
+    right_start = _validate.array("right_start", right_start, (3,))
+    left_jitter = _validate.positive_float("left_jitter", left_jitter, strict=False)
+    start_jitter = _validate.positive_float("start_jitter", start_jitter, strict=False)
+    goal_depth = _validate.positive_float("goal_depth", goal_depth)
+    insert_depth = _validate.positive_float("insert_depth", insert_depth)
+    lateral_tolerance = _validate.positive_float("lateral_tolerance", lateral_tolerance)
+    axis_tolerance = _validate.positive_float("axis_tolerance", axis_tolerance)
+    near_radius = _validate.positive_float("near_radius", near_radius)
     timeout, hold_time = _check_timing(timeout, hold_time)
-    start_ik_iters = V.positive_int("start_ik_iters", start_ik_iters)
+    start_ik_iters = _validate.positive_int("start_ik_iters", start_ik_iters)
     wrist = _check_noise("wrist", wrist, orientation.WristNoise)
     hand_drift = _check_noise("hand_drift", hand_drift, orientation.HandDrift)
     if not isinstance(contacts, (bool, np.bool_)):
         raise ValueError(f"contacts: expected a bool, got {contacts!r}")
-    dt = V.positive_float("dt", dt)
+    dt = _validate.positive_float("dt", dt)
     n_track = int(round(timeout / dt)) + 1
 
     li, ri = _arm_index(robot, "left"), _arm_index(robot, "right")
@@ -710,12 +716,12 @@ def pointing(
     if layout not in POINTING_LAYOUTS:
         raise ValueError(f"layout: expected one of {POINTING_LAYOUTS}, got {layout!r}")
     default_goals = info.mocap_pos if layout == "scene" else POINTING_TEST_GOALS
-    goals = default_goals if goals is None else V.array("goals", goals, (M, 3))
+    goals = default_goals if goals is None else _validate.array("goals", goals, (M, 3))
     if train_goals is None:
         train_goals = goals if layout == "scene" else POINTING_TRAIN_GOALS
-    train_goals = V.array("train_goals", train_goals, (M, 3))
-    goal_jitter = V.positive_float("goal_jitter", goal_jitter, strict=False)
-    radius = V.positive_float("radius", radius)
+    train_goals = _validate.array("train_goals", train_goals, (M, 3))
+    goal_jitter = _validate.positive_float("goal_jitter", goal_jitter, strict=False)
+    radius = _validate.positive_float("radius", radius)
     timeout, hold_time = _check_timing(timeout, hold_time)
     home_pos, home_quat, home_rot = _home(robot)
     all_goals = np.asarray(goals, dtype=np.float64)
@@ -732,11 +738,7 @@ def pointing(
             goal_frames=Frames(eye, mine[:, None]),
             goal_index=(j % per_arm).astype(jnp.int32),
             arm=arm,
-            ee_start=_f(home_pos),
-            hold_pos=_f(home_pos),
-            ee_quat=_f(home_quat),
-            ee_rot=_f(home_rot),
-            gripper=_f(_gripper(robot)),
+            **_at_home(home_pos, home_quat, home_rot, robot),
             mocap_pos=g,
             mocap_quat=jnp.broadcast_to(_f([1.0, 0, 0, 0]), (M, 4)),
             extras={"goal_id": j.astype(jnp.int32)},
@@ -780,13 +782,5 @@ def pointing_training_task(task: Task) -> Task:
     robot arm itself, paper 001 Sec. III-A/B)."""
     if not isinstance(task, Task) or task.name != "pointing":
         raise ValueError("task: expected a pointing Task (jaxtele.sim.tasks.pointing)")
-    p = task.params
-    return pointing(
-        goals=p["train_goals"],
-        goal_jitter=p["goal_jitter"],
-        radius=p["radius"],
-        hold_time=p["hold_time"],
-        timeout=p["timeout"],
-        layout=p["layout"],
-        train_goals=p["train_goals"],
-    )
+    kept = ("goal_jitter", "radius", "hold_time", "timeout", "layout", "train_goals")
+    return pointing(goals=task.params["train_goals"], **{k: task.params[k] for k in kept})
