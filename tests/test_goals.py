@@ -142,39 +142,17 @@ def test_beta_zero_gives_the_prior(tiny):
 # ----------------------------------------------------------------------------- predictor forms
 
 
-@partial(jax.jit, static_argnames=("maxd", "horizon", "streaming", "max_steps", "gamma", "band", "n_in"))
-def _run(
-    model,
-    frames,
-    beta,
-    prior,
-    xs,
-    plans=None,
-    *,
-    maxd=MAXD,
-    horizon=HORIZON,
-    streaming=True,
-    max_steps=128,
-    gamma=None,
-    band=None,
-    n_in=None,
-):
+def _run(model, frames, beta, prior, xs, plans=None, *, maxd=MAXD, **options):
     """Beliefs (probs (T, G), confidence (T,)) of the predictor fed xs (T, d) one by one. The
-    predictor is built inside jit from traced arguments, as a closed-loop trial would."""
-    pred = goals.tphsmm_predictor(
-        model,
-        frames,
-        beta,
-        maxd,
-        prior,
-        streaming=streaming,
-        max_steps=max_steps,
-        plans=plans,
-        horizon=horizon,
-        gamma=gamma,
-        band=band,
-        n_in=n_in,
-    )
+    predictor is built inside jit from traced arguments, as a closed-loop trial would. options:
+    ``goals.tphsmm_predictor``'s keywords (horizon HORIZON unless given), static."""
+    options = tuple(sorted({"horizon": HORIZON, **options}.items()))
+    return _run_jitted(model, frames, beta, prior, xs, plans, maxd, options)
+
+
+@partial(jax.jit, static_argnames=("maxd", "options"))
+def _run_jitted(model, frames, beta, prior, xs, plans, maxd, options):
+    pred = goals.tphsmm_predictor(model, frames, beta, maxd, prior, plans=plans, **dict(options))
 
     def body(s, x):
         s, b = pred.update(s, x)

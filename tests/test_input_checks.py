@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from jaxtele import cli
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, registry
+from jaxtele.engine import config, pipeline, registry
 from jaxtele.sim import demos as sim_demos
 from jaxtele.sim import trial
 
@@ -37,7 +36,7 @@ def _no_fit(monkeypatch, experiment):
 
 
 def test_workspace_extent_equals_a_brute_force_bounding_box():
-    task = registry.get("reach").make_task(C.load("reach"))
+    task = registry.get("reach").make_task(config.load("reach"))
     keys = jax.random.split(jax.random.PRNGKey(0), 8)
     pts = []
     for k in keys:  # one scene at a time, float64 NumPy
@@ -51,7 +50,7 @@ def test_workspace_extent_equals_a_brute_force_bounding_box():
 
 
 def test_demonstrations_in_millimetres_are_refused_naming_the_file_and_scale(tmp_path, monkeypatch):
-    cfg = C.load("reach")
+    cfg = config.load("reach")
     task = registry.get("reach").make_task(cfg)
     pipeline.check_demos_for_task(_straight_demos(task), task)  # metres: accepted
     for own in ("user", "my_reach"):  # names of one's own: accepted
@@ -74,12 +73,12 @@ def test_demonstrations_in_millimetres_are_refused_naming_the_file_and_scale(tmp
 
 
 def test_reach_demonstrations_given_to_pointing_are_refused(tmp_path, monkeypatch, capsys):
-    reach_task = registry.get("reach").make_task(C.load("reach"))
+    reach_task = registry.get("reach").make_task(config.load("reach"))
     f = tmp_path / "reach_demos.npz"
     sim_demos.save_demos(f, _straight_demos(reach_task))
     _no_fit(monkeypatch, "pointing")
     pipeline.fitted.cache_clear()
-    cfg = C.load("pointing").replace(**{"demos.path": str(f)})
+    cfg = config.load("pointing").replace(**{"demos.path": str(f)})
     with pytest.raises(ValueError, match="recorded for the 'reach' task, not for this experiment's 'pointing' task"):
         pipeline.fit(cfg)
     monkeypatch.setenv("JAXTELE_COMPILATION_CACHE", "0")
@@ -102,7 +101,7 @@ def test_a_physics_the_experiment_does_not_run_on_is_refused_with_the_list(
     experiment, ok, tmp_path, capsys, monkeypatch
 ):
     assert pipeline.supported_physics(experiment) == ok
-    cfg = C.load(experiment)
+    cfg = config.load(experiment)
     for p in ok + ("auto",):
         pipeline.check_physics(cfg.replace(physics=p))
     if "mjx" in ok:
@@ -119,14 +118,14 @@ def test_a_physics_the_experiment_does_not_run_on_is_refused_with_the_list(
 
 
 def test_auto_physics_resolves_to_one_the_experiment_runs_on(monkeypatch):
-    real = C.physics_resolved
+    real = config.physics_resolved
     monkeypatch.setattr(
-        C,
+        config,
         "physics_resolved",  # "auto" as on an accelerator
         lambda cfg: cfg.replace(physics="mjx") if cfg.physics == "auto" else real(cfg),
     )
-    assert pipeline.resolved_physics(C.load("collimator").replace(physics="auto")).physics == "kinematic"
-    assert pipeline.resolved_physics(C.load("reach").replace(physics="auto")).physics == "mjx"
-    assert pipeline.resolved_physics(C.load("reach").replace(physics="kinematic")).physics == "kinematic"
+    assert pipeline.resolved_physics(config.load("collimator").replace(physics="auto")).physics == "kinematic"
+    assert pipeline.resolved_physics(config.load("reach").replace(physics="auto")).physics == "mjx"
+    assert pipeline.resolved_physics(config.load("reach").replace(physics="kinematic")).physics == "kinematic"
     with pytest.raises(ValueError, match="runs on 'kinematic'"):
-        pipeline.resolved_physics(C.load("handrail").replace(physics="mjx"))
+        pipeline.resolved_physics(config.load("handrail").replace(physics="mjx"))

@@ -10,13 +10,12 @@ import csv
 import json
 import re
 
-import _multiprocess_sweep as H
+import _multiprocess_sweep
 import numpy as np
 import pytest
 
 from jaxtele import cli
-from jaxtele.engine import config, report
-from jaxtele.engine import results as R
+from jaxtele.engine import config, report, results
 from jaxtele.recipes import handrail
 from jaxtele.studies import sweep, tune
 
@@ -42,7 +41,7 @@ def test_intervals_are_written_one_way():
 def test_trials_csv_floats_are_the_shortest_repr_of_their_dtype(tmp_path):
     x32 = np.array([1.56, 0.1, 1e-8, 123456.78, 2.0], np.float32)
     x64 = np.array([1.56, 0.1, 1 / 3, 2.0, 5e-324])
-    folder = R.write_run(tmp_path, "f", {"kind": "sweep"}, {0: {"a": x32, "b": x64}}, key="point")
+    folder = results.write_run(tmp_path, "f", {"kind": "sweep"}, {0: {"a": x32, "b": x64}}, key="point")
     with open(folder / "trials.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert [r["a"] for r in rows][:3] == ["1.56", "0.1", "1e-08"]
@@ -54,17 +53,17 @@ def test_trials_csv_floats_are_the_shortest_repr_of_their_dtype(tmp_path):
 
 def test_a_paired_test_names_its_groups():
     a, b = np.array([3.0, 2.0, 4.0]), np.array([2.0, 2.5, 1.0])
-    t = R.paired_ttest(a, b, "greater", name="initial -> tuned", metric="cost")
+    t = results.paired_ttest(a, b, "greater", name="initial -> tuned", metric="cost")
     assert (t["a"], t["b"]) == ("initial", "tuned")
-    t = R.paired_ttest(a, b, "greater", name="x", labels=("direct", "assisted"))
+    t = results.paired_ttest(a, b, "greater", name="x", labels=("direct", "assisted"))
     assert (t["a"], t["b"]) == ("direct", "assisted")
 
 
 def test_tune_verdict_says_a_worse_point():
-    worse = R.paired_ttest([1.0, 1.1, 0.9, 1.0], [1.5, 1.4, 1.6, 1.5], "greater", name="initial -> tuned")
+    worse = results.paired_ttest([1.0, 1.1, 0.9, 1.0], [1.5, 1.4, 1.6, 1.5], "greater", name="initial -> tuned")
     v = tune.verdict(worse)
     assert v["worse"] and not v["better"] and "WORSE" in v["message"]
-    better = tune.verdict(R.paired_ttest([1.5, 1.4, 1.6, 1.5], [1.0, 1.1, 0.9, 1.0], "greater"))
+    better = tune.verdict(results.paired_ttest([1.5, 1.4, 1.6, 1.5], [1.0, 1.1, 0.9, 1.0], "greater"))
     assert better["better"] and not better["worse"]
 
 
@@ -89,7 +88,7 @@ def test_ctrl_c_prints_one_line_and_leaves_no_folder(tmp_path, monkeypatch, caps
         def draw(path):
             raise KeyboardInterrupt
 
-        R.write_run(out, cfg.name, {"kind": "run"}, {"g": {"x": np.zeros(2)}}, {"f.png": draw})
+        results.write_run(out, cfg.name, {"kind": "run"}, {"g": {"x": np.zeros(2)}}, {"f.png": draw})
 
     monkeypatch.setattr(cli.recipes, "run", interrupted_run)
     assert cli.main(["run", "reach", "--out", str(tmp_path), "--no-progress"]) == 130
@@ -109,14 +108,14 @@ def test_the_new_folder_is_named_only_after_the_checks(tmp_path, capsys):
 
 
 def test_a_finished_sweep_is_not_run_twice_and_its_chunks_are_removed(tmp_path):
-    cfg = H.tiny_cfg("edges")
+    cfg = _multiprocess_sweep.tiny_cfg("edges")
     res = sweep.run(cfg, out=tmp_path, overwrite=False)
     assert not (tmp_path / "edges-sweep-chunks").exists() and (tmp_path / "edges-sweep" / "results.json").exists()
     lines = []
     again = sweep.run(cfg, out=tmp_path, overwrite=False, print_fn=lines.append)
     assert again["done"] and again["out"] == res["out"] and "done already" in lines[-1]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["edges-sweep"]  # no edges-sweep-2, no chunks
-    assert again["summaries"] == json.loads(json.dumps(R.to_json(res["summaries"])))
+    assert again["summaries"] == json.loads(json.dumps(results.to_json(res["summaries"])))
     other = sweep.run(cfg, out=tmp_path, n_trials=3, overwrite=False, keep_state=True)
     assert other["out"].endswith("edges-sweep-2") and (tmp_path / "edges-sweep-chunks").is_dir()
 
@@ -173,5 +172,5 @@ def test_ctrl_c_on_the_real_command_is_one_line_and_no_folder(tmp_path):
 
 def test_tune_trials_is_checked_before_any_work(tmp_path):
     with pytest.raises(ValueError, match=r"n_trials: expected an integer >= 2"):
-        tune.run(H.tiny_cfg(), out=tmp_path, n_trials=1)
+        tune.run(_multiprocess_sweep.tiny_cfg(), out=tmp_path, n_trials=1)
     assert list(tmp_path.iterdir()) == []
