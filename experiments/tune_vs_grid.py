@@ -139,6 +139,9 @@ def run_task(name, out, quick, fd_trials, print_fn=print):
 
 def report(runs) -> str:
     lines = [
+        "Written by `python experiments/tune_vs_grid.py` (each task's device: tune_vs_grid.json); set-up, machine",
+        "and date of the published run: docs/sweeps_tuning.md.",
+        "",
         "| task | method | parameters | training trial evaluations | held-out cost (s) [95% CI] | held-out success |",
         "| --- | --- | --- | ---: | ---: | ---: |",
     ]

@@ -95,6 +95,14 @@ def _np_posterior(observed, plans, beta, prior=None, gamma=None, band=None):
 # ----------------------------------------------------------------------------- eq 15-19 against NumPy
 
 
+def test_the_tiny_problem_is_the_one_its_docstring_gives(tiny):
+    model, frames, observed, plans = tiny
+    np.testing.assert_array_equal(frames.b[:, 0], np.broadcast_to(START, (G, D)))  # frame 0 at the start
+    np.testing.assert_array_equal(observed[0], START)
+    err = np.linalg.norm(observed[None] - plans[:, :T_OBS], axis=-1).mean(-1)  # (G,)
+    assert np.argmin(err) == 1 and err[1] < 0.1, err  # the path follows goal 1's plan
+
+
 def test_plans_start_at_S_and_follow_reproduce(tiny):
     model, frames, observed, plans = tiny
     chex.assert_shape(plans, (G, HORIZON + 1, D))
