@@ -199,24 +199,13 @@ def _trial_columns(folder: Path, P: int, N: int, columns) -> dict:
     return out
 
 
-def run(
-    task,
-    n,
-    out,
-    depths=None,
-    motor=None,
-    chunk=2048,
-    command=None,
-    overrides=None,
-    results_dir=None,
-    figures_dir=None,
-    progress=True,
-):
-    """The map of a task: its grid sweep into ``out``, then ``analyse``."""
+def run(task, n, out, depths=None, motor=None, chunk=2048, overrides=None, progress=True, **written):
+    """The map of a task: its grid sweep (``_setup``'s arguments) into ``out``, then ``analyse``
+    (written: its command, results_dir and figures_dir)."""
     cfg = _setup(task, n, depths, motor, chunk, overrides)[0]
     t0 = time.perf_counter()
     res = sweep.run(cfg, out=out, progress=progress, print_fn=print if progress else None)
-    return analyse(task, Path(res["out"]), time.perf_counter() - t0, command, results_dir, figures_dir)
+    return analyse(task, Path(res["out"]), time.perf_counter() - t0, **written)
 
 
 def _paired(a, b):
@@ -359,7 +348,7 @@ if __name__ == "__main__":
     floats = lambda t: None if t is None else tuple(float(x) for x in t.split(","))
     command = "python experiments/assistance_map.py " + " ".join(sys.argv[1:])
     d = (
-        run(a.task, a.trials, a.out, floats(a.depths), floats(a.motor), a.chunk, command)
+        run(a.task, a.trials, a.out, floats(a.depths), floats(a.motor), a.chunk, command=command)
         if a.analyse is None
         else analyse(a.task, Path(a.analyse))
     )

@@ -475,15 +475,11 @@ def _delay_figure(closed, path):
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The handrail experiment (module docstring). Returns the results dict."""
     t0 = time.perf_counter()
-    cfg, n_trials, seed, say = builders.start_run(
-        cfg,
-        n_trials,
-        seed,
-        out,
-        print_fn,
+    plan = (
         f"handrail: 4 classifiers, Table 1 on {len(_test_days(cfg)) + 1} test sets x {n_trials or cfg.n_trials} "
-        f"reaches, closed loop at delays {list(cfg.analysis.delays)} s",
+        f"reaches, closed loop at delays {list(cfg.analysis.delays)} s"
     )
+    cfg, n_trials, seed, say = builders.start_run(cfg, n_trials, seed, out, print_fn, plan)
     cfg = cfg.replace(physics="kinematic") if cfg.physics != "kinematic" else cfg
     task = make_task(cfg)
     fitted = pipeline.fit(cfg, task)

@@ -95,17 +95,14 @@ def record_demos(
     *,
     operator_params=None,
     device=None,
-    physics="kinematic",
-    n_steps=None,
-    control=None,
     predictor_fn=uniform_predictor,
     arbiter=NO_ASSIST,
-    batch_size=None,
+    **driver,
 ) -> Demos:
     """Record ``n_demos`` demonstrations of ``task`` (see the module docstring).
 
     operator_params: default ``noise_free(OperatorParams())``; device: default ``ideal_device()``;
-    physics, n_steps, control, batch_size: as in ``run_trials``. predictor_fn / arbiter: what runs
+    driver: ``run_trials``'s physics (default "kinematic"), n_steps, control, batch_size. predictor_fn / arbiter: what runs
     in the loop; the defaults (a uniform belief, no assistance) leave the demonstrator alone; pass
     your own alpha = 0 arbiter and predictor to share a compiled closed loop. Returns Demos.
     """
@@ -119,11 +116,8 @@ def record_demos(
         arbiter,
         n_demos,
         device=device,
-        physics=physics,
-        n_steps=n_steps,
-        control=control,
-        batch_size=batch_size,
         return_records=True,
+        **{"physics": "kinematic", **driver},
     )
     ee = np.asarray(rec.ee, dtype=np.float64)  # (N, T, 3)
     N, T, _ = ee.shape
