@@ -15,11 +15,9 @@ import pytest
 
 from jaxtele.core import checkpoint
 from jaxtele.core.tphsmm import Frames
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, registry
-from jaxtele.engine import results as R
+from jaxtele.engine import config, pipeline, registry, results
 from jaxtele.methods import arbitration, predictors
-from jaxtele.recipes import builders as B
+from jaxtele.recipes import builders
 from jaxtele.sim import demos, trial
 from jaxtele.sim import operators as ops
 
@@ -62,11 +60,11 @@ def test_from_arrays_pads_ragged_demonstrations_and_fills_the_schema(tmp_path):
 
 
 def test_import_paths_resolve_or_name_the_key(tmp_path):
-    assert registry.resolve("intent", registry.ARBITERS) is B.intent_arbiter
+    assert registry.resolve("intent", registry.ARBITERS) is builders.intent_arbiter
     fn = registry.resolve("belief_arbiter:make_arbiter", {}, base_dir=str(EXAMPLES))  # a module beside the config
     assert fn.__name__ == "make_arbiter"
-    assert registry.resolve("jaxtele.recipes.builders:ioc_predictor", {}) is B.ioc_predictor
-    assert registry.resolve("ioc", registry.PREDICTORS) is B.ioc_predictor
+    assert registry.resolve("jaxtele.recipes.builders:ioc_predictor", {}) is builders.ioc_predictor
+    assert registry.resolve("ioc", registry.PREDICTORS) is builders.ioc_predictor
     for spec, msg in (
         ("nope", "neither a built-in name"),
         ("no_such_module_x:f", "cannot import"),
@@ -75,14 +73,14 @@ def test_import_paths_resolve_or_name_the_key(tmp_path):
     ):
         with pytest.raises(ValueError, match=msg):
             registry.resolve(spec, registry.ARBITERS, where="[arbiter] builder")
-    cfg = C.loads('experiment = "reach"\n[arbiter]\nbuilder = "no_such_module_x:f"\n', "u.toml")
+    cfg = config.loads('experiment = "reach"\n[arbiter]\nbuilder = "no_such_module_x:f"\n', "u.toml")
     with pytest.raises(ValueError, match=r"u.toml: \[arbiter\] builder: cannot import"):
         pipeline.builders_of(cfg)
     with pytest.raises(ValueError, match=r"\[arbiter\] params: \['alpha'\] are keys"):
-        C.loads('experiment = "reach"\n[arbiter]\nparams = {alpha = 0.2}\n', "u.toml")
+        config.loads('experiment = "reach"\n[arbiter]\nparams = {alpha = 0.2}\n', "u.toml")
     with pytest.raises(ValueError, match=r"\[arbiter\] params: expected a table of finite floats"):
-        C.loads('experiment = "reach"\n[arbiter]\nparams = {gain = "x"}\n', "u.toml")
-    cfg = C.loads('experiment = "reach"\n[arbiter]\nparams = {power = 2}\n', "u.toml")
+        config.loads('experiment = "reach"\n[arbiter]\nparams = {gain = "x"}\n', "u.toml")
+    cfg = config.loads('experiment = "reach"\n[arbiter]\nparams = {power = 2}\n', "u.toml")
     assert pipeline.parameters(cfg)["arbiter.power"] == 2.0  # a traced parameter by name
 
 
@@ -99,7 +97,7 @@ def test_user_demonstrations_and_arbiter_run_and_the_folder_keeps_model_and_demo
     out, got, log = example
     first = got["first"]
     doc = first.doc
-    assert doc["schema"] == R.SCHEMAS["run"] and doc["kind"] == "run" and doc["join_key"] == "group"
+    assert doc["schema"] == results.SCHEMAS["run"] and doc["kind"] == "run" and doc["join_key"] == "group"
     assert doc["config"]["demos"]["path"] == str(out / "my_demos.npz")
     assert doc["config"]["arbiter"]["builder"] == "belief_arbiter:make_arbiter"
     assert doc["config"]["predictor"]["builder"] == "heading_example:make_predictor"
@@ -154,7 +152,7 @@ def test_results_load_round_trips_the_tables(example):
             assert vals.mean() == pytest.approx(doc["metrics"][g][k]["mean"], rel=1e-7)
         assert np.asarray(t["success"], float)[groups == g].sum() == doc["metrics"][g]["success"]["successes"]
     with pytest.raises(ValueError, match="no results.json"):
-        R.load(r.folder / "model")
+        results.load(r.folder / "model")
     with pytest.raises(ValueError, match="holds a model of experiment"):
         pipeline.load_model(r.folder, experiment="pointing")
 
@@ -221,7 +219,7 @@ def test_a_users_mjcf_arm_runs_a_reach_through_the_config(tmp_path):
 
     (tmp_path / "arm3.xml").write_text(ARM3)
     (tmp_path / "arm.toml").write_text(ARM_TOML)
-    cfg = C.load(tmp_path / "arm.toml")
+    cfg = config.load(tmp_path / "arm.toml")
     task = reach.make_task(cfg)
     assert task.scene.startswith("user:arm3-") and task.scene in robots.SCENES
     start = _tip(0.0, -0.6, 1.4)
@@ -252,23 +250,23 @@ def test_a_users_mjcf_arm_runs_a_reach_through_the_config(tmp_path):
     ):
         (tmp_path / "bad.toml").write_text(ARM_TOML.replace(old, bad))
         with pytest.raises(ValueError, match=msg):
-            reach.make_task(C.load(tmp_path / "bad.toml"))
+            reach.make_task(config.load(tmp_path / "bad.toml"))
 
 
 MY_EXPERIMENT = """
-from jaxtele.engine import config as C
-from jaxtele.recipes import Recipe, builders as B, reach
+from jaxtele.engine import config
+from jaxtele.recipes import Recipe, builders, reach
 
 
 def run(cfg, n_trials, seed, out, progress, print_fn):
-    cfg, n_trials, seed, _ = B.start_run(cfg, n_trials, seed, out, print_fn, "my experiment")
+    cfg, n_trials, seed, _ = builders.start_run(cfg, n_trials, seed, out, print_fn, "my experiment")
     return {"name": cfg.name, "n_trials": n_trials, "task": reach.make_task(cfg).name, "alpha": cfg.arbiter.alpha,
             "repeats": cfg.analysis.repeats}
 
 
-SCHEMA = reach.SCHEMA.extend({"analysis": {"repeats": C.Field(int, 2, C.positive, "runs per group")}}, name="mine")
-RECIPE = Recipe(name="mine", make_task=reach.make_task, fit=B.fit_tphsmm, make_predictor=B.tphsmm_predictor,
-                make_arbiter=B.confidence_switch_arbiter, make_assistant=B.tphsmm_assistant, run=run, key_split=3,
+SCHEMA = reach.SCHEMA.extend({"analysis": {"repeats": config.Field(int, 2, config.positive, "runs per group")}}, name="mine")
+RECIPE = Recipe(name="mine", make_task=reach.make_task, fit=builders.fit_tphsmm, make_predictor=builders.tphsmm_predictor,
+                make_arbiter=builders.confidence_switch_arbiter, make_assistant=builders.tphsmm_assistant, run=run, key_split=3,
                 categorical=reach.RECIPE.categorical, schema=SCHEMA)
 NOT_A_RECIPE = 3
 NO_SCHEMA = RECIPE._replace(schema="reach")
@@ -281,48 +279,50 @@ def test_an_experiment_by_import_path_brings_its_own_schema_and_runs(tmp_path):
 
     (tmp_path / "my_experiment_15.py").write_text(MY_EXPERIMENT)
     (tmp_path / "mine.toml").write_text('experiment = "my_experiment_15:RECIPE"\n[arbiter]\nalpha = 0.25\n')
-    cfg = C.load(tmp_path / "mine.toml")
+    cfg = config.load(tmp_path / "mine.toml")
     assert cfg.experiment == "my_experiment_15:RECIPE" and cfg.arbiter.alpha == 0.25 and cfg.name == "mine"
     assert cfg.schema is registry.get("my_experiment_15:RECIPE").schema and cfg.schema.name == "mine"
     assert cfg.analysis.repeats == 2  # its own key, its default
     assert cfg.analysis.fractions == tuple(reach.SCHEMA["analysis"]["fractions"].default)  # the built-in's keys
     assert set(cfg.as_dict()["analysis"]) == {"fractions", "repeats"}
-    assert set(pipeline.parameters(cfg)) == set(pipeline.parameters(C.loads('experiment = "reach"\n')))
-    assert "repeats (int) = 2" in C.describe("my_experiment_15:RECIPE")
-    mine = C.loads('experiment = "my_experiment_15:RECIPE"\n[analysis]\nrepeats = 5\n', "m.toml", base_dir=tmp_path)
+    assert set(pipeline.parameters(cfg)) == set(pipeline.parameters(config.loads('experiment = "reach"\n')))
+    assert "repeats (int) = 2" in config.describe("my_experiment_15:RECIPE")
+    mine = config.loads(
+        'experiment = "my_experiment_15:RECIPE"\n[analysis]\nrepeats = 5\n', "m.toml", base_dir=tmp_path
+    )
     assert mine.analysis.repeats == 5 and mine.replace(**{"analysis.repeats": 3}).analysis.repeats == 3
-    assert C.apply_sets(mine, ["analysis.repeats=4"]).analysis.repeats == 4
+    assert config.apply_sets(mine, ["analysis.repeats=4"]).analysis.repeats == 4
     for value, msg in (
         ("0", r"m.toml: \[analysis\] repeats: expected > 0"),
         ('"two"', r"m.toml: \[analysis\] repeats: expected int, got str"),
         ("1.5", r"m.toml: \[analysis\] repeats: expected int, got float"),
     ):
         with pytest.raises(ValueError, match=msg):
-            C.loads(
+            config.loads(
                 f'experiment = "my_experiment_15:RECIPE"\n[analysis]\nrepeats = {value}\n', "m.toml", base_dir=tmp_path
             )
     with pytest.raises(ValueError, match=r"m.toml: \[analysis\] repeat: unknown key"):
-        C.loads('experiment = "my_experiment_15:RECIPE"\n[analysis]\nrepeat = 5\n', "m.toml", base_dir=tmp_path)
+        config.loads('experiment = "my_experiment_15:RECIPE"\n[analysis]\nrepeat = 5\n', "m.toml", base_dir=tmp_path)
     # the built-in experiment's schema is not changed by the one built on it
     assert "repeats" not in reach.SCHEMA["analysis"]
     with pytest.raises(ValueError, match=r"r.toml: \[analysis\] repeats: unknown key"):
-        C.loads('experiment = "reach"\n[analysis]\nrepeats = 5\n', "r.toml")
+        config.loads('experiment = "reach"\n[analysis]\nrepeats = 5\n', "r.toml")
     res = recipes.run(cfg, n_trials=2)
     assert res == {"name": "mine", "n_trials": 2, "task": "reach", "alpha": 0.25, "repeats": 2}
-    assert C.loads(C.to_toml(cfg), "mine.toml", base_dir=tmp_path) == cfg
+    assert config.loads(config.to_toml(cfg), "mine.toml", base_dir=tmp_path) == cfg
     for attr, msg in (
         ("NO_SCHEMA", "brings no config schema"),
         ("NOT_A_RECIPE", "is not a jaxtele.recipes.Recipe"),
         ("NOPE", "has no attribute"),
     ):
         with pytest.raises(ValueError, match=msg):
-            C.loads(f'experiment = "my_experiment_15:{attr}"\n', "x.toml", base_dir=tmp_path)
+            config.loads(f'experiment = "my_experiment_15:{attr}"\n', "x.toml", base_dir=tmp_path)
 
 
 def test_the_shipped_example_robot_config_builds_its_reach():
     from jaxtele.recipes import reach
 
-    cfg = C.load(EXAMPLES / "my_arm.toml")
+    cfg = config.load(EXAMPLES / "my_arm.toml")
     assert cfg.robot.mjcf == str(EXAMPLES / "arm3.xml") and cfg.physics == "auto"
     task = reach.make_task(cfg)
     sample = task.sample(pipeline.trial_keys(cfg, 0, 1)[0])
@@ -333,7 +333,7 @@ def test_the_shipped_example_robot_config_builds_its_reach():
 def test_trial_goals_are_the_goals_the_trials_recorded(example):
     out, got, _ = example
     first = got["first"]
-    cfg = C.load(out / "my_reach.toml").replace(seed=first.doc["seed"])
+    cfg = config.load(out / "my_reach.toml").replace(seed=first.doc["seed"])
     loop = pipeline.build(cfg)  # the fit is cached from the example's first run
     goals = pipeline.trial_goals(loop, pipeline.trial_keys(cfg, 0, first.doc["n_trials"]))
     recorded = np.asarray(first.trials["goal"], float)[np.asarray(first.trials["group"]) == "direct"]

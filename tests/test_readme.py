@@ -17,7 +17,7 @@ import pytest
 
 from jaxtele import cli
 from jaxtele.core.hsmm import GaussianHSMM
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 from jaxtele.studies import demo
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -91,7 +91,7 @@ def _tiny_reach(tmp_path, **over):
     from test_recipes import tiny
 
     path = tmp_path / "tiny_reach.toml"
-    path.write_text(C.to_toml(tiny("reach", **over).replace(name="tiny_reach")))
+    path.write_text(config.to_toml(tiny("reach", **over).replace(name="tiny_reach")))
     return path
 
 
