@@ -243,10 +243,12 @@ def scan_floor(section, key, steps, carry, out_shapes):
 
 
 def soft_dtw_methods(gamma):
-    """{name: one-pair fn (x, y) -> ()}: the fused Pallas kernel (if it imports), ott-jax (if
+    """{name: one-pair fn (x, y) -> ()}: the fused Pallas kernel at its default settings (if it
+    imports; "jaxtele pallas") and, where the default is another layout, in the strip layout of
+    one thread per pair at the settings' defaults ("pallas one thread per pair"), ott-jax (if
     installed), the lax.scan wavefront ("jaxtele": ``jaxtele.kernels.soft_dtw``, the path
-    ``jaxtele.core.dtw`` takes off the GPU). The fused kernel first: when time runs short, the slower
-    methods are the ones left out."""
+    ``jaxtele.core.dtw`` takes off the GPU); only those in --dtw-methods if given. The fused kernel
+    first: when time runs short, the slower methods are the ones left out."""
     from jaxtele.kernels import soft_dtw as K
 
     out = {}
@@ -254,6 +256,8 @@ def soft_dtw_methods(gamma):
         from jaxtele.kernels import soft_dtw_pallas as P
 
         out["jaxtele pallas"] = lambda a, b: P.soft_dtw(a, b, gamma)
+        if P.DEFAULT != P.Settings():
+            out["pallas one thread per pair"] = lambda a, b: P.soft_dtw(a, b, gamma, P.Settings())
     except ImportError as e:
         log(f"soft_dtw: no Pallas kernel ({e})")
     try:
@@ -264,7 +268,8 @@ def soft_dtw_methods(gamma):
     except ImportError as e:
         log(f"soft_dtw: no ott-jax ({e})")
     out["jaxtele"] = lambda a, b: K.soft_dtw(a, b, gamma)
-    return out
+    chosen = STATE.get("dtw_methods")
+    return {k: v for k, v in out.items() if chosen is None or k in chosen}
 
 
 def batched(f):
@@ -422,42 +427,81 @@ def bench_soft_dtw():
         del outs, ref
         free(x, y)
     if left() > 60 and "jaxtele pallas" in methods:
-        pallas_compile_profile(s, length, dim, gamma, sizes[0])
+        pallas_compile_profile(s, length, dim, gamma, sizes[:1], STATE.get("dtw_profile"))
     if left() > 20 and "jaxtele pallas" in methods and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         cached_first_calls(s, sizes[0])
 
 
-# (strip, backward strip, rows per step) of the fused kernel whose compile and steady times are
-# measured beside the default (32, 16, 2), smallest unrolling first
-PROFILE_SETTINGS = ((16, 8, 1), (16, 16, 1), (16, 16, 2), (32, 16, 1))
+# Settings of the fused kernel whose compile and steady times are measured beside the default:
+# the wavefront layout (several threads per pair) at threads per pair x pairs per program, and
+# the strip layout (one thread per pair) at smaller unrollings; name: Settings keywords
+PROFILE_SETTINGS = {
+    "wavefront T8 P4": {"threads": 8, "pairs": 4},
+    "wavefront T8 P16": {"threads": 8, "pairs": 16},
+    "wavefront T16 P2": {"threads": 16, "pairs": 2},
+    "wavefront T16 P8": {"threads": 16, "pairs": 8},
+    "wavefront T32 P1": {"threads": 32, "pairs": 1},
+    "wavefront T32 P4": {"threads": 32, "pairs": 4},
+    "strip16 bwd16 rows2": {"strip": 16, "strip_bwd": 16, "rows_per_step": 2},
+    "wavefront T4 P8": {"threads": 4, "pairs": 8},
+}
+# how many of the profiled settings, the fastest value+grad at the first size, run at the others
+PROFILE_KEEP = 2
 
 
-def pallas_compile_profile(s, length, dim, gamma, pairs):
-    """Compile time of the fused kernel against its unrolling (PROFILE_SETTINGS), with its steady
-    time, at the first size, as long as time is left."""
+def profile_float64(s, key, out, ref):
+    """The largest per-pair difference of a profiled setting's value+grad to the float64
+    reference on the reference's pairs (ref: (pairs, value, dx, dy))."""
+    pick, rv, rdx, rdy = ref
+    idx = jnp.asarray(pick)
+    rel = per_pair_rel(out[0][idx], (out[1][0][idx], out[1][1][idx]), rv, (rdx, rdy))
+    row = {k: float(v.max()) for k, v in rel.items()}
+    record(s, key, row)
+    log(f"  {key}: {row}")
+
+
+def pallas_compile_profile(s, length, dim, gamma, sizes, names=None):
+    """Compile and steady times of the fused kernel at PROFILE_SETTINGS (or those named), with
+    the float64 difference on 6 pairs, at the first size; the PROFILE_KEEP fastest (value+grad)
+    again at the other sizes; as long as time is left."""
     from jaxtele.kernels import soft_dtw_pallas as P
 
-    rng = np.random.default_rng(1)
-    x = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
-    y = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
-    cells = pairs * length * length
-    for strip, strip_bwd, rows in PROFILE_SETTINGS:
-        if left() < 45:
-            break
-        st = P.Settings(strip=strip, strip_bwd=strip_bwd, rows_per_step=rows)
-        fv, fg = batched(lambda a, b, st=st: P.soft_dtw(a, b, gamma, st))
-        name = f"pallas strip{strip} bwd{strip_bwd} rows{rows}"
-        free(measure_split(s, f"{pairs}/{name}/value", fv, x, y, extra={"cells": cells}))
-        if left() > 30:
-            free(*jax.tree.leaves(measure_split(s, f"{pairs}/{name}/value+grad", fg, x, y, extra={"cells": cells})))
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    import reference
+
+    names = list(PROFILE_SETTINGS) if names is None else names
+    steady = {}
+    for a, pairs in enumerate(sizes):
+        rng = np.random.default_rng(1)
+        x = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
+        y = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
+        pick = sorted({0, 1, 2, pairs // 2, pairs - 2, pairs - 1})
+        xs, ys = np.asarray(x[np.asarray(pick)], np.float64), np.asarray(y[np.asarray(pick)], np.float64)
+        ref = (pick, *reference.soft_dtw_value_grad(xs, ys, gamma))
+        cells = pairs * length * length
+        if a > 0:
+            names = sorted(steady, key=steady.get)[:PROFILE_KEEP]
+        for name in names:
+            if left() < 45:
+                break
+            st = P.Settings(**PROFILE_SETTINGS[name])
+            fv, fg = batched(lambda a, b, st=st: P.soft_dtw(a, b, gamma, st))
+            free(measure_split(s, f"{pairs}/{name}/value", fv, x, y, extra={"cells": cells}))
+            if left() > 30:
+                out = measure_split(s, f"{pairs}/{name}/value+grad", fg, x, y, extra={"cells": cells})
+                if out is not None:
+                    steady[name] = RESULTS["sections"][s][f"{pairs}/{name}/value+grad"]["s"]
+                    profile_float64(s, f"{pairs}/{name}/float64", out, ref)
+                free(*jax.tree.leaves(out))
+        free(x, y)
 
 
 def bench_soft_dtw_profile():
-    """The fused kernel's compile profile alone (pallas_compile_profile at the first size)."""
+    """The fused kernel's compile profile alone (pallas_compile_profile at --dtw-sizes)."""
     length, dim, gamma = dtw_shape()
-    pairs = 8 if STATE["tiny"] else STATE["dtw_sizes"][0]
-    record("soft_dtw", "config", {"length": length, "dim": dim, "gamma": gamma, "sizes": [pairs]})
-    pallas_compile_profile("soft_dtw", length, dim, gamma, pairs)
+    sizes = (8, 24) if STATE["tiny"] else STATE["dtw_sizes"]
+    record("soft_dtw", "config", {"length": length, "dim": dim, "gamma": gamma, "sizes": list(sizes)})
+    pallas_compile_profile("soft_dtw", length, dim, gamma, sizes, STATE.get("dtw_profile"))
 
 
 def pallas_first_calls(pairs):
@@ -1156,6 +1200,19 @@ def render_tables(res) -> str:
                             f"| {int(k.split('/')[0]):,} ({len(v['pairs'])}) | {name} | {r['value']:.1e} | "
                             f"{r.get('dx', math.nan):.1e} | {r.get('dy', math.nan):.1e} |"
                         )
+        profiled = [(k, v) for k, v in d.items() if k.count("/") == 2 and k.endswith("/float64") and "value" in v]
+        if profiled:
+            out += [
+                "",
+                "Profiled settings against float64 (the largest over 6 pairs: the first 3, the middle one, the "
+                "last 2): "
+                + "; ".join(
+                    f"{k.split('/')[1]} at {int(k.split('/')[0]):,} pairs "
+                    + " / ".join(f"{v[n]:.1e}" for n in ("value", "dx", "dy") if n in v)
+                    for k, v in profiled
+                )
+                + " (value / dx / dy).",
+            ]
         cached = [(k, v) for k, v in d.items() if k.endswith("/pallas cached first calls") and "value" in v]
         for k, v in cached:
             out += [
@@ -1547,6 +1604,12 @@ def main(argv=None):
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
     ap.add_argument("--mjx-batches", default="65536", help="bare and closed-loop batch (the largest is used)")
     ap.add_argument("--dtw-sizes", default="10000,100000", help="soft-DTW batches (pairs)")
+    ap.add_argument("--dtw-methods", default="", help="soft_dtw methods measured (default: all)")
+    ap.add_argument(
+        "--dtw-profile",
+        default="",
+        help="PROFILE_SETTINGS names the soft-DTW compile profile measures (default: all)",
+    )
     ap.add_argument("--sweep-physics", default="kinematic", help="kinematic and / or mjx")
     ap.add_argument(
         "--mjx-loop",
@@ -1589,6 +1652,8 @@ def main(argv=None):
         dtw_sizes=tuple(int(b) for b in a.dtw_sizes.split(",")),
         sweep_physics=tuple(a.sweep_physics.split(",")),
         mjx_loop=tuple(n for n in a.mjx_loop.split(",") if n),
+        dtw_profile=[n for n in a.dtw_profile.split(",") if n] or None,
+        dtw_methods=[n for n in a.dtw_methods.split(",") if n] or None,
     )
     STATE["out"].mkdir(parents=True, exist_ok=True)
     fresh_cache = not os.environ.get("JAX_COMPILATION_CACHE_DIR")

@@ -21,6 +21,8 @@ from jaxtele.kernels import soft_dtw_pallas as P
 GAMMA = 0.7
 # 2 rows per step over 5 rows (one padding row); strips of 4 forward, 2 backward over 7 columns
 SETTINGS = P.Settings(pairs=8, strip=4, strip_bwd=2, rows_per_step=2, interpret=True)
+# the wavefront layout: 4 threads per pair, 2 pairs per program
+WAVE = P.Settings(pairs=2, threads=4, interpret=True)
 
 
 def ref_value_grad(x, y, gamma):
@@ -99,20 +101,45 @@ def test_value_and_grad_over_several_launches():
         np.testing.assert_allclose(np.asarray(gy[k]), rgy, rtol=1e-4, atol=1e-5 * np.abs(rgy).max())
 
 
+def test_wavefront_value_and_grad_match_float64_reference():
+    """The wavefront layout on 5 pairs of 9 x 6 (swapped to 6 rows, 9 columns: 4 threads of 3
+    columns, 3 of them padding, so the value sits in thread 2 of 4; 5 pairs over programs of 2,
+    one padding pair; launches of at most 4 pairs, two of them): value alone and value+grad
+    against the float64 reference."""
+    chunked = P.Settings(pairs=2, threads=4, interpret=True, chunk=4)
+    x, y = batch(9, 6, 5, seed=8)
+    one = lambda a, b: P.soft_dtw(a, b, GAMMA, chunked)
+    xf, yf = jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32)
+    value = jax.jit(jax.vmap(one))(xf, yf)
+    v, (gx, gy) = jax.jit(jax.vmap(jax.value_and_grad(one, argnums=(0, 1))))(xf, yf)
+    assert value.shape == (5,) and gx.shape == x.shape and gy.shape == y.shape
+    rv, rgx, rgy = reference.soft_dtw_value_grad(x, y, GAMMA)
+    np.testing.assert_allclose(np.asarray(value), rv, rtol=2e-6, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(v), np.asarray(value))  # the same forward kernel
+    for k in range(5):
+        np.testing.assert_allclose(np.asarray(gx[k]), rgx[k], rtol=1e-4, atol=1e-5 * np.abs(rgx[k]).max())
+        np.testing.assert_allclose(np.asarray(gy[k]), rgy[k], rtol=1e-4, atol=1e-5 * np.abs(rgy[k]).max())
+
+
+def test_settings_reject_threads_not_a_power_of_two():
+    with pytest.raises(ValueError, match="threads"):
+        P.Settings(threads=3)
+
+
 def random_walks(b, n, m, seed):
     """The bench's data (experiments/bench_gpu.py): 3-D random walks of steps N(0, 0.1^2)."""
     rng = np.random.default_rng(seed)
     return (np.cumsum(rng.normal(size=(b, n, 3)) * 0.1, axis=1), np.cumsum(rng.normal(size=(b, m, 3)) * 0.1, axis=1))
 
 
-@pytest.mark.parametrize("path", ["pallas", "scan"])
+@pytest.mark.parametrize("path", ["pallas", "wavefront", "scan"])
 def test_float32_paths_match_float64_on_random_walks(path):
-    """gamma 0.1 on random walks (the bench's setting, small): both float32 paths within float32
+    """gamma 0.1 on random walks (the bench's setting, small): the float32 paths within float32
     rounding of the float64 value and gradient, and nested vmap (2 x 3 pairs) equal to one vmap."""
     gamma = 0.1
     x, y = random_walks(6, 9, 11, seed=5)
-    if path == "pallas":
-        one = lambda a, b: P.soft_dtw(a, b, gamma, SETTINGS)
+    if path in ("pallas", "wavefront"):
+        one = lambda a, b: P.soft_dtw(a, b, gamma, SETTINGS if path == "pallas" else WAVE)
     else:
         one = lambda a, b: K.soft_dtw(a, b, gamma)
     vg = jax.value_and_grad(one, argnums=(0, 1))
@@ -166,6 +193,19 @@ def test_soft_dtw_path_choice(backend, dtype, band, traced, want):
     got = []
     jax.jit(lambda g: got.append(D.soft_dtw_path(x, x, g, band, backend=backend)) or g)(0.1)
     assert got == [want]
+
+
+def test_soft_dtw_down_the_gpu_path_runs_the_fused_kernel(monkeypatch):
+    """What ``jaxtele.core.dtw.soft_dtw`` runs where it chooses "pallas" (a GPU), here through the
+    Pallas interpreter with the default settings: value and gradient equal to float64."""
+    monkeypatch.setattr(D, "soft_dtw_path", lambda *a, **k: "pallas")
+    x, y = random_walks(1, 6, 8, seed=9)
+    xf, yf = jnp.asarray(x[0], jnp.float32), jnp.asarray(y[0], jnp.float32)
+    v, gx = jax.value_and_grad(lambda a: D.soft_dtw(a, yf, 0.1))(xf)
+    rv, rgx, _ = reference.soft_dtw_value_grad(x, y, 0.1)
+    np.testing.assert_allclose(float(v), rv[0], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(gx), rgx[0], rtol=1e-3, atol=2e-5 * np.abs(rgx[0]).max())
+    np.testing.assert_array_equal(np.asarray(v), np.asarray(jax.jit(lambda a, b: P.soft_dtw(a, b, 0.1))(xf, yf)))
 
 
 def test_soft_dtw_on_cpu_is_the_scan_kernel():
