@@ -22,9 +22,13 @@ soft_dtw: value and value+gradient (wrt x and y) of 128 x 128 pairs in 3-D, gamm
     wavefront ``jaxtele.kernels.soft_dtw``; first calls split into lowering and compiling; the
     per-pair difference to ott-jax (median, 99th percentile, largest); a float64 check of a few
     pairs on the host (``float64_check``), ott-jax again at matmul precision "highest"; the
-    kernel's compile and steady times at smaller unrollings (PROFILE_SETTINGS), and its first
+    kernel's compile and steady times at other settings (PROFILE_SETTINGS: threads per pair and
+    pairs per program of the wavefront layout, unrollings of the strip layout), and its first
     calls in a new process that finds them in this run's persistent compilation cache, if time
-    is left.
+    is left. --dtw-methods picks the methods (e.g. "jaxtele pallas,pallas one thread per pair"),
+    --dtw-profile the profiled settings (none: no profile).
+soft_dtw_profile (only when named): the profile alone, at every --dtw-sizes (the fastest two
+    value+grad of the first size again at the others).
 hsmm: the explicit-duration HSMM forward pass (``jaxtele.kernels.hsmm.forward`` vmapped over
     sequences, K=6, Dmax=60, T=200) against its bandwidth and transcendental floors and the
     measured floor of a scan carrying its window (``scan_floor``); EM
@@ -372,6 +376,7 @@ def bench_soft_dtw():
     record(s, "config", {"length": length, "dim": dim, "gamma": gamma, "sizes": sizes})
     methods = soft_dtw_methods(gamma)
     rng = np.random.default_rng(0)
+    compile_s = {}
     for pairs in sizes:
         if left() < 40:
             record(s, f"{pairs}", {"skipped": "budget"})
@@ -390,6 +395,15 @@ def bench_soft_dtw():
         )
         outs = {}
         for name, f in methods.items():
+            # a method whose first calls at the size before took longer than the time left is
+            # skipped here (its compiles do not depend on the batch), so the sections after it run
+            need = sum(compile_s.get((name, kind), 0.0) for kind in ("value", "value+grad"))
+            if need and left() < 1.2 * need + 10:
+                record(
+                    s, f"{pairs}/{name}/value", {"skipped": f"budget: {left():.0f} s left, first calls {need:.0f} s"}
+                )
+                log(f"  {name}: skipped at {pairs} pairs ({left():.0f} s left, first calls took {need:.0f} s)")
+                continue
             fv, fg = batched(f)
             reps = 5 if pairs <= 1000 else 3
             v = measure_split(s, f"{pairs}/{name}/value", fv, x, y, repeats=reps, extra={"cells": cells})
@@ -397,6 +411,8 @@ def bench_soft_dtw():
             outs[name, "grad"] = measure_split(
                 s, f"{pairs}/{name}/value+grad", fg, x, y, repeats=reps, extra={"cells": cells}
             )
+            for kind in ("value", "value+grad"):
+                compile_s[name, kind] = RESULTS["sections"][s].get(f"{pairs}/{name}/{kind}", {}).get("first_s", 0.0)
             if left() < 30:
                 break
         ref = outs.get(("ott-jax", "grad"))
@@ -1412,13 +1428,31 @@ PALLAS_PREDICTION = (
 )
 
 
+WAVEFRONT_PREDICTION = (
+    "Prediction for the wavefront layout (written before its first GPU run, 2026-12-25): at 10,000 pairs "
+    "of 128 x 128 x 3 with 8 threads per pair (strips of 16 columns) and 4 pairs per one-warp program, "
+    "80,000 threads in 2,500 programs, about 19 warps per SM: the card is about as full as the one-thread "
+    "kernel's at 100,000 pairs (3,125 warps), so the rate per cell should approach that kernel's there "
+    "(474 / 152 Gcells/s value / value+grad on the H200), less the pipeline's fill and drain (7 of 135 "
+    "steps idle per thread) and the exchange per row (a store, a barrier and a load per 16 cells): value "
+    "0.4-0.5 ms (330-410 Gcells/s), value+grad 1.2-1.5 ms (110-140 Gcells/s) on an H200, about 1.2x those "
+    "times on an H100. Cold compile: one unrolled row of 16 cells per direction and no strip loop, like "
+    "the strip layout at strips 16 / 16 and 1 row per step: about 2 s value, 6-8 s value+grad. At 100,000 "
+    "pairs the card is full in both layouts, and the wavefront's extra work per cell makes it 0.8-1.0x "
+    "the one-thread kernel's rate."
+)
+
+
 def render_pallas(res) -> str:
-    """Prediction and outcome of the fused Pallas soft-DTW kernel from a results dict."""
+    """Prediction and outcome of the fused Pallas soft-DTW kernel from a results dict; with the
+    wavefront layout's prediction and a column for the strip layout (one thread per pair) where
+    the run measured it beside the default."""
     d = res["sections"].get("soft_dtw", {})
     rows = [
-        "| pairs | Pallas value ms | value vs ott-jax | value vs lax.scan kernel | Pallas value+grad ms | "
-        "value+grad vs ott-jax | value+grad vs lax.scan kernel |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| pairs | Pallas value ms | value vs ott-jax | value vs lax.scan kernel | value vs one thread per pair | "
+        "Pallas value+grad ms | value+grad vs ott-jax | value+grad vs lax.scan kernel | "
+        "value+grad vs one thread per pair |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for pairs in d.get("config", {}).get("sizes", []):
         pv, pg = d.get(f"{pairs}/jaxtele pallas/value", {}), d.get(f"{pairs}/jaxtele pallas/value+grad", {})
@@ -1432,13 +1466,17 @@ def render_pallas(res) -> str:
 
         ov, og = d.get(f"{pairs}/ott-jax/value", {}), d.get(f"{pairs}/ott-jax/value+grad", {})
         xv, xg = d.get(f"{pairs}/jaxtele/value", {}), d.get(f"{pairs}/jaxtele/value+grad", {})
+        one = f"{pairs}/pallas one thread per pair"
+        sv, sg = d.get(f"{one}/value", {}), d.get(f"{one}/value+grad", {})
         rows.append(
-            f"| {pairs:,} | {_ms(pv)} | {ratio(ov, pv)} | {ratio(xv, pv)} | {_ms(pg)} | "
-            f"{ratio(og, pg)} | {ratio(xg, pg)} |"
+            f"| {pairs:,} | {_ms(pv)} | {ratio(ov, pv)} | {ratio(xv, pv)} | {ratio(sv, pv)} | {_ms(pg)} | "
+            f"{ratio(og, pg)} | {ratio(xg, pg)} | {ratio(sg, pg)} |"
         )
+    wave = any(k.endswith("pallas one thread per pair/value") for k in d)
     return (
         f"## Fused Pallas soft-DTW: prediction and outcome [{card(res)}]\n\n{PALLAS_PREDICTION}\n\n"
-        f"Outcome ({res['date']}, {card(res)}, the same run as the table above; ratios = peer time / "
+        + (f"{WAVEFRONT_PREDICTION}\n\n" if wave else "")
+        + f"Outcome ({res['date']}, {card(res)}, the same run as the table above; ratios = peer time / "
         f"Pallas time):\n\n" + "\n".join(rows) + "\n"
     )
 
@@ -1608,7 +1646,7 @@ def main(argv=None):
     ap.add_argument(
         "--dtw-profile",
         default="",
-        help="PROFILE_SETTINGS names the soft-DTW compile profile measures (default: all)",
+        help="PROFILE_SETTINGS names the soft-DTW compile profile measures (default: all; none: no profile)",
     )
     ap.add_argument("--sweep-physics", default="kinematic", help="kinematic and / or mjx")
     ap.add_argument(
@@ -1652,7 +1690,7 @@ def main(argv=None):
         dtw_sizes=tuple(int(b) for b in a.dtw_sizes.split(",")),
         sweep_physics=tuple(a.sweep_physics.split(",")),
         mjx_loop=tuple(n for n in a.mjx_loop.split(",") if n),
-        dtw_profile=[n for n in a.dtw_profile.split(",") if n] or None,
+        dtw_profile=None if not a.dtw_profile else [n for n in a.dtw_profile.split(",") if n not in ("", "none")],
         dtw_methods=[n for n in a.dtw_methods.split(",") if n] or None,
     )
     STATE["out"].mkdir(parents=True, exist_ok=True)

@@ -60,12 +60,13 @@ from jax.custom_batching import custom_vmap
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plt
 
-__all__ = ["BIG", "soft_dtw", "soft_dtw_batch", "Settings", "DEFAULT"]
+__all__ = ["BIG", "soft_dtw", "soft_dtw_batch", "Settings", "DEFAULT", "max_points"]
 
 BIG = 1e30
 """Stands in for +inf on the borders (as in ``jaxtele.kernels.soft_dtw``)."""
 
 _INDEX_LIMIT = 2**31  # offsets into R (rows x columns x pairs of one launch) stay inside int32
+_MAX_THREADS = 1024  # threads of one program (a CUDA block)
 
 
 class Settings(tuple):
@@ -100,7 +101,18 @@ class Settings(tuple):
     threads = property(lambda s: s[8])
 
 
-DEFAULT = Settings()
+# The wavefront layout at 16 threads per pair of strips of at most 8 columns, 2 pairs per
+# one-warp program: the fastest value+grad of the settings profiled at 10,000 pairs of
+# 128 x 128 x 3 on an H200 (1.30 ms, 127 Gcells/s; 16 threads of 8 columns), and a cold compile of
+# about 1 s (value) and 5 s (value+grad), against 21 s for value+grad at strips of 16
+# (experiments/BENCHMARKS.md, "Soft-DTW, the wavefront layout")
+DEFAULT = Settings(pairs=2, strip=8, strip_bwd=8, threads=16)
+
+
+def max_points(settings: Settings = DEFAULT) -> float:
+    """The longest sequence the settings take: the wavefront layout's 1,024 threads per program
+    times its strip; the strip layout has no limit (inf)."""
+    return _MAX_THREADS * settings.strip if settings.threads > 1 else float("inf")
 
 
 def _interpret(st: Settings) -> bool:
@@ -441,11 +453,15 @@ def _bwd_batch(x, y, r, g, gamma, st: Settings):
 
 
 def _wave_geometry(n, m, st: Settings):
-    """(T, w, K): threads per pair, columns per thread, pipeline steps (n + T - 1; thread t
-    works on row k - t + 1 at step k)."""
-    t = st.threads
-    w = -(-m // t)
-    return t, w, n + t - 1
+    """(T, w, K, P): threads per pair (the settings' threads, or more where M / T would exceed
+    the settings' strip: the unrolled row of w cells is what compiles and what lives in
+    registers), columns per thread, pipeline steps (n + T - 1; thread t works on row k - t + 1
+    at step k), pairs per program (the settings', fewer where P T would pass a program's 1,024
+    threads)."""
+    t = max(st.threads, 1 << max(0, (-(-m // st.strip) - 1).bit_length()))
+    if t > _MAX_THREADS:
+        raise ValueError(f"x, y: {m} points are more than the wavefront layout's {_MAX_THREADS} strips of {st.strip}")
+    return t, -(-m // t), n + t - 1, max(1, min(st.pairs, _MAX_THREADS // t))
 
 
 def _thread_index(t, p):
@@ -514,9 +530,9 @@ def _wave_fwd_kernel(x_ref, y_ref, v_ref, ex_ref, *r_ref, n, m, w, inv2, gam2, f
 def _wave_bwd_kernel(x_ref, y_ref, r_ref, dx_ref, dy_ref, ex_ref, *, n, m, w, inv2, fast, interpret):
     """Backward pass from the stored R (see ``_wave_fwd_kernel``): the steps in reverse, each
     thread sending its left neighbour, per row, E's inflow into the neighbour's last column and
-    the row's running sum of dx (thread 0 holds the whole row's dx and stores it); dx_ref
-    (K, D, P) (row k + 1 at k), dy_ref (w, D, T, P), ex_ref (2, 1 + D, T + 1, P), slot T the
-    border."""
+    the row's running sum of dx (thread 0 ends with the whole row's dx, in slot 0, whence the
+    next step stores it: no reduction across the threads); dx_ref (K + 1, D, P) (row k + 1 at k,
+    the last one unused), dy_ref (w, D, T, P), ex_ref (2, 1 + D, T + 1, P), slot T the border."""
     _, d, t, p = y_ref.shape
     k_steps = n + t - 1
     tid = _thread_index(t, p)
@@ -543,32 +559,38 @@ def _wave_bwd_kernel(x_ref, y_ref, r_ref, dx_ref, dy_ref, ex_ref, *, n, m, w, in
     def body(q, carry):
         cur, above, up, dgp, dy = carry
         k = k_steps - 1 - q
-        active = k >= tid  # rows i >= 1; above the grid E is 0
+        # rows i >= 1: above the grid E is 0, so the inflow from below is cut there (the inflow
+        # from the right is then 0 as well, from the border slot on)
+        active = k >= tid
         xi = x_at(k)
         ahead = r_row(k - 2)
         inflow = [ex_ref[_parity(q), j, pl.ds(1, t), :] for j in range(1 + d)]
-        lft = jnp.where(active, inflow[0], zero)
+        lft = inflow[0]
         up = [jnp.where(active, v, zero) for v in up]
         end = (c_m, (tid == t_m) & (k == n - 1 + t_m))
         new_up, dg_out, lft, dx, dy = _bwd_row(up, lft, above, cur, xi, ys, inflow[1:], dy, end, inv2, fast)
+        for kk in range(d):  # thread 0's row of the step before, row k + 2 (k + 1 0-based)
+            dx_ref[pl.ds(k + 1, 1), kk, :] = ex_ref[_parity(q), 1 + kk, pl.ds(0, 1), :]
         ex_ref[_parity(q + 1), 0, pl.ds(0, t), :] = lft + dgp
         for kk in range(d):
             ex_ref[_parity(q + 1), 1 + kk, pl.ds(0, t), :] = dx[kk]
-            dx_ref[k, kk, :] = jnp.sum(jnp.where(tid == 0, dx[kk], 0.0), axis=0)
         _barrier(interpret)
         return tuple(above), tuple(ahead), tuple(new_up), dg_out, tuple(tuple(v) for v in dy)
 
     start = _bwd_start(r_row(jnp.int32(k_steps - 1)), r_row(jnp.int32(k_steps - 2)), d)
     dy = lax.fori_loop(0, k_steps, body, start)[4]
+    for kk in range(d):
+        dx_ref[pl.ds(0, 1), kk, :] = ex_ref[k_steps % 2, 1 + kk, pl.ds(0, 1), :]
     for c in range(w):
         for kk in range(d):
             dy_ref[c, kk, :, :] = dy[c][kk]
 
 
-def _wave_params(st: Settings, t):
+def _wave_params(st: Settings, threads):
+    """Compiler parameters for programs of ``threads`` threads (T P)."""
     if _interpret(st):
         return {}
-    warps = max(1, st.pairs * t // 32)
+    warps = max(1, threads // 32)
     return {"compiler_params": plt.CompilerParams(num_warps=warps, num_stages=1)}
 
 
@@ -583,8 +605,7 @@ def _wave_layout(x, y, st: Settings):
     T, P): y4[.., c, :, t, :] = y_{t w + c})."""
     bsz, n, d = x.shape
     m = y.shape[1]
-    t, w, k_steps = _wave_geometry(n, m, st)
-    p = st.pairs
+    t, w, k_steps, p = _wave_geometry(n, m, st)
     chunk = st.chunk if st.chunk is not None else _INDEX_LIMIT // (k_steps * (w + 1) * t) - 1
     launches, c = _launches(bsz, chunk, p)
     total = launches * c
@@ -613,7 +634,7 @@ def _wave_fwd_call(xp, y4, n, m, gamma, keep, st: Settings):
         in_specs=[_spec(xp.shape[1:]), _spec(y4.shape[1:])],
         out_specs=tuple(_spec(s) for s in shapes),
         interpret=interp,
-        **_wave_params(st, t),
+        **_wave_params(st, t * p),
     )(xp, y4)
     value = outs[0][:, (m - 1) // w, :].reshape(-1)
     return value, (outs[2] if keep else None)
@@ -624,7 +645,7 @@ def _wave_bwd_call(xp, y4, r, n, m, gamma, st: Settings):
     k_steps = n + t - 1
     interp = _interpret(st)
     kern = partial(_wave_bwd_kernel, n=n, m=m, w=w, inv2=_LOG2E / gamma, fast=_fast(st), interpret=interp)
-    shapes = [(k_steps, d, p), (w, d, t, p), (2, 1 + d, t + 1, p)]
+    shapes = [(k_steps + 1, d, p), (w, d, t, p), (2, 1 + d, t + 1, p)]
     dx, dy, _ = pl.pallas_call(
         kern,
         out_shape=tuple(jax.ShapeDtypeStruct((g,) + s, jnp.float32) for s in shapes),
@@ -632,7 +653,7 @@ def _wave_bwd_call(xp, y4, r, n, m, gamma, st: Settings):
         in_specs=[_spec(xp.shape[1:]), _spec(y4.shape[1:]), _spec(r.shape[1:])],
         out_specs=tuple(_spec(s) for s in shapes),
         interpret=interp,
-        **_wave_params(st, t),
+        **_wave_params(st, t * p),
     )(xp, y4, r)
     # (G, K, D, P) -> (G P, n, D); (G, w, D, T, P) -> (G P, T w, D)
     dx = jnp.transpose(dx[:, :n], (0, 3, 1, 2)).reshape(g * p, n, d)

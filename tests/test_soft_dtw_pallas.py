@@ -121,6 +121,20 @@ def test_wavefront_value_and_grad_match_float64_reference():
         np.testing.assert_allclose(np.asarray(gy[k]), rgy[k], rtol=1e-4, atol=1e-5 * np.abs(rgy[k]).max())
 
 
+def test_wavefront_adds_threads_for_long_sequences():
+    """2 threads asked for, strips of at most 8 columns: 37 columns take 8 threads of 5 (three
+    padding columns); value and gradient as the float64 reference."""
+    long = P.Settings(pairs=4, strip=8, threads=2, interpret=True)
+    x, y = random_walks(2, 6, 37, seed=10)
+    vg = jax.vmap(jax.value_and_grad(lambda a, b: P.soft_dtw(a, b, 0.1, long), argnums=(0, 1)))
+    v, (gx, gy) = jax.jit(vg)(jnp.asarray(x, jnp.float32), jnp.asarray(y, jnp.float32))
+    rv, rgx, rgy = reference.soft_dtw_value_grad(x, y, 0.1)
+    np.testing.assert_allclose(np.asarray(v), rv, rtol=1e-5, atol=1e-5)
+    for k in range(2):
+        for got, want in ((gx[k], rgx[k]), (gy[k], rgy[k])):
+            np.testing.assert_allclose(np.asarray(got), want, rtol=1e-3, atol=2e-5 * np.abs(want).max())
+
+
 def test_settings_reject_threads_not_a_power_of_two():
     with pytest.raises(ValueError, match="threads"):
         P.Settings(threads=3)
@@ -193,6 +207,15 @@ def test_soft_dtw_path_choice(backend, dtype, band, traced, want):
     got = []
     jax.jit(lambda g: got.append(D.soft_dtw_path(x, x, g, band, backend=backend)) or g)(0.1)
     assert got == [want]
+
+
+def test_soft_dtw_path_takes_the_scan_kernel_beyond_the_fused_kernels_length():
+    longest = int(P.max_points())
+    short, long = jnp.zeros((longest, 3), jnp.float32), jnp.zeros((longest + 1, 3), jnp.float32)
+    assert D.soft_dtw_path(short, short, 0.1, backend="gpu") == "pallas"
+    assert D.soft_dtw_path(short[:5], long, 0.1, backend="gpu") == "scan"
+    with pytest.raises(ValueError, match="x, y"):
+        P.soft_dtw(short[:5], long, 0.1)
 
 
 def test_soft_dtw_down_the_gpu_path_runs_the_fused_kernel(monkeypatch):

@@ -149,16 +149,19 @@ def _check_pair(x, y):
 def soft_dtw_path(x, y, gamma, band=None, backend=None) -> str:
     """Which kernel ``soft_dtw`` runs for these arguments: "pallas" or "scan".
 
-    "pallas" (``jaxtele.kernels.soft_dtw_pallas``, one fused kernel per direction) on a GPU for
-    float32 inputs without a band and with a concrete gamma: on the H100 and H200 it is faster
-    than the lax.scan wavefront at every batch measured, 1,000 to 100,000 pairs of 128 x 128
-    (experiments/BENCHMARKS.md, bench_gpu sections); it computes in float32, has no band and
-    takes gamma as a static number (so no gradient in gamma). "scan" (the lax.scan wavefront of
-    ``jaxtele.kernels.soft_dtw``) everywhere else, and always on a CPU or TPU.
-    backend: None (``jax.default_backend()``) or a backend name.
+    "pallas" (``jaxtele.kernels.soft_dtw_pallas`` at its default settings: one fused kernel per
+    direction, several GPU threads per pair) on a GPU for float32 inputs without a band, with a
+    concrete gamma and sequences of at most ``soft_dtw_pallas.max_points()`` points: on the H100
+    and H200 the fused kernel is faster than the lax.scan wavefront at every batch measured,
+    1,000 to 100,000 pairs of 128 x 128 (experiments/BENCHMARKS.md, bench_gpu sections); it
+    computes in float32, has no band and takes gamma as a static number (so no gradient in
+    gamma). "scan" (the lax.scan wavefront of ``jaxtele.kernels.soft_dtw``) everywhere else, and
+    always on a CPU or TPU. backend: None (``jax.default_backend()``) or a backend name.
     """
     backend = jax.default_backend() if backend is None else backend
     if backend != "gpu" or band is not None or _is_traced(gamma):
+        return "scan"
+    if max(np.shape(x)[0], np.shape(y)[0]) > _pallas_module().max_points():
         return "scan"
     if not all(np.dtype(a.dtype) == np.float32 for a in (x, y) if hasattr(a, "dtype")):
         return "scan"
@@ -166,10 +169,16 @@ def soft_dtw_path(x, y, gamma, band=None, backend=None) -> str:
 
 
 @cache
-def _pallas():
+def _pallas_module():
+    # imported on first use: Pallas' Triton lowering is not needed off the GPU path
     from jaxtele.kernels import soft_dtw_pallas
 
-    return boundary_jit(soft_dtw_pallas.soft_dtw, static_argnames=("gamma",))
+    return soft_dtw_pallas
+
+
+@cache
+def _pallas():
+    return boundary_jit(_pallas_module().soft_dtw, static_argnames=("gamma",))
 
 
 def soft_dtw(x, y, gamma, band=None):
