@@ -75,6 +75,8 @@ def log(msg):
     line = f"[{time.perf_counter() - STATE['t0']:7.1f}s] {msg}"
     print(line, flush=True)
     LOG_LINES.append(line)
+    if STATE.get("first_call"):  # the --first-call process prints JSON only; its parent keeps the log
+        return
     try:
         (STATE["out"] / "gpu_log.txt").write_text("\n".join(LOG_LINES) + "\n")
     except OSError:
@@ -1673,7 +1675,7 @@ def main(argv=None):
     )
     a = ap.parse_args(argv)
     if a.first_call:
-        STATE["tiny"] = a.tiny
+        STATE.update(tiny=a.tiny, first_call=True)
         if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
             jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
         print(json.dumps(pallas_first_calls(a.first_call)))
