@@ -79,7 +79,8 @@ class Settings(tuple):
     (tests set it small to exercise that path). threads: GPU threads per pair, a power of 2; 1:
     the strip layout (one thread walks its pair's strips); above 1: the wavefront layout (each
     thread owns one column strip of width ceil(M / threads), and the threads of a pair run as a
-    pipeline one row apart; strip, strip_bwd and rows_per_step are then unused, and warps is
+    pipeline one row apart; strip is then the widest such strip, more threads being taken where
+    M / threads would exceed it, strip_bwd and rows_per_step are unused, and warps is
     pairs x threads / 32)."""
 
     def __new__(cls, pairs=32, strip=32, strip_bwd=16, rows_per_step=2, warps=1, interpret=None, fast=True, **rest):
