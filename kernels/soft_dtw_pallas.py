@@ -531,9 +531,9 @@ def _wave_fwd_kernel(x_ref, y_ref, v_ref, ex_ref, *r_ref, n, m, w, inv2, gam2, f
 def _wave_bwd_kernel(x_ref, y_ref, r_ref, dx_ref, dy_ref, ex_ref, *, n, m, w, inv2, fast, interpret):
     """Backward pass from the stored R (see ``_wave_fwd_kernel``): the steps in reverse, each
     thread sending its left neighbour, per row, E's inflow into the neighbour's last column and
-    the row's running sum of dx (thread 0 ends with the whole row's dx, in slot 0, whence the
-    next step stores it: no reduction across the threads); dx_ref (K + 1, D, P) (row k + 1 at k,
-    the last one unused), dy_ref (w, D, T, P), ex_ref (2, 1 + D, T + 1, P), slot T the border."""
+    the row's running sum of dx (thread 0 holds the whole row's dx and stores it); dx_ref
+    (K, D, P) (row k + 1 at k), dy_ref (w, D, T, P), ex_ref (2, 1 + D, T + 1, P), slot T the
+    border."""
     _, d, t, p = y_ref.shape
     k_steps = n + t - 1
     tid = _thread_index(t, p)
@@ -560,28 +560,23 @@ def _wave_bwd_kernel(x_ref, y_ref, r_ref, dx_ref, dy_ref, ex_ref, *, n, m, w, in
     def body(q, carry):
         cur, above, up, dgp, dy = carry
         k = k_steps - 1 - q
-        # rows i >= 1: above the grid E is 0, so the inflow from below is cut there (the inflow
-        # from the right is then 0 as well, from the border slot on)
-        active = k >= tid
+        active = k >= tid  # rows i >= 1; above the grid E is 0
         xi = x_at(k)
         ahead = r_row(k - 2)
         inflow = [ex_ref[_parity(q), j, pl.ds(1, t), :] for j in range(1 + d)]
-        lft = inflow[0]
+        lft = jnp.where(active, inflow[0], zero)
         up = [jnp.where(active, v, zero) for v in up]
         end = (c_m, (tid == t_m) & (k == n - 1 + t_m))
         new_up, dg_out, lft, dx, dy = _bwd_row(up, lft, above, cur, xi, ys, inflow[1:], dy, end, inv2, fast)
-        for kk in range(d):  # thread 0's row of the step before, row k + 2 (k + 1 0-based)
-            dx_ref[pl.ds(k + 1, 1), kk, :] = ex_ref[_parity(q), 1 + kk, pl.ds(0, 1), :]
         ex_ref[_parity(q + 1), 0, pl.ds(0, t), :] = lft + dgp
         for kk in range(d):
             ex_ref[_parity(q + 1), 1 + kk, pl.ds(0, t), :] = dx[kk]
+            dx_ref[k, kk, :] = jnp.sum(jnp.where(tid == 0, dx[kk], 0.0), axis=0)
         _barrier(interpret)
         return tuple(above), tuple(ahead), tuple(new_up), dg_out, tuple(tuple(v) for v in dy)
 
     start = _bwd_start(r_row(jnp.int32(k_steps - 1)), r_row(jnp.int32(k_steps - 2)), d)
     dy = lax.fori_loop(0, k_steps, body, start)[4]
-    for kk in range(d):
-        dx_ref[pl.ds(0, 1), kk, :] = ex_ref[k_steps % 2, 1 + kk, pl.ds(0, 1), :]
     for c in range(w):
         for kk in range(d):
             dy_ref[c, kk, :, :] = dy[c][kk]
@@ -646,7 +641,7 @@ def _wave_bwd_call(xp, y4, r, n, m, gamma, st: Settings):
     k_steps = n + t - 1
     interp = _interpret(st)
     kern = partial(_wave_bwd_kernel, n=n, m=m, w=w, inv2=_LOG2E / gamma, fast=_fast(st), interpret=interp)
-    shapes = [(k_steps + 1, d, p), (w, d, t, p), (2, 1 + d, t + 1, p)]
+    shapes = [(k_steps, d, p), (w, d, t, p), (2, 1 + d, t + 1, p)]
     dx, dy, _ = pl.pallas_call(
         kern,
         out_shape=tuple(jax.ShapeDtypeStruct((g,) + s, jnp.float32) for s in shapes),
