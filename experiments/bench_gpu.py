@@ -22,9 +22,13 @@ soft_dtw: value and value+gradient (wrt x and y) of 128 x 128 pairs in 3-D, gamm
     wavefront ``jaxtele.kernels.soft_dtw``; first calls split into lowering and compiling; the
     per-pair difference to ott-jax (median, 99th percentile, largest); a float64 check of a few
     pairs on the host (``float64_check``), ott-jax again at matmul precision "highest"; the
-    kernel's compile and steady times at smaller unrollings (PROFILE_SETTINGS), and its first
+    kernel's compile and steady times at other settings (PROFILE_SETTINGS: threads per pair and
+    pairs per program of the wavefront layout, unrollings of the strip layout), and its first
     calls in a new process that finds them in this run's persistent compilation cache, if time
-    is left.
+    is left. --dtw-methods picks the methods (e.g. "jaxtele pallas,pallas one thread per pair"),
+    --dtw-profile the profiled settings (none: no profile).
+soft_dtw_profile (only when named): the profile alone, at every --dtw-sizes (the fastest two
+    value+grad of the first size again at the others).
 hsmm: the explicit-duration HSMM forward pass (``jaxtele.kernels.hsmm.forward`` vmapped over
     sequences, K=6, Dmax=60, T=200) against its bandwidth and transcendental floors and the
     measured floor of a scan carrying its window (``scan_floor``); EM
@@ -71,6 +75,8 @@ def log(msg):
     line = f"[{time.perf_counter() - STATE['t0']:7.1f}s] {msg}"
     print(line, flush=True)
     LOG_LINES.append(line)
+    if STATE.get("first_call"):  # the --first-call process prints JSON only; its parent keeps the log
+        return
     try:
         (STATE["out"] / "gpu_log.txt").write_text("\n".join(LOG_LINES) + "\n")
     except OSError:
@@ -243,10 +249,12 @@ def scan_floor(section, key, steps, carry, out_shapes):
 
 
 def soft_dtw_methods(gamma):
-    """{name: one-pair fn (x, y) -> ()}: the fused Pallas kernel (if it imports), ott-jax (if
+    """{name: one-pair fn (x, y) -> ()}: the fused Pallas kernel at its default settings (if it
+    imports; "jaxtele pallas") and, where the default is another layout, in the strip layout of
+    one thread per pair at the settings' defaults ("pallas one thread per pair"), ott-jax (if
     installed), the lax.scan wavefront ("jaxtele": ``jaxtele.kernels.soft_dtw``, the path
-    ``jaxtele.core.dtw`` takes off the GPU). The fused kernel first: when time runs short, the slower
-    methods are the ones left out."""
+    ``jaxtele.core.dtw`` takes off the GPU); only those in --dtw-methods if given. The fused kernel
+    first: when time runs short, the slower methods are the ones left out."""
     from jaxtele.kernels import soft_dtw as K
 
     out = {}
@@ -254,6 +262,8 @@ def soft_dtw_methods(gamma):
         from jaxtele.kernels import soft_dtw_pallas as P
 
         out["jaxtele pallas"] = lambda a, b: P.soft_dtw(a, b, gamma)
+        if P.DEFAULT != P.Settings():
+            out["pallas one thread per pair"] = lambda a, b: P.soft_dtw(a, b, gamma, P.Settings())
     except ImportError as e:
         log(f"soft_dtw: no Pallas kernel ({e})")
     try:
@@ -264,7 +274,8 @@ def soft_dtw_methods(gamma):
     except ImportError as e:
         log(f"soft_dtw: no ott-jax ({e})")
     out["jaxtele"] = lambda a, b: K.soft_dtw(a, b, gamma)
-    return out
+    chosen = STATE.get("dtw_methods")
+    return {k: v for k, v in out.items() if chosen is None or k in chosen}
 
 
 def batched(f):
@@ -367,6 +378,7 @@ def bench_soft_dtw():
     record(s, "config", {"length": length, "dim": dim, "gamma": gamma, "sizes": sizes})
     methods = soft_dtw_methods(gamma)
     rng = np.random.default_rng(0)
+    compile_s = {}
     for pairs in sizes:
         if left() < 40:
             record(s, f"{pairs}", {"skipped": "budget"})
@@ -385,6 +397,15 @@ def bench_soft_dtw():
         )
         outs = {}
         for name, f in methods.items():
+            # a method whose first calls at the size before took longer than the time left is
+            # skipped here (its compiles do not depend on the batch), so the sections after it run
+            need = sum(compile_s.get((name, kind), 0.0) for kind in ("value", "value+grad"))
+            if need and left() < 1.2 * need + 10:
+                record(
+                    s, f"{pairs}/{name}/value", {"skipped": f"budget: {left():.0f} s left, first calls {need:.0f} s"}
+                )
+                log(f"  {name}: skipped at {pairs} pairs ({left():.0f} s left, first calls took {need:.0f} s)")
+                continue
             fv, fg = batched(f)
             reps = 5 if pairs <= 1000 else 3
             v = measure_split(s, f"{pairs}/{name}/value", fv, x, y, repeats=reps, extra={"cells": cells})
@@ -392,6 +413,8 @@ def bench_soft_dtw():
             outs[name, "grad"] = measure_split(
                 s, f"{pairs}/{name}/value+grad", fg, x, y, repeats=reps, extra={"cells": cells}
             )
+            for kind in ("value", "value+grad"):
+                compile_s[name, kind] = RESULTS["sections"][s].get(f"{pairs}/{name}/{kind}", {}).get("first_s", 0.0)
             if left() < 30:
                 break
         ref = outs.get(("ott-jax", "grad"))
@@ -422,42 +445,81 @@ def bench_soft_dtw():
         del outs, ref
         free(x, y)
     if left() > 60 and "jaxtele pallas" in methods:
-        pallas_compile_profile(s, length, dim, gamma, sizes[0])
+        pallas_compile_profile(s, length, dim, gamma, sizes[:1], STATE.get("dtw_profile"))
     if left() > 20 and "jaxtele pallas" in methods and os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         cached_first_calls(s, sizes[0])
 
 
-# (strip, backward strip, rows per step) of the fused kernel whose compile and steady times are
-# measured beside the default (32, 16, 2), smallest unrolling first
-PROFILE_SETTINGS = ((16, 8, 1), (16, 16, 1), (16, 16, 2), (32, 16, 1))
+# Settings of the fused kernel whose compile and steady times are measured beside the default:
+# the wavefront layout (several threads per pair) at threads per pair x pairs per program, and
+# the strip layout (one thread per pair) at smaller unrollings; name: Settings keywords
+PROFILE_SETTINGS = {
+    "wavefront T8 P4": {"threads": 8, "pairs": 4},
+    "wavefront T8 P16": {"threads": 8, "pairs": 16},
+    "wavefront T16 P2": {"threads": 16, "pairs": 2},
+    "wavefront T16 P8": {"threads": 16, "pairs": 8},
+    "wavefront T32 P1": {"threads": 32, "pairs": 1},
+    "wavefront T32 P4": {"threads": 32, "pairs": 4},
+    "strip16 bwd16 rows2": {"strip": 16, "strip_bwd": 16, "rows_per_step": 2},
+    "wavefront T4 P8": {"threads": 4, "pairs": 8},
+}
+# how many of the profiled settings, the fastest value+grad at the first size, run at the others
+PROFILE_KEEP = 2
 
 
-def pallas_compile_profile(s, length, dim, gamma, pairs):
-    """Compile time of the fused kernel against its unrolling (PROFILE_SETTINGS), with its steady
-    time, at the first size, as long as time is left."""
+def profile_float64(s, key, out, ref):
+    """The largest per-pair difference of a profiled setting's value+grad to the float64
+    reference on the reference's pairs (ref: (pairs, value, dx, dy))."""
+    pick, rv, rdx, rdy = ref
+    idx = jnp.asarray(pick)
+    rel = per_pair_rel(out[0][idx], (out[1][0][idx], out[1][1][idx]), rv, (rdx, rdy))
+    row = {k: float(v.max()) for k, v in rel.items()}
+    record(s, key, row)
+    log(f"  {key}: {row}")
+
+
+def pallas_compile_profile(s, length, dim, gamma, sizes, names=None):
+    """Compile and steady times of the fused kernel at PROFILE_SETTINGS (or those named), with
+    the float64 difference on 6 pairs, at the first size; the PROFILE_KEEP fastest (value+grad)
+    again at the other sizes; as long as time is left."""
     from jaxtele.kernels import soft_dtw_pallas as P
 
-    rng = np.random.default_rng(1)
-    x = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
-    y = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
-    cells = pairs * length * length
-    for strip, strip_bwd, rows in PROFILE_SETTINGS:
-        if left() < 45:
-            break
-        st = P.Settings(strip=strip, strip_bwd=strip_bwd, rows_per_step=rows)
-        fv, fg = batched(lambda a, b, st=st: P.soft_dtw(a, b, gamma, st))
-        name = f"pallas strip{strip} bwd{strip_bwd} rows{rows}"
-        free(measure_split(s, f"{pairs}/{name}/value", fv, x, y, extra={"cells": cells}))
-        if left() > 30:
-            free(*jax.tree.leaves(measure_split(s, f"{pairs}/{name}/value+grad", fg, x, y, extra={"cells": cells})))
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+    import reference
+
+    names = list(PROFILE_SETTINGS) if names is None else names
+    steady = {}
+    for a, pairs in enumerate(sizes):
+        rng = np.random.default_rng(1)
+        x = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
+        y = jnp.asarray(np.cumsum(rng.normal(size=(pairs, length, dim)) * 0.1, axis=1), jnp.float32)
+        pick = sorted({0, 1, 2, pairs // 2, pairs - 2, pairs - 1})
+        xs, ys = np.asarray(x[np.asarray(pick)], np.float64), np.asarray(y[np.asarray(pick)], np.float64)
+        ref = (pick, *reference.soft_dtw_value_grad(xs, ys, gamma))
+        cells = pairs * length * length
+        if a > 0:
+            names = sorted(steady, key=steady.get)[:PROFILE_KEEP]
+        for name in names:
+            if left() < 45:
+                break
+            st = P.Settings(**PROFILE_SETTINGS[name])
+            fv, fg = batched(lambda a, b, st=st: P.soft_dtw(a, b, gamma, st))
+            free(measure_split(s, f"{pairs}/{name}/value", fv, x, y, extra={"cells": cells}))
+            if left() > 30:
+                out = measure_split(s, f"{pairs}/{name}/value+grad", fg, x, y, extra={"cells": cells})
+                if out is not None:
+                    steady[name] = RESULTS["sections"][s][f"{pairs}/{name}/value+grad"]["s"]
+                    profile_float64(s, f"{pairs}/{name}/float64", out, ref)
+                free(*jax.tree.leaves(out))
+        free(x, y)
 
 
 def bench_soft_dtw_profile():
-    """The fused kernel's compile profile alone (pallas_compile_profile at the first size)."""
+    """The fused kernel's compile profile alone (pallas_compile_profile at --dtw-sizes)."""
     length, dim, gamma = dtw_shape()
-    pairs = 8 if STATE["tiny"] else STATE["dtw_sizes"][0]
-    record("soft_dtw", "config", {"length": length, "dim": dim, "gamma": gamma, "sizes": [pairs]})
-    pallas_compile_profile("soft_dtw", length, dim, gamma, pairs)
+    sizes = (8, 24) if STATE["tiny"] else STATE["dtw_sizes"]
+    record("soft_dtw", "config", {"length": length, "dim": dim, "gamma": gamma, "sizes": list(sizes)})
+    pallas_compile_profile("soft_dtw", length, dim, gamma, sizes, STATE.get("dtw_profile"))
 
 
 def pallas_first_calls(pairs):
@@ -1156,6 +1218,19 @@ def render_tables(res) -> str:
                             f"| {int(k.split('/')[0]):,} ({len(v['pairs'])}) | {name} | {r['value']:.1e} | "
                             f"{r.get('dx', math.nan):.1e} | {r.get('dy', math.nan):.1e} |"
                         )
+        profiled = [(k, v) for k, v in d.items() if k.count("/") == 2 and k.endswith("/float64") and "value" in v]
+        if profiled:
+            out += [
+                "",
+                "Profiled settings against float64 (the largest over 6 pairs: the first 3, the middle one, the "
+                "last 2): "
+                + "; ".join(
+                    f"{k.split('/')[1]} at {int(k.split('/')[0]):,} pairs "
+                    + " / ".join(f"{v[n]:.1e}" for n in ("value", "dx", "dy") if n in v)
+                    for k, v in profiled
+                )
+                + " (value / dx / dy).",
+            ]
         cached = [(k, v) for k, v in d.items() if k.endswith("/pallas cached first calls") and "value" in v]
         for k, v in cached:
             out += [
@@ -1355,13 +1430,31 @@ PALLAS_PREDICTION = (
 )
 
 
+WAVEFRONT_PREDICTION = (
+    "Prediction for the wavefront layout (written before its first GPU run, 2026-12-25): at 10,000 pairs "
+    "of 128 x 128 x 3 with 8 threads per pair (strips of 16 columns) and 4 pairs per one-warp program, "
+    "80,000 threads in 2,500 programs, about 19 warps per SM: the card is about as full as the one-thread "
+    "kernel's at 100,000 pairs (3,125 warps), so the rate per cell should approach that kernel's there "
+    "(474 / 152 Gcells/s value / value+grad on the H200), less the pipeline's fill and drain (7 of 135 "
+    "steps idle per thread) and the exchange per row (a store, a barrier and a load per 16 cells): value "
+    "0.4-0.5 ms (330-410 Gcells/s), value+grad 1.2-1.5 ms (110-140 Gcells/s) on an H200, about 1.2x those "
+    "times on an H100. Cold compile: one unrolled row of 16 cells per direction and no strip loop, like "
+    "the strip layout at strips 16 / 16 and 1 row per step: about 2 s value, 6-8 s value+grad. At 100,000 "
+    "pairs the card is full in both layouts, and the wavefront's extra work per cell makes it 0.8-1.0x "
+    "the one-thread kernel's rate."
+)
+
+
 def render_pallas(res) -> str:
-    """Prediction and outcome of the fused Pallas soft-DTW kernel from a results dict."""
+    """Prediction and outcome of the fused Pallas soft-DTW kernel from a results dict; with the
+    wavefront layout's prediction and a column for the strip layout (one thread per pair) where
+    the run measured it beside the default."""
     d = res["sections"].get("soft_dtw", {})
     rows = [
-        "| pairs | Pallas value ms | value vs ott-jax | value vs lax.scan kernel | Pallas value+grad ms | "
-        "value+grad vs ott-jax | value+grad vs lax.scan kernel |",
-        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| pairs | Pallas value ms | value vs ott-jax | value vs lax.scan kernel | value vs one thread per pair | "
+        "Pallas value+grad ms | value+grad vs ott-jax | value+grad vs lax.scan kernel | "
+        "value+grad vs one thread per pair |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for pairs in d.get("config", {}).get("sizes", []):
         pv, pg = d.get(f"{pairs}/jaxtele pallas/value", {}), d.get(f"{pairs}/jaxtele pallas/value+grad", {})
@@ -1375,13 +1468,17 @@ def render_pallas(res) -> str:
 
         ov, og = d.get(f"{pairs}/ott-jax/value", {}), d.get(f"{pairs}/ott-jax/value+grad", {})
         xv, xg = d.get(f"{pairs}/jaxtele/value", {}), d.get(f"{pairs}/jaxtele/value+grad", {})
+        one = f"{pairs}/pallas one thread per pair"
+        sv, sg = d.get(f"{one}/value", {}), d.get(f"{one}/value+grad", {})
         rows.append(
-            f"| {pairs:,} | {_ms(pv)} | {ratio(ov, pv)} | {ratio(xv, pv)} | {_ms(pg)} | "
-            f"{ratio(og, pg)} | {ratio(xg, pg)} |"
+            f"| {pairs:,} | {_ms(pv)} | {ratio(ov, pv)} | {ratio(xv, pv)} | {ratio(sv, pv)} | {_ms(pg)} | "
+            f"{ratio(og, pg)} | {ratio(xg, pg)} | {ratio(sg, pg)} |"
         )
+    wave = any(k.endswith("pallas one thread per pair/value") for k in d)
     return (
         f"## Fused Pallas soft-DTW: prediction and outcome [{card(res)}]\n\n{PALLAS_PREDICTION}\n\n"
-        f"Outcome ({res['date']}, {card(res)}, the same run as the table above; ratios = peer time / "
+        + (f"{WAVEFRONT_PREDICTION}\n\n" if wave else "")
+        + f"Outcome ({res['date']}, {card(res)}, the same run as the table above; ratios = peer time / "
         f"Pallas time):\n\n" + "\n".join(rows) + "\n"
     )
 
@@ -1547,6 +1644,12 @@ def main(argv=None):
     ap.add_argument("--out", default=os.environ.get("OUT", "."))
     ap.add_argument("--mjx-batches", default="65536", help="bare and closed-loop batch (the largest is used)")
     ap.add_argument("--dtw-sizes", default="10000,100000", help="soft-DTW batches (pairs)")
+    ap.add_argument("--dtw-methods", default="", help="soft_dtw methods measured (default: all)")
+    ap.add_argument(
+        "--dtw-profile",
+        default="",
+        help="PROFILE_SETTINGS names the soft-DTW compile profile measures (default: all; none: no profile)",
+    )
     ap.add_argument("--sweep-physics", default="kinematic", help="kinematic and / or mjx")
     ap.add_argument(
         "--mjx-loop",
@@ -1572,7 +1675,7 @@ def main(argv=None):
     )
     a = ap.parse_args(argv)
     if a.first_call:
-        STATE["tiny"] = a.tiny
+        STATE.update(tiny=a.tiny, first_call=True)
         if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
             jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
         print(json.dumps(pallas_first_calls(a.first_call)))
@@ -1589,6 +1692,8 @@ def main(argv=None):
         dtw_sizes=tuple(int(b) for b in a.dtw_sizes.split(",")),
         sweep_physics=tuple(a.sweep_physics.split(",")),
         mjx_loop=tuple(n for n in a.mjx_loop.split(",") if n),
+        dtw_profile=None if not a.dtw_profile else [n for n in a.dtw_profile.split(",") if n not in ("", "none")],
+        dtw_methods=[n for n in a.dtw_methods.split(",") if n] or None,
     )
     STATE["out"].mkdir(parents=True, exist_ok=True)
     fresh_cache = not os.environ.get("JAX_COMPILATION_CACHE_DIR")
