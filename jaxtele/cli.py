@@ -51,9 +51,9 @@ import sys
 import jaxtele
 from jaxtele.engine import cache
 
-# JAX, MuJoCo and the recipes load only for the commands that need them: --version, --help and
-# list answer without them (config show / keys need an experiment's schema, which its recipe
-# module defines next to code that imports JAX). The modules the commands use are imported where
+# JAX, MuJoCo and the recipes load only for the commands that need them: --version, --help, list
+# and config show / keys answer without them (an experiment's schema is read from its module in
+# jaxtele.recipes.schemas, which imports no JAX). The modules the commands use are imported where
 # they are used; these names stay attributes of the module (``cli.predictor_bench``) for callers
 # that patch them.
 _LAZY = {
@@ -402,16 +402,16 @@ def _path_arg(value: str) -> str:
 def _load(args):
     """The effective config of a command: the file, --set overrides (path keys relative to the
     working folder), --physics and --seed."""
-    from jaxtele.engine import config
+    from jaxtele.engine import schema
 
-    cfg = config.load(args.config)
+    cfg = schema.load(args.config)
     sets = []
     for text in getattr(args, "sets", []):
-        key, value = config.parse_set(text)
+        key, value = schema.parse_set(text)
         if tuple(key.split(".")) in cfg.schema.path_keys and isinstance(value, str) and value:
             text = f"{key}={json.dumps(_path_arg(value))}"
         sets.append(text)
-    cfg = config.apply_sets(cfg, sets)
+    cfg = schema.apply_sets(cfg, sets)
     if getattr(args, "physics", None):
         cfg = cfg.replace(physics=args.physics)
     if args.command in COMPUTE:
@@ -461,12 +461,12 @@ def _range_arg(text: str) -> tuple:
 
 
 def _sensitivity(args) -> int:
-    from jaxtele.engine import config
+    from jaxtele.engine import schema
     from jaxtele.studies import sensitivity
 
     params = dict(_range_arg(t) for t in args.params) or None
     try:
-        baseline = dict(config.parse_set(t) for t in args.baseline)
+        baseline = dict(schema.parse_set(t) for t in args.baseline)
     except ValueError as e:
         raise ValueError(str(e).replace("--set", "--baseline", 1)) from None
     cfg = _load(args)
@@ -566,9 +566,9 @@ def _list() -> None:
     for name, path in shipped.shipped().items():
         raw = tomllib.loads(path.read_text(encoding="utf-8"))
         if not all(k in raw for k in LIST_KEYS):
-            from jaxtele.engine import config
+            from jaxtele.engine import schema
 
-            raw = config.load(path).as_dict()
+            raw = schema.load(path).as_dict()
         print(
             f"{name:12s} {raw['experiment']:12s} {raw['n_trials']:6d} trials  {raw['physics']:9s} {raw['description']}"
         )
@@ -646,12 +646,12 @@ def _dispatch(args) -> int:
         )
         return 0
     if args.command == "config":
-        from jaxtele.engine import config
+        from jaxtele.engine import schema
 
         if args.config_command == "keys":
-            print(config.describe(args.experiment, base_dir=os.getcwd()))
+            print(schema.describe(args.experiment, base_dir=os.getcwd()))
         else:
-            print(config.to_toml(_load(args)), end="")
+            print(schema.to_toml(_load(args)), end="")
         return 0
     if args.command == "bench-predict":
         from jaxtele.studies import predictor_bench

@@ -130,3 +130,79 @@ def test_the_cache_folder_flag_and_refit_reach_the_fit(monkeypatch, tmp_path):
     )
     assert seen == {"dir": str(tmp_path / "x"), "refit": True, "compile": "0"}
     assert not cache.refit_requested()  # only within the command
+
+
+SHIPPED = sorted(C.shipped())
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_config_show_and_keys_import_no_jax_nor_mujoco_nor_a_recipe(name):
+    from jaxtele.engine import registry
+
+    cfg = C.load(name)
+    for argv, want in (
+        (["config", "show", name], C.to_toml(cfg)),
+        (["config", "keys", cfg.experiment], C.describe(cfg.experiment) + "\n"),
+    ):
+        out, seen = _probe(*argv)
+        assert seen["code"] == 0
+        assert [m for m in seen["heavy"] if m != "numpy"] == [], argv
+        assert out == want, argv
+    # the recipe validates against the very schema the quick path reads
+    assert registry.get(cfg.experiment).schema is registry.schema(cfg.experiment) is cfg.schema
+
+
+def test_every_built_in_experiment_has_its_schema_module():
+    import pkgutil
+
+    from jaxtele.engine import registry
+    from jaxtele.recipes import schemas
+
+    modules = {m.name for m in pkgutil.iter_modules(schemas.__path__)}
+    assert modules == set(registry.builtin())
+
+
+def test_the_schemas_defaults_read_from_jax_modules_agree_with_them():
+    from jaxtele.methods import ear_tasks, hindsight
+    from jaxtele.recipes import schemas
+    from jaxtele.recipes.schemas import ear
+    from jaxtele.sim import params, plants
+
+    assert params.PHYSICS == plants.PHYSICS
+    assert ear.CLICK_SIGMA == ear_tasks.CLICK_SIGMA
+    defaults = {f"hindsight_{k}": v for k, v in hindsight.HindsightParams()._asdict().items()}
+    assert {k: f.default for k, f in schemas.HINDSIGHT_ARBITER.items()} == defaults
+
+
+USER_RECIPE = """
+from jaxtele.recipes import reach
+from jaxtele.engine.registry import Recipe
+from jaxtele.engine.schema import Field
+
+RECIPE = reach.RECIPE._replace(
+    name="mine", schema=reach.SCHEMA.extend({"arbiter": {"gain": Field(float, 0.25)}}, name="mine")
+)
+"""
+
+
+def test_config_keys_and_show_of_a_recipe_of_ones_own(tmp_path):
+    (tmp_path / "my_recipe.py").write_text(USER_RECIPE)
+    (tmp_path / "mine.toml").write_text('experiment = "my_recipe:RECIPE"\n[arbiter]\ngain = 0.5\n')
+    both = (
+        "from jaxtele import cli\n"
+        "assert cli.main(['config', 'keys', 'my_recipe:RECIPE']) == 0\n"
+        "assert cli.main(['config', 'show', 'mine.toml']) == 0\n"
+    )
+    r = subprocess.run(
+        [sys.executable, "-c", both],
+        check=False,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": ROOT},
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = r.stdout.splitlines()
+    for w in ("  gain (float) = 0.25", "[robot]", 'experiment = "my_recipe:RECIPE"', "gain = 0.5"):
+        assert w in lines, w

@@ -220,7 +220,7 @@ def test_the_trial_driver_names_no_experiment():
     assert imported <= allowed, sorted(imported - allowed)
 
 
-# --- layering of the folders (written by tools/relayout.py) ---
+# --- layering of the folders: each may import its own and the folders before it in LAYERS ---
 LAYERS = (
     "jaxtele.kernels",
     "jaxtele.core",
@@ -275,3 +275,28 @@ def test_the_contract_paths_are_the_layered_modules_and_import_jaxtele_imports_n
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split()[0] == "ok"
+
+
+# the modules of the quick commands (config show / keys read an experiment's schema): no JAX nor MuJoCo
+# in them or in any jaxtele module they import
+JAX_FREE = ("jaxtele.engine.schema", "jaxtele.engine.registry", "jaxtele.engine.shipped", "jaxtele.recipes.schemas")
+
+
+def test_the_schema_modules_import_no_jax_nor_mujoco():
+    graph = _import_graph()
+    seen, todo = set(), [m for m in graph if any(m == j or m.startswith(j + ".") for j in JAX_FREE)]
+    assert len(todo) > len(JAX_FREE)  # the schema of every built-in experiment is among them
+    while todo:
+        m = todo.pop()
+        if m not in seen:
+            seen.add(m)
+            todo.extend(graph[m])
+    hits = []
+    for m in sorted(seen):
+        p = ROOT.joinpath(*m.split(".")).with_suffix(".py")
+        p = p if p.exists() else p.with_suffix("") / "__init__.py"
+        for n in ast.parse(p.read_text()).body:
+            names = [a.name for a in n.names] if isinstance(n, ast.Import) else []
+            names += [n.module] if isinstance(n, ast.ImportFrom) and n.module else []
+            hits += [f"{m}: {x}" for x in names if x.split(".")[0] in ("jax", "jaxlib", "mujoco", "scipy")]
+    assert not hits, "\n".join(hits)

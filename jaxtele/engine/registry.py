@@ -24,6 +24,11 @@ groups, tables and figures are made:
 - ``physics``: the physics its loop runs on (None: every physics of the position loop); a config
   or ``--physics`` naming another is refused with this list (``jaxtele.engine.pipeline.check_physics``).
 
+Finding a schema (``schema``): a built-in experiment's config schema is the ``SCHEMA`` of its module
+in ``SCHEMAS`` (``jaxtele.recipes.schemas.reach`` for ``"reach"``), which imports no JAX: validating,
+showing or listing the keys of a config imports no recipe; an experiment of one's own brings its
+schema in its recipe.
+
 Finding a recipe (``get``): a config's ``experiment`` is a built-in name, the module of that name in
 ``jaxtele.recipes`` (imported on first use; it registers its recipe under its name), or an
 import path ``"package.module:RECIPE"`` of an experiment of your own (imported, checked and
@@ -31,8 +36,9 @@ registered under that path; a module next to the config file is found too). This
 experiment and imports no recipe: the pipeline and the config read it, the recipes fill it, so no
 import runs from the pipeline up to the recipes.
 
-Adding an experiment: a module in ``jaxtele/recipes/`` whose ``Recipe`` (with its ``schema``) is
-registered at import under the module's name, and a TOML file whose ``experiment`` names it.
+Adding an experiment: a module in ``jaxtele/recipes/`` whose ``Recipe`` is registered at import
+under the module's name, its ``SCHEMA`` in the module of that name in ``jaxtele/recipes/schemas/``
+(the recipe's ``schema``), and a TOML file whose ``experiment`` names it.
 
 Bringing a predictor or an arbiter without touching jaxtele: ``[predictor] builder`` / ``[arbiter]
 builder`` in the config name a loop builder by import path, ``"package.module:function"``, or a
@@ -60,6 +66,8 @@ __all__ = [
     "Recipe",
     "RECIPES",
     "PACKAGE",
+    "SCHEMAS",
+    "schema",
     "register",
     "get",
     "builtin",
@@ -71,6 +79,9 @@ __all__ = [
 
 PACKAGE = "jaxtele.recipes"
 """The package whose modules are the built-in experiments (``experiment = "reach"``: its module ``reach``)."""
+
+SCHEMAS = "jaxtele.recipes.schemas"
+"""The package whose modules hold the built-in experiments' config schemas (``SCHEMA``; no JAX)."""
 
 PREDICTORS = {"tphsmm": "jaxtele.recipes.builders:tphsmm_predictor", "ioc": "jaxtele.recipes.builders:ioc_predictor"}
 """Built-in predictor builders by name (paper 000's TP-HSMM predictor, paper 001's inverse LQR)."""
@@ -181,7 +192,7 @@ def register(recipe: Recipe) -> Recipe:
 
 
 def _module_names() -> list:
-    return sorted(m.name for m in pkgutil.iter_modules(importlib.import_module(PACKAGE).__path__))
+    return sorted(m.name for m in pkgutil.iter_modules(importlib.import_module(PACKAGE).__path__) if not m.ispkg)
 
 
 def builtin() -> tuple:
@@ -214,3 +225,15 @@ def get(name: str, *, base_dir: str = "", where: str = "experiment") -> Recipe:
             f"{where}: expected one of {builtin()} or an import path 'package.module:RECIPE', got {name!r}"
         )
     return RECIPES[name]
+
+
+def schema(name: str, *, base_dir: str = "", where: str = "experiment") -> Any:
+    """The config schema of an experiment: a registered recipe's ``schema``, a built-in one's
+    ``SCHEMA`` from its module in ``SCHEMAS`` (no recipe imported, so no JAX), else the ``schema`` of
+    the recipe ``get`` finds (an import path ``"package.module:RECIPE"``; base_dir: a folder its
+    module may sit in)."""
+    if isinstance(name, str) and name in RECIPES:
+        return RECIPES[name].schema
+    if isinstance(name, str) and name.isidentifier() and importlib.util.find_spec(f"{SCHEMAS}.{name}") is not None:
+        return importlib.import_module(f"{SCHEMAS}.{name}").SCHEMA
+    return get(name, base_dir=base_dir, where=where).schema

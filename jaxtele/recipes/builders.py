@@ -23,12 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtele.core import tphsmm
-from jaxtele.engine import config as C
 from jaxtele.engine import progress
 from jaxtele.engine import results as R
 from jaxtele.engine.config import physics_resolved as resolve_physics
 from jaxtele.engine.progress import collect_demos, progress_to, say
 from jaxtele.methods import arbitration, assistance, goals, hindsight, ioc
+from jaxtele.recipes.schemas import HINDSIGHT_ARBITER, SWITCH_OR_HINDSIGHT, TPHSMM_MODEL
 from jaxtele.sim import demos as sim_demos
 
 __all__ = [
@@ -87,14 +87,6 @@ def record_demos(key, demos_table, task):
 
 
 # ----------------------------------------------------------------------------- paper 000
-
-TPHSMM_MODEL = {
-    "n_states": C.Field(int, 3, C.positive, "K"),
-    "max_duration": C.Field(int, 0, C.nonnegative, "longest state duration in steps; 0: 2 T / K"),
-    "n_iter": C.Field(int, 10, C.positive, "EM iterations"),
-    "n_restarts": C.Field(int, 1, C.positive),
-}
-"""The [model] keys of ``fit_tphsmm`` (a config schema block: ``jaxtele.engine.config.Schema``)."""
 
 
 def fit_tphsmm(key, demos_table, model_table, task):
@@ -232,31 +224,6 @@ def intent_arbiter(loop, values, soft):
 
 
 # ----------------------------------------------------------------------------- hindsight optimisation
-
-_HP = hindsight.HindsightParams()
-
-HINDSIGHT_ARBITER = {
-    "hindsight_linear_multiplier": C.Field(
-        float, _HP.linear_multiplier, C.nonnegative, "cost slope m beyond delta (ada_assistance_policy)"
-    ),
-    "hindsight_delta": C.Field(float, _HP.delta, C.positive, "m, where the cost rate turns constant (Huber switch)"),
-    "hindsight_constant_add": C.Field(float, _HP.constant_add, C.nonnegative, "c0, the cost rate at the goal"),
-    "hindsight_robot_cost": C.Field(float, _HP.robot_cost, C.positive, "k, the robot action's quadratic cost"),
-    "hindsight_damping_distance": C.Field(
-        float, _HP.damping_distance, C.positive, "m, the assistance fades within it of a goal (<= delta)"
-    ),
-    "hindsight_max_prob": C.Field(
-        float,
-        _HP.max_prob,
-        lambda v: None if 0 < v <= 1 else "expected a value in (0, 1]",
-        "the belief's cap on any goal",
-    ),
-}
-"""The [arbiter] keys of the hindsight-optimisation arbiter (``jaxtele.methods.hindsight``; defaults and sources
-there: the authors' reference code)."""
-
-SWITCH_OR_HINDSIGHT = ("confidence_switch", "hindsight")
-"""The ``arbiter.method`` choices of the TP-HSMM experiments (reach, peg-in-hole)."""
 
 
 def hindsight_params(values) -> hindsight.HindsightParams:

@@ -43,7 +43,6 @@ R_H and Sigma_H only; ``[arbiter] method`` decides which of them act.
 from __future__ import annotations
 
 import functools
-import math
 import time
 
 import jax
@@ -52,12 +51,12 @@ from scipy import stats
 
 from jaxtele.core import manifold as mf
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import config as C
 from jaxtele.engine import pipeline, report
 from jaxtele.engine import results as R
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import shared_control as sc
 from jaxtele.recipes import builders as B
+from jaxtele.recipes.schemas.collimator import SCHEMA
 from jaxtele.sim import collimator as col
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
@@ -363,80 +362,6 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     return res
 
 
-def _schema():
-    """Paper 002: the task and the operator's orientation (``jaxtele.sim.collimator.PoseParams``, the
-    same defaults), the skill GMM, Sigma_H and R_H."""
-    rad = "rad (jaxtele.sim.collimator.PoseParams)"
-    pos, nonneg = C.positive, C.nonnegative
-    return C.Schema(
-        "collimator",
-        {
-            "task": {
-                "location": C.Field(
-                    str,
-                    "P1",
-                    C.one_of("P0", "P1", "P2"),
-                    "the collimator's location of sweeps and tuning (a run does every one of locations)",
-                ),
-                "locations": C.Field(C.STRS, ["P1", "P2"], None, "the locations of a run (paper 002: P1, P2)"),
-                "timeout": C.Field(float, 30.0, pos),
-                "location_jitter": C.Field(float, 0.0, nonneg, "m"),
-                "zone_radius": C.Field(float, 0.08, pos, "m, the manipulation zone (paper 002 Sec. IV-D)"),
-                "tilt_std": C.Field(float, 0.03, nonneg, rad),
-                "yaw_std": C.Field(float, 0.03, nonneg, rad),
-                "rot_motor_noise": C.Field(float, 0.01, nonneg, "rad/sqrt(s)"),
-                "max_rot_correction": C.Field(float, 0.5, pos, rad),
-                "rot_width": C.Field(float, 0.1, pos, rad),
-                "grasp_pos_tol": C.Field(float, 0.01, pos, "m"),
-                "grasp_rot_tol": C.Field(float, 0.087, pos, rad),
-                "pin_length": C.Field(float, 0.04, pos, "m"),
-                "unlock_angle": C.Field(float, math.radians(10.0), pos, "rad (10 deg)"),
-                "pin_tilt_tol": C.Field(float, 0.07, pos, rad),
-                "pin_xy_tol": C.Field(float, 0.006, pos, "m"),
-                "yaw_tol": C.Field(float, 0.035, pos, rad),
-                "lock_tol": C.Field(float, 0.035, pos, rad),
-                "settle_time": C.Field(float, 0.3, pos, "s"),
-                "still_speed": C.Field(float, 0.01, pos, "m/s"),
-                "still_rate": C.Field(float, 0.05, pos, "rad/s"),
-                "park_time": C.Field(float, 1.0, pos, "s"),
-                "wrist_stiffness": C.Field(float, 1.0, pos, "N m/rad"),
-                "wrist_damping": C.Field(float, 0.05, nonneg, "N m s/rad"),
-                "interface_inertia": C.Field(float, 0.05, pos, "kg m^2"),
-                "interface_damping": C.Field(float, 0.5, pos, "N m s/rad"),
-                "hsc_substeps": C.Field(int, 5, pos),
-                "hsc_yield": C.Field(float, 0.5, C.unit),
-                "demo_std": C.Field(float, 0.01, nonneg, rad),
-            },
-            "operator": C.operator_table(device="ideal"),
-            "demos": {**C.DEMOS, "n_demos": C.Field(int, 10, pos)},
-            "model": {
-                "n_components": C.Field(int, 1, pos, "skill Gaussians (paper 002: one) besides the variant"),
-                "n_iter": C.Field(int, 50, pos, "EM iterations"),
-                "n_restarts": C.Field(int, 2, pos),
-                "reg": C.Field(float, 1e-3, pos, "relative covariance regularisation (manifold.fit_gmm)"),
-                "keep_radius": C.Field(float, 0.15, pos, "m, demonstration poses kept around the cap"),
-                "stride": C.Field(int, 2, pos, "every stride-th demonstration step"),
-                "variant_cov": C.Field(float, 10.0, pos, "Sigma_var = variant_cov I_6 (paper 002 Sec. IV-C)"),
-                "variant_weight": C.Field(float, 0.5, C.unit, "the variant's prior (paper: equal priors)"),
-                **C.MODEL_PATH,
-            },
-            "predictor": {**C.BUILDER},
-            "arbiter": {
-                "method": C.Field(str, "ssc", C.one_of("man", "hsc", "ssc"), "the condition of sweeps and tuning"),
-                "sigma_h_x": C.Field(float, 0.5, pos, "Sigma_H (SSC, S^3 coordinates; paper 002: 0.5, 0.5, 0.001)"),
-                "sigma_h_y": C.Field(float, 0.5, pos),
-                "sigma_h_z": C.Field(float, 0.001, pos),
-                "r_h_x": C.Field(float, 75.0, pos, "R_H (HSC; paper 002: 75, 75, 150)"),
-                "r_h_y": C.Field(float, 75.0, pos),
-                "r_h_z": C.Field(float, 150.0, pos),
-                **C.BUILDER,
-            },
-            "sweep": dict(C.SWEEP),
-            "tune": dict(C.TUNE),
-        },
-    )
-
-
 OUR_VALUES = FrozenMap(
     {
         # the unsourced values Table II's comparison rests on (jaxtele.sim.collimator's docstring), each
@@ -457,10 +382,6 @@ OUR_VALUES = FrozenMap(
     }
 )
 """{parameter: (low, high)}: the collimator's values marked ours with their sensitivity ranges."""
-
-
-SCHEMA = _schema()
-"""The config keys of the collimator experiment (configs/collimator.toml; ``jaxtele config keys collimator``)."""
 
 
 # no goal predictor, arbiter or position assistant: the loop is the collimator's own (build_loop), its

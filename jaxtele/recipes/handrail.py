@@ -52,6 +52,7 @@ from jaxtele.engine import results as R
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import intent
 from jaxtele.recipes import builders as B
+from jaxtele.recipes.schemas.handrail import SCHEMA
 from jaxtele.sim import handrail as H
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
@@ -94,13 +95,6 @@ WRONG_COST = 2.0
 CONTINUOUS_HORIZON = 30.0
 """s, the trial horizon of delay-free recordings (OUR VALUE: a continuous reach takes a few
 seconds; reaches that have not grasped by then are dropped like any that never grasps)."""
-
-
-def _regime_check(v):
-    return None if v in REGIMES else f"expected one of {REGIMES}, got {v!r}"
-
-
-REGIMES = ("continuous", "bump_and_wait")
 
 
 class HandrailModels(NamedTuple):
@@ -571,78 +565,6 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     if out is not None:
         res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
     return res
-
-
-def _schema():
-    """Paper 003 (``jaxtele.sim.handrail``: every default there with its source); top-level n_trials:
-    reaches per Table 1 test set and trials per closed-loop group."""
-    task = {
-        k: C.Field(int if isinstance(v, int) else float, v, C.nonnegative, "jaxtele.sim.handrail.HandrailParams")
-        for k, v in H.HandrailParams()._asdict().items()
-    }
-    task["test_days"] = C.Field(C.FLOATS, [8.0, 9.0], None, "recording days of the test sets (Table 1's 6/16, 10/7)")
-    op = C.operator_table(device="ideal")
-    op["delay"] = C.Field(float, 5.0, op["delay"].check, "s, round trip (paper 003: 2-10 s)")
-    return C.Schema(
-        "handrail",
-        {
-            "task": task,
-            "operator": op,
-            "demos": {
-                "train_days": C.Field(int, 8, C.positive, "days 0 .. train_days-1 record the training reaches"),
-                "n_per_day": C.Field(int, 25, C.positive, "training reaches per day"),
-                "delay": C.Field(float, 5.0, C.nonnegative, "s, the delay of the training reaches"),
-                "sample_every": C.Field(int, 10, C.positive, "control steps per tracker sample (10: 5 Hz)"),
-                "regime": C.Field(
-                    str,
-                    "continuous",
-                    _regime_check,
-                    "training reaches: continuous (delay-free, "
-                    "paper 003's simulated environment) or bump_and_wait (at [demos] delay)",
-                ),
-                "path": C.DEMOS["path"],
-            },
-            "model": {
-                "method": C.Field(str, "amm", C.one_of("mean", "nn", "hmm", "amm"), "the closed loop's classifier"),
-                "n_points": C.Field(int, 32, C.positive, "template points (mean trajectory, nearest neighbour)"),
-                "n_states": C.Field(int, 4, C.positive, "HMM states per rail"),
-                "n_iter": C.Field(int, 20, C.positive, "HMM EM"),
-                "n_restarts": C.Field(int, 2, C.positive),
-                "n_bins": C.Field(int, 20, C.positive, "AMM distance bins"),
-                "score_threshold": C.Field(float, 0.01, C.unit, "AMM candidate score"),
-                "stability_rate": C.Field(float, 0.8, C.unit, "AMM moving-average rate"),
-                "n_mix": C.Field(
-                    int,
-                    2,
-                    C.positive,
-                    "Gaussians per HMM state (paper 003: mixture emissions; the number is OUR VALUE)",
-                ),
-                "select_features": C.Field(
-                    bool,
-                    True,
-                    None,
-                    "choose the HMMs' features among HMM_FEATURE_SETS by "
-                    "cross-validation over the training days (false: the full pose)",
-                ),
-                **C.MODEL_PATH,
-            },
-            "predictor": {
-                "threshold_scale": C.Field(float, 1.0, C.nonnegative, "factor on the zero-false-alarm thresholds"),
-                **C.BUILDER,
-            },
-            "arbiter": {
-                "alpha": C.Field(float, 1.0, C.unit, "control to the robot once classified (1: autonomous)"),
-                **C.BUILDER,
-            },
-            "analysis": {"delays": C.Field(C.FLOATS, [2.0, 5.0, 10.0], None, "s, the closed-loop delays")},
-            "sweep": dict(C.SWEEP),
-            "tune": dict(C.TUNE),
-        },
-    )
-
-
-SCHEMA = _schema()
-"""The config keys of the handrail experiment (configs/handrail.toml; ``jaxtele config keys handrail``)."""
 
 
 RECIPE = register(

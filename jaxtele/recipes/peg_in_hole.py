@@ -35,11 +35,11 @@ import jax
 import numpy as np
 
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import config as C
 from jaxtele.engine import pipeline, report
 from jaxtele.engine import results as R
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.recipes import builders as B
+from jaxtele.recipes.schemas.peg_in_hole import SCHEMA
 from jaxtele.sim import orientation, tasks, trial
 
 __all__ = [
@@ -243,55 +243,6 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             )
         )
     return res
-
-
-SCHEMA = C.Schema(
-    "peg_in_hole",
-    {
-        "task": {
-            "left_jitter": C.Field(float, 0.03, C.nonnegative),
-            "start_jitter": C.Field(float, 0.0, C.nonnegative),
-            "near_radius": C.Field(float, 0.10, C.positive),
-            "timeout": C.Field(float, 15.0, C.positive),
-            "lateral_tolerance": C.Field(float, 0.004, C.positive),
-            "wrist_aim_std": C.Field(
-                float,
-                0.0,
-                C.nonnegative,
-                "rad, per-trial orientation aiming error of the operator's wrist (sim.orientation; 0: off)",
-            ),
-            "wrist_tremor_std": C.Field(float, 0.0, C.nonnegative, "rad, correlated orientation noise (0: off)"),
-            "wrist_tremor_time": C.Field(float, 0.1, C.positive, "s, its correlation time"),
-            "hand_drift_std": C.Field(float, 0.0, C.nonnegative, "m, drift of the left hand holding the slot (0: off)"),
-            "hand_drift_time": C.Field(float, 2.0, C.positive, "s, its correlation time"),
-            "contacts": C.Field(bool, False, None, "MJX contacts between the peg and the slot (a misaligned peg jams)"),
-        },
-        "operator": C.operator_table(),
-        "demos": dict(C.DEMOS),
-        "model": {**B.TPHSMM_MODEL, "n_states": C.Field(int, 4, C.positive, "K"), **C.MODEL_PATH},
-        "predictor": {"beta": C.Field(float, 50.0, C.nonnegative), **C.BUILDER},
-        "arbiter": {
-            "alphas": C.Field(
-                C.FLOATS, [0.0, 0.1, 0.2, 0.3, 0.4, 0.5], C.unit_list, "fixed assistance levels (Fig. 7)"
-            ),
-            "alpha": C.Field(float, 0.3, C.unit, "assistance level of sweeps and tuning"),
-            "threshold": C.Field(
-                float, 0.0, C.unit, "eq 21 confidence threshold (one goal: confidence 1, so 0 is a fixed alpha)"
-            ),
-            "method": C.Field(
-                str,
-                "confidence_switch",
-                C.one_of(*B.SWITCH_OR_HINDSIGHT),
-                "the arbiter of sweeps and tuning: eq 21 / 29, or hindsight optimisation",
-            ),
-            **B.HINDSIGHT_ARBITER,
-            **C.BUILDER,
-        },
-        "sweep": dict(C.SWEEP),
-        "tune": dict(C.TUNE),
-    },
-)
-"""The config keys of the peg-in-hole (configs/peg_in_hole.toml; ``jaxtele config keys peg_in_hole``)."""
 
 
 RECIPE = register(

@@ -38,12 +38,12 @@ import jax
 import numpy as np
 
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import config as C
 from jaxtele.engine import pipeline, report
 from jaxtele.engine import results as R
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import arbitration, predictors
 from jaxtele.recipes import builders as B
+from jaxtele.recipes.schemas.pointing import SCHEMA
 from jaxtele.sim import skeleton, tasks, trial
 
 __all__ = ["make_task", "fit", "hold_breaks", "GROUPS", "run", "RECIPE"]
@@ -189,60 +189,6 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             )
         )
     return res
-
-
-SCHEMA = C.Schema(
-    "pointing",
-    {
-        "task": {
-            "goal_jitter": C.Field(float, 0.0, C.nonnegative),
-            "radius": C.Field(float, 0.13, C.positive),
-            "hold_time": C.Field(float, 2.0, C.nonnegative),
-            "timeout": C.Field(float, 15.0, C.positive),
-            "layout": C.Field(str, "scene", C.one_of("scene", "paper001"), "goal layout (tasks.pointing)"),
-            "blend": C.Field(
-                str,
-                "cartesian",
-                C.one_of("cartesian", "joint"),
-                "blend end-effector targets, or IK joint commands (paper 001 eq 12)",
-            ),
-            "skeleton": C.Field(
-                bool, False, None, "A_tel through the skeleton regression (sim.skeleton); needs blend = 'joint'"
-            ),
-            "skeleton_bias_var": C.Field(
-                float, 0.02, C.nonnegative, "rad^2, per-trial joint bias (OUR VALUE: half of paper 001's 0.04)"
-            ),
-            "skeleton_noise_var": C.Field(float, 0.02, C.nonnegative, "rad^2, AR(1) joint noise (OUR VALUE: half)"),
-            "skeleton_corr_time": C.Field(float, 0.5, C.nonnegative, "s, AR(1) correlation time (OUR VALUE)"),
-        },
-        "operator": C.operator_table(device="depth_camera"),
-        "demos": {**C.DEMOS, "n_demos": C.Field(int, 50, C.positive)},
-        "model": {
-            "n_iter": C.Field(int, 200, C.positive, "Adam steps of ioc.fit"),
-            "learning_rate": C.Field(float, 0.05, C.positive),
-            "horizon": C.Field(int, 100, C.positive, "demonstration steps used"),
-            **C.MODEL_PATH,
-        },
-        "predictor": {
-            "beta": C.Field(float, 0.0, C.nonnegative, "distance-prior weight (ioc_predictor)"),
-            "distance_beta": C.Field(float, 5.0, C.nonnegative, "the Fig. 8 distance-prior baseline"),
-            **C.BUILDER,
-        },
-        "arbiter": {
-            "alpha_min": C.Field(float, 0.0, C.unit),
-            "gate_distance": C.Field(float, 0.6, C.nonnegative),
-            "sigmoid_a": C.Field(float, 10.0),
-            "sigmoid_o": C.Field(float, 5.0),
-            "step_threshold": C.Field(float, 0.6, C.unit),
-            "step_c": C.Field(float, 0.4, C.unit),
-            "method": C.Field(str, "sigmoid", C.one_of("sigmoid", "step", "none"), "the arbiter of sweeps and tuning"),
-            **C.BUILDER,
-        },
-        "sweep": dict(C.SWEEP),
-        "tune": dict(C.TUNE),
-    },
-)
-"""The config keys of the pointing experiment (configs/pointing.toml; ``jaxtele config keys pointing``)."""
 
 
 RECIPE = register(

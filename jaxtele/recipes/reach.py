@@ -30,11 +30,11 @@ import numpy as np
 
 from jaxtele.core.static import FrozenMap
 from jaxtele.core.tphsmm import Frames
-from jaxtele.engine import config as C
 from jaxtele.engine import pipeline, report
 from jaxtele.engine import results as R
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.recipes import builders as B
+from jaxtele.recipes.schemas.reach import SCHEMA
 from jaxtele.sim import robots, tasks, trial
 
 __all__ = ["make_task", "run", "RECIPE", "GROUPS", "robot_spec", "user_task"]
@@ -281,76 +281,6 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     if out is not None:
         res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
     return res
-
-
-SCHEMA = C.Schema(
-    "reach",
-    {
-        "task": {
-            "n_objects": C.Field(int, 2, C.positive),
-            "success_radius": C.Field(float, 0.03, C.positive),
-            "near_radius": C.Field(float, 0.10, C.positive),
-            "hold_time": C.Field(float, 0.5, C.nonnegative),
-            "timeout": C.Field(float, 10.0, C.positive),
-            "min_separation": C.Field(float, 0.10, C.positive),
-        },
-        "operator": C.operator_table(),
-        "demos": dict(C.DEMOS),
-        "model": {**B.TPHSMM_MODEL, **C.MODEL_PATH},
-        "predictor": {
-            "beta": C.Field(float, 50.0, C.nonnegative, "eq 18"),
-            "discount": C.Field(
-                float,
-                1.0,
-                lambda v: None if 0 < v <= 1 else "expected a value in (0, 1]",
-                "forgetting DTW: a point n steps back weighs discount^n (1: paper 000)",
-            ),
-            **C.BUILDER,
-        },
-        "arbiter": {
-            "alpha": C.Field(float, 0.5, C.unit, "eq 29 assistance level"),
-            "threshold": C.Field(float, 0.5, C.unit, "eq 21 confidence threshold"),
-            "case_change_prob": C.Field(float, 1.0, C.unit, "Fig. 4 mind-change case"),
-            "method": C.Field(
-                str,
-                "confidence_switch",
-                C.one_of(*B.SWITCH_OR_HINDSIGHT),
-                "the arbiter of sweeps and tuning: eq 21 / 29, or hindsight optimisation",
-            ),
-            **B.HINDSIGHT_ARBITER,
-            **C.BUILDER,
-        },
-        "robot": {
-            "mjcf": C.Field(
-                str,
-                "",
-                None,
-                "your robot's MJCF file (empty: the shipped dual UR3); relative to the config file",
-                path=True,
-            ),
-            "joints": C.Field(C.STRS, [], None, "the arm's hinge joints, base to tip (full names in the MJCF)"),
-            "actuators": C.Field(C.STRS, [], None, "their position actuators (default: named as the joints)"),
-            "ee_site": C.Field(str, "ee", None, "the end-effector site"),
-            "base_site": C.Field(str, "", None, "the arm's base-frame site (optional)"),
-            "home": C.Field(C.FLOATS, [], None, "rad, the start pose (default: 0 for every joint)"),
-            "vel_limit": C.Field(C.FLOATS, [], None, "rad/s per joint (default 3.0 each)"),
-            "goal_low": C.Field(
-                C.FLOATS, [0.2, -0.2, 0.1], C.vec3, "m, the corner of the box the objects are drawn in"
-            ),
-            "goal_high": C.Field(
-                C.FLOATS, [0.4, 0.2, 0.1], C.vec3, "m, its opposite corner (equal z: objects at one height)"
-            ),
-        },
-        "analysis": {
-            "fractions": C.Field(
-                C.FLOATS, [0.1 * i for i in range(1, 11)], C.unit_list, "observed fractions for the accuracy curve"
-            )
-        },
-        "sweep": dict(C.SWEEP),
-        "tune": dict(C.TUNE),
-    },
-)
-"""The config keys of the reach (configs/reach.toml; ``jaxtele config keys reach``)."""
 
 
 RECIPE = register(

@@ -83,6 +83,7 @@ from jaxtele.methods import trajectory_features as tf
 from jaxtele.methods.predictors import Belief, Predictor
 from jaxtele.sim import operators as ops
 from jaxtele.sim import tasks, trial
+from jaxtele.sim.params import HandrailParams
 from jaxtele.sim.tasks import Task, TaskSample
 
 __all__ = [
@@ -133,36 +134,6 @@ START_RPY = np.array([0.0, 0.35, -0.3])
 APPROACH_OFFSET = np.array([[-0.10, 0.0, -0.10], [-0.08, 0.0, -0.12]])
 """Approach point minus rail [m] per type: in front of and below the rail, the underhand approach
 (the operator keeps the grasp in view), OUR VALUES."""
-
-
-class HandrailParams(NamedTuple):
-    """The scene's and the operator habits' parameters (static floats; sources in the module
-    docstring: every one OUR VALUE).
-
-    day_std: 0.05 m, start offset per axis of a recording day; day_rpy_std: 0.15 rad, its wrist
-    offset per angle; start_std: 0.01 m, a trial's start scatter within a day; trial_rpy_std: 0.05
-    rad; wrist_noise: 0.01 rad per sample (tracker noise); turn_distance: 0.3 m, the wrist turns
-    to the grasp over the last turn_distance; singular_push: 0.05 m; switch_radius: 0.04 m;
-    grasp_radius: 0.02 m; near_radius: 0.10 m; hold_time: 0.5 s; timeout: 120 s; auto_speed:
-    0.2 m/s, the robot's autonomous completion; day_seed: 17; n_days: 10 recording days;
-    lift_fraction: 0.5, the shared first leg of every reach (phase 0 of the operator; 0: none)."""
-
-    day_std: float = 0.05
-    day_rpy_std: float = 0.15
-    start_std: float = 0.01
-    trial_rpy_std: float = 0.05
-    wrist_noise: float = 0.01
-    turn_distance: float = 0.3
-    singular_push: float = 0.05
-    switch_radius: float = 0.04
-    grasp_radius: float = 0.02
-    near_radius: float = 0.10
-    hold_time: float = 0.5
-    timeout: float = 120.0
-    auto_speed: float = 0.2
-    day_seed: int = 17
-    n_days: int = 10
-    lift_fraction: float = 0.5
 
 
 def _check_params(p: HandrailParams) -> HandrailParams:
