@@ -1,6 +1,7 @@
 """Benchmark: the command line's quick commands, and `jaxtele run reach` against its identical rerun.
 
     python experiments/bench_rerun.py [--trials 200] [--repeats 3] [--write]
+    python experiments/bench_rerun.py --newcomer [--trials 200] [--write]
 
 Every command runs as its own process (``python -m jaxtele.cli ...``, as a user types it), timed
 by wall clock and by CPU time (user + system). First the quick commands (``--version``, ``--help``, ``list``, ``config show reach``,
@@ -10,6 +11,13 @@ rerun (the fit read from the fit cache, the compiled programs from JAX's compila
 two reruns that show each cache's share: ``--no-compilation-cache`` (fit cached, compiles again)
 and ``--refit`` (fits again, compiled programs cached). The trials of every run are checked to be
 identical (trials.csv). ``--write`` updates this script's section of experiments/BENCHMARKS.md.
+
+``--newcomer``: the newcomer's path instead, as the README tells it, in a temporary folder: a fresh
+virtual environment (``python -m venv``), ``pip install -e .`` of this checkout (an empty pip cache
+of its own, so every dependency is downloaded as for a first install), then that environment's
+``jaxtele demo --trials N``, ``jaxtele run reach --trials N`` and its identical rerun, each with an
+empty cache folder of its own at the start (``JAXTELE_CACHE_DIR``); its own section of
+BENCHMARKS.md.
 """
 
 from __future__ import annotations
@@ -38,18 +46,16 @@ def _cpu() -> str:
     return f"{os.cpu_count()} CPU cores"
 
 
-def _timed(args, env) -> tuple[float, float]:
-    """(wall, CPU) seconds of one command: CPU time (user + system of the process and its
-    threads) is what a busy shared machine changes least."""
+def _timed(args, env, command=(sys.executable, "-m", "jaxtele.cli"), cwd=ROOT) -> tuple[float, float]:
+    """(wall, CPU) seconds of one command (``command`` + args): CPU time (user + system of the
+    process, its threads and its children) is what a busy shared machine changes least."""
     c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    r = subprocess.run(
-        [sys.executable, "-m", "jaxtele.cli", *args], cwd=ROOT, env=env, capture_output=True, text=True, check=False
-    )
+    r = subprocess.run([*command, *args], cwd=cwd, env=env, capture_output=True, text=True, check=False)
     dt = time.perf_counter() - t0
     c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     if r.returncode != 0:
-        raise SystemExit(f"jaxtele {' '.join(args)} failed ({r.returncode}):\n{r.stderr[-3000:]}")
+        raise SystemExit(f"{' '.join([*command, *args])} failed ({r.returncode}):\n{r.stderr[-3000:]}")
     return dt, (c1.ru_utime - c0.ru_utime) + (c1.ru_stime - c0.ru_stime)
 
 
@@ -61,12 +67,72 @@ def _commit() -> str:
     return r.stdout.strip() + (" (uncommitted changes)" if dirty else "")
 
 
+NEWCOMER = "## The newcomer's path: install, demo, a run and its rerun (bench_rerun.py --newcomer)"
+
+
+def newcomer(trials: int, write: bool) -> int:
+    """Time the README's path in a fresh virtual environment (module docstring); 0 when the rerun's
+    trials equal the first run's."""
+    load, commit = os.getloadavg()[0], _commit()
+    with tempfile.TemporaryDirectory() as tmp:
+        env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX", "PYTHON", "PIP", "VIRTUAL_ENV"))}
+        env.update(PIP_CACHE_DIR=f"{tmp}/pip-cache", JAXTELE_CACHE_DIR=f"{tmp}/cache")
+        venv = f"{tmp}/venv"
+        steps = [
+            ("`python3 -m venv .venv`", (sys.executable, "-m", "venv"), [venv]),
+            (
+                "`pip install -e .` (every dependency downloaded)",
+                (f"{venv}/bin/pip", "install", "-q", "-e"),
+                [str(ROOT)],
+            ),
+            (f"`jaxtele demo --trials {trials}`", (f"{venv}/bin/jaxtele",), ["demo", "--trials", str(trials)]),
+            (
+                f"`jaxtele run reach --trials {trials}`",
+                (f"{venv}/bin/jaxtele",),
+                ["run", "reach", "--trials", str(trials)],
+            ),
+            ("its identical rerun", (f"{venv}/bin/jaxtele",), ["run", "reach", "--trials", str(trials)]),
+        ]
+        rows = []
+        for i, (label, command, args) in enumerate(steps):
+            out = ["--no-progress", "--out", f"{tmp}/out{i}"] if command[0].endswith("jaxtele") else []
+            t, c = _timed([*args, *out], env, command=command, cwd=tmp)
+            rows.append(f"| {label} | {t:.1f} s | {c:.1f} s |")
+            print(rows[-1], flush=True)
+        same = (Path(tmp) / "out3/reach/trials.csv").read_bytes() == (Path(tmp) / "out4/reach/trials.csv").read_bytes()
+    body = "\n".join(
+        [
+            NEWCOMER,
+            "",
+            (
+                f"{_cpu()}, shared with other work (load average at the start: {load:.1f}); "
+                f"{datetime.date.today()}, commit {commit}; `python experiments/bench_rerun.py --newcomer "
+                f"--trials {trials}`. Each step is its own process in a fresh folder, in order; wall clock and "
+                "CPU time (user + system, children included)."
+            ),
+            "",
+            "| step | wall | CPU |",
+            "| --- | --- | --- |",
+            *rows,
+            "",
+            f"trials.csv of the rerun identical to the first run's: {'yes' if same else 'NO'}.",
+        ]
+    )
+    print(body)
+    if write:
+        write_section("bench_newcomer.cpu", body)
+    return 0 if same else 1
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=200, help="trials per group of the reach runs")
     ap.add_argument("--repeats", type=int, default=3, help="runs of each quick command (median)")
+    ap.add_argument("--newcomer", action="store_true", help="time the README's path in a fresh environment")
     ap.add_argument("--write", action="store_true")
     a = ap.parse_args(argv)
+    if a.newcomer:
+        return newcomer(a.trials, a.write)
     env = {
         k: v
         for k, v in os.environ.items()
