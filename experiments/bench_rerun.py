@@ -17,7 +17,7 @@ virtual environment (``python -m venv``), ``pip install -e .`` of this checkout 
 of its own, so every dependency is downloaded as for a first install), then that environment's
 ``jaxtele demo --trials N``, ``jaxtele run reach --trials N`` and its identical rerun, each with an
 empty cache folder of its own at the start (``JAXTELE_CACHE_DIR``); its own section of
-BENCHMARKS.md.
+BENCHMARKS.md. ``--installed``: the three jaxtele steps only, this checkout in the running Python.
 """
 
 from __future__ import annotations
@@ -70,14 +70,18 @@ def _commit() -> str:
 NEWCOMER = "## The newcomer's path: install, demo, a run and its rerun (bench_rerun.py --newcomer)"
 
 
-def newcomer(trials: int, write: bool) -> int:
-    """Time the README's path in a fresh virtual environment (module docstring); 0 when the rerun's
-    trials equal the first run's."""
+def newcomer(trials: int, write: bool, installed: bool = False) -> int:
+    """Time the README's path in a fresh virtual environment (module docstring); installed: skip the
+    environment and the install, run this checkout in the running Python instead. 0 when the
+    rerun's trials equal the first run's."""
     load, commit = os.getloadavg()[0], _commit()
     with tempfile.TemporaryDirectory() as tmp:
         env = {k: v for k, v in os.environ.items() if not k.startswith(("JAX", "PYTHON", "PIP", "VIRTUAL_ENV"))}
         env.update(PIP_CACHE_DIR=f"{tmp}/pip-cache", JAXTELE_CACHE_DIR=f"{tmp}/cache")
         venv = f"{tmp}/venv"
+        jaxtele_cmd = (sys.executable, "-m", "jaxtele.cli") if installed else (f"{venv}/bin/jaxtele",)
+        if installed:
+            env["PYTHONPATH"] = str(ROOT)
         steps = [
             ("`python3 -m venv .venv`", (sys.executable, "-m", "venv"), [venv]),
             (
@@ -85,17 +89,15 @@ def newcomer(trials: int, write: bool) -> int:
                 (f"{venv}/bin/pip", "install", "-q", "-e"),
                 [str(ROOT)],
             ),
-            (f"`jaxtele demo --trials {trials}`", (f"{venv}/bin/jaxtele",), ["demo", "--trials", str(trials)]),
-            (
-                f"`jaxtele run reach --trials {trials}`",
-                (f"{venv}/bin/jaxtele",),
-                ["run", "reach", "--trials", str(trials)],
-            ),
-            ("its identical rerun", (f"{venv}/bin/jaxtele",), ["run", "reach", "--trials", str(trials)]),
+            (f"`jaxtele demo --trials {trials}`", jaxtele_cmd, ["demo", "--trials", str(trials)]),
+            (f"`jaxtele run reach --trials {trials}`", jaxtele_cmd, ["run", "reach", "--trials", str(trials)]),
+            ("its identical rerun", jaxtele_cmd, ["run", "reach", "--trials", str(trials)]),
         ]
+        if installed:
+            steps = steps[2:]
         rows = []
-        for i, (label, command, args) in enumerate(steps):
-            out = ["--no-progress", "--out", f"{tmp}/out{i}"] if command[0].endswith("jaxtele") else []
+        for i, (label, command, args) in enumerate(steps, start=2 if installed else 0):
+            out = ["--no-progress", "--out", f"{tmp}/out{i}"] if command == jaxtele_cmd else []
             t, c = _timed([*args, *out], env, command=command, cwd=tmp)
             rows.append(f"| {label} | {t:.1f} s | {c:.1f} s |")
             print(rows[-1], flush=True)
@@ -107,7 +109,7 @@ def newcomer(trials: int, write: bool) -> int:
             (
                 f"{_cpu()}, shared with other work (load average at the start: {load:.1f}); "
                 f"{datetime.date.today()}, commit {commit}; `python experiments/bench_rerun.py --newcomer "
-                f"--trials {trials}`. Each step is its own process in a fresh folder, in order; wall clock and "
+                f"--trials {trials}{' --installed' if installed else ''}`. Each step is its own process in a fresh folder, in order; wall clock and "
                 "CPU time (user + system, children included)."
             ),
             "",
@@ -129,10 +131,11 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=200, help="trials per group of the reach runs")
     ap.add_argument("--repeats", type=int, default=3, help="runs of each quick command (median)")
     ap.add_argument("--newcomer", action="store_true", help="time the README's path in a fresh environment")
+    ap.add_argument("--installed", action="store_true", help="--newcomer without the environment and install")
     ap.add_argument("--write", action="store_true")
     a = ap.parse_args(argv)
     if a.newcomer:
-        return newcomer(a.trials, a.write)
+        return newcomer(a.trials, a.write, a.installed)
     env = {
         k: v
         for k, v in os.environ.items()

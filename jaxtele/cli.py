@@ -47,6 +47,7 @@ import importlib
 import json
 import os
 import sys
+from collections.abc import Sequence
 
 import jaxtele
 from jaxtele.engine import cache
@@ -64,8 +65,8 @@ _LAZY = {
     "sensitivity": "jaxtele.studies.sensitivity",
     "sweep": "jaxtele.studies.sweep",
     "tune": "jaxtele.studies.tune",
-    "R": "jaxtele.engine.results",
-    "B": "jaxtele.recipes.builders",
+    "results": "jaxtele.engine.results",
+    "builders": "jaxtele.recipes.builders",
     "trial": "jaxtele.sim.trial",
 }
 COMPUTE = ("demo", "real-demo", "run", "sweep", "tune", "sensitivity", "bench-predict")
@@ -501,9 +502,9 @@ def _check_args(args) -> None:
     real = args.command == "real-demo" or getattr(args, "real", False)
     writes = args.command in ("demo", "real-demo", "run", "sweep", "tune", "sensitivity", "bench-predict")
     if writes and not (real and args.no_figure):
-        from jaxtele.engine import results as R
+        from jaxtele.engine import results
 
-        R.check_out(args.out)
+        results.check_out(args.out)
 
 
 def _os_message(e: OSError) -> str:
@@ -521,38 +522,24 @@ def _sweep_or_tune(args) -> int:
 
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     cfg = _load(args)
+    common = dict(
+        out=args.out, n_trials=args.trials, progress=not args.no_progress, print_fn=say, overwrite=args.overwrite
+    )
     if args.command == "sweep":
-        res = sweep.run(
-            cfg,
-            out=args.out,
-            n_trials=args.trials,
-            chunk=args.chunk,
-            progress=not args.no_progress,
-            print_fn=say,
-            overwrite=args.overwrite,
-        )
-        print(res["table"])
-        if res.get("done"):
-            return 0
+        res = sweep.run(cfg, chunk=args.chunk, **common)
+    else:
+        res = tune.run(cfg, steps=args.steps, **common)
+    print(res["table"])
+    if res.get("done"):
+        return 0
+    if args.command == "sweep":
         print(
             f"{res['evaluations']} trial evaluations in {res['wall_seconds']:.1f} s "
             f"({res['evaluations_per_second']:.0f}/s; {res['chunks_resumed']} chunk(s) resumed)"
             + (f"; results: {res['out']}" if "out" in res else "")
         )
-        return 0
-    res = tune.run(
-        cfg,
-        out=args.out,
-        steps=args.steps,
-        n_trials=args.trials,
-        progress=not args.no_progress,
-        print_fn=say,
-        overwrite=args.overwrite,
-    )
-    print(res["table"])
-    if res.get("done"):
-        return 0
-    print(f"{res['wall_seconds']:.1f} s; results: {res['out']}")
+    else:
+        print(f"{res['wall_seconds']:.1f} s; results: {res['out']}")
     return 0
 
 
@@ -576,19 +563,19 @@ def _list() -> None:
 
 def _run(args) -> int:
     from jaxtele import recipes
-    from jaxtele.engine import results as R
-    from jaxtele.recipes import builders as B
+    from jaxtele.engine import results
+    from jaxtele.recipes import builders
 
     cfg = _load(args)
     kept = None
-    B.run_args(cfg, args.trials, args.seed)  # refused before anything is said or done
+    builders.run_args(cfg, args.trials, args.seed)  # refused before anything is said or done
     if not args.overwrite:
-        R.check_out(args.out)
-        name = R.free_name(args.out, cfg.name)
+        results.check_out(args.out)
+        name = results.free_name(args.out, cfg.name)
         if name != cfg.name:
             kept = os.path.join(args.out, cfg.name)
             cfg = cfg.replace(name=name)
-    with B.progress_to(say):
+    with builders.progress_to(say):
         res = recipes.run(
             cfg, n_trials=args.trials, seed=args.seed, out=args.out, progress=not args.no_progress, print_fn=say
         )
@@ -603,16 +590,16 @@ def _run(args) -> int:
 
 
 def _reproduce(args) -> int:
-    from jaxtele.engine import results as R
+    from jaxtele.engine import results
 
     ok = True
     for path in args.paths:
         if args.check:
-            good, lines = R.check_reproducible(path)
+            good, lines = results.check_reproducible(path)
             ok &= good
             print("\n".join(lines))
             continue
-        doc = R.load(path).doc
+        doc = results.load(path).doc
         prov = doc.get("provenance") or {}
         git = prov.get("git") or {}
         print(
@@ -678,7 +665,7 @@ def _dispatch(args) -> int:
     raise ValueError(f"command: {args.command!r} is not a jaxtele command")
 
 
-def main(argv=None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """The command line; an error it can foresee (a bad value, a file that cannot be read or
     written, a number out of range) is one line on stderr naming the input, exit code 2."""
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -1,6 +1,6 @@
-"""The command line's quick commands import no JAX or MuJoCo (--version, --help, list), list
-agrees with the loaded configs, and the computing commands keep compiled programs in the cache
-folder unless told not to."""
+"""The command line's quick commands import no JAX or MuJoCo (--version, --help, list, config show
+and config keys, whose output is the loaded config's), list agrees with the loaded configs, and
+the computing commands keep compiled programs in the cache folder unless told not to."""
 
 import json
 import os

@@ -523,3 +523,32 @@ def test_posterior_compiles_once_per_shape(tiny):
     f = lambda o, fr, beta: goals.tphsmm_dtw_posterior(model, o, fr, beta, MAXD, horizon=HORIZON)
     p = assert_compiles_once(f, (observed, frames, 0.5), (observed + 0.05, moved, 0.7))
     assert not np.allclose(p[0], p[1])
+
+
+class TestJitAndEager(chex.TestCase):
+    """The DTW rows, the posterior of eq 17-19, the closest plan point and the forgetting count,
+    traced under jit and run eagerly, against float64 NumPy (the shapes of the docstrings)."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_rows_posterior_closest_index_and_discounted_count(self):
+        rng = np.random.default_rng(23)
+        plans = np.cumsum(rng.normal(size=(G, HORIZON + 1, D)) * 0.3, axis=1)
+        observed = plans[1, :T_OBS] + rng.normal(size=(T_OBS, D)) * 0.05
+        beta = 0.7
+
+        def posterior(obs, p):
+            rows = goals.prefix_rows(obs, T_OBS, p)
+            return rows, goals.posterior_from_rows(rows, p, obs[-1], beta, jnp.zeros(G))
+
+        rows, probs = self.variant(posterior)(observed, plans)
+        chex.assert_shape([rows, probs], [(G, HORIZON + 2), (G,)])
+        np.testing.assert_allclose(probs, _np_posterior(observed, plans, beta), rtol=1e-9, atol=1e-12)
+        for g in range(G):
+            table = reference.dtw_table(observed, plans[g], None, None)
+            np.testing.assert_allclose(rows[g, 1:], table[-1, 1:], rtol=1e-12)
+        idx = self.variant(goals.closest_index)(plans, observed[-1])
+        chex.assert_shape(idx, (G,))
+        np.testing.assert_array_equal(idx, np.argmin(np.sum((plans - observed[-1]) ** 2, axis=-1), axis=-1))
+        n = self.variant(goals.discounted_count)(jnp.asarray(5), jnp.asarray(0.8))
+        chex.assert_shape(n, ())
+        np.testing.assert_allclose(n, sum(0.8**i for i in range(5)), rtol=1e-12)

@@ -540,3 +540,31 @@ def test_fit_gmm_is_monotone_and_recovers_a_bimodal_state():
     assert curve[-1] > np.asarray(curve1)[-1] + 100.0
     with pytest.raises(ValueError, match="n_mix"):
         hmm.fit_gmm(jax.random.key(5), x, 1, 0, 3)
+
+
+class TestJitAndEager(chex.TestCase):
+    """The likelihood, posteriors and Viterbi path, traced under jit and run eagerly, against the
+    enumeration of every state path in float64 (the shapes of the docstrings)."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_likelihood_posteriors_and_viterbi_against_every_path(self):
+        model, T = known_model(), 5
+        x = np.random.default_rng(12).normal(size=(T, 2)) * 3
+        le = np.stack([np_gauss_logpdf(x, model.means[k], model.covs[k]) for k in range(3)], 1)
+        paths, lj = brute_force(np.log(model.init), np.log(model.trans), le)
+        ll = self.variant(hmm.log_likelihood)(model, x)
+        chex.assert_shape(ll, ())
+        np.testing.assert_allclose(ll, np.logaddexp.reduce(lj), rtol=1e-12)
+        gamma, xi_sum, ll2 = self.variant(hmm.posteriors)(model, x)
+        chex.assert_shape([gamma, xi_sum, ll2], [(T, 3), (3, 3), ()])
+        w = np.exp(lj - np.logaddexp.reduce(lj))
+        np.testing.assert_allclose(gamma, [[w[paths[:, t] == k].sum() for k in range(3)] for t in range(T)], atol=1e-12)
+        xi_ref = [
+            [sum(w[(paths[:, t] == i) & (paths[:, t + 1] == j)].sum() for t in range(T - 1)) for j in range(3)]
+            for i in range(3)
+        ]
+        np.testing.assert_allclose(xi_sum, xi_ref, atol=1e-12)
+        path, best = self.variant(hmm.viterbi)(model, x)
+        chex.assert_shape([path, best], [(T,), ()])
+        np.testing.assert_array_equal(path, paths[np.argmax(lj)])
+        np.testing.assert_allclose(best, lj.max(), rtol=1e-12)

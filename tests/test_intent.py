@@ -1,5 +1,6 @@
 """Paper 003's intent classifiers: streaming = batch, NumPy references, zero false alarms, bad input."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -511,3 +512,26 @@ def test_feature_selection_picks_the_feature_that_carries_over_sessions():
     np.testing.assert_allclose(sel.scores, sel.correct - 2.0 * sel.wrong)
     with pytest.raises(ValueError, match="groups"):
         intent.select_hmm_features(jax.random.PRNGKey(2), X, L, lab, np.zeros(n, int), [(1,)], 2, 5)
+
+
+class TestJitAndEager(chex.TestCase):
+    """The HMMs' features and the zero-false-alarm thresholds, traced under jit and run eagerly,
+    against float64 NumPy (the shapes of the docstrings)."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_hmm_features_and_zero_false_alarm_thresholds(self):
+        rng = np.random.default_rng(41)
+        pose = rng.normal(size=(7, 6))
+        f = self.variant(intent.hmm_features)(pose, OBJECTS)
+        chex.assert_shape(f, (7, 6 + len(OBJECTS)))
+        np.testing.assert_allclose(f[:, :6], pose, rtol=0, atol=0)
+        dist = np.linalg.norm(pose[:, None, :3] - OBJECTS[None, :, :3], axis=-1)
+        np.testing.assert_allclose(f[:, 6:], dist, rtol=1e-12)
+        evidence, group = rng.uniform(size=40), rng.integers(0, 3, size=40)
+        wrong = rng.uniform(size=40) < 0.3
+        wrong[group == 2] = False  # a group with no wrong leader keeps threshold 0
+        thr = self.variant(intent.zero_false_alarm_thresholds, static_argnums=(3,))(evidence, group, wrong, 3)
+        chex.assert_shape(thr, (3,))
+        want = [evidence[(group == g) & wrong].max(initial=0.0) for g in range(3)]
+        np.testing.assert_allclose(thr, want, rtol=2e-5)
+        assert thr[2] == 0.0 and np.all(thr[:2] > 0)

@@ -1,5 +1,6 @@
 """LQR: Riccati recursion, DARE, integrators and Gaussian-reference tracking vs float64 NumPy/SciPy."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -425,3 +426,28 @@ def test_public_functions_compile_once_per_shape():
     assert_compiles_once(lqr.dare, (A0, B0, Q0, R0), (A1, B1, Q1, R1))
     assert_compiles_once(lqr.riccati, (A0, B0, Q0, R0, Q0, T), (A1, B1, Q1, R1, Q1, T))
     assert_compiles_once(lqr.integrator, (2, 2, 0.05), (2, 2, 0.1))
+
+
+class TestJitAndEager(chex.TestCase):
+    """riccati, dare and integrator, traced under jit and run eagerly, against the float64
+    textbook recursion, SciPy's DARE and the matrix exponential (the shapes of the docstrings)."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_riccati_dare_and_integrator(self):
+        A, B, Q, R = _system(3)
+        H = T  # the size the other tests compile for
+        K, P = self.variant(lqr.riccati, static_argnums=(5,))(A, B, Q, R, 2.0 * Q, H)
+        chex.assert_shape([K, P], [(H, M, N), (H + 1, N, N)])
+        K_ref, P_ref = _np_riccati(A, B, [Q] * H, R, 2.0 * Q)
+        np.testing.assert_allclose(K, K_ref, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(P, P_ref, rtol=1e-9, atol=1e-12)
+        P_inf = self.variant(lqr.dare)(A, B, Q, R)
+        chex.assert_shape(P_inf, (N, N))
+        np.testing.assert_allclose(P_inf, sla.solve_discrete_are(A, B, Q, R), rtol=1e-8, atol=1e-10)
+        Ad, Bd = self.variant(lqr.integrator, static_argnums=(0, 1))(2, 3, 0.1)
+        chex.assert_shape([Ad, Bd], [(6, 6), (6, 2)])
+        Ac = np.zeros((8, 8))  # [pos, vel, acc, u] per axis: the augmented matrix's exponential is (A, B)
+        Ac[:6, 2:8] = np.eye(6)
+        E = sla.expm(Ac * 0.1)
+        np.testing.assert_allclose(Ad, E[:6, :6], rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(Bd, E[:6, 6:], rtol=1e-12, atol=1e-14)

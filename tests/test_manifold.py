@@ -3,6 +3,7 @@ Log / Exp, the sphere's transport in R^4 written in NumPy, closed forms on flat 
 (jaxtele.core.gaussian) and for conditioning, symmetric samples for the Karcher mean, known clusters
 for the GMM."""
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -365,3 +366,30 @@ def test_jit_and_vmap_agree_with_single_calls():
     batched = jax.jit(jax.vmap(lambda x, y: mf.log(R3S3, x, y)))(a, b)
     single = np.stack([mf.log(R3S3, x, y) for x, y in zip(a, b)])
     np.testing.assert_allclose(batched, single, atol=1e-12)
+
+
+class TestJitAndEager(chex.TestCase):
+    """The maps of R^3 x S^3 and the quaternion product, traced under jit and run eagerly, against
+    SciPy's rotations and the float64 Hamilton product (the shapes of the docstrings)."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_log_exp_distance_and_quat_mul(self):
+        rng = np.random.default_rng(31)
+        a = np.concatenate([rng.normal(size=3), _quats(rng, 1)[0]])
+        b = np.concatenate([rng.normal(size=3), _quats(rng, 1)[0]])
+        u = self.variant(lambda p, q: mf.log(R3S3, p, q))(a, b)
+        chex.assert_shape(u, (6,))
+        np.testing.assert_allclose(u[:3], b[:3] - a[:3], atol=1e-12)
+        np.testing.assert_allclose(u[3:], _np_log(a[3:], b[3:]), atol=1e-10)
+        back = self.variant(lambda p, v: mf.exp(R3S3, p, v))(a, u)
+        chex.assert_shape(back, (7,))
+        np.testing.assert_allclose(back[:3], b[:3], atol=1e-12)
+        np.testing.assert_allclose(abs(back[3:] @ b[3:]), 1.0, atol=1e-12)
+        d = self.variant(lambda p, q: mf.distance(R3S3, p, q))(a, b)
+        chex.assert_shape(d, ())
+        np.testing.assert_allclose(
+            d, np.linalg.norm(np.concatenate([b[:3] - a[:3], _np_log(a[3:], b[3:])])), atol=1e-10
+        )
+        q = self.variant(mf.quat_mul)(a[3:], b[3:])
+        chex.assert_shape(q, (4,))
+        np.testing.assert_allclose(q, _np_qmul(a[3:], b[3:]), atol=1e-14)

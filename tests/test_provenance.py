@@ -48,18 +48,9 @@ def test_write_run_schema_provenance_conditions_and_keeping_earlier_runs(tmp_pat
 
 def test_versions_and_git_provenance(tmp_path):
     v = R.versions()
-    assert {
-        "jaxtele",
-        "jax",
-        "jaxlib",
-        "mujoco",
-        "mujoco-mjx",
-        "numpy",
-        "scipy",
-        "optax",
-        "orbax-checkpoint",
-        "python",
-    } <= set(v) and all(v[k] for k in ("jax", "jaxlib", "mujoco", "mujoco-mjx"))
+    heavy = ("jax", "jaxlib", "mujoco", "mujoco-mjx")
+    assert set(heavy) | {"numpy", "scipy", "optax", "orbax-checkpoint"} <= set(R.PACKAGES)
+    assert {"jaxtele", "python", *R.PACKAGES} <= set(v) and all(v[k] for k in heavy)
     assert R.git_info(tmp_path) is None  # not a checkout
     subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
     (tmp_path / "f").write_text("1")

@@ -379,3 +379,32 @@ def test_fit_rejects_bad_input(mutate, match):
     args.update(kw)
     with pytest.raises(ValueError, match=match):
         tphsmm.fit(jax.random.PRNGKey(0), d, f, **args)
+
+
+class TestJitAndEager(chex.TestCase):
+    """observe, emission_logpdf and in_frames, traced under jit and run eagerly, against float64
+    NumPy (the shapes of the docstrings)."""
+
+    @chex.variants(with_jit=True, without_jit=True)
+    def test_observe_emissions_and_the_product_of_frames(self):
+        rng = np.random.default_rng(17)
+        model, fr = _small_model(rng), _rand_frames(rng)
+        x = rng.normal(size=(6, D)) * 4
+        xi = self.variant(tphsmm.observe)(x, fr)
+        chex.assert_shape(xi, (6, P, D))
+        np.testing.assert_allclose(xi, _np_observe(x, fr.A, fr.b), rtol=1e-10, atol=1e-10)
+        ll = self.variant(tphsmm.emission_logpdf)(model.means, model.covs, xi)
+        chex.assert_shape(ll, (6, K))
+        ref = [
+            [
+                sum(reference.gauss_logpdf(xi[t, j], model.means[i, j], model.covs[i, j]) for j in range(P))
+                for i in range(K)
+            ]
+            for t in range(6)
+        ]
+        np.testing.assert_allclose(ll, ref, rtol=1e-10)
+        h = self.variant(tphsmm.in_frames)(model, fr)
+        chex.assert_shape([h.means, h.covs], [(K, D), (K, D, D)])
+        means, covs = _np_in_frames(model, fr.A, fr.b)
+        np.testing.assert_allclose(h.means, means, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(h.covs, covs, rtol=1e-9, atol=1e-12)

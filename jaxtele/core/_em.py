@@ -49,6 +49,7 @@ from typing import Any, NamedTuple, TypeVar
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 
@@ -152,7 +153,7 @@ def _iterate(spec: EMModel, params0, n_iter: int, tol):
     return params, curve, used
 
 
-def fit(spec: EMModel, restarts, n_iter: int, tol=None, *, vmap_single: bool = False) -> EMResult:
+def fit(spec: EMModel, restarts: Any, n_iter: int, tol: float | None = None, *, vmap_single: bool = False) -> EMResult:
     """Run EM from every restart and keep the best (see the module docstring). Call it inside the
     model's jitted core; n_iter is static, tol None or a () float (may be traced). vmap_single:
     also vmap a single restart (R = 1) instead of running it unbatched; the two agree to rounding,
@@ -192,7 +193,15 @@ class FitArgs(NamedTuple):
 
 
 def check_fit_args(
-    data, n_states, n_iter, lengths, n_restarts, reg, *, data_name="data", dims: dict | None = None
+    data: ArrayLike,
+    n_states: int,
+    n_iter: int,
+    lengths: ArrayLike | None,
+    n_restarts: int,
+    reg: float,
+    *,
+    data_name: str = "data",
+    dims: dict | None = None,
 ) -> FitArgs:
     """The checks every EM fit shares; ValueError naming the argument. dims: shared named
     dimensions (filled with N, T, D), e.g. to check frames against the data afterwards."""
@@ -206,7 +215,7 @@ def check_fit_args(
     return FitArgs(x, ln, n_states, n_iter, n_restarts, reg, dims)
 
 
-def as_float(x) -> jax.Array:
+def as_float(x: ArrayLike) -> jax.Array:
     """x as a JAX array of a floating dtype (integers become the default float)."""
     x = jnp.asarray(x)
     if not jnp.issubdtype(x.dtype, jnp.floating):

@@ -17,10 +17,12 @@ import functools
 import math
 import weakref
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 _NUMERIC_KINDS = frozenset("biufc")  # bool, signed and unsigned int, float, complex (np.number or bool)
 
@@ -97,7 +99,7 @@ class Shapes:
         return dims
 
 
-def shape_of(a) -> tuple:
+def shape_of(a: ArrayLike) -> tuple:
     """np.shape(a) without NumPy's dispatch for JAX and NumPy arrays (tracers included)."""
     return a.shape if isinstance(a, (jax.Array, np.ndarray)) else np.shape(a)
 
@@ -123,7 +125,7 @@ def all_finite(a: np.ndarray) -> bool:
 
 def array(
     name: str,
-    x,
+    x: ArrayLike,
     shape: Sequence[int | str | None] | None = None,
     *,
     ndim: int | None = None,
@@ -146,7 +148,7 @@ def array(
     return a
 
 
-def real_dtype(name: str, dtype) -> None:
+def real_dtype(name: str, dtype: Any) -> None:
     """Refuse a dtype that is not bool, integer, float32 or float64 (complex, float16, text,
     objects), naming the argument (the module docstring says why float16 is refused)."""
     dtype = np.dtype(dtype)
@@ -162,13 +164,13 @@ def real_dtype(name: str, dtype) -> None:
 
 def number(
     name: str,
-    v,
+    v: ArrayLike,
     low: float | None = None,
     high: float | None = None,
     *,
     open_low: bool = False,
     open_high: bool = False,
-):
+) -> ArrayLike:
     """Check that the concrete real value(s) ``v`` (a scalar or an array) are finite and within
     [low, high] (``open_low`` / ``open_high``: the bound itself excluded; None: no bound).
     Traced values pass unchecked (jitted code cannot raise). Returns v unchanged."""
@@ -211,7 +213,7 @@ def _show(v) -> str:
     return repr(v) if a.ndim == 0 else f"an array with values {a.min():.4g}..{a.max():.4g}"
 
 
-def index(name: str, i, n: int, what: str = "index"):
+def index(name: str, i: ArrayLike, n: int, what: str = "index") -> ArrayLike:
     """Check that the concrete integer(s) ``i`` lie in 0..n-1 (n >= 1); traced values pass.
     Returns i unchanged."""
     if not is_concrete(i):
@@ -229,13 +231,13 @@ def index(name: str, i, n: int, what: str = "index"):
     return i
 
 
-def positive_int(name: str, n, minimum: int = 1) -> int:
+def positive_int(name: str, n: ArrayLike, minimum: int = 1) -> int:
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or int(n) < minimum:
         raise ValueError(f"{name}: expected an integer >= {minimum}, got {n!r}")
     return int(n)
 
 
-def positive_float(name: str, v, *, strict: bool = True) -> float:
+def positive_float(name: str, v: ArrayLike, *, strict: bool = True) -> float:
     try:
         f = float(v)
     except (TypeError, ValueError):
@@ -250,7 +252,7 @@ def _symmetry_tolerance(c, ct, xp):
     return 1e-8 * xp.maximum(1.0, xp.abs(c).max()) + 1e-5 * xp.abs(ct)
 
 
-def is_symmetric(c):
+def is_symmetric(c: jax.Array) -> jax.Array:
     """() bool: the traced form of ``spd``'s symmetry test, for jitted code (c (..., n, n))."""
     ct = jnp.swapaxes(c, -1, -2)
     return jnp.all(jnp.abs(c - ct) <= _symmetry_tolerance(c, ct, jnp))
@@ -276,7 +278,7 @@ def _has_cholesky(c64: np.ndarray) -> bool:
         return False
 
 
-def spd(name: str, c, tol: float = 0.0) -> np.ndarray:
+def spd(name: str, c: ArrayLike, tol: float = 0.0) -> np.ndarray:
     """Check that ``c (..., D, D)`` holds symmetric positive-definite matrices (eigenvalues > tol)."""
     c64 = _symmetric64(name, c, "D")
     if tol == 0.0 and _has_cholesky(c64):
@@ -287,7 +289,7 @@ def spd(name: str, c, tol: float = 0.0) -> np.ndarray:
     return np.asarray(c)
 
 
-def psd(name: str, c) -> np.ndarray:
+def psd(name: str, c: ArrayLike) -> np.ndarray:
     """Check that ``c (..., n, n)`` holds symmetric positive semi-definite matrices (eigenvalues
     >= -1e-8 max(1, max |c|))."""
     c64 = _symmetric64(name, c, "n")
@@ -299,7 +301,7 @@ def psd(name: str, c) -> np.ndarray:
     return np.asarray(c)
 
 
-def probabilities(name: str, p, axis: int = -1, atol: float = 1e-4) -> np.ndarray:
+def probabilities(name: str, p: ArrayLike, axis: int = -1, atol: float = 1e-4) -> np.ndarray:
     """Check that ``p`` is non-negative and sums to one along ``axis``."""
     p = array(name, p)
     if np.any(p < 0):
@@ -309,7 +311,7 @@ def probabilities(name: str, p, axis: int = -1, atol: float = 1e-4) -> np.ndarra
     return p
 
 
-def lengths(name: str, lengths_, n: int, t_max: int) -> np.ndarray:
+def lengths(name: str, lengths_: ArrayLike | None, n: int, t_max: int) -> np.ndarray:
     """Check per-sequence lengths: integers in 1..t_max, one per sequence; None means all full."""
     if lengths_ is None:
         return np.full((n,), t_max, dtype=np.int32)
@@ -331,7 +333,7 @@ def lengths(name: str, lengths_, n: int, t_max: int) -> np.ndarray:
 _CONCRETE_TYPES = {np.ndarray, float, int, complex, bool, type(None)}
 
 
-def is_concrete(*xs) -> bool:
+def is_concrete(*xs: Any) -> bool:
     """True when no argument is a JAX tracer, i.e. values can be checked on the host.
 
     Public functions that must also run under ``jit`` / ``vmap`` validate only when this holds.
@@ -353,7 +355,7 @@ def is_concrete(*xs) -> bool:
     return True
 
 
-def boundary_jit(fn: Callable | None = None, *, static_argnames: Sequence[str] = ()):
+def boundary_jit(fn: Callable | None = None, *, static_argnames: Sequence[str] = ()) -> Callable:
     """``jax.jit`` for calls from Python, inline for traced calls.
 
     A call whose arguments are all concrete runs the cached jitted ``fn`` (compiled once per
@@ -376,7 +378,7 @@ def boundary_jit(fn: Callable | None = None, *, static_argnames: Sequence[str] =
     return call
 
 
-def length(name: str, n, t_max: int):
+def length(name: str, n: ArrayLike | None, t_max: int) -> ArrayLike | None:
     """A valid-steps count: None (all t_max) or an integer in 1..t_max. Traced values pass (their
     range cannot be seen; jitted code clamps). Returns n unchanged."""
     if n is None or not is_concrete(n):
@@ -392,12 +394,12 @@ def length(name: str, n, t_max: int):
     return n
 
 
-def as_array(a):
+def as_array(a: ArrayLike) -> jax.Array | np.ndarray:
     """a unchanged when it already is a JAX or NumPy array (no copy, no dispatch), else jnp.asarray."""
     return a if isinstance(a, (jax.Array, np.ndarray)) else jnp.asarray(a)
 
 
-def sequence(name: str, x, dim: int, values: bool = True) -> None:
+def sequence(name: str, x: ArrayLike, dim: int, values: bool = True) -> None:
     """One sequence x (T, dim) with T >= 1: shapes always (static), finiteness when concrete
     (and values)."""
     shape = shape_of(x)
@@ -426,7 +428,7 @@ def _is_jax_value(a) -> bool:
     return False
 
 
-def once(check: Callable, tree, *args) -> None:
+def once(check: Callable, tree: Any, *args: Any) -> None:
     """``check(tree, *args)`` unless it already passed on these very JAX arrays (same objects).
 
     A JAX array is immutable, so an array validated once stays valid: a loop that scores one model
@@ -485,17 +487,17 @@ def _finite_of(a, name: str) -> None:
     array(name, a)
 
 
-def spd_once(name: str, c, tol: float = 0.0) -> None:
+def spd_once(name: str, c: ArrayLike, tol: float = 0.0) -> None:
     """``spd(name, c, tol)``, skipped when these very JAX arrays already passed it (see ``once``)."""
     once(_spd_of, c, name, tol)
 
 
-def psd_once(name: str, c) -> None:
+def psd_once(name: str, c: ArrayLike) -> None:
     """``psd(name, c)``, skipped when these very JAX arrays already passed it (see ``once``)."""
     once(_psd_of, c, name)
 
 
-def finite_once(name: str, a) -> None:
+def finite_once(name: str, a: ArrayLike) -> None:
     """``array(name, a)`` (numeric, non-empty, finite), skipped when ``a`` is a JAX array that
     already passed it (see ``once``)."""
     once(_finite_of, a, name)

@@ -33,6 +33,7 @@ import json
 import os
 import shutil
 import uuid
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -68,7 +69,15 @@ def _is_namedtuple(x) -> bool:
     return isinstance(x, tuple) and hasattr(type(x), "_fields")
 
 
-def register(cls: type, *, shapes: dict[str, tuple] | None = None, spd=(), probabilities=(), positive=(), check=None):
+def register(
+    cls: type,
+    *,
+    shapes: dict[str, tuple] | None = None,
+    spd: Sequence[str] = (),
+    probabilities: Sequence[str] = (),
+    positive: Sequence[str] = (),
+    check: Callable | None = None,
+) -> type:
     """Register a NamedTuple model class so that ``save`` / ``load`` accept it; returns ``cls``.
 
     shapes: {field: dims} where each dim is an int, None (anything) or a name that must agree
@@ -164,7 +173,7 @@ def _join(arrays: dict, spec: dict, name: str):
     return kind.cls(**values)
 
 
-def check(model, name: str = "model") -> None:
+def check(model: Any, name: str = "model") -> None:
     """Validate a registered model (recursively): shapes per its spec, finite, SPD covariances,
     distributions and positive fields. Raises ValueError naming the field."""
     kind = _kind(type(model).__name__, type(model).__module__)
@@ -208,7 +217,7 @@ def _has_arrays(spec: dict) -> bool:
     return any("shape" in fs or ("fields" in fs and _has_arrays(fs)) for fs in spec["fields"].values())
 
 
-def save(path, model, metadata: dict | None = None) -> None:
+def save(path: str | os.PathLike, model: Any, metadata: dict | None = None) -> None:
     """Save ``model`` (a registered NamedTuple) and a JSON-serialisable ``metadata`` dict at ``path``.
 
     An existing checkpoint at ``path`` is replaced atomically; any other existing file or
@@ -262,7 +271,7 @@ def save(path, model, metadata: dict | None = None) -> None:
         os.rename(tmp, target)
 
 
-def read_info(path) -> dict:
+def read_info(path: str | os.PathLike) -> dict:
     """The checkpoint's JSON document (kind, field shapes and dtypes, versions, metadata)."""
     target = os.path.abspath(os.fspath(path))
     meta_file = os.path.join(target, _JSON)
@@ -284,7 +293,7 @@ def read_info(path) -> dict:
     return doc
 
 
-def load(path, kind: Any = None) -> tuple[Any, dict]:
+def load(path: str | os.PathLike, kind: Any = None) -> tuple[Any, dict]:
     """Restore ``(model, metadata)`` saved by ``save``; arrays come back as jax arrays of the
     saved dtype (float64 becomes float32 unless jax_enable_x64 is on, as jnp.asarray does).
 

@@ -308,34 +308,62 @@ def _m_step(model, stats, data_tn, reg_abs):
     )
 
 
+def _centred(data, lengths, reg):
+    """(data (N, T, D) centred on the mean of its valid steps, the same (T, N, D), mask (N, T),
+    that mean (D,), the data's covariance (D, D), the absolute regularisation ()). EM runs on the
+    centred data: float32 keeps its resolution for data far from the origin, and the E-step can use
+    the cheaper emission form of _batch_emission."""
+    t_max, d = data.shape[1:]
+    mask = jnp.arange(t_max)[None, :] < lengths[:, None]
+    gmean, gcov, scale = gaussian.data_scale(data.reshape(-1, d), mask.reshape(-1).astype(data.dtype))
+    data = data - gmean
+    return data, jnp.swapaxes(data, 0, 1), mask, gmean, gcov, reg * scale
+
+
+def _fit_centred(spec, key, n_restarts, n_iter, gmean):
+    """EM on centred data from n_restarts starts (``_em.fit``): (model moved back by gmean, curve)."""
+    model, curve, _ = _em.fit(spec, jax.random.split(key, n_restarts), n_iter)
+    return model._replace(means=model.means + gmean), curve
+
+
 @partial(jax.jit, static_argnames=("n_states", "n_iter", "n_restarts", "init"))
-def fit_core(key, data, lengths, reg, *, n_states, n_iter, n_restarts, init="kmeans"):
+def fit_core(
+    key: jax.Array,
+    data: jax.Array,
+    lengths: jax.Array,
+    reg: float,
+    *,
+    n_states: int,
+    n_iter: int,
+    n_restarts: int,
+    init: str = "kmeans",
+) -> tuple[GaussianHMM, jax.Array]:
     """``fit`` without validation, for use under jit / vmap (e.g. one model per class at once).
 
     data: (N, T, D) floating; lengths: (N,) int; reg: () relative regularisation (as in ``fit``).
     Returns (model, loglik_per_iter (n_iter,)).
     """
-    n, t_max, d = data.shape
-    mask = jnp.arange(t_max)[None, :] < lengths[:, None]
-    flat = data.reshape(-1, d)
-    w = mask.reshape(-1).astype(data.dtype)
-    gmean, gcov, scale = gaussian.data_scale(flat, w)
-    reg_abs = reg * scale
-    # EM runs on the data centred on its mean: float32 keeps its resolution for data far from the
-    # origin, and the E-step can use the cheaper emission form of _batch_emission.
-    data = data - gmean
-    data_tn = jnp.swapaxes(data, 0, 1)
+    data, data_tn, mask, gmean, gcov, reg_abs = _centred(data, lengths, reg)
     spec = _em.EMModel(
         init=lambda k: _initial_model(k, data, lengths, mask, n_states, init, reg_abs, gcov),
         e_step=lambda m: _e_step(m, data_tn, lengths),
         m_step=lambda m, stats: _m_step(m, stats, data_tn, reg_abs),
         log_likelihood=lambda m: _total_loglik(m, data_tn, lengths),
     )
-    model, curve, _ = _em.fit(spec, jax.random.split(key, n_restarts), n_iter)
-    return model._replace(means=model.means + gmean), curve
+    return _fit_centred(spec, key, n_restarts, n_iter, gmean)
 
 
-def fit(key, data, n_states, n_iter, lengths=None, *, n_restarts=4, reg=1e-6, init="kmeans"):
+def fit(
+    key: jax.Array,
+    data: ArrayLike,
+    n_states: int,
+    n_iter: int,
+    lengths: ArrayLike | None = None,
+    *,
+    n_restarts: int = 4,
+    reg: float = 1e-6,
+    init: str = "kmeans",
+) -> tuple[GaussianHMM, jax.Array]:
     """Fit a Gaussian HMM (full covariances) by Baum-Welch EM.
 
     key: a jax.random key; data: (N, T, D) demonstrations, padded to a common T; lengths: (N,)
@@ -494,26 +522,41 @@ def _gmm_m_step(model, stats, data_tn, reg_abs):
 
 
 @partial(jax.jit, static_argnames=("n_states", "n_mix", "n_iter", "n_restarts", "init"))
-def fit_gmm_core(key, data, lengths, reg, *, n_states, n_mix, n_iter, n_restarts, init="kmeans"):
+def fit_gmm_core(
+    key: jax.Array,
+    data: jax.Array,
+    lengths: jax.Array,
+    reg: float,
+    *,
+    n_states: int,
+    n_mix: int,
+    n_iter: int,
+    n_restarts: int,
+    init: str = "kmeans",
+) -> tuple[GMMHMM, jax.Array]:
     """``fit_gmm`` without validation (under jit / vmap). Returns (GMMHMM, loglik_per_iter (n_iter,))."""
-    n, t_max, d = data.shape
-    mask = jnp.arange(t_max)[None, :] < lengths[:, None]
-    w = mask.reshape(-1).astype(data.dtype)
-    gmean, gcov, scale = gaussian.data_scale(data.reshape(-1, d), w)
-    reg_abs = reg * scale
-    data = data - gmean
-    data_tn = jnp.swapaxes(data, 0, 1)
+    data, data_tn, mask, gmean, gcov, reg_abs = _centred(data, lengths, reg)
     spec = _em.EMModel(
         init=lambda k: _gmm_initial_model(k, data, lengths, mask, n_states, n_mix, init, reg_abs, gcov),
         e_step=lambda m: _gmm_e_step(m, data_tn, lengths),
         m_step=lambda m, stats: _gmm_m_step(m, stats, data_tn, reg_abs),
         log_likelihood=lambda m: _gmm_total_loglik(m, data_tn, lengths),
     )
-    model, curve, _ = _em.fit(spec, jax.random.split(key, n_restarts), n_iter)
-    return model._replace(means=model.means + gmean), curve
+    return _fit_centred(spec, key, n_restarts, n_iter, gmean)
 
 
-def fit_gmm(key, data, n_states, n_mix, n_iter, lengths=None, *, n_restarts=4, reg=1e-6, init="kmeans"):
+def fit_gmm(
+    key: jax.Array,
+    data: ArrayLike,
+    n_states: int,
+    n_mix: int,
+    n_iter: int,
+    lengths: ArrayLike | None = None,
+    *,
+    n_restarts: int = 4,
+    reg: float = 1e-6,
+    init: str = "kmeans",
+) -> tuple[GMMHMM, jax.Array]:
     """Fit an HMM with n_mix full-covariance Gaussians per state by Baum-Welch EM (Rabiner 1989,
     eqs. 52-54 for the mixture weights, means and covariances). Arguments and returns as ``fit``
     (the initial states as there, each state's mean split into n_mix jittered components, equal

@@ -27,11 +27,12 @@ so EM is monotone up to that (tiny, for durations away from 1 and max_duration) 
 from __future__ import annotations
 
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import _em, _validate, checkpoint, gaussian
 from jaxtele.core import hmm as _hmm
@@ -83,7 +84,7 @@ class GaussianHSMM(NamedTuple):
     dur_std: jax.Array
 
 
-def check_zero_diagonal(model, name: str = "model") -> None:
+def check_zero_diagonal(model: GaussianHSMM, name: str = "model") -> None:
     """Refuse a concrete transition matrix model.trans (K, K) with a non-zero diagonal when K > 1
     (a state is left only when its duration runs out); ValueError naming the field."""
     trans = np.asarray(model.trans)
@@ -109,7 +110,7 @@ checkpoint.register(
 
 
 @partial(boundary_jit, static_argnames=("max_duration",))
-def duration_log_pmf(dur_mean, dur_std, max_duration: int):
+def duration_log_pmf(dur_mean: ArrayLike, dur_std: ArrayLike, max_duration: int) -> jax.Array:
     """log p_j(d) for d = 1..max_duration, N(d; dur_mean_j, dur_std_j^2) renormalised over them.
 
     dur_mean, dur_std: (K,); max_duration: static int. Returns (K, max_duration).
@@ -125,7 +126,7 @@ def _log_emission(model, x):
     return _hmm.log_emission(model, x)  # traced here: hmm checks the shapes only
 
 
-def log_emission(model: GaussianHSMM, x):
+def log_emission(model: GaussianHSMM, x: ArrayLike) -> jax.Array:
     """log N(x_t; means_k, covs_k) at [t, k]. x: (T, D). Returns (T, K)."""
     model, x, _, _ = _prepare(model, x, 1)
     return _log_emission(model, x)
@@ -227,7 +228,7 @@ def _sample(key, model, T, max_duration):
     return states, x
 
 
-def sample(key, model: GaussianHSMM, T: int, max_duration: int):
+def sample(key: jax.Array, model: GaussianHSMM, T: int, max_duration: int) -> tuple[jax.Array, jax.Array]:
     """Draw one sequence of T steps (the last segment is cut at T). T, max_duration: static ints
     >= 1. Returns states (T,) int32 and x (T, D).
     """
@@ -265,7 +266,9 @@ def forward_log_emission(init, trans, dur_log_pmf, log_emission, length=None):
 
 
 @partial(boundary_jit, static_argnames=("max_duration",))
-def m_step_dynamics(stats: HSMMStats, max_duration: int, min_dur_std=1.0):
+def m_step_dynamics(
+    stats: HSMMStats, max_duration: int, min_dur_std: float = 1.0
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """M-step of everything but the emissions, from statistics summed over sequences.
 
     stats: HSMMStats with trans_counts (K, K), dur_counts (K, max_duration), init_counts (K,)
@@ -304,7 +307,9 @@ def m_step_dynamics(stats: HSMMStats, max_duration: int, min_dur_std=1.0):
 
 
 @boundary_jit
-def m_step_emissions(gamma, data, reg, means_old=None, covs_old=None):
+def m_step_emissions(
+    gamma: jax.Array, data: jax.Array, reg: float, means_old: jax.Array = None, covs_old: jax.Array = None
+) -> tuple[jax.Array, jax.Array]:
     """Gaussian emission M-step. gamma: (N, T, K) posteriors (zero on padding); data: (N, T, D);
     reg: () absolute diagonal regularisation. Returns means (K, D), covs (K, D, D); a state with no
     weight keeps means_old / covs_old when given (else N(0, reg I))."""
@@ -332,7 +337,15 @@ def _label_emissions(labels, mask, data, k, reg):
 
 @partial(boundary_jit, static_argnames=("n_states",))
 def init_time_split(
-    data, lengths, n_states: int, key=None, jitter=0.0, *, reg=1e-6, min_dur_std=1.0, leak=_LEAK
+    data: jax.Array,
+    lengths: jax.Array,
+    n_states: int,
+    key: jax.Array | None = None,
+    jitter: float = 0.0,
+    *,
+    reg: float = 1e-6,
+    min_dur_std: float = 1.0,
+    leak: float = _LEAK,
 ) -> GaussianHSMM:
     """Left-to-right initial model by splitting every demonstration into n_states time segments.
 
@@ -374,7 +387,16 @@ def init_time_split(
 
 
 @partial(boundary_jit, static_argnames=("n_states", "n_iter"))
-def init_kmeans(key, data, lengths, n_states: int, *, reg=1e-6, min_dur_std=1.0, n_iter: int = 20) -> GaussianHSMM:
+def init_kmeans(
+    key: jax.Array,
+    data: jax.Array,
+    lengths: jax.Array,
+    n_states: int,
+    *,
+    reg: float = 1e-6,
+    min_dur_std: float = 1.0,
+    n_iter: int = 20,
+) -> GaussianHSMM:
     """Initial model from k-means on all valid frames (jaxtele.core.cluster.kmeans), for tasks whose
     states do not follow the time order.
 
@@ -436,14 +458,27 @@ def _m_step(model, stats, data, max_duration, reg_abs, min_dur_std):
     return GaussianHSMM(init, trans, means, covs, dur_mean, dur_std)
 
 
-def restart_jitters(n_restarts: int, jitter, dtype):
+def restart_jitters(n_restarts: int, jitter: float, dtype: Any) -> jax.Array:
     """(n_restarts,) split-point jitters of the time-split restarts: restart 0 is the plain equal
     split, the others move the split points by up to +-jitter/2 of a segment."""
     return jnp.where(jnp.arange(n_restarts) == 0, 0.0, jitter).astype(dtype)
 
 
 @partial(jax.jit, static_argnames=("n_states", "max_duration", "n_iter", "n_restarts", "init"))
-def fit_core(key, data, lengths, reg, min_dur_std, jitter, *, n_states, max_duration, n_iter, n_restarts, init="time"):
+def fit_core(
+    key: jax.Array,
+    data: jax.Array,
+    lengths: jax.Array,
+    reg: float,
+    min_dur_std: float,
+    jitter: float,
+    *,
+    n_states: int,
+    max_duration: int,
+    n_iter: int,
+    n_restarts: int,
+    init: str = "time",
+) -> tuple[GaussianHSMM, jax.Array]:
     """``fit`` without validation, for use under jit / vmap (e.g. one model per class at once).
 
     data: (N, T, D) floating; lengths: (N,) int; reg: () relative regularisation (as in ``fit``);
@@ -472,19 +507,19 @@ def fit_core(key, data, lengths, reg, min_dur_std, jitter, *, n_states, max_dura
 
 
 def fit(
-    key,
-    data,
-    n_states,
-    max_duration,
-    n_iter,
-    lengths=None,
+    key: jax.Array,
+    data: ArrayLike,
+    n_states: int,
+    max_duration: int,
+    n_iter: int,
+    lengths: ArrayLike | None = None,
     *,
-    n_restarts=4,
-    reg=1e-6,
-    min_dur_std=1.0,
-    jitter=0.8,
-    init="time",
-):
+    n_restarts: int = 4,
+    reg: float = 1e-6,
+    min_dur_std: float = 1.0,
+    jitter: float = 0.8,
+    init: str = "time",
+) -> tuple[GaussianHSMM, jax.Array]:
     """Fit a Gaussian HSMM (full covariances, Gaussian durations) by explicit-duration EM.
 
     key: a jax.random key; data: (N, T, D) demonstrations padded to a common T; lengths: (N,) valid

@@ -20,8 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import cho_solve
+from jax.typing import ArrayLike
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core._validate import boundary_jit
 from jaxtele.kernels import riccati as _kr
 
@@ -55,21 +56,21 @@ class Tracking(NamedTuple):
 
 
 def _check_system(A, B, dims):
-    V.check_shape("A", V.shape_of(A), ("n", "n"), dims=dims)
-    V.check_shape("B", V.shape_of(B), ("n", "m"), dims=dims)
-    V.finite_once("A", A)
-    V.finite_once("B", B)
+    _validate.check_shape("A", _validate.shape_of(A), ("n", "n"), dims=dims)
+    _validate.check_shape("B", _validate.shape_of(B), ("n", "m"), dims=dims)
+    _validate.finite_once("A", A)
+    _validate.finite_once("B", B)
 
 
 def _check_weights(Q, R, dims, horizon=None, q_name="Q"):
-    q_shape = V.shape_of(Q)
+    q_shape = _validate.shape_of(Q)
     if horizon is not None and len(q_shape) == 3:
-        V.check_shape(q_name, q_shape, (horizon, "n", "n"), dims=dims)
+        _validate.check_shape(q_name, q_shape, (horizon, "n", "n"), dims=dims)
     else:
-        V.check_shape(q_name, q_shape, ("n", "n"), dims=dims)
-    V.check_shape("R", V.shape_of(R), ("m", "m"), dims=dims)
-    V.psd_once(q_name, Q)
-    V.spd_once("R", R)
+        _validate.check_shape(q_name, q_shape, ("n", "n"), dims=dims)
+    _validate.check_shape("R", _validate.shape_of(R), ("m", "m"), dims=dims)
+    _validate.psd_once(q_name, Q)
+    _validate.spd_once("R", R)
 
 
 def _floats(*xs):
@@ -98,7 +99,9 @@ def _riccati(A, B, Q, R, Qf, horizon, parallel):
     return K, P
 
 
-def riccati(A, B, Q, R, Qf, horizon, parallel=False):
+def riccati(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, Qf: ArrayLike, horizon: int, parallel: bool = False
+) -> tuple[jax.Array, jax.Array]:
     """Finite-horizon discrete-time LQR by the backward Riccati recursion.
 
     Minimises sum_{t=0}^{horizon-1} (x_t' Q_t x_t + u_t' R u_t) + x_H' Qf x_H subject to
@@ -110,14 +113,14 @@ def riccati(A, B, Q, R, Qf, horizon, parallel=False):
     parallel-in-time associative scan (O(log horizon) depth, more total work: see
     ``jaxtele.kernels.riccati.lq_backward_parallel``). Returns K (horizon, m, n), P (horizon+1, n, n).
     """
-    horizon = V.positive_int("horizon", horizon)
-    if V.is_concrete(A, B, Q, R, Qf):
+    horizon = _validate.positive_int("horizon", horizon)
+    if _validate.is_concrete(A, B, Q, R, Qf):
         dims = {}
         _check_system(A, B, dims)
         _check_weights(Q, R, dims, horizon)
-        V.check_shape("Qf", V.shape_of(Qf), ("n", "n"), dims=dims)
-        V.psd_once("Qf", Qf)
-    return _riccati(*map(V.as_array, (A, B, Q, R, Qf)), horizon, bool(parallel))
+        _validate.check_shape("Qf", _validate.shape_of(Qf), ("n", "n"), dims=dims)
+        _validate.psd_once("Qf", Qf)
+    return _riccati(*map(_validate.as_array, (A, B, Q, R, Qf)), horizon, bool(parallel))
 
 
 def _check_stabilisable(system):
@@ -145,7 +148,7 @@ def _dare(A, B, Q, R, n_iter):
     return _kr.dare_doubling(A, B, Q, R, n_iter)
 
 
-def dare(A, B, Q, R, n_iter=40):
+def dare(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, n_iter: int = 40) -> jax.Array:
     """Stabilising solution of the discrete algebraic Riccati equation (infinite-horizon LQR).
 
     P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA; the optimal control is u = -(R + B'PB)^-1 B'PA x.
@@ -155,15 +158,15 @@ def dare(A, B, Q, R, n_iter=40):
     theorem. Returns P (n, n). Concrete arguments are checked: a pair (A, B) that is not
     stabilisable (PBH test) and a non-finite result raise ValueError.
     """
-    n_iter = V.positive_int("n_iter", n_iter)
-    concrete = V.is_concrete(A, B, Q, R)
+    n_iter = _validate.positive_int("n_iter", n_iter)
+    concrete = _validate.is_concrete(A, B, Q, R)
     if concrete:
         dims = {}
         _check_system(A, B, dims)
         _check_weights(Q, R, dims)
-        V.once(_check_stabilisable, (A, B))
-    P = _dare(*map(V.as_array, (A, B, Q, R)), n_iter)
-    if concrete and not V.all_finite(np.asarray(P)):
+        _validate.once(_check_stabilisable, (A, B))
+    P = _dare(*map(_validate.as_array, (A, B, Q, R)), n_iter)
+    if concrete and not _validate.all_finite(np.asarray(P)):
         raise ValueError(
             f"n_iter: the doubling iteration did not converge to a finite solution in "
             f"{n_iter} steps (is (A, Q^1/2) detectable and the problem well scaled?)"
@@ -188,7 +191,7 @@ def _integrator(dim, order, dt):
     return jnp.kron(a1, eye), jnp.kron(b1, eye)
 
 
-def integrator(dim, order, dt):
+def integrator(dim: int, order: int, dt: float) -> tuple[jax.Array, jax.Array]:
     """Exactly discretised (zero-order hold) integrator chain in ``dim`` dimensions.
 
     State x = [pos, vel, acc][:order], each block (dim,), so n = order * dim; the control (dim,) is
@@ -196,12 +199,12 @@ def integrator(dim, order, dt):
     dim, order: static ints (order in 1..3); dt: () step (may be traced).
     Returns A (n, n), B (n, dim): A = exp(A_c dt), B = int_0^dt exp(A_c s) ds B_c.
     """
-    dim = V.positive_int("dim", dim)
-    order = V.positive_int("order", order)
+    dim = _validate.positive_int("dim", dim)
+    order = _validate.positive_int("order", order)
     if order > 3:
         raise ValueError(f"order: expected 1, 2 or 3 (velocity, acceleration or jerk control), got {order}")
-    if V.is_concrete(dt):
-        V.positive_float("dt", dt)
+    if _validate.is_concrete(dt):
+        _validate.positive_float("dt", dt)
     return _integrator(dim, order, jnp.asarray(dt, dtype=jnp.result_type(dt, float)))
 
 
@@ -221,7 +224,9 @@ def _track(A, B, x_ref, Q, R, x0, parallel=False):
     return Tracking(K, k, states, controls, P, p, cost)
 
 
-def track(A, B, x_ref, Q, R, x0, parallel=False):
+def track(
+    A: ArrayLike, B: ArrayLike, x_ref: ArrayLike, Q: ArrayLike, R: ArrayLike, x0: ArrayLike, parallel: bool = False
+) -> Tracking:
     """Finite-horizon LQ tracking of a time-varying reference by the affine Riccati recursion.
 
     Minimises, over u_0..u_{T-1} with x_{t+1} = A x_t + B u_t from the given x_0,
@@ -236,13 +241,13 @@ def track(A, B, x_ref, Q, R, x0, parallel=False):
     associative scans (O(log T) depth; see ``riccati``). Returns ``Tracking`` (gains (T, m, n), feedforward (T, m),
     states (T+1, n), controls (T, m), P (T+1, n, n), p (T+1, n), cost ()).
     """
-    if V.is_concrete(A, B, x_ref, Q, R, x0):
+    if _validate.is_concrete(A, B, x_ref, Q, R, x0):
         dims = {}
         _check_system(A, B, dims)
-        V.array("x_ref", x_ref, (None, "n"), dims=dims)
+        _validate.array("x_ref", x_ref, (None, "n"), dims=dims)
         _check_weights(Q, R, dims, np.shape(x_ref)[0])
-        V.array("x0", x0, ("n",), dims=dims)
-    return _track(*map(V.as_array, (A, B, x_ref, Q, R, x0)), bool(parallel))
+        _validate.array("x0", x0, ("n",), dims=dims)
+    return _track(*map(_validate.as_array, (A, B, x_ref, Q, R, x0)), bool(parallel))
 
 
 @partial(jax.jit, static_argnums=(4, 7))
@@ -261,7 +266,16 @@ def _track_gaussian(means, covs, x0, dt, order, control_cost, reg, parallel):
     return _track(A, B, x_ref, Q, R, x0, parallel)
 
 
-def track_gaussian(means, covs, x0, dt, order=2, control_cost=1e-3, reg=1e-6, parallel=False):
+def track_gaussian(
+    means: ArrayLike,
+    covs: ArrayLike,
+    x0: ArrayLike,
+    dt: float,
+    order: int = 2,
+    control_cost: float = 1e-3,
+    reg: float = 1e-6,
+    parallel: bool = False,
+) -> Tracking:
     """Track a stepwise Gaussian reference N(means[t], covs[t]) with an integrator (paper 000 eq 14).
 
     The integrator of ``integrator(D, order, dt)`` (control = the order-th derivative) tracks the
@@ -276,27 +290,27 @@ def track_gaussian(means, covs, x0, dt, order=2, control_cost=1e-3, reg=1e-6, pa
     parallel: static, as in ``track``.
     Returns ``Tracking`` with n = order * D, m = D.
     """
-    order = V.positive_int("order", order)
+    order = _validate.positive_int("order", order)
     if order > 3:
         raise ValueError(f"order: expected 1, 2 or 3 (velocity, acceleration or jerk control), got {order}")
-    if V.is_concrete(means, covs, x0, dt, control_cost, reg):
+    if _validate.is_concrete(means, covs, x0, dt, control_cost, reg):
         dims = {}
-        V.array("means", means, ("T", "D"), dims=dims)
-        V.check_shape("covs", V.shape_of(covs), ("T", "D", "D"), dims=dims)
-        V.array("x0", x0, (order * dims["D"],))
-        V.positive_float("dt", dt)
-        V.once(_check_reference_covs, covs, V.positive_float("reg", reg, strict=False))
+        _validate.array("means", means, ("T", "D"), dims=dims)
+        _validate.check_shape("covs", _validate.shape_of(covs), ("T", "D", "D"), dims=dims)
+        _validate.array("x0", x0, (order * dims["D"],))
+        _validate.positive_float("dt", dt)
+        _validate.once(_check_reference_covs, covs, _validate.positive_float("reg", reg, strict=False))
         if np.ndim(control_cost) == 0:
-            V.positive_float("control_cost", control_cost)
+            _validate.positive_float("control_cost", control_cost)
         else:
-            V.check_shape("control_cost", V.shape_of(control_cost), (dims["D"], dims["D"]))
-            V.spd_once("control_cost", control_cost)
+            _validate.check_shape("control_cost", _validate.shape_of(control_cost), (dims["D"], dims["D"]))
+            _validate.spd_once("control_cost", control_cost)
     return _track_gaussian(
-        *map(V.as_array, (means, covs, x0)), dt, order, V.as_array(control_cost), reg, bool(parallel)
+        *map(_validate.as_array, (means, covs, x0)), dt, order, _validate.as_array(control_cost), reg, bool(parallel)
     )
 
 
 def _check_reference_covs(covs, reg):
     """covs (T, D, D) finite and covs + reg I positive-definite."""
-    c = V.array("covs", covs)
-    V.spd("covs", np.asarray(c, dtype=np.float64) + reg * np.eye(c.shape[-1]))
+    c = _validate.array("covs", covs)
+    _validate.spd("covs", np.asarray(c, dtype=np.float64) + reg * np.eye(c.shape[-1]))

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from functools import partial
 from typing import NamedTuple
 
@@ -49,9 +50,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax.scipy.linalg import solve_triangular
+from jax.typing import ArrayLike
 
-from jaxtele.core import _em, checkpoint, gaussian
-from jaxtele.core import _validate as V
+from jaxtele.core import _em, _validate, checkpoint, gaussian
 from jaxtele.core.cluster import kmeans
 from jaxtele.core.numerics import floored_log, safe_norm
 
@@ -130,17 +131,17 @@ class Manifold:
     def tangent_slices(self) -> tuple[slice, ...]:
         return _slices(self.tangent_dims)
 
-    def point_index(self, parts) -> np.ndarray:
+    def point_index(self, parts: Sequence[int]) -> np.ndarray:
         """Static indices into a point of the given parts (in the given order)."""
         s = self.point_slices()
         return np.concatenate([np.arange(s[i].start, s[i].stop) for i in parts]).astype(np.int32)
 
-    def tangent_index(self, parts) -> np.ndarray:
+    def tangent_index(self, parts: Sequence[int]) -> np.ndarray:
         """Static indices into a tangent vector of the given parts (in the given order)."""
         s = self.tangent_slices()
         return np.concatenate([np.arange(s[i].start, s[i].stop) for i in parts]).astype(np.int32)
 
-    def sub(self, parts) -> Manifold:
+    def sub(self, parts: Sequence[int]) -> Manifold:
         """The product of the given parts (in that order)."""
         return Manifold(tuple(self.parts[i] for i in parts))
 
@@ -169,15 +170,15 @@ def euclidean(d: int) -> Manifold:
 # ----------------------------------------------------------------------------- quaternions
 
 
-def quat_mul(a, b):
+def quat_mul(a: ArrayLike, b: ArrayLike) -> jax.Array:
     """Hamilton product a b of quaternions [w, x, y, z]. a, b: (..., 4) -> (..., 4) (shapes
     broadcast; concrete values must be finite: ValueError naming the argument)."""
     for name, q in (("a", a), ("b", b)):
-        shape = V.shape_of(q)
+        shape = _validate.shape_of(q)
         if not shape or shape[-1] != 4:
             raise ValueError(f"{name}: expected quaternions of shape (..., 4), got {shape}")
-        if V.is_concrete(q):
-            V.array(name, q)
+        if _validate.is_concrete(q):
+            _validate.array(name, q)
     aw, ax, ay, az = jnp.moveaxis(a, -1, 0)
     bw, bx, by, bz = jnp.moveaxis(b, -1, 0)
     return jnp.stack(
@@ -191,7 +192,7 @@ def quat_mul(a, b):
     )
 
 
-def quat_conj(q):
+def quat_conj(q: jax.Array) -> jax.Array:
     """Conjugate [w, -x, -y, -z] (the inverse of a unit quaternion). q: (..., 4)."""
     return q * jnp.asarray([1.0, -1.0, -1.0, -1.0], q.dtype)
 
@@ -360,9 +361,9 @@ def _is_manifold(M):
 
 def _points(M, name, x, lead=()):
     """Validate points (*lead, P) and normalise their quaternion parts; returns a jnp array."""
-    if not V.is_concrete(x):
+    if not _validate.is_concrete(x):
         return jnp.asarray(x)
-    a = V.array(name, x, tuple(lead) + (M.point_dim,))
+    a = _validate.array(name, x, tuple(lead) + (M.point_dim,))
     if isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating):
         dtype = x.dtype
     else:
@@ -384,18 +385,18 @@ def _points(M, name, x, lead=()):
 
 
 def _tangent(M, name, u, lead=()):
-    if not V.is_concrete(u):
+    if not _validate.is_concrete(u):
         return jnp.asarray(u)
-    a = jnp.asarray(V.array(name, u, tuple(lead) + (M.tangent_dim,)))
+    a = jnp.asarray(_validate.array(name, u, tuple(lead) + (M.tangent_dim,)))
     return a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(jnp.result_type(float))
 
 
 def _covs(M, name, c, lead=(), dims=None):
-    if not V.is_concrete(c):
+    if not _validate.is_concrete(c):
         return jnp.asarray(c)
     d = M.tangent_dim
-    V.array(name, c, tuple(lead) + (d, d), dims=dims)
-    a = jnp.asarray(V.spd(name, c))
+    _validate.array(name, c, tuple(lead) + (d, d), dims=dims)
+    a = jnp.asarray(_validate.spd(name, c))
     return a if jnp.issubdtype(a.dtype, jnp.floating) else a.astype(jnp.result_type(float))
 
 
@@ -445,27 +446,27 @@ def _distance_jit(M, a, b):
     return _distance(M, _normalize(M, a), _normalize(M, b))
 
 
-def normalize(M: Manifold, x):
+def normalize(M: Manifold, x: ArrayLike) -> jax.Array:
     """x (..., P) with its quaternion parts scaled to unit norm (a zero quaternion stays zero)."""
     _is_manifold(M)
     return _normalize(M, jnp.asarray(x))
 
 
-def exp(M: Manifold, base, u):
+def exp(M: Manifold, base: ArrayLike, u: ArrayLike) -> jax.Array:
     """Exp_base(u): base (P,), u (D,) -> (P,). S3 parts: base Exp_e(u)."""
     _is_manifold(M)
     base, u = _common(_points(M, "base", base), _tangent(M, "u", u))
     return _exp_jit(M, base, u)
 
 
-def log(M: Manifold, base, x):
+def log(M: Manifold, base: ArrayLike, x: ArrayLike) -> jax.Array:
     """Log_base(x): base (P,), x (P,) -> (D,). S3 parts use the representative of +-x nearest base."""
     _is_manifold(M)
     base, x = _common(_points(M, "base", base), _points(M, "x", x))
     return _log_jit(M, base, x)
 
 
-def distance(M: Manifold, a, b):
+def distance(M: Manifold, a: ArrayLike, b: ArrayLike) -> jax.Array:
     """Geodesic distance |Log_a(b)|: a, b (P,) -> (). For S3 parts in [0, pi/2] (half the rotation
     angle between the two rotations)."""
     _is_manifold(M)
@@ -473,14 +474,14 @@ def distance(M: Manifold, a, b):
     return _distance_jit(M, a, b)
 
 
-def transport(M: Manifold, a, b, v):
+def transport(M: Manifold, a: ArrayLike, b: ArrayLike, v: ArrayLike) -> jax.Array:
     """Parallel transport of v (D,) from T_a to T_b along the minimising geodesic: (D,)."""
     _is_manifold(M)
     a, b, v = _common(_points(M, "a", a), _points(M, "b", b), _tangent(M, "v", v))
     return _transport_jit(M, a, b, v)
 
 
-def transport_matrix(M: Manifold, a, b):
+def transport_matrix(M: Manifold, a: ArrayLike, b: ArrayLike) -> jax.Array:
     """The (D, D) orthogonal matrix A of ``transport(M, a, b, .)``; a covariance moves as A S A^T
     (paper 002 eq 7 with Sigma = L L^T)."""
     _is_manifold(M)
@@ -508,7 +509,7 @@ def _logpdf_jit(M, x, mean, cov):
     return _logpdf(M, _normalize(M, x), _normalize(M, mean), cov)
 
 
-def logpdf(M: Manifold, x, mean, cov):
+def logpdf(M: Manifold, x: ArrayLike, mean: ArrayLike, cov: ArrayLike) -> jax.Array:
     """log N_M(x; mean, cov) of eq 1: log N(Log_mean(x); 0, cov). x, mean: (P,), cov: (D, D) -> ()."""
     _is_manifold(M)
     x, mean, cov = _common(_points(M, "x", x), _points(M, "mean", mean), _covs(M, "cov", cov))
@@ -593,7 +594,16 @@ def _mean_jit(M, x, w, init, reg, tol, max_iter):
     return _mean_core(M, x, w, _normalize(M, init), reg, tol, max_iter)
 
 
-def mean(M: Manifold, x, weights=None, *, init=None, reg=0.0, tol=None, max_iter=50):
+def mean(
+    M: Manifold,
+    x: ArrayLike,
+    weights: ArrayLike | None = None,
+    *,
+    init: ArrayLike | None = None,
+    reg: float = 0.0,
+    tol: float = None,
+    max_iter: int = 50,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Maximum-likelihood Riemannian Gaussian of weighted points (Karcher mean by Gauss-Newton, eq 2
     with the MLE row of Table I).
 
@@ -606,17 +616,17 @@ def mean(M: Manifold, x, weights=None, *, init=None, reg=0.0, tol=None, max_iter
     x = _points(M, "x", x, ("N",))
     n = x.shape[0]
     w = jnp.ones((n,), x.dtype) if weights is None else weights
-    if V.is_concrete(w):
-        wa = V.array("weights", w, (n,))
+    if _validate.is_concrete(w):
+        wa = _validate.array("weights", w, (n,))
         if np.any(wa < 0) or not np.any(wa > 0):
             raise ValueError("weights: expected non-negative weights, not all zero")
     w = jnp.asarray(w)
     if init is None:
         init = x[jnp.argmax(w)]
     init = _points(M, "init", init)
-    max_iter = V.positive_int("max_iter", max_iter)
-    if V.is_concrete(reg):
-        V.positive_float("reg", reg, strict=False)
+    max_iter = _validate.positive_int("max_iter", max_iter)
+    if _validate.is_concrete(reg):
+        _validate.positive_float("reg", reg, strict=False)
     x, w, init, reg = _common(x, w, init, reg)
     tol = _default_tol(x.dtype) if tol is None else tol
     return _mean_jit(M, x, w, init, reg, jnp.asarray(tol, x.dtype), max_iter)
@@ -652,7 +662,15 @@ def _product_jit(M, means, covs, init, tol, max_iter):
     return _product_core(M, means, covs, _normalize(M, init), tol, max_iter)
 
 
-def product(M: Manifold, means, covs, *, init=None, tol=None, max_iter=50):
+def product(
+    M: Manifold,
+    means: ArrayLike,
+    covs: ArrayLike,
+    *,
+    init: ArrayLike | None = None,
+    tol: float = None,
+    max_iter: int = 50,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Product of P Riemannian Gaussians (Table I, product row), renormalised to one Gaussian.
 
     means: (P, Pt) points, covs: (P, D, D), each in the tangent space of its own mean; init: start
@@ -665,7 +683,7 @@ def product(M: Manifold, means, covs, *, init=None, tol=None, max_iter=50):
     means = _points(M, "means", means, ("P",))
     covs = _covs(M, "covs", covs, (means.shape[0],), dims)
     init = means[0] if init is None else _points(M, "init", init)
-    max_iter = V.positive_int("max_iter", max_iter)
+    max_iter = _validate.positive_int("max_iter", max_iter)
     means, covs, init = _common(means, covs, init)
     tol = _default_tol(means.dtype) if tol is None else tol
     return _product_jit(M, means, covs, init, jnp.asarray(tol, means.dtype), max_iter)
@@ -709,7 +727,17 @@ def _condition_jit(M, mean, cov, x_in, in_parts, out_parts, tol, max_iter):
     )
 
 
-def condition(M: Manifold, mean, cov, x_in, in_parts, out_parts, *, tol=None, max_iter=50):
+def condition(
+    M: Manifold,
+    mean: ArrayLike,
+    cov: ArrayLike,
+    x_in: ArrayLike,
+    in_parts: Sequence[int],
+    out_parts: Sequence[int],
+    *,
+    tol: float = None,
+    max_iter: int = 50,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The conditional N_M(out | in = x_in) of a joint Riemannian Gaussian (Table I, condition row).
 
     mean: (P,), cov: (D, D) in T_mean; in_parts / out_parts: static tuples of part indices of M
@@ -724,7 +752,7 @@ def condition(M: Manifold, mean, cov, x_in, in_parts, out_parts, *, tol=None, ma
     mean = _points(M, "mean", mean)
     cov = _covs(M, "cov", cov)
     x_in = _points(M.sub(in_parts), "x_in", x_in)
-    max_iter = V.positive_int("max_iter", max_iter)
+    max_iter = _validate.positive_int("max_iter", max_iter)
     mean, cov, x_in = _common(mean, cov, x_in)
     tol = _default_tol(mean.dtype) if tol is None else tol
     return _condition_jit(M, mean, cov, x_in, in_parts, out_parts, jnp.asarray(tol, mean.dtype), max_iter)
@@ -773,7 +801,19 @@ def _gmr_jit(M, weights, means, covs, x_in, in_parts, out_parts, tol, max_iter, 
     )
 
 
-def gmr(M: Manifold, weights, means, covs, x_in, in_parts, out_parts, *, tol=None, max_iter=50, spread=True):
+def gmr(
+    M: Manifold,
+    weights: ArrayLike,
+    means: ArrayLike,
+    covs: ArrayLike,
+    x_in: ArrayLike,
+    in_parts: Sequence[int],
+    out_parts: Sequence[int],
+    *,
+    tol: float = None,
+    max_iter: int = 50,
+    spread: bool = True,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Gaussian mixture regression on the manifold (paper 002 eq 4-7).
 
     weights: (K,) priors; means: (K, P); covs: (K, D, D), each in T_{means[k]}; x_in: a point of
@@ -792,11 +832,11 @@ def gmr(M: Manifold, weights, means, covs, x_in, in_parts, out_parts, *, tol=Non
     means = _points(M, "means", means, ("K",))
     k = means.shape[0]
     covs = _covs(M, "covs", covs, (k,), dims)
-    if V.is_concrete(weights):
-        V.array("weights", weights, (k,))
-        V.probabilities("weights", weights)
+    if _validate.is_concrete(weights):
+        _validate.array("weights", weights, (k,))
+        _validate.probabilities("weights", weights)
     x_in = _points(M.sub(in_parts), "x_in", x_in)
-    max_iter = V.positive_int("max_iter", max_iter)
+    max_iter = _validate.positive_int("max_iter", max_iter)
     weights, means, covs, x_in = _common(weights, means, covs, x_in)
     tol = _default_tol(means.dtype) if tol is None else tol
     return _gmr_jit(
@@ -855,13 +895,13 @@ def _check_gmm(M, gmm, name="gmm"):
     means = _points(M, f"{name}.means", gmm.means, ("K",))
     k = means.shape[0]
     covs = _covs(M, f"{name}.covs", gmm.covs, (k,))
-    if V.is_concrete(gmm.weights):
-        V.array(f"{name}.weights", gmm.weights, (k,))
-        V.probabilities(f"{name}.weights", gmm.weights)
+    if _validate.is_concrete(gmm.weights):
+        _validate.array(f"{name}.weights", gmm.weights, (k,))
+        _validate.probabilities(f"{name}.weights", gmm.weights)
     return GMM(*_common(gmm.weights, means, covs))
 
 
-def gmm_log_likelihood(M: Manifold, gmm: GMM, x):
+def gmm_log_likelihood(M: Manifold, gmm: GMM, x: ArrayLike) -> jax.Array:
     """sum_n log sum_k pi_k N_M(x_n; mu_k, Sigma_k). x: (N, P). Returns ()."""
     _is_manifold(M)
     gmm = _check_gmm(M, gmm)
@@ -889,7 +929,9 @@ def _em_step_jit(M, gmm, x, reg, tol, max_iter):
     return new, jnp.sum(lse)
 
 
-def gmm_em_step(M: Manifold, gmm: GMM, x, reg=0.0, *, tol=None, max_iter=50):
+def gmm_em_step(
+    M: Manifold, gmm: GMM, x: ArrayLike, reg: float = 0.0, *, tol: float = None, max_iter: int = 50
+) -> tuple[GMM, jax.Array]:
     """One EM iteration (E-step, then the M-step of ``fit_gmm``), as ``fit_gmm`` runs it.
 
     gmm: the current GMM; x: (N, P); reg: () >= 0 absolute, added to every covariance diagonal;
@@ -897,9 +939,9 @@ def gmm_em_step(M: Manifold, gmm: GMM, x, reg=0.0, *, tol=None, max_iter=50):
     _is_manifold(M)
     gmm = _check_gmm(M, gmm)
     x = _points(M, "x", x, ("N",)).astype(gmm.means.dtype)
-    if V.is_concrete(reg):
-        V.positive_float("reg", reg, strict=False)
-    max_iter = V.positive_int("max_iter", max_iter)
+    if _validate.is_concrete(reg):
+        _validate.positive_float("reg", reg, strict=False)
+    max_iter = _validate.positive_int("max_iter", max_iter)
     tol = _default_tol(x.dtype) if tol is None else tol
     return _em_step_jit(M, gmm, x, jnp.asarray(reg, x.dtype), jnp.asarray(tol, x.dtype), max_iter)
 
@@ -937,8 +979,18 @@ def _fit_core(key, x, reg, em_tol, tol, *, M, n_components, n_iter, n_restarts, 
 
 
 def fit_gmm(
-    key, M: Manifold, x, n_components, n_iter=100, *, n_restarts=4, reg=1e-6, em_tol=1e-6, tol=None, max_iter=50
-):
+    key: jax.Array,
+    M: Manifold,
+    x: ArrayLike,
+    n_components: int,
+    n_iter: int = 100,
+    *,
+    n_restarts: int = 4,
+    reg: float = 1e-6,
+    em_tol: float | None = 1e-6,
+    tol: float = None,
+    max_iter: int = 50,
+) -> tuple[GMM, jax.Array, jax.Array]:
     """Fit a Riemannian GMM (eq 3) by EM: E-step responsibilities from eq 1, M-step a weighted MLE
     per component (Table I) started from its previous mean.
 
@@ -956,15 +1008,15 @@ def fit_gmm(
     """
     _is_manifold(M)
     x = _points(M, "x", x, ("N",))
-    n_components = V.positive_int("n_components", n_components)
-    n_iter = V.positive_int("n_iter", n_iter)
-    n_restarts = V.positive_int("n_restarts", n_restarts)
-    max_iter = V.positive_int("max_iter", max_iter)
-    reg = V.positive_float("reg", reg)
-    em_tol = V.positive_float("em_tol", em_tol, strict=False)
+    n_components = _validate.positive_int("n_components", n_components)
+    n_iter = _validate.positive_int("n_iter", n_iter)
+    n_restarts = _validate.positive_int("n_restarts", n_restarts)
+    max_iter = _validate.positive_int("max_iter", max_iter)
+    reg = _validate.positive_float("reg", reg)
+    em_tol = _validate.positive_float("em_tol", em_tol, strict=False)
     if x.shape[0] < n_components:
         raise ValueError(f"x: expected at least n_components = {n_components} points, got {x.shape[0]}")
-    tol = _default_tol(x.dtype) if tol is None else V.positive_float("tol", tol, strict=False)
+    tol = _default_tol(x.dtype) if tol is None else _validate.positive_float("tol", tol, strict=False)
     return _fit_core(
         key,
         x,

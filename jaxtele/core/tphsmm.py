@@ -45,15 +45,15 @@ from __future__ import annotations
 
 import math
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.scipy.linalg import solve_triangular
+from jax.typing import ArrayLike
 
-from jaxtele.core import _em, checkpoint, gaussian, hsmm, lqr
-from jaxtele.core import _validate as V
+from jaxtele.core import _em, _validate, checkpoint, gaussian, hsmm, lqr
 from jaxtele.core._validate import boundary_jit
 from jaxtele.core.numerics import floored_log
 
@@ -149,7 +149,7 @@ class Reproduction(NamedTuple):
 
 
 @boundary_jit
-def observe(x, frames):
+def observe(x: ArrayLike, frames: Frames) -> jax.Array:
     """Paper 000 eq 7: the trajectory seen from every frame, xi[t, j] = A_j^-1 (x_t - b_j).
 
     x: (T, D) in the base frame; frames: Frames(A (P, D, D), b (P, D)). Returns (T, P, D).
@@ -163,7 +163,7 @@ def observe(x, frames):
 
 
 @boundary_jit
-def emission_logpdf(means, covs, xi):
+def emission_logpdf(means: ArrayLike, covs: ArrayLike, xi: ArrayLike) -> jax.Array:
     """log prod_j N(xi[:, j]; means[i, j], covs[i, j]) for every step and state.
 
     means: (K, P, D), covs: (K, P, D, D), xi: (T, P, D) from ``observe``. Returns (T, K).
@@ -182,8 +182,8 @@ def emission_logpdf(means, covs, xi):
 def _check_frames(frames, name):
     """Concrete frames: finite A (P, D, D), b (P, D), each A invertible (eq 7 solves by it)."""
     dims: dict[str, int] = {}
-    A = V.array(f"{name}.A", frames.A, (None, "D", "D"), dims=dims)
-    V.array(f"{name}.b", frames.b, (A.shape[0], "D"), dims=dims)
+    A = _validate.array(f"{name}.A", frames.A, (None, "D", "D"), dims=dims)
+    _validate.array(f"{name}.b", frames.b, (A.shape[0], "D"), dims=dims)
     check_invertible(f"{name}.A", A)
 
 
@@ -191,18 +191,18 @@ def _check_planning(model, frames, name="frames"):
     """The checks of a plan's concrete inputs (model and one set of frames), once per JAX array
     object; returns frames as ``Frames``."""
     frames = _as_frames(frames, name)
-    if V.is_concrete(model, frames):
-        V.once(check_model, model, "model")
-        V.once(_check_frames, frames, name)
-        P, D = V.shape_of(model.means)[1:]
-        if V.shape_of(frames.b) != (P, D):
+    if _validate.is_concrete(model, frames):
+        _validate.once(check_model, model, "model")
+        _validate.once(_check_frames, frames, name)
+        P, D = _validate.shape_of(model.means)[1:]
+        if _validate.shape_of(frames.b) != (P, D):
             raise ValueError(
-                f"{name}.b: expected shape ({P}, {D}), one origin per frame of the model, got {V.shape_of(frames.b)}"
+                f"{name}.b: expected shape ({P}, {D}), one origin per frame of the model, got {_validate.shape_of(frames.b)}"
             )
     return frames
 
 
-def in_frames(model, frames, n_in=None):
+def in_frames(model: TPHSMM, frames: Frames, n_in: int | None = None) -> hsmm.GaussianHSMM:
     """The model moved to new frames (eq 8) and fused by the product of Gaussians (eq 10-11).
 
     model: TPHSMM; frames: Frames(A (P, D, D), b (P, D)), one set. Returns a
@@ -223,7 +223,7 @@ def in_frames(model, frames, n_in=None):
     """
     frames = _check_planning(model, frames)
     if n_in is not None:
-        n_in = V.positive_int("n_in", n_in)
+        n_in = _validate.positive_int("n_in", n_in)
     return _in_frames(model, frames, n_in=n_in)
 
 
@@ -249,7 +249,7 @@ def _paper_factors(moved_means, moved_covs, n_in):
     return means, covs
 
 
-def paper_frames(frames):
+def paper_frames(frames: Frames) -> Frames:
     """Frames in the paper's layout (eq 6): A'_j = blockdiag(I, A_j), b'_j = [0; b_j].
 
     frames: Frames(A (..., P, d, d), b (..., P, d)) of the d-dimensional motion. Returns
@@ -266,7 +266,7 @@ def paper_frames(frames):
     return Frames(jnp.concatenate([top, bottom], axis=-2), jnp.concatenate([jnp.zeros(b.shape, b.dtype), b], axis=-1))
 
 
-def paper_layout(demos, frames):
+def paper_layout(demos: ArrayLike, frames: Frames) -> tuple[jax.Array, Frames]:
     """The paper's observation layout (eq 6-7) for d-dimensional demonstrations.
 
     demos: (N, T, d) in the base frame; frames: Frames(A (N, P, d, d), b (N, P, d)).
@@ -283,7 +283,7 @@ def paper_layout(demos, frames):
 
 
 @boundary_jit
-def most_likely_state(hsmm_model, x):
+def most_likely_state(hsmm_model: hsmm.GaussianHSMM, x: ArrayLike) -> jax.Array:
     """Paper 000 eq 12: argmax_i pi_i N(x; mu_i, Sigma_i) (the normaliser does not change the argmax).
 
     hsmm_model: GaussianHSMM in the base frame (e.g. from ``in_frames``); x: (D,). Returns () int32.
@@ -296,11 +296,11 @@ def _check_hsmm_dynamics(hsmm_model, name="hsmm_model"):
     """Concrete transitions (K, K) non-negative and finite, durations finite with dur_std > 0
     (a row without outgoing mass is allowed: ``absorbing_last_state`` makes one)."""
     dims: dict[str, int] = {}
-    trans = V.array(f"{name}.trans", hsmm_model.trans, ("K", "K"), dims=dims)
+    trans = _validate.array(f"{name}.trans", hsmm_model.trans, ("K", "K"), dims=dims)
     if np.any(trans < 0):
         raise ValueError(f"{name}.trans: expected non-negative transition probabilities")
-    V.array(f"{name}.dur_mean", hsmm_model.dur_mean, ("K",), dims=dims)
-    std = V.array(f"{name}.dur_std", hsmm_model.dur_std, ("K",), dims=dims)
+    _validate.array(f"{name}.dur_mean", hsmm_model.dur_mean, ("K",), dims=dims)
+    std = _validate.array(f"{name}.dur_std", hsmm_model.dur_std, ("K",), dims=dims)
     if not np.all(std > 0):
         raise ValueError(f"{name}.dur_std: expected values > 0, smallest {std.min():.3g}")
 
@@ -318,11 +318,11 @@ def state_probabilities(hsmm_model, s0, horizon, max_duration):
     (a state without outgoing transitions, e.g. the only state of K = 1, keeps its mass at the end).
     Concrete s0 must lie in 0..K-1; ValueError naming the argument.
     """
-    horizon = V.positive_int("horizon", horizon)
-    max_duration = V.positive_int("max_duration", max_duration)
-    if V.is_concrete(hsmm_model):
-        V.once(_check_hsmm_dynamics, hsmm_model)
-    V.index("s0", s0, V.shape_of(hsmm_model.trans)[0], "state index")
+    horizon = _validate.positive_int("horizon", horizon)
+    max_duration = _validate.positive_int("max_duration", max_duration)
+    if _validate.is_concrete(hsmm_model):
+        _validate.once(_check_hsmm_dynamics, hsmm_model)
+    _validate.index("s0", s0, _validate.shape_of(hsmm_model.trans)[0], "state index")
     return _state_probabilities(hsmm_model, s0, horizon=horizon, max_duration=max_duration)
 
 
@@ -356,7 +356,7 @@ def _state_probabilities(hsmm_model, s0, horizon, max_duration):
 
 
 @boundary_jit
-def last_state(trans, s0):
+def last_state(trans: ArrayLike, s0: ArrayLike) -> jax.Array:
     """The state reached last when following the most likely transitions from s0 without revisiting.
 
     trans: (K, K); s0: () int. From s0, repeatedly take argmax_j trans[s, j]; stop when that
@@ -378,7 +378,7 @@ def last_state(trans, s0):
 
 
 @boundary_jit
-def absorbing_last_state(hsmm_model):
+def absorbing_last_state(hsmm_model: hsmm.GaussianHSMM) -> hsmm.GaussianHSMM:
     """The model with the transition row of the final state zeroed, the final state being
     ``last_state(trans, argmax(init))``: the state reached last along the most likely transitions
     from where the demonstrations start (so the same state whatever state a plan starts in).
@@ -394,28 +394,30 @@ def absorbing_last_state(hsmm_model):
     return hsmm_model._replace(trans=jnp.where(keep, hsmm_model.trans, 0.0))
 
 
-def state_sequence(hsmm_model, x0, horizon, max_duration, absorbing=False):
+def state_sequence(
+    hsmm_model: hsmm.GaussianHSMM, x0: ArrayLike, horizon: int, max_duration: int, absorbing: bool = False
+) -> jax.Array:
     """Paper 000 eq 12-13: s_0 from x0 by eq 12, then s_t = argmax_i alpha[t, i] of
     ``state_probabilities``. x0: (D,); horizon, max_duration: static ints >= 1; absorbing: static
     bool, True makes the state reached last absorbing (``absorbing_last_state``) so that the
     sequence never jumps back. Returns (horizon,) int32. Concrete inputs are validated (x0 finite
     of the model's dimension, the model's dynamics); ValueError naming the argument."""
-    horizon = V.positive_int("horizon", horizon)
-    max_duration = V.positive_int("max_duration", max_duration)
-    _check_x0("x0", x0, V.shape_of(hsmm_model.means)[-1])
-    if V.is_concrete(hsmm_model):
-        V.once(_check_hsmm_dynamics, hsmm_model)
+    horizon = _validate.positive_int("horizon", horizon)
+    max_duration = _validate.positive_int("max_duration", max_duration)
+    _check_x0("x0", x0, _validate.shape_of(hsmm_model.means)[-1])
+    if _validate.is_concrete(hsmm_model):
+        _validate.once(_check_hsmm_dynamics, hsmm_model)
     return _state_sequence(hsmm_model, x0, horizon=horizon, max_duration=max_duration, absorbing=bool(absorbing))
 
 
 def _check_x0(name, x0, d):
     """x0 (d,): the shape always (static), finite values when concrete."""
-    if V.shape_of(x0) != (d,):
+    if _validate.shape_of(x0) != (d,):
         raise ValueError(
-            f"{name}: expected shape ({d},), a start position of the model's dimension, got {V.shape_of(x0)}"
+            f"{name}: expected shape ({d},), a start position of the model's dimension, got {_validate.shape_of(x0)}"
         )
-    if V.is_concrete(x0):
-        V.array(name, x0)
+    if _validate.is_concrete(x0):
+        _validate.array(name, x0)
 
 
 @partial(boundary_jit, static_argnames=("horizon", "max_duration", "absorbing"))
@@ -427,12 +429,12 @@ def _state_sequence(hsmm_model, x0, horizon, max_duration, absorbing=False):
     return jnp.argmax(alpha, axis=1).astype(jnp.int32)
 
 
-def reference(hsmm_model, states):
+def reference(hsmm_model: hsmm.GaussianHSMM, states: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """Paper 000 eq 14: the stepwise reference N(mu_{s_t}, Sigma_{s_t}).
 
     states: (T,) ints, concrete ones in 0..K-1 (ValueError naming ``states``). Returns means
     (T, D), covs (T, D, D)."""
-    V.index("states", states, V.shape_of(hsmm_model.means)[0], "state index")
+    _validate.index("states", states, _validate.shape_of(hsmm_model.means)[0], "state index")
     return _reference(hsmm_model, states)
 
 
@@ -453,8 +455,18 @@ def _reproduce(model, frames, x0, dt, control_cost, reg, *, horizon, max_duratio
 
 
 def reproduce(
-    model, frames, x0, horizon, max_duration, dt, order=2, control_cost=1e-3, reg=1e-6, n_in=None, absorbing=False
-):
+    model: TPHSMM,
+    frames: Frames,
+    x0: ArrayLike,
+    horizon: int,
+    max_duration: int,
+    dt: float,
+    order: int = 2,
+    control_cost: float = 1e-3,
+    reg: float = 1e-6,
+    n_in: int | None = None,
+    absorbing: bool = False,
+) -> Reproduction:
     """Plan a motion for new frames: ``in_frames``, eq 12-14, then LQR tracking of the reference.
 
     model: TPHSMM; frames: Frames(A (P, D, D), b (P, D)); x0: (D,) start position (at rest; (n_in,)
@@ -467,28 +479,25 @@ def reproduce(
     transitions included; frames finite and invertible; x0 finite; dt > 0; control_cost, reg
     >= 0); ValueError naming the argument.
     """
-    horizon = V.positive_int("horizon", horizon)
-    max_duration = V.positive_int("max_duration", max_duration)
-    order = V.positive_int("order", order)
+    horizon = _validate.positive_int("horizon", horizon)
+    max_duration = _validate.positive_int("max_duration", max_duration)
+    order = _validate.positive_int("order", order)
     if order > 3:
         raise ValueError(f"order: expected 1, 2 or 3, got {order}")
     if n_in is not None:
-        n_in = V.positive_int("n_in", n_in)
+        n_in = _validate.positive_int("n_in", n_in)
     frames = _check_planning(model, frames)
-    _check_x0("x0", x0, V.shape_of(model.means)[-1] if n_in is None else n_in)
-    V.number("dt", dt, 0.0, open_low=True)
-    V.number("control_cost", control_cost, 0.0)
-    V.number("reg", reg, 0.0)
+    _check_x0("x0", x0, _validate.shape_of(model.means)[-1] if n_in is None else n_in)
+    _validate.number("dt", dt, 0.0, open_low=True)
+    _validate.number("control_cost", control_cost, 0.0)
+    _validate.number("reg", reg, 0.0)
     leaves = [jnp.asarray(a) for a in (*model, *frames, x0)]
     dtype = jnp.result_type(*leaves, float)
     cast = lambda t: type(t)(*(jnp.asarray(a, dtype) for a in t))
     return _reproduce(
         cast(model),
         cast(frames),
-        jnp.asarray(x0, dtype),
-        jnp.asarray(dt, dtype),
-        jnp.asarray(control_cost, dtype),
-        jnp.asarray(reg, dtype),
+        *(jnp.asarray(v, dtype) for v in (x0, dt, control_cost, reg)),
         horizon=horizon,
         max_duration=max_duration,
         order=order,
@@ -502,13 +511,13 @@ def reproduce(
 
 def _validate_frames(frames, dims, lead=("N",), name="frames"):
     frames = _as_frames(frames, name)
-    A = V.array(f"{name}.A", frames.A, (*lead, "P", "D", "D"), dims=dims)
-    b = V.array(f"{name}.b", frames.b, (*lead, "P", "D"), dims=dims)
+    A = _validate.array(f"{name}.A", frames.A, (*lead, "P", "D", "D"), dims=dims)
+    b = _validate.array(f"{name}.b", frames.b, (*lead, "P", "D"), dims=dims)
     check_invertible(f"{name}.A", A)
     return Frames(A, b)
 
 
-def check_invertible(name, A) -> None:
+def check_invertible(name: str, A: ArrayLike) -> None:
     """Refuse concrete frame matrices A (..., D, D) that are singular or too ill-conditioned for
     eq 7's solve (relative smallest singular value <= 1e-10); ValueError naming the argument."""
     s = np.linalg.svd(np.asarray(A, dtype=np.float64), compute_uv=False)
@@ -519,7 +528,7 @@ def check_invertible(name, A) -> None:
         )
 
 
-def check_model(model, name: str = "model"):
+def check_model(model: TPHSMM, name: str = "model") -> TPHSMM:
     """Check a concrete TPHSMM: shapes, finite values, init and transition rows summing to 1 with a
     zero diagonal, SPD covariances, positive dur_std (the rules it is registered with in
     ``jaxtele.core.checkpoint``); ValueError naming the field. Returns the model unchanged."""
@@ -568,7 +577,20 @@ def _m_step(model, stats, xi, max_duration, reg_abs, min_dur_std):
 
 
 @partial(jax.jit, static_argnames=("n_states", "max_duration", "n_iter", "n_restarts"))
-def fit_core(key, demos, frames, lengths, reg, min_dur_std, jitter, *, n_states, max_duration, n_iter, n_restarts):
+def fit_core(
+    key: jax.Array,
+    demos: jax.Array,
+    frames: Frames,
+    lengths: jax.Array,
+    reg: float,
+    min_dur_std: float,
+    jitter: float,
+    *,
+    n_states: int,
+    max_duration: int,
+    n_iter: int,
+    n_restarts: int,
+) -> tuple[TPHSMM, jax.Array]:
     """``fit_with_history`` without validation, for use under jit / vmap.
 
     demos: (N, T, D) floating; frames: Frames(A (N, P, D, D), b (N, P, D)); lengths: (N,) int;
@@ -591,19 +613,19 @@ def fit_core(key, demos, frames, lengths, reg, min_dur_std, jitter, *, n_states,
 
 
 def fit_with_history(
-    key,
-    demos,
-    frames,
-    n_states,
-    max_duration,
-    n_iter,
-    lengths=None,
+    key: jax.Array,
+    demos: ArrayLike,
+    frames: Frames,
+    n_states: int,
+    max_duration: int,
+    n_iter: int,
+    lengths: ArrayLike | None = None,
     *,
-    n_restarts=4,
-    reg=1e-6,
-    min_dur_std=1.0,
-    jitter=0.8,
-):
+    n_restarts: int = 4,
+    reg: float = 1e-6,
+    min_dur_std: float = 1.0,
+    jitter: float = 0.8,
+) -> tuple[TPHSMM, jax.Array]:
     """Fit a TP-HSMM by explicit-duration EM on the demonstrations seen from their frames.
 
     key: a jax.random key; demos: (N, T, D) in the base frame, padded to a common T;
@@ -628,9 +650,9 @@ def fit_with_history(
     a = _em.check_fit_args(demos, n_states, n_iter, lengths, n_restarts, reg, data_name="demos", dims=dims)
     x = a.data
     fr = _validate_frames(frames, dims)
-    max_duration = V.positive_int("max_duration", max_duration)
-    min_dur_std = V.positive_float("min_dur_std", min_dur_std)
-    jitter = V.positive_float("jitter", jitter, strict=False)
+    max_duration = _validate.positive_int("max_duration", max_duration)
+    min_dur_std = _validate.positive_float("min_dur_std", min_dur_std)
+    jitter = _validate.positive_float("jitter", jitter, strict=False)
     dtype = jnp.result_type(jnp.asarray(x).dtype, jnp.asarray(fr.A).dtype, jnp.asarray(fr.b).dtype, float)
     as_x = lambda v: jnp.asarray(v, dtype)
     return fit_core(
@@ -648,7 +670,16 @@ def fit_with_history(
     )
 
 
-def fit(key, demos, frames, n_states, max_duration, n_iter, lengths=None, **kwargs):
+def fit(
+    key: jax.Array,
+    demos: ArrayLike,
+    frames: Frames,
+    n_states: int,
+    max_duration: int,
+    n_iter: int,
+    lengths: ArrayLike | None = None,
+    **kwargs: Any,
+) -> TPHSMM:
     """Fit a TP-HSMM (see ``fit_with_history`` for the arguments); returns the model only.
     The log-likelihood curve is ``fit_with_history(...)[1]``."""
     return fit_with_history(key, demos, frames, n_states, max_duration, n_iter, lengths, **kwargs)[0]

@@ -34,6 +34,7 @@ import json
 import os
 import shutil
 import uuid
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -99,7 +100,7 @@ def compilation_cache_on() -> bool:
 
 
 @contextlib.contextmanager
-def refitting(on: bool = True):
+def refitting(on: bool = True) -> Iterator[None]:
     """Within the block, fits ignore cached entries (and replace them with the new fit)."""
     token = _REFIT.set(bool(on))
     try:
@@ -151,7 +152,7 @@ def digest(x: Any) -> str:
     return h.hexdigest()
 
 
-def file_digest(path) -> str:
+def file_digest(path: str | os.PathLike) -> str:
     """SHA-256 (hex) of a file's bytes."""
     h = hashlib.sha256()
     with open(os.fspath(path), "rb") as f:
@@ -170,7 +171,7 @@ def _tables_files(tables) -> dict:
     return out
 
 
-def fit_key(experiment: str, seed: int, task, demos_table, model_table) -> tuple[str, dict]:
+def fit_key(experiment: str, seed: int, task: Any, demos_table: Any, model_table: Any) -> tuple[str, dict]:
     """(key, description) of a fit: the hex key of the cache entry and the JSON description it is
     computed from (the module docstring lists what it holds)."""
     import jax
@@ -237,14 +238,14 @@ def lookup(key: str) -> Entry | None:
     return Entry(model, _thaw(doc.get("settings", {})), demos, d)
 
 
-def store(key: str, description: dict, model, settings: dict, demos=None) -> Path | None:
+def store(key: str, description: dict, model: Any, settings: dict, demos: Any = None) -> Path | None:
     """Write the fit of key (atomically: a hidden temporary folder renamed into place when
     complete); an existing entry is replaced. Returns its folder, or None where the fit cache is
     off or the model cannot be saved (a model kind ``jaxtele.core.checkpoint`` does not know)."""
     if not fit_cache_on():
         return None
     from jaxtele.core import checkpoint
-    from jaxtele.engine import results as R
+    from jaxtele.engine import results
     from jaxtele.sim import demos as sim_demos
 
     root = fits_folder()
@@ -257,7 +258,7 @@ def store(key: str, description: dict, model, settings: dict, demos=None) -> Pat
         checkpoint.save(tmp / _MODEL, model)
         if isinstance(demos, sim_demos.Demos):
             sim_demos.save_demos(tmp / _DEMOS, demos)
-        doc = {"format": FORMAT, "key": key, "fit": description, "settings": R.to_json(dict(settings))}
+        doc = {"format": FORMAT, "key": key, "fit": description, "settings": results.to_json(dict(settings))}
         with open(tmp / _ENTRY, "w") as f:  # last: an entry without it is never read
             json.dump(doc, f, indent=1)
             f.flush()
@@ -281,7 +282,7 @@ def store(key: str, description: dict, model, settings: dict, demos=None) -> Pat
 # ----------------------------------------------------------------------------- compilation cache
 
 
-def enable_compilation_cache(directory=None) -> str | None:
+def enable_compilation_cache(directory: str | os.PathLike | None = None) -> str | None:
     """Turn JAX's persistent compilation cache on in directory (default ``<folder>/jax``) unless
     ``JAXTELE_COMPILATION_CACHE=0``; returns the directory, or None when left off. Every compiled
     program is kept (no minimum compile time or size): the closed loops of a run take seconds each

@@ -25,7 +25,7 @@ def __getattr__(name: str):
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-def resolve_physics(physics: str, backend=None) -> str:
+def resolve_physics(physics: str, backend: str | None = None) -> str:
     """ "auto" -> "mjx" on an accelerator (jax's default backend is not the CPU), "kinematic" on a
     CPU; any other physics is returned as it is. backend: default ``jax.default_backend()``."""
     if physics != "auto":

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import string
+from collections.abc import Iterable
 from importlib import resources
 from typing import NamedTuple
 
@@ -68,7 +69,7 @@ def _resample(x: np.ndarray, n_samples: int) -> np.ndarray:
     return out.reshape(x.shape[:-2] + (n_samples, x.shape[-1]))
 
 
-def load_letters(letters=None, n_samples: int | None = None) -> dict[str, np.ndarray]:
+def load_letters(letters: Iterable[str] | None = None, n_samples: int | None = None) -> dict[str, np.ndarray]:
     """Handwritten 2-D letters: {letter: (N_letter, n_samples or 200, 2)}, N_letter in 10..16.
 
     letters: an iterable of upper-case letters (e.g. "ABC" or ["A", "B"]); None means A-Z.

@@ -55,22 +55,22 @@ from __future__ import annotations
 
 import functools
 import os
+from collections.abc import Callable, Mapping
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
-from jaxtele.core import _validate as V
-from jaxtele.core import checkpoint
+from jaxtele.core import _validate, checkpoint
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import cache, progress, registry
-from jaxtele.engine import config as C
-from jaxtele.engine import results as R
+from jaxtele.engine import cache, config, progress, registry, results
 from jaxtele.sim import demos as sim_demos
 from jaxtele.sim import operators as ops
 from jaxtele.sim import skeleton, trial
 from jaxtele.sim.position_loop import position_loop
+from jaxtele.sim.tasks import Task
 from jaxtele.sim.trial import Loop, Soft
 
 __all__ = [
@@ -111,12 +111,12 @@ DEMOS_FILE = "demos.npz"
 STATIC = ("physics",)
 
 
-def categorical(cfg: C.Config) -> FrozenMap:
+def categorical(cfg: config.Config) -> FrozenMap:
     """{name: choices} of the config's categorical parameters."""
     return registry.get(cfg.experiment).categorical
 
 
-def parameters(cfg: C.Config) -> dict:
+def parameters(cfg: config.Config) -> dict:
     """{name: base value} of the traced parameters of a config (see the module docstring)."""
     cats = categorical(cfg)
     base = {}
@@ -136,13 +136,13 @@ def parameters(cfg: C.Config) -> dict:
         v = getattr(cfg.tables[table], k)
         base[name] = float(cats[name].index(v)) if name in cats else float(v)
     if "operator" in cfg.tables:
-        base.update(trial.parameter_defaults(C.operator_params(cfg), C.device_params(cfg)))
+        base.update(trial.parameter_defaults(config.operator_params(cfg), config.device_params(cfg)))
     if getattr(cfg.task, "skeleton", False):
         base.update({name: float(getattr(cfg.task, name.partition(".")[2])) for name in skeleton.PARAMETERS})
     return base
 
 
-def encode(cats, values: dict) -> dict:
+def encode(cats: Mapping[str, tuple], values: dict) -> dict:
     """Values with the names of categorical parameters replaced by their indices."""
     out = {}
     for name, v in values.items():
@@ -157,19 +157,19 @@ def encode(cats, values: dict) -> dict:
     return out
 
 
-def seed_keys(cfg: C.Config, seed: int | None = None) -> tuple:
+def seed_keys(cfg: config.Config, seed: int | None = None) -> tuple:
     """The split of the seed's key: (k_model, ..., k_trials), ``key_split`` keys of the recipe."""
     seed = cfg.seed if seed is None else int(seed)
     return tuple(jax.random.split(jax.random.PRNGKey(seed), registry.get(cfg.experiment).key_split))
 
 
-def trial_keys(cfg: C.Config, start: int, n: int, seed: int | None = None):
+def trial_keys(cfg: config.Config, start: int, n: int, seed: int | None = None) -> jax.Array:
     """(n,) keys of trials start .. start + n - 1 of the experiment's trial stream: trial i is
     trial i of ``jaxtele run`` with the same seed (the same scene and operator noise)."""
     return trial.trial_keys(seed_keys(cfg, seed)[-1], start, n)
 
 
-def n_steps(cfg: C.Config, task) -> int:
+def n_steps(cfg: config.Config, task: Task) -> int:
     """Control steps per trial: ``n_steps`` of the config, or the task's timeout / dt."""
     return cfg.n_steps or max(1, int(round(task.timeout / trial.ControlParams().dt)))
 
@@ -178,7 +178,7 @@ _DEMOS_OF: dict = {}
 
 
 @functools.lru_cache(maxsize=8)
-def fitted(experiment: str, seed: int, task, demos, model_table):
+def fitted(experiment: str, seed: int, task: Task, demos: sim_demos.Demos | None, model_table: Any) -> tuple[Any, dict]:
     """(model, settings): the recipe's fit, once per (experiment, seed, task, demos, model) settings
     (the typed config tables hash by value): in this process, and across processes through the
     fit cache of the user's cache folder (``jaxtele.engine.cache``: keyed by these arguments by value,
@@ -226,7 +226,7 @@ def _model_dir(path: str) -> str:
     return p
 
 
-def load_model(path, experiment: str | None = None):
+def load_model(path: str | os.PathLike, experiment: str | None = None) -> tuple[Any, dict, dict]:
     """(model, settings, metadata) of a saved model: a run folder or its ``model/`` checkpoint.
     experiment: refuse a model of another experiment (ValueError)."""
     d = _model_dir(path)
@@ -249,7 +249,7 @@ DEMOS_SCALE_RANGE = (0.1, 10.0)
 WORKSPACE_SCENES = 64
 
 
-def workspace_extent(task, n_scenes: int = WORKSPACE_SCENES) -> float:
+def workspace_extent(task: Task, n_scenes: int = WORKSPACE_SCENES) -> float:
     """The diagonal [m] of the bounding box of the goals and the active arm's start positions of
     n_scenes scenes of the task (scenes from a fixed key): the size its demonstrations should span."""
     keys = jax.random.split(jax.random.PRNGKey(0), int(n_scenes))
@@ -260,7 +260,7 @@ def workspace_extent(task, n_scenes: int = WORKSPACE_SCENES) -> float:
     return float(np.linalg.norm(pts.max(0) - pts.min(0)))
 
 
-def demos_extent(demos) -> float:
+def demos_extent(demos: sim_demos.Demos) -> float:
     """The diagonal of the bounding box of a Demos' valid positions (its own units)."""
     T = demos.positions.shape[1]
     valid = np.arange(T)[None, :] < np.asarray(demos.lengths)[:, None]
@@ -268,7 +268,7 @@ def demos_extent(demos) -> float:
     return float(np.linalg.norm(pts.max(0) - pts.min(0)))
 
 
-def check_demos_for_task(demos, task, where: str = "[demos] path") -> None:
+def check_demos_for_task(demos: sim_demos.Demos, task: Task, where: str = "[demos] path") -> None:
     """Refuse (ValueError naming where) demonstrations recorded for another task (their ``task``
     names a built-in experiment's task, ``jaxtele.engine.registry.builtin()``, other than
     ``task.name``; a name of one's own is the user's to choose) or at another scale: the extent of their
@@ -293,7 +293,7 @@ def check_demos_for_task(demos, task, where: str = "[demos] path") -> None:
         )
 
 
-def _checked_demos_file(cfg: C.Config, task) -> None:
+def _checked_demos_file(cfg: config.Config, task) -> None:
     path = getattr(cfg.demos, "path", "") if "demos" in cfg.tables else ""
     if not path or not os.path.isfile(path):
         return
@@ -307,7 +307,7 @@ def _checked_demos_file(cfg: C.Config, task) -> None:
     check_demos_for_task(sim_demos.load_demos(path), task, where=f"[demos] path: {path}")
 
 
-def fit(cfg: C.Config, task=None) -> Fit:
+def fit(cfg: config.Config, task: Task | None = None) -> Fit:
     """The fitted model of a config: loaded from ``[model] path`` when set, else the recipe's fit
     (on ``[demos] path`` or recorded demonstrations; cached per settings). Demonstrations of
     ``[demos] path`` are checked against the task first (``check_demos_for_task``)."""
@@ -324,33 +324,27 @@ def fit(cfg: C.Config, task=None) -> Fit:
     return Fit(model, settings, _DEMOS_OF.get(key), "fitted")
 
 
-def builders_of(cfg: C.Config):
+def builders_of(cfg: config.Config) -> tuple[Callable | None, Callable | None, Callable | None]:
     """(make_predictor, make_arbiter, make_assistant) of a config: the recipe's, or the
     ``[predictor] builder`` / ``[arbiter] builder`` it names."""
     recipe = registry.get(cfg.experiment)
     pred, arb = recipe.make_predictor, recipe.make_arbiter
     if "predictor" not in cfg.tables:  # a recipe's own loop (build_loop)
         return pred, arb, recipe.make_assistant
-    if cfg.predictor.builder:
-        pred = registry.resolve(
-            cfg.predictor.builder,
-            registry.PREDICTORS,
-            where=f"{cfg.source}: [predictor] builder",
-            base_dir=cfg.base_dir,
-            arguments=("loop", "sample", "values", "soft"),
+    named = []
+    for section, own, builtins, arguments in (
+        ("predictor", pred, registry.PREDICTORS, ("loop", "sample", "values", "soft")),
+        ("arbiter", arb, registry.ARBITERS, ("loop", "values", "soft")),
+    ):
+        spec = getattr(cfg, section).builder
+        where = f"{cfg.source}: [{section}] builder"
+        named.append(
+            registry.resolve(spec, builtins, where=where, base_dir=cfg.base_dir, arguments=arguments) if spec else own
         )
-    if cfg.arbiter.builder:
-        arb = registry.resolve(
-            cfg.arbiter.builder,
-            registry.ARBITERS,
-            where=f"{cfg.source}: [arbiter] builder",
-            base_dir=cfg.base_dir,
-            arguments=("loop", "values", "soft"),
-        )
-    return pred, arb, recipe.make_assistant
+    return named[0], named[1], recipe.make_assistant
 
 
-def _fit_description(cfg: C.Config) -> dict:
+def _fit_description(cfg: config.Config) -> dict:
     d = cfg.as_dict()
     return {
         "experiment": cfg.experiment,
@@ -361,14 +355,14 @@ def _fit_description(cfg: C.Config) -> dict:
     }
 
 
-def save_artefacts(results: dict, folder) -> list:
+def save_artefacts(doc: dict, folder: str | os.PathLike) -> list:
     """The ``jaxtele.engine.results.add_writer`` writer of runs: the fitted model of the run's config
     (``model/``, no new fit: the fit ``build`` cached) and its demonstrations (``demos.npz``) into
     folder. Returns the names written (nothing for sweeps and tuning, or where the config's fit is
     not in this process: a run that loaded its model keeps the model it loaded)."""
-    if results.get("kind", "run") != "run" or "config" not in results:
+    if doc.get("kind", "run") != "run" or "config" not in doc:
         return []
-    cfg = C.validate(results["config"], results.get("name", "config"))
+    cfg = config.validate(doc["config"], doc.get("name", "config"))
     if cfg.model.path:
         model, settings, meta = load_model(cfg.model.path, cfg.experiment)
         demos, fit_info = None, {**meta.get("fit", {}), "loaded_from": _model_dir(cfg.model.path)}
@@ -380,7 +374,7 @@ def save_artefacts(results: dict, folder) -> list:
     checkpoint.save(
         os.path.join(os.fspath(folder), MODEL_DIR),
         model,
-        metadata=R.to_json({"experiment": cfg.experiment, "settings": dict(settings), "fit": fit_info}),
+        metadata=results.to_json({"experiment": cfg.experiment, "settings": dict(settings), "fit": fit_info}),
     )
     names.append(MODEL_DIR)
     if demos is not None:
@@ -389,26 +383,26 @@ def save_artefacts(results: dict, folder) -> list:
     return names
 
 
-R.add_writer(save_artefacts)
+results.add_writer(save_artefacts)
 
 
-def build(cfg: C.Config, *, physics: str | None = None, delay_steps: int = 0) -> Loop:
+def build(cfg: config.Config, *, physics: str | None = None, delay_steps: int = 0) -> Loop:
     """The closed loop of a validated config (``jaxtele.engine.config.load``); physics overrides the
     config's. The operator's delay buffer holds the config's delay plus reaction time (at least
     ``operators.MAX_DELAY_STEPS`` and ``delay_steps`` steps): a long delay grows the buffer, it is
     never capped. The config's operator and device parameters are checked (``operators.validate``)
     before anything is fitted. Fits the model (cached per settings)."""
-    if not isinstance(cfg, C.Config):
+    if not isinstance(cfg, config.Config):
         raise ValueError(f"cfg: expected a validated config (jaxtele.engine.config.load), got {type(cfg).__name__}")
     if physics is not None:
         cfg = cfg.replace(physics=physics if physics == "auto" else trial.check_physics(physics))
     cfg = resolved_physics(cfg)
     control = trial.ControlParams()
-    op = C.operator_params(cfg)
+    op = config.operator_params(cfg)
     try:
         ops.validate(op)
         if "operator" in cfg.tables:
-            ops.validate(C.device_params(cfg))
+            ops.validate(config.device_params(cfg))
     except ValueError as e:
         raise ValueError(f"{cfg.source}: [operator] {e}") from None
     buffer = max(ops.MAX_DELAY_STEPS, ops.delay_steps(op, control.dt), int(delay_steps))
@@ -444,7 +438,7 @@ def supported_physics(experiment: str) -> tuple:
     return tuple(registry.get(experiment).physics or trial.PHYSICS)
 
 
-def check_physics(cfg: C.Config) -> None:
+def check_physics(cfg: config.Config) -> None:
     """Refuse a config whose physics (other than "auto") its experiment does not run on, with
     the list it does (ValueError)."""
     ok = supported_physics(cfg.experiment)
@@ -455,13 +449,13 @@ def check_physics(cfg: C.Config) -> None:
         )
 
 
-def resolved_physics(cfg: C.Config) -> C.Config:
+def resolved_physics(cfg: config.Config) -> config.Config:
     """cfg with its physics checked (``check_physics``) and "auto" resolved
     (``jaxtele.engine.config.physics_resolved``) to one the experiment runs on: where "auto" gives a
     physics the experiment has no loop for (MJX on an accelerator), its first supported one."""
     check_physics(cfg)
     auto = cfg.physics == "auto"
-    cfg = C.physics_resolved(cfg)
+    cfg = config.physics_resolved(cfg)
     ok = supported_physics(cfg.experiment)
     if auto and cfg.physics not in ok:
         progress.say(f"physics auto -> {ok[0]} (the {cfg.experiment} experiment runs on {', '.join(ok)} only)")
@@ -469,17 +463,17 @@ def resolved_physics(cfg: C.Config) -> C.Config:
     return cfg
 
 
-def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
+def check_values(target: Loop | config.Config, values: dict, *, max_delay_steps: int = 0) -> None:
     """Range-check concrete parameter values {name: () or (E,)} before any trial runs, with the one
     definition of each range: the config schema's check for ``arbiter.*`` / ``predictor.*`` / ``task.*`` and
     ``operators.validate`` for ``operator.*`` / ``device.*`` (including the delay buffer).
     target: a Loop (its base values and operator buffer) or a Config (its parameters, and the
     buffer ``build`` would give it, at least max_delay_steps). Traced values are not checked."""
-    if not all(V.is_concrete(v) for v in values.values()):
+    if not all(_validate.is_concrete(v) for v in values.values()):
         return
-    if isinstance(target, C.Config):
+    if isinstance(target, config.Config):
         exp, base, dt = target.experiment, parameters(target), trial.ControlParams().dt
-        buffer = max(ops.MAX_DELAY_STEPS, ops.delay_steps(C.operator_params(target), dt), int(max_delay_steps))
+        buffer = max(ops.MAX_DELAY_STEPS, ops.delay_steps(config.operator_params(target), dt), int(max_delay_steps))
     else:
         exp, base, dt = target.settings.get("experiment"), target.base, target.control.dt
         buffer = target.operator.max_delay_steps
@@ -511,7 +505,7 @@ def check_values(target, values: dict, *, max_delay_steps: int = 0) -> None:
         raise ValueError(f"values: {e}") from None
 
 
-def trial_goals(loop: Loop, keys) -> np.ndarray:
+def trial_goals(loop: Loop, keys: ArrayLike) -> np.ndarray:
     """(E,) int: the goal the operator is told in each trial keys (E,) (the scene's draw, as the
     trial driver samples it from the key), without running the trials: the ``goal`` condition
     column of sweeps' and tuning's trials.csv."""
@@ -538,8 +532,14 @@ def _metric_names(loop: Loop) -> tuple:
 
 
 def evaluate(
-    loop: Loop, values: dict, keys, soft: Soft | None = None, *, path_weight: float = 0.0, with_records: bool = False
-):
+    loop: Loop,
+    values: dict,
+    keys: ArrayLike,
+    soft: Soft | None = None,
+    *,
+    path_weight: float = 0.0,
+    with_records: bool = False,
+) -> dict[str, jax.Array]:
     """Metrics {name: (E,)} of E evaluations: trial keys[e] at the parameter values[name][e]
     (each (E,) or () for all; parameters not given take the config's base value; categorical
     ones may be given by name). With soft set, adds the soft metrics and ``soft_cost``. Jitted
@@ -550,7 +550,7 @@ def evaluate(
     return trial.evaluate(loop, values, keys, soft, path_weight=path_weight, with_records=with_records)
 
 
-def cost(loop: Loop, values: dict, keys, soft: Soft, *, path_weight: float = 0.0):
+def cost(loop: Loop, values: dict, keys: ArrayLike, soft: Soft, *, path_weight: float = 0.0) -> jax.Array:
     """Mean soft cost () over the trials keys (B,) at ONE parameter point values {name: ()}: the
     objective of gradient tuning (differentiable in values; not jitted, call it inside jit, where
     ``soft.belief_gradient`` may be a traced bool: both gradients from one compiled program)."""

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import contextlib
 import contextvars
+from collections.abc import Callable, Iterator
+from typing import Any
 
 __all__ = ["say", "progress_to", "send_to", "collect_demos", "keep_demos"]
 
@@ -25,13 +27,13 @@ def say(message: str) -> None:
         fn(message)
 
 
-def send_to(print_fn) -> None:
+def send_to(print_fn: Callable[[str], Any] | None) -> None:
     """Progress lines (``say``) go to print_fn (None: silent) from now on in this context."""
     _PROGRESS.set(print_fn)
 
 
 @contextlib.contextmanager
-def progress_to(print_fn):
+def progress_to(print_fn: Callable[[str], Any] | None) -> Iterator[None]:
     """Progress lines (``say``) go to print_fn (None: silent) within the block."""
     token = _PROGRESS.set(print_fn)
     try:
@@ -41,7 +43,7 @@ def progress_to(print_fn):
 
 
 @contextlib.contextmanager
-def collect_demos():
+def collect_demos() -> Iterator[list]:
     """Within the block, every demonstration set a fit uses (``keep_demos``) is appended to the
     yielded list."""
     got: list = []
@@ -52,7 +54,7 @@ def collect_demos():
         _COLLECT.reset(token)
 
 
-def keep_demos(demos) -> None:
+def keep_demos(demos: Any) -> None:
     """Hand a fit's demonstrations to the ``collect_demos`` block in progress (none: dropped)."""
     got = _COLLECT.get()
     if got is not None:

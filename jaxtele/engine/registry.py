@@ -93,7 +93,7 @@ ARBITERS = {
 """Built-in arbiter builders by name (paper 000 eq 21 / 29, paper 001 eq 12-14)."""
 
 
-def import_object(spec: str, *, where: str = "import path", base_dir: str = ""):
+def import_object(spec: str, *, where: str = "import path", base_dir: str = "") -> Any:
     """The object named ``"package.module:attr"`` (attr may be dotted): ``package.module``
     importable, or a module file (or package) in ``base_dir`` (a config's folder). Raises
     ValueError naming ``where``."""

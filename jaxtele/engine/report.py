@@ -14,10 +14,14 @@ import os
 import re
 import sys
 import textwrap
+from collections.abc import Mapping, Sequence
+from types import ModuleType
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
-from jaxtele.engine import results as R
+from jaxtele.engine import results
 
 __all__ = [
     "pyplot",
@@ -62,7 +66,7 @@ REACH_TABLE = (
 )
 
 
-def pyplot():
+def pyplot() -> ModuleType:
     """matplotlib.pyplot; the Agg backend only where no display can be opened (a headless Linux
     shell with no backend chosen), never forced on a notebook or a desktop."""
     import matplotlib
@@ -86,7 +90,7 @@ BOX_MARKS = (
 """What the marks of a matplotlib boxplot with ``showmeans=True`` are (a figure's caption)."""
 
 
-def save(fig, path, caption: str = "") -> None:
+def save(fig: Any, path: str | os.PathLike, caption: str = "") -> None:
     """Lay out, write (PNG, 100 dpi) and close a figure; ``caption``: a line of small text under it
     (what its marks mean), wrapped."""
     if caption:
@@ -114,7 +118,7 @@ def format_stat(s: dict, digits: int = 3) -> str:
     return format_interval(mean, s["ci_low"], s["ci_high"], digits)
 
 
-def metric_table(groups: dict, columns) -> str:
+def metric_table(groups: dict, columns: Sequence[str]) -> str:
     """Markdown table: one row per metric (key, label, unit), one column per group, mean [95% CI]."""
     names = list(groups)
     lines = ["| metric | " + " | ".join(names) + " |", "| --- |" + " ---: |" * len(names)]
@@ -124,13 +128,13 @@ def metric_table(groups: dict, columns) -> str:
     return "\n".join(lines)
 
 
-def k_end(metrics, dt, n_steps):
+def k_end(metrics: Mapping[str, ArrayLike], dt: float, n_steps: int) -> np.ndarray:
     """(N,) index of the last valid step (the completion step on success, else the last)."""
     k = np.round(np.asarray(metrics["completion_time"], np.float64) / dt).astype(np.int64)
     return np.where(np.asarray(metrics["success"]), np.clip(k, 0, n_steps - 1), n_steps - 1)
 
 
-def accuracy_curve(probs, true_goal, k_end_, fractions):
+def accuracy_curve(probs: np.ndarray, true_goal: np.ndarray, k_end_: np.ndarray, fractions: ArrayLike) -> np.ndarray:
     """Correct predictions at fractions of the valid window: probs (N, T, G), true_goal (N, T),
     k_end (N,), fractions (F,) -> (N, F) bool; step floor(f k_end) of each trial."""
     probs, true_goal = np.asarray(probs), np.asarray(true_goal)
@@ -139,7 +143,7 @@ def accuracy_curve(probs, true_goal, k_end_, fractions):
     return np.argmax(probs[rows, ks], axis=-1) == true_goal[rows, ks]
 
 
-def table_i(tests) -> str:
+def table_i(tests: Mapping[str, Mapping]) -> str:
     """Table I layout: comparison, delta t [s], p, delta d [m], p."""
     by = {(t["a"], t["b"], t["metric"]): t for t in tests}
     lines = ["| comparison | Δt [s] | p | Δd [m] | p |", "| --- | ---: | ---: | ---: | ---: |"]
@@ -155,7 +159,7 @@ def table_i(tests) -> str:
     return "\n".join(lines)
 
 
-def flat_alpha_note(alpha, confidence, threshold) -> str:
+def flat_alpha_note(alpha: ArrayLike, confidence: ArrayLike, threshold: float) -> str:
     """The note a Fig. 4 panel carries when its assistance never switched on (alpha (T,) never
     above 0): the confidence (T,) stayed below the threshold of eq 21, which the data, not the
     plot, decides; "" when alpha rose."""
@@ -168,7 +172,7 @@ def flat_alpha_note(alpha, confidence, threshold) -> str:
     return f"alpha = 0 throughout although the confidence reaches {top:.2f} (threshold {threshold:g}): the assistance level set is 0"
 
 
-def fig4_cases(cases, threshold, path):
+def fig4_cases(cases: Mapping[str, Any], threshold: float, path: str | os.PathLike) -> None:
     plt = pyplot()
     fig, axes = plt.subplots(2, 3, figsize=(13, 6), sharex=True)
     t = cases["time"]
@@ -196,7 +200,7 @@ def fig4_cases(cases, threshold, path):
     save(fig, path)
 
 
-def accuracy_figure(curves, path):
+def accuracy_figure(curves: Mapping[str, Mapping], path: str | os.PathLike) -> None:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for name, c in curves.items():
@@ -214,7 +218,7 @@ def accuracy_figure(curves, path):
     save(fig, path)
 
 
-def fig7_insertion(box, path):
+def fig7_insertion(box: Mapping[str, np.ndarray], path: str | os.PathLike) -> None:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     names = list(box)
@@ -234,7 +238,7 @@ def fig7_insertion(box, path):
     )
 
 
-def fig8_ioc_minus_distance(c, path):
+def fig8_ioc_minus_distance(c: Mapping[str, Any], path: str | os.PathLike) -> None:
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     f = np.asarray(c["fractions"])
@@ -267,7 +271,7 @@ UNITS = {
 """The units of the trial metrics a figure or table names (a metric not here is a count or a share)."""
 
 
-def metric_label(metric: str, path_weight=None) -> str:
+def metric_label(metric: str, path_weight: float | None = None) -> str:
     """A metric's axis label with its unit, e.g. "completion time [s]"; the cost with its
     definition, ``jaxtele.sim.trial``'s completion_time + path_weight * path_length."""
     unit = UNITS.get(metric, "")
@@ -277,7 +281,7 @@ def metric_label(metric: str, path_weight=None) -> str:
     return text
 
 
-def sweep_heatmaps(res, metrics, static_names=()) -> dict:
+def sweep_heatmaps(res: Mapping[str, Any], metrics: Sequence[str], static_names: Sequence[str] = ()) -> dict:
     """{file: draw(path)}: the metric's mean over the first two numeric swept parameters (the
     other swept parameters at the best point's values), or a line with its CI for one."""
     numeric = [n for n in res["params"] if n not in static_names]
@@ -335,7 +339,7 @@ def sweep_heatmaps(res, metrics, static_names=()) -> dict:
     return {f"heatmap_{metric}.png": draw}
 
 
-def sensitivity_bars(res: dict, path) -> None:
+def sensitivity_bars(res: dict, path: str | os.PathLike) -> None:
     """First-order and total Sobol indices per parameter (``jaxtele.studies.sensitivity.run``'s results),
     bars with their bootstrap intervals as whiskers, the most influential parameter on top."""
     plt = pyplot()
@@ -358,7 +362,7 @@ def sensitivity_bars(res: dict, path) -> None:
     save(fig, path)
 
 
-def cell_edges(v, clip: bool = False):
+def cell_edges(v: ArrayLike, clip: bool = False) -> np.ndarray:
     """The edges (M + 1,) of the cells centred on the sorted values v (M,): midpoints inside, the
     outer edges mirrored; clip: the outer edges at v's first and last value (the cells then end
     where the values do, e.g. at alpha_min = 0 rather than at an impossible -0.15)."""
@@ -371,7 +375,7 @@ def cell_edges(v, clip: bool = False):
     return np.concatenate([[2 * v[0] - mid[0]], mid, [2 * v[-1] - mid[-1]]])
 
 
-def tune_history(res, path):
+def tune_history(res: Mapping[str, Any], path: str | os.PathLike) -> None:
     plt = pyplot()
     names = list(res["params"])
     h = res["history"]
@@ -458,14 +462,14 @@ def headline_data(trials: dict) -> list:
                     raise ValueError(
                         f"trials: groups {ref!r} and {g!r} have {r.size} and {x.size} trials; expected the same trials"
                     )
-                stat = R.wilson_ci(int(x.sum()), x.size) if k == "success" else R.mean_ci(x)
-                outcomes[k] = {"values": x, "stat": stat, "diff": None if g == ref else R.mean_ci(x - r)}
+                stat = results.wilson_ci(int(x.sum()), x.size) if k == "success" else results.mean_ci(x)
+                outcomes[k] = {"values": x, "stat": stat, "diff": None if g == ref else results.mean_ci(x - r)}
             rows.append({"name": g, "outcomes": outcomes})
         out.append({"condition": condition, "reference": ref, "groups": rows})
     return out
 
 
-def headline(blocks: list, title: str, path) -> None:
+def headline(blocks: list, title: str, path: str | os.PathLike) -> None:
     """The headline figure of a run (``headline_data``): per outcome (rows) the distribution over
     the trials of every group (violins; success: the proportion as a bar) with the mean and its
     95 % interval, and the paired difference of each group to its comparison's reference with its
@@ -602,7 +606,7 @@ def headline(blocks: list, title: str, path) -> None:
     pyplot().close(fig)
 
 
-def read_trials(path, key: str = "group") -> dict:
+def read_trials(path: str | os.PathLike, key: str = "group") -> dict:
     """trials.csv (``jaxtele.engine.results.write_run``) as {group: {column: (N,) float64}} in the file's
     order; empty cells (a metric a group does not have) leave the column out of that group."""
     with open(path, newline="") as f:
@@ -627,7 +631,7 @@ def read_trials(path, key: str = "group") -> dict:
     return parsed
 
 
-def headline_writer(doc: dict, folder) -> list:
+def headline_writer(doc: dict, folder: str | os.PathLike) -> list:
     """The ``jaxtele.engine.results.add_writer`` writer of a run's headline figure (``HEADLINE``): drawn
     from the trials.csv just written, so the figure shows the file's numbers; runs only (not
     sweeps, tuning or sensitivity) whose groups hold a completion time."""
@@ -640,4 +644,4 @@ def headline_writer(doc: dict, folder) -> list:
     return [HEADLINE]
 
 
-R.add_writer(headline_writer)
+results.add_writer(headline_writer)

@@ -100,17 +100,17 @@ import subprocess
 import sys
 import tempfile
 import warnings
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
 import numpy as np
+from jax.typing import ArrayLike
 from scipy import stats
 
 import jaxtele
-from jaxtele.engine import config as C
-from jaxtele.engine import shipped
+from jaxtele.engine import schema, shipped
 
 try:
     import pandas as pd  # optional: load() returns DataFrames where pandas is installed
@@ -195,7 +195,7 @@ def _check_level(level):
     return float(level)
 
 
-def mean_ci(x, level: float = 0.95) -> dict:
+def mean_ci(x: ArrayLike, level: float = 0.95) -> dict:
     """Mean of x (N,) with the Student-t confidence interval mean +- t_{(1+level)/2, N-1} s / sqrt(N)
     (``scipy.stats.ttest_1samp(x, 0).confidence_interval(level)``). N = 1 or zero spread: the
     interval is the point. Non-finite entries are an error."""
@@ -228,7 +228,9 @@ def wilson_ci(successes: int, n: int, level: float = 0.95) -> dict:
     }
 
 
-def bootstrap_ci(x, level: float = 0.95, *, n_resamples: int = N_RESAMPLES, method: str = "BCa", seed: int = 0) -> dict:
+def bootstrap_ci(
+    x: ArrayLike, level: float = 0.95, *, n_resamples: int = N_RESAMPLES, method: str = "BCa", seed: int = 0
+) -> dict:
     """Mean of x (N,) with a bootstrap interval (``scipy.stats.bootstrap`` of ``np.mean``, the
     resampling seeded by ``seed``, so a result file is reproducible). method: "BCa" (falls back to
     "percentile" where BCa is undefined: too few distinct values) or "percentile". Constant x or
@@ -276,7 +278,7 @@ def bootstrap_ci(x, level: float = 0.95, *, n_resamples: int = N_RESAMPLES, meth
     return out
 
 
-def interval_method(name: str, x) -> str:
+def interval_method(name: str, x: ArrayLike) -> str:
     """The interval of a metric: "wilson" for booleans, "bootstrap" for ``BOOTSTRAP_METRICS``,
     else "t"."""
     if np.asarray(x).dtype == bool:
@@ -305,7 +307,9 @@ def summarize(
     return out
 
 
-def summarize_many(metrics_list, level: float = 0.95, *, n_resamples: int = 1000) -> list:
+def summarize_many(
+    metrics_list: Sequence[Mapping[str, ArrayLike]], level: float = 0.95, *, n_resamples: int = 1000
+) -> list:
     """``summarize`` of many groups of the same metrics and trial count (a sweep's points), the
     bootstrap intervals of each metric computed for all groups in one vectorised
     ``scipy.stats.bootstrap`` call (percentile method, resampling seeded as ``bootstrap_ci``'s)."""
@@ -365,7 +369,14 @@ def intervals(trials: dict, *, bootstrap_method: str = "BCa") -> dict:
 
 
 def paired_ttest(
-    a, b, alternative: str = "greater", level: float = 0.95, *, name: str = "", metric: str = "", labels=None
+    a: ArrayLike,
+    b: ArrayLike,
+    alternative: str = "greater",
+    level: float = 0.95,
+    *,
+    name: str = "",
+    metric: str = "",
+    labels: Sequence[str] | None = None,
 ) -> dict:
     """Paired t-test of the differences d = a - b (N,): alternative "greater" tests mean(d) > 0,
     "less" mean(d) < 0, "two-sided". Returns TEST (see the module docstring) with a two-sided
@@ -437,7 +448,7 @@ def device_info() -> dict:
     return {"platform": devs[0].platform, "kind": getattr(devs[0], "device_kind", ""), "count": len(devs)}
 
 
-def git_info(directory=None):
+def git_info(directory: str | os.PathLike | None = None) -> dict | None:
     """{"commit", "dirty"} of the git checkout holding ``directory`` (default: the jaxtele package),
     or None outside a checkout (an installed package) or without git."""
     directory = os.path.dirname(os.path.abspath(jaxtele.__file__)) if directory is None else os.fspath(directory)
@@ -457,7 +468,7 @@ def git_info(directory=None):
     return {"commit": commit.stdout.strip(), "dirty": bool(status.stdout.strip()) if status.returncode == 0 else None}
 
 
-def provenance(argv=None) -> dict:
+def provenance(argv: Sequence[str] | None = None) -> dict:
     """Where a result came from: the command line (``argv``, default ``sys.argv``), the working
     folder, the git commit of the jaxtele checkout (None when installed), the host and the time."""
     try:
@@ -474,7 +485,7 @@ def provenance(argv=None) -> dict:
     }
 
 
-def to_json(x):
+def to_json(x: Any) -> Any:
     """Plain-JSON copy of x: NumPy / JAX arrays and scalars to lists and numbers, NaN / inf to None."""
     if isinstance(x, dict):
         return {str(k): to_json(v) for k, v in x.items()}
@@ -524,7 +535,7 @@ def _write_csv(path, trials: dict, key: str = "group") -> int:
     return rows
 
 
-def free_name(out, name: str) -> str:
+def free_name(out: str | os.PathLike, name: str) -> str:
     """``name`` if ``<out>/<name>`` does not exist, else the first free ``name-2``, ``name-3``, ..."""
     out = Path(os.fspath(out))
     if not (out / name).exists():
@@ -550,7 +561,7 @@ def add_writer(fn: Callable) -> Callable:
 
 
 def write_run(
-    out,
+    out: str | os.PathLike,
     name: str,
     results: dict,
     trials: dict,
@@ -655,7 +666,7 @@ def flat_config(config: Mapping) -> dict:
 
 def _shipped_flat(experiment):
     path = shipped.shipped().get(experiment) if isinstance(experiment, str) else None
-    return None if path is None else flat_config(C.load(path).as_dict())
+    return None if path is None else flat_config(schema.load(path).as_dict())
 
 
 def config_base(config: Mapping) -> dict | None:
@@ -725,7 +736,7 @@ def _quoted_results(md: Path) -> list[Path]:
     return seen
 
 
-def check_reproducible(path) -> tuple[bool, list[str]]:
+def check_reproducible(path: str | os.PathLike) -> tuple[bool, list[str]]:
     """(ok, report lines) of a results file (results.json or its folder) or of every results file a
     markdown page (``.md``) quotes: ok when each records an effective config that the shipped config
     of now still gives (``config_changes``), with its commit."""
@@ -758,7 +769,7 @@ def check_reproducible(path) -> tuple[bool, list[str]]:
     return ok, lines
 
 
-def load(path) -> Results:
+def load(path: str | os.PathLike) -> Results:
     """Read a run, sweep or tuning folder written by ``write_run`` (or its results.json)."""
     p = Path(os.fspath(path))
     folder = p.parent if p.name == "results.json" else p
@@ -811,7 +822,7 @@ def _check_rows(path: Path, want) -> None:
         )
 
 
-def checksum(binding: str, arrays, doc=None) -> str:
+def checksum(binding: str, arrays: Mapping[str, ArrayLike] | Sequence[ArrayLike], doc: Any = None) -> str:
     """SHA-256 (hex) of a saved state: the text ``binding`` (what the state belongs to: a run's
     fingerprint, a chunk's index, a step), the arrays ({name: array}, or a sequence of arrays in
     order) with their dtypes and shapes, and a JSON-able ``doc`` (e.g. a loss history)."""
@@ -826,12 +837,12 @@ def checksum(binding: str, arrays, doc=None) -> str:
     return h.hexdigest()
 
 
-def fingerprint(doc) -> str:
+def fingerprint(doc: Any) -> str:
     """A short hash of a JSON-able document (a run's settings), to recognise its saved state."""
     return hashlib.sha256(json.dumps(to_json(doc), sort_keys=True).encode()).hexdigest()[:16]
 
 
-def check_out(out) -> None:
+def check_out(out: str | os.PathLike) -> None:
     """Refuse an output folder that cannot be one before any work is done: an existing file, a
     path under a file, or a place where this process cannot create or write files (checked on
     the nearest existing folder, with the permission bits: no file is made)."""
@@ -849,7 +860,7 @@ def check_out(out) -> None:
         raise ValueError(f"out: {here} is not writable by this user, so {p} cannot be written; choose another --out")
 
 
-def claim(directory, fingerprint_: str, what: str, info: dict | None = None) -> None:
+def claim(directory: str | os.PathLike, fingerprint_: str, what: str, info: dict | None = None) -> None:
     """Make ``directory`` the state folder of the run with this fingerprint: create it with a
     ``fingerprint.json`` (atomically), or accept it if it holds the same fingerprint; a folder of
     another run raises ValueError (its state is never mixed with or overwritten by this run's)."""

@@ -74,7 +74,7 @@ import math
 import os
 import tomllib
 import types
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -150,25 +150,25 @@ STRS = "list of str"
 # ----------------------------------------------------------------------------- checks of a Field
 
 
-def positive(v):
+def positive(v: float) -> str | None:
     return None if v > 0 else "expected > 0"
 
 
-def nonnegative(v):
+def nonnegative(v: float) -> str | None:
     return None if v >= 0 else "expected >= 0"
 
 
-def unit(v):
+def unit(v: float) -> str | None:
     return None if 0 <= v <= 1 else "expected a value in [0, 1]"
 
 
-def unit_list(v):
+def unit_list(v: Sequence[float]) -> str | None:
     if not v:
         return "expected a non-empty list"
     return None if all(0 <= x <= 1 for x in v) else "expected values in [0, 1]"
 
 
-def one_of(*choices):
+def one_of(*choices: Any) -> Callable[[Any], str | None]:
     """The check of a key that takes one of choices."""
 
     def check(v):
@@ -177,11 +177,11 @@ def one_of(*choices):
     return check
 
 
-def vec3(v):
+def vec3(v: Sequence[float]) -> str | None:
     return None if len(v) == 3 else f"expected 3 values (x, y, z), got {len(v)}"
 
 
-def float_table(v):
+def float_table(v: Mapping) -> str | None:
     bad = [k for k, x in v.items() if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x)]
     if bad:
         return f"expected a table of finite floats, got non-numbers for {bad}"
@@ -189,7 +189,7 @@ def float_table(v):
     return f"expected identifiers as names, got {bad}" if bad else None
 
 
-def range_check(params_type, name):
+def range_check(params_type: type, name: str) -> Callable[[Any], str | None]:
     """The config check of an operator / device field: its one range in ``jaxtele.sim.params.RANGES``."""
     return lambda v: field_error(params_type, name, v)
 
@@ -496,7 +496,7 @@ class Config:
             out[t] = {f.name: _thaw_value(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
         return out
 
-    def replace(self, **changes) -> Config:
+    def replace(self, **changes: Any) -> Config:
         """A new config with ``changes``: top-level keys (``physics="kinematic"``) or dotted table
         keys (``**{"arbiter.alpha": 0.3}``); validated like a file."""
         raw = self.as_dict()
@@ -511,7 +511,7 @@ class Config:
         return validate(raw, self.source, self.base_dir)
 
 
-def validate(raw: dict, source: str = "config", base_dir=None) -> Config:
+def validate(raw: dict, source: str = "config", base_dir: str | os.PathLike | None = None) -> Config:
     """Check a parsed config against the schema of the experiment it names (``schema_of``); returns
     the typed ``Config`` with the defaults filled in. source: the name used in error messages (the
     file name); base_dir: the folder relative paths (``Field.path``) are read from and a recipe's
@@ -563,7 +563,7 @@ def validate(raw: dict, source: str = "config", base_dir=None) -> Config:
     return Config(**{k: out[k] for k in TOP}, tables=FrozenMap(tables), source=source, base_dir=base_dir, schema=schema)
 
 
-def loads(text: str, source: str = "config", base_dir=None) -> Config:
+def loads(text: str, source: str = "config", base_dir: str | os.PathLike | None = None) -> Config:
     """Parse and validate TOML text (relative paths relative to base_dir, default the working folder)."""
     try:
         raw = tomllib.loads(text)
@@ -572,7 +572,7 @@ def loads(text: str, source: str = "config", base_dir=None) -> Config:
     return validate(raw, source, base_dir)
 
 
-def load(path_or_name) -> Config:
+def load(path_or_name: str | os.PathLike) -> Config:
     """Load a config from a TOML path, or a shipped config by name ("reach", "reach.toml")."""
     p = Path(os.fspath(path_or_name))
     if not p.is_file():
@@ -615,7 +615,7 @@ def device_params(cfg: Config) -> DeviceParams:
     return DEVICES[cfg.operator.device]()._replace(**{k: getattr(cfg.operator, k) for k in DEVICE_KEYS})
 
 
-def parse_set(text: str):
+def parse_set(text: str) -> tuple[str, Any]:
     """A command-line override ``"table.key=value"`` (or ``"key=value"`` for a top-level key) ->
     (key, value): the value read as a TOML value (``0.3``, ``true``, ``[0.1, 0.2]``, ``"x"``), else
     taken as a string (``arbiter.method=step``)."""
@@ -630,7 +630,7 @@ def parse_set(text: str):
         return key, value
 
 
-def apply_sets(cfg: Config, sets) -> Config:
+def apply_sets(cfg: Config, sets: Iterable[str] | None) -> Config:
     """cfg with the ``--set`` overrides (strings "key=value", in order); validated like a file. A
     key into a table of tables (``sweep.params.x``, ``arbiter.params.gain``) sets that entry."""
     changes: dict = {}

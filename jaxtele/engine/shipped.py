@@ -4,12 +4,13 @@ loads them; ``jaxtele list`` lists them). Imports nothing of JAX, so that listin
 from __future__ import annotations
 
 from importlib import resources
+from importlib.resources.abc import Traversable
 from pathlib import Path
 
 __all__ = ["shipped", "shipped_dir", "shipped_path"]
 
 
-def shipped_dir():
+def shipped_dir() -> Traversable:
     """The folder of the configs shipped with the package: ``jaxtele.configs`` (the repository's
     configs/ folder, mapped by pyproject's package-dir), or configs/ next to the package (an
     editable install made before that mapping existed)."""
@@ -25,7 +26,7 @@ def shipped() -> dict:
     return {p.name[:-5]: p for p in sorted(d.iterdir(), key=lambda p: p.name) if p.name.endswith(".toml")}
 
 
-def shipped_path(name: str):
+def shipped_path(name: str) -> Traversable:
     cfgs = shipped()
     if name not in cfgs:
         raise ValueError(f"config: {name!r} is neither a file nor a shipped config ({', '.join(cfgs)})")

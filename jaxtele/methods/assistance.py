@@ -39,15 +39,14 @@ the assistance for the predicted goal (eq 28, lines 11-12) and the blend of eq 2
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.typing import ArrayLike
 
-from jaxtele.core import _validate as V
-from jaxtele.core import gaussian, tphsmm
+from jaxtele.core import _validate, gaussian, tphsmm
 from jaxtele.core.tphsmm import Frames
 from jaxtele.methods import arbitration, goals
 from jaxtele.methods.arbitration import ArbiterState
@@ -107,15 +106,15 @@ def frame_conditionals(
 
 
 def _check_assist(model, frames, p, n_in, lead=()):
-    n_in = V.positive_int("n_in", n_in)
+    n_in = _validate.positive_int("n_in", n_in)
     goals.check_model(model)
     dm = int(np.shape(model.means)[-1])
     if dm != 2 * n_in:
         raise ValueError(
             f"n_in: the paper layout needs model dimension 2 * n_in = {2 * n_in}, the model has dimension {dm}"
         )
-    if V.is_concrete(p):
-        V.array("p", p, (n_in,))
+    if _validate.is_concrete(p):
+        _validate.array("p", p, (n_in,))
     elif np.shape(p) != (n_in,):
         raise ValueError(f"p: expected shape ({n_in},), got {np.shape(p)}")
     return n_in
@@ -213,19 +212,19 @@ class SharedControlState(NamedTuple):
 
 
 def make_shared_control_config(
-    model,
-    max_duration,
-    n_in,
+    model: tphsmm.TPHSMM,
+    max_duration: int,
+    n_in: int | None,
     *,
-    streaming=True,
-    max_steps=128,
-    replan=False,
-    planned=False,
-    smooth=False,
-    sharpness=50.0,
-    weights="durations",
-    assist_reg=1e-6,
-    **kw,
+    streaming: bool = True,
+    max_steps: int = 128,
+    replan: bool = False,
+    planned: bool = False,
+    smooth: bool = False,
+    sharpness: float = 50.0,
+    weights: str = "durations",
+    assist_reg: float = 1e-6,
+    **kw: Any,
 ) -> SharedControlConfig:
     """Validated ``SharedControlConfig``; kw: the planning / DTW settings of ``jaxtele.methods.goals.Config``."""
     cfg = goals.make_config(model, max_duration, n_in=n_in, **kw)
@@ -238,13 +237,13 @@ def make_shared_control_config(
     return SharedControlConfig(
         cfg,
         bool(streaming),
-        V.positive_int("max_steps", max_steps),
+        _validate.positive_int("max_steps", max_steps),
         bool(replan),
         bool(planned),
         bool(smooth),
-        V.positive_float("sharpness", sharpness),
+        _validate.positive_float("sharpness", sharpness),
         weights,
-        V.positive_float("assist_reg", assist_reg, strict=False),
+        _validate.positive_float("assist_reg", assist_reg, strict=False),
     )
 
 

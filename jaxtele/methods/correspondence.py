@@ -85,7 +85,9 @@ def predict(model: CorrespondenceModel, features: ArrayLike) -> jax.Array:
     return features @ model.W + model.b
 
 
-def fit(key, features, joints, val_fraction=0.3):
+def fit(
+    key: jax.Array, features: ArrayLike, joints: ArrayLike, val_fraction: float = 0.3
+) -> tuple[CorrespondenceModel, CorrespondenceReport]:
     """Least-squares correspondence with a random validation split (paper 001 III-A).
 
     key: PRNG key for the split; features: (N, F) skeleton features (F = 105 in the paper);

@@ -76,15 +76,15 @@ from __future__ import annotations
 
 import math
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.typing import ArrayLike
 
-from jaxtele.core import _validate as V
-from jaxtele.core import dtw, tphsmm
+from jaxtele.core import _validate, dtw, tphsmm
 from jaxtele.core._validate import boundary_jit
 from jaxtele.core.numerics import exprel, floored_log, log1p_ratio
 from jaxtele.core.tphsmm import Frames
@@ -148,51 +148,51 @@ def _model_dim(model):
 
 
 def make_config(
-    model,
-    max_duration,
+    model: tphsmm.TPHSMM,
+    max_duration: int,
     *,
-    horizon=None,
-    dt=0.05,
-    order=2,
-    control_cost=1e-3,
-    reg=1e-6,
-    n_in=None,
-    gamma=None,
-    band=None,
-    absorbing=True,
-    normalise=False,
-    align="closest",
+    horizon: int | None = None,
+    dt: float = 0.05,
+    order: int = 2,
+    control_cost: float = 1e-3,
+    reg: float = 1e-6,
+    n_in: int | None = None,
+    gamma: float | None = None,
+    band: int | None = None,
+    absorbing: bool = True,
+    normalise: bool = False,
+    align: str = "closest",
 ) -> Config:
     """Validated ``Config``. horizon=None: ceil(1.25 * sum(model.dur_mean)) (needs a concrete model).
 
     Raises ValueError naming the bad argument.
     """
-    max_duration = V.positive_int("max_duration", max_duration)
+    max_duration = _validate.positive_int("max_duration", max_duration)
     if horizon is None:
-        if not V.is_concrete(model.dur_mean):
+        if not _validate.is_concrete(model.dur_mean):
             raise ValueError("horizon: give it explicitly when the model is traced (jit / vmap)")
         total = float(np.sum(np.asarray(model.dur_mean, dtype=np.float64)))
         if not np.isfinite(total):
             raise ValueError("model.dur_mean: contains non-finite values")
         horizon = max(1, int(math.ceil(1.25 * total)))
-    horizon = V.positive_int("horizon", horizon)
-    order = V.positive_int("order", order)
+    horizon = _validate.positive_int("horizon", horizon)
+    order = _validate.positive_int("order", order)
     if order > 3:
         raise ValueError(f"order: expected 1, 2 or 3, got {order}")
-    dt = V.positive_float("dt", dt)
-    control_cost = V.positive_float("control_cost", control_cost)
-    reg = V.positive_float("reg", reg, strict=False)
+    dt = _validate.positive_float("dt", dt)
+    control_cost = _validate.positive_float("control_cost", control_cost)
+    reg = _validate.positive_float("reg", reg, strict=False)
     if n_in is not None:
-        n_in = V.positive_int("n_in", n_in)
+        n_in = _validate.positive_int("n_in", n_in)
         if _model_dim(model) != 2 * n_in:
             raise ValueError(
                 f"n_in: the paper layout needs model dimension 2 * n_in = {2 * n_in}, "
                 f"the model has dimension {_model_dim(model)}"
             )
     if gamma is not None:
-        gamma = V.positive_float("gamma", gamma)
+        gamma = _validate.positive_float("gamma", gamma)
     if band is not None:
-        band = V.positive_int("band", band, minimum=0)
+        band = _validate.positive_int("band", band, minimum=0)
     if align not in ("closest", "time"):
         raise ValueError(f"align: expected 'closest' or 'time', got {align!r}")
     if band is not None and align != "closest":
@@ -202,7 +202,7 @@ def make_config(
     )
 
 
-def check_goal_frames(goal_frames, dim, n_frames=None, name="goal_frames") -> Frames:
+def check_goal_frames(goal_frames: Frames, dim: int, n_frames: int | None = None, name: str = "goal_frames") -> Frames:
     """Validate goal frames Frames(A (G, P, dim, dim), b (G, P, dim)) at the Python boundary:
     at least one goal, the model's frame count and dimension, finite values, invertible A."""
     if not isinstance(goal_frames, Frames):
@@ -223,16 +223,16 @@ def check_goal_frames(goal_frames, dim, n_frames=None, name="goal_frames") -> Fr
         raise ValueError(f"{name}: expected at least one goal (G >= 1), got A {shape_a}")
     P = "P" if n_frames is None else n_frames
     dims: dict = {}
-    concrete = V.is_concrete(goal_frames)
+    concrete = _validate.is_concrete(goal_frames)
     fake = (lambda a: np.broadcast_to(np.zeros((), np.float32), np.shape(a))) if not concrete else (lambda a: a)
-    A = V.array(f"{name}.A", fake(goal_frames.A), ("G", P, dim, dim), dims=dims, finite=concrete)
-    V.array(f"{name}.b", fake(goal_frames.b), ("G", P, dim), dims=dims, finite=concrete)
+    A = _validate.array(f"{name}.A", fake(goal_frames.A), ("G", P, dim, dim), dims=dims, finite=concrete)
+    _validate.array(f"{name}.b", fake(goal_frames.b), ("G", P, dim), dims=dims, finite=concrete)
     if concrete:
         tphsmm.check_invertible(f"{name}.A", A)
     return goal_frames
 
 
-def log_prior(prior, n_goals, dtype):
+def log_prior(prior: ArrayLike | None, n_goals: int, dtype: Any) -> jax.Array:
     """log P(G) (G,) from prior probabilities (None: uniform, returned as zeros: the softmax does
     not see a constant). Zero probabilities get a floor (log of the smallest normal) so that no
     -inf enters the softmax."""
@@ -242,44 +242,44 @@ def log_prior(prior, n_goals, dtype):
 
 
 def _check_prior(prior, n_goals):
-    if prior is None or not V.is_concrete(prior):
+    if prior is None or not _validate.is_concrete(prior):
         return prior
-    p = V.probabilities("prior", prior)
+    p = _validate.probabilities("prior", prior)
     if p.shape != (n_goals,):
         raise ValueError(f"prior: expected shape ({n_goals},), one probability per goal, got {p.shape}")
     return p
 
 
 def _check_beta(beta):
-    if V.is_concrete(beta):
+    if _validate.is_concrete(beta):
         if np.ndim(beta) != 0:
             raise ValueError(f"beta: expected a scalar, got shape {np.shape(beta)}")
-        V.positive_float("beta", beta, strict=False)
+        _validate.positive_float("beta", beta, strict=False)
 
 
-def check_discount(discount):
+def check_discount(discount: ArrayLike | None) -> ArrayLike | None:
     """Validate the forgetting discount at the Python boundary: None, or a scalar in (0, 1] (traced
     values: the shape only). Raises ValueError naming ``discount``."""
     if discount is None:
         return None
     if np.ndim(discount) != 0:
         raise ValueError(f"discount: expected a scalar in (0, 1], got shape {np.shape(discount)}")
-    if V.is_concrete(discount):
+    if _validate.is_concrete(discount):
         value = float(np.asarray(discount))
         if not (0.0 < value <= 1.0):
             raise ValueError(f"discount: expected a value in (0, 1] (1: no forgetting), got {value}")
     return discount
 
 
-def check_model(model):
+def check_model(model: tphsmm.TPHSMM) -> tuple[int, int]:
     """Check the TP-HSMM of a predictor: the type and shapes always, the values (``jaxtele.core.tphsmm.
     check_model``: probabilities, SPD covariances, ...) when concrete. Returns (P, D)."""
     if not isinstance(model, tphsmm.TPHSMM):
         raise ValueError(f"model: expected a jaxtele.core.tphsmm.TPHSMM, got {type(model).__name__}")
     if np.ndim(model.means) != 3:
         raise ValueError(f"model.means: expected shape (K, P, D), got {np.shape(model.means)}")
-    if V.is_concrete(model):
-        V.once(tphsmm.check_model, model)
+    if _validate.is_concrete(model):
+        _validate.once(tphsmm.check_model, model)
     return np.shape(model.means)[1], np.shape(model.means)[2]
 
 
@@ -291,7 +291,7 @@ def _dtype(*xs):
 
 
 @partial(jax.jit, static_argnames=("config",))
-def plan_goals(model, goal_frames, start, config: Config):
+def plan_goals(model: tphsmm.TPHSMM, goal_frames: Frames, start: jax.Array, config: Config) -> jax.Array:
     """Algorithm 1 lines 1-3: the plan S -> G for every goal. Jitted (config static); vmap friendly.
 
     model: TPHSMM; goal_frames: Frames(A (G, P, Dm, Dm), b (G, P, Dm)); start: (d,) the position S;
@@ -332,7 +332,7 @@ def _step_all(rows, x_new, plans, gamma, discount=None):
     return jax.vmap(lambda r, p: _step(r, x_new, p, gamma))(rows, plans)
 
 
-def discounted_count(n, discount=None):
+def discounted_count(n: ArrayLike, discount: ArrayLike | None = None) -> jax.Array:
     """The weight of n observed points under the forgetting discount: sum_{i<n} discount^i
     ((1 - discount^n) / (1 - discount); n itself without a discount or at discount 1). n: () int;
     discount: None or () in (0, 1]. The normaliser of ``normalise`` with forgetting."""
@@ -350,13 +350,13 @@ def discounted_count(n, discount=None):
 
 
 @boundary_jit
-def init_rows(plans):
+def init_rows(plans: jax.Array) -> jax.Array:
     """Row 0 of the DTW recursion for every plan: (G, M+1)."""
     return jax.vmap(dtw.dtw_init_row)(plans)
 
 
 @boundary_jit
-def closest_index(plans, position):
+def closest_index(plans: jax.Array, position: jax.Array) -> jax.Array:
     """0-based index of D, the plan point closest to C = position, per goal. plans: (G, M, d),
     position: (d,). Returns (G,) int32 (the first of ties)."""
     d2 = jnp.sum((plans - position) ** 2, axis=-1)
@@ -373,7 +373,15 @@ def _in_band(i, n, m_prefix, band, m):
 
 
 @partial(boundary_jit, static_argnames=("gamma", "band"))
-def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None, discount=None):
+def prefix_rows(
+    observed: jax.Array,
+    n_valid: ArrayLike,
+    plans: jax.Array,
+    gamma: float | None = None,
+    band: int | None = None,
+    idx: jax.Array | None = None,
+    discount: ArrayLike | None = None,
+) -> jax.Array:
     """The DTW row of the first n_valid observed points against every plan: (G, M+1), row[g, j] =
     DTW(observed[:n_valid], plans[g, :j]) (soft-DTW when gamma is a float).
 
@@ -407,8 +415,16 @@ def prefix_rows(observed, n_valid, plans, gamma=None, band=None, idx=None, disco
 
 @partial(boundary_jit, static_argnames=("normalise", "align"))
 def posterior_from_rows(
-    rows, plans, position, beta, log_p, n_observed=None, normalise=False, align="closest", discount=None
-):
+    rows: jax.Array,
+    plans: jax.Array,
+    position: jax.Array,
+    beta: ArrayLike,
+    log_p: jax.Array,
+    n_observed: ArrayLike | None = None,
+    normalise: bool = False,
+    align: str = "closest",
+    discount: ArrayLike | None = None,
+) -> jax.Array:
     """Eq 17-19 from the DTW rows: probs (G,) = softmax(log P(G) - beta * row[g, 1 + idx_g]),
     idx_g = ``closest_index(plans, position)`` (align="closest") or min(n_observed - 1, M - 1)
     (align="time"); normalise: the cost divided by n |plans[g, -1] - plans[g, 0]|^2 with
@@ -446,8 +462,8 @@ def _validate_call(model, observed, goal_frames, beta, prior, kw, max_duration):
     _, dm = check_model(model)
     config = make_config(model, max_duration, **kw)
     d = dm if config.n_in is None else config.n_in
-    if observed is not None and V.is_concrete(observed):
-        V.array("observed", observed, (None, d))
+    if observed is not None and _validate.is_concrete(observed):
+        _validate.array("observed", observed, (None, d))
     elif observed is not None and (np.ndim(observed) != 2 or np.shape(observed)[1] != d or np.shape(observed)[0] == 0):
         raise ValueError(f"observed: expected shape (T, {d}) with T >= 1, got {np.shape(observed)}")
     P = np.shape(model.means)[1]
@@ -458,7 +474,17 @@ def _validate_call(model, observed, goal_frames, beta, prior, kw, max_duration):
     return config, goal_frames, prior, d, G
 
 
-def tphsmm_dtw_posterior(model, observed, goal_frames, beta, max_duration, prior=None, *, discount=None, **kw):
+def tphsmm_dtw_posterior(
+    model: tphsmm.TPHSMM,
+    observed: ArrayLike,
+    goal_frames: Frames,
+    beta: ArrayLike,
+    max_duration: int,
+    prior: ArrayLike | None = None,
+    *,
+    discount: ArrayLike | None = None,
+    **kw: Any,
+) -> jax.Array:
     """Paper 000 eq 15-19: P(G | S -> C) for every candidate goal from the observed path.
 
     model: ``jaxtele.core.tphsmm.TPHSMM`` (K states, P frames, dimension Dm = d, or 2d in the paper
@@ -508,7 +534,17 @@ class PredictorState(NamedTuple):
     belief: Belief
 
 
-def predictor_init(n_goals, dim, config: Config, dtype, *, streaming=True, max_steps=128, plans=None, log_p=None):
+def predictor_init(
+    n_goals: int,
+    dim: int,
+    config: Config,
+    dtype: Any,
+    *,
+    streaming: bool = True,
+    max_steps: int = 128,
+    plans: jax.Array | None = None,
+    log_p: jax.Array | None = None,
+) -> PredictorState:
     """Initial ``PredictorState`` (static shapes). plans: (G, M, d) made in advance, or None (the
     first update makes them); log_p: (G,) the log prior, the belief before any position (None:
     uniform)."""
@@ -527,19 +563,19 @@ def predictor_init(n_goals, dim, config: Config, dtype, *, streaming=True, max_s
 
 @partial(boundary_jit, static_argnames=("config", "streaming", "planned", "replan"))
 def predictor_update(
-    state,
-    position,
-    model,
-    goal_frames,
-    beta,
-    log_p,
+    state: PredictorState,
+    position: jax.Array,
+    model: tphsmm.TPHSMM,
+    goal_frames: Frames,
+    beta: ArrayLike,
+    log_p: jax.Array,
     config: Config,
     *,
-    streaming=True,
-    planned=False,
-    replan=False,
-    discount=None,
-):
+    streaming: bool = True,
+    planned: bool = False,
+    replan: bool = False,
+    discount: ArrayLike | None = None,
+) -> tuple[PredictorState, Belief]:
     """One step of the paper-000 predictor. Pure; jit / vmap / scan friendly.
 
     state: ``PredictorState``; position: (d,) the newest observed position C (the first call gets
@@ -590,18 +626,18 @@ def predictor_update(
 
 
 def tphsmm_predictor(
-    model,
-    goal_frames,
-    beta,
-    max_duration,
-    prior=None,
+    model: tphsmm.TPHSMM,
+    goal_frames: Frames,
+    beta: ArrayLike,
+    max_duration: int,
+    prior: ArrayLike | None = None,
     *,
-    streaming=True,
-    max_steps=128,
-    start=None,
-    plans=None,
-    discount=None,
-    **kw,
+    streaming: bool = True,
+    max_steps: int = 128,
+    start: ArrayLike | None = None,
+    plans: jax.Array | None = None,
+    discount: ArrayLike | None = None,
+    **kw: Any,
 ) -> Predictor:
     """The paper-000 predictor in the ``jaxtele.methods.predictors.Predictor`` form.
 
@@ -637,7 +673,7 @@ def tphsmm_predictor(
         raise ValueError(
             "band: the streaming predictor has no band (the final length is not known online); use streaming=False"
         )
-    max_steps = V.positive_int("max_steps", max_steps)
+    max_steps = _validate.positive_int("max_steps", max_steps)
     d = dm if config.n_in is None else config.n_in
     P = np.shape(model.means)[1]
     goal_frames = check_goal_frames(goal_frames, dm, P)
@@ -645,16 +681,16 @@ def tphsmm_predictor(
     check_discount(discount)
     G = int(np.shape(goal_frames.A)[0])
     prior = _check_prior(prior, G)
-    if start is not None and V.is_concrete(start):
-        V.array("start", start, (d,))
+    if start is not None and _validate.is_concrete(start):
+        _validate.array("start", start, (d,))
     if plans is not None:
         if start is not None:
             raise ValueError("plans: give either start or plans, not both")
         want = (G, config.horizon + 1, d)
         if tuple(np.shape(plans)) != want:
             raise ValueError(f"plans: expected shape (G, horizon + 1, d) = {want}, got {np.shape(plans)}")
-        if V.is_concrete(plans):
-            V.array("plans", plans, want)
+        if _validate.is_concrete(plans):
+            _validate.array("plans", plans, want)
     dtype = _dtype(model, goal_frames)
     cast = lambda t: type(t)(*(jnp.asarray(a, dtype) for a in t))
     model_c, frames_c = cast(model), cast(goal_frames)

@@ -61,12 +61,14 @@ Gaussians see the unwrapped values: put the world frame where start orientations
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate, checkpoint, hmm, numerics
 from jaxtele.methods import trajectory_features as tf
@@ -132,7 +134,7 @@ class Track(NamedTuple):
     decision: Decision
 
 
-def decision(state) -> Decision:
+def decision(state: TemplateState | HMMState | AMMState) -> Decision:
     """The decision carried by any of this module's predictor states."""
     return state.decision
 
@@ -164,7 +166,7 @@ def _zfa_core(evidence, group, wrong, *, n_groups):
     return jnp.maximum(worst, 0.0) * (1.0 + _THRESHOLD_SLACK)
 
 
-def zero_false_alarm_thresholds(evidence, group, wrong, n_groups: int):
+def zero_false_alarm_thresholds(evidence: ArrayLike, group: ArrayLike, wrong: ArrayLike, n_groups: int) -> jax.Array:
     """The smallest thresholds that never commit wrongly on the given (training) prefixes.
 
     evidence: (M,) the leader's evidence at each prefix; group: (M,) int, which threshold applies
@@ -370,7 +372,7 @@ def template_init(model: TemplateModel) -> TemplateState:
     )
 
 
-def template_update(model: TemplateModel, state: TemplateState, pose):
+def template_update(model: TemplateModel, state: TemplateState, pose: jax.Array) -> tuple[TemplateState, Belief]:
     """One observed pose (6,) -> (state, Belief). O(N) per update: one interpolated point per template."""
     pose = jnp.asarray(pose, model.templates.dtype)
     x = _unwrapped(state.started, state.prev_raw, state.prev, pose)
@@ -423,7 +425,7 @@ _template_batch_many = jax.jit(jax.vmap(_template_batch_one, in_axes=(None, 0, 0
 _template_stream_many = jax.jit(jax.vmap(_template_stream_one, in_axes=(None, 0, 0)))
 
 
-def template_batch(model: TemplateModel, trajectory, length=None) -> Track:
+def template_batch(model: TemplateModel, trajectory: ArrayLike, length: ArrayLike | None = None) -> Track:
     """Recompute from scratch, for every prefix of trajectory (T, 6) or (N, T, 6) (valid
     0..length-1), the outputs of ``template_predictor``. O(T N_templates) per trajectory."""
     x, length, single = _check_pose_traj(model.templates.dtype, trajectory, length)
@@ -431,7 +433,7 @@ def template_batch(model: TemplateModel, trajectory, length=None) -> Track:
     return _unbatch(_template_batch_many(model, x, length, exclude), single)
 
 
-def template_stream(model: TemplateModel, trajectory, length=None) -> Track:
+def template_stream(model: TemplateModel, trajectory: ArrayLike, length: ArrayLike | None = None) -> Track:
     """``template_predictor`` run over trajectory (T, 6) or (N, T, 6) by lax.scan."""
     x, length, single = _check_pose_traj(model.templates.dtype, trajectory, length)
     return _unbatch(_template_stream_many(model, x, length), single)
@@ -499,7 +501,14 @@ def _fit_templates(trajectories, lengths, labels, n_points, arc_weights, error_w
 
 
 def fit_mean_trajectory(
-    trajectories, lengths, labels, *, n_points=32, arc_weights=None, error_weights=None, temperature=None
+    trajectories: ArrayLike,
+    lengths: ArrayLike,
+    labels: ArrayLike,
+    *,
+    n_points: int = 32,
+    arc_weights: ArrayLike | None = None,
+    error_weights: ArrayLike | None = None,
+    temperature: float | None = None,
 ) -> TemplateModel:
     """Paper 003's first classifier: one average trajectory per target.
 
@@ -516,7 +525,14 @@ def fit_mean_trajectory(
 
 
 def fit_nearest_neighbour(
-    trajectories, lengths, labels, *, n_points=32, arc_weights=None, error_weights=None, temperature=None
+    trajectories: ArrayLike,
+    lengths: ArrayLike,
+    labels: ArrayLike,
+    *,
+    n_points: int = 32,
+    arc_weights: ArrayLike | None = None,
+    error_weights: ArrayLike | None = None,
+    temperature: float | None = None,
 ) -> TemplateModel:
     """Paper 003's memory-based classifier: every training trajectory kept as a template (N of
     them); a target's error is its nearest trajectory's. Arguments as ``fit_mean_trajectory``;
@@ -552,7 +568,7 @@ class HMMState(NamedTuple):
     decision: Decision
 
 
-def hmm_features(pose, objects):
+def hmm_features(pose: jax.Array, objects: jax.Array) -> jax.Array:
     """The HMMs' candidate features (..., 6 + J) of unwrapped poses (..., 6): the pose, then the
     Euclidean hand-object distances to objects (J, >= 3) (paper 003, "Stochastic Approach":
     subsets of the pose and "Euclidean distances to the objects of interest")."""
@@ -587,7 +603,9 @@ def hmm_init(model: HMMIntentModel) -> HMMState:
     )
 
 
-def hmm_update(model: HMMIntentModel, state: HMMState, pose, objects=None):
+def hmm_update(
+    model: HMMIntentModel, state: HMMState, pose: jax.Array, objects: jax.Array | None = None
+) -> tuple[HMMState, Belief]:
     """One observed pose (6,) -> (state, Belief): one forward step of every target's HMM. O(G K^2 M).
     objects: (J, 3) positions for the distance features (None: the model's)."""
     pose = jnp.asarray(pose, model.hmms.means.dtype)
@@ -604,7 +622,7 @@ def hmm_update(model: HMMIntentModel, state: HMMState, pose, objects=None):
     return HMMState(jnp.array(True), pose[3:], x, la - c[:, None], loglik, dec), belief
 
 
-def hmm_predictor(model: HMMIntentModel, objects=None) -> Predictor:
+def hmm_predictor(model: HMMIntentModel, objects: ArrayLike | None = None) -> Predictor:
     """Winning-model arbitration over per-target HMMs, as a Predictor of 6-D poses; objects (J, 3):
     the scene's object positions for the distance features (None: the model's)."""
     return Predictor(lambda: hmm_init(model), partial(hmm_update, model, objects=objects))
@@ -650,7 +668,9 @@ def _hmm_objects(model, objects, n):
     return jnp.broadcast_to(o, (n, J, 3))
 
 
-def hmm_batch(model: HMMIntentModel, trajectory, length=None, objects=None) -> Track:
+def hmm_batch(
+    model: HMMIntentModel, trajectory: ArrayLike, length: ArrayLike | None = None, objects: ArrayLike | None = None
+) -> Track:
     """Recompute from scratch: every prefix's log-likelihoods by ``jaxtele.core.hmm.log_likelihood``
     (``gmm_log_likelihood`` for mixture emissions; O(T^2 G K^2 M) for all T prefixes); the same
     outputs as ``hmm_predictor``. trajectory: (T, 6) or (N, T, 6); objects: None (the model's),
@@ -659,7 +679,9 @@ def hmm_batch(model: HMMIntentModel, trajectory, length=None, objects=None) -> T
     return _unbatch(_hmm_batch_many(model, x, length, _hmm_objects(model, objects, x.shape[0])), single)
 
 
-def hmm_stream(model: HMMIntentModel, trajectory, length=None, objects=None) -> Track:
+def hmm_stream(
+    model: HMMIntentModel, trajectory: ArrayLike, length: ArrayLike | None = None, objects: ArrayLike | None = None
+) -> Track:
     """``hmm_predictor`` run over trajectory (T, 6) or (N, T, 6) by lax.scan (objects as ``hmm_batch``)."""
     x, length, single = _check_pose_traj(model.hmms.means.dtype, trajectory, length)
     return _unbatch(_hmm_stream_many(model, x, length, _hmm_objects(model, objects, x.shape[0])), single)
@@ -698,20 +720,20 @@ def _fit_hmm_models(key, feats, lengths, labels, G, n_states, n_iter, n_mix, n_r
 
 
 def fit_hmm(
-    key,
-    trajectories,
-    lengths,
-    labels,
-    n_states,
-    n_iter,
+    key: jax.Array,
+    trajectories: ArrayLike,
+    lengths: ArrayLike,
+    labels: ArrayLike,
+    n_states: int,
+    n_iter: int,
     *,
-    feature_dims=(0, 1, 2, 3, 4, 5),
-    n_mix=1,
-    objects=None,
-    n_restarts=4,
-    reg=1e-6,
-    init="kmeans",
-):
+    feature_dims: Sequence[int] = (0, 1, 2, 3, 4, 5),
+    n_mix: int = 1,
+    objects: ArrayLike | None = None,
+    n_restarts: int = 4,
+    reg: float = 1e-6,
+    init: str = "kmeans",
+) -> tuple[HMMIntentModel, jax.Array]:
     """One HMM per target by ``jaxtele.core.hmm.fit`` (n_mix = 1: one Gaussian per state) or
     ``jaxtele.core.hmm.fit_gmm`` (n_mix Gaussians per state) on that target's trajectories.
 
@@ -743,7 +765,13 @@ def fit_hmm(
     return model._replace(thresholds=thr.astype(x.dtype)), curves
 
 
-def hmm_commits(model: HMMIntentModel, trajectories, lengths, labels, objects=None):
+def hmm_commits(
+    model: HMMIntentModel,
+    trajectories: ArrayLike,
+    lengths: ArrayLike,
+    labels: ArrayLike,
+    objects: ArrayLike | None = None,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Where the streaming HMM classifier commits on labelled trajectories: (label (N,) committed at
     the end, -1 none; first committing step (N,), -1 none; correct (N,) bool; wrong (N,) bool)."""
     track = hmm_stream(model, trajectories, lengths, objects)
@@ -769,22 +797,22 @@ class FeatureSelection(NamedTuple):
 
 
 def select_hmm_features(
-    key,
-    trajectories,
-    lengths,
-    labels,
-    groups,
-    candidates,
-    n_states,
-    n_iter,
+    key: jax.Array,
+    trajectories: ArrayLike,
+    lengths: ArrayLike,
+    labels: ArrayLike,
+    groups: ArrayLike,
+    candidates: Sequence[Sequence[int]],
+    n_states: int,
+    n_iter: int,
     *,
-    n_mix=1,
-    objects=None,
-    wrong_cost=2.0,
-    n_restarts=1,
-    reg=1e-6,
-    init="kmeans",
-):
+    n_mix: int = 1,
+    objects: ArrayLike | None = None,
+    wrong_cost: float = 2.0,
+    n_restarts: int = 1,
+    reg: float = 1e-6,
+    init: str = "kmeans",
+) -> FeatureSelection:
     """Paper 003's feature selection for the per-target HMMs, by cross-validation over recording
     days: for each fold (the trajectories of one group held out, groups (N,) int, e.g. the
     recording day), ``fit_hmm`` with each candidate feature set (candidates: a sequence of
@@ -872,7 +900,9 @@ class AMMState(NamedTuple):
     decision: Decision
 
 
-def amm_scores(model: AMMModel, pose, objects, object_types):
+def amm_scores(
+    model: AMMModel, pose: jax.Array, objects: jax.Array, object_types: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """Per-object manifold scores (G,) in [0, 1] of the hand pose (6,) (the chi-square(6) tail
     of its squared standardised deviation from the manifold at its distance), and the hand-object
     distances (G,). objects: (G, 6) poses; object_types: (G,) int."""
@@ -905,12 +935,14 @@ def _amm_outputs(model, conf, object_types):
     return Belief(probs, lead_conf), leader, lead_conf, model.thresholds[object_types[leader]]
 
 
-def amm_init(model: AMMModel, objects, object_types=None) -> AMMState:
+def amm_init(model: AMMModel, objects: ArrayLike, object_types: ArrayLike | None = None) -> AMMState:
     G = jnp.shape(objects)[0]
     return AMMState(jnp.zeros(G, model.mean.dtype), _no_decision(model.mean.dtype))
 
 
-def amm_update(model: AMMModel, objects, object_types, state: AMMState, pose):
+def amm_update(
+    model: AMMModel, objects: jax.Array, object_types: jax.Array, state: AMMState, pose: jax.Array
+) -> tuple[AMMState, Belief]:
     """One observed pose (6,) -> (state, Belief). objects: (G, 6); object_types: (G,) int. O(G)."""
     pose = jnp.asarray(pose, model.mean.dtype)
     score, d = amm_scores(model, pose, objects, object_types)
@@ -941,7 +973,7 @@ def _check_objects(model, objects, object_types):
     return jnp.asarray(objects, model.mean.dtype), jnp.asarray(object_types, jnp.int32)
 
 
-def amm_predictor(model: AMMModel, objects, object_types=None) -> Predictor:
+def amm_predictor(model: AMMModel, objects: ArrayLike, object_types: ArrayLike | None = None) -> Predictor:
     """The Approach Manifold Method for a scene: objects (G, 6) world poses, object_types (G,) int
     (default: object g has type g). Any number of objects, any poses (the models are object-centric)."""
     objects, object_types = _check_objects(model, objects, object_types)
@@ -995,7 +1027,13 @@ def _amm_args(model, trajectory, objects, object_types, length):
     return x, length, single, objects, object_types
 
 
-def amm_batch(model: AMMModel, trajectory, objects, object_types=None, length=None) -> Track:
+def amm_batch(
+    model: AMMModel,
+    trajectory: ArrayLike,
+    objects: ArrayLike,
+    object_types: ArrayLike | None = None,
+    length: ArrayLike | None = None,
+) -> Track:
     """Recompute from scratch, for every prefix of trajectory (T, 6) or (N, T, 6), the outputs of
     ``amm_predictor(model, objects, object_types)`` (the moving average in closed form, O(T^2 G)).
     objects: (G, 6), or (N, G, 6) one scene per trajectory."""
@@ -1003,7 +1041,13 @@ def amm_batch(model: AMMModel, trajectory, objects, object_types=None, length=No
     return _unbatch(_amm_batch_many(model, x, length, objects, object_types), single)
 
 
-def amm_stream(model: AMMModel, trajectory, objects, object_types=None, length=None) -> Track:
+def amm_stream(
+    model: AMMModel,
+    trajectory: ArrayLike,
+    objects: ArrayLike,
+    object_types: ArrayLike | None = None,
+    length: ArrayLike | None = None,
+) -> Track:
     """``amm_predictor`` run over trajectory (T, 6) or (N, T, 6) by lax.scan."""
     x, length, single, objects, object_types = _amm_args(model, trajectory, objects, object_types, length)
     return _unbatch(_amm_stream_many(model, x, length, objects, object_types), single)
@@ -1065,19 +1109,19 @@ def _fit_amm_stats(
 
 
 def fit_amm(
-    trajectories,
-    lengths,
-    labels,
-    objects,
-    object_types=None,
+    trajectories: ArrayLike,
+    lengths: ArrayLike,
+    labels: ArrayLike,
+    objects: ArrayLike,
+    object_types: ArrayLike | None = None,
     *,
-    n_bins=20,
-    max_distance=None,
-    n_resample=64,
-    min_var=1e-4,
-    min_count=2,
-    score_threshold=0.01,
-    stability_rate=0.8,
+    n_bins: int = 20,
+    max_distance: float | None = None,
+    n_resample: int = 64,
+    min_var: float = 1e-4,
+    min_count: int = 2,
+    score_threshold: float = 0.01,
+    stability_rate: float = 0.8,
 ) -> AMMModel:
     """The Approach Manifold Method's object models from training approaches.
 
@@ -1124,10 +1168,7 @@ def fit_amm(
         lab,
         obj,
         types,
-        jnp.asarray(dmax, dt),
-        jnp.asarray(min_var, dt),
-        jnp.asarray(st, dt),
-        jnp.asarray(lam, dt),
+        *(jnp.asarray(v, dt) for v in (dmax, min_var, st, lam)),
         n_bins=n_bins,
         n_types=n_types,
         n_resample=n_resample,

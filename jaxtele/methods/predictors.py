@@ -42,7 +42,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -111,7 +111,9 @@ def uniform_belief(n_goals: int, dtype: jnp.dtype) -> Belief:
     return Belief(probs, confidence(probs))
 
 
-def hold_if_nonfinite(position, state, new_state, last_belief, belief):
+def hold_if_nonfinite(
+    position: jax.Array, state: Any, new_state: Any, last_belief: Belief, belief: Belief
+) -> tuple[Any, Belief]:
     """(new_state, belief) when every entry of position is finite, else (state, last_belief):
     a non-finite position leaves a predictor's state and belief as they were. Traceable. The state
     keeps the dtypes of ``state`` (a scan's carry: a belief made wider by a float64 parameter is
@@ -185,6 +187,13 @@ class _MovingState(NamedTuple):
     belief: Belief  # the last belief (kept on a non-finite position)
 
 
+def _check_windowed(goals, kappa, min_step, window):
+    """The arguments the windowed direction baselines share, checked: (goals (G, D), window)."""
+    _check_rate("kappa", kappa)
+    _check_rate("min_step", min_step)
+    return jnp.asarray(check_goals(goals)), _validate.positive_int("window", window)
+
+
 def moving_towards_predictor(
     goals: ArrayLike, kappa: ArrayLike = 10.0, window: int = 10, min_step: float = 1e-6
 ) -> Predictor:
@@ -194,10 +203,7 @@ def moving_towards_predictor(
     min_step: displacements shorter than this count as no motion. Each update is O(G * window).
     kappa, min_step: finite, >= 0. A non-finite position keeps the last belief (module docstring).
     """
-    goals = jnp.asarray(check_goals(goals))
-    _check_rate("kappa", kappa)
-    _check_rate("min_step", min_step)
-    window = _validate.positive_int("window", window)
+    goals, window = _check_windowed(goals, kappa, min_step, window)
     G, D = goals.shape
 
     def init():
@@ -242,10 +248,7 @@ def heading_predictor(goals: ArrayLike, kappa: ArrayLike = 10.0, window: int = 5
     headings no longer than this count as no motion (uniform belief). O(G D) per update.
     kappa, min_step: finite, >= 0. A non-finite position keeps the last belief (module docstring).
     """
-    goals = jnp.asarray(check_goals(goals))
-    _check_rate("kappa", kappa)
-    _check_rate("min_step", min_step)
-    window = _validate.positive_int("window", window)
+    goals, window = _check_windowed(goals, kappa, min_step, window)
     G, D = goals.shape
     W = window + 1
 

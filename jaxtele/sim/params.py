@@ -12,6 +12,7 @@ import math
 from typing import NamedTuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = [
     "PHYSICS",
@@ -355,7 +356,7 @@ def _range_text(r: Range) -> str:
     return f"expected a value in {'(' if r.lo_open else '['}{r.lo}, {r.hi}{')' if r.hi_open else ']'}"
 
 
-def field_error(params_type, name, value):
+def field_error(params_type: type, name: str, value: ArrayLike) -> str | None:
     """The error text (without the field's name) if ``value`` (a float or an array of them) is out of
     the range of field ``name`` of ``params_type`` (OperatorParams or DeviceParams), else None."""
     r = RANGES[params_type][name]

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from functools import partial
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -30,9 +32,8 @@ import jaxtele
 from jaxtele import recipes
 from jaxtele.core import tphsmm
 from jaxtele.core.dtw import dtw_path
-from jaxtele.engine import config, datasets, pipeline, report
-from jaxtele.engine import results as R
-from jaxtele.recipes import builders as B
+from jaxtele.engine import config, datasets, pipeline, report, results
+from jaxtele.recipes import builders
 from jaxtele.sim import operators, trial
 
 __all__ = [
@@ -122,7 +123,7 @@ def run_demo(
     dt: float = DEFAULTS["dt"],
     control_cost: float = DEFAULTS["control_cost"],
     figure: bool = True,
-    print_fn=print,
+    print_fn: Callable[[str], Any] = print,
 ) -> dict:
     """Run the demo; returns a summary dict (errors, log-likelihoods, timings, figure path).
 
@@ -237,7 +238,7 @@ def run_main_demo(
     physics: str = MAIN_DEFAULTS["physics"],
     batch_size: int = MAIN_DEFAULTS["batch_size"],
     progress: bool = True,
-    print_fn=print,
+    print_fn: Callable[[str], Any] = print,
     cfg: config.Config | None = None,
 ) -> dict:
     """The main job (see the module docstring). out: folder for ``<out>/reach/`` (results.json,
@@ -319,7 +320,7 @@ REALISTIC_NAME = "reach-realistic"
 """The results folder of the demo's realistic-operator groups (``<out>/reach-realistic/``)."""
 
 
-def run_realistic_groups(cfg: config.Config, n_trials: int, out=None) -> dict:
+def run_realistic_groups(cfg: config.Config, n_trials: int, out: str | os.PathLike | None = None) -> dict:
     """The reach groups (direct, assisted) with the realistic operator on trials 0 .. n_trials - 1 of
     ``cfg``'s stream (those of the run with the shipped operator): ``pipeline.build(cfg)`` (the fit
     cached by the run) and the run's compiled trials (the operator's parameters are traced values).
@@ -337,18 +338,20 @@ def run_realistic_groups(cfg: config.Config, n_trials: int, out=None) -> dict:
         values = pipeline.encode(recipes.reach.RECIPE.categorical, recipes.reach.GROUPS[g])
         # with a reduce, as the recipe's run: the same compiled program (records kept per chunk)
         m, _ = trial.run(loop, {**values, **real}, keys, batch_size=cfg.batch_size, reduce=lambda r, s, m: None)
-        metrics[g], trials[g] = R.summarize(m), {k: np.asarray(v) for k, v in m.items()}
+        metrics[g], trials[g] = results.summarize(m), {k: np.asarray(v) for k, v in m.items()}
     rows = tuple(r for r in report.REACH_TABLE if r[0] in ("success", "completion_time", "path_length"))
     res = {"metrics": metrics, "table": report.metric_table(metrics, rows), "values": real, "trials": trials}
     if out is not None:
         doc = {
-            **B.header(cfg.replace(name=REALISTIC_NAME), n_trials, cfg.seed, t0),
+            **builders.header(cfg.replace(name=REALISTIC_NAME), n_trials, cfg.seed, t0),
             "metrics": metrics,
             "table": res["table"],
             "operator_values": real,
-            "tests": [B.paired(trials, "direct", "assisted", k, "greater") for k in ("completion_time", "path_length")],
+            "tests": [
+                builders.paired(trials, "direct", "assisted", k, "greater") for k in ("completion_time", "path_length")
+            ],
             "description": "the demo's reach groups with the realistic operator (operators.realistic('reach')), "
             "on the trials of the demo's reach run",
         }
-        res["out"] = str(R.write_run(out, REALISTIC_NAME, doc, trials))
+        res["out"] = str(results.write_run(out, REALISTIC_NAME, doc, trials))
     return res

@@ -40,14 +40,15 @@ import json
 import math
 import pickle
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from functools import partial
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from scipy import stats
 
 from jaxtele.core import tphsmm
@@ -56,11 +57,9 @@ from jaxtele.core.tphsmm import Frames
 from jaxtele.engine import datasets
 from jaxtele.engine.results import wilson_ci
 from jaxtele.methods import goals, hindsight, intent, ioc, predictors
-from jaxtele.recipes import handrail as RH
-from jaxtele.sim import handrail as H
+from jaxtele.recipes import handrail as handrail_recipe
+from jaxtele.sim import handrail, position_loop, trial
 from jaxtele.sim import operators as ops
-from jaxtele.sim import position_loop as PL
-from jaxtele.sim import trial
 from jaxtele.sim.closed_loop import ClosedLoop
 from jaxtele.sim.plants import PLANTS
 
@@ -142,7 +141,7 @@ class Dataset(NamedTuple):
 # ----------------------------------------------------------------------------- geometry
 
 
-def rotation_2d(angle):
+def rotation_2d(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[c, -s], [s, c]])
 
@@ -157,14 +156,14 @@ def _axis_rotation(direction):
     return np.asarray(predictors.plane_rotation(jnp.asarray(e1), jnp.asarray(d)))
 
 
-def start_goal_frames(start, goal):
+def start_goal_frames(start: ArrayLike, goal: ArrayLike) -> Frames:
     """Two task frames, at start and at goal, both with their first axis along goal - start:
     Frames(A (2, D, D), b (2, D))."""
     R = _axis_rotation(np.asarray(goal) - np.asarray(start))
     return Frames(np.stack([R, R]), np.stack([np.asarray(start), np.asarray(goal)]))
 
 
-def rotate_scene(x, center, R):
+def rotate_scene(x: ArrayLike, center: ArrayLike, R: ArrayLike) -> np.ndarray:
     """Points x (..., D) rotated by R (D, D) about center (D,)."""
     return center + (x - center) @ R.T
 
@@ -176,7 +175,13 @@ def _pad(paths):
     return out, lengths
 
 
-def trials_by_rotation(paths, frames, goal_of, angles, source):
+def trials_by_rotation(
+    paths: Sequence[np.ndarray],
+    frames: Sequence[Frames],
+    goal_of: Sequence[int],
+    angles: Sequence[float],
+    source: Sequence[int],
+) -> Trials:
     """G trials per demonstration: its scene rotated about its start by each angle (2-D)."""
     out_p, out_g, out_t, out_A, out_b, out_s = [], [], [], [], [], []
     G = len(angles)
@@ -218,7 +223,9 @@ def _subset(trials: Trials, keep) -> Trials:
 PBDLIB_FOLDS = (((2, 5, 8), (4, 7)), ((0, 3, 6), (2, 8)), ((1, 4, 7), (0, 6)))
 
 
-def pbdlib_reach(n_goals=5, spread_deg=120.0, test=(2, 5, 8), tune=(4, 7)) -> Dataset:
+def pbdlib_reach(
+    n_goals: int = 5, spread_deg: float = 120.0, test: Sequence[int] = (2, 5, 8), tune: Sequence[int] = (4, 7)
+) -> Dataset:
     """The shipped pbdlib reaches; fit on the demonstrations not in test / tune (``PBDLIB_FOLDS``:
     three folds whose test sets cover all nine demonstrations once)."""
     data = datasets.load_reach()
@@ -248,7 +255,14 @@ def pbdlib_reach(n_goals=5, spread_deg=120.0, test=(2, 5, 8), tune=(4, 7)) -> Da
     return Dataset("pbdlib_reach", 1.0, fit, trials(tune), trials(test), split)
 
 
-def letters(chars="CJSUW", n_samples=60, n_goals=5, spread_deg=120.0, n_test=4, n_tune=3) -> Dataset:
+def letters(
+    chars: str = "CJSUW",
+    n_samples: int = 60,
+    n_goals: int = 5,
+    spread_deg: float = 120.0,
+    n_test: int = 4,
+    n_tune: int = 3,
+) -> Dataset:
     """pbdlib letters moved onto n_goals goals from a common start (module docstring). Per letter:
     the last n_test demonstrations test, the n_tune before them tune, the rest fit."""
     data = datasets.load_letters(chars, n_samples=n_samples)
@@ -323,13 +337,15 @@ class OperatorReach(NamedTuple):
     goal_index: jax.Array
 
 
-def operator_reach_loop(loop, sample: OperatorReach, values, soft) -> ClosedLoop:
+def operator_reach_loop(
+    loop: trial.Loop, sample: OperatorReach, values: Mapping[str, jax.Array], soft: trial.Soft | None
+) -> ClosedLoop:
     """The closed loop of ``operator_reaches`` (a ``Loop.build``): the operator's reach on the plant
     ``PLANTS[loop.physics]`` without assistance, the position loop's stages (observe -> plan ->
     operate -> direct -> hold -> actuate). The record per step: ``command`` (3,) the device output,
     ``plan`` (2,) the onset and end [s] of the operator's planned movement before the step; metrics:
     completion_time (the first plan's end), path_length (of the commands), plan_start, plan_end."""
-    op_params, device = PL.operator_values(values)
+    op_params, device = position_loop.operator_values(values)
     dtype = jnp.result_type(sample.goals.dtype, float)
     dt = jnp.asarray(loop.control.dt, dtype)
     plant = PLANTS[loop.physics](loop.task, sample, loop.control, dtype)
@@ -342,18 +358,18 @@ def operator_reach_loop(loop, sample: OperatorReach, values, soft) -> ClosedLoop
         return carry, {**x, "record": {"command": x["operator_cmd"], "plan": x["plan"]}}
 
     stages = [
-        PL.observe(plant, 0, dtype),
+        position_loop.observe(plant, 0, dtype),
         plan,
-        PL.operate(loop.operator),
-        PL.direct(dtype),
-        PL.hold(sample, dtype),
-        PL.actuate(plant),
+        position_loop.operate(loop.operator),
+        position_loop.direct(dtype),
+        position_loop.hold(sample, dtype),
+        position_loop.actuate(plant),
         record,
     ]
 
     def init(key):
         start = sample.ee_start[0].astype(dtype)
-        return PL.PositionCarry(
+        return position_loop.PositionCarry(
             plant.state,
             loop.operator.init(key, op_params, device, start, sample.goals, sample.goal_index, dt),
             None,
@@ -365,10 +381,19 @@ def operator_reach_loop(loop, sample: OperatorReach, values, soft) -> ClosedLoop
         length = jnp.sum(jnp.linalg.norm(jnp.diff(rec["command"], axis=0), axis=-1))
         return {"completion_time": p1, "path_length": length, "plan_start": p0, "plan_end": p1}
 
-    return ClosedLoop(init, PL.chain(stages, dt), metrics)
+    return ClosedLoop(init, position_loop.chain(stages, dt), metrics)
 
 
-def operator_reaches(key, starts, goals, goal_index, device, dt=0.02, duration=2.5, params=None):
+def operator_reaches(
+    key: jax.Array,
+    starts: ArrayLike,
+    goals: ArrayLike,
+    goal_index: ArrayLike,
+    device: ops.DeviceParams,
+    dt: float = 0.02,
+    duration: float = 2.5,
+    params: ops.OperatorParams | None = None,
+) -> list[np.ndarray]:
     """Reaches of the simulated operator (``jaxtele.sim.operators.human``) with the robot following
     the command exactly: starts (n, 3), goals (n, G, 3), goal_index (n,). One compiled run for all,
     through the trial driver (``operator_reach_loop`` on the ``"point.exact"`` plant; reach i is
@@ -386,7 +411,7 @@ def operator_reaches(key, starts, goals, goal_index, device, dt=0.02, duration=2
         physics="point.exact",
         n_steps=int(round(duration / dt)),
         control=trial.ControlParams(dt=float(dt)),
-        base=FrozenMap(PL.parameter_defaults(params, device)),
+        base=FrozenMap(position_loop.parameter_defaults(params, device)),
         operator=ops.human(),
         build=operator_reach_loop,
     )
@@ -400,7 +425,16 @@ def operator_reaches(key, starts, goals, goal_index, device, dt=0.02, duration=2
     ]
 
 
-def operator_dataset(name, key, device, n_fit=48, n_tune=40, n_test=120, dt=0.02, params=None) -> Dataset:
+def operator_dataset(
+    name: str,
+    key: jax.Array,
+    device: ops.DeviceParams,
+    n_fit: int = 48,
+    n_tune: int = 40,
+    n_test: int = 120,
+    dt: float = 0.02,
+    params: ops.OperatorParams | None = None,
+) -> Dataset:
     """Simulated operator reaches (module docstring): fit and tune reaches to training goals from
     training starts, test reaches to held-out goals from held-out starts. params: OperatorParams
     (default via_std 0.05 m, the rest the defaults)."""
@@ -452,23 +486,25 @@ def operator_dataset(name, key, device, n_fit=48, n_tune=40, n_test=120, dt=0.02
 HANDRAIL_FIT_DAYS = 8
 
 
-def handrail_dataset(key, n_per_day=10, n_tune=40, n_test=60, delay=5.0) -> Dataset:
+def handrail_dataset(
+    key: jax.Array, n_per_day: int = 10, n_tune: int = 40, n_test: int = 60, delay: float = 5.0
+) -> Dataset:
     """Paper 003's handrail reaches (``jaxtele.sim.handrail``, recorded through the trial driver
     by ``jaxtele.recipes.handrail``: bump and wait at ``delay`` s, 5 Hz hand poses up to the
     grasp): fit = days 0-7 (n_per_day each), tune = day 8, test = day 9 and day 9 with the rails
     swapped (n_test each, the swap unseen in training). Paths are 6-D hand poses (x, y, z, roll,
     pitch, yaw) and the goals the rails' 6-D grasp poses: paper 003's classifiers see them all;
     every position predictor sees the first three (``_positions_only``)."""
-    task = H.handrail_task(H.HandrailParams(), days=(8, 9))
-    loop = RH.make_loop(
+    task = handrail.handrail_task(handrail.HandrailParams(), days=(8, 9))
+    loop = handrail_recipe.make_loop(
         task, ops.OperatorParams(delay=float(delay)), ops.ideal_device(), settings={"method": "amm", "sample_every": 10}
     )
     k_fit, k_tune, k_test, k_swap = jax.random.split(key, 4)
     parts = [
-        RH.record_days(loop, k_fit, list(range(HANDRAIL_FIT_DAYS)), n_per_day),
-        RH.record_days(loop, k_tune, [8], n_tune),
-        RH.record_days(loop, k_test, [9], n_test),
-        RH.record_days(loop, k_swap, [9], n_test, swapped=True),
+        handrail_recipe.record_days(loop, k_fit, list(range(HANDRAIL_FIT_DAYS)), n_per_day),
+        handrail_recipe.record_days(loop, k_tune, [8], n_tune),
+        handrail_recipe.record_days(loop, k_test, [9], n_test),
+        handrail_recipe.record_days(loop, k_swap, [9], n_test, swapped=True),
     ]
     T = max(int(p.lengths.max()) for p in parts)
 
@@ -512,11 +548,11 @@ def handrail_dataset(key, n_per_day=10, n_tune=40, n_test=60, delay=5.0) -> Data
         split,
         fit_poses=fit_t.paths,
         fit_labels=fit_t.truth,
-        fit_objects=np.asarray(H.rail_poses(False)),
+        fit_objects=np.asarray(handrail.rail_poses(False)),
     )
 
 
-def make_datasets(key=None, quick=False, only=None) -> dict:
+def make_datasets(key: jax.Array | None = None, quick: bool = False, only: Sequence[str] | None = None) -> dict:
     """{name: [Dataset, ...]}: one Dataset per fold (pbdlib_reach has three); only: the names to
     build (default all)."""
     key = jax.random.PRNGKey(13) if key is None else key
@@ -538,12 +574,12 @@ def make_datasets(key=None, quick=False, only=None) -> dict:
 # ----------------------------------------------------------------------------- scores
 
 
-def prefix_index(lengths, fraction):
+def prefix_index(lengths: ArrayLike, fraction: float) -> np.ndarray:
     """Index of the last observed sample when the fraction of each length (M,) is observed."""
     return np.clip(np.ceil(fraction * np.asarray(lengths)).astype(int), 1, None) - 1
 
 
-def stable_correct_fraction(probs, lengths, truth):
+def stable_correct_fraction(probs: np.ndarray, lengths: ArrayLike, truth: ArrayLike) -> np.ndarray:
     """probs (M, T, G) -> (M,) the first fraction (t+1)/length from which argmax stays truth up to
     length - 1; 1.0 when the last prediction is wrong."""
     pred = np.argmax(probs, axis=-1)
@@ -557,7 +593,9 @@ def stable_correct_fraction(probs, lengths, truth):
     return out
 
 
-def scores(probs, lengths, truth, fractions=FRACTIONS):
+def scores(
+    probs: np.ndarray, lengths: ArrayLike, truth: ArrayLike, fractions: Sequence[float] = FRACTIONS
+) -> tuple[np.ndarray, np.ndarray]:
     """Per-trial correctness (F, M) bool and log-loss (F, M) at each fraction."""
     probs = np.asarray(probs)
     M = len(truth)
@@ -579,7 +617,7 @@ def _mean_t_ci(x, level=0.95):
     return m, m - h, m + h
 
 
-def summary(probs, trials: Trials, fractions=FRACTIONS) -> dict:
+def summary(probs: np.ndarray, trials: Trials, fractions: Sequence[float] = FRACTIONS) -> dict:
     """Accuracy (Wilson CI), log-loss (t CI) per fraction and the stable-correct fraction of one
     predictor on trials; also the per-trial correctness for paired margins."""
     correct, loss = scores(probs, trials.lengths, trials.truth, fractions)
@@ -599,12 +637,12 @@ def summary(probs, trials: Trials, fractions=FRACTIONS) -> dict:
     }
 
 
-def paired_margin(correct_a, correct_b):
+def paired_margin(correct_a: np.ndarray, correct_b: np.ndarray) -> list[tuple[float, float, float]]:
     """Mean of a - b per trial (F, M) bool each -> [(mean, lo, hi)] per fraction (t interval)."""
     return [_mean_t_ci(a.astype(float) - b.astype(float)) for a, b in zip(correct_a, correct_b)]
 
 
-def tuning_score(probs, trials: Trials) -> tuple:
+def tuning_score(probs: np.ndarray, trials: Trials) -> tuple:
     """What a grid maximises on the tune trials: mean accuracy over fractions 0.2 .. 1.0, then
     minus the mean log-loss there (ties)."""
     sel = [i for i, f in enumerate(FRACTIONS) if f >= 0.2 - 1e-9]
@@ -751,7 +789,7 @@ def _ioc_fit(ds, key, rows, n_iter=300, smoothing=1.0, own_lengths=False, goal_f
     return jax.tree_util.tree_map(lambda a: jnp.asarray(a, jnp.float32), model)
 
 
-def duration_grid(lengths):
+def duration_grid(lengths: ArrayLike) -> tuple[int, ...]:
     """The horizons the fixed inverse LQR marginalises: 0.8 x the shortest to 1.2 x the longest
     fit demonstration (actions), in about 12 steps; from the training data only."""
     lo, hi = max(2, int(0.8 * (lengths.min() - 1))), int(math.ceil(1.2 * (lengths.max() - 1)))
@@ -832,7 +870,7 @@ def intent_specs() -> list[PredictorSpec]:
     ]
 
 
-def make_specs(ds: Dataset, include=None) -> list[PredictorSpec]:
+def make_specs(ds: Dataset, include: Sequence[str] | None = None) -> list[PredictorSpec]:
     """The predictors of the benchmark for one data set (grids in units of the reach length L)."""
     betas_d = [0.5, 1.0, 2.0, 4.0, 8.0, 16.0]
     kappas = [1.0, 2.0, 5.0, 10.0, 20.0, 50.0]
@@ -932,7 +970,15 @@ def _runner(spec: PredictorSpec, static, batched: bool):
     return _COMPILED[key]
 
 
-def beliefs(spec, art, static, theta, trials: Trials, group=None, chunk=64):
+def beliefs(
+    spec: PredictorSpec,
+    art: Any,
+    static: Any,
+    theta: Any,
+    trials: Trials,
+    group: ArrayLike | None = None,
+    chunk: int = 64,
+) -> np.ndarray:
     """(M, T, G) beliefs of a predictor on every trial (chunks of ``chunk`` trials)."""
     batched = group is not None
     run = _runner(spec, static, batched)
@@ -959,7 +1005,9 @@ def beliefs(spec, art, static, theta, trials: Trials, group=None, chunk=64):
     return np.concatenate(out)
 
 
-def fit_spec(spec, ds: Dataset, key, fit_kw=None):
+def fit_spec(
+    spec: PredictorSpec, ds: Dataset, key: jax.Array, fit_kw: Mapping[str, Any] | None = None
+) -> tuple[Any, Any]:
     """The artefact (stacked over groups for a grouped data set) and the static settings."""
     groups = (
         [None]
@@ -1009,7 +1057,9 @@ def fit_spec(spec, ds: Dataset, key, fit_kw=None):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *arts), static
 
 
-def run_spec(spec, ds: Dataset, key, log=print):
+def run_spec(
+    spec: PredictorSpec, ds: Dataset, key: jax.Array, log: Callable[[str], Any] = print
+) -> tuple[dict, np.ndarray]:
     """Fit on ds.fit (for each fit setting of spec.fit_grid), choose the fit setting and theta on
     ds.tune by ``tuning_score``, score the chosen one on ds.test."""
     t0 = time.perf_counter()
@@ -1065,7 +1115,12 @@ def _concat_trials(ts):
     )
 
 
-def run_dataset(folds, specs=None, key=None, log=print):
+def run_dataset(
+    folds: Sequence[Dataset],
+    specs: Sequence[PredictorSpec] | None = None,
+    key: jax.Array | None = None,
+    log: Callable[[str], Any] = print,
+) -> tuple[dict, Trials, dict]:
     """Every predictor on the folds of one data set; test trials pooled over the folds.
     Returns ({predictor: summary with 'theta' per fold}, pooled test Trials, {predictor: probs})."""
     key = jax.random.PRNGKey(0) if key is None else key
@@ -1089,7 +1144,7 @@ def run_dataset(folds, specs=None, key=None, log=print):
 SIMPLE = ("distance", "moving_towards", "heading")
 
 
-def margins(results: dict, names, against=SIMPLE):
+def margins(results: dict, names: Sequence[str], against: Sequence[str] = SIMPLE) -> dict:
     """For each predictor in names: per fraction, its paired accuracy margin over the best of
     ``against`` at that fraction (best by test accuracy): [(baseline, mean, lo, hi)]."""
     out = {}
@@ -1103,7 +1158,7 @@ def margins(results: dict, names, against=SIMPLE):
     return out
 
 
-def main(argv=None):
+def main(argv: Sequence[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", nargs="*", default=None, help="data set names")

@@ -30,18 +30,17 @@ import os
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
+from jax.typing import ArrayLike
 from scipy import stats
 from scipy.stats import qmc
 
-from jaxtele.core import _validate as V
-from jaxtele.engine import pipeline as PL
-from jaxtele.engine import registry, report
-from jaxtele.engine import results as R
-from jaxtele.recipes import builders as B
+from jaxtele.core import _validate
+from jaxtele.engine import config, pipeline, registry, report, results
+from jaxtele.recipes import builders
 from jaxtele.sim import operators as ops
 from jaxtele.studies import sweep
 
@@ -61,7 +60,7 @@ class SobolIndices(NamedTuple):
     confidence_level: float
 
 
-def seed_of(key) -> np.random.Generator:
+def seed_of(key: jax.Array) -> np.random.Generator:
     """A NumPy generator seeded by a JAX PRNG key (typed or raw uint32): same key, same design."""
     if isinstance(key, (int, np.integer)):
         raise ValueError(f"key: expected a JAX PRNG key (jax.random.key or PRNGKey), got the int {key}")
@@ -76,7 +75,9 @@ def seed_of(key) -> np.random.Generator:
 
 
 def _check_bounds(bounds) -> np.ndarray:
-    b = V.array("bounds", np.asarray(bounds, dtype=float) if not isinstance(bounds, np.ndarray) else bounds, (None, 2))
+    b = _validate.array(
+        "bounds", np.asarray(bounds, dtype=float) if not isinstance(bounds, np.ndarray) else bounds, (None, 2)
+    )
     b = np.asarray(b, dtype=np.float64)
     if not np.all(b[:, 1] > b[:, 0]):
         bad = int(np.flatnonzero(~(b[:, 1] > b[:, 0]))[0])
@@ -85,13 +86,13 @@ def _check_bounds(bounds) -> np.ndarray:
 
 
 def _check_n(n) -> int:
-    n = V.positive_int("n", n, minimum=2)
+    n = _validate.positive_int("n", n, minimum=2)
     if n & (n - 1):
         raise ValueError(f"n: expected a power of 2 (a balanced Sobol sequence), got {n}")
     return n
 
 
-def design(bounds, n: int, key) -> np.ndarray:
+def design(bounds: ArrayLike, n: int, key: jax.Array) -> np.ndarray:
     """The Saltelli design: points (n (d + 2), d) in float64, in the order A (n rows), B (n rows),
     AB_0, ..., AB_{d-1} (n rows each; AB_i is A with column i from B), each column scaled from the
     unit interval to its row of bounds (d, 2) = (low, high). n: a power of 2; key: a JAX PRNG key."""
@@ -107,11 +108,17 @@ def design(bounds, n: int, key) -> np.ndarray:
 
 
 def indices(
-    values, d: int, n: int, key=None, *, confidence_level: float = 0.95, n_resamples: int = 999
+    values: ArrayLike,
+    d: int,
+    n: int,
+    key: jax.Array | None = None,
+    *,
+    confidence_level: float = 0.95,
+    n_resamples: int = 999,
 ) -> SobolIndices:
     """The indices of outputs values (n (d + 2),) at the points of ``design(bounds, n, key)``, in its
     order; intervals by scipy's bootstrap over the n rows (key seeds it: same key, same intervals)."""
-    d = V.positive_int("d", d)
+    d = _validate.positive_int("d", d)
     n = _check_n(n)
     v = np.asarray(values, dtype=np.float64)
     if v.shape != (n * (d + 2),):
@@ -120,10 +127,10 @@ def indices(
         raise ValueError(f"values: expected finite outputs, got {int(np.sum(~np.isfinite(v)))} non-finite")
     if np.var(v[: 2 * n]) == 0.0:
         raise ValueError("values: the output does not vary over the design (zero variance): no index is defined")
-    level = V.positive_float("confidence_level", confidence_level)
+    level = _validate.positive_float("confidence_level", confidence_level)
     if level >= 1.0:
         raise ValueError(f"confidence_level: expected a value in (0, 1), got {confidence_level}")
-    n_resamples = V.positive_int("n_resamples", n_resamples)
+    n_resamples = _validate.positive_int("n_resamples", n_resamples)
     f_A, f_B, f_AB = v[:n][None], v[n : 2 * n][None], v[2 * n :].reshape(d, 1, n)
 
     def estimate(rows):
@@ -150,9 +157,9 @@ def indices(
 
 def sobol_indices(
     fn: Callable,
-    bounds,
+    bounds: ArrayLike,
     n: int,
-    key,
+    key: jax.Array,
     *,
     confidence_level: float = 0.95,
     n_resamples: int = 999,
@@ -181,18 +188,18 @@ def sobol_indices(
 # ----------------------------------------------------------------------------- an experiment's values
 
 
-def our_values(cfg) -> dict:
+def our_values(cfg: config.Config) -> dict:
     """{parameter: (low, high)}: the config's traced parameters whose values are ours, each with its
     stated range: the operator's (``jaxtele.sim.operators.OUR_VALUE_RANGES``) and the recipe's own
     (``Recipe.our_values``)."""
-    known = PL.parameters(cfg)
+    known = pipeline.parameters(cfg)
     out = {f"operator.{k}": v for k, v in ops.OUR_VALUE_RANGES.items() if f"operator.{k}" in known}
     out.update({k: tuple(v) for k, v in registry.get(cfg.experiment).our_values.items() if k in known})
     return out
 
 
 def _check_params(cfg, params) -> dict:
-    known, cats = PL.parameters(cfg), PL.categorical(cfg)
+    known, cats = pipeline.parameters(cfg), pipeline.categorical(cfg)
     if params is None:
         params = our_values(cfg)
         if not params:
@@ -224,7 +231,7 @@ def _check_baseline(cfg, baseline, params) -> dict:
         return {}
     if not isinstance(baseline, dict):
         raise ValueError(f"baseline: expected {{name: value}}, got {baseline!r}")
-    known, cats = PL.parameters(cfg), PL.categorical(cfg)
+    known, cats = pipeline.parameters(cfg), pipeline.categorical(cfg)
     for name, v in baseline.items():
         if name not in known:
             raise ValueError(f"baseline: {name!r} is not a traced parameter of the {cfg.experiment} config")
@@ -241,7 +248,7 @@ def _check_baseline(cfg, baseline, params) -> dict:
 
 
 def run(
-    cfg,
+    cfg: config.Config,
     params: dict | None = None,
     *,
     n: int = 16,
@@ -249,10 +256,10 @@ def run(
     baseline: dict | None = None,
     n_trials: int | None = None,
     chunk: int | None = None,
-    out=None,
+    out: str | os.PathLike | None = None,
     progress: bool = False,
-    print_fn=None,
-    the_mesh=None,
+    print_fn: Callable[[str], Any] | None = None,
+    the_mesh: jax.sharding.Mesh | None = None,
     overwrite: bool = True,
 ) -> dict:
     """Sobol indices of an experiment's outcome over the ranges of its values (module docstring).
@@ -267,21 +274,21 @@ def run(
     Returns the results dict: first, total (d,), their intervals, the outputs (n (d + 2),).
     """
     t0 = time.perf_counter()
-    with B.progress_to(print_fn):
-        cfg = B.resolve_physics(cfg)
+    with builders.progress_to(print_fn):
+        cfg = builders.resolve_physics(cfg)
         spec = _check_params(cfg, params)
         base = _check_baseline(cfg, baseline, spec)
         n = _check_n(n)
-        N = cfg.sweep.n_trials if n_trials is None else V.positive_int("n_trials", n_trials)
-        R.check_out(out)
+        N = cfg.sweep.n_trials if n_trials is None else _validate.positive_int("n_trials", n_trials)
+        results.check_out(out)
         names = list(spec)
         d = len(names)
         root = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 0x5E7)  # apart from the trial keys
         k_design, k_boot = jax.random.split(root)
         x = design(np.array([spec[k] for k in names]), n, k_design)  # (n (d + 2), d)
         M = x.shape[0]
-        cats = PL.categorical(cfg)
-        start = PL.parameters(cfg)
+        cats = pipeline.categorical(cfg)
+        start = pipeline.parameters(cfg)
         pts = {k: x[:, j].tolist() for j, k in enumerate(names)}
         for k, v in base.items():  # the setting under study at the first M points, the baseline at the next M
             own = cats[k][int(start[k])] if k in cats else start[k]
@@ -290,7 +297,7 @@ def run(
             pts.update({k: pts[k] * 2 for k in names})
 
         def check_metric(loops):
-            known = PL.metric_names(next(iter(loops.values())))
+            known = pipeline.metric_names(next(iter(loops.values())))
             if metric not in known:
                 raise ValueError(f"metric: {metric!r} is not a metric (known: {', '.join(known)})")
 
@@ -349,16 +356,16 @@ def run(
             "chunks_resumed": info["resumed"],
             "wall_seconds": wall,
             "evaluations_per_second": len(metrics) * N / wall,
-            "versions": R.versions(),
-            "device": R.device_info(),
-            "created": R.now(),
-            "provenance": R.provenance(),
+            "versions": results.versions(),
+            "device": results.device_info(),
+            "created": results.now(),
+            "provenance": results.provenance(),
         }
         res["table"] = table(res)
         if out is not None and jax.process_index() == 0:
             trials = {p: metrics[p] for p in range(len(metrics))}
             figures = {"sensitivity.png": lambda path: report.sensitivity_bars(res, path)}
-            final = R.write_run(
+            final = results.write_run(
                 out,
                 f"{cfg.name}-sensitivity",
                 res,

@@ -68,20 +68,19 @@ import json
 import os
 import shutil
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import jax
 import numpy as np
 from jax.experimental import multihost_utils
+from jax.typing import ArrayLike
 from scipy.stats import qmc
 
-from jaxtele.core import _validate as V
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline as PL
-from jaxtele.engine import report
-from jaxtele.engine import results as R
-from jaxtele.recipes import builders as B
+from jaxtele.core import _validate
+from jaxtele.engine import config, pipeline, report, results
+from jaxtele.recipes import builders
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
 
@@ -104,12 +103,12 @@ __all__ = [
 # ----------------------------------------------------------------------------- the design
 
 
-def space(cfg: C.Config, params: dict | None = None) -> dict:
+def space(cfg: config.Config, params: dict | None = None) -> dict:
     """Validated parameter specs {name: spec} of ``[sweep.params]`` (or ``params``): each spec
     {"values": [...]} or {"low", "high"[, "n"]} (floats)."""
     params = cfg.sweep.params if params is None else params
-    known = PL.parameters(cfg)
-    cats = PL.categorical(cfg)
+    known = pipeline.parameters(cfg)
+    cats = pipeline.categorical(cfg)
     if not params:
         raise ValueError(
             '[sweep] params: expected at least one parameter, e.g. "arbiter.alpha" = {low = 0.0, high = 1.0, n = 11}'
@@ -118,8 +117,8 @@ def space(cfg: C.Config, params: dict | None = None) -> dict:
     out = {}
     for name, spec in params.items():
         where = f"[sweep.params] {name}"
-        if name not in known and name not in PL.STATIC:
-            raise ValueError(f"{where}: unknown parameter (known: {', '.join(list(known) + list(PL.STATIC))})")
+        if name not in known and name not in pipeline.STATIC:
+            raise ValueError(f"{where}: unknown parameter (known: {', '.join(list(known) + list(pipeline.STATIC))})")
         if not isinstance(spec, Mapping):
             raise ValueError(f"{where}: expected a table {{low, high, n}} or {{values = [...]}}, got {spec!r}")
         extra = set(spec) - {"low", "high", "n", "values"}
@@ -129,15 +128,15 @@ def space(cfg: C.Config, params: dict | None = None) -> dict:
             vals = spec["values"]
             if not isinstance(vals, (list, tuple)) or not vals:
                 raise ValueError(f"{where} values: expected a non-empty list")
-            if name in PL.STATIC or name in cats:
-                choices = trial.PHYSICS if name in PL.STATIC else cats[name]
+            if name in pipeline.STATIC or name in cats:
+                choices = trial.PHYSICS if name in pipeline.STATIC else cats[name]
                 if not all(isinstance(v, str) and v in choices for v in vals):
                     raise ValueError(f"{where} values: expected names among {tuple(choices)}, got {list(vals)}")
             elif not all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in vals):
                 raise ValueError(f"{where} values: expected finite numbers")
             out[name] = {"values": list(vals)}
             continue
-        if name in PL.STATIC or name in cats:
+        if name in pipeline.STATIC or name in cats:
             raise ValueError(f"{where}: a static or categorical parameter takes {{values = [...]}}")
         for k in ("low", "high"):
             if (
@@ -167,7 +166,7 @@ def design(kind: str, n: int, d: int, seed: int) -> np.ndarray:
     hypercube (``qmc.LatinHypercube``) or uniform draws, seeded by ``seed``."""
     if kind not in DESIGNS:
         raise ValueError(f"kind: expected one of {DESIGNS}, got {kind!r}")
-    n, d = V.positive_int("n", n), V.positive_int("d", d)
+    n, d = _validate.positive_int("n", n), _validate.positive_int("d", d)
     rng = np.random.default_rng(seed)
     if kind == "uniform":
         return rng.uniform(size=(n, d))
@@ -179,7 +178,7 @@ def design(kind: str, n: int, d: int, seed: int) -> np.ndarray:
     return sobol.random_base2(m)[:n]
 
 
-def points(cfg: C.Config, spec: dict | None = None) -> dict:
+def points(cfg: config.Config, spec: dict | None = None) -> dict:
     """{name: list of P values}: the grid's product (first parameter slowest) or ``n_points``
     points of the ``[sweep] design`` (see the module docstring; seeded by the config's seed;
     explicit values drawn uniformly among them)."""
@@ -208,7 +207,7 @@ def points(cfg: C.Config, spec: dict | None = None) -> dict:
 # ----------------------------------------------------------------------------- sharded evaluation
 
 
-def mesh():
+def mesh() -> jax.sharding.Mesh:
     """A one-axis mesh ("e", the trial evaluations) over every device of every process."""
     return jax.sharding.Mesh(np.asarray(jax.devices()), ("e",))
 
@@ -224,7 +223,14 @@ def _gather(x) -> np.ndarray:
     return np.asarray(x)
 
 
-def evaluate_sharded(pipeline, values: dict, keys, *, path_weight=0.0, the_mesh=None) -> dict:
+def evaluate_sharded(
+    loop: trial.Loop,
+    values: dict,
+    keys: ArrayLike,
+    *,
+    path_weight: float = 0.0,
+    the_mesh: jax.sharding.Mesh | None = None,
+) -> dict:
     """``jaxtele.engine.pipeline.evaluate`` of E evaluations (values {name: (E,)} floats, keys (E, 2)
     uint32) with the evaluations sharded over the mesh (E must be a multiple of its size).
     Returns {metric: (E,) numpy} on every process. On a one-device mesh the arrays are not placed:
@@ -232,17 +238,17 @@ def evaluate_sharded(pipeline, values: dict, keys, *, path_weight=0.0, the_mesh=
     entry), so a sweep after a run in one process compiles no loop again."""
     the_mesh = mesh() if the_mesh is None else the_mesh
     if the_mesh.size == 1:
-        out = trial.evaluate(pipeline, values, np.asarray(keys), path_weight=float(path_weight))
+        out = trial.evaluate(loop, values, np.asarray(keys), path_weight=float(path_weight))
         return {k: np.asarray(v) for k, v in out.items()}
     sharding = jax.sharding.NamedSharding(the_mesh, jax.sharding.PartitionSpec("e"))
     keys = np.asarray(keys)
     n = keys.shape[0]
     if n % the_mesh.size:
         raise ValueError(f"keys: expected a multiple of the {the_mesh.size} devices, got {n} evaluations")
-    full = {k: np.asarray(v) for k, v in trial.full_values(pipeline, values, n).items()}
+    full = {k: np.asarray(v) for k, v in trial.full_values(loop, values, n).items()}
     g_values = {k: _global(v, sharding) for k, v in full.items()}
     g_keys = _global(keys, jax.sharding.NamedSharding(the_mesh, jax.sharding.PartitionSpec("e", None)))
-    out = trial.evaluate(pipeline, g_values, g_keys, path_weight=float(path_weight))
+    out = trial.evaluate(loop, g_values, g_keys, path_weight=float(path_weight))
     return {k: _gather(v) for k, v in out.items()}
 
 
@@ -253,7 +259,7 @@ def _fingerprint(cfg, pts, n_trials, chunk):
     # everything that can change an evaluation (not the names, nor the [tune] table)
     d = cfg.as_dict()
     d["sweep"] = {k: v for k, v in d["sweep"].items() if k != "metric"}  # ranking, not the trials
-    return R.fingerprint(
+    return results.fingerprint(
         {
             "config": {k: v for k, v in d.items() if k not in ("name", "description", "tune")},
             "points": pts,
@@ -263,13 +269,13 @@ def _fingerprint(cfg, pts, n_trials, chunk):
     )
 
 
-def save_chunk(path: Path, arrays: dict, fingerprint: str):
+def save_chunk(path: Path, arrays: dict, fingerprint: str) -> None:
     """A finished chunk, atomically, with the SHA-256 of its arrays, the sweep's fingerprint and
     the chunk's file name (which names its group and index)."""
     path = Path(path)
     tmp = path.with_name(f".tmp-{os.getpid()}-{path.name}")
     with open(tmp, "wb") as f:
-        np.savez(f, **arrays, checksum=np.array(R.checksum(f"{fingerprint}:{path.name}", arrays)))
+        np.savez(f, **arrays, checksum=np.array(results.checksum(f"{fingerprint}:{path.name}", arrays)))
     os.replace(tmp, path)
 
 
@@ -286,7 +292,7 @@ def load_chunk(path: Path, n: int, fingerprint: str) -> dict | None:
         return None
     if (
         not arrays
-        or R.checksum(f"{fingerprint}:{path.name}", arrays) != stored
+        or results.checksum(f"{fingerprint}:{path.name}", arrays) != stored
         or any(v.shape[:1] != (n,) for v in arrays.values())
     ):
         return None
@@ -295,7 +301,7 @@ def load_chunk(path: Path, n: int, fingerprint: str) -> dict | None:
 
 def _delay_steps(cfg, pts) -> int:
     """The operator's delay buffer that every point needs (a long delay grows the buffer)."""
-    op = C.operator_params(cfg)
+    op = config.operator_params(cfg)
     op = op._replace(**{k[9:]: np.asarray(v, float) for k, v in pts.items() if k.startswith("operator.")})
     try:
         return ops.delay_steps(op, trial.ControlParams().dt)
@@ -304,23 +310,23 @@ def _delay_steps(cfg, pts) -> int:
 
 
 def run(
-    cfg: C.Config,
-    out=None,
+    cfg: config.Config,
+    out: str | os.PathLike | None = None,
     *,
-    n_trials=None,
-    chunk=None,
-    progress=False,
-    print_fn=None,
-    the_mesh=None,
-    overwrite=True,
-    keep_state=False,
+    n_trials: int | None = None,
+    chunk: int | None = None,
+    progress: bool = False,
+    print_fn: Callable[[str], Any] | None = None,
+    the_mesh: jax.sharding.Mesh | None = None,
+    overwrite: bool = True,
+    keep_state: bool = False,
 ) -> dict:
     """Run the config's sweep (see the module docstring). n_trials, chunk: override ``[sweep]``'s.
     Returns the results dict (also written to ``<out>/<name>-sweep/`` when out is given; with
     overwrite=False the same sweep already finished there is not run again (the dict of its
     results.json, ``"done": True``) and another one's folder is kept: the results go to
     ``<name>-sweep-2``, ...). keep_state: keep the chunk folder after success (default: removed)."""
-    with B.progress_to(print_fn):
+    with builders.progress_to(print_fn):
         return _run(
             cfg,
             out,
@@ -335,16 +341,16 @@ def run(
 
 
 def evaluate_points(
-    cfg: C.Config,
+    cfg: config.Config,
     pts: dict,
     n_trials: int,
     *,
     chunk: int,
-    chunks_dir=None,
-    progress=None,
-    print_fn=None,
-    the_mesh=None,
-    check_loops=None,
+    chunks_dir: str | os.PathLike | None = None,
+    progress: bool | None = None,
+    print_fn: Callable[[str], Any] | None = None,
+    the_mesh: jax.sharding.Mesh | None = None,
+    check_loops: Callable | None = None,
 ) -> tuple:
     """Every point of ``pts`` {name: list of P values} on the same n_trials trials (trial i of every
     point is trial i of ``jaxtele run``), as one flat list of P x N evaluations in chunks of ``chunk``
@@ -367,15 +373,15 @@ def evaluate_points(
     if C_ < 1:
         raise ValueError(f"chunk: expected >= 1, got {C_}")
     C_ = -(-min(C_, P * N) // D) * D  # a multiple of the devices
-    static_names = [n for n in pts if n in PL.STATIC]
-    traced = [n for n in pts if n not in PL.STATIC]
-    cats = PL.categorical(cfg)
-    values = PL.encode(cats, {n: np.asarray(pts[n]) for n in traced})
+    static_names = [n for n in pts if n in pipeline.STATIC]
+    traced = [n for n in pts if n not in pipeline.STATIC]
+    cats = pipeline.categorical(cfg)
+    values = pipeline.encode(cats, {n: np.asarray(pts[n]) for n in traced})
     values = {n: np.asarray(v, dtype=np.float64) for n, v in values.items()}
     # everything that can be checked is checked before the first fit or trial, and before the
     # chunk folder is claimed (a refused request leaves nothing behind: see check_loops below)
     try:
-        PL.check_values(cfg, values, max_delay_steps=delay)
+        pipeline.check_values(cfg, values, max_delay_steps=delay)
     except ValueError as e:
         raise ValueError(f"[sweep.params]: {e}") from None
 
@@ -387,14 +393,14 @@ def evaluate_points(
         f"sweep: {P} points x {N} trials = {P * N} trial evaluations in chunks of {C_} on {D} device(s)"
         + (f", {len(groups)} static group(s)" if static_names else "")
     )
-    trial_keys = np.asarray(PL.trial_keys(cfg, 0, N))
-    loops = {sv: PL.build(cfg.replace(**dict(zip(static_names, sv))), delay_steps=delay) for sv in groups}
+    trial_keys = np.asarray(pipeline.trial_keys(cfg, 0, N))
+    loops = {sv: pipeline.build(cfg.replace(**dict(zip(static_names, sv))), delay_steps=delay) for sv in groups}
     if check_loops is not None:
         check_loops(loops)
     fp = _fingerprint(cfg, pts, N, C_)
     if chunks_dir is not None:  # claimed only now that every value is checked: a refused sweep leaves nothing
         chunks_dir = Path(os.fspath(chunks_dir))
-        R.claim(chunks_dir, fp, "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
+        results.claim(chunks_dir, fp, "sweep chunks", {"points": P, "n_trials": N, "chunk": C_})
 
     metrics = [None] * P
     counts = {"run": 0, "resumed": 0, "damaged": 0}
@@ -435,7 +441,7 @@ def evaluate_points(
     return metrics, {"chunk": C_, "devices": D, **counts, "loops": loops}
 
 
-def finished(folder, fingerprint: str):
+def finished(folder: str | os.PathLike, fingerprint: str) -> tuple[Path, dict] | None:
     """(folder, results.json document) of the finished run with this recorded ``fingerprint`` in
     ``folder`` or one of its numbered siblings ``folder-2``, ``folder-3``, ... (``R.free_name``'s
     names), else None."""
@@ -448,7 +454,7 @@ def finished(folder, fingerprint: str):
         try:
             if json.loads((f / "results.json").read_text()).get("fingerprint") != fingerprint:
                 continue
-            return f, R.load(f).doc  # only a match is read whole (and its trials.csv checked)
+            return f, results.load(f).doc  # only a match is read whole (and its trials.csv checked)
         except (ValueError, OSError, AttributeError):
             continue
     return None
@@ -456,7 +462,7 @@ def finished(folder, fingerprint: str):
 
 def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite, keep_state):
     t0 = time.perf_counter()
-    cfg = B.resolve_physics(cfg)
+    cfg = builders.resolve_physics(cfg)
     sw = cfg.sweep
     spec = space(cfg)
     pts = points(cfg, spec)
@@ -464,9 +470,9 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite, 
     N = sw.n_trials if n_trials is None else int(n_trials)
     if N < 1:
         raise ValueError(f"n_trials: expected >= 1, got {N}")
-    R.check_out(out)
+    results.check_out(out)
     metric = sw.metric
-    cats = PL.categorical(cfg)
+    cats = pipeline.categorical(cfg)
     folder = chunks_dir = None
     if out is not None:
         folder = Path(os.fspath(out)) / f"{cfg.name}-sweep"
@@ -483,7 +489,7 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite, 
             return {**done[1], "done": True, "out": str(done[0])}
 
     def check_metric(loops):
-        names = PL.metric_names(next(iter(loops.values())))
+        names = pipeline.metric_names(next(iter(loops.values())))
         if metric not in names:
             raise ValueError(f"[sweep] metric: {metric!r} is not a metric (known: {', '.join(names)})")
 
@@ -500,9 +506,9 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite, 
     )
     loops = info["loops"]
     C_, D = info["chunk"], info["devices"]
-    trial_keys = np.asarray(PL.trial_keys(cfg, 0, N))
+    trial_keys = np.asarray(pipeline.trial_keys(cfg, 0, N))
 
-    summaries = R.summarize_many(metrics, n_resamples=1000)
+    summaries = results.summarize_many(metrics, n_resamples=1000)
     score = np.array([s[metric]["mean"] for s in summaries])
     best = int(np.argmax(score)) if _higher_is_better(metric) else int(np.argmin(score))
     res = {
@@ -524,21 +530,21 @@ def _run(cfg, out, *, n_trials, chunk, progress, print_fn, the_mesh, overwrite, 
         "metric": metric,
         "best": {"index": best, **{n: pts[n][best] for n in spec}, "stats": summaries[best][metric]},
         "summaries": summaries,
-        "intervals": R.intervals({0: metrics[0]}, bootstrap_method="percentile"),
-        "versions": R.versions(),
-        "device": R.device_info(),
-        "created": R.now(),
-        "provenance": R.provenance(),
+        "intervals": results.intervals({0: metrics[0]}, bootstrap_method="percentile"),
+        "versions": results.versions(),
+        "device": results.device_info(),
+        "created": results.now(),
+        "provenance": results.provenance(),
         "fingerprint": result_fp,
     }
     res["wall_seconds"] = time.perf_counter() - t0
     res["evaluations_per_second"] = P * N / res["wall_seconds"]
     res["table"] = summary_table(res)
     if folder is not None and jax.process_index() == 0:
-        goals = PL.trial_goals(next(iter(loops.values())), trial_keys)  # the same trials at every point
+        goals = pipeline.trial_goals(next(iter(loops.values())), trial_keys)  # the same trials at every point
         trials = {p: {"goal": goals, **metrics[p]} for p in range(P)}
-        figures = report.sweep_heatmaps(res, metrics, PL.STATIC + tuple(cats))
-        final = R.write_run(
+        figures = report.sweep_heatmaps(res, metrics, pipeline.STATIC + tuple(cats))
+        final = results.write_run(
             out, f"{cfg.name}-sweep", res, trials, figures, kind="sweep", key="point", overwrite=overwrite
         )
         _write_points_csv(final / "points.csv", res)

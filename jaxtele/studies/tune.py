@@ -35,8 +35,9 @@ import functools
 import os
 import shutil
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -46,10 +47,7 @@ import orbax.checkpoint as ocp
 from tqdm import tqdm
 
 from jaxtele.core.static import static_dataclass
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline as PL
-from jaxtele.engine import report
-from jaxtele.engine import results as R
+from jaxtele.engine import config, pipeline, report, results
 from jaxtele.recipes import builders
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial
@@ -60,10 +58,10 @@ __all__ = ["HELD_OUT", "space", "run", "make_step", "soft_settings", "verdict"]
 HELD_OUT = 1_000_000
 
 
-def space(cfg: C.Config) -> dict:
+def space(cfg: config.Config) -> dict:
     """Validated {name: {"low", "high"}} of ``[tune.params]``."""
     params = cfg.tune.params
-    known = {k: v for k, v in PL.parameters(cfg).items() if k not in PL.categorical(cfg)}
+    known = {k: v for k, v in pipeline.parameters(cfg).items() if k not in pipeline.categorical(cfg)}
     if not params:
         raise ValueError(
             '[tune] params: expected at least one parameter, e.g. "arbiter.alpha" = {low = 0.0, high = 1.0}'
@@ -84,9 +82,11 @@ def space(cfg: C.Config) -> dict:
     return out
 
 
-def soft_settings(cfg: C.Config) -> PL.Soft:
+def soft_settings(cfg: config.Config) -> pipeline.Soft:
     t = cfg.tune
-    return PL.Soft(sharpness=t.sharpness, gamma=t.gamma, temperature=t.temperature, belief_gradient=t.belief_gradient)
+    return pipeline.Soft(
+        sharpness=t.sharpness, gamma=t.gamma, temperature=t.temperature, belief_gradient=t.belief_gradient
+    )
 
 
 OPTIMIZERS = {"adam": optax.adam, "sgd": optax.sgd}
@@ -98,16 +98,16 @@ class Step:
     smoothing, the optimiser (a key of ``OPTIMIZERS``) and its learning rate, the cost's path weight.
     Hashed by value: a rerun or a resume in the same process reuses the compiled step."""
 
-    loop: PL.Loop
+    loop: pipeline.Loop
     names: tuple
     low: tuple
     high: tuple
-    soft: PL.Soft
+    soft: pipeline.Soft
     optimizer: str = "adam"
     learning_rate: float = 0.05
     path_weight: float = 0.0
 
-    def transformation(self):
+    def transformation(self) -> optax.GradientTransformation:
         return OPTIMIZERS[self.optimizer](self.learning_rate)
 
     def __call__(self, u, opt_state, keys):
@@ -120,7 +120,9 @@ def _apply_step(u, opt_state, keys, *, step: Step):
     lo, span = jnp.asarray(step.low), jnp.asarray(step.high) - jnp.asarray(step.low)
 
     def loss(u):
-        return PL.cost(step.loop, dict(zip(step.names, lo + span * u)), keys, step.soft, path_weight=step.path_weight)
+        return pipeline.cost(
+            step.loop, dict(zip(step.names, lo + span * u)), keys, step.soft, path_weight=step.path_weight
+        )
 
     value, g = jax.value_and_grad(loss)(u)
     updates, opt_state = step.transformation().update(g, opt_state, u)
@@ -135,7 +137,13 @@ def compiled_steps() -> int:
 
 
 def make_step(
-    loop, spec: dict, soft: PL.Soft, optimizer: str = "adam", learning_rate: float = 0.05, *, path_weight=0.0
+    loop: trial.Loop,
+    spec: dict,
+    soft: pipeline.Soft,
+    optimizer: str = "adam",
+    learning_rate: float = 0.05,
+    *,
+    path_weight: float = 0.0,
 ) -> Step:
     """The tuning step on the normalised parameters u in [0, 1]^n (names in the order of spec):
     ``step(u, opt_state, keys) -> (u, opt_state, loss, grad_x, x)``; ``step.transformation()`` is
@@ -157,7 +165,7 @@ def _fingerprint(cfg, spec):
     d = cfg.as_dict()
     t = {k: v for k, v in d["tune"].items() if k not in ("steps", "n_test", "checkpoint_every")}
     doc = {"config": {k: v for k, v in d.items() if k not in ("name", "tune", "sweep")}, "tune": t, "spec": spec}
-    return R.fingerprint(doc)
+    return results.fingerprint(doc)
 
 
 def _empty_history(names) -> dict:
@@ -175,20 +183,20 @@ def _manager(directory: Path):
 def _checkpoint_sum(fingerprint: str, step: int, state: dict, history: dict) -> str:
     """The checksum of a whole checkpoint: the run's fingerprint, the step, every array of the
     optimiser state and the loss history (an edited history or state does not match)."""
-    return R.checksum(f"{fingerprint}:{step}", [np.asarray(a) for a in jax.tree.leaves(state)], history)
+    return results.checksum(f"{fingerprint}:{step}", [np.asarray(a) for a in jax.tree.leaves(state)], history)
 
 
 def run(
-    cfg: C.Config,
-    out=None,
+    cfg: config.Config,
+    out: str | os.PathLike | None = None,
     *,
-    steps=None,
-    n_trials=None,
-    progress=False,
-    print_fn=None,
-    stop_after=None,
-    overwrite=True,
-    keep_state=False,
+    steps: int | None = None,
+    n_trials: int | None = None,
+    progress: bool = False,
+    print_fn: Callable[[str], Any] | None = None,
+    stop_after: int | None = None,
+    overwrite: bool = True,
+    keep_state: bool = False,
 ) -> dict:
     """Tune the config's ``[tune.params]`` (see the module docstring); returns the results dict.
     steps: override ``[tune] steps``; n_trials: the held-out trials of the final evaluation
@@ -231,16 +239,16 @@ def _run(cfg, out, *, steps, n_trials, progress, print_fn, stop_after, overwrite
     B = t.batch
     if n_steps * B > HELD_OUT:
         raise ValueError(f"[tune] steps x batch: expected <= {HELD_OUT} (the held-out trials start there)")
-    R.check_out(out)
+    results.check_out(out)
     # the bounds are checked against each parameter's range before any fit or trial
     bounds = {n: np.array([spec[n]["low"], spec[n]["high"]]) for n in names}
-    op = C.operator_params(cfg)._replace(**{n[9:]: v for n, v in bounds.items() if n.startswith("operator.")})
+    op = config.operator_params(cfg)._replace(**{n[9:]: v for n, v in bounds.items() if n.startswith("operator.")})
     delay = ops.delay_steps(op, trial.ControlParams().dt)
     try:
-        PL.check_values(cfg, bounds, max_delay_steps=delay)
+        pipeline.check_values(cfg, bounds, max_delay_steps=delay)
     except ValueError as e:
         raise ValueError(f"[tune.params]: {e}") from None
-    base = PL.parameters(cfg)
+    base = pipeline.parameters(cfg)
     x0 = np.array([np.clip(base[n], spec[n]["low"], spec[n]["high"]) for n in names])
     lo = np.array([spec[n]["low"] for n in names])
     span = np.array([spec[n]["high"] - spec[n]["low"] for n in names])
@@ -248,7 +256,7 @@ def _run(cfg, out, *, steps, n_trials, progress, print_fn, stop_after, overwrite
     u = jnp.asarray((x0 - lo) / span, dtype)
 
     step_fn = make_step(
-        PL.build(cfg, physics="kinematic", delay_steps=delay),
+        pipeline.build(cfg, physics="kinematic", delay_steps=delay),
         spec,
         soft_settings(cfg),
         t.optimizer,
@@ -261,7 +269,7 @@ def _run(cfg, out, *, steps, n_trials, progress, print_fn, stop_after, overwrite
 
     mngr = None
     fp = _fingerprint(cfg, spec)
-    result_fp = R.fingerprint({"checkpoints": fp, "steps": n_steps, "n_test": t.n_test})
+    result_fp = results.fingerprint({"checkpoints": fp, "steps": n_steps, "n_test": t.n_test})
     if out is not None and not overwrite:
         done = finished(Path(os.fspath(out)) / f"{cfg.name}-tune", result_fp)
         if done is not None:
@@ -272,7 +280,7 @@ def _run(cfg, out, *, steps, n_trials, progress, print_fn, stop_after, overwrite
             return {**done[1], "done": True, "out": str(done[0])}
     if out is not None:
         ck_dir = Path(os.fspath(out)) / f"{cfg.name}-tune-checkpoints"
-        R.claim(ck_dir, fp, "tuning checkpoints", {"params": spec})
+        results.claim(ck_dir, fp, "tuning checkpoints", {"params": spec})
         mngr = _manager(ck_dir)
         state0 = {"u": u, "opt_state": opt_state}
         abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, state0)
@@ -330,7 +338,7 @@ def _run(cfg, out, *, steps, n_trials, progress, print_fn, stop_after, overwrite
         for s in range(start, n_steps):
             if stop_after is not None and ran >= stop_after:
                 break
-            keys = PL.trial_keys(cfg, s * B, B)
+            keys = pipeline.trial_keys(cfg, s * B, B)
             u, opt_state, loss, grad_x, x = step_fn(u, opt_state, keys)
             if not np.isfinite(float(loss)):
                 raise ValueError(f"tune: the soft cost became non-finite at step {s}")
@@ -379,16 +387,16 @@ def _run(cfg, out, *, steps, n_trials, progress, print_fn, stop_after, overwrite
         res["stopped"] = True
         return res
 
-    hard = PL.build(cfg, delay_steps=delay)
-    keys = PL.trial_keys(cfg, HELD_OUT, t.n_test)
+    hard = pipeline.build(cfg, delay_steps=delay)
+    keys = pipeline.trial_keys(cfg, HELD_OUT, t.n_test)
     trials = {}
     for g, xv in (("initial", x0), ("tuned", x_tuned)):
         trials[g] = trial.run(hard, dict(zip(names, xv)), keys, batch_size=cfg.batch_size, path_weight=t.path_weight)
-    res["metrics"] = {g: R.summarize(m) for g, m in trials.items()}
-    goals = PL.trial_goals(hard, keys)
+    res["metrics"] = {g: results.summarize(m) for g, m in trials.items()}
+    goals = pipeline.trial_goals(hard, keys)
     trials = {g: {"goal": goals, **m} for g, m in trials.items()}
     res["tests"] = [
-        R.paired_ttest(
+        results.paired_ttest(
             trials["initial"][k],
             trials["tuned"][k],
             "greater",
@@ -400,10 +408,10 @@ def _run(cfg, out, *, steps, n_trials, progress, print_fn, stop_after, overwrite
     ]
     res.update(
         test_evaluations=2 * t.n_test,
-        versions=R.versions(),
-        device=R.device_info(),
-        created=R.now(),
-        provenance=R.provenance(),
+        versions=results.versions(),
+        device=results.device_info(),
+        created=results.now(),
+        provenance=results.provenance(),
     )
     res["verdict"] = verdict(res["tests"][0])
     if res["verdict"]["worse"]:
@@ -412,7 +420,7 @@ def _run(cfg, out, *, steps, n_trials, progress, print_fn, stop_after, overwrite
     res["table"] = _table(res) + "\n\n" + res["verdict"]["message"]
     if out is not None:
         res["out"] = str(
-            R.write_run(
+            results.write_run(
                 out,
                 f"{cfg.name}-tune",
                 res,
