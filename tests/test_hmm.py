@@ -568,3 +568,16 @@ class TestJitAndEager(chex.TestCase):
         chex.assert_shape([path, best], [(T,), ()])
         np.testing.assert_array_equal(path, paths[np.argmax(lj)])
         np.testing.assert_allclose(best, lj.max(), rtol=1e-12)
+
+
+def test_fit_is_scale_equivariant_down_to_the_regularisation():
+    """fit(c x) is fit(x) with means times c and covariances times c^2, the regularisation
+    included: it is relative to the data's variance, so a dimension without variance keeps reg
+    times that variance whatever the units."""
+    rng = np.random.default_rng(4)
+    x = np.stack([rng.normal(size=(3, 12)), np.zeros((3, 12))], -1)
+    m1, _ = hmm.fit(jax.random.key(5), x, 2, 5, n_restarts=1)
+    m2, _ = hmm.fit(jax.random.key(5), 1000.0 * x, 2, 5, n_restarts=1)
+    np.testing.assert_allclose(m2.means, 1000.0 * np.asarray(m1.means), rtol=1e-7, atol=1e-9)
+    np.testing.assert_allclose(m2.covs, 1e6 * np.asarray(m1.covs), rtol=1e-6, atol=1e-9)
+    assert np.all(np.asarray(m1.covs)[:, 1, 1] > 0)
