@@ -50,6 +50,7 @@ from jaxtele.engine import config, pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import intent
 from jaxtele.recipes import builders
+from jaxtele.recipes.schemas.handrail import SCHEMA
 from jaxtele.sim import handrail, trial
 from jaxtele.sim import operators as ops
 
@@ -91,13 +92,6 @@ WRONG_COST = 2.0
 CONTINUOUS_HORIZON = 30.0
 """s, the trial horizon of delay-free recordings (OUR VALUE: a continuous reach takes a few
 seconds; reaches that have not grasped by then are dropped like any that never grasps)."""
-
-
-def _regime_check(v):
-    return None if v in REGIMES else f"expected one of {REGIMES}, got {v!r}"
-
-
-REGIMES = ("continuous", "bump_and_wait")
 
 
 class HandrailModels(NamedTuple):
@@ -569,90 +563,6 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     if out is not None:
         res["out"] = str(results.write_run(out, cfg.name, res, trials, figures))
     return res
-
-
-def _schema():
-    """Paper 003 (``jaxtele.sim.handrail``: every default there with its source); top-level n_trials:
-    reaches per Table 1 test set and trials per closed-loop group."""
-    task = {
-        k: config.Field(
-            int if isinstance(v, int) else float, v, config.nonnegative, "jaxtele.sim.handrail.HandrailParams"
-        )
-        for k, v in handrail.HandrailParams()._asdict().items()
-    }
-    task["test_days"] = config.Field(
-        config.FLOATS, [8.0, 9.0], None, "recording days of the test sets (Table 1's 6/16, 10/7)"
-    )
-    op = config.operator_table(device="ideal")
-    op["delay"] = config.Field(float, 5.0, op["delay"].check, "s, round trip (paper 003: 2-10 s)")
-    return config.Schema(
-        "handrail",
-        {
-            "task": task,
-            "operator": op,
-            "demos": {
-                "train_days": config.Field(
-                    int, 8, config.positive, "days 0 .. train_days-1 record the training reaches"
-                ),
-                "n_per_day": config.Field(int, 25, config.positive, "training reaches per day"),
-                "delay": config.Field(float, 5.0, config.nonnegative, "s, the delay of the training reaches"),
-                "sample_every": config.Field(int, 10, config.positive, "control steps per tracker sample (10: 5 Hz)"),
-                "regime": config.Field(
-                    str,
-                    "continuous",
-                    _regime_check,
-                    "training reaches: continuous (delay-free, "
-                    "paper 003's simulated environment) or bump_and_wait (at [demos] delay)",
-                ),
-                "path": config.DEMOS["path"],
-            },
-            "model": {
-                "method": config.Field(
-                    str, "amm", config.one_of("mean", "nn", "hmm", "amm"), "the closed loop's classifier"
-                ),
-                "n_points": config.Field(
-                    int, 32, config.positive, "template points (mean trajectory, nearest neighbour)"
-                ),
-                "n_states": config.Field(int, 4, config.positive, "HMM states per rail"),
-                "n_iter": config.Field(int, 20, config.positive, "HMM EM"),
-                "n_restarts": config.Field(int, 2, config.positive),
-                "n_bins": config.Field(int, 20, config.positive, "AMM distance bins"),
-                "score_threshold": config.Field(float, 0.01, config.unit, "AMM candidate score"),
-                "stability_rate": config.Field(float, 0.8, config.unit, "AMM moving-average rate"),
-                "n_mix": config.Field(
-                    int,
-                    2,
-                    config.positive,
-                    "Gaussians per HMM state (paper 003: mixture emissions; the number is OUR VALUE)",
-                ),
-                "select_features": config.Field(
-                    bool,
-                    True,
-                    None,
-                    "choose the HMMs' features among HMM_FEATURE_SETS by "
-                    "cross-validation over the training days (false: the full pose)",
-                ),
-                **config.MODEL_PATH,
-            },
-            "predictor": {
-                "threshold_scale": config.Field(
-                    float, 1.0, config.nonnegative, "factor on the zero-false-alarm thresholds"
-                ),
-                **config.BUILDER,
-            },
-            "arbiter": {
-                "alpha": config.Field(float, 1.0, config.unit, "control to the robot once classified (1: autonomous)"),
-                **config.BUILDER,
-            },
-            "analysis": {"delays": config.Field(config.FLOATS, [2.0, 5.0, 10.0], None, "s, the closed-loop delays")},
-            "sweep": dict(config.SWEEP),
-            "tune": dict(config.TUNE),
-        },
-    )
-
-
-SCHEMA = _schema()
-"""The config keys of the handrail experiment (configs/handrail.toml; ``jaxtele config keys handrail``)."""
 
 
 RECIPE = register(
