@@ -10,15 +10,14 @@ import numpy as np
 import pytest
 
 from jaxtele import recipes
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 from jaxtele.methods import ear_tasks as et
 from jaxtele.methods import sap
 from jaxtele.recipes import ear
-from jaxtele.sim import ear_arena as A
-from jaxtele.sim import trial
+from jaxtele.sim import ear_arena, trial
 from jaxtele.studies import sweep, tune
 
-QUIET = A.ArenaParams(tremor=0.0, tremor_rot=0.0, action_timeout=2.0)
+QUIET = ear_arena.ArenaParams(tremor=0.0, tremor_rot=0.0, action_timeout=2.0)
 
 
 def _start():
@@ -41,14 +40,14 @@ def test_teleop_motion_sensitivity_and_fixtures():
     def steps(per_step):  # the first k with 0.1 - k * per_step < pos_tol
         return next(k for k in range(1000) if 0.1 - k * per_step < QUIET.pos_tol - 1e-9)
 
-    T, t, done = A.teleop_motion(key, start, goal, [0, 0, 0, 0, 0, 0, 0], QUIET)
+    T, t, done = ear_arena.teleop_motion(key, start, goal, [0, 0, 0, 0, 0, 0, 0], QUIET)
     assert bool(done) and float(t) == pytest.approx(steps(0.0125) * 0.05) and steps(0.0125) == 8
     np.testing.assert_allclose(np.asarray(T)[:3, 3], start[:3, 3] + [8 * 0.0125, 0, 0], atol=1e-6)
-    _, t_fine, done = A.teleop_motion(key, start, goal, [1, 0, 0, 0, 0, 0, 0], QUIET)
+    _, t_fine, done = ear_arena.teleop_motion(key, start, goal, [1, 0, 0, 0, 0, 0, 0], QUIET)
     assert bool(done) and float(t_fine) == pytest.approx(steps(0.0125 / 4) * 0.05) and steps(0.0125 / 4) == 31
     goal[1, 3] += 0.05
-    noisy = A.ArenaParams(action_timeout=2.0)
-    T, t, done = A.teleop_motion(key, start, goal, [0, 1, 0, 0, 1, 0, 0], noisy)  # x and roll held
+    noisy = ear_arena.ArenaParams(action_timeout=2.0)
+    T, t, done = ear_arena.teleop_motion(key, start, goal, [0, 1, 0, 0, 1, 0, 0], noisy)  # x and roll held
     T = np.asarray(T)
     assert T[0, 3] == start[0, 3]  # x held exactly
     roll = lambda R: float(et.rpy_from_rot(jnp.asarray(R @ et.HOME_ROT.T))[0])
@@ -56,16 +55,16 @@ def test_teleop_motion_sensitivity_and_fixtures():
     if bool(done):  # the free DOFs settled within the tolerances, the held x is still 10 cm off
         assert abs(T[1, 3] - goal[1, 3]) < noisy.pos_tol
     assert 0 < float(t) <= 2.0 and abs(T[1, 3] - start[1, 3]) > 0.03
-    e_p, _ = A.free_error(T, goal, np.zeros(6, int))
+    e_p, _ = ear_arena.free_error(T, goal, np.zeros(6, int))
     assert float(e_p[0]) == pytest.approx(0.1)
     with pytest.raises(ValueError, match="params"):
-        A.teleop_motion(key, start, goal, [0, 2, 0, 0, 0, 0, 0], QUIET)
+        ear_arena.teleop_motion(key, start, goal, [0, 2, 0, 0, 0, 0, 0], QUIET)
 
 
 def test_snap_motion_time():
     start = _start()
     n, c = np.array([0.3, 0.0, 1.0]) / np.linalg.norm([0.3, 0.0, 1.0]), np.array([0.5, 0.1, 0.02])
-    T, t = A.snap_motion(start, n, c, QUIET)
+    T, t = ear_arena.snap_motion(start, n, c, QUIET)
     T = np.asarray(T)
     travel = np.linalg.norm(T[:3, 3] - start[:3, 3])
     cos = np.clip((np.trace(T[:3, :3] @ start[:3, :3].T) - 1) / 2, -1, 1)
@@ -81,7 +80,7 @@ def _episode():
     normal[..., 2] = 1.0
     centroid = np.zeros((1, 2, 2, 3), np.float32)
     label = np.array([[sap.teleop_index([0] * 7), sap.N_TELEOP + 1]], np.int32)
-    return A.Episode(
+    return ear_arena.Episode(
         *(
             jnp.asarray(a)
             for a in (label, motion, normal, centroid, np.ones((1, 2), bool), start[None].astype(np.float32))
@@ -93,7 +92,7 @@ def _closed_form(p):
     """(snap duration, snap travel) of the episode's second action, from the moved start."""
     moved = _start()
     moved[0, 3] += 0.1
-    T, t_snap = A.snap_motion(moved, np.array([0, 0, 1.0]), np.zeros(3), p)
+    T, t_snap = ear_arena.snap_motion(moved, np.array([0, 0, 1.0]), np.zeros(3), p)
     return float(t_snap), float(np.linalg.norm(np.asarray(T)[:3, 3] - moved[:3, 3]))
 
 
@@ -106,10 +105,10 @@ def test_completion_times_closed_form():
     t_snap, travel = _closed_form(p)
     move = 8 * p.dt
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
-    menu = A.completion_times(keys[:1], ep, [0], None, p)
-    right = A.completion_times(keys[1:2], ep, [0], np.asarray(ep.label), p)
+    menu = ear_arena.completion_times(keys[:1], ep, [0], None, p)
+    right = ear_arena.completion_times(keys[1:2], ep, [0], np.asarray(ep.label), p)
     held_x = np.array([[sap.teleop_index([0, 1, 0, 0, 0, 0, 0]), sap.N_TELEOP + 1]])
-    wrong = A.completion_times(keys[2:], ep, [0], held_x, p)
+    wrong = ear_arena.completion_times(keys[2:], ep, [0], held_x, p)
     np.testing.assert_allclose(menu["completion_time"], 2 * p.menu_time + move + t_snap, rtol=1e-5)
     np.testing.assert_allclose(right["completion_time"], 2 * p.accept_time + move + t_snap, rtol=1e-5)
     np.testing.assert_allclose(right["top1_right"], 1.0)
@@ -120,9 +119,9 @@ def test_completion_times_closed_form():
         np.testing.assert_allclose(m["path_length"], 8 * 0.0125 + travel, rtol=1e-5)
         np.testing.assert_allclose(m["success"], 1.0)
     with pytest.raises(ValueError, match="recommended"):
-        A.ear_task(ep, p, recommended=np.zeros((1, 1, 3), int))
+        ear_arena.ear_task(ep, p, recommended=np.zeros((1, 1, 3), int))
     with pytest.raises(ValueError, match="which"):
-        A.completion_times(keys[:1], ep, [1], None, p)
+        ear_arena.completion_times(keys[:1], ep, [1], None, p)
 
 
 def test_gradients_of_the_traced_times_and_speeds():
@@ -132,10 +131,10 @@ def test_gradients_of_the_traced_times_and_speeds():
     the same as one central difference of the hard trial in snap_speed."""
     ep = _episode()
     p = QUIET
-    task = A.ear_task(ep, p)
-    loop = A.make_loop(task)
+    task = ear_arena.ear_task(ep, p)
+    loop = ear_arena.make_loop(task)
     keys = jax.random.split(jax.random.PRNGKey(2), 1)
-    samples = A._episode_samples(task, [0], 1)
+    samples = ear_arena._episode_samples(task, [0], 1)
     names = ("closed_loop.menu_time", "closed_loop.accept_time", "closed_loop.snap_speed", "closed_loop.hand_speed")
 
     def cost(x):
@@ -170,7 +169,7 @@ TINY = {
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ear")
-    cfg = C.load("ear").replace(**TINY)
+    cfg = config.load("ear").replace(**TINY)
     return cfg, out, recipes.run(cfg, out=out)
 
 
@@ -188,7 +187,7 @@ def test_tiny_run_writes_tables_with_seed_intervals(tiny_run):
         assert r["top5"]["ci_low"] <= r["top5"]["mean"] <= r["top5"]["ci_high"]
         assert r["n_nominal"] + r["n_off_script"] == r["n_test"]
     cl = doc["tables"]["closed_loop"]
-    assert set(cl["metrics"]) == set(A.GROUPS)
+    assert set(cl["metrics"]) == set(ear_arena.GROUPS)
     assert (folder / "closed_loop_completion.png").is_file() and (folder / "model").is_dir()
     csv = (folder / "trials.csv").read_text().splitlines()
     assert csv[0].startswith("group,trial") and sum(line.startswith("menu,") for line in csv) == 4
@@ -211,7 +210,7 @@ def test_saved_recommenders_give_the_same_known_rows_and_loop(tiny_run):
     again = recipes.run(cfg.replace(**{"model.path": str(out / "ear"), "analysis.tables": ["v", "closed_loop"]}))
     for a, b in zip(res["tables"]["v"][:2], again["tables"]["v"][:2]):  # the Known rows: saved models
         assert a["top5"]["values"] == b["top5"]["values"]
-    for g in A.GROUPS:
+    for g in ear_arena.GROUPS:
         assert again["tables"]["closed_loop"]["metrics"][g]["completion_time"]["mean"] == pytest.approx(
             res["tables"]["closed_loop"]["metrics"][g]["completion_time"]["mean"]
         )
@@ -220,11 +219,11 @@ def test_saved_recommenders_give_the_same_known_rows_and_loop(tiny_run):
 
 def test_config_and_bad_input():
     with pytest.raises(ValueError, match="splits"):
-        C.load("ear").replace(**{"demos.splits": {"jar": [1, 0]}})
+        config.load("ear").replace(**{"demos.splits": {"jar": [1, 0]}})
     with pytest.raises(ValueError, match="tables"):
-        C.load("ear").replace(**{"analysis.tables": ["vii"]})
+        config.load("ear").replace(**{"analysis.tables": ["vii"]})
     with pytest.raises(ValueError, match="operator"):
-        C.load("ear").replace(**{"closed_loop.operator": "accept_best"})
+        config.load("ear").replace(**{"closed_loop.operator": "accept_best"})
     assert ear.nominal_label(
         [0, sap.teleop_index(et.Z_ONLY), sap.teleop_index([1, 1, 0, 1, 0, 1, 0]), 130]
     ).tolist() == [True, True, False, True]
@@ -283,7 +282,7 @@ def test_the_arena_knows_no_protocol():
     from jaxtele.sim import ear_mjx
 
     banned = ("jaxtele.engine.results", "jaxtele.recipes", "jaxtele.engine.config", "jaxtele.cli")
-    for module in (A, ear_mjx):
+    for module in (ear_arena, ear_mjx):
         tree = ast.parse(inspect.getsource(module))
         names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
         names += [f"{n.module}.{a.name}" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names]

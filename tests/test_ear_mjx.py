@@ -7,15 +7,16 @@ import jax
 import numpy as np
 import pytest
 
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 from jaxtele.methods import ear_tasks as et
 from jaxtele.methods import sap
 from jaxtele.recipes import ear
-from jaxtele.sim import ear_arena as A
-from jaxtele.sim import ear_mjx as M
+from jaxtele.sim import ear_arena, ear_mjx
 
 # Fast hand and snap (few simulated seconds: every 2 ms of them is an MJX step), default tremor.
-P = A.ArenaParams(dt=0.02, hand_speed=0.5, hand_rot_speed=2.0, snap_speed=0.5, snap_rot_speed=2.0, action_timeout=0.6)
+P = ear_arena.ArenaParams(
+    dt=0.02, hand_speed=0.5, hand_rot_speed=2.0, snap_speed=0.5, snap_rot_speed=2.0, action_timeout=0.6
+)
 SENSITIVE = sap.teleop_index([1, 0, 0, 0, 0, 0, 0])
 HOLD_Z_YAW = sap.teleop_index([0, 0, 0, 1, 0, 0, 1])
 PLANE_N = np.array([0.15, 0.0, 1.0]) / np.linalg.norm([0.15, 0.0, 1.0])
@@ -43,8 +44,8 @@ def _sequence():
 def runs():
     args = _sequence()
     key = jax.random.PRNGKey(3)
-    arm = M.arm_plant("collimator", dt=P.dt)
-    return A.run_actions(key, *args, P, "mjx", arm), A.run_actions(key, *args, P)
+    arm = ear_mjx.arm_plant("collimator", dt=P.dt)
+    return ear_arena.run_actions(key, *args, P, "mjx", arm), ear_arena.run_actions(key, *args, P)
 
 
 def test_sensitive_scales_the_tool_motion_by_a_quarter(runs):
@@ -103,16 +104,16 @@ def test_mjx_and_kinematic_plants_agree(runs):
 
 def test_arm_plant_and_config_boundaries():
     with pytest.raises(ValueError, match="scene"):
-        M.arm_plant("nowhere")
+        ear_mjx.arm_plant("nowhere")
     with pytest.raises(ValueError, match="dt"):
-        M.arm_plant("collimator", dt=0.003)
+        ear_mjx.arm_plant("collimator", dt=0.003)
     with pytest.raises(ValueError, match="arm"):
-        M.arm_plant("collimator", arm=1)
+        ear_mjx.arm_plant("collimator", arm=1)
     with pytest.raises(ValueError, match="tasks"):
-        C.load("ear").replace(**{"closed_loop.tasks": ["cook"]})
-    assert ear.closed_loop_arm(C.load("ear")) == M.ArmPlant(n_substeps=25)
+        config.load("ear").replace(**{"closed_loop.tasks": ["cook"]})
+    assert ear.closed_loop_arm(config.load("ear")) == ear_mjx.ArmPlant(n_substeps=25)
     with pytest.raises(ValueError, match="index"):
-        A.run_actions(
+        ear_arena.run_actions(
             jax.random.PRNGKey(0),
             np.eye(4),
             [sap.N_TELEOP + 2],

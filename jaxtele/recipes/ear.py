@@ -46,12 +46,10 @@ import numpy as np
 
 from jaxtele.core import checkpoint
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import config, pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import ear_tasks, sap
-from jaxtele.recipes import builders as B
+from jaxtele.recipes import builders
 from jaxtele.sim import ear_arena, ear_mjx, trial
 
 __all__ = [
@@ -268,7 +266,7 @@ def demonstrations(demos_table, task) -> tuple[dict, dict]:
     """The demonstrations of a ``[demos]`` table on a ``[task]`` table and how they were obtained
     ({"source", "seconds", "tool_poses"}); cached per settings (the fit and the tables share them).
     Progress lines go to ``builders.say``."""
-    say = B.say
+    say = builders.say
     t0 = time.perf_counter()
     meta = _demo_settings(demos_table, task)
     path = demos_table.path
@@ -428,7 +426,7 @@ def recommenders(cfg) -> tuple[Recommenders, str]:
 
 def _stats(per_seed, metric):
     v = np.array([r[metric] for r in per_seed], float)
-    return None if not np.all(np.isfinite(v)) else {**R.mean_ci(v), "values": v.tolist()}
+    return None if not np.all(np.isfinite(v)) else {**results.mean_ci(v), "values": v.tolist()}
 
 
 def _cell(per_seed, metrics, **labels):
@@ -444,7 +442,7 @@ def table_iv(data, cfg, key) -> list:
                 kind, data[task]["train"], data[task]["test"], cfg, jax.random.fold_in(key, t_i), pad_to=_pad(data)
             )
             rows.append(_cell(res, ("top1", "top3", "top5"), task=task, model=kind, paper=PAPER_IV[task][kind]))
-            B.say(f"Table IV {task} {MODELS[kind]}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
+            builders.say(f"Table IV {task} {MODELS[kind]}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
     return rows
 
 
@@ -500,7 +498,7 @@ def table_v(data, cfg, key, known_models: Recommenders) -> tuple[list, list]:
                     **counts,
                 }
             )
-            B.say(f"Table V {setting} {MODELS[kind]}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
+            builders.say(f"Table V {setting} {MODELS[kind]}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
     return rows, full_known
 
 
@@ -514,7 +512,7 @@ def table_vi(data, cfg, key, full_known=None) -> list:
         else:
             res, _ = train_eval("sap", train_all, test_all, cfg, key, known=True, pad_to=_pad(data), **kw)
         rows.append(_cell(res, ("top5",), treatment=name, key=k, paper=PAPER_VI[k]))
-        B.say(f"Table VI {name}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
+        builders.say(f"Table VI {name}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
     return rows
 
 
@@ -526,7 +524,7 @@ def fig6(data, cfg, key) -> list:
     for k in range(min(cfg.analysis.few_shot, len(data["jar"]["train"])) + 1):
         res, _ = train_eval("sap", base + data["jar"]["train"][:k], data["jar"]["test"], cfg, key, pad_to=_pad(data))
         rows.append(_cell(res, ("top1", "top3", "top5"), k=k))
-        B.say(f"Fig. 6 k = {k}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
+        builders.say(f"Fig. 6 k = {k}: top-5 {100 * rows[-1]['top5']['mean']:.1f} %")
     return rows
 
 
@@ -546,84 +544,105 @@ def _paper(values):
     return " / ".join(f"{v:.1f}" for v in values)
 
 
+def _section(title: str, columns, rows) -> list:
+    """A titled markdown table: the title, the header of ``columns``, one line per row of cells, a blank line."""
+    head = ["| " + " | ".join(columns) + " |", "|" + " --- |" * len(columns)]
+    return [title, "", *head, *("| " + " | ".join(str(c) for c in r) + " |" for r in rows), ""]
+
+
 def markdown(tables: dict, counts: dict | None = None) -> str:
     """The tables beside the paper's numbers (cells: mean [95 % t-interval] over the seeds, %)."""
     out = []
     if counts:
-        out += [
+        paper_actions = {"jar": 9.4, "animal": 52.0, "erase": 8.7}
+        out += _section(
             "Demonstrations (Table III splits)",
-            "",
-            "| Task | Train | Val | Test | Avg. actions per demo | snap share |",
-            "| --- | --- | --- | --- | --- | --- |",
-        ]
-        for task, c in counts.items():
-            out.append(
-                f"| {task} | {c['train']} | {c['val']} | {c['test']} | {c['actions_per_demo']:.1f} "
-                f"(paper {dict(jar=9.4, animal=52.0, erase=8.7)[task]}) | {100 * c['snap_share']:.0f} % |"
-            )
-        out.append("")
+            ("Task", "Train", "Val", "Test", "Avg. actions per demo", "snap share"),
+            [
+                (
+                    task,
+                    c["train"],
+                    c["val"],
+                    c["test"],
+                    f"{c['actions_per_demo']:.1f} (paper {paper_actions[task]})",
+                    f"{100 * c['snap_share']:.0f} %",
+                )
+                for task, c in counts.items()
+            ],
+        )
     if "v" in tables:
-        out += [
+        rows = tables["v"]
+        out += _section(
             "Table V: multi-task, top-5 test accuracy (%) by action type",
-            "",
-            "| Task type known? | Model | teleop | snap | Total | paper teleop / snap / Total | "
-            "nominal labels | off-script labels (n) |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- |",
-        ]
-        for r in tables["v"]:
-            out.append(
-                f"| {r['setting'].capitalize()} | {MODELS[r['model']]} | {_pct(r['top5_teleop'])} | "
-                f"{_pct(r['top5_snap'])} | {_pct(r['top5'])} | {_paper(r['paper'])} | "
-                f"{_pct(r['top5_nominal'])} | {_pct(r['top5_off_script'])} ({r['n_off_script']}) |"
-            )
-        out += [
-            "",
-            "Table V, snap actions only: top-5 test accuracy (%) on the snap labels",
-            "",
             (
-                "| Task type known? | Model | snap top 5 | paper snap top 5 | snap top 1 | snap test actions | "
-                "planes per snap context |"
+                "Task type known?",
+                "Model",
+                "teleop",
+                "snap",
+                "Total",
+                "paper teleop / snap / Total",
+                "nominal labels",
+                "off-script labels (n)",
             ),
-            "| --- | --- | --- | --- | --- | --- | --- |",
-        ]
-        for r in tables["v"]:
-            out.append(
-                f"| {r['setting'].capitalize()} | {MODELS[r['model']]} | {_pct(r['top5_snap'])} | "
-                f"{r['paper'][1]} | {_pct(r.get('top1_snap'))} | {r.get('n_snap', '')} | "
-                f"{r.get('snap_planes', float('nan')):.1f} |"
-            )
-        out.append("")
+            [
+                (
+                    r["setting"].capitalize(),
+                    MODELS[r["model"]],
+                    _pct(r["top5_teleop"]),
+                    _pct(r["top5_snap"]),
+                    _pct(r["top5"]),
+                    _paper(r["paper"]),
+                    _pct(r["top5_nominal"]),
+                    f"{_pct(r['top5_off_script'])} ({r['n_off_script']})",
+                )
+                for r in rows
+            ],
+        )
+        out += _section(
+            "Table V, snap actions only: top-5 test accuracy (%) on the snap labels",
+            (
+                "Task type known?",
+                "Model",
+                "snap top 5",
+                "paper snap top 5",
+                "snap top 1",
+                "snap test actions",
+                "planes per snap context",
+            ),
+            [
+                (
+                    r["setting"].capitalize(),
+                    MODELS[r["model"]],
+                    _pct(r["top5_snap"]),
+                    r["paper"][1],
+                    _pct(r.get("top1_snap")),
+                    r.get("n_snap", ""),
+                    f"{r.get('snap_planes', float('nan')):.1f}",
+                )
+                for r in rows
+            ],
+        )
     if "vi" in tables:
-        out += [
+        out += _section(
             "Table VI: SAP ablations, Known task, top-5 test accuracy (%)",
-            "",
-            "| Treatment | Test accuracy | paper |",
-            "| --- | --- | --- |",
-        ]
-        out += [f"| {r['treatment']} | {_pct(r['top5'])} | {r['paper']} |" for r in tables["vi"]]
-        out.append("")
+            ("Treatment", "Test accuracy", "paper"),
+            [(r["treatment"], _pct(r["top5"]), r["paper"]) for r in tables["vi"]],
+        )
     if "iv" in tables:
-        out += [
+        out += _section(
             "Table IV: single task, top-1 / 3 / 5 test accuracy (%)",
-            "",
-            "| Task | Model | Top 1 | Top 3 | Top 5 | paper Top 1 / 3 / 5 |",
-            "| --- | --- | --- | --- | --- | --- |",
-        ]
-        out += [
-            f"| {r['task']} | {MODELS[r['model']]} | {_pct(r['top1'])} | {_pct(r['top3'])} | {_pct(r['top5'])} | "
-            f"{_paper(r['paper'])} |"
-            for r in tables["iv"]
-        ]
-        out.append("")
+            ("Task", "Model", "Top 1", "Top 3", "Top 5", "paper Top 1 / 3 / 5"),
+            [
+                (r["task"], MODELS[r["model"]], *(_pct(r[f"top{k}"]) for k in (1, 3, 5)), _paper(r["paper"]))
+                for r in tables["iv"]
+            ],
+        )
     if "fig6" in tables:
-        out += [
+        out += _section(
             "Fig. 6: few shot on the jar task (SAP, task unknown), jar test accuracy (%)",
-            "",
-            "| jar demos k | Top 1 | Top 3 | Top 5 |",
-            "| --- | --- | --- | --- |",
-        ]
-        out += [f"| {r['k']} | {_pct(r['top1'])} | {_pct(r['top3'])} | {_pct(r['top5'])} |" for r in tables["fig6"]]
-        out.append("")
+            ("jar demos k", "Top 1", "Top 3", "Top 5"),
+            [(r["k"], *(_pct(r[f"top{k}"]) for k in (1, 3, 5))) for r in tables["fig6"]],
+        )
     if "closed_loop" in tables:
         cl = tables["closed_loop"]
         plant = cl.get("plant", {"physics": "kinematic"})
@@ -632,21 +651,29 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
             if plant["physics"] == "kinematic"
             else f"the arm {plant['arm']} of scene {plant['scene']} in MJX"
         )
-        out += [
+        out += _section(
             f"Closed loop ({where}; tasks {', '.join(cl.get('tasks', ear_tasks.TASKS))}): task completion time [s] "
             "per test demonstration, mean [95 % CI]",
-            "",
-            "| operator | completion time [s] | selection time [s] | motion time [s] | top-1 accepted and "
-            "right | menu fallbacks per demo |",
-            "| --- | --- | --- | --- | --- | --- |",
-        ]
-        for g, s in cl["metrics"].items():
-            right = "" if s["top1_right"] is None else report.format_stat(s["top1_right"], 3)
-            out.append(
-                f"| {g} | {report.format_stat(s['completion_time'], 1)} | "
-                f"{report.format_stat(s['selection_time'], 1)} | {report.format_stat(s['motion_time'], 1)} | "
-                f"{right} | {report.format_stat(s['fallbacks'], 2)} |"
-            )
+            (
+                "operator",
+                "completion time [s]",
+                "selection time [s]",
+                "motion time [s]",
+                "top-1 accepted and right",
+                "menu fallbacks per demo",
+            ),
+            [
+                (
+                    g,
+                    report.format_stat(s["completion_time"], 1),
+                    report.format_stat(s["selection_time"], 1),
+                    report.format_stat(s["motion_time"], 1),
+                    "" if s["top1_right"] is None else report.format_stat(s["top1_right"], 3),
+                    report.format_stat(s["fallbacks"], 2),
+                )
+                for g, s in cl["metrics"].items()
+            ],
+        )[:-1]
         for t in cl["tests"]:
             out.append(
                 f"\n{t['name']}: completion time {t['a']} - {t['b']} = {report.format_stat(t, 2)} s "
@@ -723,12 +750,12 @@ def closed_loop(cfg, n_trials: int, say=lambda *_: None):
         m = trial.run(loop, {ear_arena.OPERATOR: float(i)}, keys, batch_size=int(cfg.batch_size))
         m = {k: np.asarray(m[k], np.float64) for k in ear_arena.METRICS if not (g == "menu" and k == "top1_right")}
         trials[g] = {"demo": demo, **m}
-        metrics[g] = {k: R.mean_ci(v) for k, v in m.items()}
+        metrics[g] = {k: results.mean_ci(v) for k, v in m.items()}
         metrics[g].setdefault("top1_right", None)
         say(f"closed loop {g}: completion {metrics[g]['completion_time']['mean']:.1f} s")
     tests = (
         [
-            R.paired_ttest(
+            results.paired_ttest(
                 trials["menu"]["completion_time"],
                 trials[g]["completion_time"],
                 "greater",
@@ -760,7 +787,9 @@ def closed_loop(cfg, n_trials: int, say=lambda *_: None):
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The ear experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
-    cfg, n_trials, seed, say = B.start_run(cfg, n_trials, seed, out, print_fn, "expert action recommender (paper 004)")
+    cfg, n_trials, seed, say = builders.start_run(
+        cfg, n_trials, seed, out, print_fn, "expert action recommender (paper 004)"
+    )
     data, data_info = demonstrations(cfg.demos, cfg.task)
     k_iv, k_v, k_vi, k_fig6 = jax.random.split(jax.random.split(jax.random.PRNGKey(cfg.seed))[1], 5)[:4]
     wanted = set(cfg.analysis.tables)
@@ -795,7 +824,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
                 m: np.asarray(s["values"]) for m, s in r.items() if isinstance(s, dict) and "values" in s
             }
     counts = _counts(data)
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     res.update(
         tables=tables,
         demonstrations={**data_info, "counts": counts},
@@ -810,7 +839,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             figures["fig6_few_shot.png"] = functools.partial(_fig6_plot, tables["fig6"])
         if "closed_loop" in tables:
             figures["closed_loop_completion.png"] = functools.partial(_closed_loop_plot, tables["closed_loop"])
-        res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
+        res["out"] = str(results.write_run(out, cfg.name, res, trials, figures))
     return res
 
 
@@ -835,8 +864,8 @@ def _schema():
     """Paper 004: the perception bounds, the scripted expert's demonstrations, SAP / R+NN training,
     the tables and the closed loop (top-level n_trials: closed-loop trials per operator)."""
     ear_tables = ("iv", "v", "vi", "fig6", "closed_loop")
-    pos, nonneg, F = C.positive, C.nonnegative, C.Field
-    return C.Schema(
+    pos, nonneg, F = config.positive, config.nonnegative, config.Field
+    return config.Schema(
         "ear",
         {
             "task": {
@@ -851,7 +880,7 @@ def _schema():
                     "demonstrations per task [train, val, test] (Table III)",
                 ),
                 "seed": F(int, 0, nonneg, "demonstration i of task t from seed * 100000 + t * 10000 + i"),
-                "p_variant": F(float, 0.1, C.unit, "probability the expert flips one parameter"),
+                "p_variant": F(float, 0.1, config.unit, "probability the expert flips one parameter"),
                 "click_sigma": F(
                     float,
                     ear_tasks.CLICK_SIGMA,
@@ -871,11 +900,11 @@ def _schema():
                 "batch_size": F(int, 10, pos),
                 "learning_rate": F(float, 1e-3, pos),
                 "n_seeds": F(int, 5, pos, "models per cell (initialisation and batch order)"),
-                **C.MODEL_PATH,
+                **config.MODEL_PATH,
             },
             "analysis": {
                 "tables": F(
-                    C.STRS,
+                    config.STRS,
                     list(ear_tables),
                     lambda v: None if set(v) <= set(ear_tables) else f"expected a subset of {ear_tables}",
                 ),
@@ -897,11 +926,11 @@ def _schema():
                 "operator": F(
                     str,
                     "accept_sap",
-                    C.one_of("menu", "accept_sap", "accept_rnn"),
+                    config.one_of("menu", "accept_sap", "accept_rnn"),
                     "the operator of sweeps and tuning (a run does every one)",
                 ),
                 "tasks": F(
-                    C.STRS,
+                    config.STRS,
                     ["jar", "animal", "erase"],
                     lambda v: (
                         None
@@ -914,12 +943,12 @@ def _schema():
             "arm": {
                 "scene": F(str, "collimator", None, "physics = mjx: the scene whose robot's arm holds the tool"),
                 "arm": F(int, 0, nonneg, "the arm of the robot (the others hold their home poses)"),
-                "frame": F(C.FLOATS, [-0.1, 0.0, 0.75], C.vec3, "m, the EAR base frame's world position"),
+                "frame": F(config.FLOATS, [-0.1, 0.0, 0.75], config.vec3, "m, the EAR base frame's world position"),
                 "n_iter": F(int, 3, pos, "IK iterations per control step"),
                 "start_ik_iters": F(int, 60, nonneg, "IK iterations from home to an episode's start"),
             },
-            "sweep": dict(C.SWEEP),
-            "tune": dict(C.TUNE),
+            "sweep": dict(config.SWEEP),
+            "tune": dict(config.TUNE),
         },
     )
 
