@@ -356,3 +356,42 @@ def test_click_error_rate_closed_form():
     c = L0 / sigma  # aims on x = 0, h, ..., L0 - h: cells [-h / 2, L0 - h / 2], the boundary
     expected = (sigma / L0) * (c * norm.sf(c) + norm.pdf(0) - norm.pdf(c))
     assert abs(wrong - expected) < 4 * np.sqrt(expected * (1 - expected) / n), (wrong, expected)
+
+
+def test_snap_ranks_against_a_loop():
+    """ear.snap_ranks on random SAP and R+NN models: the share of snap labels whose top-1
+    candidate is a teleop action, and the label's place among the valid planes alone (first,
+    within 5), against a loop over the contexts that sorts each context's scores in float64;
+    teleop labels do not count, and no snap label gives NaN."""
+    rng = np.random.default_rng(4)
+    n, n_slots = 40, 8
+    valid = rng.random((n, n_slots)) < 0.7
+    valid[:, 0] = True
+    labels = np.where(
+        rng.random(n) < 0.6,
+        sap.N_TELEOP + np.array([rng.choice(np.flatnonzero(v)) for v in valid]),
+        rng.integers(0, sap.N_TELEOP, n),
+    )
+    d = sap.context_dim() + 4
+    models = {
+        "sap": sap.init_sap(jax.random.PRNGKey(5), d, 15, d_feature=3, hidden=6, dtype=jnp.float64),
+        "rnn": sap.init_rnn(jax.random.PRNGKey(6), d, 9, d_feature=3, hidden=6, dtype=jnp.float64),
+    }
+    for kind, model in models.items():
+        x = rng.normal(size=(n, d))
+        pf = rng.normal(size=(n, n_slots, 15 if kind == "sap" else 9))
+        got = ear.snap_ranks(model, x, pf, valid, labels)
+        type_miss, first, within5 = [], [], []
+        for i in np.flatnonzero(labels >= sap.N_TELEOP):
+            s = np.asarray(sap.scores(model, x[i], pf[i], valid[i]), np.float64)
+            type_miss.append(int(np.argmax(s)) < sap.N_TELEOP)
+            order = [int(j) for j in np.argsort(-s[sap.N_TELEOP :], kind="stable") if valid[i, j]]
+            place = order.index(int(labels[i]) - sap.N_TELEOP)
+            first.append(place == 0)
+            within5.append(place < 5)
+        assert np.mean(first) < np.mean(within5) < 1, kind  # neither check is vacuous here
+        assert got["snap_top1_teleop"] == pytest.approx(np.mean(type_miss)), kind
+        assert got["snap_plane_top1"] == pytest.approx(np.mean(first)), kind
+        assert got["snap_plane_top5"] == pytest.approx(np.mean(within5)), kind
+    none = ear.snap_ranks(models["rnn"], x[:3], pf[:3], valid[:3], np.zeros(3, int))
+    assert all(np.isnan(v) for v in none.values())

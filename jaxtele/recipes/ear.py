@@ -66,6 +66,7 @@ __all__ = [
     "arrays",
     "train_eval",
     "nominal_label",
+    "snap_ranks",
     "make_task",
     "fit",
     "recommenders",
@@ -464,6 +465,37 @@ def _split_by_label(per_seed_models, test, known, kind):
     return out, {"n_nominal": int(nominal.sum()), "n_off_script": int((~nominal).sum())}
 
 
+def snap_ranks(model, x, plane_feats, plane_valid, labels) -> dict:
+    """On the snap labels of x (N, d), plane_feats (N, P, n), plane_valid (N, P), labels (N,):
+    {"snap_top1_teleop": the top-1 candidate is a teleop action (the action type missed),
+    "snap_plane_top1" / "snap_plane_top5": the label first / within 5 among the context's valid
+    planes alone (the plane scoring, whatever the type decision)}; NaN without snap labels. R+NN's
+    ranking puts every candidate of its predicted type first, so its plane order is its nearest
+    neighbour order (eq 7)."""
+    lab = np.asarray(labels)
+    snap = lab >= sap.N_TELEOP
+    if not snap.any():
+        return dict.fromkeys(("snap_top1_teleop", "snap_plane_top1", "snap_plane_top5"), float("nan"))
+    pv = np.asarray(plane_valid, bool)[snap]
+    s = np.asarray(
+        jax.vmap(lambda a, b, c: sap.scores(model, a, b, c))(np.asarray(x)[snap], np.asarray(plane_feats)[snap], pv)
+    )
+    plane = np.where(pv, s[:, sap.N_TELEOP :], -np.inf)
+    slot = lab[snap] - sap.N_TELEOP
+    rank = (plane > plane[np.arange(len(slot)), slot][:, None]).sum(1)
+    return {
+        "snap_top1_teleop": float(np.mean(np.argmax(s, axis=1) < sap.N_TELEOP)),
+        "snap_plane_top1": float(np.mean(rank == 0)),
+        "snap_plane_top5": float(np.mean(rank < 5)),
+    }
+
+
+def _snap_ranks_per_seed(per_seed_models, test, known, kind) -> list:
+    x, pf, pv, lab = arrays(test, known, (), kind)
+    n = jax.tree.leaves(per_seed_models)[0].shape[0]
+    return [snap_ranks(jax.tree.map(lambda a, s=s: a[s], per_seed_models), x, pf, pv, lab) for s in range(n)]
+
+
 def table_v(data, cfg, key, known_models: Recommenders) -> tuple[list, list]:
     """Multi-task, Known (task one-hot; the run's ``known_models``) and Unknown (trained here);
     rows {setting, model, top5_teleop, top5_snap, top5, top5_nominal, top5_off_script}; and the
@@ -476,13 +508,19 @@ def table_v(data, cfg, key, known_models: Recommenders) -> tuple[list, list]:
             m = getattr(known_models, kind) if known else _train(kind, train_all, cfg.model, key, pad_to=_pad(data))
             res = _evaluate(m, kind, test_all, known)
             split, counts = _split_by_label(m, test_all, known, kind)
-            res = [{**r, **s} for r, s in zip(res, split)]
+            ranks = _snap_ranks_per_seed(m, test_all, known, kind)
+            res = [{**r, **s, **q} for r, s, q in zip(res, split, ranks)]
             _, _, pv, lab = arrays(test_all, known, (), kind)
             snap = lab >= sap.N_TELEOP
+            n_planes = pv[snap].sum(1)
             counts = {
                 **counts,
                 "n_snap": int(snap.sum()),
-                "snap_planes": float(pv[snap].sum(1).mean()) if snap.any() else float("nan"),
+                "snap_planes": float(n_planes.mean()) if snap.any() else float("nan"),
+                # a random order of the valid planes puts the label within 5 this often
+                "snap_plane_chance5": float(np.mean(np.minimum(1.0, 5.0 / np.maximum(n_planes, 1))))
+                if snap.any()
+                else float("nan"),
             }
             if known and kind == "sap":
                 full_known = res
@@ -490,7 +528,17 @@ def table_v(data, cfg, key, known_models: Recommenders) -> tuple[list, list]:
                 {
                     **_cell(
                         res,
-                        ("top5_teleop", "top5_snap", "top5", "top5_nominal", "top5_off_script", "top1_snap"),
+                        (
+                            "top5_teleop",
+                            "top5_snap",
+                            "top5",
+                            "top5_nominal",
+                            "top5_off_script",
+                            "top1_snap",
+                            "snap_top1_teleop",
+                            "snap_plane_top1",
+                            "snap_plane_top5",
+                        ),
                         setting=setting,
                         model=kind,
                         paper=PAPER_V[(setting, kind)],
@@ -608,6 +656,9 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
                 "snap top 1",
                 "snap test actions",
                 "planes per snap context",
+                "top 1 a teleop action",
+                "label first among the planes alone",
+                "label within 5 among the planes alone (chance)",
             ),
             [
                 (
@@ -618,6 +669,9 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
                     _pct(r.get("top1_snap")),
                     r.get("n_snap", ""),
                     f"{r.get('snap_planes', float('nan')):.1f}",
+                    _pct(r.get("snap_top1_teleop")),
+                    _pct(r.get("snap_plane_top1")),
+                    f"{_pct(r.get('snap_plane_top5'))} ({100 * r.get('snap_plane_chance5', float('nan')):.1f})",
                 )
                 for r in rows
             ],
