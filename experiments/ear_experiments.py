@@ -1,14 +1,15 @@
 """Paper 004 results page: experiments/results/ear.md from a run of the ear recipe.
 
     jaxtele run ear --set demos.path=runs/ear_data.npz --out runs     # the experiment
-    python experiments/ear_experiments.py runs/ear [--out experiments/results/ear.md]
+    python experiments/ear_experiments.py runs/ear [more run folders] [--out experiments/results/ear.md]
                                           [--figures experiments/figures] [--notes NOTES.md]
 
 The tables (Tables IV, V, VI, Fig. 6, the closed loop) are those of ``jaxtele.recipes.ear.markdown``
-on the run's results.json, headed by the run's settings (epochs, seeds, device, commit, wall time,
-and which sizes differ from the paper's);
-``--notes`` appends a file of findings; the run's figures are copied to ``--figures`` as ear_*.png
-and its results.json to experiments/results/ear_run.json.
+on each run's results.json, each run's tables headed by its settings (epochs, seeds, device,
+commit, wall time, and which sizes differ from the paper's), the runs in the order given (a
+table per run lets a long table be written as soon as it is done); ``--notes`` appends a file of
+findings; the runs' figures are copied to ``--figures`` as ear_*.png and their results.json to
+experiments/results/ear_run.json (one run) or ear_run_<tables>.json (several).
 """
 
 from __future__ import annotations
@@ -52,8 +53,6 @@ def header(doc: dict) -> list:
         "compare methods, not robots."
     )
     return [
-        "# Paper 004: expert action recommender on the scripted expert",
-        "",
         intro,
         "",
         *size,
@@ -64,26 +63,33 @@ def header(doc: dict) -> list:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("run", help="a run folder of the ear recipe (or its results.json)")
+    ap.add_argument("runs", nargs="+", help="run folders of the ear recipe (or their results.json)")
     here = os.path.dirname(os.path.abspath(__file__))
     ap.add_argument("--out", default=os.path.join(here, "results", "ear.md"))
     ap.add_argument("--figures", default=os.path.join(here, "figures"))
     ap.add_argument("--notes", default=None, help="a markdown file appended after the tables")
     args = ap.parse_args(argv)
-    folder = args.run if os.path.isdir(args.run) else os.path.dirname(args.run)
-    doc = json.load(open(os.path.join(folder, "results.json")))
-    if doc.get("experiment") != "ear":
-        raise SystemExit(f"{args.run}: not a run of the ear recipe (experiment {doc.get('experiment')!r})")
-    lines = header(doc) + [ear.markdown(doc["tables"], doc["demonstrations"]["counts"])]
+    lines = ["# Paper 004: expert action recommender on the scripted expert", ""]
+    copies = []
+    for i, run in enumerate(args.runs):
+        folder = run if os.path.isdir(run) else os.path.dirname(run)
+        doc = json.load(open(os.path.join(folder, "results.json")))
+        if doc.get("experiment") != "ear":
+            raise SystemExit(f"{run}: not a run of the ear recipe (experiment {doc.get('experiment')!r})")
+        counts = doc["demonstrations"]["counts"] if i == 0 else None
+        lines += header(doc) + [ear.markdown(doc["tables"], counts)]
+        name = "ear_run.json" if len(args.runs) == 1 else f"ear_run_{'_'.join(doc['tables'])}.json"
+        copies.append((folder, doc, name))
     if args.notes:
         lines += ["", open(args.notes).read()]
     with open(args.out + ".tmp", "w") as fh:
         fh.write("\n".join(lines).rstrip() + "\n")
     os.replace(args.out + ".tmp", args.out)
     os.makedirs(args.figures, exist_ok=True)
-    for name in doc.get("figures", []):
-        shutil.copyfile(os.path.join(folder, name), os.path.join(args.figures, f"ear_{name}"))
-    shutil.copyfile(os.path.join(folder, "results.json"), os.path.join(os.path.dirname(args.out), "ear_run.json"))
+    for folder, doc, name in copies:
+        for fig in doc.get("figures", []):
+            shutil.copyfile(os.path.join(folder, fig), os.path.join(args.figures, f"ear_{fig}"))
+        shutil.copyfile(os.path.join(folder, "results.json"), os.path.join(os.path.dirname(args.out), name))
     print(f"wrote {args.out}")
 
 

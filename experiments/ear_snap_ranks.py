@@ -66,18 +66,15 @@ def diagnose_snap(model, kind, test):
     """The test snaps of one model: type misses at top 1, plane ranks, reselections."""
     x, pf, pv, lab = ear.arrays(test, True, (), kind)
     snap = lab >= sap.N_TELEOP
-    s = np.asarray(jax.vmap(lambda a, b, c: sap.scores(model, a, b, c))(x[snap], pf[snap], pv[snap]))
-    plane_scores = np.where(pv[snap], s[:, sap.N_TELEOP :], -np.inf)
-    slot = lab[snap] - sap.N_TELEOP
-    rank = (plane_scores > plane_scores[np.arange(len(slot)), slot][:, None]).sum(1)
+    ranks = ear.snap_ranks(model, x, pf, pv, lab)
     n_planes = pv[snap].sum(1)
     idx, _, ok = (np.asarray(a) for a in sap.top_k(model, x[snap], pf[snap], pv[snap], 5))
     hit = np.any((idx == lab[snap][:, None]) & ok, axis=1)
     prev = np.concatenate([np.r_[False, d.labels[:-1] >= sap.N_TELEOP] for d in test])[snap]
     return {
-        "top1_teleop": np.mean(idx[:, 0] < sap.N_TELEOP),
-        "plane_rank1": np.mean(rank == 0),
-        "plane_rank5": np.mean(rank < 5),
+        "top1_teleop": ranks["snap_top1_teleop"],
+        "plane_rank1": ranks["snap_plane_top1"],
+        "plane_rank5": ranks["snap_plane_top5"],
         "chance5": np.mean(np.minimum(1.0, 5.0 / n_planes)),
         "planes": n_planes.mean(),
         "n": int(snap.sum()),
@@ -85,6 +82,11 @@ def diagnose_snap(model, kind, test):
         "top5_first": hit[~prev].mean(),
         "top5_reselect": hit[prev].mean() if prev.any() else np.nan,
     }
+
+
+def _per_seed(fn, stacked, *args) -> list:
+    """fn(model of one seed, *args) for every seed of the stacked models."""
+    return [fn(jax.tree.map(lambda a, s=s: a[s], stacked), *args) for s in range(jax.tree.leaves(stacked)[0].shape[0])]
 
 
 def main(argv=None):
@@ -107,11 +109,7 @@ def main(argv=None):
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for kind in ("sap", "rnn"):
-        stacked = getattr(models, kind)
-        per = [
-            diagnose(jax.tree.map(lambda a: a[s], stacked), kind, train, test)
-            for s in range(jax.tree.leaves(stacked)[0].shape[0])
-        ]
+        per = _per_seed(diagnose, getattr(models, kind), kind, train, test)
         mean = lambda k: 100 * np.mean([p[k] for p in per])
         ham = sum((p["miss_hamming"] for p in per), collections.Counter())
         ham_text = ", ".join(f"{k}: {v}" for k, v in sorted(ham.items()))
@@ -128,11 +126,7 @@ def main(argv=None):
     )
     print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for kind in ("sap", "rnn"):
-        stacked = getattr(models, kind)
-        per = [
-            diagnose_snap(jax.tree.map(lambda a, s=s: a[s], stacked), kind, test)
-            for s in range(jax.tree.leaves(stacked)[0].shape[0])
-        ]
+        per = _per_seed(diagnose_snap, getattr(models, kind), kind, test)
         m = {k: np.mean([p[k] for p in per]) for k in per[0]}
         print(
             f"| {ear.MODELS[kind]} | {per[0]['n']} | {100 * m['top1_teleop']:.1f} | {100 * m['plane_rank1']:.1f} | "

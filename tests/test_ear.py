@@ -395,3 +395,76 @@ def test_snap_ranks_against_a_loop():
         assert got["snap_plane_top5"] == pytest.approx(np.mean(within5)), kind
     none = ear.snap_ranks(models["rnn"], x[:3], pf[:3], valid[:3], np.zeros(3, int))
     assert all(np.isnan(v) for v in none.values())
+
+
+def _lid_world(seed, click_sigma, n_points=8192):
+    """A 40 x 50 cm table and two jars 20 cm apart whose lids (radius 5.4 cm) lie at one height,
+    the tool pointing down 16 cm over the target lid; every observation the expert makes is kept."""
+    w = et.World(np.random.default_rng(seed), n_points, 16)
+    w.p_variant, w.click_sigma = 0.0, click_sigma
+    w.add_box([0.5, 0.1, -0.02], [0.2, 0.25, 0.02])
+    for y in (0.0, 0.2):
+        w.add_cyl([0.5, y, 0.06], 0.05, 0.06)
+        w.add_cyl([0.5, y, 0.13], 0.054, 0.01)
+    w.tool = np.eye(4)
+    w.tool[:3, :3], w.tool[:3, 3] = et.HOME_ROT, [0.5, 0.0, 0.30]
+    seen, observe = [], w.observe
+    w.observe = lambda: seen.append(observe()) or seen[-1]
+    return w, seen
+
+
+LID = et.Surface(np.array([0.0, 0, 1]), np.array([0.5, 0.0, 0.14]), np.eye(3)[:, :2], np.zeros(2), 0.054)
+
+
+def _on_lid(obs, k):
+    """Whether plane slot k of an observation lies mostly on the target lid, by the lid's
+    geometry in float64 (within 6 mm of its plane, inside its rim)."""
+    p = obs["points"][(obs["labels"] == k) & obs["mask"]]
+    on = (np.abs(p[:, 2] - 0.14) <= 0.006) & (np.hypot(p[:, 0] - 0.5, p[:, 1]) <= 0.06)
+    return len(p) > 0 and on.mean() >= 0.5
+
+
+def test_the_expert_snaps_until_it_selects_the_intended_surface():
+    """World.snap on two lids at one height: each selection is a recorded snap to a valid plane of
+    what the camera saw, the person selects again after a plane that is not mostly on the target
+    lid and stops at the first that is (at most MAX_CLICKS selections, or fewer when the next view
+    holds no plane mostly on the lid, then a Sensitive free teleop onto the surface); a snap that
+    reaches the lid leaves the tool axis on its normal and the tip D_SNAP above it. Without a
+    click error the first selection is right; with a 3 cm click error some people select again
+    and reach the lid, some run out of selections; a surface with no plane in view gives the
+    Sensitive free teleop alone."""
+    sensitive_free = sap.teleop_index((1, 0, 0, 0, 0, 0, 0))
+    outcomes = set()
+    for seed, sigma in [(0, 0.0)] + [(s, 0.03) for s in range(1, 9)]:
+        w, seen = _lid_world(seed, sigma)
+        reached = w.snap(LID)
+        labels = [r[4] for r in w.records]
+        snaps = [lab - sap.N_TELEOP for lab in labels if lab >= sap.N_TELEOP]
+        assert labels[: len(snaps)] == [sap.N_TELEOP + j for j in snaps]
+        intended = [_on_lid(seen[i], j) for i, j in enumerate(snaps)]
+        assert all(bool(np.asarray(seen[i]["planes"].valid)[j]) for i, j in enumerate(snaps))
+        assert not any(intended[:-1]) and 1 <= len(snaps) <= et.MAX_CLICKS, (seed, intended)
+        assert reached == intended[-1], seed
+        if reached:
+            assert len(labels) == len(snaps)
+            axis = w.tool[:3, 0]
+            assert abs(axis[2]) > np.cos(np.radians(3)), (seed, axis)
+            assert abs(w.tool[2, 3] - 0.14 - et.D_SNAP) < 0.004, seed
+            if len(snaps) == 1:  # a snap keeps the tip's projection: over the lid when it started there
+                assert np.hypot(w.tool[0, 3] - 0.5, w.tool[1, 3]) < 0.05, seed
+        else:  # out of selections, or the next view shows no plane mostly on the lid
+            assert labels[-1] == sensitive_free and len(labels) == len(snaps) + 1, seed
+            if len(snaps) < et.MAX_CLICKS:
+                last = seen[len(snaps)]
+                assert not any(_on_lid(last, k) for k in np.flatnonzero(np.asarray(last["planes"].valid))), seed
+        if sigma == 0:
+            assert reached and len(snaps) == 1
+        outcomes.add((reached, len(snaps) > 1))
+    assert {(True, False), (True, True), (False, True)} <= outcomes, outcomes
+    # A surface nowhere in view: no snap, one Sensitive free teleop towards its snap pose.
+    w, _ = _lid_world(0, 0.0)
+    far = LID._replace(point=np.array([0.5, 0.0, 0.25]))
+    assert not w.snap(far)
+    assert [r[4] for r in w.records] == [sensitive_free]
+    goal = np.asarray(et.snap_target(jnp.asarray(w.records[0][5]), jnp.asarray(far.normal), jnp.asarray(far.point)))
+    assert np.linalg.norm(w.tool[:3, 3] - goal[:3, 3]) < 0.02

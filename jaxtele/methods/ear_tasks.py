@@ -73,6 +73,7 @@ __all__ = [
     "intended_planes",
     "click_plane",
     "Demo",
+    "World",
     "demonstration",
     "dataset",
     "stack",
@@ -257,8 +258,12 @@ class Demo(NamedTuple):
     task: int
 
 
-class _World:
-    """Mutable simulation state of one demonstration (NumPy; only the expert's bookkeeping)."""
+class World:
+    """Mutable simulation state of one demonstration (NumPy; only the expert's bookkeeping): the
+    scene's boxes and cylinders, the tool pose, the gripper, the held object, the action history
+    and the recorded actions (``records``: context, plane features, plane validity, label, start
+    tool pose). ``teleop`` and ``snap`` act as the expert and record what they do; ``observe`` is
+    the wrist camera's view (cloud, planes, features)."""
 
     def __init__(self, rng, n_points, max_planes):
         self.rng = rng
@@ -440,7 +445,7 @@ class _World:
         )
 
 
-def _table_and_clutter(w: _World, keep_out, n_clutter):
+def _table_and_clutter(w: World, keep_out, n_clutter):
     w.add_box([0.5, 0.0, -0.02], [0.4, 0.5, 0.02])
     placed = 0
     while placed < n_clutter:
@@ -469,7 +474,7 @@ def _yaw_rot(R, yaw):
     return Rotation.from_euler("z", yaw).as_matrix() @ R
 
 
-def _jar(w: _World):
+def _jar(w: World):
     rng = w.rng
     c = np.array([rng.uniform(0.4, 0.65), rng.uniform(-0.2, 0.2)])
     r, hh = rng.uniform(0.04, 0.055), rng.uniform(0.05, 0.07)
@@ -503,7 +508,7 @@ def _jar(w: _World):
     w.teleop(TRANSLATE, aside, q_g=0.0, release=True)
 
 
-def _animal(w: _World):
+def _animal(w: World):
     rng = w.rng
     board_c = np.array([rng.uniform(0.55, 0.7), rng.uniform(-0.15, 0.15)])
     n_pieces = int(rng.integers(6, 9))
@@ -546,7 +551,7 @@ def _animal(w: _World):
         )
 
 
-def _erase(w: _World):
+def _erase(w: World):
     rng = w.rng
     eraser_c = np.array([rng.uniform(0.3, 0.5), rng.uniform(-0.3, 0.3)])
     board_x = rng.uniform(0.75, 0.85)
@@ -613,7 +618,7 @@ def demonstration(
         raise ValueError(f"task: expected one of {TASKS}, got {task!r}")
     _validate.positive_int("n_points", n_points)
     _validate.positive_int("max_planes", max_planes)
-    w = _World(np.random.default_rng(seed), n_points, max_planes)
+    w = World(np.random.default_rng(seed), n_points, max_planes)
     w.p_variant = float(p_variant)
     w.click_sigma = _validate.positive_float("click_sigma", click_sigma, strict=False)
     _SCRIPTS[task](w)
