@@ -592,10 +592,16 @@ def _paper(values):
     return " / ".join(f"{v:.1f}" for v in values)
 
 
-def _section(title: str, columns, rows) -> list:
-    """A titled markdown table: the title, the header of ``columns``, one line per row of cells, a blank line."""
-    head = ["| " + " | ".join(columns) + " |", "|" + " --- |" * len(columns)]
-    return [title, "", *head, *("| " + " | ".join(str(c) for c in r) + " |" for r in rows), ""]
+def _section(title: str, columns: str, rows) -> list:
+    """A titled markdown table: the title, the header of ``columns`` ("a | b | ..."), one line per
+    row of cells, a blank line."""
+    n = len(columns.split(" | "))
+    return [title, "", f"| {columns} |", "|" + " --- |" * n, *("| " + " | ".join(map(str, r)) + " |" for r in rows), ""]
+
+
+def _v_cells(r, *cells) -> tuple:
+    """A Table V row's cells: the setting and the model, then ``cells``."""
+    return (r["setting"].capitalize(), MODELS[r["model"]], *cells)
 
 
 def markdown(tables: dict, counts: dict | None = None) -> str:
@@ -605,7 +611,7 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
         paper_actions = {"jar": 9.4, "animal": 52.0, "erase": 8.7}
         out += _section(
             "Demonstrations (Table III splits)",
-            ("Task", "Train", "Val", "Test", "Avg. actions per demo", "snap share"),
+            "Task | Train | Val | Test | Avg. actions per demo | snap share",
             [
                 (
                     task,
@@ -622,23 +628,12 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
         rows = tables["v"]
         out += _section(
             "Table V: multi-task, top-5 test accuracy (%) by action type",
-            (
-                "Task type known?",
-                "Model",
-                "teleop",
-                "snap",
-                "Total",
-                "paper teleop / snap / Total",
-                "nominal labels",
-                "off-script labels (n)",
-            ),
+            "Task type known? | Model | teleop | snap | Total | paper teleop / snap / Total | nominal labels | "
+            "off-script labels (n)",
             [
-                (
-                    r["setting"].capitalize(),
-                    MODELS[r["model"]],
-                    _pct(r["top5_teleop"]),
-                    _pct(r["top5_snap"]),
-                    _pct(r["top5"]),
+                _v_cells(
+                    r,
+                    *(_pct(r[k]) for k in ("top5_teleop", "top5_snap", "top5")),
                     _paper(r["paper"]),
                     _pct(r["top5_nominal"]),
                     f"{_pct(r['top5_off_script'])} ({r['n_off_script']})",
@@ -648,22 +643,12 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
         )
         out += _section(
             "Table V, snap actions only: top-5 test accuracy (%) on the snap labels",
-            (
-                "Task type known?",
-                "Model",
-                "snap top 5",
-                "paper snap top 5",
-                "snap top 1",
-                "snap test actions",
-                "planes per snap context",
-                "top 1 a teleop action",
-                "label first among the planes alone",
-                "label within 5 among the planes alone (chance)",
-            ),
+            "Task type known? | Model | snap top 5 | paper snap top 5 | snap top 1 | snap test actions | "
+            "planes per snap context | top 1 a teleop action | label first among the planes alone | "
+            "label within 5 among the planes alone (chance)",
             [
-                (
-                    r["setting"].capitalize(),
-                    MODELS[r["model"]],
+                _v_cells(
+                    r,
                     _pct(r["top5_snap"]),
                     r["paper"][1],
                     _pct(r.get("top1_snap")),
@@ -679,13 +664,13 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
     if "vi" in tables:
         out += _section(
             "Table VI: SAP ablations, Known task, top-5 test accuracy (%)",
-            ("Treatment", "Test accuracy", "paper"),
+            "Treatment | Test accuracy | paper",
             [(r["treatment"], _pct(r["top5"]), r["paper"]) for r in tables["vi"]],
         )
     if "iv" in tables:
         out += _section(
             "Table IV: single task, top-1 / 3 / 5 test accuracy (%)",
-            ("Task", "Model", "Top 1", "Top 3", "Top 5", "paper Top 1 / 3 / 5"),
+            "Task | Model | Top 1 | Top 3 | Top 5 | paper Top 1 / 3 / 5",
             [
                 (r["task"], MODELS[r["model"]], *(_pct(r[f"top{k}"]) for k in (1, 3, 5)), _paper(r["paper"]))
                 for r in tables["iv"]
@@ -694,7 +679,7 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
     if "fig6" in tables:
         out += _section(
             "Fig. 6: few shot on the jar task (SAP, task unknown), jar test accuracy (%)",
-            ("jar demos k", "Top 1", "Top 3", "Top 5"),
+            "jar demos k | Top 1 | Top 3 | Top 5",
             [(r["k"], *(_pct(r[f"top{k}"]) for k in (1, 3, 5))) for r in tables["fig6"]],
         )
     if "closed_loop" in tables:
@@ -708,20 +693,12 @@ def markdown(tables: dict, counts: dict | None = None) -> str:
         out += _section(
             f"Closed loop ({where}; tasks {', '.join(cl.get('tasks', ear_tasks.TASKS))}): task completion time [s] "
             "per test demonstration, mean [95 % CI]",
-            (
-                "operator",
-                "completion time [s]",
-                "selection time [s]",
-                "motion time [s]",
-                "top-1 accepted and right",
-                "menu fallbacks per demo",
-            ),
+            "operator | completion time [s] | selection time [s] | motion time [s] | top-1 accepted and right | "
+            "menu fallbacks per demo",
             [
                 (
                     g,
-                    report.format_stat(s["completion_time"], 1),
-                    report.format_stat(s["selection_time"], 1),
-                    report.format_stat(s["motion_time"], 1),
+                    *(report.format_stat(s[k], 1) for k in ("completion_time", "selection_time", "motion_time")),
                     "" if s["top1_right"] is None else report.format_stat(s["top1_right"], 3),
                     report.format_stat(s["fallbacks"], 2),
                 )
