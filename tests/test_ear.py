@@ -339,23 +339,26 @@ def test_click_error_rate_closed_form():
     Gaussian click error sigma per axis, the click lands on the other plane with probability
     (sigma / L) (c Q(c) + phi(0) - phi(c)), c = L / sigma (Q the normal tail, phi its density),
     L the width of the strip's grid cells (the boundary lies midway between the two grids): 2,000
-    clicks within 4 standard errors."""
+    clicks within 4 standard errors, with the strip across x and, turned by 90 degrees, across y
+    (the error acts on both axes across the line of sight)."""
     from scipy.stats import norm
 
     h, L0, sigma = 0.001, 0.05, 0.01
     xs = np.arange(0.0, 2 * L0 - 1e-9, h)
     ys = np.arange(-0.1, 0.1 + 1e-9, 0.002)
     xy = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
-    pts = np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)
-    labels = (pts[:, 0] > L0 - h / 2).astype(int)
-    on = labels == 0
-    cam = np.array([L0 / 2, 0.0, 100.0])
-    rng = np.random.default_rng(1)
-    n = 2000
-    wrong = np.mean([et.click_plane(rng, pts, labels, on, cam, sigma, 2) == 1 for _ in range(n)])
     c = L0 / sigma  # aims on x = 0, h, ..., L0 - h: cells [-h / 2, L0 - h / 2], the boundary
     expected = (sigma / L0) * (c * norm.sf(c) + norm.pdf(0) - norm.pdf(c))
-    assert abs(wrong - expected) < 4 * np.sqrt(expected * (1 - expected) / n), (wrong, expected)
+    n = 2000
+    for turn in (False, True):
+        pts = np.concatenate([xy[:, ::-1] if turn else xy, np.zeros((len(xy), 1))], axis=1)
+        across = pts[:, 1] if turn else pts[:, 0]
+        labels = (across > L0 - h / 2).astype(int)
+        on = labels == 0
+        cam = np.array([0.0, L0 / 2, 100.0] if turn else [L0 / 2, 0.0, 100.0])
+        rng = np.random.default_rng(1)
+        wrong = np.mean([et.click_plane(rng, pts, labels, on, cam, sigma, 2) == 1 for _ in range(n)])
+        assert abs(wrong - expected) < 4 * np.sqrt(expected * (1 - expected) / n), (turn, wrong, expected)
 
 
 def test_snap_ranks_against_a_loop():

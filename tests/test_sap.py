@@ -252,6 +252,10 @@ def test_bad_input(toy):
         sap.fit_rnn(jax.random.PRNGKey(0), x, np.zeros((4, 0, NP)), np.zeros((4, 0), bool), np.zeros(4, int))
     with pytest.raises(ValueError, match="k"):
         sap.top_k(model, x[0], pf[0], pv[0], 0)
+    with pytest.raises(ValueError, match="hidden"):
+        sap.init_sap(jax.random.PRNGKey(0), D, NP, hidden=0)
+    with pytest.raises(ValueError, match="n_plane"):
+        sap.init_rnn(jax.random.PRNGKey(0), D, 0)
     with pytest.raises(ValueError, match="hist_type"):
         sap.context_features(
             0.1, np.zeros(3), np.zeros(3), np.zeros((5, 3)), np.ones(5, bool), np.array([2, 0, 0, 0]), np.zeros((4, 3))

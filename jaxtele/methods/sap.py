@@ -300,19 +300,19 @@ def _identity_norm(n, dtype):
     return Standardizer(jnp.zeros((n,), dtype), jnp.ones((n,), dtype))
 
 
+def _sizes(d_context, n_plane, d_feature, hidden) -> tuple:
+    """The model sizes, each checked to be a positive int (ValueError naming it)."""
+    return tuple(
+        _validate.positive_int(name, v)
+        for name, v in (("d_context", d_context), ("n_plane", n_plane), ("d_feature", d_feature), ("hidden", hidden))
+    )
+
+
 def init_sap(
     key, d_context: int, n_plane: int, *, d_feature: int = 16, hidden: int = 32, outer: bool = True, dtype=jnp.float32
 ) -> SAPModel:
     """Random SAP weights (He init); identity standardisers (``fit_sap`` sets them)."""
-    return _init_sap(
-        key,
-        _validate.positive_int("d_context", d_context),
-        _validate.positive_int("n_plane", n_plane),
-        _validate.positive_int("d_feature", d_feature),
-        _validate.positive_int("hidden", hidden),
-        bool(outer),
-        jnp.dtype(dtype),
-    )
+    return _init_sap(key, *_sizes(d_context, n_plane, d_feature, hidden), bool(outer), jnp.dtype(dtype))
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2, 3, 4, 5, 6))
@@ -339,14 +339,7 @@ def init_rnn(
     key, d_context: int, n_plane: int, *, d_feature: int = 16, hidden: int = 32, dtype=jnp.float32
 ) -> RNNModel:
     """Random R+NN weights (He init); identity standardisers (``fit_rnn`` sets them)."""
-    return _init_rnn(
-        key,
-        _validate.positive_int("d_context", d_context),
-        _validate.positive_int("n_plane", n_plane),
-        _validate.positive_int("d_feature", d_feature),
-        _validate.positive_int("hidden", hidden),
-        jnp.dtype(dtype),
-    )
+    return _init_rnn(key, *_sizes(d_context, n_plane, d_feature, hidden), jnp.dtype(dtype))
 
 
 @functools.partial(jax.jit, static_argnums=(1, 2, 3, 4, 5))
