@@ -313,3 +313,25 @@ def test_refinement_support_and_fit_consistent(edge_planes):
         np.testing.assert_allclose(sup.mean(0), planes.centroid[k], atol=2e-6)
         dist = (sup - np.asarray(planes.centroid[k], np.float64)) @ np.asarray(planes.normal[k], np.float64)
         np.testing.assert_allclose(np.sqrt(np.mean(dist**2)), planes.rmse[k], rtol=2e-3, atol=1e-6)
+
+
+def test_refinement_grows_only_near_the_plane():
+    """Region growing reaches ``grow_rings`` refinement cells beyond a plane's eroded core: on a
+    20 cm square patch (0.5 mm noise), lone samples in its plane 1 cm beyond its edge join it,
+    and lone samples in its plane 20 cm away (too few per cell to be planar) do not, with the
+    refinement or without it."""
+    rng = np.random.default_rng(3)
+    g = np.arange(0.0, 0.2 + 1e-9, 0.004)
+    patch = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    patch = np.concatenate([patch, rng.normal(0, 5e-4, (len(patch), 1))], axis=1)
+    near = np.array([[0.21, 0.05, 0.0], [0.21, 0.12, 0.0], [-0.01, 0.08, 0.0], [0.1, 0.21, 0.0]])
+    far = np.array([[0.4, 0.05, 0.0], [0.4, 0.12, 0.0], [0.1, 0.4, 0.0], [-0.2, 0.1, 0.0]])
+    pts = np.concatenate([patch, near, far])
+    kw = {"cell_size": 0.03, "min_cell_points": 4, "min_plane_points": 20, "mse_threshold": 2.5e-5, "max_planes": 4}
+    labels = {r: np.asarray(pl.extract_planes(pts, None, np.array([0.1, 0.1, 0.5]), refine=r, **kw)[1]) for r in (0, 2)}
+    n = len(patch)
+    for r, lab in labels.items():
+        k = np.bincount(lab[:n][lab[:n] >= 0]).argmax()
+        assert np.mean(lab[:n] == k) > 0.95, r
+        assert np.all(lab[n + len(near) :] == -1), (r, lab[n + len(near) :])
+    assert np.all(labels[2][n : n + len(near)] == k), labels[2][n : n + len(near)]
