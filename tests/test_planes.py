@@ -319,19 +319,29 @@ def test_refinement_grows_only_near_the_plane():
     """Region growing reaches ``grow_rings`` refinement cells beyond a plane's eroded core: on a
     20 cm square patch (0.5 mm noise), lone samples in its plane 1 cm beyond its edge join it,
     and lone samples in its plane 20 cm away (too few per cell to be planar) do not, with the
-    refinement or without it."""
+    refinement or without it. On the same patch without noise the band is the floor alone
+    (1e-4 refinement cells squared, 0.15 mm): samples in the plane join, samples 0.5 mm off it
+    do not."""
     rng = np.random.default_rng(3)
     g = np.arange(0.0, 0.2 + 1e-9, 0.004)
     patch = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
-    patch = np.concatenate([patch, rng.normal(0, 5e-4, (len(patch), 1))], axis=1)
-    near = np.array([[0.21, 0.05, 0.0], [0.21, 0.12, 0.0], [-0.01, 0.08, 0.0], [0.1, 0.21, 0.0]])
+    noise = rng.normal(0, 5e-4, (len(patch), 1))
+    # beyond the patch's edge at y = 0.2 in extraction cells of their own (one sample each)
+    near = np.array([[0.05, 0.211, 0.0], [0.15, 0.211, 0.0], [0.1, 0.212, 0.0], [0.02, 0.212, 0.0]])
     far = np.array([[0.4, 0.05, 0.0], [0.4, 0.12, 0.0], [0.1, 0.4, 0.0], [-0.2, 0.1, 0.0]])
-    pts = np.concatenate([patch, near, far])
     kw = {"cell_size": 0.03, "min_cell_points": 4, "min_plane_points": 20, "mse_threshold": 2.5e-5, "max_planes": 4}
-    labels = {r: np.asarray(pl.extract_planes(pts, None, np.array([0.1, 0.1, 0.5]), refine=r, **kw)[1]) for r in (0, 2)}
     n = len(patch)
-    for r, lab in labels.items():
+
+    def labels(z, near, refine):
+        pts = np.concatenate([np.concatenate([patch, z], axis=1), near, far])
+        lab = np.asarray(pl.extract_planes(pts, None, np.array([0.1, 0.1, 0.5]), refine=refine, **kw)[1])
         k = np.bincount(lab[:n][lab[:n] >= 0]).argmax()
-        assert np.mean(lab[:n] == k) > 0.95, r
-        assert np.all(lab[n + len(near) :] == -1), (r, lab[n + len(near) :])
-    assert np.all(labels[2][n : n + len(near)] == k), labels[2][n : n + len(near)]
+        assert np.mean(lab[:n] == k) > 0.95, refine
+        assert np.all(lab[n + len(near) :] == -1), (refine, lab[n + len(near) :])
+        return lab[n : n + len(near)], k
+
+    assert np.all(np.equal(*labels(noise, near, 2))), "near samples join"
+    labels(noise, near, 0)
+    off = near + np.array([0.0, 0.0, 5e-4]) * (np.arange(4) >= 2)[:, None]
+    got, k = labels(np.zeros((n, 1)), off, 2)
+    np.testing.assert_array_equal(got, [k, k, -1, -1])
