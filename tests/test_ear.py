@@ -10,15 +10,14 @@ import numpy as np
 import pytest
 
 from jaxtele import recipes
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 from jaxtele.methods import ear_tasks as et
 from jaxtele.methods import sap
 from jaxtele.recipes import ear
-from jaxtele.sim import ear_arena as A
-from jaxtele.sim import trial
+from jaxtele.sim import ear_arena, trial
 from jaxtele.studies import sweep, tune
 
-QUIET = A.ArenaParams(tremor=0.0, tremor_rot=0.0, action_timeout=2.0)
+QUIET = ear_arena.ArenaParams(tremor=0.0, tremor_rot=0.0, action_timeout=2.0)
 
 
 def _start():
@@ -41,14 +40,14 @@ def test_teleop_motion_sensitivity_and_fixtures():
     def steps(per_step):  # the first k with 0.1 - k * per_step < pos_tol
         return next(k for k in range(1000) if 0.1 - k * per_step < QUIET.pos_tol - 1e-9)
 
-    T, t, done = A.teleop_motion(key, start, goal, [0, 0, 0, 0, 0, 0, 0], QUIET)
+    T, t, done = ear_arena.teleop_motion(key, start, goal, [0, 0, 0, 0, 0, 0, 0], QUIET)
     assert bool(done) and float(t) == pytest.approx(steps(0.0125) * 0.05) and steps(0.0125) == 8
     np.testing.assert_allclose(np.asarray(T)[:3, 3], start[:3, 3] + [8 * 0.0125, 0, 0], atol=1e-6)
-    _, t_fine, done = A.teleop_motion(key, start, goal, [1, 0, 0, 0, 0, 0, 0], QUIET)
+    _, t_fine, done = ear_arena.teleop_motion(key, start, goal, [1, 0, 0, 0, 0, 0, 0], QUIET)
     assert bool(done) and float(t_fine) == pytest.approx(steps(0.0125 / 4) * 0.05) and steps(0.0125 / 4) == 31
     goal[1, 3] += 0.05
-    noisy = A.ArenaParams(action_timeout=2.0)
-    T, t, done = A.teleop_motion(key, start, goal, [0, 1, 0, 0, 1, 0, 0], noisy)  # x and roll held
+    noisy = ear_arena.ArenaParams(action_timeout=2.0)
+    T, t, done = ear_arena.teleop_motion(key, start, goal, [0, 1, 0, 0, 1, 0, 0], noisy)  # x and roll held
     T = np.asarray(T)
     assert T[0, 3] == start[0, 3]  # x held exactly
     roll = lambda R: float(et.rpy_from_rot(jnp.asarray(R @ et.HOME_ROT.T))[0])
@@ -56,16 +55,16 @@ def test_teleop_motion_sensitivity_and_fixtures():
     if bool(done):  # the free DOFs settled within the tolerances, the held x is still 10 cm off
         assert abs(T[1, 3] - goal[1, 3]) < noisy.pos_tol
     assert 0 < float(t) <= 2.0 and abs(T[1, 3] - start[1, 3]) > 0.03
-    e_p, _ = A.free_error(T, goal, np.zeros(6, int))
+    e_p, _ = ear_arena.free_error(T, goal, np.zeros(6, int))
     assert float(e_p[0]) == pytest.approx(0.1)
     with pytest.raises(ValueError, match="params"):
-        A.teleop_motion(key, start, goal, [0, 2, 0, 0, 0, 0, 0], QUIET)
+        ear_arena.teleop_motion(key, start, goal, [0, 2, 0, 0, 0, 0, 0], QUIET)
 
 
 def test_snap_motion_time():
     start = _start()
     n, c = np.array([0.3, 0.0, 1.0]) / np.linalg.norm([0.3, 0.0, 1.0]), np.array([0.5, 0.1, 0.02])
-    T, t = A.snap_motion(start, n, c, QUIET)
+    T, t = ear_arena.snap_motion(start, n, c, QUIET)
     T = np.asarray(T)
     travel = np.linalg.norm(T[:3, 3] - start[:3, 3])
     cos = np.clip((np.trace(T[:3, :3] @ start[:3, :3].T) - 1) / 2, -1, 1)
@@ -81,7 +80,7 @@ def _episode():
     normal[..., 2] = 1.0
     centroid = np.zeros((1, 2, 2, 3), np.float32)
     label = np.array([[sap.teleop_index([0] * 7), sap.N_TELEOP + 1]], np.int32)
-    return A.Episode(
+    return ear_arena.Episode(
         *(
             jnp.asarray(a)
             for a in (label, motion, normal, centroid, np.ones((1, 2), bool), start[None].astype(np.float32))
@@ -93,7 +92,7 @@ def _closed_form(p):
     """(snap duration, snap travel) of the episode's second action, from the moved start."""
     moved = _start()
     moved[0, 3] += 0.1
-    T, t_snap = A.snap_motion(moved, np.array([0, 0, 1.0]), np.zeros(3), p)
+    T, t_snap = ear_arena.snap_motion(moved, np.array([0, 0, 1.0]), np.zeros(3), p)
     return float(t_snap), float(np.linalg.norm(np.asarray(T)[:3, 3] - moved[:3, 3]))
 
 
@@ -106,10 +105,10 @@ def test_completion_times_closed_form():
     t_snap, travel = _closed_form(p)
     move = 8 * p.dt
     keys = jax.random.split(jax.random.PRNGKey(1), 3)
-    menu = A.completion_times(keys[:1], ep, [0], None, p)
-    right = A.completion_times(keys[1:2], ep, [0], np.asarray(ep.label), p)
+    menu = ear_arena.completion_times(keys[:1], ep, [0], None, p)
+    right = ear_arena.completion_times(keys[1:2], ep, [0], np.asarray(ep.label), p)
     held_x = np.array([[sap.teleop_index([0, 1, 0, 0, 0, 0, 0]), sap.N_TELEOP + 1]])
-    wrong = A.completion_times(keys[2:], ep, [0], held_x, p)
+    wrong = ear_arena.completion_times(keys[2:], ep, [0], held_x, p)
     np.testing.assert_allclose(menu["completion_time"], 2 * p.menu_time + move + t_snap, rtol=1e-5)
     np.testing.assert_allclose(right["completion_time"], 2 * p.accept_time + move + t_snap, rtol=1e-5)
     np.testing.assert_allclose(right["top1_right"], 1.0)
@@ -120,9 +119,9 @@ def test_completion_times_closed_form():
         np.testing.assert_allclose(m["path_length"], 8 * 0.0125 + travel, rtol=1e-5)
         np.testing.assert_allclose(m["success"], 1.0)
     with pytest.raises(ValueError, match="recommended"):
-        A.ear_task(ep, p, recommended=np.zeros((1, 1, 3), int))
+        ear_arena.ear_task(ep, p, recommended=np.zeros((1, 1, 3), int))
     with pytest.raises(ValueError, match="which"):
-        A.completion_times(keys[:1], ep, [1], None, p)
+        ear_arena.completion_times(keys[:1], ep, [1], None, p)
 
 
 def test_gradients_of_the_traced_times_and_speeds():
@@ -132,10 +131,10 @@ def test_gradients_of_the_traced_times_and_speeds():
     the same as one central difference of the hard trial in snap_speed."""
     ep = _episode()
     p = QUIET
-    task = A.ear_task(ep, p)
-    loop = A.make_loop(task)
+    task = ear_arena.ear_task(ep, p)
+    loop = ear_arena.make_loop(task)
     keys = jax.random.split(jax.random.PRNGKey(2), 1)
-    samples = A._episode_samples(task, [0], 1)
+    samples = ear_arena._episode_samples(task, [0], 1)
     names = ("closed_loop.menu_time", "closed_loop.accept_time", "closed_loop.snap_speed", "closed_loop.hand_speed")
 
     def cost(x):
@@ -170,7 +169,7 @@ TINY = {
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("ear")
-    cfg = C.load("ear").replace(**TINY)
+    cfg = config.load("ear").replace(**TINY)
     return cfg, out, recipes.run(cfg, out=out)
 
 
@@ -188,7 +187,7 @@ def test_tiny_run_writes_tables_with_seed_intervals(tiny_run):
         assert r["top5"]["ci_low"] <= r["top5"]["mean"] <= r["top5"]["ci_high"]
         assert r["n_nominal"] + r["n_off_script"] == r["n_test"]
     cl = doc["tables"]["closed_loop"]
-    assert set(cl["metrics"]) == set(A.GROUPS)
+    assert set(cl["metrics"]) == set(ear_arena.GROUPS)
     assert (folder / "closed_loop_completion.png").is_file() and (folder / "model").is_dir()
     csv = (folder / "trials.csv").read_text().splitlines()
     assert csv[0].startswith("group,trial") and sum(line.startswith("menu,") for line in csv) == 4
@@ -211,7 +210,7 @@ def test_saved_recommenders_give_the_same_known_rows_and_loop(tiny_run):
     again = recipes.run(cfg.replace(**{"model.path": str(out / "ear"), "analysis.tables": ["v", "closed_loop"]}))
     for a, b in zip(res["tables"]["v"][:2], again["tables"]["v"][:2]):  # the Known rows: saved models
         assert a["top5"]["values"] == b["top5"]["values"]
-    for g in A.GROUPS:
+    for g in ear_arena.GROUPS:
         assert again["tables"]["closed_loop"]["metrics"][g]["completion_time"]["mean"] == pytest.approx(
             res["tables"]["closed_loop"]["metrics"][g]["completion_time"]["mean"]
         )
@@ -220,11 +219,11 @@ def test_saved_recommenders_give_the_same_known_rows_and_loop(tiny_run):
 
 def test_config_and_bad_input():
     with pytest.raises(ValueError, match="splits"):
-        C.load("ear").replace(**{"demos.splits": {"jar": [1, 0]}})
+        config.load("ear").replace(**{"demos.splits": {"jar": [1, 0]}})
     with pytest.raises(ValueError, match="tables"):
-        C.load("ear").replace(**{"analysis.tables": ["vii"]})
+        config.load("ear").replace(**{"analysis.tables": ["vii"]})
     with pytest.raises(ValueError, match="operator"):
-        C.load("ear").replace(**{"closed_loop.operator": "accept_best"})
+        config.load("ear").replace(**{"closed_loop.operator": "accept_best"})
     assert ear.nominal_label(
         [0, sap.teleop_index(et.Z_ONLY), sap.teleop_index([1, 1, 0, 1, 0, 1, 0]), 130]
     ).tolist() == [True, True, False, True]
@@ -283,7 +282,7 @@ def test_the_arena_knows_no_protocol():
     from jaxtele.sim import ear_mjx
 
     banned = ("jaxtele.engine.results", "jaxtele.recipes", "jaxtele.engine.config", "jaxtele.cli")
-    for module in (A, ear_mjx):
+    for module in (ear_arena, ear_mjx):
         tree = ast.parse(inspect.getsource(module))
         names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
         names += [f"{n.module}.{a.name}" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names]
@@ -340,20 +339,135 @@ def test_click_error_rate_closed_form():
     Gaussian click error sigma per axis, the click lands on the other plane with probability
     (sigma / L) (c Q(c) + phi(0) - phi(c)), c = L / sigma (Q the normal tail, phi its density),
     L the width of the strip's grid cells (the boundary lies midway between the two grids): 2,000
-    clicks within 4 standard errors."""
+    clicks within 4 standard errors, with the strip across x and, turned by 90 degrees, across y
+    (the error acts on both axes across the line of sight)."""
     from scipy.stats import norm
 
     h, L0, sigma = 0.001, 0.05, 0.01
     xs = np.arange(0.0, 2 * L0 - 1e-9, h)
     ys = np.arange(-0.1, 0.1 + 1e-9, 0.002)
     xy = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
-    pts = np.concatenate([xy, np.zeros((len(xy), 1))], axis=1)
-    labels = (pts[:, 0] > L0 - h / 2).astype(int)
-    on = labels == 0
-    cam = np.array([L0 / 2, 0.0, 100.0])
-    rng = np.random.default_rng(1)
-    n = 2000
-    wrong = np.mean([et.click_plane(rng, pts, labels, on, cam, sigma, 2) == 1 for _ in range(n)])
     c = L0 / sigma  # aims on x = 0, h, ..., L0 - h: cells [-h / 2, L0 - h / 2], the boundary
     expected = (sigma / L0) * (c * norm.sf(c) + norm.pdf(0) - norm.pdf(c))
-    assert abs(wrong - expected) < 4 * np.sqrt(expected * (1 - expected) / n), (wrong, expected)
+    n = 2000
+    for turn in (False, True):
+        pts = np.concatenate([xy[:, ::-1] if turn else xy, np.zeros((len(xy), 1))], axis=1)
+        across = pts[:, 1] if turn else pts[:, 0]
+        labels = (across > L0 - h / 2).astype(int)
+        on = labels == 0
+        cam = np.array([0.0, L0 / 2, 100.0] if turn else [L0 / 2, 0.0, 100.0])
+        rng = np.random.default_rng(1)
+        wrong = np.mean([et.click_plane(rng, pts, labels, on, cam, sigma, 2) == 1 for _ in range(n)])
+        assert abs(wrong - expected) < 4 * np.sqrt(expected * (1 - expected) / n), (turn, wrong, expected)
+
+
+def test_snap_ranks_against_a_loop():
+    """ear.snap_ranks on random SAP and R+NN models: the share of snap labels whose top-1
+    candidate is a teleop action, and the label's place among the valid planes alone (first,
+    within 5), against a loop over the contexts that sorts each context's scores in float64;
+    teleop labels do not count, and no snap label gives NaN."""
+    rng = np.random.default_rng(4)
+    n, n_slots = 40, 8
+    valid = rng.random((n, n_slots)) < 0.7
+    valid[:, 0] = True
+    labels = np.where(
+        rng.random(n) < 0.6,
+        sap.N_TELEOP + np.array([rng.choice(np.flatnonzero(v)) for v in valid]),
+        rng.integers(0, sap.N_TELEOP, n),
+    )
+    d = sap.context_dim() + 4
+    models = {
+        "sap": sap.init_sap(jax.random.PRNGKey(5), d, 15, d_feature=3, hidden=6, dtype=jnp.float64),
+        "rnn": sap.init_rnn(jax.random.PRNGKey(6), d, 9, d_feature=3, hidden=6, dtype=jnp.float64),
+    }
+    for kind, model in models.items():
+        x = rng.normal(size=(n, d))
+        pf = rng.normal(size=(n, n_slots, 15 if kind == "sap" else 9))
+        got = ear.snap_ranks(model, x, pf, valid, labels)
+        type_miss, first, within5 = [], [], []
+        for i in np.flatnonzero(labels >= sap.N_TELEOP):
+            s = np.asarray(sap.scores(model, x[i], pf[i], valid[i]), np.float64)
+            type_miss.append(int(np.argmax(s)) < sap.N_TELEOP)
+            order = [int(j) for j in np.argsort(-s[sap.N_TELEOP :], kind="stable") if valid[i, j]]
+            place = order.index(int(labels[i]) - sap.N_TELEOP)
+            first.append(place == 0)
+            within5.append(place < 5)
+        assert np.mean(first) < np.mean(within5) < 1, kind  # neither check is vacuous here
+        assert got["snap_top1_teleop"] == pytest.approx(np.mean(type_miss)), kind
+        assert got["snap_plane_top1"] == pytest.approx(np.mean(first)), kind
+        assert got["snap_plane_top5"] == pytest.approx(np.mean(within5)), kind
+    none = ear.snap_ranks(models["rnn"], x[:3], pf[:3], valid[:3], np.zeros(3, int))
+    assert all(np.isnan(v) for v in none.values())
+
+
+def _lid_world(seed, click_sigma, n_points=8192):
+    """A 40 x 50 cm table and two jars 20 cm apart whose lids (radius 5.4 cm) lie at one height,
+    the tool pointing down 16 cm over the target lid; every observation the expert makes is kept."""
+    w = et.World(np.random.default_rng(seed), n_points, 16)
+    w.p_variant, w.click_sigma = 0.0, click_sigma
+    w.add_box([0.5, 0.1, -0.02], [0.2, 0.25, 0.02])
+    for y in (0.0, 0.2):
+        w.add_cyl([0.5, y, 0.06], 0.05, 0.06)
+        w.add_cyl([0.5, y, 0.13], 0.054, 0.01)
+    w.tool = np.eye(4)
+    w.tool[:3, :3], w.tool[:3, 3] = et.HOME_ROT, [0.5, 0.0, 0.30]
+    seen, observe = [], w.observe
+    w.observe = lambda: seen.append(observe()) or seen[-1]
+    return w, seen
+
+
+LID = et.Surface(np.array([0.0, 0, 1]), np.array([0.5, 0.0, 0.14]), np.eye(3)[:, :2], np.zeros(2), 0.054)
+
+
+def _on_lid(obs, k):
+    """Whether plane slot k of an observation lies mostly on the target lid, by the lid's
+    geometry in float64 (within 6 mm of its plane, inside its rim)."""
+    p = obs["points"][(obs["labels"] == k) & obs["mask"]]
+    on = (np.abs(p[:, 2] - 0.14) <= 0.006) & (np.hypot(p[:, 0] - 0.5, p[:, 1]) <= 0.06)
+    return len(p) > 0 and on.mean() >= 0.5
+
+
+def test_the_expert_snaps_until_it_selects_the_intended_surface():
+    """World.snap on two lids at one height: each selection is a recorded snap to a valid plane of
+    what the camera saw, the person selects again after a plane that is not mostly on the target
+    lid and stops at the first that is (at most MAX_CLICKS selections, or fewer when the next view
+    holds no plane mostly on the lid, then a Sensitive free teleop onto the surface); a snap that
+    reaches the lid leaves the tool axis on its normal and the tip D_SNAP above it. Without a
+    click error the first selection is right; with a 3 cm click error some people select again
+    and reach the lid, some run out of selections; a surface with no plane in view gives the
+    Sensitive free teleop alone."""
+    sensitive_free = sap.teleop_index((1, 0, 0, 0, 0, 0, 0))
+    outcomes = set()
+    for seed, sigma in [(0, 0.0)] + [(s, 0.03) for s in range(1, 9)]:
+        w, seen = _lid_world(seed, sigma)
+        reached = w.snap(LID)
+        labels = [r[4] for r in w.records]
+        snaps = [lab - sap.N_TELEOP for lab in labels if lab >= sap.N_TELEOP]
+        assert labels[: len(snaps)] == [sap.N_TELEOP + j for j in snaps]
+        intended = [_on_lid(seen[i], j) for i, j in enumerate(snaps)]
+        assert all(bool(np.asarray(seen[i]["planes"].valid)[j]) for i, j in enumerate(snaps))
+        assert not any(intended[:-1]) and 1 <= len(snaps) <= et.MAX_CLICKS, (seed, intended)
+        assert reached == intended[-1], seed
+        if reached:
+            assert len(labels) == len(snaps)
+            axis = w.tool[:3, 0]
+            assert abs(axis[2]) > np.cos(np.radians(3)), (seed, axis)
+            assert abs(w.tool[2, 3] - 0.14 - et.D_SNAP) < 0.004, seed
+            if len(snaps) == 1:  # a snap keeps the tip's projection: over the lid when it started there
+                assert np.hypot(w.tool[0, 3] - 0.5, w.tool[1, 3]) < 0.05, seed
+        else:  # out of selections, or the next view shows no plane mostly on the lid
+            assert labels[-1] == sensitive_free and len(labels) == len(snaps) + 1, seed
+            if len(snaps) < et.MAX_CLICKS:
+                last = seen[len(snaps)]
+                assert not any(_on_lid(last, k) for k in np.flatnonzero(np.asarray(last["planes"].valid))), seed
+        if sigma == 0:
+            assert reached and len(snaps) == 1
+        outcomes.add((reached, len(snaps) > 1))
+    assert {(True, False), (True, True), (False, True)} <= outcomes, outcomes
+    # A surface nowhere in view: no snap, one Sensitive free teleop towards its snap pose.
+    w, _ = _lid_world(0, 0.0)
+    far = LID._replace(point=np.array([0.5, 0.0, 0.25]))
+    assert not w.snap(far)
+    assert [r[4] for r in w.records] == [sensitive_free]
+    goal = np.asarray(et.snap_target(jnp.asarray(w.records[0][5]), jnp.asarray(far.normal), jnp.asarray(far.point)))
+    assert np.linalg.norm(w.tool[:3, 3] - goal[:3, 3]) < 0.02

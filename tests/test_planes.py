@@ -313,3 +313,35 @@ def test_refinement_support_and_fit_consistent(edge_planes):
         np.testing.assert_allclose(sup.mean(0), planes.centroid[k], atol=2e-6)
         dist = (sup - np.asarray(planes.centroid[k], np.float64)) @ np.asarray(planes.normal[k], np.float64)
         np.testing.assert_allclose(np.sqrt(np.mean(dist**2)), planes.rmse[k], rtol=2e-3, atol=1e-6)
+
+
+def test_refinement_grows_only_near_the_plane():
+    """Region growing reaches ``grow_rings`` refinement cells beyond a plane's eroded core: on a
+    20 cm square patch (0.5 mm noise), lone samples in its plane 1 cm beyond its edge join it,
+    and lone samples in its plane 20 cm away (too few per cell to be planar) do not, with the
+    refinement or without it. On the same patch without noise the band is the floor alone
+    (1e-4 refinement cells squared, 0.15 mm): samples in the plane join, samples 0.5 mm off it
+    do not."""
+    rng = np.random.default_rng(3)
+    g = np.arange(0.0, 0.2 + 1e-9, 0.004)
+    patch = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    noise = rng.normal(0, 5e-4, (len(patch), 1))
+    # beyond the patch's edge at y = 0.2 in extraction cells of their own (one sample each)
+    near = np.array([[0.05, 0.211, 0.0], [0.15, 0.211, 0.0], [0.1, 0.212, 0.0], [0.02, 0.212, 0.0]])
+    far = np.array([[0.4, 0.05, 0.0], [0.4, 0.12, 0.0], [0.1, 0.4, 0.0], [-0.2, 0.1, 0.0]])
+    kw = {"cell_size": 0.03, "min_cell_points": 4, "min_plane_points": 20, "mse_threshold": 2.5e-5, "max_planes": 4}
+    n = len(patch)
+
+    def labels(z, near, refine):
+        pts = np.concatenate([np.concatenate([patch, z], axis=1), near, far])
+        lab = np.asarray(pl.extract_planes(pts, None, np.array([0.1, 0.1, 0.5]), refine=refine, **kw)[1])
+        k = np.bincount(lab[:n][lab[:n] >= 0]).argmax()
+        assert np.mean(lab[:n] == k) > 0.95, refine
+        assert np.all(lab[n + len(near) :] == -1), (refine, lab[n + len(near) :])
+        return lab[n : n + len(near)], k
+
+    assert np.all(np.equal(*labels(noise, near, 2))), "near samples join"
+    labels(noise, near, 0)
+    off = near + np.array([0.0, 0.0, 5e-4]) * (np.arange(4) >= 2)[:, None]
+    got, k = labels(np.zeros((n, 1)), off, 2)
+    np.testing.assert_array_equal(got, [k, k, -1, -1])
