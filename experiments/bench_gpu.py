@@ -567,6 +567,9 @@ def bench_hsmm():
             "flops": flops,
             "floor_s": fl,
             "floor_terms": terms,
+            # the carried (Dmax, K) window in device memory: read twice and written once per step
+            # by the forward pass (its step's docstring), left out of the floor's bytes above
+            "window_bytes": 4.0 * steps * 3 * dmax * k,
         },
     )
     out = measure(s, "forward", fwd, li, lt, ld, le, repeats=3)
@@ -639,54 +642,32 @@ def bench_riccati():
 # (e) MJX: bare physics and the closed loop
 
 
-# MJX settings of the pointing scene, (name, physics substeps per 20 ms control period, flags
-# disabled): the shipped scene (2 ms, 10 substeps: its geoms have contype = conaffinity = 0 and
-# its joint limits are disabled, so the constraint solver has no rows and its iterations do not
-# matter) and faster ones with the same 20 ms period: contact and constraint code paths off, at
-# the shipped 2 ms (what the flags alone change) and at 5 / 4 / 2 substeps of 4 / 5 / 10 ms (implicitfast integrates the actuators' damping implicitly,
-# not their stiffness: kp 1000 on the shoulder joints limits the timestep).
+# MJX settings of the pointing loop, (name, physics of the plant table, physics substeps per 20 ms
+# control period): the shipped "mjx" plant (the scene at 2 ms, 10 substeps: its geoms have
+# contype = conaffinity = 0 and its joint limits are disabled, so the constraint solver has no rows
+# and its iterations do not matter) and the "mjx_fast" plant (the scene's dynamics-only model,
+# ``robots.dynamics_scene``) at 10 substeps (the same motion for less work per step) and at 6 / 5 /
+# 4 substeps of 3.3 / 4 / 5 ms (implicitfast integrates the actuators' damping implicitly, not their
+# stiffness: kp 1000 on the shoulder joints limits the timestep).
 MJX_SETTINGS = (
-    ("shipped", 10, ()),
-    ("2ms", 10, ("contact", "constraint")),
-    ("4ms", 5, ("contact", "constraint")),
-    ("5ms", 4, ("contact", "constraint")),
-    ("10ms", 2, ("contact", "constraint")),
+    ("shipped", "mjx", 10),
+    ("fast", "mjx_fast", 10),
+    ("fast_3ms", "mjx_fast", 6),
+    ("fast_4ms", "mjx_fast", 5),
+    ("fast_5ms", "mjx_fast", 4),
 )
-# rad: a screen, not the test. The fastest setting whose bare joint trajectories stay within it of
-# the shipped ones (a sharp start from the home pose included) goes to the closed loop, where the
-# metrics on the same trials decide; on the CPU smoke run (5 periods) 4 ms differed by 0.10 rad
-# (OUR VALUE)
-TRACK_TOL = 0.2
 
 
-def pointing_scene(name, substeps, disabled):
-    """The scene name of the pointing scene at these settings ("pointing" for the shipped ones):
-    a copy of its MJCF with the timestep 20 ms / substeps and the named flags disabled,
-    registered through ``robots.register_user_scene``."""
-    import re
-    import tempfile
-    from importlib import resources
+# XLA options a closed-loop setting may be compiled with, named after a "+" in --mjx-loop
+# ("fast+autotune0"): on a GPU only (a CPU run compiles with the defaults)
+COMPILE_OPTIONS = {"autotune0": {"xla_gpu_autotune_level": 0}}
 
+
+def pointing_scene(physics, substeps):
+    """The scene the pointing loop's plant ``physics`` steps at ``substeps`` per 20 ms period."""
     from jaxtele.sim import robots
 
-    if name == "shipped":
-        return "pointing"
-    out = Path(tempfile.mkdtemp(prefix=f"pointing-{name}-"))
-    assets = resources.files("jaxtele.sim") / "assets"
-    # the top file's name differs per setting: register_user_scene names a scene by it (and by
-    # its bytes, which the included file's settings do not change)
-    top = out / f"scene_pointing_{name}.xml"
-    top.write_text((assets / "scene_pointing.xml").read_text())
-    (out / "baxter_dual.xml").write_text((assets / "baxter_dual.xml").read_text())
-    xml = (out / "baxter_dual.xml").read_text()
-    dt = 0.02 / substeps
-    xml, n = re.subn(r'timestep="[0-9.]+"', f'timestep="{dt:g}"', xml, count=1)
-    flags = " ".join(f'{k}="disable"' for k in ("limit",) + tuple(disabled))
-    xml, n2 = re.subn(r'<flag limit="disable"/>', f"<flag {flags}/>", xml, count=1)
-    if n != 1 or n2 != 1:
-        raise RuntimeError("pointing scene: option line not found")
-    (out / "baxter_dual.xml").write_text(xml)
-    return robots.register_user_scene(top, robots.ROBOTS["baxter_dual"])
+    return "pointing" if physics == "mjx" else robots.dynamics_scene("pointing", 0.02 / substeps)
 
 
 def bare_physics(scene, batch, periods, substeps):
@@ -774,34 +755,180 @@ def interval(a):
     return float(a.mean()), float(1.96 * a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else 0.0
 
 
+def loop_profile(s, loop, batch, periods):
+    """What one control period of ``loop``'s plant costs at ``batch`` worlds, by its parts: the
+    control step (IK, rate-limited targets, the substeps), the IK alone and the substeps alone
+    (``n_substeps`` vmapped mjx.step), each a jitted scan over ``periods`` periods at the home pose
+    toward a fixed offset target; the closed loop's remainder per period is its wall time per
+    control step minus the control step's (recorded by ``bench_mjx``)."""
+    from mujoco import mjx
+
+    from jaxtele.sim import control as ctl
+    from jaxtele.sim import robots
+
+    scene = pointing_scene(loop.physics, loop.control.n_substeps)
+    _, mjx_model, robot = robots.load_scene(scene)
+    c = loop.control
+    d0 = mjx.forward(mjx_model, robots.home_data(mjx_model, robot))
+    data = jax.vmap(lambda _: d0)(jnp.arange(batch))
+    home = jnp.asarray([a.home_pos for a in robot.arms], jnp.float32)
+    quat = jnp.asarray([a.home_quat for a in robot.arms], jnp.float32)
+    targets = home + jnp.asarray([0.05, -0.05, 0.05], jnp.float32)
+    parts = {
+        "control_step": lambda d: ctl.control_step(
+            mjx_model,
+            robot,
+            d,
+            targets,
+            quat,
+            None,
+            n_substeps=c.n_substeps,
+            n_iter=c.n_iter,
+            damping=c.damping,
+            rot_weight=0.0,
+            max_step=c.max_step,
+        ),
+        "ik": lambda d: d.replace(
+            qpos=ctl.solve_ik(
+                mjx_model,
+                d.qpos,
+                robot.arms,
+                targets,
+                quat,
+                n_iter=c.n_iter,
+                damping=c.damping,
+                rot_weight=0.0,
+                max_step=c.max_step,
+                data=d,
+            )
+        ),
+        "substeps": lambda d: jax.lax.scan(lambda d, _: (mjx.step(mjx_model, d), None), d, None, length=c.n_substeps)[
+            0
+        ],
+    }
+    for name, part in parts.items():
+        if left() < 20:
+            break
+        f = jax.jit(
+            lambda d, part=part: jax.lax.scan(lambda d, _: (jax.vmap(part)(d), None), d, None, length=periods)[0].qpos
+        )
+        try:
+            first, best, _ = timed(f, data, repeats=2)
+        except Exception as e:  # noqa: BLE001
+            record(s, f"profile/{loop.physics}-{c.n_substeps}/{name}", {"error": err_text(e)})
+            continue
+        row = {"first_s": first, "s": best, "per_period_ms": best / periods * 1e3, "batch": batch, "periods": periods}
+        record(s, f"profile/{loop.physics}-{c.n_substeps}/{name}", row)
+        log(
+            f"  profile {loop.physics} x{c.n_substeps} {name}: {row['per_period_ms']:.3f} ms per period (first {first:.1f} s)"
+        )
+
+
+def closed_run(s, name, loop, keys, metrics, options=None):
+    """One program of ``loop`` over ``keys`` (the scene sampling and the trials) lowered, compiled
+    and run once; its row (wall, lowering and compile times, trials per minute, the metrics with
+    their intervals, and against ``metrics["shipped"]`` the paired differences) recorded under
+    closed/<name>/<batch> and its metrics put in ``metrics[name]``; options: XLA compile options
+    (``COMPILE_OPTIONS``), applied on a GPU. Returns the row or None."""
+    from jaxtele.engine import pipeline
+
+    batch = int(keys.shape[0])
+    try:
+        t = time.perf_counter()
+        lowered = jax.jit(lambda k, loop=loop: pipeline.evaluate(loop, {}, k)).lower(keys)
+        lower_s = time.perf_counter() - t
+        on_gpu = bool(options) and jax.default_backend() == "gpu"
+        compiled = lowered.compile(compiler_options=options) if on_gpu else lowered.compile()
+        compile_s = time.perf_counter() - t
+        t = time.perf_counter()
+        m = jax.block_until_ready(compiled(keys))
+        best = time.perf_counter() - t
+    except Exception as e:  # noqa: BLE001
+        record(s, f"closed/{name}/{batch}", {"error": err_text(e), "oom": is_oom(e)})
+        log(f"closed loop {name} {batch}: {err_text(e)}")
+        return None
+    metrics[name] = {k: np.asarray(m[k], np.float64) for k in ("success", "completion_time", "path_length") if k in m}
+    n_ctrl, substeps = int(loop.n_steps), int(loop.control.n_substeps)
+    row = {
+        "trials": batch,
+        "physics": loop.physics,
+        "first_s": compile_s + best,
+        "s": best,
+        "lower_s": lower_s,
+        "compile_s": compile_s,
+        "trials_per_s": batch / best,
+        "trials_per_min": 60 * batch / best,
+        "physics_steps_per_s": batch * n_ctrl * substeps / best,
+        "control_step_ms": best / n_ctrl * 1e3,
+        "substeps": substeps,
+        "compile_options": options if on_gpu else None,
+    }
+    for k, v in metrics[name].items():
+        row[k], row[f"{k}_ci"] = interval(v)
+    if name != "shipped" and "shipped" in metrics:
+        for k, v in metrics[name].items():
+            d_mean, d_ci = interval(v - metrics["shipped"][k])
+            row[f"{k}_diff"], row[f"{k}_diff_ci"] = d_mean, d_ci
+            row[f"{k}_max_abs_diff"] = float(np.abs(v - metrics["shipped"][k]).max())
+            ref_mean, ref_ci = interval(metrics["shipped"][k])
+            row[f"{k}_within"] = bool(abs(row[k] - ref_mean) <= ref_ci)
+    bare = [r for k, r in RESULTS["sections"][s].items() if k.startswith("bare/") and r.get("physics") == loop.physics]
+    if bare and "steps_per_s" in bare[0]:
+        # the bare rate of the same model (per step it does not depend on the timestep)
+        row["vs_bare"] = row["physics_steps_per_s"] / bare[0]["steps_per_s"]
+    record(s, f"closed/{name}/{batch}", row)
+    log(
+        f"closed loop {name} {batch} trials: {best:.1f} s wall (lower {lower_s:.1f} s, compile {compile_s:.1f} s), "
+        f"{row['trials_per_min']:,.0f} trials/min, vs bare {row.get('vs_bare')}, "
+        + ", ".join(f"{k} {row[k]:.4f} +- {row[k + '_ci']:.4f}" for k in metrics[name])
+        + "".join(
+            f", {k} diff {row[k + '_diff']:+.5f} +- {row[k + '_diff_ci']:.5f}"
+            for k in metrics[name]
+            if k + "_diff" in row
+        )
+    )
+    return row
+
+
 def bench_mjx():
-    """Bare physics at each setting (its ceiling, and its joint trajectories against the shipped
-    settings'), then the closed loop at the shipped settings and at the fastest setting that
-    tracks them within TRACK_TOL, on the same trials: wall time, compile time (first call minus
-    the steady call), and the metrics with their 95 % intervals and the paired differences."""
+    """Bare physics of each model the named settings step (its ceiling, and its joint trajectories
+    against the shipped settings'), then the closed loop at the shipped settings and at the named
+    faster ones (--mjx-loop), on the same trials: wall time, compile time (lowering and XLA's
+    compile apart), the metrics with their 95 % intervals and the paired differences; then, as
+    time allows, the profile of the shipped plant's control period (``loop_profile``) and the same
+    loop on the kinematic plant (what the loop costs without MJX, run and compile)."""
     import dataclasses
 
     s = "mjx"
     batch = 32 if STATE["tiny"] else max(STATE["mjx_batches"])
     periods = 5 if STATE["tiny"] else 25
-    scenes, q_ref, ok = {}, None, []
-    for name, substeps, disabled in MJX_SETTINGS:
-        if left() < 30:
+    names = STATE.get("mjx_loop") or tuple(n for n, _, _ in MJX_SETTINGS)
+    by_name = {n: (ph, k) for n, ph, k in MJX_SETTINGS}
+    # (name, physics, substeps, compile options) in the order named, the shipped one first
+    settings = [("shipped", "mjx", 10, None)] + [
+        (n, *by_name[n.split("+")[0]], COMPILE_OPTIONS.get(n.partition("+")[2]))
+        for n in names
+        if n != "shipped" and n.split("+")[0] in by_name
+    ]
+    # the bare ceiling of each model the settings step, at 10 substeps (per step it does not
+    # depend on the timestep)
+    models = {x[1] for x in settings}
+    q_ref = None
+    for name, physics, substeps in MJX_SETTINGS:
+        if substeps != 10 or physics not in models:
+            continue
+        if left() < 60:
             break
         try:
-            scenes[name] = pointing_scene(name, substeps, disabled)
-            r, q = bare_physics(scenes[name], batch, periods, substeps)
-            if q_ref is None:
-                q_ref = q
+            r, q = bare_physics(pointing_scene(physics, substeps), batch, periods, substeps)
+            q_ref = q if q_ref is None else q_ref
             r["max_dq_vs_shipped"] = float(np.abs(q - q_ref).max())
-            r.update(disabled=list(disabled))
+            r["physics"] = physics
             record(s, f"bare/{name}/{batch}", r)
             log(
                 f"bare MJX {name} {batch} worlds: {r['steps_per_s'] / 1e6:.1f} M steps/s, "
                 f"{r['sim_s_per_s']:,.0f} simulated s/s, max |dq| {r['max_dq_vs_shipped']:.2e} (first {r['first_s']:.1f} s)"
             )
-            if r["finite"] and r["max_dq_vs_shipped"] <= TRACK_TOL:
-                ok.append((r["sim_s_per_s"], name, substeps))
         except Exception as e:  # noqa: BLE001
             record(s, f"bare/{name}/{batch}", {"error": err_text(e), "oom": is_oom(e)})
             log(f"bare MJX {name}: {err_text(e)}")
@@ -809,79 +936,29 @@ def bench_mjx():
     t = time.perf_counter()
     p, run, _ = closed_loop(cfg, "mjx", 1)
     record(s, "build_s", time.perf_counter() - t)
-    n_ctrl = int(p.n_steps)
     record(
         s,
         "loop",
         {
-            "control_steps": n_ctrl,
+            "control_steps": int(p.n_steps),
             "substeps": int(p.control.n_substeps),
             "horizon_s": cfg_get(cfg, "task", "timeout"),
-            "track_tol": TRACK_TOL,
         },
     )
     from jaxtele.engine import pipeline
 
     keys = pipeline.trial_keys(cfg, 0, batch)
-    fastest = [x for x in sorted(ok, reverse=True) if x[1] != "shipped"][:1]
-    if STATE.get("mjx_loop"):
-        # named settings instead (--mjx-loop), whether or not their bare trajectories track
-        fastest = [(0.0, n, k) for n, k, _ in MJX_SETTINGS if n in STATE["mjx_loop"] and n in scenes]
     metrics = {}
-    for name, substeps in [("shipped", int(p.control.n_substeps))] + [(n, k) for _, n, k in fastest]:
-        if left() < 60:
+    for name, physics, substeps, options in settings:
+        if left() < 45:
             record(s, f"closed/{name}/{batch}", {"skipped": "budget"})
             break
-        loop = (
-            p
-            if name == "shipped"
-            else dataclasses.replace(
-                p, task=dataclasses.replace(p.task, scene=scenes[name]), control=p.control._replace(n_substeps=substeps)
-            )
-        )
-        try:
-            # one program (the scene sampling and the trials), compiled first, then one steady run
-            t = time.perf_counter()
-            compiled = jax.jit(lambda k, loop=loop: pipeline.evaluate(loop, {}, k)).lower(keys).compile()
-            compile_s = time.perf_counter() - t
-            t = time.perf_counter()
-            m = jax.block_until_ready(compiled(keys))
-            best = time.perf_counter() - t
-            first = compile_s + best
-        except Exception as e:  # noqa: BLE001
-            record(s, f"closed/{name}/{batch}", {"error": err_text(e), "oom": is_oom(e)})
-            log(f"closed loop {name} {batch}: {err_text(e)}")
-            continue
-        metrics[name] = {
-            k: np.asarray(m[k], np.float64) for k in ("success", "completion_time", "path_length") if k in m
-        }
-        row = {
-            "trials": batch,
-            "first_s": first,
-            "s": best,
-            "compile_s": compile_s,
-            "trials_per_s": batch / best,
-            "trials_per_min": 60 * batch / best,
-            "physics_steps_per_s": batch * n_ctrl * substeps / best,
-            "substeps": substeps,
-        }
-        for k, v in metrics[name].items():
-            row[k], row[f"{k}_ci"] = interval(v)
-        bare = RESULTS["sections"][s].get(f"bare/{name}/{batch}", {}).get("steps_per_s")
-        if bare:
-            row["vs_bare"] = row["physics_steps_per_s"] / bare
-        if name != "shipped" and "shipped" in metrics:
-            for k, v in metrics[name].items():
-                d_mean, d_ci = interval(v - metrics["shipped"][k])
-                row[f"{k}_diff"], row[f"{k}_diff_ci"] = d_mean, d_ci
-                ref_mean, ref_ci = interval(metrics["shipped"][k])
-                row[f"{k}_within"] = bool(abs(row[k] - ref_mean) <= ref_ci)
-        record(s, f"closed/{name}/{batch}", row)
-        log(
-            f"closed loop {name} {batch} trials: {best:.1f} s wall (compile {compile_s:.1f} s), "
-            f"{row['trials_per_min']:,.0f} trials/min, vs bare {row.get('vs_bare')}, "
-            + ", ".join(f"{k} {row[k]:.4f} +- {row[k + '_ci']:.4f}" for k in metrics[name])
-        )
+        loop = dataclasses.replace(p, physics=physics, control=p.control._replace(n_substeps=substeps))
+        closed_run(s, name, loop, keys, metrics, options)
+    if left() >= 25:
+        loop_profile(s, p, batch, periods)
+    if left() >= 20:
+        closed_run(s, "kinematic", dataclasses.replace(p, physics="kinematic"), keys, metrics)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -976,7 +1053,7 @@ def render_mjx_settings(m) -> list:
     out = [
         "#### MJX settings of the pointing scene: bare ceiling, and the closed loop on the same trials",
         "",
-        "| setting | substeps x timestep | flags off | worlds | bare M steps/s | bare simulated s/s | "
+        "| setting | substeps x timestep | plant (or flags off) | worlds | bare M steps/s | bare simulated s/s | "
         "max joint difference to shipped, rad |",
         "| --- | --- | --- | ---: | ---: | ---: | ---: |",
     ]
@@ -986,15 +1063,19 @@ def render_mjx_settings(m) -> list:
             out.append(f"| {name} | | | {int(b):,} | {_ms(r)} | | |")
             continue
         out.append(
-            f"| {name} | {r['substeps']} x {r['timestep'] * 1e3:g} ms | {', '.join(['limit'] + r.get('disabled', []))} | "
+            f"| {name} | {r['substeps']} x {r['timestep'] * 1e3:g} ms | {r.get('physics') or ', '.join(['limit'] + r.get('disabled', []))} | "
             f"{int(b):,} | {r['steps_per_s'] / 1e6:,.1f} | {r['sim_s_per_s']:,.0f} | {r['max_dq_vs_shipped']:.1e} |"
         )
     out += [
         "",
         f"Bare: {next(iter(bare.values()), {}).get('periods', '')} control periods of 20 ms, each world's "
         "actuator targets a 0.5 Hz sinusoid of random phase (30 % of the range) held per period; the joint "
-        "difference is over the first 256 worlds and every period. A setting goes to the closed loop when it "
-        f"stays within {loop.get('track_tol', TRACK_TOL)} rad (OUR VALUE); the fastest such one is run.",
+        "difference is over the first 256 worlds and every period. "
+        + (
+            f"A setting went to the closed loop when it stayed within {loop['track_tol']} rad."
+            if "track_tol" in loop
+            else "mjx_fast: the scene's dynamics-only model (jaxtele.sim.robots.dynamics_scene)."
+        ),
         "",
     ]
     if closed:
@@ -1551,8 +1632,7 @@ def main(argv=None):
     ap.add_argument(
         "--mjx-loop",
         default="",
-        help="MJX_SETTINGS names run in the closed loop beside the "
-        "shipped one (default: the fastest whose bare trajectories track the shipped ones)",
+        help="MJX_SETTINGS names run in the closed loop beside the shipped one (default: all)",
     )
     ap.add_argument(
         "--render",

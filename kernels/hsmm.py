@@ -105,6 +105,14 @@ def forward(log_init, log_trans, log_dur, log_emission, length=None) -> ForwardO
 
     log_init: (K,), log_trans: (K, K), log_dur: (K, Dmax), log_emission: (T, K), length: ().
     Returns ForwardOut; loglik = sum(log_c). Rows t >= length hold the last valid values.
+
+    Each step reads the carried window twice and writes it once, whatever the batch: both sums
+    over the durations (running, end) come from the previous window W_{t-1} before it is shifted,
+    with the emission e_t[j] outside the sum (it is the same for every duration of j), and each
+    sum is taken relative to its exact maximum over the durations, carried from the step that
+    wrote the window (computed beside that write). So the sums need no pass of their own for the
+    maximum and no pass over the shifted window, and agree with logsumexp to rounding (the
+    maxima carry no gradient: each sum is invariant to its reference).
     """
     log_init, log_trans, log_dur, log_surv, log_em, length = _prepare(
         log_init, log_trans, log_dur, log_emission, length
@@ -113,23 +121,33 @@ def forward(log_init, log_trans, log_dur, log_emission, length=None) -> ForwardO
     d_max = log_dur.shape[1]
     ldur, lsurv = log_dur.T, log_surv.T  # (Dmax, K)
 
+    def peaks(win):
+        # the maxima over durations of the terms the next step sums: row d of the window has
+        # duration d + 2 then (its last row, duration Dmax, ends the segment and drops out)
+        top = lambda x: lax.stop_gradient(jnp.max(x, axis=0, initial=-jnp.inf))
+        return top(win[:-1] + lsurv[1:]), top(win[:-1] + ldur[1:])
+
     def step(carry, inp):
-        win, end_prev = carry
+        win, end_prev, peak_surv, peak_dur = carry
         t, e = inp
         start = jnp.where(t == 0, log_init, logsumexp(end_prev[:, None] + log_trans, axis=0))
-        new = jnp.concatenate([start[None], win[:-1]], axis=0) + e[None]
-        running = logsumexp(new + lsurv, axis=0)  # (K,) log P(state j at t, x_1..t) - L_{t-1}
+        m_surv = jnp.maximum(peak_surv, start + lsurv[0])
+        m_dur = jnp.maximum(peak_dur, start + ldur[0])
+        cont = win[:-1]
+        sum_surv = jnp.exp(start + lsurv[0] - m_surv) + jnp.sum(jnp.exp(cont + lsurv[1:] - m_surv), axis=0)
+        sum_dur = jnp.exp(start + ldur[0] - m_dur) + jnp.sum(jnp.exp(cont + ldur[1:] - m_dur), axis=0)
+        running = e + m_surv + jnp.log(sum_surv)  # (K,) log P(state j at t, x_1..t) - L_{t-1}
         log_c = logsumexp(running)
-        new = _floor(new - log_c)
-        end = logsumexp(new + ldur, axis=0)
+        end = e - log_c + m_dur + jnp.log(sum_dur)
         filt = jnp.exp(running - log_c)
         valid = t < length
-        win = jnp.where(valid, new, win)
+        win = jnp.where(valid, _floor(jnp.concatenate([start[None], cont], axis=0) + (e - log_c)[None]), win)
         end_c = jnp.where(valid, end, end_prev)
-        return (win, end_c), (start, end, jnp.where(valid, log_c, 0.0), filt)
+        return (win, end_c) + peaks(win), (start, end, jnp.where(valid, log_c, 0.0), filt)
 
     dtype = log_em.dtype
-    carry0 = (jnp.full((d_max, k), NEG, dtype), jnp.full((k,), NEG, dtype))
+    win0 = jnp.full((d_max, k), NEG, dtype)
+    carry0 = (win0, jnp.full((k,), NEG, dtype)) + peaks(win0)
     _, (start, end, log_c, filt) = lax.scan(step, carry0, (jnp.arange(t_max, dtype=jnp.int32), log_em))
     # Padding rows repeat the last valid filtered row so that argmax over them stays meaningful.
     last = jnp.clip(length - 1, 0, t_max - 1)

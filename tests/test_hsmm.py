@@ -180,6 +180,79 @@ def test_viterbi_matches_brute_force(seed, k, t_len, d_max):
         np.testing.assert_array_equal(states[:t_len], ref["viterbi"])
 
 
+def np_lse(a, axis=None):
+    m = np.max(a, axis=axis, keepdims=True)
+    return np.squeeze(m + np.log(np.sum(np.exp(a - m), axis=axis, keepdims=True)), axis=axis)
+
+
+def np_forward(li, lt, ld, le, length):
+    """The module docstring's forward recursion in float64 NumPy, the (Dmax, K) window shifted and
+    renormalised every step: (log_start, log_end, log_c, filtered)."""
+    neg = khsmm.NEG
+    li, lt, ld, le = (np.maximum(np.asarray(a, np.float64), neg) for a in (li, lt, ld, le))
+    lsurv = np.maximum(np.logaddexp.accumulate(ld[:, ::-1], axis=1)[:, ::-1], neg).T
+    ldur = ld.T
+    t_max, k = le.shape
+    win, end_prev = np.full((ld.shape[1], k), neg), np.full(k, neg)
+    rows = []
+    for t in range(t_max):
+        start = li if t == 0 else np_lse(end_prev[:, None] + lt, axis=0)
+        new = np.concatenate([start[None], win[:-1]]) + le[t]
+        running = np_lse(new + lsurv, axis=0)
+        c = np_lse(running)
+        new = np.maximum(new - c, neg)
+        end = np_lse(new + ldur, axis=0)
+        rows.append((start, end, c if t < length else 0.0, np.exp(running - c)))
+        if t < length:
+            win, end_prev = new, end
+    start, end, c, filt = (np.array(x) for x in zip(*rows))
+    filt[length:] = filt[max(length, 1) - 1]
+    return start, end, c, filt
+
+
+def hsmm_case(seed, k, t_len, d_max, scale):
+    """A random model with structural zeros (a state never entered first, forbidden jumps) and
+    log-emissions of spread ``scale`` (large: states improbable by hundreds of nats)."""
+    rng = np.random.default_rng(seed)
+    trans = rng.dirichlet(np.ones(k), size=k) * (rng.uniform(size=(k, k)) > 0.2)
+    np.fill_diagonal(trans, 0.0)
+    trans[np.arange(k), (np.arange(k) + 1) % k] += 0.1
+    trans /= trans.sum(1, keepdims=True)
+    init = rng.dirichlet(np.ones(k))
+    init[0] = 0.0
+    init /= init.sum()
+    ld = np_dur_log_pmf(rng.uniform(1, d_max, k), rng.uniform(0.7, 0.4 * d_max + 1, k), d_max)
+    le = rng.normal(size=(t_len, k)) * scale
+    return np_log(init), np_log(trans), ld, le
+
+
+@pytest.mark.parametrize(
+    "seed, k, t_len, d_max, length, scale",
+    [
+        (0, 6, 200, 60, 200, 3.0),
+        (1, 6, 200, 60, 137, 30.0),
+        (2, 3, 40, 1, 40, 2.0),
+        (3, 4, 30, 7, 1, 5.0),
+        (4, 2, 25, 25, 25, 100.0),
+    ],
+)
+def test_forward_matches_the_window_recursion(seed, k, t_len, d_max, length, scale):
+    args = hsmm_case(seed, k, t_len, d_max, scale)
+    ref = np_forward(*args, length)
+    neg = 0.1 * khsmm.NEG  # log 0 on both sides counts as equal
+    for dtype, tol in ((jnp.float64, 1e-9), (jnp.float32, 2e-4)):
+        out = _forward(*(jnp.asarray(a, dtype) for a in args), length)
+        for name, got, want in zip(out._fields, out, ref):
+            got = np.asarray(got, np.float64)
+            both_zero = (got < neg) & (want < neg)
+            assert np.array_equal(got < neg, want < neg), name
+            scale_ = 1.0 if name == "filtered" else np.maximum(1.0, np.abs(want))
+            err = np.where(both_zero, 0.0, np.abs(got - want) / scale_)
+            assert err.max() < tol, (name, dtype, err.max())
+    # the likelihood is the sum of the normalisers, whatever the padding
+    np.testing.assert_allclose(np.sum(ref[2]), np.sum(np.asarray(_forward(*args, length).log_c)), rtol=1e-10)
+
+
 def test_backward_is_consistent():
     """exp(F_t + B_t) is the posterior that a segment ends at t; summed it is E[#segments] - 1."""
     args, ref = padded_case(7, 3, 6, 3)

@@ -26,6 +26,14 @@ results that depend on the robot: reachability, joint limits and speeds, orienta
 Compiling it takes tens of seconds on a CPU and it costs ``n_substeps`` physics steps per control
 step.
 
+``"mjx_fast"``: the ``"mjx"`` robot on its scene's dynamics-only model
+(``jaxtele.sim.robots.dynamics_scene``: no geoms, lights or mocap bodies, gravity compensation
+folded into gravity off, the contact and, without constraint rows, the constraint code off) at the
+timestep ``dt / n_substeps``: the same motion as ``"mjx"`` (to float rounding) at 10 substeps, for
+less work per step; fewer substeps trade accuracy for speed (``experiments/bench_gpu.py`` measures
+both on the same trials). Scenes whose motion the reduction would change (geoms that can collide,
+equality constraints) are refused, so tasks with contacts keep ``"mjx"``.
+
 ``"kinematic"``: no MJX. Every end effector follows its target through a first-order lag,
 ee_{k+1} = ee_k + (1 - exp(-dt / lag_time)) (target_k - ee_k), orientations are the targets
 (``sample.ee_rot``). Cheap, compiles in seconds, differentiable end to end: for large parameter
@@ -68,6 +76,7 @@ __all__ = [
     "PHYSICS",
     "kinematic_plant",
     "mjx_plant",
+    "mjx_fast_plant",
     "joint_kinematic_plant",
     "exact_point_plant",
     "pose_kinematic_plant",
@@ -234,8 +243,18 @@ def joint_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Pla
 
 def mjx_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
     """The MJX robot of the task's scene under IK control (see the module docstring)."""
+    return _mjx_robot(task, sample, control, task.scene)
+
+
+def mjx_fast_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """The MJX robot on the dynamics-only model of the task's scene at the timestep control.dt /
+    control.n_substeps (``jaxtele.sim.robots.dynamics_scene``; see the module docstring)."""
+    return _mjx_robot(task, sample, control, robots.dynamics_scene(task.scene, control.dt / control.n_substeps))
+
+
+def _mjx_robot(task: Task, sample: TaskSample, control, scene: str) -> Plant:
     mjx = robots.mjx_module()
-    _, mjx_model, robot = robots.load_scene(task.scene)
+    _, mjx_model, robot = robots.load_scene(scene)
     rot_weight = task.rot_weight if control.rot_weight is None else control.rot_weight
     d = robots.home_data(mjx_model, robot)
     q = d.qpos
@@ -347,6 +366,7 @@ def pose_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plan
 
 PLANTS = {
     "mjx": mjx_plant,
+    "mjx_fast": mjx_fast_plant,
     "kinematic": kinematic_plant,
     "point.exact": exact_point_plant,
     "pose.kinematic": pose_kinematic_plant,
@@ -364,7 +384,11 @@ def check_physics(physics) -> str:
 
 
 def check_physics_timestep(task: Task, physics: str, control) -> None:
-    """MJX: the control period must be n_substeps times the scene's timestep."""
+    """MJX: the control period must be n_substeps times the scene's timestep ("mjx_fast" sets its
+    timestep from them; its scene must reduce: ``jaxtele.sim.robots.dynamics_scene``)."""
+    if physics == "mjx_fast":
+        # outside any jit trace: a scene that does not reduce is refused here, with its reason
+        robots.dynamics_scene(task.scene, control.dt / control.n_substeps)
     if physics != "mjx":
         return
     mj_model = robots.load_scene(task.scene)[0]  # loaded (and cached) here, outside any jit trace

@@ -244,11 +244,13 @@ class RobotSpec:
 class SceneSpec(NamedTuple):
     """xml: file under assets/ (it <include>s the robot's file); robot: key of ROBOTS;
     attach: (body, parent) pairs: the scene's top-level ``body`` is moved under ``parent`` with its
-    pose read as relative to ``parent`` (welds objects to the robot without joints or constraints)."""
+    pose read as relative to ``parent`` (welds objects to the robot without joints or constraints);
+    dynamics: None, or the timestep [s] of the scene's dynamics-only model (``dynamics_scene``)."""
 
     xml: str
     robot: str
     attach: tuple[tuple[str, str], ...] = ()
+    dynamics: float | None = None
 
 
 _DEG = math.pi / 180.0
@@ -342,14 +344,91 @@ def register_user_scene(mjcf, spec: RobotSpec) -> str:
 def load_mj_model(name: str) -> mujoco.MjModel:
     """The compiled CPU model of scene ``name`` (a key of SCENES)."""
     spec = _scene_spec(name)
-    if os.path.isabs(spec.xml):  # a user's file (register_user_scene)
+    if os.path.isabs(spec.xml) and spec.dynamics is None:  # a user's file (register_user_scene)
         return mujoco.MjModel.from_xml_path(spec.xml)
     with resources.as_file(resources.files("jaxtele.sim") / "assets" / spec.xml) as path:
         mj = mujoco.MjSpec.from_file(str(path))
         root = ET.parse(path).getroot() if spec.attach else None
     for child, parent in spec.attach:
         _weld_body(mj, root, child, parent)
+    if spec.dynamics is not None:
+        _keep_dynamics(mj, mj.compile(), spec.dynamics)
     return mj.compile()
+
+
+def dynamics_scene(name: str, timestep: float) -> str:
+    """The name of scene ``name``'s dynamics-only model at ``timestep`` [s], registered in
+    ``SCENES`` on the first call ("<name>+dynamics@<timestep>").
+
+    The model moves as the scene's does and computes less per step: its geoms are dropped (each
+    body keeps the mass and inertia they gave it), so are its lights and its mocap bodies (with
+    their sites: the goals and markers a loop places for display); gravity compensation of every
+    moving body is folded into gravity off; the contact code is disabled, and so is the constraint
+    code when the model has no constraint rows (no equality, no enabled limit, no friction loss).
+    Scenes where that would change the motion are refused (ValueError): geoms that can collide,
+    equality constraints (they may hold a mocap body), moving bodies without full gravity
+    compensation beside ones with it, gravity compensation through the actuators, and mocap
+    bodies before other bodies (their removal would renumber the robot's bodies). Its robot
+    metadata indexes the reduced model (``load_scene``)."""
+    base = _scene_spec(name)
+    if base.dynamics is not None:
+        raise ValueError(f"name: {name!r} is a dynamics-only scene already")
+    timestep = float(timestep)
+    if not (math.isfinite(timestep) and timestep > 0):
+        raise ValueError(f"timestep: expected a positive number of seconds, got {timestep!r}")
+    reduced = f"{name}+dynamics@{timestep:.9g}"
+    if reduced not in SCENES:
+        SCENES[reduced] = base._replace(dynamics=timestep)
+        try:
+            load_mj_model(reduced)
+        except ValueError:
+            del SCENES[reduced]
+            raise
+    return reduced
+
+
+def _keep_dynamics(spec: mujoco.MjSpec, m: mujoco.MjModel, timestep: float) -> None:
+    # m: spec compiled as it is; spec is edited in place into the dynamics-only model
+    pairs = np.bitwise_and.outer(m.geom_contype, m.geom_conaffinity)
+    if (pairs | pairs.T).any() and not m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT:
+        raise ValueError("scene: its geoms can collide, so its dynamics need them")
+    if m.neq:
+        raise ValueError("scene: it has equality constraints; only a scene without them is reduced")
+    if m.jnt_actgravcomp.any():
+        raise ValueError("scene: gravity compensation through actuators is not folded into gravity")
+    mocap = m.body_mocapid >= 0
+    moving = (m.body_weldid != 0) & ~mocap  # mocap bodies are placed, not simulated
+    gravcomp = m.body_gravcomp[moving]
+    fold = bool(moving.any() and np.all(gravcomp == 1.0))
+    if not fold and gravcomp.any():
+        raise ValueError("scene: moving bodies with partial gravity compensation")
+    if mocap.any() and (~mocap[int(np.argmax(mocap)) :]).any():
+        raise ValueError("scene: mocap bodies before other bodies")
+    for body in spec.bodies:
+        if body.name == "world":
+            continue
+        i = m.body(body.name).id
+        body.explicitinertial = True
+        body.mass = m.body_mass[i]
+        body.ipos = m.body_ipos[i]
+        body.iquat = m.body_iquat[i]
+        body.inertia = m.body_inertia[i]
+        body.fullinertia = [np.nan] * 6  # the compiled principal inertia replaces a full one
+        if fold:
+            body.gravcomp = 0.0
+    for element in list(spec.geoms) + list(spec.lights):
+        spec.delete(element)
+    for body in list(spec.bodies):
+        if body.name != "world" and body.mocap:
+            spec.delete(body)
+    if fold:
+        spec.option.gravity = [0.0, 0.0, 0.0]
+    off = mujoco.mjtDisableBit
+    spec.option.disableflags |= off.mjDSBL_CONTACT
+    limits = m.jnt_limited.any() or m.tendon_limited.any()
+    if not ((limits and not m.opt.disableflags & off.mjDSBL_LIMIT) or m.dof_frictionloss.any()):
+        spec.option.disableflags |= off.mjDSBL_CONSTRAINT
+    spec.option.timestep = timestep
 
 
 @functools.cache
