@@ -26,7 +26,7 @@ soft_dtw: value and value+gradient (wrt x and y) of 128 x 128 pairs in 3-D, gamm
     calls in a new process that finds them in this run's persistent compilation cache, if time
     is left.
 hsmm: the explicit-duration HSMM forward pass (``jaxtele.kernels.hsmm.forward`` vmapped over
-    sequences, K=6, Dmax=60, T=200) against its bandwidth and transcendental floors and the
+    sequences, and ``forward_many``, the sequences innermost; K=6, Dmax=60, T=200) against its bandwidth and transcendental floors and the
     measured floor of a scan carrying its window (``scan_floor``); EM
     (``jaxtele.core.hsmm.fit``, 15 x 200 x 6, K=6, Dmax=60) with 1,000 restarts vmapped vs 1 restart.
 riccati: ``jaxtele.core.lqr.riccati`` (n=6, m=3, horizon 100) vmapped over batches of problems, and
@@ -575,7 +575,11 @@ def bench_hsmm():
     out = measure(s, "forward", fwd, li, lt, ld, le, repeats=3)
     if out is not None:
         record(s, "forward/finite", bool(jnp.all(jnp.isfinite(out.log_c))))
-    del out
+    # the same recursion with the sequences innermost in the carried window (one scan, no vmap)
+    many = measure(s, "forward_many", jax.jit(K.forward_many), li, lt, ld, le, repeats=3)
+    if out is not None and many is not None:
+        record(s, "forward_many/max_abs_diff_log_c", float(jnp.max(jnp.abs(many.log_c - out.log_c))))
+    del out, many
     free(le)
     # the bytes above leave out the carried window (Dmax x K per sequence), which a vmapped
     # lax.scan reads and rewrites in device memory every step
@@ -731,7 +735,9 @@ def pointing_cfg():
     Works with the config as a plain dict or as a ``Config`` with ``replace``."""
     from jaxtele.engine import config
 
-    cfg = config.load("pointing")
+    # by its file: on a card the checkout is not installed, so the package's configs/ mapping
+    # (jaxtele.configs) is absent there
+    cfg = config.load(str(Path(__file__).resolve().parent.parent / "configs" / "pointing.toml"))
     if STATE["tiny"]:
         tiny = {"demos.n_demos": 10, "model.n_iter": 30, "n_steps": 50}
         if hasattr(cfg, "replace"):
@@ -895,8 +901,8 @@ def bench_mjx():
     against the shipped settings'), then the closed loop at the shipped settings and at the named
     faster ones (--mjx-loop), on the same trials: wall time, compile time (lowering and XLA's
     compile apart), the metrics with their 95 % intervals and the paired differences; then, as
-    time allows, the profile of the shipped plant's control period (``loop_profile``) and the same
-    loop on the kinematic plant (what the loop costs without MJX, run and compile)."""
+    time allows, the same loop on the kinematic plant (what the loop costs without MJX, run and
+    compile) and the profile of the shipped plant's control period (``loop_profile``)."""
     import dataclasses
 
     s = "mjx"
@@ -955,10 +961,10 @@ def bench_mjx():
             break
         loop = dataclasses.replace(p, physics=physics, control=p.control._replace(n_substeps=substeps))
         closed_run(s, name, loop, keys, metrics, options)
-    if left() >= 25:
-        loop_profile(s, p, batch, periods)
     if left() >= 20:
         closed_run(s, "kinematic", dataclasses.replace(p, physics="kinematic"), keys, metrics)
+    if left() >= 25:
+        loop_profile(s, p, batch, periods)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -1270,22 +1276,26 @@ def render_tables(res) -> str:
         out += [
             f"### HSMM forward pass (K={c['K']}, Dmax={c['Dmax']}, T={c['T']}, {c['sequences']:,} sequences, float32)",
             "",
-            "| measured ms | bandwidth floor ms | transcendental floor ms | flop floor ms | "
+            "| pass | measured ms | bandwidth floor ms | transcendental floor ms | flop floor ms | "
             "fraction of the bandwidth floor | fraction of the floor (max) | steps/s |",
-            "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
-        if "s" in r:
-            steps = c["sequences"] * c["T"]
-            out.append(
-                f"| {r['s'] * 1e3:,.2f} | {t['bytes_s'] * 1e3:.3f} | {t['transc_s'] * 1e3:.3f} | "
-                f"{t['flops_s'] * 1e3:.3f} | {t['bytes_s'] / r['s']:.1%} | {c['floor_s'] / r['s']:.1%} | "
-                f"{steps / r['s']:,.0f} |"
-            )
-        else:
-            out.append(
-                f"| {_ms(r) or 'not run'} | {t['bytes_s'] * 1e3:.3f} | {t['transc_s'] * 1e3:.3f} | "
-                f"{t['flops_s'] * 1e3:.3f} | | | |"
-            )
+        for key, label in (("forward", "vmap(forward)"), ("forward_many", "forward_many")):
+            r = h.get(key, {})
+            if key != "forward" and not r:
+                continue
+            if "s" in r:
+                steps = c["sequences"] * c["T"]
+                out.append(
+                    f"| {label} | {r['s'] * 1e3:,.2f} | {t['bytes_s'] * 1e3:.3f} | {t['transc_s'] * 1e3:.3f} | "
+                    f"{t['flops_s'] * 1e3:.3f} | {t['bytes_s'] / r['s']:.1%} | {c['floor_s'] / r['s']:.1%} | "
+                    f"{steps / r['s']:,.0f} |"
+                )
+            else:
+                out.append(
+                    f"| {label} | {_ms(r) or 'not run'} | {t['bytes_s'] * 1e3:.3f} | {t['transc_s'] * 1e3:.3f} | "
+                    f"{t['flops_s'] * 1e3:.3f} | | | |"
+                )
         out += [
             "",
             "Bytes: log-emissions read once, start / end / filtered and log c written once; "

@@ -51,7 +51,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.nn import logsumexp
 
-__all__ = ["NEG", "HSMMStats", "ForwardOut", "log_survival", "forward", "backward", "e_step", "viterbi"]
+__all__ = ["NEG", "HSMMStats", "ForwardOut", "log_survival", "forward", "forward_many", "backward", "e_step", "viterbi"]
 
 # A finite stand-in for log(0): -inf would turn the gradients of logsumexp over all-impossible
 # entries into NaN; -1e30 is exp-underflowed in float32 and float64 and never overflows here
@@ -105,21 +105,47 @@ def forward(log_init, log_trans, log_dur, log_emission, length=None) -> ForwardO
 
     log_init: (K,), log_trans: (K, K), log_dur: (K, Dmax), log_emission: (T, K), length: ().
     Returns ForwardOut; loglik = sum(log_c). Rows t >= length hold the last valid values.
-
-    Each step reads the carried window twice and writes it once, whatever the batch: both sums
-    over the durations (running, end) come from the previous window W_{t-1} before it is shifted,
-    with the emission e_t[j] outside the sum (it is the same for every duration of j), and each
-    sum is taken relative to its exact maximum over the durations, carried from the step that
-    wrote the window (computed beside that write). So the sums need no pass of their own for the
-    maximum and no pass over the shifted window, and agree with logsumexp to rounding (the
-    maxima carry no gradient: each sum is invariant to its reference).
+    Many sequences at once: ``forward_many`` (the same recursion, batch innermost).
     """
     log_init, log_trans, log_dur, log_surv, log_em, length = _prepare(
         log_init, log_trans, log_dur, log_emission, length
     )
-    t_max, k = log_em.shape
+    return ForwardOut(
+        *(x[..., 0] for x in _forward_scan(log_init, log_trans, log_dur, log_surv, log_em[..., None], length[None]))
+    )
+
+
+def forward_many(log_init, log_trans, log_dur, log_emissions, lengths=None) -> ForwardOut:
+    """``forward`` of N sequences of one model in one scan: log_emissions (N, T, K), lengths (N,)
+    or None (all T). Returns ForwardOut with a leading axis N (log_c (N, T)).
+
+    Equal to ``jax.vmap(forward)``, but the sequences are the innermost axis of every array the
+    scan carries ((Dmax, K, N) window): the sums over durations then read memory in runs along N,
+    where a vmap makes N the outermost axis and each sum reads runs of K (6) values.
+    """
+    n, t_max, _ = log_emissions.shape
+    lengths = jnp.full((n,), t_max, jnp.int32) if lengths is None else jnp.asarray(lengths, jnp.int32)
+    log_init, log_trans, log_dur, log_surv, log_em, _ = _prepare(log_init, log_trans, log_dur, log_emissions[0], None)
+    log_em = _floor(jnp.moveaxis(log_emissions, 0, -1))  # (T, K, N)
+    out = _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, lengths)
+    return ForwardOut(*(jnp.moveaxis(x, -1, 0) for x in out))
+
+
+def _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length):
+    """The forward recursion over log_em (T, K, N), length (N,): (start (T, K, N), end (T, K, N),
+    log_c (T, N), filtered (T, K, N)), the sequences innermost (``forward_many``).
+
+    Each step reads the carried window twice and writes it once: both sums over the durations
+    (running, end) come from the previous window W_{t-1} before it is shifted, with the emission
+    e_t[j] outside the sum (it is the same for every duration of j), and each sum is taken
+    relative to its exact maximum over the durations, carried from the step that wrote the window
+    (computed beside that write). So the sums need no pass of their own for the maximum and no
+    pass over the shifted window, and agree with logsumexp to rounding (the maxima carry no
+    gradient: each sum is invariant to its reference).
+    """
+    t_max, k, n = log_em.shape
     d_max = log_dur.shape[1]
-    ldur, lsurv = log_dur.T, log_surv.T  # (Dmax, K)
+    ldur, lsurv = log_dur.T[..., None], log_surv.T[..., None]  # (Dmax, K, 1)
 
     def peaks(win):
         # the maxima over durations of the terms the next step sums: row d of the window has
@@ -130,29 +156,31 @@ def forward(log_init, log_trans, log_dur, log_emission, length=None) -> ForwardO
     def step(carry, inp):
         win, end_prev, peak_surv, peak_dur = carry
         t, e = inp
-        start = jnp.where(t == 0, log_init, logsumexp(end_prev[:, None] + log_trans, axis=0))
+        start = jnp.where(t == 0, log_init[:, None], logsumexp(end_prev[:, None] + log_trans[..., None], axis=0))
         m_surv = jnp.maximum(peak_surv, start + lsurv[0])
         m_dur = jnp.maximum(peak_dur, start + ldur[0])
         cont = win[:-1]
         sum_surv = jnp.exp(start + lsurv[0] - m_surv) + jnp.sum(jnp.exp(cont + lsurv[1:] - m_surv), axis=0)
         sum_dur = jnp.exp(start + ldur[0] - m_dur) + jnp.sum(jnp.exp(cont + ldur[1:] - m_dur), axis=0)
-        running = e + m_surv + jnp.log(sum_surv)  # (K,) log P(state j at t, x_1..t) - L_{t-1}
-        log_c = logsumexp(running)
+        running = e + m_surv + jnp.log(sum_surv)  # (K, N) log P(state j at t, x_1..t) - L_{t-1}
+        log_c = logsumexp(running, axis=0)
         end = e - log_c + m_dur + jnp.log(sum_dur)
         filt = jnp.exp(running - log_c)
         valid = t < length
-        win = jnp.where(valid, _floor(jnp.concatenate([start[None], cont], axis=0) + (e - log_c)[None]), win)
+        new = _floor(jnp.concatenate([start[None], cont], axis=0) + (e - log_c)[None])
+        win = jnp.where(valid, new, win)
         end_c = jnp.where(valid, end, end_prev)
         return (win, end_c) + peaks(win), (start, end, jnp.where(valid, log_c, 0.0), filt)
 
     dtype = log_em.dtype
-    win0 = jnp.full((d_max, k), NEG, dtype)
-    carry0 = (win0, jnp.full((k,), NEG, dtype)) + peaks(win0)
+    win0 = jnp.full((d_max, k, n), NEG, dtype)
+    carry0 = (win0, jnp.full((k, n), NEG, dtype)) + peaks(win0)
     _, (start, end, log_c, filt) = lax.scan(step, carry0, (jnp.arange(t_max, dtype=jnp.int32), log_em))
     # Padding rows repeat the last valid filtered row so that argmax over them stays meaningful.
     last = jnp.clip(length - 1, 0, t_max - 1)
-    filt = jnp.where((jnp.arange(t_max, dtype=jnp.int32) < length)[:, None], filt, filt[last][None])
-    return ForwardOut(start, end, log_c, filt)
+    pad = jnp.arange(t_max, dtype=jnp.int32)[:, None] >= length  # (T, N)
+    filt = jnp.where(pad[:, None], jnp.take_along_axis(filt, last[None, None], axis=0), filt)
+    return start, end, log_c, filt
 
 
 def _backward_scan(log_trans, log_dur, log_surv, log_em, length, fwd):

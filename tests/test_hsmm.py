@@ -253,6 +253,24 @@ def test_forward_matches_the_window_recursion(seed, k, t_len, d_max, length, sca
     np.testing.assert_allclose(np.sum(ref[2]), np.sum(np.asarray(_forward(*args, length).log_c)), rtol=1e-10)
 
 
+def test_forward_many_is_the_vmapped_forward():
+    """N sequences of one model in one scan (sequences innermost) against the NumPy recursion per
+    sequence and against jax.vmap(forward), lengths mixed (padding) and None (all T)."""
+    li, lt, ld, _ = hsmm_case(7, 4, 30, 9, 3.0)
+    le = np.random.default_rng(8).normal(size=(5, 30, 4)) * 4.0
+    lengths = np.array([30, 17, 1, 29, 9])
+    many = jax.jit(khsmm.forward_many)(li, lt, ld, le, lengths)
+    one = jax.vmap(_forward, in_axes=(None, None, None, 0, 0))(li, lt, ld, le, lengths)
+    for name, a, b in zip(many._fields, many, one):
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12, err_msg=name)
+    for i, n in enumerate(lengths):
+        for name, got, want in zip(many._fields, many, np_forward(li, lt, ld, le[i], n)):
+            np.testing.assert_allclose(got[i], want, rtol=1e-9, atol=1e-9, err_msg=name)
+    full = khsmm.forward_many(li, lt, ld, le)
+    np.testing.assert_allclose(full.log_c, jax.vmap(_forward, in_axes=(None, None, None, 0))(li, lt, ld, le).log_c)
+
+
 def test_backward_is_consistent():
     """exp(F_t + B_t) is the posterior that a segment ends at t; summed it is E[#segments] - 1."""
     args, ref = padded_case(7, 3, 6, 3)

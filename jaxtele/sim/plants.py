@@ -138,12 +138,12 @@ class Plant(NamedTuple):
     state: Any
     observe: Callable
     step: Callable
+    parts: Any = None
+    step_pose: Callable | None = None
     joints: Callable | None = None
     ik: Callable | None = None
     bodies: Callable | None = None
     step_joints: Callable | None = None
-    step_pose: Callable | None = None
-    parts: Any = None
 
 
 def kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
@@ -195,6 +195,17 @@ def _joint_parts(task: Task, sample: TaskSample, control, mjx_model, robot, data
     return dict(joints=lambda d: d.qpos, ik=ik, bodies=bodies)
 
 
+def _start(task: Task, sample: TaskSample, mjx_model, robot):
+    """(home data, the starting qpos (nq,)): the home pose, or the IK of ``sample.ee_start`` /
+    ``sample.ee_quat`` from it when the task asks for it (``Task.start_ik_iters``)."""
+    d = robots.home_data(mjx_model, robot)
+    if not task.start_ik_iters:
+        return d, d.qpos
+    ddt = d.qpos.dtype
+    targets, quats = sample.ee_start.astype(ddt), sample.ee_quat.astype(ddt)
+    return d, ctl.solve_ik(mjx_model, d.qpos, robot.arms, targets, quats, n_iter=task.start_ik_iters)
+
+
 def _clip_joints(robot, q):
     for arm in robot.arms:
         idx = np.asarray(arm.qpos_idx)
@@ -209,18 +220,8 @@ def joint_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Pla
     (or the IK of ``sample.ee_start`` as the MJX plant does)."""
     mjx = robots.mjx_module()
     _, mjx_model, robot = robots.load_scene(task.scene)
-    d = robots.home_data(mjx_model, robot)
-    ddt = d.qpos.dtype
-    q = d.qpos
-    if task.start_ik_iters:
-        q = ctl.solve_ik(
-            mjx_model,
-            q,
-            robot.arms,
-            sample.ee_start.astype(ddt),
-            sample.ee_quat.astype(ddt),
-            n_iter=task.start_ik_iters,
-        )
+    d, q = _start(task, sample, mjx_model, robot)
+    ddt = q.dtype
     if mjx_model.nmocap:
         d = d.replace(mocap_pos=sample.mocap_pos.astype(ddt), mocap_quat=sample.mocap_quat.astype(ddt))
     d = mjx.kinematics(mjx_model, d.replace(qpos=q))
@@ -256,18 +257,8 @@ def _mjx_robot(task: Task, sample: TaskSample, control, scene: str) -> Plant:
     mjx = robots.mjx_module()
     _, mjx_model, robot = robots.load_scene(scene)
     rot_weight = task.rot_weight if control.rot_weight is None else control.rot_weight
-    d = robots.home_data(mjx_model, robot)
-    q = d.qpos
+    d, q = _start(task, sample, mjx_model, robot)
     ddt = q.dtype
-    if task.start_ik_iters:
-        q = ctl.solve_ik(
-            mjx_model,
-            q,
-            robot.arms,
-            sample.ee_start.astype(ddt),
-            sample.ee_quat.astype(ddt),
-            n_iter=task.start_ik_iters,
-        )
     ctrl = d.ctrl
     for arm in robot.arms:
         ctrl = ctrl.at[np.asarray(arm.actuator_idx)].set(q[np.asarray(arm.qpos_idx)])

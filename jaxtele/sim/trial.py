@@ -183,18 +183,9 @@ def _one(loop: Loop, values: dict, key, sample, soft: Soft | None, path_weight: 
     return (m, rec, sample) if with_records else m
 
 
-def evaluate_traced(
-    loop: Loop,
-    values: dict,
-    keys,
-    soft: Soft | None = None,
-    *,
-    path_weight: float = 0.0,
-    with_records: bool = False,
-    samples=None,
-):
-    """``evaluate`` without jit or checks, for use inside a caller's jit / grad: values are the
-    full (E,) arrays of every name of ``loop.base`` (``full_values``)."""
+def evaluate_traced(loop, values, keys, soft=None, *, path_weight=0.0, with_records=False, samples=None):
+    """``evaluate`` (the same arguments) without jit or checks, for use inside a caller's jit /
+    grad: values are the full (E,) arrays of every name of ``loop.base`` (``full_values``)."""
     if samples is None:
         samples = sample_scenes(loop.task, keys)
     return jax.vmap(lambda v, k, s: _one(loop, v, k, s, soft, path_weight, with_records))(values, keys, samples)
@@ -439,10 +430,10 @@ def run_trials(
     batch_size = n_trials if batch_size is None else V.positive_int("batch_size", batch_size)
     check_physics_timestep(task, physics, control)
     loop = Loop(
-        task=task,
-        physics=physics,
-        n_steps=n_steps,
-        control=control,
+        task,
+        physics,
+        n_steps,
+        control,
         make_predictor=FromSample(predictor_fn),
         make_arbiter=Given(arbiter),
         make_assistant=Given(assistant),
