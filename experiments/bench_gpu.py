@@ -735,9 +735,7 @@ def pointing_cfg():
     Works with the config as a plain dict or as a ``Config`` with ``replace``."""
     from jaxtele.engine import config
 
-    # by its file: on a card the checkout is not installed, so the package's configs/ mapping
-    # (jaxtele.configs) is absent there
-    cfg = config.load(str(Path(__file__).resolve().parent.parent / "configs" / "pointing.toml"))
+    cfg = config.load("pointing")
     if STATE["tiny"]:
         tiny = {"demos.n_demos": 10, "model.n_iter": 30, "n_steps": 50}
         if hasattr(cfg, "replace"):

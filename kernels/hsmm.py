@@ -110,9 +110,7 @@ def forward(log_init, log_trans, log_dur, log_emission, length=None) -> ForwardO
     log_init, log_trans, log_dur, log_surv, log_em, length = _prepare(
         log_init, log_trans, log_dur, log_emission, length
     )
-    return ForwardOut(
-        *(x[..., 0] for x in _forward_scan(log_init, log_trans, log_dur, log_surv, log_em[..., None], length[None]))
-    )
+    return ForwardOut(*_forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length))
 
 
 def forward_many(log_init, log_trans, log_dur, log_emissions, lengths=None) -> ForwardOut:
@@ -132,8 +130,9 @@ def forward_many(log_init, log_trans, log_dur, log_emissions, lengths=None) -> F
 
 
 def _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length):
-    """The forward recursion over log_em (T, K, N), length (N,): (start (T, K, N), end (T, K, N),
-    log_c (T, N), filtered (T, K, N)), the sequences innermost (``forward_many``).
+    """The forward recursion over log_em (T, K, *batch), length (*batch): (start (T, K, *batch),
+    end (T, K, *batch), log_c (T, *batch), filtered (T, K, *batch)); batch () for one sequence
+    (``forward``), (N,) for N sequences innermost (``forward_many``).
 
     Each step reads the carried window twice and writes it once: both sums over the durations
     (running, end) come from the previous window W_{t-1} before it is shifted, with the emission
@@ -143,9 +142,10 @@ def _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length):
     pass over the shifted window, and agree with logsumexp to rounding (the maxima carry no
     gradient: each sum is invariant to its reference).
     """
-    t_max, k, n = log_em.shape
+    t_max, k, *batch = log_em.shape
     d_max = log_dur.shape[1]
-    ldur, lsurv = log_dur.T[..., None], log_surv.T[..., None]  # (Dmax, K, 1)
+    ex = lambda a: a.reshape(a.shape + (1,) * len(batch))  # a model array against the batch axes
+    ldur, lsurv = ex(log_dur.T), ex(log_surv.T)  # (Dmax, K, 1...)
 
     def peaks(win):
         # the maxima over durations of the terms the next step sums: row d of the window has
@@ -156,7 +156,7 @@ def _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length):
     def step(carry, inp):
         win, end_prev, peak_surv, peak_dur = carry
         t, e = inp
-        start = jnp.where(t == 0, log_init[:, None], logsumexp(end_prev[:, None] + log_trans[..., None], axis=0))
+        start = jnp.where(t == 0, ex(log_init), logsumexp(end_prev[:, None] + ex(log_trans), axis=0))
         m_surv = jnp.maximum(peak_surv, start + lsurv[0])
         m_dur = jnp.maximum(peak_dur, start + ldur[0])
         cont = win[:-1]
@@ -173,13 +173,13 @@ def _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length):
         return (win, end_c) + peaks(win), (start, end, jnp.where(valid, log_c, 0.0), filt)
 
     dtype = log_em.dtype
-    win0 = jnp.full((d_max, k, n), NEG, dtype)
-    carry0 = (win0, jnp.full((k, n), NEG, dtype)) + peaks(win0)
+    win0 = jnp.full((d_max, k, *batch), NEG, dtype)
+    carry0 = (win0, jnp.full((k, *batch), NEG, dtype)) + peaks(win0)
     _, (start, end, log_c, filt) = lax.scan(step, carry0, (jnp.arange(t_max, dtype=jnp.int32), log_em))
     # Padding rows repeat the last valid filtered row so that argmax over them stays meaningful.
     last = jnp.clip(length - 1, 0, t_max - 1)
-    pad = jnp.arange(t_max, dtype=jnp.int32)[:, None] >= length  # (T, N)
-    filt = jnp.where(pad[:, None], jnp.take_along_axis(filt, last[None, None], axis=0), filt)
+    pad = ex(jnp.arange(t_max, dtype=jnp.int32)) >= length  # (T, *batch)
+    filt = jnp.where(pad[:, None], jnp.take_along_axis(filt, last.reshape((1, 1, *batch)), axis=0), filt)
     return start, end, log_c, filt
 
 
