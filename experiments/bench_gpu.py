@@ -567,9 +567,6 @@ def bench_hsmm():
             "flops": flops,
             "floor_s": fl,
             "floor_terms": terms,
-            # the carried (Dmax, K) window in device memory: read twice and written once per step
-            # by the forward pass (its step's docstring), left out of the floor's bytes above
-            "window_bytes": 4.0 * steps * 3 * dmax * k,
         },
     )
     out = measure(s, "forward", fwd, li, lt, ld, le, repeats=3)

@@ -119,7 +119,8 @@ def forward_many(log_init, log_trans, log_dur, log_emissions, lengths=None) -> F
 
     Equal to ``jax.vmap(forward)``, but the sequences are the innermost axis of every array the
     scan carries ((Dmax, K, N) window): the sums over durations then read memory in runs along N,
-    where a vmap makes N the outermost axis and each sum reads runs of K (6) values.
+    where a vmap makes N the outermost axis and each sum reduces the middle axis of an (N, Dmax,
+    K) array in runs of K values.
     """
     n, t_max, _ = log_emissions.shape
     lengths = jnp.full((n,), t_max, jnp.int32) if lengths is None else jnp.asarray(lengths, jnp.int32)
@@ -132,49 +133,29 @@ def forward_many(log_init, log_trans, log_dur, log_emissions, lengths=None) -> F
 def _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length):
     """The forward recursion over log_em (T, K, *batch), length (*batch): (start (T, K, *batch),
     end (T, K, *batch), log_c (T, *batch), filtered (T, K, *batch)); batch () for one sequence
-    (``forward``), (N,) for N sequences innermost (``forward_many``).
-
-    Each step reads the carried window twice and writes it once: both sums over the durations
-    (running, end) come from the previous window W_{t-1} before it is shifted, with the emission
-    e_t[j] outside the sum (it is the same for every duration of j), and each sum is taken
-    relative to its exact maximum over the durations, carried from the step that wrote the window
-    (computed beside that write). So the sums need no pass of their own for the maximum and no
-    pass over the shifted window, and agree with logsumexp to rounding (the maxima carry no
-    gradient: each sum is invariant to its reference).
-    """
+    (``forward``), (N,) for N sequences innermost (``forward_many``)."""
     t_max, k, *batch = log_em.shape
     d_max = log_dur.shape[1]
     ex = lambda a: a.reshape(a.shape + (1,) * len(batch))  # a model array against the batch axes
     ldur, lsurv = ex(log_dur.T), ex(log_surv.T)  # (Dmax, K, 1...)
 
-    def peaks(win):
-        # the maxima over durations of the terms the next step sums: row d of the window has
-        # duration d + 2 then (its last row, duration Dmax, ends the segment and drops out)
-        top = lambda x: lax.stop_gradient(jnp.max(x, axis=0, initial=-jnp.inf))
-        return top(win[:-1] + lsurv[1:]), top(win[:-1] + ldur[1:])
-
     def step(carry, inp):
-        win, end_prev, peak_surv, peak_dur = carry
+        win, end_prev = carry
         t, e = inp
         start = jnp.where(t == 0, ex(log_init), logsumexp(end_prev[:, None] + ex(log_trans), axis=0))
-        m_surv = jnp.maximum(peak_surv, start + lsurv[0])
-        m_dur = jnp.maximum(peak_dur, start + ldur[0])
-        cont = win[:-1]
-        sum_surv = jnp.exp(start + lsurv[0] - m_surv) + jnp.sum(jnp.exp(cont + lsurv[1:] - m_surv), axis=0)
-        sum_dur = jnp.exp(start + ldur[0] - m_dur) + jnp.sum(jnp.exp(cont + ldur[1:] - m_dur), axis=0)
-        running = e + m_surv + jnp.log(sum_surv)  # (K, N) log P(state j at t, x_1..t) - L_{t-1}
+        new = jnp.concatenate([start[None], win[:-1]], axis=0) + e[None]
+        running = logsumexp(new + lsurv, axis=0)  # (K, ...) log P(state j at t, x_1..t) - L_{t-1}
         log_c = logsumexp(running, axis=0)
-        end = e - log_c + m_dur + jnp.log(sum_dur)
+        new = _floor(new - log_c)
+        end = logsumexp(new + ldur, axis=0)
         filt = jnp.exp(running - log_c)
         valid = t < length
-        new = _floor(jnp.concatenate([start[None], cont], axis=0) + (e - log_c)[None])
         win = jnp.where(valid, new, win)
         end_c = jnp.where(valid, end, end_prev)
-        return (win, end_c) + peaks(win), (start, end, jnp.where(valid, log_c, 0.0), filt)
+        return (win, end_c), (start, end, jnp.where(valid, log_c, 0.0), filt)
 
     dtype = log_em.dtype
-    win0 = jnp.full((d_max, k, *batch), NEG, dtype)
-    carry0 = (win0, jnp.full((k, *batch), NEG, dtype)) + peaks(win0)
+    carry0 = (jnp.full((d_max, k, *batch), NEG, dtype), jnp.full((k, *batch), NEG, dtype))
     _, (start, end, log_c, filt) = lax.scan(step, carry0, (jnp.arange(t_max, dtype=jnp.int32), log_em))
     # Padding rows repeat the last valid filtered row so that argmax over them stays meaningful.
     last = jnp.clip(length - 1, 0, t_max - 1)
