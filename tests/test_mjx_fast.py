@@ -126,3 +126,22 @@ def test_closed_loop_pointing_trials_are_the_same_on_mjx_fast():
     np.testing.assert_allclose(ee_fast, ee_ref, atol=1e-6)
     for k in ("path_length", "completion_time", "success"):
         np.testing.assert_allclose(m_fast[k], m_ref[k], atol=1e-6, err_msg=k)
+
+
+@pytest.mark.parametrize("physics", ["mjx", "mjx_fast"])
+def test_the_mjx_plants_start_at_the_ik_of_the_sample(physics):
+    """Peg-in-hole asks for a start by IK (``Task.start_ik_iters``): both MJX plants start with the
+    end effectors at the sample's start positions and at rest, with the actuators holding there."""
+    task = tasks.peg_in_hole()
+    assert task.start_ik_iters > 0
+    sample = task.sample(jax.random.PRNGKey(0))
+    plant = trial.PLANTS[physics](task, sample, trial.ControlParams(), np.float64)
+    ee, _ = plant.observe(plant.state)
+    np.testing.assert_allclose(ee, sample.ee_start, atol=2e-3)
+    home = np.asarray(robots.load_scene(task.scene)[2].home_qpos)
+    assert np.abs(np.asarray(plant.state.qpos) - home).max() > 1e-3  # the IK moved the arms
+    np.testing.assert_array_equal(np.asarray(plant.state.qvel), 0.0)
+    for arm in robots.load_scene(task.scene)[2].arms:
+        np.testing.assert_allclose(
+            np.asarray(plant.state.ctrl)[list(arm.actuator_idx)], np.asarray(plant.state.qpos)[list(arm.qpos_idx)]
+        )
