@@ -145,3 +145,26 @@ def test_the_mjx_plants_start_at_the_ik_of_the_sample(physics):
         np.testing.assert_allclose(
             np.asarray(plant.state.ctrl)[list(arm.actuator_idx)], np.asarray(plant.state.qpos)[list(arm.qpos_idx)]
         )
+
+
+@pytest.mark.parametrize("n_substeps", [10, 5])
+def test_one_mjx_fast_period_is_n_substeps_mujoco_steps_of_the_scene(n_substeps):
+    """One control period of the "mjx_fast" plant (float64 MJX) against MuJoCo's C library stepping
+    the unreduced pointing scene n_substeps times at dt / n_substeps under the actuator targets
+    the plant's IK and rate limits set."""
+    task = tasks.pointing()
+    sample = task.sample(jax.random.PRNGKey(1))
+    control = trial.ControlParams(n_substeps=n_substeps)
+    plant = trial.PLANTS["mjx_fast"](task, sample, control, np.float64)
+    ee, _ = plant.observe(plant.state)
+    after = plant.step(plant.state, np.asarray(ee) + np.array([0.08, -0.05, 0.06]))
+    m = robots.load_mj_model("pointing")
+    m.opt.timestep = control.dt / n_substeps
+    d = mujoco.MjData(m)
+    d.qpos[:] = np.asarray(plant.state.qpos)
+    d.ctrl[:] = np.asarray(after.ctrl)
+    for _ in range(n_substeps):
+        mujoco.mj_step(m, d)
+    assert np.abs(d.qpos - np.asarray(plant.state.qpos)).max() > 1e-3  # the period moves the arm
+    np.testing.assert_allclose(np.asarray(after.qpos), d.qpos, atol=1e-8)
+    np.testing.assert_allclose(np.asarray(after.qvel), d.qvel, atol=1e-6)
