@@ -31,11 +31,14 @@ hsmm: the explicit-duration HSMM forward pass (``jaxtele.kernels.hsmm.forward`` 
     (``jaxtele.core.hsmm.fit``, 15 x 200 x 6, K=6, Dmax=60) with 1,000 restarts vmapped vs 1 restart.
 riccati: ``jaxtele.core.lqr.riccati`` (n=6, m=3, horizon 100) vmapped over batches of problems, and
     the measured floor of a scan carrying P and writing K and P per step (``scan_floor``).
-mjx: the pointing scene at the shipped MJX settings and faster ones (MJX_SETTINGS): bare physics
-    at 65,536 worlds (the ceiling, and the joint trajectories against the shipped settings'), then
-    closed-loop pointing trials (15 s, the paper-001 loop through ``jaxtele.engine.pipeline``) at 65,536
-    trials for the shipped settings and the fastest setting that tracks them, on the same trials:
-    wall time, compile time, trials per minute, the metrics with their 95 % intervals.
+mjx: the pointing loop on the plants of MJX_SETTINGS (the shipped "mjx" plant; "mjx_fast", the
+    scene's dynamics-only model, at 10 / 6 / 5 / 4 substeps): bare physics of each model at 65,536
+    worlds (the ceiling, and the joint trajectories against the shipped model's), then closed-loop
+    pointing trials (15 s, the paper-001 loop through ``jaxtele.engine.pipeline``) at 65,536 trials
+    for the shipped settings and those named by --mjx-loop (a "+autotune0" suffix: compiled with
+    XLA's autotuning off), on the same trials: wall time, lowering and compile time, trials per
+    minute, the metrics with their 95 % intervals and the paired differences; then the same loop
+    on the kinematic plant and the shipped plant's control period by parts, as time allows.
 sweep: 100 points (arbiter.alpha_min) x 1,024 trials, kinematic (and MJX with --sweep-physics),
     trial evaluations/s.
 """
