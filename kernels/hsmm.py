@@ -51,7 +51,7 @@ import jax.numpy as jnp
 from jax import lax
 from jax.nn import logsumexp
 
-__all__ = ["NEG", "HSMMStats", "ForwardOut", "log_survival", "forward", "backward", "e_step", "viterbi"]
+__all__ = ["NEG", "HSMMStats", "ForwardOut", "log_survival", "forward", "forward_many", "backward", "e_step", "viterbi"]
 
 # A finite stand-in for log(0): -inf would turn the gradients of logsumexp over all-impossible
 # entries into NaN; -1e30 is exp-underflowed in float32 and float64 and never overflows here
@@ -105,21 +105,47 @@ def forward(log_init, log_trans, log_dur, log_emission, length=None) -> ForwardO
 
     log_init: (K,), log_trans: (K, K), log_dur: (K, Dmax), log_emission: (T, K), length: ().
     Returns ForwardOut; loglik = sum(log_c). Rows t >= length hold the last valid values.
+    Many sequences at once: ``forward_many`` (the same recursion, batch innermost).
     """
     log_init, log_trans, log_dur, log_surv, log_em, length = _prepare(
         log_init, log_trans, log_dur, log_emission, length
     )
-    t_max, k = log_em.shape
+    return ForwardOut(*_forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length))
+
+
+def forward_many(log_init, log_trans, log_dur, log_emissions, lengths=None) -> ForwardOut:
+    """``forward`` of N sequences of one model in one scan: log_emissions (N, T, K), lengths (N,)
+    or None (all T). Returns ForwardOut with a leading axis N (log_c (N, T)).
+
+    Equal to ``jax.vmap(forward)``, but the sequences are the innermost axis of every array the
+    scan carries ((Dmax, K, N) window): the sums over durations then read memory in runs along N,
+    where a vmap makes N the outermost axis and each sum reduces the middle axis of an (N, Dmax,
+    K) array in runs of K values.
+    """
+    n, t_max, _ = log_emissions.shape
+    lengths = jnp.full((n,), t_max, jnp.int32) if lengths is None else jnp.asarray(lengths, jnp.int32)
+    log_init, log_trans, log_dur, log_surv, log_em, _ = _prepare(log_init, log_trans, log_dur, log_emissions[0], None)
+    log_em = _floor(jnp.moveaxis(log_emissions, 0, -1))  # (T, K, N)
+    out = _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, lengths)
+    return ForwardOut(*(jnp.moveaxis(x, -1, 0) for x in out))
+
+
+def _forward_scan(log_init, log_trans, log_dur, log_surv, log_em, length):
+    """The forward recursion over log_em (T, K, *batch), length (*batch): (start (T, K, *batch),
+    end (T, K, *batch), log_c (T, *batch), filtered (T, K, *batch)); batch () for one sequence
+    (``forward``), (N,) for N sequences innermost (``forward_many``)."""
+    t_max, k, *batch = log_em.shape
     d_max = log_dur.shape[1]
-    ldur, lsurv = log_dur.T, log_surv.T  # (Dmax, K)
+    ex = lambda a: a.reshape(a.shape + (1,) * len(batch))  # a model array against the batch axes
+    ldur, lsurv = ex(log_dur.T), ex(log_surv.T)  # (Dmax, K, 1...)
 
     def step(carry, inp):
         win, end_prev = carry
         t, e = inp
-        start = jnp.where(t == 0, log_init, logsumexp(end_prev[:, None] + log_trans, axis=0))
+        start = jnp.where(t == 0, ex(log_init), logsumexp(end_prev[:, None] + ex(log_trans), axis=0))
         new = jnp.concatenate([start[None], win[:-1]], axis=0) + e[None]
-        running = logsumexp(new + lsurv, axis=0)  # (K,) log P(state j at t, x_1..t) - L_{t-1}
-        log_c = logsumexp(running)
+        running = logsumexp(new + lsurv, axis=0)  # (K, ...) log P(state j at t, x_1..t) - L_{t-1}
+        log_c = logsumexp(running, axis=0)
         new = _floor(new - log_c)
         end = logsumexp(new + ldur, axis=0)
         filt = jnp.exp(running - log_c)
@@ -129,12 +155,13 @@ def forward(log_init, log_trans, log_dur, log_emission, length=None) -> ForwardO
         return (win, end_c), (start, end, jnp.where(valid, log_c, 0.0), filt)
 
     dtype = log_em.dtype
-    carry0 = (jnp.full((d_max, k), NEG, dtype), jnp.full((k,), NEG, dtype))
+    carry0 = (jnp.full((d_max, k, *batch), NEG, dtype), jnp.full((k, *batch), NEG, dtype))
     _, (start, end, log_c, filt) = lax.scan(step, carry0, (jnp.arange(t_max, dtype=jnp.int32), log_em))
     # Padding rows repeat the last valid filtered row so that argmax over them stays meaningful.
     last = jnp.clip(length - 1, 0, t_max - 1)
-    filt = jnp.where((jnp.arange(t_max, dtype=jnp.int32) < length)[:, None], filt, filt[last][None])
-    return ForwardOut(start, end, log_c, filt)
+    pad = ex(jnp.arange(t_max, dtype=jnp.int32)) >= length  # (T, *batch)
+    filt = jnp.where(pad[:, None], jnp.take_along_axis(filt, last.reshape((1, 1, *batch)), axis=0), filt)
+    return start, end, log_c, filt
 
 
 def _backward_scan(log_trans, log_dur, log_surv, log_em, length, fwd):

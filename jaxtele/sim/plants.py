@@ -26,6 +26,14 @@ results that depend on the robot: reachability, joint limits and speeds, orienta
 Compiling it takes tens of seconds on a CPU and it costs ``n_substeps`` physics steps per control
 step.
 
+``"mjx_fast"``: the ``"mjx"`` robot on its scene's dynamics-only model
+(``jaxtele.sim.robots.dynamics_scene``: no geoms, lights or mocap bodies, gravity compensation
+folded into gravity off, the contact and, without constraint rows, the constraint code off) at the
+timestep ``dt / n_substeps``: the same motion as ``"mjx"`` (to float rounding) at 10 substeps, for
+less work per step; fewer substeps trade accuracy for speed (``experiments/bench_gpu.py`` measures
+both on the same trials). Scenes whose motion the reduction would change (geoms that can collide,
+equality constraints) are refused, so tasks with contacts keep ``"mjx"``.
+
 ``"kinematic"``: no MJX. Every end effector follows its target through a first-order lag,
 ee_{k+1} = ee_k + (1 - exp(-dt / lag_time)) (target_k - ee_k), orientations are the targets
 (``sample.ee_rot``). Cheap, compiles in seconds, differentiable end to end: for large parameter
@@ -68,6 +76,7 @@ __all__ = [
     "PHYSICS",
     "kinematic_plant",
     "mjx_plant",
+    "mjx_fast_plant",
     "joint_kinematic_plant",
     "exact_point_plant",
     "pose_kinematic_plant",
@@ -129,12 +138,12 @@ class Plant(NamedTuple):
     state: Any
     observe: Callable
     step: Callable
+    parts: Any = None
+    step_pose: Callable | None = None
     joints: Callable | None = None
     ik: Callable | None = None
     bodies: Callable | None = None
     step_joints: Callable | None = None
-    step_pose: Callable | None = None
-    parts: Any = None
 
 
 def kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
@@ -186,6 +195,17 @@ def _joint_parts(task: Task, sample: TaskSample, control, mjx_model, robot, data
     return dict(joints=lambda d: d.qpos, ik=ik, bodies=bodies)
 
 
+def _start(task: Task, sample: TaskSample, mjx_model, robot):
+    """(home data, the starting qpos (nq,)): the home pose, or the IK of ``sample.ee_start`` /
+    ``sample.ee_quat`` from it when the task asks for it (``Task.start_ik_iters``)."""
+    d = robots.home_data(mjx_model, robot)
+    if not task.start_ik_iters:
+        return d, d.qpos
+    ddt = d.qpos.dtype
+    targets, quats = sample.ee_start.astype(ddt), sample.ee_quat.astype(ddt)
+    return d, ctl.solve_ik(mjx_model, d.qpos, robot.arms, targets, quats, n_iter=task.start_ik_iters)
+
+
 def _clip_joints(robot, q):
     for arm in robot.arms:
         idx = np.asarray(arm.qpos_idx)
@@ -200,18 +220,8 @@ def joint_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Pla
     (or the IK of ``sample.ee_start`` as the MJX plant does)."""
     mjx = robots.mjx_module()
     _, mjx_model, robot = robots.load_scene(task.scene)
-    d = robots.home_data(mjx_model, robot)
-    ddt = d.qpos.dtype
-    q = d.qpos
-    if task.start_ik_iters:
-        q = ctl.solve_ik(
-            mjx_model,
-            q,
-            robot.arms,
-            sample.ee_start.astype(ddt),
-            sample.ee_quat.astype(ddt),
-            n_iter=task.start_ik_iters,
-        )
+    d, q = _start(task, sample, mjx_model, robot)
+    ddt = q.dtype
     if mjx_model.nmocap:
         d = d.replace(mocap_pos=sample.mocap_pos.astype(ddt), mocap_quat=sample.mocap_quat.astype(ddt))
     d = mjx.kinematics(mjx_model, d.replace(qpos=q))
@@ -234,21 +244,21 @@ def joint_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Pla
 
 def mjx_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
     """The MJX robot of the task's scene under IK control (see the module docstring)."""
+    return _mjx_robot(task, sample, control, task.scene)
+
+
+def mjx_fast_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+    """The MJX robot on the dynamics-only model of the task's scene at the timestep control.dt /
+    control.n_substeps (``jaxtele.sim.robots.dynamics_scene``; see the module docstring)."""
+    return _mjx_robot(task, sample, control, robots.dynamics_scene(task.scene, control.dt / control.n_substeps))
+
+
+def _mjx_robot(task: Task, sample: TaskSample, control, scene: str) -> Plant:
     mjx = robots.mjx_module()
-    _, mjx_model, robot = robots.load_scene(task.scene)
+    _, mjx_model, robot = robots.load_scene(scene)
     rot_weight = task.rot_weight if control.rot_weight is None else control.rot_weight
-    d = robots.home_data(mjx_model, robot)
-    q = d.qpos
+    d, q = _start(task, sample, mjx_model, robot)
     ddt = q.dtype
-    if task.start_ik_iters:
-        q = ctl.solve_ik(
-            mjx_model,
-            q,
-            robot.arms,
-            sample.ee_start.astype(ddt),
-            sample.ee_quat.astype(ddt),
-            n_iter=task.start_ik_iters,
-        )
     ctrl = d.ctrl
     for arm in robot.arms:
         ctrl = ctrl.at[np.asarray(arm.actuator_idx)].set(q[np.asarray(arm.qpos_idx)])
@@ -347,6 +357,7 @@ def pose_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plan
 
 PLANTS = {
     "mjx": mjx_plant,
+    "mjx_fast": mjx_fast_plant,
     "kinematic": kinematic_plant,
     "point.exact": exact_point_plant,
     "pose.kinematic": pose_kinematic_plant,
@@ -364,7 +375,11 @@ def check_physics(physics) -> str:
 
 
 def check_physics_timestep(task: Task, physics: str, control) -> None:
-    """MJX: the control period must be n_substeps times the scene's timestep."""
+    """MJX: the control period must be n_substeps times the scene's timestep ("mjx_fast" sets its
+    timestep from them; its scene must reduce: ``jaxtele.sim.robots.dynamics_scene``)."""
+    if physics == "mjx_fast":
+        # outside any jit trace: a scene that does not reduce is refused here, with its reason
+        robots.dynamics_scene(task.scene, control.dt / control.n_substeps)
     if physics != "mjx":
         return
     mj_model = robots.load_scene(task.scene)[0]  # loaded (and cached) here, outside any jit trace
