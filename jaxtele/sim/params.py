@@ -28,7 +28,7 @@ __all__ = [
     "HandrailParams",
 ]
 
-PHYSICS = ("mjx", "kinematic")
+PHYSICS = ("mjx", "mjx_fast", "kinematic")
 """The physics a config or the CLI names: the position loop's plants (``jaxtele.sim.plants.PHYSICS``,
 the names of its table, which a test holds equal to these)."""
 
