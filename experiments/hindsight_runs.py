@@ -24,16 +24,16 @@ import sys
 import time
 from pathlib import Path
 
-import realistic_operators as H
+import realistic_operators
 from jaxtele import recipes
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 
 METRICS = ("success", "completion_time", "path_length", "mean_alpha")
 
 
 def reach_config(physics="kinematic", **over):
     """configs/reach.toml with the realistic VR-headset operator (kinematic physics by default)."""
-    return C.load("reach").replace(physics=physics, **H.operator_overrides("reach"), **over)
+    return config.load("reach").replace(physics=physics, **realistic_operators.operator_overrides("reach"), **over)
 
 
 def configs(experiment: str, alphas=None):
@@ -41,9 +41,9 @@ def configs(experiment: str, alphas=None):
         return reach_config().replace(name="reach_hindsight")
     if experiment == "peg":
         over = {} if alphas is None else {"arbiter.alphas": [float(a) for a in alphas]}
-        return H.peg_config(**over).replace(name="peg_in_hole_hindsight")
+        return realistic_operators.peg_config(**over).replace(name="peg_in_hole_hindsight")
     if experiment == "pointing":
-        return H.pointing_config().replace(name="pointing_hindsight")
+        return realistic_operators.pointing_config().replace(name="pointing_hindsight")
     raise ValueError(f"experiment: expected reach, peg or pointing, got {experiment!r}")
 
 

@@ -32,6 +32,15 @@ Arbiters follow the optax pattern: ``Arbiter(init, update)`` with
 ``update(state, belief, operator_cmd (C,), assist_cmds (G, C), position=None) -> (state, command (C,), alpha ())``
 where ``belief`` has ``probs (G,)`` and ``confidence ()`` (``jaxtele.methods.predictors.Belief``).
 
+Joint-space blending (paper 001 eq 12, ``jaxtele.sim.position_loop.joint_blend_step``) hands an
+arbiter joint commands: A_tel as ``operator_cmd`` and A_assist as every row of ``assist_cmds``, so
+a blend rule acts on joints unchanged. An arbiter whose assistance is Cartesian (hindsight
+optimisation's velocity toward the goals) says so by its ``in_joints``: the loop gives it the step's
+``JointKinematics`` and runs ``in_joints(kin)``, an arbiter of the same state that reads the
+operator's end-effector position FK(A_tel) and sends its Cartesian command as IK seeded at A_tel
+(``cartesian_in_joints``; ``joint_arbiter`` picks). ``choose`` carries the choice through, so
+joint-blend and Cartesian arbiters are groups of one compiled loop.
+
 Every constructor validates its concrete parameters (assistance levels, thresholds and alpha_min
 in [0, 1], finite sigmoid parameters, gate_distance >= 0 or None, sharpness > 0, method 0, 1 or
 2) and raises ``ValueError`` naming the parameter; traced parameters (sweeps, tuning) pass
@@ -47,12 +56,15 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core.numerics import safe_norm
 
 __all__ = [
     "Arbiter",
     "ArbiterState",
+    "JointKinematics",
+    "cartesian_in_joints",
+    "joint_arbiter",
     "blend",
     "select_assist",
     "switch",
@@ -74,8 +86,45 @@ class ArbiterState(NamedTuple):
 
 
 class Arbiter(NamedTuple):
+    """init, update: the module docstring's. in_joints: None for a rule that blends whatever
+    commands it is given (in joint blending, the joint commands), or in_joints(kin:
+    ``JointKinematics``) -> Arbiter, the arbiter as it acts within a joint blend (same state; its
+    update takes A_tel (nq,) and returns a joint command (nq,))."""
+
     init: Callable
     update: Callable
+    in_joints: Callable | None = None
+
+
+class JointKinematics(NamedTuple):
+    """One step's kinematics of a joint blend, for a Cartesian arbiter: fk(q (nq,)) -> (3,) the
+    active arm's end-effector position; ik(q_seed (nq,), x (3,)) -> (nq,) joints that put it at x,
+    from the seed (the other arms kept where the seed has them); targets (G, 3) the goals'
+    Cartesian assistive targets."""
+
+    fk: Callable
+    ik: Callable
+    targets: jax.Array
+
+
+def cartesian_in_joints(arbiter: Arbiter, kin: JointKinematics) -> Arbiter:
+    """A Cartesian arbiter inside a joint blend: its operator command is FK(A_tel), the end effector
+    where the operator's joint command puts the arm, its assistive commands ``kin.targets``, and its
+    Cartesian command x goes to the robot as IK(x) seeded at A_tel, so A_tel itself where x =
+    FK(A_tel) (no assistance). update(state, belief, q_tel (nq,), assist_rows (ignored: the joint
+    rows of the blend rules), position (3,)) -> (state, q_cmd (nq,), alpha ())."""
+
+    def update(state, belief, q_tel, assist_rows, position=None):
+        state, x_cmd, alpha = arbiter.update(state, belief, kin.fk(q_tel), kin.targets, position=position)
+        return state, kin.ik(q_tel, x_cmd), alpha
+
+    return Arbiter(arbiter.init, update)
+
+
+def joint_arbiter(arbiter: Arbiter, kin: JointKinematics) -> Arbiter:
+    """The arbiter as it acts within a joint blend: ``arbiter.in_joints(kin)`` where it has one,
+    else the arbiter itself (a blend of the joint commands)."""
+    return arbiter if arbiter.in_joints is None else arbiter.in_joints(kin)
 
 
 def blend(operator_cmd, assist_cmd, alpha):
@@ -109,13 +158,17 @@ def switch(x, threshold, smooth=False, sharpness=50.0):
 
 def _check_common(gate_distance, sharpness) -> None:
     if gate_distance is not None:
-        V.number("gate_distance", gate_distance, 0.0)
-    V.number("sharpness", sharpness, 0.0, open_low=True)
+        _validate.number("gate_distance", gate_distance, 0.0)
+    _validate.number("sharpness", sharpness, 0.0, open_low=True)
 
 
 def _check_shapes(belief, operator_cmd, assist_cmds) -> None:
     """Static shape checks of an update (run at trace time, so free inside a compiled loop)."""
-    probs, op, assist = V.shape_of(belief.probs), V.shape_of(operator_cmd), V.shape_of(assist_cmds)
+    probs, op, assist = (
+        _validate.shape_of(belief.probs),
+        _validate.shape_of(operator_cmd),
+        _validate.shape_of(assist_cmds),
+    )
     if len(assist) != 2 or assist[0] < 1:
         raise ValueError(f"assist_cmds: expected shape (G, C) with G >= 1, got {assist}")
     if probs[-1:] != assist[:1]:
@@ -151,7 +204,7 @@ def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -
 
 def fixed(alpha, *, gate_distance=None, smooth=False, sharpness=50.0) -> Arbiter:
     """Constant assistance level alpha in [0, 1] (alpha = 0: no assist; paper 000 Fig. 7 sweeps 0..0.5)."""
-    V.number("alpha", alpha, 0.0, 1.0)
+    _validate.number("alpha", alpha, 0.0, 1.0)
     return _make(lambda belief: jnp.asarray(alpha, belief.probs.dtype), gate_distance, smooth, sharpness, smooth)
 
 
@@ -161,8 +214,8 @@ def confidence_switch(alpha, threshold, *, gate_distance=None, smooth=False, sha
     conf is the normalised confidence 1 - H(probs) / log G in [0, 1] of ``Belief.confidence``;
     alpha and threshold in [0, 1].
     """
-    V.number("alpha", alpha, 0.0, 1.0)
-    V.number("threshold", threshold, 0.0, 1.0)
+    _validate.number("alpha", alpha, 0.0, 1.0)
+    _validate.number("threshold", threshold, 0.0, 1.0)
 
     def alpha_fn(belief):
         return alpha * switch(belief.confidence, threshold, smooth, sharpness)
@@ -178,9 +231,9 @@ def intent_sigmoid(a, o, alpha_min=0.0, *, gate_distance=0.6, smooth=False, shar
     The sigmoid itself is smooth; ``smooth`` softens the travel gate and the goal choice.
     a, o: finite; alpha_min in [0, 1].
     """
-    V.number("a", a)
-    V.number("o", o)
-    V.number("alpha_min", alpha_min, 0.0, 1.0)
+    _validate.number("a", a)
+    _validate.number("o", o)
+    _validate.number("alpha_min", alpha_min, 0.0, 1.0)
 
     def alpha_fn(belief):
         alpha_paper = jax.nn.sigmoid(a * (1.0 - intent(belief.probs)) - o)
@@ -192,9 +245,9 @@ def intent_sigmoid(a, o, alpha_min=0.0, *, gate_distance=0.6, smooth=False, shar
 def intent_step(i_threshold, c, alpha_min=0.0, *, gate_distance=0.6, smooth=False, sharpness=50.0) -> Arbiter:
     """Paper 001 eq 14 in our convention: alpha = 0 while I < I_threshold, else
     min(1 - c, 1 - alpha_min). i_threshold, c, alpha_min in [0, 1]."""
-    V.number("i_threshold", i_threshold, 0.0, 1.0)
-    V.number("c", c, 0.0, 1.0)
-    V.number("alpha_min", alpha_min, 0.0, 1.0)
+    _validate.number("i_threshold", i_threshold, 0.0, 1.0)
+    _validate.number("c", c, 0.0, 1.0)
+    _validate.number("alpha_min", alpha_min, 0.0, 1.0)
 
     def alpha_fn(belief):
         on = switch(intent(belief.probs), i_threshold, smooth, sharpness)
@@ -213,7 +266,7 @@ def intent_arbitration(
     that may be traced: 0 no assist (alpha = 0), 1 the sigmoid (eq 13, ``intent_sigmoid``),
     2 the step (eq 14, ``intent_step``). One compiled loop serves all three methods, so they can
     be groups of one experiment or points of one sweep."""
-    V.index("method", method, len(INTENT_METHODS), "method index")
+    _validate.index("method", method, len(INTENT_METHODS), "method index")
     sig = intent_sigmoid(a, o, alpha_min, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
     step = intent_step(i_threshold, c, alpha_min, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
     off = fixed(0.0, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
@@ -232,11 +285,13 @@ def choose(method, arbiters) -> Arbiter:
     Every arbiter runs on every update (their states side by side, a tuple) and the chosen one's
     (command, alpha) is returned, so arbiters of different kinds (different states) are groups of
     one compiled loop and points of one sweep; the gradient flows to the chosen one's parameters.
-    arbiters: a non-empty tuple of ``Arbiter``; method: an int, or a traced number."""
+    arbiters: a non-empty tuple of ``Arbiter``; method: an int, or a traced number. Within a joint
+    blend each acts as ``joint_arbiter`` makes it (the result has ``in_joints`` where one of them
+    does)."""
     arbiters = tuple(arbiters)
     if not arbiters or not all(isinstance(a, Arbiter) for a in arbiters):
         raise ValueError(f"arbiters: expected a non-empty tuple of Arbiter, got {arbiters!r}")
-    V.index("method", method, len(arbiters), "method index")
+    _validate.index("method", method, len(arbiters), "method index")
 
     def init(operator_cmd):
         return tuple(a.init(operator_cmd) for a in arbiters)
@@ -250,4 +305,6 @@ def choose(method, arbiters) -> Arbiter:
             alpha = jnp.where(m == i, outs[i][2], alpha)
         return tuple(o[0] for o in outs), command, alpha
 
-    return Arbiter(init, update)
+    if all(a.in_joints is None for a in arbiters):
+        return Arbiter(init, update)
+    return Arbiter(init, update, lambda kin: choose(method, tuple(joint_arbiter(a, kin) for a in arbiters)))

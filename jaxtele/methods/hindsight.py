@@ -46,6 +46,13 @@ command (C,), alpha ())``; the goals are the assistive targets ``assist_cmds``, 
 ``belief``), and alpha is the assistance's share of the command's motion, |a*| / (|u| + |a*|).
 Everything is differentiable in the continuous parameters (m, delta, c0, k, ...), so ``jaxtele tune``
 can tune them.
+
+Within a joint blend (paper 001's pointing, eq 12) the arbiter stays Cartesian, as the paper's
+robot executes a twist (``in_joints``, ``jaxtele.methods.arbitration.cartesian_in_joints``): the
+user's action is the velocity of the end effector that the operator's joint command A_tel puts the
+arm at, FK(A_tel); the assistance's displacement is added to that position and the robot's joint
+command is its IK seeded at A_tel (A_tel itself while the displacement is zero). Blending joint
+angles instead would need a joint-space cost-to-go, which the method does not define.
 """
 
 from __future__ import annotations
@@ -56,9 +63,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core.numerics import safe_norm
-from jaxtele.methods.arbitration import Arbiter
+from jaxtele.methods.arbitration import Arbiter, cartesian_in_joints
 from jaxtele.methods.predictors import Belief, Predictor
 
 __all__ = [
@@ -174,15 +181,15 @@ def hindsight_action(probs, y, goals, p: HindsightParams, tau, iterations: int =
 
 def _check(p: HindsightParams, tau, iterations):
     for name in ("linear_multiplier", "constant_add"):
-        V.positive_float(name, getattr(p, name), strict=False)
+        _validate.positive_float(name, getattr(p, name), strict=False)
     for name in ("delta", "robot_cost", "damping_distance"):
-        V.positive_float(name, getattr(p, name))
+        _validate.positive_float(name, getattr(p, name))
     if not 0.0 < float(p.max_prob) <= 1.0:
         raise ValueError(f"max_prob: expected a probability in (0, 1], got {p.max_prob}")
     if float(p.damping_distance) > float(p.delta):
         raise ValueError(f"damping_distance: expected at most delta ({p.delta} m), got {p.damping_distance}")
-    V.positive_float("tau", tau)
-    V.positive_int("iterations", iterations)
+    _validate.positive_float("tau", tau)
+    _validate.positive_int("iterations", iterations)
 
 
 def hindsight(tau, n_goals: int, params: HindsightParams = DEFAULT_PARAMS, *, iterations: int = 8) -> Arbiter:
@@ -190,8 +197,8 @@ def hindsight(tau, n_goals: int, params: HindsightParams = DEFAULT_PARAMS, *, it
     n_goals: G, the goals (the rows of ``assist_cmds``); params: ``HindsightParams`` (floats, or
     traced values inside a loop); iterations: the fixed-point steps of the action (1: the reference
     code's first-order action). The belief starts uniform."""
-    G = V.positive_int("n_goals", n_goals)
-    if V.is_concrete(*params, tau):
+    G = _validate.positive_int("n_goals", n_goals)
+    if _validate.is_concrete(*params, tau):
         _check(params, tau, iterations)
 
     def init(operator_cmd):
@@ -219,7 +226,8 @@ def hindsight(tau, n_goals: int, params: HindsightParams = DEFAULT_PARAMS, *, it
         new_last = command if position is None else position
         return HindsightState(log_b, operator_cmd, new_last, offset, jnp.array(True)), command, alpha
 
-    return Arbiter(init, update)
+    cartesian = Arbiter(init, update)
+    return cartesian._replace(in_joints=lambda kin: cartesian_in_joints(cartesian, kin))
 
 
 def belief(state) -> Belief:
@@ -249,7 +257,7 @@ def predictor(goals, tau, params: HindsightParams = DEFAULT_PARAMS) -> Predictor
     if goals.ndim != 2 or goals.shape[0] < 1:
         raise ValueError(f"goals: expected shape (G, D) with G >= 1, got {goals.shape}")
     G = goals.shape[0]
-    if V.is_concrete(*params, tau):
+    if _validate.is_concrete(*params, tau):
         _check(params, tau, 1)
 
     def init():

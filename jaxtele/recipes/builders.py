@@ -23,13 +23,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxtele.core import tphsmm
-from jaxtele.engine import config as C
-from jaxtele.engine import progress
-from jaxtele.engine import results as R
+from jaxtele.engine import config, pipeline, progress, results
 from jaxtele.engine.config import physics_resolved as resolve_physics
 from jaxtele.engine.progress import collect_demos, progress_to, say
 from jaxtele.methods import arbitration, assistance, goals, hindsight, ioc
 from jaxtele.sim import demos as sim_demos
+from jaxtele.sim import trial
 
 __all__ = [
     "TPHSMM_MODEL",
@@ -47,11 +46,15 @@ __all__ = [
     "intent_arbiter",
     "HINDSIGHT_ARBITER",
     "SWITCH_OR_HINDSIGHT",
+    "INTENT_OR_HINDSIGHT",
     "hindsight_params",
     "hindsight_arbiter",
     "switch_or_hindsight_arbiter",
+    "intent_or_hindsight_arbiter",
     "tphsmm_or_goal_assistant",
     "start_run",
+    "run_groups",
+    "finish_run",
     "run_args",
     "header",
     "paired",
@@ -89,10 +92,10 @@ def record_demos(key, demos_table, task):
 # ----------------------------------------------------------------------------- paper 000
 
 TPHSMM_MODEL = {
-    "n_states": C.Field(int, 3, C.positive, "K"),
-    "max_duration": C.Field(int, 0, C.nonnegative, "longest state duration in steps; 0: 2 T / K"),
-    "n_iter": C.Field(int, 10, C.positive, "EM iterations"),
-    "n_restarts": C.Field(int, 1, C.positive),
+    "n_states": config.Field(int, 3, config.positive, "K"),
+    "max_duration": config.Field(int, 0, config.nonnegative, "longest state duration in steps; 0: 2 T / K"),
+    "n_iter": config.Field(int, 10, config.positive, "EM iterations"),
+    "n_restarts": config.Field(int, 1, config.positive),
 }
 """The [model] keys of ``fit_tphsmm`` (a config schema block: ``jaxtele.engine.config.Schema``)."""
 
@@ -236,16 +239,22 @@ def intent_arbiter(loop, values, soft):
 _HP = hindsight.HindsightParams()
 
 HINDSIGHT_ARBITER = {
-    "hindsight_linear_multiplier": C.Field(
-        float, _HP.linear_multiplier, C.nonnegative, "cost slope m beyond delta (ada_assistance_policy)"
+    "hindsight_linear_multiplier": config.Field(
+        float, _HP.linear_multiplier, config.nonnegative, "cost slope m beyond delta (ada_assistance_policy)"
     ),
-    "hindsight_delta": C.Field(float, _HP.delta, C.positive, "m, where the cost rate turns constant (Huber switch)"),
-    "hindsight_constant_add": C.Field(float, _HP.constant_add, C.nonnegative, "c0, the cost rate at the goal"),
-    "hindsight_robot_cost": C.Field(float, _HP.robot_cost, C.positive, "k, the robot action's quadratic cost"),
-    "hindsight_damping_distance": C.Field(
-        float, _HP.damping_distance, C.positive, "m, the assistance fades within it of a goal (<= delta)"
+    "hindsight_delta": config.Field(
+        float, _HP.delta, config.positive, "m, where the cost rate turns constant (Huber switch)"
     ),
-    "hindsight_max_prob": C.Field(
+    "hindsight_constant_add": config.Field(
+        float, _HP.constant_add, config.nonnegative, "c0, the cost rate at the goal"
+    ),
+    "hindsight_robot_cost": config.Field(
+        float, _HP.robot_cost, config.positive, "k, the robot action's quadratic cost"
+    ),
+    "hindsight_damping_distance": config.Field(
+        float, _HP.damping_distance, config.positive, "m, the assistance fades within it of a goal (<= delta)"
+    ),
+    "hindsight_max_prob": config.Field(
         float,
         _HP.max_prob,
         lambda v: None if 0 < v <= 1 else "expected a value in (0, 1]",
@@ -257,6 +266,9 @@ there: the authors' reference code)."""
 
 SWITCH_OR_HINDSIGHT = ("confidence_switch", "hindsight")
 """The ``arbiter.method`` choices of the TP-HSMM experiments (reach, peg-in-hole)."""
+
+INTENT_OR_HINDSIGHT = (*arbitration.INTENT_METHODS, "hindsight")
+"""The ``arbiter.method`` choices of paper 001's pointing: its three arbiters, or hindsight optimisation."""
 
 
 def hindsight_params(values) -> hindsight.HindsightParams:
@@ -278,6 +290,17 @@ def switch_or_hindsight_arbiter(loop, values, soft):
     return arbitration.choose(
         values["arbiter.method"], (confidence_switch_arbiter(loop, values, soft), hindsight_arbiter(loop, values, soft))
     )
+
+
+def intent_or_hindsight_arbiter(loop, values, soft):
+    """By ``arbiter.method`` (an index into ``INTENT_OR_HINDSIGHT``): paper 001's no assist, sigmoid
+    or step (``intent_arbiter``), or hindsight optimisation (``hindsight_arbiter``) over the task's
+    goal positions (``goal_assistant``'s targets), one compiled loop. In a joint blend hindsight
+    stays Cartesian (``jaxtele.methods.hindsight``, ``in_joints``)."""
+    method = jnp.asarray(values["arbiter.method"])
+    h = INTENT_OR_HINDSIGHT.index("hindsight")
+    paper = intent_arbiter(loop, {**values, "arbiter.method": jnp.minimum(method, h - 1)}, soft)
+    return arbitration.choose((method == h).astype(jnp.int32), (paper, hindsight_arbiter(loop, values, soft)))
 
 
 def tphsmm_or_goal_assistant(loop, values):
@@ -304,12 +327,39 @@ def start_run(cfg, n_trials, seed, out, print_fn, message):
     ``message`` through print_fn (None: silent) and sends the progress lines of the run to it;
     returns (the effective cfg: with the run's seed, n_trials and physics; n_trials, seed, say)."""
     n_trials, seed = run_args(cfg, n_trials, seed)
-    R.check_out(out)
+    results.check_out(out)
     out_fn = print_fn or (lambda *a: None)
     progress.send_to(print_fn)
     cfg = resolve_physics(cfg)
     out_fn(message)
     return cfg.replace(seed=seed, n_trials=n_trials), n_trials, seed, out_fn
+
+
+def run_groups(loop, cfg, categorical, groups, keys, label, progress=False, reduce=None):
+    """Each group of a recipe's run on the same trials: yields (group, ``trial.run``'s output) for
+    groups {name: values} (categorical values by name, encoded by ``categorical``), keys the trial
+    keys, at the config's batch size; progress lines "<label> <group>" when progress."""
+    for g, values in groups.items():
+        yield (
+            g,
+            trial.run(
+                loop,
+                pipeline.encode(categorical, values),
+                keys,
+                batch_size=cfg.batch_size,
+                reduce=reduce,
+                progress=f"{label} {g}" if progress else None,
+            ),
+        )
+
+
+def finish_run(res, t0, cfg, out, trials, figures) -> dict:
+    """The tail of every recipe's ``run``: the wall time since t0, and with out the run folder
+    (``results.write_run``: results.json, trials.csv, the figures {file name: draw(path)})."""
+    res["wall_seconds"] = time.perf_counter() - t0
+    if out is not None:
+        res["out"] = str(results.write_run(out, cfg.name, res, trials, figures))
+    return res
 
 
 def run_args(cfg, n_trials, seed):
@@ -332,10 +382,10 @@ def header(cfg, n_trials, seed, t0) -> dict:
         "config": cfg.replace(seed=int(seed), n_trials=int(n_trials)).as_dict(),
         "seed": int(seed),
         "n_trials": int(n_trials),
-        "versions": R.versions(),
-        "device": R.device_info(),
-        "created": R.now(),
-        "provenance": R.provenance(),
+        "versions": results.versions(),
+        "device": results.device_info(),
+        "created": results.now(),
+        "provenance": results.provenance(),
         "physics": cfg.physics,
         "wall_seconds": time.perf_counter() - t0,
     }
@@ -354,6 +404,6 @@ def trial_conditions(true_goal, k_end) -> dict:
 
 def paired(trials, a, b, metric, alternative):
     """Paired one-sided t-test of metric between groups a and b (``jaxtele.engine.results.paired_ttest``)."""
-    return R.paired_ttest(
+    return results.paired_ttest(
         trials[a][metric], trials[b][metric], alternative, name=f"{a} -> {b}", metric=metric, labels=(a, b)
     )

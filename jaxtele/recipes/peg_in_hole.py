@@ -40,7 +40,7 @@ from jaxtele.engine import pipeline, report
 from jaxtele.engine import results as R
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.recipes import builders as B
-from jaxtele.sim import orientation, tasks, trial
+from jaxtele.sim import orientation, tasks
 
 __all__ = [
     "make_task",
@@ -183,14 +183,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     loop = pipeline.build(cfg)
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     summaries, trials, box = {}, {}, {}
-    for g, values in groups(cfg).items():
-        m = trial.run(
-            loop,
-            pipeline.encode(RECIPE.categorical, values),
-            keys,
-            batch_size=cfg.batch_size,
-            progress=f"peg-in-hole {g}" if progress else None,
-        )
+    for g, m in B.run_groups(loop, cfg, RECIPE.categorical, groups(cfg), keys, "peg-in-hole", progress):
         trials[g], summaries[g] = m, R.summarize(m)
         ins = m["phase_insertion"][np.asarray(m["phase_insertion_complete"])]
         box[g] = ins
@@ -231,18 +224,9 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         table=report.metric_table(summaries, TABLE),
         setup=setup,
     )
-    res["wall_seconds"] = time.perf_counter() - t0
-    if out is not None:
-        res["out"] = str(
-            R.write_run(
-                out,
-                cfg.name,
-                res,
-                trials,
-                {"fig7_insertion_boxplot.png": functools.partial(report.fig7_insertion, box)},
-            )
-        )
-    return res
+    return B.finish_run(
+        res, t0, cfg, out, trials, {"fig7_insertion_boxplot.png": functools.partial(report.fig7_insertion, box)}
+    )
 
 
 SCHEMA = C.Schema(

@@ -2,8 +2,11 @@
 
 An inverse-LQR model (``jaxtele.methods.ioc.fit``) on demonstrations recorded toward the task's training
 goals; no assist, sigmoid (eq 13) and step (eq 14) assistance with alpha_min and the 0.6 m travel
-gate, as the three groups of one compiled loop (``arbiter.method`` is categorical); the paired
-differences of Table I with one-sided paired t-tests; the Fig. 8 analogue (P_IOC(true goal) -
+gate, and shared autonomy by hindsight optimisation (Javdani et al., ``jaxtele.methods.hindsight``: the
+field's standard baseline, its own MaxEnt belief over the goal positions, Cartesian even in the
+joint blend) as the four groups of one compiled loop (``arbiter.method`` is categorical) on the
+same trials; the paired differences of Table I with one-sided paired t-tests (two-sided against
+hindsight); the Fig. 8 analogue (P_IOC(true goal) -
 P_distance(true goal)); hold breaks (``hold_breaks``: exits from the 0.13 m ball before the trial
 ends, ``hold_broken``: trials with at least one).
 
@@ -38,13 +41,11 @@ import jax
 import numpy as np
 
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import config, pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
-from jaxtele.methods import arbitration, predictors
-from jaxtele.recipes import builders as B
-from jaxtele.sim import skeleton, tasks, trial
+from jaxtele.methods import predictors
+from jaxtele.recipes import builders
+from jaxtele.sim import skeleton, tasks
 
 __all__ = ["make_task", "fit", "hold_breaks", "GROUPS", "run", "RECIPE"]
 
@@ -52,6 +53,7 @@ GROUPS = {
     "no_assist": {"arbiter.method": "none"},
     "sigmoid": {"arbiter.method": "sigmoid"},
     "step": {"arbiter.method": "step"},
+    "hindsight": {"arbiter.method": "hindsight"},
 }
 TABLE = (
     ("success", "success", ""),
@@ -89,7 +91,7 @@ def make_task(cfg):
 def fit(key, demos_table, model_table, task):
     """The inverse-LQR fit (``builders.fit_ioc``) on demonstrations toward the task's training goals
     (``tasks.pointing_training_task``): paper 001's test goals differ from its training goals."""
-    return B.fit_ioc(key, demos_table, model_table, tasks.pointing_training_task(task))
+    return builders.fit_ioc(key, demos_table, model_table, tasks.pointing_training_task(task))
 
 
 def hold_breaks(within, k_end):
@@ -105,7 +107,7 @@ def hold_breaks(within, k_end):
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The pointing experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
-    cfg, n_trials, seed, _ = B.start_run(
+    cfg, n_trials, seed, _ = builders.start_run(
         cfg,
         n_trials,
         seed,
@@ -134,31 +136,32 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         return (
             p_ioc - np.take_along_axis(p_dist, tg[..., None], -1)[..., 0],
             breaks,
-            B.trial_conditions(rec.true_goal, k_end),
+            builders.trial_conditions(rec.true_goal, k_end),
         )
 
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     groups, trials, fig8 = {}, {}, None
-    for g, values in GROUPS.items():
-        m, (diff, breaks, conditions) = trial.run(
-            loop,
-            pipeline.encode(RECIPE.categorical, values),
-            keys,
-            batch_size=cfg.batch_size,
-            reduce=reduce,
-            progress=f"pointing {g}" if progress else None,
-        )
+    for g, (m, (diff, breaks, conditions)) in builders.run_groups(
+        loop, cfg, RECIPE.categorical, GROUPS, keys, "pointing", progress, reduce
+    ):
         m = {**m, "hold_breaks": breaks.astype(np.float64), "hold_broken": breaks > 0}
-        trials[g], groups[g] = {**conditions, **m}, R.summarize(m)
+        trials[g], groups[g] = {**conditions, **m}, results.summarize(m)
         if g == "no_assist":
-            fig8 = {"fractions": fractions.tolist(), "stats": [R.mean_ci(c) for c in diff.T]}
+            fig8 = {"fractions": fractions.tolist(), "stats": [results.mean_ci(c) for c in diff.T]}
     tests = [
-        B.paired(trials, a, b, metric, "greater")
-        for a, b in (("no_assist", "sigmoid"), ("no_assist", "step"), ("step", "sigmoid"))
+        builders.paired(trials, a, b, metric, alternative)
+        for a, b, alternative in (
+            ("no_assist", "sigmoid", "greater"),
+            ("no_assist", "step", "greater"),
+            ("step", "sigmoid", "greater"),
+            ("no_assist", "hindsight", "two-sided"),
+            ("sigmoid", "hindsight", "two-sided"),
+            ("step", "hindsight", "two-sided"),
+        )
         for metric in ("completion_time", "path_length")
     ]
     s = loop.settings
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     sk = loop.task.joint_input
     res.update(
         metrics=groups,
@@ -177,69 +180,73 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         table=report.metric_table(groups, TABLE),
         table_i=report.table_i(tests),
     )
-    res["wall_seconds"] = time.perf_counter() - t0
-    if out is not None:
-        res["out"] = str(
-            R.write_run(
-                out,
-                cfg.name,
-                res,
-                trials,
-                {"fig8_ioc_minus_distance.png": functools.partial(report.fig8_ioc_minus_distance, fig8)},
-            )
-        )
-    return res
+    return builders.finish_run(
+        res,
+        t0,
+        cfg,
+        out,
+        trials,
+        {"fig8_ioc_minus_distance.png": functools.partial(report.fig8_ioc_minus_distance, fig8)},
+    )
 
 
-SCHEMA = C.Schema(
+SCHEMA = config.Schema(
     "pointing",
     {
         "task": {
-            "goal_jitter": C.Field(float, 0.0, C.nonnegative),
-            "radius": C.Field(float, 0.13, C.positive),
-            "hold_time": C.Field(float, 2.0, C.nonnegative),
-            "timeout": C.Field(float, 15.0, C.positive),
-            "layout": C.Field(str, "scene", C.one_of("scene", "paper001"), "goal layout (tasks.pointing)"),
-            "blend": C.Field(
+            "goal_jitter": config.Field(float, 0.0, config.nonnegative),
+            "radius": config.Field(float, 0.13, config.positive),
+            "hold_time": config.Field(float, 2.0, config.nonnegative),
+            "timeout": config.Field(float, 15.0, config.positive),
+            "layout": config.Field(str, "scene", config.one_of("scene", "paper001"), "goal layout (tasks.pointing)"),
+            "blend": config.Field(
                 str,
                 "cartesian",
-                C.one_of("cartesian", "joint"),
+                config.one_of("cartesian", "joint"),
                 "blend end-effector targets, or IK joint commands (paper 001 eq 12)",
             ),
-            "skeleton": C.Field(
+            "skeleton": config.Field(
                 bool, False, None, "A_tel through the skeleton regression (sim.skeleton); needs blend = 'joint'"
             ),
-            "skeleton_bias_var": C.Field(
-                float, 0.02, C.nonnegative, "rad^2, per-trial joint bias (OUR VALUE: half of paper 001's 0.04)"
+            "skeleton_bias_var": config.Field(
+                float, 0.02, config.nonnegative, "rad^2, per-trial joint bias (OUR VALUE: half of paper 001's 0.04)"
             ),
-            "skeleton_noise_var": C.Field(float, 0.02, C.nonnegative, "rad^2, AR(1) joint noise (OUR VALUE: half)"),
-            "skeleton_corr_time": C.Field(float, 0.5, C.nonnegative, "s, AR(1) correlation time (OUR VALUE)"),
+            "skeleton_noise_var": config.Field(
+                float, 0.02, config.nonnegative, "rad^2, AR(1) joint noise (OUR VALUE: half)"
+            ),
+            "skeleton_corr_time": config.Field(float, 0.5, config.nonnegative, "s, AR(1) correlation time (OUR VALUE)"),
         },
-        "operator": C.operator_table(device="depth_camera"),
-        "demos": {**C.DEMOS, "n_demos": C.Field(int, 50, C.positive)},
+        "operator": config.operator_table(device="depth_camera"),
+        "demos": {**config.DEMOS, "n_demos": config.Field(int, 50, config.positive)},
         "model": {
-            "n_iter": C.Field(int, 200, C.positive, "Adam steps of ioc.fit"),
-            "learning_rate": C.Field(float, 0.05, C.positive),
-            "horizon": C.Field(int, 100, C.positive, "demonstration steps used"),
-            **C.MODEL_PATH,
+            "n_iter": config.Field(int, 200, config.positive, "Adam steps of ioc.fit"),
+            "learning_rate": config.Field(float, 0.05, config.positive),
+            "horizon": config.Field(int, 100, config.positive, "demonstration steps used"),
+            **config.MODEL_PATH,
         },
         "predictor": {
-            "beta": C.Field(float, 0.0, C.nonnegative, "distance-prior weight (ioc_predictor)"),
-            "distance_beta": C.Field(float, 5.0, C.nonnegative, "the Fig. 8 distance-prior baseline"),
-            **C.BUILDER,
+            "beta": config.Field(float, 0.0, config.nonnegative, "distance-prior weight (ioc_predictor)"),
+            "distance_beta": config.Field(float, 5.0, config.nonnegative, "the Fig. 8 distance-prior baseline"),
+            **config.BUILDER,
         },
         "arbiter": {
-            "alpha_min": C.Field(float, 0.0, C.unit),
-            "gate_distance": C.Field(float, 0.6, C.nonnegative),
-            "sigmoid_a": C.Field(float, 10.0),
-            "sigmoid_o": C.Field(float, 5.0),
-            "step_threshold": C.Field(float, 0.6, C.unit),
-            "step_c": C.Field(float, 0.4, C.unit),
-            "method": C.Field(str, "sigmoid", C.one_of("sigmoid", "step", "none"), "the arbiter of sweeps and tuning"),
-            **C.BUILDER,
+            "alpha_min": config.Field(float, 0.0, config.unit),
+            "gate_distance": config.Field(float, 0.6, config.nonnegative),
+            "sigmoid_a": config.Field(float, 10.0),
+            "sigmoid_o": config.Field(float, 5.0),
+            "step_threshold": config.Field(float, 0.6, config.unit),
+            "step_c": config.Field(float, 0.4, config.unit),
+            "method": config.Field(
+                str,
+                "sigmoid",
+                config.one_of(*builders.INTENT_OR_HINDSIGHT),
+                "the arbiter of sweeps and tuning: eq 13 / 14, none, or hindsight optimisation",
+            ),
+            **builders.HINDSIGHT_ARBITER,
+            **config.BUILDER,
         },
-        "sweep": dict(C.SWEEP),
-        "tune": dict(C.TUNE),
+        "sweep": dict(config.SWEEP),
+        "tune": dict(config.TUNE),
     },
 )
 """The config keys of the pointing experiment (configs/pointing.toml; ``jaxtele config keys pointing``)."""
@@ -250,11 +257,11 @@ RECIPE = register(
         name="pointing",
         make_task=make_task,
         fit=fit,
-        make_predictor=B.ioc_predictor,
-        make_arbiter=B.intent_arbiter,
-        make_assistant=B.goal_assistant,
+        make_predictor=builders.ioc_predictor,
+        make_arbiter=builders.intent_or_hindsight_arbiter,
+        make_assistant=builders.goal_assistant,
         run=run,
-        categorical=FrozenMap({"arbiter.method": arbitration.INTENT_METHODS}),
+        categorical=FrozenMap({"arbiter.method": builders.INTENT_OR_HINDSIGHT}),
         schema=SCHEMA,
     )
 )

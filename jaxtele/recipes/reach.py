@@ -30,11 +30,9 @@ import numpy as np
 
 from jaxtele.core.static import FrozenMap
 from jaxtele.core.tphsmm import Frames
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import config, pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
-from jaxtele.recipes import builders as B
+from jaxtele.recipes import builders
 from jaxtele.sim import robots, tasks, trial
 
 __all__ = ["make_task", "run", "RECIPE", "GROUPS", "robot_spec", "user_task"]
@@ -210,7 +208,7 @@ def fig4_cases(loop, cfg, k_case, batch_size=3):
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The reach experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
-    cfg, n_trials, seed, _ = B.start_run(
+    cfg, n_trials, seed, _ = builders.start_run(
         cfg,
         n_trials,
         seed,
@@ -229,30 +227,24 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
 
     def reduce(rec, samples, m):
         k_end = report.k_end(m, dt, loop.n_steps)
-        return report.accuracy_curve(rec.probs, rec.true_goal, k_end, fractions), B.trial_conditions(
+        return report.accuracy_curve(rec.probs, rec.true_goal, k_end, fractions), builders.trial_conditions(
             rec.true_goal, k_end
         )
 
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     groups, trials, curves = {}, {}, {}
-    for g, values in GROUPS.items():
-        m, (correct, conditions) = trial.run(
-            loop,
-            pipeline.encode(RECIPE.categorical, values),
-            keys,
-            batch_size=cfg.batch_size,
-            reduce=reduce,
-            progress=f"reach {g}" if progress else None,
-        )
-        trials[g], groups[g] = {**conditions, **m}, R.summarize(m)
+    for g, (m, (correct, conditions)) in builders.run_groups(
+        loop, cfg, RECIPE.categorical, GROUPS, keys, "reach", progress, reduce
+    ):
+        trials[g], groups[g] = {**conditions, **m}, results.summarize(m)
         curves[f"accuracy_{g}"] = {
             "fractions": fractions.tolist(),
-            "stats": [R.wilson_ci(int(c.sum()), c.size) for c in correct.T],
+            "stats": [results.wilson_ci(int(c.sum()), c.size) for c in correct.T],
         }
     s = loop.settings
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     tests = [
-        B.paired(trials, a, b, k, alt)
+        builders.paired(trials, a, b, k, alt)
         for a, b, alt in (
             ("direct", "assisted", "greater"),
             ("direct", "hindsight", "greater"),
@@ -273,81 +265,83 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         },
         table=report.metric_table(groups, report.REACH_TABLE),
     )
-    res["wall_seconds"] = time.perf_counter() - t0
     figures = {
         "fig4_cases.png": functools.partial(report.fig4_cases, cases, cfg.arbiter.threshold),
         "accuracy_vs_fraction.png": functools.partial(report.accuracy_figure, curves),
     }
-    if out is not None:
-        res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
-    return res
+    return builders.finish_run(res, t0, cfg, out, trials, figures)
 
 
-SCHEMA = C.Schema(
+SCHEMA = config.Schema(
     "reach",
     {
         "task": {
-            "n_objects": C.Field(int, 2, C.positive),
-            "success_radius": C.Field(float, 0.03, C.positive),
-            "near_radius": C.Field(float, 0.10, C.positive),
-            "hold_time": C.Field(float, 0.5, C.nonnegative),
-            "timeout": C.Field(float, 10.0, C.positive),
-            "min_separation": C.Field(float, 0.10, C.positive),
+            "n_objects": config.Field(int, 2, config.positive),
+            "success_radius": config.Field(float, 0.03, config.positive),
+            "near_radius": config.Field(float, 0.10, config.positive),
+            "hold_time": config.Field(float, 0.5, config.nonnegative),
+            "timeout": config.Field(float, 10.0, config.positive),
+            "min_separation": config.Field(float, 0.10, config.positive),
         },
-        "operator": C.operator_table(),
-        "demos": dict(C.DEMOS),
-        "model": {**B.TPHSMM_MODEL, **C.MODEL_PATH},
+        "operator": config.operator_table(),
+        "demos": dict(config.DEMOS),
+        "model": {**builders.TPHSMM_MODEL, **config.MODEL_PATH},
         "predictor": {
-            "beta": C.Field(float, 50.0, C.nonnegative, "eq 18"),
-            "discount": C.Field(
+            "beta": config.Field(float, 50.0, config.nonnegative, "eq 18"),
+            "discount": config.Field(
                 float,
                 1.0,
                 lambda v: None if 0 < v <= 1 else "expected a value in (0, 1]",
                 "forgetting DTW: a point n steps back weighs discount^n (1: paper 000)",
             ),
-            **C.BUILDER,
+            **config.BUILDER,
         },
         "arbiter": {
-            "alpha": C.Field(float, 0.5, C.unit, "eq 29 assistance level"),
-            "threshold": C.Field(float, 0.5, C.unit, "eq 21 confidence threshold"),
-            "case_change_prob": C.Field(float, 1.0, C.unit, "Fig. 4 mind-change case"),
-            "method": C.Field(
+            "alpha": config.Field(float, 0.5, config.unit, "eq 29 assistance level"),
+            "threshold": config.Field(float, 0.5, config.unit, "eq 21 confidence threshold"),
+            "case_change_prob": config.Field(float, 1.0, config.unit, "Fig. 4 mind-change case"),
+            "method": config.Field(
                 str,
                 "confidence_switch",
-                C.one_of(*B.SWITCH_OR_HINDSIGHT),
+                config.one_of(*builders.SWITCH_OR_HINDSIGHT),
                 "the arbiter of sweeps and tuning: eq 21 / 29, or hindsight optimisation",
             ),
-            **B.HINDSIGHT_ARBITER,
-            **C.BUILDER,
+            **builders.HINDSIGHT_ARBITER,
+            **config.BUILDER,
         },
         "robot": {
-            "mjcf": C.Field(
+            "mjcf": config.Field(
                 str,
                 "",
                 None,
                 "your robot's MJCF file (empty: the shipped dual UR3); relative to the config file",
                 path=True,
             ),
-            "joints": C.Field(C.STRS, [], None, "the arm's hinge joints, base to tip (full names in the MJCF)"),
-            "actuators": C.Field(C.STRS, [], None, "their position actuators (default: named as the joints)"),
-            "ee_site": C.Field(str, "ee", None, "the end-effector site"),
-            "base_site": C.Field(str, "", None, "the arm's base-frame site (optional)"),
-            "home": C.Field(C.FLOATS, [], None, "rad, the start pose (default: 0 for every joint)"),
-            "vel_limit": C.Field(C.FLOATS, [], None, "rad/s per joint (default 3.0 each)"),
-            "goal_low": C.Field(
-                C.FLOATS, [0.2, -0.2, 0.1], C.vec3, "m, the corner of the box the objects are drawn in"
+            "joints": config.Field(
+                config.STRS, [], None, "the arm's hinge joints, base to tip (full names in the MJCF)"
             ),
-            "goal_high": C.Field(
-                C.FLOATS, [0.4, 0.2, 0.1], C.vec3, "m, its opposite corner (equal z: objects at one height)"
+            "actuators": config.Field(config.STRS, [], None, "their position actuators (default: named as the joints)"),
+            "ee_site": config.Field(str, "ee", None, "the end-effector site"),
+            "base_site": config.Field(str, "", None, "the arm's base-frame site (optional)"),
+            "home": config.Field(config.FLOATS, [], None, "rad, the start pose (default: 0 for every joint)"),
+            "vel_limit": config.Field(config.FLOATS, [], None, "rad/s per joint (default 3.0 each)"),
+            "goal_low": config.Field(
+                config.FLOATS, [0.2, -0.2, 0.1], config.vec3, "m, the corner of the box the objects are drawn in"
+            ),
+            "goal_high": config.Field(
+                config.FLOATS, [0.4, 0.2, 0.1], config.vec3, "m, its opposite corner (equal z: objects at one height)"
             ),
         },
         "analysis": {
-            "fractions": C.Field(
-                C.FLOATS, [0.1 * i for i in range(1, 11)], C.unit_list, "observed fractions for the accuracy curve"
+            "fractions": config.Field(
+                config.FLOATS,
+                [0.1 * i for i in range(1, 11)],
+                config.unit_list,
+                "observed fractions for the accuracy curve",
             )
         },
-        "sweep": dict(C.SWEEP),
-        "tune": dict(C.TUNE),
+        "sweep": dict(config.SWEEP),
+        "tune": dict(config.TUNE),
     },
 )
 """The config keys of the reach (configs/reach.toml; ``jaxtele config keys reach``)."""
@@ -357,13 +351,13 @@ RECIPE = register(
     Recipe(
         name="reach",
         make_task=make_task,
-        fit=B.fit_tphsmm,
-        make_predictor=B.tphsmm_predictor,
-        make_arbiter=B.switch_or_hindsight_arbiter,
-        make_assistant=B.tphsmm_or_goal_assistant,
+        fit=builders.fit_tphsmm,
+        make_predictor=builders.tphsmm_predictor,
+        make_arbiter=builders.switch_or_hindsight_arbiter,
+        make_assistant=builders.tphsmm_or_goal_assistant,
         run=run,
         key_split=3,
-        categorical=FrozenMap({"arbiter.method": B.SWITCH_OR_HINDSIGHT}),
+        categorical=FrozenMap({"arbiter.method": builders.SWITCH_OR_HINDSIGHT}),
         schema=SCHEMA,
     )
 )

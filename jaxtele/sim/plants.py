@@ -117,7 +117,8 @@ class Plant(NamedTuple):
     end-effector targets from the seed (the control step's IK: ``control.n_iter`` damped
     least-squares iterations); bodies(qpos) -> (xpos (nbody, 3), xquat (nbody, 4)) body poses;
     step_joints(state, qpos (nq,)) -> state after one control period toward the joint command
-    (clipped to the joint limits).
+    (clipped to the joint limits); fk(qpos (nq,)) -> (A, 3) every arm's end-effector position
+    (``control.ee_poses``: for an arbiter that acts in Cartesian space within the joint blend).
 
     A task whose sample carries an orientation track (``jaxtele.sim.orientation``, peg-in-hole's
     ``wrist`` option) needs step_pose(state, targets (A, 3), quats (A, 4), rots (A, 3, 3)) -> state:
@@ -135,6 +136,7 @@ class Plant(NamedTuple):
     step_joints: Callable | None = None
     step_pose: Callable | None = None
     parts: Any = None
+    fk: Callable | None = None
 
 
 def kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
@@ -160,7 +162,7 @@ def kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
 
 
 def _joint_parts(task: Task, sample: TaskSample, control, mjx_model, robot, data):
-    """joints / ik / bodies of a plant on the scene's kinematics (``Plant``)."""
+    """joints / ik / bodies / fk of a plant on the scene's kinematics (``Plant``)."""
     mjx = robots.mjx_module()
     rot_weight = task.rot_weight if control.rot_weight is None else control.rot_weight
     ddt = data.qpos.dtype
@@ -183,7 +185,10 @@ def _joint_parts(task: Task, sample: TaskSample, control, mjx_model, robot, data
         d = mjx.kinematics(mjx_model, data.replace(qpos=q.astype(ddt)))
         return d.xpos, d.xquat
 
-    return dict(joints=lambda d: d.qpos, ik=ik, bodies=bodies)
+    def fk(q):
+        return ctl.ee_poses(mjx_model, q.astype(ddt), robot.arms, data)[0]
+
+    return dict(joints=lambda d: d.qpos, ik=ik, bodies=bodies, fk=fk)
 
 
 def _clip_joints(robot, q):

@@ -211,6 +211,7 @@ def joint_blend_step(
     joint_input=None,
     j_state=None,
     dt=None,
+    assist_cmds=None,
 ):
     """Paper 001's blend in joint space (eq 12, Sec. III-C), one control step.
 
@@ -221,8 +222,10 @@ def joint_blend_step(
     of assist_target (3,) (the predicted goal's assistive end-effector target) seeded at the
     robot's current joints, as the paper's. hold (A, 3): the other arms' targets. The arbiter
     blends them, (1 - alpha) A_tel + alpha A_assist (alpha = 1 - alpha' of paper 001), its travel
-    gate fed with ee. Both IKs run as one vmapped solve. Returns (a_state, j_state, alpha,
-    q_pose (nq,) the operator's new pose, q_tel (nq,), q_cmd (nq,))."""
+    gate fed with ee. Both IKs run as one vmapped solve. An arbiter with ``in_joints`` (a Cartesian
+    one, ``arbitration.joint_arbiter``) acts through the plant's forward kinematics and IK on
+    assist_cmds (G, 3), every goal's assistive target. Returns (a_state, j_state, alpha, q_pose
+    (nq,) the operator's new pose, q_tel (nq,), q_cmd (nq,))."""
     seeds = jnp.stack([q_operator.astype(plant.joints(state).dtype), plant.joints(state)])
     targets = jnp.stack([hold.at[arm].set(operator_cmd), hold.at[arm].set(assist_target)])
     q_pose, q_assist = jax.vmap(plant.ik)(seeds, targets)
@@ -230,6 +233,16 @@ def joint_blend_step(
     if joint_input is not None:
         xpos, xquat = plant.bodies(q_pose)
         j_state, q_tel = joint_input.update(j_state, xpos, xquat, q_pose, arm, dt)
+    if arbiter.in_joints is not None:
+        if plant.fk is None:
+            raise ValueError("physics: the plant has no forward kinematics for a Cartesian arbiter in a joint blend")
+
+        def ik(seed, x):
+            # the other arms' targets are where the seed has them, so only the active arm moves
+            return plant.ik(seed, plant.fk(seed).at[arm].set(x))
+
+        kin = arbitration.JointKinematics(lambda q: plant.fk(q)[arm], ik, assist_cmds)
+        arbiter = arbitration.joint_arbiter(arbiter, kin)
     G = belief.probs.shape[-1]
     # every goal's row is the chosen goal's joint command: the goal was chosen in Cartesian space
     a_state, q_cmd, alpha = arbiter.update(
@@ -389,7 +402,9 @@ def arbitrate_joints(
 ) -> Callable:
     """Paper 001's blend of joint commands (``joint_blend_step``): the assisted goal's target (the
     most probable goal's, or with smooth_select the belief-weighted mean), ``q_command`` (nq,), the
-    Cartesian ``command`` (3,) that alpha blends, ``alpha`` and the record's joint rows."""
+    Cartesian ``command`` (3,) that alpha blends, ``alpha`` and the record's joint rows. With an
+    arbiter that acts in Cartesian space (``in_joints``) among the loop's, ``command`` is the end
+    effector where q_command puts the arm (forward kinematics), in every group of the loop."""
 
     def stage(carry, x):
         target = arbitration.select_assist(x["belief"].probs, x["assist"], smooth=smooth_select)
@@ -408,7 +423,12 @@ def arbitrate_joints(
             joint_input,
             carry.joint_input,
             dt,
+            x["assist"],
         )
+        if arbiter.in_joints is None:
+            command = arbitration.blend(x["operator_cmd"], target, alpha)
+        else:
+            command = plant.fk(q_cmd)[sample.arm].astype(dtype)
         joint_rec = {
             "joints": plant.joints(carry.plant).astype(dtype),
             "joint_operator": q_tel.astype(dtype),
@@ -418,7 +438,7 @@ def arbitrate_joints(
             carry._replace(arbiter=a_state, joint_input=j_state, q_operator=q_op),
             {
                 **x,
-                "command": arbitration.blend(x["operator_cmd"], target, alpha),
+                "command": command,
                 "alpha": alpha,
                 "q_command": q_cmd,
                 "joint_record": joint_rec,
