@@ -14,6 +14,11 @@ recipe's tests; the run folder (results.json, trials.csv) goes under ``--out``.
     python experiments/hindsight_runs.py table /tmp/hindsight/reach_hindsight
 
 prints the Markdown tables of experiments/results/hindsight.md from a run folder's results.json.
+
+    python experiments/hindsight_runs.py paired /tmp/hindsight/pointing_hindsight hindsight success hold_broken
+
+prints, from the folder's trials.csv, the paired t-interval (two-sided) of each named metric between
+every other group and the named one, on the same trials (a Markdown table).
 """
 
 from __future__ import annotations
@@ -24,9 +29,11 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 import realistic_operators
 from jaxtele import recipes
-from jaxtele.engine import config
+from jaxtele.engine import config, results
 
 METRICS = ("success", "completion_time", "path_length", "mean_alpha")
 
@@ -101,10 +108,46 @@ def markdown(res) -> str:
     return "\n".join(out)
 
 
+def paired_markdown(folder, against, metrics) -> str:
+    """Two-sided paired t-intervals of metrics between every group of a run folder and ``against``
+    (per-trial rows of its trials.csv, joined on the trial index)."""
+    trials = results.load(folder).trials
+    groups = list(dict.fromkeys(str(g) for g in trials["group"]))
+    if against not in groups:
+        raise ValueError(f"against: expected one of the folder's groups {groups}, got {against!r}")
+    rows = [
+        "| paired (a - b, same trials) | metric | mean difference [95 % t] | p |",
+        "| --- | --- | ---: | ---: |",
+    ]
+
+    def column(group, metric):
+        mask = np.asarray(trials["group"]) == group
+        order = np.argsort(np.asarray(trials["trial"])[mask])
+        return np.asarray(trials[metric], np.float64)[mask][order]
+
+    for g in groups:
+        if g == against:
+            continue
+        for metric in metrics:
+            t = results.paired_ttest(column(g, metric), column(against, metric), "two-sided", name=f"{g} -> {against}")
+            scale, fmt = (100, ".1f") if metric in ("success", "hold_broken") else (1.0, ".3f")
+            unit = " (pp)" if scale == 100 else ""
+            rows.append(
+                f"| {g} -> {against} | {metric}{unit} | {scale * t['mean_diff']:+{fmt}} "
+                f"[{scale * t['ci_low']:+{fmt}}, {scale * t['ci_high']:+{fmt}}] | {t['p']:.2g} |"
+            )
+    return "\n".join(rows)
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["table"]:
         print(markdown(json.loads((Path(argv[1]) / "results.json").read_text())))
+        return
+    if argv[:1] == ["paired"]:
+        if len(argv) < 4:
+            raise SystemExit("usage: hindsight_runs.py paired FOLDER GROUP METRIC [METRIC ...]")
+        print(paired_markdown(argv[1], argv[2], argv[3:]))
         return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("experiment", choices=("reach", "peg", "pointing"))
