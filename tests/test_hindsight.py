@@ -357,6 +357,9 @@ physics = "kinematic"
 n_steps = 120
 batch_size = 4
 
+"""
+
+TINY_HINDSIGHT_TUNE = """
 [demos]
 n_demos = 3
 
@@ -372,18 +375,20 @@ batch = 2
 n_test = 2
 checkpoint_every = 1
 learning_rate = 0.1
-temperature = 0.005
+temperature = {temperature}
 
 [tune.params]
-"arbiter.hindsight_robot_cost" = {low = 10.0, high = 80.0}
+"arbiter.hindsight_robot_cost" = {{low = 10.0, high = 80.0}}
 """
+"""The tiny configs' tail: two Adam steps on hindsight's robot cost; temperature [m] the soft
+success margin."""
 
 
 def _tiny(name):
     from jaxtele.engine import config
 
     if name == "reach":
-        return config.loads(TINY_REACH, "tiny_reach.toml")
+        return config.loads(TINY_REACH + TINY_HINDSIGHT_TUNE.format(temperature=0.005), "tiny_reach.toml")
     return config.load(name).replace(
         physics="kinematic", batch_size=4, n_steps=120, **{"demos.n_demos": 3, "model.n_iter": 3}
     )
@@ -489,18 +494,21 @@ def _pointing_cfg(**over):
     )
 
 
-def _kinematics(task, sample, control):
-    """The joint blend's kinematics of one sample (the loop's: its plant's fk / ik)."""
+def _kinematics(task, sample, control, dtype=jnp.float32):
+    """The joint blend's kinematics of one sample (the loop's: its plant's fk / ik), positions in
+    dtype (the loop's)."""
     from jaxtele.methods import arbitration
     from jaxtele.sim import plants
 
-    plant = plants.PLANTS["kinematic"](task, sample, control, jnp.float32)
+    plant = plants.PLANTS["kinematic"](task, sample, control, dtype)
     arm = sample.arm
 
     def ik(seed, x):
         return plant.ik(seed, plant.fk(seed).at[arm].set(x))
 
-    return plant, arbitration.JointKinematics(lambda q: plant.fk(q)[arm], ik, sample.goals)
+    return plant, arbitration.JointKinematics(
+        lambda q: plant.fk(q)[arm].astype(dtype), ik, jnp.asarray(sample.goals, dtype)
+    )
 
 
 @pytest.fixture(scope="module")
@@ -551,7 +559,7 @@ def test_the_pointing_hindsight_joint_commands_are_the_arbiter_on_the_recorded_i
     b = Belief(jnp.full((G,), 1.0 / G), jnp.asarray(0.0))
     for i in range(rec.joint_command.shape[0]):
         sample = jax.tree.map(lambda x: x[i], samples)
-        plant, kin = _kinematics(loop.task, sample, loop.control)
+        plant, kin = _kinematics(loop.task, sample, loop.control, rec.ee.dtype)
         joint = arbitration.cartesian_in_joints(arb, kin)
 
         def step(state, x):
@@ -611,16 +619,20 @@ def test_pointing_hindsight_with_a_concentrated_belief_is_that_goals_assistance_
 
     def drive(arb, kin, state):
         joint = arbitration.cartesian_in_joints(arb, kin)
-        for _ in range(K):
-            state, q_cmd, _ = joint.update(state, b, q_tel, None, position=jnp.asarray(x_tel, jnp.float32))
-        return q_cmd
+        x = jnp.asarray(x_tel, jnp.float32)
+
+        def step(state, _):
+            state, q_cmd, _ = joint.update(state, b, q_tel, None, position=x)
+            return state, q_cmd
+
+        return jax.jit(lambda s: jax.lax.scan(step, s, None, length=K)[1][-1])(state)
 
     arb = hindsight.hindsight(TAU, G, p)
     s0 = arb.init(jnp.asarray(x_tel, jnp.float32))
-    concentrated = s0._replace(log_belief=jnp.log(jnp.zeros(G).at[g].set(1.0)))
+    concentrated = s0._replace(log_belief=jnp.log(jnp.zeros(G, jnp.float32).at[g].set(1.0)))
     q_cmd = np.asarray(drive(arb, kin, concentrated), np.float64)
     one = hindsight.hindsight(TAU, 1, p)
-    kin_one = kin._replace(targets=sample.goals[g : g + 1])
+    kin_one = kin._replace(targets=kin.targets[g : g + 1])
     q_one = np.asarray(drive(one, kin_one, one.init(jnp.asarray(x_tel, jnp.float32))), np.float64)
     np.testing.assert_allclose(q_cmd, q_one, rtol=0, atol=1e-6)
     offset = K * TAU * _np_action(x_tel, np.asarray(sample.goals[g], np.float64), p, TAU)
@@ -634,3 +646,51 @@ def test_pointing_hindsight_with_a_concentrated_belief_is_that_goals_assistance_
     kin_here = kin._replace(targets=jnp.asarray(x_tel[None], jnp.float32))
     q_here = np.asarray(drive(one, kin_here, one.init(jnp.asarray(x_tel, jnp.float32))), np.float64)
     np.testing.assert_allclose(q_here, np.asarray(q_tel, np.float64), atol=1e-6)
+
+
+TINY_POINTING = """
+experiment = "pointing"
+seed = 3
+physics = "kinematic"
+n_steps = 100
+batch_size = 2
+
+[task]
+layout = "paper001"
+blend = "joint"
+
+[operator]
+device = "ideal"
+
+"""
+
+
+def test_tune_reaches_hindsights_parameters_through_the_pointing_joint_blend(tmp_path):
+    """`jaxtele tune` on pointing's hindsight group in the joint blend: a finite non-zero gradient
+    of arbiter.hindsight_robot_cost through FK / IK that moves the parameter."""
+    from jaxtele.engine import config
+    from jaxtele.studies import tune
+
+    # wide: the tiny trials (2 s) end short of the goal, and still grade
+    text = TINY_POINTING + TINY_HINDSIGHT_TUNE.format(temperature=0.3)
+    res = tune.run(config.loads(text, "tiny_pointing.toml"), out=tmp_path)
+    h = res["history"]
+    g = np.asarray(h["grad.arbiter.hindsight_robot_cost"])
+    x = np.asarray(h["x.arbiter.hindsight_robot_cost"])
+    assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
+    assert x[-1] != x[0]
+
+
+def test_a_cartesian_arbiter_in_a_joint_blend_needs_the_plants_forward_kinematics():
+    from jaxtele.methods.predictors import Belief
+    from jaxtele.sim import plants, position_loop
+
+    q = jnp.zeros(6)
+    plant = plants.Plant(q, None, None, joints=lambda s: s, ik=lambda seed, targets: targets.reshape(-1))
+    arb = hindsight.hindsight(TAU, 2)
+    belief = Belief(jnp.full((2,), 0.5), jnp.asarray(0.0))
+    x = jnp.zeros(3)
+    with pytest.raises(ValueError, match="physics: the plant has no forward kinematics"):
+        position_loop.joint_blend_step(
+            plant, q, jnp.zeros((2, 3)), 0, x, x, q, arb, arb.init(x), belief, x, assist_cmds=jnp.zeros((2, 3))
+        )

@@ -74,7 +74,7 @@ def _check_stat(s):
     [
         ("reach", {"direct", "assisted", "hindsight"}, {"fig4_cases.png", "accuracy_vs_fraction.png", "headline.png"}),
         ("peg_in_hole", {"alpha=0", "alpha=0.5", "hindsight"}, {"fig7_insertion_boxplot.png", "headline.png"}),
-        ("pointing", {"no_assist", "sigmoid", "step"}, {"fig8_ioc_minus_distance.png", "headline.png"}),
+        ("pointing", {"no_assist", "sigmoid", "step", "hindsight"}, {"fig8_ioc_minus_distance.png", "headline.png"}),
     ],
 )
 def test_shipped_config_runs_and_writes_the_documented_schema(runs, name, groups, figures):
@@ -109,13 +109,14 @@ def test_shipped_config_runs_and_writes_the_documented_schema(runs, name, groups
 
 def test_paired_groups_share_trials(runs):
     _, res = runs
-    # Table I's layout: three paired comparisons, each for time and distance
+    # Table I's layout: three paired comparisons, each for time and distance (one-sided), then each
+    # of them against hindsight optimisation (two-sided)
     tests = res["pointing"]["tests"]
-    assert [(t["a"], t["b"], t["metric"]) for t in tests] == [
-        (a, b, m)
-        for a, b in (("no_assist", "sigmoid"), ("no_assist", "step"), ("step", "sigmoid"))
-        for m in ("completion_time", "path_length")
-    ]
+    metrics = ("completion_time", "path_length")
+    table_i = [("no_assist", "sigmoid"), ("no_assist", "step"), ("step", "sigmoid")]
+    want = [(a, b, m, "greater") for a, b in table_i for m in metrics]
+    want += [(g, "hindsight", m, "two-sided") for g in ("no_assist", "sigmoid", "step") for m in metrics]
+    assert [(t["a"], t["b"], t["metric"], t["alternative"]) for t in tests] == want
     assert "No Assist to Sigmoid" in res["pointing"]["table_i"]
     cases = res["reach"]["curves"]["fig4_cases"]
     assert cases["probs"].shape[0] == 3 and np.allclose(cases["probs"].sum(-1), 1.0, atol=1e-4)

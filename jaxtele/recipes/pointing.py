@@ -148,16 +148,12 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         trials[g], groups[g] = {**conditions, **m}, results.summarize(m)
         if g == "no_assist":
             fig8 = {"fractions": fractions.tolist(), "stats": [results.mean_ci(c) for c in diff.T]}
+    # Table I's comparisons, one-sided as in the paper; then each of its groups against hindsight
+    pairs = [(a, b, "greater") for a, b in (("no_assist", "sigmoid"), ("no_assist", "step"), ("step", "sigmoid"))]
+    pairs += [(g, "hindsight", "two-sided") for g in GROUPS if g != "hindsight"]
     tests = [
         builders.paired(trials, a, b, metric, alternative)
-        for a, b, alternative in (
-            ("no_assist", "sigmoid", "greater"),
-            ("no_assist", "step", "greater"),
-            ("step", "sigmoid", "greater"),
-            ("no_assist", "hindsight", "two-sided"),
-            ("sigmoid", "hindsight", "two-sided"),
-            ("step", "hindsight", "two-sided"),
-        )
+        for a, b, alternative in pairs
         for metric in ("completion_time", "path_length")
     ]
     s = loop.settings

@@ -241,7 +241,8 @@ def joint_blend_step(
             # the other arms' targets are where the seed has them, so only the active arm moves
             return plant.ik(seed, plant.fk(seed).at[arm].set(x))
 
-        kin = arbitration.JointKinematics(lambda q: plant.fk(q)[arm], ik, assist_cmds)
+        # in the arbiter's dtype (the observed position's), whatever the kinematics' own
+        kin = arbitration.JointKinematics(lambda q: plant.fk(q)[arm].astype(ee.dtype), ik, assist_cmds)
         arbiter = arbitration.joint_arbiter(arbiter, kin)
     G = belief.probs.shape[-1]
     # every goal's row is the chosen goal's joint command: the goal was chosen in Cartesian space
