@@ -656,8 +656,8 @@ n_steps = 100
 batch_size = 2
 
 [task]
-layout = "paper001"
 blend = "joint"
+hold_time = 0.1          # the scene layout's near goals and a short hold: trials that succeed in 2 s
 
 [operator]
 device = "ideal"
@@ -671,8 +671,7 @@ def test_tune_reaches_hindsights_parameters_through_the_pointing_joint_blend(tmp
     from jaxtele.engine import config
     from jaxtele.studies import tune
 
-    # wide: the tiny trials (2 s) end short of the goal, and still grade
-    text = TINY_POINTING + TINY_HINDSIGHT_TUNE.format(temperature=0.3)
+    text = TINY_POINTING + TINY_HINDSIGHT_TUNE.format(temperature=0.05)
     res = tune.run(config.loads(text, "tiny_pointing.toml"), out=tmp_path)
     h = res["history"]
     g = np.asarray(h["grad.arbiter.hindsight_robot_cost"])
