@@ -163,7 +163,7 @@ def test_every_built_in_experiment_has_its_schema_module():
 
 
 def test_the_schemas_defaults_read_from_jax_modules_agree_with_them():
-    from jaxtele.methods import ear_tasks, hindsight
+    from jaxtele.methods import arbitration, ear_tasks, hindsight
     from jaxtele.recipes import schemas
     from jaxtele.recipes.schemas import ear
     from jaxtele.sim import params, plants
@@ -172,6 +172,7 @@ def test_the_schemas_defaults_read_from_jax_modules_agree_with_them():
     assert ear.CLICK_SIGMA == ear_tasks.CLICK_SIGMA
     defaults = {f"hindsight_{k}": v for k, v in hindsight.HindsightParams()._asdict().items()}
     assert {k: f.default for k, f in schemas.HINDSIGHT_ARBITER.items()} == defaults
+    assert schemas.INTENT_OR_HINDSIGHT == (*arbitration.INTENT_METHODS, "hindsight")
 
 
 USER_RECIPE = """

@@ -35,12 +35,11 @@ import jax
 import numpy as np
 
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
-from jaxtele.recipes import builders as B
+from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.peg_in_hole import SCHEMA
-from jaxtele.sim import orientation, tasks, trial
+from jaxtele.sim import orientation, tasks
 
 __all__ = [
     "make_task",
@@ -110,7 +109,7 @@ def fit(key, demos_table, model_table, task):
         timeout=p["timeout"],
         start_ik_iters=task.start_ik_iters,
     )
-    return B.fit_tphsmm(key, demos_table, model_table, plain)
+    return builders.fit_tphsmm(key, demos_table, model_table, plain)
 
 
 def radial_clearance() -> float:
@@ -171,7 +170,7 @@ def groups(cfg) -> dict:
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The peg-in-hole experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
-    cfg, n_trials, seed, _ = B.start_run(
+    cfg, n_trials, seed, _ = builders.start_run(
         cfg,
         n_trials,
         seed,
@@ -183,15 +182,8 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     loop = pipeline.build(cfg)
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     summaries, trials, box = {}, {}, {}
-    for g, values in groups(cfg).items():
-        m = trial.run(
-            loop,
-            pipeline.encode(RECIPE.categorical, values),
-            keys,
-            batch_size=cfg.batch_size,
-            progress=f"peg-in-hole {g}" if progress else None,
-        )
-        trials[g], summaries[g] = m, R.summarize(m)
+    for g, m in builders.run_groups(loop, cfg, RECIPE.categorical, groups(cfg), keys, "peg-in-hole", progress):
+        trials[g], summaries[g] = m, results.summarize(m)
         ins = m["phase_insertion"][np.asarray(m["phase_insertion_complete"])]
         box[g] = ins
         summaries[g]["insertion_variance"] = {
@@ -212,9 +204,9 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             "lateral_beyond_clearance": float(np.mean(err["lateral"] > radial_clearance())),
         },
     }
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     tests = [
-        B.paired(trials, g, "hindsight", k, "two-sided")
+        builders.paired(trials, g, "hindsight", k, "two-sided")
         for g in trials
         if g != "hindsight"
         for k in ("success", "completion_time", "path_length")
@@ -231,18 +223,9 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         table=report.metric_table(summaries, TABLE),
         setup=setup,
     )
-    res["wall_seconds"] = time.perf_counter() - t0
-    if out is not None:
-        res["out"] = str(
-            R.write_run(
-                out,
-                cfg.name,
-                res,
-                trials,
-                {"fig7_insertion_boxplot.png": functools.partial(report.fig7_insertion, box)},
-            )
-        )
-    return res
+    return builders.finish_run(
+        res, t0, cfg, out, trials, {"fig7_insertion_boxplot.png": functools.partial(report.fig7_insertion, box)}
+    )
 
 
 RECIPE = register(
@@ -250,11 +233,11 @@ RECIPE = register(
         name="peg_in_hole",
         make_task=make_task,
         fit=fit,
-        make_predictor=B.tphsmm_predictor,
-        make_arbiter=B.switch_or_hindsight_arbiter,
-        make_assistant=B.tphsmm_or_goal_assistant,
+        make_predictor=builders.tphsmm_predictor,
+        make_arbiter=builders.switch_or_hindsight_arbiter,
+        make_assistant=builders.tphsmm_or_goal_assistant,
         run=run,
-        categorical=FrozenMap({"arbiter.method": B.SWITCH_OR_HINDSIGHT}),
+        categorical=FrozenMap({"arbiter.method": builders.SWITCH_OR_HINDSIGHT}),
         schema=SCHEMA,
     )
 )

@@ -2,8 +2,11 @@
 
 An inverse-LQR model (``jaxtele.methods.ioc.fit``) on demonstrations recorded toward the task's training
 goals; no assist, sigmoid (eq 13) and step (eq 14) assistance with alpha_min and the 0.6 m travel
-gate, as the three groups of one compiled loop (``arbiter.method`` is categorical); the paired
-differences of Table I with one-sided paired t-tests; the Fig. 8 analogue (P_IOC(true goal) -
+gate, and shared autonomy by hindsight optimisation (Javdani et al., ``jaxtele.methods.hindsight``: the
+field's standard baseline, its own MaxEnt belief over the goal positions, Cartesian even in the
+joint blend) as the four groups of one compiled loop (``arbiter.method`` is categorical) on the
+same trials; the paired differences of Table I with one-sided paired t-tests (two-sided against
+hindsight); the Fig. 8 analogue (P_IOC(true goal) -
 P_distance(true goal)); hold breaks (``hold_breaks``: exits from the 0.13 m ball before the trial
 ends, ``hold_broken``: trials with at least one).
 
@@ -38,13 +41,12 @@ import jax
 import numpy as np
 
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
-from jaxtele.methods import arbitration, predictors
-from jaxtele.recipes import builders as B
+from jaxtele.methods import predictors
+from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.pointing import SCHEMA
-from jaxtele.sim import skeleton, tasks, trial
+from jaxtele.sim import skeleton, tasks
 
 __all__ = ["make_task", "fit", "hold_breaks", "GROUPS", "run", "RECIPE"]
 
@@ -52,6 +54,7 @@ GROUPS = {
     "no_assist": {"arbiter.method": "none"},
     "sigmoid": {"arbiter.method": "sigmoid"},
     "step": {"arbiter.method": "step"},
+    "hindsight": {"arbiter.method": "hindsight"},
 }
 TABLE = (
     ("success", "success", ""),
@@ -89,7 +92,7 @@ def make_task(cfg):
 def fit(key, demos_table, model_table, task):
     """The inverse-LQR fit (``builders.fit_ioc``) on demonstrations toward the task's training goals
     (``tasks.pointing_training_task``): paper 001's test goals differ from its training goals."""
-    return B.fit_ioc(key, demos_table, model_table, tasks.pointing_training_task(task))
+    return builders.fit_ioc(key, demos_table, model_table, tasks.pointing_training_task(task))
 
 
 def hold_breaks(within, k_end):
@@ -105,7 +108,7 @@ def hold_breaks(within, k_end):
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The pointing experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
-    cfg, n_trials, seed, _ = B.start_run(
+    cfg, n_trials, seed, _ = builders.start_run(
         cfg,
         n_trials,
         seed,
@@ -134,31 +137,28 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         return (
             p_ioc - np.take_along_axis(p_dist, tg[..., None], -1)[..., 0],
             breaks,
-            B.trial_conditions(rec.true_goal, k_end),
+            builders.trial_conditions(rec.true_goal, k_end),
         )
 
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     groups, trials, fig8 = {}, {}, None
-    for g, values in GROUPS.items():
-        m, (diff, breaks, conditions) = trial.run(
-            loop,
-            pipeline.encode(RECIPE.categorical, values),
-            keys,
-            batch_size=cfg.batch_size,
-            reduce=reduce,
-            progress=f"pointing {g}" if progress else None,
-        )
+    for g, (m, (diff, breaks, conditions)) in builders.run_groups(
+        loop, cfg, RECIPE.categorical, GROUPS, keys, "pointing", progress, reduce
+    ):
         m = {**m, "hold_breaks": breaks.astype(np.float64), "hold_broken": breaks > 0}
-        trials[g], groups[g] = {**conditions, **m}, R.summarize(m)
+        trials[g], groups[g] = {**conditions, **m}, results.summarize(m)
         if g == "no_assist":
-            fig8 = {"fractions": fractions.tolist(), "stats": [R.mean_ci(c) for c in diff.T]}
+            fig8 = {"fractions": fractions.tolist(), "stats": [results.mean_ci(c) for c in diff.T]}
+    # Table I's comparisons, one-sided as in the paper; then each of its groups against hindsight
+    pairs = [(a, b, "greater") for a, b in (("no_assist", "sigmoid"), ("no_assist", "step"), ("step", "sigmoid"))]
+    pairs += [(g, "hindsight", "two-sided") for g in GROUPS if g != "hindsight"]
     tests = [
-        B.paired(trials, a, b, metric, "greater")
-        for a, b in (("no_assist", "sigmoid"), ("no_assist", "step"), ("step", "sigmoid"))
+        builders.paired(trials, a, b, metric, alternative)
+        for a, b, alternative in pairs
         for metric in ("completion_time", "path_length")
     ]
     s = loop.settings
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     sk = loop.task.joint_input
     res.update(
         metrics=groups,
@@ -177,18 +177,14 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         table=report.metric_table(groups, TABLE),
         table_i=report.table_i(tests),
     )
-    res["wall_seconds"] = time.perf_counter() - t0
-    if out is not None:
-        res["out"] = str(
-            R.write_run(
-                out,
-                cfg.name,
-                res,
-                trials,
-                {"fig8_ioc_minus_distance.png": functools.partial(report.fig8_ioc_minus_distance, fig8)},
-            )
-        )
-    return res
+    return builders.finish_run(
+        res,
+        t0,
+        cfg,
+        out,
+        trials,
+        {"fig8_ioc_minus_distance.png": functools.partial(report.fig8_ioc_minus_distance, fig8)},
+    )
 
 
 RECIPE = register(
@@ -196,11 +192,11 @@ RECIPE = register(
         name="pointing",
         make_task=make_task,
         fit=fit,
-        make_predictor=B.ioc_predictor,
-        make_arbiter=B.intent_arbiter,
-        make_assistant=B.goal_assistant,
+        make_predictor=builders.ioc_predictor,
+        make_arbiter=builders.intent_or_hindsight_arbiter,
+        make_assistant=builders.goal_assistant,
         run=run,
-        categorical=FrozenMap({"arbiter.method": arbitration.INTENT_METHODS}),
+        categorical=FrozenMap({"arbiter.method": builders.INTENT_OR_HINDSIGHT}),
         schema=SCHEMA,
     )
 )

@@ -30,10 +30,9 @@ import numpy as np
 
 from jaxtele.core.static import FrozenMap
 from jaxtele.core.tphsmm import Frames
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
-from jaxtele.recipes import builders as B
+from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.reach import SCHEMA
 from jaxtele.sim import robots, tasks, trial
 
@@ -210,7 +209,7 @@ def fig4_cases(loop, cfg, k_case, batch_size=3):
 def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
     """The reach experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
-    cfg, n_trials, seed, _ = B.start_run(
+    cfg, n_trials, seed, _ = builders.start_run(
         cfg,
         n_trials,
         seed,
@@ -229,30 +228,24 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
 
     def reduce(rec, samples, m):
         k_end = report.k_end(m, dt, loop.n_steps)
-        return report.accuracy_curve(rec.probs, rec.true_goal, k_end, fractions), B.trial_conditions(
+        return report.accuracy_curve(rec.probs, rec.true_goal, k_end, fractions), builders.trial_conditions(
             rec.true_goal, k_end
         )
 
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     groups, trials, curves = {}, {}, {}
-    for g, values in GROUPS.items():
-        m, (correct, conditions) = trial.run(
-            loop,
-            pipeline.encode(RECIPE.categorical, values),
-            keys,
-            batch_size=cfg.batch_size,
-            reduce=reduce,
-            progress=f"reach {g}" if progress else None,
-        )
-        trials[g], groups[g] = {**conditions, **m}, R.summarize(m)
+    for g, (m, (correct, conditions)) in builders.run_groups(
+        loop, cfg, RECIPE.categorical, GROUPS, keys, "reach", progress, reduce
+    ):
+        trials[g], groups[g] = {**conditions, **m}, results.summarize(m)
         curves[f"accuracy_{g}"] = {
             "fractions": fractions.tolist(),
-            "stats": [R.wilson_ci(int(c.sum()), c.size) for c in correct.T],
+            "stats": [results.wilson_ci(int(c.sum()), c.size) for c in correct.T],
         }
     s = loop.settings
-    res = B.header(cfg, n_trials, seed, t0)
+    res = builders.header(cfg, n_trials, seed, t0)
     tests = [
-        B.paired(trials, a, b, k, alt)
+        builders.paired(trials, a, b, k, alt)
         for a, b, alt in (
             ("direct", "assisted", "greater"),
             ("direct", "hindsight", "greater"),
@@ -273,27 +266,24 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         },
         table=report.metric_table(groups, report.REACH_TABLE),
     )
-    res["wall_seconds"] = time.perf_counter() - t0
     figures = {
         "fig4_cases.png": functools.partial(report.fig4_cases, cases, cfg.arbiter.threshold),
         "accuracy_vs_fraction.png": functools.partial(report.accuracy_figure, curves),
     }
-    if out is not None:
-        res["out"] = str(R.write_run(out, cfg.name, res, trials, figures))
-    return res
+    return builders.finish_run(res, t0, cfg, out, trials, figures)
 
 
 RECIPE = register(
     Recipe(
         name="reach",
         make_task=make_task,
-        fit=B.fit_tphsmm,
-        make_predictor=B.tphsmm_predictor,
-        make_arbiter=B.switch_or_hindsight_arbiter,
-        make_assistant=B.tphsmm_or_goal_assistant,
+        fit=builders.fit_tphsmm,
+        make_predictor=builders.tphsmm_predictor,
+        make_arbiter=builders.switch_or_hindsight_arbiter,
+        make_assistant=builders.tphsmm_or_goal_assistant,
         run=run,
         key_split=3,
-        categorical=FrozenMap({"arbiter.method": B.SWITCH_OR_HINDSIGHT}),
+        categorical=FrozenMap({"arbiter.method": builders.SWITCH_OR_HINDSIGHT}),
         schema=SCHEMA,
     )
 )

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from jaxtele.engine import schema
 
-__all__ = ["TPHSMM_MODEL", "HINDSIGHT_ARBITER", "SWITCH_OR_HINDSIGHT"]
+__all__ = ["TPHSMM_MODEL", "HINDSIGHT_ARBITER", "SWITCH_OR_HINDSIGHT", "INTENT_OR_HINDSIGHT"]
 
 TPHSMM_MODEL = {
     "n_states": schema.Field(int, 3, schema.positive, "K"),
@@ -44,3 +44,8 @@ holds them equal)."""
 
 SWITCH_OR_HINDSIGHT = ("confidence_switch", "hindsight")
 """The ``arbiter.method`` choices of the TP-HSMM experiments (reach, peg-in-hole)."""
+
+INTENT_OR_HINDSIGHT = ("none", "sigmoid", "step", "hindsight")
+"""The ``arbiter.method`` choices of paper 001's pointing: its three arbiters
+(``jaxtele.methods.arbitration.INTENT_METHODS``, which a test holds equal to the first three), or
+hindsight optimisation."""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from jaxtele.engine import schema
+from jaxtele.recipes.schemas import HINDSIGHT_ARBITER, INTENT_OR_HINDSIGHT
 
 SCHEMA = schema.Schema(
     "pointing",
@@ -51,8 +52,12 @@ SCHEMA = schema.Schema(
             "step_threshold": schema.Field(float, 0.6, schema.unit),
             "step_c": schema.Field(float, 0.4, schema.unit),
             "method": schema.Field(
-                str, "sigmoid", schema.one_of("sigmoid", "step", "none"), "the arbiter of sweeps and tuning"
+                str,
+                "sigmoid",
+                schema.one_of(*INTENT_OR_HINDSIGHT),
+                "the arbiter of sweeps and tuning: eq 13 / 14, none, or hindsight optimisation",
             ),
+            **HINDSIGHT_ARBITER,
             **schema.BUILDER,
         },
         "sweep": dict(schema.SWEEP),
