@@ -329,7 +329,7 @@ def test_pointing_options_select_paper001s_setup(monkeypatch):
     sk = task.joint_input
     assert isinstance(sk, skeleton.Skeleton) and sk.noise == skeleton.SkeletonNoise(0.01, 0.03, 0.5)
     seen = []
-    monkeypatch.setattr(pointing.B, "fit_ioc", lambda key, demos, model, t: seen.append(t))
+    monkeypatch.setattr(pointing.builders, "fit_ioc", lambda key, demos, model, t: seen.append(t))
     pointing.fit(None, cfg.demos, cfg.model, task)
     np.testing.assert_array_equal(np.asarray(seen[0].params["goals"]), tasks.POINTING_TRAIN_GOALS)
     with pytest.raises(ValueError, match="skeleton"):
