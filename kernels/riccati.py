@@ -20,6 +20,8 @@ import jax.numpy as jnp
 from jax import lax
 from jax.scipy.linalg import cho_factor, cho_solve
 
+from .small_linalg import cho_solve_unrolled
+
 __all__ = ["lq_backward", "lq_backward_parallel", "rollout", "rollout_parallel", "dare_doubling", "lyapunov_doubling"]
 
 
@@ -31,34 +33,13 @@ def _sym(m):
 _UNROLL_M = 4
 
 
-def _cho_solve_small(S, rhs):
-    """S^-1 rhs for a positive-definite S (m, m) and rhs (m, c), m <= _UNROLL_M: the Cholesky
-    factor and both triangular solves unrolled into elementwise ops, which XLA fuses with the rest
-    of a Riccati step. Batched on a GPU, the library's potrf / trsm would instead run as separate
-    launches per step, each on a batch of tiny matrices."""
-    m = S.shape[0]
-    L = [[None] * m for _ in range(m)]
-    for j in range(m):
-        L[j][j] = jnp.sqrt(S[j, j] - sum(L[j][k] ** 2 for k in range(j)))
-        inv = 1.0 / L[j][j]
-        for i in range(j + 1, m):
-            L[i][j] = (S[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv
-    z = []
-    for i in range(m):
-        z.append((rhs[i] - sum(L[i][k] * z[k] for k in range(i))) / L[i][i])
-    x = [None] * m
-    for i in reversed(range(m)):
-        x[i] = (z[i] - sum(L[k][i] * x[k] for k in range(i + 1, m))) / L[i][i]
-    return jnp.stack(x)
-
-
 def _gains(A, B, R, P, p):
     # One Cholesky solve of S = R + B'PB with right-hand side [B'PA, B'p]: K and k together.
     n, m = B.shape
     S = _sym(R + B.T @ P @ B)
     rhs = jnp.concatenate([B.T @ P @ A, (B.T @ p)[:, None]], axis=1)
     if m <= _UNROLL_M:
-        sol = _cho_solve_small(S, rhs)
+        sol = cho_solve_unrolled(S, rhs)
     else:
         sol = cho_solve(cho_factor(S, lower=True), rhs)
     return sol[:, :n], sol[:, n]

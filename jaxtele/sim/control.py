@@ -20,8 +20,8 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
-from jax.scipy.linalg import cho_factor, cho_solve
 
+from jaxtele.kernels.small_linalg import cho_solve_unrolled
 from jaxtele.sim.robots import Arm, Robot, mjx
 
 # ---------------------------------------------------------------------------------------------
@@ -128,7 +128,7 @@ def ik_step(
         e = w * jnp.concatenate([tp[i] - p, rot_err])
         jac = w[:, None] * _arm_jacobian(d, arm, p)
         a = jac @ jac.T + (damping**2 + 1e-12) * jnp.eye(6, dtype=p.dtype)
-        dq = jac.T @ cho_solve(cho_factor(a), e)
+        dq = jac.T @ cho_solve_unrolled(a, e)
         dq = dq * jnp.minimum(1.0, max_step / (jnp.max(jnp.abs(dq)) + 1e-12))
         idx = np.asarray(arm.qpos_idx)
         lo, hi = np.asarray(arm.lo, dtype), np.asarray(arm.hi, dtype)
