@@ -622,3 +622,72 @@ def test_letters_classification():
     pred = np.argmax(np.asarray(ll), axis=0)
     truth = np.concatenate([np.full(len(t), i) for i, t in enumerate(test)])
     assert np.mean(pred == truth) >= 0.9, (pred, truth)
+
+
+# ----------------------------------------------------------------------------------------------
+# The pieces of the fit that the TP-HSMM shares
+
+
+def test_absolute_reg_is_reg_times_the_mean_variance_of_the_valid_steps():
+    rng = np.random.default_rng(4)
+    data = rng.normal(size=(3, 7, 2)) * np.array([1.0, 3.0])
+    lengths = np.array([7, 4, 2])
+    padded = data.copy()
+    for n, ln in enumerate(lengths):
+        padded[n, ln:] = 1e6  # padding must not enter the scale
+    valid = np.concatenate([data[n, :ln] for n, ln in enumerate(lengths)])
+    want = 0.01 * np.mean(np.var(valid, axis=0))  # population variance per dimension, float64
+    got = hsmm.absolute_reg(jnp.asarray(padded), jnp.asarray(lengths), 0.01)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+
+
+def test_summed_e_step_sums_the_per_sequence_posteriors():
+    rng = np.random.default_rng(5)
+    lengths = np.array([9, 6, 4])
+    x = rng.normal(size=(3, 9, 2))
+    log_em = jnp.stack([hsmm.log_emission(TRUE, x[n]) for n in range(3)])
+    (summed, gamma), ll = hsmm.summed_e_step(TRUE, log_em, jnp.asarray(lengths), 6)
+    one = [hsmm.posteriors(TRUE, x[n], 6, lengths[n]) for n in range(3)]
+    for field in ("trans_counts", "dur_counts", "init_counts"):
+        want = np.sum([np.asarray(getattr(s, field)) for s in one], axis=0)
+        np.testing.assert_allclose(getattr(summed, field), want, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(gamma, np.stack([s.gamma for s in one]), atol=1e-12)
+    # the total log-likelihood by the forward pass alone, a second route
+    want_ll = sum(float(hsmm.log_likelihood(TRUE, x[n], 6, lengths[n])) for n in range(3))
+    np.testing.assert_allclose(ll, want_ll, rtol=1e-10)
+    np.testing.assert_allclose(summed.loglik, want_ll, rtol=1e-10)
+
+
+def test_check_fit_args_keeps_each_setting_in_its_place():
+    x = np.random.default_rng(6).normal(size=(2, 10, 2))
+    c = hsmm.check_fit_args(x, 3, 8, 5, None, (2, 1e-3, 1.5, 0.25))
+    assert c.settings == (1e-3, 1.5, 0.25)  # (reg, min_dur_std, jitter), fit_core's order
+    assert c.static == {"n_states": 3, "max_duration": 8, "n_iter": 5, "n_restarts": 2}
+    np.testing.assert_array_equal(c.args.lengths, [10, 10])
+    for settings, name in (
+        ((0, 1e-3, 1.0, 0.5), "n_restarts"),
+        ((2, 0.0, 1.0, 0.5), "reg"),
+        ((2, 1e-3, 0.0, 0.5), "min_dur_std"),
+        ((2, 1e-3, 1.0, -0.5), "jitter"),
+    ):
+        with pytest.raises(ValueError, match=name):
+            hsmm.check_fit_args(x, 3, 8, 5, None, settings)
+
+
+def test_fit_restarts_hands_each_restart_its_key_and_jitter_and_keeps_the_best():
+    from jaxtele.core import _em
+
+    keys = np.asarray(jax.random.split(jax.random.PRNGKey(3), 3))
+
+    def spec(target):
+        # params: (the restart's jitter, its key as floats); the log-likelihood peaks at target
+        init = lambda r: (r[1], r[0].astype(jnp.float64))
+        score = lambda p: -((p[0] - target) ** 2)
+        return _em.EMModel(init=init, e_step=lambda p: (None, score(p)), m_step=lambda p, _: p, log_likelihood=score)
+
+    # restart 0 has jitter 0, restarts 1 and 2 the given one (a tie goes to the first)
+    for target, best in ((0.0, 0), (0.9, 1)):
+        (jit_r, key_r), curve = hsmm.fit_restarts(spec(target), jax.random.PRNGKey(3), 0.9, jnp.float64, 3, 2)
+        assert float(jit_r) == [0.0, 0.9][best]
+        np.testing.assert_array_equal(key_r, keys[best])
+        np.testing.assert_array_equal(curve, [0.0, 0.0])

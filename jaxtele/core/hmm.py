@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from functools import partial
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -320,13 +320,7 @@ def _centred(data, lengths, reg):
     return data, jnp.swapaxes(data, 0, 1), mask, gmean, gcov, reg * scale
 
 
-def _fit_centred(spec, key, n_restarts, n_iter, gmean):
-    """EM on centred data from n_restarts starts (``_em.fit``): (model moved back by gmean, curve)."""
-    model, curve, _ = _em.fit(spec, jax.random.split(key, n_restarts), n_iter)
-    return model._replace(means=model.means + gmean), curve
-
-
-@partial(jax.jit, static_argnames=("n_states", "n_iter", "n_restarts", "init"))
+@partial(jax.jit, static_argnames=("n_states", "n_iter", "n_restarts", "init", "n_mix"))
 def fit_core(
     key: jax.Array,
     data: jax.Array,
@@ -337,20 +331,41 @@ def fit_core(
     n_iter: int,
     n_restarts: int,
     init: str = "kmeans",
-) -> tuple[GaussianHMM, jax.Array]:
-    """``fit`` without validation, for use under jit / vmap (e.g. one model per class at once).
+    n_mix: int | None = None,
+) -> tuple[GaussianHMM | GMMHMM, jax.Array]:
+    """``fit`` (n_mix None) or ``fit_gmm`` (n_mix Gaussians a state) without validation, for use
+    under jit / vmap (e.g. one model per class at once).
 
     data: (N, T, D) floating; lengths: (N,) int; reg: () relative regularisation (as in ``fit``).
-    Returns (model, loglik_per_iter (n_iter,)).
+    Returns (GaussianHMM, or GMMHMM when n_mix is set; loglik_per_iter (n_iter,)).
     """
     data, data_tn, mask, gmean, gcov, reg_abs = _centred(data, lengths, reg)
+    if n_mix is None:
+        initial = lambda k: _initial_model(k, data, lengths, mask, n_states, init, reg_abs, gcov)
+        e_step, m_step, total = _e_step, _m_step, _total_loglik
+    else:
+        initial = lambda k: _gmm_initial_model(k, data, lengths, mask, n_states, init, reg_abs, gcov, n_mix)
+        e_step, m_step, total = _gmm_e_step, _gmm_m_step, _gmm_total_loglik
     spec = _em.EMModel(
-        init=lambda k: _initial_model(k, data, lengths, mask, n_states, init, reg_abs, gcov),
-        e_step=lambda m: _e_step(m, data_tn, lengths),
-        m_step=lambda m, stats: _m_step(m, stats, data_tn, reg_abs),
-        log_likelihood=lambda m: _total_loglik(m, data_tn, lengths),
+        init=initial,
+        e_step=lambda m: e_step(m, data_tn, lengths),
+        m_step=lambda m, stats: m_step(m, stats, data_tn, reg_abs),
+        log_likelihood=lambda m: total(m, data_tn, lengths),
     )
-    return _fit_centred(spec, key, n_restarts, n_iter, gmean)
+    # EM ran on the centred data (see _centred): move the means back
+    model, curve, _ = _em.fit(spec, jax.random.split(key, n_restarts), n_iter)
+    return model._replace(means=model.means + gmean), curve
+
+
+def _fit_checked(key, data, n_states, n_iter, lengths, n_restarts, reg, init, n_mix=None):
+    """The argument checks of ``fit`` and ``fit_gmm`` (n_mix checked by the caller), then ``fit_core``."""
+    a = _em.check_fit_args(data, n_states, n_iter, lengths, n_restarts, reg)
+    if init not in _INITS:
+        raise ValueError(f"init: expected one of {_INITS}, got {init!r}")
+    x = _em.as_float(a.data)
+    reg = jnp.asarray(a.reg, x.dtype)
+    static = {"n_states": a.n_states, "n_iter": a.n_iter, "n_restarts": a.n_restarts, "init": init, "n_mix": n_mix}
+    return fit_core(key, x, jnp.asarray(a.lengths), reg, **static)
 
 
 def fit(
@@ -378,20 +393,7 @@ def fit(
     parameters entering iteration i, so the curve is non-decreasing; the model is the one after
     the last M-step. Raises ValueError naming the bad argument.
     """
-    a = _em.check_fit_args(data, n_states, n_iter, lengths, n_restarts, reg)
-    if init not in _INITS:
-        raise ValueError(f"init: expected one of {_INITS}, got {init!r}")
-    x = _em.as_float(a.data)
-    return fit_core(
-        key,
-        x,
-        jnp.asarray(a.lengths),
-        jnp.asarray(a.reg, x.dtype),
-        n_states=a.n_states,
-        n_iter=a.n_iter,
-        n_restarts=a.n_restarts,
-        init=init,
-    )
+    return _fit_checked(key, data, n_states, n_iter, lengths, n_restarts, reg, init)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -469,7 +471,7 @@ def gmm_log_likelihood(model: GMMHMM, x: ArrayLike, length: ArrayLike | None = N
     return _gmm_log_likelihood(*_prepare_gmm(model, x, length))
 
 
-def _gmm_initial_model(key, data, lengths, mask, k, n_mix, init, reg_abs, gcov):
+def _gmm_initial_model(key, data, lengths, mask, k, init, reg_abs, gcov, n_mix):
     """The Gaussian initial model of ``fit`` with each state's mean split into n_mix components,
     jittered by half the data's standard deviation per dimension (so EM can pull them apart)."""
     k_init, k_jit = jax.random.split(key)
@@ -521,28 +523,13 @@ def _gmm_m_step(model, stats, data_tn, reg_abs):
     )
 
 
-@partial(jax.jit, static_argnames=("n_states", "n_mix", "n_iter", "n_restarts", "init"))
 def fit_gmm_core(
-    key: jax.Array,
-    data: jax.Array,
-    lengths: jax.Array,
-    reg: float,
-    *,
-    n_states: int,
-    n_mix: int,
-    n_iter: int,
-    n_restarts: int,
-    init: str = "kmeans",
+    key: jax.Array, data: jax.Array, lengths: jax.Array, reg: float, *, n_mix: int, **settings: Any
 ) -> tuple[GMMHMM, jax.Array]:
-    """``fit_gmm`` without validation (under jit / vmap). Returns (GMMHMM, loglik_per_iter (n_iter,))."""
-    data, data_tn, mask, gmean, gcov, reg_abs = _centred(data, lengths, reg)
-    spec = _em.EMModel(
-        init=lambda k: _gmm_initial_model(k, data, lengths, mask, n_states, n_mix, init, reg_abs, gcov),
-        e_step=lambda m: _gmm_e_step(m, data_tn, lengths),
-        m_step=lambda m, stats: _gmm_m_step(m, stats, data_tn, reg_abs),
-        log_likelihood=lambda m: _gmm_total_loglik(m, data_tn, lengths),
-    )
-    return _fit_centred(spec, key, n_restarts, n_iter, gmean)
+    """``fit_gmm`` without validation (under jit / vmap): ``fit_core`` with n_mix Gaussians a
+    state; settings: fit_core's n_states, n_iter, n_restarts and init. Returns (GMMHMM,
+    loglik_per_iter (n_iter,))."""
+    return fit_core(key, data, lengths, reg, n_mix=n_mix, **settings)
 
 
 def fit_gmm(
@@ -561,19 +548,5 @@ def fit_gmm(
     eqs. 52-54 for the mixture weights, means and covariances). Arguments and returns as ``fit``
     (the initial states as there, each state's mean split into n_mix jittered components, equal
     weights); returns (GMMHMM, loglik_per_iter (n_iter,)), the curve non-decreasing."""
-    a = _em.check_fit_args(data, n_states, n_iter, lengths, n_restarts, reg)
     n_mix = _validate.positive_int("n_mix", n_mix)
-    if init not in _INITS:
-        raise ValueError(f"init: expected one of {_INITS}, got {init!r}")
-    x = _em.as_float(a.data)
-    return fit_gmm_core(
-        key,
-        x,
-        jnp.asarray(a.lengths),
-        jnp.asarray(a.reg, x.dtype),
-        n_states=a.n_states,
-        n_mix=n_mix,
-        n_iter=a.n_iter,
-        n_restarts=a.n_restarts,
-        init=init,
-    )
+    return _fit_checked(key, data, n_states, n_iter, lengths, n_restarts, reg, init, n_mix)

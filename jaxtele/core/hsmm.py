@@ -5,8 +5,11 @@ A state j, once entered, stays for d steps, d in 1..max_duration with
 p_j(d) proportional to N(d; dur_mean_j, dur_std_j^2) renormalised over 1..max_duration, then jumps
 to i != j with trans[j, i] (zero diagonal). The first segment starts at t = 1; the last one is
 right-censored (it may still be running at T), so it contributes P(d >= observed part). The
-recursions are in ``jaxtele.kernels.hsmm`` and work on any log-emission matrix; ``e_step`` and
-``m_step_dynamics`` expose them to other models with their own emissions (the TP-HSMM).
+recursions are in ``jaxtele.kernels.hsmm`` and work on any log-emission matrix; ``e_step``,
+``summed_e_step`` and ``m_step_dynamics`` expose them to other models with their own emissions
+(the TP-HSMM), which also share this fit's regularisation (``absolute_reg``), restarts
+(``fit_restarts``), argument checks (``check_fit_args``) and checkpoint rules
+(``register_semi_markov``).
 
 EM re-estimates init, transitions, durations and Gaussian emissions from expected segment
 statistics (not from counting Viterbi segments). ``fit`` runs the whole loop in one jitted
@@ -60,6 +63,12 @@ __all__ = [
     "init_time_split",
     "init_kmeans",
     "restart_jitters",
+    "absolute_reg",
+    "summed_e_step",
+    "fit_restarts",
+    "register_semi_markov",
+    "CheckedFit",
+    "check_fit_args",
     "check_zero_diagonal",
     "validate_model",
     "fit",
@@ -92,21 +101,24 @@ def check_zero_diagonal(model: GaussianHSMM, name: str = "model") -> None:
         raise ValueError(f"{name}.trans: expected a zero diagonal (a state is left only when its duration runs out)")
 
 
-checkpoint.register(
-    GaussianHSMM,
-    shapes={
-        "init": ("K",),
-        "trans": ("K", "K"),
-        "means": ("K", "D"),
-        "covs": ("K", "D", "D"),
-        "dur_mean": ("K",),
-        "dur_std": ("K",),
-    },
-    spd=("covs",),
-    probabilities=("init", "trans"),
-    positive=("dur_std",),
-    check=check_zero_diagonal,
-)
+def register_semi_markov(cls: type, means: tuple, covs: tuple) -> type:
+    """Register an explicit-duration model class with ``jaxtele.core.checkpoint`` under the HSMM's
+    rules: fields init (K,), trans (K, K), means, covs, dur_mean (K,), dur_std (K,); init and trans
+    rows are distributions, trans has a zero diagonal (``check_zero_diagonal``), covs are SPD and
+    dur_std is positive. means, covs: the emission fields' dims (e.g. ("K", "D"), ("K", "D", "D")).
+    Returns cls."""
+    dims = {"init": ("K",), "trans": ("K", "K"), "means": means, "covs": covs, "dur_mean": ("K",), "dur_std": ("K",)}
+    return checkpoint.register(
+        cls,
+        shapes=dims,
+        spd=("covs",),
+        probabilities=("init", "trans"),
+        positive=("dur_std",),
+        check=check_zero_diagonal,
+    )
+
+
+register_semi_markov(GaussianHSMM, ("K", "D"), ("K", "D", "D"))
 
 
 @partial(boundary_jit, static_argnames=("max_duration",))
@@ -173,7 +185,9 @@ def _viterbi(model, x, max_duration, length):
     return _k.viterbi(li, lt, ld, _hmm.log_emission(model, x), length)
 
 
-def forward(model: GaussianHSMM, x, max_duration: int, length=None):
+def forward(
+    model: GaussianHSMM, x: ArrayLike, max_duration: int, length: ArrayLike | None = None
+) -> tuple[jax.Array, jax.Array]:
     """Filtered marginals and log-likelihood.
 
     x: (T, D); length: () valid steps in 1..T (None: T). Returns alpha (T, K) with
@@ -183,24 +197,26 @@ def forward(model: GaussianHSMM, x, max_duration: int, length=None):
     return _forward(*_prepare(model, x, max_duration, length))
 
 
-def log_likelihood(model: GaussianHSMM, x, max_duration: int, length=None):
+def log_likelihood(model: GaussianHSMM, x: ArrayLike, max_duration: int, length: ArrayLike | None = None) -> jax.Array:
     """log P(x_1..x_length) with a right-censored last segment. x: (T, D). Returns ()."""
     return forward(model, x, max_duration, length)[1]
 
 
-def backward(model: GaussianHSMM, x, max_duration: int, length=None):
+def backward(model: GaussianHSMM, x: ArrayLike, max_duration: int, length: ArrayLike | None = None) -> jax.Array:
     """Normalised log backward variable (T, K): log P(x_t+1..x_T | a segment of i ends at t),
     minus log P(x_t+1..x_T | x_1..x_t). Row length-1 is 0; padding rows are 0. x: (T, D)."""
     return _backward(*_prepare(model, x, max_duration, length))
 
 
-def posteriors(model: GaussianHSMM, x, max_duration: int, length=None) -> HSMMStats:
+def posteriors(model: GaussianHSMM, x: ArrayLike, max_duration: int, length: ArrayLike | None = None) -> HSMMStats:
     """Smoothed statistics of one sequence: HSMMStats(gamma (T, K) P(state at t | x), trans_counts
     (K, K), dur_counts (K, max_duration), init_counts (K,), loglik ()). x: (T, D)."""
     return _posteriors(*_prepare(model, x, max_duration, length))
 
 
-def viterbi(model: GaussianHSMM, x, max_duration: int, length=None):
+def viterbi(
+    model: GaussianHSMM, x: ArrayLike, max_duration: int, length: ArrayLike | None = None
+) -> tuple[jax.Array, jax.Array]:
     """Most likely segmentation. x: (T, D). Returns states (T,) int32 (padding repeats the last
     valid state) and the joint log-probability () of that segmentation with x_1..x_length."""
     return _viterbi(*_prepare(model, x, max_duration, length))
@@ -244,7 +260,13 @@ def sample(key: jax.Array, model: GaussianHSMM, T: int, max_duration: int) -> tu
 
 
 @boundary_jit
-def e_step(init, trans, dur_log_pmf, log_emission, length=None) -> HSMMStats:
+def e_step(
+    init: ArrayLike,
+    trans: ArrayLike,
+    dur_log_pmf: ArrayLike,
+    log_emission: ArrayLike,
+    length: ArrayLike | None = None,
+) -> HSMMStats:
     """Explicit-duration E-step of one sequence on a given log-emission matrix.
 
     init: (K,), trans: (K, K) probabilities (zeros allowed); dur_log_pmf: (K, Dmax) log p_j(d)
@@ -258,7 +280,13 @@ def e_step(init, trans, dur_log_pmf, log_emission, length=None) -> HSMMStats:
 
 
 @boundary_jit
-def forward_log_emission(init, trans, dur_log_pmf, log_emission, length=None):
+def forward_log_emission(
+    init: ArrayLike,
+    trans: ArrayLike,
+    dur_log_pmf: ArrayLike,
+    log_emission: ArrayLike,
+    length: ArrayLike | None = None,
+) -> tuple[jax.Array, jax.Array]:
     """``forward`` on a given log-emission matrix (T, K): returns alpha (T, K) filtered marginals
     and loglik (). Cheaper than ``e_step`` when only the likelihood is needed."""
     out = _k.forward(safe_log(init), safe_log(trans), dur_log_pmf, log_emission, length)
@@ -308,7 +336,7 @@ def m_step_dynamics(
 
 @boundary_jit
 def m_step_emissions(
-    gamma: jax.Array, data: jax.Array, reg: float, means_old: jax.Array = None, covs_old: jax.Array = None
+    gamma: jax.Array, data: jax.Array, reg: float, means_old: jax.Array | None = None, covs_old: jax.Array | None = None
 ) -> tuple[jax.Array, jax.Array]:
     """Gaussian emission M-step. gamma: (N, T, K) posteriors (zero on padding); data: (N, T, D);
     reg: () absolute diagonal regularisation. Returns means (K, D), covs (K, D, D); a state with no
@@ -434,19 +462,24 @@ def init_kmeans(
 # Fit
 
 
-def _e_step_all(model, data, lengths, max_duration):
-    """((HSMMStats summed over the sequences, gamma (N, T, K)), total log-likelihood ())."""
+def summed_e_step(model: Any, log_em: jax.Array, lengths: jax.Array, max_duration: int) -> tuple[tuple, jax.Array]:
+    """The E-step of an explicit-duration model over N sequences: ((HSMMStats summed over the
+    sequences, gamma (N, T, K)), total log-likelihood ()). model: any pytree with the fields init,
+    trans, dur_mean, dur_std of ``GaussianHSMM``; log_em: (N, T, K) log-emissions; lengths: (N,)."""
     ld = duration_log_pmf(model.dur_mean, model.dur_std, max_duration)
-    em = jax.vmap(_hmm.log_emission, in_axes=(None, 0))(model, data)
-    stats = jax.vmap(e_step, in_axes=(None, None, None, 0, 0))(model.init, model.trans, ld, em, lengths)
+    stats = jax.vmap(e_step, in_axes=(None, None, None, 0, 0))(model.init, model.trans, ld, log_em, lengths)
     summed = jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), stats)
     return (summed, stats.gamma), summed.loglik
+
+
+def _log_emissions(model, data):
+    return jax.vmap(_hmm.log_emission, in_axes=(None, 0))(model, data)
 
 
 def _total_loglik(model, data, lengths, max_duration):
     ld = duration_log_pmf(model.dur_mean, model.dur_std, max_duration)
     li, lt = safe_log(model.init), safe_log(model.trans)
-    em = jax.vmap(_hmm.log_emission, in_axes=(None, 0))(model, data)
+    em = _log_emissions(model, data)
     out = jax.vmap(_k.forward, in_axes=(None, None, None, 0, 0))(li, lt, ld, em, lengths)
     return jnp.sum(out.log_c)
 
@@ -462,6 +495,28 @@ def restart_jitters(n_restarts: int, jitter: float, dtype: Any) -> jax.Array:
     """(n_restarts,) split-point jitters of the time-split restarts: restart 0 is the plain equal
     split, the others move the split points by up to +-jitter/2 of a segment."""
     return jnp.where(jnp.arange(n_restarts) == 0, 0.0, jitter).astype(dtype)
+
+
+def absolute_reg(data: jax.Array, lengths: jax.Array, reg: ArrayLike) -> jax.Array:
+    """The absolute covariance regularisation of a fit: reg times the mean per-dimension variance
+    of the valid steps of data (N, T, F) (``jaxtele.core.gaussian.data_scale``). lengths: (N,).
+    Returns ()."""
+    n, t_max, f = data.shape
+    mask = (jnp.arange(t_max)[None, :] < lengths[:, None]).astype(data.dtype)
+    _, _, scale = gaussian.data_scale(data.reshape(-1, f), mask.reshape(-1))
+    return reg * scale
+
+
+def fit_restarts(
+    spec: _em.EMModel, key: jax.Array, jitter: ArrayLike, dtype: Any, n_restarts: int, n_iter: int
+) -> tuple[Any, jax.Array]:
+    """Explicit-duration EM (``jaxtele.core._em.fit``) from n_restarts starts, restart r getting
+    key r of ``key`` and split-point jitter ``restart_jitters(n_restarts, jitter, dtype)[r]``
+    (its ``spec.init`` takes the pair). Returns (the best restart's model, its loglik_per_iter
+    (n_iter,))."""
+    restarts = (jax.random.split(key, n_restarts), restart_jitters(n_restarts, jitter, dtype))
+    model, curve, _ = _em.fit(spec, restarts, n_iter, vmap_single=True)
+    return model, curve
 
 
 @partial(jax.jit, static_argnames=("n_states", "max_duration", "n_iter", "n_restarts", "init"))
@@ -484,10 +539,7 @@ def fit_core(
     data: (N, T, D) floating; lengths: (N,) int; reg: () relative regularisation (as in ``fit``);
     min_dur_std, jitter: (). Returns (model, loglik_per_iter (n_iter,)).
     """
-    n, t_max, d = data.shape
-    mask = (jnp.arange(t_max)[None, :] < lengths[:, None]).astype(data.dtype)
-    _, _, scale = gaussian.data_scale(data.reshape(-1, d), mask.reshape(-1))
-    reg_abs = reg * scale
+    reg_abs = absolute_reg(data, lengths, reg)
 
     def initial(restart):
         key_r, jit_r = restart
@@ -497,13 +549,45 @@ def fit_core(
 
     spec = _em.EMModel(
         init=initial,
-        e_step=lambda m: _e_step_all(m, data, lengths, max_duration),
+        e_step=lambda m: summed_e_step(m, _log_emissions(m, data), lengths, max_duration),
         m_step=lambda m, stats: _m_step(m, stats, data, max_duration, reg_abs, min_dur_std),
         log_likelihood=lambda m: _total_loglik(m, data, lengths, max_duration),
     )
-    restarts = (jax.random.split(key, n_restarts), restart_jitters(n_restarts, jitter, data.dtype))
-    model, curve, _ = _em.fit(spec, restarts, n_iter, vmap_single=True)
-    return model, curve
+    return fit_restarts(spec, key, jitter, data.dtype, n_restarts, n_iter)
+
+
+class CheckedFit(NamedTuple):
+    """The checked arguments of an explicit-duration EM fit (``check_fit_args``): args, the
+    shared ones (``jaxtele.core._em.FitArgs``); settings, the traced (reg, min_dur_std, jitter)
+    floats of ``fit_core``; static, its static keywords {n_states, max_duration, n_iter,
+    n_restarts}."""
+
+    args: _em.FitArgs
+    settings: tuple[float, float, float]
+    static: dict
+
+
+def check_fit_args(
+    data: ArrayLike,
+    n_states: int,
+    max_duration: int,
+    n_iter: int,
+    lengths: ArrayLike | None,
+    settings: tuple[int, float, float, float],
+    *,
+    data_name: str = "data",
+    dims: dict | None = None,
+) -> CheckedFit:
+    """The argument checks of ``fit`` (and of the TP-HSMM's), ValueError naming the argument.
+    settings: (n_restarts, reg, min_dur_std, jitter) as the caller got them; data_name, dims: as
+    in ``jaxtele.core._em.check_fit_args``."""
+    n_restarts, reg, min_dur_std, jitter = settings
+    a = _em.check_fit_args(data, n_states, n_iter, lengths, n_restarts, reg, data_name=data_name, dims=dims)
+    max_duration = _validate.positive_int("max_duration", max_duration)
+    min_dur_std = _validate.positive_float("min_dur_std", min_dur_std)
+    jitter = _validate.positive_float("jitter", jitter, strict=False)
+    static = {"n_states": a.n_states, "max_duration": max_duration, "n_iter": a.n_iter, "n_restarts": a.n_restarts}
+    return CheckedFit(a, (a.reg, min_dur_std, jitter), static)
 
 
 def fit(
@@ -535,27 +619,12 @@ def fit(
     parameters entering iteration i (non-decreasing up to the moment-matched duration M-step);
     the model is the one after the last M-step. Raises ValueError naming the bad argument.
     """
-    a = _em.check_fit_args(data, n_states, n_iter, lengths, n_restarts, reg)
-    max_duration = _validate.positive_int("max_duration", max_duration)
-    min_dur_std = _validate.positive_float("min_dur_std", min_dur_std)
-    jitter = _validate.positive_float("jitter", jitter, strict=False)
+    c = check_fit_args(data, n_states, max_duration, n_iter, lengths, (n_restarts, reg, min_dur_std, jitter))
     if init not in ("time", "kmeans"):
         raise ValueError(f"init: expected 'time' or 'kmeans', got {init!r}")
-    x = _em.as_float(a.data)
-    as_x = lambda v: jnp.asarray(v, x.dtype)
-    return fit_core(
-        key,
-        x,
-        jnp.asarray(a.lengths),
-        as_x(a.reg),
-        as_x(min_dur_std),
-        as_x(jitter),
-        n_states=a.n_states,
-        max_duration=max_duration,
-        n_iter=a.n_iter,
-        n_restarts=a.n_restarts,
-        init=init,
-    )
+    x = _em.as_float(c.args.data)
+    settings = (jnp.asarray(v, x.dtype) for v in c.settings)
+    return fit_core(key, x, jnp.asarray(c.args.lengths), *settings, init=init, **c.static)
 
 
 def validate_model(model: GaussianHSMM, max_duration: int | None = None) -> GaussianHSMM:

@@ -103,37 +103,17 @@ def _as_frames(frames, name="frames"):
     return Frames(A, b)
 
 
-class TPHSMM(NamedTuple):
-    """TP-HSMM with K states and P frames in D dimensions (probabilities, not logs).
+# The fields of an HSMM: a TP-HSMM differs only in having one emission Gaussian per frame.
+TPHSMM = NamedTuple("TPHSMM", [(field, jax.Array) for field in hsmm.GaussianHSMM._fields])
+TPHSMM.__doc__ = """TP-HSMM with K states and P frames in D dimensions (probabilities, not logs).
 
     init: (K,) initial state distribution; trans: (K, K) transitions with a zero diagonal;
     means: (K, P, D), covs: (K, P, D, D): state i seen from frame j is N(means[i, j], covs[i, j]);
     dur_mean, dur_std: (K,) Gaussian state durations in steps (as in ``jaxtele.core.hsmm``).
     """
 
-    init: jax.Array
-    trans: jax.Array
-    means: jax.Array
-    covs: jax.Array
-    dur_mean: jax.Array
-    dur_std: jax.Array
 
-
-checkpoint.register(
-    TPHSMM,
-    shapes={
-        "init": ("K",),
-        "trans": ("K", "K"),
-        "means": ("K", "P", "D"),
-        "covs": ("K", "P", "D", "D"),
-        "dur_mean": ("K",),
-        "dur_std": ("K",),
-    },
-    spd=("covs",),
-    probabilities=("init", "trans"),
-    positive=("dur_std",),
-    check=hsmm.check_zero_diagonal,
-)
+hsmm.register_semi_markov(TPHSMM, ("K", "P", "D"), ("K", "P", "D", "D"))
 
 
 class Reproduction(NamedTuple):
@@ -305,7 +285,7 @@ def _check_hsmm_dynamics(hsmm_model, name="hsmm_model"):
         raise ValueError(f"{name}.dur_std: expected values > 0, smallest {std.min():.3g}")
 
 
-def state_probabilities(hsmm_model, s0, horizon, max_duration):
+def state_probabilities(hsmm_model: hsmm.GaussianHSMM, s0: ArrayLike, horizon: int, max_duration: int) -> jax.Array:
     """The HSMM forward variable without observations: P(state at t = i | a segment of s0 starts at 0).
 
     Only durations and transitions act (as in pbdlib's HSMM reproduction): with F[t, i] the
@@ -558,15 +538,6 @@ def _initial_model(xi, lengths, n_states, key, jitter, reg_abs, min_dur_std):
     return TPHSMM(h.init, h.trans, means, covs, h.dur_mean, h.dur_std)
 
 
-def _e_step(model, xi, lengths, max_duration):
-    """((HSMMStats summed over the sequences, gamma (N, T, K)), total log-likelihood ())."""
-    ld = hsmm.duration_log_pmf(model.dur_mean, model.dur_std, max_duration)
-    em = _log_emissions(model, xi)
-    stats = jax.vmap(hsmm.e_step, in_axes=(None, None, None, 0, 0))(model.init, model.trans, ld, em, lengths)
-    summed = jax.tree_util.tree_map(lambda a: jnp.sum(a, axis=0), stats)
-    return (summed, stats.gamma), summed.loglik
-
-
 def _m_step(model, stats, xi, max_duration, reg_abs, min_dur_std):
     summed, gamma = stats
     init, trans, dur_mean, dur_std = hsmm.m_step_dynamics(summed, max_duration, min_dur_std)
@@ -598,18 +569,14 @@ def fit_core(
     """
     xi = _observe_all(demos, frames)
     n, t_max, p, d = xi.shape
-    mask = (jnp.arange(t_max)[None, :] < lengths[:, None]).astype(demos.dtype)
     # Regularisation relative to the data scale seen from the frames (rotations keep it).
-    _, _, scale = gaussian.data_scale(xi.reshape(-1, p * d), mask.reshape(-1))
-    reg_abs = reg * scale
+    reg_abs = hsmm.absolute_reg(xi.reshape(n, t_max, p * d), lengths, reg)
     spec = _em.EMModel(
         init=lambda r: _initial_model(xi, lengths, n_states, r[0], r[1], reg_abs, min_dur_std),
-        e_step=lambda m: _e_step(m, xi, lengths, max_duration),
+        e_step=lambda m: hsmm.summed_e_step(m, _log_emissions(m, xi), lengths, max_duration),
         m_step=lambda m, stats: _m_step(m, stats, xi, max_duration, reg_abs, min_dur_std),
     )
-    restarts = (jax.random.split(key, n_restarts), hsmm.restart_jitters(n_restarts, jitter, demos.dtype))
-    model, curve, _ = _em.fit(spec, restarts, n_iter, vmap_single=True)
-    return model, curve
+    return hsmm.fit_restarts(spec, key, jitter, demos.dtype, n_restarts, n_iter)
 
 
 def fit_with_history(
@@ -647,27 +614,14 @@ def fit_with_history(
     Raises ValueError naming the bad argument.
     """
     dims: dict[str, int] = {}
-    a = _em.check_fit_args(demos, n_states, n_iter, lengths, n_restarts, reg, data_name="demos", dims=dims)
-    x = a.data
+    settings = (n_restarts, reg, min_dur_std, jitter)
+    c = hsmm.check_fit_args(demos, n_states, max_duration, n_iter, lengths, settings, data_name="demos", dims=dims)
+    x = c.args.data
     fr = _validate_frames(frames, dims)
-    max_duration = _validate.positive_int("max_duration", max_duration)
-    min_dur_std = _validate.positive_float("min_dur_std", min_dur_std)
-    jitter = _validate.positive_float("jitter", jitter, strict=False)
     dtype = jnp.result_type(jnp.asarray(x).dtype, jnp.asarray(fr.A).dtype, jnp.asarray(fr.b).dtype, float)
     as_x = lambda v: jnp.asarray(v, dtype)
-    return fit_core(
-        key,
-        as_x(x),
-        Frames(as_x(fr.A), as_x(fr.b)),
-        jnp.asarray(a.lengths),
-        as_x(a.reg),
-        as_x(min_dur_std),
-        as_x(jitter),
-        n_states=a.n_states,
-        max_duration=max_duration,
-        n_iter=a.n_iter,
-        n_restarts=a.n_restarts,
-    )
+    fr = Frames(as_x(fr.A), as_x(fr.b))
+    return fit_core(key, as_x(x), fr, jnp.asarray(c.args.lengths), *map(as_x, c.settings), **c.static)
 
 
 def fit(
