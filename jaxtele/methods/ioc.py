@@ -288,12 +288,17 @@ def policy(model: IOCModel) -> SoftPolicy:
     return _policy(_checked(model))
 
 
+def _logpdfs_at(pol: SoftPolicy, rows, states, actions, goal):
+    """log pi_{rows[k]}(actions[k] | states[k], goal) for every step k: rows (T-1,) policy rows,
+    states (T, 10), actions (T-1, 3), goal (3,). Returns (T-1,)."""
+    x = jax.vmap(augment, in_axes=(0, None))(states[:-1], goal)
+    return jax.vmap(maxent_lqr.policy_logpdf)(pol.K[rows], pol.H[rows], pol.log_norm[rows], x, actions)
+
+
 def _policy_logpdfs(pol: SoftPolicy, states, actions, goal):
     # Step k is scored under pi_k; past the horizon the last policy is reused (module doc).
     H = pol.K.shape[0]
-    idx = jnp.minimum(jnp.arange(actions.shape[0]), H - 1)
-    x = jax.vmap(augment, in_axes=(0, None))(states[:-1], goal)
-    return jax.vmap(maxent_lqr.policy_logpdf)(pol.K[idx], pol.H[idx], pol.log_norm[idx], x, actions)
+    return _logpdfs_at(pol, jnp.minimum(jnp.arange(actions.shape[0]), H - 1), states, actions, goal)
 
 
 @boundary_jit
@@ -411,11 +416,7 @@ def _mixture_logliks(model, observed, goals, dt, horizons):
     states, actions = states_from_positions(observed, dt)
     idx = jax.vmap(lambda k: _policy_index(k, horizons, H_max))(jnp.arange(actions.shape[0])).T  # (J, T-1)
 
-    def one(goal, rows):
-        x = jax.vmap(augment, in_axes=(0, None))(states[:-1], goal)
-        return jax.vmap(maxent_lqr.policy_logpdf)(pol.K[rows], pol.H[rows], pol.log_norm[rows], x, actions)
-
-    return jax.vmap(lambda g: jax.vmap(lambda r: one(g, r))(idx))(goals)
+    return jax.vmap(lambda g: jax.vmap(lambda r: _logpdfs_at(pol, r, states, actions, g))(idx))(goals)
 
 
 def goal_frame_rotation(start: jax.Array, goal: jax.Array) -> jax.Array:
@@ -828,9 +829,7 @@ def _own_horizon_logpdfs(pol: SoftPolicy, states, actions, goal, length):
     H = pol.K.shape[0]
     k = jnp.arange(actions.shape[0])
     idx = jnp.clip(H - (length - 1) + k, 0, H - 1)
-    x = jax.vmap(augment, in_axes=(0, None))(states[:-1], goal)
-    ll = jax.vmap(maxent_lqr.policy_logpdf)(pol.K[idx], pol.H[idx], pol.log_norm[idx], x, actions)
-    return ll, k < length - 1
+    return _logpdfs_at(pol, idx, states, actions, goal), k < length - 1
 
 
 def causal_smooth(positions: jax.Array, rate: ArrayLike) -> jax.Array:
