@@ -7,33 +7,37 @@ import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
-# the modules whose public functions and methods are all annotated; the forward passes of hsmm.py
-# and tphsmm.py are counted with the ceiling below
+# the modules whose public functions and methods are all annotated
 DONE = (
     "jaxtele/cli.py",
+    "jaxtele/core/__init__.py",
     "jaxtele/core/_em.py",
     "jaxtele/core/_validate.py",
     "jaxtele/core/checkpoint.py",
     "jaxtele/core/cluster.py",
     "jaxtele/core/gaussian.py",
     "jaxtele/core/hmm.py",
+    "jaxtele/core/hsmm.py",
     "jaxtele/core/lqr.py",
     "jaxtele/core/manifold.py",
     "jaxtele/core/numerics.py",
     "jaxtele/core/static.py",
+    "jaxtele/core/tphsmm.py",
     "jaxtele/engine/*.py",
     "jaxtele/methods/assistance.py",
     "jaxtele/methods/correspondence.py",
     "jaxtele/methods/goals.py",
     "jaxtele/methods/intent.py",
+    "jaxtele/methods/ioc.py",
     "jaxtele/methods/mapping.py",
     "jaxtele/methods/predictors.py",
+    "jaxtele/methods/shared_control.py",
     "jaxtele/methods/trajectory_features.py",
     "jaxtele/recipes/schemas/*.py",
     "jaxtele/sim/params.py",
     "jaxtele/studies/*.py",
 )
-CEILING = 321
+CEILING = 312
 """Unannotated public functions and methods left in the other modules (lower it as they are done)."""
 
 

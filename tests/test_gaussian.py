@@ -8,7 +8,7 @@ import pytest
 from scipy import stats
 from scipy.integrate import trapezoid
 
-from jaxtele.core import gaussian as G
+from jaxtele.core import gaussian
 
 D = 3
 
@@ -31,16 +31,16 @@ def _mixture(seed=0, K=3, d=D):
 
 def test_regularize_symmetrises_and_adds_diagonal():
     c = np.array([[2.0, 1.0], [0.0, 3.0]])
-    np.testing.assert_allclose(G.regularize(c, 0.5), [[2.5, 0.5], [0.5, 3.5]])
+    np.testing.assert_allclose(gaussian.regularize(c, 0.5), [[2.5, 0.5], [0.5, 3.5]])
 
 
 # Module-level jitted entry points: one compile per shape/dtype instead of eager op-by-op dispatch.
-_logpdf = jax.jit(G.logpdf)
-_product = jax.jit(G.product)
-_transform = jax.jit(G.transform)
-_condition = jax.jit(G.condition, static_argnums=(3, 4))
-_log_resp = jax.jit(G.log_responsibilities, static_argnums=4)
-_wmc = jax.jit(G.weighted_mean_cov)
+_logpdf = jax.jit(gaussian.logpdf)
+_product = jax.jit(gaussian.product)
+_transform = jax.jit(gaussian.transform)
+_condition = jax.jit(gaussian.condition, static_argnums=(3, 4))
+_log_resp = jax.jit(gaussian.log_responsibilities, static_argnums=4)
+_wmc = jax.jit(gaussian.weighted_mean_cov)
 
 
 def test_logpdf_matches_scipy():
@@ -55,15 +55,15 @@ def test_logpdf_vmap_and_jit_equal_eager():
     rng = np.random.default_rng(1)
     mean, cov = rng.normal(size=D), _spd(rng)
     xs = rng.normal(size=(5, D))
-    batched = jax.vmap(G.logpdf, in_axes=(0, None, None))(xs, mean, cov)
+    batched = jax.vmap(gaussian.logpdf, in_axes=(0, None, None))(xs, mean, cov)
     np.testing.assert_allclose(batched, stats.multivariate_normal(mean, cov).logpdf(xs), rtol=1e-12)
-    np.testing.assert_allclose(batched, [G.logpdf(x, mean, cov) for x in xs], rtol=1e-13)
+    np.testing.assert_allclose(batched, [gaussian.logpdf(x, mean, cov) for x in xs], rtol=1e-13)
 
 
 def test_logpdf_grad_wrt_mean():
     rng = np.random.default_rng(2)
     mean, cov, x = rng.normal(size=D), _spd(rng), rng.normal(size=D)
-    g = jax.jit(jax.grad(G.logpdf, argnums=1))(x, mean, cov)
+    g = jax.jit(jax.grad(gaussian.logpdf, argnums=1))(x, mean, cov)
     np.testing.assert_allclose(g, np.linalg.solve(cov, x - mean), rtol=1e-10)  # closed form
     eps = 1e-6
     fd = [(_logpdf(x, mean + e, cov) - _logpdf(x, mean - e, cov)) / (2 * eps) for e in np.eye(D) * eps]
@@ -73,7 +73,7 @@ def test_logpdf_grad_wrt_mean():
 def test_logpdf_grad_wrt_cov_vs_finite_differences():
     rng = np.random.default_rng(3)
     mean, cov, x = rng.normal(size=D), _spd(rng), rng.normal(size=D)
-    g = jax.grad(G.logpdf, argnums=2)(x, mean, cov)
+    g = jax.grad(gaussian.logpdf, argnums=2)(x, mean, cov)
     eps = 1e-6
     E = np.zeros((D, D))
     E[0, 1] = E[1, 0] = eps  # symmetric perturbation keeps cov SPD
@@ -91,7 +91,7 @@ def test_product_precision_form_and_proportionality():
     P = 3
     means = rng.normal(size=(P, D))
     covs = np.stack([_spd(rng) for _ in range(P)])
-    mean, cov = jax.jit(G.product)(means, covs)
+    mean, cov = jax.jit(gaussian.product)(means, covs)
     lam = sum(np.linalg.inv(c) for c in covs)
     cov_ref = np.linalg.inv(lam)
     mean_ref = cov_ref @ sum(np.linalg.inv(c) @ m for m, c in zip(means, covs))
@@ -193,7 +193,7 @@ def _np_gmr(w, means, covs, x_in, i, o):
     return h, mu, second - np.outer(mu, mu)
 
 
-_gmr = jax.jit(G.gmr, static_argnums=(4, 5))
+_gmr = jax.jit(gaussian.gmr, static_argnums=(4, 5))
 
 
 def test_gmr_matches_numpy_law_of_total_covariance():
@@ -280,13 +280,13 @@ class TestJitAndEager(chex.TestCase):
     def test_logpdf_product_transform(self):
         rng = np.random.default_rng(21)
         mean, cov, x = rng.normal(size=D), _spd(rng), rng.normal(size=D)
-        logpdf = self.variant(G.logpdf)
+        logpdf = self.variant(gaussian.logpdf)
         got = logpdf(x, mean, cov)
         chex.assert_shape(got, ())
         np.testing.assert_allclose(got, stats.multivariate_normal(mean, cov).logpdf(x), rtol=1e-12)
 
         means, covs = rng.normal(size=(4, D)), np.stack([_spd(rng) for _ in range(4)])
-        m, c = self.variant(G.product)(means, covs)
+        m, c = self.variant(gaussian.product)(means, covs)
         chex.assert_shape([m, c], [(D,), (D, D)])
         prec = sum(np.linalg.inv(ck) for ck in covs)
         np.testing.assert_allclose(c, np.linalg.inv(prec), rtol=1e-10)
@@ -295,7 +295,7 @@ class TestJitAndEager(chex.TestCase):
         )
 
         A, b = rng.normal(size=(2, D)), rng.normal(size=2)
-        m2, c2 = self.variant(G.transform)(mean, cov, A, b)
+        m2, c2 = self.variant(gaussian.transform)(mean, cov, A, b)
         chex.assert_shape([m2, c2], [(2,), (2, 2)])
         np.testing.assert_allclose(m2, A @ mean + b, rtol=1e-12)
         np.testing.assert_allclose(c2, A @ cov @ A.T, rtol=1e-12)
@@ -304,17 +304,17 @@ class TestJitAndEager(chex.TestCase):
     def test_condition_responsibilities_gmr(self):
         w, means, covs = _mixture(4)
         x_in, i, o = np.array([0.4]), (0,), (1, 2)
-        m, c = self.variant(G.condition, static_argnums=(3, 4))(means[0], covs[0], x_in, i, o)
+        m, c = self.variant(gaussian.condition, static_argnums=(3, 4))(means[0], covs[0], x_in, i, o)
         chex.assert_shape([m, c], [(2,), (2, 2)])
         m_ref, c_ref = _np_condition(means[0], covs[0], x_in, i, o)
         np.testing.assert_allclose(m, m_ref, rtol=1e-10)
         np.testing.assert_allclose(c, c_ref, rtol=1e-10, atol=1e-12)
 
         h_ref, gm_ref, gc_ref = _np_gmr_moments(w, means, covs, x_in, i, o)
-        log_h = self.variant(G.log_responsibilities, static_argnums=4)(w, means, covs, x_in, i)
+        log_h = self.variant(gaussian.log_responsibilities, static_argnums=4)(w, means, covs, x_in, i)
         chex.assert_shape(log_h, (3,))
         np.testing.assert_allclose(np.exp(log_h), h_ref, rtol=1e-10)
-        gm, gc = self.variant(G.gmr, static_argnums=(4, 5))(w, means, covs, x_in, i, o)
+        gm, gc = self.variant(gaussian.gmr, static_argnums=(4, 5))(w, means, covs, x_in, i, o)
         chex.assert_shape([gm, gc], [(2,), (2, 2)])
         np.testing.assert_allclose(gm, gm_ref, rtol=1e-10)
         np.testing.assert_allclose(gc, gc_ref, rtol=1e-9, atol=1e-12)
@@ -323,12 +323,12 @@ class TestJitAndEager(chex.TestCase):
     def test_weighted_moments_and_regularize(self):
         rng = np.random.default_rng(22)
         x, w = rng.normal(size=(40, D)), rng.uniform(size=40)
-        mean, cov = self.variant(G.weighted_mean_cov)(x, w, 1e-3)
+        mean, cov = self.variant(gaussian.weighted_mean_cov)(x, w, 1e-3)
         chex.assert_shape([mean, cov], [(D,), (D, D)])
         np.testing.assert_allclose(mean, np.average(x, axis=0, weights=w), rtol=1e-12)
         np.testing.assert_allclose(cov, np.cov(x.T, aweights=w, bias=True) + 1e-3 * np.eye(D), rtol=1e-12)
         c = np.array([[2.0, 1.0], [0.0, 3.0]])
-        got = self.variant(G.regularize)(c, 0.5)
+        got = self.variant(gaussian.regularize)(c, 0.5)
         chex.assert_shape(got, (2, 2))
         np.testing.assert_allclose(got, (c + c.T) / 2 + 0.5 * np.eye(2), rtol=1e-15)
 
@@ -340,7 +340,7 @@ def test_weighted_mean_cov_matches_numpy():
     rng = np.random.default_rng(9)
     x = rng.normal(size=(50, D))
     w = rng.uniform(size=50) * 3.0  # unnormalised
-    mean, cov = jax.jit(G.weighted_mean_cov)(x, w, 1e-3)
+    mean, cov = jax.jit(gaussian.weighted_mean_cov)(x, w, 1e-3)
     np.testing.assert_allclose(mean, np.average(x, axis=0, weights=w), rtol=1e-12)
     np.testing.assert_allclose(cov, np.cov(x.T, aweights=w, bias=True) + 1e-3 * np.eye(D), rtol=1e-12)
 
@@ -390,38 +390,38 @@ def test_refuses_bad_input_naming_the_argument():
         (c + np.triu(np.ones((D, D)), 1), "cov: expected symmetric"),
     ]:
         with pytest.raises(ValueError, match=match):
-            G.logpdf(x, m, cov)
+            gaussian.logpdf(x, m, cov)
     with pytest.raises(ValueError, match=r"mean: axis 0 \(D\) has size 2, expected 3"):
-        G.logpdf(x, m[:2], c)
+        gaussian.logpdf(x, m[:2], c)
     with pytest.raises(ValueError, match=r"cov: axis 0 \(D\) has size 2, expected 3"):
-        G.logpdf(x, m, c[:2, :2])
+        gaussian.logpdf(x, m, c[:2, :2])
     with pytest.raises(ValueError, match="x: contains non-finite"):
-        G.logpdf(np.full(D, np.nan), m, c)
+        gaussian.logpdf(np.full(D, np.nan), m, c)
     with pytest.raises(ValueError, match="covs: expected positive-definite"):
-        G.product(means, np.stack([covs[0], singular, covs[2]]))
+        gaussian.product(means, np.stack([covs[0], singular, covs[2]]))
     with pytest.raises(ValueError, match=r"covs: axis 1 \(D\) has size 2, expected 3"):
-        G.product(means, covs[:, :2, :2])
+        gaussian.product(means, covs[:, :2, :2])
     with pytest.raises(ValueError, match=r"in_dims: indices \[3\] out of range; expected ints in 0\.\.2"):
-        G.condition(m, c, np.zeros(1), (3,), (0, 1))
+        gaussian.condition(m, c, np.zeros(1), (3,), (0, 1))
     with pytest.raises(ValueError, match=r"out_dims: indices \[-1\] out of range"):
-        G.condition(m, c, np.zeros(1), (0,), (-1,))
+        gaussian.condition(m, c, np.zeros(1), (0,), (-1,))
     with pytest.raises(ValueError, match="in_dims: expected distinct indices"):
-        G.gmr(w, means, covs, np.zeros(2), (0, 0), (1,))
+        gaussian.gmr(w, means, covs, np.zeros(2), (0, 0), (1,))
     with pytest.raises(ValueError, match=r"x_in: expected shape \(2,\)"):
-        G.condition(m, c, np.zeros(1), (0, 1), (2,))
+        gaussian.condition(m, c, np.zeros(1), (0, 1), (2,))
     with pytest.raises(ValueError, match="w: expected non-negative values"):
-        G.weighted_mean_cov(means, np.array([1.0, -0.5, 1.0]))
+        gaussian.weighted_mean_cov(means, np.array([1.0, -0.5, 1.0]))
     with pytest.raises(ValueError, match="weights: expected non-negative values"):
-        G.gmr(-w, means, covs, np.zeros(1), (0,), (1, 2))
+        gaussian.gmr(-w, means, covs, np.zeros(1), (0,), (1, 2))
     with pytest.raises(ValueError, match="reg: expected a finite number >= 0"):
-        G.regularize(c, -1.0)
+        gaussian.regularize(c, -1.0)
 
 
 def test_public_functions_compile_once_per_shape():
     from compiles import assert_compiles_once
 
     (w0, m0, c0), (w1, m1, c1) = _mixture(2), _mixture(3)
-    assert_compiles_once(G.logpdf, (np.ones(D), m0[0], c0[0]), (np.zeros(D), m1[1], c1[2]))
-    assert_compiles_once(G.product, (m0, c0), (m1, c1))
-    assert_compiles_once(G.gmr, (w0, m0, c0, np.ones(1), (0,), (1, 2)), (w1, m1, c1, np.zeros(1), (0,), (1, 2)))
-    assert_compiles_once(G.weighted_mean_cov, (m0, w0, 1e-3), (m1, w1, 1e-2))
+    assert_compiles_once(gaussian.logpdf, (np.ones(D), m0[0], c0[0]), (np.zeros(D), m1[1], c1[2]))
+    assert_compiles_once(gaussian.product, (m0, c0), (m1, c1))
+    assert_compiles_once(gaussian.gmr, (w0, m0, c0, np.ones(1), (0,), (1, 2)), (w1, m1, c1, np.zeros(1), (0,), (1, 2)))
+    assert_compiles_once(gaussian.weighted_mean_cov, (m0, w0, 1e-3), (m1, w1, 1e-2))

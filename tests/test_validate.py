@@ -11,9 +11,7 @@ import pytest
 from compiles import assert_compiles_once, count_compiles
 from scipy import stats
 
-from jaxtele.core import _validate as V
-from jaxtele.core import gaussian as G
-from jaxtele.core import lqr
+from jaxtele.core import _validate, gaussian, lqr
 
 
 def _good_and_bad_cov():
@@ -24,30 +22,30 @@ def _good_and_bad_cov():
 
 def test_once_refuses_a_new_bad_array_after_a_good_one_of_the_same_shape():
     good, bad = _good_and_bad_cov()
-    V.spd_once("cov", good)
-    V.spd_once("cov", good)  # cached: passes again
+    _validate.spd_once("cov", good)
+    _validate.spd_once("cov", good)  # cached: passes again
     with pytest.raises(ValueError, match="cov: expected positive-definite matrices, smallest eigenvalue -1"):
-        V.spd_once("cov", bad)
+        _validate.spd_once("cov", bad)
     with pytest.raises(ValueError, match="cov: expected positive-definite"):
-        V.spd_once("cov", bad)  # a failure is never cached
+        _validate.spd_once("cov", bad)  # a failure is never cached
     nan = jnp.full((2, 2), jnp.nan, jnp.float32)
     with pytest.raises(ValueError, match="A: contains non-finite"):
-        V.finite_once("A", nan)
+        _validate.finite_once("A", nan)
 
 
 def test_once_rechecks_numpy_arrays_every_call():
     c = np.array([[2.0, 0.3], [0.3, 1.0]])
-    V.spd_once("cov", c)
+    _validate.spd_once("cov", c)
     c[0, 0] = -5.0  # NumPy arrays are mutable: no caching
     with pytest.raises(ValueError, match="cov: expected positive-definite"):
-        V.spd_once("cov", c)
+        _validate.spd_once("cov", c)
 
 
 def test_once_keeps_no_array_alive_and_never_matches_a_dead_one():
     good, bad = _good_and_bad_cov()
     ref = weakref.ref(good)
     old_id = id(good)
-    V.spd_once("cov", good)
+    _validate.spd_once("cov", good)
     del good
     gc.collect()
     assert ref() is None  # the cache held only a weak reference
@@ -61,7 +59,7 @@ def test_once_keeps_no_array_alive_and_never_matches_a_dead_one():
             break
     candidate = bad + 0.0 if candidate is None else candidate
     with pytest.raises(ValueError, match="cov: expected positive-definite"):
-        V.spd_once("cov", candidate)
+        _validate.spd_once("cov", candidate)
 
 
 def test_once_caches_models_with_python_scalar_leaves_by_value():
@@ -71,14 +69,14 @@ def test_once_caches_models_with_python_scalar_leaves_by_value():
         calls.append(tree)
 
     a = jnp.ones(3)
-    V.once(check, (a, 30))
-    V.once(check, (a, 30))
-    V.once(check, (a, 31))  # another scalar: another entry
+    _validate.once(check, (a, 30))
+    _validate.once(check, (a, 30))
+    _validate.once(check, (a, 31))  # another scalar: another entry
     assert len(calls) == 2
 
 
 def test_shapes_memo_still_refuses_and_names_the_argument():
-    shapes = V.Shapes(("x", "cov"), (("D",), ("D", "D")))
+    shapes = _validate.Shapes(("x", "cov"), (("D",), ("D", "D")))
     assert shapes((3,), (3, 3)) == {"D": 3}
     assert shapes((3,), (3, 3)) == {"D": 3}
     with pytest.raises(ValueError, match=r"cov: axis 0 \(D\) has size 2, expected 3"):
@@ -102,16 +100,16 @@ def test_all_finite_agrees_with_numpy_including_overflow():
             np.array([[1.0, 2.0], [np.nan, 0.0]]),
         ):
             a = a.astype(dtype)
-            assert V.all_finite(a) == bool(np.isfinite(a).all()), a
-    assert V.all_finite(np.arange(4)) and V.all_finite(np.array([True]))
-    assert not V.all_finite(np.array([1 + 1j, complex(0, np.nan)]))
+            assert _validate.all_finite(a) == bool(np.isfinite(a).all()), a
+    assert _validate.all_finite(np.arange(4)) and _validate.all_finite(np.array([True]))
+    assert not _validate.all_finite(np.array([1 + 1j, complex(0, np.nan)]))
 
 
 def test_logpdf_refuses_bad_jax_values_after_good_calls():
     good, bad = _good_and_bad_cov()
     x, mean = jnp.asarray([0.1, -0.2], jnp.float32), jnp.zeros(2, jnp.float32)
     ref = stats.multivariate_normal(np.zeros(2), np.asarray(good, np.float64)).logpdf(np.asarray(x, np.float64))
-    np.testing.assert_allclose(G.logpdf(x, mean, good), ref, rtol=1e-5)
+    np.testing.assert_allclose(gaussian.logpdf(x, mean, good), ref, rtol=1e-5)
     cases = [
         ((x.at[0].set(jnp.nan), mean, good), "x: contains non-finite"),
         ((x.at[1].set(jnp.inf), mean, good), "x: contains non-finite"),
@@ -123,14 +121,16 @@ def test_logpdf_refuses_bad_jax_values_after_good_calls():
     ]
     for args, match in cases:
         with pytest.raises(ValueError, match=match):
-            G.logpdf(*args)
-    np.testing.assert_allclose(G.logpdf(x, mean, good), ref, rtol=1e-5)  # and good ones still pass
+            gaussian.logpdf(*args)
+    np.testing.assert_allclose(gaussian.logpdf(x, mean, good), ref, rtol=1e-5)  # and good ones still pass
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered")
 def test_logpdf_returns_an_overflow_of_valid_arguments_as_it_is():
     # z'z = 1e40 overflows float32: -inf from valid arguments, not a refusal
-    out = G.logpdf(jnp.asarray([1e20, 0.0], jnp.float32), jnp.zeros(2, jnp.float32), jnp.eye(2, dtype=jnp.float32))
+    out = gaussian.logpdf(
+        jnp.asarray([1e20, 0.0], jnp.float32), jnp.zeros(2, jnp.float32), jnp.eye(2, dtype=jnp.float32)
+    )
     assert out == -np.inf
 
 
@@ -138,7 +138,7 @@ def test_new_jax_values_of_the_same_shapes_compile_nothing():
     rng = np.random.default_rng(1)
     spd = lambda: jnp.asarray(np.diag(rng.uniform(0.5, 2.0, 2)), jnp.float32)
     vec = lambda: jnp.asarray(rng.normal(size=2), jnp.float32)
-    assert_compiles_once(G.logpdf, *[(vec(), vec(), spd()) for _ in range(4)])
+    assert_compiles_once(gaussian.logpdf, *[(vec(), vec(), spd()) for _ in range(4)])
     n, m, horizon = 3, 1, 8
     A = jnp.asarray(np.eye(n) + 0.1 * rng.normal(size=(n, n)), jnp.float32)
     B = jnp.asarray(rng.normal(size=(n, m)), jnp.float32)

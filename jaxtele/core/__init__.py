@@ -4,10 +4,12 @@ Submodules load on first use. ``lazy_submodules`` lives here, in the lowest laye
 that every folder above may give itself the same first-use loading.
 """
 
+from collections.abc import Callable
 from importlib import import_module as _import_module
+from types import ModuleType
 
 
-def lazy_submodules(package: str):
+def lazy_submodules(package: str) -> Callable[[str], ModuleType]:
     """The module ``__getattr__`` (PEP 562) of a package whose submodules load on first use.
 
     ``package.name`` imports ``package.name``. A name that is no submodule raises AttributeError (so
@@ -15,7 +17,7 @@ def lazy_submodules(package: str):
     error, never a misleading AttributeError.
     """
 
-    def __getattr__(name: str):
+    def __getattr__(name: str) -> ModuleType:
         try:
             return _import_module(f"{package}.{name}")
         except ModuleNotFoundError as e:

@@ -51,7 +51,7 @@ class Tracking(NamedTuple):
 # ----------------------------------------------------------------------------- validation
 
 # Value checks of the arguments that are models (A, B, Q, R, Qf) run once per JAX array object
-# (``V.once``: an immutable array that passed stays valid), so a loop over new states or
+# (``_validate.once``: an immutable array that passed stays valid), so a loop over new states or
 # references with one system pays for the shapes only; NumPy arrays are checked on every call.
 
 

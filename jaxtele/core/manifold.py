@@ -601,7 +601,7 @@ def mean(
     *,
     init: ArrayLike | None = None,
     reg: float = 0.0,
-    tol: float = None,
+    tol: float | None = None,
     max_iter: int = 50,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Maximum-likelihood Riemannian Gaussian of weighted points (Karcher mean by Gauss-Newton, eq 2
@@ -668,7 +668,7 @@ def product(
     covs: ArrayLike,
     *,
     init: ArrayLike | None = None,
-    tol: float = None,
+    tol: float | None = None,
     max_iter: int = 50,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Product of P Riemannian Gaussians (Table I, product row), renormalised to one Gaussian.
@@ -735,7 +735,7 @@ def condition(
     in_parts: Sequence[int],
     out_parts: Sequence[int],
     *,
-    tol: float = None,
+    tol: float | None = None,
     max_iter: int = 50,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The conditional N_M(out | in = x_in) of a joint Riemannian Gaussian (Table I, condition row).
@@ -810,7 +810,7 @@ def gmr(
     in_parts: Sequence[int],
     out_parts: Sequence[int],
     *,
-    tol: float = None,
+    tol: float | None = None,
     max_iter: int = 50,
     spread: bool = True,
 ) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -930,7 +930,7 @@ def _em_step_jit(M, gmm, x, reg, tol, max_iter):
 
 
 def gmm_em_step(
-    M: Manifold, gmm: GMM, x: ArrayLike, reg: float = 0.0, *, tol: float = None, max_iter: int = 50
+    M: Manifold, gmm: GMM, x: ArrayLike, reg: float = 0.0, *, tol: float | None = None, max_iter: int = 50
 ) -> tuple[GMM, jax.Array]:
     """One EM iteration (E-step, then the M-step of ``fit_gmm``), as ``fit_gmm`` runs it.
 
@@ -988,7 +988,7 @@ def fit_gmm(
     n_restarts: int = 4,
     reg: float = 1e-6,
     em_tol: float | None = 1e-6,
-    tol: float = None,
+    tol: float | None = None,
     max_iter: int = 50,
 ) -> tuple[GMM, jax.Array, jax.Array]:
     """Fit a Riemannian GMM (eq 3) by EM: E-step responsibilities from eq 1, M-step a weighted MLE
