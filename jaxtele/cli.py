@@ -133,7 +133,93 @@ def _cache_args(p):
     )
 
 
-def _parser(command: str | None = None):
+# (one-line help, --help description) of every command, in the order ``jaxtele --help`` lists them
+COMMANDS = {
+    "demo": (
+        "the main job: simulated reach trials, direct vs assisted",
+        "Record demonstrations of a simulated reach with random object poses, learn "
+        "a TP-HSMM (paper 000: K=3, P=1 object frame, beta=50), run about 1,000 "
+        "randomized reach trials without and with assistance (the same trials), print "
+        "success, completion time, path length and time to correct prediction with 95% "
+        "confidence intervals, and write results.json, trials.csv and figures to "
+        "<out>/reach/ (the realistic operator's groups to <out>/reach-realistic/). "
+        "CPU: kinematic physics, about a minute. --real runs the "
+        "real-data TP-HSMM demo instead (see `jaxtele real-demo --help`).",
+    ),
+    "real-demo": (
+        "fit a TP-HSMM on real reach demonstrations and reproduce a held-out one",
+        "Fit a TP-HSMM (P=2 frames: start, target) on 8 of the 9 pbdlib reach "
+        "demonstrations, move it to the held-out demonstration's frames, reproduce "
+        "it from its start by LQR and report the error; saves a figure.",
+    ),
+    "run": (
+        "run an experiment config",
+        "Run an experiment: CONFIG is a TOML file or the name of a shipped config "
+        "(see `jaxtele list`). Writes <out>/<name>/results.json (the effective config, "
+        "seed, versions, device, provenance, metrics with 95% confidence intervals, "
+        "paired tests), trials.csv (one row per trial), PNG figures, the fitted model "
+        "(model/) and its demonstrations (demos.npz). A failed run leaves nothing "
+        "behind; an existing folder is kept (the run goes to <name>-2) unless "
+        "--overwrite.",
+    ),
+    "sweep": (
+        "a parameter sweep of a config's [sweep] table",
+        "Evaluate every point of the config's [sweep] (a grid or random design "
+        "over arbiter, predictor, operator and device parameters) on the same "
+        "trials, vmapped and sharded over all devices (and all processes with "
+        "--coordinator). Finished chunks are saved: rerunning resumes; they are removed "
+        "once the results are written, and a sweep finished there already is not run "
+        "again. Writes "
+        "<out>/<name>-sweep/ (results.json, points.csv, trials.csv, heatmaps).",
+    ),
+    "tune": (
+        "gradient tuning of a config's [tune] parameters",
+        "Tune the config's [tune] params by an optax optimiser on the soft "
+        "(differentiable) trial cost, with orbax checkpoints (rerunning resumes; removed "
+        "once the results are written), then evaluate the initial and tuned parameters on "
+        "held-out trials with the hard metrics, and say whether the tuned point is better, "
+        "worse or not distinguishable. Writes <out>/<name>-tune/.",
+    ),
+    "sensitivity": (
+        "global sensitivity (Sobol indices) of an outcome to the config's values",
+        "First-order and total Sobol indices (Saltelli / Jansen estimators, scipy) of "
+        "the mean of a metric, or of its paired gain over a baseline setting, over the "
+        "ranges of the named parameters (default: every parameter of the config marked "
+        "ours, over its stated range), with bootstrap intervals. Every point runs on the "
+        "same trials; chunks are saved (rerunning resumes). Writes "
+        "<out>/<name>-sensitivity/ (results.json, trials.csv, sensitivity.png).",
+    ),
+    "bench-predict": (
+        "every goal predictor on the same trajectories (the predictor benchmark)",
+        "Every goal predictor on the same held-out trajectories of five data sets "
+        "(pbdlib reach, rotated letters, simulated VR / depth-camera operators, "
+        "paper 003's handrails): accuracy and log-loss against the fraction observed, "
+        "with intervals (jaxtele.studies.predictor_bench). Writes results.json and the raw beliefs to --out.",
+    ),
+    "reproduce": (
+        "how a results file was made; --check: is it still what the code gives",
+        "For each results file (results.json or its folder) or markdown page quoting "
+        "results files: the command, commit and date that made it. --check: compare "
+        "the effective config it records with the shipped config of now (with the "
+        "run's own overrides); exit 1 when a file's config no longer matches (its "
+        "numbers are stale: rerun its command) or records none.",
+    ),
+    "list": ("list the shipped configs", "List the configs shipped with jaxtele."),
+    "config": (
+        "show a config or the keys of an experiment",
+        "`config show CONFIG`: the effective config as TOML (defaults filled in, "
+        "--set overrides applied); `config keys EXPERIMENT`: every key with its type "
+        "and default.",
+    ),
+}
+
+
+def _repeated(p: argparse.ArgumentParser, flag: str, metavar: str, dest: str, help: str) -> None:
+    """An option that may be given several times, collected in a list (empty when not given)."""
+    p.add_argument(flag, action="append", default=[], metavar=metavar, dest=dest, help=help)
+
+
+def _parser(command: str | None = None) -> argparse.ArgumentParser:
     """The argument parser. command: the command that will be parsed; the defaults and choices
     that come from the computing modules (the demo's, the physics) are read only for a command of
     ``COMPUTE``, so that --help and list import no JAX."""
@@ -151,19 +237,12 @@ def _parser(command: str | None = None):
     )
     parser.add_argument("--version", action="version", version=f"jaxtele {jaxtele.__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-
-    d = sub.add_parser(
-        "demo",
-        help="the main job: simulated reach trials, direct vs assisted",
-        description="Record demonstrations of a simulated reach with random object poses, learn "
-        "a TP-HSMM (paper 000: K=3, P=1 object frame, beta=50), run about 1,000 "
-        "randomized reach trials without and with assistance (the same trials), print "
-        "success, completion time, path length and time to correct prediction with 95% "
-        "confidence intervals, and write results.json, trials.csv and figures to "
-        "<out>/reach/ (the realistic operator's groups to <out>/reach-realistic/). "
-        "CPU: kinematic physics, about a minute. --real runs the "
-        "real-data TP-HSMM demo instead (see `jaxtele real-demo --help`).",
+    parsers = {name: sub.add_parser(name, help=h, description=text) for name, (h, text) in COMMANDS.items()}
+    d, r, run, sw, tu, se, bp, rp, c = (
+        parsers[name]
+        for name in ("demo", "real-demo", "run", "sweep", "tune", "sensitivity", "bench-predict", "reproduce", "config")
     )
+
     d.add_argument("--out", default="jaxtele-demo", help="output directory (default: %(default)s)")
     d.add_argument(
         "--trials", type=int, default=main_defaults["n_trials"], help="trials per group (default: %(default)s)"
@@ -180,29 +259,11 @@ def _parser(command: str | None = None):
     d.add_argument("--real", action="store_true", help="run the real-data demo (jaxtele real-demo) instead")
     d.add_argument("--no-figure", action="store_true", help="--real only: do not write the figure")
 
-    r = sub.add_parser(
-        "real-demo",
-        help="fit a TP-HSMM on real reach demonstrations and reproduce a held-out one",
-        description="Fit a TP-HSMM (P=2 frames: start, target) on 8 of the 9 pbdlib reach "
-        "demonstrations, move it to the held-out demonstration's frames, reproduce "
-        "it from its start by LQR and report the error; saves a figure.",
-    )
     r.add_argument("--out", default="jaxtele-demo", help="output directory for the figure (default: %(default)s)")
     r.add_argument("--no-figure", action="store_true", help="do not write the figure")
     r.add_argument("--seed", type=int, default=demo_defaults["seed"], help="random seed (default: %(default)s)")
     _real_demo_args(r, demo_defaults)
 
-    run = sub.add_parser(
-        "run",
-        help="run an experiment config",
-        description="Run an experiment: CONFIG is a TOML file or the name of a shipped config "
-        "(see `jaxtele list`). Writes <out>/<name>/results.json (the effective config, "
-        "seed, versions, device, provenance, metrics with 95% confidence intervals, "
-        "paired tests), trials.csv (one row per trial), PNG figures, the fitted model "
-        "(model/) and its demonstrations (demos.npz). A failed run leaves nothing "
-        "behind; an existing folder is kept (the run goes to <name>-2) unless "
-        "--overwrite.",
-    )
     run.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name (jaxtele list)")
     run.add_argument("--trials", type=int, default=None, help="trials per group (default: the config's n_trials)")
     run.add_argument("--seed", type=int, default=None, help="random seed (default: the config's seed)")
@@ -224,36 +285,6 @@ def _parser(command: str | None = None):
         "holding demos.npz) instead of recording them",
     )
 
-    sw = sub.add_parser(
-        "sweep",
-        help="a parameter sweep of a config's [sweep] table",
-        description="Evaluate every point of the config's [sweep] (a grid or random design "
-        "over arbiter, predictor, operator and device parameters) on the same "
-        "trials, vmapped and sharded over all devices (and all processes with "
-        "--coordinator). Finished chunks are saved: rerunning resumes; they are removed "
-        "once the results are written, and a sweep finished there already is not run "
-        "again. Writes "
-        "<out>/<name>-sweep/ (results.json, points.csv, trials.csv, heatmaps).",
-    )
-    tu = sub.add_parser(
-        "tune",
-        help="gradient tuning of a config's [tune] parameters",
-        description="Tune the config's [tune] params by an optax optimiser on the soft "
-        "(differentiable) trial cost, with orbax checkpoints (rerunning resumes; removed "
-        "once the results are written), then evaluate the initial and tuned parameters on "
-        "held-out trials with the hard metrics, and say whether the tuned point is better, "
-        "worse or not distinguishable. Writes <out>/<name>-tune/.",
-    )
-    se = sub.add_parser(
-        "sensitivity",
-        help="global sensitivity (Sobol indices) of an outcome to the config's values",
-        description="First-order and total Sobol indices (Saltelli / Jansen estimators, scipy) of "
-        "the mean of a metric, or of its paired gain over a baseline setting, over the "
-        "ranges of the named parameters (default: every parameter of the config marked "
-        "ours, over its stated range), with bootstrap intervals. Every point runs on the "
-        "same trials; chunks are saved (rerunning resumes). Writes "
-        "<out>/<name>-sensitivity/ (results.json, trials.csv, sensitivity.png).",
-    )
     for p in (d, run, sw, tu, se):
         p.add_argument(
             "--refit",
@@ -262,13 +293,12 @@ def _parser(command: str | None = None):
             "(the new fit replaces the cached one)",
         )
     for p in (run, sw, tu, se):
-        p.add_argument(
+        _repeated(
+            p,
             "--set",
-            action="append",
-            default=[],
-            metavar="KEY=VALUE",
-            dest="sets",
-            help="override a config key, e.g. arbiter.alpha=0.3 for reach (repeatable; "
+            "KEY=VALUE",
+            "sets",
+            "override a config key, e.g. arbiter.alpha=0.3 for reach (repeatable; "
             "`jaxtele config keys EXPERIMENT` lists the keys)",
         )
         p.add_argument(
@@ -303,23 +333,21 @@ def _parser(command: str | None = None):
         default=None,
         help="held-out trials of the final evaluation, per point (default: [tune] n_test)",
     )
-    se.add_argument(
+    _repeated(
+        se,
         "--param",
-        action="append",
-        default=[],
-        metavar="NAME=LO:HI",
-        dest="params",
-        help="a parameter and its range, e.g. operator.correction_gain=1.5:6 (repeatable; "
+        "NAME=LO:HI",
+        "params",
+        "a parameter and its range, e.g. operator.correction_gain=1.5:6 (repeatable; "
         "default: the config's values marked ours)",
     )
     se.add_argument("--metric", default="cost", help="the trial metric (default: %(default)s)")
-    se.add_argument(
+    _repeated(
+        se,
         "--baseline",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        dest="baseline",
-        help="compare against this setting on the same trials, e.g. arbiter.method=none "
+        "KEY=VALUE",
+        "baseline",
+        "compare against this setting on the same trials, e.g. arbiter.method=none "
         "(repeatable); the output is then the paired gain",
     )
     se.add_argument(
@@ -331,14 +359,6 @@ def _parser(command: str | None = None):
     se.add_argument("--trials", type=int, default=None, help="trials per point (default: [sweep] n_trials)")
     se.add_argument("--chunk", type=int, default=None, help="evaluations per compiled call (default: [sweep] chunk)")
 
-    bp = sub.add_parser(
-        "bench-predict",
-        help="every goal predictor on the same trajectories (the predictor benchmark)",
-        description="Every goal predictor on the same held-out trajectories of five data sets "
-        "(pbdlib reach, rotated letters, simulated VR / depth-camera operators, "
-        "paper 003's handrails): accuracy and log-loss against the fraction observed, "
-        "with intervals (jaxtele.studies.predictor_bench). Writes results.json and the raw beliefs to --out.",
-    )
     bp.add_argument("--quick", action="store_true", help="small data sets and grids (a smoke run)")
     bp.add_argument("--only", nargs="*", default=None, metavar="NAME", help="data set names")
     bp.add_argument("--out", default="jaxtele-predict", help="output folder (default: jaxtele-predict)")
@@ -357,38 +377,14 @@ def _parser(command: str | None = None):
     )
     for p in (d, r, run, sw, tu, se, bp):
         _cache_args(p)
-    rp = sub.add_parser(
-        "reproduce",
-        help="how a results file was made; --check: is it still what the code gives",
-        description="For each results file (results.json or its folder) or markdown page quoting "
-        "results files: the command, commit and date that made it. --check: compare "
-        "the effective config it records with the shipped config of now (with the "
-        "run's own overrides); exit 1 when a file's config no longer matches (its "
-        "numbers are stale: rerun its command) or records none.",
-    )
     rp.add_argument("paths", nargs="+", metavar="RESULTS_OR_MD", help="results.json, a results folder or a .md page")
     rp.add_argument(
         "--check", action="store_true", help="fail when a recorded config no longer matches the shipped one"
     )
-    sub.add_parser("list", help="list the shipped configs", description="List the configs shipped with jaxtele.")
-    c = sub.add_parser(
-        "config",
-        help="show a config or the keys of an experiment",
-        description="`config show CONFIG`: the effective config as TOML (defaults filled in, "
-        "--set overrides applied); `config keys EXPERIMENT`: every key with its type "
-        "and default.",
-    )
     csub = c.add_subparsers(dest="config_command", required=True)
     show = csub.add_parser("show", help="the effective config as TOML")
     show.add_argument("config", metavar="CONFIG", help="a TOML path or a shipped config name")
-    show.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        dest="sets",
-        help="override a config key (repeatable)",
-    )
+    _repeated(show, "--set", "KEY=VALUE", "sets", "override a config key (repeatable)")
     keys = csub.add_parser("keys", help="the keys of an experiment's config")
     keys.add_argument(
         "experiment", metavar="EXPERIMENT", help="a built-in experiment (reach, pointing, ...) or package.module:RECIPE"
@@ -461,6 +457,13 @@ def _range_arg(text: str) -> tuple:
         ) from None
 
 
+def _study_options(args: argparse.Namespace) -> dict:
+    """The keywords that sweep, tune and sensitivity runs take alike from their command line."""
+    return dict(
+        out=args.out, n_trials=args.trials, progress=not args.no_progress, print_fn=say, overwrite=args.overwrite
+    )
+
+
 def _sensitivity(args) -> int:
     from jaxtele.engine import schema
     from jaxtele.studies import sensitivity
@@ -472,17 +475,7 @@ def _sensitivity(args) -> int:
         raise ValueError(str(e).replace("--set", "--baseline", 1)) from None
     cfg = _load(args)
     res = sensitivity.run(
-        cfg,
-        params,
-        n=args.n,
-        metric=args.metric,
-        baseline=baseline,
-        n_trials=args.trials,
-        chunk=args.chunk,
-        out=args.out,
-        progress=not args.no_progress,
-        print_fn=say,
-        overwrite=args.overwrite,
+        cfg, params, n=args.n, metric=args.metric, baseline=baseline, chunk=args.chunk, **_study_options(args)
     )
     print(f"{res['output']} ({res['n_points']} points): mean {res['output_mean']:.4g}, std {res['output_std']:.4g}")
     print(res["table"])
@@ -522,13 +515,10 @@ def _sweep_or_tune(args) -> int:
 
         jax.distributed.initialize(args.coordinator, args.num_processes, args.process_id)
     cfg = _load(args)
-    common = dict(
-        out=args.out, n_trials=args.trials, progress=not args.no_progress, print_fn=say, overwrite=args.overwrite
-    )
     if args.command == "sweep":
-        res = sweep.run(cfg, chunk=args.chunk, **common)
+        res = sweep.run(cfg, chunk=args.chunk, **_study_options(args))
     else:
-        res = tune.run(cfg, steps=args.steps, **common)
+        res = tune.run(cfg, steps=args.steps, **_study_options(args))
     print(res["table"])
     if res.get("done"):
         return 0

@@ -5,7 +5,7 @@ import json
 import pytest
 
 from jaxtele import cli
-from jaxtele.engine import config as C
+from jaxtele.engine import config
 
 
 def test_list_shows_the_shipped_configs(capsys):
@@ -66,7 +66,7 @@ def test_run_a_tiny_config_end_to_end(tmp_path, capsys):
     from test_recipes import tiny
 
     cfg = tmp_path / "tiny_peg.toml"
-    cfg.write_text(C.to_toml(tiny("peg_in_hole").replace(name="tiny_peg")))
+    cfg.write_text(config.to_toml(tiny("peg_in_hole").replace(name="tiny_peg")))
     assert (
         cli.main(["run", str(cfg), "--trials", "6", "--seed", "3", "--out", str(tmp_path / "o"), "--no-progress"]) == 0
     )
@@ -82,7 +82,6 @@ def test_run_a_tiny_config_end_to_end(tmp_path, capsys):
 
 def test_version_and_config_show_with_overrides(capsys, tmp_path):
     import jaxtele
-    from jaxtele.engine import config as C
 
     with pytest.raises(SystemExit) as e:
         cli.main(["--version"])
@@ -104,8 +103,8 @@ def test_version_and_config_show_with_overrides(capsys, tmp_path):
         == 0
     )
     text = capsys.readouterr().out
-    cfg = C.loads(text, "pointing.toml")
-    assert cfg == C.load("pointing").replace(
+    cfg = config.loads(text, "pointing.toml")
+    assert cfg == config.load("pointing").replace(
         **{"arbiter.alpha_min": 0.25, "arbiter.method": "step", "demos.path": str(tmp_path.cwd() / "d.npz")}
     )
     assert cli.main(["config", "show", "pointing", "--set", "arbiter.alpha_min=7"]) == 2

@@ -7,8 +7,7 @@ import numpy as np
 import pytest
 
 from jaxtele import cli, recipes
-from jaxtele.engine import config as C
-from jaxtele.engine import results as R
+from jaxtele.engine import config, results
 
 
 def _error(capsys, argv, *words):
@@ -34,7 +33,7 @@ def test_out_under_a_file_or_a_file_refused_before_any_work(capsys, tmp_path, co
     f = tmp_path / "a_file"
     f.write_text("x")
     # the work would be the config, the fit and the trials: none may start
-    monkeypatch.setattr(C, "load", lambda *a, **k: pytest.fail("work started before --out was checked"))
+    monkeypatch.setattr(config, "load", lambda *a, **k: pytest.fail("work started before --out was checked"))
     _error(capsys, command + ["--out", str(f / "sub" / "dir")], "out:", str(f), "lies under the file")
     _error(capsys, command + ["--out", str(f)], "out:", "is a file")
 
@@ -46,7 +45,7 @@ def test_unwritable_out_refused_before_any_work(capsys, tmp_path, monkeypatch):
     if os.access(locked, os.W_OK):  # root writes anywhere: simulate the permission bits
         real = os.access
         monkeypatch.setattr(os, "access", lambda p, mode: False if os.fspath(p) == str(locked) else real(p, mode))
-    monkeypatch.setattr(C, "load", lambda *a, **k: pytest.fail("work started before --out was checked"))
+    monkeypatch.setattr(config, "load", lambda *a, **k: pytest.fail("work started before --out was checked"))
     _error(capsys, ["run", "reach", "--out", str(locked / "new")], "out:", str(locked), "not writable")
 
 
@@ -63,7 +62,7 @@ def test_a_builder_path_that_is_not_a_builder_is_refused_before_the_fit(capsys, 
     monkeypatch.setattr(pipeline, "fit", lambda *a, **k: pytest.fail("the fit started"))
     for table, spec in (("arbiter", "math:sqrt"), ("predictor", "os.path:basename")):
         p = tmp_path / f"{table}.toml"
-        p.write_text(C.to_toml(C.load("reach").replace(**{f"{table}.builder": spec})))
+        p.write_text(config.to_toml(config.load("reach").replace(**{f"{table}.builder": spec})))
         _error(
             capsys,
             ["run", str(p), "--trials", "2", "--out", str(tmp_path / "o")],
@@ -91,11 +90,11 @@ def folder(tmp_path):
         "a": {"cost": np.arange(3.0), "success": np.array([True, False, True])},
         "b": {"cost": np.arange(2.0) + 0.5, "success": np.array([True, True])},
     }
-    return R.write_run(tmp_path, "tiny", {"name": "tiny"}, trials)
+    return results.write_run(tmp_path, "tiny", {"name": "tiny"}, trials)
 
 
 def test_load_checks_the_rows_results_json_records(folder):
-    res = R.load(folder)
+    res = results.load(folder)
     assert res.doc["trials_rows"] == 5
     cost = res.trials["cost"]
     np.testing.assert_allclose(np.asarray(cost), [0.0, 1.0, 2.0, 0.5, 1.5])
@@ -105,7 +104,7 @@ def test_load_refuses_a_csv_truncated_mid_row(folder):
     f = folder / "trials.csv"
     f.write_bytes(f.read_bytes()[:-4])
     with pytest.raises(ValueError, match="path: .*trials.csv is truncated"):
-        R.load(folder)
+        results.load(folder)
 
 
 def test_load_refuses_missing_rows(folder):
@@ -113,10 +112,10 @@ def test_load_refuses_missing_rows(folder):
     lines = f.read_bytes().splitlines(keepends=True)
     f.write_bytes(b"".join(lines[:-2]))  # two whole rows gone: row boundaries intact
     with pytest.raises(ValueError, match="has 3 trial rows, results.json records 5"):
-        R.load(folder)
+        results.load(folder)
 
 
 def test_load_refuses_a_deleted_csv(folder):
     (folder / "trials.csv").unlink()
     with pytest.raises(ValueError, match="path: .* has no trials.csv"):
-        R.load(folder)
+        results.load(folder)

@@ -11,8 +11,7 @@ import pytest
 
 import jaxtele
 from jaxtele import cli
-from jaxtele.engine import cache
-from jaxtele.engine import config as C
+from jaxtele.engine import cache, config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PROBE = (
@@ -60,10 +59,10 @@ def test_version_import_alone_imports_no_jax():
 def test_list_shows_what_the_loaded_configs_say(capsys):
     assert cli.main(["list"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    shipped = C.shipped()
+    shipped = config.shipped()
     assert [line.split()[0] for line in lines] == list(shipped)
     for line, path in zip(lines, shipped.values()):
-        cfg = C.load(path)
+        cfg = config.load(path)
         assert line.split()[1:4] == [cfg.experiment, str(cfg.n_trials), "trials"]
         assert line.split()[4] == cfg.physics and line.endswith(cfg.description)
 
@@ -132,17 +131,17 @@ def test_the_cache_folder_flag_and_refit_reach_the_fit(monkeypatch, tmp_path):
     assert not cache.refit_requested()  # only within the command
 
 
-SHIPPED = sorted(C.shipped())
+SHIPPED = sorted(config.shipped())
 
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_config_show_and_keys_import_no_jax_nor_mujoco_nor_a_recipe(name):
     from jaxtele.engine import registry
 
-    cfg = C.load(name)
+    cfg = config.load(name)
     for argv, want in (
-        (["config", "show", name], C.to_toml(cfg)),
-        (["config", "keys", cfg.experiment], C.describe(cfg.experiment) + "\n"),
+        (["config", "show", name], config.to_toml(cfg)),
+        (["config", "keys", cfg.experiment], config.describe(cfg.experiment) + "\n"),
     ):
         out, seen = _probe(*argv)
         assert seen["code"] == 0
