@@ -50,11 +50,12 @@ operator command's size) at trace time.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core.numerics import safe_norm
@@ -68,6 +69,8 @@ __all__ = [
     "blend",
     "select_assist",
     "switch",
+    "Gate",
+    "GATE_DISTANCE",
     "fixed",
     "confidence_switch",
     "intent_sigmoid",
@@ -127,12 +130,12 @@ def joint_arbiter(arbiter: Arbiter, kin: JointKinematics) -> Arbiter:
     return arbiter if arbiter.in_joints is None else arbiter.in_joints(kin)
 
 
-def blend(operator_cmd, assist_cmd, alpha):
+def blend(operator_cmd: ArrayLike, assist_cmd: ArrayLike, alpha: ArrayLike) -> jax.Array:
     """(1 - alpha) * operator_cmd + alpha * assist_cmd (paper 000 eq 29). Shapes broadcast."""
     return (1.0 - alpha) * operator_cmd + alpha * assist_cmd
 
 
-def select_assist(probs, assist_cmds, smooth=False):
+def select_assist(probs: ArrayLike, assist_cmds: ArrayLike, smooth: bool = False) -> jax.Array:
     """The assistive command for the predicted goal.
 
     probs: (G,), assist_cmds: (G, C). Hard: the command of argmax probs (paper 000 line 11,
@@ -143,12 +146,12 @@ def select_assist(probs, assist_cmds, smooth=False):
     return assist_cmds[jnp.argmax(probs)]
 
 
-def intent(probs):
+def intent(probs: ArrayLike) -> jax.Array:
     """I of paper 001 eq 10: the probability of the most likely goal. probs: (G,) -> ()."""
     return jnp.max(probs)
 
 
-def switch(x, threshold, smooth=False, sharpness=50.0):
+def switch(x: ArrayLike, threshold: ArrayLike, smooth: bool = False, sharpness: ArrayLike = 50.0) -> jax.Array:
     """1 where x >= threshold (0 below); with smooth=True, sigmoid((x - threshold) * sharpness)."""
     x = jnp.asarray(x)
     if smooth:
@@ -156,10 +159,32 @@ def switch(x, threshold, smooth=False, sharpness=50.0):
     return (x >= threshold).astype(jnp.result_type(x, float))
 
 
-def _check_common(gate_distance, sharpness) -> None:
-    if gate_distance is not None:
-        _validate.number("gate_distance", gate_distance, 0.0)
-    _validate.number("sharpness", sharpness, 0.0, open_low=True)
+class Gate(NamedTuple):
+    """The travel gate and the smoothing of an arbiter, the keywords every constructor here takes
+    (``**gate``): gate_distance >= 0 [m] travelled by the end effector before any assistance (None:
+    no gate); smooth: the smooth variants of the hard switches and of the goal choice (module
+    docstring); sharpness > 0, their temperature."""
+
+    gate_distance: ArrayLike | None = None
+    smooth: bool = False
+    sharpness: ArrayLike = 50.0
+
+
+GATE_DISTANCE = 0.6
+"""Paper 001's travel gate [m] (Sec. IV: alpha stays off until the end effector has travelled 0.6 m), the
+default of its arbiters (``intent_*``)."""
+
+
+def _gate(gate: dict, gate_distance: float | None = None) -> Gate:
+    """The Gate of a constructor's keywords (gate_distance defaulting to the constructor's own)."""
+    unknown = sorted(set(gate) - set(Gate._fields))
+    if unknown:
+        raise ValueError(f"{unknown[0]}: expected a keyword of the arbiter or of its gate {Gate._fields}")
+    g = Gate(gate_distance)._replace(**gate)
+    if g.gate_distance is not None:
+        _validate.number("gate_distance", g.gate_distance, 0.0)
+    _validate.number("sharpness", g.sharpness, 0.0, open_low=True)
+    return g
 
 
 def _check_shapes(belief, operator_cmd, assist_cmds) -> None:
@@ -177,9 +202,8 @@ def _check_shapes(belief, operator_cmd, assist_cmds) -> None:
         raise ValueError(f"operator_cmd: expected shape ({assist[1]},) like each assistive command, got {op}")
 
 
-def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -> Arbiter:
+def _make(alpha_fn: Callable, g: Gate) -> Arbiter:
     """Wrap an alpha rule of the belief into an arbiter with the travel gate."""
-    _check_common(gate_distance, sharpness)
 
     def init(operator_cmd):
         operator_cmd = jnp.asarray(operator_cmd)
@@ -192,9 +216,9 @@ def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -
         step = jnp.where(state.started, safe_norm(here - state.last_position), 0.0)
         travelled = state.travelled + step
         alpha = alpha_fn(belief)
-        if gate_distance is not None:
-            alpha = alpha * switch(travelled, gate_distance, smooth, sharpness)
-        assist = select_assist(belief.probs, assist_cmds, smooth=select_smooth)
+        if g.gate_distance is not None:
+            alpha = alpha * switch(travelled, g.gate_distance, g.smooth, g.sharpness)
+        assist = select_assist(belief.probs, assist_cmds, smooth=g.smooth)
         command = blend(operator_cmd, assist, alpha)
         new_last = command if position is None else position
         return ArbiterState(travelled, new_last, jnp.array(True)), command, alpha
@@ -202,34 +226,36 @@ def _make(alpha_fn: Callable, gate_distance, smooth, sharpness, select_smooth) -
     return Arbiter(init, update)
 
 
-def fixed(alpha, *, gate_distance=None, smooth=False, sharpness=50.0) -> Arbiter:
-    """Constant assistance level alpha in [0, 1] (alpha = 0: no assist; paper 000 Fig. 7 sweeps 0..0.5)."""
+def fixed(alpha: ArrayLike, **gate: Any) -> Arbiter:
+    """Constant assistance level alpha in [0, 1] (alpha = 0: no assist; paper 000 Fig. 7 sweeps
+    0..0.5). gate: the keywords of ``Gate`` (no travel gate unless gate_distance is given)."""
     _validate.number("alpha", alpha, 0.0, 1.0)
-    return _make(lambda belief: jnp.asarray(alpha, belief.probs.dtype), gate_distance, smooth, sharpness, smooth)
+    return _make(lambda belief: jnp.asarray(alpha, belief.probs.dtype), _gate(gate))
 
 
-def confidence_switch(alpha, threshold, *, gate_distance=None, smooth=False, sharpness=50.0) -> Arbiter:
+def confidence_switch(alpha: ArrayLike, threshold: ArrayLike, **gate: Any) -> Arbiter:
     """Paper 000 eq 21: direct mode while conf < T, assist with level alpha once conf >= T.
 
     conf is the normalised confidence 1 - H(probs) / log G in [0, 1] of ``Belief.confidence``;
-    alpha and threshold in [0, 1].
+    alpha and threshold in [0, 1]. gate: the keywords of ``Gate`` (as ``fixed``).
     """
     _validate.number("alpha", alpha, 0.0, 1.0)
     _validate.number("threshold", threshold, 0.0, 1.0)
+    g = _gate(gate)
 
     def alpha_fn(belief):
-        return alpha * switch(belief.confidence, threshold, smooth, sharpness)
+        return alpha * switch(belief.confidence, threshold, g.smooth, g.sharpness)
 
-    return _make(alpha_fn, gate_distance, smooth, sharpness, smooth)
+    return _make(alpha_fn, g)
 
 
-def intent_sigmoid(a, o, alpha_min=0.0, *, gate_distance=0.6, smooth=False, sharpness=50.0) -> Arbiter:
+def intent_sigmoid(a: ArrayLike, o: ArrayLike, alpha_min: ArrayLike = 0.0, **gate: Any) -> Arbiter:
     """Paper 001 eq 13 in our convention: alpha = min(1 - alpha'(I), 1 - alpha_min),
     alpha'(I) = 1 / (1 + exp(-a (1 - I) + o)), I = max_g P(g).
 
-    (a, o, alpha_min) are the paper's parameters as printed; gate_distance is its 0.6 m.
-    The sigmoid itself is smooth; ``smooth`` softens the travel gate and the goal choice.
-    a, o: finite; alpha_min in [0, 1].
+    (a, o, alpha_min) are the paper's parameters as printed; gate: the keywords of ``Gate``,
+    gate_distance by default the paper's 0.6 m (``GATE_DISTANCE``). The sigmoid itself is smooth;
+    ``smooth`` softens the travel gate and the goal choice. a, o: finite; alpha_min in [0, 1].
     """
     _validate.number("a", a)
     _validate.number("o", o)
@@ -239,37 +265,45 @@ def intent_sigmoid(a, o, alpha_min=0.0, *, gate_distance=0.6, smooth=False, shar
         alpha_paper = jax.nn.sigmoid(a * (1.0 - intent(belief.probs)) - o)
         return jnp.minimum(1.0 - alpha_paper, 1.0 - alpha_min)
 
-    return _make(alpha_fn, gate_distance, smooth, sharpness, smooth)
+    return _make(alpha_fn, _gate(gate, GATE_DISTANCE))
 
 
-def intent_step(i_threshold, c, alpha_min=0.0, *, gate_distance=0.6, smooth=False, sharpness=50.0) -> Arbiter:
+def intent_step(i_threshold: ArrayLike, c: ArrayLike, alpha_min: ArrayLike = 0.0, **gate: Any) -> Arbiter:
     """Paper 001 eq 14 in our convention: alpha = 0 while I < I_threshold, else
-    min(1 - c, 1 - alpha_min). i_threshold, c, alpha_min in [0, 1]."""
+    min(1 - c, 1 - alpha_min). i_threshold, c, alpha_min in [0, 1]; gate as ``intent_sigmoid``."""
     _validate.number("i_threshold", i_threshold, 0.0, 1.0)
     _validate.number("c", c, 0.0, 1.0)
     _validate.number("alpha_min", alpha_min, 0.0, 1.0)
+    g = _gate(gate, GATE_DISTANCE)
 
     def alpha_fn(belief):
-        on = switch(intent(belief.probs), i_threshold, smooth, sharpness)
+        on = switch(intent(belief.probs), i_threshold, g.smooth, g.sharpness)
         return on * jnp.minimum(1.0 - c, 1.0 - alpha_min)
 
-    return _make(alpha_fn, gate_distance, smooth, sharpness, smooth)
+    return _make(alpha_fn, g)
 
 
 INTENT_METHODS = ("none", "sigmoid", "step")
 
 
 def intent_arbitration(
-    method, a, o, i_threshold, c, alpha_min=0.0, *, gate_distance=0.6, smooth=False, sharpness=50.0
+    method: ArrayLike,
+    a: ArrayLike,
+    o: ArrayLike,
+    i_threshold: ArrayLike,
+    c: ArrayLike,
+    alpha_min: ArrayLike = 0.0,
+    **gate: Any,
 ) -> Arbiter:
     """Paper 001's three arbiters in one, chosen by ``method``, an index into ``INTENT_METHODS``
     that may be traced: 0 no assist (alpha = 0), 1 the sigmoid (eq 13, ``intent_sigmoid``),
-    2 the step (eq 14, ``intent_step``). One compiled loop serves all three methods, so they can
-    be groups of one experiment or points of one sweep."""
+    2 the step (eq 14, ``intent_step``); gate as ``intent_sigmoid``. One compiled loop serves all
+    three methods, so they can be groups of one experiment or points of one sweep."""
     _validate.index("method", method, len(INTENT_METHODS), "method index")
-    sig = intent_sigmoid(a, o, alpha_min, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
-    step = intent_step(i_threshold, c, alpha_min, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
-    off = fixed(0.0, gate_distance=gate_distance, smooth=smooth, sharpness=sharpness)
+    g = _gate(gate, GATE_DISTANCE)._asdict()
+    sig = intent_sigmoid(a, o, alpha_min, **g)
+    step = intent_step(i_threshold, c, alpha_min, **g)
+    off = fixed(0.0, **g)
 
     def update(state, belief, operator_cmd, assist_cmds, position=None):
         _check_shapes(belief, operator_cmd, assist_cmds)
@@ -280,7 +314,7 @@ def intent_arbitration(
     return Arbiter(sig.init, update)
 
 
-def choose(method, arbiters) -> Arbiter:
+def choose(method: ArrayLike, arbiters: Sequence[Arbiter]) -> Arbiter:
     """One arbiter of a tuple, chosen by ``method``, an index into ``arbiters`` that may be traced.
     Every arbiter runs on every update (their states side by side, a tuple) and the chosen one's
     (command, alpha) is returned, so arbiters of different kinds (different states) are groups of

@@ -145,22 +145,18 @@ def tphsmm_assist(
 
 
 def tphsmm_assist_commands(
-    model: tphsmm.TPHSMM,
-    goal_frames: Frames,
-    p: ArrayLike,
-    n_in: int,
-    *,
-    weights: str | ArrayLike = "durations",
-    reg: ArrayLike = 1e-6,
+    model: tphsmm.TPHSMM, goal_frames: Frames, p: ArrayLike, n_in: int, **settings: Any
 ) -> jax.Array:
     """The assistive target mu_hat of eq 28 for every candidate goal: (G, d).
 
-    goal_frames: Frames(A (G, P, 2d, 2d), b (G, P, 2d)); the rest as in ``tphsmm_assist``. Feed it
-    as ``assist_cmds`` to any ``jaxtele.methods.arbitration`` arbiter (position commands).
+    goal_frames: Frames(A (G, P, 2d, 2d), b (G, P, 2d)); settings: the keywords of
+    ``tphsmm_assist`` (weights, reg), passed to it for each goal; the rest as in
+    ``tphsmm_assist``. Feed it as ``assist_cmds`` to any ``jaxtele.methods.arbitration`` arbiter
+    (position commands).
     """
     goal_frames = Frames(*goal_frames)
     n_in = _check_assist(model, goal_frames, p, n_in)
-    one = lambda A, b: tphsmm_assist(model, Frames(A, b), p, n_in, weights=weights, reg=reg)[0]
+    one = lambda A, b: tphsmm_assist(model, Frames(A, b), p, n_in, **settings)[0]
     return jax.vmap(one)(goal_frames.A, goal_frames.b)
 
 

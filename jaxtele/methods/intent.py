@@ -61,7 +61,7 @@ Gaussians see the unwrapped values: put the world frame where start orientations
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import partial
 from typing import NamedTuple
 
@@ -71,7 +71,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from jaxtele.core import _validate, checkpoint, hmm, numerics
-from jaxtele.methods import trajectory_features as tf
+from jaxtele.methods import trajectory_features
 from jaxtele.methods.predictors import Belief, Predictor, confidence
 
 __all__ = [
@@ -260,6 +260,14 @@ def _check_pose_traj(model_dtype, trajectory, length):
     return x, length, single
 
 
+def _public(fn: Callable, name: str, doc: str) -> Callable:
+    """fn (a closure of one of the factories below, which give twin public functions one
+    signature and one body) under its public name and docstring."""
+    fn.__name__ = fn.__qualname__ = name
+    fn.__doc__ = doc
+    return fn
+
+
 def _unbatch(track, single):
     return jax.tree_util.tree_map(lambda a: a[0], track) if single else track
 
@@ -270,7 +278,7 @@ def _unbatch(track, single):
 
 def _unwrapped(started, prev_raw, prev, pose):
     """The pose with its angles continued from the previous sample (the first one as given)."""
-    ang = jnp.where(started, tf.unwrap_step(prev_raw, prev[3:], pose[3:]), pose[3:])
+    ang = jnp.where(started, trajectory_features.unwrap_step(prev_raw, prev[3:], pose[3:]), pose[3:])
     return jnp.concatenate([pose[:3], ang])
 
 
@@ -339,14 +347,14 @@ def _template_at(model, s):
     f = jnp.clip(u - i, 0.0, 1.0)
     a, b = model.templates[:, i], model.templates[:, i + 1]
     step = b - a
-    step = jnp.concatenate([step[..., :3], tf.wrap_angle(step[..., 3:])], -1)
+    step = jnp.concatenate([step[..., :3], trajectory_features.wrap_angle(step[..., 3:])], -1)
     return a + f * step
 
 
 def _template_errors(model, x, s):
     """Weighted distance (N,) of the pose x (6,) to every template at path length s."""
     diff = x - _template_at(model, s)
-    diff = jnp.concatenate([diff[..., :3], tf.wrap_angle(diff[..., 3:])], -1)
+    diff = jnp.concatenate([diff[..., :3], trajectory_features.wrap_angle(diff[..., 3:])], -1)
     return numerics.safe_norm(jnp.sqrt(model.error_weights) * diff)
 
 
@@ -395,8 +403,8 @@ def template_predictor(model: TemplateModel) -> Predictor:
 
 def _template_avg_track(model, x_raw, length):
     """Average distance errors (T, N) of every prefix, from scratch."""
-    x = tf.unwrap_pose(x_raw)
-    s = tf.arc_lengths(x, length, model.arc_weights)  # (T,)
+    x = trajectory_features.unwrap_pose(x_raw)
+    s = trajectory_features.arc_lengths(x, length, model.arc_weights)  # (T,)
     e = jax.vmap(lambda xt, st: _template_errors(model, xt, st))(x, s)  # (T, N)
     ds = jnp.concatenate([jnp.zeros((1,), s.dtype), jnp.diff(s)])
     e_prev = jnp.concatenate([e[:1], e[:-1]])
@@ -446,18 +454,20 @@ def _circular_mean(a, w, axis):
 def _point_errors(a, b, weights):
     """Mean over points of the weighted distance between resampled paths a, b (..., P, 6)."""
     d = a - b
-    d = jnp.concatenate([d[..., :3], tf.wrap_angle(d[..., 3:])], -1)
+    d = jnp.concatenate([d[..., :3], trajectory_features.wrap_angle(d[..., 3:])], -1)
     return jnp.mean(numerics.safe_norm(jnp.sqrt(weights) * d), axis=-1)
 
 
 @partial(jax.jit, static_argnames=("n_points", "n_targets", "mean"))
 def _fit_template_core(x, lengths, labels, arc_w, err_w, temperature, *, n_points, n_targets, mean):
     n = x.shape[0]
-    unw = jax.vmap(tf.unwrap_pose)(x)
-    total = jax.vmap(lambda a, ln: tf.arc_lengths(a, ln, arc_w)[-1])(unw, lengths)
+    unw = jax.vmap(trajectory_features.unwrap_pose)(x)
+    total = jax.vmap(lambda a, ln: trajectory_features.arc_lengths(a, ln, arc_w)[-1])(unw, lengths)
     spacing = jnp.max(total) / (n_points - 1)
     q = spacing * jnp.arange(n_points, dtype=x.dtype)
-    res = jax.vmap(lambda a, ln: tf.resample_at_arc_lengths(a, q, ln, arc_w))(unw, lengths)  # (N, P, 6)
+    res = jax.vmap(lambda a, ln: trajectory_features.resample_at_arc_lengths(a, q, ln, arc_w))(
+        unw, lengths
+    )  # (N, P, 6)
     onehot = jax.nn.one_hot(labels, n_targets, dtype=x.dtype)  # (N, G)
     if mean:
         count = jnp.sum(onehot, axis=0)
@@ -468,7 +478,7 @@ def _fit_template_core(x, lengths, labels, arc_w, err_w, temperature, *, n_point
         member = jnp.eye(n_targets, dtype=bool)
         own = _point_errors(res, templates[labels], err_w)  # (N,)
     else:
-        templates = res.at[..., 3:].set(tf.wrap_angle(res[..., 3:]))
+        templates = res.at[..., 3:].set(trajectory_features.wrap_angle(res[..., 3:]))
         member = onehot > 0
         pair = _point_errors(res[:, None], res[None], err_w)  # (N, N)
         same = (labels[:, None] == labels[None]) & ~jnp.eye(n, dtype=bool)
@@ -481,35 +491,44 @@ def _fit_template_core(x, lengths, labels, arc_w, err_w, temperature, *, n_point
     return TemplateModel(templates, member, spacing, arc_w, err_w, temp.astype(x.dtype), jnp.zeros(n_targets, x.dtype))
 
 
-def _fit_templates(trajectories, lengths, labels, n_points, arc_weights, error_weights, temperature, mean):
-    x, ln, lab, G = _check_training(trajectories, lengths, labels)
-    n_points = _validate.positive_int("n_points", n_points, minimum=2)
-    arc_w = _check_weights("arc_weights", arc_weights, tf.POSITION_WEIGHTS, x.dtype)
-    err_w = _check_weights("error_weights", error_weights, (1.0, 1.0, 1.0, 0.01, 0.01, 0.01), x.dtype)
-    if not np.any(np.asarray(arc_w) > 0):
-        raise ValueError("arc_weights: expected at least one positive weight")
-    temp = 0.0 if temperature is None else _validate.positive_float("temperature", temperature)
-    model = _fit_template_core(
-        x, ln, lab, arc_w, err_w, jnp.asarray(temp, x.dtype), n_points=n_points, n_targets=G, mean=mean
-    )
-    if not float(model.spacing) > 0:
-        raise ValueError("trajectories: no training trajectory moves (zero path length)")
-    # leave one out for the nearest neighbour: against itself a trajectory is never wrong
-    exclude = jnp.zeros((x.shape[0], model.templates.shape[0]), bool) if mean else jnp.eye(x.shape[0], dtype=bool)
-    track = _template_batch_many(model, x, ln, exclude)
-    return model._replace(thresholds=_tune(track, lab, ln, jnp.arange(G), G).astype(x.dtype))
+def _template_fitter(mean: bool) -> Callable[..., TemplateModel]:
+    """The fit of a template classifier: mean, one average trajectory per target, else every
+    training trajectory kept (``fit_mean_trajectory``, ``fit_nearest_neighbour``)."""
+
+    def fit(
+        trajectories: ArrayLike,
+        lengths: ArrayLike,
+        labels: ArrayLike,
+        *,
+        n_points: int = 32,
+        arc_weights: ArrayLike | None = None,
+        error_weights: ArrayLike | None = None,
+        temperature: float | None = None,
+    ) -> TemplateModel:
+        x, ln, lab, G = _check_training(trajectories, lengths, labels)
+        n_points = _validate.positive_int("n_points", n_points, minimum=2)
+        arc_w = _check_weights("arc_weights", arc_weights, trajectory_features.POSITION_WEIGHTS, x.dtype)
+        err_w = _check_weights("error_weights", error_weights, (1.0, 1.0, 1.0, 0.01, 0.01, 0.01), x.dtype)
+        if not np.any(np.asarray(arc_w) > 0):
+            raise ValueError("arc_weights: expected at least one positive weight")
+        temp = 0.0 if temperature is None else _validate.positive_float("temperature", temperature)
+        model = _fit_template_core(
+            x, ln, lab, arc_w, err_w, jnp.asarray(temp, x.dtype), n_points=n_points, n_targets=G, mean=mean
+        )
+        if not float(model.spacing) > 0:
+            raise ValueError("trajectories: no training trajectory moves (zero path length)")
+        # leave one out for the nearest neighbour: against itself a trajectory is never wrong
+        n = x.shape[0]
+        exclude = jnp.zeros((n, model.templates.shape[0]), bool) if mean else jnp.eye(n, dtype=bool)
+        track = _template_batch_many(model, x, ln, exclude)
+        return model._replace(thresholds=_tune(track, lab, ln, jnp.arange(G), G).astype(x.dtype))
+
+    return fit
 
 
-def fit_mean_trajectory(
-    trajectories: ArrayLike,
-    lengths: ArrayLike,
-    labels: ArrayLike,
-    *,
-    n_points: int = 32,
-    arc_weights: ArrayLike | None = None,
-    error_weights: ArrayLike | None = None,
-    temperature: float | None = None,
-) -> TemplateModel:
+fit_mean_trajectory = _public(
+    _template_fitter(mean=True),
+    "fit_mean_trajectory",
     """Paper 003's first classifier: one average trajectory per target.
 
     trajectories: (N, T, 6) poses (world frame, angles may wrap); lengths: (N,) valid steps (None:
@@ -520,25 +539,17 @@ def fit_mean_trajectory(
     (default 1 per metre^2 and 0.01 per rad^2, i.e. 1 rad counts as 10 cm). temperature: of the
     belief softmax (default: the median final average error of the training trajectories to their
     own target). The thresholds are tuned on the training trajectories themselves. Returns a
-    TemplateModel (G templates)."""
-    return _fit_templates(trajectories, lengths, labels, n_points, arc_weights, error_weights, temperature, mean=True)
+    TemplateModel (G templates).""",
+)
 
-
-def fit_nearest_neighbour(
-    trajectories: ArrayLike,
-    lengths: ArrayLike,
-    labels: ArrayLike,
-    *,
-    n_points: int = 32,
-    arc_weights: ArrayLike | None = None,
-    error_weights: ArrayLike | None = None,
-    temperature: float | None = None,
-) -> TemplateModel:
+fit_nearest_neighbour = _public(
+    _template_fitter(mean=False),
+    "fit_nearest_neighbour",
     """Paper 003's memory-based classifier: every training trajectory kept as a template (N of
     them); a target's error is its nearest trajectory's. Arguments as ``fit_mean_trajectory``;
     the thresholds are tuned leave one out (each training trajectory against the others), since
-    against itself it would never be wrong."""
-    return _fit_templates(trajectories, lengths, labels, n_points, arc_weights, error_weights, temperature, mean=False)
+    against itself it would never be wrong.""",
+)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -572,7 +583,7 @@ def hmm_features(pose: jax.Array, objects: jax.Array) -> jax.Array:
     """The HMMs' candidate features (..., 6 + J) of unwrapped poses (..., 6): the pose, then the
     Euclidean hand-object distances to objects (J, >= 3) (paper 003, "Stochastic Approach":
     subsets of the pose and "Euclidean distances to the objects of interest")."""
-    return jnp.concatenate([pose, tf.object_distances(pose, objects)], -1)
+    return jnp.concatenate([pose, trajectory_features.object_distances(pose, objects)], -1)
 
 
 def _hmm_log_emission(m, f):
@@ -630,7 +641,7 @@ def hmm_predictor(model: HMMIntentModel, objects: ArrayLike | None = None) -> Pr
 
 def _hmm_loglik_track(model, x_raw, length, objects):
     """(T, G) log-likelihood of every prefix under every target's HMM, each by its own forward pass."""
-    f = hmm_features(tf.unwrap_pose(x_raw), objects)[:, model.feature_dims]
+    f = hmm_features(trajectory_features.unwrap_pose(x_raw), objects)[:, model.feature_dims]
     T = x_raw.shape[0]
     prefix = jnp.minimum(jnp.arange(1, T + 1), length)
     per_model = lambda m: jax.vmap(lambda n: _hmm_log_likelihood(m, f, n))(prefix)
@@ -756,7 +767,7 @@ def fit_hmm(
         )
     n_mix = _validate.positive_int("n_mix", n_mix)
     obj_j = jnp.asarray(obj, x.dtype)
-    feats = np.asarray(jax.vmap(hmm_features)(jax.vmap(tf.unwrap_pose)(x), obj_j))[..., list(dims)]
+    feats = np.asarray(jax.vmap(hmm_features)(jax.vmap(trajectory_features.unwrap_pose)(x), obj_j))[..., list(dims)]
     stacked, curves = _fit_hmm_models(
         key, feats, np.asarray(ln), np.asarray(lab), G, n_states, n_iter, n_mix, n_restarts, reg, init
     )
@@ -906,13 +917,13 @@ def amm_scores(
     """Per-object manifold scores (G,) in [0, 1] of the hand pose (6,) (the chi-square(6) tail
     of its squared standardised deviation from the manifold at its distance), and the hand-object
     distances (G,). objects: (G, 6) poses; object_types: (G,) int."""
-    rel = jax.vmap(lambda o: tf.pose_in_frame(pose, o))(objects)  # (G, 6)
-    d = tf.object_distances(pose, objects)  # (G,)
+    rel = jax.vmap(lambda o: trajectory_features.pose_in_frame(pose, o))(objects)  # (G, 6)
+    d = trajectory_features.object_distances(pose, objects)  # (G,)
     B = model.valid.shape[1]
     b = jnp.clip(jnp.floor(d / model.bin_width), 0, B - 1).astype(jnp.int32)
     ok = model.valid[object_types, b] & (d <= model.max_distance)
     diff = rel - model.mean[object_types, b]
-    diff = jnp.concatenate([diff[:, :3], tf.wrap_angle(diff[:, 3:])], -1)
+    diff = jnp.concatenate([diff[:, :3], trajectory_features.wrap_angle(diff[:, 3:])], -1)
     h = 0.5 * jnp.sum(diff**2 / model.var[object_types, b], axis=-1)
     # the chi-square(6) tail P(chi2_6 >= 2h) = exp(-h) (1 + h + h^2 / 2), closed form for 6 dof:
     # how typical the pose is of the manifold at this distance, uniform in [0, 1] for poses drawn
@@ -1027,30 +1038,37 @@ def _amm_args(model, trajectory, objects, object_types, length):
     return x, length, single, objects, object_types
 
 
-def amm_batch(
-    model: AMMModel,
-    trajectory: ArrayLike,
-    objects: ArrayLike,
-    object_types: ArrayLike | None = None,
-    length: ArrayLike | None = None,
-) -> Track:
+def _amm_tracker(many: Callable) -> Callable[..., Track]:
+    """The AMM's outputs for every prefix of a trajectory, by ``many`` (``_amm_batch_many``, the
+    closed form; ``_amm_stream_many``, the predictor's scan)."""
+
+    def track(
+        model: AMMModel,
+        trajectory: ArrayLike,
+        objects: ArrayLike,
+        object_types: ArrayLike | None = None,
+        length: ArrayLike | None = None,
+    ) -> Track:
+        x, length, single, objects, object_types = _amm_args(model, trajectory, objects, object_types, length)
+        return _unbatch(many(model, x, length, objects, object_types), single)
+
+    return track
+
+
+amm_batch = _public(
+    _amm_tracker(_amm_batch_many),
+    "amm_batch",
     """Recompute from scratch, for every prefix of trajectory (T, 6) or (N, T, 6), the outputs of
     ``amm_predictor(model, objects, object_types)`` (the moving average in closed form, O(T^2 G)).
-    objects: (G, 6), or (N, G, 6) one scene per trajectory."""
-    x, length, single, objects, object_types = _amm_args(model, trajectory, objects, object_types, length)
-    return _unbatch(_amm_batch_many(model, x, length, objects, object_types), single)
+    objects: (G, 6), or (N, G, 6) one scene per trajectory.""",
+)
 
-
-def amm_stream(
-    model: AMMModel,
-    trajectory: ArrayLike,
-    objects: ArrayLike,
-    object_types: ArrayLike | None = None,
-    length: ArrayLike | None = None,
-) -> Track:
-    """``amm_predictor`` run over trajectory (T, 6) or (N, T, 6) by lax.scan."""
-    x, length, single, objects, object_types = _amm_args(model, trajectory, objects, object_types, length)
-    return _unbatch(_amm_stream_many(model, x, length, objects, object_types), single)
+amm_stream = _public(
+    _amm_tracker(_amm_stream_many),
+    "amm_stream",
+    """``amm_predictor`` run over trajectory (T, 6) or (N, T, 6) by lax.scan (arguments as
+    ``amm_batch``).""",
+)
 
 
 @partial(jax.jit, static_argnames=("n_bins", "n_types", "n_resample", "min_count"))
@@ -1070,11 +1088,11 @@ def _fit_amm_stats(
     n_resample,
     min_count,
 ):
-    unw = jax.vmap(tf.unwrap_pose)(x)
-    res = jax.vmap(lambda a, ln: tf.arc_length_resample(a, n_resample, ln))(unw, lengths)  # (N, R, 6)
+    unw = jax.vmap(trajectory_features.unwrap_pose)(x)
+    res = jax.vmap(lambda a, ln: trajectory_features.arc_length_resample(a, n_resample, ln))(unw, lengths)  # (N, R, 6)
     target = objects[jnp.arange(x.shape[0]), labels]  # (N, 6)
-    rel = jax.vmap(lambda r, o: tf.pose_in_frame(r, o))(res, target)  # (N, R, 6)
-    d = jax.vmap(lambda r, o: tf.object_distances(r, o[None])[:, 0])(res, target)  # (N, R)
+    rel = jax.vmap(lambda r, o: trajectory_features.pose_in_frame(r, o))(res, target)  # (N, R, 6)
+    d = jax.vmap(lambda r, o: trajectory_features.object_distances(r, o[None])[:, 0])(res, target)  # (N, R)
     dmax = jnp.where(max_distance > 0, max_distance, jnp.max(d))
     width = dmax / n_bins
     b = jnp.clip(jnp.floor(d / width), 0, n_bins - 1).astype(jnp.int32)
@@ -1093,7 +1111,7 @@ def _fit_amm_stats(
     )
     mean = jnp.concatenate([pos, ang], -1)  # (C, B, 6)
     dev = rel[:, :, None, None, :] - mean  # (N, R, C, B, 6)
-    dev = jnp.concatenate([dev[..., :3], tf.wrap_angle(dev[..., 3:])], -1)
+    dev = jnp.concatenate([dev[..., :3], trajectory_features.wrap_angle(dev[..., 3:])], -1)
     var = jnp.einsum("nrcb,nrcbd->cbd", w, dev**2) / safe
     var = jnp.maximum(var, min_var)
     return AMMModel(
