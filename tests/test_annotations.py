@@ -22,18 +22,15 @@ DONE = (
     "jaxtele/core/numerics.py",
     "jaxtele/core/static.py",
     "jaxtele/engine/*.py",
-    "jaxtele/methods/assistance.py",
-    "jaxtele/methods/correspondence.py",
-    "jaxtele/methods/goals.py",
-    "jaxtele/methods/intent.py",
-    "jaxtele/methods/mapping.py",
-    "jaxtele/methods/predictors.py",
-    "jaxtele/methods/trajectory_features.py",
+    "jaxtele/methods/*.py",
     "jaxtele/recipes/schemas/*.py",
+    "jaxtele/sim/ear_arena.py",
+    "jaxtele/sim/ear_mjx.py",
+    "jaxtele/sim/orientation.py",
     "jaxtele/sim/params.py",
     "jaxtele/studies/*.py",
 )
-CEILING = 321
+CEILING = 217
 """Unannotated public functions and methods left in the other modules (lower it as they are done)."""
 
 

@@ -43,16 +43,17 @@ MJX arena).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from jaxtele.core import _validate
-from jaxtele.methods import planes as pl
-from jaxtele.methods import sap
+from jaxtele.methods import planes, sap, trajectory_features
 
 __all__ = [
     "HOME_ROT",
@@ -103,25 +104,13 @@ XY_ONLY = (0, 0, 0, 1, 1, 1, 1)
 XY_ONLY_FINE = (1, 0, 0, 1, 1, 1, 1)
 
 
-def rpy_from_rot(R):
-    """Extrinsic x-y-z angles (roll, pitch, yaw) of R = Rz(yaw) Ry(pitch) Rx(roll) -> (3,)."""
-    return jnp.stack(
-        [jnp.arctan2(R[2, 1], R[2, 2]), jnp.arcsin(jnp.clip(-R[2, 0], -1.0, 1.0)), jnp.arctan2(R[1, 0], R[0, 0])]
-    )
+# the tool's orientation as extrinsic x-y-z angles (roll, pitch, yaw), R = Rz(yaw) Ry(pitch) Rx(roll):
+# the convention of the trajectory features, and their implementation
+rpy_from_rot = trajectory_features.rpy_from_rotation
+rot_from_rpy = trajectory_features.rotation_from_rpy
 
 
-def rot_from_rpy(a):
-    cr, sr, cp, sp, cy, sy = jnp.cos(a[0]), jnp.sin(a[0]), jnp.cos(a[1]), jnp.sin(a[1]), jnp.cos(a[2]), jnp.sin(a[2])
-    return jnp.array(
-        [
-            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-            [-sp, cp * sr, cp * cr],
-        ]
-    )
-
-
-def log_rot(R):
+def log_rot(R: jax.Array) -> jax.Array:
     """Rotation matrix -> axis * angle (3,), for angles < pi."""
     c = jnp.clip((jnp.trace(R) - 1) / 2, -1.0, 1.0)
     theta = jnp.arccos(c)
@@ -131,7 +120,7 @@ def log_rot(R):
     return v * scale
 
 
-def exp_rot(w):
+def exp_rot(w: jax.Array) -> jax.Array:
     """Axis * angle (3,) -> rotation matrix (Rodrigues)."""
     theta = jnp.linalg.norm(w)
     safe = jnp.where(theta > 1e-12, theta, 1.0)
@@ -144,7 +133,7 @@ def exp_rot(w):
 
 
 @jax.jit
-def teleop_target(start, dp, dR, params):
+def teleop_target(start: ArrayLike, dp: ArrayLike, dR: ArrayLike, params: ArrayLike) -> jax.Array:
     """Target tool pose (4, 4) of teleop(params (7,)) after controller motion dp (3,), dR (3, 3)
     relative to the action's start pose ``start`` (4, 4); see the module docstring."""
     params = jnp.asarray(params)
@@ -158,11 +147,11 @@ def teleop_target(start, dp, dR, params):
     a0 = rpy_from_rot(R0 @ home.T)
     a = jnp.where(held[3:], a0, rpy_from_rot(R @ home.T))
     R = rot_from_rpy(a).astype(R.dtype) @ home
-    return pl.pose(R, p)
+    return planes.pose(R, p)
 
 
 @jax.jit
-def snap_target(tool, normal, centroid, d_s=D_SNAP):
+def snap_target(tool: ArrayLike, normal: ArrayLike, centroid: ArrayLike, d_s: ArrayLike = D_SNAP) -> jax.Array:
     """Tool pose (4, 4) after snap to the plane (normal (3,), centroid (3,)); module docstring."""
     R, p = tool[:3, :3], tool[:3, 3]
     axis = R[:, 0]
@@ -172,7 +161,7 @@ def snap_target(tool, normal, centroid, d_s=D_SNAP):
     s, c = jnp.linalg.norm(w), jnp.clip(jnp.dot(axis, n), -1.0, 1.0)
     rot = exp_rot(w / jnp.where(s > 1e-12, s, 1.0) * jnp.arctan2(s, c))
     proj = p - jnp.dot(p - centroid, n) * n
-    return pl.pose(rot @ R, proj - d_s * n)
+    return planes.pose(rot @ R, proj - d_s * n)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -190,7 +179,7 @@ class Surface(NamedTuple):
     radius: float = 0.0
 
 
-def on_surface(points, surface: Surface, tol: float = 3 * SENSOR_NOISE) -> np.ndarray:
+def on_surface(points: ArrayLike, surface: Surface, tol: float = 3 * SENSOR_NOISE) -> np.ndarray:
     """(N,) bool: the samples points (N, 3) within ``tol`` of the face's plane and inside its
     outline (widened by ``tol``): the face's own samples, by geometry."""
     rel = np.asarray(points, float) - surface.point
@@ -201,7 +190,7 @@ def on_surface(points, surface: Surface, tol: float = 3 * SENSOR_NOISE) -> np.nd
     return near & np.all(np.abs(uv) <= surface.half + tol, axis=1)
 
 
-def intended_planes(point_plane, on, n_planes: int, share: float = 0.5) -> np.ndarray:
+def intended_planes(point_plane: ArrayLike, on: ArrayLike, n_planes: int, share: float = 0.5) -> np.ndarray:
     """(P,) bool: the extracted planes with at least ``share`` of their supporting points on the
     intended surface (on (N,) bool; point_plane (N,) slots or -1): the outlines a person would
     accept as that surface."""
@@ -211,7 +200,15 @@ def intended_planes(point_plane, on, n_planes: int, share: float = 0.5) -> np.nd
     return (n > 0) & (hit >= share * np.maximum(n, 1))
 
 
-def click_plane(rng, points, point_plane, on, camera_pos, click_sigma: float, n_planes: int) -> int:
+def click_plane(
+    rng: np.random.Generator,
+    points: ArrayLike,
+    point_plane: ArrayLike,
+    on: ArrayLike,
+    camera_pos: ArrayLike,
+    click_sigma: float,
+    n_planes: int,
+) -> int:
     """The plane slot a person selects when they mean the surface whose samples are ``on`` (N,):
     they aim at a random sample of the surface inside a plane that mostly lies on it
     (``intended_planes``), the click lands ``click_sigma`` (m, per axis, across the line of sight)
@@ -269,7 +266,7 @@ class World:
         self.rng = rng
         self.boxes: list = []  # [center, rot, half]
         self.cyls: list = []  # [center, rot, radius, half_height]
-        self.tool = pl.pose(jnp.asarray(HOME_ROT), jnp.array([0.45, 0.0, 0.35]))
+        self.tool = planes.pose(jnp.asarray(HOME_ROT), jnp.array([0.45, 0.0, 0.35]))
         self.tool = np.asarray(self.tool)
         self.q_g = 0.0
         self.held = None  # ("box" | "cyl", index, tool^-1 @ object pose)
@@ -282,17 +279,17 @@ class World:
         self.click_sigma = CLICK_SIGMA
 
     # scene
-    def add_box(self, center, half, rot=None):
+    def add_box(self, center: ArrayLike, half: ArrayLike, rot: ArrayLike | None = None) -> int:
         self.boxes.append(
             [np.asarray(center, float), np.eye(3) if rot is None else np.asarray(rot), np.asarray(half, float)]
         )
         return len(self.boxes) - 1
 
-    def add_cyl(self, center, radius, half_height):
+    def add_cyl(self, center: ArrayLike, radius: float, half_height: float) -> int:
         self.cyls.append([np.asarray(center, float), np.eye(3), float(radius), float(half_height)])
         return len(self.cyls) - 1
 
-    def scene(self):
+    def scene(self) -> planes.Scene:
         """The scene padded to MAX_BOXES / MAX_CYLINDERS (absent slots), so that every
         demonstration shares one compilation of the point-cloud sampler."""
         nb, nc = len(self.boxes), len(self.cyls)
@@ -300,14 +297,14 @@ class World:
             raise ValueError(f"scene: {nb} boxes / {nc} cylinders exceed {MAX_BOXES} / {MAX_CYLINDERS}")
         b = self.boxes + [[np.zeros(3), np.eye(3), np.full(3, 1e-3)]] * (MAX_BOXES - nb)
         c = self.cyls + [[np.zeros(3), np.eye(3), 1e-3, 1e-3]] * (MAX_CYLINDERS - nc)
-        return pl.Scene(
-            pl.Boxes(
+        return planes.Scene(
+            planes.Boxes(
                 jnp.asarray(np.stack([v[0] for v in b])),
                 jnp.asarray(np.stack([v[1] for v in b])),
                 jnp.asarray(np.stack([v[2] for v in b])),
                 jnp.asarray(np.arange(MAX_BOXES) < nb),
             ),
-            pl.Cylinders(
+            planes.Cylinders(
                 jnp.asarray(np.stack([v[0] for v in c])),
                 jnp.asarray(np.stack([v[1] for v in c])),
                 jnp.asarray(np.array([v[2] for v in c])),
@@ -316,39 +313,39 @@ class World:
             ),
         )
 
-    def camera(self):
+    def camera(self) -> np.ndarray:
         R = self.tool[:3, :3]
         cam = np.eye(4)
         cam[:3, :3] = np.stack([R[:, 1], R[:, 2], R[:, 0]], axis=1)  # viewing along the tool axis
         cam[:3, 3] = self.tool[:3, 3] - CAMERA_BACK * R[:, 0]
         return cam
 
-    def flange(self):
+    def flange(self) -> np.ndarray:
         T = self.tool.copy()
         T[:3, 3] = T[:3, 3] - TOOL_OFFSET * T[:3, 0]
         return T
 
     # perception and recording
-    def observe(self):
+    def observe(self) -> dict:
         self.key, k = jax.random.split(self.key)
         cam = self.camera()
-        pts, mask = pl.sample_scene(
+        pts, mask = planes.sample_scene(
             k, self.scene(), self.n_points, cam, fov=np.radians(100), max_range=1.2, noise=SENSOR_NOISE
         )
-        planes, labels = pl.extract_planes(pts, mask, cam[:3, 3], max_planes=self.max_planes, **EXTRACTION)
+        found, labels = planes.extract_planes(pts, mask, cam[:3, 3], max_planes=self.max_planes, **EXTRACTION)
         x = sap.context_features(
             self.q_g, self.tool[:3, 3], cam[:3, 3], pts, mask, np.array(self.hist_type), np.stack(self.hist_delta)
         )
         eye = np.eye(4)
         return dict(
-            planes=planes,
+            planes=found,
             x=np.asarray(x),
             points=np.asarray(pts, float),
             mask=np.asarray(mask),
             labels=np.asarray(labels),
             cam=cam[:3, 3],
-            sap=np.asarray(pl.plane_features(planes, eye, self.flange(), self.tool, "sap")),
-            rnn=np.asarray(pl.plane_features(planes, eye, self.flange(), self.tool, "rnn")),
+            sap=np.asarray(planes.plane_features(found, eye, self.flange(), self.tool, "sap")),
+            rnn=np.asarray(planes.plane_features(found, eye, self.flange(), self.tool, "rnn")),
         )
 
     def _record(self, obs, label, a_type, start_tool, start_q):
@@ -380,7 +377,15 @@ class World:
         return tuple(params)
 
     # actions
-    def teleop(self, params, goal_pos=None, goal_rot=None, q_g=None, grasp=None, release=False):
+    def teleop(
+        self,
+        params: Sequence[int],
+        goal_pos: ArrayLike | None = None,
+        goal_rot: ArrayLike | None = None,
+        q_g: float | None = None,
+        grasp: tuple | None = None,
+        release: bool = False,
+    ) -> None:
         """The expert moves the controller towards goal (position (3,), rotation (3, 3)) under teleop
         (params); noise in every DOF (the fixtures remove it from the held ones)."""
         params = self._variant(params)
@@ -405,7 +410,7 @@ class World:
             self.held = None
         self._record(obs, sap.teleop_index(params), sap.TELEOP, start, start_q)
 
-    def snap(self, surface: Surface):
+    def snap(self, surface: Surface) -> bool:
         """The person selects planes for the intended surface (``click_plane``; each selection a
         recorded snap) until one lies mostly on it, at most MAX_CLICKS times; when the surface
         has no such plane in view, they align by a Sensitive free teleop instead. Returns whether
@@ -416,9 +421,9 @@ class World:
             j = click_plane(self.rng, obs["points"], obs["labels"], on, obs["cam"], self.click_sigma, self.max_planes)
             if j < 0:
                 break
-            planes = obs["planes"]
+            seen = obs["planes"]
             start, start_q = self.tool.copy(), self.q_g
-            self.tool = np.asarray(snap_target(jnp.asarray(start), planes.normal[j], planes.centroid[j]))
+            self.tool = np.asarray(snap_target(jnp.asarray(start), seen.normal[j], seen.centroid[j]))
             self._move_held(start)
             self._record(obs, sap.N_TELEOP + j, sap.SNAP, start, start_q)
             if intended_planes(obs["labels"], on, self.max_planes)[j]:
@@ -429,10 +434,10 @@ class World:
         self.teleop((1, 0, 0, 0, 0, 0, 0), target[:3, 3], target[:3, :3])
         return False
 
-    def goal_above(self, p, height):
+    def goal_above(self, p: ArrayLike, height: float) -> np.ndarray:
         return np.asarray(p) + np.array([0.0, 0.0, height])
 
-    def demo(self, task):
+    def demo(self, task: str) -> Demo:
         rec = self.records
         return Demo(
             x=np.stack([r[0] for r in rec]).astype(np.float32),
@@ -625,7 +630,7 @@ def demonstration(
     return w.demo(task)
 
 
-def dataset(seed: int = 0, splits=None, **kw) -> dict:
+def dataset(seed: int = 0, splits: dict | None = None, **kw: Any) -> dict:
     """{task: {"train": [Demo], "val": [Demo], "test": [Demo]}} with Table III's counts by default."""
     splits = SPLITS if splits is None else splits
     out = {}
@@ -636,7 +641,7 @@ def dataset(seed: int = 0, splits=None, **kw) -> dict:
     return out
 
 
-def stack(demos, task_onehot: bool = False):
+def stack(demos: Sequence[Demo], task_onehot: bool = False) -> tuple[np.ndarray, ...]:
     """Concatenate demonstrations -> (x (N, d[+4]), plane_sap, plane_rnn, plane_valid, labels);
     task_onehot appends the four-element task one-hot of section V-B (jar, animal, erase, unknown)."""
     if not demos:

@@ -62,6 +62,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core.numerics import safe_norm
@@ -87,7 +88,10 @@ __all__ = [
 
 
 class HindsightParams(NamedTuple):
-    """The cost's parameters (module docstring; defaults from the reference code)."""
+    """The cost's parameters (module docstring), each default the reference code's constant:
+    linear_multiplier m (TRANSLATION_LINEAR_MULTIPLIER), delta [m] (TRANSLATION_DELTA_SWITCH),
+    constant_add c0 (TRANSLATION_CONSTANT_ADD), robot_cost k (ROBOT_TRANSLATION_COST_MULTIPLIER),
+    damping_distance [m] (dist_translation_limit), max_prob (GoalPredictor.max_prob_any_goal)."""
 
     linear_multiplier: float = 2.25
     delta: float = 0.07
@@ -109,20 +113,20 @@ class HindsightState(NamedTuple):
     started: jax.Array  # () bool
 
 
-def cost_rate(d, p: HindsightParams):
+def cost_rate(d: ArrayLike, p: HindsightParams) -> jax.Array:
     """c(d) (): the cost per second of being d from the goal, moving at unit speed."""
     return jnp.where(
         d <= p.delta, p.linear_multiplier / p.delta * d + p.constant_add, p.linear_multiplier + p.constant_add
     )
 
 
-def value(d, p: HindsightParams):
+def value(d: ArrayLike, p: HindsightParams) -> jax.Array:
     """V(d) (): the cost-to-go from distance d (the integral of ``cost_rate``)."""
     m, delta, c0 = p.linear_multiplier, p.delta, p.constant_add
     return jnp.where(d <= delta, 0.5 * m / delta * d * d + c0 * d, (m + c0) * d - 0.5 * m * delta)
 
 
-def damped_value(d, p: HindsightParams):
+def damped_value(d: ArrayLike, p: HindsightParams) -> jax.Array:
     """Vd(d) (): the cost-to-go whose derivative is V'(d) min(d / damping_distance, 1)
     (damping_distance <= delta)."""
     m, delta, c0, e = p.linear_multiplier, p.delta, p.constant_add, p.damping_distance
@@ -134,7 +138,7 @@ def damped_value(d, p: HindsightParams):
     return jnp.where(d <= e, inner, jnp.where(d <= delta, middle, at_delta + (m + c0) * (d - delta)))
 
 
-def damped_gradient(x, goal, p: HindsightParams):
+def damped_gradient(x: ArrayLike, goal: ArrayLike, p: HindsightParams) -> jax.Array:
     """grad_x Vd(|x - goal|) (C,): x, goal (C,)."""
     diff = x - goal
     d = safe_norm(diff)
@@ -142,7 +146,7 @@ def damped_gradient(x, goal, p: HindsightParams):
     return slope * diff / jnp.maximum(d, 1e-12)
 
 
-def q_minus_v(x, u, goals, p: HindsightParams, tau):
+def q_minus_v(x: ArrayLike, u: ArrayLike, goals: ArrayLike, p: HindsightParams, tau: ArrayLike) -> jax.Array:
     """Q_g(x, u) - V_g(x) (G,) of a user action u (C,) (a velocity over tau) at x (C,), goals (G, C):
     the MaxEnt user model's negative log-likelihood up to a constant."""
     d_now = safe_norm(x[None] - goals, axis=-1)
@@ -150,7 +154,9 @@ def q_minus_v(x, u, goals, p: HindsightParams, tau):
     return tau * cost_rate(d_now, p) + value(d_next, p) - value(d_now, p)
 
 
-def belief_update(log_belief, x, u, goals, p: HindsightParams, tau):
+def belief_update(
+    log_belief: ArrayLike, x: ArrayLike, u: ArrayLike, goals: ArrayLike, p: HindsightParams, tau: ArrayLike
+) -> jax.Array:
     """The MaxEnt belief update (module docstring) -> log b (G,), normalised, every probability at
     most ``max_prob`` (the excess of the most likely goal spread evenly over the others, as the
     reference code's ``clip_prob``; G = 1 is left at 1)."""
@@ -166,7 +172,9 @@ def belief_update(log_belief, x, u, goals, p: HindsightParams, tau):
     return jnp.log(probs)
 
 
-def hindsight_action(probs, y, goals, p: HindsightParams, tau, iterations: int = 8):
+def hindsight_action(
+    probs: ArrayLike, y: ArrayLike, goals: ArrayLike, p: HindsightParams, tau: ArrayLike, iterations: int = 8
+) -> jax.Array:
     """a* (C,): the robot action minimising the expected cost-to-go after the user's action
     (module docstring); probs (G,) the belief, y (C,) the position after the user's action, goals
     (G, C). iterations = 1 is the reference code's first-order action."""
@@ -192,7 +200,9 @@ def _check(p: HindsightParams, tau, iterations):
     _validate.positive_int("iterations", iterations)
 
 
-def hindsight(tau, n_goals: int, params: HindsightParams = DEFAULT_PARAMS, *, iterations: int = 8) -> Arbiter:
+def hindsight(
+    tau: ArrayLike, n_goals: int, params: HindsightParams = DEFAULT_PARAMS, *, iterations: int = 8
+) -> Arbiter:
     """The hindsight-optimisation arbiter (module docstring). tau: the control period (s);
     n_goals: G, the goals (the rows of ``assist_cmds``); params: ``HindsightParams`` (floats, or
     traced values inside a loop); iterations: the fixed-point steps of the action (1: the reference
@@ -230,7 +240,7 @@ def hindsight(tau, n_goals: int, params: HindsightParams = DEFAULT_PARAMS, *, it
     return cartesian._replace(in_joints=lambda kin: cartesian_in_joints(cartesian, kin))
 
 
-def belief(state) -> Belief:
+def belief(state: HindsightState | PredictorState) -> Belief:
     """The goal distribution of a ``HindsightState`` (the arbiter's) or a ``PredictorState`` as a
     ``Belief`` (probs (G,), confidence 1 - H / log G)."""
     probs = jnp.exp(state.log_belief)
@@ -245,7 +255,7 @@ class PredictorState(NamedTuple):
     started: jax.Array  # () bool
 
 
-def predictor(goals, tau, params: HindsightParams = DEFAULT_PARAMS) -> Predictor:
+def predictor(goals: ArrayLike, tau: ArrayLike, params: HindsightParams = DEFAULT_PARAMS) -> Predictor:
     """Hindsight optimisation's goal distribution as a predictor of observed positions (a
     ``jaxtele.methods.predictors.Predictor``): each position p_k is the user's command, so the user's action
     is u = (p_k - p_{k-1}) / tau at x = p_{k-1} (u = 0 at the first, x = p_0), the belief update of

@@ -52,6 +52,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 
@@ -121,7 +122,7 @@ class Scene(NamedTuple):
     cylinders: Cylinders
 
 
-def pose(rot, pos):
+def pose(rot: ArrayLike, pos: ArrayLike) -> jax.Array:
     """R (3, 3), p (3,) -> T (4, 4)."""
     T = jnp.eye(4, dtype=jnp.result_type(rot, pos))
     return T.at[:3, :3].set(rot).at[:3, 3].set(pos)
@@ -152,7 +153,7 @@ def _merge(a: _Stats, b: _Stats) -> _Stats:
     return _Stats(n, mean, scatter)
 
 
-def smallest_eigenvalue_3x3(a):
+def smallest_eigenvalue_3x3(a: jax.Array) -> jax.Array:
     """Smallest eigenvalue of symmetric a (..., 3, 3), closed form (Smith 1961): elementwise
     arithmetic, much cheaper than a batched LAPACK call inside the merge loop."""
     q = (a[..., 0, 0] + a[..., 1, 1] + a[..., 2, 2]) / 3
@@ -198,7 +199,7 @@ def _support_hull(q, labels, n_planes, n_directions):
     return jnp.maximum(area, 0.0), r
 
 
-def hull_area(points2d, n_directions: int = 128):
+def hull_area(points2d: ArrayLike, n_directions: int = 128) -> jax.Array:
     """Convex-hull area of 2D points (N, 2) from the support function (module docstring).
     Concrete points must be finite (ValueError naming ``points2d``)."""
     n_directions = _validate.positive_int("n_directions", n_directions, 3)
@@ -440,9 +441,9 @@ def _extract(
 
 
 def extract_planes(
-    points,
-    mask=None,
-    viewpoint=None,
+    points: ArrayLike,
+    mask: ArrayLike | None = None,
+    viewpoint: ArrayLike | None = None,
     *,
     cell_size: float = 0.05,
     max_cells: int = 512,
@@ -453,7 +454,7 @@ def extract_planes(
     n_directions: int = 128,
     refine: int = 2,
     grow_rings: int = 2,
-):
+) -> tuple[Planes, jax.Array]:
     """Planes of a point cloud by volumetric AHC (module docstring).
 
     points: (N, 3); mask: (N,) bool, which points exist (default all); viewpoint: (3,) normals
@@ -567,7 +568,7 @@ def _features(planes: Planes, T_wb, T_we, T_wt, kind):
 _features_jit = jax.jit(_features, static_argnames=("kind",))
 
 
-def plane_features(planes: Planes, T_wb, T_we, T_wt, kind: str = "sap"):
+def plane_features(planes: Planes, T_wb: ArrayLike, T_we: ArrayLike, T_wt: ArrayLike, kind: str = "sap") -> jax.Array:
     """Table II features of each plane -> (P, 15) for kind 'sap', (P, 9) for 'rnn'; zeros where
     invalid. T_wb, T_we, T_wt: (4, 4) base, end-effector and tool-tip poses in the world."""
     plane_feature_names(kind)
@@ -691,15 +692,15 @@ def _sample(key, scene: Scene, camera, fov, max_range, noise, *, n_points):
 
 
 def sample_scene(
-    key,
+    key: ArrayLike,
     scene: Scene,
     n_points: int,
-    camera=None,
+    camera: ArrayLike | None = None,
     *,
     fov: float = 2 * np.pi,
     max_range: float = np.inf,
     noise: float = 0.0,
-):
+) -> tuple[jax.Array, jax.Array]:
     """A point cloud of the scene's surfaces seen from ``camera``.
 
     camera: (4, 4) pose whose z axis is the viewing direction, or None: every surface sample is

@@ -58,13 +58,15 @@ from __future__ import annotations
 
 import functools
 import itertools
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 from jax import lax
+from jax.typing import ArrayLike, DTypeLike
 
 from jaxtele.core import _validate, checkpoint
 
@@ -100,6 +102,7 @@ __all__ = [
     "class_weights",
     "top_k",
     "predict",
+    "TrainSettings",
     "fit_sap",
     "fit_rnn",
     "evaluate",
@@ -123,7 +126,7 @@ def context_dim(eta: int = ETA) -> int:
 CONTEXT_GROUPS = {"gripper": (0, 4), "vision": (4, 14), "history": (14, 14 + 5 * ETA)}
 
 
-def teleop_index(params) -> int:
+def teleop_index(params: ArrayLike) -> int:
     """(7,) [s, x, y, z, roll, pitch, yaw] of 0/1 -> flat index in 0..127."""
     p = np.asarray(params, dtype=np.int64)
     if p.shape != (7,) or not np.all((p == 0) | (p == 1)):
@@ -131,7 +134,7 @@ def teleop_index(params) -> int:
     return int(64 * p[0] + sum(int(f) << (5 - k) for k, f in enumerate(p[1:])))
 
 
-def decode(index: int):
+def decode(index: int) -> tuple[str, tuple | int]:
     """Flat candidate index -> ("teleop", params (7,) tuple) or ("snap", plane slot)."""
     index = int(index)
     if index < 0:
@@ -162,7 +165,18 @@ def _context(q_g, tip, camera, points, mask, hist_type, hist_delta, cell, far):
 _context_jit = jax.jit(_context)
 
 
-def context_features(q_g, tip, camera, points, mask, hist_type, hist_delta, *, cell: float = 0.05, far: float = 2.0):
+def context_features(
+    q_g: ArrayLike,
+    tip: ArrayLike,
+    camera: ArrayLike,
+    points: ArrayLike,
+    mask: ArrayLike,
+    hist_type: ArrayLike,
+    hist_delta: ArrayLike,
+    *,
+    cell: float = 0.05,
+    far: float = 2.0,
+) -> jax.Array:
     """Table I context vector (4 + 10 + 5 eta,).
 
     q_g: () gripper joint (0 open .. 1 closed); tip: (3,) tool tip; camera: (3,) wrist camera
@@ -197,7 +211,7 @@ def context_features(q_g, tip, camera, points, mask, hist_type, hist_delta, *, c
     )
 
 
-def select_columns(drop=(), task_dims: int = 0, eta: int = ETA) -> np.ndarray:
+def select_columns(drop: Sequence[str] = (), task_dims: int = 0, eta: int = ETA) -> np.ndarray:
     """Column indices of the context vector (plus ``task_dims`` appended task columns) that remain
     after dropping the named groups of ``CONTEXT_GROUPS`` (the ablations of Table VI)."""
     unknown = set(drop) - set(CONTEXT_GROUPS)
@@ -309,7 +323,14 @@ def _sizes(d_context, n_plane, d_feature, hidden) -> tuple:
 
 
 def init_sap(
-    key, d_context: int, n_plane: int, *, d_feature: int = 16, hidden: int = 32, outer: bool = True, dtype=jnp.float32
+    key: ArrayLike,
+    d_context: int,
+    n_plane: int,
+    *,
+    d_feature: int = 16,
+    hidden: int = 32,
+    outer: bool = True,
+    dtype: DTypeLike = jnp.float32,
 ) -> SAPModel:
     """Random SAP weights (He init); identity standardisers (``fit_sap`` sets them)."""
     return _init_sap(key, *_sizes(d_context, n_plane, d_feature, hidden), bool(outer), jnp.dtype(dtype))
@@ -336,7 +357,13 @@ def _init_sap(key, d_context, n_plane, d_feature, hidden, outer, dtype):
 
 
 def init_rnn(
-    key, d_context: int, n_plane: int, *, d_feature: int = 16, hidden: int = 32, dtype=jnp.float32
+    key: ArrayLike,
+    d_context: int,
+    n_plane: int,
+    *,
+    d_feature: int = 16,
+    hidden: int = 32,
+    dtype: DTypeLike = jnp.float32,
 ) -> RNNModel:
     """Random R+NN weights (He init); identity standardisers (``fit_rnn`` sets them)."""
     return _init_rnn(key, *_sizes(d_context, n_plane, d_feature, hidden), jnp.dtype(dtype))
@@ -465,7 +492,7 @@ def _check_inputs(model, x, plane_feats, plane_valid, batched: bool):
     _validate.array("plane_valid", plane_valid, lead + ("P",), dims=dims, finite=False)
 
 
-def scores(model, x, plane_feats, plane_valid):
+def scores(model: SAPModel | RNNModel, x: ArrayLike, plane_feats: ArrayLike, plane_valid: ArrayLike) -> jax.Array:
     """Score of every candidate (128 + P,): E(x, a, psi) of eq 1 for a SAPModel, the R+NN ranking
     score for an RNNModel; masked planes get -inf.
 
@@ -478,7 +505,7 @@ def scores(model, x, plane_feats, plane_valid):
 _scores_jit = jax.jit(_scores)
 
 
-def hamming(label, n_candidates: int):
+def hamming(label: ArrayLike, n_candidates: int) -> jax.Array:
     """Delta(y', label) of eq 5-6 for every candidate y' (n_candidates,) (traceable in label).
 
     n_candidates: int >= 128 (the teleoperation candidates, then the planes); a concrete label
@@ -506,7 +533,9 @@ def _loss_augmented(model, x, plane_feats, plane_valid, label):
     return best, aug[best], e[label]
 
 
-def loss_augmented(model: SAPModel, x, plane_feats, plane_valid, label):
+def loss_augmented(
+    model: SAPModel, x: ArrayLike, plane_feats: ArrayLike, plane_valid: ArrayLike, label: ArrayLike
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Eq 4: (argmax_y' Delta(y', y) + E(y'), that maximum, E(y)) for one example."""
     _check_inputs(model, x, plane_feats, plane_valid, False)
     return _loss_aug_jit(
@@ -522,7 +551,9 @@ def _ssvm(model, x, plane_feats, plane_valid, label):
     return jax.nn.relu(m - e_y)
 
 
-def ssvm_losses(model: SAPModel, x, plane_feats, plane_valid, labels):
+def ssvm_losses(
+    model: SAPModel, x: ArrayLike, plane_feats: ArrayLike, plane_valid: ArrayLike, labels: ArrayLike
+) -> jax.Array:
     """Unweighted hinge of eq 3 per example: x (B, d), plane_feats (B, P, n), plane_valid (B, P),
     labels (B,) -> (B,)."""
     _check_inputs(model, x, plane_feats, plane_valid, True)
@@ -534,7 +565,7 @@ def ssvm_losses(model: SAPModel, x, plane_feats, plane_valid, labels):
 _ssvm_batch = jax.jit(jax.vmap(_ssvm, in_axes=(None, 0, 0, 0, 0)))
 
 
-def class_weights(labels) -> np.ndarray:
+def class_weights(labels: ArrayLike) -> np.ndarray:
     """lambda_i = |D| / c_{a_i} (eq 3) for flat labels (N,) of candidate indices >= 0
     (ValueError naming ``labels`` otherwise)."""
     labels = np.asarray(labels)
@@ -561,7 +592,9 @@ def _top_k_batch(model, x, plane_feats, plane_valid, k):
     return jax.vmap(_top_k, in_axes=(None, 0, 0, 0, None))(model, x, plane_feats, plane_valid, k)
 
 
-def top_k(model, x, plane_feats, plane_valid, k: int = 5):
+def top_k(
+    model: SAPModel | RNNModel, x: ArrayLike, plane_feats: ArrayLike, plane_valid: ArrayLike, k: int = 5
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """The k best candidates: (indices (k,), scores (k,), valid (k,)); sorted by score, distinct.
     valid is False where fewer than k candidates exist (masked planes). Batched inputs
     x (B, d), plane_feats (B, P, n), plane_valid (B, P) give (B, k) outputs."""
@@ -578,7 +611,7 @@ def top_k(model, x, plane_feats, plane_valid, k: int = 5):
     return jax.tree.map(lambda a: a[0], out)
 
 
-def predict(model, x, plane_feats, plane_valid):
+def predict(model: SAPModel | RNNModel, x: ArrayLike, plane_feats: ArrayLike, plane_valid: ArrayLike) -> jax.Array:
     """Eq 2: the flat index of the best candidate."""
     return top_k(model, x, plane_feats, plane_valid, 1)[0][..., 0]
 
@@ -673,38 +706,58 @@ def _frozen_norms(loss_fn):
 _SAP_LOSS = _frozen_norms(_sap_loss)
 
 
+class TrainSettings(NamedTuple):
+    """What SAP and the R+NN baseline are trained with alike (keywords of ``fit_sap`` and
+    ``fit_rnn``): d_feature d_f and hidden, the widths of F and H (OUR VALUES: paper 004 prints
+    none); batch_size and learning_rate of Adam (paper 004, Sec. IV-D: 10 and 0.001); pad_to (>= N,
+    or 0: off): the data padded to pad_to rows that never enter an update (the same training: each
+    epoch a permutation of the N rows in ceil(N / batch_size) batches), so that fits of different N
+    padded to one size share one compilation."""
+
+    d_feature: int = 16
+    hidden: int = 32
+    batch_size: int = 10
+    learning_rate: float = 1e-3
+    pad_to: int = 0
+
+
+def _train_settings(settings: dict) -> TrainSettings:
+    unknown = sorted(set(settings) - set(TrainSettings._fields))
+    if unknown:
+        raise ValueError(f"{unknown[0]}: expected a keyword of the trainer or of TrainSettings {TrainSettings._fields}")
+    return TrainSettings(**settings)
+
+
 def fit_sap(
-    key,
-    x,
-    plane_feats,
-    plane_valid,
-    labels,
+    key: ArrayLike,
+    x: ArrayLike,
+    plane_feats: ArrayLike,
+    plane_valid: ArrayLike,
+    labels: ArrayLike,
     *,
-    d_feature: int = 16,
-    hidden: int = 32,
-    outer: bool = True,
     epochs: int = 200,
-    batch_size: int = 10,
-    learning_rate: float = 1e-3,
+    outer: bool = True,
     weighted: bool = True,
-    pad_to: int = 0,
-):
+    **settings: Any,
+) -> tuple[SAPModel, jax.Array]:
     """Train SAP by the structured SVM loss (eq 3-6) with Adam.
 
     x: (N, d) contexts; plane_feats: (N, P, n) SAP plane features; plane_valid: (N, P) bool;
-    labels: (N,) flat candidate indices. weighted: use lambda_i = |D| / c_{a_i} (else 1).
-    Returns (SAPModel, loss per epoch (epochs,): the weighted mean hinge over the epoch's batches).
-    key (S, 2), a batch of keys, trains S models in one vmapped run (every leaf gains an S axis).
-    pad_to (>= N, or 0: off): the data padded to pad_to rows that never enter an update (the same
-    training: each epoch a permutation of the N rows in ceil(N / batch_size) batches); fits of
-    different N padded to one size share one compilation.
+    labels: (N,) flat candidate indices. weighted: use lambda_i = |D| / c_{a_i} (else 1);
+    settings: the keywords of ``TrainSettings`` (d_feature, hidden, batch_size, learning_rate,
+    pad_to). Returns (SAPModel, loss per epoch (epochs,): the weighted mean hinge over the epoch's
+    batches). key (S, 2), a batch of keys, trains S models in one vmapped run (every leaf gains an
+    S axis).
     """
+    s = _train_settings(settings)
     lam = class_weights(labels) if weighted else None
-    data, norms, run = _prepare(x, plane_feats, plane_valid, labels, lam, epochs, batch_size, learning_rate, pad_to)
+    data, norms, run = _prepare(
+        x, plane_feats, plane_valid, labels, lam, epochs, s.batch_size, s.learning_rate, s.pad_to
+    )
     dtype, d, n = data[0].dtype, data[0].shape[1], data[1].shape[2]
 
     def init(k):
-        return init_sap(k, d, n, d_feature=d_feature, hidden=hidden, outer=outer, dtype=dtype)._replace(**norms)
+        return init_sap(k, d, n, d_feature=s.d_feature, hidden=s.hidden, outer=outer, dtype=dtype)._replace(**norms)
 
     return _fit_keys(key, init, data, _SAP_LOSS, *run)
 
@@ -781,35 +834,41 @@ _RNN_LOSS = _frozen_norms(_rnn_loss)
 
 
 def fit_rnn(
-    key,
-    x,
-    plane_feats,
-    plane_valid,
-    labels,
+    key: ArrayLike,
+    x: ArrayLike,
+    plane_feats: ArrayLike,
+    plane_valid: ArrayLike,
+    labels: ArrayLike,
     *,
-    d_feature: int = 16,
-    hidden: int = 32,
     epochs: int = 500,
-    batch_size: int = 10,
-    learning_rate: float = 1e-3,
-    pad_to: int = 0,
-):
+    **settings: Any,
+) -> tuple[RNNModel, jax.Array]:
     """Train the R+NN baseline (section IV-B): cross-entropy on the action type plus eq 7.
 
-    plane_feats are the R+NN plane features ((N, P, 9) from ``plane_features(kind='rnn')``).
-    Returns (RNNModel, loss per epoch (epochs,)); a batch of keys (S, 2) trains S models at once;
-    pad_to as in ``fit_sap``.
+    plane_feats are the R+NN plane features ((N, P, 9) from ``plane_features(kind='rnn')``); the
+    rest, settings (``TrainSettings``) included, as in ``fit_sap``. Returns (RNNModel, loss per
+    epoch (epochs,)); a batch of keys (S, 2) trains S models at once.
     """
-    data, norms, run = _prepare(x, plane_feats, plane_valid, labels, None, epochs, batch_size, learning_rate, pad_to)
+    s = _train_settings(settings)
+    data, norms, run = _prepare(
+        x, plane_feats, plane_valid, labels, None, epochs, s.batch_size, s.learning_rate, s.pad_to
+    )
     dtype, d, n = data[0].dtype, data[0].shape[1], data[1].shape[2]
 
     def init(k):
-        return init_rnn(k, d, n, d_feature=d_feature, hidden=hidden, dtype=dtype)._replace(**norms)
+        return init_rnn(k, d, n, d_feature=s.d_feature, hidden=s.hidden, dtype=dtype)._replace(**norms)
 
     return _fit_keys(key, init, data, _RNN_LOSS, *run)
 
 
-def evaluate(model, x, plane_feats, plane_valid, labels, ks=(1, 3, 5)) -> dict:
+def evaluate(
+    model: SAPModel | RNNModel,
+    x: ArrayLike,
+    plane_feats: ArrayLike,
+    plane_valid: ArrayLike,
+    labels: ArrayLike,
+    ks: Sequence[int] = (1, 3, 5),
+) -> dict:
     """Top-k accuracy: {"top{k}": overall, "top{k}_teleop": on teleop labels, "top{k}_snap": on
     snap labels (NaN without such labels), "n", "n_teleop", "n_snap"}."""
     x, pf, pv, lab = _check_data(x, plane_feats, plane_valid, labels)

@@ -69,24 +69,22 @@ tolerances then have gradient 0).
 from __future__ import annotations
 
 import functools
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike, DTypeLike
 
 from jaxtele.core import _validate
 from jaxtele.core.static import FrozenMap
 from jaxtele.core.tphsmm import Frames
-from jaxtele.methods import ear_tasks, sap
-from jaxtele.methods import planes as pl
-from jaxtele.sim import (
-    ear_mjx,  # noqa: F401  (its import registers PLANTS["tool.mjx"])
-    trial,
-)
+from jaxtele.methods import ear_tasks, planes, sap
+from jaxtele.sim import ear_mjx, trial  # ear_mjx's import also registers PLANTS["tool.mjx"]
 from jaxtele.sim.closed_loop import ClosedLoop
 from jaxtele.sim.orientation import rotvec_quat
-from jaxtele.sim.plants import PLANTS, Plant
+from jaxtele.sim.plants import PLANTS, ControlParams, Plant
 from jaxtele.sim.tasks import Task, TaskSample
 
 __all__ = [
@@ -123,6 +121,13 @@ RECOMMENDERS = ("sap", "rnn")
 
 
 class ArenaParams(NamedTuple):
+    """The operator and the arena (module docstring; every value OUR VALUE, paper 004 has no user
+    study): dt [s] the operator's step; accept_time [s] one controller button (Fig. 1b); menu_time
+    [s] an action and its parameters chosen in the standard menu (Fig. 1a); hand_speed [m/s],
+    hand_rot_speed [rad/s] the controller's; tremor [m], tremor_rot [rad] per axis and step;
+    pos_tol [m], rot_tol [rad] an action's goal reached; action_timeout [s] the operator gives up
+    on a mode; snap_speed [m/s], snap_rot_speed [rad/s] the arm's snap motion."""
+
     dt: float = 0.05
     accept_time: float = 0.5
     menu_time: float = 4.0
@@ -142,7 +147,7 @@ TRACED = (OPERATOR,) + tuple(f"closed_loop.{f}" for f in ArenaParams._fields if 
 METRICS = ("success", "completion_time", "selection_time", "motion_time", "top1_right", "fallbacks", "path_length")
 
 
-def params_from_config(cfg) -> ArenaParams:
+def params_from_config(cfg: Any) -> ArenaParams:
     """The ``[closed_loop]`` table of an ear config as ``ArenaParams``."""
     return ArenaParams(*(float(getattr(cfg.closed_loop, f)) for f in ArenaParams._fields))
 
@@ -151,7 +156,7 @@ def _angles(R):
     return ear_tasks.rpy_from_rot(R @ jnp.asarray(ear_tasks.HOME_ROT, R.dtype).T)
 
 
-def free_error(T, goal, flags):
+def free_error(T: jax.Array, goal: jax.Array, flags: ArrayLike) -> tuple[jax.Array, jax.Array]:
     """(position error (3,), angle error (3,)) of pose T (4, 4) to goal (4, 4) with the components
     held by flags (6,) (1 = held: x, y, z, roll, pitch, yaw) zeroed; angles relative to HOME_ROT,
     wrapped to (-pi, pi]."""
@@ -162,14 +167,14 @@ def free_error(T, goal, flags):
     return e_p, e_a
 
 
-def within(T, goal, flags, p: ArenaParams):
+def within(T: jax.Array, goal: jax.Array, flags: ArrayLike, p: ArenaParams) -> jax.Array:
     """Whether pose T (4, 4) is within ``p.pos_tol`` / ``p.rot_tol`` of goal in the degrees of
     freedom that flags (6,) leave free (``free_error``)."""
     e_p, e_a = free_error(T, goal, flags)
     return (jnp.linalg.norm(e_p) < p.pos_tol) & (jnp.linalg.norm(e_a) < p.rot_tol)
 
 
-def clip_norm(v, limit):
+def clip_norm(v: jax.Array, limit: ArrayLike) -> jax.Array:
     """v (n,) shortened to norm at most ``limit``."""
     n = jnp.linalg.norm(v)
     return v * jnp.minimum(1.0, limit / jnp.maximum(n, 1e-12))
@@ -191,7 +196,9 @@ def _n_steps(p: ArenaParams) -> int:
     return int(np.ceil(p.action_timeout / p.dt))
 
 
-def snap_motion(start, normal, centroid, p: ArenaParams = ArenaParams()):
+def snap_motion(
+    start: jax.Array, normal: ArrayLike, centroid: ArrayLike, p: ArenaParams = ArenaParams()
+) -> tuple[jax.Array, jax.Array]:
     """One snap: (tool pose (4, 4) after ``ear_tasks.snap_target``, its duration (s): the longer of
     the tip's travel / snap_speed and the rotation angle / snap_rot_speed)."""
     target = ear_tasks.snap_target(start, normal, centroid)
@@ -204,13 +211,13 @@ def snap_motion(start, normal, centroid, p: ArenaParams = ArenaParams()):
 # One action on a tool plant
 
 
-def tool_pose(observed):
+def tool_pose(observed: tuple[jax.Array, jax.Array]) -> jax.Array:
     """The tool pose (4, 4) of a tool plant's observation (tips (1, 3), rotations (1, 3, 3))."""
     tips, rots = observed
-    return pl.pose(rots[0], tips[0])
+    return planes.pose(rots[0], tips[0])
 
 
-def tool_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+def tool_kinematic_plant(task: Task, sample: TaskSample, control: ControlParams, dtype: DTypeLike) -> Plant:
     """The kinematic tool pose (module docstring): one arm whose tool pose
     IS its commanded pose (no arm dynamics, no contacts). State (tip (1, 3), rotation (1, 3, 3)) in
     the task's frame, starting at ``sample.ee_start`` / ``sample.ee_rot``; ``step_pose`` takes the
@@ -227,7 +234,7 @@ def tool_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plan
 PLANTS["tool.kinematic"] = tool_kinematic_plant
 
 
-def tool_sample(start, extras=None, goal_index=0) -> TaskSample:
+def tool_sample(start: ArrayLike, extras: dict | None = None, goal_index: ArrayLike = 0) -> TaskSample:
     """The ``TaskSample`` a tool plant starts from: one arm at the tool pose start (4, 4) (its
     goal the start too: an episode's goals are its actions', in ``extras``); no mocap bodies."""
     start = jnp.asarray(start)
@@ -258,20 +265,20 @@ def _command_pose(plant, state, T):
 
 
 def tool_motion(
-    key,
-    plant,
-    state,
-    goal,
-    index,
-    normal,
-    centroid,
-    active,
+    key: jax.Array,
+    plant: Plant,
+    state: Any,
+    goal: jax.Array,
+    index: jax.Array,
+    normal: jax.Array,
+    centroid: jax.Array,
+    active: jax.Array,
     p: ArenaParams,
     n_steps: int,
     *,
     exact_snap: bool,
     early_exit: bool,
-):
+) -> tuple[Any, dict]:
     """Action ``index`` (flat, ``jaxtele.methods.sap``) on a tool plant (``jaxtele.sim.trial.Plant``: observe,
     step_pose) from its state toward goal (4, 4); a snap goes to plane slot index - N_TELEOP of
     normal, centroid (P, 3). Every operator step of ``p.dt`` (at most n_steps): the hand's
@@ -318,7 +325,9 @@ def tool_motion(
         if exact_snap:
             return cmd_tel.astype(dtype)
         s = jnp.minimum(1.0, (k + 1) * p.dt / jnp.maximum(t_snap, 1e-9)).astype(dtype)
-        cmd_snap = pl.pose(ear_tasks.exp_rot(s * w_snap) @ T0[:3, :3], T0[:3, 3] + s * (snap_goal[:3, 3] - T0[:3, 3]))
+        cmd_snap = planes.pose(
+            ear_tasks.exp_rot(s * w_snap) @ T0[:3, :3], T0[:3, 3] + s * (snap_goal[:3, 3] - T0[:3, 3])
+        )
         return jnp.where(is_snap, cmd_snap, cmd_tel).astype(dtype)
 
     def body(c):
@@ -354,7 +363,9 @@ def tool_motion(
     return S, {"duration": duration, "reached": done, "held_error": dev, "controller": controller, "travel": travel}
 
 
-def teleop_motion(key, start, goal, params, p: ArenaParams = ArenaParams()):
+def teleop_motion(
+    key: ArrayLike, start: ArrayLike, goal: ArrayLike, params: ArrayLike, p: ArenaParams = ArenaParams()
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """One teleop action on the kinematic tool plant: (final tool pose (4, 4), its duration (s),
     whether the goal was reached in the mode's free degrees of freedom before ``action_timeout``).
     start, goal: (4, 4); params (7,) [s, x, y, z, roll, pitch, yaw] of 0 / 1."""
@@ -418,7 +429,7 @@ class Episode(NamedTuple):
     plane_valid: jnp.ndarray | None = None
 
 
-def episodes(demos) -> Episode:
+def episodes(demos: Sequence[ear_tasks.Demo]) -> Episode:
     """The closed-loop episodes of demonstrations (``ear_tasks.Demo`` with tool poses); plane
     normals and centroids read from the R+NN features (base frame = world, Table II)."""
     if not demos:
@@ -456,12 +467,12 @@ def episodes(demos) -> Episode:
     return Episode(*(jnp.asarray(a) for a in (label, motion, normal, centroid, valid, start, *ctx)))
 
 
-def action_goal(T, index, motion, normal, centroid):
+def action_goal(T: jax.Array, index: ArrayLike, motion: jax.Array, normal: jax.Array, centroid: jax.Array) -> jax.Array:
     """The goal (4, 4) of action ``index`` (flat) from tool pose T (4, 4): the demonstrated motion
     (4, 4; position offset, base-frame rotation) applied to T, or the snap to plane slot index -
     N_TELEOP of normal, centroid (P, 3)."""
     j = jnp.clip(index - sap.N_TELEOP, 0, normal.shape[0] - 1)
-    teleop_goal = pl.pose(motion[:3, :3] @ T[:3, :3], T[:3, 3] + motion[:3, 3])
+    teleop_goal = planes.pose(motion[:3, :3] @ T[:3, :3], T[:3, 3] + motion[:3, 3])
     return jnp.where(index >= sap.N_TELEOP, ear_tasks.snap_target(T, normal[j], centroid[j]), teleop_goal)
 
 
@@ -484,7 +495,13 @@ def _as_jnp(ep: Episode) -> Episode:
     return Episode(*(None if a is None else jnp.asarray(a) for a in ep))
 
 
-def ear_task(ep: Episode, p: ArenaParams = ArenaParams(), *, recommended=None, arm=None) -> Task:
+def ear_task(
+    ep: Episode,
+    p: ArenaParams = ArenaParams(),
+    *,
+    recommended: ArrayLike | None = None,
+    arm: ear_mjx.ArmPlant | None = None,
+) -> Task:
     """The closed loop's task: its sample(key) draws one of the E episodes uniformly (its index is
     the sample's ``goal_index``: the demonstration the operator carries out) and starts the tool at
     its start pose; the sample's extras hold that episode's rows (``Episode``'s fields but start)
@@ -509,22 +526,13 @@ def ear_task(ep: Episode, p: ArenaParams = ArenaParams(), *, recommended=None, a
         if np.any((recommended < 0) | (recommended >= n_actions)):
             raise ValueError(f"recommended: expected flat actions in 0..{n_actions - 1}")
     ep = Episode(*(None if a is None else np.asarray(a) for a in ep))
-    scene = "" if arm is None else arm.scene
-    return Task(
-        name="ear",
-        scene=scene,
-        n_goals=1,
-        n_frames=1,
-        n_arms=1,
-        timeout=0.0,
-        success_condition="reached",
-        hold_time=0.0,
-        phases=(),
-        condition_names=("reached",),
-        start_ik_iters=0 if arm is None else arm.start_ik_iters,
-        rot_weight=1.0,
-        params={"episodes": ep, "arena": p, "recommended": recommended, "arm": arm},
-        sample=functools.partial(_sample, _as_jnp(ep), None if recommended is None else jnp.asarray(recommended)),
+    return ear_mjx.tool_task(
+        "ear",
+        "" if arm is None else arm.scene,
+        1,
+        0 if arm is None else arm.start_ik_iters,
+        {"episodes": ep, "arena": p, "recommended": recommended, "arm": arm},
+        functools.partial(_sample, _as_jnp(ep), None if recommended is None else jnp.asarray(recommended)),
     )
 
 
@@ -554,7 +562,7 @@ def _arena(loop, values, dtype) -> ArenaParams:
     )
 
 
-def episode_loop(loop, sample, values, soft) -> ClosedLoop:
+def episode_loop(loop: trial.Loop, sample: TaskSample, values: dict, soft: trial.Soft | None) -> ClosedLoop:
     """The episode's ``ClosedLoop`` (``Loop.build``; module docstring): carry (plant state, the
     previous action, the operator's key), one step per action slot k of the episode (loop.n_steps =
     T). Stages: intend (the goal of the demonstrated action from the measured tool), choose (the
@@ -655,7 +663,7 @@ def episode_loop(loop, sample, values, soft) -> ClosedLoop:
     return ClosedLoop(init, step, metrics)
 
 
-def loop_control(task: Task, physics: str):
+def loop_control(task: Task, physics: str) -> tuple[ControlParams, int]:
     """(ControlParams, n_steps) of the episode loop of ``task`` on physics "kinematic" | "mjx": the
     operator's step ``dt``; on the arm its MJX substeps and IK iterations; one driver step per
     action slot."""
@@ -669,7 +677,7 @@ def loop_control(task: Task, physics: str):
     return control, int(task.params["episodes"].label.shape[1])
 
 
-def make_loop(task: Task, physics: str = "kinematic", model=None) -> trial.Loop:
+def make_loop(task: Task, physics: str = "kinematic", model: Any = None) -> trial.Loop:
     """The episode loop of ``task`` (``ear_task``) as a ``jaxtele.sim.trial.Loop`` (build:
     ``episode_loop``); model: the recommenders (fields ``RECOMMENDERS``) or None (the task's
     hand-made recommendations, or the menu only). Its traced parameters: ``TRACED``."""
@@ -682,9 +690,6 @@ def make_loop(task: Task, physics: str = "kinematic", model=None) -> trial.Loop:
         physics=physics,
         n_steps=n_steps,
         control=control,
-        make_predictor=None,
-        make_arbiter=None,
-        make_assistant=None,
         base=FrozenMap(base),
         model=model,
         build=episode_loop,
@@ -702,7 +707,14 @@ def _episode_samples(task: Task, which, n: int):
 
 
 def completion_times(
-    keys, ep: Episode, which, rec, p: ArenaParams = ArenaParams(), physics="kinematic", arm=None, model=None
+    keys: ArrayLike,
+    ep: Episode,
+    which: ArrayLike,
+    rec: ArrayLike | None,
+    p: ArenaParams = ArenaParams(),
+    physics: str = "kinematic",
+    arm: ear_mjx.ArmPlant | None = None,
+    model: Any = None,
 ) -> dict:
     """Trials of hand-made episodes through the trial driver: keys (N, 2), which (N,) the episode of
     each trial, rec (E, T) the accepted top-1 flat index per action (None: the menu operator; with
@@ -716,7 +728,15 @@ def completion_times(
 
 
 def run_actions(
-    key, start, index, motion, normal, centroid, p: ArenaParams = ArenaParams(), physics="kinematic", arm=None
+    key: ArrayLike,
+    start: ArrayLike,
+    index: ArrayLike,
+    motion: ArrayLike,
+    normal: ArrayLike,
+    centroid: ArrayLike,
+    p: ArenaParams = ArenaParams(),
+    physics: str = "kinematic",
+    arm: ear_mjx.ArmPlant | None = None,
 ) -> dict:
     """A sequence of T actions executed one after the other (the menu operator's episode, the
     trial driver's records): start (4, 4) the tool pose; index (T,) flat actions; motion (T, 4, 4)

@@ -48,21 +48,23 @@ rotation vector, tremor included).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
 
 from jaxtele.core import _validate
 from jaxtele.core.tphsmm import Frames
 from jaxtele.methods import ear_tasks
 from jaxtele.sim import robots
 from jaxtele.sim.orientation import quat_mat, rotate_quat
-from jaxtele.sim.plants import PLANTS, Plant, mjx_plant
+from jaxtele.sim.plants import PLANTS, ControlParams, Plant, mjx_plant
 from jaxtele.sim.tasks import Task, TaskSample
 
-__all__ = ["ArmPlant", "arm_plant", "tool_mjx_plant"]
+__all__ = ["ArmPlant", "arm_plant", "tool_task", "tool_mjx_plant"]
 
 
 class ArmPlant(NamedTuple):
@@ -85,7 +87,7 @@ class ArmPlant(NamedTuple):
 
 def arm_plant(
     scene: str = "collimator",
-    frame=(-0.1, 0.0, 0.75),
+    frame: Sequence[float] = (-0.1, 0.0, 0.75),
     dt: float = 0.05,
     *,
     arm: int = 0,
@@ -117,23 +119,34 @@ def arm_plant(
 # ----------------------------------------------------------------------------- the plant
 
 
-def _tool_arm_task(arm) -> Task:
-    _, _, robot = robots.load_scene(arm.scene)
+def tool_task(
+    name: str, scene: str, n_arms: int, start_ik_iters: int, params: dict, sample: Callable | None = None
+) -> Task:
+    """A task of the EAR tool plants: one goal (the action's tool pose) in one frame, one condition
+    "reached", met at once (no hold, no phases); the trial's horizon is the loop's (timeout 0);
+    the IK weighs the tool's orientation as its position (1 m/rad: a snap or a held angle is part
+    of the action's goal). scene: "" for the kinematic plant (no robot)."""
     return Task(
-        name="tool_arm",
-        scene=arm.scene,
+        name=name,
+        scene=scene,
         n_goals=1,
         n_frames=1,
-        n_arms=len(robot.arms),
+        n_arms=n_arms,
         timeout=0.0,
         success_condition="reached",
         hold_time=0.0,
         phases=(),
         condition_names=("reached",),
-        start_ik_iters=arm.start_ik_iters,
+        start_ik_iters=start_ik_iters,
         rot_weight=1.0,
-        params={},
+        params=params,
+        sample=sample,
     )
+
+
+def _tool_arm_task(arm: ArmPlant) -> Task:
+    _, _, robot = robots.load_scene(arm.scene)
+    return tool_task("tool_arm", arm.scene, len(robot.arms), arm.start_ik_iters, {})
 
 
 def _tool_arm_sample(pos, quat, scene) -> TaskSample:
@@ -158,7 +171,7 @@ def _tool_arm_sample(pos, quat, scene) -> TaskSample:
     )
 
 
-def tool_mjx_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+def tool_mjx_plant(task: Task, sample: TaskSample, control: ControlParams, dtype: DTypeLike) -> Plant:
     """The tool on an arm in the MJX arena (module docstring): the ``"mjx"`` plant of the arm's
     scene (``task.params["arm"]``, an ``ArmPlant``: scene, arm, frame, IK settings), its
     end-effector site the tool tip. The same interface as ``ear_arena.tool_kinematic_plant`` in the task's

@@ -41,6 +41,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 __all__ = [
     "WristNoise",
@@ -69,7 +70,16 @@ class HandDrift(NamedTuple):
     drift_time: float = 2.0
 
 
-def ou_track(key, n_steps: int, dim: int, std, time_constant, dt, *, stationary_start: bool = True):
+def ou_track(
+    key: ArrayLike,
+    n_steps: int,
+    dim: int,
+    std: ArrayLike,
+    time_constant: ArrayLike,
+    dt: ArrayLike,
+    *,
+    stationary_start: bool = True,
+) -> jax.Array:
     """(n_steps, dim) Ornstein-Uhlenbeck samples x_{k+1} = r x_k + sqrt(1 - r^2) std e_k, r =
     exp(-dt / time_constant): stationary sd ``std``; x_0 ~ N(0, std^2) or 0."""
     dtype = jnp.result_type(float)
@@ -85,7 +95,7 @@ def ou_track(key, n_steps: int, dim: int, std, time_constant, dt, *, stationary_
     return jnp.concatenate([x0[None], xs])
 
 
-def wrist_track(key, noise: WristNoise, n_steps: int, dt, axis):
+def wrist_track(key: ArrayLike, noise: WristNoise, n_steps: int, dt: ArrayLike, axis: ArrayLike) -> jax.Array:
     """(n_steps, 3) world-frame rotation vectors [rad]: the per-trial tilt perpendicular to ``axis``
     (3,) (unit) plus the tremor track (see the module docstring)."""
     k_aim, k_tremor = jax.random.split(key)
@@ -96,12 +106,12 @@ def wrist_track(key, noise: WristNoise, n_steps: int, dt, axis):
     return tilt[None] + tremor
 
 
-def hand_drift_track(key, drift: HandDrift, n_steps: int, dt):
+def hand_drift_track(key: ArrayLike, drift: HandDrift, n_steps: int, dt: ArrayLike) -> jax.Array:
     """(n_steps, 3) displacements [m] of the other hand from its start (zero at step 0)."""
     return ou_track(key, n_steps, 3, drift.drift_std, drift.drift_time, dt, stationary_start=False)
 
 
-def rotvec_quat(v):
+def rotvec_quat(v: jax.Array) -> jax.Array:
     """(4,) unit quaternion (w, x, y, z) of a rotation vector v (3,) [rad]; smooth at 0."""
     th2 = v @ v
     th = jnp.sqrt(th2 + jnp.finfo(v.dtype).tiny)
@@ -111,14 +121,14 @@ def rotvec_quat(v):
     return jnp.concatenate([jnp.cos(half)[None], s * v])
 
 
-def rotate_quat(q, v):
+def rotate_quat(q: jax.Array, v: jax.Array) -> jax.Array:
     """(4,): the orientation q (4,) turned by the world-frame rotation vector v (3,): exp(v) * q."""
     a = rotvec_quat(v.astype(q.dtype))
     aw, av, bw, bv = a[0], a[1:], q[0], q[1:]
     return jnp.concatenate([jnp.array([aw * bw - av @ bv]), aw * bv + bw * av + jnp.cross(av, bv)])
 
 
-def quat_mat(q):
+def quat_mat(q: ArrayLike) -> jax.Array:
     """(3, 3) rotation matrix of a unit quaternion q (4,) (w, x, y, z)."""
     w, x, y, z = q[0], q[1], q[2], q[3]
     return jnp.stack(
