@@ -1,5 +1,7 @@
 """Paper 003's intent classifiers: streaming = batch, NumPy references, zero false alarms, bad input."""
 
+import inspect
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -335,6 +337,25 @@ def test_amm_classifies_with_the_objects_swapped(models):
     tr = intent.amm_stream(models["amm"], X, objects, length=L)
     final = np.argmax(np.asarray(tr.belief.probs[:, -1]), axis=-1)
     assert np.mean(final == lab) > 0.6  # chance is 1/3
+
+
+def test_twin_functions_keep_their_public_names_and_signatures():
+    """The template fitters and the AMM tracks share one body each; each keeps its own name,
+    docstring and keyword signature (what help() and a typo show)."""
+    twins = {
+        "fit_mean_trajectory": intent.fit_mean_trajectory,
+        "fit_nearest_neighbour": intent.fit_nearest_neighbour,
+        "amm_batch": intent.amm_batch,
+        "amm_stream": intent.amm_stream,
+    }
+    for name, fn in twins.items():
+        assert fn.__name__ == fn.__qualname__ == name and fn.__module__ == "jaxtele.methods.intent"
+    assert len({fn.__doc__ for fn in twins.values()}) == 4
+    fit = inspect.signature(intent.fit_nearest_neighbour).parameters
+    assert list(fit) == ["trajectories", "lengths", "labels", "n_points", "arc_weights", "error_weights", "temperature"]
+    assert fit["n_points"].default == 32 and fit["n_points"].kind is inspect.Parameter.KEYWORD_ONLY
+    track = ["model", "trajectory", "objects", "object_types", "length"]
+    assert list(inspect.signature(intent.amm_stream).parameters) == track
 
 
 def test_bad_input_raises(data, models):
