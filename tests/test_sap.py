@@ -234,6 +234,22 @@ def test_context_features_against_numpy():
     assert len(sap.select_columns(("gripper", "vision"), task_dims=4)) == 24
 
 
+def test_train_settings_reach_the_networks(trained):
+    """The keywords both trainers share (TrainSettings) size the networks; a misspelt one is
+    refused by name."""
+    _, _, (x, pf, pv, lab) = trained
+    kw = dict(d_feature=3, hidden=5, epochs=1)
+    rnn, _ = sap.fit_rnn(jax.random.PRNGKey(8), x, pf, pv, lab, **kw)
+    want = sap.init_rnn(jax.random.PRNGKey(0), D, NP, d_feature=3, hidden=5)
+    model, _ = sap.fit_sap(jax.random.PRNGKey(8), x, pf, pv, lab, outer=False, **kw)
+    want_sap = sap.init_sap(jax.random.PRNGKey(0), D, NP, d_feature=3, hidden=5, outer=False)
+    for got, ref in ((rnn, want), (model, want_sap)):
+        assert [np.shape(a) for a in jax.tree.leaves(got)] == [np.shape(a) for a in jax.tree.leaves(ref)]
+    for fit in (sap.fit_sap, sap.fit_rnn):
+        with pytest.raises(ValueError, match="^hiden: expected a keyword"):
+            fit(jax.random.PRNGKey(0), x, pf, pv, lab, hiden=4, epochs=1)
+
+
 def test_bad_input(toy):
     model, x, pf, pv = toy
     with pytest.raises(ValueError, match="no plane slots"):
@@ -271,28 +287,28 @@ def test_action_effects():
     snap: tool axis on the closer of +-normal, tip 3 cm from the plane over its projection."""
     from scipy.spatial.transform import Rotation
 
-    from jaxtele.methods import ear_tasks as et
+    from jaxtele.methods import ear_tasks
 
     start = np.eye(4)
-    start[:3, :3] = Rotation.from_euler("xyz", [0.1, -0.2, 0.3]).as_matrix() @ et.HOME_ROT
+    start[:3, :3] = Rotation.from_euler("xyz", [0.1, -0.2, 0.3]).as_matrix() @ ear_tasks.HOME_ROT
     start[:3, 3] = [0.4, 0.1, 0.3]
     dp = np.array([0.08, -0.04, 0.02])
     dR = Rotation.from_rotvec([0.0, 0.0, 0.4]).as_matrix()
-    free = np.asarray(et.teleop_target(start, dp, dR, np.array([0, 0, 0, 0, 0, 0, 0])))
+    free = np.asarray(ear_tasks.teleop_target(start, dp, dR, np.array([0, 0, 0, 0, 0, 0, 0])))
     np.testing.assert_allclose(free[:3, 3], start[:3, 3] + dp, atol=1e-12)
     np.testing.assert_allclose(free[:3, :3], dR @ start[:3, :3], atol=1e-9)
-    fine = np.asarray(et.teleop_target(start, dp, dR, np.array([1, 0, 0, 0, 0, 0, 0])))
+    fine = np.asarray(ear_tasks.teleop_target(start, dp, dR, np.array([1, 0, 0, 0, 0, 0, 0])))
     np.testing.assert_allclose(fine[:3, 3], start[:3, 3] + dp / 4, atol=1e-12)
     np.testing.assert_allclose(fine[:3, :3], Rotation.from_rotvec([0, 0, 0.1]).as_matrix() @ start[:3, :3], atol=1e-9)
-    held = np.asarray(et.teleop_target(start, dp, dR, np.array([0, 1, 0, 1, 1, 1, 0])))
+    held = np.asarray(ear_tasks.teleop_target(start, dp, dR, np.array([0, 1, 0, 1, 1, 1, 0])))
     np.testing.assert_allclose(held[:3, 3], start[:3, 3] + [0, dp[1], 0], atol=1e-12)
-    rel = lambda R: Rotation.from_matrix(R @ et.HOME_ROT.T).as_euler("xyz")
+    rel = lambda R: Rotation.from_matrix(R @ ear_tasks.HOME_ROT.T).as_euler("xyz")
     np.testing.assert_allclose(rel(held[:3, :3])[:2], rel(start[:3, :3])[:2], atol=1e-9)
     np.testing.assert_allclose(rel(held[:3, :3])[2], rel(dR @ start[:3, :3])[2], atol=1e-9)
 
     n = np.array([0.2, -0.1, 1.0]) / np.linalg.norm([0.2, -0.1, 1.0])
     c = np.array([0.5, 0.0, 0.05])
-    snapped = np.asarray(et.snap_target(start, n, c))
+    snapped = np.asarray(ear_tasks.snap_target(start, n, c))
     axis = snapped[:3, 0]
     np.testing.assert_allclose(axis, -n, atol=1e-9)  # tool axis pointed down: -n is closer
     tip = snapped[:3, 3]
