@@ -6,9 +6,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxtele.methods import correspondence as corr
+from jaxtele.methods import correspondence
 
-N, F, J = 6000, corr.N_FEATURES, corr.N_JOINTS
+N, F, J = 6000, correspondence.N_FEATURES, correspondence.N_JOINTS
 SIGMA2 = 0.04  # the paper's reported validation variance, rad^2
 
 
@@ -25,7 +25,7 @@ def data():
 @pytest.fixture(scope="module")
 def fitted(data):
     X, Y, _, _ = data
-    return corr.fit(jax.random.PRNGKey(0), X, Y, val_fraction=0.3)
+    return correspondence.fit(jax.random.PRNGKey(0), X, Y, val_fraction=0.3)
 
 
 def test_split(data, fitted):
@@ -33,7 +33,7 @@ def test_split(data, fitted):
     assert report.n_val == round(0.3 * N) and report.n_train == N - report.n_val
     idx = np.asarray(report.val_index)
     assert len(np.unique(idx)) == report.n_val and idx.min() >= 0 and idx.max() < N
-    _, report2 = corr.fit(jax.random.PRNGKey(0), *data[:2])
+    _, report2 = correspondence.fit(jax.random.PRNGKey(0), *data[:2])
     np.testing.assert_array_equal(idx, np.asarray(report2.val_index))
 
 
@@ -45,7 +45,9 @@ def test_matches_numpy_lstsq(data, fitted):
     coef = np.linalg.lstsq(X1, Y[train], rcond=None)[0]
     np.testing.assert_allclose(np.asarray(model.W), coef[:-1], atol=1e-9)
     np.testing.assert_allclose(np.asarray(model.b), coef[-1], atol=1e-9)
-    np.testing.assert_allclose(np.asarray(corr.predict(model, X[:5])), X[:5] @ coef[:-1] + coef[-1], atol=1e-9)
+    np.testing.assert_allclose(
+        np.asarray(correspondence.predict(model, X[:5])), X[:5] @ coef[:-1] + coef[-1], atol=1e-9
+    )
 
 
 def test_validation_variance_is_noise_variance(data, fitted):
@@ -72,7 +74,7 @@ def test_recovers_map(data, fitted):
 
 def test_float32(data):
     X, Y, _, _ = data
-    model, report = corr.fit(jax.random.PRNGKey(1), X.astype(np.float32), Y.astype(np.float32))
+    model, report = correspondence.fit(jax.random.PRNGKey(1), X.astype(np.float32), Y.astype(np.float32))
     assert model.W.dtype == jnp.float32
     assert np.isfinite(float(report.mean_val_variance))
     assert float(report.mean_val_variance) == pytest.approx(SIGMA2, rel=0.1)
@@ -83,10 +85,10 @@ def test_skeleton_features():
     pos = rng.normal(size=(15, 3))
     q = rng.normal(size=(15, 4))
     q /= np.linalg.norm(q, axis=1, keepdims=True)
-    f = np.asarray(corr.skeleton_features(pos, q))
+    f = np.asarray(correspondence.skeleton_features(pos, q))
     chex.assert_shape(f, (105,))
     np.testing.assert_allclose(f[:3], pos[0])
-    np.testing.assert_allclose(f, np.asarray(corr.skeleton_features(pos, -q)))
+    np.testing.assert_allclose(f, np.asarray(correspondence.skeleton_features(pos, -q)))
     assert np.all(f.reshape(15, 7)[:, 6] >= 0)
 
 
@@ -94,14 +96,14 @@ def test_bad_input(data):
     X, Y, _, _ = data
     key = jax.random.PRNGKey(0)
     with pytest.raises(ValueError, match="joints"):
-        corr.fit(key, X, Y[:-1])
+        correspondence.fit(key, X, Y[:-1])
     with pytest.raises(ValueError, match="features"):
-        corr.fit(key, X[:100], Y[:100])  # too few rows for 106 unregularised weights
+        correspondence.fit(key, X[:100], Y[:100])  # too few rows for 106 unregularised weights
     with pytest.raises(ValueError, match="val_fraction"):
-        corr.fit(key, X, Y, val_fraction=1.0)
+        correspondence.fit(key, X, Y, val_fraction=1.0)
     bad = X.copy()
     bad[0, 0] = np.nan
     with pytest.raises(ValueError, match="features"):
-        corr.fit(key, bad, Y)
+        correspondence.fit(key, bad, Y)
     with pytest.raises(ValueError, match="features"):
-        corr.fit(key, X[0], Y)
+        correspondence.fit(key, X[0], Y)

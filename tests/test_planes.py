@@ -7,7 +7,7 @@ import pytest
 from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
-from jaxtele.methods import planes as pl
+from jaxtele.methods import planes
 
 HALF = np.array([0.15, 0.10, 0.06])
 ROT = Rotation.from_euler("xyz", [0.3, -0.2, 0.5]).as_matrix()
@@ -16,20 +16,20 @@ KW = dict(cell_size=0.025, max_cells=384, max_planes=8, min_cell_points=5, min_p
 
 
 def _box_scene(present=True):
-    boxes = pl.Boxes(
+    boxes = planes.Boxes(
         center=jnp.asarray(CENTER[None]),
         rot=jnp.asarray(ROT[None]),
         half=jnp.asarray(HALF[None]),
         present=jnp.array([present]),
     )
-    cyl = pl.Cylinders(
+    cyl = planes.Cylinders(
         center=jnp.zeros((0, 3)),
         rot=jnp.zeros((0, 3, 3)),
         radius=jnp.zeros((0,)),
         half_height=jnp.zeros((0,)),
         present=jnp.zeros((0,), bool),
     )
-    return pl.Scene(boxes, cyl)
+    return planes.Scene(boxes, cyl)
 
 
 N_JUNK = 400
@@ -40,12 +40,12 @@ SHIFT = np.array([1.0, 0, 0])
 def box_cloud():
     """The box cloud with N_JUNK masked junk points appended; extracted twice in one vmapped call,
     the second time shifted by SHIFT with other junk (one compilation for the whole file)."""
-    points, mask = pl.sample_scene(jax.random.PRNGKey(0), _box_scene(), 6000, None, noise=0.001)
+    points, mask = planes.sample_scene(jax.random.PRNGKey(0), _box_scene(), 6000, None, noise=0.001)
     rng = np.random.default_rng(2)
     junk = rng.uniform(-1, 1, (2, N_JUNK, 3))
     p = np.concatenate([np.stack([points, np.asarray(points) + SHIFT]), junk], axis=1)
     m = np.concatenate([np.stack([mask, mask]), np.zeros((2, N_JUNK), bool)], axis=1)
-    f = jax.vmap(lambda p, m, vp: pl.extract_planes(p, m, vp, **KW))
+    f = jax.vmap(lambda p, m, vp: planes.extract_planes(p, m, vp, **KW))
     both, labels = f(jnp.asarray(p), jnp.asarray(m), jnp.stack([CENTER, CENTER + SHIFT]))
     first = jax.tree.map(lambda a: a[0], both)
     return p[0], m[0], first, np.asarray(labels[0]), both
@@ -57,11 +57,11 @@ def test_box_faces_recovered(box_cloud):
     the face centre and hull area within 35 % of the face area (edge cells are non-planar and
     dropped, and the refinement regrows the support by whole refinement cells, so the support is
     smaller than the face and off its centre by up to a cell)."""
-    _, _, planes, _, _ = box_cloud
-    valid = np.asarray(planes.valid)
+    _, _, found, _, _ = box_cloud
+    valid = np.asarray(found.valid)
     assert valid.sum() == 6
-    normal, centroid = np.asarray(planes.normal)[valid], np.asarray(planes.centroid)[valid]
-    area = np.asarray(planes.hull_area)[valid]
+    normal, centroid = np.asarray(found.normal)[valid], np.asarray(found.centroid)[valid]
+    area = np.asarray(found.hull_area)[valid]
     used = set()
     for axis in range(3):
         for sign in (1, -1):
@@ -80,60 +80,60 @@ def test_box_faces_recovered(box_cloud):
 
 
 def test_rmse_count_and_labels_consistent(box_cloud):
-    points, mask, planes, labels, _ = box_cloud
-    for k in np.nonzero(np.asarray(planes.valid))[0]:
+    points, mask, found, labels, _ = box_cloud
+    for k in np.nonzero(np.asarray(found.valid))[0]:
         sup = points[labels == k]
-        assert len(sup) == int(planes.count[k])
-        dist = (sup - np.asarray(planes.centroid[k])) @ np.asarray(planes.normal[k])
-        np.testing.assert_allclose(np.sqrt(np.mean(dist**2)), planes.rmse[k], rtol=1e-3, atol=1e-6)
-        assert float(planes.rmse[k]) <= np.sqrt(KW["mse_threshold"]) + 1e-9  # by construction
-        np.testing.assert_allclose(sup.mean(0), planes.centroid[k], atol=1e-6)
+        assert len(sup) == int(found.count[k])
+        dist = (sup - np.asarray(found.centroid[k])) @ np.asarray(found.normal[k])
+        np.testing.assert_allclose(np.sqrt(np.mean(dist**2)), found.rmse[k], rtol=1e-3, atol=1e-6)
+        assert float(found.rmse[k]) <= np.sqrt(KW["mse_threshold"]) + 1e-9  # by construction
+        np.testing.assert_allclose(sup.mean(0), found.centroid[k], atol=1e-6)
     assert np.all(labels[~mask] == -1)
-    invalid = ~np.asarray(planes.valid)
-    assert np.all(np.asarray(planes.count)[invalid] == 0)
+    invalid = ~np.asarray(found.valid)
+    assert np.all(np.asarray(found.count)[invalid] == 0)
 
 
 def test_hull_area_against_scipy(box_cloud):
     """The support-function polygon contains the hull: area >= the hull's, at most 3 % more at 128
     directions (the worst case of a square is 2.5 %), and within 0.2 % at 2048 directions."""
-    points, _, planes, labels, _ = box_cloud
-    for k in np.nonzero(np.asarray(planes.valid))[0]:
-        n = np.asarray(planes.normal[k], np.float64)
+    points, _, found, labels, _ = box_cloud
+    for k in np.nonzero(np.asarray(found.valid))[0]:
+        n = np.asarray(found.normal[k], np.float64)
         u = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
         u /= np.linalg.norm(u)
         v = np.cross(n, u)
-        q = (points[labels == k] - np.asarray(planes.centroid[k])) @ np.stack([u, v], 1)
+        q = (points[labels == k] - np.asarray(found.centroid[k])) @ np.stack([u, v], 1)
         hull = ConvexHull(q).volume
-        assert hull * (1 - 1e-9) <= float(planes.hull_area[k]) <= hull * 1.03
-        assert abs(float(pl.hull_area(q, 2048)) - hull) <= 2e-3 * hull
-        np.testing.assert_allclose(planes.radius[k], np.max(np.linalg.norm(q, axis=1)), rtol=1e-4)
+        assert hull * (1 - 1e-9) <= float(found.hull_area[k]) <= hull * 1.03
+        assert abs(float(planes.hull_area(q, 2048)) - hull) <= 2e-3 * hull
+        np.testing.assert_allclose(found.radius[k], np.max(np.linalg.norm(q, axis=1)), rtol=1e-4)
 
 
 def test_smallest_eigenvalue():
     a = np.random.default_rng(1).normal(size=(50, 3, 3))
     a = a @ np.swapaxes(a, 1, 2)
     a[0] = np.diag([2.0, 2.0, 2.0])  # p = 0 branch
-    got = pl.smallest_eigenvalue_3x3(jnp.asarray(a))
+    got = planes.smallest_eigenvalue_3x3(jnp.asarray(a))
     np.testing.assert_allclose(got, np.linalg.eigvalsh(a)[:, 0], rtol=1e-7, atol=1e-9)
 
 
 def test_unvmapped_call_and_shift(box_cloud):
     """The plain call on the cloud without the junk equals the vmapped one (masked points are
     ignored, vmap changes nothing); the shifted copy gives shifted planes."""
-    points, mask, planes, _, both = box_cloud
-    single, _ = pl.extract_planes(points[:-N_JUNK], mask[:-N_JUNK], CENTER, **KW)
-    np.testing.assert_allclose(single.normal, planes.normal, atol=1e-9)
-    np.testing.assert_allclose(single.count, planes.count)
-    np.testing.assert_allclose(single.hull_area, planes.hull_area, rtol=1e-9)
-    np.testing.assert_allclose(both.count[1], planes.count)
-    np.testing.assert_allclose(both.normal[1], planes.normal, atol=1e-6)
+    points, mask, found, _, both = box_cloud
+    single, _ = planes.extract_planes(points[:-N_JUNK], mask[:-N_JUNK], CENTER, **KW)
+    np.testing.assert_allclose(single.normal, found.normal, atol=1e-9)
+    np.testing.assert_allclose(single.count, found.count)
+    np.testing.assert_allclose(single.hull_area, found.hull_area, rtol=1e-9)
+    np.testing.assert_allclose(both.count[1], found.count)
+    np.testing.assert_allclose(both.normal[1], found.normal, atol=1e-6)
     np.testing.assert_allclose(
-        both.centroid[1], np.asarray(planes.centroid) + SHIFT * np.asarray(planes.valid)[:, None], atol=1e-6
+        both.centroid[1], np.asarray(found.centroid) + SHIFT * np.asarray(found.valid)[:, None], atol=1e-6
     )
 
 
 def test_plane_features_against_numpy(box_cloud):
-    _, _, planes, _, _ = box_cloud
+    _, _, found, _, _ = box_cloud
     rng = np.random.default_rng(3)
     T = []
     for _ in range(3):
@@ -142,20 +142,20 @@ def test_plane_features_against_numpy(box_cloud):
         t[:3, 3] = rng.normal(size=3)
         T.append(t)
     T_wb, T_we, T_wt = T
-    f = np.asarray(pl.plane_features(planes, T_wb, T_we, T_wt, "sap"))
-    g = np.asarray(pl.plane_features(planes, T_wb, T_we, T_wt, "rnn"))
+    f = np.asarray(planes.plane_features(found, T_wb, T_we, T_wt, "sap"))
+    g = np.asarray(planes.plane_features(found, T_wb, T_we, T_wt, "rnn"))
     assert f.shape == (8, 15) and g.shape == (8, 9)
     for k in range(8):
-        if not planes.valid[k]:
+        if not found.valid[k]:
             assert np.all(f[k] == 0) and np.all(g[k] == 0)
             continue
-        n, c = np.asarray(planes.normal[k]), np.asarray(planes.centroid[k])
+        n, c = np.asarray(found.normal[k]), np.asarray(found.centroid[k])
         p_wt = T_wt[:3, 3]
         inv = lambda A, y: np.linalg.solve(A, np.append(y, 1.0))[:3]
         want = [
-            planes.count[k] / 1e6,
-            planes.rmse[k],
-            planes.hull_area[k] / (np.pi * planes.radius[k] ** 2),
+            found.count[k] / 1e6,
+            found.rmse[k],
+            found.hull_area[k] / (np.pi * found.radius[k] ** 2),
             abs(n @ (p_wt - c)),
             T_wt[:3, 0] @ n,
             np.linalg.norm(c - p_wt),
@@ -165,48 +165,50 @@ def test_plane_features_against_numpy(box_cloud):
         ]
         np.testing.assert_allclose(f[k], want, rtol=1e-6, atol=1e-9)
         np.testing.assert_allclose(g[k], [*inv(T_we, c), *(T_wb[:3, :3].T @ n), *inv(T_wb, c)], rtol=1e-6, atol=1e-9)
-    assert pl.plane_feature_names("sap").__len__() == 15
+    assert planes.plane_feature_names("sap").__len__() == 15
 
 
 def test_sample_scene_culling_and_occlusion():
     """Back faces culled from a camera above; a box standing on a table hides the table under it."""
     table = (np.array([0, 0, -0.01]), np.array([0.3, 0.3, 0.01]))
     block = (np.array([0, 0, 0.05]), np.array([0.05, 0.05, 0.05]))
-    boxes = pl.Boxes(
+    boxes = planes.Boxes(
         center=jnp.asarray(np.stack([table[0], block[0]])),
         rot=jnp.asarray(np.stack([np.eye(3)] * 2)),
         half=jnp.asarray(np.stack([table[1], block[1]])),
         present=jnp.array([True, True]),
     )
-    cyl = pl.Cylinders(jnp.zeros((0, 3)), jnp.zeros((0, 3, 3)), jnp.zeros((0,)), jnp.zeros((0,)), jnp.zeros((0,), bool))
+    cyl = planes.Cylinders(
+        jnp.zeros((0, 3)), jnp.zeros((0, 3, 3)), jnp.zeros((0,)), jnp.zeros((0,)), jnp.zeros((0,), bool)
+    )
     cam = np.eye(4)
     cam[:3, :3] = np.diag([1.0, -1.0, -1.0])  # looking down
     cam[:3, 3] = [0, 0, 1.0]
-    x, m = pl.sample_scene(jax.random.PRNGKey(1), pl.Scene(boxes, cyl), 3000, cam)
+    x, m = planes.sample_scene(jax.random.PRNGKey(1), planes.Scene(boxes, cyl), 3000, cam)
     x, m = np.asarray(x), np.asarray(m)
     seen = x[m]
     assert np.all(seen[:, 2] > -1e-9)  # no bottom faces
     on_table = np.abs(seen[:, 2]) < 1e-9
     under = on_table & np.all(np.abs(seen[:, :2]) < 0.05 - 1e-3, axis=1)
     assert on_table.sum() > 100 and under.sum() == 0
-    x2, m2 = pl.sample_scene(jax.random.PRNGKey(1), pl.Scene(boxes, cyl), 3000, cam, fov=0.2)
+    x2, m2 = planes.sample_scene(jax.random.PRNGKey(1), planes.Scene(boxes, cyl), 3000, cam, fov=0.2)
     assert np.all(np.linalg.norm(np.asarray(x2)[np.asarray(m2), :2], axis=1) < 0.11)
 
 
 def test_bad_input():
     with pytest.raises(ValueError, match="points"):
-        pl.extract_planes(np.zeros((10, 2)))
+        planes.extract_planes(np.zeros((10, 2)))
     with pytest.raises(ValueError, match="no valid points"):
-        pl.extract_planes(np.zeros((10, 3)), np.zeros(10, bool))
+        planes.extract_planes(np.zeros((10, 3)), np.zeros(10, bool))
     with pytest.raises(ValueError, match="non-finite"):
-        pl.extract_planes(np.full((10, 3), np.nan))
+        planes.extract_planes(np.full((10, 3), np.nan))
     with pytest.raises(ValueError, match="cell_size"):
-        pl.extract_planes(np.zeros((10, 3)), cell_size=0.0)
+        planes.extract_planes(np.zeros((10, 3)), cell_size=0.0)
     with pytest.raises(ValueError, match="kind"):
-        pl.plane_feature_names("other")
-    planes = pl.Planes(*(jnp.zeros((4, 3)),) * 2, *(jnp.zeros(4),) * 4, jnp.zeros(4, bool))
+        planes.plane_feature_names("other")
+    found = planes.Planes(*(jnp.zeros((4, 3)),) * 2, *(jnp.zeros(4),) * 4, jnp.zeros(4, bool))
     with pytest.raises(ValueError, match="T_we"):
-        pl.plane_features(planes, np.eye(4), np.eye(3), np.eye(4))
+        planes.plane_features(found, np.eye(4), np.eye(3), np.eye(4))
 
 
 # Planes of known pose near object edges: a table top, a yawed 9 x 7 x 6 cm box on it and a
@@ -217,13 +219,13 @@ _EDGE_KW = {"cell_size": 0.03, "min_cell_points": 4, "min_plane_points": 20, "ms
 
 def _edge_scene():
     yaw = Rotation.from_euler("z", 0.4).as_matrix()
-    boxes = pl.Boxes(
+    boxes = planes.Boxes(
         center=jnp.array([[0.5, 0.0, -0.02], [0.45, 0.05, 0.03]]),
         rot=jnp.stack([jnp.eye(3), jnp.asarray(yaw)]),
         half=jnp.array([[0.4, 0.5, 0.02], [0.045, 0.035, 0.03]]),
         present=jnp.ones(2, bool),
     )
-    cyl = pl.Cylinders(
+    cyl = planes.Cylinders(
         center=jnp.array([[0.55, 0.12, 0.05]]),
         rot=jnp.eye(3)[None],
         radius=jnp.array([0.05]),
@@ -248,17 +250,17 @@ def _edge_scene():
             lambda x: np.hypot(x[:, 0] - 0.55, x[:, 1] - 0.12) <= 0.05,
         ),
     ]
-    return pl.Scene(boxes, cyl), cam, faces
+    return planes.Scene(boxes, cyl), cam, faces
 
 
 @pytest.fixture(scope="module")
 def edge_planes():
     scene, cam, faces = _edge_scene()
-    pts, mask = pl.sample_scene(
+    pts, mask = planes.sample_scene(
         jax.random.PRNGKey(1), scene, 8192, cam, fov=np.radians(100), max_range=1.2, noise=_EDGE_NOISE
     )
     pts, mask = np.asarray(pts), np.asarray(mask)
-    out = {r: pl.extract_planes(pts, mask, cam[:3, 3], refine=r, **_EDGE_KW) for r in (0, 2)}
+    out = {r: planes.extract_planes(pts, mask, cam[:3, 3], refine=r, **_EDGE_KW) for r in (0, 2)}
     return np.asarray(pts, np.float64), mask, faces, out
 
 
@@ -280,15 +282,15 @@ def test_refinement_recovers_planes_near_edges(edge_planes):
     it, the table's cells at the box's and jar's foot absorb more than twice as many of their
     side faces' samples (with it, those left lie within 3 sigma of the table: at the foot)."""
     pts, mask, faces, out = edge_planes
-    planes, labels = out[2]
+    found, labels = out[2]
     labels = np.asarray(labels)
     for name, n_true, p_true, inside in faces:
         on, c_ref, n_ref = _face_fit(pts, mask, n_true, p_true, inside)
         assert on.sum() >= 40, name
         ks, cnt = np.unique(labels[on & (labels >= 0)], return_counts=True)
         k = ks[np.argmax(cnt)]
-        n_k = np.asarray(planes.normal[k], np.float64)
-        c_k = np.asarray(planes.centroid[k], np.float64)
+        n_k = np.asarray(found.normal[k], np.float64)
+        c_k = np.asarray(found.centroid[k], np.float64)
         assert np.degrees(np.arccos(min(1.0, abs(n_k @ n_ref)))) < 0.5, name
         assert abs((c_ref - c_k) @ n_k) < 5e-4, name
         support = labels == k
@@ -305,14 +307,14 @@ def test_refinement_recovers_planes_near_edges(edge_planes):
 def test_refinement_support_and_fit_consistent(edge_planes):
     """The refined planes' count, centroid and rmse are those of their supporting points."""
     pts, _, _, out = edge_planes
-    planes, labels = out[2]
+    found, labels = out[2]
     labels = np.asarray(labels)
-    for k in np.nonzero(np.asarray(planes.valid))[0]:
+    for k in np.nonzero(np.asarray(found.valid))[0]:
         sup = pts[labels == k]
-        assert len(sup) == int(planes.count[k])
-        np.testing.assert_allclose(sup.mean(0), planes.centroid[k], atol=2e-6)
-        dist = (sup - np.asarray(planes.centroid[k], np.float64)) @ np.asarray(planes.normal[k], np.float64)
-        np.testing.assert_allclose(np.sqrt(np.mean(dist**2)), planes.rmse[k], rtol=2e-3, atol=1e-6)
+        assert len(sup) == int(found.count[k])
+        np.testing.assert_allclose(sup.mean(0), found.centroid[k], atol=2e-6)
+        dist = (sup - np.asarray(found.centroid[k], np.float64)) @ np.asarray(found.normal[k], np.float64)
+        np.testing.assert_allclose(np.sqrt(np.mean(dist**2)), found.rmse[k], rtol=2e-3, atol=1e-6)
 
 
 def test_refinement_grows_only_near_the_plane():
@@ -334,7 +336,7 @@ def test_refinement_grows_only_near_the_plane():
 
     def labels(z, near, refine):
         pts = np.concatenate([np.concatenate([patch, z], axis=1), near, far])
-        lab = np.asarray(pl.extract_planes(pts, None, np.array([0.1, 0.1, 0.5]), refine=refine, **kw)[1])
+        lab = np.asarray(planes.extract_planes(pts, None, np.array([0.1, 0.1, 0.5]), refine=refine, **kw)[1])
         k = np.bincount(lab[:n][lab[:n] >= 0]).argmax()
         assert np.mean(lab[:n] == k) > 0.95, refine
         assert np.all(lab[n + len(near) :] == -1), (refine, lab[n + len(near) :])

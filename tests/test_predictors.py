@@ -14,8 +14,7 @@ from test_goals import tiny_problem
 
 from jaxtele.core.tphsmm import Frames
 from jaxtele.methods import goals, intent, ioc, predictors
-from jaxtele.sim import operators as ops
-from jaxtele.sim import trial
+from jaxtele.sim import operators, trial
 from jaxtele.studies import predictor_bench
 
 DT = 0.1
@@ -455,11 +454,11 @@ def test_operator_reaches_run_through_the_driver_and_equal_a_direct_scan_of_the_
     starts = np.array([[0.35, 0.0, 0.25], [0.32, 0.04, 0.22], [0.33, 0.0, 0.30]])
     goal_sets = np.broadcast_to(ARC * 0.4 + np.array([0.35, 0.0, 0.25]), (3, 4, 3)).copy()
     gi = np.array([0, 2, 3])
-    device = ops.vr_controller()
+    device = operators.vr_controller()
     before = trial.compiled_loops()
     paths = predictor_bench.operator_reaches(key, starts, goal_sets, gi, device, dt, duration=duration)
     assert trial.compiled_loops() == before + 1
-    params, op = ops.OperatorParams(via_std=0.05), ops.human()
+    params, op = operators.OperatorParams(via_std=0.05), operators.human()
     dt32 = jnp.float32(dt)
     for i, path in enumerate(paths):
         k_op = jax.random.split(trial.trial_keys(key, 0, 3)[i])[1]
@@ -468,7 +467,7 @@ def test_operator_reaches_run_through_the_driver_and_equal_a_direct_scan_of_the_
 
         def step(carry, k):
             st, ee = carry
-            st, cmd = op.update(st, ops.OperatorObservation(k.astype(jnp.float32) * dt32, ee))
+            st, cmd = op.update(st, operators.OperatorObservation(k.astype(jnp.float32) * dt32, ee))
             return (st, cmd), cmd
 
         cmds = jax.lax.scan(step, (state, s), jnp.arange(int(round(duration / dt))))[1]

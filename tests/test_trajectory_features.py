@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from jaxtele.methods import trajectory_features as tf
+from jaxtele.methods import trajectory_features
 
 
 def _np_resample(x, length, queries, weights):
@@ -29,30 +29,30 @@ def test_rpy_matches_scipy_and_round_trips():
     rng = np.random.default_rng(0)
     rpy = rng.uniform(-np.pi, np.pi, (20, 3))
     rpy[:, 1] *= 0.49
-    R = np.asarray(tf.rotation_from_rpy(rpy))
+    R = np.asarray(trajectory_features.rotation_from_rpy(rpy))
     np.testing.assert_allclose(R, Rotation.from_euler("xyz", rpy).as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(np.asarray(tf.rpy_from_rotation(R)), rpy, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(trajectory_features.rpy_from_rotation(R)), rpy, atol=1e-12)
 
 
 def test_unwrap_matches_numpy_across_pi():
     rng = np.random.default_rng(1)
     raw = np.cumsum(rng.normal(size=(80, 3)) * 0.9, axis=0) + np.array([3.0, -3.0, 0.0])
-    wrapped = np.asarray(tf.wrap_angle(raw))
+    wrapped = np.asarray(trajectory_features.wrap_angle(raw))
     assert np.all(wrapped > -np.pi) and np.all(wrapped <= np.pi)
     assert np.any(np.abs(np.diff(wrapped, axis=0)) > np.pi)  # the data does cross +-pi
     want = np.unwrap(wrapped, axis=0)
-    np.testing.assert_allclose(np.asarray(tf.unwrap_angles(wrapped)), want, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(trajectory_features.unwrap_angles(wrapped)), want, atol=1e-12)
     np.testing.assert_allclose(want, raw - 2 * np.pi * np.round((raw[0] - wrapped[0]) / (2 * np.pi)), atol=1e-9)
     # sample by sample (the streaming form) gives the same
     out, prev_raw, prev = [wrapped[0]], wrapped[0], wrapped[0]
     for a in wrapped[1:]:
-        prev = tf.unwrap_step(prev_raw, prev, a)
+        prev = trajectory_features.unwrap_step(prev_raw, prev, a)
         prev_raw = a
         out.append(np.asarray(prev))
     np.testing.assert_allclose(np.stack(out), want, atol=1e-12)
     # only the angle columns of a pose trajectory
     pose = np.concatenate([rng.normal(size=(80, 3)) * 5, wrapped], 1)
-    got = np.asarray(tf.unwrap_pose(pose))
+    got = np.asarray(trajectory_features.unwrap_pose(pose))
     np.testing.assert_array_equal(got[:, :3], pose[:, :3])
     np.testing.assert_allclose(got[:, 3:], want, atol=1e-12)
 
@@ -61,9 +61,9 @@ def test_arc_length_resample_matches_numpy_reference_on_a_padded_prefix():
     rng = np.random.default_rng(2)
     x = _path(rng, 30)
     x[10:13] = x[9]  # a pause
-    w = np.array(tf.POSITION_WEIGHTS)
+    w = np.array(trajectory_features.POSITION_WEIGHTS)
     for length in (1, 2, 17, 30):
-        got = np.asarray(tf.arc_length_resample(x, 9, length=length))
+        got = np.asarray(trajectory_features.arc_length_resample(x, 9, length=length))
         total = np.sum(np.sqrt(np.sum(w * np.diff(x[:length], axis=0) ** 2, axis=1)))
         want = _np_resample(x, length, np.linspace(0, total, 9), w)
         want[-1] = x[length - 1]
@@ -71,15 +71,18 @@ def test_arc_length_resample_matches_numpy_reference_on_a_padded_prefix():
     # what follows the valid part does not matter
     y = x.copy()
     y[17:] = 99.0
-    np.testing.assert_allclose(tf.arc_length_resample(y, 9, length=17), tf.arc_length_resample(x, 9, length=17))
+    np.testing.assert_allclose(
+        trajectory_features.arc_length_resample(y, 9, length=17),
+        trajectory_features.arc_length_resample(x, 9, length=17),
+    )
     # general queries, clamped to the ends, all-ones weights
     q = np.array([-1.0, 0.0, 0.3, 1.1, 2.5, 100.0])
     np.testing.assert_allclose(
-        np.asarray(tf.resample_at_arc_lengths(x, q, length=25, weights=np.ones(6))),
+        np.asarray(trajectory_features.resample_at_arc_lengths(x, q, length=25, weights=np.ones(6))),
         _np_resample(x, 25, q, np.ones(6)),
         atol=1e-12,
     )
-    s = np.asarray(tf.arc_lengths(x, length=25, weights=np.ones(6)))
+    s = np.asarray(trajectory_features.arc_lengths(x, length=25, weights=np.ones(6)))
     np.testing.assert_allclose(
         s[:25], np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(x[:25], axis=0), axis=1))])
     )
@@ -101,8 +104,8 @@ def test_arc_length_resample_is_invariant_to_retiming():
     pad = lambda p: np.concatenate([p, np.repeat(p[-1:], T - len(p), 0)])
     fast, slow_p = pad(vertices), pad(slow)
     for w in (None, np.ones(6)):
-        a = tf.arc_length_resample(fast, 16, length=len(vertices), weights=w)
-        b = tf.arc_length_resample(slow_p, 16, length=len(slow), weights=w)
+        a = trajectory_features.arc_length_resample(fast, 16, length=len(vertices), weights=w)
+        b = trajectory_features.arc_length_resample(slow_p, 16, length=len(slow), weights=w)
         np.testing.assert_allclose(a, b, atol=1e-12)
     # a time-based resampler would not be invariant: the slow path's midpoint in time differs
     assert np.abs(slow[len(slow) // 2] - vertices[len(vertices) // 2]).max() > 1e-3
@@ -112,11 +115,11 @@ def test_resample_jit_vmap_and_float32():
     rng = np.random.default_rng(4)
     xs = np.stack([_path(rng, 30) for _ in range(4)])
     lengths = np.array([30, 5, 1, 13])
-    batched = jax.jit(jax.vmap(lambda x, n: tf.arc_length_resample(x, 9, length=n)))(xs, lengths)
+    batched = jax.jit(jax.vmap(lambda x, n: trajectory_features.arc_length_resample(x, 9, length=n)))(xs, lengths)
     for x, n, b in zip(xs, lengths, batched):
-        np.testing.assert_allclose(b, tf.arc_length_resample(x, 9, length=n), atol=1e-12)
+        np.testing.assert_allclose(b, trajectory_features.arc_length_resample(x, 9, length=n), atol=1e-12)
     np.testing.assert_allclose(batched[2], np.repeat(xs[2, :1], 9, 0))  # one sample: no path
-    f32 = tf.arc_length_resample(xs[0].astype(np.float32), 9, length=30)
+    f32 = trajectory_features.arc_length_resample(xs[0].astype(np.float32), 9, length=30)
     assert f32.dtype == jnp.float32
     np.testing.assert_allclose(f32, batched[0], atol=1e-5)
 
@@ -126,13 +129,13 @@ def test_pose_in_frame_and_distances_match_numpy():
     hand = np.concatenate([rng.normal(size=(5, 3)), rng.uniform(-1, 1, (5, 3))], 1)
     frame = np.array([0.3, -0.2, 0.5, 0.4, -0.3, 2.9])
     R_o = Rotation.from_euler("xyz", frame[3:])
-    got = np.asarray(tf.pose_in_frame(hand, frame))
+    got = np.asarray(trajectory_features.pose_in_frame(hand, frame))
     np.testing.assert_allclose(got[:, :3], R_o.inv().apply(hand[:, :3] - frame[:3]), atol=1e-12)
     rel = (R_o.inv() * Rotation.from_euler("xyz", hand[:, 3:])).as_matrix()
     np.testing.assert_allclose(Rotation.from_euler("xyz", got[:, 3:]).as_matrix(), rel, atol=1e-12)
     objects = rng.normal(size=(3, 6))
     np.testing.assert_allclose(
-        np.asarray(tf.object_distances(hand, objects)),
+        np.asarray(trajectory_features.object_distances(hand, objects)),
         np.linalg.norm(hand[:, None, :3] - objects[None, :, :3], axis=-1),
         atol=1e-12,
     )
@@ -141,20 +144,20 @@ def test_pose_in_frame_and_distances_match_numpy():
 def test_bad_input_raises():
     x = np.zeros((10, 6))
     with pytest.raises(ValueError, match="x"):
-        tf.arc_length_resample(np.zeros(6), 5)
+        trajectory_features.arc_length_resample(np.zeros(6), 5)
     bad = x.copy()
     bad[3, 1] = np.nan
     with pytest.raises(ValueError, match="x: contains non-finite"):
-        tf.arc_length_resample(bad, 5)
+        trajectory_features.arc_length_resample(bad, 5)
     with pytest.raises(ValueError, match="length"):
-        tf.arc_length_resample(x, 5, length=11)
+        trajectory_features.arc_length_resample(x, 5, length=11)
     with pytest.raises(ValueError, match="n_points"):
-        tf.arc_length_resample(x, 1)
+        trajectory_features.arc_length_resample(x, 1)
     with pytest.raises(ValueError, match="weights"):
-        tf.arc_lengths(x, weights=-np.ones(6))
+        trajectory_features.arc_lengths(x, weights=-np.ones(6))
     with pytest.raises(ValueError, match="weights"):
-        tf.arc_lengths(x, weights=np.ones(5))
+        trajectory_features.arc_lengths(x, weights=np.ones(5))
     with pytest.raises(ValueError, match="trajectory"):
-        tf.unwrap_pose(np.zeros((10, 5)))
+        trajectory_features.unwrap_pose(np.zeros((10, 5)))
     with pytest.raises(ValueError, match="angles"):
-        tf.unwrap_angles(np.array([0.0, np.inf]))
+        trajectory_features.unwrap_angles(np.array([0.0, np.inf]))
