@@ -339,6 +339,28 @@ def test_amm_classifies_with_the_objects_swapped(models):
     assert np.mean(final == lab) > 0.6  # chance is 1/3
 
 
+def test_nearest_neighbour_thresholds_are_tuned_leave_one_out(data, models):
+    """Each training trajectory run against the other trajectories' templates (its own left out,
+    as in the tuning) raises no false alarm, and halving the thresholds lets one through: tuned
+    with its own template in, every threshold would be near 0 (against itself a trajectory is
+    never wrong)."""
+    (X, L, lab), _ = data
+    nn = models["nn"]
+
+    def left_out_labels(model):
+        out = []
+        for i in range(len(lab)):
+            keep = np.arange(len(lab)) != i
+            others = model._replace(templates=model.templates[keep], member=model.member[keep])
+            out.append(np.asarray(intent.template_batch(others, X[i], L[i]).decision.label))
+        return np.stack(out)
+
+    labels = left_out_labels(nn)
+    assert np.all((labels == -1) | (labels == lab[:, None])) and np.any(labels[:, -1] >= 0)
+    loose = left_out_labels(nn._replace(thresholds=nn.thresholds * 0.5))
+    assert np.any((loose != -1) & (loose != lab[:, None]))
+
+
 def test_twin_functions_keep_their_public_names_and_signatures():
     """The template fitters and the AMM tracks share one body each; each keeps its own name,
     docstring and keyword signature (what help() and a typo show)."""
