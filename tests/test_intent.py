@@ -1,5 +1,7 @@
 """Paper 003's intent classifiers: streaming = batch, NumPy references, zero false alarms, bad input."""
 
+import inspect
+
 import chex
 import jax
 import jax.numpy as jnp
@@ -335,6 +337,47 @@ def test_amm_classifies_with_the_objects_swapped(models):
     tr = intent.amm_stream(models["amm"], X, objects, length=L)
     final = np.argmax(np.asarray(tr.belief.probs[:, -1]), axis=-1)
     assert np.mean(final == lab) > 0.6  # chance is 1/3
+
+
+def test_nearest_neighbour_thresholds_are_tuned_leave_one_out(data, models):
+    """Each training trajectory run against the other trajectories' templates (its own left out,
+    as in the tuning) raises no false alarm, and halving the thresholds lets one through: tuned
+    with its own template in, every threshold would be near 0 (against itself a trajectory is
+    never wrong)."""
+    (X, L, lab), _ = data
+    nn = models["nn"]
+
+    def left_out_labels(model):
+        out = []
+        for i in range(len(lab)):
+            keep = np.arange(len(lab)) != i
+            others = model._replace(templates=model.templates[keep], member=model.member[keep])
+            out.append(np.asarray(intent.template_batch(others, X[i], L[i]).decision.label))
+        return np.stack(out)
+
+    labels = left_out_labels(nn)
+    assert np.all((labels == -1) | (labels == lab[:, None])) and np.any(labels[:, -1] >= 0)
+    loose = left_out_labels(nn._replace(thresholds=nn.thresholds * 0.5))
+    assert np.any((loose != -1) & (loose != lab[:, None]))
+
+
+def test_twin_functions_keep_their_public_names_and_signatures():
+    """The template fitters and the AMM tracks share one body each; each keeps its own name,
+    docstring and keyword signature (what help() and a typo show)."""
+    twins = {
+        "fit_mean_trajectory": intent.fit_mean_trajectory,
+        "fit_nearest_neighbour": intent.fit_nearest_neighbour,
+        "amm_batch": intent.amm_batch,
+        "amm_stream": intent.amm_stream,
+    }
+    for name, fn in twins.items():
+        assert fn.__name__ == fn.__qualname__ == name and fn.__module__ == "jaxtele.methods.intent"
+    assert len({fn.__doc__ for fn in twins.values()}) == 4
+    fit = inspect.signature(intent.fit_nearest_neighbour).parameters
+    assert list(fit) == ["trajectories", "lengths", "labels", "n_points", "arc_weights", "error_weights", "temperature"]
+    assert fit["n_points"].default == 32 and fit["n_points"].kind is inspect.Parameter.KEYWORD_ONLY
+    track = ["model", "trajectory", "objects", "object_types", "length"]
+    assert list(inspect.signature(intent.amm_stream).parameters) == track
 
 
 def test_bad_input_raises(data, models):
