@@ -1,4 +1,4 @@
-"""The `jaxtele` command line: run the experiments of papers 000 and 001 in simulation.
+"""The `jaxtele` command line: run, sweep, tune and analyse the experiments of the five papers in simulation.
 
   jaxtele demo                      the main job: reach trials direct vs assisted, a table, figures
   jaxtele run CONFIG [--trials N] [--seed S] [--out DIR] [--set KEY=VALUE ...]
