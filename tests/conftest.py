@@ -1,8 +1,8 @@
 """Test configuration: CPU only, float64 available (tests pass float32 explicitly where they check it).
 
 The suite runs in two pytest-xdist workers (pyproject's addopts: ``-n 2 --dist loadgroup``; the groups
-are files, or files that share compiled loops, see ``SHARED_GROUPS``; a group's tests run in one worker
-so that its module fixtures are built once) that share JAX's persistent
+are files, or files that share compiled loops, see ``SHARED_GROUPS``, or fits, see ``FIT_SHARING``; a
+group's tests run in one worker so that its module fixtures are built once) that share JAX's persistent
 compilation cache (``.jax-cache/`` in the checkout, ignored by git): a closed loop compiled by one
 worker or by a test's subprocess is read back by the others instead of compiled again.
 """
@@ -75,17 +75,28 @@ SHARED_GROUPS = {
     "test_sweep": "tiny_pointing",
     "test_tune": "tiny_pointing",
 }
+# Parametrisations that fit what another file fits (the same fit settings: jaxtele.engine.pipeline's
+# fit, cached per process) run in that file's group, so that the model is fitted once:
+# {(file, the parameter "name"): group}.
+FIT_SHARING = {
+    ("test_sweep_tune_experiments", "reach"): "recipes",
+    ("test_sweep_tune_experiments", "peg_in_hole"): "recipes",
+    ("test_sweep_tune_experiments", "pointing"): "recipes",
+    ("test_sweep_tune_experiments", "handrail"): "test_handrail",
+    ("test_sweep_tune_experiments", "ear"): "test_ear",
+}
 HEAVY_FIRST = (
+    "test_hindsight",
     "test_collimator",
     "recipes",
     "tiny_pointing",
-    "test_sweep_tune_experiments",
     "test_sim_control",
     "test_sim_tasks",
     "test_sim_trial",
     "test_sim_operators",
     "test_handrail",
     "test_ear_mjx",
+    "test_mjx_fast",
     "test_hsmm",
     "test_ear",
     "test_predictors",
@@ -105,12 +116,14 @@ HEAVY_FIRST = (
 )
 
 
-def group_of(item) -> str:
+def group_of(item: pytest.Item) -> str:
     stem = item.path.stem
-    return SHARED_GROUPS.get(stem, stem)
+    callspec = getattr(item, "callspec", None)
+    name = callspec.params.get("name") if callspec is not None else None
+    return FIT_SHARING.get((stem, name), SHARED_GROUPS.get(stem, stem))
 
 
-def pytest_collection_modifyitems(config, items):
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     rank = {g: i for i, g in enumerate(HEAVY_FIRST)}
     items.sort(key=lambda it: rank.get(group_of(it), len(rank)))  # stable: file order kept within
     for item in items:

@@ -440,19 +440,23 @@ def test_the_hindsight_groups_commands_are_the_arbiters_on_the_recorded_inputs(g
 
     name, loop, out = group_records
     _, rec, samples = out["hindsight"]
+    assert "goal_offset" not in samples.extras  # a slot that stays put: fixed goals
     arb = hindsight.hindsight(loop.control.dt, loop.task.n_goals)
-    for i in range(rec.command.shape[0]):
-        assert "goal_offset" not in samples.extras  # a slot that stays put: fixed goals
-        goals = jnp.broadcast_to(jnp.asarray(samples.goals[i]), (rec.command.shape[1],) + samples.goals.shape[1:])
-        b = Belief(jnp.full((loop.task.n_goals,), 1.0 / loop.task.n_goals), jnp.asarray(0.0))
+    b = Belief(jnp.full((loop.task.n_goals,), 1.0 / loop.task.n_goals), jnp.asarray(0.0))
 
+    # one compiled program for every trial (a scan per trial would compile once per trial)
+    @jax.jit
+    @jax.vmap
+    def offline(op, ee, goals):
         def step(state, x):
-            state, cmd, _ = arb.update(state, b, x[0], x[2], position=x[1])
+            state, cmd, _ = arb.update(state, b, x[0], goals, position=x[1])
             return state, cmd
 
-        op, ee = jnp.asarray(rec.operator_cmd[i]), jnp.asarray(rec.ee[i])
-        want = jax.lax.scan(step, arb.init(ee[0]), (op, ee, goals))[1]
-        np.testing.assert_allclose(np.asarray(rec.command[i]), np.asarray(want), rtol=0, atol=2e-5)
+        return jax.lax.scan(step, arb.init(ee[0]), (op, ee))[1]
+
+    want = offline(jnp.asarray(rec.operator_cmd), jnp.asarray(rec.ee), jnp.asarray(samples.goals))
+    assert want.shape == rec.command.shape
+    np.testing.assert_allclose(np.asarray(rec.command), np.asarray(want), rtol=0, atol=2e-5)
 
 
 def test_tune_reaches_hindsights_parameters_through_the_recipe(tmp_path):
@@ -557,21 +561,26 @@ def test_the_pointing_hindsight_joint_commands_are_the_arbiter_on_the_recorded_i
     G = loop.task.n_goals
     arb = hindsight.hindsight(loop.control.dt, G)
     b = Belief(jnp.full((G,), 1.0 / G), jnp.asarray(0.0))
-    for i in range(rec.joint_command.shape[0]):
-        sample = jax.tree.map(lambda x: x[i], samples)
-        plant, kin = _kinematics(loop.task, sample, loop.control, rec.ee.dtype)
+
+    # one compiled program for every trial (a scan per trial would compile once per trial)
+    @jax.jit
+    @jax.vmap
+    def offline(sample, q_tel, ee, q_cmd):
+        """(the arbiter's joint commands (T, nq), FK of the recorded joint commands (T, 3)) of one trial."""
+        _, kin = _kinematics(loop.task, sample, loop.control, rec.ee.dtype)
         joint = arbitration.cartesian_in_joints(arb, kin)
 
         def step(state, x):
-            state, q_cmd, _ = joint.update(state, b, x[0], None, position=x[1])
-            return state, q_cmd
+            state, q, _ = joint.update(state, b, x[0], None, position=x[1])
+            return state, q
 
-        q_tel, ee = jnp.asarray(rec.joint_operator[i]), jnp.asarray(rec.ee[i])
-        want = jax.lax.scan(step, arb.init(ee[0]), (q_tel, ee))[1]
-        np.testing.assert_allclose(np.asarray(rec.joint_command[i]), np.asarray(want), rtol=0, atol=1e-4)
-        # the recorded Cartesian command is where the joint command puts the end effector
-        fk = jax.vmap(kin.fk)(jnp.asarray(rec.joint_command[i]))
-        np.testing.assert_allclose(np.asarray(rec.command[i]), np.asarray(fk), rtol=0, atol=1e-5)
+        return jax.lax.scan(step, arb.init(ee[0]), (q_tel, ee))[1], jax.vmap(kin.fk)(q_cmd)
+
+    want, fk = offline(samples, jnp.asarray(rec.joint_operator), jnp.asarray(rec.ee), jnp.asarray(rec.joint_command))
+    assert want.shape == rec.joint_command.shape
+    np.testing.assert_allclose(np.asarray(rec.joint_command), np.asarray(want), rtol=0, atol=1e-4)
+    # the recorded Cartesian command is where the joint command puts the end effector
+    np.testing.assert_allclose(np.asarray(rec.command), np.asarray(fk), rtol=0, atol=1e-5)
 
 
 def _mj_ee(task, arm, q):

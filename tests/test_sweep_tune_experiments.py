@@ -10,9 +10,14 @@ import json
 
 import numpy as np
 import pytest
+import test_ear
+import test_handrail
+import test_recipes
+from conftest import FIT_SHARING
 from test_handrail import FIT as HANDRAIL_FIT
 
 from jaxtele import cli
+from jaxtele.engine import config, registry
 
 COMMON = [
     "n_steps=3",
@@ -24,7 +29,9 @@ COMMON = [
     "tune.n_test=4",
     "tune.checkpoint_every=1",
 ]
-SMALL_FIT = ["demos.n_demos=3", "model.n_iter=3"]
+# tests/test_recipes.py's tiny runs (their seed too): in the one worker of both files, their fits
+# (cached per process) serve here
+SMALL_FIT = ["seed=3", "demos.n_demos=3", "model.n_iter=3"]
 # tests/test_ear.py's tiny run: 2 training and 2 test demonstrations, 2-epoch recommenders
 EAR_FIT = [
     "demos.splits={jar = [1, 0, 1], animal = [0, 0, 0], erase = [1, 0, 1]}",
@@ -84,3 +91,30 @@ def test_sweep_and_tune_every_experiment(name, tmp_path, capsys):
     assert lo <= doc["tuned"][param] <= hi
     for g in ("initial", "tuned"):
         assert doc["metrics"][g]["cost"]["n"] == 4
+
+
+# the group conftest.FIT_SHARING runs a parametrisation in, and the config of that group's file
+# whose fit it shares
+SHARED_FIT = {
+    "reach": ("recipes", lambda: test_recipes.tiny("reach", seed=3)),
+    "peg_in_hole": ("recipes", lambda: test_recipes.tiny("peg_in_hole", seed=3)),
+    "pointing": ("recipes", lambda: test_recipes.tiny("pointing", seed=3)),
+    "handrail": ("test_handrail", test_handrail.tiny_cfg),
+    "ear": ("test_ear", lambda: config.load("ear").replace(**test_ear.TINY)),
+}
+
+
+def _fit_settings(cfg):
+    """What jaxtele.engine.pipeline.fit caches a fit by: the experiment, the seed, the task, [demos], [model]."""
+    return cfg.experiment, int(cfg.seed), registry.get(cfg.experiment).make_task(cfg), cfg.demos, cfg.model
+
+
+@pytest.mark.parametrize("name", list(EXPERIMENTS))
+def test_each_experiment_fits_what_the_file_of_its_group_fits(name):
+    """The tiny sweep's and tune's fit settings are those of a file of the group conftest runs it in,
+    so that the one worker of both fits the model once."""
+    group, shared = SHARED_FIT[name]
+    assert FIT_SHARING[("test_sweep_tune_experiments", name)] == group
+    sets = [a for a, prev in zip(_sets(name)[1:], _sets(name)) if prev == "--set"]
+    ours = config.apply_sets(config.load(name), sets).replace(physics="kinematic")
+    assert _fit_settings(ours) == _fit_settings(shared())
