@@ -77,13 +77,15 @@ SHARED_GROUPS = {
 }
 # Parametrisations that fit what another file fits (the same fit settings: jaxtele.engine.pipeline's
 # fit, cached per process) run in that file's group, so that the model is fitted once:
-# {(file, the parameter "name"): group}.
+# {file: {its parameter "name": group}}.
 FIT_SHARING = {
-    ("test_sweep_tune_experiments", "reach"): "recipes",
-    ("test_sweep_tune_experiments", "peg_in_hole"): "recipes",
-    ("test_sweep_tune_experiments", "pointing"): "recipes",
-    ("test_sweep_tune_experiments", "handrail"): "test_handrail",
-    ("test_sweep_tune_experiments", "ear"): "test_ear",
+    "test_sweep_tune_experiments": {
+        "reach": "recipes",
+        "peg_in_hole": "recipes",
+        "pointing": "recipes",
+        "handrail": "test_handrail",
+        "ear": "test_ear",
+    },
 }
 HEAVY_FIRST = (
     "test_hindsight",
@@ -119,8 +121,9 @@ HEAVY_FIRST = (
 def group_of(item: pytest.Item) -> str:
     stem = item.path.stem
     callspec = getattr(item, "callspec", None)
-    name = callspec.params.get("name") if callspec is not None else None
-    return FIT_SHARING.get((stem, name), SHARED_GROUPS.get(stem, stem))
+    if stem in FIT_SHARING and callspec is not None and callspec.params.get("name") in FIT_SHARING[stem]:
+        return FIT_SHARING[stem][callspec.params["name"]]
+    return SHARED_GROUPS.get(stem, stem)
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -1,5 +1,6 @@
 """Sum up a JAXTELE_TEST_PROFILE folder (see conftest.py): compile seconds per file, per test and per
-jitted function, the largest first. python tests/profile_report.py DIR [N]"""
+jitted function, CPU seconds per file and per test (a test's module fixtures counted in the first
+test that uses them), the largest first. python tests/profile_report.py DIR [N]"""
 
 import collections
 import json
@@ -22,13 +23,14 @@ def main(folder, n=30):
         print(f"\n# backend compile seconds per {title} (total {sum(total.values()):.0f} s, {len(compiles)} compiles)")
         for k, s in total.most_common(n):
             print(f"{s:8.1f} {count[k]:5d}  {k}")
-    cpu = collections.Counter()
-    for r in rows:
-        if r["event"] == "test_cpu":
-            cpu[r["test"].split("::")[0]] += r["s"]
-    print(f"\n# CPU seconds per file, fixtures included (total {sum(cpu.values()):.0f} s)")
-    for k, s in cpu.most_common(n):
-        print(f"{s:8.1f}  {k}")
+    for title, key in (("file", lambda r: r["test"].split("::")[0]), ("test", lambda r: r["test"])):
+        cpu = collections.Counter()
+        for r in rows:
+            if r["event"] == "test_cpu":
+                cpu[key(r)] += r["s"]
+        print(f"\n# CPU seconds per {title}, fixtures included (total {sum(cpu.values()):.0f} s)")
+        for k, s in cpu.most_common(n):
+            print(f"{s:8.1f}  {k}")
     other = collections.Counter()
     for r in rows:
         other[r["event"]] += r["s"]

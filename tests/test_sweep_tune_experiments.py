@@ -114,7 +114,7 @@ def test_each_experiment_fits_what_the_file_of_its_group_fits(name):
     """The tiny sweep's and tune's fit settings are those of a file of the group conftest runs it in,
     so that the one worker of both fits the model once."""
     group, shared = SHARED_FIT[name]
-    assert FIT_SHARING[("test_sweep_tune_experiments", name)] == group
+    assert FIT_SHARING["test_sweep_tune_experiments"][name] == group
     sets = [a for a, prev in zip(_sets(name)[1:], _sets(name)) if prev == "--set"]
     ours = config.apply_sets(config.load(name), sets).replace(physics="kinematic")
     assert _fit_settings(ours) == _fit_settings(shared())
