@@ -7,8 +7,8 @@
 Several folders (e.g. one per location, ``--set 'task.locations=["P1"]'`` and ``["P2"]``, run as two
 processes; the same seed gives the same model and the same trials) are merged: their trials.csv
 are read back (``jaxtele.engine.results.load``) and the tables recomputed from them (the metric table per
-condition and location, Table II beside the paper's, the HSC fighting table); the Fig. 6 analogue
-is drawn to ``<figures>/collimator_fig6.png``.
+condition and location as ``jaxtele run collimator`` prints it, Table II beside the paper's, the HSC
+fighting table); the Fig. 6 analogue is drawn to ``<figures>/collimator_fig6.png``.
 
 With ``--sensitivity FOLDER`` (a ``jaxtele sensitivity collimator`` folder with a baseline, e.g.
 ``--set arbiter.method=hsc --baseline arbiter.method=man``) it prints what the paired output is
@@ -50,15 +50,6 @@ def read_trials(folders) -> tuple[dict, list]:
     return trials, docs
 
 
-def completed_phases(m: dict) -> dict:
-    """The metrics with each phase duration kept only where the phase completed (the recipe's
-    phase_* count an unfinished phase up to the end of the trial)."""
-    out = dict(m)
-    for p in rc.PHASES:
-        out[f"phase_{p}"] = np.asarray(m[f"phase_{p}"])[np.asarray(m[f"phase_{p}_complete"], bool)]
-    return out
-
-
 def power_at_n(trials, locations, n=11, n_draws=2000, seed=0) -> str:
     """The paper's sample size: the fraction of n-pair subsamples (paired trials drawn without
     replacement from the completed ones) whose paired t-test gives p < 0.05, per test and location."""
@@ -95,8 +86,9 @@ def fighting_table(summaries, locations) -> str:
 
 def markdown(trials, docs) -> str:
     locations = sorted({g.split("/")[0] for g in trials})
+    # the run's own summary: each phase censored (phase_*) and over the trials that completed it
     summaries = {
-        g: results.summarize(completed_phases(trials[g]))
+        g: {**results.summarize(trials[g]), **rc.phase_summaries(trials[g])}
         for g in (f"{loc}/{c}" for loc in locations for c in rc.CONDITIONS)
     }
     t2 = rc.table_ii(trials, locations)
@@ -112,8 +104,8 @@ def markdown(trials, docs) -> str:
             f"Model: {m.get('n_demos')} demonstrations at P0 ({100 * m.get('demo_success', 0):.0f} % completed), "
             f"{m.get('n_points')} poses within the kept radius, one skill Gaussian + the variant; Sigma_H = "
             f"diag{tuple(d0['conditions']['sigma_h'])}, R_H = diag{tuple(d0['conditions']['r_h'])}.",
-            "Per condition and location (mean [95 % CI]; phases over the trials that completed them):\n\n"
-            + report.metric_table(summaries, rc.TABLE),
+            "Per condition and location (mean [95 % CI]; each phase twice, labelled: censored and over the "
+            "trials that completed it):\n\n" + report.metric_table(summaries, rc.TABLE),
             "Table II analogue: paired two-sided t-tests (scipy ttest_rel) of the phase durations on the trials that "
             "completed the phase in both conditions (p for " + ", ".join(locations) + "; mean difference shared "
             "control minus MAN):\n\n" + rc.table_ii_markdown(t2, locations),
