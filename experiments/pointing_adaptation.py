@@ -48,6 +48,8 @@ METRICS = (
     "assisted_wrong_s",
     "assisted_right_s",
 )
+EFFECTS = ("completion_time", "path_length", "success", "assisted_wrong_s")
+"""The metrics of each arm against the baseline arm (paired, two-sided)."""
 
 
 def assisted_time(rec, k_end, dt):
@@ -61,12 +63,47 @@ def assisted_time(rec, k_end, dt):
     return (on & wrong).sum(axis=1) * dt, (on & ~wrong).sum(axis=1) * dt
 
 
-def run(n, rate, out=None):
-    cfg = realistic_operators.pointing_config().replace(name="pointing_adaptation")
+METHODS = tuple(pointing.GROUPS)[:3]  # no_assist, sigmoid, step: Table I's groups
+ASSISTED = METHODS[1:]
+
+
+def arms(which, rate):
+    """The arms of a run: ((name, overrides {name: value}, methods), ...), the first the baseline
+    that the others are paired against. "adaptation": the operator's adaptation off / on (rate
+    1/s). "mechanism" (adaptation off): paper 001's predictor; the oracle whose belief is one-hot
+    on the true goal (``[predictor] method = "true_goal"``); the inverse LQR fed the operator's
+    own commanded path (``[predictor] observe_operator = 1``). No assist is the same program in
+    every arm of "mechanism" (alpha = 0 whatever the belief), so only the assisted methods run
+    again."""
+    if which == "adaptation":
+        return (
+            ("off", {"operator.adaptation_rate": 0.0}, METHODS),
+            ("on", {"operator.adaptation_rate": rate}, METHODS),
+        )
+    if which == "mechanism":
+        off = {"operator.adaptation_rate": 0.0}
+        return (
+            ("paper", off, METHODS),
+            ("oracle", {**off, "predictor.method": "true_goal"}, ASSISTED),
+            ("feedback", {**off, "predictor.observe_operator": 1.0}, ASSISTED),
+        )
+    raise ValueError(f"which: expected 'adaptation' or 'mechanism', got {which!r}")
+
+
+def group_of(groups, method, arm, baseline):
+    """The name of ``method``'s group in ``arm``, or the baseline arm's where the arm did not run it."""
+    g = f"{method}/{arm}"
+    return g if g in groups else f"{method}/{baseline}"
+
+
+def run(n, rate, out=None, which="adaptation"):
+    cfg = realistic_operators.pointing_config().replace(name=f"pointing_{which}")
     loop = pipeline.build(cfg)
     keys = pipeline.trial_keys(cfg, 0, n)
     cats = recipes.get("pointing").categorical
     dt = loop.control.dt
+    plan = arms(which, rate)
+    baseline = plan[0][0]
 
     def reduce(rec, samples, m):
         k_end = report.k_end(m, dt, loop.n_steps)
@@ -76,56 +113,56 @@ def run(n, rate, out=None):
     res = {
         "n_trials": n,
         "seed": cfg.seed,
-        "adaptation_rate_on": rate,
+        "which": which,
+        "arms": [{"name": a, "overrides": o, "methods": list(ms)} for a, o, ms in plan],
         "operator": {k: float(loop.base[k]) for k in loop.base if k.startswith("operator.adaptation")},
         "skeleton": {k: float(loop.base[k]) for k in loop.base if k.startswith("task.skeleton")},
         "provenance": results.provenance(),
         "groups": {},
         "table_i": {},
-        "adaptation_effect": {},
+        "effects": {},
     }
     trials = {}
-    for setting, r in (("off", 0.0), ("on", rate)):
-        for g, values in pointing.GROUPS.items():
+    for arm, overrides, methods in plan:
+        for g in methods:
             t0 = time.perf_counter()
-            vals = {**pipeline.encode(cats, values), "operator.adaptation_rate": r}
+            name = f"{g}/{arm}"
+            vals = pipeline.encode(cats, {**pointing.GROUPS[g], **overrides})
             m, (breaks, wrong, right) = trial.run(
-                loop, vals, keys, batch_size=cfg.batch_size, reduce=reduce, progress=f"{g} adaptation {setting}"
+                loop, vals, keys, batch_size=cfg.batch_size, reduce=reduce, progress=name
             )
-            m = {
+            trials[name] = {
                 **m,
                 "hold_breaks": breaks.astype(np.float64),
                 "hold_broken": breaks > 0,
                 "assisted_wrong_s": wrong,
                 "assisted_right_s": right,
             }
-            trials[(setting, g)] = m
-            s = results.summarize({k: m[k] for k in METRICS})
-            res["groups"][f"{g}/{setting}"] = {
-                k: {"mean": s[k]["mean"], "ci": [s[k]["ci_low"], s[k]["ci_high"]]} for k in METRICS
-            }
-            res["groups"][f"{g}/{setting}"]["seconds"] = time.perf_counter() - t0
-            print(json.dumps({"group": f"{g}/{setting}", **res["groups"][f"{g}/{setting}"]}), flush=True)
+            s = results.summarize({k: trials[name][k] for k in METRICS})
+            res["groups"][name] = {k: {"mean": s[k]["mean"], "ci": [s[k]["ci_low"], s[k]["ci_high"]]} for k in METRICS}
+            res["groups"][name]["seconds"] = time.perf_counter() - t0
+            print(json.dumps({"group": name, **res["groups"][name]}), flush=True)
             for a, b in TABLE_I:
-                if (setting, a) in trials and (setting, b) in trials:
+                ga, gb = (group_of(trials, x, arm, baseline) for x in (a, b))
+                if ga in trials and gb in trials:
                     for metric in ("completion_time", "path_length"):
-                        res["table_i"][f"{a}->{b}/{metric}/{setting}"] = results.paired_ttest(
-                            trials[(setting, a)][metric],
-                            trials[(setting, b)][metric],
+                        res["table_i"][f"{a}->{b}/{metric}/{arm}"] = results.paired_ttest(
+                            trials[ga][metric],
+                            trials[gb][metric],
                             "greater",
                             name=f"{a} -> {b}",
                             metric=metric,
                             labels=(a, b),
                         )
-            if setting == "on":
-                for metric in ("completion_time", "path_length", "success"):
-                    res["adaptation_effect"][f"{g}/{metric}"] = results.paired_ttest(
-                        np.asarray(m[metric], np.float64),
-                        np.asarray(trials[("off", g)][metric], np.float64),
+            if arm != baseline:
+                for metric in EFFECTS:
+                    res["effects"][f"{g}/{metric}/{arm}"] = results.paired_ttest(
+                        np.asarray(trials[name][metric], np.float64),
+                        np.asarray(trials[f"{g}/{baseline}"][metric], np.float64),
                         "two-sided",
-                        name=f"{g}: on - off",
+                        name=f"{g}: {arm} - {baseline}",
                         metric=metric,
-                        labels=("on", "off"),
+                        labels=(arm, baseline),
                     )
             if out:
                 with open(out, "w") as fh:
@@ -159,8 +196,12 @@ def _diff(t):
 def render(res) -> str:
     """The markdown tables of a results dict of ``run`` (the groups it finished)."""
     groups = list(res["groups"])
+    # a results file of the adaptation run alone names its arms off / on and its effects by method
+    names = [a["name"] for a in res["arms"]] if "arms" in res else ["off", "on"]
+    effects = res.get("effects") or {f"{k}/on": v for k, v in res.get("adaptation_effect", {}).items()}
+    baseline = names[0]
     lines = [
-        "| metric | " + " | ".join(g.replace("/", ", adaptation ") for g in groups) + " |",
+        "| metric | " + " | ".join(g.replace("/", ", ") for g in groups) + " |",
         "| --- |" + " ---: |" * len(groups),
     ]
     for k, (label, unit) in LABELS.items():
@@ -172,38 +213,43 @@ def render(res) -> str:
         )
     lines += [
         "",
-        "| comparison | paper dt (s) / p | paper dd (m) / p | adaptation | dt (s) [95% CI] | p | dd (m) [95% CI] | p |",
+        "| comparison | paper dt (s) / p | paper dd (m) / p | arm | dt (s) [95% CI] | p | dd (m) [95% CI] | p |",
         "| --- | --- | --- | --- | ---: | ---: | ---: | ---: |",
     ]
     for a, b in TABLE_I:
         pt, pp, pd, pq = PAPER_TABLE_I[(a, b)]
-        for setting in ("off", "on"):
-            t, d = (res["table_i"].get(f"{a}->{b}/{m}/{setting}") for m in ("completion_time", "path_length"))
+        for arm in names:
+            t, d = (res["table_i"].get(f"{a}->{b}/{m}/{arm}") for m in ("completion_time", "path_length"))
             if t is None:
                 continue
             lines.append(
-                f"| {a} -> {b} | {pt} / {pp:g} | {pd} / {pq:g} | {setting} | "
+                f"| {a} -> {b} | {pt} / {pp:g} | {pd} / {pq:g} | {arm} | "
                 + " | ".join(_diff(t))
                 + " | "
                 + " | ".join(_diff(d))
                 + " |"
             )
-    if res["adaptation_effect"]:
-        lines += [
-            "",
-            "| method | on - off: completion time (s) [95% CI] | p | distance (m) [95% CI] | p | success [95% CI] | p |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
-        ]
-        for g in pointing.GROUPS:
-            ts = [res["adaptation_effect"].get(f"{g}/{m}") for m in ("completion_time", "path_length", "success")]
-            if ts[0] is not None:
-                lines.append(f"| {g} | " + " | ".join(" | ".join(_diff(t)) for t in ts) + " |")
+    if effects:
+        metrics = [m for m in EFFECTS if any(k.split("/")[1] == m for k in effects)]
+        head = " | ".join(f"{LABELS[m][0]}{f' ({LABELS[m][1]})' if LABELS[m][1] else ''} [95% CI] | p" for m in metrics)
+        lines += ["", f"| method, arm - {baseline} | {head} |", "| --- |" + " ---: | ---: |" * len(metrics)]
+        for arm in names[1:]:
+            for g in METHODS:
+                ts = [effects.get(f"{g}/{m}/{arm}") for m in metrics]
+                if ts[0] is not None:
+                    lines.append(f"| {g}, {arm} - {baseline} | " + " | ".join(" | ".join(_diff(t)) for t in ts) + " |")
     return "\n".join(lines)
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=1000)
+    ap.add_argument(
+        "--arms",
+        choices=("adaptation", "mechanism"),
+        default="adaptation",
+        help="adaptation: the operator's adaptation off / on; mechanism: the oracle and feedback diagnostics",
+    )
     ap.add_argument(
         "--rate",
         type=float,
@@ -217,4 +263,4 @@ if __name__ == "__main__":
         with open(a.render) as fh:
             print(render(json.load(fh)))
     else:
-        print(render(run(a.trials, a.rate, a.out)))
+        print(render(run(a.trials, a.rate, a.out, a.arms)))

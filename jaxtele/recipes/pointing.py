@@ -30,25 +30,50 @@ config schema ``SCHEMA``, keep the scene layout and the Cartesian blend):
   noise.
 - The distance prior of eq 11 is ``[predictor] beta`` (the shipped config: 5.0 1/m, OUR VALUE, the
   same as the Fig. 8 baseline's ``distance_beta``; the paper gives no value).
+
+Two diagnostics of what the assistance does with its predictions (not paper 001's method; both
+traced, so they are groups of the one compiled loop; experiments/pointing_adaptation.py
+``--arms mechanism``):
+
+- ``[predictor] method = "true_goal"``: the belief is one-hot on the trial's true goal
+  (``true_goal_belief``; the goal the operator is told, which they keep: the pointing operator
+  never changes intention), confidence 1: the blend with perfect predictions.
+- ``[predictor] observe_operator = 1.0``: the inverse-LQR predictor sees the operator's own
+  commanded path (the forward kinematics of A_tel, the skeleton's output; one step old) instead of
+  the robot's blended end effector (``jaxtele.sim.position_loop.predict``): the prediction cannot
+  follow the assistance.
 """
 
 from __future__ import annotations
 
 import functools
 import time
+from collections.abc import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import pipeline, report, results
+from jaxtele.engine import config, pipeline, report, results
 from jaxtele.engine.registry import Recipe, register
 from jaxtele.methods import predictors
 from jaxtele.recipes import builders
-from jaxtele.recipes.schemas.pointing import SCHEMA
-from jaxtele.sim import skeleton, tasks
+from jaxtele.recipes.schemas.pointing import PREDICTORS, SCHEMA
+from jaxtele.sim import skeleton, tasks, trial
 
-__all__ = ["make_task", "fit", "hold_breaks", "GROUPS", "run", "RECIPE"]
+__all__ = [
+    "make_task",
+    "fit",
+    "hold_breaks",
+    "true_goal_belief",
+    "ioc_or_true_goal_predictor",
+    "PREDICTORS",
+    "GROUPS",
+    "run",
+    "RECIPE",
+]
 
 GROUPS = {
     "no_assist": {"arbiter.method": "none"},
@@ -66,7 +91,7 @@ TABLE = (
 )
 
 
-def make_task(cfg):
+def make_task(cfg: config.Config) -> tasks.Task:
     t = cfg.task
     layout, blend = t.layout, t.blend
     base = tasks.pointing(
@@ -89,13 +114,13 @@ def make_task(cfg):
     )
 
 
-def fit(key, demos_table, model_table, task):
+def fit(key: jax.Array, demos_table: object, model_table: object, task: tasks.Task) -> tuple:
     """The inverse-LQR fit (``builders.fit_ioc``) on demonstrations toward the task's training goals
     (``tasks.pointing_training_task``): paper 001's test goals differ from its training goals."""
     return builders.fit_ioc(key, demos_table, model_table, tasks.pointing_training_task(task))
 
 
-def hold_breaks(within, k_end):
+def hold_breaks(within: ArrayLike, k_end: ArrayLike) -> np.ndarray:
     """Exits from the goal ball before the trial ends: within (N, T) bool (the "within" condition),
     k_end (N,) the last valid step (``report.k_end``) -> (N,) int, the number of steps k <= k_end
     with within[k - 1] and not within[k] (a trial that leaves the ball during its hold)."""
@@ -105,7 +130,38 @@ def hold_breaks(within, k_end):
     return exits.sum(axis=1)
 
 
-def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
+def true_goal_belief(goal_index: ArrayLike, n_goals: int, dtype: jnp.dtype) -> predictors.Belief:
+    """The oracle's belief: probs (n_goals,) one-hot on goal_index () int, confidence () 1."""
+    probs = jax.nn.one_hot(goal_index, n_goals, dtype=dtype)
+    return predictors.Belief(probs, predictors.confidence(probs))
+
+
+def ioc_or_true_goal_predictor(
+    loop: trial.Loop, sample: tasks.TaskSample, values: dict, soft: trial.Soft | None
+) -> predictors.Predictor:
+    """By ``predictor.method`` (an index into ``PREDICTORS``, may be traced): paper 001's
+    inverse-LQR posterior (``builders.ioc_predictor``), or with "true_goal" the diagnostic oracle
+    (``true_goal_belief`` on ``sample.goal_index``) in its place. The posterior runs either way (one
+    program for both), the oracle's belief only replaces what it returns."""
+    pred = builders.ioc_predictor(loop, sample, values, soft)
+    oracle = jnp.asarray(values["predictor.method"]) == PREDICTORS.index("true_goal")
+
+    def update(state, position):
+        state, belief = pred.update(state, position)
+        truth = true_goal_belief(sample.goal_index, belief.probs.shape[-1], belief.probs.dtype)
+        return state, jax.tree.map(lambda t, b: jnp.where(oracle, t, b), truth, belief)
+
+    return predictors.Predictor(pred.init, update)
+
+
+def run(
+    cfg: config.Config,
+    n_trials: int | None = None,
+    seed: int | None = None,
+    out: str | None = None,
+    progress: bool = False,
+    print_fn: Callable | None = None,
+) -> dict:
     """The pointing experiment (see the module docstring). Returns the results dict."""
     t0 = time.perf_counter()
     cfg, n_trials, seed, _ = builders.start_run(
@@ -192,11 +248,11 @@ RECIPE = register(
         name="pointing",
         make_task=make_task,
         fit=fit,
-        make_predictor=builders.ioc_predictor,
+        make_predictor=ioc_or_true_goal_predictor,
         make_arbiter=builders.intent_or_hindsight_arbiter,
         make_assistant=builders.goal_assistant,
         run=run,
-        categorical=FrozenMap({"arbiter.method": builders.INTENT_OR_HINDSIGHT}),
+        categorical=FrozenMap({"arbiter.method": builders.INTENT_OR_HINDSIGHT, "predictor.method": PREDICTORS}),
         schema=SCHEMA,
     )
 )

@@ -9,7 +9,9 @@ the Loop's builders and the traced values, takes the plant ``PLANTS[loop.physics
 1. ``observe``: every arm's end-effector pose; ee_k the active arm's position;
 2. ``operate``: the operator sees ee_k (through its own delay buffer) and issues ``operator_cmd``
    (the device output, ``jaxtele.sim.operators``);
-3. ``predict``: the predictor updates on ee_k and gives the belief over the G candidate goals;
+3. ``predict``: the predictor updates on ee_k and gives the belief over the G candidate goals
+   (with ``observe_operator`` w, on (1 - w) ee_k + w the position the operator commanded at
+   t_{k-1}: a diagnostic of what the prediction follows, ``remember_operator``);
 4. ``assist``: the assistant gives an assistive command for every goal, ``assist (G, 3)``;
 5. ``arbitrate``: ``command = (1 - alpha) operator_cmd + alpha assist`` (paper 000 eq 29,
    ``jaxtele.methods.arbitration``), its travel gate fed with ee_k;
@@ -89,6 +91,7 @@ __all__ = [
     "operate",
     "operate_in_moving_frame",
     "predict",
+    "remember_operator",
     "assist",
     "assist_in_moving_frame",
     "arbitrate",
@@ -138,7 +141,8 @@ class TrialRecord(NamedTuple):
 class PositionCarry(NamedTuple):
     """The position loop's carry: the plant's, the operator's, the predictor's and the arbiter's
     states; with joint blending the joint input's state (None without one) and the operator's arm
-    pose q_operator (nq,) (None otherwise)."""
+    pose q_operator (nq,) (None otherwise); with ``observe_operator`` the position (3,) the operator
+    commanded at the previous step (``remember_operator``; None otherwise)."""
 
     plant: Any
     operator: Any
@@ -146,6 +150,7 @@ class PositionCarry(NamedTuple):
     arbiter: Any
     joint_input: Any = None
     q_operator: Any = None
+    operator_position: Any = None
 
 
 # ----------------------------------------------------------------------------- pieces
@@ -304,12 +309,34 @@ def operate_in_moving_frame(operator) -> Callable:
     return stage
 
 
-def predict(predictor: Predictor) -> Callable:
-    """The predictor updates on ee: ``belief`` (probs (G,), confidence ())."""
+def predict(predictor: Predictor, observe_operator=None) -> Callable:
+    """The predictor updates on ee: ``belief`` (probs (G,), confidence ()). With observe_operator
+    w () (may be traced) it updates on (1 - w) ee + w carry.operator_position instead (the
+    operator's own commanded path at w = 1, ``remember_operator``); the loop is otherwise the same."""
 
     def stage(carry, x):
-        p_state, belief = predictor.update(carry.predictor, x["ee"])
+        seen = x["ee"]
+        if observe_operator is not None:
+            w = jnp.asarray(observe_operator, seen.dtype)
+            seen = seen + w * (carry.operator_position - seen)
+        p_state, belief = predictor.update(carry.predictor, seen)
         return carry._replace(predictor=p_state), {**x, "belief": belief}
+
+    return stage
+
+
+def remember_operator(plant: Plant, arm, dtype, joint: bool) -> Callable:
+    """The position the operator commanded this step, kept for the next step's ``predict``
+    (``operator_position`` (3,)): in a joint blend the forward kinematics of their joint command
+    A_tel (after the joint input: what the robot would follow without assistance), else
+    operator_cmd."""
+
+    def stage(carry, x):
+        if joint:
+            position = plant.fk(x["joint_record"]["joint_operator"])[arm].astype(dtype)
+        else:
+            position = x["operator_cmd"].astype(dtype)
+        return carry._replace(operator_position=position), x
 
     return stage
 
@@ -531,6 +558,7 @@ def position_trial(
     operator=None,
     smooth_select: bool = False,
     temperature=None,
+    observe_operator=None,
 ) -> ClosedLoop:
     """The position loop of one trial from its pieces (see the module docstring): sample: the
     task's sample; operator_params: OperatorParams; device: DeviceParams; predictor: Predictor
@@ -538,7 +566,9 @@ def position_trial(
     (G, 3); control: ControlParams; task, physics (a key of ``PLANTS``), operator (default
     ``operators.human()``): static; smooth_select (static): with joint blending, the assisted goal
     is the belief-weighted mean of the assistive targets (soft trials) instead of the most probable
-    one's; temperature: None, or the soft metrics' temperature (their metrics added).
+    one's; temperature: None, or the soft metrics' temperature (their metrics added);
+    observe_operator: None, or the weight w () (may be traced) of the operator's commanded path in
+    the positions the predictor sees (``predict``, ``remember_operator``).
 
     init(key) takes the operator's key; with ``task.blend == "joint"`` the task's ``joint_input``
     (if any) draws its randomness from ``fold_in(key, 1)`` (the operator's own draws are
@@ -556,6 +586,8 @@ def position_trial(
         raise ValueError(f"physics: the {physics!r} plant cannot take target orientations")
     if joint and plant.step_joints is None:
         raise ValueError(f"physics: the {physics!r} plant has no joint space for blend='joint'")
+    if observe_operator is not None and joint and plant.fk is None:
+        raise ValueError(f"observe_operator: the {physics!r} plant has no forward kinematics for A_tel")
 
     moving = "goal_offset" in pose
     stages = [observe(plant, sample.arm, dtype)]
@@ -563,7 +595,7 @@ def position_trial(
         stages.append(tracks(pose, dtype))
     stages += [
         operate_in_moving_frame(operator) if moving else operate(operator),
-        predict(predictor),
+        predict(predictor, observe_operator),
         assist_in_moving_frame(assistant, sample) if moving else assist(assistant, sample),
     ]
     if joint:
@@ -577,6 +609,8 @@ def position_trial(
             drifting_hold(sample, dtype) if "hold_offset" in pose else hold(sample, dtype),
             actuate_pose(plant) if "ee_quat_track" in pose else actuate(plant),
         ]
+    if observe_operator is not None:
+        stages.append(remember_operator(plant, sample.arm, dtype, joint))
     stages.append(record(task, sample, dtype))
 
     def init(key):
@@ -588,6 +622,7 @@ def position_trial(
             arbiter.init(ee0),
             joint_input.init(jax.random.fold_in(key, 1), dtype) if joint_input is not None else None,
             plant.joints(plant.state) if joint else None,
+            ee0 if observe_operator is not None else None,
         )
 
     def finish(records):
@@ -600,7 +635,8 @@ def position_loop(loop, sample: TaskSample, values: dict, soft) -> ClosedLoop:
     """The position loop of a ``jaxtele.sim.trial.Loop`` (its default ``build``): the operator and
     device of the ``operator.*`` / ``device.*`` values, the Loop's predictor, arbiter and assistant
     built from the values (with soft, the belief gradient cut unless ``soft.belief_gradient``), a
-    joint input with traced parameters given its values, ``position_trial``."""
+    joint input with traced parameters given its values, the value ``predictor.observe_operator``
+    where the loop has one (``predict``), ``position_trial``."""
     for name in ("make_predictor", "make_arbiter", "make_assistant"):
         if not callable(getattr(loop, name)):
             raise ValueError(f"loop.{name}: expected the position loop's builder, got {getattr(loop, name)!r}")
@@ -627,6 +663,7 @@ def position_loop(loop, sample: TaskSample, values: dict, soft) -> ClosedLoop:
         operator=loop.operator,
         smooth_select=soft is not None,
         temperature=None if soft is None else soft.temperature,
+        observe_operator=values.get("predictor.observe_operator"),
     )
 
 

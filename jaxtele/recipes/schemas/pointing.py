@@ -5,6 +5,10 @@ from __future__ import annotations
 from jaxtele.engine import schema
 from jaxtele.recipes.schemas import HINDSIGHT_ARBITER, INTENT_OR_HINDSIGHT
 
+PREDICTORS = ("ioc", "true_goal")
+"""``[predictor] method``: paper 001's inverse-LQR posterior, or the diagnostic oracle whose belief is
+one-hot on the trial's true goal (``jaxtele.recipes.pointing.true_goal_belief``)."""
+
 SCHEMA = schema.Schema(
     "pointing",
     {
@@ -42,6 +46,19 @@ SCHEMA = schema.Schema(
         "predictor": {
             "beta": schema.Field(float, 0.0, schema.nonnegative, "distance-prior weight (ioc_predictor)"),
             "distance_beta": schema.Field(float, 5.0, schema.nonnegative, "the Fig. 8 distance-prior baseline"),
+            "method": schema.Field(
+                str,
+                "ioc",
+                schema.one_of(*PREDICTORS),
+                "the inverse-LQR posterior, or the diagnostic oracle 'true_goal' (belief one-hot on the trial's goal)",
+            ),
+            "observe_operator": schema.Field(
+                float,
+                0.0,
+                schema.unit,
+                "diagnostic: weight w of the operator's commanded path (FK of A_tel) in what the predictor sees, "
+                "(1 - w) robot + w operator",
+            ),
             **schema.BUILDER,
         },
         "arbiter": {
