@@ -63,6 +63,7 @@ def assisted_time(rec, k_end, dt):
     return (on & wrong).sum(axis=1) * dt, (on & ~wrong).sum(axis=1) * dt
 
 
+WHICH = ("adaptation", "mechanism", "unbiased")
 METHODS = tuple(pointing.GROUPS)[:3]  # no_assist, sigmoid, step: Table I's groups
 ASSISTED = METHODS[1:]
 
@@ -74,7 +75,9 @@ def arms(which, rate):
     on the true goal (``[predictor] method = "true_goal"``); the inverse LQR fed the operator's
     own commanded path (``[predictor] observe_operator = 1``). No assist is the same program in
     every arm of "mechanism" (alpha = 0 whatever the belief), so only the assisted methods run
-    again."""
+    again. "unbiased" (adaptation off): Table I with the skeleton's per-trial joint bias at 0 (its
+    AR(1) noise is already 0 in this set-up), a diagnostic of how much of the predictor's error the
+    calibrated bias carries; the operator changes too, so it is paired within itself only."""
     if which == "adaptation":
         return (
             ("off", {"operator.adaptation_rate": 0.0}, METHODS),
@@ -87,7 +90,9 @@ def arms(which, rate):
             ("oracle", {**off, "predictor.method": "true_goal"}, ASSISTED),
             ("feedback", {**off, "predictor.observe_operator": 1.0}, ASSISTED),
         )
-    raise ValueError(f"which: expected 'adaptation' or 'mechanism', got {which!r}")
+    if which == "unbiased":
+        return (("unbiased", {"operator.adaptation_rate": 0.0, "task.skeleton_bias_var": 0.0}, METHODS),)
+    raise ValueError(f"which: expected one of {WHICH}, got {which!r}")
 
 
 def group_of(groups, method, arm, baseline):
@@ -246,9 +251,10 @@ if __name__ == "__main__":
     ap.add_argument("--trials", type=int, default=1000)
     ap.add_argument(
         "--arms",
-        choices=("adaptation", "mechanism"),
+        choices=WHICH,
         default="adaptation",
-        help="adaptation: the operator's adaptation off / on; mechanism: the oracle and feedback diagnostics",
+        help="adaptation: the operator's adaptation off / on; mechanism: the oracle and feedback diagnostics; "
+        "unbiased: the skeleton's per-trial bias at 0",
     )
     ap.add_argument(
         "--rate",

@@ -29,11 +29,12 @@ DONE = (
     "jaxtele/methods/mapping.py",
     "jaxtele/methods/predictors.py",
     "jaxtele/methods/trajectory_features.py",
+    "jaxtele/recipes/pointing.py",
     "jaxtele/recipes/schemas/*.py",
     "jaxtele/sim/params.py",
     "jaxtele/studies/*.py",
 )
-CEILING = 321
+CEILING = 317
 """Unannotated public functions and methods left in the other modules (lower it as they are done)."""
 
 

@@ -64,6 +64,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.methods import arbitration
@@ -309,7 +310,7 @@ def operate_in_moving_frame(operator) -> Callable:
     return stage
 
 
-def predict(predictor: Predictor, observe_operator=None) -> Callable:
+def predict(predictor: Predictor, observe_operator: ArrayLike | None = None) -> Callable:
     """The predictor updates on ee: ``belief`` (probs (G,), confidence ()). With observe_operator
     w () (may be traced) it updates on (1 - w) ee + w carry.operator_position instead (the
     operator's own commanded path at w = 1, ``remember_operator``); the loop is otherwise the same."""
@@ -325,7 +326,7 @@ def predict(predictor: Predictor, observe_operator=None) -> Callable:
     return stage
 
 
-def remember_operator(plant: Plant, arm, dtype, joint: bool) -> Callable:
+def remember_operator(plant: Plant, arm: ArrayLike, dtype: jnp.dtype, joint: bool) -> Callable:
     """The position the operator commanded this step, kept for the next step's ``predict``
     (``operator_position`` (3,)): in a joint blend the forward kinematics of their joint command
     A_tel (after the joint input: what the robot would follow without assistance), else
@@ -558,7 +559,7 @@ def position_trial(
     operator=None,
     smooth_select: bool = False,
     temperature=None,
-    observe_operator=None,
+    observe_operator: ArrayLike | None = None,
 ) -> ClosedLoop:
     """The position loop of one trial from its pieces (see the module docstring): sample: the
     task's sample; operator_params: OperatorParams; device: DeviceParams; predictor: Predictor
