@@ -1,5 +1,6 @@
 """Paper 001's Table I (pointing: no assist / step / sigmoid) with the realistic operator, with and
-without its adaptation to the assistance (``jaxtele.sim.operators`` model item 10).
+without its adaptation to the assistance (``jaxtele.sim.operators`` model item 10), and the arms
+that isolate why the assistance loses.
 
 One compiled loop (paper 001's setup with the calibrated skeleton residual,
 experiments/realistic_operators.py ``pointing_config``): the arbiter's method and the operator's
@@ -11,6 +12,11 @@ Table I's paired one-sided t-tests per adaptation setting; adaptation on against
 
     python experiments/pointing_adaptation.py --trials 1000 --out experiments/results/pointing_adaptation.json
     python experiments/pointing_adaptation.py --render experiments/results/pointing_adaptation.json
+
+``--arms mechanism`` runs the diagnostic arms instead (``arms``): the oracle predictor whose belief
+is one-hot on the true goal, and the inverse LQR fed the operator's own commanded path, paired
+with paper 001's predictor on the same trials (experiments/results/pointing_mechanism.md);
+``--arms unbiased`` Table I with the skeleton's per-trial bias at 0.
 
 Kinematic physics (MJX on this 2-core CPU is too slow for 1,000 trials per group). The JSON is
 rewritten after every group, so a cut-off run keeps the groups it finished.

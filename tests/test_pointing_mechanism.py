@@ -1,10 +1,12 @@
-"""Pointing's two diagnostics of the assistance's mechanism, at tiny size (kinematic physics, paper
-001's set-up: goal layout, joint blend, skeleton): the true-goal oracle predictor
+"""Pointing's two diagnostics of the assistance's mechanism, at tiny size (kinematic physics, the
+experiments' set-up of paper 001: goal layout, joint blend, skeleton, realistic operator): the true-goal oracle predictor
 (``[predictor] method = "true_goal"``) against a belief fixed by hand, and the ``observe_operator``
 option of the position loop (the predictor sees the forward kinematics of the operator's joint
-command A_tel) against an offline replay of the same predictor on that path."""
+command A_tel) against a float64 distance-prior belief of that path."""
 
 import dataclasses
+import pathlib
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -12,30 +14,21 @@ import numpy as np
 import pytest
 
 from jaxtele import recipes
-from jaxtele.engine import config, pipeline
+from jaxtele.engine import pipeline
 from jaxtele.methods import predictors
 from jaxtele.recipes import pointing
 from jaxtele.sim import plants, trial
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent.parent / "experiments"))
+import realistic_operators
 
 N = 3
 
 
 def tiny_paper001():
-    return config.load("pointing").replace(
-        physics="kinematic",
-        batch_size=N,
-        n_steps=200,
-        seed=3,
-        **{
-            "demos.n_demos": 3,
-            "model.n_iter": 3,
-            "model.horizon": 60,
-            "operator.device": "ideal",
-            "task.layout": "paper001",
-            "task.blend": "joint",
-            "task.skeleton": True,
-        },
-    )
+    # the experiments' set-up (realistic operator, skeleton bias), a tiny fit and 4 s trials
+    over = {"demos.n_demos": 3, "model.n_iter": 3, "model.horizon": 60}
+    return realistic_operators.pointing_config(batch_size=N, n_steps=200, seed=3, **over)
 
 
 @pytest.fixture(scope="module")
@@ -83,9 +76,13 @@ def test_the_oracle_commands_equal_those_of_a_belief_fixed_by_hand(setup):
     np.testing.assert_allclose(oracle.ee, hand.ee, atol=1e-6)
 
 
-def _replay(loop, rec, samples, i, seen):
-    pred = loop.make_predictor(loop, jax.tree.map(lambda a: a[i], samples), dict(loop.base), None)
-    return np.asarray(predictors.run_predictor(pred, jnp.asarray(seen)).probs)
+def _softmax_distance(seen, goals, beta):
+    """Paper 001 eq 11's belief, float64: softmax(-beta ||seen - g||), seen (T, 3), goals (G, 3)."""
+    logits = -beta * np.linalg.norm(
+        np.asarray(goals, np.float64)[None] - np.asarray(seen, np.float64)[:, None], axis=-1
+    )
+    e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return e / e.sum(axis=-1, keepdims=True)
 
 
 def test_observe_operator_changes_what_the_predictor_sees_and_nothing_else(setup):
@@ -97,17 +94,23 @@ def test_observe_operator_changes_what_the_predictor_sees_and_nothing_else(setup
     for name in ("ee", "command", "joints", "joint_operator", "joint_command", "alpha"):
         np.testing.assert_array_equal(getattr(robot, name), getattr(operator, name), err_msg=name)
     assert np.max(np.abs(np.asarray(robot.probs) - np.asarray(operator.probs))) > 1e-3
-    assisted, _ = records(loop, {"arbiter.method": "sigmoid", "predictor.observe_operator": 1.0}, keys)
-    assert np.any(np.asarray(assisted.alpha) > 0)
-    for i in range(N):
-        sample = jax.tree.map(lambda a: a[i], samples)
-        plant = plants.PLANTS[loop.physics](loop.task, sample, loop.control, jnp.float32)
-        fk = np.asarray(jax.vmap(lambda q: plant.fk(q)[sample.arm])(jnp.asarray(assisted.joint_operator[i])))
-        # step k sees the operator's position of step k - 1 (step 0 the start), in the loop's
-        # arithmetic: ee + w (operator - ee) at w = 1 is the operator's position to rounding, and
-        # the posterior on the near-still start is sensitive to the rounding of its velocities
-        ee = jnp.asarray(assisted.ee[i])
-        seen = ee + jnp.float32(1.0) * (jnp.concatenate([ee[:1], jnp.asarray(fk[:-1])]) - ee)
-        np.testing.assert_allclose(assisted.probs[i], _replay(loop, assisted, samples, i, seen), atol=2e-5)
-        # and w = 0 is the robot's end effector, as without the option
-        np.testing.assert_allclose(robot.probs[i], _replay(loop, robot, samples, i, robot.ee[i]), atol=2e-5)
+    # what the predictor sees, read through a belief that is a smooth function of it (eq 11 alone)
+    beta = 20.0
+    seeing = dataclasses.replace(
+        loop, make_predictor=lambda lp, sample, values, soft: predictors.distance_predictor(sample.goals, beta)
+    )
+    for w in (0.0, 1.0):
+        rec, _ = records(seeing, {"arbiter.method": "sigmoid", "predictor.observe_operator": w}, keys)
+        assert np.any(np.asarray(rec.alpha) > 0)  # the assistance acts, so the two paths differ
+        for i in range(N):
+            sample = jax.tree.map(lambda a: a[i], samples)
+            if w == 0.0:
+                seen = np.asarray(rec.ee[i])
+            else:
+                plant = plants.PLANTS[loop.physics](loop.task, sample, loop.control, jnp.float32)
+                fk = np.asarray(jax.vmap(lambda q: plant.fk(q)[sample.arm])(jnp.asarray(rec.joint_operator[i])))
+                # step k sees the position the operator commanded at step k - 1; step 0 the start
+                seen = np.concatenate([np.asarray(rec.ee[i, :1]), fk[:-1]])
+                assert np.max(np.linalg.norm(seen - np.asarray(rec.ee[i]), axis=-1)) > 0.01
+            want = _softmax_distance(seen, sample.goals, beta)
+            np.testing.assert_allclose(rec.probs[i], want, atol=2e-5, err_msg=f"w = {w}, trial {i}")
