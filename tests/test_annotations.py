@@ -25,6 +25,7 @@ DONE = (
     "jaxtele/core/tphsmm.py",
     "jaxtele/engine/*.py",
     "jaxtele/methods/*.py",
+    "jaxtele/recipes/pointing.py",
     "jaxtele/recipes/schemas/*.py",
     "jaxtele/sim/ear_arena.py",
     "jaxtele/sim/ear_mjx.py",
@@ -32,7 +33,7 @@ DONE = (
     "jaxtele/sim/params.py",
     "jaxtele/studies/*.py",
 )
-CEILING = 208
+CEILING = 204
 """Unannotated public functions and methods left in the other modules (lower it as they are done)."""
 
 
