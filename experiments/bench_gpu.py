@@ -57,6 +57,7 @@ import os
 import sys
 import time
 import traceback
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -258,15 +259,16 @@ def soft_dtw_methods(gamma):
     installed), the lax.scan wavefront ("jaxtele": ``jaxtele.kernels.soft_dtw``, the path
     ``jaxtele.core.dtw`` takes off the GPU); only those in --dtw-methods if given. The fused kernel
     first: when time runs short, the slower methods are the ones left out."""
-    from jaxtele.kernels import soft_dtw as K
+    from jaxtele.kernels import soft_dtw
 
     out = {}
     try:
-        from jaxtele.kernels import soft_dtw_pallas as P
+        from jaxtele.kernels import soft_dtw_pallas
 
-        out["jaxtele pallas"] = lambda a, b: P.soft_dtw(a, b, gamma)
-        if P.DEFAULT != P.Settings():
-            out["pallas one thread per pair"] = lambda a, b: P.soft_dtw(a, b, gamma, P.Settings())
+        out["jaxtele pallas"] = lambda a, b: soft_dtw_pallas.soft_dtw(a, b, gamma)
+        if soft_dtw_pallas.DEFAULT != soft_dtw_pallas.Settings():
+            strips = soft_dtw_pallas.Settings()
+            out["pallas one thread per pair"] = lambda a, b: soft_dtw_pallas.soft_dtw(a, b, gamma, strips)
     except ImportError as e:
         log(f"soft_dtw: no Pallas kernel ({e})")
     try:
@@ -276,7 +278,7 @@ def soft_dtw_methods(gamma):
         out["ott-jax"] = lambda a, b: ott(a, b)
     except ImportError as e:
         log(f"soft_dtw: no ott-jax ({e})")
-    out["jaxtele"] = lambda a, b: K.soft_dtw(a, b, gamma)
+    out["jaxtele"] = lambda a, b: soft_dtw.soft_dtw(a, b, gamma)
     chosen = STATE.get("dtw_methods")
     return {k: v for k, v in out.items() if chosen is None or k in chosen}
 
@@ -485,7 +487,7 @@ def pallas_compile_profile(s, length, dim, gamma, sizes, names=None):
     """Compile and steady times of the fused kernel at PROFILE_SETTINGS (or those named), with
     the float64 difference on 6 pairs, at the first size; the PROFILE_KEEP fastest (value+grad)
     again at the other sizes; as long as time is left."""
-    from jaxtele.kernels import soft_dtw_pallas as P
+    from jaxtele.kernels import soft_dtw_pallas
 
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
     import reference
@@ -505,8 +507,8 @@ def pallas_compile_profile(s, length, dim, gamma, sizes, names=None):
         for name in names:
             if left() < 45:
                 break
-            st = P.Settings(**PROFILE_SETTINGS[name])
-            fv, fg = batched(lambda a, b, st=st: P.soft_dtw(a, b, gamma, st))
+            st = soft_dtw_pallas.Settings(**PROFILE_SETTINGS[name])
+            fv, fg = batched(lambda a, b, st=st: soft_dtw_pallas.soft_dtw(a, b, gamma, st))
             free(measure_split(s, f"{pairs}/{name}/value", fv, x, y, extra={"cells": cells}))
             if left() > 30:
                 out = measure_split(s, f"{pairs}/{name}/value+grad", fg, x, y, extra={"cells": cells})
@@ -597,7 +599,7 @@ def _hsmm_demos(rng, n, t_max, dim, k):
 
 def bench_hsmm():
     from jaxtele.core import hsmm
-    from jaxtele.kernels import hsmm as K
+    from jaxtele.kernels import hsmm as hsmm_kernel
 
     s = "hsmm"
     k, dmax, t_max, dim = 6, 60, 200, 6
@@ -611,7 +613,7 @@ def bench_hsmm():
         jnp.asarray(rng.uniform(10, 40, k), jnp.float32), jnp.asarray(rng.uniform(2, 8, k), jnp.float32), dmax
     )
     le = jnp.asarray(rng.normal(size=(n_seq, t_max, k)) * 3.0 - 5.0, jnp.float32)
-    fwd = jax.jit(jax.vmap(K.forward, in_axes=(None, None, None, 0)))
+    fwd = jax.jit(jax.vmap(hsmm_kernel.forward, in_axes=(None, None, None, 0)))
     steps = n_seq * t_max
     # bytes: read log_emission (T K), write start, end, filtered (3 T K) and log_c (T)
     bytes_ = 4.0 * steps * (4 * k + 1)
@@ -638,7 +640,7 @@ def bench_hsmm():
     if out is not None:
         record(s, "forward/finite", bool(jnp.all(jnp.isfinite(out.log_c))))
     # the same recursion with the sequences innermost in the carried window (one scan, no vmap)
-    many = measure(s, "forward_many", jax.jit(K.forward_many), li, lt, ld, le, repeats=3)
+    many = measure(s, "forward_many", jax.jit(hsmm_kernel.forward_many), li, lt, ld, le, repeats=3)
     if out is not None and many is not None:
         record(s, "forward_many/max_abs_diff_log_c", float(jnp.max(jnp.abs(many.log_c - out.log_c))))
     del out, many
@@ -1109,6 +1111,32 @@ def _ms(row):
     return f"{row['s'] * 1e3:,.2f}" if "s" in row else ""
 
 
+def _setting_rows(rows: dict, unmeasured: Callable, measured: Callable) -> list:
+    """One table row per ``<kind>/<setting>/<batch>`` entry of ``rows``: ``measured(setting, batch,
+    entry)`` where the entry has a time, else ``unmeasured(setting, batch, entry)``."""
+    out = []
+    for k, r in rows.items():
+        name, b = k.split("/")[1:]
+        out.append((measured if "s" in r else unmeasured)(name, int(b), r))
+    return out
+
+
+def _closed_row(name: str, b: int, r: dict) -> str:
+    """A closed-loop setting's row: times, rate, the metrics with their intervals, the paired
+    differences to the shipped setting."""
+    ci = lambda n, f="{:.3f}": f"{f.format(r[n])} +- {f.format(r[n + '_ci'])}" if n in r else ""
+    diff = " / ".join(
+        f"{r[n + '_diff']:+.3f} +- {r[n + '_diff_ci']:.3f}" + (" (within)" if r.get(n + "_within") else " (outside)")
+        for n in ("completion_time", "path_length")
+        if n + "_diff" in r
+    )
+    return (
+        f"| {name} | {b:,} | {r['s']:.1f} | {r['compile_s']:.1f} | {r['trials_per_min']:,.0f} | "
+        f"{_f(r.get('vs_bare'), '{:.0%}')} | {ci('success')} | {ci('completion_time')} | "
+        f"{ci('path_length')} | {diff} |"
+    )
+
+
 def render_mjx_settings(m) -> list:
     """Lines of the MJX-settings tables (bare/<setting>/<batch>, closed/<setting>/<batch>)."""
     bare = {k: v for k, v in m.items() if k.startswith("bare/") and k.count("/") == 2}
@@ -1123,15 +1151,14 @@ def render_mjx_settings(m) -> list:
         "max joint difference to shipped, rad |",
         "| --- | --- | --- | ---: | ---: | ---: | ---: |",
     ]
-    for k, r in bare.items():
-        name, b = k.split("/")[1:]
-        if "s" not in r:
-            out.append(f"| {name} | | | {int(b):,} | {_ms(r)} | | |")
-            continue
-        out.append(
+    out += _setting_rows(
+        bare,
+        lambda name, b, r: f"| {name} | | | {b:,} | {_ms(r)} | | |",
+        lambda name, b, r: (
             f"| {name} | {r['substeps']} x {r['timestep'] * 1e3:g} ms | {r.get('physics') or ', '.join(['limit'] + r.get('disabled', []))} | "
-            f"{int(b):,} | {r['steps_per_s'] / 1e6:,.1f} | {r['sim_s_per_s']:,.0f} | {r['max_dq_vs_shipped']:.1e} |"
-        )
+            f"{b:,} | {r['steps_per_s'] / 1e6:,.1f} | {r['sim_s_per_s']:,.0f} | {r['max_dq_vs_shipped']:.1e} |"
+        ),
+    )
     out += [
         "",
         f"Bare: {next(iter(bare.values()), {}).get('periods', '')} control periods of 20 ms, each world's "
@@ -1150,23 +1177,11 @@ def render_mjx_settings(m) -> list:
             "path length m | paired difference to shipped (completion s / path m) |",
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
         ]
-        for k, r in closed.items():
-            name, b = k.split("/")[1:]
-            if "s" not in r:
-                out.append(f"| {name} | {int(b):,} | {r.get('skipped') or _ms(r)} | | | | | | | |")
-                continue
-            ci = lambda n, f="{:.3f}": f"{f.format(r[n])} +- {f.format(r[n + '_ci'])}" if n in r else ""
-            diff = " / ".join(
-                f"{r[n + '_diff']:+.3f} +- {r[n + '_diff_ci']:.3f}"
-                + (" (within)" if r.get(n + "_within") else " (outside)")
-                for n in ("completion_time", "path_length")
-                if n + "_diff" in r
-            )
-            out.append(
-                f"| {name} | {int(b):,} | {r['s']:.1f} | {r['compile_s']:.1f} | {r['trials_per_min']:,.0f} | "
-                f"{_f(r.get('vs_bare'), '{:.0%}')} | {ci('success')} | {ci('completion_time')} | "
-                f"{ci('path_length')} | {diff} |"
-            )
+        out += _setting_rows(
+            closed,
+            lambda name, b, r: f"| {name} | {b:,} | {r.get('skipped') or _ms(r)} | | | | | | | |",
+            _closed_row,
+        )
         out += [
             "",
             "+- : half-width of the 95 % interval of the mean (normal); paired: the per-trial differences "
@@ -1176,6 +1191,263 @@ def render_mjx_settings(m) -> list:
             "",
         ]
     return out
+
+
+def _soft_dtw_lines(d: dict, c: dict, sec: dict) -> list:
+    """Below the soft-DTW title: times against the floor and ott-jax, agreement, float64 checks, first calls."""
+    out = [
+        "Floor: 3 transcendentals per cell (2 exp + 1 log at the least) over XLA's measured "
+        "exp/log rate, or the bytes of x and y over the copy bandwidth, whichever is larger. "
+        "Gcells/s = pairs x 128 x 128 / time."
+        + (
+            ""
+            if sec.get("floors")
+            else " This run measured no ceilings: the floor uses the script's assumed "
+            "3,000 GB/s, 50 TFLOP/s and 2,000 G/s exp/log."
+        ),
+        "",
+        "| pairs | method | value ms | value Gcells/s | value+grad ms | value+grad Gcells/s | "
+        "floor value / grad ms | gap value / grad | vs ott-jax value / grad |",
+        "| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for pairs in c["sizes"]:
+        # a run of the compile profile alone has no floor: its rows without one
+        fl = d.get(f"{pairs}/floor") or {"cells": pairs * c["length"] ** 2, "value_s": math.nan, "grad_s": math.nan}
+        names = sorted(
+            {
+                k.split("/")[1]
+                for k in d
+                if k.startswith(f"{pairs}/") and k.count("/") == 2 and k.split("/")[1] != "floor"
+            }
+        )
+        ott_v, ott_g = d.get(f"{pairs}/ott-jax/value", {}), d.get(f"{pairs}/ott-jax/value+grad", {})
+        for name in names:
+            v, g = d.get(f"{pairs}/{name}/value", {}), d.get(f"{pairs}/{name}/value+grad", {})
+            ok_v, ok_g = "s" in v, "s" in g
+            gc = lambda r: _f(fl["cells"] / r["s"] / 1e9, "{:,.2f}") if "s" in r else ""
+            ok_fl = not math.isnan(fl["value_s"])
+            gap = (
+                (f"{v['s'] / fl['value_s']:,.0f}x" if ok_v and ok_fl else "")
+                + " / "
+                + (f"{g['s'] / fl['grad_s']:,.0f}x" if ok_g and ok_fl else "")
+            )
+            if name == "ott-jax":
+                peer = ""
+            else:
+                pv = f"{ott_v['s'] / v['s']:.1f}x" if ok_v and "s" in ott_v else "-"
+                pg = (
+                    f"{ott_g['s'] / g['s']:.1f}x" if ok_g and "s" in ott_g else ("ott OOM" if ott_g.get("oom") else "-")
+                )
+                peer = f"{pv} / {pg}"
+            floor = f"{fl['value_s'] * 1e3:.3f} / {fl['grad_s'] * 1e3:.3f}" if ok_fl else "-"
+            out.append(f"| {pairs:,} | {name} | {_ms(v)} | {gc(v)} | {_ms(g)} | {gc(g)} | {floor} | {gap} | {peer} |")
+    agree = [(k, v) for k, v in d.items() if k.endswith("/agreement") and v]
+    old = [(k, v) for k, v in agree if "value_rel" in v]
+    if old:
+        out += [
+            "",
+            "Agreement (the largest over the pairs): "
+            + "; ".join(
+                f"{k.split('/')[1]} at {int(k.split('/')[0]):,} pairs "
+                + ", ".join(f"{a} {b:.1e}" for a, b in v.items())
+                for k, v in old
+            )
+            + " (value relative to 1 + |value|, gradients relative to max |grad|).",
+        ]
+    new = [(k, v) for k, v in agree if "value_median" in v]
+    if new:
+        out += [
+            "",
+            "Difference to ott-jax per pair, median / 99th percentile / largest over the pairs "
+            "(value relative to 1 + |value|; each gradient max |difference| / max |ott's gradient| "
+            "of the pair):",
+            "",
+            "| pairs | method | value | dx | dy | largest vs the lax.scan kernel (value / dx / dy) |",
+            "| ---: | --- | ---: | ---: | ---: | ---: |",
+        ]
+        for k, v in new:
+            q = lambda n: " / ".join(f"{v.get(f'{n}_{x}', math.nan):.1e}" for x in ("median", "p99", "max"))
+            sc = " / ".join(
+                f"{v[f'vs_jaxtele_{n}_max']:.1e}" for n in ("value", "dx", "dy") if f"vs_jaxtele_{n}_max" in v
+            )
+            out.append(
+                f"| {int(k.split('/')[0]):,} | {k.split('/')[1]} | {q('value')} | {q('dx')} | {q('dy')} | {sc} |"
+            )
+    checks = [(k, v) for k, v in d.items() if k.endswith("/float64") and isinstance(v, dict) and "pairs" in v]
+    if checks:
+        out += [
+            "",
+            "Against float64 (tests/reference.py on the host), the largest over the checked pairs "
+            "(those where the Pallas kernel and ott-jax differ most, and the first 4); "
+            '"ott-jax highest": ott-jax recomputed at matmul precision highest:',
+            "",
+            "| pairs (checked) | method | value | dx | dy |",
+            "| ---: | --- | ---: | ---: | ---: |",
+        ]
+        for k, v in checks:
+            for name, r in v.items():
+                if isinstance(r, dict):
+                    out.append(
+                        f"| {int(k.split('/')[0]):,} ({len(v['pairs'])}) | {name} | {r['value']:.1e} | "
+                        f"{r.get('dx', math.nan):.1e} | {r.get('dy', math.nan):.1e} |"
+                    )
+    profiled = [(k, v) for k, v in d.items() if k.count("/") == 2 and k.endswith("/float64") and "value" in v]
+    if profiled:
+        out += [
+            "",
+            "Profiled settings against float64 (the largest over 6 pairs: the first 3, the middle one, the "
+            "last 2): "
+            + "; ".join(
+                f"{k.split('/')[1]} at {int(k.split('/')[0]):,} pairs "
+                + " / ".join(f"{v[n]:.1e}" for n in ("value", "dx", "dy") if n in v)
+                for k, v in profiled
+            )
+            + " (value / dx / dy).",
+        ]
+    cached = [(k, v) for k, v in d.items() if k.endswith("/pallas cached first calls") and "value" in v]
+    for k, v in cached:
+        out += [
+            "",
+            f"First calls of the fused kernel at {int(k.split('/')[0]):,} pairs in a new process that "
+            "finds this run's kernels in JAX's persistent compilation cache (`jax_compilation_cache_dir`): "
+            + ", ".join(
+                f"{n} {v[n]['first_s']:.1f} s (tracing and lowering {v[n]['lower_s']:.1f} s, "
+                f"loading {v[n]['compile_s']:.1f} s)"
+                for n in ("value", "value+grad")
+                if n in v
+            )
+            + f"; the whole process, Python and JAX start included, {v.get('process_s', math.nan):.1f} s.",
+        ]
+    splits = [(k, v) for k, v in d.items() if isinstance(v, dict) and "compile_s" in v]
+    if splits:
+        out += [
+            "",
+            "First calls, s (tracing and lowering / XLA + Triton compile): "
+            + "; ".join(
+                f"{k.split('/')[1]} {k.split('/')[2]} at {int(k.split('/')[0]):,} pairs {v['lower_s']:.1f} / {v['compile_s']:.1f}"
+                for k, v in splits
+            )
+            + ".",
+        ]
+    out.append("")
+    return out
+
+
+def _hsmm_forward_lines(h: dict, c: dict, sec: dict) -> list:
+    """The HSMM forward pass against its floors and the measured scan floor."""
+    r = h.get("forward", {})
+    t = c["floor_terms"]
+    out = [
+        "| pass | measured ms | bandwidth floor ms | transcendental floor ms | flop floor ms | "
+        "fraction of the bandwidth floor | fraction of the floor (max) | steps/s |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for key, label in (("forward", "vmap(forward)"), ("forward_many", "forward_many")):
+        r = h.get(key, {})
+        if key != "forward" and not r:
+            continue
+        if "s" in r:
+            steps = c["sequences"] * c["T"]
+            out.append(
+                f"| {label} | {r['s'] * 1e3:,.2f} | {t['bytes_s'] * 1e3:.3f} | {t['transc_s'] * 1e3:.3f} | "
+                f"{t['flops_s'] * 1e3:.3f} | {t['bytes_s'] / r['s']:.1%} | {c['floor_s'] / r['s']:.1%} | "
+                f"{steps / r['s']:,.0f} |"
+            )
+        else:
+            out.append(
+                f"| {label} | {_ms(r) or 'not run'} | {t['bytes_s'] * 1e3:.3f} | {t['transc_s'] * 1e3:.3f} | "
+                f"{t['flops_s'] * 1e3:.3f} | | | |"
+            )
+    out += [
+        "",
+        "Bytes: log-emissions read once, start / end / filtered and log c written once; "
+        "transcendentals: the exp and log of every logsumexp (K^2 + 2 K Dmax + ... per step).",
+    ]
+    sf = h.get("forward/scan_floor", {})
+    if "s" in sf and "s" in r:
+        out.append(
+            f"Measured scan floor (`scan_floor`: a vmapped lax.scan of {sf['steps']} steps that only reads "
+            f"and rewrites the carried window (Dmax x K) and end vector and writes the four outputs): "
+            f"{sf['s'] * 1e3:,.2f} ms; the forward pass is {r['s'] / sf['s']:,.1f}x of it."
+        )
+    out.append("")
+    return out
+
+
+def _hsmm_em_lines(h: dict, c: dict, sec: dict) -> list:
+    """HSMM EM: restarts vmapped against one restart at a time."""
+    one = h.get(f"em/{c['restarts'][0]}", {})
+    out = [
+        "| restarts | ms per iteration | ms per restart-iteration | first call s | vs one restart per iteration |",
+        "| ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for rr in c["restarts"]:
+        r = h.get(f"em/{rr}", {})
+        if "s" not in r:
+            out.append(f"| {rr:,} | {_ms(r) or 'not run'} | | | |")
+            continue
+        it = r["s"] / c["n_iter"]
+        ratio = f"{one['s'] * rr / r['s']:,.0f}x" if "s" in one and rr > 1 else ""
+        out.append(f"| {rr:,} | {it * 1e3:,.2f} | {it / rr * 1e3:,.4f} | {r['first_s']:.1f} | {ratio} |")
+    out += [
+        "",
+        "Last column: the time 1 restart would take for this many restarts run one after "
+        "another, over the vmapped time.",
+        "",
+    ]
+    return out
+
+
+def _riccati_lines(rc: dict, c: dict, sec: dict) -> list:
+    """Below the batched Riccati title: one row per ``<problems>/sequential`` entry, its time against
+    its floor and against the measured scan floor (``<problems>/scan_floor``)."""
+    out = [
+        "| problems | ms | steps/s | floor ms (bytes / flops) | gap | measured scan floor ms | vs scan floor |",
+        "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for b in c["batches"]:
+        r = rc.get(f"{b}/sequential")
+        if not r:
+            continue
+        if "s" not in r:
+            out.append(f"| {b:,} | {_ms(r)} | | | | | |")
+            continue
+        t = r["floor_terms"]
+        sf = rc.get(f"{b}/scan_floor", {})
+        scan = f"{sf['s'] * 1e3:,.3f} | {r['s'] / sf['s']:,.1f}x" if "s" in sf else " | "
+        out.append(
+            f"| {b:,} | {r['s'] * 1e3:,.3f} | {r['steps'] / r['s']:,.0f} | "
+            f"{t['bytes_s'] * 1e3:.4f} / {t['flops_s'] * 1e3:.4f} | {r['s'] / r['floor_s']:,.0f}x | {scan} |"
+        )
+    if any(k.endswith("/scan_floor") for k in rc):
+        out += [
+            "",
+            "Measured scan floor (`scan_floor`): a vmapped lax.scan of the same horizon that only reads "
+            "and rewrites the carried P and p and writes K and P per step.",
+        ]
+    out.append("")
+    return out
+
+
+# the sections rendered from their configuration entry, in the order of the tables: (section,
+# configuration key, title (formatted with the configuration), the lines below the title of
+# (section, its configuration, all sections))
+CONFIGURED_SECTIONS = (
+    ("soft_dtw", "config", "Soft-DTW, {length} x {length} x {dim}, gamma {gamma}, float32", _soft_dtw_lines),
+    (
+        "hsmm",
+        "forward/config",
+        "HSMM forward pass (K={K}, Dmax={Dmax}, T={T}, {sequences:,} sequences, float32)",
+        _hsmm_forward_lines,
+    ),
+    ("hsmm", "em/config", "HSMM EM, {demos} x {T} x {D}, K={K}, Dmax={Dmax}, {n_iter} iterations", _hsmm_em_lines),
+    (
+        "riccati",
+        "config",
+        "Batched Riccati recursion (jaxtele.core.lqr.riccati vmapped), n={n}, m={m}, horizon {horizon}",
+        _riccati_lines,
+    ),
+)
 
 
 def render_tables(res) -> str:
@@ -1198,243 +1470,10 @@ def render_tables(res) -> str:
             r = f["transcendental"]
             out.append(f"| XLA exp + log, fused chain of log(1 + exp(-x)) | {r['Gps']:,.0f} G/s |")
         out.append("")
-    d = sec.get("soft_dtw", {})
-    if d.get("config"):
-        c = d["config"]
-        out += [
-            f"### Soft-DTW, {c['length']} x {c['length']} x {c['dim']}, gamma {c['gamma']}, float32",
-            "",
-            "Floor: 3 transcendentals per cell (2 exp + 1 log at the least) over XLA's measured "
-            "exp/log rate, or the bytes of x and y over the copy bandwidth, whichever is larger. "
-            "Gcells/s = pairs x 128 x 128 / time."
-            + (
-                ""
-                if f
-                else " This run measured no ceilings: the floor uses the script's assumed "
-                "3,000 GB/s, 50 TFLOP/s and 2,000 G/s exp/log."
-            ),
-            "",
-            "| pairs | method | value ms | value Gcells/s | value+grad ms | value+grad Gcells/s | "
-            "floor value / grad ms | gap value / grad | vs ott-jax value / grad |",
-            "| ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-        ]
-        for pairs in c["sizes"]:
-            # a run of the compile profile alone has no floor: its rows without one
-            fl = d.get(f"{pairs}/floor") or {"cells": pairs * c["length"] ** 2, "value_s": math.nan, "grad_s": math.nan}
-            names = sorted(
-                {
-                    k.split("/")[1]
-                    for k in d
-                    if k.startswith(f"{pairs}/") and k.count("/") == 2 and k.split("/")[1] != "floor"
-                }
-            )
-            ott_v, ott_g = d.get(f"{pairs}/ott-jax/value", {}), d.get(f"{pairs}/ott-jax/value+grad", {})
-            for name in names:
-                v, g = d.get(f"{pairs}/{name}/value", {}), d.get(f"{pairs}/{name}/value+grad", {})
-                ok_v, ok_g = "s" in v, "s" in g
-                gc = lambda r: _f(fl["cells"] / r["s"] / 1e9, "{:,.2f}") if "s" in r else ""
-                ok_fl = not math.isnan(fl["value_s"])
-                gap = (
-                    (f"{v['s'] / fl['value_s']:,.0f}x" if ok_v and ok_fl else "")
-                    + " / "
-                    + (f"{g['s'] / fl['grad_s']:,.0f}x" if ok_g and ok_fl else "")
-                )
-                if name == "ott-jax":
-                    peer = ""
-                else:
-                    pv = f"{ott_v['s'] / v['s']:.1f}x" if ok_v and "s" in ott_v else "-"
-                    pg = (
-                        f"{ott_g['s'] / g['s']:.1f}x"
-                        if ok_g and "s" in ott_g
-                        else ("ott OOM" if ott_g.get("oom") else "-")
-                    )
-                    peer = f"{pv} / {pg}"
-                floor = f"{fl['value_s'] * 1e3:.3f} / {fl['grad_s'] * 1e3:.3f}" if ok_fl else "-"
-                out.append(
-                    f"| {pairs:,} | {name} | {_ms(v)} | {gc(v)} | {_ms(g)} | {gc(g)} | {floor} | {gap} | {peer} |"
-                )
-        agree = [(k, v) for k, v in d.items() if k.endswith("/agreement") and v]
-        old = [(k, v) for k, v in agree if "value_rel" in v]
-        if old:
-            out += [
-                "",
-                "Agreement (the largest over the pairs): "
-                + "; ".join(
-                    f"{k.split('/')[1]} at {int(k.split('/')[0]):,} pairs "
-                    + ", ".join(f"{a} {b:.1e}" for a, b in v.items())
-                    for k, v in old
-                )
-                + " (value relative to 1 + |value|, gradients relative to max |grad|).",
-            ]
-        new = [(k, v) for k, v in agree if "value_median" in v]
-        if new:
-            out += [
-                "",
-                "Difference to ott-jax per pair, median / 99th percentile / largest over the pairs "
-                "(value relative to 1 + |value|; each gradient max |difference| / max |ott's gradient| "
-                "of the pair):",
-                "",
-                "| pairs | method | value | dx | dy | largest vs the lax.scan kernel (value / dx / dy) |",
-                "| ---: | --- | ---: | ---: | ---: | ---: |",
-            ]
-            for k, v in new:
-                q = lambda n: " / ".join(f"{v.get(f'{n}_{x}', math.nan):.1e}" for x in ("median", "p99", "max"))
-                sc = " / ".join(
-                    f"{v[f'vs_jaxtele_{n}_max']:.1e}" for n in ("value", "dx", "dy") if f"vs_jaxtele_{n}_max" in v
-                )
-                out.append(
-                    f"| {int(k.split('/')[0]):,} | {k.split('/')[1]} | {q('value')} | {q('dx')} | {q('dy')} | {sc} |"
-                )
-        checks = [(k, v) for k, v in d.items() if k.endswith("/float64") and isinstance(v, dict) and "pairs" in v]
-        if checks:
-            out += [
-                "",
-                "Against float64 (tests/reference.py on the host), the largest over the checked pairs "
-                "(those where the Pallas kernel and ott-jax differ most, and the first 4); "
-                '"ott-jax highest": ott-jax recomputed at matmul precision highest:',
-                "",
-                "| pairs (checked) | method | value | dx | dy |",
-                "| ---: | --- | ---: | ---: | ---: |",
-            ]
-            for k, v in checks:
-                for name, r in v.items():
-                    if isinstance(r, dict):
-                        out.append(
-                            f"| {int(k.split('/')[0]):,} ({len(v['pairs'])}) | {name} | {r['value']:.1e} | "
-                            f"{r.get('dx', math.nan):.1e} | {r.get('dy', math.nan):.1e} |"
-                        )
-        profiled = [(k, v) for k, v in d.items() if k.count("/") == 2 and k.endswith("/float64") and "value" in v]
-        if profiled:
-            out += [
-                "",
-                "Profiled settings against float64 (the largest over 6 pairs: the first 3, the middle one, the "
-                "last 2): "
-                + "; ".join(
-                    f"{k.split('/')[1]} at {int(k.split('/')[0]):,} pairs "
-                    + " / ".join(f"{v[n]:.1e}" for n in ("value", "dx", "dy") if n in v)
-                    for k, v in profiled
-                )
-                + " (value / dx / dy).",
-            ]
-        cached = [(k, v) for k, v in d.items() if k.endswith("/pallas cached first calls") and "value" in v]
-        for k, v in cached:
-            out += [
-                "",
-                f"First calls of the fused kernel at {int(k.split('/')[0]):,} pairs in a new process that "
-                "finds this run's kernels in JAX's persistent compilation cache (`jax_compilation_cache_dir`): "
-                + ", ".join(
-                    f"{n} {v[n]['first_s']:.1f} s (tracing and lowering {v[n]['lower_s']:.1f} s, "
-                    f"loading {v[n]['compile_s']:.1f} s)"
-                    for n in ("value", "value+grad")
-                    if n in v
-                )
-                + f"; the whole process, Python and JAX start included, {v.get('process_s', math.nan):.1f} s.",
-            ]
-        splits = [(k, v) for k, v in d.items() if isinstance(v, dict) and "compile_s" in v]
-        if splits:
-            out += [
-                "",
-                "First calls, s (tracing and lowering / XLA + Triton compile): "
-                + "; ".join(
-                    f"{k.split('/')[1]} {k.split('/')[2]} at {int(k.split('/')[0]):,} pairs {v['lower_s']:.1f} / {v['compile_s']:.1f}"
-                    for k, v in splits
-                )
-                + ".",
-            ]
-        out.append("")
-    h = sec.get("hsmm", {})
-    if h.get("forward/config"):
-        c, r = h["forward/config"], h.get("forward", {})
-        t = c["floor_terms"]
-        out += [
-            f"### HSMM forward pass (K={c['K']}, Dmax={c['Dmax']}, T={c['T']}, {c['sequences']:,} sequences, float32)",
-            "",
-            "| pass | measured ms | bandwidth floor ms | transcendental floor ms | flop floor ms | "
-            "fraction of the bandwidth floor | fraction of the floor (max) | steps/s |",
-            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-        ]
-        for key, label in (("forward", "vmap(forward)"), ("forward_many", "forward_many")):
-            r = h.get(key, {})
-            if key != "forward" and not r:
-                continue
-            if "s" in r:
-                steps = c["sequences"] * c["T"]
-                out.append(
-                    f"| {label} | {r['s'] * 1e3:,.2f} | {t['bytes_s'] * 1e3:.3f} | {t['transc_s'] * 1e3:.3f} | "
-                    f"{t['flops_s'] * 1e3:.3f} | {t['bytes_s'] / r['s']:.1%} | {c['floor_s'] / r['s']:.1%} | "
-                    f"{steps / r['s']:,.0f} |"
-                )
-            else:
-                out.append(
-                    f"| {label} | {_ms(r) or 'not run'} | {t['bytes_s'] * 1e3:.3f} | {t['transc_s'] * 1e3:.3f} | "
-                    f"{t['flops_s'] * 1e3:.3f} | | | |"
-                )
-        out += [
-            "",
-            "Bytes: log-emissions read once, start / end / filtered and log c written once; "
-            "transcendentals: the exp and log of every logsumexp (K^2 + 2 K Dmax + ... per step).",
-        ]
-        sf = h.get("forward/scan_floor", {})
-        if "s" in sf and "s" in r:
-            out.append(
-                f"Measured scan floor (`scan_floor`: a vmapped lax.scan of {sf['steps']} steps that only reads "
-                f"and rewrites the carried window (Dmax x K) and end vector and writes the four outputs): "
-                f"{sf['s'] * 1e3:,.2f} ms; the forward pass is {r['s'] / sf['s']:,.1f}x of it."
-            )
-        out.append("")
-    if h.get("em/config"):
-        c = h["em/config"]
-        out += [
-            f"### HSMM EM, {c['demos']} x {c['T']} x {c['D']}, K={c['K']}, Dmax={c['Dmax']}, {c['n_iter']} iterations",
-            "",
-            "| restarts | ms per iteration | ms per restart-iteration | first call s | vs one restart per iteration |",
-            "| ---: | ---: | ---: | ---: | ---: |",
-        ]
-        one = h.get(f"em/{c['restarts'][0]}", {})
-        for rr in c["restarts"]:
-            r = h.get(f"em/{rr}", {})
-            if "s" not in r:
-                out.append(f"| {rr:,} | {_ms(r) or 'not run'} | | | |")
-                continue
-            it = r["s"] / c["n_iter"]
-            ratio = f"{one['s'] * rr / r['s']:,.0f}x" if "s" in one and rr > 1 else ""
-            out.append(f"| {rr:,} | {it * 1e3:,.2f} | {it / rr * 1e3:,.4f} | {r['first_s']:.1f} | {ratio} |")
-        out += [
-            "",
-            "Last column: the time 1 restart would take for this many restarts run one after "
-            "another, over the vmapped time.",
-            "",
-        ]
-    rc = sec.get("riccati", {})
-    if rc.get("config"):
-        c = rc["config"]
-        out += [
-            f"### Batched Riccati recursion (jaxtele.core.lqr.riccati vmapped), n={c['n']}, m={c['m']}, horizon {c['horizon']}",
-            "",
-            "| problems | ms | steps/s | floor ms (bytes / flops) | gap | measured scan floor ms | vs scan floor |",
-            "| ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
-        ]
-        for b in c["batches"]:
-            r = rc.get(f"{b}/sequential")
-            if not r:
-                continue
-            if "s" not in r:
-                out.append(f"| {b:,} | {_ms(r)} | | | | | |")
-                continue
-            t = r["floor_terms"]
-            sf = rc.get(f"{b}/scan_floor", {})
-            scan = f"{sf['s'] * 1e3:,.3f} | {r['s'] / sf['s']:,.1f}x" if "s" in sf else " | "
-            out.append(
-                f"| {b:,} | {r['s'] * 1e3:,.3f} | {r['steps'] / r['s']:,.0f} | "
-                f"{t['bytes_s'] * 1e3:.4f} / {t['flops_s'] * 1e3:.4f} | {r['s'] / r['floor_s']:,.0f}x | {scan} |"
-            )
-        if any(k.endswith("/scan_floor") for k in rc):
-            out += [
-                "",
-                "Measured scan floor (`scan_floor`): a vmapped lax.scan of the same horizon that only reads "
-                "and rewrites the carried P and p and writes K and P per step.",
-            ]
-        out.append("")
+    for name, config, title, lines in CONFIGURED_SECTIONS:
+        d = sec.get(name, {})
+        if d.get(config):
+            out += [f"### {title.format(**d[config])}", ""] + lines(d, d[config], sec)
     m = sec.get("mjx", {})
     loop = m.get("loop", {})
     legacy = sorted(

@@ -91,6 +91,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core.static import static_dataclass
@@ -102,6 +103,7 @@ __all__ = [
     "MetricSpec",
     "Task",
     "reach",
+    "reach_task",
     "peg_in_hole",
     "pointing",
     "scene_info",
@@ -340,16 +342,16 @@ REACH_CONDITIONS = dict(
 def reach(
     n_objects: int = 2,
     *,
-    x_range=(0.25, 0.45),
-    y_range=(-0.55, -0.15),
-    min_separation=0.10,
-    yaw_range=math.pi,
-    success_radius=0.03,
-    near_radius=0.10,
-    hold_time=0.5,
-    timeout=10.0,
-    arm="right",
-    max_tries=64,
+    x_range: ArrayLike = (0.25, 0.45),
+    y_range: ArrayLike = (-0.55, -0.15),
+    min_separation: float = 0.10,
+    yaw_range: float = math.pi,
+    success_radius: float = 0.03,
+    near_radius: float = 0.10,
+    hold_time: float = 0.5,
+    timeout: float = 10.0,
+    arm: str = "right",
+    max_tries: int = 64,
 ) -> Task:
     """Reach among ``n_objects`` objects on the table (paper 000, experiment 1).
 
@@ -376,10 +378,7 @@ def reach(
     yr = _check_range("y_range", y_range)
     sep = _validate.positive_float("min_separation", min_separation, strict=False)
     yaw_range = _validate.positive_float("yaw_range", yaw_range, strict=False)
-    success_radius = _validate.positive_float("success_radius", success_radius)
-    near_radius = _validate.positive_float("near_radius", near_radius)
     timeout, hold_time = _check_timing(timeout, hold_time)
-    max_tries = _validate.positive_int("max_tries", max_tries)
     a_idx = _arm_index(robot, arm)
     # a try draws G centres; it succeeds when all pairs are >= sep apart
     rng = np.random.default_rng(0)
@@ -391,32 +390,96 @@ def reach(
             f"min_separation: {sep} m is too large for {G} objects in x_range {tuple(xr)}"
             f" x y_range {tuple(yr)} (a random placement succeeds {p_ok:.1%} of the time)"
         )
+    return reach_task(
+        "reach",
+        G,
+        ([xr[0], yr[0]], [xr[1], yr[1]]),
+        height=float(info.mocap_pos[0, 2]),
+        min_separation=sep,
+        yaw_range=yaw_range,
+        success_radius=success_radius,
+        near_radius=near_radius,
+        hold_time=hold_time,
+        timeout=timeout,
+        arm=a_idx,
+        rot_weight=1.0,
+        max_tries=max_tries,
+        params=dict(x_range=tuple(xr), y_range=tuple(yr), yaw_range=yaw_range, arm=arm),
+    )
 
-    height = float(info.mocap_pos[0, 2])
+
+def reach_task(
+    scene: str,
+    n_objects: int,
+    box: tuple[ArrayLike, ArrayLike],
+    *,
+    height: float | None,
+    min_separation: float,
+    yaw_range: float,
+    success_radius: float,
+    near_radius: float,
+    hold_time: float,
+    timeout: float,
+    arm: int,
+    rot_weight: float,
+    max_tries: int,
+    params: dict,
+) -> Task:
+    """The reach among ``n_objects`` objects on any scene: the objects' sampling, the margins and
+    the Task of ``reach`` (the shipped scene) and of a user robot's reach.
+
+    scene: a key of ``jaxtele.sim.robots.SCENES`` (its robot's home pose is the start, its mocap
+    bodies show the first objects); box: (low (D,), high (D,)) where object centres are drawn
+    uniformly [m], D = 2 (x, y at ``height``) or 3 (x, y, z; ``height`` None); min_separation: m
+    between centres (``max_tries`` fixed-shape tries, the first far enough apart, else the best
+    separated); yaw_range: object yaw uniform in [-yaw_range, yaw_range]; success_radius,
+    near_radius: m; hold_time, timeout: s; arm: the active arm's index in the robot's arms;
+    rot_weight: the IK's orientation weight [m/rad]; params: the caller's own parameters, recorded
+    in ``Task.params`` beside these.
+    """
+    info = scene_info(scene)
+    robot = info.robot
+    G = _validate.positive_int("n_objects", n_objects)
+    lo = _validate.array("box[0]", box[0], (None,))
+    hi = _validate.array("box[1]", box[1], lo.shape)
+    if lo.shape[0] not in (2, 3) or (height is None) != (lo.shape[0] == 3) or np.any(lo > hi):
+        raise ValueError(
+            f"box: expected (low, high) of 2 (with a height) or 3 (without) coordinates, low <= high, "
+            f"got {tuple(lo)}, {tuple(hi)} with height {height}"
+        )
+    sep = _validate.positive_float("min_separation", min_separation, strict=False)
+    yaw_range = _validate.positive_float("yaw_range", yaw_range, strict=False)
+    success_radius = _validate.positive_float("success_radius", success_radius)
+    near_radius = _validate.positive_float("near_radius", near_radius)
+    timeout, hold_time = _check_timing(timeout, hold_time)
+    max_tries = _validate.positive_int("max_tries", max_tries)
+    if _validate.positive_int("arm", arm, minimum=0) >= len(robot.arms):
+        raise ValueError(f"arm: expected an index in 0..{len(robot.arms) - 1} (the scene's arms), got {arm!r}")
+    n_slots = len(robot.mocap_names)
     home_pos, home_quat, home_rot = _home(robot)
     park = np.array([0.0, 0.0, -1.0])  # unused object slots go under the floor
 
     def sample(key):
         k_xy, k_yaw, k_goal = jax.random.split(key, 3)
-        lo, hi = _f([xr[0], yr[0]]), _f([xr[1], yr[1]])
-        xy = jax.random.uniform(k_xy, (max_tries, G, 2), lo.dtype, lo, hi)
-        dist = _norm(xy[:, :, None] - xy[:, None]) + _f(np.eye(G) * 1e9)
+        low, high = _f(lo), _f(hi)
+        tries = jax.random.uniform(k_xy, (max_tries, G, lo.shape[0]), low.dtype, low, high)
+        dist = _norm(tries[:, :, None] - tries[:, None]) + _f(np.eye(G) * 1e9)
         closest = jnp.min(dist, axis=(1, 2))
         ok = closest >= sep
         # the first try that satisfies the separation, else the best-separated one
-        pick = jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(closest))
-        xy = xy[pick]
-        pos = jnp.concatenate([xy, jnp.full((G, 1), height, xy.dtype)], axis=-1)
-        yaw = jax.random.uniform(k_yaw, (G,), xy.dtype, -yaw_range, yaw_range)
-        rot = _rot_z(yaw)
+        pos = tries[jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(closest))]
+        if height is not None:
+            pos = jnp.concatenate([pos, jnp.full((G, 1), height, pos.dtype)], axis=-1)
+        yaw = jax.random.uniform(k_yaw, (G,), pos.dtype, -yaw_range, yaw_range)
         quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
-        mocap_pos = jnp.broadcast_to(_f(park), (n_slots, 3)).at[:G].set(pos)
-        mocap_quat = jnp.broadcast_to(_f([1.0, 0, 0, 0]), (n_slots, 4)).at[:G].set(quat)
+        k = min(G, n_slots)
+        mocap_pos = jnp.broadcast_to(_f(park), (n_slots, 3)).at[:k].set(pos[:k])
+        mocap_quat = jnp.broadcast_to(_f([1.0, 0, 0, 0]), (n_slots, 4)).at[:k].set(quat[:k])
         return TaskSample(
             goals=pos,
-            goal_frames=Frames(rot[:, None], pos[:, None]),
+            goal_frames=Frames(_rot_z(yaw)[:, None], pos[:, None]),
             goal_index=jax.random.randint(k_goal, (), 0, G).astype(jnp.int32),
-            arm=jnp.asarray(a_idx, jnp.int32),
+            arm=jnp.asarray(arm, jnp.int32),
             **_at_home(home_pos, home_quat, home_rot, robot),
             mocap_pos=mocap_pos,
             mocap_quat=mocap_quat,
@@ -427,9 +490,10 @@ def reach(
         dist = _norm(ee[sample.arm] - sample.goals[goal])
         return {"near": near_radius - dist, "at_goal": success_radius - dist}
 
+    recorded = ("n_objects", "min_separation", "success_radius", "near_radius", "hold_time", "timeout", "max_tries")
     return Task(
         name="reach",
-        scene="reach",
+        scene=scene,
         n_goals=G,
         n_frames=1,
         n_arms=len(robot.arms),
@@ -437,20 +501,8 @@ def reach(
         hold_time=hold_time,
         **REACH_CONDITIONS,
         start_ik_iters=0,
-        rot_weight=1.0,
-        params=dict(
-            n_objects=G,
-            x_range=tuple(xr),
-            y_range=tuple(yr),
-            min_separation=sep,
-            yaw_range=yaw_range,
-            success_radius=success_radius,
-            near_radius=near_radius,
-            hold_time=hold_time,
-            timeout=timeout,
-            arm=arm,
-            max_tries=max_tries,
-        ),
+        rot_weight=rot_weight,
+        params={**params, **dict(zip(recorded, (G, sep, success_radius, near_radius, hold_time, timeout, max_tries)))},
         sample=sample,
         margins=margins,
     )
