@@ -12,19 +12,19 @@ BOX3 = ((0.25, -0.55, 0.80), (0.45, -0.15, 0.95))
 
 
 def make(**kw):
-    args = dict(
-        height=None,
-        min_separation=0.08,
-        yaw_range=0.5,
-        success_radius=0.03,
-        near_radius=0.10,
-        hold_time=0.5,
-        timeout=10.0,
-        arm=1,
-        rot_weight=0.0,
-        max_tries=32,
-        params={"robot": "reach"},
-    )
+    args = {
+        "height": None,
+        "min_separation": 0.08,
+        "yaw_range": 0.5,
+        "success_radius": 0.03,
+        "near_radius": 0.10,
+        "hold_time": 0.5,
+        "timeout": 10.0,
+        "arm": 1,
+        "rot_weight": 0.0,
+        "max_tries": 32,
+        "params": {"robot": "reach"},
+    }
     args.update(kw)
     box = args.pop("box", BOX3)
     return tasks.reach_task("reach", args.pop("n_objects", 3), box, **args)

@@ -92,6 +92,7 @@ __all__ = [
     "fit",
     "load_model",
     "save_artefacts",
+    "Builders",
     "builders_of",
     "trial_goals",
     "MODEL_DIR",
@@ -324,13 +325,21 @@ def fit(cfg: config.Config, task: Task | None = None) -> Fit:
     return Fit(model, settings, _DEMOS_OF.get(key), "fitted")
 
 
-def builders_of(cfg: config.Config) -> tuple[Callable | None, Callable | None, Callable | None]:
+class Builders(NamedTuple):
+    """The builders a closed loop takes from its config (``Loop``'s fields of the same names)."""
+
+    make_predictor: Callable | None
+    make_arbiter: Callable | None
+    make_assistant: Callable | None
+
+
+def builders_of(cfg: config.Config) -> Builders:
     """(make_predictor, make_arbiter, make_assistant) of a config: the recipe's, or the
     ``[predictor] builder`` / ``[arbiter] builder`` it names."""
     recipe = registry.get(cfg.experiment)
     pred, arb = recipe.make_predictor, recipe.make_arbiter
     if "predictor" not in cfg.tables:  # a recipe's own loop (build_loop)
-        return pred, arb, recipe.make_assistant
+        return Builders(pred, arb, recipe.make_assistant)
     named = []
     for section, own, builtins, arguments in (
         ("predictor", pred, registry.PREDICTORS, ("loop", "sample", "values", "soft")),
@@ -341,7 +350,7 @@ def builders_of(cfg: config.Config) -> tuple[Callable | None, Callable | None, C
         named.append(
             registry.resolve(spec, builtins, where=where, base_dir=cfg.base_dir, arguments=arguments) if spec else own
         )
-    return named[0], named[1], recipe.make_assistant
+    return Builders(named[0], named[1], recipe.make_assistant)
 
 
 def _fit_description(cfg: config.Config) -> dict:
@@ -407,7 +416,7 @@ def build(cfg: config.Config, *, physics: str | None = None, delay_steps: int = 
         raise ValueError(f"{cfg.source}: [operator] {e}") from None
     buffer = max(ops.MAX_DELAY_STEPS, ops.delay_steps(op, control.dt), int(delay_steps))
     recipe = registry.get(cfg.experiment)
-    make_predictor, make_arbiter, make_assistant = builders_of(cfg)
+    builders = builders_of(cfg)
     task = recipe.make_task(cfg)
     model, settings, _, _ = fit(cfg, task)
     control, steps = (control, n_steps(cfg, task)) if recipe.make_control is None else recipe.make_control(cfg, task)
@@ -421,9 +430,7 @@ def build(cfg: config.Config, *, physics: str | None = None, delay_steps: int = 
         physics=cfg.physics,
         n_steps=steps,
         control=control,
-        make_predictor=make_predictor,
-        make_arbiter=make_arbiter,
-        make_assistant=make_assistant,
+        **builders._asdict(),
         base=FrozenMap(parameters(cfg)),
         model=model,
         settings=FrozenMap({**settings, "experiment": cfg.experiment}),

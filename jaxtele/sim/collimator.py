@@ -1051,11 +1051,11 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
         state, cap_yaw, pins = _slave(st, plant, c.plant, sample, cap, ee, cmd_p, q_target)
         margin, free_max, fits_max = _decision_margins(st, o, d, p, cap, ee, q, pins)
         i_now = k % _S
-        o_next = _Operator(
+        # the trial's speed factor stays; everything else the step moves
+        o_next = o._replace(
             stage=d.stage,
             still=d.still,
             plan=plan,
-            speed=o.speed,
             e_p=e_p,
             e_r=e_r,
             u_p=u_p,

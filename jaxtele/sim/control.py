@@ -17,10 +17,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
 from jax.scipy.linalg import cho_factor, cho_solve
+from jax.typing import ArrayLike
 
 from jaxtele.sim.robots import Arm, Robot, mjx
 
@@ -28,18 +30,18 @@ from jaxtele.sim.robots import Arm, Robot, mjx
 # quaternions
 
 
-def quat_mul(a, b):
+def quat_mul(a: jax.Array, b: jax.Array) -> jax.Array:
     """Hamilton product of (4,) quaternions (w, x, y, z)."""
     aw, av = a[0], a[1:]
     bw, bv = b[0], b[1:]
     return jnp.concatenate([jnp.array([aw * bw - av @ bv]), aw * bv + bw * av + jnp.cross(av, bv)])
 
 
-def quat_conj(q):
+def quat_conj(q: jax.Array) -> jax.Array:
     return q * jnp.array([1.0, -1.0, -1.0, -1.0], dtype=q.dtype)
 
 
-def quat_error(target, current):
+def quat_error(target: jax.Array, current: jax.Array) -> jax.Array:
     """Rotation vector (3,) of ``target * conj(current)``: the world-frame rotation that takes
     ``current`` to ``target`` along the shorter way; zero for equal orientations."""
     q = quat_mul(target, quat_conj(current))
@@ -71,7 +73,9 @@ def _site_pose(mjx_model, d, site: int):
     return d.site_xpos[site], quat_mul(d.xquat[body], mjx_model.site_quat[site])
 
 
-def ee_poses(mjx_model, qpos, arms, data=None):
+def ee_poses(
+    mjx_model: mjx.Model, qpos: jax.Array, arms: Arm | Sequence[Arm], data: mjx.Data | None = None
+) -> tuple[jax.Array, jax.Array]:
     """End-effector poses: pos (A, 3), quat (A, 4) for ``arms`` (an Arm or a sequence of A Arms)
     at joint configuration ``qpos (nq,)``.  ``data`` (optional) supplies mocap poses."""
     d = _kinematics(mjx_model, qpos, data)
@@ -93,39 +97,15 @@ def _arm_jacobian(d, arm: Arm, site_pos):
 # inverse kinematics
 
 
-def ik_step(
-    mjx_model,
-    qpos,
-    arms,
-    target_pos,
-    target_quat=None,
-    damping=0.05,
-    step_size=1.0,
-    rot_weight=1.0,
-    max_step=0.5,
-    data=None,
-):
-    """One damped least-squares step for each arm: returns qpos (nq,).
-
-    arms: an Arm (then target_pos (3,), target_quat (4,)) or a sequence of A Arms (target_pos
-    (A, 3), target_quat (A, 4)).  target_quat None keeps the orientation the arms have at
-    ``qpos``.  Per arm, with e = [target_pos - p; rot_weight * quat_error(target_quat, q)] and the
-    row-weighted Jacobian J (6, J):  dq = J' (J J' + damping^2 I)^-1 e, scaled so that
-    max|dq| <= max_step [rad], then q <- clip(q + step_size * dq, lo, hi).  rot_weight [m/rad]
-    trades orientation against position error; 0 gives position-only IK.  Arms do not share
-    joints, so the per-arm solves equal one solve of the stacked system.
-    """
-    arms = _as_arms(arms)
+def _ik_step(mjx_model, qpos, arms, tp, tq, data, damping=0.05, step_size=1.0, rot_weight=1.0, max_step=0.5):
+    # one damped least-squares step of every arm (see solve_ik) toward tp (A, 3), tq (A, 4)
     dtype = qpos.dtype
-    tp = jnp.reshape(jnp.asarray(target_pos, dtype), (len(arms), 3))
-    tq = None if target_quat is None else jnp.reshape(jnp.asarray(target_quat, dtype), (len(arms), 4))
     d = _kinematics(mjx_model, qpos, data)
     qpos = d.qpos
     for i, arm in enumerate(arms):
         p, q = _site_pose(mjx_model, d, arm.ee_site)
-        rot_err = jnp.zeros(3, p.dtype) if tq is None else quat_error(tq[i], q)
         w = jnp.concatenate([jnp.ones(3, p.dtype), jnp.full(3, rot_weight, p.dtype)])
-        e = w * jnp.concatenate([tp[i] - p, rot_err])
+        e = w * jnp.concatenate([tp[i] - p, quat_error(tq[i], q)])
         jac = w[:, None] * _arm_jacobian(d, arm, p)
         a = jac @ jac.T + (damping**2 + 1e-12) * jnp.eye(6, dtype=p.dtype)
         dq = jac.T @ cho_solve(cho_factor(a), e)
@@ -137,32 +117,37 @@ def ik_step(
 
 
 def solve_ik(
-    mjx_model,
-    qpos,
-    arms,
-    target_pos,
-    target_quat=None,
-    n_iter=4,
-    damping=0.05,
-    step_size=1.0,
-    rot_weight=1.0,
-    max_step=0.5,
-    data=None,
-):
-    """``n_iter`` (static) ik_step iterations from the seed ``qpos (nq,)``: returns qpos (nq,).
+    mjx_model: mjx.Model,
+    qpos: jax.Array,
+    arms: Arm | Sequence[Arm],
+    target_pos: ArrayLike,
+    target_quat: ArrayLike | None = None,
+    n_iter: int = 4,
+    data: mjx.Data | None = None,
+    **step: float,
+) -> jax.Array:
+    """``n_iter`` (static) damped least-squares steps from the seed ``qpos (nq,)``: returns qpos (nq,).
 
-    Shapes of arms / targets as in ik_step.  target_quat None holds the orientation the arms have
-    at the seed (not re-read at every iterate, so it does not drift).  Differentiable end to end
-    (lax.scan; clipping at a limit gives a zero gradient for that joint).
+    arms: an Arm (then target_pos (3,), target_quat (4,)) or a sequence of A Arms (target_pos
+    (A, 3), target_quat (A, 4)).  target_quat None holds the orientation the arms have at the seed
+    (not re-read at every iterate, so it does not drift).  A step, per arm, with e = [target_pos -
+    p; rot_weight * quat_error(target_quat, q)] and the row-weighted Jacobian J (6, J):
+    dq = J' (J J' + damping^2 I)^-1 e, scaled so that max|dq| <= max_step [rad], then
+    q <- clip(q + step_size * dq, lo, hi).  step: damping (default 0.05), step_size (1.0),
+    rot_weight [m/rad] (1.0; trades orientation against position error, 0 gives position-only IK),
+    max_step (0.5).  Arms do not share joints, so the per-arm solves equal one solve of the
+    stacked system.  Differentiable end to end (lax.scan; clipping at a limit gives a zero gradient
+    for that joint).
     """
     arms_t = _as_arms(arms)
     if target_quat is None:
         _, target_quat = ee_poses(mjx_model, qpos, arms_t, data)
-    tp = jnp.reshape(target_pos, (len(arms_t), 3))
-    tq = jnp.reshape(target_quat, (len(arms_t), 4))
+    dtype = qpos.dtype
+    tp = jnp.reshape(jnp.asarray(target_pos, dtype), (len(arms_t), 3))
+    tq = jnp.reshape(jnp.asarray(target_quat, dtype), (len(arms_t), 4))
 
     def body(q, _):
-        return ik_step(mjx_model, q, arms_t, tp, tq, damping, step_size, rot_weight, max_step, data), None
+        return _ik_step(mjx_model, q, arms_t, tp, tq, data, **step), None
 
     q, _ = lax.scan(body, qpos, None, length=n_iter)
     return q
@@ -172,7 +157,7 @@ def solve_ik(
 # closed-loop control step
 
 
-def gripper_ctrl(ctrl, arms: Sequence[Arm], commands):
+def gripper_ctrl(ctrl: jax.Array, arms: Sequence[Arm], commands: ArrayLike) -> jax.Array:
     """Write gripper targets into ``ctrl (nu,)``: commands (A,) in [0, 1], 0 open, 1 closed
     (clipped; intermediate values interpolate the finger targets).  Arms without gripper skip."""
     for i, arm in enumerate(arms):
@@ -184,7 +169,7 @@ def gripper_ctrl(ctrl, arms: Sequence[Arm], commands):
     return ctrl
 
 
-def rate_limited_ctrl(robot: Robot, ctrl, q, control_dt=0.02):
+def rate_limited_ctrl(robot: Robot, ctrl: jax.Array, q: jax.Array, control_dt: float = 0.02) -> jax.Array:
     """Actuator targets ``ctrl (nu,)`` moved from their previous values toward the joint solution
     ``q (nq,)``, each arm's step scaled so that no joint moves more than vel_limit * control_dt."""
     for arm in robot.arms:
@@ -199,8 +184,16 @@ def rate_limited_ctrl(robot: Robot, ctrl, q, control_dt=0.02):
 
 
 def control_step(
-    mjx_model, robot: Robot, data, target_pos, target_quat=None, gripper=None, n_substeps=10, n_iter=3, **ik
-):
+    mjx_model: mjx.Model,
+    robot: Robot,
+    data: mjx.Data,
+    target_pos: ArrayLike,
+    target_quat: ArrayLike | None = None,
+    gripper: ArrayLike | None = None,
+    n_substeps: int = 10,
+    n_iter: int = 3,
+    **ik: float,
+) -> mjx.Data:
     """One control period: IK -> rate-limited joint targets (+ gripper) -> n_substeps mjx.step.
 
     data: mjx.Data of one world; target_pos (A, 3); target_quat (A, 4) or None: keep the arms'
@@ -220,25 +213,24 @@ def control_step(
     if target_quat is None:
         target_quat = jnp.asarray(np.array([a.home_quat for a in robot.arms]), data.qpos.dtype)
     q = solve_ik(mjx_model, data.qpos, robot.arms, target_pos, target_quat, n_iter, data=data, **ik)
-    ctrl = rate_limited_ctrl(robot, data.ctrl, q, n_substeps * mjx_model.opt.timestep)
-    return actuate_and_step(mjx_model, robot, data, ctrl, gripper, n_substeps)
+    return joint_control_step(mjx_model, robot, data, q, gripper, n_substeps)
 
 
-def joint_control_step(mjx_model, robot: Robot, data, q_target, gripper=None, n_substeps=10):
+def joint_control_step(
+    mjx_model: mjx.Model,
+    robot: Robot,
+    data: mjx.Data,
+    q_target: jax.Array,
+    gripper: ArrayLike | None = None,
+    n_substeps: int = 10,
+) -> mjx.Data:
     """One control period from a joint command: ``q_target (nq,)`` (the arms' joint positions)
-    -> rate-limited actuator targets (as in ``control_step``) (+ gripper) -> n_substeps mjx.step.
-    For drivers that blend in joint space (paper 001 Sec. III-C). Returns the data after the last
-    substep."""
+    -> rate-limited actuator targets (``rate_limited_ctrl``) (+ gripper (A,) in [0, 1], or None:
+    leave the fingers' targets) -> ``n_substeps`` (static) mjx.step. The tail of ``control_step``,
+    and the step of drivers that blend in joint space (paper 001 Sec. III-C). Returns the data
+    after the last substep."""
     dt = n_substeps * mjx_model.opt.timestep
     ctrl = rate_limited_ctrl(robot, data.ctrl, q_target.astype(data.qpos.dtype), dt)
-    return actuate_and_step(mjx_model, robot, data, ctrl, gripper, n_substeps)
-
-
-def actuate_and_step(mjx_model, robot: Robot, data, ctrl, gripper=None, n_substeps=10):
-    """The tail of a control period shared by ``control_step`` and ``joint_control_step``:
-    the arms' actuator targets ``ctrl (nu,)`` (+ gripper (A,) in [0, 1], or None: leave the
-    fingers' targets) written to ``data.ctrl``, then ``n_substeps`` (static) mjx.step. Returns
-    the data after the last substep."""
     if gripper is not None:
         ctrl = gripper_ctrl(ctrl, robot.arms, gripper)
     data = data.replace(ctrl=ctrl)

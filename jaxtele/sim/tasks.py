@@ -207,7 +207,7 @@ class Task:
         if self.joint_input is not None and self.blend != "joint":
             raise ValueError("joint_input: an operator joint-space input needs blend='joint'")
 
-    def conditions(self, sample, goal, ee, ee_rot):
+    def conditions(self, sample: TaskSample, goal: ArrayLike, ee: jax.Array, ee_rot: jax.Array) -> dict:
         """{name: () bool}: each condition holds where its margin is >= 0."""
         return {k: m >= 0 for k, m in self.margins(sample, goal, ee, ee_rot).items()}
 
@@ -537,22 +537,22 @@ def _peg_options(wrist, hand_drift, contacts, dt):
 
 def peg_in_hole(
     *,
-    left_pos=(0.30, 0.10, 1.00),
-    left_jitter=0.03,
-    right_start=(0.30, -0.22, 0.95),
-    start_jitter=0.0,
-    goal_depth=0.04,
-    insert_depth=0.03,
-    lateral_tolerance=0.004,
-    axis_tolerance=0.1,
-    near_radius=0.10,
-    hold_time=0.0,
-    timeout=15.0,
-    start_ik_iters=60,
-    wrist=None,
-    hand_drift=None,
-    contacts=False,
-    dt=0.02,
+    left_pos: ArrayLike = (0.30, 0.10, 1.00),
+    left_jitter: float = 0.03,
+    right_start: ArrayLike = (0.30, -0.22, 0.95),
+    start_jitter: float = 0.0,
+    goal_depth: float = 0.04,
+    insert_depth: float = 0.03,
+    lateral_tolerance: float = 0.004,
+    axis_tolerance: float = 0.1,
+    near_radius: float = 0.10,
+    hold_time: float = 0.0,
+    timeout: float = 15.0,
+    start_ik_iters: int = 60,
+    wrist: orientation.WristNoise | None = None,
+    hand_drift: orientation.HandDrift | None = None,
+    contacts: bool = False,
+    dt: float = 0.02,
 ) -> Task:
     """Bimanual peg-in-hole (paper 000, experiment 2); see the module docstring.
 
@@ -741,15 +741,15 @@ POINTING_LAYOUTS = ("scene", "paper001")
 
 def pointing(
     *,
-    goals=None,
-    goal_jitter=0.0,
-    radius=0.13,
-    hold_time=2.0,
-    timeout=15.0,
-    layout="scene",
-    train_goals=None,
-    blend="cartesian",
-    joint_input=None,
+    goals: ArrayLike | None = None,
+    goal_jitter: float = 0.0,
+    radius: float = 0.13,
+    hold_time: float = 2.0,
+    timeout: float = 15.0,
+    layout: str = "scene",
+    train_goals: ArrayLike | None = None,
+    blend: str = "cartesian",
+    joint_input: Any = None,
 ) -> Task:
     """Pointing (paper 001, Sec. IV); see the module docstring.
 
