@@ -9,8 +9,7 @@ import numpy as np
 import pytest
 
 from jaxtele import recipes
-from jaxtele.engine import cache, pipeline, registry
-from jaxtele.engine import config as C
+from jaxtele.engine import cache, config, pipeline, registry
 from jaxtele.sim import demos as sim_demos
 
 
@@ -41,8 +40,8 @@ def test_folder_follows_the_env_var_then_xdg_then_home(monkeypatch, tmp_path):
 
 
 def test_digest_is_by_value_and_tells_types_apart(tmp_path):
-    cfg = C.load("reach")
-    assert cache.digest(cfg.model) == cache.digest(C.load("reach").model)  # rebuilt: equal
+    cfg = config.load("reach")
+    assert cache.digest(cfg.model) == cache.digest(config.load("reach").model)  # rebuilt: equal
     assert cache.digest(cfg.model) != cache.digest(cfg.replace(**{"model.n_iter": 11}).model)
     assert len({cache.digest(x) for x in (1, 1.0, "1", (1,), [1.0], True, None)}) == 7
     a = np.arange(6, dtype=np.float32)
@@ -54,10 +53,12 @@ def test_digest_is_by_value_and_tells_types_apart(tmp_path):
 
 
 def test_the_key_changes_with_each_input_the_fit_reads(tmp_path):
-    cfg = C.load("reach")
+    cfg = config.load("reach")
     task = registry.get("reach").make_task(cfg)
     base = cache.fit_key("reach", 0, task, cfg.demos, cfg.model)
-    assert base == cache.fit_key("reach", 0, registry.get("reach").make_task(C.load("reach")), cfg.demos, cfg.model)
+    assert base == cache.fit_key(
+        "reach", 0, registry.get("reach").make_task(config.load("reach")), cfg.demos, cfg.model
+    )
     other_task = registry.get("reach").make_task(cfg.replace(**{"task.timeout": 6.0}))
     demos_file = tmp_path / "d.npz"
     demos_file.write_bytes(b"one")
@@ -86,7 +87,7 @@ def _demos(n=3, T=5):
 
 
 def test_store_is_atomic_and_lookup_reads_what_was_stored(cache_dir, monkeypatch):
-    cfg = C.load("reach")
+    cfg = config.load("reach")
     task = registry.get("reach").make_task(cfg)
     key, desc = cache.fit_key("reach", 0, task, cfg.demos, cfg.model)
     ioc_model = _small_ioc_model()

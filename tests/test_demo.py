@@ -8,7 +8,7 @@ import pytest
 
 from jaxtele import cli
 from jaxtele.core.dtw import dtw_path
-from jaxtele.engine import results as R
+from jaxtele.engine import results
 from jaxtele.sim import operators as ops
 from jaxtele.studies import demo
 from jaxtele.studies.demo import DEFAULTS, aligned_distance
@@ -73,7 +73,7 @@ def test_dtw_path_breaks_ties_toward_the_diagonal():
 
 
 def values_json(values):
-    return json.loads(json.dumps(R.to_json(values)))
+    return json.loads(json.dumps(results.to_json(values)))
 
 
 def test_main_demo_at_a_tiny_size(tmp_path):
@@ -96,7 +96,7 @@ def test_main_demo_at_a_tiny_size(tmp_path):
     assert set(real) == {"direct", "assisted"} and real["direct"]["completion_time"]["n"] == 6
     assert real["direct"]["path_length"]["mean"] != res["metrics"]["direct"]["path_length"]["mean"]
     # ... and saved beside the reach folder: the printed table, its trials and its headline figure
-    saved = R.load(tmp_path / demo.REALISTIC_NAME)
+    saved = results.load(tmp_path / demo.REALISTIC_NAME)
     assert saved.doc["table"] == res["realistic_operator"]["table"] and saved.doc["n_trials"] == 6
     assert saved.doc["operator_values"] == values_json(demo.realistic_values("reach"))
     assert saved.doc["trials_rows"] == 12 and "headline.png" in saved.doc["figures"]

@@ -4,7 +4,7 @@ and cuts, chunked runs equal one evaluation, hand-made samples, and the typed co
 import dataclasses
 import math
 
-import _multiprocess_sweep as H
+import _multiprocess_sweep
 import chex
 import jax
 import jax.numpy as jnp
@@ -21,7 +21,7 @@ from jaxtele.sim import skeleton, tasks, trial
 
 @pytest.fixture(scope="module")
 def loop():
-    return pipeline.build(H.tiny_cfg())
+    return pipeline.build(_multiprocess_sweep.tiny_cfg())
 
 
 def test_static_dataclass_hashes_by_value():
@@ -38,10 +38,10 @@ def test_static_dataclass_hashes_by_value():
 
 
 def test_a_rebuilt_loop_is_equal_and_compiles_once(loop):
-    again = pipeline.build(H.tiny_cfg())
+    again = pipeline.build(_multiprocess_sweep.tiny_cfg())
     assert again == loop and hash(again) == hash(loop) and again is not loop
     assert loop.names == tuple(loop.base) and "arbiter.method" in loop.names and "operator.delay" in loop.names
-    keys = pipeline.trial_keys(H.tiny_cfg(), 0, 2)
+    keys = pipeline.trial_keys(_multiprocess_sweep.tiny_cfg(), 0, 2)
     pipeline.evaluate(loop, {}, keys)
     size = trial.compiled_loops()
     pipeline.evaluate(again, {"arbiter.alpha_min": np.array([0.1, 0.2]), "arbiter.method": "step"}, keys)
@@ -74,7 +74,7 @@ def test_map_chunks_pads_with_the_first_index_and_cuts():
 def test_chunked_run_equals_one_evaluation_and_validates(loop):
     # 7 trials in chunks of 2 (the last padded) against one evaluation of 8, the batch shapes of
     # test_sweep's chunks (one compiled loop each for the whole group)
-    keys = pipeline.trial_keys(H.tiny_cfg(), 0, 8)
+    keys = pipeline.trial_keys(_multiprocess_sweep.tiny_cfg(), 0, 8)
     values = {"arbiter.alpha_min": np.linspace(0.0, 0.4, 8)}
     one = pipeline.evaluate(loop, values, keys)
     one = {k: np.asarray(v)[:7] for k, v in one.items()}
@@ -96,7 +96,7 @@ def test_chunked_run_equals_one_evaluation_and_validates(loop):
 def test_run_trials_is_the_same_driver(loop):
     # hand-built pieces through run_trials equal the recipe's loop on the same keys
     task = loop.task
-    cfg = H.tiny_cfg()
+    cfg = _multiprocess_sweep.tiny_cfg()
     key = pipeline.seed_keys(cfg)[-1]
     base = dict(loop.base)
     model = loop.model

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxtele.engine import report
-from jaxtele.engine import results as R
+from jaxtele.engine import report, results
 
 
 def _t_interval(d, level=0.95):
@@ -91,7 +90,7 @@ def test_unequal_groups_are_refused():
 
 def test_a_run_folder_gets_the_headline_figure_from_its_trials_csv(tmp_path):
     trials = _groups(np.random.default_rng(2), ["direct", "assisted"])
-    folder = R.write_run(tmp_path, "reach", {"kind": "run", "experiment": "reach"}, trials)
+    folder = results.write_run(tmp_path, "reach", {"kind": "run", "experiment": "reach"}, trials)
     doc = json.loads((folder / "results.json").read_text())
     assert report.HEADLINE in doc["figures"] and report.HEADLINE not in doc["artefacts"]
     assert (folder / report.HEADLINE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
@@ -100,13 +99,14 @@ def test_a_run_folder_gets_the_headline_figure_from_its_trials_csv(tmp_path):
     for k in ("completion_time", "path_length"):
         x = np.asarray(trials["assisted"][k])
         np.testing.assert_array_equal(back["assisted"][k].astype(x.dtype), x)
-    swept = R.write_run(tmp_path, "reach-sweep", {"kind": "sweep"}, {0: trials["direct"]}, key="point")
+    swept = results.write_run(tmp_path, "reach-sweep", {"kind": "sweep"}, {0: trials["direct"]}, key="point")
     assert not (swept / report.HEADLINE).exists()
 
 
 def test_units_in_brackets():
     table = report.metric_table(
-        {"a": R.summarize({"completion_time": np.array([1.0, 2.0])})}, (("completion_time", "completion time", "s"),)
+        {"a": results.summarize({"completion_time": np.array([1.0, 2.0])})},
+        (("completion_time", "completion time", "s"),),
     )
     assert "completion time [s]" in table and "(s)" not in table
     assert report.metric_label("cost", 0.5) == "cost [s] = completion time + 0.5 s/m x path length"

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from jaxtele.studies import sensitivity as S
+from jaxtele.studies import sensitivity
 
 KEY = jax.random.PRNGKey(0)
 
@@ -43,21 +43,21 @@ def _ishigami_indices(a=7.0, b=0.1):
 def test_design_is_saltelli_A_B_and_AB_with_column_i_from_B():
     bounds = np.array([[0.0, 1.0], [-2.0, 2.0], [10.0, 11.0]])
     n, d = 8, 3
-    pts = S.design(bounds, n, KEY)
+    pts = sensitivity.design(bounds, n, KEY)
     assert pts.shape == (n * (d + 2), d) and pts.dtype == np.float64
     A, B, AB = pts[:n], pts[n : 2 * n], pts[2 * n :].reshape(d, n, d)
     for i in range(d):
         np.testing.assert_array_equal(AB[i][:, i], B[:, i])
         np.testing.assert_array_equal(np.delete(AB[i], i, axis=1), np.delete(A, i, axis=1))
     assert np.all(pts >= bounds[:, 0]) and np.all(pts <= bounds[:, 1])
-    np.testing.assert_array_equal(pts, S.design(bounds, n, KEY))  # same key, same design
-    assert not np.array_equal(pts, S.design(bounds, n, jax.random.PRNGKey(1)))
+    np.testing.assert_array_equal(pts, sensitivity.design(bounds, n, KEY))  # same key, same design
+    assert not np.array_equal(pts, sensitivity.design(bounds, n, jax.random.PRNGKey(1)))
 
 
 def test_linear_model_indices_and_intervals_cover_the_truth():
     bounds = np.array([[0.0, 1.0], [0.0, 2.0], [-1.0, 1.0], [0.0, 1.0]])
     a = np.array([1.0, 2.0, 0.5, 0.0])
-    res = S.sobol_indices(lambda x: x @ a, bounds, 1024, KEY, n_resamples=200)
+    res = sensitivity.sobol_indices(lambda x: x @ a, bounds, 1024, KEY, n_resamples=200)
     first, total = _linear_indices(a, bounds)
     np.testing.assert_allclose(res.first, first, atol=0.03)
     np.testing.assert_allclose(res.total, total, atol=0.03)
@@ -75,7 +75,7 @@ def test_indices_of_standard_test_functions(case):
         fn, bounds, (first, total) = (lambda x: _g_function(x, a)), np.tile([0.0, 1.0], (5, 1)), _g_indices(a)
     else:
         fn, bounds, (first, total) = _ishigami, np.tile([-np.pi, np.pi], (3, 1)), _ishigami_indices()
-    res = S.sobol_indices(fn, bounds, 4096, KEY, n_resamples=200)
+    res = sensitivity.sobol_indices(fn, bounds, 4096, KEY, n_resamples=200)
     np.testing.assert_allclose(res.first, first, atol=0.03)
     np.testing.assert_allclose(res.total, total, atol=0.03)
     # the 95 % intervals cover the analytic indices (a small slack for the bootstrap's own noise)
@@ -91,15 +91,15 @@ def test_indices_are_scipys_on_the_same_evaluations():
 
     bounds = np.tile([-np.pi, np.pi], (3, 1))
     n, d = 256, 3
-    pts = S.design(bounds, n, KEY)
+    pts = sensitivity.design(bounds, n, KEY)
     v = _ishigami(pts)
-    res = S.indices(v, d, n, KEY, n_resamples=50)
+    res = sensitivity.indices(v, d, n, KEY, n_resamples=50)
     ref = stats.sobol_indices(
         func={"f_A": v[:n][None], "f_B": v[n : 2 * n][None], "f_AB": v[2 * n :].reshape(d, 1, n)}, n=n
     )
     np.testing.assert_allclose(res.first, np.ravel(ref.first_order), rtol=1e-12)
     np.testing.assert_allclose(res.total, np.ravel(ref.total_order), rtol=1e-12)
-    again = S.indices(v, d, n, KEY, n_resamples=50)  # same key, same intervals
+    again = sensitivity.indices(v, d, n, KEY, n_resamples=50)  # same key, same intervals
     np.testing.assert_array_equal(res.first_interval, again.first_interval)
 
 
@@ -110,7 +110,7 @@ def test_a_jax_function_runs_once_on_all_points():
         calls.append(x.shape)
         return jax.numpy.sum(jax.numpy.asarray(x) ** 2, axis=-1)
 
-    res = S.sobol_indices(fn, np.tile([0.0, 1.0], (2, 1)), 64, KEY, n_resamples=20)
+    res = sensitivity.sobol_indices(fn, np.tile([0.0, 1.0], (2, 1)), 64, KEY, n_resamples=20)
     assert calls == [(64 * 4, 2)]
     np.testing.assert_allclose(res.first, [0.5, 0.5], atol=0.1)
 
@@ -135,4 +135,4 @@ def test_bad_inputs_are_refused_naming_the_argument(kwargs, match):
     args = dict(fn=lambda x: x[:, 0], bounds=[[0.0, 1.0], [0.0, 1.0]], n=16, key=KEY)
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
-        S.sobol_indices(args.pop("fn"), args.pop("bounds"), args.pop("n"), args.pop("key"), **args)
+        sensitivity.sobol_indices(args.pop("fn"), args.pop("bounds"), args.pop("n"), args.pop("key"), **args)

@@ -7,7 +7,7 @@ trial runs."""
 
 import json
 
-import _multiprocess_sweep as H
+import _multiprocess_sweep
 import jax
 import numpy as np
 import pytest
@@ -15,7 +15,7 @@ import pytest
 from jaxtele import cli
 from jaxtele.engine import pipeline as PL
 from jaxtele.sim import trial
-from jaxtele.studies import sensitivity as S
+from jaxtele.studies import sensitivity
 
 N, n = 5, 4  # trials per point; rows of the design (n (d + 2) = 16 points, twice with the baseline)
 PARAMS = {"arbiter.sigmoid_o": (0.0, 4.0), "operator.correction_gain": (2.0, 4.0)}
@@ -25,8 +25,8 @@ BASELINE = {"arbiter.method": "none"}
 @pytest.fixture(scope="module")
 def first(tmp_path_factory):
     out = tmp_path_factory.mktemp("sens")
-    cfg = H.tiny_cfg()
-    res = S.run(cfg, PARAMS, n=n, n_trials=N, chunk=8, metric="completion_time", baseline=BASELINE, out=out)
+    cfg = _multiprocess_sweep.tiny_cfg()
+    res = sensitivity.run(cfg, PARAMS, n=n, n_trials=N, chunk=8, metric="completion_time", baseline=BASELINE, out=out)
     return cfg, out, res
 
 
@@ -54,9 +54,9 @@ def test_every_point_runs_on_the_same_trials_and_the_output_is_the_paired_mean(f
 def test_the_indices_are_the_function_level_estimate_of_the_outputs(first):
     cfg, _, res = first
     k_design, k_boot = jax.random.split(jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 0x5E7))
-    x = S.design(np.array(list(PARAMS.values())), n, k_design)
+    x = sensitivity.design(np.array(list(PARAMS.values())), n, k_design)
     np.testing.assert_array_equal(x, np.stack([res["points"][k][: x.shape[0]] for k in PARAMS], axis=1))
-    idx = S.indices(np.asarray(res["outputs"]), len(PARAMS), n, k_boot)
+    idx = sensitivity.indices(np.asarray(res["outputs"]), len(PARAMS), n, k_boot)
     np.testing.assert_array_equal(idx.first, res["first"])
     np.testing.assert_array_equal(idx.total_interval, res["total_interval"])
     assert list(res["params"]) == list(PARAMS) and "| arbiter.sigmoid_o |" in res["table"]
@@ -70,7 +70,7 @@ def test_the_results_folder_and_a_rerun_that_resumes_every_chunk(first):
     assert (folder / "sensitivity.png").stat().st_size > 0
     rows = (folder / "trials.csv").read_text().splitlines()
     assert len(rows) == 1 + res["evaluations"]
-    again = S.run(cfg, PARAMS, n=n, n_trials=N, chunk=8, metric="completion_time", baseline=BASELINE, out=out)
+    again = sensitivity.run(cfg, PARAMS, n=n, n_trials=N, chunk=8, metric="completion_time", baseline=BASELINE, out=out)
     assert again["chunks_run"] == 0 and again["chunks_resumed"] == res["chunks_run"]
     assert again["outputs"] == res["outputs"] and again["total"] == res["total"]
 
@@ -93,18 +93,18 @@ def test_the_results_folder_and_a_rerun_that_resumes_every_chunk(first):
 )
 def test_wrong_requests_are_refused_naming_the_argument(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        S.run(H.tiny_cfg(), **kwargs)
+        sensitivity.run(_multiprocess_sweep.tiny_cfg(), **kwargs)
 
 
 def test_an_unknown_metric_is_refused_before_any_trial(tmp_path):
     with pytest.raises(ValueError, match="metric: 'speed' is not a metric"):
-        S.run(H.tiny_cfg(), PARAMS, n=n, n_trials=N, chunk=8, metric="speed", out=tmp_path)
+        sensitivity.run(_multiprocess_sweep.tiny_cfg(), PARAMS, n=n, n_trials=N, chunk=8, metric="speed", out=tmp_path)
     assert not list((tmp_path / "tiny-sensitivity-chunks").glob("*.npz"))
 
 
 def test_the_default_parameters_are_the_values_marked_ours_with_their_ranges():
-    cfg = H.tiny_cfg()
-    ours = S.our_values(cfg)
+    cfg = _multiprocess_sweep.tiny_cfg()
+    ours = sensitivity.our_values(cfg)
     known = PL.parameters(cfg)
     assert ours and all(k in known for k in ours)
     assert ours["operator.correction_gain"] == (1.5, 6.0)
@@ -117,7 +117,7 @@ def test_the_cli_writes_the_results_and_refuses_a_malformed_range(tmp_path, caps
     assert "--param: expected NAME=LOW:HIGH" in capsys.readouterr().err
     cfg, out, res = first
     toml = tmp_path / "tiny.toml"
-    toml.write_text(H.TINY_TOML)
+    toml.write_text(_multiprocess_sweep.TINY_TOML)
     code = cli.main(
         [
             "sensitivity",

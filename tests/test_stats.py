@@ -9,28 +9,27 @@ import pytest
 from scipy import stats
 from scipy.stats import qmc
 
-from jaxtele.engine import config as C
-from jaxtele.engine import results as R
+from jaxtele.engine import config, results
 from jaxtele.studies import sweep
 
 
 @pytest.mark.parametrize("n", [2, 17, 400])
 def test_mean_ci_equals_scipy_ttest_interval_and_the_closed_form(n):
     x = np.random.default_rng(n).normal(2.0, 1.5, size=n)
-    s = R.mean_ci(x, 0.9)
+    s = results.mean_ci(x, 0.9)
     ci = stats.ttest_1samp(x, 0.0).confidence_interval(0.9)
     assert (s["ci_low"], s["ci_high"]) == pytest.approx((ci.low, ci.high), rel=1e-12)
     half = stats.t.ppf(0.95, n - 1) * x.std(ddof=1) / math.sqrt(n)  # closed form, float64
     assert (s["ci_low"], s["ci_high"]) == pytest.approx((x.mean() - half, x.mean() + half), rel=1e-12)
-    flat = R.mean_ci(np.full(5, 0.25))
+    flat = results.mean_ci(np.full(5, 0.25))
     assert flat["ci_low"] == flat["ci_high"] == 0.25  # zero spread: the point
     with pytest.raises(ValueError, match="level"):
-        R.mean_ci(x, 1.5)
+        results.mean_ci(x, 1.5)
 
 
 @pytest.mark.parametrize("k, n, level", [(0, 10, 0.95), (7, 10, 0.95), (10, 10, 0.9), (512, 1000, 0.99)])
 def test_wilson_ci_equals_scipy_binomtest(k, n, level):
-    s = R.wilson_ci(k, n, level)
+    s = results.wilson_ci(k, n, level)
     ci = stats.binomtest(k, n).proportion_ci(level, method="wilson")
     assert (s["ci_low"], s["ci_high"]) == pytest.approx((ci.low, ci.high), rel=1e-12, abs=1e-15)
     z = stats.norm.ppf(0.5 + level / 2)  # the score interval by hand
@@ -49,20 +48,20 @@ def _zero_inflated(n, seed):
 
 def test_bootstrap_ci_equals_scipy_and_stays_in_the_metrics_range():
     x = _zero_inflated(30, 3)
-    s = R.bootstrap_ci(x, n_resamples=999, seed=7)
+    s = results.bootstrap_ci(x, n_resamples=999, seed=7)
     ref = stats.bootstrap(
         (x,), np.mean, n_resamples=999, method="BCa", rng=np.random.default_rng(7)
     ).confidence_interval
     assert s["method"] == "bootstrap-bca" and (s["ci_low"], s["ci_high"]) == pytest.approx((ref.low, ref.high))
-    t = R.mean_ci(x)
+    t = results.mean_ci(x)
     assert t["ci_low"] < 0 <= s["ci_low"]  # the t-interval goes negative, the bootstrap does not
     for seed in range(20):  # non-negative and [0, 1]-bounded metrics
         for x in (_zero_inflated(12, seed), np.random.default_rng(seed).beta(0.3, 0.3, 9)):
-            s = R.bootstrap_ci(x, n_resamples=500, seed=seed)
+            s = results.bootstrap_ci(x, n_resamples=500, seed=seed)
             assert x.min() <= s["ci_low"] <= s["mean"] <= s["ci_high"] <= x.max()
-    few = R.bootstrap_ci([0.0, 0.0, 0.0, 1.0], n_resamples=200)  # BCa undefined: percentile
+    few = results.bootstrap_ci([0.0, 0.0, 0.0, 1.0], n_resamples=200)  # BCa undefined: percentile
     assert few["method"] in ("bootstrap-bca", "bootstrap-percentile") and 0 <= few["ci_low"] <= few["ci_high"] <= 1
-    assert R.bootstrap_ci([2.0, 2.0])["ci_low"] == 2.0
+    assert results.bootstrap_ci([2.0, 2.0])["ci_low"] == 2.0
 
 
 def test_summarize_chooses_the_interval_per_metric_and_names_it():
@@ -73,14 +72,14 @@ def test_summarize_chooses_the_interval_per_metric_and_names_it():
         "time_wrong_assist": _zero_inflated(50, 1),
         "goal": rng.integers(0, 2, 50),
     }
-    s = R.summarize(m)
+    s = results.summarize(m)
     assert s["success"]["kind"] == "proportion"
     assert (s["completion_time"]["ci_low"], s["completion_time"]["ci_high"]) == pytest.approx(
         tuple(stats.ttest_1samp(m["completion_time"], 0).confidence_interval())
     )
-    boot = R.bootstrap_ci(m["time_wrong_assist"])
+    boot = results.bootstrap_ci(m["time_wrong_assist"])
     assert (s["time_wrong_assist"]["ci_low"], s["time_wrong_assist"]["ci_high"]) == (boot["ci_low"], boot["ci_high"])
-    got = R.intervals({"g": m})
+    got = results.intervals({"g": m})
     assert got == {"completion_time": "t", "success": "wilson", "time_wrong_assist": "bootstrap-bca"}  # no conditions
 
 
@@ -89,7 +88,7 @@ def _random_cfg(design, n=64):
         f'experiment = "pointing"\n[sweep]\nmode = "random"\nn_points = {n}\ndesign = "{design}"\n[sweep.params]\n'
         '"arbiter.sigmoid_o" = {low = -5.0, high = 15.0}\n"arbiter.alpha_min" = {low = 0.0, high = 0.9}\n'
     )
-    return C.loads(text, "r.toml")
+    return config.loads(text, "r.toml")
 
 
 def test_random_sweep_designs_are_scipy_qmc_and_cover_the_space_better():
@@ -119,11 +118,11 @@ def test_summarize_many_is_summarize_per_point_with_vectorised_bootstraps():
         }
         for i in range(6)
     ]
-    many = R.summarize_many(points, n_resamples=999)
+    many = results.summarize_many(points, n_resamples=999)
     for m, s in zip(points, many):
-        ref = R.summarize(m)
+        ref = results.summarize(m)
         assert s["completion_time"] == ref["completion_time"] and s["success"] == ref["success"]
-        one = R.bootstrap_ci(m["time_wrong_assist"], n_resamples=999, method="percentile")
+        one = results.bootstrap_ci(m["time_wrong_assist"], n_resamples=999, method="percentile")
         x = m["time_wrong_assist"]
         assert x.min() <= s["time_wrong_assist"]["ci_low"] <= s["time_wrong_assist"]["ci_high"] <= x.max()
         assert (s["time_wrong_assist"]["ci_low"], s["time_wrong_assist"]["ci_high"]) == pytest.approx(

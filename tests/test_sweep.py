@@ -17,14 +17,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-import _multiprocess_sweep as H
+import _multiprocess_sweep
 import jax
 import numpy as np
 import pytest
 
 from jaxtele import cli
 from jaxtele.engine import pipeline as PL
-from jaxtele.engine import results as R
+from jaxtele.engine import results
 from jaxtele.sim import trial
 from jaxtele.studies import sweep
 
@@ -35,7 +35,7 @@ SUB_TIMEOUT = 3600  # CI's own limit is 90 min; a hang, not the machine's speed,
 
 
 def _cfg(**sweep_over):
-    return H.tiny_cfg().replace(**{f"sweep.{k}": v for k, v in sweep_over.items()})
+    return _multiprocess_sweep.tiny_cfg().replace(**{f"sweep.{k}": v for k, v in sweep_over.items()})
 
 
 # ----------------------------------------------------------------------------- subprocesses
@@ -281,7 +281,7 @@ def test_output_folder(runs):
     assert Path(res["out"]) == folder
     doc = json.loads((folder / "results.json").read_text())
     assert doc["kind"] == "sweep" and doc["n_points"] == P and doc["points"] == res["points"]
-    assert doc["summaries"] == json.loads(json.dumps(R.to_json(res["summaries"])))
+    assert doc["summaries"] == json.loads(json.dumps(results.to_json(res["summaries"])))
     assert f"heatmap_{res['metric']}.png" in doc["figures"]
     assert (folder / "heatmap_cost.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     rows = list(csv.reader(open(folder / "points.csv")))
@@ -356,7 +356,7 @@ def test_two_processes_equal_one(subprocesses, runs):
 
 def test_cli_sweep(tmp_path, capsys):
     path = tmp_path / "cli_tiny.toml"
-    path.write_text(H.TINY_TOML)
+    path.write_text(_multiprocess_sweep.TINY_TOML)
     out = tmp_path / "out"
     assert cli.main(["sweep", str(path), "--out", str(out), "--no-progress"]) == 0
     text = capsys.readouterr().out
@@ -369,7 +369,7 @@ def test_cli_sweep(tmp_path, capsys):
 def test_cli_sweep_bad_params(tmp_path, capsys):
     path = tmp_path / "bad.toml"
     path.write_text(
-        H.TINY_TOML.replace(
+        _multiprocess_sweep.TINY_TOML.replace(
             '"arbiter.sigmoid_o" = {low = 0.0, high = 4.0, n = 2}', '"arbiter.bogus" = {low = 0.0, high = 4.0, n = 2}'
         )
     )

@@ -17,7 +17,7 @@ import json
 import math
 import re
 
-import _multiprocess_sweep as H
+import _multiprocess_sweep
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -36,7 +36,7 @@ PATH_WEIGHT = 0.5  # the finite-difference evaluation's soft cost adds 0.5 x the
 
 @pytest.fixture(scope="module")
 def setup():
-    cfg = H.tiny_cfg()
+    cfg = _multiprocess_sweep.tiny_cfg()
     return cfg, PL.build(cfg), tune.soft_settings(cfg)
 
 
@@ -186,7 +186,7 @@ def test_a_python_false_belief_gradient_is_the_traced_switch(setup, derivatives)
     ],
 )
 def test_space_validation_names_the_key(params, key, msg):
-    cfg = H.tiny_cfg().replace(**{"tune.params": params})
+    cfg = _multiprocess_sweep.tiny_cfg().replace(**{"tune.params": params})
     with pytest.raises(ValueError, match=re.escape(key) + ".*" + re.escape(msg)):
         tune.space(cfg)
     with pytest.raises(ValueError, match=re.escape(key)):
@@ -195,7 +195,7 @@ def test_space_validation_names_the_key(params, key, msg):
 
 def test_bad_steps_raise():
     with pytest.raises(ValueError, match="steps"):
-        tune.run(H.tiny_cfg(), steps=0)
+        tune.run(_multiprocess_sweep.tiny_cfg(), steps=0)
 
 
 @pytest.fixture(scope="module")
@@ -270,7 +270,7 @@ def test_adam_steps_against_the_gradient(runs):
 
 @pytest.mark.parametrize("change", ["learning_rate", "params", "temperature"])
 def test_checkpoints_of_another_setup_are_refused(runs, change):
-    cfg = H.tiny_cfg()
+    cfg = _multiprocess_sweep.tiny_cfg()
     if change == "learning_rate":
         cfg = cfg.replace(**{"tune.learning_rate": 0.2})
     elif change == "params":
@@ -335,6 +335,6 @@ def test_fewer_steps_than_the_folder_holds_are_refused(runs, tmp_path):
 
 
 def test_bounds_outside_a_parameters_range_are_refused():
-    cfg = H.tiny_cfg().replace(**{"tune.params": {"arbiter.alpha_min": {"low": 0.0, "high": 1.5}}})
+    cfg = _multiprocess_sweep.tiny_cfg().replace(**{"tune.params": {"arbiter.alpha_min": {"low": 0.0, "high": 1.5}}})
     with pytest.raises(ValueError, match=r"\[tune.params\].*arbiter.alpha_min"):
         tune.run(cfg)

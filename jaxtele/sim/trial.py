@@ -61,7 +61,7 @@ import numpy as np
 from jax import lax
 from tqdm import tqdm
 
-from jaxtele.core import _validate as V
+from jaxtele.core import _validate
 from jaxtele.core.static import FrozenMap, static_dataclass
 from jaxtele.sim import operators as ops
 from jaxtele.sim.plants import (
@@ -263,8 +263,8 @@ def map_chunks(
     ``multiple``; the last chunk repeats its first index, so every call has the compiled shape),
     each output (a pytree with leading axis size) cut to its valid rows, passed through
     ``post(out, start, stop)`` when given, and concatenated (NumPy). progress: a tqdm label or None."""
-    n = V.positive_int("n", n)
-    size = V.positive_int("size", size)
+    n = _validate.positive_int("n", n)
+    size = _validate.positive_int("size", size)
     size = -(-min(size, n) // multiple) * multiple
     bar = tqdm(total=n, desc=progress, unit="trial", leave=False, delay=2.0) if progress else None
     outs = []
@@ -358,14 +358,14 @@ class Given:
 def _check_control(control) -> ControlParams:
     if not isinstance(control, ControlParams):
         raise ValueError(f"control: expected ControlParams, got {type(control).__name__}")
-    V.positive_float("control.dt", control.dt)
-    V.positive_int("control.n_substeps", control.n_substeps)
-    V.positive_int("control.n_iter", control.n_iter)
-    V.positive_float("control.damping", control.damping, strict=False)
+    _validate.positive_float("control.dt", control.dt)
+    _validate.positive_int("control.n_substeps", control.n_substeps)
+    _validate.positive_int("control.n_iter", control.n_iter)
+    _validate.positive_float("control.damping", control.damping, strict=False)
     if control.rot_weight is not None:
-        V.positive_float("control.rot_weight", control.rot_weight, strict=False)
-    V.positive_float("control.max_step", control.max_step)
-    V.positive_float("control.lag_time", control.lag_time)
+        _validate.positive_float("control.rot_weight", control.rot_weight, strict=False)
+    _validate.positive_float("control.max_step", control.max_step)
+    _validate.positive_float("control.lag_time", control.lag_time)
     return control._replace(dt=float(control.dt), n_substeps=int(control.n_substeps), n_iter=int(control.n_iter))
 
 
@@ -407,10 +407,10 @@ def run_trials(
     """
     if not isinstance(task, Task):
         raise ValueError(f"task: expected a jaxtele.sim.tasks.Task, got {type(task).__name__}")
-    n_trials = V.positive_int("n_trials", n_trials)
+    n_trials = _validate.positive_int("n_trials", n_trials)
     check_physics(physics)
     control = _check_control(ControlParams() if control is None else control)
-    max_delay_steps = V.positive_int("max_delay_steps", max_delay_steps)
+    max_delay_steps = _validate.positive_int("max_delay_steps", max_delay_steps)
     device = ops.ideal_device() if device is None else device
     if not isinstance(operator_params, ops.OperatorParams):
         raise ValueError(f"operator_params: expected OperatorParams, got {type(operator_params).__name__}")
@@ -426,8 +426,8 @@ def run_trials(
         raise ValueError("assistant: expected a function (sample, operator_cmd, ee) -> (G, 3)")
     if n_steps is None:
         n_steps = max(1, int(round(task.timeout / control.dt)))
-    n_steps = V.positive_int("n_steps", n_steps)
-    batch_size = n_trials if batch_size is None else V.positive_int("batch_size", batch_size)
+    n_steps = _validate.positive_int("n_steps", n_steps)
+    batch_size = n_trials if batch_size is None else _validate.positive_int("batch_size", batch_size)
     check_physics_timestep(task, physics, control)
     loop = Loop(
         task,
