@@ -30,10 +30,23 @@ DONE = (
     "jaxtele/methods/predictors.py",
     "jaxtele/methods/trajectory_features.py",
     "jaxtele/recipes/schemas/*.py",
+    "jaxtele/sim/__init__.py",
+    "jaxtele/sim/closed_loop.py",
+    "jaxtele/sim/collimator.py",
+    "jaxtele/sim/control.py",
+    "jaxtele/sim/demos.py",
+    "jaxtele/sim/handrail.py",
+    "jaxtele/sim/metrics.py",
     "jaxtele/sim/params.py",
+    "jaxtele/sim/plants.py",
+    "jaxtele/sim/position_loop.py",
+    "jaxtele/sim/robots.py",
+    "jaxtele/sim/skeleton.py",
+    "jaxtele/sim/tasks.py",
+    "jaxtele/sim/trial.py",
     "jaxtele/studies/*.py",
 )
-CEILING = 321
+CEILING = 221
 """Unannotated public functions and methods left in the other modules (lower it as they are done)."""
 
 

@@ -142,6 +142,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from jax import lax
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core import manifold as mf
@@ -319,7 +320,7 @@ def _body_rate(q_prev, q, dt):
     return 2.0 * mf.log(mf.S3, e, mf.quat_mul(mf.quat_conj(q_prev), q)) / dt
 
 
-def yaw_tilt(q_loc, g):
+def yaw_tilt(q_loc: jax.Array, g: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
     """(yaw (), swing (4,), tilt (3,)) of an orientation q_loc (4,) in the collimator frame relative to
     g (4,): q_loc = swing Rz(yaw) g, swing a rotation about a horizontal axis; tilt its rotation
     vector (3,) (its length the tilt angle)."""
@@ -331,13 +332,15 @@ def yaw_tilt(q_loc, g):
     return yaw, swing, 2.0 * mf.log(mf.S3, e, swing)
 
 
-def to_frame(frame_pos, frame_quat, pos, quat):
+def to_frame(
+    frame_pos: jax.Array, frame_quat: jax.Array, pos: jax.Array, quat: jax.Array
+) -> tuple[jax.Array, jax.Array]:
     """(pos (3,), quat (4,)) of a world pose in the frame (frame_pos (3,), frame_quat (4,))."""
     R = orientation.quat_mat(frame_quat)
     return R.T @ (pos - frame_pos), mf.quat_mul(mf.quat_conj(frame_quat), quat)
 
 
-def frame_poses(frame_pos, frame_quat, pos, quat):
+def frame_poses(frame_pos: jax.Array, frame_quat: jax.Array, pos: jax.Array, quat: jax.Array) -> jax.Array:
     """(T, 7) poses [p, q] in the frame of world poses pos (T, 3), quat (T, 4) (w >= 0)."""
     p, q = jax.vmap(lambda a, b: to_frame(frame_pos, frame_quat, a, b))(pos, quat)
     q = jnp.where(q[:, :1] < 0, -q, q)
@@ -352,7 +355,7 @@ def collimator(
     *,
     timeout: float = 30.0,
     location_jitter: float = 0.0,
-    park=(0.0, -0.15, 0.16),
+    park: ArrayLike = (0.0, -0.15, 0.16),
     pose: PoseParams = PoseParams(),
     zone_radius: float = 0.08,
 ) -> Task:
@@ -908,7 +911,7 @@ def _decision_margins(st: _Setting, o: _Operator, d: _Decision, p: _Progress, ca
     return margin, free_max, fits_max
 
 
-def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> ClosedLoop:
+def collimator_loop(loop: trial.Loop, sample: TaskSample, values: dict, soft: trial.Soft | None = None) -> ClosedLoop:
     """The collimator's closed loop (the module docstring), a ``Loop.build`` of ``jaxtele.sim.trial``.
 
     values: the loop's traced parameters (``arbiter.method`` an index into ``METHODS``,
@@ -1154,7 +1157,7 @@ def collimator_loop(loop, sample: TaskSample, values: dict, soft=None) -> Closed
     return ClosedLoop(init, step, metrics, finish)
 
 
-def release_margin(tau, n_steps: int, dt, temperature):
+def release_margin(tau: jax.Array, n_steps: int, dt: float | jax.Array, temperature: float | jax.Array) -> jax.Array:
     """(n_steps,) the success margin of a soft trial: the release as a soft event at time tau.
 
     ``jaxtele.sim.metrics.soft`` turns a margin into the survival S_k = prod_{j <= k} (1 - c_j),
@@ -1171,7 +1174,15 @@ def release_margin(tau, n_steps: int, dt, temperature):
     return jnp.where(k < K, -1e3 * temperature, jnp.where(k > K, 1e3 * temperature, at)).astype(tau.dtype)
 
 
-def soft_completion_time(time, decision, outcome, margin, completion, horizon, temperature):
+def soft_completion_time(
+    time: jax.Array,
+    decision: jax.Array,
+    outcome: jax.Array,
+    margin: jax.Array,
+    completion: jax.Array,
+    horizon: jax.Array,
+    temperature: float | jax.Array,
+) -> jax.Array:
     """() a smooth surrogate of the completion time, from one trial's checked decisions.
 
     time (T,) s; decision (T,) int32 the decision group taken at each step (``DECISIONS``, -1 none);
@@ -1200,6 +1211,6 @@ def soft_completion_time(time, decision, outcome, margin, completion, horizon, t
     return (completion + jnp.sum(acc + after * surv - tau)).astype(dtype)
 
 
-def safe_norm_rows(x):
+def safe_norm_rows(x: jax.Array) -> jax.Array:
     """(N,) norms of the rows of x (N, d), finite gradient at zero rows."""
     return jax.vmap(safe_norm)(x)

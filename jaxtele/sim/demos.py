@@ -42,15 +42,22 @@ demonstration into ``Demos`` (edge padding, lengths, goals and success filled in
 from __future__ import annotations
 
 import os
-from typing import NamedTuple
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core.tphsmm import Frames
 from jaxtele.methods import arbitration, predictors
 from jaxtele.sim import operators as ops
 from jaxtele.sim import trial as _trial
+
+if TYPE_CHECKING:  # annotations only
+    import jax
+
+    from jaxtele.sim.tasks import Task, TaskSample
 
 __all__ = [
     "Demos",
@@ -70,7 +77,7 @@ SCHEMA = "jaxtele.demos/1"
 NO_ASSIST = arbitration.fixed(0.0)
 
 
-def uniform_predictor(sample):
+def uniform_predictor(sample: TaskSample) -> predictors.Predictor:
     """The predictor run alongside a demonstration: a uniform belief (its output is not kept)."""
     return predictors.distance_predictor(sample.goals, 0.0)
 
@@ -89,15 +96,15 @@ class Demos(NamedTuple):
 
 
 def record_demos(
-    key,
-    task,
-    n_demos,
+    key: jax.Array,
+    task: Task,
+    n_demos: int,
     *,
-    operator_params=None,
-    device=None,
-    predictor_fn=uniform_predictor,
-    arbiter=NO_ASSIST,
-    **driver,
+    operator_params: ops.OperatorParams | None = None,
+    device: ops.DeviceParams | None = None,
+    predictor_fn: Callable = uniform_predictor,
+    arbiter: arbitration.Arbiter = NO_ASSIST,
+    **driver: Any,
 ) -> Demos:
     """Record ``n_demos`` demonstrations of ``task`` (see the module docstring).
 
@@ -159,7 +166,16 @@ def check_demos(demos: Demos, name: str = "demos") -> Demos:
     return Demos(pos, lengths, Frames(A, b), goals, dt, demos.task, success)
 
 
-def from_arrays(positions, frames, dt, *, lengths=None, goals=None, success=None, task: str = "user") -> Demos:
+def from_arrays(
+    positions: ArrayLike | Sequence[ArrayLike],
+    frames: Frames | tuple[ArrayLike, ArrayLike] | ArrayLike,
+    dt: float,
+    *,
+    lengths: ArrayLike | None = None,
+    goals: ArrayLike | None = None,
+    success: ArrayLike | None = None,
+    task: str = "user",
+) -> Demos:
     """Demonstrations from plain arrays.
 
     positions: (N, T, 3) [m], or a list of N arrays (T_i, 3) (padded to the longest by repeating
@@ -219,7 +235,7 @@ def npz_fields(demos: Demos) -> dict:
     )
 
 
-def save_demos(path, demos: Demos) -> None:
+def save_demos(path: str | os.PathLike, demos: Demos) -> None:
     """Write demos to ``path`` (npz, the schema of the module docstring); validates first."""
     with open(os.fspath(path), "wb") as f:
         np.savez(f, **npz_fields(check_demos(demos)))
@@ -228,7 +244,7 @@ def save_demos(path, demos: Demos) -> None:
 _KEYS = ("schema", "task", "dt", "positions", "lengths", "frames_A", "frames_b", "goals", "success")
 
 
-def load_demos(path) -> Demos:
+def load_demos(path: str | os.PathLike) -> Demos:
     """Read demos saved by ``save_demos``; ValueError (naming the key) on a bad file."""
     path = os.fspath(path)
     if not os.path.isfile(path):

@@ -69,11 +69,13 @@ classifier's: the classifier only sees the pose.
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core.static import static_dataclass
@@ -162,14 +164,14 @@ def _f(x):
     return jnp.asarray(np.asarray(x, np.float64), jnp.result_type(float))
 
 
-def day_offsets(params: HandrailParams, day):
+def day_offsets(params: HandrailParams, day: int | jax.Array) -> tuple[jax.Array, jax.Array]:
     """(start offset (3,), wrist offset (3,)) of recording day ``day`` () int (traceable)."""
     k = jax.random.fold_in(jax.random.PRNGKey(params.day_seed), day)
     z = jax.random.normal(k, (6,), jnp.result_type(float))
     return params.day_std * z[:3], params.day_rpy_std * z[3:]
 
 
-def rail_poses(swapped=False):
+def rail_poses(swapped: bool | jax.Array = False) -> jax.Array:
     """(G, 6) rail grasp poses (position, rpy), goal 0 vertical, 1 horizontal; swapped (traceable
     bool) exchanges the positions."""
     pos = _f(RAIL_POSITIONS)
@@ -183,7 +185,7 @@ def _base_axis():
     return np.asarray(info.site_pos[info.robot.arms[arm].base_site])
 
 
-def approach_points(goals, push: float, base_xy):
+def approach_points(goals: jax.Array, push: float, base_xy: ArrayLike) -> jax.Array:
     """(G, 3) approach points of the rails goals (G, 3) (goal g of type g): rail + its type's
     offset, pushed ``push`` further from the vertical axis through base_xy (2,)."""
     p = goals + _f(APPROACH_OFFSET).astype(goals.dtype)
@@ -192,13 +194,15 @@ def approach_points(goals, push: float, base_xy):
     return p.at[:, :2].add(push * away)
 
 
-def lift_point(start, way, fraction):
+def lift_point(start: jax.Array, way: jax.Array, fraction: float) -> jax.Array:
     """(3,) the shared first waypoint: fraction of the way from start (3,) toward the mean of the
     approach points way (G, 3)."""
     return start + fraction * (jnp.mean(way, axis=0) - start)
 
 
-def handrail_sample(params: HandrailParams, key, day, swapped=False) -> TaskSample:
+def handrail_sample(
+    params: HandrailParams, key: jax.Array, day: int | jax.Array, swapped: bool | jax.Array = False
+) -> TaskSample:
     """One trial's scene on recording day ``day`` () int (swapped: () bool): the day's start and
     wrist offsets plus the trial's, a target rail drawn uniformly. Traceable (vmap over keys)."""
     info = tasks.scene_info(SCENE)
@@ -238,7 +242,7 @@ def handrail_sample(params: HandrailParams, key, day, swapped=False) -> TaskSamp
     )
 
 
-def handrail_task(params: HandrailParams = HandrailParams(), days=(8, 9)) -> Task:
+def handrail_task(params: HandrailParams = HandrailParams(), days: tuple[int, ...] = (8, 9)) -> Task:
     """The handrail task (see the module docstring). days: the recording days ``Task.sample``
     draws from (uniformly; recordings by day use ``handrail_sample``). Conditions: "near"
     (within near_radius of the intended rail) and "grasp" (within grasp_radius); success = grasp
@@ -315,10 +319,19 @@ class ApproachOperator:
     lift_fraction: float = 0.0
 
     @property
-    def human(self):
+    def human(self) -> ops.Operator:
         return ops.human(self.max_delay_steps)
 
-    def init(self, key, params, device, start, goals, goal_index, dt) -> ApproachState:
+    def init(
+        self,
+        key: jax.Array,
+        params: ops.OperatorParams,
+        device: ops.DeviceParams,
+        start: ArrayLike,
+        goals: ArrayLike,
+        goal_index: jax.Array,
+        dt: float,
+    ) -> ApproachState:
         goals = jnp.asarray(goals)
         way = approach_points(goals, self.push, np.asarray(self.base_xy))
         lift = self.lift_fraction > 0
@@ -338,7 +351,7 @@ class ApproachOperator:
             inner.correction,
         )
 
-    def update(self, state: ApproachState, obs: ops.OperatorObservation):
+    def update(self, state: ApproachState, obs: ops.OperatorObservation) -> tuple[ApproachState, jax.Array]:
         inner, cmd = self.human.update(state.inner, obs)
         seen_way = jnp.linalg.norm(inner.seen - inner.goals[inner.goal])
         switch = (state.phase < 2) & (seen_way < self.switch_radius)
@@ -374,7 +387,9 @@ def approach_operator(params: HandrailParams, max_delay_steps: int = ops.MAX_DEL
 # ----------------------------------------------------------------------------- the wrist
 
 
-def hand_rpy(params: HandrailParams, sample: TaskSample, position, goal, index):
+def hand_rpy(
+    params: HandrailParams, sample: TaskSample, position: jax.Array, goal: int | jax.Array, index: jax.Array
+) -> jax.Array:
     """The operator's wrist (3,) rpy at hand position (3,) while reaching for rail ``goal`` ()
     at sample ``index`` () int (the tracker noise of that sample), see the module docstring."""
     rails = sample.extras["rails"]
@@ -386,7 +401,9 @@ def hand_rpy(params: HandrailParams, sample: TaskSample, position, goal, index):
     return tf.wrap_angle(grasp + (sample.extras["start_rpy"].astype(position.dtype) - grasp) * s + noise)
 
 
-def hand_pose(params: HandrailParams, sample: TaskSample, position, goal, index):
+def hand_pose(
+    params: HandrailParams, sample: TaskSample, position: jax.Array, goal: int | jax.Array, index: jax.Array
+) -> jax.Array:
     """(6,) the hand pose: position (3,) and ``hand_rpy``."""
     return jnp.concatenate([position, hand_rpy(params, sample, position, goal, index)])
 
@@ -439,7 +456,7 @@ def uniform_predictor(G: int) -> Predictor:
     return Predictor(lambda: jnp.zeros(()), update)
 
 
-def autonomous_assistant(speed: float, dt: float):
+def autonomous_assistant(speed: float, dt: float) -> Callable:
     """assistant(sample, operator_cmd, ee) -> (G, 3): for every rail the next point of a straight
     move from ee toward it at ``speed`` (the robot's autonomous completion)."""
     step = float(speed) * float(dt)
@@ -459,7 +476,7 @@ METHODS = ("mean", "nn", "hmm", "amm")
 Approach Manifold Method."""
 
 
-def classifier(method: str, model, sample: TaskSample) -> Predictor:
+def classifier(method: str, model: Any, sample: TaskSample) -> Predictor:
     """The ``jaxtele.methods.intent`` predictor of ``method`` from the fitted models (a NamedTuple or dict
     with one field per method) for the sample's rails (the AMM is object-centric: it reads the
     scene's rail poses)."""
@@ -477,13 +494,13 @@ def classifier(method: str, model, sample: TaskSample) -> Predictor:
     raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
 
 
-def make_arbiter(loop, values, soft):
+def make_arbiter(loop: trial.Loop, values: dict, soft: trial.Soft | None) -> arbitration.Arbiter:
     """Loop builder: alpha = ``arbiter.alpha`` (1: autonomous completion, 0: teleoperation) once the
     classifier has committed (confidence 1 >= 0.5)."""
     return arbitration.confidence_switch(values["arbiter.alpha"], 0.5)
 
 
-def make_assistant(loop, values):
+def make_assistant(loop: trial.Loop, values: dict) -> Callable:
     """Loop builder: the robot's straight completion at the task's auto_speed."""
     return autonomous_assistant(task_params(loop.task).auto_speed, loop.control.dt)
 
@@ -511,7 +528,7 @@ def _scenes(params, keys, days, swapped):
     return jax.vmap(lambda k, d, s: handrail_sample(params, k, d, s))(keys, days, swapped)
 
 
-def scenes(task: Task, keys, days, swapped=False) -> TaskSample:
+def scenes(task: Task, keys: jax.Array, days: ArrayLike, swapped: bool | ArrayLike = False) -> TaskSample:
     """TaskSamples (E,) of trial keys (E,) (the driver's scene key: each key's first split) on the
     given days (E,) or () and layout (swapped (E,) or ())."""
     keys = jnp.asarray(keys)
@@ -534,7 +551,14 @@ def _poses_of(params, samples, ee, grasp, goal, *, every):
 
 
 def record(
-    loop, keys, samples, *, values=None, sample_every: int = 10, batch_size: int = 250, progress=None
+    loop: trial.Loop,
+    keys: jax.Array,
+    samples: TaskSample,
+    *,
+    values: dict | None = None,
+    sample_every: int = 10,
+    batch_size: int = 250,
+    progress: str | None = None,
 ) -> HandrailData:
     """Run the trials keys (E,) on samples (E,) (``scenes``) through the trial driver
     (``trial.run``) with values (default: the loop's base) and keep the hand poses every

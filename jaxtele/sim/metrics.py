@@ -60,10 +60,16 @@ guarded at zero steps, so gradients of the continuous metrics stay finite).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 
 from jaxtele.core.numerics import safe_norm
+
+if TYPE_CHECKING:  # annotations only: the record's module imports this one
+    from jaxtele.sim.position_loop import TrialRecord
+    from jaxtele.sim.tasks import MetricSpec
 
 __all__ = ["compute", "soft", "done_mask", "first_index", "RESERVED_EVENTS", "SOFT_KEYS"]
 
@@ -72,14 +78,14 @@ SOFT_KEYS = ("soft_success", "soft_completion_time", "soft_path_length")
 RESERVED_EVENTS = ("start", "done")
 
 
-def first_index(mask):
+def first_index(mask: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(index (), found ()) of the first True of mask (T,); index T - 1 when none."""
     T = mask.shape[0]
     found = jnp.any(mask)
     return jnp.where(found, jnp.argmax(mask), T - 1), found
 
 
-def done_mask(condition, hold_steps):
+def done_mask(condition: jax.Array, hold_steps: int | jax.Array) -> jax.Array:
     """(T,) bool: the condition (T,) has held at steps k - hold_steps .. k (all True).
 
     The run length r_k of True values ending at k is k - (the last False index <= k); done when
@@ -97,7 +103,7 @@ def _path(x, valid_step):
     return jnp.sum(jnp.where(valid_step, d, 0.0))
 
 
-def compute(record, spec, *, alpha_eps=0.0):
+def compute(record: TrialRecord, spec: MetricSpec, *, alpha_eps: float = 0.0) -> dict[str, jax.Array]:
     """Metrics of one trial record (see the module docstring). spec: ``tasks.MetricSpec``."""
     t = record.time
     T = t.shape[0]
@@ -179,7 +185,7 @@ def compute(record, spec, *, alpha_eps=0.0):
 _LOG_FLOOR = -30.0  # exp(-30) ~ 1e-13: a step that far outside counts as 0, and cumsums stay precise
 
 
-def soft(record, spec, *, temperature=0.005):
+def soft(record: TrialRecord, spec: MetricSpec, *, temperature: float = 0.005) -> dict[str, jax.Array]:
     """Smooth surrogates of success, completion_time and path_length (see the module docstring).
 
     record: a TrialRecord with ``margins``; spec: ``tasks.MetricSpec``; temperature: m, the

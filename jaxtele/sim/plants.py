@@ -63,6 +63,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import DTypeLike
 
 from jaxtele.core import manifold
 from jaxtele.sim import control as ctl
@@ -148,7 +149,7 @@ class Plant(NamedTuple):
     fk: Callable | None = None
 
 
-def kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+def kinematic_plant(task: Task, sample: TaskSample, control: ControlParams, dtype: DTypeLike) -> Plant:
     """First-order lag of every end effector toward its target (see the module docstring); with
     joint blending, the same lag in joint space: q_{k+1} = q_k + g (q_cmd - q_k), positions by
     forward kinematics (``joint_kinematic_plant``)."""
@@ -218,7 +219,7 @@ def _clip_joints(robot, q):
     return q
 
 
-def joint_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+def joint_kinematic_plant(task: Task, sample: TaskSample, control: ControlParams, dtype: DTypeLike) -> Plant:
     """The kinematic plant of joint blending: no dynamics, every joint follows its command through
     the first-order lag of ``control.lag_time``; end-effector poses by MJX forward kinematics.
     Its state is the model's kinematics data (qpos in it); it starts at the robot's home pose
@@ -247,12 +248,12 @@ def joint_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Pla
     return Plant(d, observe, step, step_joints=step_joints, **parts)
 
 
-def mjx_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+def mjx_plant(task: Task, sample: TaskSample, control: ControlParams, dtype: DTypeLike) -> Plant:
     """The MJX robot of the task's scene under IK control (see the module docstring)."""
     return _mjx_robot(task, sample, control, task.scene)
 
 
-def mjx_fast_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+def mjx_fast_plant(task: Task, sample: TaskSample, control: ControlParams, dtype: DTypeLike) -> Plant:
     """The MJX robot on the dynamics-only model of the task's scene at the timestep control.dt /
     control.n_substeps (``jaxtele.sim.robots.dynamics_scene``; see the module docstring)."""
     return _mjx_robot(task, sample, control, robots.dynamics_scene(task.scene, control.dt / control.n_substeps))
@@ -315,7 +316,7 @@ def _mjx_robot(task: Task, sample: TaskSample, control, scene: str) -> Plant:
     )
 
 
-def exact_point_plant(task, sample, control, dtype) -> Plant:
+def exact_point_plant(task: Task, sample: Any, control: ControlParams, dtype: DTypeLike) -> Plant:
     """Every end effector is at its target one control period later, ee_{k+1} = target_k (no
     dynamics, the identity orientation): the robot that follows the command exactly. It reads
     ``sample.ee_start`` (A, 3) only, so a loop of its own may give any sample with that field."""
@@ -327,7 +328,7 @@ def exact_point_plant(task, sample, control, dtype) -> Plant:
     )
 
 
-def pose_kinematic_plant(task: Task, sample: TaskSample, control, dtype) -> Plant:
+def pose_kinematic_plant(task: Task, sample: TaskSample, control: ControlParams, dtype: DTypeLike) -> Plant:
     """The kinematic plant of pose commands ("pose.kinematic"): every end effector's position and
     orientation follow their targets through the first-order lag of ``control.lag_time``,
     ee <- ee + g (target - ee) and q <- Exp(g Log(target q^-1)) q on S^3 (g = 1 - exp(-dt /
@@ -373,13 +374,13 @@ PHYSICS = tuple(name for name in PLANTS if "." not in name)
 """The physics a config or the CLI names: the position loop's plants."""
 
 
-def check_physics(physics) -> str:
+def check_physics(physics: str) -> str:
     if physics not in PLANTS or "." in str(physics):
         raise ValueError(f"physics: expected one of {PHYSICS}, got {physics!r}")
     return physics
 
 
-def check_physics_timestep(task: Task, physics: str, control) -> None:
+def check_physics_timestep(task: Task, physics: str, control: ControlParams) -> None:
     """MJX: the control period must be n_substeps times the scene's timestep ("mjx_fast" sets its
     timestep from them; its scene must reduce: ``jaxtele.sim.robots.dynamics_scene``)."""
     if physics == "mjx_fast":

@@ -56,12 +56,13 @@ assistant); ``run_trial`` scans it once (no driver: for tests and single trials)
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
-from typing import Any, NamedTuple
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jax.typing import DTypeLike
 
 from jaxtele.core import _validate
 from jaxtele.methods import arbitration
@@ -71,6 +72,9 @@ from jaxtele.sim import operators as ops
 from jaxtele.sim.closed_loop import ClosedLoop
 from jaxtele.sim.plants import PLANTS, ControlParams, Plant, check_physics, pose_tracks
 from jaxtele.sim.tasks import Task, TaskSample
+
+if TYPE_CHECKING:  # annotations only: the trial driver imports this module
+    from jaxtele.sim.trial import Loop, Soft
 
 __all__ = [
     "TrialRecord",
@@ -151,13 +155,15 @@ class PositionCarry(NamedTuple):
 # ----------------------------------------------------------------------------- pieces
 
 
-def goal_assistant(sample: TaskSample, operator_cmd, ee):
+def goal_assistant(sample: TaskSample, operator_cmd: jax.Array, ee: jax.Array) -> jax.Array:
     """Assistive target = the goal itself for every goal: (G, 3) (paper 001's assist, an IK
     solution at the goal, expressed as an end-effector position target)."""
     return sample.goals
 
 
-def parameter_defaults(operator_params=None, device=None) -> dict:
+def parameter_defaults(
+    operator_params: ops.OperatorParams | None = None, device: ops.DeviceParams | None = None
+) -> dict:
     """{"operator.<field>": float, "device.<field>": float} of the given (default) parameters."""
     op = ops.OperatorParams() if operator_params is None else operator_params
     dev = ops.ideal_device() if device is None else device
@@ -167,14 +173,14 @@ def parameter_defaults(operator_params=None, device=None) -> dict:
     }
 
 
-def operator_values(values: dict):
+def operator_values(values: dict) -> tuple[ops.OperatorParams, ops.DeviceParams]:
     """(OperatorParams, DeviceParams) of a value dict with ``operator.*`` and ``device.*`` names."""
     op = ops.OperatorParams(**{f: values[f"operator.{f}"] for f in ops.OperatorParams._fields})
     dev = ops.DeviceParams(**{f: values[f"device.{f}"] for f in ops.DeviceParams._fields})
     return op, dev
 
 
-def cut_belief_gradient(pred: Predictor, keep=False) -> Predictor:
+def cut_belief_gradient(pred: Predictor, keep: bool | jax.Array = False) -> Predictor:
     """The predictor with the gradient through its observed positions cut; keep: a traced bool
     that switches the cut off at run time (the same values either way: a select of two equal
     positions), so both gradients come from one compiled program."""
@@ -190,7 +196,7 @@ def cut_belief_gradient(pred: Predictor, keep=False) -> Predictor:
     return Predictor(pred.init, update)
 
 
-def moved_sample(sample: TaskSample, offset) -> TaskSample:
+def moved_sample(sample: TaskSample, offset: jax.Array) -> TaskSample:
     """The sample with its goals and goal frames translated by offset (3,) (a drifting holder)."""
     fr = sample.goal_frames
     return sample._replace(goals=sample.goals + offset, goal_frames=type(fr)(fr.A, fr.b + offset))
@@ -198,21 +204,21 @@ def moved_sample(sample: TaskSample, offset) -> TaskSample:
 
 def joint_blend_step(
     plant: Plant,
-    state,
-    hold,
-    arm,
-    operator_cmd,
-    assist_target,
-    q_operator,
-    arbiter,
-    a_state,
-    belief,
-    ee,
-    joint_input=None,
-    j_state=None,
-    dt=None,
-    assist_cmds=None,
-):
+    state: Any,
+    hold: jax.Array,
+    arm: jax.Array,
+    operator_cmd: jax.Array,
+    assist_target: jax.Array,
+    q_operator: jax.Array,
+    arbiter: arbitration.Arbiter,
+    a_state: arbitration.ArbiterState,
+    belief: jax.Array,
+    ee: jax.Array,
+    joint_input: Any = None,
+    j_state: Any = None,
+    dt: float | jax.Array | None = None,
+    assist_cmds: jax.Array | None = None,
+) -> tuple:
     """Paper 001's blend in joint space (eq 12, Sec. III-C), one control step.
 
     The operator's arm pose: the IK of operator_cmd (3,) continued from their previous pose
@@ -256,7 +262,7 @@ def joint_blend_step(
 # Each returns stage(carry: PositionCarry, x: dict) -> (carry, x), x the step's values so far.
 
 
-def observe(plant: Plant, arm, dtype) -> Callable:
+def observe(plant: Plant, arm: jax.Array, dtype: DTypeLike) -> Callable:
     """Every arm's end-effector pose (``ee_all`` (A, 3), ``rot_all`` (A, 3, 3)) and the active arm's
     position ``ee`` (3,)."""
 
@@ -268,7 +274,7 @@ def observe(plant: Plant, arm, dtype) -> Callable:
     return stage
 
 
-def tracks(pose: dict, dtype) -> Callable:
+def tracks(pose: dict, dtype: DTypeLike) -> Callable:
     """The step's row of the sample's pose tracks {name: (T, ...)} (the last row beyond their end):
     ``pose`` {name: (...)}."""
 
@@ -282,7 +288,7 @@ def tracks(pose: dict, dtype) -> Callable:
     return stage
 
 
-def operate(operator) -> Callable:
+def operate(operator: ops.Operator) -> Callable:
     """The operator sees ee at t and issues ``operator_cmd`` (3,)."""
 
     def stage(carry, x):
@@ -292,7 +298,7 @@ def operate(operator) -> Callable:
     return stage
 
 
-def operate_in_moving_frame(operator) -> Callable:
+def operate_in_moving_frame(operator: ops.Operator) -> Callable:
     """The operator sees the peg relative to the drifting slot (ee - goal_offset) and follows the
     slot with the right hand (operator_cmd + goal_offset; paper 000's task frame)."""
 
@@ -314,7 +320,7 @@ def predict(predictor: Predictor) -> Callable:
     return stage
 
 
-def assist(assistant, sample: TaskSample) -> Callable:
+def assist(assistant: Callable, sample: TaskSample) -> Callable:
     """The assistive command of every goal: ``assist`` (G, 3)."""
 
     def stage(carry, x):
@@ -323,7 +329,7 @@ def assist(assistant, sample: TaskSample) -> Callable:
     return stage
 
 
-def assist_in_moving_frame(assistant, sample: TaskSample) -> Callable:
+def assist_in_moving_frame(assistant: Callable, sample: TaskSample) -> Callable:
     """``assist`` with the sample's goals and task frames moved by the step's goal_offset (the
     assistance's task frame is updated at each step, paper 000)."""
 
@@ -336,7 +342,7 @@ def assist_in_moving_frame(assistant, sample: TaskSample) -> Callable:
     return stage
 
 
-def arbitrate(arbiter) -> Callable:
+def arbitrate(arbiter: arbitration.Arbiter) -> Callable:
     """The arbiter blends operator_cmd and assist: ``command`` (3,), ``alpha`` ()."""
 
     def stage(carry, x):
@@ -348,7 +354,7 @@ def arbitrate(arbiter) -> Callable:
     return stage
 
 
-def direct(dtype) -> Callable:
+def direct(dtype: DTypeLike) -> Callable:
     """No assistance: the command is the operator's (``command`` (3,), ``alpha`` () = 0)."""
 
     def stage(carry, x):
@@ -357,7 +363,7 @@ def direct(dtype) -> Callable:
     return stage
 
 
-def hold(sample: TaskSample, dtype) -> Callable:
+def hold(sample: TaskSample, dtype: DTypeLike) -> Callable:
     """Every arm's target (``targets`` (A, 3)): the active arm's is the command, the others hold
     ``sample.hold_pos``."""
 
@@ -367,7 +373,7 @@ def hold(sample: TaskSample, dtype) -> Callable:
     return stage
 
 
-def drifting_hold(sample: TaskSample, dtype) -> Callable:
+def drifting_hold(sample: TaskSample, dtype: DTypeLike) -> Callable:
     """``hold`` with the other arms' targets moved by the step's hold_offset (a drifting hand)."""
 
     def stage(carry, x):
@@ -399,7 +405,13 @@ def actuate_pose(plant: Plant) -> Callable:
 
 
 def arbitrate_joints(
-    plant: Plant, sample: TaskSample, arbiter, joint_input, dt, dtype, smooth_select: bool
+    plant: Plant,
+    sample: TaskSample,
+    arbiter: arbitration.Arbiter,
+    joint_input: Any,
+    dt: float | jax.Array,
+    dtype: DTypeLike,
+    smooth_select: bool,
 ) -> Callable:
     """Paper 001's blend of joint commands (``joint_blend_step``): the assisted goal's target (the
     most probable goal's, or with smooth_select the belief-weighted mean), ``q_command`` (nq,), the
@@ -458,7 +470,7 @@ def actuate_joints(plant: Plant) -> Callable:
     return stage
 
 
-def record(task: Task, sample: TaskSample, dtype) -> Callable:
+def record(task: Task, sample: TaskSample, dtype: DTypeLike) -> Callable:
     """The task's conditions and margins on the poses at t with the goal the operator intends at t,
     and the step's ``record`` (a TrialRecord row; its dt is set once, by the loop's finish)."""
 
@@ -491,7 +503,7 @@ def record(task: Task, sample: TaskSample, dtype) -> Callable:
 # ----------------------------------------------------------------------------- the loop
 
 
-def chain(stages, dt, out: str = "record") -> Callable:
+def chain(stages: Sequence[Callable], dt: jax.Array, out: str = "record") -> Callable:
     """The step of a chain of stages: step(carry, k () int32) -> (carry, x[out]), the stages run in
     order on x = {"k": k, "t": k dt} (dt () of the loop's dtype, which t takes)."""
 
@@ -504,7 +516,7 @@ def chain(stages, dt, out: str = "record") -> Callable:
     return step
 
 
-def trial_metrics(task: Task, temperature=None) -> Callable:
+def trial_metrics(task: Task, temperature: float | jax.Array | None = None) -> Callable:
     """metrics(record) -> {name: ()} of a TrialRecord: ``jaxtele.sim.metrics.compute`` with the task's
     metric spec, and with a temperature (soft trials) its soft metrics too."""
 
@@ -519,18 +531,18 @@ def trial_metrics(task: Task, temperature=None) -> Callable:
 
 def position_trial(
     sample: TaskSample,
-    operator_params,
-    device,
-    predictor,
-    arbiter,
-    assistant,
+    operator_params: ops.OperatorParams,
+    device: ops.DeviceParams,
+    predictor: Predictor,
+    arbiter: arbitration.Arbiter,
+    assistant: Callable,
     control: ControlParams = ControlParams(),
     *,
     task: Task,
     physics: str = "kinematic",
-    operator=None,
+    operator: ops.Operator | None = None,
     smooth_select: bool = False,
-    temperature=None,
+    temperature: float | jax.Array | None = None,
 ) -> ClosedLoop:
     """The position loop of one trial from its pieces (see the module docstring): sample: the
     task's sample; operator_params: OperatorParams; device: DeviceParams; predictor: Predictor
@@ -596,7 +608,7 @@ def position_trial(
     return ClosedLoop(init, chain(stages, dt), trial_metrics(task, temperature), finish)
 
 
-def position_loop(loop, sample: TaskSample, values: dict, soft) -> ClosedLoop:
+def position_loop(loop: Loop, sample: TaskSample, values: dict, soft: Soft | None) -> ClosedLoop:
     """The position loop of a ``jaxtele.sim.trial.Loop`` (its default ``build``): the operator and
     device of the ``operator.*`` / ``device.*`` values, the Loop's predictor, arbiter and assistant
     built from the values (with soft, the belief gradient cut unless ``soft.belief_gradient``), a
@@ -630,7 +642,7 @@ def position_loop(loop, sample: TaskSample, values: dict, soft) -> ClosedLoop:
     )
 
 
-def run_trial(key, sample: TaskSample, *pieces, n_steps: int, **options) -> TrialRecord:
+def run_trial(key: jax.Array, sample: TaskSample, *pieces: Any, n_steps: int, **options: Any) -> TrialRecord:
     """One position-loop trial of ``n_steps`` steps from the operator's key: ``pieces`` and ``options``
     are ``position_trial``'s after the sample (no validation, see ``jaxtele.sim.trial.run_trials``).
     Returns its TrialRecord."""

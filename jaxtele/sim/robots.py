@@ -29,6 +29,7 @@ import io
 import math
 import os
 import sys
+import types
 import xml.etree.ElementTree as ET
 from importlib import resources
 from typing import NamedTuple
@@ -62,7 +63,7 @@ class _DropWarpNotice(io.TextIOBase):
         self.out.flush()
 
 
-def mjx_module():
+def mjx_module() -> types.ModuleType:
     """``mujoco.mjx``, imported once without its warp-backend notices on stdout."""
     if "mujoco.mjx" not in sys.modules:
         quiet = _DropWarpNotice(sys.stdout)
@@ -312,7 +313,7 @@ SCENES: dict[str, SceneSpec] = {
 }
 
 
-def register_user_scene(mjcf, spec: RobotSpec) -> str:
+def register_user_scene(mjcf: str | os.PathLike, spec: RobotSpec) -> str:
     """Register a user's MJCF file (its robot read by ``spec``, explicit names allowed) as a scene;
     returns its name in ``SCENES`` (``user:<stem>-<hash of the file's bytes and the spec>``; the
     same file and spec give the same name). The file is checked by compiling it and reading the
@@ -432,7 +433,7 @@ def _keep_dynamics(spec: mujoco.MjSpec, m: mujoco.MjModel, timestep: float) -> N
 
 
 @functools.cache
-def load_scene(name: str):
+def load_scene(name: str) -> tuple[mujoco.MjModel, mjx.Model, Robot]:
     """Load scene ``name`` once: returns (mj_model, mjx_model, robot).
 
     mj_model: mujoco.MjModel (CPU); mjx_model: the same put on the default device once with

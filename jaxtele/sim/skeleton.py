@@ -55,12 +55,14 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from collections.abc import Mapping
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+from jax.typing import ArrayLike, DTypeLike
 
 from jaxtele.core import _validate
 from jaxtele.core.static import static_dataclass
@@ -137,13 +139,13 @@ class NoiseState(NamedTuple):
     key: jax.Array
 
 
-def ar1_coefficient(corr_time, dt):
+def ar1_coefficient(corr_time: jax.Array, dt: jax.Array) -> jax.Array:
     """rho = exp(-dt / corr_time) of the AR(1) noise (0 for corr_time = 0: white noise)."""
     corr_time = jnp.asarray(corr_time)
     return jnp.where(corr_time > 0, jnp.exp(-dt / jnp.where(corr_time > 0, corr_time, 1.0)), 0.0)
 
 
-def noise_init(key, noise: SkeletonNoise, n_joints: int, dtype=jnp.float32) -> NoiseState:
+def noise_init(key: jax.Array, noise: SkeletonNoise, n_joints: int, dtype: DTypeLike = jnp.float32) -> NoiseState:
     """Per-trial bias ~ N(0, bias_var I) and the AR(1) start ~ N(0, noise_var I) (stationary)."""
     k_bias, k_noise, k_run = jax.random.split(key, 3)
     bias = jnp.sqrt(jnp.asarray(noise.bias_var, dtype)) * jax.random.normal(k_bias, (n_joints,), dtype)
@@ -151,7 +153,7 @@ def noise_init(key, noise: SkeletonNoise, n_joints: int, dtype=jnp.float32) -> N
     return NoiseState(bias, n0, k_run)
 
 
-def noise_step(state: NoiseState, noise: SkeletonNoise, dt):
+def noise_step(state: NoiseState, noise: SkeletonNoise, dt: float | jax.Array) -> tuple[NoiseState, jax.Array]:
     """The joint error of this step, bias + n_k (J,), and the state holding n_{k+1}."""
     key, k = jax.random.split(state.key)
     dtype = state.noise.dtype
@@ -192,7 +194,7 @@ class Skeleton:
     def model(self) -> correspondence.CorrespondenceModel:
         return correspondence.CorrespondenceModel(jnp.asarray(self.W), jnp.asarray(self.b))
 
-    def with_values(self, values) -> Skeleton:
+    def with_values(self, values: Mapping[str, ArrayLike]) -> Skeleton:
         """The stage with the residual variances of ``values`` ({name: ()}, traced or not) where
         they name ``PARAMETERS``; itself when they name none (the trial driver's override)."""
         given = {field: values[name] for name, field in PARAMETERS.items() if name in values}
@@ -200,10 +202,18 @@ class Skeleton:
             return self
         return dataclasses.replace(self, noise=self.noise._replace(**given))
 
-    def init(self, key, dtype=jnp.float32) -> NoiseState:
+    def init(self, key: jax.Array, dtype: DTypeLike = jnp.float32) -> NoiseState:
         return noise_init(key, self.noise, len(self.qpos_idx), dtype)
 
-    def update(self, state: NoiseState, xpos, xquat, q_pose, arm, dt):
+    def update(
+        self,
+        state: NoiseState,
+        xpos: jax.Array,
+        xquat: jax.Array,
+        q_pose: jax.Array,
+        arm: jax.Array,
+        dt: float | jax.Array,
+    ) -> tuple[NoiseState, jax.Array]:
         """(state, q_tel (nq,)): the joint command of the operator whose mimicked pose is
         ``q_pose (nq,)`` with body poses xpos (nbody, 3), xquat (nbody, 4) (MuJoCo wxyz); arm: ()
         int, the active arm's index."""
@@ -219,7 +229,7 @@ class Skeleton:
         return state, q
 
 
-def features(sk: Skeleton, xpos, xquat):
+def features(sk: Skeleton, xpos: jax.Array, xquat: jax.Array) -> jax.Array:
     """The operator's 105 skeleton features (``OPENNI_POINTS`` order) from the robot's body poses
     xpos (nbody, 3), xquat (nbody, 4) at the mimicked configuration (module docstring, step 1)."""
     dtype = xpos.dtype
@@ -260,7 +270,9 @@ def _ik_cpu(mj, d, arm, target, iters=15, damping=0.05, max_step=0.5):
     mujoco.mj_kinematics(mj, d)
 
 
-def training_poses(scene: str, train_goals, n_per_goal: int = 32, jitter: float = 0.05, seed: int = 0):
+def training_poses(
+    scene: str, train_goals: ArrayLike, n_per_goal: int = 32, jitter: float = 0.05, seed: int = 0
+) -> np.ndarray:
     """(N, nq) robot configurations of the correspondence training data: each arm moved from its
     neutral pose toward each of its training goals (paper 001: "from a neutral arm position ... to
     a final position"), along the straight line with a N(0, jitter^2) per-axis offset of every
@@ -290,13 +302,13 @@ def training_poses(scene: str, train_goals, n_per_goal: int = 32, jitter: float 
 
 def fit(
     scene: str,
-    train_goals,
+    train_goals: ArrayLike,
     *,
     noise: SkeletonNoise = SkeletonNoise(),
     mirror_x: float = 1.25,
     n_per_goal: int = 32,
     seed: int = 0,
-):
+) -> tuple[Skeleton, correspondence.CorrespondenceReport]:
     """Fit the correspondence regression on the operator's mimicry of training poses
     (``training_poses``; 30 % held out, paper 001 Sec. III-A) and return the ``Skeleton`` stage and
     the ``jaxtele.methods.correspondence.CorrespondenceReport``. noise: SkeletonNoise (variances >= 0,

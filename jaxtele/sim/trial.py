@@ -59,6 +59,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
+from jax.typing import DTypeLike
 from tqdm import tqdm
 
 from jaxtele.core import _validate
@@ -87,7 +88,7 @@ from jaxtele.sim.position_loop import (
     position_loop,
     run_trial,
 )
-from jaxtele.sim.tasks import Task
+from jaxtele.sim.tasks import Task, TaskSample
 
 __all__ = [
     "ControlParams",
@@ -183,7 +184,16 @@ def _one(loop: Loop, values: dict, key, sample, soft: Soft | None, path_weight: 
     return (m, rec, sample) if with_records else m
 
 
-def evaluate_traced(loop, values, keys, soft=None, *, path_weight=0.0, with_records=False, samples=None):
+def evaluate_traced(
+    loop: Loop,
+    values: dict,
+    keys: jax.Array,
+    soft: Soft | None = None,
+    *,
+    path_weight: float | jax.Array = 0.0,
+    with_records: bool = False,
+    samples: TaskSample | None = None,
+) -> dict | tuple:
     """``evaluate`` (the same arguments) without jit or checks, for use inside a caller's jit /
     grad: values are the full (E,) arrays of every name of ``loop.base`` (``full_values``)."""
     if samples is None:
@@ -195,7 +205,7 @@ def evaluate_traced(loop, values, keys, soft=None, *, path_weight=0.0, with_reco
 _evaluate_jit = jax.jit(evaluate_traced, static_argnames=("loop", "soft", "with_records"))
 
 
-def sample_scenes(task: Task, keys):
+def sample_scenes(task: Task, keys: jax.Array) -> TaskSample:
     """The TaskSamples (E,) of trial keys (E,): the scenes the trials run (each key's first split)."""
     return jax.vmap(lambda k: task.sample(jax.random.split(k)[0]))(keys)
 
@@ -211,7 +221,7 @@ def compiled_loops() -> int:
     return _evaluate_jit._cache_size()
 
 
-def full_values(loop: Loop, values: dict, n: int, dtype=None) -> dict:
+def full_values(loop: Loop, values: dict, n: int, dtype: DTypeLike | None = None) -> dict:
     """Every traced parameter as an (n,) array: the given values, the base for the rest."""
     unknown = sorted(set(values) - set(loop.base))
     if unknown:
@@ -223,13 +233,13 @@ def full_values(loop: Loop, values: dict, n: int, dtype=None) -> dict:
 def evaluate(
     loop: Loop,
     values: dict,
-    keys,
+    keys: jax.Array,
     soft: Soft | None = None,
     *,
     path_weight: float = 0.0,
     with_records: bool = False,
-    samples=None,
-):
+    samples: TaskSample | None = None,
+) -> dict | tuple:
     """Metrics {name: (E,)} of E evaluations: trial keys[e] at the parameter values[name][e]
     (each (E,) or () for all; parameters not given take ``loop.base``'s value). With soft, adds
     the soft metrics and ``soft_cost``. With with_records, returns (metrics, records, samples).
@@ -258,7 +268,7 @@ def evaluate(
 
 def map_chunks(
     fn: Callable, n: int, size: int, *, multiple: int = 1, post: Callable | None = None, progress: str | None = None
-):
+) -> Any:
     """The one chunker: ``fn(idx)`` on padded index chunks of ``size`` (rounded up to a multiple of
     ``multiple``; the last chunk repeats its first index, so every call has the compiled shape),
     each output (a pytree with leading axis size) cut to its valid rows, passed through
@@ -288,17 +298,17 @@ def map_chunks(
 def run(
     loop: Loop,
     values: dict,
-    keys,
+    keys: jax.Array,
     *,
     batch_size: int,
     soft: Soft | None = None,
     path_weight: float = 0.0,
     with_records: bool = False,
     reduce: Callable | None = None,
-    samples=None,
+    samples: TaskSample | None = None,
     progress: str | None = None,
     multiple: int = 1,
-):
+) -> Any:
     """``evaluate`` in chunks of ``batch_size`` (one compilation): metrics {name: (E,)} NumPy.
     values: {name: (E,) or ()}. With with_records: (metrics, records, samples); with ``reduce``
     (records, samples, metrics of a chunk -> pytree), records are kept per chunk only and
@@ -326,7 +336,7 @@ def run(
     return map_chunks(fn, E, batch_size, multiple=multiple, post=post, progress=progress)
 
 
-def trial_keys(key, start: int, n: int):
+def trial_keys(key: jax.Array, start: int, n: int) -> jax.Array:
     """(n,) keys of trials start .. start + n - 1 of the stream of ``key``: trial i is
     ``fold_in(key, i)``, the same trial whatever the batch size."""
     return jax.vmap(jax.random.fold_in, in_axes=(None, 0))(key, jnp.arange(start, start + n))
@@ -370,23 +380,23 @@ def _check_control(control) -> ControlParams:
 
 
 def run_trials(
-    key,
+    key: jax.Array,
     task: Task,
-    operator_params,
-    predictor_fn,
-    arbiter,
-    n_trials,
+    operator_params: ops.OperatorParams,
+    predictor_fn: Callable,
+    arbiter: Any,
+    n_trials: int,
     *,
-    device=None,
-    assistant=goal_assistant,
-    physics="mjx",
-    n_steps=None,
-    batch_size=None,
+    device: ops.DeviceParams | None = None,
+    assistant: Callable = goal_assistant,
+    physics: str = "mjx",
+    n_steps: int | None = None,
+    batch_size: int | None = None,
     control: ControlParams | None = None,
-    max_delay_steps=ops.MAX_DELAY_STEPS,
-    return_records=False,
+    max_delay_steps: int = ops.MAX_DELAY_STEPS,
+    return_records: bool = False,
     progress: str | None = None,
-):
+) -> dict | tuple:
     """Run ``n_trials`` closed-loop trials of ``task`` with hand-built pieces and return their metrics.
 
     key: PRNG key (same key, same trials: trial i uses ``trial_keys(key, 0, n)[i]``); task:
