@@ -185,6 +185,11 @@ def test_render_writes_each_card_and_drops_the_unrun_section(runs, capsys):
     # 4,096 trials, 5.0 s, 8.1 M bare steps/s, 75 % of bare; Riccati 8 ms over an 8 us floor = 1,000x
     assert "| 4,096 | 8.1 M | 5.0 | 50.0 | 819 | 6.10 M | 75% | 100% |" in text
     assert "| 1,024 | 8.000 | 12,800,000 | 0.0080 / 0.0030 | 1,000x |" in text
+    # a configured section: its title from the configuration, a blank line, then its table
+    assert (
+        "### Batched Riccati recursion (jaxtele.core.lqr.riccati vmapped), n=6, m=3, horizon 100\n\n"
+        "| problems | ms |" in text
+    )
     for name in ("bench_gpu.H200.ded1b8b", "bench_gpu.H100.abc1234", "bench_gpu.soft_dtw_pallas.H200"):
         assert text.count(f"<!-- {name}:start -->") == 1
     bench_gpu.render([folder], write=True, commit="ded1b8b", path=md)  # idempotent

@@ -263,3 +263,23 @@ def test_batched_control_step_keeps_trials_apart(reach):
             np.testing.assert_allclose(q, got[i][0][0], atol=1e-12)
             np.testing.assert_allclose(c, got[i][0][1], atol=1e-12)
     assert np.abs(got[0][0][0] - got[1][0][0]).max() > 1e-3
+
+
+def test_ik_settings_reach_the_step(reach):
+    # one step from home toward a target 5 cm away: the step's largest joint move is max_step
+    # (the unclamped step is larger), scaled by step_size; position-only IK (rot_weight 0) moves
+    # otherwise than IK that holds the orientation
+    _, mjx_model, robot = reach
+    arm = robot.arms[0]
+    q0 = jnp.asarray(robot.home_qpos)
+    target = np.array(arm.home_pos) + np.array([0.05, -0.04, 0.03])
+    quat = np.array(arm.home_quat)
+
+    def moved(**step):
+        q = control.solve_ik(mjx_model, q0, arm, target, quat, n_iter=1, **step)
+        return np.asarray(q - q0, np.float64)
+
+    np.testing.assert_allclose(np.abs(moved(max_step=0.01)).max(), 0.01, rtol=1e-5)
+    np.testing.assert_allclose(np.abs(moved(max_step=0.01, step_size=0.5)).max(), 0.005, rtol=1e-5)
+    assert np.abs(moved(rot_weight=0.0) - moved()).max() > 1e-4
+    assert np.abs(moved(damping=10.0)).max() < 0.1 * np.abs(moved()).max()
