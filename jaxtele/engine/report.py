@@ -469,6 +469,12 @@ def headline_data(trials: dict) -> list:
     return out
 
 
+def _interval_bar(ax: Any, x: float, s: dict, scale: float, **style: Any) -> None:
+    # a summary's mean and its interval (ci_low .. ci_high) as one error bar, scaled to the axis' unit
+    yerr = [[scale * (s["mean"] - s["ci_low"])], [scale * (s["ci_high"] - s["mean"])]]
+    ax.errorbar(x, scale * s["mean"], yerr=yerr, **style)
+
+
 def headline(blocks: list, title: str, path: str | os.PathLike) -> None:
     """The headline figure of a run (``headline_data``): per outcome (rows) the distribution over
     the trials of every group (violins; success: the proportion as a bar) with the mean and its
@@ -529,15 +535,7 @@ def headline(blocks: list, title: str, path: str | os.PathLike) -> None:
                     body.set_alpha(0.45)
             else:
                 ax.plot([p - 0.3, p + 0.3], [o["values"][0]] * 2, color=color, lw=3, alpha=0.6)
-            ax.errorbar(
-                p,
-                scale * s["mean"],
-                yerr=[[scale * (s["mean"] - s["ci_low"])], [scale * (s["ci_high"] - s["mean"])]],
-                fmt="D",
-                color="k",
-                ms=4,
-                capsize=3,
-            )
+            _interval_bar(ax, p, s, scale, fmt="D", color="k", ms=4, capsize=3)
         ax.set_xticks(pos, labels, fontsize=8)
         ax.set_ylabel(f"{label} [{unit}]")
         ax.grid(axis="y", alpha=0.3)
@@ -547,15 +545,7 @@ def headline(blocks: list, title: str, path: str | os.PathLike) -> None:
             if d is None:
                 continue
             ax_p = dpos[j]
-            dax.errorbar(
-                ax_p,
-                scale * d["mean"],
-                yerr=[[scale * (d["mean"] - d["ci_low"])], [scale * (d["ci_high"] - d["mean"])]],
-                fmt="o",
-                color="C3",
-                ms=5,
-                capsize=4,
-            )
+            _interval_bar(dax, ax_p, d, scale, fmt="o", color="C3", ms=5, capsize=4)
             dax.annotate(
                 format_interval(
                     scale * d["mean"], scale * d["ci_low"], scale * d["ci_high"], 1 if k == "success" else 3
