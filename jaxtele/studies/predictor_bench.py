@@ -205,19 +205,6 @@ def trials_by_rotation(
     )
 
 
-def _subset(trials: Trials, keep) -> Trials:
-    keep = np.asarray(keep)
-    t_max = int(trials.lengths[keep].max())
-    return Trials(
-        trials.paths[keep][:, :t_max],
-        trials.lengths[keep],
-        trials.goals[keep],
-        trials.truth[keep],
-        Frames(trials.frames.A[keep], trials.frames.b[keep]),
-        trials.source[keep],
-    )
-
-
 # ----------------------------------------------------------------------------- data sets
 
 PBDLIB_FOLDS = (((2, 5, 8), (4, 7)), ((0, 3, 6), (2, 8)), ((1, 4, 7), (0, 6)))
