@@ -1,7 +1,7 @@
 """GPU benchmarks in one process: every hot path against its floor and its peer.
 
     . experiments/gpu_setup.sh && python experiments/bench_gpu.py [--tiny] [--budget 530]
-        [--only floors,hsmm,riccati,mjx,sweep,soft_dtw] [--dtw-sizes 10000,100000]
+        [--only floors,hsmm,riccati,sweep,mjx,soft_dtw] [--dtw-sizes 10000,100000]
         [--mjx-batches 65536] [--sweep-physics kinematic] [--commit HASH] [--out DIR]
     python experiments/bench_gpu.py --render experiments/results/gpu [--commit HASH] --write
         (here, afterwards: every run's raw files copied under experiments/results/gpu/; runs of one
@@ -1731,16 +1731,17 @@ def render(paths, write=False, commit=None, path=None):
 # The shares: what each section took on an H100 / H200 at the default sizes (first calls
 # included): floors 18 s, HSMM about 25 s, Riccati about 5 s, MJX about 200 s (50 s of bare
 # physics, the model's fit, and per closed loop at 65,536 trials its compile, about 29 s, and one
-# run, 49 s shipped), the sweep about 10 s, soft-DTW about 185 s (the Pallas kernel's compiles,
+# run, 49 s shipped), the sweep about 20 s (its build and compile about 10 s each), soft-DTW about 185 s (the Pallas kernel's compiles,
 # 25-27 s for the value and 43-45 s for value+grad at each size, are most of it: at the last size
 # the other paths run only if time is left) and its compile profile and cached first calls; the
-# cheap sections first, soft-DTW last, where the budget's end cuts only its optional parts.
+# cheap sections first (the sweep before MJX, whose closed loops can overrun their share), soft-DTW
+# last, where the budget's end cuts only its optional parts.
 SECTIONS = {
     "floors": (bench_floors, 20, 20),
     "hsmm": (bench_hsmm, 20, 30),
     "riccati": (bench_riccati, 10, 10),
+    "sweep": (bench_sweep, 20, 25),
     "mjx": (bench_mjx, 90, 230),
-    "sweep": (bench_sweep, 30, 15),
     "soft_dtw": (bench_soft_dtw, 60, 240),
 }
 # run only when named in --only: the compile profile without the rest of the soft-DTW section
