@@ -5,6 +5,7 @@ references."""
 
 import json
 import math
+import sys
 
 import jax
 import numpy as np
@@ -12,9 +13,7 @@ import pytest
 from scipy import stats
 
 from jaxtele import recipes
-from jaxtele.engine import config as C
-from jaxtele.engine import pipeline, report
-from jaxtele.engine import results as R
+from jaxtele.engine import config, pipeline, registry, report, results
 from jaxtele.recipes import peg_in_hole, pointing, reach
 from jaxtele.sim import skeleton, tasks, trial
 
@@ -46,7 +45,7 @@ N = 6
 
 def tiny(name, **over):
     # 3 s trials (4 s pointing), 2 chunks (one padded)
-    cfg = C.load(name).replace(
+    cfg = config.load(name).replace(
         physics="kinematic", batch_size=4, n_steps=150, **{"demos.n_demos": 3, "model.n_iter": 3}
     )
     if name == "pointing":
@@ -81,7 +80,7 @@ def test_shipped_config_runs_and_writes_the_documented_schema(runs, name, groups
     out, res = runs
     folder = out / name
     doc = json.loads((folder / "results.json").read_text())
-    assert TOP_KEYS <= set(doc) and doc["schema"] == R.SCHEMA
+    assert TOP_KEYS <= set(doc) and doc["schema"] == results.SCHEMA
     assert doc["experiment"] == name and doc["seed"] == 3 and doc["n_trials"] == N
     assert {"jaxtele", "jax", "mujoco", "python"} <= set(doc["versions"]) and doc["device"]["platform"] == "cpu"
     assert doc["config"]["physics"] == "kinematic" and doc["config"]["demos"]["n_demos"] == 3
@@ -145,8 +144,8 @@ def test_same_seed_same_numbers_and_a_failed_run_keeps_the_previous_result(runs,
 
 
 def test_write_run_replaces_atomically(tmp_path):
-    R.write_run(tmp_path, "x", {"a": 1}, {"g": {"m": np.arange(3.0)}})
-    R.write_run(tmp_path, "x", {"a": 2}, {"g": {"m": np.arange(2.0)}})
+    results.write_run(tmp_path, "x", {"a": 1}, {"g": {"m": np.arange(3.0)}})
+    results.write_run(tmp_path, "x", {"a": 2}, {"g": {"m": np.arange(2.0)}})
     assert json.loads((tmp_path / "x" / "results.json").read_text())["a"] == 2
     assert len((tmp_path / "x" / "trials.csv").read_text().splitlines()) == 3
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x"]
@@ -157,14 +156,14 @@ def test_write_run_replaces_atomically(tmp_path):
 
 def test_mean_ci_matches_scipy_t_interval():
     x = np.random.default_rng(0).normal(2.0, 1.5, size=17)
-    s = R.mean_ci(x)
+    s = results.mean_ci(x)
     lo, hi = stats.t.interval(0.95, 16, loc=x.mean(), scale=stats.sem(x))
     assert s["mean"] == pytest.approx(x.mean()) and s["std"] == pytest.approx(x.std(ddof=1))
     assert (s["ci_low"], s["ci_high"]) == pytest.approx((lo, hi))
-    one = R.mean_ci([3.0])
+    one = results.mean_ci([3.0])
     assert one["ci_low"] == one["ci_high"] == 3.0
     with pytest.raises(ValueError, match="x: expected a non-empty finite array"):
-        R.mean_ci([1.0, math.nan])
+        results.mean_ci([1.0, math.nan])
 
 
 @pytest.mark.parametrize("k, n", [(0, 10), (7, 10), (10, 10), (512, 1000)])
@@ -173,7 +172,7 @@ def test_wilson_interval_against_the_closed_form(k, n):
     p = k / n
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z / (1 + z * z / n) * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    s = R.wilson_ci(k, n)
+    s = results.wilson_ci(k, n)
     assert s["mean"] == p and (s["ci_low"], s["ci_high"]) == pytest.approx(
         (max(centre - half, 0), min(centre + half, 1))
     )
@@ -185,19 +184,19 @@ def test_paired_ttest_matches_numpy_reference():
     rng = np.random.default_rng(1)
     a = rng.normal(5.0, 1.0, 25)
     b = a - 0.3 + rng.normal(0, 0.5, 25)
-    r = R.paired_ttest(a, b, "greater")
+    r = results.paired_ttest(a, b, "greater")
     d = a - b
     t = d.mean() / (d.std(ddof=1) / np.sqrt(d.size))
     assert r["t"] == pytest.approx(t) and r["p"] == pytest.approx(stats.t.sf(t, d.size - 1))
-    assert R.paired_ttest(a, b, "less")["p"] == pytest.approx(1 - r["p"])
+    assert results.paired_ttest(a, b, "less")["p"] == pytest.approx(1 - r["p"])
     assert r["mean_diff"] == pytest.approx(d.mean()) and r["ci_low"] < d.mean() < r["ci_high"]
-    const = R.paired_ttest([2.0, 3.0], [1.0, 2.0], "greater")
+    const = results.paired_ttest([2.0, 3.0], [1.0, 2.0], "greater")
     assert const["p"] == 0.0 and np.isfinite(const["mean_diff"])
 
 
 def test_summarize_and_accuracy_curve_against_loops():
     m = {"ok": np.array([True, False, True, True]), "t": np.array([1.0, 2.0, 3.0, 4.0])}
-    s = R.summarize(m)
+    s = results.summarize(m)
     assert s["ok"]["kind"] == "proportion" and s["ok"]["successes"] == 3 and s["t"]["kind"] == "mean"
     rng = np.random.default_rng(2)
     probs = rng.dirichlet(np.ones(3), size=(5, 20))
@@ -306,7 +305,7 @@ def test_hold_breaks_are_pointing_metrics(runs):
 
 
 def test_pointing_options_default_to_the_old_loop():
-    cfg = C.load("pointing")
+    cfg = config.load("pointing")
     t = cfg.task
     assert pointing.make_task(cfg) == tasks.pointing(
         goal_jitter=t.goal_jitter, radius=t.radius, hold_time=t.hold_time, timeout=t.timeout
@@ -315,7 +314,7 @@ def test_pointing_options_default_to_the_old_loop():
 
 
 def test_pointing_options_select_paper001s_setup(monkeypatch):
-    cfg = C.load("pointing").replace(
+    cfg = config.load("pointing").replace(
         **{
             "task.layout": "paper001",
             "task.blend": "joint",
@@ -372,3 +371,87 @@ def test_peg_assist_target_error_against_a_direct_computation():
         timeout=cfg.task.timeout,
         lateral_tolerance=cfg.task.lateral_tolerance,
     )  # options off: the old task
+
+
+def test_register_module_takes_the_modules_parts_by_name_and_the_rest_by_keyword(monkeypatch):
+    import types
+
+    from jaxtele.core.static import FrozenMap
+    from jaxtele.recipes import builders, collimator
+
+    monkeypatch.setattr(registry, "RECIPES", dict(registry.RECIPES))
+    # the shipped registrations against the fields spelled out
+    assert reach.RECIPE == recipes.Recipe(
+        name="reach",
+        make_task=reach.make_task,
+        fit=builders.fit_tphsmm,
+        make_predictor=builders.tphsmm_predictor,
+        make_arbiter=builders.switch_or_hindsight_arbiter,
+        make_assistant=builders.tphsmm_or_goal_assistant,
+        run=reach.run,
+        key_split=3,
+        categorical=FrozenMap({"arbiter.method": ("confidence_switch", "hindsight")}),
+        schema=reach.SCHEMA,
+    )
+    assert pointing.RECIPE.categorical == FrozenMap({"arbiter.method": ("none", "sigmoid", "step", "hindsight")})
+    assert pointing.RECIPE.make_arbiter is builders.intent_or_hindsight_arbiter
+    assert collimator.RECIPE.our_values is collimator.OUR_VALUES and collimator.RECIPE.schema is collimator.SCHEMA
+    assert collimator.RECIPE[3:6] == (None, None, None) and collimator.RECIPE.physics == ("kinematic",)
+
+    mod = types.ModuleType("my_package.my_recipe")
+    mod.make_task, mod.fit, mod.run, mod.SCHEMA = reach.make_task, peg_in_hole.fit, reach.run, reach.SCHEMA
+    monkeypatch.setitem(sys.modules, mod.__name__, mod)
+    with pytest.raises(
+        ValueError, match=r"my_recipe: expected the recipe's make_predictor, make_arbiter, make_assistant"
+    ):
+        registry.register_module(mod.__name__)
+    got = registry.register_module(mod.__name__, fit=builders.fit_ioc, key_split=4, **builders.INTENT_OR_HINDSIGHT_LOOP)
+    assert got.name == "my_recipe" and registry.get("my_recipe") is got
+    assert (got.make_task, got.run, got.schema) == (reach.make_task, reach.run, reach.SCHEMA)
+    assert got.fit is builders.fit_ioc and got.key_split == 4  # a keyword wins over the module's part
+    assert got.make_predictor is builders.ioc_predictor and got.make_operator is None
+    own = registry.register_module(mod.__name__, build_loop=collimator.RECIPE.build_loop)
+    assert own[3:6] == (None, None, None) and own.build_loop is collimator.RECIPE.build_loop
+    del mod.run
+    with pytest.raises(ValueError, match="expected the recipe's run"):
+        registry.register_module(mod.__name__, build_loop=collimator.RECIPE.build_loop)
+    with pytest.raises(ValueError, match="module: expected the name of an imported module"):
+        registry.register_module("no_such_module_here")
+
+
+def test_recipe_run_is_the_head_and_tail_of_every_run():
+    import inspect
+
+    from jaxtele.recipes import builders
+
+    seen, lines = [], []
+
+    def experiment(run):
+        seen.append(run)
+        run.say("inside")
+        return {"metrics": {"g": 1.5}, "table": "t"}, {"g": {"x": np.arange(run.n_trials, dtype=float)}}, {}
+
+    run = builders.recipe_run(
+        experiment, "{cfg.name}: {n_trials} trials, {cfg.demos.n_demos} demos", physics="kinematic"
+    )
+    assert inspect.signature(run) == inspect.signature(recipes.run) == builders.RUN_SIGNATURE
+    assert run.__module__ == __name__ and run.__name__ == "run"
+    cfg = config.load("reach").replace(physics="mjx", n_trials=9, seed=1)
+    res = run(cfg, 5, seed=7, print_fn=lines.append, progress=True)
+    assert lines == ["reach: 5 trials, 15 demos", "inside"]  # the forced physics: no "physics auto" line
+    (ctx,) = seen
+    assert (ctx.cfg.physics, ctx.cfg.n_trials, ctx.cfg.seed) == ("kinematic", 5, 7)
+    assert (ctx.n_trials, ctx.seed, ctx.progress) == (5, 7, True) and ctx.say == lines.append
+    assert res["physics"] == res["config"]["physics"] == "kinematic" and res["config"]["n_trials"] == 5
+    assert (res["kind"], res["name"], res["seed"], res["n_trials"]) == ("run", "reach", 7, 5)
+    assert res["metrics"] == {"g": 1.5} and res["table"] == "t" and "out" not in res
+    assert list(res)[-2:] == ["metrics", "table"] and 0 <= res["wall_seconds"] and ctx.t0 > 0
+    # the config's values where none are given; silent without a print function
+    lines.clear()
+    res = run(cfg.replace(physics="kinematic"))
+    assert (res["n_trials"], res["seed"], seen[-1].progress, lines) == (9, 1, False, [])
+    assert seen[-1].say("ignored") is None
+    with pytest.raises(ValueError, match="n_trials: expected an integer >= 1, got 0"):
+        run(cfg, 0)
+    with pytest.raises(TypeError):
+        run(cfg, 5, 7, None, False, None, "one too many")

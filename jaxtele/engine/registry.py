@@ -37,8 +37,9 @@ experiment and imports no recipe: the pipeline and the config read it, the recip
 import runs from the pipeline up to the recipes.
 
 Adding an experiment: a module in ``jaxtele/recipes/`` whose ``Recipe`` is registered at import
-under the module's name, its ``SCHEMA`` in the module of that name in ``jaxtele/recipes/schemas/``
-(the recipe's ``schema``), and a TOML file whose ``experiment`` names it.
+under the module's name (``register_module(__name__, ...)``: the module's own parts by name, the
+rest given), its ``SCHEMA`` in the module of that name in ``jaxtele/recipes/schemas/`` (the
+recipe's ``schema``), and a TOML file whose ``experiment`` names it.
 
 Bringing a predictor or an arbiter without touching jaxtele: ``[predictor] builder`` / ``[arbiter]
 builder`` in the config name a loop builder by import path, ``"package.module:function"``, or a
@@ -69,6 +70,7 @@ __all__ = [
     "SCHEMAS",
     "schema",
     "register",
+    "register_module",
     "get",
     "builtin",
     "resolve",
@@ -189,6 +191,40 @@ def register(recipe: Recipe) -> Recipe:
         raise ValueError(f"recipe: expected a jaxtele.recipes.Recipe, got {type(recipe).__name__}")
     RECIPES[recipe.name] = recipe
     return recipe
+
+
+LOOP_BUILDERS = ("make_predictor", "make_arbiter", "make_assistant")
+"""The position loop's builders: None in a recipe whose loop is its own (``build_loop``)."""
+
+MODULE_PARTS = {
+    **{f: f for f in ("make_task", "fit", "run", *LOOP_BUILDERS, "make_operator", "make_control", "build_loop")},
+    "schema": "SCHEMA",
+    "our_values": "OUR_VALUES",
+}
+"""{``Recipe`` field: the module attribute ``register_module`` takes it from}."""
+
+
+def register_module(module: str, **fields: Any) -> Recipe:
+    """Register the recipe of the module named ``module`` (a recipe module's ``__name__``, during
+    its import) under the module's last name: the ``Recipe`` fields it defines by the names of
+    ``MODULE_PARTS`` (``make_task``, ``fit``, ``run``, ``SCHEMA``, ...), then ``fields`` (they win:
+    the parts it borrows, e.g. ``fit=builders.fit_tphsmm``, and settings such as ``key_split``).
+    With a ``build_loop``, loop builders it names neither way are None (``LOOP_BUILDERS``).
+    Raises ValueError naming a required part that is missing."""
+    mod = sys.modules.get(module)
+    if mod is None:
+        raise ValueError(f"module: expected the name of an imported module, got {module!r}")
+    parts = {f: getattr(mod, a) for f, a in MODULE_PARTS.items() if hasattr(mod, a)}
+    parts.update(fields)
+    if parts.get("build_loop") is not None:
+        parts = {**dict.fromkeys(LOOP_BUILDERS), **parts}
+    required = [f for f in Recipe._fields if f != "name" and f not in Recipe._field_defaults]
+    missing = [f for f in required if f not in parts]
+    if missing:
+        raise ValueError(
+            f"{module}: expected the recipe's {', '.join(missing)} (a module function of that name or a keyword)"
+        )
+    return register(Recipe(name=module.rpartition(".")[2], **parts))
 
 
 def _module_names() -> list:

@@ -21,13 +21,26 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import os
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from jaxtele.engine.registry import RECIPES, Recipe, get, register
+from jaxtele.engine.registry import RECIPES, Recipe, get, register, register_module
 
-__all__ = ["run", "Recipe", "RECIPES", "get", "register"]
+if TYPE_CHECKING:  # for the annotation only: importing this package stays as light as the registry
+    from jaxtele.engine.schema import Config
+
+__all__ = ["run", "Recipe", "RECIPES", "get", "register", "register_module"]
 
 
-def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
+def run(
+    cfg: Config,
+    n_trials: int | None = None,
+    seed: int | None = None,
+    out: str | os.PathLike | None = None,
+    progress: bool = False,
+    print_fn: Callable[[str], None] | None = None,
+) -> dict:
     """Run the experiment a config names (see the module docstring)."""
     return get(cfg.experiment, base_dir=cfg.base_dir).run(cfg, n_trials, seed, out, progress, print_fn)
 

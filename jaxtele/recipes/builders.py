@@ -16,20 +16,31 @@ caller (``jaxtele.engine.pipeline`` saves them beside the model): ``say``, ``pro
 
 from __future__ import annotations
 
+import inspect
+import os
 import time
+from collections.abc import Callable, Iterator, Mapping
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
+from jaxtele import recipes
 from jaxtele.core import tphsmm
+from jaxtele.core.static import FrozenMap
 from jaxtele.engine import pipeline, progress, results
 from jaxtele.engine.config import physics_resolved as resolve_physics
 from jaxtele.engine.progress import collect_demos, progress_to, say
+from jaxtele.engine.schema import Config
 from jaxtele.methods import arbitration, assistance, goals, hindsight, ioc
+from jaxtele.methods.arbitration import Arbiter
+from jaxtele.methods.predictors import Predictor
 from jaxtele.recipes.schemas import HINDSIGHT_ARBITER, INTENT_OR_HINDSIGHT, SWITCH_OR_HINDSIGHT, TPHSMM_MODEL
 from jaxtele.sim import demos as sim_demos
 from jaxtele.sim import trial
+from jaxtele.sim.tasks import Task, TaskSample
 
 __all__ = [
     "TPHSMM_MODEL",
@@ -53,6 +64,11 @@ __all__ = [
     "switch_or_hindsight_arbiter",
     "intent_or_hindsight_arbiter",
     "tphsmm_or_goal_assistant",
+    "SWITCH_OR_HINDSIGHT_LOOP",
+    "INTENT_OR_HINDSIGHT_LOOP",
+    "RUN_SIGNATURE",
+    "RunContext",
+    "recipe_run",
     "start_run",
     "run_groups",
     "finish_run",
@@ -64,7 +80,12 @@ __all__ = [
 ]
 
 
-def record_demos(key, demos_table, task):
+Assistant = Callable[[TaskSample, jax.Array, jax.Array], jax.Array]
+"""An assistant (``jaxtele.sim.trial``): (sample, the operator's command (3,), the active end
+effector (3,)) -> the assistive commands (G, 3), one per goal."""
+
+
+def record_demos(key: jax.Array, demos_table: Any, task: Task) -> sim_demos.Demos:
     """Demonstrations for a fit: read from ``[demos] path`` when set (checked against the task: its
     number of frames P), else recorded by the noise-free operator on an ideal device (``[demos]``
     n_demos, physics)."""
@@ -93,7 +114,7 @@ def record_demos(key, demos_table, task):
 # ----------------------------------------------------------------------------- paper 000
 
 
-def fit_tphsmm(key, demos_table, model_table, task):
+def fit_tphsmm(key: jax.Array, demos_table: Any, model_table: Any, task: Task) -> tuple[tphsmm.TPHSMM, dict]:
     """Demonstrations and a TP-HSMM in the paper layout (``[model]`` n_states, max_duration
     (0: 2 T / K), n_iter, n_restarts). Returns (model, settings {max_duration, demo_dt, n_demos,
     demo_success, seconds})."""
@@ -127,7 +148,7 @@ def fit_tphsmm(key, demos_table, model_table, task):
     }
 
 
-def tphsmm_predictor(loop, sample, values, soft):
+def tphsmm_predictor(loop: trial.Loop, sample: TaskSample, values: Mapping, soft: trial.Soft | None) -> Predictor:
     """Paper 000's predictor (eq 15-19) on the sample's goal frames; beta = ``predictor.beta``;
     soft-DTW (``soft.gamma``) in soft trials; the forgetting DTW's ``predictor.discount`` where the
     experiment has one (reach; ``goals.tphsmm_predictor``'s discount)."""
@@ -145,7 +166,7 @@ def tphsmm_predictor(loop, sample, values, soft):
     )
 
 
-def tphsmm_assistant(loop, values):
+def tphsmm_assistant(loop: trial.Loop, values: Mapping) -> Assistant:
     """Paper 000's assistance (eq 22-28): the desired position given the operator's input, for
     every goal, from the TP-HSMM in the paper layout and the sample's goal frames."""
 
@@ -155,7 +176,7 @@ def tphsmm_assistant(loop, values):
     return assistant
 
 
-def confidence_switch_arbiter(loop, values, soft):
+def confidence_switch_arbiter(loop: trial.Loop, values: Mapping, soft: trial.Soft | None) -> Arbiter:
     """Paper 000 eq 21 / 29: alpha = ``arbiter.alpha`` once the confidence reaches
     ``arbiter.threshold`` (one goal: confidence 1, so threshold 0 is Fig. 7's fixed alpha)."""
     return arbitration.confidence_switch(
@@ -169,7 +190,7 @@ def confidence_switch_arbiter(loop, values, soft):
 # ----------------------------------------------------------------------------- paper 001
 
 
-def fit_ioc(key, demos_table, model_table, task):
+def fit_ioc(key: jax.Array, demos_table: Any, model_table: Any, task: Task) -> tuple[ioc.IOCModel, dict]:
     """Demonstrations and the inverse-LQR model (``[model]`` n_iter, learning_rate, horizon: the
     demonstration steps used). Returns (model, settings {demo_dt, n_demos, demo_success, seconds})."""
     t0 = time.perf_counter()
@@ -195,12 +216,12 @@ def fit_ioc(key, demos_table, model_table, task):
     }
 
 
-def ioc_predictor(loop, sample, values, soft):
+def ioc_predictor(loop: trial.Loop, sample: TaskSample, values: Mapping, soft: trial.Soft | None) -> Predictor:
     """Paper 001's predictor (eq 10-11) with the distance prior ``predictor.beta``."""
     return ioc.ioc_predictor(loop.model, sample.goals, loop.control.dt, values["predictor.beta"])
 
 
-def goal_assistant(loop, values):
+def goal_assistant(loop: trial.Loop, values: Mapping) -> Assistant:
     """Paper 001's assist: the goal itself (an IK solution at the goal, as an end-effector target)."""
 
     def assistant(sample, operator_cmd, ee):
@@ -209,7 +230,7 @@ def goal_assistant(loop, values):
     return assistant
 
 
-def intent_arbiter(loop, values, soft):
+def intent_arbiter(loop: trial.Loop, values: Mapping, soft: trial.Soft | None) -> Arbiter:
     """Paper 001 eq 12-14 by ``arbiter.method`` (an index into ``arbitration.INTENT_METHODS``):
     no assist, the sigmoid (sigmoid_a, sigmoid_o) or the step (step_threshold, step_c), with
     alpha_min and the travel gate gate_distance."""
@@ -230,12 +251,12 @@ def intent_arbiter(loop, values, soft):
 # ----------------------------------------------------------------------------- hindsight optimisation
 
 
-def hindsight_params(values) -> hindsight.HindsightParams:
+def hindsight_params(values: Mapping) -> hindsight.HindsightParams:
     """The ``HindsightParams`` of the ``arbiter.hindsight_*`` values (traced in a loop)."""
     return hindsight.HindsightParams(*(values[f"arbiter.hindsight_{f}"] for f in hindsight.HindsightParams._fields))
 
 
-def hindsight_arbiter(loop, values, soft):
+def hindsight_arbiter(loop: trial.Loop, values: Mapping, soft: trial.Soft | None) -> Arbiter:
     """Shared autonomy by hindsight optimisation (``jaxtele.methods.hindsight.hindsight``) at the loop's control
     period over the task's G goals; its goals are the rows of the assistive commands (the task's goal
     positions: ``goal_assistant``, ``tphsmm_or_goal_assistant``). Continuous in its parameters, so soft
@@ -243,7 +264,7 @@ def hindsight_arbiter(loop, values, soft):
     return hindsight.hindsight(loop.control.dt, loop.task.n_goals, hindsight_params(values))
 
 
-def switch_or_hindsight_arbiter(loop, values, soft):
+def switch_or_hindsight_arbiter(loop: trial.Loop, values: Mapping, soft: trial.Soft | None) -> Arbiter:
     """By ``arbiter.method`` (an index into ``SWITCH_OR_HINDSIGHT``): paper 000's confidence switch
     (``confidence_switch_arbiter``) or hindsight optimisation (``hindsight_arbiter``), one compiled loop."""
     return arbitration.choose(
@@ -251,7 +272,7 @@ def switch_or_hindsight_arbiter(loop, values, soft):
     )
 
 
-def intent_or_hindsight_arbiter(loop, values, soft):
+def intent_or_hindsight_arbiter(loop: trial.Loop, values: Mapping, soft: trial.Soft | None) -> Arbiter:
     """By ``arbiter.method`` (an index into ``INTENT_OR_HINDSIGHT``): paper 001's no assist, sigmoid
     or step (``intent_arbiter``), or hindsight optimisation (``hindsight_arbiter``) over the task's
     goal positions (``goal_assistant``'s targets), one compiled loop. In a joint blend hindsight
@@ -262,7 +283,7 @@ def intent_or_hindsight_arbiter(loop, values, soft):
     return arbitration.choose((method == h).astype(jnp.int32), (paper, hindsight_arbiter(loop, values, soft)))
 
 
-def tphsmm_or_goal_assistant(loop, values):
+def tphsmm_or_goal_assistant(loop: trial.Loop, values: Mapping) -> Assistant:
     """The assistive commands of ``switch_or_hindsight_arbiter``: paper 000's TP-HSMM targets
     (``tphsmm_assistant``), or with ``arbiter.method`` "hindsight" the task's goal positions (the
     goals whose cost-to-go hindsight optimisation minimises; a selection, so every group of the loop
@@ -277,10 +298,90 @@ def tphsmm_or_goal_assistant(loop, values):
     return assistant
 
 
+# ----------------------------------------------------------------------------- the loops of the recipes
+
+SWITCH_OR_HINDSIGHT_LOOP = {
+    "make_predictor": tphsmm_predictor,
+    "make_arbiter": switch_or_hindsight_arbiter,
+    "make_assistant": tphsmm_or_goal_assistant,
+    "categorical": FrozenMap({"arbiter.method": SWITCH_OR_HINDSIGHT}),
+}
+"""The ``Recipe`` fields of paper 000's loop with hindsight optimisation beside it (reach, peg-in-hole):
+the TP-HSMM predictor, ``arbiter.method`` picks the confidence switch or hindsight, and the
+assistive targets that go with it."""
+
+INTENT_OR_HINDSIGHT_LOOP = {
+    "make_predictor": ioc_predictor,
+    "make_arbiter": intent_or_hindsight_arbiter,
+    "make_assistant": goal_assistant,
+    "categorical": FrozenMap({"arbiter.method": INTENT_OR_HINDSIGHT}),
+}
+"""The ``Recipe`` fields of paper 001's loop with hindsight optimisation beside it (pointing): the
+inverse-LQR predictor, ``arbiter.method`` picks no assist, sigmoid, step or hindsight, the goals
+as assistive targets."""
+
+
 # ----------------------------------------------------------------------------- results
 
 
-def start_run(cfg, n_trials, seed, out, print_fn, message):
+RUN_SIGNATURE = inspect.signature(recipes.run)
+"""The signature of every recipe's ``run``: ``jaxtele.recipes.run``'s (which calls it)."""
+
+
+class RunContext(NamedTuple):
+    """A recipe's run under way (``recipe_run``): ``cfg`` the effective config (the run's seed,
+    n_trials and physics), ``n_trials``, ``seed``, ``say`` the run's print function (a no-op when
+    silent), ``progress`` (progress lines per group of trials) and ``t0`` its start
+    (``time.perf_counter``)."""
+
+    cfg: Config
+    n_trials: int
+    seed: int
+    say: Callable[[str], None]
+    progress: bool
+    t0: float
+
+
+def recipe_run(
+    experiment: Callable[[RunContext], tuple[dict, dict, dict]],
+    message: str,
+    physics: str | None = None,
+) -> Callable[..., dict]:
+    """A recipe module's ``run(cfg, n_trials=None, seed=None, out=None, progress=False,
+    print_fn=None) -> results dict`` (``RUN_SIGNATURE``): ``start_run`` (its first line
+    ``message.format(cfg=cfg, n_trials=n_trials)``, the run's n_trials; physics: the one the
+    experiment runs on whatever the config says, None: the config's), then ``experiment(context)`` -> (its entries of the results dict, trials
+    {group: {column: (N,)}} for trials.csv, figures {file name: draw(path)}), then the results dict
+    (``header`` and those entries) through ``finish_run``."""
+
+    def run(*args: Any, **kwargs: Any) -> dict:
+        call = RUN_SIGNATURE.bind(*args, **kwargs)
+        call.apply_defaults()
+        cfg, n_trials, seed, out, progress, print_fn = call.args
+        t0 = time.perf_counter()
+        if physics is not None:
+            cfg = cfg.replace(physics=physics)
+        first = message.format(cfg=cfg, n_trials=run_args(cfg, n_trials, seed)[0])
+        cfg, n_trials, seed, say = start_run(cfg, n_trials, seed, out, print_fn, first)
+        entries, trials, figures = experiment(RunContext(cfg, n_trials, seed, say, progress, t0))
+        res = header(cfg, n_trials, seed, t0)
+        res.update(entries)
+        return finish_run(res, t0, cfg, out, trials, figures)
+
+    name = experiment.__module__.rpartition(".")[2]
+    run.__module__, run.__qualname__, run.__signature__ = experiment.__module__, "run", RUN_SIGNATURE
+    run.__doc__ = f"The {name} experiment (the module docstring of ``{experiment.__module__}``); the results dict."
+    return run
+
+
+def start_run(
+    cfg: Config,
+    n_trials: int | None,
+    seed: int | None,
+    out: str | os.PathLike | None,
+    print_fn: Callable[[str], None] | None,
+    message: str,
+) -> tuple[Config, int, int, Callable[[str], None]]:
     """The head of every recipe's ``run``: checks the arguments and the output folder before any
     work, resolves physics "auto" (``jaxtele.engine.config.physics_resolved``, said in one line), prints
     ``message`` through print_fn (None: silent) and sends the progress lines of the run to it;
@@ -294,7 +395,16 @@ def start_run(cfg, n_trials, seed, out, print_fn, message):
     return cfg.replace(seed=seed, n_trials=n_trials), n_trials, seed, out_fn
 
 
-def run_groups(loop, cfg, categorical, groups, keys, label, progress=False, reduce=None):
+def run_groups(
+    loop: trial.Loop,
+    cfg: Config,
+    categorical: Mapping[str, tuple],
+    groups: Mapping[str, dict],
+    keys: jax.Array,
+    label: str,
+    progress: bool = False,
+    reduce: Callable | None = None,
+) -> Iterator[tuple[str, Any]]:
     """Each group of a recipe's run on the same trials: yields (group, ``trial.run``'s output) for
     groups {name: values} (categorical values by name, encoded by ``categorical``), keys the trial
     keys, at the config's batch size; progress lines "<label> <group>" when progress."""
@@ -312,7 +422,7 @@ def run_groups(loop, cfg, categorical, groups, keys, label, progress=False, redu
         )
 
 
-def finish_run(res, t0, cfg, out, trials, figures) -> dict:
+def finish_run(res: dict, t0: float, cfg: Config, out: str | os.PathLike | None, trials: dict, figures: dict) -> dict:
     """The tail of every recipe's ``run``: the wall time since t0, and with out the run folder
     (``results.write_run``: results.json, trials.csv, the figures {file name: draw(path)})."""
     res["wall_seconds"] = time.perf_counter() - t0
@@ -321,7 +431,7 @@ def finish_run(res, t0, cfg, out, trials, figures) -> dict:
     return res
 
 
-def run_args(cfg, n_trials, seed):
+def run_args(cfg: Config, n_trials: int | None, seed: int | None) -> tuple[int, int]:
     """(n_trials, seed) of a run: the config's unless given; validated."""
     n_trials = cfg.n_trials if n_trials is None else n_trials
     seed = cfg.seed if seed is None else seed
@@ -332,7 +442,7 @@ def run_args(cfg, n_trials, seed):
     return int(n_trials), int(seed)
 
 
-def header(cfg, n_trials, seed, t0) -> dict:
+def header(cfg: Config, n_trials: int, seed: int, t0: float) -> dict:
     """The common head of a run's results dict."""
     return {
         "kind": "run",
@@ -350,7 +460,7 @@ def header(cfg, n_trials, seed, t0) -> dict:
     }
 
 
-def trial_conditions(true_goal, k_end) -> dict:
+def trial_conditions(true_goal: ArrayLike, k_end: ArrayLike) -> dict:
     """The per-trial conditions of trials.csv (``jaxtele.engine.results.CONDITION_COLUMNS``) from the
     recorded intended goal true_goal (N, T) int and the last valid step k_end (N,)
     (``jaxtele.engine.report.k_end``): ``goal`` (told at the start), ``goal_final`` (intended at k_end) and
@@ -361,7 +471,7 @@ def trial_conditions(true_goal, k_end) -> dict:
     return {"goal": first, "goal_final": last, "mind_change": first != last}
 
 
-def paired(trials, a, b, metric, alternative):
+def paired(trials: Mapping[str, Mapping], a: str, b: str, metric: str, alternative: str) -> dict:
     """Paired one-sided t-test of metric between groups a and b (``jaxtele.engine.results.paired_ttest``)."""
     return results.paired_ttest(
         trials[a][metric], trials[b][metric], alternative, name=f"{a} -> {b}", metric=metric, labels=(a, b)

@@ -43,22 +43,24 @@ R_H and Sigma_H only; ``[arbiter] method`` decides which of them act.
 from __future__ import annotations
 
 import functools
+import os
 import time
+from collections.abc import Sequence
+from typing import Any
 
 import jax
 import numpy as np
 from scipy import stats
 
-from jaxtele.core import manifold as mf
+from jaxtele.core import manifold
 from jaxtele.core.static import FrozenMap
 from jaxtele.engine import pipeline, report, results
-from jaxtele.engine.registry import Recipe, register
-from jaxtele.methods import shared_control as sc
+from jaxtele.engine.registry import register_module
+from jaxtele.engine.schema import Config
+from jaxtele.methods import shared_control
 from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.collimator import SCHEMA
-from jaxtele.sim import collimator as col
-from jaxtele.sim import operators as ops
-from jaxtele.sim import trial
+from jaxtele.sim import collimator, operators, tasks, trial
 
 __all__ = [
     "make_task",
@@ -66,6 +68,8 @@ __all__ = [
     "groups",
     "run",
     "RECIPE",
+    "SCHEMA",
+    "OUR_VALUES",
     "PAPER_TABLE_II",
     "PHASES",
     "demonstrations",
@@ -122,14 +126,14 @@ def phase_summaries(m: dict) -> dict:
     return out
 
 
-def pose_params(task_table) -> col.PoseParams:
+def pose_params(task_table: Any) -> collimator.PoseParams:
     """``PoseParams`` of a config's ``[task]`` (every field is a key of it)."""
-    return col.PoseParams(**{f: getattr(task_table, f) for f in col.PoseParams._fields})
+    return collimator.PoseParams(**{f: getattr(task_table, f) for f in collimator.PoseParams._fields})
 
 
-def make_task(cfg):
+def make_task(cfg: Config) -> tasks.Task:
     t = cfg.task
-    return col.collimator(
+    return collimator.collimator(
         t.location, timeout=t.timeout, location_jitter=t.location_jitter, zone_radius=t.zone_radius, pose=pose_params(t)
     )
 
@@ -140,10 +144,10 @@ def _demo_loop(task, n_steps):
         "arbiter.method": 0.0,
         **{f"arbiter.{k}": 1.0 for k in ("sigma_h_x", "sigma_h_y", "sigma_h_z", "r_h_x", "r_h_y", "r_h_z")},
     }
-    base.update(trial.parameter_defaults(ops.noise_free(ops.OperatorParams()), ops.ideal_device()))
+    base.update(trial.parameter_defaults(operators.noise_free(operators.OperatorParams()), operators.ideal_device()))
     dtype = np.float32
-    variant = mf.GMM(
-        np.ones((1,), dtype), np.asarray(sc.identity_pose(), dtype)[None], 10 * np.eye(6, dtype=dtype)[None]
+    variant = manifold.GMM(
+        np.ones((1,), dtype), np.asarray(shared_control.identity_pose(), dtype)[None], 10 * np.eye(6, dtype=dtype)[None]
     )
     return trial.Loop(
         task=task,
@@ -152,17 +156,19 @@ def _demo_loop(task, n_steps):
         control=trial.ControlParams(),
         base=FrozenMap(base),
         model=variant,
-        build=col.collimator_loop,
+        build=collimator.collimator_loop,
     )
 
 
-def demonstrations(key, task, n_demos: int, *, keep_radius: float, stride: int):
+def demonstrations(
+    key: jax.Array, task: tasks.Task, n_demos: int, *, keep_radius: float, stride: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Demonstrations at P0 by the noise-free operator (module docstring): (poses (N, 7) in the
     collimator frame within keep_radius of the cap, every stride-th step of the completed part of
     each demonstration; success (n_demos,) bool)."""
-    pp = col.PoseParams(*task.params["pose"])._replace(rot_motor_noise=0.0)
+    pp = collimator.PoseParams(*task.params["pose"])._replace(rot_motor_noise=0.0)
     pp = pp._replace(tilt_std=pp.demo_std, yaw_std=pp.demo_std)
-    p0 = col.collimator(
+    p0 = collimator.collimator(
         "P0", timeout=task.params["timeout"], zone_radius=task.params["zone_radius"], park=task.params["park"], pose=pp
     )
     loop = _demo_loop(p0, max(1, int(round(p0.timeout / trial.ControlParams().dt))))
@@ -175,13 +181,15 @@ def demonstrations(key, task, n_demos: int, *, keep_radius: float, stride: int):
         ee, q = rec.trial.ee[i, : k_end[i] + 1 : stride], rec.quat[i, : k_end[i] + 1 : stride]
         near = np.linalg.norm(ee - smp.goals[i, 0], axis=-1) <= keep_radius
         poses.append(
-            np.asarray(col.frame_poses(smp.extras["frame_pos"][i], smp.extras["frame_quat"][i], ee[near], q[near]))
+            np.asarray(
+                collimator.frame_poses(smp.extras["frame_pos"][i], smp.extras["frame_quat"][i], ee[near], q[near])
+            )
         )
     x = np.concatenate(poses) if poses else np.zeros((0, 7), np.float32)
     return x.astype(np.float32), np.asarray(m["success"])
 
 
-def fit(key, demos_table, model_table, task):
+def fit(key: jax.Array, demos_table: Any, model_table: Any, task: tasks.Task) -> tuple[manifold.GMM, dict]:
     """Demonstrations (``demonstrations``) and the task GMM with the variant. Returns (GMM, settings)."""
     if getattr(demos_table, "path", ""):
         raise ValueError(
@@ -203,18 +211,20 @@ def fit(key, demos_table, model_table, task):
         f"  {int(success.sum())} / {success.size} completed, {x.shape[0]} poses; fitting the GMM on R3 x S3 "
         f"(K = {model_table.n_components} + the variant) ..."
     )
-    gmm, curve, used = mf.fit_gmm(
+    gmm, curve, used = manifold.fit_gmm(
         k_fit,
-        mf.R3S3,
+        manifold.R3S3,
         x,
         model_table.n_components,
         model_table.n_iter,
         n_restarts=model_table.n_restarts,
         reg=model_table.reg,
     )
-    origin = np.r_[np.zeros(3), np.asarray(col.GRASP_QUAT)].astype(np.float32)
-    model = sc.add_variant(gmm, origin=origin, cov=model_table.variant_cov, weight=model_table.variant_weight)
-    model = mf.GMM(*(np.asarray(a, np.float32) for a in model))
+    origin = np.r_[np.zeros(3), np.asarray(collimator.GRASP_QUAT)].astype(np.float32)
+    model = shared_control.add_variant(
+        gmm, origin=origin, cov=model_table.variant_cov, weight=model_table.variant_weight
+    )
+    model = manifold.GMM(*(np.asarray(a, np.float32) for a in model))
     return model, {
         "n_demos": int(success.size),
         "demo_success": float(np.mean(success)),
@@ -225,12 +235,12 @@ def fit(key, demos_table, model_table, task):
     }
 
 
-def groups(cfg) -> dict:
+def groups(cfg: Config) -> dict:
     """{"MAN": values, "HSC": values, "SSC": values}: the three conditions (the config's Sigma_H, R_H)."""
     return {name: {"arbiter.method": v} for name, v in CONDITIONS.items()}
 
 
-def table_ii(trials: dict, locations) -> dict:
+def table_ii(trials: dict, locations: Sequence[str]) -> dict:
     """{f"{a} != {b}": {phase: {location: {p, t, n, mean_diff}}}}: paired two-sided t-tests of the
     phase durations, MAN against HSC / SSC, on the trials where both completed the phase."""
     out = {}
@@ -257,7 +267,7 @@ def table_ii(trials: dict, locations) -> dict:
     return out
 
 
-def table_ii_markdown(t2: dict, locations) -> str:
+def table_ii_markdown(t2: dict, locations: Sequence[str]) -> str:
     lines = ["| test | " + " | ".join(PHASES) + " |", "| --- |" + " --- |" * len(PHASES)]
     for name, row in t2.items():
         cells = []
@@ -275,7 +285,7 @@ def table_ii_markdown(t2: dict, locations) -> str:
     return "\n".join(lines)
 
 
-def fig6(trials: dict, locations, path):
+def fig6(trials: dict, locations: Sequence[str], path: str | os.PathLike) -> None:
     """The durations of the completed phases per condition and location (as in paper 002, Fig. 6)."""
     plt = report.pyplot()
     fig, axes = plt.subplots(1, len(PHASES), figsize=(12, 4), sharey=False)
@@ -301,21 +311,21 @@ def fig6(trials: dict, locations, path):
     )
 
 
-def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
-    """The collimator experiment (see the module docstring). Returns the results dict."""
-    t0 = time.perf_counter()
-    cfg = cfg.replace(physics="kinematic")
-    banner = (
-        f"collimator: {cfg.demos.n_demos} demonstrations at P0, the GMM on R3 x S3, "
-        f"MAN / HSC / SSC at {', '.join(cfg.task.locations)} (kinematic pose plant)"
-    )
-    cfg, n_trials, seed, say = builders.start_run(cfg, n_trials, seed, out, print_fn, banner)
+_BANNER = (
+    "collimator: {cfg.demos.n_demos} demonstrations at P0, the GMM on R3 x S3, MAN / HSC / SSC at the locations "
+    "{cfg.task.locations} (kinematic pose plant)"
+)
+
+
+def _experiment(run: builders.RunContext) -> tuple[dict, dict, dict]:
+    cfg = run.cfg
     locations = tuple(cfg.task.locations)
-    if not locations or any(loc not in col.LOCATIONS for loc in locations):
+    if not locations or any(loc not in collimator.LOCATIONS for loc in locations):
         raise ValueError(
-            f"{cfg.source}: [task] locations: expected a non-empty list of {col.LOCATIONS}, got {list(locations)}"
+            f"{cfg.source}: [task] locations: expected a non-empty list of {collimator.LOCATIONS}, "
+            f"got {list(locations)}"
         )
-    keys = pipeline.trial_keys(cfg, 0, n_trials)
+    keys = pipeline.trial_keys(cfg, 0, run.n_trials)
     trials, summaries, settings = {}, {}, {}
     for loc in locations:
         loop = pipeline.build(cfg.replace(**{"task.location": loc}))
@@ -323,7 +333,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         for name, values in groups(cfg).items():
             g = f"{loc}/{name}"
             m = trial.run(
-                loop, values, keys, batch_size=cfg.batch_size, progress=f"collimator {g}" if progress else None
+                loop, values, keys, batch_size=cfg.batch_size, progress=f"collimator {g}" if run.progress else None
             )
             m = {k: v for k, v in m.items() if k != "cost"}
             trials[g], summaries[g] = m, {**results.summarize(m), **phase_summaries(m)}
@@ -332,30 +342,26 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         loc: {k: summaries[f"{loc}/HSC"][k] for k in ("fight_impulse", "fight_work", "assist_impulse")}
         for loc in locations
     }
-    res = builders.header(cfg, n_trials, seed, t0)
-    res.update(
-        metrics=summaries,
-        tests=[],
-        table=report.metric_table(summaries, TABLE),
-        table_ii=t2,
-        table_ii_markdown=table_ii_markdown(t2, locations),
-        paper_table_ii={f"MAN != {b}": {p: list(v) for p, v in row.items()} for (_, b), row in PAPER_TABLE_II.items()},
-        fighting=fighting,
-        model={k: v for k, v in settings.items() if k != "experiment"},
-        conditions={
+    entries = {
+        "metrics": summaries,
+        "tests": [],
+        "table": report.metric_table(summaries, TABLE),
+        "table_ii": t2,
+        "table_ii_markdown": table_ii_markdown(t2, locations),
+        "paper_table_ii": {
+            f"MAN != {b}": {p: list(v) for p, v in row.items()} for (_, b), row in PAPER_TABLE_II.items()
+        },
+        "fighting": fighting,
+        "model": {k: v for k, v in settings.items() if k != "experiment"},
+        "conditions": {
             "sigma_h": [cfg.arbiter.sigma_h_x, cfg.arbiter.sigma_h_y, cfg.arbiter.sigma_h_z],
             "r_h": [cfg.arbiter.r_h_x, cfg.arbiter.r_h_y, cfg.arbiter.r_h_z],
         },
-    )
-    res["wall_seconds"] = time.perf_counter() - t0
-    if out is not None:
-        res["out"] = str(
-            results.write_run(
-                out, cfg.name, res, trials, {"fig6_phase_durations.png": functools.partial(fig6, trials, locations)}
-            )
-        )
-    return res
+    }
+    return entries, trials, {"fig6_phase_durations.png": functools.partial(fig6, trials, locations)}
 
+
+run = builders.recipe_run(_experiment, _BANNER, physics="kinematic")
 
 OUR_VALUES = FrozenMap(
     {
@@ -381,20 +387,10 @@ OUR_VALUES = FrozenMap(
 
 # no goal predictor, arbiter or position assistant: the loop is the collimator's own (build_loop), its
 # conditions [arbiter] method / sigma_h_* / r_h_*
-RECIPE = register(
-    Recipe(
-        name="collimator",
-        make_task=make_task,
-        fit=fit,
-        make_predictor=None,
-        make_arbiter=None,
-        make_assistant=None,
-        run=run,
-        categorical=FrozenMap({"arbiter.method": col.METHODS}),
-        build_loop=col.collimator_loop,
-        schema=SCHEMA,
-        traced=tuple(f"task.{f}" for f in col.TRACED_POSE),
-        our_values=OUR_VALUES,
-        physics=("kinematic",),
-    )
+RECIPE = register_module(
+    __name__,
+    categorical=FrozenMap({"arbiter.method": collimator.METHODS}),
+    build_loop=collimator.collimator_loop,
+    traced=tuple(f"task.{f}" for f in collimator.TRACED_POSE),
+    physics=("kinematic",),
 )

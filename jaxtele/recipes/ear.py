@@ -38,20 +38,24 @@ import functools
 import multiprocessing
 import os
 import time
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import checkpoint
 from jaxtele.core.static import FrozenMap
 from jaxtele.engine import pipeline, report, results
-from jaxtele.engine.registry import Recipe, register
+from jaxtele.engine.registry import register_module
+from jaxtele.engine.schema import Config
 from jaxtele.methods import ear_tasks, sap
 from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.ear import SCHEMA
 from jaxtele.sim import ear_arena, ear_mjx, trial
+from jaxtele.sim.tasks import Task
 
 __all__ = [
     "PAPER_IV",
@@ -81,6 +85,8 @@ __all__ = [
     "closed_loop_demos",
     "run",
     "RECIPE",
+    "SCHEMA",
+    "OUR_VALUES",
 ]
 
 PAPER_IV = {
@@ -128,7 +134,7 @@ def _nominal_set():
     return frozenset(sap.teleop_index(m) for m in modes)
 
 
-def nominal_label(labels) -> np.ndarray:
+def nominal_label(labels: ArrayLike) -> np.ndarray:
     """(N,) bool: the label is a snap or one of the script's nominal teleop modes (``OFF_SCRIPT``)."""
     lab = np.asarray(labels)
     return (lab >= sap.N_TELEOP) | np.isin(lab, sorted(_nominal_set()))
@@ -148,7 +154,7 @@ class Recommenders(NamedTuple):
 checkpoint.register(Recommenders)
 
 
-def splits(demos_table) -> dict:
+def splits(demos_table: Any) -> dict:
     """{task: (train, val, test)} of a ``[demos]`` table."""
     return {t: tuple(int(n) for n in demos_table.splits[t]) for t in ear_tasks.TASKS}
 
@@ -167,7 +173,7 @@ def _cpu_worker_init():
     jax.config.update("jax_platforms", "cpu")
 
 
-def generate_demos(split_counts: dict, seed: int = 0, workers: int = 1, **kw) -> dict:
+def generate_demos(split_counts: dict, seed: int = 0, workers: int = 1, **kw: Any) -> dict:
     """{task: {"train" | "val" | "test": [Demo]}}: demonstration i of task t from seed
     ``seed * 100000 + t * 10000 + i``, in ``workers`` CPU processes (kw: ``ear_tasks.demonstration``'s)."""
     jobs, where = [], []
@@ -186,7 +192,7 @@ def generate_demos(split_counts: dict, seed: int = 0, workers: int = 1, **kw) ->
 _FIELDS = ("x", "plane_sap", "plane_rnn", "plane_valid", "labels", "tool")
 
 
-def save_demos(path, data: dict, meta: dict) -> None:
+def save_demos(path: str | os.PathLike, data: dict, meta: dict) -> None:
     """Write the demonstrations to an npz (atomically); meta: the settings that made them."""
     arrays_, i = {}, 0
     for task in ear_tasks.TASKS:
@@ -201,7 +207,7 @@ def save_demos(path, data: dict, meta: dict) -> None:
     os.replace(tmp, path)
 
 
-def load_demos(path):
+def load_demos(path: str | os.PathLike) -> tuple[dict, str | None, bool]:
     """(data {task: {split: [Demo]}}, the settings string or None (a cache written before settings
     were stored), whether every demonstration has its tool poses)."""
     z = np.load(path)
@@ -264,7 +270,7 @@ def _demo_settings(demos_table, task) -> dict:
 
 
 @functools.lru_cache(maxsize=2)
-def demonstrations(demos_table, task) -> tuple[dict, dict]:
+def demonstrations(demos_table: Any, task: Any) -> tuple[dict, dict]:
     """The demonstrations of a ``[demos]`` table on a ``[task]`` table and how they were obtained
     ({"source", "seconds", "tool_poses"}); cached per settings (the fit and the tables share them).
     Progress lines go to ``builders.say``."""
@@ -313,7 +319,9 @@ def demonstrations(demos_table, task) -> tuple[dict, dict]:
 # Training and the tables
 
 
-def arrays(demos, known=False, drop=(), kind="sap"):
+def arrays(
+    demos: Sequence[ear_tasks.Demo], known: bool = False, drop: Sequence[str] = (), kind: str = "sap"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """(x (N, d + 4), plane features (N, P, n) of ``kind``, plane_valid (N, P), labels (N,)).
 
     x ends with the four-element task one-hot of paper 004 section V-B (jar, animal, erase,
@@ -353,7 +361,19 @@ def _evaluate(models, kind, test, known=False, drop=(), ks=(1, 3, 5)):
     return [sap.evaluate(jax.tree.map(lambda a: a[s], models), tx, tpf, tpv, tlab, ks) for s in range(n)]
 
 
-def train_eval(kind, train, test, cfg, key, *, known=False, drop=(), outer=True, ks=(1, 3, 5), pad_to=0):
+def train_eval(
+    kind: str,
+    train: Sequence[ear_tasks.Demo],
+    test: Sequence[ear_tasks.Demo],
+    cfg: Config,
+    key: jax.Array,
+    *,
+    known: bool = False,
+    drop: Sequence[str] = (),
+    outer: bool = True,
+    ks: Sequence[int] = (1, 3, 5),
+    pad_to: int = 0,
+) -> tuple[list, Any]:
     """Train ``cfg.model.n_seeds`` models of ``kind`` ("sap" | "rnn") on the ``train`` demonstrations
     (one vmapped run) -> (per-seed ``sap.evaluate`` dicts on ``test``, the stacked models)."""
     models = _train(kind, train, cfg.model, key, known, drop, outer, pad_to)
@@ -369,7 +389,7 @@ def _pad(data) -> int:
     return int(sum(len(d.labels) for d in _all(data, "train")))
 
 
-def closed_loop_arm(cfg) -> ear_mjx.ArmPlant:
+def closed_loop_arm(cfg: Config) -> ear_mjx.ArmPlant:
     """The ``[arm]`` that holds the tool on physics "mjx" (``jaxtele.sim.ear_mjx``)."""
     a = cfg.arm
     return ear_mjx.arm_plant(
@@ -377,7 +397,7 @@ def closed_loop_arm(cfg) -> ear_mjx.ArmPlant:
     )
 
 
-def closed_loop_demos(cfg, data) -> list:
+def closed_loop_demos(cfg: Config, data: dict) -> list:
     """The test demonstrations of the ``[closed_loop] tasks``: the closed loop's episodes."""
     tasks = tuple(cfg.closed_loop.tasks)
     test = [d for d in _all(data, "test") if ear_tasks.TASKS[int(d.task)] in tasks]
@@ -386,7 +406,7 @@ def closed_loop_demos(cfg, data) -> list:
     return test
 
 
-def make_task(cfg):
+def make_task(cfg: Config) -> Task:
     """The closed loop's task (``ear_arena.ear_task``): the episodes of ``closed_loop_demos``, the
     ``[closed_loop]`` settings, the ``[arm]`` (used on physics "mjx"; in the task whatever the
     physics, so that both share one fit), and the ``[task]`` table the fit's demonstrations are
@@ -402,7 +422,7 @@ def _loop_control(cfg, task):
     return ear_arena.loop_control(task, cfg.physics)
 
 
-def fit(key, demos_table, model_table, task):
+def fit(key: jax.Array, demos_table: Any, model_table: Any, task: Task) -> tuple[Recommenders, dict]:
     """The run's model: the Known-task SAP and R+NN recommenders of Table V (``Recommenders``),
     ``n_seeds`` each, trained on every task's training demonstrations. Settings: {"n_seeds"}."""
     data, _ = demonstrations(demos_table, task.params["perception"])
@@ -415,7 +435,7 @@ def fit(key, demos_table, model_table, task):
     return model, {"n_seeds": int(model_table.n_seeds)}
 
 
-def recommenders(cfg) -> tuple[Recommenders, str]:
+def recommenders(cfg: Config) -> tuple[Recommenders, str]:
     """The run's recommenders and where they came from: loaded from ``[model] path`` (a run folder
     or its model/ checkpoint) or the (cached) fit."""
     if cfg.model.path:
@@ -435,7 +455,7 @@ def _cell(per_seed, metrics, **labels):
     return {**labels, **{m: _stats(per_seed, m) for m in metrics}, "n_test": per_seed[0]["n"]}
 
 
-def table_iv(data, cfg, key) -> list:
+def table_iv(data: dict, cfg: Config, key: jax.Array) -> list:
     """Single task: train and test on one task; rows {task, model, top1, top3, top5}."""
     rows = []
     for t_i, task in enumerate(ear_tasks.TASKS):
@@ -466,7 +486,13 @@ def _split_by_label(per_seed_models, test, known, kind):
     return out, {"n_nominal": int(nominal.sum()), "n_off_script": int((~nominal).sum())}
 
 
-def snap_ranks(model, x, plane_feats, plane_valid, labels) -> dict:
+def snap_ranks(
+    model: sap.SAPModel | sap.RNNModel,
+    x: ArrayLike,
+    plane_feats: ArrayLike,
+    plane_valid: ArrayLike,
+    labels: ArrayLike,
+) -> dict:
     """On the snap labels of x (N, d), plane_feats (N, P, n), plane_valid (N, P), labels (N,):
     {"snap_top1_teleop": the top-1 candidate is a teleop action (the action type missed),
     "snap_plane_top1" / "snap_plane_top5": the label first / within 5 among the context's valid
@@ -497,7 +523,7 @@ def _snap_ranks_per_seed(per_seed_models, test, known, kind) -> list:
     return [snap_ranks(jax.tree.map(lambda a, s=s: a[s], per_seed_models), x, pf, pv, lab) for s in range(n)]
 
 
-def table_v(data, cfg, key, known_models: Recommenders) -> tuple[list, list]:
+def table_v(data: dict, cfg: Config, key: jax.Array, known_models: Recommenders) -> tuple[list, list]:
     """Multi-task, Known (task one-hot; the run's ``known_models``) and Unknown (trained here);
     rows {setting, model, top5_teleop, top5_snap, top5, top5_nominal, top5_off_script}; and the
     Known SAP per-seed results (Table VI's full row)."""
@@ -551,7 +577,7 @@ def table_v(data, cfg, key, known_models: Recommenders) -> tuple[list, list]:
     return rows, full_known
 
 
-def table_vi(data, cfg, key, full_known=None) -> list:
+def table_vi(data: dict, cfg: Config, key: jax.Array, full_known: list | None = None) -> list:
     """SAP ablations, Known task; rows {treatment, top5}."""
     train_all, test_all = _all(data, "train"), _all(data, "test")
     rows = []
@@ -565,7 +591,7 @@ def table_vi(data, cfg, key, full_known=None) -> list:
     return rows
 
 
-def fig6(data, cfg, key) -> list:
+def fig6(data: dict, cfg: Config, key: jax.Array) -> list:
     """Few shot: SAP on the animal and erase training demonstrations plus the first k jar ones,
     tested on the jar test set (task unknown); rows {k, top1, top3, top5}."""
     base = data["animal"]["train"] + data["erase"]["train"]
@@ -767,7 +793,7 @@ def _closed_loop_plot(cl, path):
 # The run
 
 
-def closed_loop(cfg, n_trials: int, say=lambda *_: None):
+def closed_loop(cfg: Config, n_trials: int, say: Callable[[str], None] = lambda *_: None) -> tuple[dict, dict]:
     """The closed loop of the recipe through the trial driver (``pipeline.build``: the Known-task
     recommenders of ``recommenders`` in ``ear_arena.episode_loop``): ``n_trials`` trials
     (``pipeline.trial_keys``; each a test demonstration drawn from its key, ``ear_arena.ear_task``)
@@ -816,12 +842,11 @@ def closed_loop(cfg, n_trials: int, say=lambda *_: None):
     )
 
 
-def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
-    """The ear experiment (see the module docstring). Returns the results dict."""
-    t0 = time.perf_counter()
-    cfg, n_trials, seed, say = builders.start_run(
-        cfg, n_trials, seed, out, print_fn, "expert action recommender (paper 004)"
-    )
+_BANNER = "expert action recommender (paper 004)"
+
+
+def _experiment(run: builders.RunContext) -> tuple[dict, dict, dict]:
+    cfg = run.cfg
     data, data_info = demonstrations(cfg.demos, cfg.task)
     k_iv, k_v, k_vi, k_fig6 = jax.random.split(jax.random.split(jax.random.PRNGKey(cfg.seed))[1], 5)[:4]
     wanted = set(cfg.analysis.tables)
@@ -844,7 +869,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     if "fig6" in wanted:
         tables["fig6"] = timed("fig6", fig6, data, cfg, k_fig6)
     if "closed_loop" in wanted:
-        cl, cl_trials = timed("closed_loop", closed_loop, cfg, n_trials, say)
+        cl, cl_trials = timed("closed_loop", closed_loop, cfg, run.n_trials, run.say)
         tables["closed_loop"] = cl
         trials.update(cl_trials)
     for name, rows in tables.items():
@@ -856,52 +881,42 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
                 m: np.asarray(s["values"]) for m, s in r.items() if isinstance(s, dict) and "values" in s
             }
     counts = _counts(data)
-    res = builders.header(cfg, n_trials, seed, t0)
-    res.update(
-        tables=tables,
-        demonstrations={**data_info, "counts": counts},
-        timings=timings,
-        model={"source": source, "n_seeds": int(jax.tree.leaves(known_models)[0].shape[0])},
-        table=markdown(tables, counts),
-    )
-    res["wall_seconds"] = time.perf_counter() - t0
-    if out is not None:
-        figures = {}
-        if "fig6" in tables:
-            figures["fig6_few_shot.png"] = functools.partial(_fig6_plot, tables["fig6"])
-        if "closed_loop" in tables:
-            figures["closed_loop_completion.png"] = functools.partial(_closed_loop_plot, tables["closed_loop"])
-        res["out"] = str(results.write_run(out, cfg.name, res, trials, figures))
-    return res
+    entries = {
+        "tables": tables,
+        "demonstrations": {**data_info, "counts": counts},
+        "timings": timings,
+        "model": {"source": source, "n_seeds": int(jax.tree.leaves(known_models)[0].shape[0])},
+        "table": markdown(tables, counts),
+    }
+    figures = {}
+    if "fig6" in tables:
+        figures["fig6_few_shot.png"] = functools.partial(_fig6_plot, tables["fig6"])
+    if "closed_loop" in tables:
+        figures["closed_loop_completion.png"] = functools.partial(_closed_loop_plot, tables["closed_loop"])
+    return entries, trials, figures
 
 
-RECIPE = register(
-    Recipe(
-        name="ear",
-        make_task=make_task,
-        fit=fit,
-        make_predictor=None,
-        make_arbiter=None,
-        make_assistant=None,
-        run=run,
-        categorical=FrozenMap({ear_arena.OPERATOR: ear_arena.GROUPS}),
-        build_loop=ear_arena.episode_loop,
-        traced=ear_arena.TRACED,
-        make_control=_loop_control,
-        schema=SCHEMA,
-        our_values=FrozenMap(
-            {
-                # the operator's values marked ours in [closed_loop], half to twice each
-                # (none to twice for the jitter); paper 004 ran no user study to bound them
-                "closed_loop.accept_time": (0.25, 1.0),  # s, one button press
-                "closed_loop.menu_time": (2.0, 8.0),  # s, an action picked in the menu
-                "closed_loop.hand_speed": (0.125, 0.5),  # m/s
-                "closed_loop.hand_rot_speed": (0.5, 2.0),  # rad/s
-                "closed_loop.tremor": (0.0, 0.008),  # m
-                "closed_loop.tremor_rot": (0.0, 0.04),  # rad
-                "closed_loop.pos_tol": (0.0025, 0.01),  # m
-                "closed_loop.rot_tol": (0.025, 0.1),
-            }
-        ),
-    )
-)  # rad
+OUR_VALUES = FrozenMap(
+    {
+        # the operator's values marked ours in [closed_loop], half to twice each (none to twice for
+        # the jitter); paper 004 ran no user study to bound them
+        "closed_loop.accept_time": (0.25, 1.0),  # s, one button press
+        "closed_loop.menu_time": (2.0, 8.0),  # s, an action picked in the menu
+        "closed_loop.hand_speed": (0.125, 0.5),  # m/s
+        "closed_loop.hand_rot_speed": (0.5, 2.0),  # rad/s
+        "closed_loop.tremor": (0.0, 0.008),  # m
+        "closed_loop.tremor_rot": (0.0, 0.04),  # rad
+        "closed_loop.pos_tol": (0.0025, 0.01),  # m
+        "closed_loop.rot_tol": (0.025, 0.1),  # rad
+    }
+)
+"""{parameter: (low, high)}: the closed loop's operator values marked ours with their sensitivity ranges."""
+
+run = builders.recipe_run(_experiment, _BANNER)
+RECIPE = register_module(
+    __name__,
+    categorical=FrozenMap({ear_arena.OPERATOR: ear_arena.GROUPS}),
+    build_loop=ear_arena.episode_loop,
+    traced=ear_arena.TRACED,
+    make_control=_loop_control,
+)

@@ -38,24 +38,29 @@ from __future__ import annotations
 
 import functools
 import time
-from typing import NamedTuple
+from collections.abc import Mapping, Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import checkpoint, hmm
 from jaxtele.core.static import FrozenMap
 from jaxtele.engine import config, pipeline, report, results
-from jaxtele.engine.registry import Recipe, register
+from jaxtele.engine.registry import register_module
+from jaxtele.engine.schema import Config
 from jaxtele.methods import intent
+from jaxtele.methods.predictors import Predictor
 from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.handrail import SCHEMA
-from jaxtele.sim import handrail, trial
-from jaxtele.sim import operators as ops
+from jaxtele.sim import handrail, operators, trial
+from jaxtele.sim.tasks import Task, TaskSample
 
 __all__ = [
     "RECIPE",
+    "SCHEMA",
     "HandrailModels",
     "PAPER_TABLE1",
     "make_task",
@@ -121,7 +126,7 @@ class HandrailModels(NamedTuple):
             self.hmm_objects,
         )
 
-    def with_thresholds(self, method, scale):
+    def with_thresholds(self, method: str, scale: ArrayLike) -> HandrailModels:
         """The models with ``method``'s thresholds times scale."""
         if method == "hmm":
             return self._replace(hmm_thresholds=(self.hmm_thresholds * scale).astype(self.hmm_thresholds.dtype))
@@ -132,7 +137,7 @@ class HandrailModels(NamedTuple):
 checkpoint.register(HandrailModels)
 
 
-def task_params(cfg) -> handrail.HandrailParams:
+def task_params(cfg: Config) -> handrail.HandrailParams:
     t = cfg.task
     return handrail.HandrailParams(**{k: getattr(t, k) for k in handrail.HandrailParams._fields})
 
@@ -144,27 +149,30 @@ def _test_days(cfg):
     return days
 
 
-def make_task(cfg):
+def make_task(cfg: Config) -> Task:
     return handrail.handrail_task(task_params(cfg), days=_test_days(cfg))
 
 
 def _buffer(delays, dt):
-    return max(ops.MAX_DELAY_STEPS, max(ops.delay_steps(ops.OperatorParams(delay=float(d)), dt) for d in delays))
+    return max(
+        operators.MAX_DELAY_STEPS,
+        max(operators.delay_steps(operators.OperatorParams(delay=float(d)), dt) for d in delays),
+    )
 
 
 def make_loop(
-    task,
-    op_params,
-    device,
+    task: Task,
+    op_params: operators.OperatorParams,
+    device: operators.DeviceParams,
     *,
-    model=None,
-    settings=None,
-    n_steps=None,
-    buffer=None,
-    alpha=0.0,
-    threshold_scale=1.0,
-    physics="kinematic",
-):
+    model: HandrailModels | None = None,
+    settings: Mapping | None = None,
+    n_steps: int | None = None,
+    buffer: int | None = None,
+    alpha: float = 0.0,
+    threshold_scale: float = 1.0,
+    physics: str = "kinematic",
+) -> trial.Loop:
     """The handrail closed loop (the approach operator of the task): model None records (uniform
     belief), else the settings' classifier triggers the robot's completion at ``arbiter.alpha``."""
     control = trial.ControlParams()
@@ -189,13 +197,13 @@ def make_loop(
     )
 
 
-def make_operator(task, buffer):
+def make_operator(task: Task, buffer: int) -> handrail.ApproachOperator:
     """The task's approach operator with a delay buffer of ``buffer`` steps: the operator of the run,
     of ``pipeline.build`` and so of sweeps and tuning (``Recipe.make_operator``)."""
     return handrail.approach_operator(handrail.task_params(task), buffer)
 
 
-def make_predictor(loop, sample, values, soft):
+def make_predictor(loop: trial.Loop, sample: TaskSample, values: Mapping, soft: trial.Soft | None) -> Predictor:
     """The loop's classifier (``settings["method"]``) with its thresholds times
     ``predictor.threshold_scale``; the uniform belief without a model (recordings)."""
     if loop.model is None:
@@ -211,7 +219,17 @@ def make_predictor(loop, sample, values, soft):
     )
 
 
-def record_days(loop, key, days, per_day, *, swapped=False, values=None, batch_size=250, progress=None):
+def record_days(
+    loop: trial.Loop,
+    key: jax.Array,
+    days: Sequence[int],
+    per_day: int,
+    *,
+    swapped: bool = False,
+    values: Mapping | None = None,
+    batch_size: int = 250,
+    progress: str | None = None,
+) -> handrail.HandrailData:
     """Reaches recorded by ``loop`` on each of days (per_day trials each; trial keys from key):
     ``jaxtele.sim.handrail.HandrailData`` of len(days) * per_day reaches."""
     n = len(days) * per_day
@@ -229,7 +247,7 @@ def record_days(loop, key, days, per_day, *, swapped=False, values=None, batch_s
     )
 
 
-def fit(key, demos_table, model_table, task):
+def fit(key: jax.Array, demos_table: Any, model_table: Any, task: Task) -> tuple[HandrailModels, dict]:
     """Training reaches on the ``[demos]`` train days and the four classifiers (module docstring).
     Returns ({method: model}, settings)."""
     t0 = time.perf_counter()
@@ -243,10 +261,10 @@ def fit(key, demos_table, model_table, task):
         )
     continuous = d.regime == "continuous"
     delay = 0.0 if continuous else float(d.delay)
-    op = ops.OperatorParams(delay=delay)
+    op = operators.OperatorParams(delay=delay)
     settings = {"method": model_table.method, "sample_every": int(d.sample_every)}
     n_rec = int(round(min(CONTINUOUS_HORIZON, task.timeout) / trial.ControlParams().dt)) if continuous else None
-    loop = make_loop(task, op, ops.ideal_device(), settings=settings, n_steps=n_rec)
+    loop = make_loop(task, op, operators.ideal_device(), settings=settings, n_steps=n_rec)
     builders.say(f"recording {len(days)} training days x {d.n_per_day} reaches ({d.regime}, delay {delay:g} s) ...")
     data = record_days(loop, k_rec, days, int(d.n_per_day))
     ok = data.success
@@ -287,7 +305,15 @@ def fit(key, demos_table, model_table, task):
     return models, settings
 
 
-def fit_hmms(key, x, lengths, labels, objects, day, model_table):
+def fit_hmms(
+    key: jax.Array,
+    x: ArrayLike,
+    lengths: ArrayLike,
+    labels: ArrayLike,
+    objects: ArrayLike,
+    day: ArrayLike,
+    model_table: Any,
+) -> tuple[intent.HMMIntentModel, dict]:
     """Paper 003's optimized HMMs on the training reaches x (N, T, 6) (objects (N, G, 3) the rails,
     day (N,) the recording day): the feature set of ``HMM_FEATURE_SETS`` chosen by cross-validation
     over ``SELECTION_FOLDS`` groups of days (``[model] select_features``; else the full pose), then
@@ -354,7 +380,7 @@ def fit_hmms(key, x, lengths, labels, objects, day, model_table):
 # ----------------------------------------------------------------------------- Table 1
 
 
-def classify(method, model, data: handrail.HandrailData):
+def classify(method: str, model: Any, data: handrail.HandrailData) -> tuple[np.ndarray, np.ndarray]:
     """The streaming classifier of ``method`` over the recorded reaches: (label (N,) committed at the
     end, -1 none; commit index (N,), -1 none)."""
     x = jnp.asarray(data.poses, jnp.float32)
@@ -370,7 +396,7 @@ def classify(method, model, data: handrail.HandrailData):
     return final, first
 
 
-def table1(models, data: handrail.HandrailData) -> dict:
+def table1(models: HandrailModels, data: handrail.HandrailData) -> dict:
     """Table 1's rows for every classifier on one test set (reaches that grasped): total, correct,
     failed, wrong (with Wilson intervals) and the mean time from classification to grasp of the
     correct ones (t interval)."""
@@ -466,19 +492,18 @@ def _delay_figure(closed, path):
     plt.close(fig)
 
 
-def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
-    """The handrail experiment (module docstring). Returns the results dict."""
-    t0 = time.perf_counter()
-    plan = (
-        f"handrail: 4 classifiers, Table 1 on {len(_test_days(cfg)) + 1} test sets x {n_trials or cfg.n_trials} "
-        f"reaches, closed loop at delays {list(cfg.analysis.delays)} s"
-    )
-    cfg, n_trials, seed, say = builders.start_run(cfg, n_trials, seed, out, print_fn, plan)
-    cfg = cfg.replace(physics="kinematic") if cfg.physics != "kinematic" else cfg
+_BANNER = (
+    "handrail: 4 classifiers, Table 1 on the test days {cfg.task.test_days} and the first one with its rails swapped, "
+    "{n_trials} reaches each; closed loop at delays {cfg.analysis.delays} s"
+)
+
+
+def _experiment(run: builders.RunContext) -> tuple[dict, dict, dict]:
+    cfg, n_trials, say, progress = run.cfg, run.n_trials, run.say, run.progress
     task = make_task(cfg)
     fitted = pipeline.fit(cfg, task)
     models, settings = fitted.model, dict(fitted.settings)
-    t_model = time.perf_counter() - t0
+    t_model = time.perf_counter() - run.t0
     op, dev = config.operator_params(cfg), config.device_params(cfg)
     delays = [float(d) for d in cfg.analysis.delays]
     dt = trial.ControlParams().dt
@@ -547,45 +572,32 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             labels=("teleoperation", "autonomous"),
         )
         closed.append(row)
-    res = builders.header(cfg, n_trials, seed, t0)
-    res.update(
-        table1=tables,
-        paper_table1=PAPER_TABLE1,
-        table1_markdown=_table_md(tables),
-        closed_loop=closed,
-        model={**{k: v for k, v in settings.items()}, "seconds": t_model},
-        metrics={k: results.summarize(v) for k, v in trials.items()},
-    )
-    res["wall_seconds"] = time.perf_counter() - t0
-    res["closed_loop_markdown"] = _closed_md(closed)
-    res["table"] = res["table1_markdown"] + "\n\n" + res["closed_loop_markdown"]
-    figures = {"handrail_delay.png": functools.partial(_delay_figure, closed)}
-    if out is not None:
-        res["out"] = str(results.write_run(out, cfg.name, res, trials, figures))
-    return res
+    table1_markdown, closed_loop_markdown = _table_md(tables), _closed_md(closed)
+    entries = {
+        "table1": tables,
+        "paper_table1": PAPER_TABLE1,
+        "table1_markdown": table1_markdown,
+        "closed_loop": closed,
+        "model": {**{k: v for k, v in settings.items()}, "seconds": t_model},
+        "metrics": {k: results.summarize(v) for k, v in trials.items()},
+        "closed_loop_markdown": closed_loop_markdown,
+        "table": table1_markdown + "\n\n" + closed_loop_markdown,
+    }
+    return entries, trials, {"handrail_delay.png": functools.partial(_delay_figure, closed)}
 
 
-RECIPE = register(
-    Recipe(
-        name="handrail",
-        make_task=make_task,
-        fit=fit,
-        make_predictor=make_predictor,
-        make_arbiter=handrail.make_arbiter,
-        make_assistant=handrail.make_assistant,
-        run=run,
-        key_split=2,
-        make_operator=make_operator,
-        schema=SCHEMA,
-        our_values=FrozenMap(
-            {
-                # the bump-and-wait values marked ours (jaxtele.sim.operators), half to
-                # twice each: paper 003 gives no number; the operator's others are
-                # operators.OUR_VALUE_RANGES
-                "operator.bump_fraction": (0.25, 1.0),
-                "operator.bump_min": (0.0025, 0.01),
-            }
-        ),
-        physics=("kinematic",),
-    )
+run = builders.recipe_run(_experiment, _BANNER, physics="kinematic")
+RECIPE = register_module(
+    __name__,
+    make_arbiter=handrail.make_arbiter,
+    make_assistant=handrail.make_assistant,
+    our_values=FrozenMap(
+        {
+            # the bump-and-wait values marked ours (jaxtele.sim.operators), half to twice each: paper 003
+            # gives no number; the operator's others are operators.OUR_VALUE_RANGES
+            "operator.bump_fraction": (0.25, 1.0),
+            "operator.bump_min": (0.0025, 0.01),
+        }
+    ),
+    physics=("kinematic",),
 )

@@ -29,23 +29,25 @@ at alpha = 1.
 from __future__ import annotations
 
 import functools
-import time
+from typing import Any
 
 import jax
 import numpy as np
 
-from jaxtele.core.static import FrozenMap
+from jaxtele.core import tphsmm
 from jaxtele.engine import pipeline, report, results
-from jaxtele.engine.registry import Recipe, register
+from jaxtele.engine.registry import register_module
+from jaxtele.engine.schema import Config
 from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.peg_in_hole import SCHEMA
-from jaxtele.sim import orientation, tasks
+from jaxtele.sim import orientation, tasks, trial
 
 __all__ = [
     "make_task",
     "groups",
     "run",
     "RECIPE",
+    "SCHEMA",
     "PERTURBATION_OPTIONS",
     "fit",
     "radial_clearance",
@@ -82,7 +84,7 @@ def _base_task(cfg, **options):
     )
 
 
-def make_task(cfg):
+def make_task(cfg: Config) -> tasks.Task:
     t = cfg.task
     wrist = hand = None
     if t.wrist_aim_std > 0 or t.wrist_tremor_std > 0:
@@ -92,7 +94,7 @@ def make_task(cfg):
     return _base_task(cfg, wrist=wrist, hand_drift=hand, contacts=bool(t.contacts))
 
 
-def fit(key, demos_table, model_table, task):
+def fit(key: jax.Array, demos_table: Any, model_table: Any, task: tasks.Task) -> tuple[tphsmm.TPHSMM, dict]:
     """``builders.fit_tphsmm`` on ``task`` without the perturbation options (the demonstrator's task)."""
     p = task.params
     plain = tasks.peg_in_hole(
@@ -128,7 +130,7 @@ def radial_clearance() -> float:
     return min(inner) - radius
 
 
-def assist_target_error(loop, keys) -> dict:
+def assist_target_error(loop: trial.Loop, keys: jax.Array) -> dict:
     """The assistance target at the goal minus the true goal over the trials ``keys`` (E,): the
     assistant's target for the operator's input at the true goal. Returns {"total", "lateral",
     "axial"}: (E,) NumPy arrays [m] (lateral: perpendicular to the slot's axis; axial: along it)."""
@@ -155,7 +157,7 @@ def _describe(x) -> dict:
     }
 
 
-def groups(cfg) -> dict:
+def groups(cfg: Config) -> dict:
     """{"alpha=0.1": values, ..., "hindsight": values}: one fixed assistance level per value of
     [arbiter] alphas, and hindsight optimisation."""
     return {
@@ -167,22 +169,18 @@ def groups(cfg) -> dict:
     }
 
 
-def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
-    """The peg-in-hole experiment (see the module docstring). Returns the results dict."""
-    t0 = time.perf_counter()
-    cfg, n_trials, seed, _ = builders.start_run(
-        cfg,
-        n_trials,
-        seed,
-        out,
-        print_fn,
-        f"recording {cfg.demos.n_demos} demonstrations and fitting the TP-HSMM "
-        f"(K={cfg.model.n_states}, left end-effector frame) ...",
-    )
+_BANNER = (
+    "recording {cfg.demos.n_demos} demonstrations and fitting the TP-HSMM (K={cfg.model.n_states}, left "
+    "end-effector frame) ..."
+)
+
+
+def _experiment(run: builders.RunContext) -> tuple[dict, dict, dict]:
+    cfg = run.cfg
     loop = pipeline.build(cfg)
-    keys = pipeline.trial_keys(cfg, 0, n_trials)
+    keys = pipeline.trial_keys(cfg, 0, run.n_trials)
     summaries, trials, box = {}, {}, {}
-    for g, m in builders.run_groups(loop, cfg, RECIPE.categorical, groups(cfg), keys, "peg-in-hole", progress):
+    for g, m in builders.run_groups(loop, cfg, RECIPE.categorical, groups(cfg), keys, "peg-in-hole", run.progress):
         trials[g], summaries[g] = m, results.summarize(m)
         ins = m["phase_insertion"][np.asarray(m["phase_insertion_complete"])]
         box[g] = ins
@@ -204,40 +202,26 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             "lateral_beyond_clearance": float(np.mean(err["lateral"] > radial_clearance())),
         },
     }
-    res = builders.header(cfg, n_trials, seed, t0)
     tests = [
         builders.paired(trials, g, "hindsight", k, "two-sided")
         for g in trials
         if g != "hindsight"
         for k in ("success", "completion_time", "path_length")
     ]
-    res.update(
-        metrics=summaries,
-        tests=tests,
-        curves={"insertion_phase": {g: v.tolist() for g, v in box.items()}},
-        model={
+    entries = {
+        "metrics": summaries,
+        "tests": tests,
+        "curves": {"insertion_phase": {g: v.tolist() for g, v in box.items()}},
+        "model": {
             "n_states": int(cfg.model.n_states),
             "max_duration": int(s["max_duration"]),
             "demo_success": float(s["demo_success"]),
         },
-        table=report.metric_table(summaries, TABLE),
-        setup=setup,
-    )
-    return builders.finish_run(
-        res, t0, cfg, out, trials, {"fig7_insertion_boxplot.png": functools.partial(report.fig7_insertion, box)}
-    )
+        "table": report.metric_table(summaries, TABLE),
+        "setup": setup,
+    }
+    return entries, trials, {"fig7_insertion_boxplot.png": functools.partial(report.fig7_insertion, box)}
 
 
-RECIPE = register(
-    Recipe(
-        name="peg_in_hole",
-        make_task=make_task,
-        fit=fit,
-        make_predictor=builders.tphsmm_predictor,
-        make_arbiter=builders.switch_or_hindsight_arbiter,
-        make_assistant=builders.tphsmm_or_goal_assistant,
-        run=run,
-        categorical=FrozenMap({"arbiter.method": builders.SWITCH_OR_HINDSIGHT}),
-        schema=SCHEMA,
-    )
-)
+run = builders.recipe_run(_experiment, _BANNER)
+RECIPE = register_module(__name__, **builders.SWITCH_OR_HINDSIGHT_LOOP)

@@ -28,15 +28,15 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from jaxtele.core.static import FrozenMap
 from jaxtele.core.tphsmm import Frames
 from jaxtele.engine import pipeline, report, results
-from jaxtele.engine.registry import Recipe, register
+from jaxtele.engine.registry import register_module
+from jaxtele.engine.schema import Config
 from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.reach import SCHEMA
 from jaxtele.sim import robots, tasks, trial
 
-__all__ = ["make_task", "run", "RECIPE", "GROUPS", "robot_spec", "user_task"]
+__all__ = ["make_task", "run", "RECIPE", "SCHEMA", "GROUPS", "robot_spec", "user_task", "fig4_cases"]
 
 # the groups: value dicts over the config's base values (direct = no assistance)
 GROUPS = {
@@ -46,7 +46,7 @@ GROUPS = {
 }
 
 
-def robot_spec(cfg) -> robots.RobotSpec:
+def robot_spec(cfg: Config) -> robots.RobotSpec:
     """The ``RobotSpec`` of a config's ``[robot]`` (one arm, explicit names)."""
     r = cfg.robot
     where = f"{cfg.source}: [robot]"
@@ -80,7 +80,7 @@ def _rz(yaw):
     return jnp.stack([jnp.stack([c, -s, z], -1), jnp.stack([s, c, z], -1), jnp.stack([z, z, o], -1)], -2)
 
 
-def user_task(cfg, max_tries: int = 64) -> tasks.Task:
+def user_task(cfg: Config, max_tries: int = 64) -> tasks.Task:
     """The reach on the config's own robot (see the module docstring)."""
     t, r = cfg.task, cfg.robot
     lo, hi = np.asarray(r.goal_low, np.float64), np.asarray(r.goal_high, np.float64)
@@ -144,10 +144,8 @@ def user_task(cfg, max_tries: int = 64) -> tasks.Task:
         n_frames=1,
         n_arms=1,
         timeout=float(t.timeout),
-        success_condition="at_goal",
         hold_time=float(t.hold_time),
-        phases=(("approach", "start", "near"), ("homing", "near", "done")),
-        condition_names=("near", "at_goal"),
+        **tasks.REACH_CONDITIONS,
         start_ik_iters=0,
         rot_weight=0.0,
         params=dict(
@@ -167,7 +165,7 @@ def user_task(cfg, max_tries: int = 64) -> tasks.Task:
     )
 
 
-def make_task(cfg):
+def make_task(cfg: Config) -> tasks.Task:
     t = cfg.task
     if cfg.robot.mjcf:
         return user_task(cfg)
@@ -181,7 +179,7 @@ def make_task(cfg):
     )
 
 
-def fig4_cases(loop, cfg, k_case, batch_size=3):
+def fig4_cases(loop: trial.Loop, cfg: Config, k_case: jax.Array, batch_size: int = 3) -> dict:
     """The three Fig. 4 cases on one scene (sampled from k_case): records of (3, T). batch_size: the
     cases are padded to it (the main run's chunk, whose compiled loop they then reuse)."""
     sample = loop.task.sample(jax.random.split(k_case)[0])
@@ -206,20 +204,13 @@ def fig4_cases(loop, cfg, k_case, batch_size=3):
     }
 
 
-def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) -> dict:
-    """The reach experiment (see the module docstring). Returns the results dict."""
-    t0 = time.perf_counter()
-    cfg, n_trials, seed, _ = builders.start_run(
-        cfg,
-        n_trials,
-        seed,
-        out,
-        print_fn,
-        f"reach: TP-HSMM (K={cfg.model.n_states}, P=1 object frame, paper layout), "
-        f"{n_trials or cfg.n_trials} trials per group",
-    )
+_BANNER = "reach: TP-HSMM (K={cfg.model.n_states}, P=1 object frame, paper layout), {n_trials} trials per group"
+
+
+def _experiment(run: builders.RunContext) -> tuple[dict, dict, dict]:
+    cfg, n_trials = run.cfg, run.n_trials
     loop = pipeline.build(cfg)
-    t_model = time.perf_counter() - t0
+    t_model = time.perf_counter() - run.t0
     _, k_case, _ = pipeline.seed_keys(cfg)
     cases = fig4_cases(loop, cfg, k_case, batch_size=min(cfg.batch_size, n_trials))
 
@@ -235,7 +226,7 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
     keys = pipeline.trial_keys(cfg, 0, n_trials)
     groups, trials, curves = {}, {}, {}
     for g, (m, (correct, conditions)) in builders.run_groups(
-        loop, cfg, RECIPE.categorical, GROUPS, keys, "reach", progress, reduce
+        loop, cfg, RECIPE.categorical, GROUPS, keys, "reach", run.progress, reduce
     ):
         trials[g], groups[g] = {**conditions, **m}, results.summarize(m)
         curves[f"accuracy_{g}"] = {
@@ -243,7 +234,6 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
             "stats": [results.wilson_ci(int(c.sum()), c.size) for c in correct.T],
         }
     s = loop.settings
-    res = builders.header(cfg, n_trials, seed, t0)
     tests = [
         builders.paired(trials, a, b, k, alt)
         for a, b, alt in (
@@ -253,37 +243,25 @@ def run(cfg, n_trials=None, seed=None, out=None, progress=False, print_fn=None) 
         )
         for k in ("completion_time", "path_length")
     ]
-    res.update(
-        metrics=groups,
-        tests=tests,
-        curves={**curves, "fig4_cases": cases},
-        model={
+    entries = {
+        "metrics": groups,
+        "tests": tests,
+        "curves": {**curves, "fig4_cases": cases},
+        "model": {
             "n_states": int(cfg.model.n_states),
             "max_duration": int(s["max_duration"]),
             "n_demos": int(s["n_demos"]),
             "demo_success": float(s["demo_success"]),
             "seconds": t_model,
         },
-        table=report.metric_table(groups, report.REACH_TABLE),
-    )
+        "table": report.metric_table(groups, report.REACH_TABLE),
+    }
     figures = {
         "fig4_cases.png": functools.partial(report.fig4_cases, cases, cfg.arbiter.threshold),
         "accuracy_vs_fraction.png": functools.partial(report.accuracy_figure, curves),
     }
-    return builders.finish_run(res, t0, cfg, out, trials, figures)
+    return entries, trials, figures
 
 
-RECIPE = register(
-    Recipe(
-        name="reach",
-        make_task=make_task,
-        fit=builders.fit_tphsmm,
-        make_predictor=builders.tphsmm_predictor,
-        make_arbiter=builders.switch_or_hindsight_arbiter,
-        make_assistant=builders.tphsmm_or_goal_assistant,
-        run=run,
-        key_split=3,
-        categorical=FrozenMap({"arbiter.method": builders.SWITCH_OR_HINDSIGHT}),
-        schema=SCHEMA,
-    )
-)
+run = builders.recipe_run(_experiment, _BANNER)
+RECIPE = register_module(__name__, fit=builders.fit_tphsmm, key_split=3, **builders.SWITCH_OR_HINDSIGHT_LOOP)
