@@ -29,11 +29,19 @@ DONE = (
     "jaxtele/methods/mapping.py",
     "jaxtele/methods/predictors.py",
     "jaxtele/methods/trajectory_features.py",
+    "jaxtele/recipes/__init__.py",
+    "jaxtele/recipes/builders.py",
+    "jaxtele/recipes/collimator.py",
+    "jaxtele/recipes/ear.py",
+    "jaxtele/recipes/handrail.py",
+    "jaxtele/recipes/peg_in_hole.py",
+    "jaxtele/recipes/reach.py",
     "jaxtele/recipes/schemas/*.py",
+    "jaxtele/sim/operators.py",
     "jaxtele/sim/params.py",
     "jaxtele/studies/*.py",
 )
-CEILING = 321
+CEILING = 228
 """Unannotated public functions and methods left in the other modules (lower it as they are done)."""
 
 

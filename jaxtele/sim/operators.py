@@ -126,6 +126,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core.numerics import safe_norm
 from jaxtele.core.static import static_dataclass
@@ -273,12 +274,12 @@ class Operator(NamedTuple):
     update: Callable
 
 
-def true_goal(state: OperatorState):
+def true_goal(state: OperatorState) -> jax.Array:
     """The goal index the operator intends now, () int32."""
     return state.goal
 
 
-def minimum_jerk(tau):
+def minimum_jerk(tau: ArrayLike) -> jax.Array:
     """The minimum-jerk shape 10 tau^3 - 15 tau^4 + 6 tau^5 (Flash & Hogan 1985), tau in [0, 1]."""
     return tau**3 * (10.0 + tau * (-15.0 + 6.0 * tau))
 
@@ -362,7 +363,7 @@ def _select(cond, a, b):
 # perception, motor noise and the VR mapping: the pieces of the stages below, public for tests
 
 
-def view_frame(azimuth, elevation):
+def view_frame(azimuth: ArrayLike, elevation: ArrayLike) -> jax.Array:
     """(3, 3) orthonormal, right-handed; columns: across the view (horizontal), across the view
     (vertical, up), the viewing axis (cos el cos az, cos el sin az, sin el), eye into the scene."""
     ca, sa = jnp.cos(azimuth), jnp.sin(azimuth)
@@ -373,7 +374,9 @@ def view_frame(azimuth, elevation):
     )
 
 
-def perception_noise(key, frame, lateral, depth, shape=()):
+def perception_noise(
+    key: jax.Array, frame: jax.Array, lateral: ArrayLike, depth: ArrayLike, shape: tuple[int, ...] = ()
+) -> jax.Array:
     """Perceived-position errors (*shape, 3) with covariance R diag(lateral^2, lateral^2, depth^2)
     R^T, R = frame (3, 3) (``view_frame``)."""
     return _perception_error(jax.random.normal(key, tuple(shape) + (3,), frame.dtype), frame, lateral, depth)
@@ -383,7 +386,9 @@ def _perception_error(z, frame, lateral, depth):
     return (z * jnp.stack([lateral, lateral, depth])) @ frame.T
 
 
-def perceived_offset(x, eye, axis, depth_compression, noise=0.0):
+def perceived_offset(
+    x: ArrayLike, eye: ArrayLike, axis: ArrayLike, depth_compression: ArrayLike, noise: ArrayLike = 0.0
+) -> jax.Array:
     """Perceived minus true position (..., 3) of points x (..., 3) seen from ``eye`` (3,) along the
     unit ``axis`` (3,): the distance along the axis from the eye scaled by depth_compression, plus
     noise (..., 3). Exactly zero when depth_compression = 1 and noise = 0."""
@@ -391,12 +396,14 @@ def perceived_offset(x, eye, axis, depth_compression, noise=0.0):
     return (depth_compression - 1.0) * along * axis + noise
 
 
-def perceived_position(x, eye, axis, depth_compression, noise=0.0):
+def perceived_position(
+    x: ArrayLike, eye: ArrayLike, axis: ArrayLike, depth_compression: ArrayLike, noise: ArrayLike = 0.0
+) -> jax.Array:
     """The perceived position of x (..., 3): x + ``perceived_offset``."""
     return x + perceived_offset(x, eye, axis, depth_compression, noise)
 
 
-def motor_noise_increment(key, params, speed, dt):
+def motor_noise_increment(key: jax.Array, params: OperatorParams, speed: ArrayLike, dt: ArrayLike) -> jax.Array:
     """One step of the hand's motor-noise random walk (3,): sqrt(dt) sd z, z ~ N(0, I), with
     sd^2 = motor_noise_floor^2 + motor_noise_gain^2 speed^2: per axis variance sd^2 dt
     (signal-dependent noise plus a constant floor). speed: () the planned hand speed, m/s."""
@@ -410,7 +417,7 @@ def _motor_step(z, params, speed, dt):
     return jnp.sqrt(dt) * sd * z
 
 
-def calibrate_motor_noise(params, distance, target_width=None) -> float:
+def calibrate_motor_noise(params: OperatorParams, distance: float, target_width: float | None = None) -> float:
     """The signal-dependent coefficient ``motor_noise_gain`` for which the direct-mode endpoint
     spread of a primary movement of ``distance`` (m) matches Fitts' effective width: endpoint std
     W / 4.133 per axis (MacKenzie 1992: W_e = 4.133 SD), W = target_width (default
@@ -513,7 +520,7 @@ def realistic(task: str) -> tuple[dict, dict]:
     return over, device
 
 
-def vr_arm_mapping(device, start) -> mapping.ArmMapping:
+def vr_arm_mapping(device: DeviceParams, start: ArrayLike) -> mapping.ArmMapping:
     """The ``jaxtele.methods.mapping.ArmMapping`` of the device (paper 000 eq 3-5): p_0^r = start (3,),
     p_0^h = the VR origin, gamma = mapping_gamma, and R_r^b the identity, or with ``mirror`` the
     left-right reflection diag(1, -1, 1) (an operator facing the robot)."""
@@ -528,7 +535,7 @@ def vr_arm_mapping(device, start) -> mapping.ArmMapping:
     )
 
 
-def vr_hand_position(device, start, command):
+def vr_hand_position(device: DeviceParams, start: ArrayLike, command: ArrayLike) -> jax.Array:
     """The hand position (3,) in the VR frame that the mapping takes to ``command`` (3,): the exact
     inverse of eq 3-4, the operator's model of the mapping."""
     arm = vr_arm_mapping(device, start)
@@ -536,7 +543,7 @@ def vr_hand_position(device, start, command):
     return arm.p0_hand + R.T @ (arm.R_robot_to_base @ (command - arm.p0_ee)) / arm.gamma
 
 
-def vr_device_sample(device, start, command, error_vr):
+def vr_device_sample(device: DeviceParams, start: ArrayLike, command: ArrayLike, error_vr: ArrayLike) -> jax.Array:
     """What the robot receives (3,) when the operator's hand aims at ``command`` and the tracker
     adds ``error_vr`` (3,) (offset + noise, VR frame): ``jaxtele.methods.mapping.target_pose`` of the
     tracked hand."""
@@ -552,7 +559,16 @@ MAX_DELAY_STEPS = 32
 """The default delay-buffer size of ``human()``: 0.64 s at 50 Hz (delay + reaction time)."""
 
 
-def plan_trial(key, params, device, start, goals, goal_index, dt, S: int) -> OperatorState:
+def plan_trial(
+    key: jax.Array,
+    params: OperatorParams,
+    device: DeviceParams,
+    start: ArrayLike,
+    goals: ArrayLike,
+    goal_index: ArrayLike,
+    dt: ArrayLike,
+    S: int,
+) -> OperatorState:
     """Stage 0, per trial: every random draw of the trial and the first (feedforward) plan."""
     start = jnp.asarray(start)
     goals = jnp.asarray(goals)
@@ -665,7 +681,9 @@ class Segment(NamedTuple):
     T: jax.Array
 
 
-def perceive(state: OperatorState, observation: OperatorObservation, S: int, z_see=None):
+def perceive(
+    state: OperatorState, observation: OperatorObservation, S: int, z_see: jax.Array | None = None
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
     """Stage 1: store the observation as perceived (depth compression about the eye and visual
     noise, in the frame anchored at the perceived start) with the command the robot was following
     when it was taken (the intended command device_lag steps before), and read the pair seen L
@@ -686,7 +704,7 @@ def perceive(state: OperatorState, observation: OperatorObservation, S: int, z_s
     return seen_buf, expected_buf, seen_buf[j], expected_buf[j_expected]
 
 
-def change_intention(state: OperatorState, t):
+def change_intention(state: OperatorState, t: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array, Segment]:
     """Stage 2: at the change time switch to the new goal with a new aiming error; outside bump
     mode replan at once from the current command. Returns (change, goal, bias, Segment)."""
     p = state.params
@@ -705,7 +723,15 @@ def change_intention(state: OperatorState, t):
     return change, goal, bias, _select(change & ~state.bump_mode, replanned, seg)
 
 
-def bump_and_wait(state: OperatorState, t, seg: Segment, change, goal, bias, seen):
+def bump_and_wait(
+    state: OperatorState,
+    t: jax.Array,
+    seg: Segment,
+    change: jax.Array,
+    goal: jax.Array,
+    bias: jax.Array,
+    seen: jax.Array,
+) -> tuple[Segment, jax.Array, jax.Array]:
     """Stage 3 (bump mode only): decide a bump from what is seen, then wait until its end can be
     seen. Returns (Segment, next_bump_time, primary)."""
     p = state.params
@@ -728,7 +754,9 @@ def bump_and_wait(state: OperatorState, t, seg: Segment, change, goal, bias, see
     return seg, next_bump_time, primary & ~make
 
 
-def adaptation_target(seen, expected, goal, relaxed, stiff, deviation):
+def adaptation_target(
+    seen: ArrayLike, expected: ArrayLike, goal: ArrayLike, relaxed: ArrayLike, stiff: ArrayLike, deviation: ArrayLike
+) -> jax.Array:
     """The correction gain's target factor f* (model item 10): seen (3,), expected (3,) the
     end effector seen and what the operator expected to see then, goal (3,) the intended goal as
     believed; relaxed, stiff, deviation: the ``adaptation_*`` parameters. Returns f* ()."""
@@ -741,7 +769,7 @@ def adaptation_target(seen, expected, goal, relaxed, stiff, deviation):
     return 1.0 + w * ((relaxed - 1.0) * jnp.maximum(h, 0.0) + (stiff - 1.0) * jnp.maximum(-h, 0.0))
 
 
-def adapt_to_assistance(state: OperatorState, goal, seen, expected_then):
+def adapt_to_assistance(state: OperatorState, goal: jax.Array, seen: jax.Array, expected_then: jax.Array) -> jax.Array:
     """Stage 3b: the correction gain's factor one step on toward ``adaptation_target`` (stays 1
     with adaptation_rate 0). Returns the factor ()."""
     p = state.params
@@ -751,7 +779,14 @@ def adapt_to_assistance(state: OperatorState, goal, seen, expected_then):
     return state.gain_factor + (1.0 - jnp.exp(-p.adaptation_rate * state.dt)) * (target - state.gain_factor)
 
 
-def visual_correction(state: OperatorState, t, seg: Segment, seen, expected_then, gain_factor=1.0):
+def visual_correction(
+    state: OperatorState,
+    t: jax.Array,
+    seg: Segment,
+    seen: jax.Array,
+    expected_then: jax.Array,
+    gain_factor: ArrayLike = 1.0,
+) -> tuple[jax.Array, jax.Array, jax.Array]:
     """Stage 4: move the correction u toward the seen discrepancy, across the path while the seen
     plan moves, fully once it has ended (off in bump mode), at the rate correction_gain *
     gain_factor. Returns (u (3,), intended (3,), executed (3,)) positions of the plan now."""
@@ -770,13 +805,13 @@ def visual_correction(state: OperatorState, t, seg: Segment, seen, expected_then
     return _clip_norm(u + gain * err, p.max_correction), pi, pm
 
 
-def tremor(state: OperatorState, t):
+def tremor(state: OperatorState, t: jax.Array) -> jax.Array:
     """Stage 5: physiological tremor (3,), a sinusoid per axis with random phases."""
     p = state.params
     return p.tremor_amplitude * jnp.sin(2.0 * jnp.pi * p.tremor_frequency * t + state.tremor_phase)
 
 
-def motor_noise(state: OperatorState, t, seg: Segment, z_motor):
+def motor_noise(state: OperatorState, t: jax.Array, seg: Segment, z_motor: jax.Array) -> jax.Array:
     """Stage 5b: the hand's motor noise (3,), a random walk with signal-dependent increments
     (``motor_noise_increment`` at the speed of the executed plan now, z_motor (3,) its standard
     normal draw) the operator does not know of."""
@@ -784,7 +819,14 @@ def motor_noise(state: OperatorState, t, seg: Segment, z_motor):
     return state.motor + _motor_step(z_motor, state.params, safe_norm(v), state.dt)
 
 
-def device_output(state: OperatorState, hand, t, k_noise, k_drop, S: int = MAX_DELAY_STEPS + 1):
+def device_output(
+    state: OperatorState,
+    hand: jax.Array,
+    t: jax.Array,
+    k_noise: jax.Array,
+    k_drop: jax.Array,
+    S: int = MAX_DELAY_STEPS + 1,
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array, jax.Array]:
     """Stage 6, the input device: sample-and-hold at its rate, offset and noise (in the VR frame
     through the mapping of paper 000 eq 1-5 when ``vr_mapping``), bursty dropouts that repeat the
     last output, then the device latency. Returns (output (3,) before the latency, dropped (),
@@ -837,10 +879,19 @@ class Human:
     def buffer_size(self) -> int:
         return int(self.max_delay_steps) + 1
 
-    def init(self, key, params, device, start, goals, goal_index, dt) -> OperatorState:
+    def init(
+        self,
+        key: jax.Array,
+        params: OperatorParams,
+        device: DeviceParams,
+        start: ArrayLike,
+        goals: ArrayLike,
+        goal_index: ArrayLike,
+        dt: ArrayLike,
+    ) -> OperatorState:
         return plan_trial(key, params, device, start, goals, goal_index, dt, self.buffer_size)
 
-    def update(self, state: OperatorState, observation: OperatorObservation):
+    def update(self, state: OperatorState, observation: OperatorObservation) -> tuple[OperatorState, jax.Array]:
         S = self.buffer_size
         t = jnp.asarray(observation.time, state.dt.dtype)
         key, k_noise, k_drop = jax.random.split(state.key, 3)
@@ -905,7 +956,7 @@ def _checked(obj, name):
     return np.asarray(getattr(obj, name), dtype=float)
 
 
-def delay_steps(params, dt) -> int:
+def delay_steps(params: OperatorParams, dt: float) -> int:
     """The delay buffer that ``params`` (OperatorParams, fields floats or arrays) need at control
     period dt: the largest round((delay + reaction_time + display_latency) / dt) +
     round(device_latency / dt) (the feedback lag plus the output lag)."""
@@ -915,7 +966,9 @@ def delay_steps(params, dt) -> int:
     return int(np.max(feedback + np.round(_field(params, "device_latency") / float(dt))))
 
 
-def validate(params, *, dt=None, max_delay_steps=None):
+def validate(
+    params: OperatorParams | DeviceParams, *, dt: float | None = None, max_delay_steps: int | None = None
+) -> OperatorParams | DeviceParams:
     """Check an ``OperatorParams`` or a ``DeviceParams``; raise ValueError naming the field.
 
     Each field against its range in ``RANGES`` (the one definition), plus change_window_start <=

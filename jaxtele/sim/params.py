@@ -29,8 +29,9 @@ __all__ = [
 ]
 
 PHYSICS = ("mjx", "mjx_fast", "kinematic")
-"""The physics a config or the CLI names: the position loop's plants (``jaxtele.sim.plants.PHYSICS``,
-the names of its table, which a test holds equal to these)."""
+"""The physics a config or the CLI names: the position loop's plants, here without JAX for ``jaxtele
+config`` (``jaxtele.sim.plants.PLANTS`` holds a plant of each name; a test holds its names equal to
+these)."""
 
 
 class OperatorParams(NamedTuple):
