@@ -412,6 +412,8 @@ def test_register_module_takes_the_modules_parts_by_name_and_the_rest_by_keyword
     assert got.make_predictor is builders.ioc_predictor and got.make_operator is None
     own = registry.register_module(mod.__name__, build_loop=collimator.RECIPE.build_loop)
     assert own[3:6] == (None, None, None) and own.build_loop is collimator.RECIPE.build_loop
+    mine = registry.register_module(mod.__name__, build_loop=own.build_loop, make_assistant=builders.goal_assistant)
+    assert mine[3:6] == (None, None, builders.goal_assistant)  # a builder it names stays
     del mod.run
     with pytest.raises(ValueError, match="expected the recipe's run"):
         registry.register_module(mod.__name__, build_loop=collimator.RECIPE.build_loop)
@@ -450,6 +452,8 @@ def test_recipe_run_is_the_head_and_tail_of_every_run():
     lines.clear()
     res = run(cfg.replace(physics="kinematic"))
     assert (res["n_trials"], res["seed"], seen[-1].progress, lines) == (9, 1, False, [])
+    run(cfg, print_fn=lines.append)
+    assert lines == ["reach: 9 trials, 15 demos", "inside"]
     assert seen[-1].say("ignored") is None
     with pytest.raises(ValueError, match="n_trials: expected an integer >= 1, got 0"):
         run(cfg, 0)

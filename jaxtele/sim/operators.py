@@ -121,7 +121,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -879,17 +879,9 @@ class Human:
     def buffer_size(self) -> int:
         return int(self.max_delay_steps) + 1
 
-    def init(
-        self,
-        key: jax.Array,
-        params: OperatorParams,
-        device: DeviceParams,
-        start: ArrayLike,
-        goals: ArrayLike,
-        goal_index: ArrayLike,
-        dt: ArrayLike,
-    ) -> OperatorState:
-        return plan_trial(key, params, device, start, goals, goal_index, dt, self.buffer_size)
+    def init(self, *trial: Any) -> OperatorState:
+        """``plan_trial(key, params, device, start, goals, goal_index, dt)`` with this operator's buffer."""
+        return plan_trial(*trial, self.buffer_size)
 
     def update(self, state: OperatorState, observation: OperatorObservation) -> tuple[OperatorState, jax.Array]:
         S = self.buffer_size
