@@ -459,3 +459,29 @@ def test_recipe_run_is_the_head_and_tail_of_every_run():
         run(cfg, 0)
     with pytest.raises(TypeError):
         run(cfg, 5, 7, None, False, None, "one too many")
+
+
+def test_metric_columns_take_units_from_the_one_table_unless_told():
+    from jaxtele.recipes import builders, collimator
+
+    assert peg_in_hole.TABLE == (
+        ("success", "inserted", ""),
+        ("phase_insertion", "insertion phase", "s"),
+        ("completion_time", "completion time", "s"),
+        ("path_length", "path length", "m"),
+    )
+    got = builders.metric_columns(
+        "grasp_failures", "path_length", labels={"path_length": "x"}, units={"path_length": "km"}
+    )
+    assert got == (("grasp_failures", "grasp failures", ""), ("path_length", "x", "km"))
+    assert builders.metric_columns() == ()
+    rows = {k: (label, unit) for k, label, unit in collimator.TABLE}
+    assert rows["phase_removal"] == ("removal, " + collimator.CENSORED, "s")
+    assert rows["phase_removal_complete"] == ("removal: trials that completed it", "")
+    assert rows["fight_work"] == ("HSC: work against u_A", "J") and rows["lift_jams"] == ("lift jams", "")
+    assert [k for k, _, _ in collimator.TABLE][:4] == [
+        "success",
+        "phase_grasping_complete",
+        "phase_grasping",
+        "phase_grasping_completed",
+    ]

@@ -30,7 +30,7 @@ from jax.typing import ArrayLike
 from jaxtele import recipes
 from jaxtele.core import tphsmm
 from jaxtele.core.static import FrozenMap
-from jaxtele.engine import pipeline, progress, results
+from jaxtele.engine import pipeline, progress, report, results
 from jaxtele.engine.config import physics_resolved as resolve_physics
 from jaxtele.engine.progress import collect_demos, progress_to, say
 from jaxtele.engine.schema import Config
@@ -76,6 +76,7 @@ __all__ = [
     "header",
     "paired",
     "trial_conditions",
+    "metric_columns",
     "resolve_physics",
 ]
 
@@ -469,6 +470,15 @@ def trial_conditions(true_goal: ArrayLike, k_end: ArrayLike) -> dict:
     first = tg[:, 0].astype(np.int64)
     last = tg[np.arange(tg.shape[0]), np.asarray(k_end)].astype(np.int64)
     return {"goal": first, "goal_final": last, "mind_change": first != last}
+
+
+def metric_columns(
+    *metrics: str, labels: Mapping[str, str] = FrozenMap(), units: Mapping[str, str] = FrozenMap()
+) -> tuple[tuple[str, str, str], ...]:
+    """The columns (key, label, unit) of ``report.metric_table`` for the metrics in order: the label
+    from ``labels``, else the key with spaces; the unit from ``units``, else the table of units
+    ``report.UNITS`` (none there: a count or a share)."""
+    return tuple((m, labels.get(m, m.replace("_", " ")), units.get(m, report.UNITS.get(m, ""))) for m in metrics)
 
 
 def paired(trials: Mapping[str, Mapping], a: str, b: str, metric: str, alternative: str) -> dict:

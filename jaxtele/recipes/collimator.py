@@ -91,26 +91,39 @@ PAPER_TABLE_II = {
 CONDITIONS = {"MAN": 0.0, "HSC": 1.0, "SSC": 2.0}
 CENSORED = "censored mean: an unfinished phase counted to the end of the trial"
 COMPLETED = "mean over the trials that completed it"
-TABLE = (
-    ("success", "completed", ""),
-    *(
-        row
-        for p in PHASES
-        for row in (
-            (f"phase_{p}_complete", f"{p}: trials that completed it", ""),
-            (f"phase_{p}", f"{p}, {CENSORED}", "s"),
-            (f"phase_{p}_completed", f"{p}, {COMPLETED}", "s"),
-        )
-    ),
-    ("completion_time", "completion time", "s"),
-    ("grasp_failures", "grasp failures", ""),
-    ("lift_jams", "lift jams", ""),
-    ("seat_jams", "seat jams", ""),
-    ("lock_failures", "lock failures", ""),
-    ("mean_alpha", "mean alpha", ""),
-    ("fight_impulse", "HSC: |u_A| against the operator", "N m s"),
-    ("fight_work", "HSC: work against u_A", "J"),
-    ("assist_impulse", "HSC: |u_A| total", "N m s"),
+TABLE = builders.metric_columns(
+    "success",
+    *(f"phase_{p}{end}" for p in PHASES for end in ("_complete", "", "_completed")),
+    "completion_time",
+    "grasp_failures",
+    "lift_jams",
+    "seat_jams",
+    "lock_failures",
+    "mean_alpha",
+    "fight_impulse",
+    "fight_work",
+    "assist_impulse",
+    labels={
+        "success": "completed",
+        **{
+            f"phase_{p}{end}": f"{p}{label}"
+            for p in PHASES
+            for end, label in (
+                ("_complete", ": trials that completed it"),
+                ("", f", {CENSORED}"),
+                ("_completed", f", {COMPLETED}"),
+            )
+        },
+        "fight_impulse": "HSC: |u_A| against the operator",
+        "fight_work": "HSC: work against u_A",
+        "assist_impulse": "HSC: |u_A| total",
+    },
+    units={
+        **{f"phase_{p}{end}": "s" for p in PHASES for end in ("", "_completed")},
+        "fight_impulse": "N m s",
+        "fight_work": "J",
+        "assist_impulse": "N m s",
+    },
 )
 
 

@@ -64,11 +64,12 @@ PERTURBATION_OPTIONS = (
 )
 """The names of the operator perturbation options of ``[task]`` (reported in ``setup["options"]``)."""
 
-TABLE = (
-    ("success", "inserted", ""),
-    ("phase_insertion", "insertion phase", "s"),
-    ("completion_time", "completion time", "s"),
-    ("path_length", "path length", "m"),
+TABLE = builders.metric_columns(
+    "success",
+    "phase_insertion",
+    "completion_time",
+    "path_length",
+    labels={"success": "inserted", "phase_insertion": "insertion phase"},
 )
 
 
