@@ -25,7 +25,14 @@ DONE = (
     "jaxtele/core/tphsmm.py",
     "jaxtele/engine/*.py",
     "jaxtele/methods/*.py",
+    "jaxtele/recipes/__init__.py",
+    "jaxtele/recipes/builders.py",
+    "jaxtele/recipes/collimator.py",
+    "jaxtele/recipes/ear.py",
+    "jaxtele/recipes/handrail.py",
+    "jaxtele/recipes/peg_in_hole.py",
     "jaxtele/recipes/pointing.py",
+    "jaxtele/recipes/reach.py",
     "jaxtele/recipes/schemas/*.py",
     "jaxtele/sim/__init__.py",
     "jaxtele/sim/closed_loop.py",
@@ -36,6 +43,7 @@ DONE = (
     "jaxtele/sim/ear_mjx.py",
     "jaxtele/sim/handrail.py",
     "jaxtele/sim/metrics.py",
+    "jaxtele/sim/operators.py",
     "jaxtele/sim/orientation.py",
     "jaxtele/sim/params.py",
     "jaxtele/sim/plants.py",
@@ -46,7 +54,7 @@ DONE = (
     "jaxtele/sim/trial.py",
     "jaxtele/studies/*.py",
 )
-CEILING = 104
+CEILING = 6
 """Unannotated public functions and methods left in the other modules (lower it as they are done)."""
 
 
