@@ -7,55 +7,10 @@ import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
-# the modules whose public functions and methods are all annotated
-DONE = (
-    "jaxtele/cli.py",
-    "jaxtele/core/__init__.py",
-    "jaxtele/core/_em.py",
-    "jaxtele/core/_validate.py",
-    "jaxtele/core/checkpoint.py",
-    "jaxtele/core/cluster.py",
-    "jaxtele/core/gaussian.py",
-    "jaxtele/core/hmm.py",
-    "jaxtele/core/hsmm.py",
-    "jaxtele/core/lqr.py",
-    "jaxtele/core/manifold.py",
-    "jaxtele/core/numerics.py",
-    "jaxtele/core/static.py",
-    "jaxtele/core/tphsmm.py",
-    "jaxtele/engine/*.py",
-    "jaxtele/methods/*.py",
-    "jaxtele/recipes/__init__.py",
-    "jaxtele/recipes/builders.py",
-    "jaxtele/recipes/collimator.py",
-    "jaxtele/recipes/ear.py",
-    "jaxtele/recipes/handrail.py",
-    "jaxtele/recipes/peg_in_hole.py",
-    "jaxtele/recipes/pointing.py",
-    "jaxtele/recipes/reach.py",
-    "jaxtele/recipes/schemas/*.py",
-    "jaxtele/sim/__init__.py",
-    "jaxtele/sim/closed_loop.py",
-    "jaxtele/sim/collimator.py",
-    "jaxtele/sim/control.py",
-    "jaxtele/sim/demos.py",
-    "jaxtele/sim/ear_arena.py",
-    "jaxtele/sim/ear_mjx.py",
-    "jaxtele/sim/handrail.py",
-    "jaxtele/sim/metrics.py",
-    "jaxtele/sim/operators.py",
-    "jaxtele/sim/orientation.py",
-    "jaxtele/sim/params.py",
-    "jaxtele/sim/plants.py",
-    "jaxtele/sim/position_loop.py",
-    "jaxtele/sim/robots.py",
-    "jaxtele/sim/skeleton.py",
-    "jaxtele/sim/tasks.py",
-    "jaxtele/sim/trial.py",
-    "jaxtele/studies/*.py",
-)
-CEILING = 6
-"""Unannotated public functions and methods left in the other modules (lower it as they are done)."""
+# the modules whose public functions and methods are all annotated: every module of the package
+DONE = ("jaxtele/**/*.py",)
+CEILING = 0
+"""Unannotated public functions and methods allowed outside DONE (none: DONE is the whole package)."""
 
 
 def unannotated(path: pathlib.Path, root: pathlib.Path = ROOT) -> list[str]:
@@ -101,7 +56,7 @@ def test_the_counter_sees_what_it_counts(tmp_path):
 
 def test_public_functions_are_annotated():
     done = {p for pattern in DONE for p in ROOT.glob(pattern)}
-    assert len(done) > 40
+    assert len(done) > 80
     missing = [u for p in sorted(done) for u in unannotated(p)]
     assert not missing, "\n".join(missing)
     rest = [u for p in sorted(ROOT.glob("jaxtele/**/*.py")) if p not in done for u in unannotated(p)]

@@ -54,6 +54,7 @@ from functools import cache, lru_cache
 
 import jax
 import numpy as np
+from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core._validate import boundary_jit
@@ -146,7 +147,9 @@ def _check_pair(x, y):
     return dims["N"], dims["M"]
 
 
-def soft_dtw_path(x, y, gamma, band=None, backend=None) -> str:
+def soft_dtw_path(
+    x: ArrayLike, y: ArrayLike, gamma: float | ArrayLike, band: int | None = None, backend: str | None = None
+) -> str:
     """Which kernel ``soft_dtw`` runs for these arguments: "pallas" or "scan".
 
     "pallas" (``jaxtele.kernels.soft_dtw_pallas`` at its default settings: one fused kernel per
@@ -181,7 +184,7 @@ def _pallas():
     return boundary_jit(_pallas_module().soft_dtw, static_argnames=("gamma",))
 
 
-def soft_dtw(x, y, gamma, band=None):
+def soft_dtw(x: ArrayLike, y: ArrayLike, gamma: float | ArrayLike, band: int | None = None) -> jax.Array:
     """Soft-DTW between x: (N, D) and y: (M, D) with smoothing gamma: () > 0. Returns ().
 
     band: None or a static int (Sakoe-Chiba half-width, see the module docstring).
@@ -196,7 +199,7 @@ def soft_dtw(x, y, gamma, band=None):
     return _soft_dtw(x, y, gamma, band)
 
 
-def dtw(x, y, band=None):
+def dtw(x: ArrayLike, y: ArrayLike, band: int | None = None) -> jax.Array:
     """DTW between x: (N, D) and y: (M, D): minimal accumulated squared Euclidean cost. Returns ().
 
     band: None or a static int (Sakoe-Chiba half-width). The gradient is the optimal path's.
@@ -205,7 +208,7 @@ def dtw(x, y, band=None):
     return _dtw(x, y, _check_band(band, n, m))
 
 
-def soft_dtw_init_row(y):
+def soft_dtw_init_row(y: ArrayLike) -> jax.Array:
     """Row 0 of the soft-DTW recursion against y: (M, D): [0, BIG, ..., BIG], shape (M+1,)."""
     _check_array("y", y, ("M", "D"), {})
     return _init_row(y)
@@ -231,7 +234,9 @@ def _check_method(method):
         raise ValueError(f"method: expected 'auto', 'scan' or 'associative', got {method!r}")
 
 
-def soft_dtw_step(row, x_new, y, gamma, method="auto"):
+def soft_dtw_step(
+    row: ArrayLike, x_new: ArrayLike, y: ArrayLike, gamma: float | ArrayLike, method: str = "auto"
+) -> jax.Array:
     """One streaming step: row (M+1,) = R[t, :] of x_1..x_t vs y: (M, D), x_new: (D,) -> R[t+1, :].
 
     row[j] of the result is soft-DTW(x_1..x_{t+1}, y_1..y_j); O(M) work, differentiable.
@@ -244,7 +249,7 @@ def soft_dtw_step(row, x_new, y, gamma, method="auto"):
     return _soft_dtw_step(row, x_new, y, gamma, method)
 
 
-def dtw_step(row, x_new, y, method="auto"):
+def dtw_step(row: ArrayLike, x_new: ArrayLike, y: ArrayLike, method: str = "auto") -> jax.Array:
     """Hard-DTW streaming step; the same shapes, meaning and methods as ``soft_dtw_step``."""
     _check_step(row, x_new, y)
     _check_method(method)

@@ -47,8 +47,6 @@ traced, so they are groups of the one compiled loop; experiments/pointing_adapta
 from __future__ import annotations
 
 import functools
-import time
-from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -57,7 +55,7 @@ from jax.typing import ArrayLike
 
 from jaxtele.core.static import FrozenMap
 from jaxtele.engine import config, pipeline, report, results
-from jaxtele.engine.registry import Recipe, register
+from jaxtele.engine.registry import register_module
 from jaxtele.methods import predictors
 from jaxtele.recipes import builders
 from jaxtele.recipes.schemas.pointing import PREDICTORS, SCHEMA
@@ -73,6 +71,7 @@ __all__ = [
     "GROUPS",
     "run",
     "RECIPE",
+    "SCHEMA",
 ]
 
 GROUPS = {
@@ -81,37 +80,29 @@ GROUPS = {
     "step": {"arbiter.method": "step"},
     "hindsight": {"arbiter.method": "hindsight"},
 }
-TABLE = (
-    ("success", "success", ""),
-    ("completion_time", "completion time", "s"),
-    ("path_length", "distance travelled", "m"),
-    ("mean_alpha", "mean alpha", ""),
-    ("hold_broken", "hold broken", ""),
-    ("hold_breaks", "hold breaks", "per trial"),
+TABLE = builders.metric_columns(
+    "success",
+    "completion_time",
+    "path_length",
+    "mean_alpha",
+    "hold_broken",
+    "hold_breaks",
+    labels={"path_length": "distance travelled"},
+    units={"hold_breaks": "per trial"},
 )
 
 
 def make_task(cfg: config.Config) -> tasks.Task:
     t = cfg.task
-    layout, blend = t.layout, t.blend
-    base = tasks.pointing(
-        goal_jitter=t.goal_jitter, radius=t.radius, hold_time=t.hold_time, timeout=t.timeout, layout=layout
-    )
+    scene = dict(goal_jitter=t.goal_jitter, radius=t.radius, hold_time=t.hold_time, timeout=t.timeout, layout=t.layout)
     joint_input = None
     if t.skeleton:
-        if blend != "joint":
+        if t.blend != "joint":
             raise ValueError(f'{cfg.source}: [task] skeleton: the skeleton path needs blend = "joint"')
+        base = tasks.pointing(**scene)
         noise = skeleton.SkeletonNoise(t.skeleton_bias_var, t.skeleton_noise_var, t.skeleton_corr_time)
         joint_input, _ = skeleton.fit(base.scene, base.params["train_goals"], noise=noise)
-    return tasks.pointing(
-        goal_jitter=t.goal_jitter,
-        radius=t.radius,
-        hold_time=t.hold_time,
-        timeout=t.timeout,
-        layout=layout,
-        blend=blend,
-        joint_input=joint_input,
-    )
+    return tasks.pointing(**scene, blend=t.blend, joint_input=joint_input)
 
 
 def fit(key: jax.Array, demos_table: object, model_table: object, task: tasks.Task) -> tuple:
@@ -154,24 +145,11 @@ def ioc_or_true_goal_predictor(
     return predictors.Predictor(pred.init, update)
 
 
-def run(
-    cfg: config.Config,
-    n_trials: int | None = None,
-    seed: int | None = None,
-    out: str | None = None,
-    progress: bool = False,
-    print_fn: Callable | None = None,
-) -> dict:
-    """The pointing experiment (see the module docstring). Returns the results dict."""
-    t0 = time.perf_counter()
-    cfg, n_trials, seed, _ = builders.start_run(
-        cfg,
-        n_trials,
-        seed,
-        out,
-        print_fn,
-        f"recording {cfg.demos.n_demos} demonstrations and fitting the inverse LQR ...",
-    )
+_BANNER = "recording {cfg.demos.n_demos} demonstrations and fitting the inverse LQR ..."
+
+
+def _experiment(run: builders.RunContext) -> tuple[dict, dict, dict]:
+    cfg = run.cfg
     loop = pipeline.build(cfg)
     dt = loop.control.dt
     beta_d = cfg.predictor.distance_beta
@@ -196,10 +174,10 @@ def run(
             builders.trial_conditions(rec.true_goal, k_end),
         )
 
-    keys = pipeline.trial_keys(cfg, 0, n_trials)
+    keys = pipeline.trial_keys(cfg, 0, run.n_trials)
     groups, trials, fig8 = {}, {}, None
     for g, (m, (diff, breaks, conditions)) in builders.run_groups(
-        loop, cfg, RECIPE.categorical, GROUPS, keys, "pointing", progress, reduce
+        loop, cfg, RECIPE.categorical, GROUPS, keys, "pointing", run.progress, reduce
     ):
         m = {**m, "hold_breaks": breaks.astype(np.float64), "hold_broken": breaks > 0}
         trials[g], groups[g] = {**conditions, **m}, results.summarize(m)
@@ -214,45 +192,33 @@ def run(
         for metric in ("completion_time", "path_length")
     ]
     s = loop.settings
-    res = builders.header(cfg, n_trials, seed, t0)
     sk = loop.task.joint_input
-    res.update(
-        metrics=groups,
-        tests=tests,
-        curves={"fig8_ioc_minus_distance": fig8},
-        model={
+    entries = {
+        "metrics": groups,
+        "tests": tests,
+        "curves": {"fig8_ioc_minus_distance": fig8},
+        "model": {
             "n_demos": int(s["n_demos"]),
             "horizon": int(loop.model.horizon),
             "demo_success": float(s["demo_success"]),
         },
-        setup={
+        "setup": {
             "layout": loop.task.params["layout"],
             "blend": loop.task.blend,
             "skeleton": None if sk is None else {**sk.noise._asdict(), "regression_mse": sk.regression_mse},
         },
-        table=report.metric_table(groups, TABLE),
-        table_i=report.table_i(tests),
-    )
-    return builders.finish_run(
-        res,
-        t0,
-        cfg,
-        out,
-        trials,
-        {"fig8_ioc_minus_distance.png": functools.partial(report.fig8_ioc_minus_distance, fig8)},
-    )
+        "table": report.metric_table(groups, TABLE),
+        "table_i": report.table_i(tests),
+    }
+    return entries, trials, {"fig8_ioc_minus_distance.png": functools.partial(report.fig8_ioc_minus_distance, fig8)}
 
 
-RECIPE = register(
-    Recipe(
-        name="pointing",
-        make_task=make_task,
-        fit=fit,
-        make_predictor=ioc_or_true_goal_predictor,
-        make_arbiter=builders.intent_or_hindsight_arbiter,
-        make_assistant=builders.goal_assistant,
-        run=run,
-        categorical=FrozenMap({"arbiter.method": builders.INTENT_OR_HINDSIGHT, "predictor.method": PREDICTORS}),
-        schema=SCHEMA,
-    )
+run = builders.recipe_run(_experiment, _BANNER)
+RECIPE = register_module(
+    __name__,
+    **{
+        **builders.INTENT_OR_HINDSIGHT_LOOP,
+        "make_predictor": ioc_or_true_goal_predictor,
+        "categorical": FrozenMap({"arbiter.method": builders.INTENT_OR_HINDSIGHT, "predictor.method": PREDICTORS}),
+    },
 )

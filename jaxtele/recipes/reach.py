@@ -25,10 +25,8 @@ import time
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 
-from jaxtele.core.tphsmm import Frames
 from jaxtele.engine import pipeline, report, results
 from jaxtele.engine.registry import register_module
 from jaxtele.engine.schema import Config
@@ -74,94 +72,30 @@ def robot_spec(cfg: Config) -> robots.RobotSpec:
     )
 
 
-def _rz(yaw):
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    z, o = jnp.zeros_like(yaw), jnp.ones_like(yaw)
-    return jnp.stack([jnp.stack([c, -s, z], -1), jnp.stack([s, c, z], -1), jnp.stack([z, z, o], -1)], -2)
-
-
 def user_task(cfg: Config, max_tries: int = 64) -> tasks.Task:
     """The reach on the config's own robot (see the module docstring)."""
     t, r = cfg.task, cfg.robot
     lo, hi = np.asarray(r.goal_low, np.float64), np.asarray(r.goal_high, np.float64)
     if np.any(lo > hi):
         raise ValueError(f"{cfg.source}: [robot] goal_low: expected <= goal_high per axis, got {lo} and {hi}")
-    scene = robots.register_user_scene(r.mjcf, robot_spec(cfg))
-    info = tasks.scene_info(scene)
-    robot = info.robot
-    G, sep = int(t.n_objects), float(t.min_separation)
-    arm = robot.arms[0]
-    home_pos = np.array([arm.home_pos])
-    home_quat = np.array([arm.home_quat])
-    home_rot = np.zeros(9)
-    mujoco.mju_quat2Mat(home_rot, home_quat[0])
-    home_rot = home_rot.reshape(1, 3, 3)
-    n_slots = len(robot.mocap_names)
-    dtype = jnp.result_type(float)
-    f = lambda x: jnp.asarray(np.asarray(x, np.float64), dtype)
-    near, radius = float(t.near_radius), float(t.success_radius)
-
-    def dist(a, b):
-        return jnp.sqrt(jnp.sum((a - b) ** 2, -1) + jnp.finfo(dtype).tiny)
-
-    def sample(key):
-        k_pos, k_yaw, k_goal = jax.random.split(key, 3)
-        pos = jax.random.uniform(k_pos, (max_tries, G, 3), dtype, f(lo), f(hi))
-        d = dist(pos[:, :, None], pos[:, None]) + f(np.eye(G) * 1e9)
-        closest = jnp.min(d, axis=(1, 2))
-        ok = closest >= sep
-        pos = pos[jnp.where(jnp.any(ok), jnp.argmax(ok), jnp.argmax(closest))]  # the first try apart enough
-        yaw = jax.random.uniform(k_yaw, (G,), dtype, -np.pi, np.pi)
-        quat = jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw), jnp.sin(yaw / 2)], -1)
-        k = min(G, n_slots)
-        mocap_pos = jnp.broadcast_to(f([0.0, 0.0, -1.0]), (n_slots, 3)).at[:k].set(pos[:k])
-        mocap_quat = jnp.broadcast_to(f([1.0, 0, 0, 0]), (n_slots, 4)).at[:k].set(quat[:k])
-        return tasks.TaskSample(
-            goals=pos,
-            goal_frames=Frames(_rz(yaw)[:, None], pos[:, None]),
-            goal_index=jax.random.randint(k_goal, (), 0, G).astype(jnp.int32),
-            arm=jnp.asarray(0, jnp.int32),
-            ee_start=f(home_pos),
-            hold_pos=f(home_pos),
-            ee_quat=f(home_quat),
-            ee_rot=f(home_rot),
-            gripper=f(np.zeros(1)),
-            mocap_pos=mocap_pos,
-            mocap_quat=mocap_quat,
-            extras={"yaw": yaw},
-        )
-
-    def margins(sample, goal, ee, ee_rot):
-        d = dist(ee[sample.arm], sample.goals[goal])
-        return {"near": near - d, "at_goal": radius - d}
-
     if not t.hold_time < t.timeout:
         raise ValueError(f"{cfg.source}: [task] hold_time: expected < timeout = {t.timeout}, got {t.hold_time}")
-    return tasks.Task(
-        name="reach",
-        scene=scene,
-        n_goals=G,
-        n_frames=1,
-        n_arms=1,
-        timeout=float(t.timeout),
+    scene = robots.register_user_scene(r.mjcf, robot_spec(cfg))
+    return tasks.reach_task(
+        scene,
+        int(t.n_objects),
+        (lo, hi),
+        height=None,
+        min_separation=float(t.min_separation),
+        yaw_range=np.pi,
+        success_radius=float(t.success_radius),
+        near_radius=float(t.near_radius),
         hold_time=float(t.hold_time),
-        **tasks.REACH_CONDITIONS,
-        start_ik_iters=0,
+        timeout=float(t.timeout),
+        arm=0,
         rot_weight=0.0,
-        params=dict(
-            n_objects=G,
-            goal_low=tuple(lo),
-            goal_high=tuple(hi),
-            min_separation=sep,
-            success_radius=radius,
-            near_radius=near,
-            hold_time=float(t.hold_time),
-            timeout=float(t.timeout),
-            robot=scene,
-            max_tries=max_tries,
-        ),
-        sample=sample,
-        margins=margins,
+        max_tries=max_tries,
+        params=dict(goal_low=tuple(lo), goal_high=tuple(hi), robot=scene),
     )
 
 
