@@ -393,7 +393,10 @@ def test_register_module_takes_the_modules_parts_by_name_and_the_rest_by_keyword
         categorical=FrozenMap({"arbiter.method": ("confidence_switch", "hindsight")}),
         schema=reach.SCHEMA,
     )
-    assert pointing.RECIPE.categorical == FrozenMap({"arbiter.method": ("none", "sigmoid", "step", "hindsight")})
+    assert pointing.RECIPE.categorical == FrozenMap(
+        {"arbiter.method": ("none", "sigmoid", "step", "hindsight"), "predictor.method": ("ioc", "true_goal")}
+    )
+    assert pointing.RECIPE.make_predictor is pointing.ioc_or_true_goal_predictor
     assert pointing.RECIPE.make_arbiter is builders.intent_or_hindsight_arbiter
     assert collimator.RECIPE.our_values is collimator.OUR_VALUES and collimator.RECIPE.schema is collimator.SCHEMA
     assert collimator.RECIPE[3:6] == (None, None, None) and collimator.RECIPE.physics == ("kinematic",)
