@@ -30,17 +30,8 @@ def _trials(rng, n=40):
             m["phase_removal"][unfinished] = 30.0
             m["phase_removal_complete"][unfinished] = False
             m["success"] = m["phase_removal_complete"].copy()
-            for k in (
-                "completion_time",
-                "grasp_failures",
-                "lift_jams",
-                "seat_jams",
-                "lock_failures",
-                "mean_alpha",
-                "fight_impulse",
-                "fight_work",
-                "assist_impulse",
-            ):
+            # every other column of the recipe's table, drawn at random
+            for k in [k for k, *_ in rc.TABLE if k != "success" and not k.startswith("phase_")]:
                 m[k] = rng.uniform(0.0, 3.0, size=n)
             out[f"{loc}/{cond}"] = m
     return out
