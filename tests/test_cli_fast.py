@@ -161,7 +161,7 @@ def test_every_built_in_experiment_has_its_schema_module():
     assert modules == set(registry.builtin())
 
 
-def test_the_schemas_defaults_read_from_jax_modules_agree_with_them():
+def test_the_schemas_defaults_are_the_jax_modules_values():
     from jaxtele.methods import arbitration, ear_tasks, hindsight
     from jaxtele.recipes import schemas
     from jaxtele.recipes.schemas import ear
@@ -172,6 +172,16 @@ def test_the_schemas_defaults_read_from_jax_modules_agree_with_them():
     defaults = {f"hindsight_{k}": v for k, v in hindsight.HindsightParams()._asdict().items()}
     assert {k: f.default for k, f in schemas.HINDSIGHT_ARBITER.items()} == defaults
     assert schemas.INTENT_OR_HINDSIGHT == (*arbitration.INTENT_METHODS, "hindsight")
+
+
+def test_the_methods_defaults_module_imports_no_jax():
+    out = subprocess.run(
+        [sys.executable, "-c", "import sys, jaxtele.methods.defaults; print('jax' in sys.modules)"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert out.stdout.strip() == "False"
 
 
 USER_RECIPE = """

@@ -59,6 +59,7 @@ from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core.numerics import safe_norm
+from jaxtele.methods import defaults
 
 __all__ = [
     "Arbiter",
@@ -283,7 +284,7 @@ def intent_step(i_threshold: ArrayLike, c: ArrayLike, alpha_min: ArrayLike = 0.0
     return _make(alpha_fn, g)
 
 
-INTENT_METHODS = ("none", "sigmoid", "step")
+INTENT_METHODS = defaults.INTENT_METHODS
 
 
 def intent_arbitration(

@@ -53,7 +53,7 @@ from jax.typing import ArrayLike
 from scipy.spatial.transform import Rotation
 
 from jaxtele.core import _validate
-from jaxtele.methods import planes, sap, trajectory_features
+from jaxtele.methods import defaults, planes, sap, trajectory_features
 
 __all__ = [
     "HOME_ROT",
@@ -89,7 +89,7 @@ MAX_BOXES, MAX_CYLINDERS = 16, 8
 SENSOR_NOISE = 0.002  # m, the wrist camera's per-axis noise (OUR VALUE)
 # Plane extraction for the 8,192-point wrist-camera clouds, with Feng et al.'s refinement.
 EXTRACTION = dict(cell_size=0.03, min_cell_points=4, min_plane_points=20, mse_threshold=2.5e-5, refine=2)
-CLICK_SIGMA = 0.01  # m, the person's click error per axis across the view (OUR VALUE; module docstring)
+CLICK_SIGMA = defaults.CLICK_SIGMA  # m, the person's click error per axis across the view (OUR VALUE; module docstring)
 MAX_CLICKS = 3  # selections before the person gives up on snapping (OUR VALUE)
 TASKS = ("jar", "animal", "erase")
 SPLITS = {"jar": (25, 5, 9), "animal": (4, 1, 2), "erase": (15, 4, 6)}  # Table III

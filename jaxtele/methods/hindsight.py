@@ -66,6 +66,7 @@ from jax.typing import ArrayLike
 
 from jaxtele.core import _validate
 from jaxtele.core.numerics import safe_norm
+from jaxtele.methods import defaults
 from jaxtele.methods.arbitration import Arbiter, cartesian_in_joints
 from jaxtele.methods.predictors import Belief, Predictor
 
@@ -93,12 +94,12 @@ class HindsightParams(NamedTuple):
     constant_add c0 (TRANSLATION_CONSTANT_ADD), robot_cost k (ROBOT_TRANSLATION_COST_MULTIPLIER),
     damping_distance [m] (dist_translation_limit), max_prob (GoalPredictor.max_prob_any_goal)."""
 
-    linear_multiplier: float = 2.25
-    delta: float = 0.07
-    constant_add: float = 0.2
-    robot_cost: float = 40.0
-    damping_distance: float = 0.02
-    max_prob: float = 0.99
+    linear_multiplier: float = defaults.HINDSIGHT["linear_multiplier"]
+    delta: float = defaults.HINDSIGHT["delta"]
+    constant_add: float = defaults.HINDSIGHT["constant_add"]
+    robot_cost: float = defaults.HINDSIGHT["robot_cost"]
+    damping_distance: float = defaults.HINDSIGHT["damping_distance"]
+    max_prob: float = defaults.HINDSIGHT["max_prob"]
 
 
 DEFAULT_PARAMS = HindsightParams()

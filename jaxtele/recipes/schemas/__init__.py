@@ -8,6 +8,7 @@ imports no recipe; each recipe module imports its own. Here too: the blocks the 
 from __future__ import annotations
 
 from jaxtele.engine import schema
+from jaxtele.methods import defaults
 
 __all__ = ["TPHSMM_MODEL", "HINDSIGHT_ARBITER", "SWITCH_OR_HINDSIGHT", "INTENT_OR_HINDSIGHT"]
 
@@ -21,31 +22,40 @@ TPHSMM_MODEL = {
 
 HINDSIGHT_ARBITER = {
     "hindsight_linear_multiplier": schema.Field(
-        float, 2.25, schema.nonnegative, "cost slope m beyond delta (ada_assistance_policy)"
+        float,
+        defaults.HINDSIGHT["linear_multiplier"],
+        schema.nonnegative,
+        "cost slope m beyond delta (ada_assistance_policy)",
     ),
     "hindsight_delta": schema.Field(
-        float, 0.07, schema.positive, "m, where the cost rate turns constant (Huber switch)"
+        float, defaults.HINDSIGHT["delta"], schema.positive, "m, where the cost rate turns constant (Huber switch)"
     ),
-    "hindsight_constant_add": schema.Field(float, 0.2, schema.nonnegative, "c0, the cost rate at the goal"),
-    "hindsight_robot_cost": schema.Field(float, 40.0, schema.positive, "k, the robot action's quadratic cost"),
+    "hindsight_constant_add": schema.Field(
+        float, defaults.HINDSIGHT["constant_add"], schema.nonnegative, "c0, the cost rate at the goal"
+    ),
+    "hindsight_robot_cost": schema.Field(
+        float, defaults.HINDSIGHT["robot_cost"], schema.positive, "k, the robot action's quadratic cost"
+    ),
     "hindsight_damping_distance": schema.Field(
-        float, 0.02, schema.positive, "m, the assistance fades within it of a goal (<= delta)"
+        float,
+        defaults.HINDSIGHT["damping_distance"],
+        schema.positive,
+        "m, the assistance fades within it of a goal (<= delta)",
     ),
     "hindsight_max_prob": schema.Field(
         float,
-        0.99,
+        defaults.HINDSIGHT["max_prob"],
         lambda v: None if 0 < v <= 1 else "expected a value in (0, 1]",
         "the belief's cap on any goal",
     ),
 }
 """The [arbiter] keys of the hindsight-optimisation arbiter: the fields of
-``jaxtele.methods.hindsight.HindsightParams`` with its defaults (the authors' reference code; a test
-holds them equal)."""
+``jaxtele.methods.hindsight.HindsightParams`` with its defaults (the authors' reference code,
+``jaxtele.methods.defaults.HINDSIGHT``)."""
 
 SWITCH_OR_HINDSIGHT = ("confidence_switch", "hindsight")
 """The ``arbiter.method`` choices of the TP-HSMM experiments (reach, peg-in-hole)."""
 
-INTENT_OR_HINDSIGHT = ("none", "sigmoid", "step", "hindsight")
+INTENT_OR_HINDSIGHT = (*defaults.INTENT_METHODS, "hindsight")
 """The ``arbiter.method`` choices of paper 001's pointing: its three arbiters
-(``jaxtele.methods.arbitration.INTENT_METHODS``, which a test holds equal to the first three), or
-hindsight optimisation."""
+(``jaxtele.methods.defaults.INTENT_METHODS``), or hindsight optimisation."""

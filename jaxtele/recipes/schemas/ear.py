@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 from jaxtele.engine import schema
-
-CLICK_SIGMA = 0.01
-"""m, the person's click error per axis (``jaxtele.methods.ear_tasks.CLICK_SIGMA``; a test holds them
-equal)."""
+from jaxtele.methods.defaults import CLICK_SIGMA
 
 
 def _splits(v):
