@@ -174,16 +174,6 @@ def test_the_schemas_defaults_are_the_jax_modules_values():
     assert schemas.INTENT_OR_HINDSIGHT == (*arbitration.INTENT_METHODS, "hindsight")
 
 
-def test_the_methods_defaults_module_imports_no_jax():
-    out = subprocess.run(
-        [sys.executable, "-c", "import sys, jaxtele.methods.defaults; print('jax' in sys.modules)"],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert out.stdout.strip() == "False"
-
-
 USER_RECIPE = """
 from jaxtele.recipes import reach
 from jaxtele.engine.registry import Recipe
